@@ -1,0 +1,98 @@
+"""Fit a 2D neural field to a photo (the NeRF assignment's Part 1).
+
+    python demos/fit_fox.py                      # the assignment's configuration (cs180)
+    python demos/fit_fox.py --preset fast        # best PSNR in about two minutes on 2 cores
+
+Writes OUT/metrics.json, OUT/psnr.png, OUT/progress.png and OUT/final.png (default
+OUT = outputs/fit_fox).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
+
+from numpynerf import cli, data, figures                           # noqa: E402
+from numpynerf.field2d import FitConfig, fit_image                 # noqa: E402
+from numpynerf.progress import Progress                            # noqa: E402
+
+PRESETS = {
+    # The assignment: PE L=10 -> 3 x [Linear 256 + ReLU] -> Linear 3 -> Sigmoid, Adam 1e-2.
+    "cs180": dict(iters=2000, batch=10000, lr=1e-2, schedule="constant", lr_final=None,
+                  L=10, width=256, layers=3),
+    # Ours for the best PSNR in ~136 s of training on a 2-core CPU (see README).
+    "fast": dict(iters=2600, batch=10000, lr=1e-2, schedule="cosine", lr_final=1e-4,
+                 L=12, width=256, layers=3),
+}
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--image", help="image to fit (default: $NUMPYNERF_DATA/fox.jpg, "
+                   "data/fox.jpg, else a sample photo shipped with matplotlib)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="cs180")
+    p.add_argument("--iters", type=cli.positive_int)
+    p.add_argument("--batch", type=cli.positive_int)
+    p.add_argument("--lr", type=cli.positive_float)
+    p.add_argument("--lr-final", type=cli.positive_float, help="last lr of the schedule")
+    p.add_argument("--schedule", choices=["constant", "exponential", "cosine"])
+    p.add_argument("--L", type=cli.nonnegative_int, help="positional-encoding frequencies")
+    p.add_argument("--width", type=cli.positive_int)
+    p.add_argument("--layers", type=cli.positive_int, help="hidden Linear+ReLU layers")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-every", type=cli.positive_int, default=100)
+    p.add_argument("--out", default="outputs/fit_fox")
+    return p.parse_args(argv)
+
+
+def make_config(args) -> FitConfig:
+    """The preset, then every flag given explicitly on top of it."""
+    values = dict(PRESETS[args.preset])
+    for key in ("iters", "batch", "lr", "lr_final", "schedule", "L", "width", "layers"):
+        if getattr(args, key) is not None:
+            values[key] = getattr(args, key)
+    return FitConfig(seed=args.seed, eval_every=args.eval_every, **values)
+
+
+def locate_image(flag):
+    path, origin = data.find_data_file("fox.jpg", flag)
+    if path is None:
+        path, origin = data.sample_image_path(), "matplotlib's sample data (no fox.jpg found)"
+    print(f"image: {path}  [{origin}]")
+    return path
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    cfg = make_config(args)
+    out = cli.output_dir(args.out, "--out")
+    image = data.load_image(locate_image(args.image))
+    H, W = image.shape[:2]
+    snaps = sorted({max(1, round(cfg.iters * f)) for f in (0.01, 0.05, 0.15, 0.3, 0.6, 1.0)})
+    print(f"fitting {W}x{H} image: L={cfg.L} width={cfg.width} layers={cfg.layers} "
+          f"batch={cfg.batch} iters={cfg.iters} lr={cfg.lr} ({cfg.schedule})")
+    bar = Progress(cfg.iters, "fit")
+    result = fit_image(image, cfg, snapshot_iters=snaps, progress=bar)
+    bar.close()
+    final = result.snapshots[-1][1]
+    metrics = {"config": asdict(cfg), "preset": args.preset, "image": str(args.image or ""),
+               "image_size": [H, W], "params": result.model.n_params, "curve": result.curve,
+               "final_psnr": result.curve[-1]["psnr"], "train_s": round(result.train_s, 3),
+               "sec_per_iter": round(result.train_s / cfg.iters, 5)}
+    figures.save_json(out / "metrics.json", metrics)
+    figures.save_png(out / "final.png", final)
+    figures.plot_curves(out / "psnr.png", {"whole image": ([c["train_s"] for c in result.curve],
+                        [c["psnr"] for c in result.curve])}, "training seconds",
+                        title=f"2D field, preset {args.preset}")
+    figures.image_strip(out / "progress.png", [img for _, img in result.snapshots] + [image],
+                        [f"iter {it}" for it, _ in result.snapshots] + ["original"])
+    print(f"final PSNR {metrics['final_psnr']:.2f} dB, {metrics['sec_per_iter'] * 1e3:.1f} ms/iter, "
+          f"{result.train_s:.1f} s of training -> {out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main))

@@ -1,0 +1,64 @@
+"""Command-line plumbing shared by the demos and `python -m numpynerf`.
+
+Bad input ends with one clear line and exit code 2, never a traceback:
+flag values are checked by the argparse types below, data problems raise `DataError`
+(numpynerf.data), and `run` turns both into a message.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from pathlib import Path
+
+
+class UsageError(ValueError):
+    """A flag or an output location that cannot be used."""
+
+
+def _number(text, kind, ok, rule):
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {rule}, got {text!r}") from None
+    if isinstance(value, float) and not math.isfinite(value) or not ok(value):
+        raise argparse.ArgumentTypeError(f"expected {rule}, got {text!r}")
+    return value
+
+
+def positive_int(text):
+    return _number(text, int, lambda v: v > 0, "a whole number > 0")
+
+
+def nonnegative_int(text):
+    return _number(text, int, lambda v: v >= 0, "a whole number >= 0")
+
+
+def positive_float(text):
+    return _number(text, float, lambda v: v > 0, "a finite number > 0")
+
+
+def output_dir(path, flag: str = "--out") -> Path:
+    """Create the output folder, or raise UsageError if it cannot be written."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"{flag} {path}: cannot create the folder ({e.strerror})") from None
+    if not path.is_dir() or not os.access(path, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {path}: not a writable folder")
+    return path
+
+
+def run(main) -> int:
+    """Call main(); turn expected failures into one line on stderr and an exit code."""
+    from .data import DataError
+    try:
+        return main()
+    except (DataError, UsageError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

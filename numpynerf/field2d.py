@@ -1,0 +1,100 @@
+"""The 2D neural field: fit rgb = F(x, y) to one image (the assignment's Part 1).
+
+Each iteration draws N random pixels, predicts their colours, and takes one Adam step on
+    L = (1/3N) sum_n ||F(x_n) - c_n||^2
+Coordinates are pixel centres normalised to [0, 1]: x = (u + 0.5) / W, y = (v + 0.5) / H.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .losses import image_psnr, mse_backward, mse_forward
+from .models import Field2D
+from .optim import Adam, make_schedule
+
+
+def pixel_coords(H: int, W: int, dtype=np.float32) -> np.ndarray:
+    """All pixel centres, row-major.  Returns (H*W, 2) as (x, y) in [0, 1]."""
+    v, u = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")            # (H, W) each
+    return np.stack([(u.ravel() + 0.5) / W, (v.ravel() + 0.5) / H], axis=1).astype(dtype)
+
+
+class PixelSampler:
+    """Random batches of (coordinate, colour) pairs from one image (H, W, 3) in [0, 1]."""
+
+    def __init__(self, image: np.ndarray):
+        self.H, self.W = image.shape[:2]
+        self.coords = pixel_coords(self.H, self.W)                           # (H*W, 2)
+        self.colors = np.ascontiguousarray(image.reshape(-1, 3), np.float32)  # (H*W, 3)
+
+    def sample(self, n: int, rng: np.random.Generator):
+        """n pixels drawn uniformly with replacement -> coords (n, 2), colors (n, 3)."""
+        idx = rng.integers(0, self.coords.shape[0], n)
+        return self.coords[idx], self.colors[idx]
+
+
+def render_field(model: Field2D, H: int, W: int, chunk: int = 65536) -> np.ndarray:
+    """Evaluate the field at every pixel centre, `chunk` pixels at a time.  Returns (H, W, 3)."""
+    coords = pixel_coords(H, W)
+    out = np.empty((H * W, 3), np.float32)
+    for i in range(0, H * W, chunk):
+        out[i:i + chunk] = model.forward(coords[i:i + chunk])
+    return out.reshape(H, W, 3)
+
+
+@dataclass
+class FitConfig:
+    iters: int = 2000
+    batch: int = 10000
+    lr: float = 1e-2
+    lr_final: float | None = None     # with a schedule: the last learning rate
+    schedule: str = "constant"        # constant | exponential | cosine
+    L: int = 10
+    width: int = 256
+    layers: int = 3                   # hidden [Linear + ReLU] layers
+    seed: int = 0
+    eval_every: int = 100
+
+
+@dataclass
+class FitResult:
+    model: Field2D
+    curve: list = field(default_factory=list)   # {iter, train_s, psnr}
+    snapshots: list = field(default_factory=list)  # (iter, image)
+    train_s: float = 0.0
+
+
+def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=None) -> FitResult:
+    """Train a Field2D on `image` (H, W, 3) float32 in [0, 1].
+
+    Evaluation (a full-image render every cfg.eval_every iterations and at the end) is timed
+    apart: `train_s` counts only the training steps.
+    """
+    rng = np.random.default_rng(cfg.seed)
+    model = Field2D(cfg.L, cfg.width, cfg.layers, seed=cfg.seed)
+    opt = Adam(model.params, model.grads,
+               lr=make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters))
+    sampler = PixelSampler(image)
+    H, W = image.shape[:2]
+    result, snapshot_iters = FitResult(model), set(snapshot_iters)
+    for it in range(1, cfg.iters + 1):
+        t0 = time.perf_counter()
+        coords, colors = sampler.sample(cfg.batch, rng)
+        opt.zero_grad()
+        loss, cache = mse_forward(model.forward(coords), colors)
+        model.backward(mse_backward(cache))
+        opt.step()
+        result.train_s += time.perf_counter() - t0
+        if it % cfg.eval_every == 0 or it == cfg.iters or it in snapshot_iters:
+            pred = render_field(model, H, W)
+            result.curve.append({"iter": it, "train_s": round(result.train_s, 4),
+                                 "psnr": round(image_psnr(pred, image), 4), "loss": loss})
+            if it in snapshot_iters:
+                result.snapshots.append((it, pred))
+        if progress is not None:
+            last = result.curve[-1]["psnr"] if result.curve else float("nan")
+            progress.update(it, loss=f"{loss:.5f}", psnr=f"{last:.2f} dB")
+    return result
