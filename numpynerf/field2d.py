@@ -98,3 +98,17 @@ def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=Non
             last = result.curve[-1]["psnr"] if result.curve else float("nan")
             progress.update(it, loss=f"{loss:.5f}", psnr=f"{last:.2f} dB")
     return result
+
+
+def synthetic_image(H: int = 64, W: int = 64) -> np.ndarray:
+    """A synthetic target: smooth colour gradients, a sharp-edged disc and a stripe band.
+
+    Returns (H, W, 3) float32 in [0, 1].  Used by the tests and when no photo is available.
+    """
+    y, x = np.meshgrid(np.linspace(0, 1, H), np.linspace(0, 1, W), indexing="ij")   # (H, W)
+    img = np.stack([x, y, 0.5 + 0.5 * np.sin(2 * np.pi * (x + y))], axis=-1)       # (H, W, 3)
+    disc = (x - 0.35) ** 2 + (y - 0.4) ** 2 < 0.2 ** 2
+    img[disc] = [0.9, 0.2, 0.1]
+    band = (np.abs(y - 0.8) < 0.06) & (np.floor(x * 8) % 2 == 0)
+    img[band] = [0.05, 0.05, 0.3]
+    return img.astype(np.float32)

@@ -1,0 +1,64 @@
+"""The 2D neural field end to end on a synthetic image the tests make themselves."""
+import numpy as np
+
+from numpynerf.field2d import FitConfig, PixelSampler, fit_image, pixel_coords, render_field, synthetic_image
+from numpynerf.gradcheck import check_params
+from numpynerf.losses import image_psnr
+from numpynerf.models import Field2D
+
+
+def test_pixel_sampler_pairs_coords_with_colours():
+    img = synthetic_image(12, 20)                                   # non-square on purpose
+    s = PixelSampler(img)
+    coords, colors = s.sample(500, np.random.default_rng(0))
+    assert coords.min() > 0 and coords.max() < 1
+    u = np.floor(coords[:, 0] * 20).astype(int)
+    v = np.floor(coords[:, 1] * 12).astype(int)
+    np.testing.assert_array_equal(img[v, u], colors)
+    assert pixel_coords(12, 20).shape == (240, 2)
+
+
+def test_field_parameter_gradients():
+    model = Field2D(L=3, width=8, n_hidden=2, seed=0, dtype=np.float64)
+    rng = np.random.default_rng(1)
+    x, t = rng.random((6, 2)), rng.random((6, 3))
+
+    def loss():
+        return float(np.mean((model.forward(x) - t) ** 2))
+
+    model.zero_grad()
+    model.backward(2 * (model.forward(x) - t) / t.size)
+    result = check_params(loss, model.params, model.grads)
+    assert result.passed, result.failures
+
+
+def test_default_model_shape():
+    m = Field2D()
+    assert m.params["0.W"].shape == (42, 256)
+    assert m.n_params == 42 * 256 + 256 + 2 * (256 * 256 + 256) + 256 * 3 + 3
+
+
+def test_render_in_chunks_equals_one_pass():
+    m = Field2D(L=4, width=16, n_hidden=2, seed=0)
+    np.testing.assert_array_equal(render_field(m, 9, 7, chunk=10), render_field(m, 9, 7, chunk=10 ** 6))
+
+
+def test_small_field_fits_synthetic_image():
+    """A small model learns the 64x64 pattern well beyond its mean colour in a few seconds."""
+    img = synthetic_image(64, 64)
+    baseline = image_psnr(np.broadcast_to(img.mean(axis=(0, 1)), img.shape), img)
+    cfg = FitConfig(iters=300, batch=2048, lr=1e-2, L=6, width=64, layers=3, seed=0)
+    result = fit_image(img, cfg)
+    psnr = result.curve[-1]["psnr"]
+    assert psnr > baseline + 12, (psnr, baseline)
+    assert psnr > 22.0
+    # evaluation time is excluded: train_s grows with iterations
+    assert result.curve[-1]["train_s"] > result.curve[0]["train_s"] > 0
+
+
+def test_fit_is_reproducible():
+    img = synthetic_image(16, 16)
+    cfg = FitConfig(iters=20, batch=64, L=2, width=8, layers=1, seed=5, eval_every=10)
+    a, b = fit_image(img, cfg), fit_image(img, cfg)
+    for k in a.model.params:
+        np.testing.assert_array_equal(a.model.params[k], b.model.params[k])
