@@ -58,7 +58,7 @@ def make_config(args) -> FitConfig:
 
 
 def locate_image(flag):
-    path, origin = data.find_data_file("fox.jpg", flag)
+    path, origin = data.locate_data_file("fox.jpg", flag, "--image")
     if path is None:
         path, origin = data.sample_image_path(), "matplotlib's sample data (no fox.jpg found)"
     print(f"image: {path}  [{origin}]")
