@@ -1,0 +1,355 @@
+"""Tests for numpynerf.data: every bad input gives a DataError naming the file and the problem.
+
+All inputs are tiny files made in tmp_path; one optional test reads the real lego data through
+$NUMPYNERF_DATA.
+"""
+import os
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from numpynerf.data import (DataError, downsample, find_data_file, load_image, load_lego,
+                            load_poses, locate_data_file, sample_image_path, validate_c2ws)
+
+
+def expect_error(fn, *args, contains=()):
+    """Call fn(*args), require a DataError whose message holds every string in contains."""
+    with pytest.raises(DataError) as info:
+        fn(*args)
+    message = str(info.value)
+    for part in contains:
+        assert str(part) in message, message
+    return message
+
+
+def random_c2ws(n, rng):
+    """(n, 4, 4) float32 valid camera-to-world matrices: rotation (det +1) and translation."""
+    q, r = np.linalg.qr(rng.standard_normal((n, 3, 3)))
+    q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]  # (n, 3, 3) unique Q
+    q[np.linalg.det(q) < 0, :, 0] *= -1                              # flip one axis: det +1
+    c2ws = np.tile(np.eye(4), (n, 1, 1))                             # (n, 4, 4)
+    c2ws[:, :3, :3], c2ws[:, :3, 3] = q, rng.standard_normal((n, 3)) * 4
+    return c2ws.astype(np.float32)
+
+
+def lego_arrays(seed=0):
+    """A tiny valid lego layout: 3 train and 2 val 4 x 6 images, 5 test poses."""
+    rng = np.random.default_rng(seed)
+    return {
+        "images_train": rng.integers(0, 256, (3, 4, 6, 3), dtype=np.uint8),
+        "c2ws_train": random_c2ws(3, rng),
+        "images_val": rng.integers(0, 256, (2, 4, 6, 3), dtype=np.uint8),
+        "c2ws_val": random_c2ws(2, rng),
+        "c2ws_test": random_c2ws(5, rng),
+        "focal": np.float64(5.5),
+    }
+
+
+def save_npz(tmp_path, arrays, name="lego.npz"):
+    path = tmp_path / name
+    np.savez(path, **arrays)
+    return path
+
+
+def lego_with(tmp_path, **changes):
+    """Path of a lego file with some keys replaced (a value of None drops the key)."""
+    arrays = lego_arrays()
+    arrays.update(changes)
+    return save_npz(tmp_path, {k: v for k, v in arrays.items() if v is not None})
+
+
+# ---------------------------------------------------------------- load_lego, good files
+def test_load_lego_converts_and_reports_size(tmp_path):
+    arrays = lego_arrays()
+    data = load_lego(save_npz(tmp_path, arrays))
+    assert data["images_train"].dtype == np.float32 and data["c2ws_val"].dtype == np.float32
+    np.testing.assert_allclose(data["images_train"], arrays["images_train"] / 255.0, atol=1e-7)
+    np.testing.assert_array_equal(data["c2ws_test"], arrays["c2ws_test"])
+    assert (data["H"], data["W"]) == (4, 6)
+    assert isinstance(data["focal"], float) and data["focal"] == 5.5
+
+
+def test_load_lego_float_images_and_optional_test_poses(tmp_path):
+    images = np.linspace(0, 1, 3 * 4 * 6 * 3).reshape(3, 4, 6, 3)
+    data = load_lego(lego_with(tmp_path, images_train=images, c2ws_test=None))
+    assert data["c2ws_test"] is None
+    np.testing.assert_allclose(data["images_train"], images, atol=1e-7)
+
+
+# ---------------------------------------------------------------- load_lego, bad files
+def test_missing_key_is_named_with_what_the_file_has(tmp_path):
+    path = lego_with(tmp_path, images_val=None)
+    expect_error(load_lego, path, contains=[path, "missing key", "'images_val'", "'c2ws_val'"])
+
+
+@pytest.mark.parametrize("key, value, problem", [
+    ("images_train", np.zeros((3, 4, 6, 4), np.uint8), "shape (3, 4, 6, 4)"),
+    ("images_train", np.zeros((4, 6, 3), np.uint8), "shape (4, 6, 3)"),
+    ("images_val", np.zeros((2, 4, 6, 3), np.int32), "dtype int32"),
+    ("images_val", np.full((2, 4, 6, 3), 1.5), "expected [0, 1]"),
+    ("c2ws_train", np.zeros((3, 3, 4), np.float32), "shape (3, 3, 4)"),
+    ("c2ws_val", np.array(["a", "b"]), "shape (2,)"),
+    ("focal", np.array([1.0, 2.0]), "one number"),
+])
+def test_wrong_shape_or_dtype(tmp_path, key, value, problem):
+    path = lego_with(tmp_path, **{key: value})
+    expect_error(load_lego, path, contains=[path, key, problem])
+
+
+def test_count_mismatch(tmp_path):
+    path = lego_with(tmp_path, c2ws_train=random_c2ws(2, np.random.default_rng(1)))
+    expect_error(load_lego, path, contains=[path, "3 images", "2 poses"])
+
+
+def test_train_and_val_sizes_must_match(tmp_path):
+    path = lego_with(tmp_path, images_val=np.zeros((2, 4, 4, 3), np.uint8))
+    expect_error(load_lego, path, contains=[path, "4 x 6", "4 x 4"])
+
+
+def test_nan_in_one_pixel(tmp_path):
+    images = np.full((3, 4, 6, 3), 0.5)
+    images[1, 2, 3, 0] = np.nan
+    path = lego_with(tmp_path, images_train=images)
+    expect_error(load_lego, path, contains=[path, "images_train", "NaN", "(1, 2, 3, 0)"])
+
+
+def test_inf_in_one_c2w(tmp_path):
+    c2ws = random_c2ws(2, np.random.default_rng(1))
+    c2ws[1, 0, 3] = np.inf
+    path = lego_with(tmp_path, c2ws_val=c2ws)
+    expect_error(load_lego, path, contains=[path, "c2ws_val'", "inf", "(1, 0, 3)"])
+
+
+@pytest.mark.parametrize("focal", [0.0, -1.0, np.nan, np.inf])
+def test_bad_focal(tmp_path, focal):
+    path = lego_with(tmp_path, focal=np.float64(focal))
+    expect_error(load_lego, path, contains=[path, "focal", "positive"])
+
+
+def bad_pose(kind):
+    """(3, 4, 4) float32 poses whose pose 2 is broken in one way."""
+    c2ws = random_c2ws(3, np.random.default_rng(2))
+    if kind == "scaled":
+        c2ws[2, :3, :3] *= 1.01
+    elif kind == "reflection":
+        c2ws[2, :3, 0] *= -1
+    else:
+        c2ws[2, 3] = [0, 0, 1, 1]
+    return c2ws
+
+
+@pytest.mark.parametrize("kind, problem", [
+    ("scaled", "not orthonormal (scaled or sheared?): max |R R^T - I| = 0.0201"),
+    ("reflection", "reflection, det R = -1"),
+    ("last_row", "last row is not [0, 0, 0, 1]: max |row - [0, 0, 0, 1]| = 1"),
+])
+def test_bad_rotation_or_last_row(tmp_path, kind, problem):
+    path = lego_with(tmp_path, c2ws_train=bad_pose(kind))
+    expect_error(load_lego, path, contains=[path, "c2ws_train'[2]", problem, "1 of 3"])
+
+
+def test_validate_c2ws_tolerates_float32_rounding():
+    c2ws = random_c2ws(4, np.random.default_rng(3)).astype(np.float64)
+    c2ws[:, :3, :3] += 1e-5 * np.random.default_rng(4).standard_normal((4, 3, 3))
+    out = validate_c2ws(c2ws, "poses")
+    assert out.shape == (4, 4, 4) and out.dtype == np.float32
+
+
+def test_object_array_is_refused(tmp_path):
+    path = tmp_path / "pickled.npz"
+    np.savez(path, **{**lego_arrays(), "focal": np.array([5.5, None], dtype=object)})
+    expect_error(load_lego, path, contains=[path, "pickle", "'focal'"])
+
+
+def test_truncated_file(tmp_path):
+    full = save_npz(tmp_path, lego_arrays()).read_bytes()
+    path = tmp_path / "truncated.npz"
+    path.write_bytes(full[: len(full) // 2])
+    expect_error(load_lego, path, contains=[path, "not a valid .npz (truncated or corrupt?)"])
+
+
+def test_corrupt_member_fails_its_crc(tmp_path):
+    data = bytearray(save_npz(tmp_path, lego_arrays()).read_bytes())
+    data[200] ^= 0xFF                   # inside images_train, the first member
+    path = tmp_path / "corrupt.npz"
+    path.write_bytes(bytes(data))
+    expect_error(load_lego, path, contains=[path, "not a valid .npz"])
+
+
+@pytest.mark.parametrize("content", [b"", b"images_train = 1\n", b"\x93NUMPY rest"])
+def test_empty_text_or_npy_file(tmp_path, content):
+    path = tmp_path / "lego.npz"
+    path.write_bytes(content)
+    expect_error(load_lego, path, contains=[path, "empty" if not content else "not a valid .npz"])
+
+
+def test_missing_npz(tmp_path):
+    expect_error(load_lego, tmp_path / "nope.npz", contains=["nope.npz", "not found"])
+
+
+# ---------------------------------------------------------------- load_poses
+def test_load_poses_reads_c2ws_and_ignores_other_keys(tmp_path):
+    c2ws = random_c2ws(4, np.random.default_rng(5))
+    path = save_npz(tmp_path, {"c2ws": c2ws, "focal": 3, "notes": np.arange(3)}, "poses.npz")
+    out, focal = load_poses(path)
+    np.testing.assert_array_equal(out, c2ws)
+    assert focal == 3.0 and isinstance(focal, float)
+
+
+def test_load_poses_falls_back_to_lego_test_poses(tmp_path):
+    arrays = lego_arrays()
+    c2ws, focal = load_poses(save_npz(tmp_path, arrays))
+    np.testing.assert_array_equal(c2ws, arrays["c2ws_test"])
+    assert focal == 5.5
+
+
+def test_load_poses_errors(tmp_path):
+    path = save_npz(tmp_path, {"focal": 3.0, "poses": np.eye(4)[None]}, "poses.npz")
+    expect_error(load_poses, path, contains=[path, "c2ws (or c2ws_test)", "'poses'"])
+    path = save_npz(tmp_path, {"c2ws": bad_pose("reflection"), "focal": 3.0}, "poses.npz")
+    expect_error(load_poses, path, contains=[path, "'c2ws'[2]", "det"])
+
+
+# ---------------------------------------------------------------- load_image
+def write(tmp_path, name, array):
+    path = tmp_path / name
+    iio.imwrite(path, array)
+    return path
+
+
+def test_rgb_uint8(tmp_path):
+    rgb = np.random.default_rng(0).integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    img = load_image(write(tmp_path, "rgb.png", rgb))
+    assert img.shape == (5, 7, 3) and img.dtype == np.float32
+    np.testing.assert_allclose(img, rgb / 255.0, atol=1e-7)
+
+
+def test_grayscale_is_replicated(tmp_path):
+    gray = np.arange(12, dtype=np.uint8).reshape(3, 4) * 20
+    img = load_image(write(tmp_path, "gray.png", gray))
+    assert img.shape == (3, 4, 3)
+    for c in range(3):
+        np.testing.assert_allclose(img[..., c], gray / 255.0, atol=1e-7)
+
+
+def test_rgba_is_composited_over_black_with_a_note(tmp_path):
+    rgba = np.zeros((2, 3, 4), np.uint8)
+    rgba[..., :3], rgba[..., 3] = 200, [[255, 0, 51], [102, 255, 0]]
+    path = write(tmp_path, "rgba.png", rgba)
+    with pytest.warns(UserWarning, match="alpha"):
+        img = load_image(path)
+    expected = (200 / 255) * rgba[..., 3:] / 255.0  # (2, 3, 1), premultiplied
+    np.testing.assert_allclose(img, np.broadcast_to(expected, (2, 3, 3)), atol=1e-6)
+
+
+def test_16_bit_png_is_divided_by_65535(tmp_path):
+    gray = np.array([[0, 257, 32768], [65535, 1000, 60000]], np.uint16)
+    img = load_image(write(tmp_path, "deep.png", gray))
+    np.testing.assert_allclose(img[..., 1], gray / 65535.0, atol=1e-7)
+
+
+def test_float_images_must_be_in_unit_range_and_finite(tmp_path, monkeypatch):
+    path = tmp_path / "float.exr"          # float images come from EXR/TIFF; fake the decoder
+    path.write_bytes(b"x")
+    pixels = np.linspace(0, 1, 12).reshape(3, 4)
+    monkeypatch.setattr(iio, "imread", lambda *args, **kwargs: pixels)
+    np.testing.assert_allclose(load_image(path)[..., 0], pixels, atol=1e-7)
+    pixels = pixels * 2
+    expect_error(load_image, path, contains=[path, "[0, 2]", "expected [0, 1]"])
+    pixels[1, 2] = np.nan
+    expect_error(load_image, path, contains=[path, "NaN", "(1, 2, 0)"])
+
+
+def test_bad_image_files(tmp_path):
+    expect_error(load_image, tmp_path / "fox.jpg", contains=["fox.jpg", "not found"])
+    empty = tmp_path / "empty.png"
+    empty.touch()
+    expect_error(load_image, empty, contains=[empty, "empty (0 bytes)"])
+    text = tmp_path / "notes.png"
+    text.write_text("not an image\n")
+    expect_error(load_image, text, contains=[text, "not a readable image"])
+    expect_error(load_image, tmp_path, contains=[tmp_path, "folder"])
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 3), (1, 5, 3), (5, 1)])
+def test_tiny_image(tmp_path, shape):
+    path = write(tmp_path, "tiny.png", np.zeros(shape, np.uint8))
+    expect_error(load_image, path, contains=[path, "at least 2 x 2"])
+
+
+def test_sample_image_is_a_colour_photo():
+    path = sample_image_path()
+    img = load_image(path)
+    assert path.name == "grace_hopper.jpg" and img.shape == (600, 512, 3)
+    assert np.abs(img[..., 0] - img[..., 2]).mean() > 0.01    # really in colour
+
+
+# ---------------------------------------------------------------- downsample
+def test_downsample_averages_blocks_and_scales_focal():
+    images = np.random.default_rng(0).random((2, 6, 4, 3)).astype(np.float32)
+    small, focal = downsample(images, 10.0, 2)
+    loop = np.zeros((2, 3, 2, 3))
+    for n, i, j in np.ndindex(2, 3, 2):
+        loop[n, i, j] = images[n, 2 * i:2 * i + 2, 2 * j:2 * j + 2].mean(axis=(0, 1))
+    np.testing.assert_allclose(small, loop, rtol=1e-6)
+    assert small.dtype == np.float32 and focal == 5.0
+    same, focal = downsample(images, 10.0, 1)
+    np.testing.assert_array_equal(same, images)
+    assert focal == 10.0
+
+
+@pytest.mark.parametrize("factor, problem", [(4, "does not divide the image size 6 x 4"),
+                                             (0, "positive integer"), (1.5, "positive integer")])
+def test_downsample_bad_factor(factor, problem):
+    expect_error(downsample, np.zeros((1, 6, 4, 3)), 1.0, factor, contains=[problem])
+
+
+# ---------------------------------------------------------------- find_data_file
+@pytest.fixture
+def places(tmp_path, monkeypatch):
+    """An env folder and a working directory with ./data, both holding fox.jpg."""
+    env, cwd = tmp_path / "env", tmp_path / "cwd"
+    (cwd / "data").mkdir(parents=True)
+    env.mkdir()
+    for folder in (env, cwd / "data"):
+        (folder / "fox.jpg").write_bytes(b"x")
+    monkeypatch.chdir(cwd)
+    monkeypatch.setenv("NUMPYNERF_DATA", str(env))
+    return env, cwd
+
+
+def test_find_order_flag_env_local_none(places, tmp_path, monkeypatch):
+    env, cwd = places
+    flag = tmp_path / "mine.jpg"
+    flag.write_bytes(b"x")
+    assert locate_data_file("fox.jpg", str(flag)) == (flag, "--image flag")
+    assert locate_data_file("fox.jpg") == (env / "fox.jpg", "$NUMPYNERF_DATA")
+    (env / "fox.jpg").unlink()
+    assert locate_data_file("fox.jpg") == (cwd / "data" / "fox.jpg", "./data")
+    monkeypatch.delenv("NUMPYNERF_DATA")
+    assert find_data_file("fox.jpg") == cwd / "data" / "fox.jpg"
+    (cwd / "data" / "fox.jpg").unlink()
+    assert locate_data_file("fox.jpg") == (None, None) and find_data_file("fox.jpg") is None
+
+
+def test_find_errors_name_the_flag_or_variable(places, tmp_path, monkeypatch):
+    expect_error(find_data_file, "fox.jpg", "missing.jpg", "--image",
+                 contains=["--image", "missing.jpg", "no such file"])
+    expect_error(find_data_file, "lego.npz", str(tmp_path), "--data", contains=["--data", "folder"])
+    monkeypatch.setenv("NUMPYNERF_DATA", str(places[0] / "fox.jpg"))
+    expect_error(find_data_file, "fox.jpg", contains=["$NUMPYNERF_DATA", "not a folder"])
+
+
+# ---------------------------------------------------------------- the real lego data
+def test_real_lego_file():
+    folder = os.environ.get("NUMPYNERF_DATA")
+    path = Path(folder or ".") / "lego_200x200.npz"
+    if not folder or not path.is_file():
+        pytest.skip("set NUMPYNERF_DATA to a folder holding lego_200x200.npz to run this test")
+    data = load_lego(path)
+    assert data["images_train"].shape == (100, 200, 200, 3) and data["c2ws_test"].shape[0] == 60
+    assert (data["H"], data["W"]) == (200, 200) and abs(data["focal"] - 277.78) < 0.01
+    small, focal = downsample(data["images_val"], data["focal"], 2)
+    assert small.shape == (10, 100, 100, 3) and abs(focal - 138.89) < 0.01
