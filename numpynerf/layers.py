@@ -171,11 +171,17 @@ class Softplus(Layer):
 
 
 class Sequential(Layer):
-    """A chain of layers; parameters appear as '<index>.<name>' (e.g. '0.W')."""
+    """A chain of layers; parameters appear as '<index>.<name>' (e.g. '0.W').
 
-    def __init__(self, layers, reuse: bool = True):
+    With reuse, intermediate activations live in buffers owned by the layers.  `copy=True`
+    (default) returns copies of the final output and input gradient and never writes into the
+    caller's dy; a model that consumes the output at once passes copy=False to skip the copies.
+    """
+
+    def __init__(self, layers, reuse: bool = True, copy: bool = True):
         super().__init__(reuse)
         self.layers = list(layers)
+        self.copy = copy or not reuse
         for i, layer in enumerate(self.layers):
             layer.reuse = reuse
             for k in layer.params:
@@ -185,19 +191,24 @@ class Sequential(Layer):
     def forward(self, x):
         for layer in self.layers:
             x = layer.forward(x)
-        return x.copy() if self.reuse else x
+        return x.copy() if self.reuse and self.copy else x
 
     def backward(self, dy):
-        dy = dy.copy() if self.reuse else dy                 # layers may overwrite their dy
+        if self.reuse and self.copy:
+            dy = dy.copy()                                   # layers may overwrite their dy
         for layer in reversed(self.layers):
             dy = layer.backward(dy)
             if dy is None:
                 return None
-        return dy.copy() if self.reuse else dy
+        return dy.copy() if self.reuse and self.copy else dy
+
+    def zero_grad(self):
+        for layer in self.layers:
+            layer.zero_grad()
 
 
 def mlp(d_in, width, n_hidden, d_out, rng, dtype=np.float32, out_activation=None,
-        need_dx=True, reuse=True) -> Sequential:
+        need_dx=True, reuse=True, copy=True) -> Sequential:
     """n_hidden x [Linear width + ReLU] -> Linear d_out [-> out_activation]."""
     layers, d = [], d_in
     for i in range(n_hidden):
@@ -206,4 +217,4 @@ def mlp(d_in, width, n_hidden, d_out, rng, dtype=np.float32, out_activation=None
     layers.append(Linear(d, d_out, rng, dtype, need_dx=need_dx or n_hidden > 0))
     if out_activation is not None:
         layers.append(out_activation)
-    return Sequential(layers, reuse=reuse)
+    return Sequential(layers, reuse=reuse, copy=copy)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .encoding import encoded_width, positional_encoding
-from .layers import Sigmoid, mlp
+from .layers import Linear, ReLU, Sequential, Sigmoid, mlp, sigmoid
 
 
 class Field2D:
@@ -43,3 +43,91 @@ class Field2D:
 
     def zero_grad(self):
         self.net.zero_grad()
+
+
+class NeRFMLP:
+    """The NeRF MLP (NeRF paper, Fig. 7; the assignment's Part 2).
+
+        h_1..h_{skip-1} = ReLU(Linear(...gamma_x(x)))              trunk, `width` wide
+        h_skip..h_depth = ReLU(Linear([h_{skip-1}, gamma_x(x)]))    PE(x) re-injected at layer `skip`
+        sigma           = act(Linear_1(h_depth))                    act = ReLU (or softplus)
+        f               = Linear_width(h_depth)                     no activation
+        rgb             = sigmoid(Linear_3(ReLU(Linear_cw([f, gamma_d(d)]))))
+
+    Layers are counted from 1, as in the paper: skip = 5 means the fifth Linear sees
+    [h_4, gamma_x(x)] (63 + 256 inputs at the defaults); skip = 0 disables the re-injection.
+    Points come as a flat list (P, 3), so callers may drop empty-space samples before the MLP.
+    """
+
+    def __init__(self, L_x=10, L_d=4, width=256, depth=8, skip=5, color_width=128,
+                 density_activation="relu", seed=0, dtype=np.float32):
+        if density_activation not in ("relu", "softplus"):
+            raise ValueError(f"density_activation must be relu or softplus, got {density_activation!r}")
+        if skip and not 2 <= skip <= depth:
+            raise ValueError(f"skip must be 0 or in [2, depth={depth}], got {skip}")
+        self.L_x, self.L_d, self.dtype, self.density_activation = L_x, L_d, dtype, density_activation
+        rng = np.random.default_rng(seed)
+        dx, dd = encoded_width(3, L_x), encoded_width(3, L_d)
+        n_a = (skip - 1) if skip else depth                      # layers before the re-injection
+        self.trunk_a = self._trunk(dx, width, n_a, rng, dtype)
+        self.trunk_b = self._trunk(width + dx, width, depth - n_a, rng, dtype) if skip else None
+        self.sigma_head = Linear(width, 1, rng, dtype, reuse=True)
+        self.feature = Linear(width, width, rng, dtype, reuse=True)
+        self.color = Sequential([Linear(width + dd, color_width, rng, dtype), ReLU(),
+                                 Linear(color_width, 3, rng, dtype), Sigmoid()], copy=False)
+        self.params, self.grads = {}, {}
+        for prefix, part in [("trunk_a", self.trunk_a), ("trunk_b", self.trunk_b),
+                             ("sigma", self.sigma_head), ("feature", self.feature),
+                             ("color", self.color)]:
+            if part is not None:
+                self.params.update({f"{prefix}.{k}": v for k, v in part.params.items()})
+                self.grads.update({f"{prefix}.{k}": v for k, v in part.grads.items()})
+
+    @staticmethod
+    def _trunk(d_in, width, n, rng, dtype):
+        layers = []
+        for i in range(n):
+            layers += [Linear(d_in if i == 0 else width, width, rng, dtype), ReLU()]
+        return Sequential(layers, copy=False)
+
+    @property
+    def n_params(self) -> int:
+        return int(sum(p.size for p in self.params.values()))
+
+    def forward(self, pts: np.ndarray, dirs: np.ndarray):
+        """pts, dirs: (P, 3) -> sigma (P,), rgb (P, 3)."""
+        pe_x, _ = positional_encoding(pts.astype(self.dtype, copy=False), self.L_x)   # (P, 63)
+        pe_d, _ = positional_encoding(dirs.astype(self.dtype, copy=False), self.L_d)  # (P, 27)
+        self.trunk_a.layers[0].need_dx = False                 # gamma_x(x) is data
+        h = self.trunk_a.forward(pe_x)                         # (P, width)
+        if self.trunk_b is not None:
+            self.d_h = h.shape[1]
+            h = self.trunk_b.forward(np.concatenate([h, pe_x], axis=1))   # (P, width)
+        raw = self.sigma_head.forward(h)[:, 0]                 # (P,)
+        if self.density_activation == "relu":
+            sigma = np.maximum(raw, 0)
+        else:
+            sigma = np.logaddexp(0, raw)
+        self._raw = raw.copy()
+        f = self.feature.forward(h)                            # (P, width)
+        rgb = self.color.forward(np.concatenate([f, pe_d], axis=1)).copy()   # (P, 3)
+        return sigma, rgb
+
+    def backward(self, dsigma: np.ndarray, drgb: np.ndarray) -> None:
+        """Accumulate parameter gradients from dsigma (P,) and drgb (P, 3)."""
+        dcat = self.color.backward(drgb.astype(self.dtype, copy=False))       # (P, width + 27)
+        dh = self.feature.backward(np.ascontiguousarray(dcat[:, : self.feature.params["W"].shape[1]]))
+        dh = dh.copy()
+        if self.density_activation == "relu":
+            draw = dsigma * (self._raw > 0)                    # relu'(0) = 0
+        else:
+            draw = dsigma * sigmoid(self._raw)
+        dh += self.sigma_head.backward(draw.astype(self.dtype, copy=False)[:, None])
+        if self.trunk_b is not None:
+            dcat = self.trunk_b.backward(dh)                   # (P, width + 63)
+            dh = np.ascontiguousarray(dcat[:, : self.d_h])
+        self.trunk_a.backward(dh)
+
+    def zero_grad(self):
+        for g in self.grads.values():
+            g.fill(0)
