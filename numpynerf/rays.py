@@ -1,0 +1,156 @@
+"""Rays of a set of posed images, and stratified sampling along rays (NeRF Eq. 2).
+
+RaysData turns M posed images into flat per-pixel arrays once, so that a training step only
+draws random indices.  sample_along_rays places S depths on each ray, one per equal bin of
+[near, far]; deltas gives the interval length delta_i that the renderer needs.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from numpynerf.cameras import get_rays
+
+
+class RaysData:
+    """Every pixel of M posed images as a ray, in flat arrays of length M*H*W.
+
+    Ray r = m*H*W + v*W + u is pixel (row v, column u) of image m (row-major, v then u), and
+    goes through the pixel centre (u + 0.5, v + 0.5).
+
+    Attributes:
+        images: (M, H, W, 3) float32 in [0, 1].
+        K: (3, 3) intrinsics, shared by all images.   c2ws: (M, 4, 4) camera-to-world.
+        uvs: (M*H*W, 2) int32 integer pixel coordinates (u, v) = (column, row).
+        image_index: (M*H*W,) int32, m for each ray.
+        pixels: (M*H*W, 3) float32 colours, pixels[r] == images[m, v, u].
+        rays_d: (M*H*W, 3) float32 unit directions.
+        rays_o: (M*H*W, 3) float32 origins; built on first access.  Rays of one image share
+            one origin, so the samplers read `origins` (M, 3) float32 instead.
+    """
+
+    def __init__(self, images: np.ndarray, K: np.ndarray, c2ws: np.ndarray):
+        images = np.asarray(images)
+        if images.ndim != 4 or images.shape[-1] != 3:
+            raise ValueError(f"RaysData: images must be (M, H, W, 3), got {images.shape}")
+        M, H, W, _ = images.shape
+        if np.shape(c2ws) != (M, 4, 4):
+            raise ValueError(f"RaysData: c2ws must be ({M}, 4, 4), got {np.shape(c2ws)}")
+        if images.dtype == np.uint8:
+            images = images.astype(np.float32) / np.float32(255)     # [0, 255] -> [0, 1]
+        self.images = images.astype(np.float32, copy=False)
+        self.K, self.c2ws = np.asarray(K), np.asarray(c2ws)
+        self.H, self.W = H, W
+        r = np.arange(M * H * W)                                     # flat ray index
+        self.image_index = (r // (H * W)).astype(np.int32)           # m
+        self.uvs = np.stack([r % W, (r // W) % H], axis=1).astype(np.int32)  # (u, v)
+        self.pixels = self.images.reshape(-1, 3)                     # view, (M*H*W, 3)
+        self.rays_d = np.empty((M * H * W, 3), dtype=np.float32)
+        for m in range(M):                                           # one image at a time
+            _, d = get_rays(H, W, self.K, self.c2ws[m])              # keeps memory bounded
+            self.rays_d[m * H * W:(m + 1) * H * W] = d
+        self.origins = self.c2ws[:, :3, 3].astype(np.float32)        # (M, 3) camera centres
+        self._rays_o = None
+
+    def __len__(self) -> int:
+        return len(self.pixels)
+
+    @property
+    def rays_o(self) -> np.ndarray:
+        """(M*H*W, 3) float32 origins, origins[image_index], materialised once on demand."""
+        if self._rays_o is None:
+            self._rays_o = self.origins[self.image_index]
+        return self._rays_o
+
+    def rays_at(self, index: np.ndarray):
+        """rays_o, rays_d, pixels: (n, 3) float32 each, for flat ray indices (n,)."""
+        return self.origins[self.image_index[index]], self.rays_d[index], self.pixels[index]
+
+    def sample_rays(self, n: int, rng: np.random.Generator):
+        """n rays drawn uniformly (with replacement) over all pixels of all images.
+
+        Returns:
+            rays_o, rays_d, pixels: (n, 3) float32 each.
+        """
+        return self.rays_at(rng.integers(0, len(self), size=n))
+
+    def sample_rays_per_image(self, n: int, m_images: int, rng: np.random.Generator):
+        """n rays from m_images distinct random images, n / m_images rays from each.
+
+        When m_images does not divide n, the first n % m_images chosen images give one
+        ray more.  Pixels are drawn uniformly, with replacement, within each image.
+
+        Returns:
+            rays_o, rays_d, pixels: (n, 3) float32 each, grouped by image.
+        """
+        M = len(self.c2ws)
+        if not 1 <= m_images <= min(M, n):
+            raise ValueError(f"sample_rays_per_image: need 1 <= m_images <= {min(M, n)}, "
+                             f"got {m_images}")
+        chosen = rng.choice(M, size=m_images, replace=False)          # (m_images,)
+        counts = np.full(m_images, n // m_images)
+        counts[: n % m_images] += 1
+        m = np.repeat(chosen, counts)                                 # (n,) image of each ray
+        pixel = rng.integers(0, self.H * self.W, size=n)              # (n,) v*W + u
+        return self.rays_at(m * (self.H * self.W) + pixel)
+
+
+def _per_ray(x, dtype) -> np.ndarray:
+    """A scalar or (N,) bound as a (1, 1) or (N, 1) array, ready to broadcast over samples."""
+    return np.asarray(x, dtype=dtype).reshape(-1, 1)
+
+
+def sample_along_rays(rays_o, rays_d, near, far, n_samples: int, perturb: bool, rng=None):
+    """Stratified depths along each ray (NeRF Eq. 2).
+
+    [near, far] is cut into S equal bins [e_i, e_{i+1}), e_i = near + (far - near) i / S.
+        training (perturb=True):  t_i = e_i + (e_{i+1} - e_i) u_i,  u_i ~ U[0, 1)
+        evaluation (perturb=False): t_i = e_i, the bin starts.
+    Rounding could put t_i on e_{i+1}; it is clamped just below, so t is strictly increasing
+    and t_S < far: every delta from `deltas` is > 0.
+
+    Args:
+        rays_o: (N, 3) float32 origins.   rays_d: (N, 3) float32 unit directions.
+        near, far: scalars or (N,) arrays (e.g. each ray clipped to a box), far > near.
+        n_samples: S.
+        perturb: jitter inside each bin (training) or not (evaluation).
+        rng: np.random.Generator, needed when perturb.
+    Returns:
+        t: (N, S) sorted depths in [near, far), dtype of rays_d (float32 in training).
+        pts: (N, S, 3) rays_o + t * rays_d.
+    """
+    dtype = np.result_type(rays_o.dtype, rays_d.dtype)
+    near, far = _per_ray(near, dtype), _per_ray(far, dtype)            # (1 or N, 1)
+    if not np.all(far > near):
+        raise ValueError("sample_along_rays: need far > near for every ray")
+    frac = np.arange(n_samples + 1, dtype=dtype) / dtype.type(n_samples)  # (S+1,) i / S
+    edges = near + (far - near) * frac                                 # (1 or N, S+1)
+    edges[:, -1:] = far                                                # exact, despite rounding
+    lower, upper = edges[:, :-1], edges[:, 1:]                         # (1 or N, S)
+    N = len(rays_d)
+    if perturb:
+        u = rng.random((N, n_samples), dtype=dtype)                    # (N, S) in [0, 1)
+        t = lower + (upper - lower) * u
+        np.minimum(t, np.nextafter(upper, dtype.type(-np.inf)), out=t)  # keep t_i < e_{i+1}
+    else:
+        t = np.broadcast_to(lower, (N, n_samples)).copy()              # (N, S)
+    pts = rays_o[:, None] + t[..., None] * rays_d[:, None]             # (N, S, 3)
+    return t, pts
+
+
+def deltas(t, far) -> np.ndarray:
+    """Interval lengths for the renderer: delta_i = t_{i+1} - t_i, and delta_S = far - t_S.
+
+    The last interval ends at `far`, not at 1e10 as in the original NeRF code: the space behind
+    far is not left to the last sample to fill, the background colour is composited explicitly
+    (render.volrend, weight T_{S+1}).  With t from sample_along_rays all deltas are > 0.
+
+    Args:
+        t: (N, S) sorted sample depths.
+        far: scalar or (N,) far bound of each ray.
+    Returns:
+        delta: (N, S), dtype of t.
+    """
+    delta = np.empty_like(t)
+    delta[:, :-1] = t[:, 1:] - t[:, :-1]                               # (N, S-1)
+    delta[:, -1] = np.asarray(far, dtype=t.dtype) - t[:, -1]           # scalar or (N,)
+    return delta

@@ -1,0 +1,119 @@
+"""Tests for numpynerf.cameras: OpenCV pinhole conventions and pixel <-> ray maps."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from numpynerf.cameras import (get_rays, intrinsics, pixel_to_camera, pixel_to_ray, project,
+                               transform)
+
+LEGO = Path("/work/shared/data/lego_200x200.npz")
+
+
+def random_c2w(rng) -> np.ndarray:
+    """(4, 4) float64 random rigid transform: R from a QR with det +1, t ~ N(0, 4)."""
+    Q, Rq = np.linalg.qr(rng.standard_normal((3, 3)))
+    Q = Q * np.sign(np.diag(Rq))                  # unique QR: a uniformly random rotation
+    if np.linalg.det(Q) < 0:
+        Q[:, 0] = -Q[:, 0]
+    c2w = np.eye(4)
+    c2w[:3, :3], c2w[:3, 3] = Q, 2 * rng.standard_normal(3)
+    return c2w
+
+
+def test_intrinsics():
+    K = intrinsics(100.0, H=30, W=40)
+    np.testing.assert_array_equal(K, [[100, 0, 20], [0, 100, 15], [0, 0, 1]])
+
+
+def test_transform_inverse_roundtrip():
+    rng = np.random.default_rng(0)
+    c2w, x = random_c2w(rng), rng.standard_normal((50, 3))
+    np.testing.assert_allclose(transform(np.linalg.inv(c2w), transform(c2w, x)), x, atol=1e-12)
+
+
+def test_transform_per_point_batch_equals_loop():
+    rng = np.random.default_rng(1)
+    c2ws = np.stack([random_c2w(rng) for _ in range(6)])            # (6, 4, 4)
+    x = rng.standard_normal((6, 3))
+    loop = np.stack([c2ws[n, :3, :3] @ x[n] + c2ws[n, :3, 3] for n in range(6)])
+    np.testing.assert_allclose(transform(c2ws, x), loop, atol=1e-14)
+    K, uv = intrinsics(50.0, 20, 30), rng.random((6, 2)) * 20
+    rays_o, rays_d = pixel_to_ray(K, c2ws, uv)                       # one camera per pixel
+    for n in range(6):
+        o, d = pixel_to_ray(K, c2ws[n], uv[n:n + 1])
+        np.testing.assert_allclose(rays_o[n], o[0], atol=1e-15)
+        np.testing.assert_allclose(rays_d[n], d[0], atol=1e-14)
+
+
+def test_pixel_to_camera_depth():
+    K = intrinsics(80.0, 60, 40)
+    uv, s = np.array([[20.0, 30.0], [0.5, 59.5]]), np.array([2.0, 3.0])
+    x_c = pixel_to_camera(K, uv, s)
+    np.testing.assert_allclose(x_c, [[0, 0, 2], [-19.5 / 80 * 3, 29.5 / 80 * 3, 3]], atol=1e-15)
+
+
+def test_pixel_to_ray_roundtrip():
+    """world -> camera -> pixel -> ray passes through the original point (TESTPLAN 4.1)."""
+    rng = np.random.default_rng(2)
+    K = intrinsics(120.0, 90, 160)
+    for _ in range(5):
+        c2w = random_c2w(rng)
+        x_c = np.concatenate([rng.uniform(-1, 1, (20, 2)), rng.uniform(0.5, 5, (20, 1))], 1)
+        x_w = transform(c2w, x_c)                                      # (20, 3)
+        uv = project(K, np.linalg.inv(c2w), x_w)                        # (20, 2)
+        np.testing.assert_allclose(pixel_to_camera(K, uv, x_c[:, 2]), x_c, atol=1e-9)
+        rays_o, rays_d = pixel_to_ray(K, c2w, uv)
+        s = np.sum((x_w - rays_o) * rays_d, axis=1)                     # (20,) along the ray
+        assert np.all(s > 0)                                            # in front, not behind
+        np.testing.assert_allclose(rays_o + s[:, None] * rays_d, x_w, atol=1e-9)
+
+
+def test_ray_dirs_unit_and_centre():
+    """Principal pixel looks along the camera's +z; +u is +x, +v is +y (TESTPLAN 4.2)."""
+    rng = np.random.default_rng(3)
+    H, W = 30, 40
+    K, c2w = intrinsics(35.0, H, W), random_c2w(rng)
+    uv = np.array([[W / 2, H / 2], [W, H / 2], [W / 2, H]])
+    rays_o, rays_d = pixel_to_ray(K, c2w, uv)
+    np.testing.assert_allclose(np.linalg.norm(rays_d, axis=1), 1, atol=1e-12)
+    np.testing.assert_allclose(rays_d[0], c2w[:3, 2], atol=1e-12)       # optical axis
+    np.testing.assert_allclose(rays_o, np.tile(c2w[:3, 3], (3, 1)), atol=1e-15)
+    assert rays_d[1] @ c2w[:3, 0] > 0 and abs(rays_d[1] @ c2w[:3, 1]) < 1e-12  # right = +x
+    assert rays_d[2] @ c2w[:3, 1] > 0 and abs(rays_d[2] @ c2w[:3, 0]) < 1e-12  # down = +y
+
+
+def test_get_rays_row_major_pixel_centres():
+    rng = np.random.default_rng(4)
+    H, W = 3, 5
+    K, c2w = intrinsics(4.0, H, W), random_c2w(rng)
+    rays_o, rays_d = get_rays(H, W, K, c2w)
+    assert rays_o.shape == rays_d.shape == (H * W, 3)
+    for v in range(H):
+        for u in range(W):
+            o, d = pixel_to_ray(K, c2w, np.array([[u + 0.5, v + 0.5]]))
+            np.testing.assert_allclose(rays_d[v * W + u], d[0], atol=1e-15)
+            np.testing.assert_allclose(rays_o[v * W + u], o[0], atol=1e-15)
+    # The centre pixel of an odd-sized image is the optical axis.
+    np.testing.assert_allclose(rays_d[1 * W + 2], c2w[:3, 2], atol=1e-12)
+
+
+def test_zero_direction_guard():
+    """A degenerate c2w (R = 0) is refused, not normalised into NaN (TESTPLAN 4.4)."""
+    c2w = np.eye(4)
+    c2w[:3, :3] = 0
+    with pytest.raises(ValueError, match="zero-length"):
+        pixel_to_ray(intrinsics(10.0, 8, 8), c2w, np.array([[4.0, 4.0]]))
+
+
+@pytest.mark.skipif(not LEGO.exists(), reason="lego data not available")
+def test_lego_cameras_look_at_origin():
+    """Pins the convention on the real data: every camera's +z ray passes the origin."""
+    with np.load(LEGO) as data:
+        c2ws, focal = data["c2ws_train"].astype(np.float64), float(data["focal"])
+    K = intrinsics(focal, 200, 200)
+    rays_o, rays_d = pixel_to_ray(K, c2ws, np.full((len(c2ws), 2), 100.0))
+    s = -np.sum(rays_o * rays_d, axis=1)                              # closest approach
+    closest = rays_o + s[:, None] * rays_d
+    assert np.all(s > 3.5) and np.all(s < 4.5)                        # in front, at ~4.03
+    assert np.linalg.norm(closest, axis=1).max() < 1e-3
