@@ -138,6 +138,40 @@ class Linear(Layer):
         return dx
 
 
+class LinearCat(Layer):
+    """y = [a, b] W + bias, without building the concatenation [a, b].
+
+    Split W by rows into W_a (Da, Dout) and W_b (Db, Dout): [a, b] W = a W_a + b W_b, so
+        dW_a = a^T dy,  dW_b = b^T dy,  dbias = sum_n dy,  da = dy W_a^T   (db unused: b is data)
+    NeRF uses it where gamma(x) re-enters the trunk and where gamma(d) joins the colour branch.
+    The parameters are stored as 'Wa', 'Wb' and 'b'; initialised like one Linear(Da + Db, Dout).
+    """
+
+    def __init__(self, d_a, d_b, d_out, rng, dtype=np.float32, reuse: bool = False):
+        super().__init__(reuse)
+        full = Linear(d_a + d_b, d_out, rng, dtype)
+        W = full.params["W"]
+        self.params = {"Wa": W[:d_a].copy(), "Wb": W[d_a:].copy(), "b": full.params["b"]}
+        self.grads = {k: np.zeros_like(v) for k, v in self.params.items()}
+
+    def forward(self, a, b):
+        """a: (N, Da), b: (N, Db) -> y: (N, Dout)."""
+        self.a, self.b = a, b
+        y = self._buffer("y", (a.shape[0], self.params["Wa"].shape[1]), a.dtype)
+        np.matmul(a, self.params["Wa"], out=y)
+        y += b @ self.params["Wb"]
+        y += self.params["b"]
+        return y
+
+    def backward(self, dy):
+        """Adds dWa, dWb, dbias; returns da = dy Wa^T."""
+        self.grads["Wa"] += self.a.T @ dy
+        self.grads["Wb"] += self.b.T @ dy
+        self.grads["b"] += dy.sum(axis=0)
+        da = self._buffer("da", self.a.shape, dy.dtype)
+        return np.matmul(dy, self.params["Wa"].T, out=da)
+
+
 class ReLU(Layer):
     """y = max(x, 0); with reuse it works in place (x is a buffer nobody else needs)."""
 

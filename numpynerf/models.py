@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .encoding import encoded_width, positional_encoding
-from .layers import Linear, ReLU, Sequential, Sigmoid, mlp, sigmoid
+from .layers import Linear, LinearCat, ReLU, Sequential, Sigmoid, mlp, sigmoid
 
 
 class Field2D:
@@ -70,14 +70,19 @@ class NeRFMLP:
         dx, dd = encoded_width(3, L_x), encoded_width(3, L_d)
         n_a = (skip - 1) if skip else depth                      # layers before the re-injection
         self.trunk_a = self._trunk(dx, width, n_a, rng, dtype)
-        self.trunk_b = self._trunk(width + dx, width, depth - n_a, rng, dtype) if skip else None
+        if skip:    # layer `skip` sees [h, gamma_x(x)]; LinearCat never builds the concatenation
+            self.skip_layer = LinearCat(width, dx, width, rng, dtype, reuse=True)
+            self.trunk_b = self._trunk(width, width, depth - n_a - 1, rng, dtype)
+        else:
+            self.skip_layer = self.trunk_b = None
         self.sigma_head = Linear(width, 1, rng, dtype, reuse=True)
         self.feature = Linear(width, width, rng, dtype, reuse=True)
-        self.color = Sequential([Linear(width + dd, color_width, rng, dtype), ReLU(),
-                                 Linear(color_width, 3, rng, dtype), Sigmoid()], copy=False)
+        self.color_in = LinearCat(width, dd, color_width, rng, dtype, reuse=True)   # [f, gamma_d(d)]
+        self.color = Sequential([ReLU(), Linear(color_width, 3, rng, dtype), Sigmoid()], copy=False)
         self.params, self.grads = {}, {}
-        for prefix, part in [("trunk_a", self.trunk_a), ("trunk_b", self.trunk_b),
-                             ("sigma", self.sigma_head), ("feature", self.feature),
+        for prefix, part in [("trunk_a", self.trunk_a), ("skip", self.skip_layer),
+                             ("trunk_b", self.trunk_b), ("sigma", self.sigma_head),
+                             ("feature", self.feature), ("color_in", self.color_in),
                              ("color", self.color)]:
             if part is not None:
                 self.params.update({f"{prefix}.{k}": v for k, v in part.params.items()})
@@ -100,9 +105,10 @@ class NeRFMLP:
         pe_d, _ = positional_encoding(dirs.astype(self.dtype, copy=False), self.L_d)  # (P, 27)
         self.trunk_a.layers[0].need_dx = False                 # gamma_x(x) is data
         h = self.trunk_a.forward(pe_x)                         # (P, width)
-        if self.trunk_b is not None:
-            self.d_h = h.shape[1]
-            h = self.trunk_b.forward(np.concatenate([h, pe_x], axis=1))   # (P, width)
+        if self.skip_layer is not None:
+            h = np.maximum(self.skip_layer.forward(h, pe_x), 0)  # ReLU(Linear([h, gamma_x]))
+            self._h_skip = h
+            h = self.trunk_b.forward(h)                        # (P, width)
         raw = self.sigma_head.forward(h)[:, 0]                 # (P,)
         if self.density_activation == "relu":
             sigma = np.maximum(raw, 0)
@@ -110,22 +116,22 @@ class NeRFMLP:
             sigma = np.logaddexp(0, raw)
         self._raw = raw.copy()
         f = self.feature.forward(h)                            # (P, width)
-        rgb = self.color.forward(np.concatenate([f, pe_d], axis=1)).copy()   # (P, 3)
+        rgb = self.color.forward(self.color_in.forward(f, pe_d)).copy()   # (P, 3)
         return sigma, rgb
 
     def backward(self, dsigma: np.ndarray, drgb: np.ndarray) -> None:
         """Accumulate parameter gradients from dsigma (P,) and drgb (P, 3)."""
-        dcat = self.color.backward(drgb.astype(self.dtype, copy=False))       # (P, width + 27)
-        dh = self.feature.backward(np.ascontiguousarray(dcat[:, : self.feature.params["W"].shape[1]]))
-        dh = dh.copy()
+        df = self.color_in.backward(self.color.backward(drgb.astype(self.dtype, copy=False)))
+        dh = self.feature.backward(df).copy()                  # (P, width)
         if self.density_activation == "relu":
             draw = dsigma * (self._raw > 0)                    # relu'(0) = 0
         else:
             draw = dsigma * sigmoid(self._raw)
         dh += self.sigma_head.backward(draw.astype(self.dtype, copy=False)[:, None])
-        if self.trunk_b is not None:
-            dcat = self.trunk_b.backward(dh)                   # (P, width + 63)
-            dh = np.ascontiguousarray(dcat[:, : self.d_h])
+        if self.skip_layer is not None:
+            dh = self.trunk_b.backward(dh)
+            dh *= self._h_skip > 0                             # the skip layer's ReLU
+            dh = self.skip_layer.backward(dh)
         self.trunk_a.backward(dh)
 
     def zero_grad(self):

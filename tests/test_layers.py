@@ -156,3 +156,16 @@ def test_float32_and_float64_gradients_agree():
     for k, g64 in grads[np.float64].items():
         err = np.max(np.abs(grads[np.float32][k] - g64))
         assert err <= 2e-3 * max(1.0, np.max(np.abs(g64))), k
+
+
+def test_linear_cat_equals_linear_of_concatenation():
+    rng = np.random.default_rng(7)
+    layer = L.LinearCat(4, 3, 5, rng, np.float64)
+    a, b, dy = RNG.standard_normal((6, 4)), RNG.standard_normal((6, 3)), RNG.standard_normal((6, 5))
+    W = np.concatenate([layer.params["Wa"], layer.params["Wb"]])
+    y_ref, cache = L.linear_forward(np.concatenate([a, b], axis=1), W, layer.params["b"])
+    np.testing.assert_allclose(layer.forward(a, b), y_ref, rtol=1e-13)
+    dx, dW, db = L.linear_backward(dy, cache)
+    np.testing.assert_allclose(layer.backward(dy), dx[:, :4], rtol=1e-13)
+    np.testing.assert_allclose(np.concatenate([layer.grads["Wa"], layer.grads["Wb"]]), dW, rtol=1e-13)
+    np.testing.assert_allclose(layer.grads["b"], db, rtol=1e-13)

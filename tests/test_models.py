@@ -11,10 +11,14 @@ def test_assignment_architecture():
     p = m.params
     assert p["trunk_a.0.W"].shape == (63, 256)
     assert len([k for k in p if k.startswith("trunk_a") and k.endswith("W")]) == 4
-    assert p["trunk_b.0.W"].shape == (256 + 63, 256)            # layer 5 sees [h_4, PE(x)]
-    assert len([k for k in p if k.startswith("trunk_b") and k.endswith("W")]) == 4
+    # layer 5 sees [h_4, PE(x)]: its weight is split into the h rows and the PE rows
+    assert p["skip.Wa"].shape == (256, 256) and p["skip.Wb"].shape == (63, 256)
+    assert len([k for k in p if k.startswith("trunk_b") and k.endswith("W")]) == 3
     assert p["sigma.W"].shape == (256, 1) and p["feature.W"].shape == (256, 256)
-    assert p["color.0.W"].shape == (256 + 27, 128) and p["color.2.W"].shape == (128, 3)
+    assert p["color_in.Wa"].shape == (256, 128) and p["color_in.Wb"].shape == (27, 128)
+    assert p["color.1.W"].shape == (128, 3)
+    assert m.n_params == (63 * 256 + 3 * 256 * 256 + 319 * 256 + 3 * 256 * 256 + 8 * 256
+                          + 257 + 256 * 256 + 256 + 283 * 128 + 128 + 128 * 3 + 3)
     sigma, rgb = m.forward(np.zeros((5, 3)), np.tile([0, 0, 1.0], (5, 1)))
     assert sigma.shape == (5,) and rgb.shape == (5, 3) and sigma.dtype == np.float32
     assert np.all(sigma >= 0) and np.all((rgb > 0) & (rgb < 1))

@@ -1,0 +1,184 @@
+"""Training a NeRF: rays -> samples -> MLP -> volume rendering -> MSE -> backward -> Adam.
+
+One step (NeRF paper, Sec. 5.3, without the hierarchical pass):
+    r ~ U(all training pixels)                       n rays with their true colours C*(r)
+    t ~ stratified on [near, far], S per ray         pts = o + t d       (Eq. 2)
+    sigma, c = MLP(gamma(pts), gamma(d))
+    C(r) = sum_i T_i (1 - exp(-sigma_i delta_i)) c_i                      (Eq. 3)
+    L = mean (C(r) - C*(r))^2;  backward through volrend and the MLP;  Adam step.
+
+Everything a step depends on -- parameters, Adam m/v/t, the RNG state and the iteration -- is in
+the checkpoint, so a resumed run continues bit-identically.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .cameras import intrinsics
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .losses import image_psnr, mse_backward, mse_forward, psnr
+from .models import NeRFMLP
+from .optim import Adam, make_schedule
+from .rays import RaysData, deltas, sample_along_rays
+from .render import volrend, volrend_backward
+from .views import render_image
+
+ARCH_KEYS = ("width", "depth", "skip", "color_width", "L_x", "L_d", "density_activation")
+
+
+@dataclass
+class NeRFConfig:
+    resolution: int = 100
+    rays: int = 4096              # rays per step
+    samples: int = 32             # samples per ray
+    width: int = 128
+    depth: int = 4                # trunk Linear layers
+    skip: int = 3                 # 1-based trunk layer that sees [h, gamma(x)]; 0 = none
+    color_width: int = 64
+    L_x: int = 10
+    L_d: int = 4
+    density_activation: str = "relu"
+    lr: float = 5e-4
+    lr_final: float | None = None
+    schedule: str = "constant"
+    iters: int = 1000
+    minutes: float | None = None  # wall-clock training budget (evaluation excluded)
+    near: float = 2.0
+    far: float = 6.0
+    seed: int = 0
+    eval_every: int = 100
+    val_views: int = 2            # views scored at intermediate evaluations (all at the end)
+    checkpoint_every: int = 200
+    chunk: int = 4096             # rays per chunk when rendering
+    micro_batch: int = 512        # rays per forward/backward chunk inside one step
+
+    def fingerprint(self) -> str:
+        """Hash of the settings a checkpoint's parameters depend on (architecture)."""
+        arch = {k: getattr(self, k) for k in ARCH_KEYS}
+        return hashlib.sha256(json.dumps(arch, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def data_fingerprint(scene: dict) -> str:
+    """Hash of the training data (images, poses, focal) a checkpoint was trained on."""
+    h = hashlib.sha256()
+    for key in ("images_train", "c2ws_train"):
+        h.update(np.ascontiguousarray(scene[key], np.float32).tobytes())
+    h.update(repr(round(float(scene["focal"]), 6)).encode())
+    return h.hexdigest()[:12]
+
+
+class Trainer:
+    """Owns the model, the optimiser, the RNG and the training rays of one run."""
+
+    def __init__(self, cfg: NeRFConfig, scene: dict):
+        self.cfg, self.scene = cfg, scene
+        self.H, self.W, self.focal = scene["H"], scene["W"], float(scene["focal"])
+        self.model = NeRFMLP(cfg.L_x, cfg.L_d, cfg.width, cfg.depth, cfg.skip, cfg.color_width,
+                             cfg.density_activation, seed=cfg.seed)
+        total = cfg.iters
+        self.opt = Adam(self.model.params, self.model.grads,
+                        lr=make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, total))
+        self.rng = np.random.default_rng(cfg.seed)
+        self.rays = RaysData(scene["images_train"], intrinsics(self.focal, self.H, self.W),
+                             scene["c2ws_train"])
+        self.iteration, self.train_s, self.curve = 0, 0.0, []
+        self.data_fp = data_fingerprint(scene)
+
+    # ------------------------------------------------------------ one step
+    def sample_batch(self):
+        """Rays, their colours and their stratified samples for one step."""
+        rays_o, rays_d, target = self.rays.sample_rays(self.cfg.rays, self.rng)
+        t, pts = sample_along_rays(rays_o, rays_d, self.cfg.near, self.cfg.far,
+                                   self.cfg.samples, perturb=True, rng=self.rng)
+        return rays_o, rays_d, target, t, pts
+
+    def step(self) -> float:
+        """One optimisation step on cfg.rays rays; returns the batch MSE.
+
+        The batch goes through the MLP and the renderer `micro_batch` rays at a time, each
+        chunk's gradients adding into the same `grads`; with dL/dC = 2 (C - C*) / (3 N) for the
+        whole batch the sum is exactly the full-batch gradient.  Chunks keep every activation
+        small enough to stay in cache, which makes the matrix products ~1.5x faster than one
+        pass over all N*S points.
+        """
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        _, rays_d, target, t, pts = self.sample_batch()
+        N = len(t)
+        delta = deltas(t, cfg.far)                                           # (N, S)
+        self.opt.zero_grad()
+        sq_sum = 0.0
+        for i in range(0, N, cfg.micro_batch):
+            j = min(i + cfg.micro_batch, N)
+            color, cache = self.forward_rays(pts[i:j], rays_d[i:j], delta[i:j])
+            loss, loss_cache = mse_forward(color, target[i:j])
+            sq_sum += loss * (j - i)
+            dsigma, drgb, _ = volrend_backward(mse_backward(loss_cache, (j - i) / N), cache)
+            self.model.backward(dsigma.reshape(-1), drgb.reshape(-1, 3))
+        self.opt.step()
+        self.iteration += 1
+        self.train_s += time.perf_counter() - t0
+        return sq_sum / N
+
+    def forward_rays(self, pts, rays_d, delta):
+        """MLP + volume rendering of n rays.  pts (n, S, 3), rays_d (n, 3), delta (n, S)."""
+        n, S = delta.shape
+        dirs = np.broadcast_to(rays_d[:, None], (n, S, 3)).reshape(-1, 3)      # (n*S, 3)
+        sigma, rgb = self.model.forward(pts.reshape(-1, 3), dirs)
+        out, cache = volrend(sigma.reshape(n, S), rgb.reshape(n, S, 3), delta)
+        return out["rgb"], cache
+
+    # ------------------------------------------------------------ evaluation
+    def render_view(self, c2w):
+        return render_image(self.model, c2w, self.H, self.W, self.focal, self.cfg.near,
+                            self.cfg.far, self.cfg.samples, chunk=self.cfg.chunk)
+
+    def evaluate(self, n_views: int | None = None):
+        """PSNR over whole validation images (the first n_views, or all).  Returns (psnr, first)."""
+        images, c2ws = self.scene["images_val"], self.scene["c2ws_val"]
+        n = len(images) if n_views is None else min(n_views, len(images))
+        preds = [self.render_view(c2ws[i])[0] for i in range(n)]
+        mse = np.mean([np.mean((p - images[i]) ** 2) for i, p in enumerate(preds)])
+        return psnr(mse), preds[0]
+
+    def record(self, val_psnr: float, train_loss: float):
+        self.curve.append({"iter": self.iteration, "train_s": round(self.train_s, 3),
+                           "val_psnr": round(val_psnr, 4), "train_psnr": round(psnr(train_loss), 4)})
+
+    # ------------------------------------------------------------ checkpoints
+    def save(self, path):
+        meta = {"config": asdict(self.cfg), "iteration": self.iteration, "train_s": self.train_s,
+                "rng": self.rng.bit_generator.state, "curve": self.curve,
+                "fingerprint": {"config": self.cfg.fingerprint(), "data": self.data_fp}}
+        save_checkpoint(path, self.model.params, self.opt.state_dict(), meta)
+
+    def restore(self, path):
+        """Load parameters, Adam state, RNG and counters; refuse a foreign checkpoint."""
+        ckpt = load_checkpoint(path)
+        fp = ckpt["meta"].get("fingerprint", {})
+        mine = {"config": self.cfg.fingerprint(), "data": self.data_fp}
+        if fp != mine:
+            raise CheckpointError(
+                f"{ckpt['path']}: made with another configuration or data set "
+                f"(checkpoint config {fp.get('config')} data {fp.get('data')}; "
+                f"this run config {mine['config']} data {mine['data']})")
+        for k, p in self.model.params.items():
+            p[...] = ckpt["params"][k]
+        self.opt.load_state_dict(ckpt["adam"])
+        self.rng.bit_generator.state = ckpt["meta"]["rng"]
+        self.iteration = int(ckpt["meta"]["iteration"])
+        self.train_s = float(ckpt["meta"]["train_s"])
+        self.curve = list(ckpt["meta"]["curve"])
+        return ckpt
+
+
+def train_psnr_of(loss: float) -> float:
+    return psnr(loss)
+
+
+__all__ = ["NeRFConfig", "Trainer", "data_fingerprint", "image_psnr"]
