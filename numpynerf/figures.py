@@ -88,3 +88,28 @@ def image_strip(path, images, titles, ncols: int | None = None) -> None:
         ax.imshow(np.clip(img, 0, 1), cmap="gray" if img.ndim == 2 else None)
         ax.set_title(title, fontsize=9)
     _save_fig(fig, path)
+
+
+def plot_rays(path, c2ws, rays_o, rays_d, pts, scale: float = 0.4) -> None:
+    """Cameras (as small pyramids), rays and their samples of one batch, in 3D.
+
+    c2ws: (M, 4, 4);  rays_o, rays_d: (R, 3);  pts: (R, S, 3), R <= ~100.
+    """
+    fig = plt.figure(figsize=(6, 6))
+    ax = fig.add_subplot(projection="3d")
+    corners = np.array([[-1, -1, 1.5], [1, -1, 1.5], [1, 1, 1.5], [-1, 1, 1.5]]) * scale / 1.5
+    for c2w in c2ws:
+        o, R = c2w[:3, 3], c2w[:3, :3]
+        w = corners @ R.T + o                                   # (4, 3) frustum corners
+        for k in range(4):
+            ax.plot(*np.stack([o, w[k]]).T, color="tab:blue", lw=0.5)
+            ax.plot(*np.stack([w[k], w[(k + 1) % 4]]).T, color="tab:blue", lw=0.5)
+    far = pts[:, -1]
+    for o, f in zip(rays_o, far):
+        ax.plot(*np.stack([o, f]).T, color="tab:orange", lw=0.4, alpha=0.6)
+    ax.scatter(*pts.reshape(-1, 3).T, s=1, color="black")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_zlabel("z")
+    ax.set_title(f"{len(c2ws)} cameras, {len(rays_o)} rays x {pts.shape[1]} samples")
+    _save_fig(fig, path)

@@ -80,14 +80,19 @@ class Trainer:
         self.H, self.W, self.focal = scene["H"], scene["W"], float(scene["focal"])
         self.model = NeRFMLP(cfg.L_x, cfg.L_d, cfg.width, cfg.depth, cfg.skip, cfg.color_width,
                              cfg.density_activation, seed=cfg.seed)
-        total = cfg.iters
-        self.opt = Adam(self.model.params, self.model.grads,
-                        lr=make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, total))
+        self.opt = Adam(self.model.params, self.model.grads, lr=cfg.lr)
+        self.set_total_iters(cfg.iters)
         self.rng = np.random.default_rng(cfg.seed)
         self.rays = RaysData(scene["images_train"], intrinsics(self.focal, self.H, self.W),
                              scene["c2ws_train"])
         self.iteration, self.train_s, self.curve = 0, 0.0, []
         self.data_fp = data_fingerprint(scene)
+
+    def set_total_iters(self, iters: int):
+        """Set cfg.iters, the length the learning-rate schedule decays over."""
+        self.cfg.iters = max(int(iters), 1)
+        self.opt.schedule = make_schedule(self.cfg.schedule, self.cfg.lr, self.cfg.lr_final,
+                                          self.cfg.iters)
 
     # ------------------------------------------------------------ one step
     def sample_batch(self):

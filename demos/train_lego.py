@@ -1,0 +1,217 @@
+"""Train a NeRF of the lego scene on a CPU (the NeRF assignment's Part 2).
+
+    python demos/train_lego.py                     # our CPU configuration, 100 px
+    python demos/train_lego.py --minutes 10        # a wall-clock budget for training
+    python demos/train_lego.py --preset cs180      # the assignment's model and batch (slow on a CPU)
+    python demos/train_lego.py --resume            # continue OUT/checkpoint.npz exactly
+
+Data: --data, else $NUMPYNERF_DATA/lego_200x200.npz, else data/lego_200x200.npz, else the
+built-in synthetic scene (numpynerf.scenes).  Writes OUT/checkpoint.npz, metrics.json,
+val_psnr.png, progress.png, rays.png and novel_views.gif (default OUT = outputs/train_lego).
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from dataclasses import asdict, fields
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
+
+from numpynerf import cli, data, figures, scenes                  # noqa: E402
+from numpynerf.checkpoint import CheckpointError                  # noqa: E402
+from numpynerf.progress import Progress                           # noqa: E402
+from numpynerf.training import NeRFConfig, Trainer                # noqa: E402
+from numpynerf.views import depth_to_image                        # noqa: E402
+
+PRESETS = {
+    # Ours: a right-sized MLP for a 100 px scene on 2 cores (see README).
+    "cpu": dict(resolution=100, rays=4096, samples=32, width=128, depth=4, skip=3,
+                color_width=64, lr=2e-3, lr_final=2e-4, schedule="exponential", iters=1000),
+    # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.
+    "cs180": dict(resolution=200, rays=10000, samples=64, width=256, depth=8, skip=5,
+                  color_width=128, lr=5e-4, lr_final=None, schedule="constant", iters=1000),
+}
+FLAGS = ("resolution", "rays", "samples", "width", "depth", "skip", "color_width", "lr",
+         "lr_final", "schedule", "iters", "minutes", "seed", "eval_every", "checkpoint_every",
+         "density_activation", "val_views")
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", help="lego npz (layout of shared/data/README.md)")
+    p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    p.add_argument("--resolution", type=cli.positive_int, help="image size in px (default 100)")
+    p.add_argument("--iters", type=cli.positive_int)
+    p.add_argument("--minutes", type=cli.positive_float, help="training time budget")
+    p.add_argument("--rays", type=cli.positive_int, help="rays per step")
+    p.add_argument("--samples", type=cli.positive_int, help="samples per ray")
+    p.add_argument("--width", type=cli.positive_int)
+    p.add_argument("--depth", type=cli.positive_int, help="trunk layers")
+    p.add_argument("--skip", type=cli.nonnegative_int, help="trunk layer (1-based) re-fed gamma(x); 0 = none")
+    p.add_argument("--color-width", type=cli.positive_int)
+    p.add_argument("--lr", type=cli.positive_float)
+    p.add_argument("--lr-final", type=cli.positive_float)
+    p.add_argument("--schedule", choices=["constant", "exponential", "cosine"])
+    p.add_argument("--density-activation", choices=["relu", "softplus"])
+    p.add_argument("--seed", type=int)
+    p.add_argument("--eval-every", type=cli.positive_int)
+    p.add_argument("--val-views", type=cli.positive_int, help="views scored at each evaluation")
+    p.add_argument("--checkpoint-every", type=cli.positive_int)
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    p.add_argument("--no-video", action="store_true", help="skip the novel-view GIF")
+    p.add_argument("--out", default="outputs/train_lego")
+    return p.parse_args(argv)
+
+
+def make_config(args) -> NeRFConfig:
+    values = dict(PRESETS[args.preset])
+    for key in FLAGS:
+        if getattr(args, key, None) is not None:
+            values[key] = getattr(args, key)
+    known = {f.name for f in fields(NeRFConfig)}
+    return NeRFConfig(**{k: v for k, v in values.items() if k in known})
+
+
+def load_scene(args, resolution: int) -> dict:
+    """The training data at `resolution` px, float32 images, with H, W and focal set."""
+    path, origin = (None, None) if args.scene else data.locate_data_file(
+        "lego_200x200.npz", args.data, "--data")
+    if path is None:
+        print(f"data: built-in synthetic scene at {resolution} px"
+              + ("" if args.scene else " (no lego_200x200.npz found)"))
+        scene = scenes.make_scene(H=resolution, W=resolution)
+        for k in ("images_train", "images_val"):
+            scene[k] = scene[k].astype(np.float32) / 255
+        scene["H"] = scene["W"] = resolution
+        return scene
+    print(f"data: {path}  [{origin}]")
+    scene = data.load_lego(path)
+    if scene["H"] != scene["W"] or scene["H"] % resolution:
+        raise data.DataError(f"--resolution {resolution}: must divide the stored size "
+                             f"{scene['H']}x{scene['W']} of {path}")
+    factor = scene["H"] // resolution
+    for k in ("images_train", "images_val"):
+        scene[k], focal = data.downsample(scene[k], scene["focal"], factor)
+    scene["focal"], scene["H"], scene["W"] = focal, resolution, resolution
+    return scene
+
+
+def build_trainer(args, out: Path) -> Trainer:
+    """A fresh run, or (--resume) the run saved in OUT/checkpoint.npz with its own config."""
+    ckpt = out / "checkpoint.npz"
+    if args.resume:
+        from numpynerf.checkpoint import load_checkpoint
+        if not ckpt.exists():
+            raise cli.UsageError(f"--resume: no checkpoint at {ckpt}")
+        values = load_checkpoint(ckpt)["meta"]["config"]
+        for key in ("iters", "minutes"):               # a resumed run may be given more time
+            if getattr(args, key) is not None:
+                values[key] = getattr(args, key)
+        cfg = NeRFConfig(**values)
+    else:
+        cfg = make_config(args)
+    trainer = Trainer(cfg, load_scene(args, cfg.resolution))
+    if args.resume:
+        trainer.restore(ckpt)
+        print(f"resumed {ckpt} at iteration {trainer.iteration} ({trainer.train_s:.0f} s trained)")
+    return trainer
+
+
+def train_loop(trainer: Trainer, args, out: Path, snapshots: list) -> int:
+    """Train until cfg.iters or cfg.minutes; evaluate and checkpoint on schedule."""
+    cfg, ckpt = trainer.cfg, out / "checkpoint.npz"
+    budget = cfg.minutes * 60 if cfg.minutes else float("inf")
+    fit_iters_to_budget = cfg.minutes is not None and args.iters is None and not args.resume
+    bar, val = Progress(cfg.iters, "train"), float("nan")
+    try:
+        while trainer.iteration < cfg.iters and trainer.train_s < budget:
+            loss = trainer.step()
+            if fit_iters_to_budget and trainer.iteration == 3:      # schedule spans the budget
+                trainer.set_total_iters(int(budget / (trainer.train_s / 3)))
+                bar.total = cfg.iters
+            if trainer.iteration % cfg.eval_every == 0:
+                val, view = trainer.evaluate(cfg.val_views)
+                trainer.record(val, loss)
+                snapshots.append((trainer.iteration, view))
+            if trainer.iteration % cfg.checkpoint_every == 0:
+                trainer.save(ckpt)
+            bar.update(trainer.iteration, loss=f"{loss:.5f}", val=f"{val:.2f} dB")
+    except KeyboardInterrupt:
+        bar.close()
+        trainer.save(ckpt)
+        cmd = " ".join(shlex.quote(a) for a in [sys.executable, sys.argv[0], "--resume",
+                                                "--out", str(out)])
+        print(f"\ninterrupted at iteration {trainer.iteration}; saved {ckpt}\nresume with: {cmd}")
+        return 130
+    bar.close()
+    return 0
+
+
+def write_outputs(trainer: Trainer, args, out: Path, snapshots: list) -> dict:
+    cfg, scene = trainer.cfg, trainer.scene
+    val, view = trainer.evaluate()                                  # every validation view
+    last_loss = 10 ** (-trainer.curve[-1]["train_psnr"] / 10) if trainer.curve else float("nan")
+    if trainer.curve and trainer.curve[-1]["iter"] == trainer.iteration:
+        trainer.curve.pop()                                         # replace by the all-views score
+        snapshots.pop()
+    trainer.record(val, last_loss)
+    snapshots.append((trainer.iteration, view))
+    trainer.save(out / "checkpoint.npz")
+    curve = trainer.curve
+    metrics = {"config": asdict(cfg), "preset": args.preset, "params": trainer.model.n_params,
+               "curve": curve, "final_val_psnr": round(val, 4), "iterations": trainer.iteration,
+               "train_s": round(trainer.train_s, 2),
+               "sec_per_iter": round(trainer.train_s / max(trainer.iteration, 1), 4)}
+    figures.plot_curves(out / "val_psnr.png", {
+        "train (batch)": ([c["train_s"] for c in curve], [c["train_psnr"] for c in curve]),
+        "validation": ([c["train_s"] for c in curve], [c["val_psnr"] for c in curve])},
+        "training seconds", title=f"NeRF, {cfg.resolution} px")
+    picks = [snapshots[int(round(i))] for i in np.linspace(0, len(snapshots) - 1, min(6, len(snapshots)))]
+    figures.image_strip(out / "progress.png", [im for _, im in picks] + [scene["images_val"][0]],
+                        [f"iter {it}" for it, _ in picks] + ["ground truth"])
+    rng = np.random.default_rng(1234)                               # not the training RNG
+    o, d, _ = trainer.rays.sample_rays_per_image(96, 3, rng)      # rays of three cameras
+    from numpynerf.rays import sample_along_rays
+    _, pts = sample_along_rays(o, d, cfg.near, cfg.far, cfg.samples, perturb=True, rng=rng)
+    figures.plot_rays(out / "rays.png", trainer.rays.c2ws, o, d, pts)
+    if not args.no_video and scene.get("c2ws_test") is not None:
+        frames, depths = [], []
+        for c2w in scene["c2ws_test"]:
+            rgb, depth, acc = trainer.render_view(c2w)
+            frames.append(rgb)
+            depths.append(depth_to_image(depth, acc, cfg.near, cfg.far))
+        figures.save_gif(out / "novel_views.gif", frames)
+        figures.save_gif(out / "novel_depth.gif", depths)
+    figures.save_json(out / "metrics.json", metrics)
+    return metrics
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    out = cli.output_dir(args.out, "--out")
+    try:
+        trainer = build_trainer(args, out)
+    except CheckpointError as e:
+        raise cli.UsageError(str(e)) from None
+    cfg = trainer.cfg
+    print(f"model: {trainer.model.n_params} params (width {cfg.width}, depth {cfg.depth}, skip "
+          f"{cfg.skip}); {cfg.rays} rays x {cfg.samples} samples at {cfg.resolution} px; "
+          f"lr {cfg.lr} ({cfg.schedule}); " + (f"{cfg.minutes} min budget" if cfg.minutes
+                                                else f"{cfg.iters} iterations"))
+    snapshots = []
+    code = train_loop(trainer, args, out, snapshots)
+    if code:
+        return code
+    metrics = write_outputs(trainer, args, out, snapshots)
+    print(f"final validation PSNR {metrics['final_val_psnr']:.2f} dB after {trainer.iteration} "
+          f"iterations ({trainer.train_s:.0f} s training, {metrics['sec_per_iter']:.3f} s/iter) -> {out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main))
