@@ -1,0 +1,38 @@
+"""`python -m numpynerf <command> [flags]`: the package's command line.
+
+    python -m numpynerf render --checkpoint CKPT --poses POSES.npz --out DIR
+
+`python -m numpynerf <command> --help` lists a command's flags.  Training lives in
+demos/train_lego.py, which writes the checkpoint that `render` reads.
+"""
+from __future__ import annotations
+
+import sys
+
+COMMANDS = {"render": "novel views (PNGs and a GIF) of a trained NeRF checkpoint"}
+
+
+def usage() -> str:
+    lines = ["usage: python -m numpynerf <command> [flags]", "", "commands:"]
+    lines += [f"  {name:8s} {text}" for name, text in COMMANDS.items()]
+    return "\n".join(lines + ["", "python -m numpynerf <command> --help lists its flags"])
+
+
+def main(argv=None) -> int:
+    """Dispatch to a command's main(argv); no or an unknown command prints usage, exit 2."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ("-h", "--help"):
+        print(usage())
+        return 0
+    if not argv or argv[0] not in COMMANDS:
+        problem = f"unknown command {argv[0]!r}" if argv else "no command given"
+        print(f"{usage()}\n\nerror: {problem}", file=sys.stderr)
+        return 2
+    if argv[0] == "render":
+        from .render_cli import main as render      # imported here: matplotlib loads slowly
+        return render(argv[1:])
+    raise AssertionError(f"command {argv[0]!r} is listed but not dispatched")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,174 @@
+"""`python -m numpynerf render`: novel views of a trained NeRF, one PNG per camera, then a GIF.
+
+    python -m numpynerf render --checkpoint outputs/train_lego/checkpoint.npz \\
+        --poses data/lego_200x200.npz --out outputs/render --resolution 200 --depth
+
+For each camera-to-world matrix c2w in the pose file (key c2ws, or c2ws_test of a lego npz):
+    rays through every pixel -> samples on [near, far] -> MLP -> volume rendering (NeRF Eq. 3)
+with views.render_image, `--chunk` rays at a time, so memory stays bounded at any resolution.
+Writes OUT/000.png, 001.png, ... and OUT/video.gif; with --depth also OUT/depth_000.png, ...
+and OUT/depth.gif (near = white, far = black).  Each PNG is written atomically as soon as it is
+rendered, and a rerun skips the frames already on disk: a killed render loses at most one frame.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+
+from . import cli, data, figures
+from .checkpoint import CheckpointError, load_checkpoint
+from .models import NeRFMLP
+from .progress import Progress
+from .training import ARCH_KEYS
+from .views import depth_to_image, render_image
+
+POSES_RESOLUTION = 200     # a pose file's focal is in pixels of a 200 x 200 image (as lego's)
+CONFIG_KEYS = (*ARCH_KEYS, "resolution", "samples", "near", "far")
+
+
+def background_color(text: str) -> np.ndarray:
+    """argparse type for --background: 'R,G,B', three finite numbers in [0, 1] -> (3,) float32."""
+    rule = f"three numbers in [0, 1] as R,G,B (e.g. 1,1,1 for white), got {text!r}"
+    try:
+        rgb = [float(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {rule}") from None
+    if len(rgb) != 3 or not all(math.isfinite(c) and 0.0 <= c <= 1.0 for c in rgb):
+        raise argparse.ArgumentTypeError(f"expected {rule}")
+    return np.array(rgb, dtype=np.float32)
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m numpynerf render", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", required=True, metavar="CKPT",
+                   help="a checkpoint of demos/train_lego.py")
+    p.add_argument("--poses", required=True, metavar="POSES.npz",
+                   help="npz with c2ws (N, 4, 4) and focal (px at 200 px); a lego npz works too")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the PNGs and GIFs")
+    p.add_argument("--resolution", type=cli.positive_int, metavar="R",
+                   help="image size in px (default: the checkpoint's training resolution)")
+    p.add_argument("--background", type=background_color, default=np.zeros(3, np.float32),
+                   metavar="R,G,B",
+                   help="colour behind the scene, R,G,B in [0, 1] (default 0,0,0: black)")
+    p.add_argument("--depth", action="store_true", help="also write depth maps and depth.gif")
+    p.add_argument("--samples", type=cli.positive_int, metavar="S",
+                   help="samples per ray (default: the checkpoint's)")
+    p.add_argument("--chunk", type=cli.positive_int, default=4096, metavar="N",
+                   help="rays per chunk (default 4096)")
+    p.add_argument("--fps", type=cli.positive_int, default=15,
+                   help="GIF frames per second (default 15)")
+    return p.parse_args(argv)
+
+
+def load_model(path):
+    """Rebuild the NeRFMLP a training checkpoint was saved from.
+
+    Returns:
+        model: NeRFMLP with the checkpoint's parameters.
+        config: dict, the run's NeRFConfig fields (meta 'config').
+    Raises:
+        cli.UsageError: the file is missing or damaged, or lacks a key the model needs.
+    """
+    try:
+        ckpt = load_checkpoint(path)
+    except CheckpointError as e:
+        raise cli.UsageError(f"--checkpoint {e}") from None
+    where = f"--checkpoint {ckpt['path']}"
+    config = ckpt["meta"].get("config")
+    if not isinstance(config, dict):
+        raise cli.UsageError(f"{where}: no meta 'config': not a checkpoint of a NeRF training run")
+    missing = [key for key in CONFIG_KEYS if key not in config]
+    if missing:
+        raise cli.UsageError(f"{where}: meta 'config' lacks {', '.join(map(repr, missing))}")
+    try:
+        model = NeRFMLP(**{key: config[key] for key in ARCH_KEYS})
+    except (TypeError, ValueError) as e:
+        raise cli.UsageError(f"{where}: meta 'config' describes no valid model: {e}") from None
+    for name, p in model.params.items():
+        saved = ckpt["params"].get(name)
+        if saved is None:
+            raise cli.UsageError(f"{where}: lacks parameter {name!r}")
+        if saved.shape != p.shape:
+            raise cli.UsageError(f"{where}: parameter {name!r} has shape {saved.shape}; "
+                                 f"its config needs {p.shape}")
+        p[...] = saved
+    return model, config
+
+
+def frame_paths(out: Path, i: int, depth: bool) -> list:
+    """The PNGs of frame i: [OUT/iii.png] plus OUT/depth_iii.png with --depth."""
+    return [out / f"{i:03d}.png"] + ([out / f"depth_{i:03d}.png"] if depth else [])
+
+
+def is_done(path: Path, resolution: int) -> bool:
+    """True when path is a readable PNG of resolution x resolution pixels (a finished frame)."""
+    try:
+        return iio.improps(path).shape[:2] == (resolution, resolution)
+    except (OSError, ValueError):      # absent, or not an image: render it (again)
+        return False
+
+
+def render_frames(model, c2ws, todo, view: dict, out: Path, depth: bool) -> None:
+    """Render the frames numbered in `todo`, writing each one's PNGs as soon as it is done.
+
+    view: the keyword arguments of views.render_image other than model and c2w.
+    """
+    bar = Progress(len(todo), "render")
+    for n, i in enumerate(todo, start=1):
+        rgb, z, acc = render_image(model, c2ws[i], **view)      # (H, W, 3), (H, W), (H, W)
+        paths = frame_paths(out, i, depth)
+        figures.save_png(paths[0], rgb)
+        if depth:
+            figures.save_png(paths[1], depth_to_image(z, acc, view["near"], view["far"]))
+        bar.update(n, frame=f"{i:03d}")
+    bar.close()
+
+
+def write_gifs(out: Path, n_frames: int, depth: bool, fps: int) -> None:
+    """OUT/video.gif (and OUT/depth.gif) from the PNGs of frames 0 .. n_frames - 1 on disk."""
+    columns = [("video.gif", 0)] + ([("depth.gif", 1)] if depth else [])
+    for name, k in columns:
+        frames = [iio.imread(frame_paths(out, i, depth)[k]) for i in range(n_frames)]
+        figures.save_gif(out / name, frames, fps=fps)
+
+
+def render(args) -> int:
+    """Load, skip the frames on disk, render the rest, write the GIFs."""
+    model, config = load_model(args.checkpoint)
+    try:
+        c2ws, focal = data.load_poses(args.poses)
+    except data.DataError as e:                          # it names the file and the key
+        raise data.DataError(f"--poses {e}") from None
+    out = cli.output_dir(args.out, "--out")
+    res = args.resolution or int(config["resolution"])
+    view = dict(H=res, W=res, focal=focal * res / POSES_RESOLUTION, near=config["near"],
+                far=config["far"], n_samples=args.samples or int(config["samples"]),
+                background=args.background, chunk=args.chunk)
+    todo = [i for i in range(len(c2ws))
+            if not all(is_done(path, res) for path in frame_paths(out, i, args.depth))]
+    if len(todo) < len(c2ws):
+        print(f"skipped {len(c2ws) - len(todo)} of {len(c2ws)} frames already in {out} "
+              "(delete them to render them again)")
+    try:
+        render_frames(model, c2ws, todo, view, out, args.depth)
+    except KeyboardInterrupt:
+        print(f"\nthe finished frames are kept in {out}; run the same command to go on")
+        raise
+    write_gifs(out, len(c2ws), args.depth, args.fps)
+    print(f"{len(c2ws)} frames of {res} x {res} px, {view['n_samples']} samples per ray "
+          f"-> {out / 'video.gif'}" + (f", {out / 'depth.gif'}" if args.depth else ""))
+    return 0
+
+
+def main(argv=None) -> int:
+    """`python -m numpynerf render ...`; returns the exit code (2 for bad input)."""
+    try:
+        args = parse_args(argv)
+    except SystemExit as e:            # argparse has printed usage and its error (or --help)
+        return e.code
+    return cli.run(lambda: render(args))

@@ -1,0 +1,193 @@
+"""`python -m numpynerf render`: outputs and their sizes, resuming, and bad input (exit 2)."""
+import subprocess
+import sys
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from numpynerf import cli, scenes
+from numpynerf.checkpoint import save_checkpoint
+from numpynerf.render_cli import background_color, load_model, main
+from numpynerf.training import NeRFConfig, Trainer
+
+ROOT = Path(__file__).resolve().parent.parent
+N_POSES = 3
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """A one-step checkpoint of a tiny model (trained at 16 px) and a 3-camera pose file."""
+    folder = tmp_path_factory.mktemp("render_inputs")
+    scene = scenes.make_scene(n_train=4, n_val=1, n_test=N_POSES, H=16, W=16, n_samples=16)
+    for key in ("images_train", "images_val"):
+        scene[key] = scene[key].astype(np.float32) / 255
+    scene["H"] = scene["W"] = 16
+    cfg = NeRFConfig(resolution=16, rays=64, samples=8, width=16, depth=2, skip=0,
+                     color_width=8, iters=2)
+    trainer = Trainer(cfg, scene)
+    trainer.step()
+    trainer.save(folder / "ckpt.npz")
+    focal_200 = scene["focal"] * 200 / 16                  # the pose file's focal is at 200 px
+    np.savez(folder / "poses.npz", c2ws=scene["c2ws_test"], focal=focal_200, note=np.arange(2))
+    return {"ckpt": folder / "ckpt.npz", "poses": folder / "poses.npz", "trainer": trainer}
+
+
+def render(inputs, out, *flags):
+    return main(["--checkpoint", str(inputs["ckpt"]), "--poses", str(inputs["poses"]),
+                 "--out", str(out), *flags])
+
+
+def test_writes_frames_and_gif_at_the_asked_resolution(inputs, tmp_path):
+    assert render(inputs, tmp_path, "--resolution", "24") == 0
+    for i in range(N_POSES):
+        assert iio.imread(tmp_path / f"{i:03d}.png").shape == (24, 24, 3)
+    assert iio.imread(tmp_path / "video.gif").shape[1:] == (24, 24, 3)
+    assert not list(tmp_path.glob("depth*"))
+
+
+def test_default_resolution_is_the_checkpoints(inputs, tmp_path):
+    assert render(inputs, tmp_path) == 0
+    assert iio.imread(tmp_path / "000.png").shape == (16, 16, 3)
+
+
+def test_matches_the_trainers_own_render(inputs, tmp_path):
+    """Same model, same camera: the CLI's frame 0 is trainer.render_view, quantised to uint8."""
+    assert render(inputs, tmp_path) == 0
+    c2w = scenes.make_scene(n_train=0, n_val=0, n_test=N_POSES, H=16, W=16)["c2ws_test"][0]
+    rgb = inputs["trainer"].render_view(c2w)[0]
+    expected = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
+    np.testing.assert_array_equal(iio.imread(tmp_path / "000.png"), expected)
+
+
+def test_depth_outputs(inputs, tmp_path):
+    assert render(inputs, tmp_path, "--resolution", "24", "--depth") == 0
+    for i in range(N_POSES):
+        assert iio.imread(tmp_path / f"depth_{i:03d}.png").shape == (24, 24)
+    # Pillow merges identical consecutive GIF frames, so only the frame size is checked.
+    assert iio.imread(tmp_path / "depth.gif").shape[1:3] == (24, 24)
+
+
+def test_chunk_size_does_not_change_the_image(inputs, tmp_path):
+    assert render(inputs, tmp_path / "a") == 0
+    assert render(inputs, tmp_path / "b", "--chunk", "7") == 0
+    assert (tmp_path / "a/001.png").read_bytes() == (tmp_path / "b/001.png").read_bytes()
+
+
+def test_rerun_skips_finished_frames(inputs, tmp_path, capsys):
+    assert render(inputs, tmp_path) == 0
+    stamps = [(tmp_path / f"{i:03d}.png").stat().st_mtime_ns for i in range(N_POSES)]
+    capsys.readouterr()
+    assert render(inputs, tmp_path) == 0
+    assert f"skipped {N_POSES} of {N_POSES}" in capsys.readouterr().out
+    assert stamps == [(tmp_path / f"{i:03d}.png").stat().st_mtime_ns for i in range(N_POSES)]
+
+
+def test_a_deleted_frame_is_rendered_again_and_the_gif_is_unchanged(inputs, tmp_path, capsys):
+    assert render(inputs, tmp_path) == 0
+    frame, gif = (tmp_path / "001.png").read_bytes(), (tmp_path / "video.gif").read_bytes()
+    (tmp_path / "001.png").unlink()
+    capsys.readouterr()
+    assert render(inputs, tmp_path) == 0
+    assert f"skipped {N_POSES - 1} of {N_POSES}" in capsys.readouterr().out
+    assert (tmp_path / "001.png").read_bytes() == frame
+    assert (tmp_path / "video.gif").read_bytes() == gif
+
+
+def test_frames_of_another_resolution_are_rendered_again(inputs, tmp_path, capsys):
+    assert render(inputs, tmp_path) == 0
+    capsys.readouterr()
+    assert render(inputs, tmp_path, "--resolution", "20") == 0
+    assert "skipped" not in capsys.readouterr().out
+    assert iio.imread(tmp_path / "002.png").shape == (20, 20, 3)
+
+
+def test_missing_depth_maps_are_rendered(inputs, tmp_path, capsys):
+    assert render(inputs, tmp_path) == 0
+    capsys.readouterr()
+    assert render(inputs, tmp_path, "--depth") == 0
+    assert "skipped" not in capsys.readouterr().out
+    assert (tmp_path / "depth_002.png").is_file() and (tmp_path / "depth.gif").is_file()
+
+
+def bad_checkpoint(folder: Path, ckpt: Path) -> list:
+    (folder / "corrupt.npz").write_bytes(ckpt.read_bytes()[:500])
+    return ["--checkpoint", str(folder / "corrupt.npz")]
+
+
+def bad_poses(folder: Path, ckpt: Path) -> list:
+    np.savez(folder / "no_c2ws.npz", focal=100.0, poses=np.eye(4)[None])
+    return ["--poses", str(folder / "no_c2ws.npz")]
+
+
+@pytest.mark.parametrize("make_flags, expected", [
+    (lambda folder, ckpt: ["--checkpoint", str(folder / "nowhere.npz")],
+     ["--checkpoint", "nowhere.npz", "no such checkpoint"]),
+    (bad_checkpoint, ["--checkpoint", "corrupt.npz", "not a readable checkpoint"]),
+    (bad_poses, ["--poses", "no_c2ws.npz", "c2ws"]),
+    (lambda folder, ckpt: ["--poses", str(folder / "absent.npz")], ["--poses", "absent.npz"]),
+    (lambda folder, ckpt: ["--background", "1,2"], ["--background", "'1,2'"]),
+    (lambda folder, ckpt: ["--background", "nan,0,0"], ["--background", "'nan,0,0'"]),
+    (lambda folder, ckpt: ["--background", "1.5,0,0"], ["--background", "'1.5,0,0'"]),
+    (lambda folder, ckpt: ["--resolution", "0"], ["--resolution"]),
+])
+def test_bad_input_exits_2_naming_the_flag_and_file(inputs, tmp_path, capsys, make_flags,
+                                                    expected):
+    flags = ["--checkpoint", str(inputs["ckpt"]), "--poses", str(inputs["poses"]),
+             "--out", str(tmp_path / "out"), *make_flags(tmp_path, inputs["ckpt"])]
+    assert main(flags) == 2                         # argparse keeps the last value of a flag
+    err = capsys.readouterr().err
+    assert "error" in err and "Traceback" not in err
+    for word in expected:
+        assert word in err
+
+
+def test_background_parses_three_numbers():
+    np.testing.assert_array_equal(background_color("1, 0.5,0"), [1.0, 0.5, 0.0])
+
+
+def test_load_model_names_what_the_checkpoint_lacks(inputs, tmp_path):
+    model, config = load_model(inputs["ckpt"])
+    assert config["width"] == 16 and set(model.params) == set(inputs["trainer"].model.params)
+    params = dict(inputs["trainer"].model.params)
+    params.pop("sigma.W")
+    save_checkpoint(tmp_path / "no_param.npz", params, {}, {"config": config})
+    with pytest.raises(cli.UsageError, match="lacks parameter 'sigma.W'"):
+        load_model(tmp_path / "no_param.npz")
+    save_checkpoint(tmp_path / "no_config.npz", params, {}, {"iteration": 1})
+    with pytest.raises(cli.UsageError, match="no meta 'config'"):
+        load_model(tmp_path / "no_config.npz")
+    save_checkpoint(tmp_path / "no_far.npz", params, {},
+                    {"config": {k: v for k, v in config.items() if k != "far"}})
+    with pytest.raises(cli.UsageError, match="lacks 'far'"):
+        load_model(tmp_path / "no_far.npz")
+
+
+@pytest.mark.parametrize("args", [[], ["draw"]])
+def test_module_without_a_known_command_prints_usage_and_exits_2(args):
+    result = subprocess.run([sys.executable, "-m", "numpynerf", *args], cwd=ROOT,
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert "usage: python -m numpynerf" in result.stderr and "render" in result.stderr
+
+
+def test_an_interrupted_render_keeps_its_finished_frames(inputs, tmp_path, monkeypatch, capsys):
+    import numpynerf.render_cli as render_cli
+    calls = []
+
+    def render_twice_then_interrupt(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    real = render_cli.render_image
+    monkeypatch.setattr(render_cli, "render_image", render_twice_then_interrupt)
+    assert render(inputs, tmp_path) == 130
+    assert (tmp_path / "000.png").is_file() and not (tmp_path / "001.png").exists()
+    assert not (tmp_path / "video.gif").exists() and not list(tmp_path.glob(".*"))
+    monkeypatch.setattr(render_cli, "render_image", real)
+    capsys.readouterr()
+    assert render(inputs, tmp_path) == 0
+    assert f"skipped 1 of {N_POSES}" in capsys.readouterr().out
