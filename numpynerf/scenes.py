@@ -32,8 +32,9 @@ from numpynerf.render import volrend
 SIGMA_MAX = 50.0          # density inside a primitive
 SHARPNESS = 100.0         # 1 / length: sigma goes from 12% to 88% over 4 / SHARPNESS = 0.04
 MARGIN = 12.0 / SHARPNESS  # beyond this distance sigma_k < SIGMA_MAX * e^-12: treated as 0
+OPAQUE_DEPTH = 20.0 / SIGMA_MAX  # 0.4: a ray this deep in a solid has tau >= 10, T <= e^-10
 AMBIENT = 0.4             # share of the albedo a face turned away from the light keeps
-LIGHT = np.array([0.3, -0.4, 1.0]) / np.linalg.norm([0.3, -0.4, 1.0])   # (3,) unit
+LIGHT = (np.array([0.3, -0.4, 1.0]) / np.linalg.norm([0.3, -0.4, 1.0])).astype(np.float32)
 NEAR, FAR, RADIUS = 2.0, 6.0, 4.03  # ray bounds and camera distance of the lego data
 FOCAL_PER_WIDTH = 1.3888889       # lego: 1111.11 px at 800 px (277.78 at 200)
 TEST_ELEVATION = 30.0             # degrees, of the 60 poses on a circle (c2ws_test)
@@ -55,31 +56,58 @@ def _half_size(prim: Primitive) -> np.ndarray:
     return np.broadcast_to(np.asarray(prim.size, dtype=np.float32), (3,))
 
 
-def _distance_and_normal(prim: Primitive, x: np.ndarray):
-    """Signed distance sd (M,) and outward normal n (M, 3) at points x (M, 3) relative to c."""
+def _distance_and_light(prim: Primitive, x: np.ndarray):
+    """Signed distance sd (M,) and n . l (M,) at points x (M, 3) relative to the centre.
+
+    Sphere: sd = ||x|| - r,  n = x / ||x||.
+    Box: q = |x| - h,  sd = ||max(q, 0)|| + min(max_j q_j, 0),  n = sign(x_j) e_j for the face
+    whose slab is nearest, j = argmax_j q_j (the first such j on a tie, so n is one unit axis).
+    """
     if prim.kind == "sphere":
-        norm = np.linalg.norm(x, axis=1)                           # (M,)
-        normal = x / np.maximum(norm, 1e-9)[:, None]               # (M, 1) broadcast
-        return norm - prim.size, normal
+        norm = np.sqrt(np.einsum("mj,mj->m", x, x))                # (M,)
+        return norm - np.float32(prim.size), (x @ LIGHT) / np.maximum(norm, np.float32(1e-9))
     q = np.abs(x) - _half_size(prim)                               # (M, 3), > 0 outside a slab
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)           # (M,)
-    sd = outside + np.minimum(q.max(axis=1), 0.0)                  # (M,)
-    axis = q.argmax(axis=1)                                        # (M,) nearest face's axis
-    normal = np.zeros_like(x)
-    rows = np.arange(len(x))
-    normal[rows, axis] = np.where(x[rows, axis] < 0, -1.0, 1.0)    # +-e_axis
-    return sd, normal
+    q_max = np.maximum(np.maximum(q[:, 0], q[:, 1]), q[:, 2])      # (M,)
+    q_out = np.maximum(q, 0)                                       # (M, 3)
+    sd = np.sqrt(np.einsum("mj,mj->m", q_out, q_out)) + np.minimum(q_max, 0)
+    s = np.where(x < 0, -LIGHT, LIGHT)                             # (M, 3), sign(x_j) l_j
+    # Nested where, not q.argmax(axis=1): that is ~4x slower over an axis of length 3.
+    n_dot_l = np.where(q[:, 0] == q_max, s[:, 0], np.where(q[:, 1] == q_max, s[:, 1], s[:, 2]))
+    return sd, n_dot_l
 
 
-def scene_density_color(pts: np.ndarray, sharpness: float = SHARPNESS):
-    """Density and colour of the scene at points (formulas in the module docstring).
-
-    Each primitive is evaluated only inside its bounding box grown by MARGIN (elsewhere its
-    sigma_k < SIGMA_MAX e^-12 is taken as 0), which skips most of the work.
+def _add_primitive(prim: Primitive, x, idx, sigma, rgb) -> None:
+    """Write sigma_k and c_k into sigma[idx], rgb[idx] where primitive k is denser.
 
     Args:
+        x: (M, 3) float32 points relative to the primitive's centre.
+        idx: (M,) their positions in sigma (P,) and rgb (P, 3), updated in place.
+    """
+    sd, n_dot_l = _distance_and_light(prim, x)                     # (M,) each
+    # sigmoid(-s sd) = 1 / (1 + exp(s sd)); in G_k, s sd <= 12 sqrt(3): exp cannot overflow.
+    sigma_k = np.float32(SIGMA_MAX) / (1 + np.exp(np.float32(SHARPNESS) * sd))
+    denser = sigma_k > sigma[idx]                                  # strict: ties keep the first
+    shade = AMBIENT + (1 - AMBIENT) * np.maximum(n_dot_l[denser], 0)   # (m,)
+    sigma[idx[denser]] = sigma_k[denser]
+    rgb[idx[denser]] = shade[:, None] * np.float32(prim.albedo)    # (m, 1) * (3,)
+
+
+def _in_region(prim: Primitive, x: np.ndarray) -> np.ndarray:
+    """(M,) bool, x (M, 3) relative to the centre lies in G_k: the box grown by MARGIN, or
+    the ball of radius r + MARGIN.  G_k holds every point with sd_k <= MARGIN."""
+    if prim.kind == "sphere":
+        return np.einsum("mj,mj->m", x, x) <= np.float32((prim.size + MARGIN) ** 2)
+    return np.all(np.abs(x) <= _half_size(prim) + np.float32(MARGIN), axis=1)
+
+
+def scene_density_color(pts: np.ndarray):
+    """Density and colour of the scene at points (formulas in the module docstring).
+
+    Primitive k is evaluated only inside its region G_k (see _in_region); outside, its
+    sigma_k < SIGMA_MAX e^-12 is taken as 0.  Overlaps: the densest primitive gives sigma and
+    colour; on a tie the first in PRIMITIVES wins.
+    Args:
         pts: (P, 3) world points.
-        sharpness: 1 / length of the sigmoid edge; larger is a harder surface.
     Returns:
         sigma: (P,) float32 >= 0.    rgb: (P, 3) float32 in [0, 1] (0 where sigma is 0).
     """
@@ -87,72 +115,120 @@ def scene_density_color(pts: np.ndarray, sharpness: float = SHARPNESS):
     sigma = np.zeros(len(pts), dtype=np.float32)
     rgb = np.zeros((len(pts), 3), dtype=np.float32)
     for prim in PRIMITIVES:
-        x = pts - np.asarray(prim.centre, dtype=np.float32)        # (P, 3), (3,) broadcast
-        near = np.flatnonzero(np.all(np.abs(x) <= _half_size(prim) + MARGIN, axis=1))
-        sd, normal = _distance_and_normal(prim, x[near])           # (M,), (M, 3)
-        # sigmoid(-s sd) = 1 / (1 + exp(s sd)); exp is safe: |sd| <= MARGIN * sqrt(3) here.
-        sigma_k = SIGMA_MAX / (1.0 + np.exp(sharpness * sd))       # (M,)
-        denser = sigma_k > sigma[near]                             # strict: ties keep the first
-        idx = near[denser]
-        shade = AMBIENT + (1 - AMBIENT) * np.maximum(normal[denser] @ LIGHT, 0.0)   # (m,)
-        sigma[idx] = sigma_k[denser]
-        rgb[idx] = shade[:, None] * np.asarray(prim.albedo)        # (m, 1) * (3,)
+        x = pts - np.float32(prim.centre)                          # (P, 3), (3,) broadcast
+        near = np.flatnonzero(_in_region(prim, x))
+        _add_primitive(prim, x[near], near, sigma, rgb)
     return sigma, rgb
 
 
-def scene_interval(rays_o: np.ndarray, rays_d: np.ndarray, near=NEAR, far=FAR):
-    """Where each ray can meet the scene: [t_enter, t_exit] within [near, far].
+def _box_intervals(rays_o, rays_d, centres, halves):
+    """Ray-box intersections for K boxes at once, slab method (N rays).
 
-    Slab method per primitive box (grown by MARGIN): t_lo = max_j min(t1_j, t2_j),
-    t_hi = min_j max(t1_j, t2_j), t_{1,2} = (c -+ h - o) / d; then the union over primitives.
+    t_{1,2} = (c -+ h - o) / d per axis j;  t_lo = max_j min(t1_j, t2_j),  t_hi = min_j max(.).
+    Args:
+        rays_o, rays_d: (N, 3).   centres, halves: (K, 3), boxes c +- h.
+    Returns:
+        t_lo, t_hi: (K, N); ray n meets box k where t_lo < t_hi.
+    """
+    d = np.where(np.abs(rays_d.T) < 1e-12, 1e-12, rays_d.T)[:, None]  # (3, 1, N), no 1 / 0
+    o = np.ascontiguousarray(rays_o.T)[:, None]                      # (3, 1, N)
+    c, h = centres.T[:, :, None], halves.T[:, :, None]               # (3, K, 1) each
+    t1, t2 = (c - h - o) / d, (c + h - o) / d                        # (3, K, N)
+    # Axis 0 first: reducing over a leading axis of length 3 is fast, a trailing one is not.
+    return np.minimum(t1, t2).max(axis=0), np.maximum(t1, t2).min(axis=0)
+
+
+def _sphere_chord(rays_o, rays_d, centre, radius):
+    """Entry and exit (N,) of unit rays through a ball; exit = -inf where a ray misses.
+
+    |o + t d - c|^2 = r^2  ->  t = -b -+ sqrt(b^2 - |o - c|^2 + r^2),  b = d . (o - c).
+    """
+    oc = rays_o - np.asarray(centre)                                 # (N, 3)
+    b = np.einsum("nj,nj->n", rays_d, oc)                           # (N,)
+    disc = b * b - np.einsum("nj,nj->n", oc, oc) + radius ** 2
+    root = np.sqrt(np.maximum(disc, 0))
+    return -b - root, np.where(disc > 0, -b + root, -np.inf)
+
+
+def _primitive_intervals(rays_o, rays_d, grow: float):
+    """Entry and exit depths (K, N) of the rays through every primitive grown by `grow`.
+
+    Boxes: the box c +- (h + grow).  Spheres: the ball of radius r + grow.  exit <= entry
+    where a ray misses.  With grow = MARGIN this is each primitive's region G_k.
+    """
+    centres = np.array([prim.centre for prim in PRIMITIVES], dtype=rays_d.dtype)   # (K, 3)
+    halves = np.stack([_half_size(prim) for prim in PRIMITIVES]) + grow             # (K, 3)
+    entry, exit_ = _box_intervals(rays_o, rays_d, centres, halves)   # (K, N) each
+    for k, prim in enumerate(PRIMITIVES):
+        if prim.kind == "sphere":
+            entry[k], exit_[k] = _sphere_chord(rays_o, rays_d, prim.centre, prim.size + grow)
+    return entry, exit_
+
+
+def scene_interval(rays_o, rays_d, near=NEAR, far=FAR):
+    """Where each ray can see the scene: [t_enter, t_exit] within [near, far].
+
+    t_enter: the first entry into a region G_k (sigma is 0 before).  t_exit: the last exit
+    from the regions, or sooner: OPAQUE_DEPTH past the entry into a solid (sd <= 0) that the
+    ray crosses for at least OPAQUE_DEPTH.  There sigma >= SIGMA_MAX / 2, so tau >= 10 and
+    T <= e^-10: what lies behind cannot show.
     Args:
         rays_o, rays_d: (N, 3) origins and unit directions.
     Returns:
         t_enter, t_exit: (N,) float32; t_exit <= t_enter where the ray meets nothing.
+        regions: (K, 2, N) float32, [entry, exit] of each ray in each region G_k.
     """
-    d = np.where(np.abs(rays_d) < 1e-12, 1e-12, rays_d)             # no division by 0
-    t_enter = np.full(len(d), np.inf)
-    t_exit = np.full(len(d), -np.inf)
-    for prim in PRIMITIVES:
-        half = _half_size(prim) + MARGIN
-        t1 = (np.asarray(prim.centre) - half - rays_o) / d          # (N, 3)
-        t2 = (np.asarray(prim.centre) + half - rays_o) / d          # (N, 3)
-        t_lo = np.maximum(np.minimum(t1, t2).max(axis=1), near)     # (N,)
-        t_hi = np.minimum(np.maximum(t1, t2).min(axis=1), far)      # (N,)
-        hit = t_hi > t_lo
-        t_enter[hit] = np.minimum(t_enter[hit], t_lo[hit])
-        t_exit[hit] = np.maximum(t_exit[hit], t_hi[hit])
-    return t_enter.astype(np.float32), t_exit.astype(np.float32)
+    t_lo, t_hi = _primitive_intervals(rays_o, rays_d, MARGIN)       # (K, N) each
+    hit = t_hi > np.maximum(t_lo, near)                              # (K, N)
+    t_enter = np.maximum(np.where(hit, t_lo, np.inf).min(axis=0), near)     # (N,)
+    t_exit = np.minimum(np.where(hit, t_hi, -np.inf).max(axis=0), far)      # (N,)
+    entry, exit_ = _primitive_intervals(rays_o, rays_d, 0.0)        # (K, N): the solids
+    opaque = (exit_ - entry >= OPAQUE_DEPTH) & (entry >= near)       # (K, N)
+    t_stop = np.where(opaque, entry + OPAQUE_DEPTH, np.inf).min(axis=0)     # (N,)
+    regions = np.stack([t_lo, t_hi], axis=1).astype(np.float32)      # (K, 2, N)
+    return t_enter.astype(np.float32), np.minimum(t_exit, t_stop).astype(np.float32), regions
 
 
-def render_rays(rays_o, rays_d, n_samples: int = 128, near=NEAR, far=FAR):
+def render_rays(rays_o, rays_d, n_samples: int = 64, near=NEAR, far=FAR):
     """Render rays of the scene with volrend over black (NeRF Eq. 3), no jitter.
 
     The S samples are stratified (bin starts) over [t_enter, t_exit] of scene_interval, not
-    over [near, far]: the same result, since sigma is 0 outside, at a finer spacing.
-    Rays that meet no primitive are black with acc = 0 and cost nothing.
+    over [near, far]: the same image, since sigma is 0 before and invisible behind, at a much
+    finer spacing (64 samples over the ~0.7 units a ray spends there, on average, beat 256
+    over [2, 6]).  Primitive k
+    is evaluated only at the samples inside its region G_k, found from the ray's entry and
+    exit: the field of scene_density_color, without testing every point.  Rays that meet no
+    primitive are black with acc = 0 and cost nothing.
     Args:
-        rays_o, rays_d: (N, 3) float32 origins and unit directions.
+        rays_o, rays_d: (N, 3) origins and unit directions.
         n_samples: S.
     Returns:
         rgb: (N, 3) float32.   acc: (N,) float32, the opacity 1 - T_{S+1} of each ray.
     """
     rgb = np.zeros((len(rays_d), 3), dtype=np.float32)
     acc = np.zeros(len(rays_d), dtype=np.float32)
-    t_enter, t_exit = scene_interval(rays_o, rays_d, near, far)
+    rays_o, rays_d = rays_o.astype(np.float32), rays_d.astype(np.float32)
+    t_enter, t_exit, regions = scene_interval(rays_o, rays_d, near, far)
     hit = np.flatnonzero(t_exit > t_enter)
     if hit.size == 0:
         return rgb, acc
-    t, pts = sample_along_rays(rays_o[hit].astype(np.float32), rays_d[hit].astype(np.float32),
-                               t_enter[hit], t_exit[hit], n_samples, perturb=False)
-    sigma, color = scene_density_color(pts.reshape(-1, 3))          # (N_hit * S, ...)
+    t, pts = sample_along_rays(rays_o[hit], rays_d[hit], t_enter[hit], t_exit[hit], n_samples,
+                               perturb=False)
+    pts = pts.reshape(-1, 3)                                        # (N_hit * S, 3)
+    sigma = np.zeros(len(pts), dtype=np.float32)
+    color = np.zeros((len(pts), 3), dtype=np.float32)
+    for prim, (t_lo, t_hi) in zip(PRIMITIVES, regions[:, :, hit]):
+        inside = (t >= t_lo[:, None]) & (t <= t_hi[:, None])        # (N_hit, S), (N_hit, 1)
+        idx = np.flatnonzero(inside)                                # into the flat samples
+        x = np.take(pts, idx, axis=0) - np.float32(prim.centre)     # (M, 3), (3,) broadcast
+        _add_primitive(prim, x, idx, sigma, color)
     out, _ = volrend(sigma.reshape(t.shape), color.reshape(t.shape + (3,)),  # (N_hit, S[, 3])
                      deltas(t, t_exit[hit]))
     rgb[hit], acc[hit] = out["rgb"], out["acc"]
     return rgb, acc
 
 
-def render_image(H: int, W: int, focal: float, c2w: np.ndarray, n_samples: int = 128,
+def render_image(H: int, W: int, focal: float, c2w: np.ndarray, n_samples: int = 64,
                  chunk: int = 8192):
     """One H x W view of the scene, `chunk` rays at a time so memory stays bounded.
 
@@ -215,15 +291,18 @@ def random_poses(n: int, rng: np.random.Generator, elevation_deg=(10.0, 60.0)) -
     return sphere_poses(azimuth, elevation)
 
 
-def make_scene(n_train=100, n_val=10, n_test=60, H=100, W=100, focal=None, n_samples=128,
+def make_scene(n_train=100, n_val=10, n_test=60, H=100, W=100, focal=None, n_samples=64,
                seed=0) -> dict:
     """The synthetic data set in the lego npz layout (see data.load_lego), deterministic in seed.
 
     Train and val cameras are random_poses from one Generator(seed); the n_test poses lie on a
     circle at TEST_ELEVATION.  Images are render_image at n_samples per ray (stratified, no
     jitter, no supersampling; the samples span only the part of the ray that meets the scene).
-    Time on one core of a 2-core CPU: about 4 s for 100 + 10 views at 100 x 100 (60 test
-    poses cost nothing), 0.1 s for 16 views at 32 x 32.  Pure: callers may cache the result.
+    At the default 64 samples a pixel differs from a 1024-sample render by 0.1-0.2 / 255 on
+    average, by more than 5 / 255 at ~1% of pixels (colour edges); 128 samples halve that.
+    Measured on a shared 2-core CPU (one core used): 4.4-4.7 s for 100 + 10 views at
+    100 x 100 (the 60 test poses cost nothing), 0.1 s for 16 + 2 views at 32 x 32; time grows
+    with H * W * n_samples.  Pure: callers may cache the result.
     Returns:
         dict with images_train (n_train, H, W, 3) uint8, c2ws_train (n_train, 4, 4) float32,
         images_val, c2ws_val (same for n_val), c2ws_test (n_test, 4, 4) float32,
