@@ -37,7 +37,8 @@ PRESETS = {
 }
 FLAGS = ("resolution", "rays", "samples", "width", "depth", "skip", "color_width", "lr",
          "lr_final", "schedule", "iters", "minutes", "seed", "eval_every", "checkpoint_every",
-         "density_activation", "val_views")
+         "density_activation", "val_views", "grid", "grid_every", "grid_warmup", "micro_batch",
+         "L_x", "L_d")
 
 
 def parse_args(argv=None):
@@ -58,6 +59,13 @@ def parse_args(argv=None):
     p.add_argument("--lr-final", type=cli.positive_float)
     p.add_argument("--schedule", choices=["constant", "exponential", "cosine"])
     p.add_argument("--density-activation", choices=["relu", "softplus"])
+    p.add_argument("--grid", type=cli.nonnegative_int,
+                   help="occupancy grid cells per side (0 = dense sampling)")
+    p.add_argument("--grid-every", type=cli.positive_int, help="steps between grid refreshes")
+    p.add_argument("--grid-warmup", type=cli.nonnegative_int, help="steps before the first refresh")
+    p.add_argument("--micro-batch", type=cli.positive_int, help="rays per forward/backward chunk")
+    p.add_argument("--L-x", type=cli.nonnegative_int, help="PE frequencies of the position")
+    p.add_argument("--L-d", type=cli.nonnegative_int, help="PE frequencies of the direction")
     p.add_argument("--seed", type=int)
     p.add_argument("--eval-every", type=cli.positive_int)
     p.add_argument("--val-views", type=cli.positive_int, help="views scored at each evaluation")

@@ -119,6 +119,15 @@ class NeRFMLP:
         rgb = self.color.forward(self.color_in.forward(f, pe_d)).copy()   # (P, 3)
         return sigma, rgb
 
+    def density(self, pts: np.ndarray) -> np.ndarray:
+        """sigma only (trunk and density head, no colour branch): (P, 3) -> (P,).  No backward."""
+        pe_x, _ = positional_encoding(pts.astype(self.dtype, copy=False), self.L_x)
+        h = self.trunk_a.forward(pe_x)
+        if self.skip_layer is not None:
+            h = self.trunk_b.forward(np.maximum(self.skip_layer.forward(h, pe_x), 0))
+        raw = self.sigma_head.forward(h)[:, 0]
+        return np.maximum(raw, 0) if self.density_activation == "relu" else np.logaddexp(0, raw)
+
     def backward(self, dsigma: np.ndarray, drgb: np.ndarray) -> None:
         """Accumulate parameter gradients from dsigma (P,) and drgb (P, 3)."""
         df = self.color_in.backward(self.color.backward(drgb.astype(self.dtype, copy=False)))

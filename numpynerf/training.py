@@ -23,12 +23,13 @@ from .cameras import intrinsics
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .losses import image_psnr, mse_backward, mse_forward, psnr
 from .models import NeRFMLP
+from .occupancy import OccupancyGrid, ray_box_interval
 from .optim import Adam, make_schedule
 from .rays import RaysData, deltas, sample_along_rays
 from .render import volrend, volrend_backward
 from .views import render_image
 
-ARCH_KEYS = ("width", "depth", "skip", "color_width", "L_x", "L_d", "density_activation")
+ARCH_KEYS = ("width", "depth", "skip", "color_width", "L_x", "L_d", "density_activation", "grid")
 
 
 @dataclass
@@ -55,6 +56,11 @@ class NeRFConfig:
     val_views: int = 2            # views scored at intermediate evaluations (all at the end)
     checkpoint_every: int = 200
     chunk: int = 4096             # rays per chunk when rendering
+    grid: int = 0                 # occupancy grid cells per side (0 = dense sampling)
+    grid_every: int = 16          # steps between grid refreshes
+    grid_warmup: int = 64         # steps of in-box sampling before the first refresh
+    grid_threshold: float = 0.01  # a cell is empty when 1 - exp(-sigma delta) <= this
+    box: float = 1.5              # scene box [-box, box]^3 (rays are clipped to it with a grid)
     micro_batch: int = 512        # rays per forward/backward chunk inside one step
 
     def fingerprint(self) -> str:
@@ -85,7 +91,11 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.rays = RaysData(scene["images_train"], intrinsics(self.focal, self.H, self.W),
                              scene["c2ws_train"])
-        self.iteration, self.train_s, self.curve = 0, 0.0, []
+        self.iteration, self.train_s, self.curve, self.points_seen = 0, 0.0, [], 0
+        self.grid = None
+        if cfg.grid:
+            self.grid = OccupancyGrid(cfg.grid, -cfg.box, cfg.box, threshold=cfg.grid_threshold,
+                                      delta=2 * cfg.box * np.sqrt(3) / cfg.samples)
         self.data_fp = data_fingerprint(scene)
 
     def set_total_iters(self, iters: int):
@@ -95,17 +105,31 @@ class Trainer:
                                           self.cfg.iters)
 
     # ------------------------------------------------------------ one step
+    def ray_bounds(self, rays_o, rays_d):
+        """near, far of each ray: [near, far], clipped to the scene box when a grid is used."""
+        cfg = self.cfg
+        n = len(rays_d)
+        near, far = np.full(n, cfg.near, np.float32), np.full(n, cfg.far, np.float32)
+        if self.grid is not None:
+            t_in, t_out = ray_box_interval(rays_o, rays_d, -cfg.box, cfg.box)
+            np.maximum(near, t_in, out=near)
+            np.minimum(far, t_out, out=far)
+        return near, far
+
     def sample_batch(self):
-        """Rays, their colours and their stratified samples for one step."""
+        """Rays, colours, and stratified samples on the rays that meet the box (`hit`)."""
         rays_o, rays_d, target = self.rays.sample_rays(self.cfg.rays, self.rng)
-        t, pts = sample_along_rays(rays_o, rays_d, self.cfg.near, self.cfg.far,
+        near, far = self.ray_bounds(rays_o, rays_d)
+        hit = far > near                                                     # (N,) bool
+        t, pts = sample_along_rays(rays_o[hit], rays_d[hit], near[hit], far[hit],
                                    self.cfg.samples, perturb=True, rng=self.rng)
-        return rays_o, rays_d, target, t, pts
+        return rays_d[hit], target, hit, t, pts, deltas(t, far[hit])
 
     def step(self) -> float:
         """One optimisation step on cfg.rays rays; returns the batch MSE.
 
-        The batch goes through the MLP and the renderer `micro_batch` rays at a time, each
+        Rays that miss the scene box render as the black background (no samples, no gradient).
+        The others go through the MLP and the renderer `micro_batch` rays at a time, each
         chunk's gradients adding into the same `grads`; with dL/dC = 2 (C - C*) / (3 N) for the
         whole batch the sum is exactly the full-batch gradient.  Chunks keep every activation
         small enough to stay in cache, which makes the matrix products ~1.5x faster than one
@@ -113,35 +137,69 @@ class Trainer:
         """
         t0 = time.perf_counter()
         cfg = self.cfg
-        _, rays_d, target, t, pts = self.sample_batch()
-        N = len(t)
-        delta = deltas(t, cfg.far)                                           # (N, S)
+        rays_d, target, hit, t, pts, delta = self.sample_batch()
+        N = cfg.rays
+        sq_sum = float(np.sum(np.square(target[~hit], dtype=np.float64)))   # missed: C = 0
+        hit_target = target[hit]
         self.opt.zero_grad()
-        sq_sum = 0.0
-        for i in range(0, N, cfg.micro_batch):
-            j = min(i + cfg.micro_batch, N)
-            color, cache = self.forward_rays(pts[i:j], rays_d[i:j], delta[i:j])
-            loss, loss_cache = mse_forward(color, target[i:j])
-            sq_sum += loss * (j - i)
-            dsigma, drgb, _ = volrend_backward(mse_backward(loss_cache, (j - i) / N), cache)
-            self.model.backward(dsigma.reshape(-1), drgb.reshape(-1, 3))
+        for i in range(0, len(t), cfg.micro_batch):
+            j = min(i + cfg.micro_batch, len(t))
+            color, backward = self.forward_rays(pts[i:j], rays_d[i:j], delta[i:j])
+            loss, loss_cache = mse_forward(color, hit_target[i:j])
+            sq_sum += loss * 3 * (j - i)
+            backward(mse_backward(loss_cache, (j - i) / N))
         self.opt.step()
         self.iteration += 1
+        self.maybe_update_grid()
         self.train_s += time.perf_counter() - t0
-        return sq_sum / N
+        return sq_sum / (3 * N)
 
     def forward_rays(self, pts, rays_d, delta):
-        """MLP + volume rendering of n rays.  pts (n, S, 3), rays_d (n, 3), delta (n, S)."""
+        """MLP + volume rendering of n rays.  pts (n, S, 3), rays_d (n, 3), delta (n, S).
+
+        With a grid, only the samples in occupied cells go through the MLP (compacted with
+        `keep`); the others get sigma = 0.  Returns the colour (n, 3) and a backward(dcolor).
+        """
         n, S = delta.shape
-        dirs = np.broadcast_to(rays_d[:, None], (n, S, 3)).reshape(-1, 3)      # (n*S, 3)
-        sigma, rgb = self.model.forward(pts.reshape(-1, 3), dirs)
+        flat_pts = pts.reshape(-1, 3)                                          # (n*S, 3)
+        keep = None if self.grid is None else np.flatnonzero(self.grid.query(flat_pts))
+        ray_of = np.repeat(np.arange(n), S) if keep is None else keep // S     # ray of each point
+        sigma_k, rgb_k = self.model.forward(flat_pts if keep is None else flat_pts[keep],
+                                            rays_d[ray_of])
+        self.points_seen += len(sigma_k)
+        sigma, rgb = self.scatter(keep, n * S, sigma_k, rgb_k)
         out, cache = volrend(sigma.reshape(n, S), rgb.reshape(n, S, 3), delta)
-        return out["rgb"], cache
+
+        def backward(dcolor):
+            dsigma, drgb, _ = volrend_backward(dcolor, cache)
+            dsigma, drgb = dsigma.reshape(-1), drgb.reshape(-1, 3)
+            if keep is not None:
+                dsigma, drgb = dsigma[keep], drgb[keep]                        # gather back
+            self.model.backward(dsigma, drgb)
+        return out["rgb"], backward
+
+    @staticmethod
+    def scatter(keep, total, sigma_k, rgb_k):
+        """Put the kept samples' outputs back in place; dropped samples get sigma = 0."""
+        if keep is None:
+            return sigma_k, rgb_k
+        sigma = np.zeros(total, sigma_k.dtype)
+        rgb = np.zeros((total, 3), rgb_k.dtype)
+        sigma[keep], rgb[keep] = sigma_k, rgb_k
+        return sigma, rgb
+
+    def maybe_update_grid(self):
+        cfg = self.cfg
+        if self.grid is None or self.iteration < cfg.grid_warmup:
+            return
+        if (self.iteration - cfg.grid_warmup) % cfg.grid_every == 0:
+            self.grid.update(self.model.density, self.rng)
 
     # ------------------------------------------------------------ evaluation
     def render_view(self, c2w):
         return render_image(self.model, c2w, self.H, self.W, self.focal, self.cfg.near,
-                            self.cfg.far, self.cfg.samples, chunk=self.cfg.chunk)
+                            self.cfg.far, self.cfg.samples, chunk=self.cfg.chunk,
+                            grid=self.grid, box=self.cfg.box)
 
     def evaluate(self, n_views: int | None = None):
         """PSNR over whole validation images (the first n_views, or all).  Returns (psnr, first)."""
@@ -159,8 +217,10 @@ class Trainer:
     def save(self, path):
         meta = {"config": asdict(self.cfg), "iteration": self.iteration, "train_s": self.train_s,
                 "rng": self.rng.bit_generator.state, "curve": self.curve,
+                "points_seen": self.points_seen,
                 "fingerprint": {"config": self.cfg.fingerprint(), "data": self.data_fp}}
-        save_checkpoint(path, self.model.params, self.opt.state_dict(), meta)
+        extra = self.grid.state() if self.grid is not None else None
+        save_checkpoint(path, self.model.params, self.opt.state_dict(), meta, extra)
 
     def restore(self, path):
         """Load parameters, Adam state, RNG and counters; refuse a foreign checkpoint."""
@@ -179,11 +239,10 @@ class Trainer:
         self.iteration = int(ckpt["meta"]["iteration"])
         self.train_s = float(ckpt["meta"]["train_s"])
         self.curve = list(ckpt["meta"]["curve"])
+        self.points_seen = int(ckpt["meta"].get("points_seen", 0))
+        if self.grid is not None:
+            self.grid = OccupancyGrid.from_state(ckpt["extra"])
         return ckpt
-
-
-def train_psnr_of(loss: float) -> float:
-    return psnr(loss)
 
 
 __all__ = ["NeRFConfig", "Trainer", "data_fingerprint", "image_psnr"]

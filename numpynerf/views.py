@@ -1,51 +1,101 @@
 """Rendering with a trained model: rays -> samples -> MLP -> volume rendering, in chunks.
 
 No gradients here: this is the evaluation / novel-view path.  Rays are processed `chunk` at a
-time so memory stays bounded at any resolution (about chunk * samples * width * 4 bytes for
-the widest activation).
+time so memory stays bounded at any resolution.  Along each ray the samples are composited
+`group` at a time, front to back: a group g with transmittance T_g on entry adds
+    C += T_g C_g,   depth += T_g depth_g,   T_{g+1} = T_g T_final(g)
+where C_g, depth_g, T_final(g) are volrend's outputs for that group alone (this is exactly
+NeRF Eq. 3, split at group boundaries).  Two savings:
+  * early ray termination: rays with T_g < t_stop evaluate no further samples (they could
+    change the colour by at most t_stop);
+  * empty-space skipping: with an occupancy grid, rays are clipped to the scene box and only
+    samples in occupied cells reach the MLP.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .cameras import get_rays, intrinsics
+from .occupancy import ray_box_interval
 from .rays import deltas, sample_along_rays
 from .render import volrend
 
 
-def render_rays(model, rays_o, rays_d, near, far, n_samples, background=None, chunk=4096):
+def _bounds(rays_o, rays_d, near, far, grid, box):
+    n = len(rays_d)
+    lo, hi = np.full(n, near, np.float32), np.full(n, far, np.float32)
+    if grid is not None:
+        t_in, t_out = ray_box_interval(rays_o, rays_d, -box, box)
+        np.maximum(lo, t_in, out=lo)
+        np.minimum(hi, t_out, out=hi)
+    return lo, hi
+
+
+def _composite(model, d, t, pts, delta, grid, t_stop, group):
+    """Front-to-back compositing of n rays in groups of samples.  Returns C, depth, acc."""
+    n, S = t.shape
+    color, depth = np.zeros((n, 3), np.float32), np.zeros(n, np.float32)
+    trans = np.ones(n, np.float32)                                     # T on entry to a group
+    for s0 in range(0, S, group):
+        s1 = min(s0 + group, S)
+        live = np.flatnonzero(trans >= t_stop)                         # rays still visible
+        if len(live) == 0:
+            break
+        p = pts[live, s0:s1].reshape(-1, 3)                            # (l*G, 3)
+        keep = np.arange(len(p)) if grid is None else np.flatnonzero(grid.query(p))
+        sigma = np.zeros(len(p), np.float32)
+        rgb = np.zeros((len(p), 3), np.float32)
+        if len(keep):
+            dirs = d[live][keep // (s1 - s0)]                          # ray direction per point
+            sigma[keep], rgb[keep] = model.forward(p[keep], dirs)
+        out, _ = volrend(sigma.reshape(len(live), -1), rgb.reshape(len(live), -1, 3),
+                         delta[live, s0:s1], t=t[live, s0:s1])
+        color[live] += trans[live, None] * out["rgb"]
+        depth[live] += trans[live] * out["depth"]
+        trans[live] *= out["trans_final"]
+    return color, depth, 1.0 - trans
+
+
+def render_rays(model, rays_o, rays_d, near, far, n_samples, background=None, chunk=4096,
+                grid=None, box=1.5, t_stop=1e-4, group=16):
     """Render N rays without jitter.
 
     Args:
         model: has forward(pts (P, 3), dirs (P, 3)) -> sigma (P,), rgb (P, 3).
         rays_o, rays_d: (N, 3) float32.   near, far: scalars.
         background: None (black) or (3,) colour.
+        grid: optional OccupancyGrid (then rays are clipped to [-box, box]^3).
+        t_stop: early-termination threshold on transmittance (0 disables it).
     Returns:
         dict of 'rgb' (N, 3), 'depth' (N,) (expected depth, normalised by opacity where
-        opacity > 0), 'acc' (N,) float32.
+        opacity > 0, far where the ray is empty), 'acc' (N,) float32.
     """
     N = len(rays_d)
-    out = {"rgb": np.empty((N, 3), np.float32), "depth": np.empty(N, np.float32),
-           "acc": np.empty(N, np.float32)}
+    out = {"rgb": np.zeros((N, 3), np.float32), "depth": np.full(N, far, np.float32),
+           "acc": np.zeros(N, np.float32)}
     for i in range(0, N, chunk):
         o, d = rays_o[i:i + chunk], rays_d[i:i + chunk]
-        t, pts = sample_along_rays(o, d, near, far, n_samples, perturb=False)
-        n, S = t.shape
-        dirs = np.broadcast_to(d[:, None], (n, S, 3)).reshape(-1, 3)        # (n*S, 3)
-        sigma, rgb = model.forward(pts.reshape(-1, 3), dirs)
-        res, _ = volrend(sigma.reshape(n, S), rgb.reshape(n, S, 3), deltas(t, far),
-                         background=background, t=t)
-        out["rgb"][i:i + chunk] = res["rgb"]
-        out["acc"][i:i + chunk] = res["acc"]
-        out["depth"][i:i + chunk] = res["depth"] / np.maximum(res["acc"], 1e-6)
+        lo, hi = _bounds(o, d, near, far, grid, box)
+        hit = np.flatnonzero(hi > lo)                                  # rays that meet the box
+        if len(hit) == 0:
+            continue
+        t, pts = sample_along_rays(o[hit], d[hit], lo[hit], hi[hit], n_samples, perturb=False)
+        color, depth, acc = _composite(model, d[hit], t, pts, deltas(t, hi[hit]), grid,
+                                       t_stop, group)
+        out["rgb"][i + hit] = color
+        out["acc"][i + hit] = acc
+        out["depth"][i + hit] = np.where(acc > 1e-6, depth / np.maximum(acc, 1e-6), far)
+    if background is not None:
+        out["rgb"] += (1.0 - out["acc"])[:, None] * np.asarray(background, np.float32)
     return out
 
 
-def render_image(model, c2w, H, W, focal, near, far, n_samples, background=None, chunk=4096):
+def render_image(model, c2w, H, W, focal, near, far, n_samples, background=None, chunk=4096,
+                 grid=None, box=1.5):
     """One view (H, W).  Returns rgb (H, W, 3), depth (H, W), acc (H, W) float32."""
     rays_o, rays_d = get_rays(H, W, intrinsics(focal, H, W), c2w)
     res = render_rays(model, rays_o.astype(np.float32), rays_d.astype(np.float32),
-                      near, far, n_samples, background, chunk)
+                      near, far, n_samples, background, chunk, grid, box)
     return res["rgb"].reshape(H, W, 3), res["depth"].reshape(H, W), res["acc"].reshape(H, W)
 
 
