@@ -22,6 +22,7 @@ import numpy as np
 from . import cli, data, figures
 from .checkpoint import CheckpointError, load_checkpoint
 from .models import NeRFMLP
+from .occupancy import OccupancyGrid
 from .progress import Progress
 from .training import ARCH_KEYS
 from .views import depth_to_image, render_image
@@ -71,6 +72,7 @@ def load_model(path):
     Returns:
         model: NeRFMLP with the checkpoint's parameters.
         config: dict, the run's NeRFConfig fields (meta 'config').
+        grid: the run's OccupancyGrid, or None when it trained with dense sampling.
     Raises:
         cli.UsageError: the file is missing or damaged, or lacks a key the model needs.
     """
@@ -86,7 +88,7 @@ def load_model(path):
     if missing:
         raise cli.UsageError(f"{where}: meta 'config' lacks {', '.join(map(repr, missing))}")
     try:
-        model = NeRFMLP(**{key: config[key] for key in ARCH_KEYS})
+        model = NeRFMLP(**{key: config[key] for key in ARCH_KEYS if key != "grid"})
     except (TypeError, ValueError) as e:
         raise cli.UsageError(f"{where}: meta 'config' describes no valid model: {e}") from None
     for name, p in model.params.items():
@@ -97,7 +99,13 @@ def load_model(path):
             raise cli.UsageError(f"{where}: parameter {name!r} has shape {saved.shape}; "
                                  f"its config needs {p.shape}")
         p[...] = saved
-    return model, config
+    grid = None
+    if config.get("grid"):
+        try:
+            grid = OccupancyGrid.from_state(ckpt["extra"])
+        except KeyError as e:
+            raise cli.UsageError(f"{where}: trained with an occupancy grid but lacks {e}") from None
+    return model, config, grid
 
 
 def frame_paths(out: Path, i: int, depth: bool) -> list:
@@ -139,7 +147,7 @@ def write_gifs(out: Path, n_frames: int, depth: bool, fps: int) -> None:
 
 def render(args) -> int:
     """Load, skip the frames on disk, render the rest, write the GIFs."""
-    model, config = load_model(args.checkpoint)
+    model, config, grid = load_model(args.checkpoint)
     try:
         c2ws, focal = data.load_poses(args.poses)
     except data.DataError as e:                          # it names the file and the key
@@ -148,7 +156,8 @@ def render(args) -> int:
     res = args.resolution or int(config["resolution"])
     view = dict(H=res, W=res, focal=focal * res / POSES_RESOLUTION, near=config["near"],
                 far=config["far"], n_samples=args.samples or int(config["samples"]),
-                background=args.background, chunk=args.chunk)
+                background=args.background, chunk=args.chunk, grid=grid,
+                box=config.get("box", 1.5))
     todo = [i for i in range(len(c2ws))
             if not all(is_done(path, res) for path in frame_paths(out, i, args.depth))]
     if len(todo) < len(c2ws):

@@ -148,7 +148,8 @@ def test_background_parses_three_numbers():
 
 
 def test_load_model_names_what_the_checkpoint_lacks(inputs, tmp_path):
-    model, config = load_model(inputs["ckpt"])
+    model, config, grid = load_model(inputs["ckpt"])
+    assert grid is None                                   # trained without an occupancy grid
     assert config["width"] == 16 and set(model.params) == set(inputs["trainer"].model.params)
     params = dict(inputs["trainer"].model.params)
     params.pop("sigma.W")
