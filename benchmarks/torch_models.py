@@ -1,0 +1,215 @@
+"""numpynerf's models in plain PyTorch, as a speed (and sanity) baseline for the benchmarks.
+
+Only the benchmarks import this module, and only when torch is installed: PyTorch is never a
+dependency of numpynerf.  Everything is float32 on the CPU with 2 intra-op threads, written
+the obvious way (nn.Linear, torch.cat, autograd), no compilation.
+
+Same layouts as numpynerf:
+    gamma(x) = [x, sin(2^0 pi x), cos(2^0 pi x), ..., sin(2^{L-1} pi x), cos(2^{L-1} pi x)],
+        one (sin, cos) block of d features per frequency (numpynerf/encoding.py)
+    Field2D:  gamma_L(x) -> n_hidden x [Linear width + ReLU] -> Linear 3 -> Sigmoid
+    NeRFMLP:  trunk of `depth` Linear+ReLU, layer `skip` (1-based) sees [h, gamma_x(x)];
+              sigma = ReLU(Linear_1(h)); f = Linear_width(h);
+              rgb = sigmoid(Linear_3(ReLU(Linear_cw([f, gamma_d(d)]))))
+    volrend:  T_i = exp(-sum_{j<i} sigma_j delta_j) (cumsum in log space, no cumprod),
+              w_i = T_i (1 - exp(-sigma_i delta_i)), C = sum_i w_i c_i (black background)
+The `from_numpy` constructors copy a numpynerf model's parameters (numpy W is (Din, Dout),
+torch's weight is (Dout, Din)), so both start from the same initialisation.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+torch.set_num_threads(2)
+
+PHASE_FLOAT64_FROM_L = 13     # as numpynerf.encoding: float64 phase for large L
+
+
+def encoded_width(d: int, L: int) -> int:
+    return d * (2 * L + 1)
+
+
+def positional_encoding(x: torch.Tensor, L: int) -> torch.Tensor:
+    """x (N, d) -> (N, d (2L + 1)) in numpynerf's feature order."""
+    n, d = x.shape
+    if L == 0:
+        return x
+    phase_dtype = torch.float64 if L >= PHASE_FLOAT64_FROM_L else x.dtype
+    freqs = (2.0 ** torch.arange(L, dtype=torch.float64) * math.pi).to(phase_dtype)   # (L,)
+    phase = x.to(phase_dtype)[:, None, :] * freqs[None, :, None]                    # (N, L, d)
+    sc = torch.stack([torch.sin(phase), torch.cos(phase)], dim=2).to(x.dtype)        # (N, L, 2, d)
+    return torch.cat([x, sc.reshape(n, 2 * L * d)], dim=1)
+
+
+def _copy_linear(lin: nn.Linear, W: np.ndarray, b: np.ndarray) -> None:
+    with torch.no_grad():
+        lin.weight.copy_(torch.from_numpy(np.ascontiguousarray(W.T)))
+        lin.bias.copy_(torch.from_numpy(np.ascontiguousarray(b)))
+
+
+def n_params(model: nn.Module) -> int:
+    return int(sum(p.numel() for p in model.parameters()))
+
+
+# ---------------------------------------------------------------- 2D field
+class Field2DTorch(nn.Module):
+    """coords (N, 2) in [0, 1] -> rgb (N, 3)."""
+
+    def __init__(self, L=10, width=256, n_hidden=3):
+        super().__init__()
+        self.L = L
+        layers, d = [], encoded_width(2, L)
+        for _ in range(n_hidden):
+            layers += [nn.Linear(d, width), nn.ReLU()]
+            d = width
+        layers += [nn.Linear(d, 3), nn.Sigmoid()]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, coords: torch.Tensor) -> torch.Tensor:
+        return self.net(positional_encoding(coords, self.L))
+
+    @classmethod
+    def from_numpy(cls, np_model) -> "Field2DTorch":
+        """A copy of a numpynerf.models.Field2D (same shapes, same parameter values)."""
+        model = cls(np_model.L, np_model.width, np_model.n_hidden)
+        np_linears = [layer for layer in np_model.net.layers if "W" in layer.params]
+        t_linears = [m for m in model.net if isinstance(m, nn.Linear)]
+        assert len(np_linears) == len(t_linears)
+        for src, dst in zip(np_linears, t_linears):
+            _copy_linear(dst, src.params["W"], src.params["b"])
+        return model
+
+
+# ---------------------------------------------------------------- NeRF MLP
+class NeRFTorch(nn.Module):
+    """pts, dirs (P, 3) -> sigma (P,), rgb (P, 3).  Layers counted from 1 as in numpynerf."""
+
+    def __init__(self, L_x=10, L_d=4, width=256, depth=8, skip=5, color_width=128):
+        super().__init__()
+        if skip and not 2 <= skip <= depth:
+            raise ValueError(f"skip must be 0 or in [2, depth={depth}], got {skip}")
+        self.L_x, self.L_d, self.skip = L_x, L_d, skip
+        dx, dd = encoded_width(3, L_x), encoded_width(3, L_d)
+        self.trunk = nn.ModuleList()
+        for i in range(1, depth + 1):           # layer i; the skip layer sees [h, gamma_x]
+            d_in = dx if i == 1 else width + (dx if i == skip else 0)
+            self.trunk.append(nn.Linear(d_in, width))
+        self.sigma_head = nn.Linear(width, 1)
+        self.feature = nn.Linear(width, width)
+        self.color_in = nn.Linear(width + dd, color_width)
+        self.color_out = nn.Linear(color_width, 3)
+
+    def forward(self, pts: torch.Tensor, dirs: torch.Tensor):
+        pe_x = positional_encoding(pts, self.L_x)                 # (P, 63)
+        pe_d = positional_encoding(dirs, self.L_d)                # (P, 27)
+        h = pe_x
+        for i, layer in enumerate(self.trunk, start=1):
+            if i == self.skip:
+                h = torch.cat([h, pe_x], dim=1)                   # [h_{skip-1}, gamma_x(x)]
+            h = torch.relu(layer(h))
+        sigma = torch.relu(self.sigma_head(h))[:, 0]              # (P,)
+        f = self.feature(h)                                       # (P, width), no activation
+        c = torch.relu(self.color_in(torch.cat([f, pe_d], dim=1)))
+        rgb = torch.sigmoid(self.color_out(c))                    # (P, 3)
+        return sigma, rgb
+
+    @classmethod
+    def from_numpy(cls, m) -> "NeRFTorch":
+        """A copy of a numpynerf.models.NeRFMLP with ReLU density (same shapes and values)."""
+        if m.density_activation != "relu":
+            raise ValueError("NeRFTorch implements the ReLU density only")
+        width = m.feature.params["W"].shape[0]
+        trunk_np = [l for l in m.trunk_a.layers if "W" in l.params]
+        skip = 0
+        if m.skip_layer is not None:
+            skip = len(trunk_np) + 1
+            trunk_np += [m.skip_layer] + [l for l in m.trunk_b.layers if "W" in l.params]
+        color_width = m.color_in.params["Wa"].shape[1]
+        model = cls(m.L_x, m.L_d, width, len(trunk_np), skip, color_width)
+        for layer, src in zip(model.trunk, trunk_np):
+            if "Wa" in src.params:          # LinearCat: [h, gamma] W = h Wa + gamma Wb
+                W = np.concatenate([src.params["Wa"], src.params["Wb"]], axis=0)
+            else:
+                W = src.params["W"]
+            _copy_linear(layer, W, src.params["b"])
+        _copy_linear(model.sigma_head, m.sigma_head.params["W"], m.sigma_head.params["b"])
+        _copy_linear(model.feature, m.feature.params["W"], m.feature.params["b"])
+        ci = m.color_in.params
+        _copy_linear(model.color_in, np.concatenate([ci["Wa"], ci["Wb"]], axis=0), ci["b"])
+        lin = [l for l in m.color.layers if "W" in l.params][0]
+        _copy_linear(model.color_out, lin.params["W"], lin.params["b"])
+        return model
+
+
+def volrend(sigma: torch.Tensor, rgb: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """sigma (N, S), rgb (N, S, 3), delta (N, S) -> colour (N, 3) on a black background."""
+    tau = sigma * delta
+    log_T = -torch.cumsum(tau, dim=1)                                        # -sum_{j<=i}
+    log_T = torch.cat([torch.zeros_like(log_T[:, :1]), log_T[:, :-1]], dim=1)  # -sum_{j<i}
+    weights = torch.exp(log_T) * (-torch.expm1(-tau))                         # T_i alpha_i
+    return torch.einsum("ns,nsc->nc", weights, rgb)
+
+
+# ---------------------------------------------------------------- training steps
+def set_lr(opt: torch.optim.Optimizer, lr: float) -> None:
+    for group in opt.param_groups:
+        group["lr"] = lr
+
+
+def make_adam(model: nn.Module, lr: float) -> torch.optim.Adam:
+    """Adam as numpynerf.optim.Adam: betas (0.9, 0.999), eps 1e-8, bias-corrected."""
+    return torch.optim.Adam(model.parameters(), lr=lr, betas=(0.9, 0.999), eps=1e-8)
+
+
+def field2d_step(model: Field2DTorch, opt, coords: np.ndarray, colors: np.ndarray) -> float:
+    """One Adam step on MSE(F(coords), colors); numpy inputs (N, 2), (N, 3).  Returns the loss."""
+    x, y = torch.from_numpy(coords), torch.from_numpy(colors)
+    opt.zero_grad(set_to_none=False)
+    loss = torch.mean((model(x) - y) ** 2)
+    loss.backward()
+    opt.step()
+    return float(loss.detach())
+
+
+@torch.no_grad()
+def render_field(model: Field2DTorch, H: int, W: int, chunk: int = 65536) -> np.ndarray:
+    """The whole image (H, W, 3) from the field, at numpynerf's pixel centres."""
+    from numpynerf.field2d import pixel_coords
+    coords = torch.from_numpy(pixel_coords(H, W))
+    out = torch.cat([model(coords[i:i + chunk]) for i in range(0, H * W, chunk)])
+    return out.numpy().reshape(H, W, 3)
+
+
+def nerf_step(model: NeRFTorch, opt, rays_d: np.ndarray, target: np.ndarray, hit: np.ndarray,
+              pts: np.ndarray, delta: np.ndarray, micro_batch: int = 512) -> float:
+    """One Adam step on the batch MSE of rendered colours, as numpynerf's Trainer.step.
+
+    Inputs as Trainer.sample_batch() returns them (numpy float32): target (N, 3) for all N rays,
+    hit (N,) the rays that meet the scene, and for those M rays rays_d (M, 3), pts (M, S, 3),
+    delta (M, S).  Missed rays render black (a constant loss, no gradient).  The hit rays go
+    through `micro_batch` rays at a time, each chunk's loss weighted by 1 / (3 N) so the
+    accumulated gradient is the full-batch one (and activations stay small).  Every sample
+    goes through the MLP (no occupancy grid).  Returns the batch MSE.
+    """
+    N = len(target)
+    M, S = delta.shape
+    sq_sum = float(np.sum(np.square(target[~hit], dtype=np.float64)))
+    pts_t, d_t = torch.from_numpy(pts), torch.from_numpy(rays_d)
+    delta_t = torch.from_numpy(delta)
+    target_t = torch.from_numpy(np.ascontiguousarray(target[hit]))
+    opt.zero_grad(set_to_none=False)
+    for i in range(0, M, micro_batch):
+        j = min(i + micro_batch, M)
+        n = j - i
+        dirs = d_t[i:j, None].expand(n, S, 3).reshape(-1, 3)
+        sigma, rgb = model(pts_t[i:j].reshape(-1, 3), dirs)
+        color = volrend(sigma.reshape(n, S), rgb.reshape(n, S, 3), delta_t[i:j])
+        sq = torch.sum((color - target_t[i:j]) ** 2)
+        (sq / (3 * N)).backward()
+        sq_sum += float(sq.detach())
+    opt.step()
+    return sq_sum / (3 * N)
