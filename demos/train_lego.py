@@ -134,21 +134,21 @@ def train_loop(trainer: Trainer, args, out: Path, snapshots: list) -> int:
     """Train until cfg.iters or cfg.minutes; evaluate and checkpoint on schedule."""
     cfg, ckpt = trainer.cfg, out / "checkpoint.npz"
     budget = cfg.minutes * 60 if cfg.minutes else float("inf")
-    fit_iters_to_budget = cfg.minutes is not None and args.iters is None and not args.resume
-    bar, val = Progress(cfg.iters, "train"), float("nan")
+    timed = cfg.minutes is not None and args.iters is None      # stop on the clock only
+    iters = 10 ** 9 if timed else cfg.iters
+    bar = Progress(int(budget) if timed else cfg.iters, "train (s)" if timed else "train")
+    val = float("nan")
     try:
-        while trainer.iteration < cfg.iters and trainer.train_s < budget:
+        while trainer.iteration < iters and trainer.train_s < budget:
             loss = trainer.step()
-            if fit_iters_to_budget and trainer.iteration == 3:      # schedule spans the budget
-                trainer.set_total_iters(int(budget / (trainer.train_s / 3)))
-                bar.total = cfg.iters
             if trainer.iteration % cfg.eval_every == 0:
                 val, view = trainer.evaluate(cfg.val_views)
                 trainer.record(val, loss)
                 snapshots.append((trainer.iteration, view))
             if trainer.iteration % cfg.checkpoint_every == 0:
                 trainer.save(ckpt)
-            bar.update(trainer.iteration, loss=f"{loss:.5f}", val=f"{val:.2f} dB")
+            bar.update(int(trainer.train_s) if timed else trainer.iteration,
+                       it=trainer.iteration, loss=f"{loss:.5f}", val=f"{val:.2f} dB")
     except KeyboardInterrupt:
         bar.close()
         trainer.save(ckpt)

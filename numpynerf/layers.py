@@ -102,6 +102,13 @@ class Layer:
         for g in self.grads.values():
             g.fill(0)
 
+    def _ones(self, n, dtype):
+        """(n,) ones, kept between calls: 1^T dy is the column sum of dy."""
+        ones = self._pool.get("ones")
+        if ones is None or ones.dtype != dtype or ones.shape[0] < n:
+            ones = self._pool["ones"] = np.ones(n, dtype)
+        return ones[:n]
+
 
 class Linear(Layer):
     """y = x W + b with PyTorch's default init: W, b ~ U(-1/sqrt(Din), 1/sqrt(Din))."""
@@ -130,7 +137,7 @@ class Linear(Layer):
         gW = self._buffer("gW", W.shape, W.dtype)
         np.matmul(self.x.T, dy, out=gW)
         self.grads["W"] += gW
-        self.grads["b"] += dy.sum(axis=0)
+        self.grads["b"] += self._ones(dy.shape[0], dy.dtype) @ dy   # sum over rows, as a BLAS gemv
         if not self.need_dx:
             return None
         dx = self._buffer("dx", self.x.shape, W.dtype)

@@ -50,13 +50,15 @@ class NeRFMLP:
 
         h_1..h_{skip-1} = ReLU(Linear(...gamma_x(x)))              trunk, `width` wide
         h_skip..h_depth = ReLU(Linear([h_{skip-1}, gamma_x(x)]))    PE(x) re-injected at layer `skip`
-        sigma           = act(Linear_1(h_depth))                    act = ReLU (or softplus)
-        f               = Linear_width(h_depth)                     no activation
+        [s, f]          = Linear_{1 + width}(h_depth)               no activation
+        sigma           = act(s)                                    act = ReLU (or softplus)
         rgb             = sigmoid(Linear_3(ReLU(Linear_cw([f, gamma_d(d)]))))
 
     Layers are counted from 1, as in the paper: skip = 5 means the fifth Linear sees
     [h_4, gamma_x(x)] (63 + 256 inputs at the defaults); skip = 0 disables the re-injection.
     Points come as a flat list (P, 3), so callers may drop empty-space samples before the MLP.
+    The density head and the feature layer are one Linear (column 0 is the density): the same
+    maths as two layers, but one matrix product each way instead of a slow (P, 1) x (1, width).
     """
 
     def __init__(self, L_x=10, L_d=4, width=256, depth=8, skip=5, color_width=128,
@@ -75,14 +77,13 @@ class NeRFMLP:
             self.trunk_b = self._trunk(width, width, depth - n_a - 1, rng, dtype)
         else:
             self.skip_layer = self.trunk_b = None
-        self.sigma_head = Linear(width, 1, rng, dtype, reuse=True)
-        self.feature = Linear(width, width, rng, dtype, reuse=True)
+        self.head = Linear(width, 1 + width, rng, dtype, reuse=True)  # [raw sigma, feature]
         self.color_in = LinearCat(width, dd, color_width, rng, dtype, reuse=True)   # [f, gamma_d(d)]
         self.color = Sequential([ReLU(), Linear(color_width, 3, rng, dtype), Sigmoid()], copy=False)
         self.params, self.grads = {}, {}
         for prefix, part in [("trunk_a", self.trunk_a), ("skip", self.skip_layer),
-                             ("trunk_b", self.trunk_b), ("sigma", self.sigma_head),
-                             ("feature", self.feature), ("color_in", self.color_in),
+                             ("trunk_b", self.trunk_b), ("head", self.head),
+                             ("color_in", self.color_in),
                              ("color", self.color)]:
             if part is not None:
                 self.params.update({f"{prefix}.{k}": v for k, v in part.params.items()})
@@ -109,13 +110,13 @@ class NeRFMLP:
             h = np.maximum(self.skip_layer.forward(h, pe_x), 0)  # ReLU(Linear([h, gamma_x]))
             self._h_skip = h
             h = self.trunk_b.forward(h)                        # (P, width)
-        raw = self.sigma_head.forward(h)[:, 0]                 # (P,)
+        y = self.head.forward(h)                               # (P, 1 + width)
+        raw, f = y[:, 0], y[:, 1:]                             # views: raw sigma, feature
         if self.density_activation == "relu":
             sigma = np.maximum(raw, 0)
         else:
             sigma = np.logaddexp(0, raw)
         self._raw = raw.copy()
-        f = self.feature.forward(h)                            # (P, width)
         rgb = self.color.forward(self.color_in.forward(f, pe_d)).copy()   # (P, 3)
         return sigma, rgb
 
@@ -125,18 +126,19 @@ class NeRFMLP:
         h = self.trunk_a.forward(pe_x)
         if self.skip_layer is not None:
             h = self.trunk_b.forward(np.maximum(self.skip_layer.forward(h, pe_x), 0))
-        raw = self.sigma_head.forward(h)[:, 0]
+        raw = self.head.forward(h)[:, 0]
         return np.maximum(raw, 0) if self.density_activation == "relu" else np.logaddexp(0, raw)
 
     def backward(self, dsigma: np.ndarray, drgb: np.ndarray) -> None:
         """Accumulate parameter gradients from dsigma (P,) and drgb (P, 3)."""
         df = self.color_in.backward(self.color.backward(drgb.astype(self.dtype, copy=False)))
-        dh = self.feature.backward(df).copy()                  # (P, width)
+        dy = np.empty((len(df), 1 + df.shape[1]), self.dtype)  # d[raw sigma, feature]
         if self.density_activation == "relu":
-            draw = dsigma * (self._raw > 0)                    # relu'(0) = 0
+            np.multiply(dsigma, self._raw > 0, out=dy[:, 0])   # relu'(0) = 0
         else:
-            draw = dsigma * sigmoid(self._raw)
-        dh += self.sigma_head.backward(draw.astype(self.dtype, copy=False)[:, None])
+            np.multiply(dsigma, sigmoid(self._raw), out=dy[:, 0])
+        dy[:, 1:] = df
+        dh = self.head.backward(dy)                            # (P, width)
         if self.skip_layer is not None:
             dh = self.trunk_b.backward(dh)
             dh *= self._h_skip > 0                             # the skip layer's ReLU

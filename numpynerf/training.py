@@ -87,7 +87,6 @@ class Trainer:
         self.model = NeRFMLP(cfg.L_x, cfg.L_d, cfg.width, cfg.depth, cfg.skip, cfg.color_width,
                              cfg.density_activation, seed=cfg.seed)
         self.opt = Adam(self.model.params, self.model.grads, lr=cfg.lr)
-        self.set_total_iters(cfg.iters)
         self.rng = np.random.default_rng(cfg.seed)
         self.rays = RaysData(scene["images_train"], intrinsics(self.focal, self.H, self.W),
                              scene["c2ws_train"])
@@ -97,12 +96,22 @@ class Trainer:
             self.grid = OccupancyGrid(cfg.grid, -cfg.box, cfg.box, threshold=cfg.grid_threshold,
                                       delta=2 * cfg.box * np.sqrt(3) / cfg.samples)
         self.data_fp = data_fingerprint(scene)
+        self.set_schedule()
 
-    def set_total_iters(self, iters: int):
-        """Set cfg.iters, the length the learning-rate schedule decays over."""
-        self.cfg.iters = max(int(iters), 1)
-        self.opt.schedule = make_schedule(self.cfg.schedule, self.cfg.lr, self.cfg.lr_final,
-                                          self.cfg.iters)
+    def set_schedule(self):
+        """The learning rate decays over cfg.iters steps, or over cfg.minutes of training.
+
+        With a time budget the schedule follows the training clock, lr = schedule(train_s /
+        budget): however fast the steps get (the occupancy grid speeds them up as it empties),
+        the decay ends when the budget does.  Runs given in iterations stay deterministic.
+        """
+        cfg = self.cfg
+        if cfg.minutes is None:
+            self.opt.schedule = make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters)
+            return
+        by_fraction = make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, 1)
+        budget = cfg.minutes * 60.0
+        self.opt.schedule = lambda t: by_fraction(min(1.0, self.train_s / budget))
 
     # ------------------------------------------------------------ one step
     def ray_bounds(self, rays_o, rays_d):

@@ -14,7 +14,7 @@ def test_assignment_architecture():
     # layer 5 sees [h_4, PE(x)]: its weight is split into the h rows and the PE rows
     assert p["skip.Wa"].shape == (256, 256) and p["skip.Wb"].shape == (63, 256)
     assert len([k for k in p if k.startswith("trunk_b") and k.endswith("W")]) == 3
-    assert p["sigma.W"].shape == (256, 1) and p["feature.W"].shape == (256, 256)
+    assert p["head.W"].shape == (256, 1 + 256)                 # [density, feature] in one Linear
     assert p["color_in.Wa"].shape == (256, 128) and p["color_in.Wb"].shape == (27, 128)
     assert p["color.1.W"].shape == (128, 3)
     assert m.n_params == (63 * 256 + 3 * 256 * 256 + 319 * 256 + 3 * 256 * 256 + 8 * 256
@@ -33,7 +33,7 @@ def test_grad_nerf_mlp(act, skip):
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     ws, wc = rng.standard_normal(7), rng.standard_normal((7, 3))
     if act == "relu":                      # keep the density pre-activations away from the kink
-        m.params["sigma.b"][...] = 3.0
+        m.params["head.b"][0] = 3.0
 
     def loss():
         sigma, rgb = m.forward(pts, dirs)

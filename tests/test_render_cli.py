@@ -152,9 +152,9 @@ def test_load_model_names_what_the_checkpoint_lacks(inputs, tmp_path):
     assert grid is None                                   # trained without an occupancy grid
     assert config["width"] == 16 and set(model.params) == set(inputs["trainer"].model.params)
     params = dict(inputs["trainer"].model.params)
-    params.pop("sigma.W")
+    params.pop("head.W")
     save_checkpoint(tmp_path / "no_param.npz", params, {}, {"config": config})
-    with pytest.raises(cli.UsageError, match="lacks parameter 'sigma.W'"):
+    with pytest.raises(cli.UsageError, match="lacks parameter 'head.W'"):
         load_model(tmp_path / "no_param.npz")
     save_checkpoint(tmp_path / "no_config.npz", params, {}, {"iteration": 1})
     with pytest.raises(cli.UsageError, match="no meta 'config'"):
