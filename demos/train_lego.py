@@ -38,7 +38,7 @@ PRESETS = {
 FLAGS = ("resolution", "rays", "samples", "width", "depth", "skip", "color_width", "lr",
          "lr_final", "schedule", "iters", "minutes", "seed", "eval_every", "checkpoint_every",
          "density_activation", "val_views", "grid", "grid_every", "grid_warmup", "micro_batch",
-         "L_x", "L_d")
+         "L_x", "L_d", "importance")
 
 
 def parse_args(argv=None):
@@ -63,6 +63,8 @@ def parse_args(argv=None):
                    help="occupancy grid cells per side (0 = dense sampling)")
     p.add_argument("--grid-every", type=cli.positive_int, help="steps between grid refreshes")
     p.add_argument("--grid-warmup", type=cli.nonnegative_int, help="steps before the first refresh")
+    p.add_argument("--importance", type=cli.nonnegative_int,
+                   help="extra depths per ray from a coarse pass (hierarchical sampling)")
     p.add_argument("--micro-batch", type=cli.positive_int, help="rays per forward/backward chunk")
     p.add_argument("--L-x", type=cli.nonnegative_int, help="PE frequencies of the position")
     p.add_argument("--L-d", type=cli.nonnegative_int, help="PE frequencies of the direction")

@@ -57,6 +57,7 @@ class FitConfig:
     layers: int = 3                   # hidden [Linear + ReLU] layers
     seed: int = 0
     eval_every: int = 100
+    micro_batch: int = 5000           # pixels per forward/backward chunk (same gradient, faster)
 
 
 @dataclass
@@ -84,8 +85,13 @@ def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=Non
         t0 = time.perf_counter()
         coords, colors = sampler.sample(cfg.batch, rng)
         opt.zero_grad()
-        loss, cache = mse_forward(model.forward(coords), colors)
-        model.backward(mse_backward(cache))
+        loss = 0.0
+        for i in range(0, cfg.batch, cfg.micro_batch):       # chunks add up the batch gradient
+            part, cache = mse_forward(model.forward(coords[i:i + cfg.micro_batch]),
+                                      colors[i:i + cfg.micro_batch])
+            share = len(cache[0]) / cfg.batch
+            model.backward(mse_backward(cache, share))
+            loss += part * share
         opt.step()
         result.train_s += time.perf_counter() - t0
         if it % cfg.eval_every == 0 or it == cfg.iters or it in snapshot_iters:

@@ -154,3 +154,42 @@ def deltas(t, far) -> np.ndarray:
     delta[:, :-1] = t[:, 1:] - t[:, :-1]                               # (N, S-1)
     delta[:, -1] = np.asarray(far, dtype=t.dtype) - t[:, -1]           # scalar or (N,)
     return delta
+
+
+def sample_pdf(edges, weights, n_samples: int, perturb: bool, rng=None) -> np.ndarray:
+    """Hierarchical sampling (NeRF Sec. 5.2): depths drawn from the coarse weights.
+
+    The coarse pass gives weights w_i on bins [e_i, e_{i+1}).  Read as a piecewise-constant
+    PDF p(t) = w_i / (sum w (e_{i+1} - e_i)) on bin i, its CDF at the edges is
+        F(e_0) = 0,   F(e_{i+1}) = sum_{j<=i} w_j / sum_j w_j,
+    linear inside each bin.  Inverse-CDF sampling: draw u ~ U[0, 1) (or an even grid
+    u_k = (k + 0.5) / n without perturb), find the bin i with F(e_i) <= u < F(e_{i+1}), and
+        t = e_i + (u - F(e_i)) / (F(e_{i+1}) - F(e_i)) * (e_{i+1} - e_i).
+    All rays are searched at once: row r's CDF is shifted by r, so one np.searchsorted over the
+    flattened, globally increasing array finds every bin -- no Python loop over rays.
+
+    Args:
+        edges: (N, S+1) increasing bin edges.   weights: (N, S) >= 0 coarse weights.
+        n_samples: depths to draw per ray.   perturb: random u (training) or an even grid.
+    Returns:
+        t: (N, n_samples) sorted depths in [e_0, e_S], dtype of edges.
+    """
+    N, S = weights.shape
+    w = weights.astype(np.float64) + 1e-5                     # no empty PDF: a little uniform
+    cdf = np.zeros((N, S + 1))
+    np.cumsum(w, axis=1, out=cdf[:, 1:])
+    cdf /= cdf[:, -1:]                                          # (N, S+1), 0 .. 1
+    if perturb:
+        u = np.sort(rng.random((N, n_samples)), axis=1)        # (N, n)
+    else:
+        u = np.broadcast_to((np.arange(n_samples) + 0.5) / n_samples, (N, n_samples))
+    rows = np.arange(N)[:, None]                               # (N, 1)
+    flat = (cdf + 2 * rows).ravel()                            # row r lives in [2r, 2r + 1]
+    pos = np.searchsorted(flat, (u + 2 * rows).ravel(), side="right").reshape(N, n_samples)
+    i = np.clip(pos - rows * (S + 1) - 1, 0, S - 1)            # bin index in the row
+    c0 = np.take_along_axis(cdf, i, axis=1)
+    c1 = np.take_along_axis(cdf, i + 1, axis=1)
+    e0 = np.take_along_axis(edges, i, axis=1)
+    e1 = np.take_along_axis(edges, i + 1, axis=1)
+    frac = np.clip((u - c0) / np.maximum(c1 - c0, 1e-12), 0.0, 1.0)
+    return (e0 + frac * (e1 - e0)).astype(edges.dtype)

@@ -157,7 +157,7 @@ def render(args) -> int:
     view = dict(H=res, W=res, focal=focal * res / POSES_RESOLUTION, near=config["near"],
                 far=config["far"], n_samples=args.samples or int(config["samples"]),
                 background=args.background, chunk=args.chunk, grid=grid,
-                box=config.get("box", 1.5))
+                box=config.get("box", 1.5), importance=config.get("importance", 0))
     todo = [i for i in range(len(c2ws))
             if not all(is_done(path, res) for path in frame_paths(out, i, args.depth))]
     if len(todo) < len(c2ws):

@@ -27,7 +27,7 @@ from .occupancy import OccupancyGrid, ray_box_interval
 from .optim import Adam, make_schedule
 from .rays import RaysData, deltas, sample_along_rays
 from .render import volrend, volrend_backward
-from .views import render_image
+from .views import refine_depths, render_image
 
 ARCH_KEYS = ("width", "depth", "skip", "color_width", "L_x", "L_d", "density_activation", "grid")
 
@@ -61,6 +61,7 @@ class NeRFConfig:
     grid_warmup: int = 64         # steps of in-box sampling before the first refresh
     grid_threshold: float = 0.01  # a cell is empty when 1 - exp(-sigma delta) <= this
     box: float = 1.5              # scene box [-box, box]^3 (rays are clipped to it with a grid)
+    importance: int = 0           # extra depths per ray drawn from a coarse pass (0 = none)
     micro_batch: int = 512        # rays per forward/backward chunk inside one step
 
     def fingerprint(self) -> str:
@@ -132,6 +133,9 @@ class Trainer:
         hit = far > near                                                     # (N,) bool
         t, pts = sample_along_rays(rays_o[hit], rays_d[hit], near[hit], far[hit],
                                    self.cfg.samples, perturb=True, rng=self.rng)
+        if self.cfg.importance:
+            t, pts = refine_depths(self.model, rays_o[hit], rays_d[hit], t, near[hit], far[hit],
+                                   self.cfg.importance, self.grid, perturb=True, rng=self.rng)
         return rays_d[hit], target, hit, t, pts, deltas(t, far[hit])
 
     def step(self) -> float:
@@ -208,7 +212,7 @@ class Trainer:
     def render_view(self, c2w):
         return render_image(self.model, c2w, self.H, self.W, self.focal, self.cfg.near,
                             self.cfg.far, self.cfg.samples, chunk=self.cfg.chunk,
-                            grid=self.grid, box=self.cfg.box)
+                            grid=self.grid, box=self.cfg.box, importance=self.cfg.importance)
 
     def evaluate(self, n_views: int | None = None):
         """PSNR over whole validation images (the first n_views, or all).  Returns (psnr, first)."""

@@ -17,7 +17,7 @@ import numpy as np
 
 from .cameras import get_rays, intrinsics
 from .occupancy import ray_box_interval
-from .rays import deltas, sample_along_rays
+from .rays import deltas, sample_along_rays, sample_pdf
 from .render import volrend
 
 
@@ -29,6 +29,33 @@ def _bounds(rays_o, rays_d, near, far, grid, box):
         np.maximum(lo, t_in, out=lo)
         np.minimum(hi, t_out, out=hi)
     return lo, hi
+
+
+def refine_depths(model, rays_o, rays_d, t, near, far, n_fine, grid=None, perturb=False,
+                  rng=None):
+    """Hierarchical sampling: add n_fine depths drawn from a coarse, density-only pass.
+
+    The coarse weights w_i = T_i (1 - exp(-sigma_i delta_i)) need only sigma (model.density,
+    no colour branch, no gradient).  Fine depths come from their PDF (rays.sample_pdf) and are
+    merged with the coarse ones, so both are rendered together.
+    Args:
+        rays_o, rays_d: (n, 3).   t: (n, S) coarse depths on bins of [near, far] (n,) each.
+    Returns:
+        t_all: (n, S + n_fine) sorted depths;  pts: (n, S + n_fine, 3).
+    """
+    n, S = t.shape
+    pts = rays_o[:, None] + t[..., None] * rays_d[:, None]              # (n, S, 3)
+    flat = pts.reshape(-1, 3)
+    keep = np.arange(len(flat)) if grid is None else np.flatnonzero(grid.query(flat))
+    sigma = np.zeros(len(flat), np.float32)
+    if len(keep):
+        sigma[keep] = model.density(flat[keep])
+    out, _ = volrend(sigma.reshape(n, S), np.zeros((n, S, 3), np.float32), deltas(t, far))
+    frac = np.arange(S + 1, dtype=np.float32) / S
+    edges = near[:, None] + (far - near)[:, None] * frac                  # (n, S+1) bin edges
+    t_fine = sample_pdf(edges, out["weights"], n_fine, perturb, rng)
+    t_all = np.sort(np.concatenate([t, t_fine], axis=1), axis=1)        # (n, S + n_fine)
+    return t_all, rays_o[:, None] + t_all[..., None] * rays_d[:, None]
 
 
 def _composite(model, d, t, pts, delta, grid, t_stop, group):
@@ -57,7 +84,7 @@ def _composite(model, d, t, pts, delta, grid, t_stop, group):
 
 
 def render_rays(model, rays_o, rays_d, near, far, n_samples, background=None, chunk=4096,
-                grid=None, box=1.5, t_stop=1e-4, group=16):
+                grid=None, box=1.5, t_stop=1e-4, group=16, importance=0):
     """Render N rays without jitter.
 
     Args:
@@ -66,6 +93,7 @@ def render_rays(model, rays_o, rays_d, near, far, n_samples, background=None, ch
         background: None (black) or (3,) colour.
         grid: optional OccupancyGrid (then rays are clipped to [-box, box]^3).
         t_stop: early-termination threshold on transmittance (0 disables it).
+        importance: extra depths per ray from a coarse pass (refine_depths); 0 = none.
     Returns:
         dict of 'rgb' (N, 3), 'depth' (N,) (expected depth, normalised by opacity where
         opacity > 0, far where the ray is empty), 'acc' (N,) float32.
@@ -80,6 +108,8 @@ def render_rays(model, rays_o, rays_d, near, far, n_samples, background=None, ch
         if len(hit) == 0:
             continue
         t, pts = sample_along_rays(o[hit], d[hit], lo[hit], hi[hit], n_samples, perturb=False)
+        if importance:
+            t, pts = refine_depths(model, o[hit], d[hit], t, lo[hit], hi[hit], importance, grid)
         color, depth, acc = _composite(model, d[hit], t, pts, deltas(t, hi[hit]), grid,
                                        t_stop, group)
         out["rgb"][i + hit] = color
@@ -91,11 +121,12 @@ def render_rays(model, rays_o, rays_d, near, far, n_samples, background=None, ch
 
 
 def render_image(model, c2w, H, W, focal, near, far, n_samples, background=None, chunk=4096,
-                 grid=None, box=1.5):
+                 grid=None, box=1.5, importance=0):
     """One view (H, W).  Returns rgb (H, W, 3), depth (H, W), acc (H, W) float32."""
     rays_o, rays_d = get_rays(H, W, intrinsics(focal, H, W), c2w)
     res = render_rays(model, rays_o.astype(np.float32), rays_d.astype(np.float32),
-                      near, far, n_samples, background, chunk, grid, box)
+                      near, far, n_samples, background, chunk, grid, box,
+                      importance=importance)
     return res["rgb"].reshape(H, W, 3), res["depth"].reshape(H, W), res["acc"].reshape(H, W)
 
 

@@ -1,0 +1,182 @@
+"""Empty-space skipping: the grid, compaction/scatter, early termination, importance sampling."""
+import numpy as np
+import pytest
+
+from numpynerf.cameras import get_rays, intrinsics
+from numpynerf.occupancy import OccupancyGrid, ray_box_interval
+from numpynerf.rays import sample_pdf
+from numpynerf.scenes import look_at, scene_density_color
+from numpynerf.views import render_rays
+
+
+def ball_density(pts):
+    """A ball of radius 0.5 at the origin, density 50."""
+    return np.where(np.linalg.norm(pts, axis=1) < 0.5, 50.0, 0.0).astype(np.float32)
+
+
+class AnalyticModel:
+    """The synthetic scene's field, behind the model interface; counts the points it sees."""
+
+    def __init__(self):
+        self.points = 0
+
+    def forward(self, pts, dirs):
+        self.points += len(pts)
+        return scene_density_color(pts)
+
+    def density(self, pts):
+        return scene_density_color(pts)[0]
+
+
+def test_ray_box_interval():
+    o = np.array([[-5.0, 0, 0], [-5.0, 3.0, 0], [0.0, 0, 0]])
+    d = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 0, 1.0]])
+    t_in, t_out = ray_box_interval(o, d, -1.0, 1.0)
+    np.testing.assert_allclose([t_in[0], t_out[0]], [4.0, 6.0])
+    assert t_in[1] >= t_out[1]                                  # misses the box
+    np.testing.assert_allclose([t_in[2], t_out[2]], [-1.0, 1.0])  # starts inside
+
+
+def test_grid_update_marks_the_ball_and_nothing_far_away():
+    grid = OccupancyGrid(resolution=16, lo=-1.5, hi=1.5, delta=0.05, threshold=0.01)
+    assert grid.occupied.all()                                  # before any update
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        grid.update(ball_density, rng, fraction=1.0)
+    centre = grid.query(np.zeros((1, 3), np.float32))
+    corner = grid.query(np.full((1, 3), 1.3, np.float32))
+    outside = grid.query(np.full((1, 3), 2.0, np.float32))
+    assert centre[0] and not corner[0] and not outside[0]
+    # about the ball's share of the box: 4/3 pi 0.5^3 / 3^3 ~ 2%, plus boundary cells
+    assert 0.01 < grid.occupied_fraction < 0.08
+
+
+def test_grid_decays_cells_that_become_empty():
+    grid = OccupancyGrid(resolution=8, delta=0.05, threshold=0.01, decay=0.5)
+    rng = np.random.default_rng(0)
+    grid.update(ball_density, rng, fraction=1.0)
+    assert grid.occupied.any()
+    for _ in range(12):
+        grid.update(lambda p: np.zeros(len(p), np.float32), rng, fraction=1.0)
+    assert not grid.occupied.any()
+
+
+def test_grid_state_round_trip():
+    grid = OccupancyGrid(resolution=8)
+    grid.update(ball_density, np.random.default_rng(0))
+    copy = OccupancyGrid.from_state(grid.state())
+    np.testing.assert_array_equal(copy.occupied, grid.occupied)
+    np.testing.assert_array_equal(copy.density, grid.density)
+    assert copy.updates == grid.updates and copy.R == grid.R
+
+
+def view_rays(H=24):
+    K = intrinsics(1.39 * H, H, H)
+    o, d = get_rays(H, H, K, look_at(np.array([2.5, -2.5, 2.0])))
+    return o.astype(np.float32), d.astype(np.float32)
+
+
+def test_skipping_and_termination_keep_accuracy_and_save_work():
+    """Grid + box clipping + early termination vs dense sampling, both at 128 samples, against
+    a 1024-sample reference: no less accurate, with far fewer points through the 'MLP'."""
+    o, d = view_rays()
+    reference = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 1024, t_stop=0.0)["rgb"]
+    dense_model, fast_model = AnalyticModel(), AnalyticModel()
+    dense = render_rays(dense_model, o, d, 2.0, 6.0, 128, t_stop=0.0)["rgb"]
+    grid = OccupancyGrid(resolution=64, lo=-1.5, hi=1.5, delta=4.0 / 128, threshold=1e-3)
+    grid.update(fast_model.density, np.random.default_rng(0), fraction=1.0)
+    fast_model.points = 0
+    fast = render_rays(fast_model, o, d, 2.0, 6.0, 128, grid=grid, box=1.5, t_stop=1e-4)["rgb"]
+    err_dense = np.abs(dense - reference).mean()
+    err_fast = np.abs(fast - reference).mean()
+    assert err_fast <= 1.5 * err_dense + 1e-3, (err_fast, err_dense)
+    assert fast_model.points < 0.25 * dense_model.points
+
+
+def test_early_termination_alone_is_nearly_exact():
+    o, d = view_rays()
+    a, b = AnalyticModel(), AnalyticModel()
+    full = render_rays(a, o, d, 2.0, 6.0, 64, t_stop=0.0)
+    cut = render_rays(b, o, d, 2.0, 6.0, 64, t_stop=1e-4)
+    assert np.abs(full["rgb"] - cut["rgb"]).max() <= 1e-4 + 1e-6
+    assert b.points < a.points
+
+
+def test_compaction_scatter_matches_dense_training_step():
+    """With every cell occupied, the compacted step equals the dense step exactly."""
+    from numpynerf.training import NeRFConfig, Trainer
+    from numpynerf.scenes import make_scene
+    scene = make_scene(n_train=4, n_val=1, n_test=1, H=16, W=16, n_samples=32)
+    for k in ("images_train", "images_val"):
+        scene[k] = scene[k].astype(np.float32) / 255
+    scene["H"] = scene["W"] = 16
+    cfg = dict(resolution=16, rays=64, samples=16, width=16, depth=2, skip=0, color_width=8)
+    dense = Trainer(NeRFConfig(**cfg), scene)
+    # a box that holds every sample, and no refresh: clipping and skipping change nothing
+    grid = Trainer(NeRFConfig(grid=8, grid_warmup=10 ** 6, box=100.0, **cfg), scene)
+    for trainer in (dense, grid):
+        trainer.opt.step = lambda: None        # compare gradients (Adam's first step is lr * sign(g))
+        trainer.step()
+    assert grid.points_seen == dense.points_seen == 64 * 16
+    for k, g in dense.model.grads.items():
+        scale = max(np.abs(g).max(), 1e-12)
+        assert np.abs(grid.model.grads[k] - g).max() <= 1e-5 * scale, k
+
+
+def test_sample_pdf_follows_the_pdf():
+    edges = np.linspace(0.0, 4.0, 5)[None]                     # 4 bins of width 1
+    weights = np.array([[0.1, 0.6, 0.0, 0.3]])
+    t = sample_pdf(edges, weights, 20000, perturb=True, rng=np.random.default_rng(0))
+    counts = np.histogram(t[0], bins=edges[0])[0] / t.shape[1]
+    np.testing.assert_allclose(counts, weights[0] / weights.sum(), atol=0.01)
+    assert np.all(np.diff(t, axis=1) >= 0)
+    # the even grid (no perturb) puts the same shares deterministically
+    t2 = sample_pdf(edges, weights, 1000, perturb=False)
+    np.testing.assert_allclose(np.histogram(t2[0], bins=edges[0])[0] / 1000,
+                               weights[0] / weights.sum(), atol=0.005)
+
+
+def test_sample_pdf_many_rays_vectorised_equals_loop():
+    rng = np.random.default_rng(1)
+    edges = np.sort(rng.uniform(2, 6, (5, 9)), axis=1)
+    weights = rng.random((5, 8))
+    t = sample_pdf(edges, weights, 7, perturb=False)
+    for r in range(5):
+        np.testing.assert_allclose(t[r], sample_pdf(edges[r:r + 1], weights[r:r + 1], 7, False)[0])
+    assert np.all((t >= edges[:, :1]) & (t <= edges[:, -1:]))
+
+
+@pytest.fixture(scope="module")
+def small_scene():
+    from numpynerf.scenes import make_scene
+    scene = make_scene(n_train=8, n_val=1, n_test=2, H=24, W=24, n_samples=32)
+    for k in ("images_train", "images_val"):
+        scene[k] = scene[k].astype(np.float32) / 255
+    scene["H"] = scene["W"] = 24
+    return scene
+
+
+def test_grid_and_importance_train_save_resume_and_render(small_scene, tmp_path):
+    """The options end to end: train with grid + importance, checkpoint, resume, render CLI."""
+    from numpynerf.render_cli import main as render_main
+    from numpynerf.training import NeRFConfig, Trainer
+    cfg = dict(resolution=24, rays=256, samples=16, importance=8, width=32, depth=2, skip=0,
+               color_width=16, grid=16, grid_warmup=4, grid_every=2, lr=5e-3,
+               density_activation="softplus", grid_threshold=0.3)   # high: empties cells early
+    a = Trainer(NeRFConfig(**cfg), small_scene)
+    for _ in range(8):
+        loss = a.step()
+    assert np.isfinite(loss) and a.grid.updates == 3
+    assert a.grid.occupied_fraction < 1.0
+    assert a.points_seen < 8 * 256 * 24                      # samples were dropped before the MLP
+    a.save(tmp_path / "ckpt.npz")
+    b = Trainer(NeRFConfig(**cfg), small_scene)
+    b.restore(tmp_path / "ckpt.npz")
+    np.testing.assert_array_equal(b.grid.occupied, a.grid.occupied)
+    a.step(), b.step()
+    for k in a.model.params:
+        np.testing.assert_array_equal(a.model.params[k], b.model.params[k])
+    np.savez(tmp_path / "poses.npz", c2ws=small_scene["c2ws_test"], focal=small_scene["focal"] * 200 / 24)
+    assert render_main(["--checkpoint", str(tmp_path / "ckpt.npz"), "--poses", str(tmp_path / "poses.npz"),
+                        "--out", str(tmp_path / "frames"), "--depth"]) == 0
+    assert (tmp_path / "frames" / "video.gif").exists() and (tmp_path / "frames" / "depth_001.png").exists()
