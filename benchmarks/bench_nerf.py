@@ -49,7 +49,7 @@ def parse_args(argv=None):
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch comparison")
     p.add_argument("--torch-micro-batch", type=cli.positive_int,
-                   help="rays per forward/backward chunk in PyTorch (default: the config's micro_batch)")
+                   help="rays per forward/backward chunk in PyTorch (default: the whole batch, as plain PyTorch code does)")
     p.add_argument("--peak-seconds", type=cli.positive_float, default=1.0)
     p.add_argument("--out", default="outputs/bench_nerf")
     args = p.parse_args(argv)
@@ -189,7 +189,7 @@ def main(argv=None) -> int:
         for name, run in runs.items():
             trainer, cfg = run["trainer"], run["trainer"].cfg
             check, t_model = check_torch_model(torch, tm, run.pop("np_init"))
-            mb = args.torch_micro_batch or cfg.micro_batch
+            mb = args.torch_micro_batch or cfg.rays        # plain PyTorch: the whole batch at once
             if cfg.grid:
                 print(f"[{name}] note: the PyTorch step has no occupancy grid: every sample goes "
                       "through its MLP (GFLOP/s are counted from the points each side processed)")

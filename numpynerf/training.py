@@ -62,7 +62,7 @@ class NeRFConfig:
     grid_threshold: float = 0.01  # a cell is empty when 1 - exp(-sigma delta) <= this
     box: float = 1.5              # scene box [-box, box]^3 (rays are clipped to it with a grid)
     importance: int = 0           # extra depths per ray drawn from a coarse pass (0 = none)
-    micro_batch: int = 512        # rays per forward/backward chunk inside one step
+    micro_batch: int = 0          # rays per forward/backward chunk (0: ~8192 points a chunk)
 
     def fingerprint(self) -> str:
         """Hash of the settings a checkpoint's parameters depend on (architecture)."""
@@ -155,9 +155,14 @@ class Trainer:
         sq_sum = float(np.sum(np.square(target[~hit], dtype=np.float64)))   # missed: C = 0
         hit_target = target[hit]
         self.opt.zero_grad()
-        for i in range(0, len(t), cfg.micro_batch):
-            j = min(i + cfg.micro_batch, len(t))
-            color, backward = self.forward_rays(pts[i:j], rays_d[i:j], delta[i:j])
+        n_hit, S = t.shape
+        occupied = None if self.grid is None else self.grid.query(pts.reshape(-1, 3)).reshape(n_hit, S)
+        kept = n_hit * S if occupied is None else int(occupied.sum())
+        chunk = cfg.micro_batch or max(8, 8192 * n_hit // max(kept, 1))    # ~8192 MLP points
+        for i in range(0, n_hit, chunk):
+            j = min(i + chunk, n_hit)
+            color, backward = self.forward_rays(pts[i:j], rays_d[i:j], delta[i:j],
+                                                None if occupied is None else occupied[i:j])
             loss, loss_cache = mse_forward(color, hit_target[i:j])
             sq_sum += loss * 3 * (j - i)
             backward(mse_backward(loss_cache, (j - i) / N))
@@ -167,15 +172,16 @@ class Trainer:
         self.train_s += time.perf_counter() - t0
         return sq_sum / (3 * N)
 
-    def forward_rays(self, pts, rays_d, delta):
+    def forward_rays(self, pts, rays_d, delta, occupied=None):
         """MLP + volume rendering of n rays.  pts (n, S, 3), rays_d (n, 3), delta (n, S).
 
-        With a grid, only the samples in occupied cells go through the MLP (compacted with
-        `keep`); the others get sigma = 0.  Returns the colour (n, 3) and a backward(dcolor).
+        With a grid, only the samples in occupied cells (occupied: (n, S) bool) go through the
+        MLP, compacted with `keep`; the others get sigma = 0.
+        Returns the colour (n, 3) and a backward(dcolor).
         """
         n, S = delta.shape
         flat_pts = pts.reshape(-1, 3)                                          # (n*S, 3)
-        keep = None if self.grid is None else np.flatnonzero(self.grid.query(flat_pts))
+        keep = None if occupied is None else np.flatnonzero(occupied)
         ray_of = np.repeat(np.arange(n), S) if keep is None else keep // S     # ray of each point
         sigma_k, rgb_k = self.model.forward(flat_pts if keep is None else flat_pts[keep],
                                             rays_d[ray_of])
