@@ -4,7 +4,7 @@
     python demos/fit_fox.py --preset fast        # best PSNR in about two minutes on 2 cores
 
 Writes OUT/metrics.json, OUT/psnr.png, OUT/progress.png and OUT/final.png (default
-OUT = outputs/fit_fox).
+OUT = outputs/fit_fox).  A stall (PSNR no longer rising) is reported as a warning.
 """
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a ch
 
 from numpynerf import cli, data, figures                           # noqa: E402
 from numpynerf.field2d import FitConfig, fit_image                 # noqa: E402
+from numpynerf.guards import StallDetector, TrainingDiverged, stall_advice  # noqa: E402
 from numpynerf.progress import Progress                            # noqa: E402
 
 PRESETS = {
@@ -27,10 +28,17 @@ PRESETS = {
     "fast": dict(iters=2600, batch=10000, lr=1e-2, schedule="cosine", lr_final=1e-4,
                  L=12, width=256, layers=3),
 }
+EXIT_CODES = """exit codes:
+  0    done
+  2    a bad flag or image (one line on stderr says which)
+  3    training diverged: NaN/inf loss or gradients 3 steps running; nothing is written
+       (lower --lr)
+  130  interrupted (Ctrl-C); nothing is written"""
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__, epilog=EXIT_CODES,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--image", help="image to fit (default: $NUMPYNERF_DATA/fox.jpg, "
                    "data/fox.jpg, else a sample photo shipped with matplotlib)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="cs180")
@@ -75,8 +83,18 @@ def main(argv=None) -> int:
     print(f"fitting {W}x{H} image: L={cfg.L} width={cfg.width} layers={cfg.layers} "
           f"batch={cfg.batch} iters={cfg.iters} lr={cfg.lr} ({cfg.schedule})")
     bar = Progress(cfg.iters, "fit")
-    result = fit_image(image, cfg, snapshot_iters=snaps, progress=bar)
+    stall = StallDetector(max(3 * cfg.eval_every, cfg.iters // 3), 0.1, stall_advice(cfg.lr))
+    try:
+        result = fit_image(image, cfg, snapshot_iters=snaps, progress=bar, stall=stall)
+    except TrainingDiverged as e:
+        bar.close()
+        print(f"\nerror: training diverged at {e}\nnothing written to {out}/", file=sys.stderr)
+        return 3
     bar.close()
+    if result.skipped:
+        result.diagnoses.append(f"{result.skipped} steps skipped for NaN/inf and undone")
+    for message in result.diagnoses:
+        print(f"warning: {message}", file=sys.stderr)
     final = result.snapshots[-1][1]
     metrics = {"config": asdict(cfg), "preset": args.preset, "image": str(args.image or ""),
                "image_size": [H, W], "params": result.model.n_params, "curve": result.curve,

@@ -8,6 +8,7 @@
 Data: --data, else $NUMPYNERF_DATA/lego_200x200.npz, else data/lego_200x200.npz, else the
 built-in synthetic scene (numpynerf.scenes).  Writes OUT/checkpoint.npz, metrics.json,
 val_psnr.png, progress.png, rays.png and novel_views.gif (default OUT = outputs/train_lego).
+Warnings (stalled PSNR, collapsed density, skipped NaN steps) are printed as they are found.
 """
 from __future__ import annotations
 
@@ -22,7 +23,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
 
 from numpynerf import cli, data, figures, scenes                  # noqa: E402
-from numpynerf.checkpoint import CheckpointError                  # noqa: E402
+from numpynerf.checkpoint import CheckpointError, load_checkpoint, prev_path  # noqa: E402
+from numpynerf.guards import (DeferredInterrupt, StallDetector,    # noqa: E402
+                              TrainingDiverged, collapse_check, stall_advice)
 from numpynerf.progress import Progress                           # noqa: E402
 from numpynerf.training import NeRFConfig, Trainer                # noqa: E402
 from numpynerf.views import depth_to_image                        # noqa: E402
@@ -39,10 +42,18 @@ FLAGS = ("resolution", "rays", "samples", "width", "depth", "skip", "color_width
          "lr_final", "schedule", "iters", "minutes", "seed", "eval_every", "checkpoint_every",
          "density_activation", "val_views", "grid", "grid_every", "grid_warmup", "micro_batch",
          "L_x", "L_d", "importance")
+EXIT_CODES = """exit codes:
+  0    done
+  2    a bad flag, data file or checkpoint (one line on stderr says which)
+  3    training diverged: NaN/inf loss or gradients 3 steps running; nothing is saved, so
+       OUT/checkpoint.npz still holds the last good state (lower --lr and start again)
+  130  interrupted (Ctrl-C): the run stops after the current step, saves it and prints the
+       command that resumes it; a second Ctrl-C stops at once without saving"""
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__, epilog=EXIT_CODES,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", help="lego npz (layout of shared/data/README.md)")
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
     p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
@@ -72,7 +83,8 @@ def parse_args(argv=None):
     p.add_argument("--eval-every", type=cli.positive_int)
     p.add_argument("--val-views", type=cli.positive_int, help="views scored at each evaluation")
     p.add_argument("--checkpoint-every", type=cli.positive_int)
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz with "
+                   "its configuration (flags given override it; the model's must match)")
     p.add_argument("--no-video", action="store_true", help="skip the novel-view GIF")
     p.add_argument("--out", default="outputs/train_lego")
     return p.parse_args(argv)
@@ -112,53 +124,111 @@ def load_scene(args, resolution: int) -> dict:
 
 
 def build_trainer(args, out: Path) -> Trainer:
-    """A fresh run, or (--resume) the run saved in OUT/checkpoint.npz with its own config."""
+    """A fresh run, or (--resume) the run saved in OUT/checkpoint.npz with its own config.
+
+    A resumed run takes the flags given on its command line over the checkpoint's (more
+    --iters, a lower --lr); a flag that changes the model or the data makes the checkpoint
+    unusable, and restore() refuses it showing both fingerprints.
+    """
     ckpt = out / "checkpoint.npz"
-    if args.resume:
-        from numpynerf.checkpoint import load_checkpoint
-        if not ckpt.exists():
-            raise cli.UsageError(f"--resume: no checkpoint at {ckpt}")
-        values = load_checkpoint(ckpt)["meta"]["config"]
-        for key in ("iters", "minutes"):               # a resumed run may be given more time
-            if getattr(args, key) is not None:
-                values[key] = getattr(args, key)
-        cfg = NeRFConfig(**values)
-    else:
+    if not args.resume:
         cfg = make_config(args)
-    trainer = Trainer(cfg, load_scene(args, cfg.resolution))
-    if args.resume:
-        trainer.restore(ckpt)
-        print(f"resumed {ckpt} at iteration {trainer.iteration} ({trainer.train_s:.0f} s trained)")
+        return Trainer(cfg, load_scene(args, cfg.resolution))
+    # A save killed between its two renames leaves only checkpoint.prev.npz: load falls back to it.
+    if not ckpt.exists() and not prev_path(ckpt).exists():
+        raise cli.UsageError(f"--resume: no checkpoint at {ckpt}")
+    values = load_checkpoint(ckpt)["meta"]["config"]
+    changed = {k: (getattr(args, k), values.get(k)) for k in FLAGS
+               if getattr(args, k, None) is not None and getattr(args, k) != values.get(k)}
+    values.update({k: new for k, (new, _) in changed.items()})
+    flags = ", ".join(f"--{k.replace('_', '-')} {new} (checkpoint: {old})"
+                      for k, (new, old) in changed.items())
+    trainer = Trainer(NeRFConfig(**values), load_scene(args, values["resolution"]))
+    try:
+        loaded = trainer.restore(ckpt)["path"]
+    except CheckpointError as e:
+        raise CheckpointError(f"{e}" + (f"; flags that differ: {flags}" if flags else "")) from None
+    print(f"resumed {loaded} at iteration {trainer.iteration} ({trainer.train_s:.0f} s trained)"
+          + (f" with {flags}" if flags else ""))
     return trainer
 
 
+def warn(bar: Progress, message: str):
+    """A warning line on stderr that does not run into the progress bar."""
+    print(("\n" if bar.tty else "") + f"warning: {message}", file=sys.stderr, flush=True)
+
+
+class Diagnoses:
+    """The warnings of one run, each printed once: stall, density collapse, skipped steps."""
+
+    def __init__(self, trainer: Trainer, bar: Progress):
+        cfg = trainer.cfg
+        self.trainer, self.bar, self.seen = trainer, bar, set()
+        self.stall = StallDetector(max(3 * cfg.eval_every, cfg.iters // 3), 0.1,
+                                   stall_advice(cfg.lr))
+
+    def after_evaluation(self, val: float):
+        for message in (self.stall.feed(self.trainer.iteration, val),
+                        collapse_check(self.trainer.last_acc)):
+            if message and message.split(":")[0] not in self.seen:
+                self.seen.add(message.split(":")[0])
+                warn(self.bar, message)
+
+    def at_end(self):
+        guard = self.trainer.guard
+        if guard.skipped:
+            warn(self.bar, f"{guard.skipped} steps skipped for NaN/inf and undone (last: "
+                           f"{guard.last_problem})")
+
+
+def resume_command(args, out: Path) -> str:
+    words = [sys.executable, sys.argv[0], "--resume", "--out", str(out)]
+    words += ["--data", args.data] if args.data else []
+    words += ["--scene", args.scene] if args.scene else []
+    words += ["--no-video"] if args.no_video else []
+    return " ".join(shlex.quote(w) for w in words)
+
+
 def train_loop(trainer: Trainer, args, out: Path, snapshots: list) -> int:
-    """Train until cfg.iters or cfg.minutes; evaluate and checkpoint on schedule."""
+    """Train until cfg.iters or cfg.minutes; evaluate and checkpoint on schedule.
+
+    Returns 0 when done; 130 after Ctrl-C (the state after the last whole step is saved); 3
+    when training diverged (nothing is saved: the last checkpoint is the last good state).
+    """
     cfg, ckpt = trainer.cfg, out / "checkpoint.npz"
     budget = cfg.minutes * 60 if cfg.minutes else float("inf")
     timed = cfg.minutes is not None and args.iters is None      # stop on the clock only
     iters = 10 ** 9 if timed else cfg.iters
     bar = Progress(int(budget) if timed else cfg.iters, "train (s)" if timed else "train")
-    val = float("nan")
+    val, diagnoses = float("nan"), Diagnoses(trainer, bar)
     try:
-        while trainer.iteration < iters and trainer.train_s < budget:
-            loss = trainer.step()
-            if trainer.iteration % cfg.eval_every == 0:
-                val, view = trainer.evaluate(cfg.val_views)
-                trainer.record(val, loss)
-                snapshots.append((trainer.iteration, view))
-            if trainer.iteration % cfg.checkpoint_every == 0:
-                trainer.save(ckpt)
-            bar.update(int(trainer.train_s) if timed else trainer.iteration,
-                       it=trainer.iteration, loss=f"{loss:.5f}", val=f"{val:.2f} dB")
-    except KeyboardInterrupt:
+        with DeferredInterrupt() as stop:
+            while trainer.iteration < iters and trainer.train_s < budget and not stop.requested:
+                loss = trainer.step()
+                if trainer.iteration % cfg.eval_every == 0:
+                    val, view = trainer.evaluate(cfg.val_views)
+                    trainer.record(val, loss)
+                    snapshots.append((trainer.iteration, view))
+                    diagnoses.after_evaluation(val)
+                if trainer.iteration % cfg.checkpoint_every == 0:
+                    trainer.save(ckpt)
+                bar.update(int(trainer.train_s) if timed else trainer.iteration,
+                           it=trainer.iteration, loss=f"{loss:.5f}", val=f"{val:.2f} dB")
+    except (TrainingDiverged, KeyboardInterrupt) as e:
         bar.close()
-        trainer.save(ckpt)
-        cmd = " ".join(shlex.quote(a) for a in [sys.executable, sys.argv[0], "--resume",
-                                                "--out", str(out)])
-        print(f"\ninterrupted at iteration {trainer.iteration}; saved {ckpt}\nresume with: {cmd}")
-        return 130
+        last = f"the last checkpoint is {ckpt}" if ckpt.exists() else "no checkpoint was written"
+        if isinstance(e, KeyboardInterrupt):
+            print(f"\ninterrupted twice: stopped mid-step, nothing saved; {last}", file=sys.stderr)
+            return 130
+        print(f"\nerror: training diverged at {e}\nnothing saved; {last}", file=sys.stderr)
+        return 3
     bar.close()
+    diagnoses.at_end()
+    if stop.requested:
+        trainer.save(ckpt)
+        print(f"\ninterrupted at iteration {trainer.iteration}; saved {ckpt}\n"
+              f"resume with: {resume_command(args, out)}")
+        return 130
     return 0
 
 
@@ -206,7 +276,7 @@ def main(argv=None) -> int:
     out = cli.output_dir(args.out, "--out")
     try:
         trainer = build_trainer(args, out)
-    except CheckpointError as e:
+    except CheckpointError as e:                   # unreadable, or from another run
         raise cli.UsageError(str(e)) from None
     cfg = trainer.cfg
     print(f"model: {trainer.model.n_params} params (width {cfg.width}, depth {cfg.depth}, skip "

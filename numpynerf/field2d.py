@@ -3,6 +3,8 @@
 Each iteration draws N random pixels, predicts their colours, and takes one Adam step on
     L = (1/3N) sum_n ||F(x_n) - c_n||^2
 Coordinates are pixel centres normalised to [0, 1]: x = (u + 0.5) / W, y = (v + 0.5) / H.
+A NonFiniteGuard (numpynerf.guards) skips and undoes steps with a NaN/inf loss or gradient;
+three in a row raise TrainingDiverged.
 """
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .guards import NonFiniteGuard
 from .losses import image_psnr, mse_backward, mse_forward
 from .models import Field2D
 from .optim import Adam, make_schedule
@@ -66,18 +69,40 @@ class FitResult:
     curve: list = field(default_factory=list)   # {iter, train_s, psnr}
     snapshots: list = field(default_factory=list)  # (iter, image)
     train_s: float = 0.0
+    skipped: int = 0                               # steps skipped for a NaN/inf loss or gradient
+    diagnoses: list = field(default_factory=list)  # warning lines (e.g. a stall)
 
 
-def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=None) -> FitResult:
+def batch_gradient(model: Field2D, coords, colors, micro_batch: int) -> float:
+    """Accumulate dL/dparams of the batch in model.grads, micro_batch pixels at a time.
+
+    Each chunk's loss gradient is scaled by its share of the batch, so the chunks add up to
+    the full-batch gradient.  Returns the batch loss L.
+    """
+    loss, n = 0.0, len(coords)
+    for i in range(0, n, micro_batch):
+        part, cache = mse_forward(model.forward(coords[i:i + micro_batch]),
+                                  colors[i:i + micro_batch])
+        share = len(cache[0]) / n
+        model.backward(mse_backward(cache, share))
+        loss += part * share
+    return loss
+
+
+def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=None,
+              stall=None) -> FitResult:
     """Train a Field2D on `image` (H, W, 3) float32 in [0, 1].
 
     Evaluation (a full-image render every cfg.eval_every iterations and at the end) is timed
-    apart: `train_s` counts only the training steps.
+    apart: `train_s` counts only the training steps.  `stall`: an optional
+    guards.StallDetector fed at each evaluation; its message goes to result.diagnoses.
+    Raises guards.TrainingDiverged after three non-finite steps in a row.
     """
     rng = np.random.default_rng(cfg.seed)
     model = Field2D(cfg.L, cfg.width, cfg.layers, seed=cfg.seed)
     opt = Adam(model.params, model.grads,
                lr=make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters))
+    guard = NonFiniteGuard(model.params, model.grads, opt)
     sampler = PixelSampler(image)
     H, W = image.shape[:2]
     result, snapshot_iters = FitResult(model), set(snapshot_iters)
@@ -85,14 +110,11 @@ def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=Non
         t0 = time.perf_counter()
         coords, colors = sampler.sample(cfg.batch, rng)
         opt.zero_grad()
-        loss = 0.0
-        for i in range(0, cfg.batch, cfg.micro_batch):       # chunks add up the batch gradient
-            part, cache = mse_forward(model.forward(coords[i:i + cfg.micro_batch]),
-                                      colors[i:i + cfg.micro_batch])
-            share = len(cache[0]) / cfg.batch
-            model.backward(mse_backward(cache, share))
-            loss += part * share
-        opt.step()
+        loss = batch_gradient(model, coords, colors, cfg.micro_batch)
+        if guard.check(loss, it):
+            opt.step()
+            guard.accept(it)
+        result.skipped = guard.skipped
         result.train_s += time.perf_counter() - t0
         if it % cfg.eval_every == 0 or it == cfg.iters or it in snapshot_iters:
             pred = render_field(model, H, W)
@@ -100,6 +122,9 @@ def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=Non
                                  "psnr": round(image_psnr(pred, image), 4), "loss": loss})
             if it in snapshot_iters:
                 result.snapshots.append((it, pred))
+            message = None if stall is None else stall.feed(it, result.curve[-1]["psnr"])
+            if message:
+                result.diagnoses.append(message)
         if progress is not None:
             last = result.curve[-1]["psnr"] if result.curve else float("nan")
             progress.update(it, loss=f"{loss:.5f}", psnr=f"{last:.2f} dB")

@@ -9,6 +9,9 @@ One step (NeRF paper, Sec. 5.3, without the hierarchical pass):
 
 Everything a step depends on -- parameters, Adam m/v/t, the RNG state and the iteration -- is in
 the checkpoint, so a resumed run continues bit-identically.
+
+A NonFiniteGuard (numpynerf.guards) stands between backward and Adam: a step with a NaN/inf
+loss or gradient is skipped and undone; three in a row raise TrainingDiverged.
 """
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ import numpy as np
 
 from .cameras import intrinsics
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .guards import NonFiniteGuard, lower_lr_advice
 from .losses import image_psnr, mse_backward, mse_forward, psnr
 from .models import NeRFMLP
 from .occupancy import OccupancyGrid, ray_box_interval
@@ -98,6 +102,15 @@ class Trainer:
                                       delta=2 * cfg.box * np.sqrt(3) / cfg.samples)
         self.data_fp = data_fingerprint(scene)
         self.set_schedule()
+        self.guard = NonFiniteGuard(self.model.params, self.model.grads, self.opt,
+                                    advice=self.divergence_advice)
+        self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
+
+    def divergence_advice(self, lr: float) -> str:
+        advice = lower_lr_advice(lr)
+        if self.cfg.density_activation == "relu":
+            advice += " or use --density-activation softplus"
+        return advice
 
     def set_schedule(self):
         """The learning rate decays over cfg.iters steps, or over cfg.minutes of training.
@@ -147,6 +160,8 @@ class Trainer:
         whole batch the sum is exactly the full-batch gradient.  Chunks keep every activation
         small enough to stay in cache, which makes the matrix products ~1.5x faster than one
         pass over all N*S points.
+        A step whose loss or gradients are not finite is skipped (see numpynerf.guards); it
+        still counts as an iteration, but not as an Adam step.
         """
         t0 = time.perf_counter()
         cfg = self.cfg
@@ -166,11 +181,14 @@ class Trainer:
             loss, loss_cache = mse_forward(color, hit_target[i:j])
             sq_sum += loss * 3 * (j - i)
             backward(mse_backward(loss_cache, (j - i) / N))
-        self.opt.step()
+        loss = sq_sum / (3 * N)
+        if self.guard.check(loss, self.iteration + 1):
+            self.opt.step()
+            self.guard.accept(self.iteration + 1)
         self.iteration += 1
         self.maybe_update_grid()
         self.train_s += time.perf_counter() - t0
-        return sq_sum / (3 * N)
+        return loss
 
     def forward_rays(self, pts, rays_d, delta, occupied=None):
         """MLP + volume rendering of n rays.  pts (n, S, 3), rays_d (n, 3), delta (n, S).
@@ -221,12 +239,16 @@ class Trainer:
                             grid=self.grid, box=self.cfg.box, importance=self.cfg.importance)
 
     def evaluate(self, n_views: int | None = None):
-        """PSNR over whole validation images (the first n_views, or all).  Returns (psnr, first)."""
+        """PSNR over whole validation images (the first n_views, or all).  Returns (psnr, first).
+
+        The first view's opacity is kept in `last_acc` (H, W) for guards.collapse_check.
+        """
         images, c2ws = self.scene["images_val"], self.scene["c2ws_val"]
         n = len(images) if n_views is None else min(n_views, len(images))
-        preds = [self.render_view(c2ws[i])[0] for i in range(n)]
-        mse = np.mean([np.mean((p - images[i]) ** 2) for i, p in enumerate(preds)])
-        return psnr(mse), preds[0]
+        views = [self.render_view(c2ws[i]) for i in range(n)]             # (rgb, depth, acc)
+        self.last_acc = views[0][2]
+        mse = np.mean([np.mean((v[0] - images[i]) ** 2) for i, v in enumerate(views)])
+        return psnr(mse), views[0][0]
 
     def record(self, val_psnr: float, train_loss: float):
         self.curve.append({"iter": self.iteration, "train_s": round(self.train_s, 3),
@@ -261,6 +283,7 @@ class Trainer:
         self.points_seen = int(ckpt["meta"].get("points_seen", 0))
         if self.grid is not None:
             self.grid = OccupancyGrid.from_state(ckpt["extra"])
+        self.guard.remember()                           # the loaded state is the good one
         return ckpt
 
 

@@ -1,0 +1,204 @@
+"""Watching a training run: catch the ways it fails and say what to try.
+
+Three failures, each caught where it is cheapest to see:
+
+  * non-finite steps (NonFiniteGuard): after backward, before Adam, the loss and every gradient
+    must be finite.  np.isfinite(g.sum()) is one pass over g; only when the sum is not finite
+    do we look at the entries (a sum can overflow while every entry is finite).  A bad step is
+    skipped and the last good parameters and Adam state are put back; three bad steps in a row
+    raise TrainingDiverged, naming the step, the learning rate and the first bad tensor.
+  * a stall (StallDetector): the best validation PSNR gains less than min_gain_db over the last
+    `window` iterations.  A warning, not an error: the run may have converged.
+  * density collapse (collapse_check): a rendered view's opacity acc = 1 - T_final is ~0
+    everywhere (the model draws only background) or ~1 everywhere (an opaque fog).
+"""
+from __future__ import annotations
+
+import signal
+
+import numpy as np
+
+
+class TrainingDiverged(RuntimeError):
+    """Training produced NaN/inf several steps running; the message says where and what to try."""
+
+
+def nonfinite_kind(a) -> str | None:
+    """None if every entry of `a` is finite, else 'NaN' (any NaN) or 'inf'."""
+    a = np.asarray(a)
+    with np.errstate(over="ignore", invalid="ignore"):   # the sum may overflow: that is fine
+        if np.isfinite(a.sum()) or np.isfinite(a).all():  # the cheap test first; see above
+            return None
+    return "NaN" if np.isnan(a).any() else "inf"
+
+
+def first_nonfinite(arrays: dict, what: str) -> str | None:
+    """"<what> 'name' is NaN" for the first non-finite array of a name -> array dict."""
+    for name, a in arrays.items():
+        kind = nonfinite_kind(a)
+        if kind:
+            return f"{what} {name!r} is {kind}"
+    return None
+
+
+def lower_lr_advice(lr: float) -> str:
+    """The first thing to try when training diverges at learning rate lr."""
+    return f"lower the learning rate (e.g. --lr {lr / 10:.3g})"
+
+
+def stall_advice(lr: float) -> str:
+    """What to try when training at learning rate lr stalls."""
+    return (f"try a lower learning rate (e.g. --lr {lr / 10:g}: too high a rate saturates the "
+            f"units and the loss stops moving) or, if {lr:g} is already small, a higher one")
+
+
+class NonFiniteGuard:
+    """Skip and undo optimiser steps whose loss, gradients or new parameters are not finite.
+
+    Use it around Adam.step():
+        if guard.check(loss, step):      # after backward: loss and grads finite?
+            opt.step()
+            guard.accept(step)           # new parameters finite? keep them as the good state
+    The last good state (parameters, Adam m, v and t) is copied after every accepted step; the
+    parameters are small (< 1M floats), so the copy costs far less than the step.  A rejected
+    step puts that state back.  Call `remember()` after changing parameters from outside
+    (e.g. after loading a checkpoint).
+
+    Args:
+        params, grads: the model's name -> array dicts (the arrays Adam updates / reads).
+        opt: the Adam whose m, v, t are saved and restored.
+        patience: bad steps in a row that raise TrainingDiverged.
+        advice: lr -> a hint appended to the TrainingDiverged message.
+    """
+
+    def __init__(self, params: dict, grads: dict, opt, patience: int = 3, advice=lower_lr_advice):
+        self.params, self.grads, self.opt = params, grads, opt
+        self.patience, self.advice = patience, advice
+        self.bad_in_a_row, self.skipped, self.last_problem = 0, 0, None
+        self.good = {k: {n: np.empty_like(a) for n, a in part.items()}
+                     for k, part in self._state().items()}
+        self.good_t = 0
+        self.remember()
+
+    def _state(self) -> dict:
+        return {"params": self.params, "m": self.opt.m, "v": self.opt.v}
+
+    def remember(self):
+        """Copy the current parameters and Adam state as the last good state."""
+        for key, part in self._state().items():
+            for name, a in part.items():
+                np.copyto(self.good[key][name], a)
+        self.good_t = self.opt.t
+
+    def restore(self):
+        """Put the last good parameters and Adam state back (in place)."""
+        for key, part in self._state().items():
+            for name, a in part.items():
+                np.copyto(a, self.good[key][name])
+        self.opt.t = self.good_t
+
+    def check(self, loss: float, step: int) -> bool:
+        """Before the update: True if it may go ahead, False if the step is skipped."""
+        kind, grad = nonfinite_kind(loss), first_nonfinite(self.grads, "gradient of")
+        problems = ([f"loss is {kind}"] if kind else []) + ([grad] if grad else [])
+        if not problems:
+            return True
+        self.reject(step, ", ".join(problems))
+        return False
+
+    def accept(self, step: int) -> bool:
+        """After the update: keep it if every parameter is finite, else undo it."""
+        problem = first_nonfinite(self.params, "parameter")
+        if problem:
+            self.reject(step, problem + " after the update")
+            return False
+        self.bad_in_a_row = 0
+        self.remember()
+        return True
+
+    def reject(self, step: int, problem: str):
+        """Undo to the last good state, count the failure, raise after `patience` in a row."""
+        self.restore()
+        self.bad_in_a_row += 1
+        self.skipped += 1
+        self.last_problem = f"step {step}: {problem}"
+        if self.bad_in_a_row >= self.patience:
+            lr = self.opt.lr
+            raise TrainingDiverged(f"step {step}: {problem} (lr {lr:.3g}), {self.bad_in_a_row} "
+                                   f"steps running; {self.advice(lr)}")
+
+
+class StallDetector:
+    """Warn once when the best PSNR stops rising.
+
+    feed(iteration, psnr) at each evaluation.  With best(i) = the best PSNR fed up to iteration
+    i, the run is stalled at iteration it when best(it) - best(it - window) < min_gain_db.
+    Using the best (not the latest) value keeps a noisy validation score from looking like
+    progress or a stall.  Non-finite scores are ignored (NonFiniteGuard handles those).
+    """
+
+    def __init__(self, window: int, min_gain_db: float, hint: str = "try a lower learning rate "
+                 "if the loss jumps around, a higher one if it barely moves"):
+        self.window, self.min_gain_db, self.hint = window, min_gain_db, hint
+        self.history, self.best, self.reported = [], -np.inf, False     # (iteration, best)
+
+    def feed(self, iteration: int, psnr: float) -> str | None:
+        """The stall message the first time the run is stalled, else None."""
+        if not np.isfinite(psnr):
+            return None
+        self.best = max(self.best, float(psnr))
+        self.history.append((iteration, self.best))
+        before = [b for i, b in self.history if i <= iteration - self.window]
+        if self.reported or not before:
+            return None
+        gain = self.best - before[-1]
+        if gain >= self.min_gain_db:
+            return None
+        self.reported = True
+        return (f"stalled: PSNR gained {gain:.2f} dB < {self.min_gain_db:g} dB over the last "
+                f"{self.window} iterations (best {before[-1]:.2f} -> {self.best:.2f} dB at "
+                f"iteration {iteration}); {self.hint}")
+
+
+COLLAPSED, EXPLODED = 0.01, 0.99    # mean opacity thresholds of collapse_check
+
+
+def collapse_check(acc: np.ndarray) -> str | None:
+    """Diagnose a density collapse from a view's opacity acc (H, W) = 1 - T_final; None if fine.
+
+    A NeRF whose density died (ReLU stuck below 0, sigma = 0 everywhere) renders acc ~ 0: only
+    the background, and no gradient reaches sigma.  One whose density blew up renders acc ~ 1
+    over the whole view, background included.
+    """
+    mean = float(np.mean(acc))
+    if mean < COLLAPSED:
+        return (f"density collapsed (acc≈0): mean opacity {mean:.3g} in the first validation "
+                "view, the model renders only background; try --density-activation softplus, "
+                "a lower --lr, or more --samples")
+    if mean > EXPLODED:
+        return (f"density exploded (acc≈1): mean opacity {mean:.3g} in the first validation "
+                "view, the model renders an opaque fog over the whole view, background "
+                "included; try a lower --lr")
+    return None
+
+
+class DeferredInterrupt:
+    """Ctrl-C (SIGINT) sets `requested` instead of stopping mid-step; a second one stops at once.
+
+    A KeyboardInterrupt raised inside Adam.step could leave some parameters updated and others
+    not; a checkpoint of that state would not resume exactly.  So the loop checks `requested`
+    between steps.
+    """
+
+    def __enter__(self):
+        self.requested = False
+        self.previous = signal.signal(signal.SIGINT, self.handle)
+        return self
+
+    def handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        signal.signal(signal.SIGINT, self.previous)
