@@ -1,0 +1,76 @@
+"""The demos end to end at toy sizes: every promised output is written."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+
+from numpynerf.field2d import synthetic_image
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd or ROOT, timeout=120)
+
+
+def test_fit_fox_writes_everything_on_any_aspect(tmp_path):
+    img_path = tmp_path / "wide.png"
+    iio.imwrite(img_path, (synthetic_image(24, 40) * 255).astype(np.uint8))
+    out = tmp_path / "out"
+    r = run(ROOT / "demos/fit_fox.py", "--image", img_path, "--iters", 30, "--batch", 256,
+            "--width", 16, "--L", 3, "--eval-every", 10, "--out", out)
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert {"config", "params", "curve", "final_psnr", "sec_per_iter"} <= set(m)
+    assert [c["iter"] for c in m["curve"]][:3] == [1, 2, 10] or m["curve"][-1]["iter"] == 30
+    assert all({"iter", "train_s", "psnr"} <= set(c) for c in m["curve"])
+    assert iio.imread(out / "final.png").shape == (24, 40, 3)
+    assert (out / "psnr.png").exists() and (out / "progress.png").exists()
+
+
+def test_fit_fox_preset_and_explicit_flags():
+    sys.path.insert(0, str(ROOT / "demos"))
+    import fit_fox
+    cfg = fit_fox.make_config(fit_fox.parse_args(["--preset", "fast", "--L", "7"]))
+    assert cfg.L == 7 and cfg.schedule == "cosine"
+    assert fit_fox.make_config(fit_fox.parse_args([])).L == 10
+
+
+def test_fit_fox_without_any_image_uses_matplotlib_sample(tmp_path):
+    args = [ROOT / "demos/fit_fox.py", "--iters", 2, "--batch", 64, "--width", 8, "--L", 1,
+            "--out", tmp_path / "o"]
+    r = subprocess.run([sys.executable, *map(str, args)], capture_output=True,
+                       text=True, cwd=tmp_path, timeout=120,
+                       env={"PATH": "/usr/bin:/bin", "NUMPYNERF_DATA": ""})
+    assert r.returncode == 0, r.stderr
+    assert "matplotlib" in r.stdout
+
+
+def test_fit_grid_writes_one_figure(tmp_path):
+    img_path = tmp_path / "img.png"
+    iio.imwrite(img_path, (synthetic_image(16, 16) * 255).astype(np.uint8))
+    r = run(ROOT / "demos/fit_grid.py", "--image", img_path, "--iters", 5, "--batch", 64,
+            "--L", 1, 3, "--width", 4, 8, "--out", tmp_path / "g")
+    assert r.returncode == 0, r.stderr
+    cells = json.loads((tmp_path / "g/grid.json").read_text())["cells"]
+    assert len(cells) == 4 and all("psnr" in c and "train_s" in c for c in cells)
+    assert (tmp_path / "g/grid.png").exists()
+
+
+def test_train_lego_synthetic_writes_everything(tmp_path):
+    out = tmp_path / "lego"
+    r = run(ROOT / "demos/train_lego.py", "--scene", "synthetic", "--resolution", 16, "--iters", 6,
+            "--rays", 64, "--samples", 8, "--width", 16, "--depth", 2, "--skip", 0,
+            "--color-width", 8, "--eval-every", 3, "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert "synthetic" in r.stdout
+    for name in ("checkpoint.npz", "metrics.json", "val_psnr.png", "progress.png", "rays.png",
+                 "novel_views.gif"):
+        assert (out / name).exists(), name
+    m = json.loads((out / "metrics.json").read_text())
+    assert {"config", "params", "curve", "final_val_psnr", "sec_per_iter"} <= set(m)
+    assert all({"iter", "train_s", "val_psnr"} <= set(c) for c in m["curve"])
