@@ -30,13 +30,19 @@ from numpynerf.progress import Progress                           # noqa: E402
 from numpynerf.training import NeRFConfig, Trainer                # noqa: E402
 from numpynerf.views import depth_to_image                        # noqa: E402
 
+SMALL_MLP = dict(width=128, depth=4, skip=3, color_width=64, lr=2e-3, lr_final=2e-4,
+                 schedule="exponential")
 PRESETS = {
-    # Ours: a right-sized MLP for a 100 px scene on 2 cores (see README).
-    "cpu": dict(resolution=100, rays=4096, samples=32, width=128, depth=4, skip=3,
-                color_width=64, lr=2e-3, lr_final=2e-4, schedule="exponential", iters=1000),
+    # Ours (the default): a right-sized MLP for a 100 px scene on 2 cores, a 128^3 occupancy
+    # grid, 128 samples per ray of which ~12 reach the MLP, after a 100-step dense warm-up.
+    "cpu": dict(SMALL_MLP, resolution=100, rays=8192, samples=128, grid=128, grid_warmup=100,
+                grid_every=16, warmup_samples=32, iters=1000),
+    # The same MLP with dense sampling: 4096 rays x 32 samples, all through the MLP.
+    "cpu-dense": dict(SMALL_MLP, resolution=100, rays=4096, samples=32, grid=0, iters=1000),
     # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.
     "cs180": dict(resolution=200, rays=10000, samples=64, width=256, depth=8, skip=5,
-                  color_width=128, lr=5e-4, lr_final=None, schedule="constant", iters=1000),
+                  color_width=128, lr=5e-4, lr_final=None, schedule="constant", iters=1000,
+                  grid=0),
 }
 FLAGS = ("resolution", "rays", "samples", "width", "depth", "skip", "color_width", "lr",
          "lr_final", "schedule", "iters", "minutes", "seed", "eval_every", "checkpoint_every",

@@ -53,10 +53,11 @@ def output_dir(path, flag: str = "--out") -> Path:
 
 def run(main) -> int:
     """Call main(); turn expected failures into one line on stderr and an exit code."""
+    from .checkpoint import CheckpointError
     from .data import DataError
     try:
         return main()
-    except (DataError, UsageError) as e:
+    except (DataError, UsageError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

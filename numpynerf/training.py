@@ -62,7 +62,8 @@ class NeRFConfig:
     chunk: int = 4096             # rays per chunk when rendering
     grid: int = 0                 # occupancy grid cells per side (0 = dense sampling)
     grid_every: int = 16          # steps between grid refreshes
-    grid_warmup: int = 64         # steps of in-box sampling before the first refresh
+    grid_warmup: int = 100        # steps of in-box sampling before the first refresh
+    warmup_samples: int = 32      # samples per ray during that warm-up (all of them reach the MLP)
     grid_threshold: float = 0.01  # a cell is empty when 1 - exp(-sigma delta) <= this
     box: float = 1.5              # scene box [-box, box]^3 (rays are clipped to it with a grid)
     importance: int = 0           # extra depths per ray drawn from a coarse pass (0 = none)
@@ -139,13 +140,21 @@ class Trainer:
             np.minimum(far, t_out, out=far)
         return near, far
 
+    def samples_now(self) -> int:
+        """Samples per ray: cfg.samples, but only cfg.warmup_samples while a grid has not been
+        refreshed yet -- then every sample reaches the MLP, and the fine spacing is wasted on
+        empty space the grid does not know about yet."""
+        if self.grid is not None and self.grid.updates == 0:
+            return min(self.cfg.warmup_samples, self.cfg.samples)
+        return self.cfg.samples
+
     def sample_batch(self):
         """Rays, colours, and stratified samples on the rays that meet the box (`hit`)."""
         rays_o, rays_d, target = self.rays.sample_rays(self.cfg.rays, self.rng)
         near, far = self.ray_bounds(rays_o, rays_d)
         hit = far > near                                                     # (N,) bool
         t, pts = sample_along_rays(rays_o[hit], rays_d[hit], near[hit], far[hit],
-                                   self.cfg.samples, perturb=True, rng=self.rng)
+                                   self.samples_now(), perturb=True, rng=self.rng)
         if self.cfg.importance:
             t, pts = refine_depths(self.model, rays_o[hit], rays_d[hit], t, near[hit], far[hit],
                                    self.cfg.importance, self.grid, perturb=True, rng=self.rng)

@@ -1,0 +1,110 @@
+"""Where methods fail: one small training run classified as trained, stalled or diverged.
+
+    trained   final PSNR >= (mean-colour baseline + 5 dB)  and  final loss <= half the first loss
+    stalled   finite throughout, but not trained
+    diverged  a non-finite loss or gradient was detected (guards.TrainingDiverged)
+For NeRF runs a trained-looking loss can still hide a collapsed density, so `collapse` records
+whether the validation opacity is ~0 or ~1 everywhere (guards.collapse_check).
+
+Numerics (`numerics_table`): float32 against float64 for the renderer and the positional
+encoding where they are known to be delicate (high L, opaque samples, tiny deltas).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .encoding import positional_encoding
+from .field2d import FitConfig, fit_image
+from .guards import TrainingDiverged, collapse_check
+from .losses import image_psnr
+from .render import volrend, volrend_backward
+
+
+def classify(psnr: float, baseline: float, first_loss: float, last_loss: float,
+             diverged: bool) -> str:
+    if diverged or not np.isfinite(last_loss) or not np.isfinite(psnr):
+        return "diverged"
+    if psnr >= baseline + 5.0 and last_loss <= 0.5 * first_loss:
+        return "trained"
+    return "stalled"
+
+
+def mean_colour_psnr(images: np.ndarray) -> float:
+    """PSNR of predicting every pixel as the mean colour: the bar a model must clear."""
+    mean = images.reshape(-1, 3).mean(axis=0)
+    return image_psnr(np.broadcast_to(mean, images.shape), images)
+
+
+def run_2d_cell(image, lr, L, width=64, iters=300, batch=4096, seed=0) -> dict:
+    cfg = FitConfig(iters=iters, batch=batch, lr=lr, L=L, width=width, seed=seed,
+                    eval_every=iters, micro_batch=batch)
+    baseline = mean_colour_psnr(image)
+    try:
+        result = fit_image(image, cfg, snapshot_iters=(1,))   # iteration 1 holds the first loss
+        losses = [c["loss"] for c in result.curve]
+        psnr, diverged, note, first = result.curve[-1]["psnr"], False, "", losses[0]
+    except TrainingDiverged as e:
+        psnr, losses, diverged, note, first = float("nan"), [float("nan")], True, str(e), 1.0
+    cls = classify(psnr, baseline, first, losses[-1], diverged)
+    if cls == "stalled":
+        note = (f"stalled: PSNR {psnr:.1f} dB < baseline {baseline:.1f} + 5 dB after {iters} "
+                f"steps, or loss not halved; try {'a lower' if lr >= 1e-2 else 'a higher'} lr")
+    return {"lr": lr, "L": L, "width": width, "psnr": round(float(psnr), 3),
+            "baseline": round(baseline, 3), "class": cls, "diagnosis": note}
+
+
+def run_nerf_cell(scene, lr, density_activation, samples, iters=300, seed=0,
+                  dead_density=False, **model) -> dict:
+    """One NeRF run.  dead_density: start with the density head's bias at -50, so a ReLU
+    density is zero everywhere -- the collapse that ReLU densities can fall into."""
+    from .training import NeRFConfig, Trainer
+    kw = dict(resolution=scene["H"], rays=512, samples=samples, width=32, depth=2, skip=0,
+              color_width=16, lr=lr, iters=iters, density_activation=density_activation,
+              seed=seed)
+    kw.update(model)
+    trainer = Trainer(NeRFConfig(**kw), scene)
+    if dead_density:
+        trainer.model.params["head.b"][0] = -50.0
+    baseline = mean_colour_psnr(scene["images_val"])
+    first, last, diverged, note = None, float("nan"), False, ""
+    try:
+        for _ in range(iters):
+            last = trainer.step()
+            first = last if first is None else first
+        psnr, _ = trainer.evaluate()
+    except TrainingDiverged as e:
+        psnr, diverged, note = float("nan"), True, str(e)
+    cls = classify(psnr, baseline, first or 1.0, last, diverged)
+    collapse = None if diverged else collapse_check(trainer.last_acc)
+    if collapse and cls == "trained":
+        cls = "stalled"
+    return {"lr": lr, "density_activation": density_activation, "samples": samples,
+            "psnr": round(float(psnr), 3), "baseline": round(baseline, 3), "class": cls,
+            "collapse": collapse or "", "diagnosis": note or collapse or ""}
+
+
+def numerics_table() -> list:
+    """float32 vs float64 errors of the renderer and PE in their delicate regimes."""
+    rows, rng = [], np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (4096, 3))
+    for L in (10, 14, 18, 22):
+        e64, _ = positional_encoding(x, L)
+        e32, _ = positional_encoding(x.astype(np.float32), L)
+        e_ref, _ = positional_encoding(x.astype(np.float32).astype(np.float64), L)
+        rows.append({"test": f"PE L={L}", "max_err_f32": float(np.abs(e32 - e_ref).max()),
+                     "max_err_input_rounding": float(np.abs(e_ref - e64).max())})
+    for name, sigma, delta in [("sigma 1e6", 1e6, 0.01), ("sigma 1e3 (T underflow)", 1e3, 0.1),
+                               ("delta 1e-7", 50.0, 1e-7), ("sigma 0", 0.0, 0.05)]:
+        s = np.full((64, 32), sigma)
+        c = rng.random((64, 32, 3))
+        d = np.full((64, 32), delta)
+        errs = []
+        for dt in (np.float32, np.float64):
+            out, cache = volrend(s.astype(dt), c.astype(dt), d.astype(dt), background=np.ones(3, dt))
+            grads = volrend_backward(np.ones((64, 3), dt), cache)
+            errs.append((out["rgb"], grads[0]))
+        finite = bool(np.all(np.isfinite(errs[0][0])) and np.all(np.isfinite(errs[0][1])))
+        rows.append({"test": f"volrend {name}", "finite_f32": finite,
+                     "max_err_f32": float(np.abs(errs[0][0] - errs[1][0]).max()),
+                     "max_grad_err_f32": float(np.abs(errs[0][1] - errs[1][1]).max())})
+    return rows
