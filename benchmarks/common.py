@@ -225,8 +225,7 @@ def nerf_layers(model) -> list:
             continue
         out.append((f"{name}.Wa", *layer.params["Wa"].shape, True))
         out.append((f"{name}.Wb", *layer.params["Wb"].shape, False))
-    out.append(("sigma", *model.sigma_head.params["W"].shape, True))
-    out.append(("feature", *model.feature.params["W"].shape, True))
+    out.append(("head", *model.head.params["W"].shape, True))       # [density | feature]
     for i, layer in enumerate(model.color.layers):
         if "W" in layer.params:
             out.append((f"color.{i}", *layer.params["W"].shape, True))

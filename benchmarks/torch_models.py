@@ -122,7 +122,7 @@ class NeRFTorch(nn.Module):
         """A copy of a numpynerf.models.NeRFMLP with ReLU density (same shapes and values)."""
         if m.density_activation != "relu":
             raise ValueError("NeRFTorch implements the ReLU density only")
-        width = m.feature.params["W"].shape[0]
+        width = m.head.params["W"].shape[0]          # head = [density | feature] in one Linear
         trunk_np = [l for l in m.trunk_a.layers if "W" in l.params]
         skip = 0
         if m.skip_layer is not None:
@@ -136,8 +136,9 @@ class NeRFTorch(nn.Module):
             else:
                 W = src.params["W"]
             _copy_linear(layer, W, src.params["b"])
-        _copy_linear(model.sigma_head, m.sigma_head.params["W"], m.sigma_head.params["b"])
-        _copy_linear(model.feature, m.feature.params["W"], m.feature.params["b"])
+        hW, hb = m.head.params["W"], m.head.params["b"]
+        _copy_linear(model.sigma_head, hW[:, :1], hb[:1])
+        _copy_linear(model.feature, hW[:, 1:], hb[1:])
         ci = m.color_in.params
         _copy_linear(model.color_in, np.concatenate([ci["Wa"], ci["Wb"]], axis=0), ci["b"])
         lin = [l for l in m.color.layers if "W" in l.params][0]

@@ -25,7 +25,7 @@ PRESETS = {
     "cs180": dict(iters=2000, batch=10000, lr=1e-2, schedule="constant", lr_final=None,
                   L=10, width=256, layers=3),
     # Ours for the best PSNR in ~136 s of training on a 2-core CPU (see README).
-    "fast": dict(iters=2600, batch=10000, lr=1e-2, schedule="cosine", lr_final=1e-4,
+    "fast": dict(iters=2150, batch=10000, lr=1e-2, schedule="cosine", lr_final=1e-4,
                  L=12, width=256, layers=3),
 }
 EXIT_CODES = """exit codes:

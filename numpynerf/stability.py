@@ -58,8 +58,8 @@ def run_nerf_cell(scene, lr, density_activation, samples, iters=300, seed=0,
     """One NeRF run.  dead_density: start with the density head's bias at -50, so a ReLU
     density is zero everywhere -- the collapse that ReLU densities can fall into."""
     from .training import NeRFConfig, Trainer
-    kw = dict(resolution=scene["H"], rays=512, samples=samples, width=32, depth=2, skip=0,
-              color_width=16, lr=lr, iters=iters, density_activation=density_activation,
+    kw = dict(resolution=scene["H"], rays=512, samples=samples, width=64, depth=3, skip=2,
+              color_width=32, lr=lr, iters=iters, density_activation=density_activation,
               seed=seed)
     kw.update(model)
     trainer = Trainer(NeRFConfig(**kw), scene)

@@ -33,16 +33,16 @@ def test_bad_2d_cells_are_detected_with_a_diagnosis(crop, lr):
 
 def tiny_scene():
     from numpynerf.scenes import make_scene
-    scene = make_scene(n_train=6, n_val=1, n_test=0, H=16, W=16, n_samples=32)
+    scene = make_scene(n_train=16, n_val=1, n_test=0, H=32, W=32, n_samples=32)
     for k in ("images_train", "images_val"):
         scene[k] = scene[k].astype(np.float32) / 255
-    scene["H"] = scene["W"] = 16
+    scene["H"] = scene["W"] = 32
     return scene
 
 
 def test_nerf_cells(crop):
     scene = tiny_scene()
-    good = run_nerf_cell(scene, 5e-3, "softplus", 16, iters=80)
+    good = run_nerf_cell(scene, 5e-3, "softplus", 24, iters=300)
     assert good["class"] == "trained", good
     dead = run_nerf_cell(scene, 5e-3, "relu", 16, iters=20, dead_density=True)
     assert dead["class"] != "trained" and "collapsed" in dead["collapse"], dead
@@ -52,4 +52,6 @@ def test_numerics_table_stays_finite():
     rows = {r["test"]: r for r in numerics_table()}
     assert rows["volrend sigma 1e6"]["finite_f32"]
     assert rows["volrend delta 1e-7"]["finite_f32"]
-    assert rows["PE L=10"]["max_err_f32"] < 1e-5
+    # float32 phase at L=10: error ~ 2^9 pi |x| eps_32 ~ 2e-4; from L=13 on the phase is float64
+    assert rows["PE L=10"]["max_err_f32"] < 1e-3
+    assert rows["PE L=22"]["max_err_f32"] < 1e-6
