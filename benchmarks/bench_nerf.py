@@ -72,10 +72,7 @@ def load_scene(args, resolution: int) -> tuple[dict, str]:
         return train_lego.load_scene(Namespace(scene=None, data=args.data), resolution), str(path)
     print(f"data: small synthetic scene at {resolution} px"
           + ("" if args.scene else " (no lego_200x200.npz found)"))
-    scene = scenes.make_scene(n_train=4, n_val=1, n_test=1, H=resolution, W=resolution)
-    for k in ("images_train", "images_val"):
-        scene[k] = scene[k].astype(np.float32) / 255
-    scene["H"] = scene["W"] = resolution
+    scene = scenes.training_scene(n_train=4, n_val=1, n_test=1, H=resolution, W=resolution)
     return scene, "synthetic (numpynerf.scenes.make_scene, 4 train views)"
 
 

@@ -112,10 +112,7 @@ def load_scene(args, resolution: int) -> dict:
     if path is None:
         print(f"data: built-in synthetic scene at {resolution} px"
               + ("" if args.scene else " (no lego_200x200.npz found)"))
-        scene = scenes.make_scene(H=resolution, W=resolution)
-        for k in ("images_train", "images_val"):
-            scene[k] = scene[k].astype(np.float32) / 255
-        scene["H"] = scene["W"] = resolution
+        scene = scenes.training_scene(H=resolution, W=resolution)
         return scene
     print(f"data: {path}  [{origin}]")
     scene = data.load_lego(path)

@@ -332,3 +332,13 @@ def save_scene(path, scene: dict) -> None:
     arrays = {key: np.asarray(value) for key, value in scene.items()}
     arrays["focal"] = np.asarray(scene["focal"], dtype=np.float64)   # () like the lego file
     np.savez_compressed(path, **arrays)
+
+
+def training_scene(**kwargs) -> dict:
+    """make_scene(**kwargs) ready for training.Trainer: float32 images in [0, 1], plus H and W."""
+    scene = make_scene(**kwargs)
+    for key in ("images_train", "images_val"):
+        scene[key] = scene[key].astype(np.float32) / np.float32(255)
+    scene["H"], scene["W"] = scene["images_val"].shape[1:3] if len(scene["images_val"]) else (
+        kwargs.get("H", 100), kwargs.get("W", 100))
+    return scene

@@ -20,7 +20,7 @@ from numpynerf.guards import (DeferredInterrupt, NonFiniteGuard, StallDetector, 
                               collapse_check, nonfinite_kind)
 from numpynerf.models import Field2D, NeRFMLP
 from numpynerf.optim import Adam
-from numpynerf.scenes import make_scene
+from numpynerf.scenes import make_scene, training_scene
 from numpynerf.training import NeRFConfig, Trainer
 from numpynerf.views import render_image
 
@@ -36,10 +36,7 @@ def load_demo(name):
 
 @pytest.fixture(scope="module")
 def scene():
-    scene = make_scene(n_train=4, n_val=1, n_test=1, H=16, W=16, n_samples=16)
-    for k in ("images_train", "images_val"):
-        scene[k] = scene[k].astype(np.float32) / 255
-    scene["H"] = scene["W"] = 16
+    scene = training_scene(n_train=4, n_val=1, n_test=1, H=16, W=16, n_samples=16)
     return scene
 
 

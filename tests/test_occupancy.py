@@ -105,11 +105,8 @@ def test_early_termination_alone_is_nearly_exact():
 def test_compaction_scatter_matches_dense_training_step():
     """With every cell occupied, the compacted step equals the dense step exactly."""
     from numpynerf.training import NeRFConfig, Trainer
-    from numpynerf.scenes import make_scene
-    scene = make_scene(n_train=4, n_val=1, n_test=1, H=16, W=16, n_samples=32)
-    for k in ("images_train", "images_val"):
-        scene[k] = scene[k].astype(np.float32) / 255
-    scene["H"] = scene["W"] = 16
+    from numpynerf.scenes import training_scene
+    scene = training_scene(n_train=4, n_val=1, n_test=1, H=16, W=16, n_samples=32)
     cfg = dict(resolution=16, rays=64, samples=16, width=16, depth=2, skip=0, color_width=8)
     dense = Trainer(NeRFConfig(**cfg), scene)
     # a box that holds every sample, and no refresh: clipping and skipping change nothing
@@ -148,11 +145,8 @@ def test_sample_pdf_many_rays_vectorised_equals_loop():
 
 @pytest.fixture(scope="module")
 def small_scene():
-    from numpynerf.scenes import make_scene
-    scene = make_scene(n_train=8, n_val=1, n_test=2, H=24, W=24, n_samples=32)
-    for k in ("images_train", "images_val"):
-        scene[k] = scene[k].astype(np.float32) / 255
-    scene["H"] = scene["W"] = 24
+    from numpynerf.scenes import training_scene
+    scene = training_scene(n_train=8, n_val=1, n_test=2, H=24, W=24, n_samples=32)
     return scene
 
 

@@ -20,10 +20,7 @@ N_POSES = 3
 def inputs(tmp_path_factory):
     """A one-step checkpoint of a tiny model (trained at 16 px) and a 3-camera pose file."""
     folder = tmp_path_factory.mktemp("render_inputs")
-    scene = scenes.make_scene(n_train=4, n_val=1, n_test=N_POSES, H=16, W=16, n_samples=16)
-    for key in ("images_train", "images_val"):
-        scene[key] = scene[key].astype(np.float32) / 255
-    scene["H"] = scene["W"] = 16
+    scene = scenes.training_scene(n_train=4, n_val=1, n_test=N_POSES, H=16, W=16, n_samples=16)
     cfg = NeRFConfig(resolution=16, rays=64, samples=8, width=16, depth=2, skip=0,
                      color_width=8, iters=2)
     trainer = Trainer(cfg, scene)

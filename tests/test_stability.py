@@ -32,11 +32,8 @@ def test_bad_2d_cells_are_detected_with_a_diagnosis(crop, lr):
 
 
 def tiny_scene():
-    from numpynerf.scenes import make_scene
-    scene = make_scene(n_train=16, n_val=1, n_test=0, H=32, W=32, n_samples=32)
-    for k in ("images_train", "images_val"):
-        scene[k] = scene[k].astype(np.float32) / 255
-    scene["H"] = scene["W"] = 32
+    from numpynerf.scenes import training_scene
+    scene = training_scene(n_train=16, n_val=1, n_test=0, H=32, W=32, n_samples=32)
     return scene
 
 

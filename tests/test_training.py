@@ -3,16 +3,13 @@ import numpy as np
 import pytest
 
 from numpynerf.checkpoint import CheckpointError
-from numpynerf.scenes import make_scene
+from numpynerf.scenes import training_scene
 from numpynerf.training import NeRFConfig, Trainer
 
 
 @pytest.fixture(scope="module")
 def tiny_scene():
-    scene = make_scene(n_train=16, n_val=2, n_test=2, H=32, W=32, n_samples=64, seed=0)
-    for k in ("images_train", "images_val"):
-        scene[k] = scene[k].astype(np.float32) / 255
-    scene["H"] = scene["W"] = 32
+    scene = training_scene(n_train=16, n_val=2, n_test=2, H=32, W=32, n_samples=64, seed=0)
     return scene
 
 
