@@ -34,9 +34,10 @@ SMALL_MLP = dict(width=128, depth=4, skip=3, color_width=64, lr=2e-3, lr_final=2
                  schedule="exponential")
 PRESETS = {
     # Ours (the default): a right-sized MLP for a 100 px scene on 2 cores, a 128^3 occupancy
-    # grid, 128 samples per ray of which ~12 reach the MLP, after a 100-step dense warm-up.
-    "cpu": dict(SMALL_MLP, resolution=100, rays=8192, samples=128, grid=128, grid_warmup=100,
-                grid_every=16, warmup_samples=32, iters=1000),
+    # grid, 128 samples per ray of which ~12 reach the MLP, after a 100-step dense warm-up;
+    # lr 2e-3 -> 6e-4 (a decay to 2e-4 within 10 minutes cost 2 dB; see README).
+    "cpu": dict(SMALL_MLP, lr_final=6e-4, resolution=100, rays=8192, samples=128, grid=128,
+                grid_warmup=100, grid_every=16, warmup_samples=32, iters=1000),
     # The same MLP with dense sampling: 4096 rays x 32 samples, all through the MLP.
     "cpu-dense": dict(SMALL_MLP, resolution=100, rays=4096, samples=32, grid=0, iters=1000),
     # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.

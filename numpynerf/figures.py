@@ -26,6 +26,7 @@ def _atomic(path, write, suffix):
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, 0o644)             # mkstemp makes 0600 files; outputs are for reading
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

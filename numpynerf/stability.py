@@ -47,7 +47,7 @@ def run_2d_cell(image, lr, L, width=64, iters=300, batch=4096, seed=0) -> dict:
         psnr, losses, diverged, note, first = float("nan"), [float("nan")], True, str(e), 1.0
     cls = classify(psnr, baseline, first, losses[-1], diverged)
     if cls == "stalled":
-        note = (f"stalled: PSNR {psnr:.1f} dB < baseline {baseline:.1f} + 5 dB after {iters} "
+        note = (f"stalled: PSNR {psnr:.1f} dB vs baseline {baseline:.1f} + 5 dB after {iters} "
                 f"steps, or loss not halved; try {'a lower' if lr >= 1e-2 else 'a higher'} lr")
     return {"lr": lr, "L": L, "width": width, "psnr": round(float(psnr), 3),
             "baseline": round(baseline, 3), "class": cls, "diagnosis": note}
@@ -78,6 +78,9 @@ def run_nerf_cell(scene, lr, density_activation, samples, iters=300, seed=0,
     collapse = None if diverged else collapse_check(trainer.last_acc)
     if collapse and cls == "trained":
         cls = "stalled"
+    if cls == "stalled" and not collapse:
+        note = (f"stalled: PSNR {psnr:.1f} dB vs baseline {baseline:.1f} + 5 dB after {iters} "
+                f"steps, or loss not halved; try {'a lower' if lr >= 5e-2 else 'a higher'} lr")
     return {"lr": lr, "density_activation": density_activation, "samples": samples,
             "psnr": round(float(psnr), 3), "baseline": round(baseline, 3), "class": cls,
             "collapse": collapse or "", "diagnosis": note or collapse or ""}
