@@ -34,6 +34,20 @@ def ray_box_interval(rays_o, rays_d, lo, hi):
     return t_in, t_out
 
 
+def clip_to_box(rays_o, rays_d, near, far, box=None):
+    """Per-ray [near, far], intersected with the box [-box, box]^3 when box is given.
+
+    Returns near, far: (N,) float32; far <= near marks a ray that misses the box.
+    """
+    n = len(rays_d)
+    lo, hi = np.full(n, near, np.float32), np.full(n, far, np.float32)
+    if box is not None:
+        t_in, t_out = ray_box_interval(rays_o, rays_d, -box, box)
+        np.maximum(lo, t_in, out=lo)
+        np.minimum(hi, t_out, out=hi)
+    return lo, hi
+
+
 class OccupancyGrid:
     """A boolean R^3 grid over [lo, hi]^3 with a running density estimate per cell.
 

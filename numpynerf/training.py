@@ -27,7 +27,7 @@ from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .guards import NonFiniteGuard, lower_lr_advice
 from .losses import image_psnr, mse_backward, mse_forward, psnr
 from .models import NeRFMLP
-from .occupancy import OccupancyGrid, ray_box_interval
+from .occupancy import OccupancyGrid, clip_to_box
 from .optim import Adam, make_schedule
 from .rays import RaysData, deltas, sample_along_rays
 from .render import volrend, volrend_backward
@@ -132,13 +132,8 @@ class Trainer:
     def ray_bounds(self, rays_o, rays_d):
         """near, far of each ray: [near, far], clipped to the scene box when a grid is used."""
         cfg = self.cfg
-        n = len(rays_d)
-        near, far = np.full(n, cfg.near, np.float32), np.full(n, cfg.far, np.float32)
-        if self.grid is not None:
-            t_in, t_out = ray_box_interval(rays_o, rays_d, -cfg.box, cfg.box)
-            np.maximum(near, t_in, out=near)
-            np.minimum(far, t_out, out=far)
-        return near, far
+        return clip_to_box(rays_o, rays_d, cfg.near, cfg.far,
+                           cfg.box if self.grid is not None else None)
 
     def samples_now(self) -> int:
         """Samples per ray: cfg.samples, but only cfg.warmup_samples while a grid has not been

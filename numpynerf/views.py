@@ -16,19 +16,9 @@ from __future__ import annotations
 import numpy as np
 
 from .cameras import get_rays, intrinsics
-from .occupancy import ray_box_interval
+from .occupancy import clip_to_box
 from .rays import deltas, sample_along_rays, sample_pdf
 from .render import volrend
-
-
-def _bounds(rays_o, rays_d, near, far, grid, box):
-    n = len(rays_d)
-    lo, hi = np.full(n, near, np.float32), np.full(n, far, np.float32)
-    if grid is not None:
-        t_in, t_out = ray_box_interval(rays_o, rays_d, -box, box)
-        np.maximum(lo, t_in, out=lo)
-        np.minimum(hi, t_out, out=hi)
-    return lo, hi
 
 
 def refine_depths(model, rays_o, rays_d, t, near, far, n_fine, grid=None, perturb=False,
@@ -103,7 +93,7 @@ def render_rays(model, rays_o, rays_d, near, far, n_samples, background=None, ch
            "acc": np.zeros(N, np.float32)}
     for i in range(0, N, chunk):
         o, d = rays_o[i:i + chunk], rays_d[i:i + chunk]
-        lo, hi = _bounds(o, d, near, far, grid, box)
+        lo, hi = clip_to_box(o, d, near, far, box if grid is not None else None)
         hit = np.flatnonzero(hi > lo)                                  # rays that meet the box
         if len(hit) == 0:
             continue
