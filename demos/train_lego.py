@@ -250,7 +250,11 @@ def write_outputs(trainer: Trainer, args, out: Path, snapshots: list) -> dict:
     metrics = {"config": asdict(cfg), "preset": args.preset, "params": trainer.model.n_params,
                "curve": curve, "final_val_psnr": round(val, 4), "iterations": trainer.iteration,
                "train_s": round(trainer.train_s, 2),
-               "sec_per_iter": round(trainer.train_s / max(trainer.iteration, 1), 4)}
+               "sec_per_iter": round(trainer.train_s / max(trainer.iteration, 1), 4),
+               # samples that reached the MLP, per ray (the grid drops the rest); 0 after a resume
+               # from a checkpoint older than this counter
+               "effective_samples_per_ray": round(
+                   trainer.points_seen / max(trainer.iteration * cfg.rays, 1), 2)}
     figures.plot_curves(out / "val_psnr.png", {
         "train (batch)": ([c["train_s"] for c in curve], [c["train_psnr"] for c in curve]),
         "validation": ([c["train_s"] for c in curve], [c["val_psnr"] for c in curve])},

@@ -73,4 +73,5 @@ def test_train_lego_synthetic_writes_everything(tmp_path):
         assert (out / name).exists(), name
     m = json.loads((out / "metrics.json").read_text())
     assert {"config", "params", "curve", "final_val_psnr", "sec_per_iter"} <= set(m)
+    assert m["effective_samples_per_ray"] == 8.0          # dense: every sample reaches the MLP
     assert all({"iter", "train_s", "val_psnr"} <= set(c) for c in m["curve"])
