@@ -76,18 +76,23 @@ def matmul_peak(seconds: float = 1.0, shapes=PEAK_SHAPES, dtype=np.float32) -> d
         c = np.empty((m, n), dtype)
         if m == 256 and k > m:            # the dW shape: a transposed view, as in Linear.backward
             a = np.ascontiguousarray(rng.standard_normal((k, m), dtype=dtype)).T
-        np.matmul(a, b, out=c)            # warm-up (thread pool, pages)
-        best, t0 = math.inf, time.perf_counter()
-        while True:
-            t1 = time.perf_counter()
-            np.matmul(a, b, out=c)
-            t2 = time.perf_counter()
-            best = min(best, t2 - t1)
-            if t2 - t0 >= per_shape:
-                break
+        best = best_time(lambda: np.matmul(a, b, out=c), per_shape)
         by_shape[f"{m}x{k}x{n}"] = round(2 * m * k * n / best / 1e9, 2)
     return {"gflops": max(by_shape.values()), "by_shape": by_shape,
             "seconds": round(time.perf_counter() - t_start, 3)}
+
+
+def best_time(fn, seconds: float) -> float:
+    """Fastest of repeated calls of fn() over about `seconds`, after one warm-up call."""
+    fn()                                  # warm-up (thread pool, pages)
+    best, t0 = math.inf, time.perf_counter()
+    while True:
+        t1 = time.perf_counter()
+        fn()
+        t2 = time.perf_counter()
+        best = min(best, t2 - t1)
+        if t2 - t0 >= seconds:
+            return best
 
 
 def torch_matmul_peak(torch, seconds: float = 1.0, shapes=PEAK_SHAPES) -> dict:
@@ -102,15 +107,7 @@ def torch_matmul_peak(torch, seconds: float = 1.0, shapes=PEAK_SHAPES) -> dict:
             if m == 256 and k > m:
                 a = torch.randn(k, m, generator=g).t()
             c = torch.empty(m, n)
-            torch.matmul(a, b, out=c)
-            best, t0 = math.inf, time.perf_counter()
-            while True:
-                t1 = time.perf_counter()
-                torch.matmul(a, b, out=c)
-                t2 = time.perf_counter()
-                best = min(best, t2 - t1)
-                if t2 - t0 >= per_shape:
-                    break
+            best = best_time(lambda: torch.matmul(a, b, out=c), per_shape)
             by_shape[f"{m}x{k}x{n}"] = round(2 * m * k * n / best / 1e9, 2)
     return {"gflops": max(by_shape.values()), "by_shape": by_shape,
             "seconds": round(time.perf_counter() - t_start, 3)}
