@@ -5,85 +5,168 @@
 
 3D (lego at 100 px unless said; the synthetic scene when no lego data is found): dense sampling
 vs the occupancy grid vs hierarchical sampling, MLP widths 64/128/256, 32/64 samples, 100 and
-200 px.  2D (fox.jpg or matplotlib's sample photo): L x width x learning-rate schedule.
+200 px, and -- when torch is importable -- the same dense model trained by PyTorch (scored by
+numpynerf's renderer after copying its weights).  Every configuration is scored on all
+validation views at regular points of its training clock (evaluation is not counted).
+The capacity sweep: the grid runs differ only in width (64/128/256), and the report names the
+smallest model that reaches --target-psnr (default: what the dense model reaches in the same
+budget) and when it gets there.
+2D (fox.jpg or matplotlib's sample photo): L x width x learning-rate schedule.
+
 Writes OUT/speed_vs_accuracy.json, OUT/nerf_curves.png (validation PSNR against training
 seconds), OUT/nerf_pareto.png (final PSNR against the time to reach it, each point labelled with
-params and effective samples per ray), OUT/field2d_curves.png (default OUT = outputs/speed_vs_accuracy).
+params and effective samples per ray), OUT/field2d_curves.png (default OUT =
+outputs/speed_vs_accuracy).
 """
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "demos"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import matplotlib.pyplot as plt                                   # noqa: E402
 
-from numpynerf import cli, data, figures                         # noqa: E402
-from numpynerf.field2d import FitConfig, fit_image               # noqa: E402
-from numpynerf.training import NeRFConfig, Trainer               # noqa: E402
+import common                                                     # noqa: E402
 import train_lego                                                 # noqa: E402
+from numpynerf import cli, data, figures                          # noqa: E402
+from numpynerf.field2d import FitConfig, fit_image                # noqa: E402
+from numpynerf.training import NeRFConfig, Trainer                # noqa: E402
 
-SMALL = dict(width=128, depth=4, skip=3, color_width=64, lr=2e-3, lr_final=2e-4,
-             schedule="exponential")
-GRID = dict(grid=128, samples=128, rays=8192, grid_warmup=16, grid_every=16)
+CPU = train_lego.PRESETS["cpu"]                     # the default: grid + dynamic batch
+DENSE = train_lego.PRESETS["cpu-dense"]
 NERF_CONFIGS = {
-    "dense w128 32 samples": dict(SMALL, samples=32, rays=4096),
-    "dense w128 64 samples": dict(SMALL, samples=64, rays=2048),
-    "importance 32+32": dict(SMALL, samples=32, importance=32, rays=2048),
-    "grid w64": dict(SMALL, **GRID, width=64, color_width=32),
-    "grid w128": dict(SMALL, **GRID),
-    "grid w256": dict(SMALL, **GRID, width=256, color_width=128, lr=1e-3, lr_final=1e-4),
-    "grid w128 200px": dict(SMALL, **GRID, resolution=200),
+    "dense w128, 32 samples": dict(DENSE),
+    "dense w128, 64 samples": dict(DENSE, samples=64, rays=2048),
+    "importance 32+32": dict(DENSE, samples=32, importance=32, rays=2048),
+    "grid w64": dict(CPU, width=64, color_width=32),
+    "grid w128 (default)": dict(CPU),
+    "grid w256": dict(CPU, width=256, color_width=128, lr=1e-3, lr_final=3e-4),
+    "grid w128, 200 px": dict(CPU, resolution=200),
 }
-QUICK_NERF = ["dense w128 32 samples", "importance 32+32", "grid w128"]
+TORCH_CONFIG = "dense w128, 32 samples"             # drawn again as "PyTorch ..." if importable
+CAPACITY = ["grid w64", "grid w128 (default)", "grid w256"]
+QUICK_NERF = ["dense w128, 32 samples", "grid w128 (default)"]
 FIELD_CONFIGS = [dict(L=L, width=w, schedule=s, lr=1e-2, lr_final=1e-4 if s == "cosine" else None)
-                 for L in (6, 10, 12) for w in (128, 256) for s in ("constant", "cosine")]
+                 for L in (6, 12) for w in (128, 256) for s in ("constant", "cosine")]
 QUICK_FIELD = [dict(L=10, width=256, schedule="constant", lr=1e-2, lr_final=None),
                dict(L=12, width=256, schedule="cosine", lr=1e-2, lr_final=1e-4)]
+EVALS = 6                                           # evaluations per run (plus one at step 1)
 
 
-def run_nerf(name, overrides, seconds, args, scenes):
-    cfg = NeRFConfig(**{**dict(resolution=100, eval_every=50, val_views=2, iters=10 ** 9,
-                               checkpoint_every=10 ** 9), **overrides, "minutes": seconds / 60})
+def nerf_config(overrides, seconds) -> NeRFConfig:
+    return NeRFConfig(**{**overrides, "iters": 10 ** 9, "checkpoint_every": 10 ** 9,
+                         "minutes": seconds / 60})
+
+
+def scene_for(cfg, args, scenes):
     if cfg.resolution not in scenes:
         ns = argparse.Namespace(data=args.data, scene=args.scene)
         scenes[cfg.resolution] = train_lego.load_scene(ns, cfg.resolution)
-    trainer = Trainer(cfg, scenes[cfg.resolution])
-    loss = float("nan")
+    return scenes[cfg.resolution]
+
+
+def train_for(trainer, seconds, step, score):
+    """Call step() until trainer.train_s reaches `seconds`, scoring at EVALS even intervals."""
+    marks = [seconds * (k + 1) / EVALS for k in range(EVALS)]
+    loss = step()
+    trainer.record(score(), loss)
     while trainer.train_s < seconds:
-        loss = trainer.step()
-        if trainer.iteration % cfg.eval_every == 0:
-            trainer.record(trainer.evaluate(cfg.val_views)[0], loss)
-    val, _ = trainer.evaluate()
-    trainer.record(val, loss)
-    eff = trainer.points_seen / max(1, trainer.iteration * cfg.rays)
-    print(f"  {name:26s} {val:6.2f} dB  {trainer.iteration:5d} it  {eff:6.1f} samples/ray"
+        loss = step()
+        if trainer.train_s >= marks[0] or trainer.train_s >= seconds:
+            while marks and trainer.train_s >= marks[0]:
+                marks.pop(0)
+            trainer.record(score(), loss)
+    return trainer.curve[-1]["val_psnr"]
+
+
+def summary(name, trainer, overrides, val, extra=None):
+    spr = trainer.samples_per_ray
+    print(f"  {name:28s} {val:6.2f} dB  {trainer.iteration:5d} it  {spr:6.1f} samples/ray"
           f"  {trainer.model.n_params} params", flush=True)
     return {"name": name, "config": overrides, "params": trainer.model.n_params,
-            "effective_samples_per_ray": round(eff, 2), "iterations": trainer.iteration,
-            "final_val_psnr": round(val, 3), "curve": trainer.curve}
+            "effective_samples_per_ray": round(spr, 2), "iterations": trainer.iteration,
+            "rays_per_step": round(trainer.rays_seen / max(1, trainer.iteration), 1),
+            "final_val_psnr": round(val, 3), "curve": trainer.curve, **(extra or {})}
 
 
-def time_to_reach(run, margin=0.1):
-    target = run["final_val_psnr"] - margin
-    return next(c["train_s"] for c in run["curve"] if c["val_psnr"] >= target)
+def run_nerf(name, overrides, seconds, args, scenes):
+    cfg = nerf_config(overrides, seconds)
+    trainer = Trainer(cfg, scene_for(cfg, args, scenes))
+    val = train_for(trainer, seconds, trainer.step, lambda: trainer.evaluate()[0])
+    return summary(name, trainer, overrides, val)
+
+
+def run_torch(name, overrides, seconds, args, scenes, torch):
+    """The same dense model, sampler, schedule and budget; PyTorch does forward/backward/Adam.
+    Scored by copying the weights into a numpynerf model and rendering it the same way."""
+    import torch_models as tm
+    from bench_nerf import unpack_batch
+    cfg = nerf_config(overrides, seconds)
+    trainer = Trainer(cfg, scene_for(cfg, args, scenes))
+    t_model = tm.NeRFTorch.from_numpy(trainer.model)
+    opt = tm.make_adam(t_model, cfg.lr)
+
+    def step():
+        t0 = time.perf_counter()
+        rays_d, target, hit, pts, delta = unpack_batch(trainer)
+        tm.set_lr(opt, trainer.opt.schedule(trainer.iteration + 1))
+        loss = tm.nerf_step(t_model, opt, rays_d, target, hit, pts, delta, micro_batch=cfg.rays)
+        trainer.iteration += 1
+        trainer.rays_seen += len(target)
+        trainer.points_seen += pts.shape[0] * pts.shape[1]
+        trainer.train_s += time.perf_counter() - t0
+        return loss
+
+    def score():
+        tm.copy_to_numpy(t_model, trainer.model)
+        return trainer.evaluate()[0]
+    val = train_for(trainer, seconds, step, score)
+    return summary(f"PyTorch {torch.__version__.split('+')[0]} {name}", trainer, overrides, val,
+                   {"framework": "torch"})
+
+
+def time_to_reach(run, target):
+    """Training seconds of the first evaluation at or above target (None: never)."""
+    return next((c["train_s"] for c in run["curve"] if c["val_psnr"] >= target), None)
 
 
 def plot_pareto(path, runs):
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
     for r in runs:
-        t = time_to_reach(r)
-        ax.scatter(t, r["final_val_psnr"])
-        ax.annotate(f"{r['name']}\n{r['params'] // 1000}k params, "
-                    f"{r['effective_samples_per_ray']:.0f} spr", (t, r["final_val_psnr"]), fontsize=7)
-    ax.set_xlabel("seconds to reach the final PSNR (within 0.1 dB)")
-    ax.set_ylabel("validation PSNR (dB)")
+        t = time_to_reach(r, r["final_val_psnr"] - 0.1)
+        ax.scatter(t, r["final_val_psnr"], marker="s" if r.get("framework") else "o")
+        ax.annotate(f"{r['name']}\n{r['params'] / 1000:.0f}k params, "
+                    f"{r['effective_samples_per_ray']:.0f} samples/ray",
+                    (t, r["final_val_psnr"]), fontsize=7, xytext=(4, 2),
+                    textcoords="offset points")
+    ax.set_xlabel("training seconds to reach the final PSNR (within 0.1 dB)")
+    ax.set_ylabel("validation PSNR (dB), all views")
+    ax.set_title("NeRF: accuracy against time (same budget each)")
     ax.grid(alpha=0.3)
     figures._save_fig(fig, path)
+
+
+def capacity_report(runs, target):
+    """Smallest model among the capacity sweep that reaches target within the budget."""
+    rows = []
+    for r in sorted((r for r in runs if r["name"] in CAPACITY), key=lambda r: r["params"]):
+        rows.append({"name": r["name"], "params": r["params"],
+                     "reaches_s": time_to_reach(r, target), "final": r["final_val_psnr"]})
+    best = next((row for row in rows if row["reaches_s"] is not None), None)
+    print(f"capacity sweep, target {target:.2f} dB:")
+    for row in rows:
+        when = "never" if row["reaches_s"] is None else f"at {row['reaches_s']:.0f} s"
+        print(f"  {row['name']:28s} {row['params']:7d} params  reaches it {when}"
+              f" (final {row['final']:.2f} dB)")
+    print("  smallest that reaches it: " + (best["name"] if best else "none"))
+    return {"target_psnr": round(target, 3), "rows": rows,
+            "smallest": best["name"] if best else None}
 
 
 def run_field(cfg_kw, seconds, image):
@@ -91,7 +174,7 @@ def run_field(cfg_kw, seconds, image):
     iters = max(10, int(seconds / (probe.train_s / 5)))         # iterations that fit the budget
     result = fit_image(image, FitConfig(iters=iters, **cfg_kw, eval_every=max(1, iters // 20)))
     name = f"L={cfg_kw['L']} w={cfg_kw['width']} {cfg_kw['schedule']}"
-    print(f"  {name:26s} {result.curve[-1]['psnr']:6.2f} dB  {iters} it", flush=True)
+    print(f"  {name:28s} {result.curve[-1]['psnr']:6.2f} dB  {iters} it", flush=True)
     return {"name": name, "config": cfg_kw, "iterations": iters, "params": result.model.n_params,
             "final_psnr": result.curve[-1]["psnr"], "curve": result.curve}
 
@@ -100,35 +183,52 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="a reduced set, under 5 minutes")
     p.add_argument("--seconds", type=cli.positive_float, help="training budget per 3D configuration")
+    p.add_argument("--field-seconds", type=cli.positive_float, help="budget per 2D configuration")
+    p.add_argument("--target-psnr", type=cli.positive_float,
+                   help="capacity sweep target (default: the dense model's final PSNR)")
+    p.add_argument("--no-torch", action="store_true", help="skip the PyTorch dense baseline")
     p.add_argument("--data")
     p.add_argument("--scene", choices=["synthetic"])
     p.add_argument("--image")
     p.add_argument("--out", default="outputs/speed_vs_accuracy")
     args = p.parse_args(argv)
     out = cli.output_dir(args.out)
-    seconds = args.seconds or (45 if args.quick else 180)
-    print(f"3D: {seconds:.0f} s of training per configuration")
+    seconds = args.seconds or (60 if args.quick else 150)
+    threads = common.threads_info()
+    peak = common.matmul_peak(2.0)
+    print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s; 3D: {seconds:.0f} s of training "
+          "per configuration")
     scenes, runs = {}, []
     for name in (QUICK_NERF if args.quick else NERF_CONFIGS):
         runs.append(run_nerf(name, NERF_CONFIGS[name], seconds, args, scenes))
+    torch = None if args.no_torch else common.import_torch(2)
+    if torch is not None:
+        runs.append(run_torch(TORCH_CONFIG, NERF_CONFIGS[TORCH_CONFIG], seconds, args, scenes,
+                              torch))
     figures.plot_curves(out / "nerf_curves.png", {r["name"]: ([c["train_s"] for c in r["curve"]],
                         [c["val_psnr"] for c in r["curve"]]) for r in runs}, "training seconds",
-                        "validation PSNR (dB)", "NeRF: same wall-clock budget each")
+                        "validation PSNR (dB), all views", f"NeRF: {seconds:.0f} s budget each")
     plot_pareto(out / "nerf_pareto.png", runs)
-    image = data.load_image(train_lego_image(args.image))
-    field_s = 20 if args.quick else 60
-    print(f"2D: {field_s} s of training per configuration")
+    dense = next(r for r in runs if r["name"] == TORCH_CONFIG)
+    capacity = capacity_report(runs, args.target_psnr or dense["final_val_psnr"])
+
+    image = data.load_image(fox_image(args.image))
+    field_s = args.field_seconds or (15 if args.quick else 30)
+    print(f"2D: {field_s:.0f} s of training per configuration")
     fields = [run_field(c, field_s, image) for c in (QUICK_FIELD if args.quick else FIELD_CONFIGS)]
     figures.plot_curves(out / "field2d_curves.png", {f["name"]: ([c["train_s"] for c in f["curve"]],
                         [c["psnr"] for c in f["curve"]]) for f in fields}, "training seconds",
-                        title="2D field: same wall-clock budget each")
-    figures.save_json(out / "speed_vs_accuracy.json", {"seconds_per_config": seconds,
-                      "nerf": runs, "field2d": fields})
+                        title=f"2D field: {field_s:.0f} s budget each")
+    figures.save_json(out / "speed_vs_accuracy.json", {
+        "seconds_per_config": seconds, "field_seconds_per_config": field_s,
+        "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": common.load_note(),
+        "torch_version": None if torch is None else torch.__version__,
+        "nerf": runs, "capacity": capacity, "field2d": fields})
     print(f"-> {out}/")
     return 0
 
 
-def train_lego_image(flag):
+def fox_image(flag):
     path, _ = data.locate_data_file("fox.jpg", flag, "--image")
     return path or data.sample_image_path()
 

@@ -146,6 +146,34 @@ class NeRFTorch(nn.Module):
         return model
 
 
+@torch.no_grad()
+def copy_to_numpy(model: NeRFTorch, m) -> None:
+    """The reverse of NeRFTorch.from_numpy: write model's parameters into the NeRFMLP m (same
+    architecture), so numpynerf's renderer can score a PyTorch-trained model."""
+    def w(lin):
+        return lin.weight.detach().numpy().T, lin.bias.detach().numpy()
+    trunk_np = [l for l in m.trunk_a.layers if "W" in l.params]
+    if m.skip_layer is not None:
+        trunk_np += [m.skip_layer] + [l for l in m.trunk_b.layers if "W" in l.params]
+    for layer, dst in zip(model.trunk, trunk_np):
+        W, b = w(layer)
+        if "Wa" in dst.params:
+            na = dst.params["Wa"].shape[0]
+            dst.params["Wa"][...], dst.params["Wb"][...] = W[:na], W[na:]
+        else:
+            dst.params["W"][...] = W
+        dst.params["b"][...] = b
+    (sW, sb), (fW, fb) = w(model.sigma_head), w(model.feature)
+    m.head.params["W"][...] = np.concatenate([sW, fW], axis=1)
+    m.head.params["b"][...] = np.concatenate([sb, fb])
+    W, b = w(model.color_in)
+    na = m.color_in.params["Wa"].shape[0]
+    m.color_in.params["Wa"][...], m.color_in.params["Wb"][...] = W[:na], W[na:]
+    m.color_in.params["b"][...] = b
+    lin = [l for l in m.color.layers if "W" in l.params][0]
+    lin.params["W"][...], lin.params["b"][...] = w(model.color_out)
+
+
 def volrend(sigma: torch.Tensor, rgb: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     """sigma (N, S), rgb (N, S, 3), delta (N, S) -> colour (N, 3) on a black background."""
     tau = sigma * delta

@@ -33,11 +33,14 @@ from numpynerf.views import depth_to_image                        # noqa: E402
 SMALL_MLP = dict(width=128, depth=4, skip=3, color_width=64, lr=2e-3, lr_final=2e-4,
                  schedule="exponential")
 PRESETS = {
-    # Ours (the default): a right-sized MLP for a 100 px scene on 2 cores, a 128^3 occupancy
-    # grid, 128 samples per ray of which ~12 reach the MLP, after a 100-step dense warm-up;
+    # Ours (the default): a right-sized MLP for a 100 px scene on 2 cores and a 128^3 occupancy
+    # grid, refreshed every 16 steps after a 30-step warm-up at 32 samples per ray; then 128
+    # candidate samples per ray, of which ~10 reach the MLP.  A dynamic batch keeps ~65k MLP
+    # points per step (few rays while the early grid is foggy, up to 16384 once it is sharp).
     # lr 2e-3 -> 6e-4 (a decay to 2e-4 within 10 minutes cost 2 dB; see README).
-    "cpu": dict(SMALL_MLP, lr_final=6e-4, resolution=100, rays=8192, samples=128, grid=128,
-                grid_warmup=100, grid_every=16, warmup_samples=32, iters=1000),
+    "cpu": dict(SMALL_MLP, lr_final=6e-4, resolution=100, rays=16384, points_per_step=65536,
+                samples=128, grid=128, grid_warmup=30, grid_every=16, grid_decay=0.7,
+                warmup_samples=32, iters=1000),
     # The same MLP with dense sampling: 4096 rays x 32 samples, all through the MLP.
     "cpu-dense": dict(SMALL_MLP, resolution=100, rays=4096, samples=32, grid=0, iters=1000),
     # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.
@@ -48,7 +51,7 @@ PRESETS = {
 FLAGS = ("resolution", "rays", "samples", "width", "depth", "skip", "color_width", "lr",
          "lr_final", "schedule", "iters", "minutes", "seed", "eval_every", "checkpoint_every",
          "density_activation", "val_views", "grid", "grid_every", "grid_warmup", "micro_batch",
-         "L_x", "L_d", "importance")
+         "L_x", "L_d", "importance", "points_per_step", "warmup_samples", "grid_decay")
 EXIT_CODES = """exit codes:
   0    done
   2    a bad flag, data file or checkpoint (one line on stderr says which)
@@ -81,6 +84,12 @@ def parse_args(argv=None):
                    help="occupancy grid cells per side (0 = dense sampling)")
     p.add_argument("--grid-every", type=cli.positive_int, help="steps between grid refreshes")
     p.add_argument("--grid-warmup", type=cli.nonnegative_int, help="steps before the first refresh")
+    p.add_argument("--points-per-step", type=cli.nonnegative_int,
+                   help="> 0: a dynamic batch, rays per step (at most --rays) chosen so that about "
+                        "this many samples reach the MLP; 0 = always --rays rays")
+    p.add_argument("--grid-decay", type=cli.open_unit_float,
+                   help="per-refresh decay of the grid's density estimate")
+    p.add_argument("--warmup-samples", type=cli.positive_int, help="samples per ray in the warm-up")
     p.add_argument("--importance", type=cli.nonnegative_int,
                    help="extra depths per ray from a coarse pass (hierarchical sampling)")
     p.add_argument("--micro-batch", type=cli.positive_int, help="rays per forward/backward chunk")
@@ -253,8 +262,7 @@ def write_outputs(trainer: Trainer, args, out: Path, snapshots: list) -> dict:
                "sec_per_iter": round(trainer.train_s / max(trainer.iteration, 1), 4),
                # samples that reached the MLP, per ray (the grid drops the rest); 0 after a resume
                # from a checkpoint older than this counter
-               "effective_samples_per_ray": round(
-                   trainer.points_seen / max(trainer.iteration * cfg.rays, 1), 2)}
+               "effective_samples_per_ray": round(trainer.samples_per_ray, 2)}
     figures.plot_curves(out / "val_psnr.png", {
         "train (batch)": ([c["train_s"] for c in curve], [c["train_psnr"] for c in curve]),
         "validation": ([c["train_s"] for c in curve], [c["val_psnr"] for c in curve])},

@@ -39,6 +39,10 @@ def positive_float(text):
     return _number(text, float, lambda v: v > 0, "a finite number > 0")
 
 
+def open_unit_float(text):
+    return _number(text, float, lambda v: 0 < v < 1, "a number between 0 and 1 (exclusive)")
+
+
 def output_dir(path, flag: str = "--out") -> Path:
     """Create the output folder, or raise UsageError if it cannot be written."""
     path = Path(path)

@@ -6,7 +6,11 @@ density inside it,
 refreshed every few steps by querying the density branch at one jittered point in each of a
 random subset of cells.  A cell is *occupied* when a sample of length delta there would be
 visibly opaque:
-    alpha = 1 - exp(-sigma_cell * delta) > threshold.
+    alpha = 1 - exp(-sigma_cell * delta) > threshold,
+or, with `adaptive` (the default, as Instant-NGP), when sigma_cell exceeds
+    min(sigma_threshold, mean_cells sigma_cell),   sigma_threshold = -log(1 - threshold) / delta:
+early in training, when every density is still small, the cells above the mean stay occupied
+instead of the whole grid going empty (which would stop all gradients: nothing reaches the MLP).
 Samples in empty cells, or outside the box, are dropped before the MLP and given sigma = 0.
 Volume rendering of the remaining samples is then exact: a dropped sample contributes
 w_i = T_i (1 - exp(0)) = 0 and leaves T unchanged.
@@ -57,11 +61,14 @@ class OccupancyGrid:
         delta: sample length used for the opacity test (e.g. the training sample spacing).
         threshold: a cell is occupied when 1 - exp(-sigma_cell * delta) > threshold.
         decay: per-update decay of the running estimate.
+        adaptive: lower the threshold to the mean cell density when that is smaller.
     """
 
-    def __init__(self, resolution=64, lo=-1.5, hi=1.5, delta=0.05, threshold=0.01, decay=0.95):
+    def __init__(self, resolution=64, lo=-1.5, hi=1.5, delta=0.05, threshold=0.01, decay=0.95,
+                 adaptive=True):
         self.R, self.lo, self.hi = int(resolution), float(lo), float(hi)
         self.delta, self.threshold, self.decay = float(delta), float(threshold), float(decay)
+        self.adaptive = bool(adaptive)
         self.density = np.zeros((self.R,) * 3, np.float32)             # (R, R, R)
         self.occupied = np.ones((self.R,) * 3, bool)                   # all occupied until updated
         self.updates = 0
@@ -103,7 +110,10 @@ class OccupancyGrid:
         flat = self.density.ravel()                                     # view
         flat *= self.decay                                              # every cell decays
         flat[cells] = np.maximum(flat[cells], sigma)
-        self.occupied = -np.expm1(-self.density * self.delta) > self.threshold
+        sigma_threshold = -np.log1p(-self.threshold) / self.delta       # alpha > threshold
+        if self.adaptive:
+            sigma_threshold = min(sigma_threshold, float(self.density.mean(dtype=np.float64)))
+        self.occupied = self.density > sigma_threshold
         self.updates += 1
 
     @property
@@ -115,12 +125,14 @@ class OccupancyGrid:
         return {"occupancy/density": self.density, "occupancy/occupied": self.occupied,
                 "occupancy/updates": np.array(self.updates),
                 "occupancy/settings": np.array([self.R, self.lo, self.hi, self.delta,
-                                                self.threshold, self.decay])}
+                                                self.threshold, self.decay, self.adaptive])}
 
     @classmethod
     def from_state(cls, state: dict) -> "OccupancyGrid":
-        R, lo, hi, delta, threshold, decay = state["occupancy/settings"]
-        grid = cls(int(R), lo, hi, delta, threshold, decay)
+        settings = state["occupancy/settings"]
+        R, lo, hi, delta, threshold, decay = settings[:6]
+        adaptive = bool(settings[6]) if len(settings) > 6 else False    # older checkpoints
+        grid = cls(int(R), lo, hi, delta, threshold, decay, adaptive)
         grid.density[...] = state["occupancy/density"]
         grid.occupied[...] = state["occupancy/occupied"]
         grid.updates = int(state["occupancy/updates"])

@@ -64,7 +64,11 @@ class NeRFConfig:
     grid_every: int = 16          # steps between grid refreshes
     grid_warmup: int = 100        # steps of in-box sampling before the first refresh
     warmup_samples: int = 32      # samples per ray during that warm-up (all of them reach the MLP)
+    points_per_step: int = 0      # > 0: rays per step adapt (up to `rays`) so that about this
+                                  # many samples reach the MLP each step (a dynamic batch)
     grid_threshold: float = 0.01  # a cell is empty when 1 - exp(-sigma delta) <= this
+    grid_decay: float = 0.95      # per-refresh decay of the cells' running density estimate
+    grid_fraction: float = 0.25   # share of the cells re-queried at each refresh
     box: float = 1.5              # scene box [-box, box]^3 (rays are clipped to it with a grid)
     importance: int = 0           # extra depths per ray drawn from a coarse pass (0 = none)
     micro_batch: int = 0          # rays per forward/backward chunk (0: ~8192 points a chunk)
@@ -96,10 +100,13 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.rays = RaysData(scene["images_train"], intrinsics(self.focal, self.H, self.W),
                              scene["c2ws_train"])
-        self.iteration, self.train_s, self.curve, self.points_seen = 0, 0.0, [], 0
+        self.iteration, self.train_s, self.curve = 0, 0.0, []
+        self.points_seen = self.rays_seen = 0       # samples that reached the MLP; rays traced
+        self.last_spr = None                        # MLP samples per ray in the last step
         self.grid = None
         if cfg.grid:
             self.grid = OccupancyGrid(cfg.grid, -cfg.box, cfg.box, threshold=cfg.grid_threshold,
+                                      decay=cfg.grid_decay,
                                       delta=2 * cfg.box * np.sqrt(3) / cfg.samples)
         self.data_fp = data_fingerprint(scene)
         self.set_schedule()
@@ -135,17 +142,33 @@ class Trainer:
         return clip_to_box(rays_o, rays_d, cfg.near, cfg.far,
                            cfg.box if self.grid is not None else None)
 
+    @property
+    def warming_up(self) -> bool:
+        """True while a grid has not been refreshed yet: every in-box sample reaches the MLP."""
+        return self.grid is not None and self.grid.updates == 0
+
     def samples_now(self) -> int:
-        """Samples per ray: cfg.samples, but only cfg.warmup_samples while a grid has not been
-        refreshed yet -- then every sample reaches the MLP, and the fine spacing is wasted on
-        empty space the grid does not know about yet."""
-        if self.grid is not None and self.grid.updates == 0:
+        """Samples per ray: cfg.samples, but only cfg.warmup_samples during the warm-up -- the
+        fine spacing would be wasted on empty space the grid does not know about yet."""
+        if self.warming_up:
             return min(self.cfg.warmup_samples, self.cfg.samples)
         return self.cfg.samples
 
+    def rays_now(self) -> int:
+        """Rays per step: cfg.rays, or with cfg.points_per_step a dynamic batch,
+            rays = clip(points_per_step / (MLP samples per ray in the last step), 256, cfg.rays):
+        the MLP's work per step stays about constant while the grid empties, so a step covers
+        few rays while every sample still reaches the MLP (warm-up, a foggy early grid) and
+        many once only the surface does."""
+        cfg = self.cfg
+        if not cfg.points_per_step:
+            return cfg.rays
+        spr = self.samples_now() if self.last_spr is None else self.last_spr
+        return int(min(cfg.rays, max(256, round(cfg.points_per_step / max(spr, 1e-3)))))
+
     def sample_batch(self):
         """Rays, colours, and stratified samples on the rays that meet the box (`hit`)."""
-        rays_o, rays_d, target = self.rays.sample_rays(self.cfg.rays, self.rng)
+        rays_o, rays_d, target = self.rays.sample_rays(self.rays_now(), self.rng)
         near, far = self.ray_bounds(rays_o, rays_d)
         hit = far > near                                                     # (N,) bool
         t, pts = sample_along_rays(rays_o[hit], rays_d[hit], near[hit], far[hit],
@@ -156,7 +179,7 @@ class Trainer:
         return rays_d[hit], target, hit, t, pts, deltas(t, far[hit])
 
     def step(self) -> float:
-        """One optimisation step on cfg.rays rays; returns the batch MSE.
+        """One optimisation step on rays_now() rays (N); returns the batch MSE.
 
         Rays that miss the scene box render as the black background (no samples, no gradient).
         The others go through the MLP and the renderer `micro_batch` rays at a time, each
@@ -170,7 +193,8 @@ class Trainer:
         t0 = time.perf_counter()
         cfg = self.cfg
         rays_d, target, hit, t, pts, delta = self.sample_batch()
-        N = cfg.rays
+        N = len(target)
+        self.rays_seen += N
         sq_sum = float(np.sum(np.square(target[~hit], dtype=np.float64)))   # missed: C = 0
         hit_target = target[hit]
         self.opt.zero_grad()
@@ -186,6 +210,7 @@ class Trainer:
             sq_sum += loss * 3 * (j - i)
             backward(mse_backward(loss_cache, (j - i) / N))
         loss = sq_sum / (3 * N)
+        self.last_spr = kept / N
         if self.guard.check(loss, self.iteration + 1):
             self.opt.step()
             self.guard.accept(self.iteration + 1)
@@ -234,7 +259,7 @@ class Trainer:
         if self.grid is None or self.iteration < cfg.grid_warmup:
             return
         if (self.iteration - cfg.grid_warmup) % cfg.grid_every == 0:
-            self.grid.update(self.model.density, self.rng)
+            self.grid.update(self.model.density, self.rng, fraction=self.cfg.grid_fraction)
 
     # ------------------------------------------------------------ evaluation
     def render_view(self, c2w):
@@ -254,6 +279,11 @@ class Trainer:
         mse = np.mean([np.mean((v[0] - images[i]) ** 2) for i, v in enumerate(views)])
         return psnr(mse), views[0][0]
 
+    @property
+    def samples_per_ray(self) -> float:
+        """Effective samples per ray: samples that reached the MLP / rays traced."""
+        return self.points_seen / max(1, self.rays_seen)
+
     def record(self, val_psnr: float, train_loss: float):
         self.curve.append({"iter": self.iteration, "train_s": round(self.train_s, 3),
                            "val_psnr": round(val_psnr, 4), "train_psnr": round(psnr(train_loss), 4)})
@@ -262,7 +292,8 @@ class Trainer:
     def save(self, path):
         meta = {"config": asdict(self.cfg), "iteration": self.iteration, "train_s": self.train_s,
                 "rng": self.rng.bit_generator.state, "curve": self.curve,
-                "points_seen": self.points_seen,
+                "points_seen": self.points_seen, "rays_seen": self.rays_seen,
+                "last_spr": self.last_spr,
                 "fingerprint": {"config": self.cfg.fingerprint(), "data": self.data_fp}}
         extra = self.grid.state() if self.grid is not None else None
         save_checkpoint(path, self.model.params, self.opt.state_dict(), meta, extra)
@@ -285,6 +316,8 @@ class Trainer:
         self.train_s = float(ckpt["meta"]["train_s"])
         self.curve = list(ckpt["meta"]["curve"])
         self.points_seen = int(ckpt["meta"].get("points_seen", 0))
+        self.rays_seen = int(ckpt["meta"].get("rays_seen", self.iteration * self.cfg.rays))
+        self.last_spr = ckpt["meta"].get("last_spr")
         if self.grid is not None:
             self.grid = OccupancyGrid.from_state(ckpt["extra"])
         self.guard.remember()                           # the loaded state is the good one

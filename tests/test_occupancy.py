@@ -52,13 +52,35 @@ def test_grid_update_marks_the_ball_and_nothing_far_away():
 
 
 def test_grid_decays_cells_that_become_empty():
-    grid = OccupancyGrid(resolution=8, delta=0.05, threshold=0.01, decay=0.5)
+    grid = OccupancyGrid(resolution=8, delta=0.05, threshold=0.01, decay=0.5, adaptive=False)
     rng = np.random.default_rng(0)
     grid.update(ball_density, rng, fraction=1.0)
     assert grid.occupied.any()
     for _ in range(12):
         grid.update(lambda p: np.zeros(len(p), np.float32), rng, fraction=1.0)
     assert not grid.occupied.any()
+
+
+def test_adaptive_threshold_keeps_the_densest_cells_of_a_faint_scene():
+    """Early in training every density is faint (alpha < threshold everywhere): a fixed
+    threshold empties the grid (no sample would reach the MLP again), the adaptive one keeps
+    the cells above the mean -- here the ball."""
+    def faint(p):
+        return 1e-3 * ball_density(p) + 1e-5                  # alpha ~ 5e-5 << 0.01
+    rng = np.random.default_rng(0)
+    fixed = OccupancyGrid(resolution=16, delta=0.05, threshold=0.01, adaptive=False)
+    adaptive = OccupancyGrid(resolution=16, delta=0.05, threshold=0.01)
+    fixed.update(faint, rng, fraction=1.0)
+    adaptive.update(faint, rng, fraction=1.0)
+    assert not fixed.occupied.any()
+    assert adaptive.query(np.zeros((1, 3), np.float32))[0]
+    assert not adaptive.query(np.full((1, 3), 1.3, np.float32))[0]
+    assert 0.005 < adaptive.occupied_fraction < 0.08
+    # once the scene is dense enough, the fixed threshold is the one that applies
+    dense = OccupancyGrid(resolution=16, delta=0.05, threshold=0.01)
+    dense.update(ball_density, rng, fraction=1.0)
+    np.testing.assert_array_equal(
+        dense.occupied, -np.expm1(-dense.density * dense.delta) > dense.threshold)
 
 
 def test_grid_state_round_trip():
@@ -150,13 +172,38 @@ def small_scene():
     return scene
 
 
+def test_dynamic_batch_keeps_the_mlp_points_per_step_near_the_target(small_scene):
+    """points_per_step: rays per step = target / (MLP samples per ray of the last step), at
+    most cfg.rays (and at least 256): the MLP's work per step stays near the target while the
+    samples per ray change (8 in the warm-up, 32 candidates after it, fewer as cells empty)."""
+    from numpynerf.training import NeRFConfig, Trainer
+    cfg = dict(resolution=24, rays=4096, samples=32, warmup_samples=8, width=16, depth=2, skip=0,
+               color_width=8, grid=16, grid_warmup=3, grid_every=1, points_per_step=4000,
+               density_activation="softplus", grid_threshold=0.3, lr=5e-3)
+    tr = Trainer(NeRFConfig(**cfg), small_scene)
+    assert tr.rays_now() == 500                          # warm-up: 8 samples/ray, all kept
+    seen = []
+    for _ in range(8):
+        n_rays, before = tr.rays_now(), tr.points_seen
+        tr.step()
+        seen.append((n_rays, tr.points_seen - before))
+    for (n_rays, points), (next_rays, _) in zip(seen, seen[1:]):
+        spr = points / n_rays
+        assert next_rays == min(4096, max(256, round(4000 / spr)))
+    assert tr.rays_seen == sum(n for n, _ in seen)
+    assert tr.samples_per_ray == tr.points_seen / tr.rays_seen
+    assert len({n for n, _ in seen}) > 1                 # the batch followed the grid
+    assert abs(np.median([p for _, p in seen]) - 4000) < 0.25 * 4000
+
+
 def test_grid_and_importance_train_save_resume_and_render(small_scene, tmp_path):
     """The options end to end: train with grid + importance, checkpoint, resume, render CLI."""
     from numpynerf.render_cli import main as render_main
     from numpynerf.training import NeRFConfig, Trainer
     cfg = dict(resolution=24, rays=256, samples=16, importance=8, width=32, depth=2, skip=0,
                color_width=16, grid=16, grid_warmup=4, grid_every=2, lr=5e-3,
-               density_activation="softplus", grid_threshold=0.3)   # high: empties cells early
+               density_activation="softplus", grid_threshold=0.3,   # high: empties cells early
+               points_per_step=3000)                                # and a dynamic batch
     a = Trainer(NeRFConfig(**cfg), small_scene)
     for _ in range(8):
         loss = a.step()
