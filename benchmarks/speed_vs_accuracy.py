@@ -56,7 +56,7 @@ FIELD_CONFIGS = [dict(L=L, width=w, schedule=s, lr=1e-2, lr_final=1e-4 if s == "
                  for L in (6, 12) for w in (128, 256) for s in ("constant", "cosine")]
 QUICK_FIELD = [dict(L=10, width=256, schedule="constant", lr=1e-2, lr_final=None),
                dict(L=12, width=256, schedule="cosine", lr=1e-2, lr_final=1e-4)]
-EVALS = 6                                           # evaluations per run (plus one at step 1)
+EVALS = {"full": 6, "quick": 3}                     # evaluations per run (plus one at step 1)
 
 
 def nerf_config(overrides, seconds) -> NeRFConfig:
@@ -71,9 +71,9 @@ def scene_for(cfg, args, scenes):
     return scenes[cfg.resolution]
 
 
-def train_for(trainer, seconds, step, score):
-    """Call step() until trainer.train_s reaches `seconds`, scoring at EVALS even intervals."""
-    marks = [seconds * (k + 1) / EVALS for k in range(EVALS)]
+def train_for(trainer, seconds, step, score, evals):
+    """Call step() until trainer.train_s reaches `seconds`, scoring at `evals` even intervals."""
+    marks = [seconds * (k + 1) / evals for k in range(evals)]
     loss = step()
     trainer.record(score(), loss)
     while trainer.train_s < seconds:
@@ -98,7 +98,7 @@ def summary(name, trainer, overrides, val, extra=None):
 def run_nerf(name, overrides, seconds, args, scenes):
     cfg = nerf_config(overrides, seconds)
     trainer = Trainer(cfg, scene_for(cfg, args, scenes))
-    val = train_for(trainer, seconds, trainer.step, lambda: trainer.evaluate()[0])
+    val = train_for(trainer, seconds, trainer.step, lambda: trainer.evaluate()[0], args.evals)
     return summary(name, trainer, overrides, val)
 
 
@@ -126,7 +126,7 @@ def run_torch(name, overrides, seconds, args, scenes, torch):
     def score():
         tm.copy_to_numpy(t_model, trainer.model)
         return trainer.evaluate()[0]
-    val = train_for(trainer, seconds, step, score)
+    val = train_for(trainer, seconds, step, score, args.evals)
     return summary(f"PyTorch {torch.__version__.split('+')[0]} {name}", trainer, overrides, val,
                    {"framework": "torch"})
 
@@ -194,6 +194,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     out = cli.output_dir(args.out)
     seconds = args.seconds or (60 if args.quick else 150)
+    args.evals = EVALS["quick" if args.quick else "full"]
     threads = common.threads_info()
     peak = common.matmul_peak(2.0)
     print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s; 3D: {seconds:.0f} s of training "

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
-from dataclasses import asdict, fields
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +51,7 @@ PRESETS = {
 FLAGS = ("resolution", "rays", "samples", "width", "depth", "skip", "color_width", "lr",
          "lr_final", "schedule", "iters", "minutes", "seed", "eval_every", "checkpoint_every",
          "density_activation", "val_views", "grid", "grid_every", "grid_warmup", "micro_batch",
-         "L_x", "L_d", "importance", "points_per_step", "warmup_samples", "grid_decay")
+         "L_x", "L_d", "importance", "points_per_step", "warmup_samples", "grid_decay", "box")
 EXIT_CODES = """exit codes:
   0    done
   2    a bad flag, data file or checkpoint (one line on stderr says which)
@@ -84,6 +84,9 @@ def parse_args(argv=None):
                    help="occupancy grid cells per side (0 = dense sampling)")
     p.add_argument("--grid-every", type=cli.positive_int, help="steps between grid refreshes")
     p.add_argument("--grid-warmup", type=cli.nonnegative_int, help="steps before the first refresh")
+    p.add_argument("--box", type=cli.positive_float,
+                   help="scene box half-size b: the grid covers [-b, b]^3 (default: the data's "
+                        "scene_box key, else 1.5)")
     p.add_argument("--points-per-step", type=cli.nonnegative_int,
                    help="> 0: a dynamic batch, rays per step (at most --rays) chosen so that about "
                         "this many samples reach the MLP; 0 = always --rays rays")
@@ -146,7 +149,11 @@ def build_trainer(args, out: Path) -> Trainer:
     ckpt = out / "checkpoint.npz"
     if not args.resume:
         cfg = make_config(args)
-        return Trainer(cfg, load_scene(args, cfg.resolution))
+        scene = load_scene(args, cfg.resolution)
+        if args.box is None and "box" in scene:           # the data's own scene box
+            cfg = replace(cfg, box=scene["box"])
+            print(f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (the data's scene_box)")
+        return Trainer(cfg, scene)
     # A save killed between its two renames leaves only checkpoint.prev.npz: load falls back to it.
     if not ckpt.exists() and not prev_path(ckpt).exists():
         raise cli.UsageError(f"--resume: no checkpoint at {ckpt}")

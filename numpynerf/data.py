@@ -6,7 +6,8 @@ DataError and exit with status 2.
 
 Lego layout (CS180 NeRF assignment, see the data README): images_train (N, H, W, 3) uint8,
 c2ws_train (N, 4, 4), images_val (M, H, W, 3), c2ws_val (M, 4, 4), optional c2ws_test (T, 4, 4),
-focal () in pixels. Cameras follow OpenCV: +z forward, +x right, +y down.
+focal () in pixels, optional scene_box () -- the half-size b of the scene box [-b, b]^3 that
+the occupancy grid covers. Cameras follow OpenCV: +z forward, +x right, +y down.
 """
 from __future__ import annotations
 
@@ -254,6 +255,15 @@ def validate_c2ws(c2ws, name: str, tol: float = POSE_TOL) -> np.ndarray:
     return c2ws.astype(np.float32)
 
 
+def _check_positive_scalar(value: np.ndarray, name: str, what: str) -> float:
+    arr = np.asarray(value)
+    if arr.size != 1 or not _is_real(arr) or not np.isfinite(float(arr.reshape(()))) \
+            or float(arr.reshape(())) <= 0:
+        raise DataError(f"{name}: expected one finite number > 0 ({what}), got "
+                        f"{arr.reshape(-1)[:3].tolist() if arr.size else 'an empty array'}")
+    return float(arr.reshape(()))
+
+
 def _check_focal(value: np.ndarray, name: str) -> float:
     """One finite, positive number of pixels -> float."""
     arr = np.asarray(value)
@@ -283,9 +293,10 @@ def load_lego(path) -> dict:
         images_val:   (M, H, W, 3) float32 in [0, 1].   c2ws_val:   (M, 4, 4) float32.
         c2ws_test: (T, 4, 4) float32, or None when the file has no c2ws_test.
         focal: float, pixels.   H, W: int, image size shared by train and val.
+        box: float, the scene box half-size (only when the file has a scene_box key).
     """
     path = Path(path)
-    raw, _ = _read_npz(path, LEGO_KEYS, optional=("c2ws_test",))
+    raw, _ = _read_npz(path, LEGO_KEYS, optional=("c2ws_test", "scene_box"))
     out = {}
     for split in ("train", "val"):
         images = _check_images(raw[f"images_{split}"], f"{path} key 'images_{split}'")
@@ -302,6 +313,9 @@ def load_lego(path) -> dict:
     out["c2ws_test"] = None if test is None else validate_c2ws(test, f"{path} key 'c2ws_test'")
     out["focal"] = _check_focal(raw["focal"], f"{path} key 'focal'")
     out["H"], out["W"] = int(size_train[0]), int(size_train[1])
+    if "scene_box" in raw:
+        out["box"] = _check_positive_scalar(raw["scene_box"], f"{path} key 'scene_box'",
+                                            "the half-size b of the scene box [-b, b]^3")
     return out
 
 

@@ -128,6 +128,17 @@ def test_bad_focal(tmp_path, focal):
     expect_error(load_lego, path, contains=[path, "focal", "positive"])
 
 
+def test_optional_scene_box_is_read(tmp_path):
+    assert "box" not in load_lego(lego_with(tmp_path))
+    assert load_lego(lego_with(tmp_path, scene_box=np.float32(1.25)))["box"] == 1.25
+
+
+@pytest.mark.parametrize("box", [0.0, -2.0, np.nan, np.array([1.0, 2.0]), np.array(["big"])])
+def test_bad_scene_box(tmp_path, box):
+    path = lego_with(tmp_path, scene_box=box)
+    expect_error(load_lego, path, contains=[path, "scene_box", "half-size"])
+
+
 def bad_pose(kind):
     """(3, 4, 4) float32 poses whose pose 2 is broken in one way."""
     c2ws = random_c2ws(3, np.random.default_rng(2))

@@ -75,3 +75,19 @@ def test_train_lego_synthetic_writes_everything(tmp_path):
     assert {"config", "params", "curve", "final_val_psnr", "sec_per_iter"} <= set(m)
     assert m["effective_samples_per_ray"] == 8.0          # dense: every sample reaches the MLP
     assert all({"iter", "train_s", "val_psnr"} <= set(c) for c in m["curve"])
+
+
+def test_train_lego_takes_the_scene_box_from_the_data_unless_box_is_given(tmp_path):
+    from numpynerf.scenes import make_scene, save_scene
+    scene = make_scene(n_train=3, n_val=1, n_test=1, H=16, W=16, n_samples=16)
+    scene["scene_box"] = np.float64(1.25)
+    save_scene(tmp_path / "lego.npz", scene)
+    common = ["--data", tmp_path / "lego.npz", "--resolution", 16, "--iters", 2, "--rays", 32,
+              "--samples", 8, "--width", 8, "--depth", 2, "--skip", 0, "--color-width", 8,
+              "--eval-every", 2, "--grid", 8]
+    for extra, box in [([], 1.25), (["--box", 2.0], 2.0)]:
+        out = tmp_path / f"run{box}"
+        r = run(ROOT / "demos/train_lego.py", *common, *extra, "--out", out)
+        assert r.returncode == 0, r.stderr
+        assert json.loads((out / "metrics.json").read_text())["config"]["box"] == box
+        assert ("the data's scene_box" in r.stdout) == (not extra)
