@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import common                                        # noqa: E402
 from demos.fit_fox import PRESETS                    # noqa: E402
-from numpynerf import cli, data                      # noqa: E402
+from numpynerf import cli, data, images              # noqa: E402
 from numpynerf.field2d import FitConfig, PixelSampler, fit_image, synthetic_image  # noqa: E402
 from numpynerf.losses import image_psnr              # noqa: E402
 from numpynerf.models import Field2D                 # noqa: E402
@@ -65,7 +65,7 @@ def load_target(flag):
         print("image: synthetic 512 x 512 (no fox.jpg found; set $NUMPYNERF_DATA or --image)")
         return synthetic_image(512, 512), "synthetic_image(512, 512)"
     print(f"image: {path}  [{origin}]")
-    return data.load_image(path), str(path)
+    return images.load_image(path), str(path)
 
 
 class StepClock:

@@ -21,6 +21,7 @@ outputs/speed_vs_accuracy).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -34,7 +35,7 @@ import matplotlib.pyplot as plt                                   # noqa: E402
 
 import common                                                     # noqa: E402
 import train_lego                                                 # noqa: E402
-from numpynerf import cli, data, figures                          # noqa: E402
+from numpynerf import cli, data, figures, images                  # noqa: E402
 from numpynerf.field2d import FitConfig, fit_image                # noqa: E402
 from numpynerf.training import NeRFConfig, Trainer                # noqa: E402
 
@@ -136,10 +137,23 @@ def time_to_reach(run, target):
     return next((c["train_s"] for c in run["curve"] if c["val_psnr"] >= target), None)
 
 
+def pareto_front(points):
+    """The (time, psnr) points no other point beats on both: sorted by time."""
+    front, best = [], -float("inf")
+    for t, q in sorted(points, key=lambda p: (p[0], -p[1])):
+        if q > best:
+            front.append((t, q))
+            best = q
+    return front
+
+
 def plot_pareto(path, runs):
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    for r in runs:
-        t = time_to_reach(r, r["final_val_psnr"] - 0.1)
+    points = [(time_to_reach(r, r["final_val_psnr"] - 0.1), r["final_val_psnr"]) for r in runs]
+    front = pareto_front(points)
+    ax.step([t for t, _ in front], [q for _, q in front], where="post", color="0.6", lw=1,
+            zorder=0, label="Pareto front")
+    for r, (t, _) in zip(runs, points):
         ax.scatter(t, r["final_val_psnr"], marker="s" if r.get("framework") else "o")
         ax.annotate(f"{r['name']}\n{r['params'] / 1000:.0f}k params, "
                     f"{r['effective_samples_per_ray']:.0f} samples/ray",
@@ -148,6 +162,7 @@ def plot_pareto(path, runs):
     ax.set_xlabel("training seconds to reach the final PSNR (within 0.1 dB)")
     ax.set_ylabel("validation PSNR (dB), all views")
     ax.set_title("NeRF: accuracy against time (same budget each)")
+    ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
     figures._save_fig(fig, path)
 
@@ -179,6 +194,25 @@ def run_field(cfg_kw, seconds, image):
             "final_psnr": result.curve[-1]["psnr"], "curve": result.curve}
 
 
+def plot_all(out, seconds, field_s, runs, fields):
+    figures.plot_curves(out / "nerf_curves.png", {r["name"]: ([c["train_s"] for c in r["curve"]],
+                        [c["val_psnr"] for c in r["curve"]]) for r in runs}, "training seconds",
+                        "validation PSNR (dB), all views", f"NeRF: {seconds:.0f} s budget each")
+    plot_pareto(out / "nerf_pareto.png", runs)
+    figures.plot_curves(out / "field2d_curves.png", {f["name"]: ([c["train_s"] for c in f["curve"]],
+                        [c["psnr"] for c in f["curve"]]) for f in fields}, "training seconds",
+                        title=f"2D field: {field_s:.0f} s budget each")
+
+
+def replot(path, out) -> int:
+    """Redraw the figures of an earlier run from its speed_vs_accuracy.json."""
+    report = json.loads(Path(path).read_text())
+    plot_all(out, report["seconds_per_config"], report["field_seconds_per_config"],
+             report["nerf"], report["field2d"])
+    print(f"-> {out}/")
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="a reduced set, under 5 minutes")
@@ -191,8 +225,11 @@ def main(argv=None) -> int:
     p.add_argument("--scene", choices=["synthetic"])
     p.add_argument("--image")
     p.add_argument("--out", default="outputs/speed_vs_accuracy")
+    p.add_argument("--replot", metavar="JSON", help="only redraw the figures of an earlier run")
     args = p.parse_args(argv)
     out = cli.output_dir(args.out)
+    if args.replot:
+        return replot(args.replot, out)
     seconds = args.seconds or (60 if args.quick else 150)
     args.evals = EVALS["quick" if args.quick else "full"]
     threads = common.threads_info()
@@ -206,20 +243,14 @@ def main(argv=None) -> int:
     if torch is not None:
         runs.append(run_torch(TORCH_CONFIG, NERF_CONFIGS[TORCH_CONFIG], seconds, args, scenes,
                               torch))
-    figures.plot_curves(out / "nerf_curves.png", {r["name"]: ([c["train_s"] for c in r["curve"]],
-                        [c["val_psnr"] for c in r["curve"]]) for r in runs}, "training seconds",
-                        "validation PSNR (dB), all views", f"NeRF: {seconds:.0f} s budget each")
-    plot_pareto(out / "nerf_pareto.png", runs)
     dense = next(r for r in runs if r["name"] == TORCH_CONFIG)
     capacity = capacity_report(runs, args.target_psnr or dense["final_val_psnr"])
 
-    image = data.load_image(fox_image(args.image))
+    image = images.load_image(fox_image(args.image))
     field_s = args.field_seconds or (15 if args.quick else 30)
     print(f"2D: {field_s:.0f} s of training per configuration")
     fields = [run_field(c, field_s, image) for c in (QUICK_FIELD if args.quick else FIELD_CONFIGS)]
-    figures.plot_curves(out / "field2d_curves.png", {f["name"]: ([c["train_s"] for c in f["curve"]],
-                        [c["psnr"] for c in f["curve"]]) for f in fields}, "training seconds",
-                        title=f"2D field: {field_s:.0f} s budget each")
+    plot_all(out, seconds, field_s, runs, fields)
     figures.save_json(out / "speed_vs_accuracy.json", {
         "seconds_per_config": seconds, "field_seconds_per_config": field_s,
         "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": common.load_note(),
@@ -231,7 +262,7 @@ def main(argv=None) -> int:
 
 def fox_image(flag):
     path, _ = data.locate_data_file("fox.jpg", flag, "--image")
-    return path or data.sample_image_path()
+    return path or images.sample_image_path()
 
 
 if __name__ == "__main__":

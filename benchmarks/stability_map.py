@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 import matplotlib.pyplot as plt                                     # noqa: E402
 
-from numpynerf import cli, data, figures, scenes                   # noqa: E402
+from numpynerf import cli, data, figures, images, scenes           # noqa: E402
 from numpynerf.stability import numerics_table, run_2d_cell, run_nerf_cell   # noqa: E402
 
 LRS_2D = [1e-4, 1e-3, 1e-2, 3e-2, 1e-1, 1.0]
@@ -35,7 +35,7 @@ MARK = {"trained": "", "stalled": "S", "diverged": "D"}
 
 def crop_image(flag):
     path, _ = data.locate_data_file("fox.jpg", flag, "--image")
-    img = data.load_image(path or data.sample_image_path())
+    img = images.load_image(path or images.sample_image_path())
     H, W = img.shape[:2]
     return img[H // 2 - 32: H // 2 + 32, W // 2 - 32: W // 2 + 32].copy()   # (64, 64, 3)
 

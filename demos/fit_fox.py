@@ -15,7 +15,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
 
-from numpynerf import cli, data, figures                           # noqa: E402
+from numpynerf import cli, data, figures, images                   # noqa: E402
 from numpynerf.field2d import FitConfig, fit_image                 # noqa: E402
 from numpynerf.guards import StallDetector, TrainingDiverged, stall_advice  # noqa: E402
 from numpynerf.progress import Progress                            # noqa: E402
@@ -68,7 +68,7 @@ def make_config(args) -> FitConfig:
 def locate_image(flag):
     path, origin = data.locate_data_file("fox.jpg", flag, "--image")
     if path is None:
-        path, origin = data.sample_image_path(), "matplotlib's sample data (no fox.jpg found)"
+        path, origin = images.sample_image_path(), "matplotlib's sample data (no fox.jpg found)"
     print(f"image: {path}  [{origin}]")
     return path
 
@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     cfg = make_config(args)
     out = cli.output_dir(args.out, "--out")
-    image = data.load_image(locate_image(args.image))
+    image = images.load_image(locate_image(args.image))
     H, W = image.shape[:2]
     snaps = sorted({max(1, round(cfg.iters * f)) for f in (0.01, 0.05, 0.15, 0.3, 0.6, 1.0)})
     print(f"fitting {W}x{H} image: L={cfg.L} width={cfg.width} layers={cfg.layers} "

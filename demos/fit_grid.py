@@ -15,7 +15,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
 
-from numpynerf import cli, data, figures                           # noqa: E402
+from numpynerf import cli, data, figures, images                   # noqa: E402
 from numpynerf.field2d import FitConfig, fit_image, render_field   # noqa: E402
 from numpynerf.progress import Progress                            # noqa: E402
 from fit_fox import locate_image                                   # noqa: E402
@@ -37,9 +37,9 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     out = cli.output_dir(args.out, "--out")
-    image = data.load_image(locate_image(args.image))
+    image = images.load_image(locate_image(args.image))
     H, W = image.shape[:2]
-    cells, images, titles = [], [], []
+    cells, panels, titles = [], [], []
     for L in args.L:
         for width in args.width:
             cfg = FitConfig(iters=args.iters, batch=args.batch, lr=args.lr, L=L, width=width,
@@ -50,9 +50,9 @@ def main(argv=None) -> int:
             psnr = result.curve[-1]["psnr"]
             cells.append({"L": L, "width": width, "psnr": psnr, "train_s": round(result.train_s, 2),
                           "params": result.model.n_params})
-            images.append(render_field(result.model, H, W))
+            panels.append(render_field(result.model, H, W))
             titles.append(f"L={L}, width={width}\n{psnr:.2f} dB, {result.train_s:.0f} s")
-    figures.image_strip(out / "grid.png", images, titles, ncols=2)
+    figures.image_strip(out / "grid.png", panels, titles, ncols=2)
     figures.save_json(out / "grid.json", {"iters": args.iters, "batch": args.batch, "lr": args.lr,
                                           "image_size": [H, W], "cells": cells})
     for c in cells:

@@ -1,8 +1,8 @@
-"""Loading and validating numpynerf's inputs: images, the lego .npz, pose files.
+"""Finding and validating numpynerf's inputs: the data lookup, the lego .npz, pose files.
 
 Every problem with an input raises DataError (a ValueError) whose message names the file, flag
 or key and says what is wrong, so that no raw NumPy traceback reaches a student. The CLIs catch
-DataError and exit with status 2.
+DataError and exit with status 2. Image files for the 2D fit: numpynerf.images.
 
 Lego layout (CS180 NeRF assignment, see the data README): images_train (N, H, W, 3) uint8,
 c2ws_train (N, 4, 4), images_val (M, H, W, 3), c2ws_val (M, 4, 4), optional c2ws_test (T, 4, 4),
@@ -12,13 +12,11 @@ the occupancy grid covers. Cameras follow OpenCV: +z forward, +x right, +y down.
 from __future__ import annotations
 
 import os
-import warnings
 import zipfile
 import zlib
 from math import gcd
 from pathlib import Path
 
-import imageio.v3 as iio
 import numpy as np
 
 POSE_TOL = 1e-3          # max |R R^T - I| and max |last row - [0, 0, 0, 1]| allowed in a c2w
@@ -64,18 +62,6 @@ def find_data_file(name: str, flag_value=None, flag_name: str = "--image") -> Pa
     return locate_data_file(name, flag_value, flag_name)[0]
 
 
-def sample_image_path() -> Path:
-    """grace_hopper.jpg, a 600 x 512 (H x W) RGB photo shipped in matplotlib's sample_data.
-
-    A stand-in for fox.jpg when no data folder is at hand.
-    """
-    import matplotlib
-    path = Path(matplotlib.get_data_path()) / "sample_data" / "grace_hopper.jpg"
-    if not path.is_file():
-        raise DataError(f"{path}: matplotlib's sample photo is missing from this install")
-    return path
-
-
 def _check_file(path: Path, what: str) -> None:
     """DataError unless path is an existing, non-empty regular file."""
     if not path.exists():
@@ -115,55 +101,6 @@ def _to_unit_float(arr: np.ndarray, where: str) -> np.ndarray:
         raise DataError(f"{where}: float values span [{lo:.4g}, {hi:.4g}]; expected [0, 1] "
                         "(save as uint8 0-255, or rescale)")
     return arr.astype(np.float32)
-
-
-def _decode_image(path: Path) -> np.ndarray:
-    """The pixel array of one image file, (H, W, C) with C in 1-4 and H, W >= 2, any dtype."""
-    _check_file(path, "image file")
-    # Our own file object: imageio leaks the handles it opens when no plugin can read a file.
-    with open(path, "rb") as f, warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # imageio's legacy plugins' noise
-        try:
-            arr = np.asarray(iio.imread(f, extension=path.suffix or None))
-        except Exception as err:  # imageio's plugins raise OSError, ValueError, SyntaxError...
-            reason = (str(err).splitlines() or [""])[0].replace(repr(f), path.name)
-            raise DataError(f"{path}: is not a readable image ({type(err).__name__}: "
-                            f"{reason})") from err
-    if arr.ndim == 4 and arr.shape[0] == 1:
-        arr = arr[0]                   # a one-frame GIF or TIFF stack: (1, H, W, C) -> (H, W, C)
-    if arr.ndim == 2:
-        arr = arr[:, :, None]          # (H, W) -> (H, W, 1)
-    if arr.ndim != 3 or arr.shape[-1] not in (1, 2, 3, 4):
-        raise DataError(f"{path}: image array has shape {arr.shape}; expected one frame of "
-                        "shape (H, W) or (H, W, C) with C in 1-4")
-    if arr.shape[0] < 2 or arr.shape[1] < 2:
-        raise DataError(f"{path}: image is {arr.shape[0]} x {arr.shape[1]} pixels; need at "
-                        "least 2 x 2")
-    return arr
-
-
-def load_image(path) -> np.ndarray:
-    """Read one image with imageio.v3 as (H, W, 3) float32 in [0, 1].
-
-    Policy:
-        - missing path, 0-byte file, a file imageio cannot decode, several frames, or an
-          image smaller than 2 x 2 -> DataError naming the path;
-        - uint8 / 255; 16-bit (uint16) / 65535 (Pillow itself reduces 16-bit RGB PNGs to uint8,
-          so in practice this is 16-bit grayscale and TIFF);
-        - float images must be finite and already in [0, 1]; NaN or inf -> DataError;
-        - grayscale (H, W) or (H, W, 1) -> the one channel replicated to 3;
-        - RGBA (or gray + alpha) -> composited over black, rgb * alpha (premultiplied, as in the
-          lego data), with a UserWarning saying so.
-    """
-    path = Path(path)
-    img = _to_unit_float(_decode_image(path), str(path))  # (H, W, C), C in 1-4
-    if img.shape[-1] in (2, 4):
-        warnings.warn(f"{path}: has an alpha channel; compositing over black (rgb * alpha, "
-                      "premultiplied as in the lego data)", UserWarning, stacklevel=2)
-        img = img[..., :-1] * img[..., -1:]  # (H, W, C - 1), alpha broadcast over colours
-    if img.shape[-1] == 1:
-        img = np.repeat(img, 3, axis=-1)     # (H, W, 1) -> (H, W, 3)
-    return np.ascontiguousarray(img, dtype=np.float32)
 
 
 def _npz_error(path: Path, err: Exception, key: str | None = None) -> DataError:

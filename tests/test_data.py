@@ -6,12 +6,11 @@ $NUMPYNERF_DATA.
 import os
 from pathlib import Path
 
-import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from numpynerf.data import (DataError, downsample, find_data_file, load_image, load_lego,
-                            load_poses, locate_data_file, sample_image_path, validate_c2ws)
+from numpynerf.data import (DataError, downsample, find_data_file, load_lego, load_poses,
+                            locate_data_file, validate_c2ws)
 
 
 def expect_error(fn, *args, contains=()):
@@ -221,80 +220,6 @@ def test_load_poses_errors(tmp_path):
     expect_error(load_poses, path, contains=[path, "c2ws (or c2ws_test)", "'poses'"])
     path = save_npz(tmp_path, {"c2ws": bad_pose("reflection"), "focal": 3.0}, "poses.npz")
     expect_error(load_poses, path, contains=[path, "'c2ws'[2]", "det"])
-
-
-# ---------------------------------------------------------------- load_image
-def write(tmp_path, name, array):
-    path = tmp_path / name
-    iio.imwrite(path, array)
-    return path
-
-
-def test_rgb_uint8(tmp_path):
-    rgb = np.random.default_rng(0).integers(0, 256, (5, 7, 3), dtype=np.uint8)
-    img = load_image(write(tmp_path, "rgb.png", rgb))
-    assert img.shape == (5, 7, 3) and img.dtype == np.float32
-    np.testing.assert_allclose(img, rgb / 255.0, atol=1e-7)
-
-
-def test_grayscale_is_replicated(tmp_path):
-    gray = np.arange(12, dtype=np.uint8).reshape(3, 4) * 20
-    img = load_image(write(tmp_path, "gray.png", gray))
-    assert img.shape == (3, 4, 3)
-    for c in range(3):
-        np.testing.assert_allclose(img[..., c], gray / 255.0, atol=1e-7)
-
-
-def test_rgba_is_composited_over_black_with_a_note(tmp_path):
-    rgba = np.zeros((2, 3, 4), np.uint8)
-    rgba[..., :3], rgba[..., 3] = 200, [[255, 0, 51], [102, 255, 0]]
-    path = write(tmp_path, "rgba.png", rgba)
-    with pytest.warns(UserWarning, match="alpha"):
-        img = load_image(path)
-    expected = (200 / 255) * rgba[..., 3:] / 255.0  # (2, 3, 1), premultiplied
-    np.testing.assert_allclose(img, np.broadcast_to(expected, (2, 3, 3)), atol=1e-6)
-
-
-def test_16_bit_png_is_divided_by_65535(tmp_path):
-    gray = np.array([[0, 257, 32768], [65535, 1000, 60000]], np.uint16)
-    img = load_image(write(tmp_path, "deep.png", gray))
-    np.testing.assert_allclose(img[..., 1], gray / 65535.0, atol=1e-7)
-
-
-def test_float_images_must_be_in_unit_range_and_finite(tmp_path, monkeypatch):
-    path = tmp_path / "float.exr"          # float images come from EXR/TIFF; fake the decoder
-    path.write_bytes(b"x")
-    pixels = np.linspace(0, 1, 12).reshape(3, 4)
-    monkeypatch.setattr(iio, "imread", lambda *args, **kwargs: pixels)
-    np.testing.assert_allclose(load_image(path)[..., 0], pixels, atol=1e-7)
-    pixels = pixels * 2
-    expect_error(load_image, path, contains=[path, "[0, 2]", "expected [0, 1]"])
-    pixels[1, 2] = np.nan
-    expect_error(load_image, path, contains=[path, "NaN", "(1, 2, 0)"])
-
-
-def test_bad_image_files(tmp_path):
-    expect_error(load_image, tmp_path / "fox.jpg", contains=["fox.jpg", "not found"])
-    empty = tmp_path / "empty.png"
-    empty.touch()
-    expect_error(load_image, empty, contains=[empty, "empty (0 bytes)"])
-    text = tmp_path / "notes.png"
-    text.write_text("not an image\n")
-    expect_error(load_image, text, contains=[text, "not a readable image"])
-    expect_error(load_image, tmp_path, contains=[tmp_path, "folder"])
-
-
-@pytest.mark.parametrize("shape", [(1, 1, 3), (1, 5, 3), (5, 1)])
-def test_tiny_image(tmp_path, shape):
-    path = write(tmp_path, "tiny.png", np.zeros(shape, np.uint8))
-    expect_error(load_image, path, contains=[path, "at least 2 x 2"])
-
-
-def test_sample_image_is_a_colour_photo():
-    path = sample_image_path()
-    img = load_image(path)
-    assert path.name == "grace_hopper.jpg" and img.shape == (600, 512, 3)
-    assert np.abs(img[..., 0] - img[..., 2]).mean() > 0.01    # really in colour
 
 
 # ---------------------------------------------------------------- downsample

@@ -1,0 +1,77 @@
+"""Reading one image for the 2D fit: any common file -> (H, W, 3) float32 in [0, 1].
+
+The policy (in `load_image`) is what a student would want from a photo: 8- and 16-bit integers
+scaled to [0, 1], grayscale replicated to RGB, alpha composited over black like the lego data,
+and every problem -- a missing, empty or undecodable file, a float image outside [0, 1] or with
+NaN, a 1-pixel image -- a data.DataError that names the file.
+"""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+
+from .data import DataError, _check_file, _to_unit_float
+
+
+def sample_image_path() -> Path:
+    """grace_hopper.jpg, a 600 x 512 (H x W) RGB photo shipped in matplotlib's sample_data.
+
+    A stand-in for fox.jpg when no data folder is at hand.
+    """
+    import matplotlib
+    path = Path(matplotlib.get_data_path()) / "sample_data" / "grace_hopper.jpg"
+    if not path.is_file():
+        raise DataError(f"{path}: matplotlib's sample photo is missing from this install")
+    return path
+
+
+def _decode_image(path: Path) -> np.ndarray:
+    """The pixel array of one image file, (H, W, C) with C in 1-4 and H, W >= 2, any dtype."""
+    _check_file(path, "image file")
+    # Our own file object: imageio leaks the handles it opens when no plugin can read a file.
+    with open(path, "rb") as f, warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # imageio's legacy plugins' noise
+        try:
+            arr = np.asarray(iio.imread(f, extension=path.suffix or None))
+        except Exception as err:  # imageio's plugins raise OSError, ValueError, SyntaxError...
+            reason = (str(err).splitlines() or [""])[0].replace(repr(f), path.name)
+            raise DataError(f"{path}: is not a readable image ({type(err).__name__}: "
+                            f"{reason})") from err
+    if arr.ndim == 4 and arr.shape[0] == 1:
+        arr = arr[0]                   # a one-frame GIF or TIFF stack: (1, H, W, C) -> (H, W, C)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]          # (H, W) -> (H, W, 1)
+    if arr.ndim != 3 or arr.shape[-1] not in (1, 2, 3, 4):
+        raise DataError(f"{path}: image array has shape {arr.shape}; expected one frame of "
+                        "shape (H, W) or (H, W, C) with C in 1-4")
+    if arr.shape[0] < 2 or arr.shape[1] < 2:
+        raise DataError(f"{path}: image is {arr.shape[0]} x {arr.shape[1]} pixels; need at "
+                        "least 2 x 2")
+    return arr
+
+
+def load_image(path) -> np.ndarray:
+    """Read one image with imageio.v3 as (H, W, 3) float32 in [0, 1].
+
+    Policy:
+        - missing path, 0-byte file, a file imageio cannot decode, several frames, or an
+          image smaller than 2 x 2 -> DataError naming the path;
+        - uint8 / 255; 16-bit (uint16) / 65535 (Pillow itself reduces 16-bit RGB PNGs to uint8,
+          so in practice this is 16-bit grayscale and TIFF);
+        - float images must be finite and already in [0, 1]; NaN or inf -> DataError;
+        - grayscale (H, W) or (H, W, 1) -> the one channel replicated to 3;
+        - RGBA (or gray + alpha) -> composited over black, rgb * alpha (premultiplied, as in the
+          lego data), with a UserWarning saying so.
+    """
+    path = Path(path)
+    img = _to_unit_float(_decode_image(path), str(path))  # (H, W, C), C in 1-4
+    if img.shape[-1] in (2, 4):
+        warnings.warn(f"{path}: has an alpha channel; compositing over black (rgb * alpha, "
+                      "premultiplied as in the lego data)", UserWarning, stacklevel=2)
+        img = img[..., :-1] * img[..., -1:]  # (H, W, C - 1), alpha broadcast over colours
+    if img.shape[-1] == 1:
+        img = np.repeat(img, 3, axis=-1)     # (H, W, 1) -> (H, W, 3)
+    return np.ascontiguousarray(img, dtype=np.float32)
