@@ -147,23 +147,52 @@ def pareto_front(points):
     return front
 
 
-def plot_pareto(path, runs):
-    fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    points = [(time_to_reach(r, r["final_val_psnr"] - 0.1), r["final_val_psnr"]) for r in runs]
-    front = pareto_front(points)
-    ax.step([t for t, _ in front], [q for _, q in front], where="post", color="0.6", lw=1,
-            zorder=0, label="Pareto front")
-    for r, (t, _) in zip(runs, points):
+def plot_pareto(path, runs, target):
+    """Final PSNR against the training seconds to reach `target` (the dense model's PSNR at
+    the end of its budget).  "Time to reach the final PSNR" would put every point at the
+    budget here, since no configuration has converged in a few minutes.  Runs that never
+    reach the target are listed in a box."""
+    budget = max(c["train_s"] for r in runs for c in r["curve"])
+    fig, ax = plt.subplots(figsize=(8.5, 4.8))
+    reached = [(time_to_reach(r, target), r) for r in runs if time_to_reach(r, target) is not None]
+    never = [r for r in runs if time_to_reach(r, target) is None]
+    front = pareto_front([(t, r["final_val_psnr"]) for t, r in reached])
+    ax.plot([t for t, _ in front], [q for _, q in front], "o", ms=14, mfc="none", color="0.5",
+            label="Pareto front (nothing is both faster and better)")
+    if len(front) > 1:
+        ax.step([t for t, _ in front], [q for _, q in front], where="post", color="0.6", lw=1)
+    for t, r in reached:
         ax.scatter(t, r["final_val_psnr"], marker="s" if r.get("framework") else "o")
         ax.annotate(f"{r['name']}\n{r['params'] / 1000:.0f}k params, "
-                    f"{r['effective_samples_per_ray']:.0f} samples/ray",
-                    (t, r["final_val_psnr"]), fontsize=7, xytext=(4, 2),
-                    textcoords="offset points")
-    ax.set_xlabel("training seconds to reach the final PSNR (within 0.1 dB)")
-    ax.set_ylabel("validation PSNR (dB), all views")
-    ax.set_title("NeRF: accuracy against time (same budget each)")
-    ax.legend(loc="lower right", fontsize=8)
+                    f"{r['effective_samples_per_ray']:.0f} samples/ray", (t, r["final_val_psnr"]),
+                    fontsize=7, xytext=(6, 2), textcoords="offset points")
+    if never:
+        lines = [f"{r['name']}: {r['final_val_psnr']:.2f} dB ({r['params'] / 1000:.0f}k, "
+                 f"{r['effective_samples_per_ray']:.0f} spr)" for r in never]
+        ax.text(0.98, 0.97, f"never reached {target:.2f} dB in {budget:.0f} s:\n" + "\n".join(lines),
+                transform=ax.transAxes, ha="right", va="top", fontsize=7,
+                bbox=dict(boxstyle="round", fc="white", ec="0.7"))
+    ax.set_xlim(0, budget * 1.7)                    # room for the labels and the box
+    ax.set_xlabel(f"training seconds to reach {target:.2f} dB (the dense model's PSNR at "
+                  f"{budget:.0f} s)")
+    ax.set_ylabel(f"validation PSNR at {budget:.0f} s (dB), all views")
+    ax.set_title("NeRF: accuracy against speed, same budget each")
+    ax.legend(loc="lower left", fontsize=8)
     ax.grid(alpha=0.3)
+    figures._save_fig(fig, path)
+
+
+def plot_runs(path, runs, key, ylabel, title):
+    """One curve per run (PSNR `key` against training seconds), the legend beside the axes."""
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    for r in runs:
+        ax.plot([c["train_s"] for c in r["curve"]], [c[key] for c in r["curve"]],
+                marker=".", ls="--" if r.get("framework") else "-", label=r["name"])
+    ax.set_xlabel("training seconds (evaluation not counted)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     figures._save_fig(fig, path)
 
 
@@ -194,21 +223,19 @@ def run_field(cfg_kw, seconds, image):
             "final_psnr": result.curve[-1]["psnr"], "curve": result.curve}
 
 
-def plot_all(out, seconds, field_s, runs, fields):
-    figures.plot_curves(out / "nerf_curves.png", {r["name"]: ([c["train_s"] for c in r["curve"]],
-                        [c["val_psnr"] for c in r["curve"]]) for r in runs}, "training seconds",
-                        "validation PSNR (dB), all views", f"NeRF: {seconds:.0f} s budget each")
-    plot_pareto(out / "nerf_pareto.png", runs)
-    figures.plot_curves(out / "field2d_curves.png", {f["name"]: ([c["train_s"] for c in f["curve"]],
-                        [c["psnr"] for c in f["curve"]]) for f in fields}, "training seconds",
-                        title=f"2D field: {field_s:.0f} s budget each")
+def plot_all(out, seconds, field_s, runs, fields, target):
+    plot_runs(out / "nerf_curves.png", runs, "val_psnr", "validation PSNR (dB), all views",
+              f"NeRF on lego: {seconds:.0f} s of training each")
+    plot_pareto(out / "nerf_pareto.png", runs, target)
+    plot_runs(out / "field2d_curves.png", fields, "psnr", "PSNR (dB), whole image",
+              f"2D field: ~{field_s:.0f} s of training each (L x width x lr schedule)")
 
 
 def replot(path, out) -> int:
     """Redraw the figures of an earlier run from its speed_vs_accuracy.json."""
     report = json.loads(Path(path).read_text())
     plot_all(out, report["seconds_per_config"], report["field_seconds_per_config"],
-             report["nerf"], report["field2d"])
+             report["nerf"], report["field2d"], report["capacity"]["target_psnr"])
     print(f"-> {out}/")
     return 0
 
@@ -250,7 +277,7 @@ def main(argv=None) -> int:
     field_s = args.field_seconds or (15 if args.quick else 30)
     print(f"2D: {field_s:.0f} s of training per configuration")
     fields = [run_field(c, field_s, image) for c in (QUICK_FIELD if args.quick else FIELD_CONFIGS)]
-    plot_all(out, seconds, field_s, runs, fields)
+    plot_all(out, seconds, field_s, runs, fields, capacity["target_psnr"])
     figures.save_json(out / "speed_vs_accuracy.json", {
         "seconds_per_config": seconds, "field_seconds_per_config": field_s,
         "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": common.load_note(),
