@@ -57,7 +57,7 @@ FIELD_CONFIGS = [dict(L=L, width=w, schedule=s, lr=1e-2, lr_final=1e-4 if s == "
                  for L in (6, 12) for w in (128, 256) for s in ("constant", "cosine")]
 QUICK_FIELD = [dict(L=10, width=256, schedule="constant", lr=1e-2, lr_final=None),
                dict(L=12, width=256, schedule="cosine", lr=1e-2, lr_final=1e-4)]
-EVALS = {"full": 6, "quick": 3}                     # evaluations per run (plus one at step 1)
+EVALS = {"full": 4, "quick": 3}                     # evaluations per run, evenly spaced in time
 
 
 def nerf_config(overrides, seconds) -> NeRFConfig:
@@ -75,11 +75,9 @@ def scene_for(cfg, args, scenes):
 def train_for(trainer, seconds, step, score, evals):
     """Call step() until trainer.train_s reaches `seconds`, scoring at `evals` even intervals."""
     marks = [seconds * (k + 1) / evals for k in range(evals)]
-    loss = step()
-    trainer.record(score(), loss)
     while trainer.train_s < seconds:
         loss = step()
-        if trainer.train_s >= marks[0] or trainer.train_s >= seconds:
+        if (marks and trainer.train_s >= marks[0]) or trainer.train_s >= seconds:
             while marks and trainer.train_s >= marks[0]:
                 marks.pop(0)
             trainer.record(score(), loss)
@@ -257,7 +255,8 @@ def main(argv=None) -> int:
     out = cli.output_dir(args.out)
     if args.replot:
         return replot(args.replot, out)
-    seconds = args.seconds or (60 if args.quick else 150)
+    seconds = args.seconds or (45 if args.quick else 150)
+    wall0 = time.perf_counter()
     args.evals = EVALS["quick" if args.quick else "full"]
     threads = common.threads_info()
     peak = common.matmul_peak(2.0)
@@ -274,7 +273,7 @@ def main(argv=None) -> int:
     capacity = capacity_report(runs, args.target_psnr or dense["final_val_psnr"])
 
     image = images.load_image(fox_image(args.image))
-    field_s = args.field_seconds or (15 if args.quick else 30)
+    field_s = args.field_seconds or (10 if args.quick else 20)
     print(f"2D: {field_s:.0f} s of training per configuration")
     fields = [run_field(c, field_s, image) for c in (QUICK_FIELD if args.quick else FIELD_CONFIGS)]
     plot_all(out, seconds, field_s, runs, fields, capacity["target_psnr"])
@@ -282,8 +281,9 @@ def main(argv=None) -> int:
         "seconds_per_config": seconds, "field_seconds_per_config": field_s,
         "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": common.load_note(),
         "torch_version": None if torch is None else torch.__version__,
-        "nerf": runs, "capacity": capacity, "field2d": fields})
-    print(f"-> {out}/")
+        "nerf": runs, "capacity": capacity, "field2d": fields,
+        "wall_s": round(time.perf_counter() - wall0, 1)})
+    print(f"{(time.perf_counter() - wall0) / 60:.1f} min in all -> {out}/")
     return 0
 
 
