@@ -39,13 +39,26 @@ def refine_depths(model, rays_o, rays_d, t, near, far, n_fine, grid=None, pertur
     keep = np.arange(len(flat)) if grid is None else np.flatnonzero(grid.query(flat))
     sigma = np.zeros(len(flat), np.float32)
     if len(keep):
-        sigma[keep] = model.density(flat[keep])
+        sigma[keep] = _in_slices(model.density, flat[keep])
     out, _ = volrend(sigma.reshape(n, S), np.zeros((n, S, 3), np.float32), deltas(t, far))
     frac = np.arange(S + 1, dtype=np.float32) / S
     edges = near[:, None] + (far - near)[:, None] * frac                  # (n, S+1) bin edges
     t_fine = sample_pdf(edges, out["weights"], n_fine, perturb, rng)
     t_all = np.sort(np.concatenate([t, t_fine], axis=1), axis=1)        # (n, S + n_fine)
     return t_all, rays_o[:, None] + t_all[..., None] * rays_d[:, None]
+
+
+MLP_POINTS = 8192     # points per MLP call: activations stay in cache (~2x faster than 65k)
+
+
+def _in_slices(fn, *arrays):
+    """fn over MLP_POINTS-point slices of the arrays, outputs concatenated (same values as one
+    call: every point is computed independently)."""
+    size = MLP_POINTS
+    outs = [fn(*(a[i:i + size] for a in arrays)) for i in range(0, len(arrays[0]), size)]
+    if isinstance(outs[0], tuple):
+        return tuple(np.concatenate(parts) for parts in zip(*outs))
+    return np.concatenate(outs)
 
 
 def _composite(model, d, t, pts, delta, grid, t_stop, group):
@@ -64,7 +77,7 @@ def _composite(model, d, t, pts, delta, grid, t_stop, group):
         rgb = np.zeros((len(p), 3), np.float32)
         if len(keep):
             dirs = d[live][keep // (s1 - s0)]                          # ray direction per point
-            sigma[keep], rgb[keep] = model.forward(p[keep], dirs)
+            sigma[keep], rgb[keep] = _in_slices(model.forward, p[keep], dirs)
         out, _ = volrend(sigma.reshape(len(live), -1), rgb.reshape(len(live), -1, 3),
                          delta[live, s0:s1], t=t[live, s0:s1])
         color[live] += trans[live, None] * out["rgb"]

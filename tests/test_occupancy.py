@@ -115,6 +115,17 @@ def test_skipping_and_termination_keep_accuracy_and_save_work():
     assert fast_model.points < 0.25 * dense_model.points
 
 
+def test_mlp_slices_do_not_change_the_render(monkeypatch):
+    """views runs the MLP MLP_POINTS points at a time (speed); the pixels must not depend on it."""
+    from numpynerf import views
+    o, d = view_rays()
+    whole = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 32, importance=8)
+    monkeypatch.setattr(views, "MLP_POINTS", 37)
+    sliced = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 32, importance=8)
+    for key in ("rgb", "depth", "acc"):
+        np.testing.assert_allclose(sliced[key], whole[key], rtol=0, atol=1e-6)
+
+
 def test_early_termination_alone_is_nearly_exact():
     o, d = view_rays()
     a, b = AnalyticModel(), AnalyticModel()
