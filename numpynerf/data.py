@@ -192,25 +192,20 @@ def validate_c2ws(c2ws, name: str, tol: float = POSE_TOL) -> np.ndarray:
     return c2ws.astype(np.float32)
 
 
-def _check_positive_scalar(value: np.ndarray, name: str, what: str) -> float:
+def _check_positive_number(value: np.ndarray, name: str, what: str) -> float:
+    """One finite, positive real number -> float; `what` says what it means (for the message)."""
     arr = np.asarray(value)
-    if arr.size != 1 or not _is_real(arr) or not np.isfinite(float(arr.reshape(()))) \
-            or float(arr.reshape(())) <= 0:
-        raise DataError(f"{name}: expected one finite number > 0 ({what}), got "
-                        f"{arr.reshape(-1)[:3].tolist() if arr.size else 'an empty array'}")
-    return float(arr.reshape(()))
+    if arr.size != 1 or not _is_real(arr):
+        raise DataError(f"{name}: expected one number ({what}), got shape {arr.shape} dtype "
+                        f"{arr.dtype}")
+    number = float(arr.reshape(()))
+    if not np.isfinite(number) or number <= 0.0:
+        raise DataError(f"{name}: is {number}; expected a finite positive number ({what})")
+    return number
 
 
 def _check_focal(value: np.ndarray, name: str) -> float:
-    """One finite, positive number of pixels -> float."""
-    arr = np.asarray(value)
-    if arr.size != 1 or not _is_real(arr):
-        raise DataError(f"{name}: expected one number (focal length in pixels), got shape "
-                        f"{arr.shape} dtype {arr.dtype}")
-    focal = float(arr.reshape(()))
-    if not np.isfinite(focal) or focal <= 0.0:
-        raise DataError(f"{name}: focal is {focal}; expected a finite positive number of pixels")
-    return focal
+    return _check_positive_number(value, name, "focal length in pixels")
 
 
 def _check_images(arr: np.ndarray, name: str) -> np.ndarray:
@@ -251,7 +246,7 @@ def load_lego(path) -> dict:
     out["focal"] = _check_focal(raw["focal"], f"{path} key 'focal'")
     out["H"], out["W"] = int(size_train[0]), int(size_train[1])
     if "scene_box" in raw:
-        out["box"] = _check_positive_scalar(raw["scene_box"], f"{path} key 'scene_box'",
+        out["box"] = _check_positive_number(raw["scene_box"], f"{path} key 'scene_box'",
                                             "the half-size b of the scene box [-b, b]^3")
     return out
 

@@ -31,7 +31,7 @@ from .occupancy import OccupancyGrid, clip_to_box
 from .optim import Adam, make_schedule
 from .rays import RaysData, deltas, sample_along_rays
 from .render import volrend, volrend_backward
-from .views import refine_depths, render_image
+from .views import MLP_POINTS, refine_depths, render_image
 
 ARCH_KEYS = ("width", "depth", "skip", "color_width", "L_x", "L_d", "density_activation", "grid")
 
@@ -201,7 +201,7 @@ class Trainer:
         n_hit, S = t.shape
         occupied = None if self.grid is None else self.grid.query(pts.reshape(-1, 3)).reshape(n_hit, S)
         kept = n_hit * S if occupied is None else int(occupied.sum())
-        chunk = cfg.micro_batch or max(8, 8192 * n_hit // max(kept, 1))    # ~8192 MLP points
+        chunk = cfg.micro_batch or max(8, MLP_POINTS * n_hit // max(kept, 1))  # MLP points
         for i in range(0, n_hit, chunk):
             j = min(i + chunk, n_hit)
             color, backward = self.forward_rays(pts[i:j], rays_d[i:j], delta[i:j],
