@@ -58,6 +58,7 @@ FIELD_CONFIGS = [dict(L=L, width=w, schedule=s, lr=1e-2, lr_final=1e-4 if s == "
 QUICK_FIELD = [dict(L=10, width=256, schedule="constant", lr=1e-2, lr_final=None),
                dict(L=12, width=256, schedule="cosine", lr=1e-2, lr_final=1e-4)]
 EVALS = {"full": 4, "quick": 3}                     # evaluations per run, evenly spaced in time
+FIELD_EVALS = 10                                    # 2D: whole-image scores per fit (~1 s each)
 
 
 def nerf_config(overrides, seconds) -> NeRFConfig:
@@ -214,7 +215,8 @@ def capacity_report(runs, target):
 def run_field(cfg_kw, seconds, image):
     probe = fit_image(image, FitConfig(iters=5, **cfg_kw, eval_every=10 ** 9))
     iters = max(10, int(seconds / (probe.train_s / 5)))         # iterations that fit the budget
-    result = fit_image(image, FitConfig(iters=iters, **cfg_kw, eval_every=max(1, iters // 20)))
+    result = fit_image(image, FitConfig(iters=iters, **cfg_kw,
+                                        eval_every=max(1, iters // FIELD_EVALS)))
     name = f"L={cfg_kw['L']} w={cfg_kw['width']} {cfg_kw['schedule']}"
     print(f"  {name:28s} {result.curve[-1]['psnr']:6.2f} dB  {iters} it", flush=True)
     return {"name": name, "config": cfg_kw, "iterations": iters, "params": result.model.n_params,
@@ -257,6 +259,9 @@ def main(argv=None) -> int:
         return replot(args.replot, out)
     seconds = args.seconds or (45 if args.quick else 150)
     wall0 = time.perf_counter()
+    note = common.load_note()                       # before our own work raises the load
+    if note:
+        print(note)
     args.evals = EVALS["quick" if args.quick else "full"]
     threads = common.threads_info()
     peak = common.matmul_peak(2.0)
@@ -273,13 +278,13 @@ def main(argv=None) -> int:
     capacity = capacity_report(runs, args.target_psnr or dense["final_val_psnr"])
 
     image = images.load_image(fox_image(args.image))
-    field_s = args.field_seconds or (10 if args.quick else 20)
+    field_s = args.field_seconds or (10 if args.quick else 15)
     print(f"2D: {field_s:.0f} s of training per configuration")
     fields = [run_field(c, field_s, image) for c in (QUICK_FIELD if args.quick else FIELD_CONFIGS)]
     plot_all(out, seconds, field_s, runs, fields, capacity["target_psnr"])
     figures.save_json(out / "speed_vs_accuracy.json", {
         "seconds_per_config": seconds, "field_seconds_per_config": field_s,
-        "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": common.load_note(),
+        "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": note,
         "torch_version": None if torch is None else torch.__version__,
         "nerf": runs, "capacity": capacity, "field2d": fields,
         "wall_s": round(time.perf_counter() - wall0, 1)})

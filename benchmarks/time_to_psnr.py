@@ -70,11 +70,14 @@ def main(argv=None) -> int:
     if (args.target is None) == (args.reference is None):
         raise cli.UsageError("give one of --target DB or --reference PRESET")
     out = cli.output_dir(args.out)
+    note = common.load_note()                       # before the matmul peak raises the load
+    if note:
+        print(note)
     scene = train_lego.load_scene(argparse.Namespace(data=args.data, scene=args.scene), 100)
     peak = common.matmul_peak(2.0)
     print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s")
     report = {"matmul_peak_gflops": peak["gflops"], "threads": common.threads_info(),
-              "load_note": common.load_note()}
+              "load_note": note}
     target, ref_s = args.target, args.reference_seconds or args.minutes * 60
     if args.reference:
         ref = train_until(args.reference, args.minutes, None, args.minutes * 60,
