@@ -178,6 +178,57 @@ def test_sigint_saves_prints_the_resume_command_and_resume_continues(tmp_path):
     assert version_of(out / "checkpoint.npz") == k + 3
 
 
+def test_sigkill_at_random_moments_then_resume_ends_bit_identical(tmp_path):
+    """SIGKILL (no handler runs, a save may be cut anywhere) at three seeded-random moments of a
+    run that checkpoints every step; after each kill the checkpoint loads and --resume goes on
+    from it.  The run that finally ends equals a straight run bit for bit."""
+    iters = "90"
+    argv = TINY_NERF + ["--schedule", "constant", "--checkpoint-every", "1", "--iters", iters]
+
+    def start(*words):
+        return subprocess.Popen([sys.executable, "demos/train_lego.py", *words], cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                env=ONE_THREAD)
+
+    def resumed(out):
+        return ["--resume", "--iters", iters, "--out", str(out), "--scene", "synthetic",
+                "--no-video"]
+
+    def saved_at(out):
+        files = [out / "checkpoint.npz", prev_path(out / "checkpoint.npz")]
+        return max((f.stat().st_mtime_ns for f in files if f.exists()), default=None)
+
+    straight = start(*argv, "--out", str(tmp_path / "a"))
+    out, rng, reached, before = tmp_path / "b", np.random.default_rng(7), 0, None
+    run = start(*argv, "--out", str(out))
+    try:
+        for _ in range(3):
+            for _ in range(600):                 # until this process has saved once
+                if saved_at(out) != before or run.poll() is not None:
+                    break
+                threading.Event().wait(0.05)
+            threading.Event().wait(rng.uniform(0.0, 0.8))
+            run.kill()                                           # SIGKILL on POSIX
+            run.wait(timeout=60)
+            k = load_checkpoint(out / "checkpoint.npz")["meta"]["iteration"]   # may warn: prev
+            assert k > reached                   # each run got further before its kill
+            reached, before = k, saved_at(out)
+            run = start(*resumed(out))
+        assert run.wait(timeout=300) == 0
+        assert straight.wait(timeout=300) == 0
+    finally:
+        run.kill()
+        straight.kill()
+    assert 0 < reached < int(iters), f"the kills missed the training (last at {reached})"
+    a, b = (load_checkpoint(tmp_path / r / "checkpoint.npz") for r in "ab")
+    assert a["meta"]["iteration"] == b["meta"]["iteration"] == int(iters)
+    assert a["meta"]["rng"] == b["meta"]["rng"]
+    for group in ("params", "adam"):
+        assert a[group].keys() == b[group].keys()
+        for key in a[group]:
+            assert np.array_equal(a[group][key], b[group][key]), (group, key)
+
+
 def test_stop_and_resume_is_bit_identical_to_a_straight_run(train_lego, tmp_path, capsys):
     """A: 20 iterations.  B: 10, then --resume to 20.  (A constant lr: the decay of a schedule
     depends on --iters, which B changes.)"""
