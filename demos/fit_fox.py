@@ -25,8 +25,9 @@ PRESETS = {
     "cs180": dict(iters=2000, batch=10000, lr=1e-2, schedule="constant", lr_final=None,
                   L=10, width=256, layers=3),
     # Ours for the best PSNR in ~136 s of training on a 2-core CPU (see README).
-    "fast": dict(iters=2150, batch=10000, lr=1e-2, schedule="cosine", lr_final=1e-4,
-                 L=12, width=256, layers=3),
+    # Narrower, one layer deeper, half the batch: 3x the steps of cs180 in the same time.
+    "fast": dict(iters=6000, batch=5000, lr=1e-2, schedule="cosine", lr_final=1e-4,
+                 L=12, width=128, layers=4),
 }
 EXIT_CODES = """exit codes:
   0    done
