@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import threading
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -207,10 +208,13 @@ def test_sigkill_at_random_moments_then_resume_ends_bit_identical(tmp_path):
                 if saved_at(out) != before or run.poll() is not None:
                     break
                 threading.Event().wait(0.05)
-            threading.Event().wait(rng.uniform(0.0, 0.8))
+            threading.Event().wait(rng.uniform(0.0, 0.4))
             run.kill()                                           # SIGKILL on POSIX
             run.wait(timeout=60)
-            k = load_checkpoint(out / "checkpoint.npz")["meta"]["iteration"]   # may warn: prev
+            with warnings.catch_warnings(record=True) as caught:    # cut between the renames:
+                warnings.simplefilter("always")                    # the previous one, said so
+                k = load_checkpoint(out / "checkpoint.npz")["meta"]["iteration"]
+            assert all("using the previous checkpoint" in str(w.message) for w in caught)
             assert k > reached                   # each run got further before its kill
             reached, before = k, saved_at(out)
             run = start(*resumed(out))
