@@ -1,7 +1,7 @@
 """Speed against accuracy: each configuration trains for the same wall-clock budget.
 
     python benchmarks/speed_vs_accuracy.py             # 3D configurations + 2D sweep (see README for its run time)
-    python benchmarks/speed_vs_accuracy.py --quick     # ~4.5 min, fewer and shorter runs
+    python benchmarks/speed_vs_accuracy.py --quick     # ~4 min, fewer and shorter runs
 
 3D (lego at 100 px unless said; the synthetic scene when no lego data is found): dense sampling
 vs the occupancy grid vs hierarchical sampling, MLP widths 64/128/256, 32/64 samples, 100 and

@@ -15,9 +15,9 @@ never on the viewing direction, so a NeRF can fit it exactly; it only makes face
 n_k is the outward normal (for a box, of the face whose slab is nearest).
 
 All primitives lie in [-1.2, 1.2]^3, world z is up.  Cameras sit on a sphere of radius 4.03
-around the origin and look at it (OpenCV convention, as in the lego data).  Images are made
-with the project's own renderer (render.volrend) over a black background, so the data set is
-exactly what a perfect NeRF with this field would render.
+around the origin and look at it (poses.py; OpenCV convention, as in the lego data).  Images
+are made with the project's own renderer (render.volrend) over a black background, so the data
+set is exactly what a perfect NeRF with this field would render.
 """
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ from collections import namedtuple
 import numpy as np
 
 from numpynerf.cameras import get_rays, intrinsics
+from numpynerf.poses import random_poses, sphere_poses
 from numpynerf.rays import deltas, sample_along_rays
 from numpynerf.render import volrend
 
@@ -35,7 +36,7 @@ MARGIN = 12.0 / SHARPNESS  # beyond this distance sigma_k < SIGMA_MAX * e^-12: t
 OPAQUE_DEPTH = 20.0 / SIGMA_MAX  # 0.4: a ray this deep in a solid has tau >= 10, T <= e^-10
 AMBIENT = 0.4             # share of the albedo a face turned away from the light keeps
 LIGHT = (np.array([0.3, -0.4, 1.0]) / np.linalg.norm([0.3, -0.4, 1.0])).astype(np.float32)
-NEAR, FAR, RADIUS = 2.0, 6.0, 4.03  # ray bounds and camera distance of the lego data
+NEAR, FAR = 2.0, 6.0               # ray bounds of the lego data
 FOCAL_PER_WIDTH = 1.3888889       # lego: 1111.11 px at 800 px (277.78 at 200)
 TEST_ELEVATION = 30.0             # degrees, of the 60 poses on a circle (c2ws_test)
 
@@ -242,53 +243,6 @@ def render_image(H: int, W: int, focal: float, c2w: np.ndarray, n_samples: int =
         rgb[i:i + chunk], acc[i:i + chunk] = render_rays(rays_o[i:i + chunk],
                                                          rays_d[i:i + chunk], n_samples)
     return rgb.reshape(H, W, 3), acc.reshape(H, W)                  # row-major: v * W + u
-
-
-def look_at(eye, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Camera-to-world of a camera at `eye` looking at `target` (OpenCV: +z forward, +y down).
-
-        z = (target - eye) / ||.||,   x = z cross up / ||.|| (right),   y = z cross x (down)
-    so world `up` appears up in the image, and [x | y | z] is a rotation (x cross y = z).
-    Args:
-        eye, target, up: (3,) world points / direction; up must not be parallel to z.
-    Returns:
-        c2w: (4, 4) float64, [[x, y, z, eye], [0, 0, 0, 1]].
-    """
-    eye = np.asarray(eye, dtype=np.float64)
-    z = np.asarray(target, dtype=np.float64) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, dtype=np.float64))
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError("look_at: up is parallel to the viewing direction")
-    x /= np.linalg.norm(x)
-    c2w = np.eye(4)
-    c2w[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)          # columns x, y, z
-    c2w[:3, 3] = eye
-    return c2w
-
-
-def sphere_poses(azimuth_deg, elevation_deg, radius: float = RADIUS) -> np.ndarray:
-    """(N, 4, 4) float32 cameras at the given angles (N,) on a sphere, looking at the origin.
-
-    eye = radius (cos e cos a, cos e sin a, sin e): elevation e above the z = 0 plane.
-    """
-    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)      # (N,) each
-    eyes = radius * np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=1)
-    c2ws = np.empty((len(eyes), 4, 4), dtype=np.float32)
-    for i, eye in enumerate(eyes):
-        c2ws[i] = look_at(eye)
-    return c2ws
-
-
-def random_poses(n: int, rng: np.random.Generator, elevation_deg=(10.0, 60.0)) -> np.ndarray:
-    """(n, 4, 4) float32 cameras spread uniformly over a zone of the upper hemisphere.
-
-    Uniform on the sphere's surface: azimuth ~ U[0, 360), sin(elevation) ~ U[sin lo, sin hi].
-    """
-    lo, hi = np.sin(np.radians(elevation_deg))
-    azimuth = rng.uniform(0.0, 360.0, size=n)
-    elevation = np.degrees(np.arcsin(rng.uniform(lo, hi, size=n)))
-    return sphere_poses(azimuth, elevation)
 
 
 def make_scene(n_train=100, n_val=10, n_test=60, H=100, W=100, focal=None, n_samples=64,

@@ -5,7 +5,8 @@ import pytest
 from numpynerf.cameras import get_rays, intrinsics
 from numpynerf.occupancy import OccupancyGrid, ray_box_interval
 from numpynerf.rays import sample_pdf
-from numpynerf.scenes import look_at, scene_density_color
+from numpynerf.poses import look_at
+from numpynerf.scenes import scene_density_color
 from numpynerf.views import render_rays
 
 

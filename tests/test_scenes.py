@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from numpynerf import scenes
+from numpynerf import poses, scenes
 from numpynerf.cameras import get_rays, intrinsics, project
 from numpynerf.data import load_lego
 from numpynerf.rays import deltas, sample_along_rays
@@ -50,12 +50,12 @@ def test_poses_are_rigid_and_look_at_the_origin(scene):
                                atol=1e-6)
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-6)
     np.testing.assert_array_equal(c2ws[:, 3], np.broadcast_to([0, 0, 0, 1], (len(c2ws), 4)))
-    np.testing.assert_allclose(np.linalg.norm(eye, axis=1), scenes.RADIUS, rtol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(eye, axis=1), poses.RADIUS, rtol=1e-6)
     forward = R[:, :, 2]                                             # camera +z in the world
     closest = eye - np.einsum("nj,nj->n", eye, forward)[:, None] * forward   # (N, 3)
     assert np.abs(closest).max() < 1e-5                              # principal ray hits 0
     assert np.all(np.einsum("nj,nj->n", eye, forward) < 0)           # looking towards it
-    elevation = np.degrees(np.arcsin(eye[:, 2] / scenes.RADIUS))
+    elevation = np.degrees(np.arcsin(eye[:, 2] / poses.RADIUS))
     assert np.all((elevation > 9.99) & (elevation < 60.01))
     np.testing.assert_allclose(elevation[-N_TEST:], scenes.TEST_ELEVATION, atol=1e-4)
     assert np.all(R[:, 2, 1] < 0)                                    # camera +y points down
@@ -63,14 +63,14 @@ def test_poses_are_rigid_and_look_at_the_origin(scene):
 
 
 def test_look_at_keeps_world_up_up_in_the_image():
-    c2w = scenes.look_at([3.0, -2.0, 1.5], target=[0.1, 0.2, -0.3])
+    c2w = poses.look_at([3.0, -2.0, 1.5], target=[0.1, 0.2, -0.3])
     K = intrinsics(50.0, 40, 40)
     uv = project(K, np.linalg.inv(c2w), np.array([[0.1, 0.2, -0.3], [0.1, 0.2, 0.2]]))
     np.testing.assert_allclose(uv[0], [20, 20], atol=1e-9)           # target at the centre
     assert uv[1, 1] < uv[0, 1] - 1                                   # higher point: smaller v
     np.testing.assert_allclose(uv[1, 0], uv[0, 0], atol=1e-9)        # straight above
     with pytest.raises(ValueError):
-        scenes.look_at([0.0, 0.0, 4.0])                              # looking along up
+        poses.look_at([0.0, 0.0, 4.0])                              # looking along up
 
 
 def test_test_poses_go_round_a_circle(scene):
@@ -153,7 +153,7 @@ def test_centre_pixel_has_the_primitive_colour(name, surface, direction):
     if surface is None:
         surface = np.array(prim.centre) + prim.size * direction
     eye = np.array(surface) + 3.5 * direction
-    rgb, acc = scenes.render_image(9, 9, 12.5, scenes.look_at(eye, surface))
+    rgb, acc = scenes.render_image(9, 9, 12.5, poses.look_at(eye, surface))
     # Odd size: pixel (4, 4) is centred on the principal point, the ray through `surface`.
     just_inside = np.array(surface) - 0.03 * direction                # beneath the soft edge
     expected = scenes.scene_density_color(just_inside[None])[1][0]
@@ -163,7 +163,7 @@ def test_centre_pixel_has_the_primitive_colour(name, surface, direction):
 
 def test_render_matches_brute_force_volrend():
     """The clipped, culled renderer against plain volrend over [near, far], many samples."""
-    c2w = scenes.sphere_poses(np.array([40.0]), np.array([25.0]))[0]
+    c2w = poses.sphere_poses(np.array([40.0]), np.array([25.0]))[0]
     rays_o, rays_d = get_rays(12, 12, intrinsics(17.0, 12, 12), c2w.astype(np.float64))
     rays_o, rays_d = rays_o.astype(np.float32), rays_d.astype(np.float32)
     t, pts = sample_along_rays(rays_o, rays_d, 2.0, 6.0, 4096, perturb=False)

@@ -1,0 +1,62 @@
+"""Where the cameras are: a look-at camera, and poses on a sphere around the origin.
+
+The synthetic scene (scenes.py) places its training, validation and test cameras with these,
+at the lego data's distance RADIUS from the origin.  Conventions as in cameras.py (OpenCV:
++z forward, +y down), world z up:
+
+    look_at:       z = (target - eye) / ||.||,  x = z cross up (right),  y = z cross x (down)
+    sphere_poses:  eye = r (cos e cos a, cos e sin a, sin e)   (azimuth a, elevation e)
+    random_poses:  a ~ U[0, 360),  sin e ~ U[sin lo, sin hi]    (uniform over the zone's area)
+"""
+from __future__ import annotations
+
+import numpy as np
+
+RADIUS = 4.03                     # camera distance from the origin in the lego data
+
+
+def look_at(eye, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Camera-to-world of a camera at `eye` looking at `target` (OpenCV: +z forward, +y down).
+
+        z = (target - eye) / ||.||,   x = z cross up / ||.|| (right),   y = z cross x (down)
+    so world `up` appears up in the image, and [x | y | z] is a rotation (x cross y = z).
+    Args:
+        eye, target, up: (3,) world points / direction; up must not be parallel to z.
+    Returns:
+        c2w: (4, 4) float64, [[x, y, z, eye], [0, 0, 0, 1]].
+    """
+    eye = np.asarray(eye, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, dtype=np.float64))
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("look_at: up is parallel to the viewing direction")
+    x /= np.linalg.norm(x)
+    c2w = np.eye(4)
+    c2w[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)          # columns x, y, z
+    c2w[:3, 3] = eye
+    return c2w
+
+
+def sphere_poses(azimuth_deg, elevation_deg, radius: float = RADIUS) -> np.ndarray:
+    """(N, 4, 4) float32 cameras at the given angles (N,) on a sphere, looking at the origin.
+
+    eye = radius (cos e cos a, cos e sin a, sin e): elevation e above the z = 0 plane.
+    """
+    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)      # (N,) each
+    eyes = radius * np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=1)
+    c2ws = np.empty((len(eyes), 4, 4), dtype=np.float32)
+    for i, eye in enumerate(eyes):
+        c2ws[i] = look_at(eye)
+    return c2ws
+
+
+def random_poses(n: int, rng: np.random.Generator, elevation_deg=(10.0, 60.0)) -> np.ndarray:
+    """(n, 4, 4) float32 cameras spread uniformly over a zone of the upper hemisphere.
+
+    Uniform on the sphere's surface: azimuth ~ U[0, 360), sin(elevation) ~ U[sin lo, sin hi].
+    """
+    lo, hi = np.sin(np.radians(elevation_deg))
+    azimuth = rng.uniform(0.0, 360.0, size=n)
+    elevation = np.degrees(np.arcsin(rng.uniform(lo, hi, size=n)))
+    return sphere_poses(azimuth, elevation)
