@@ -155,8 +155,6 @@ def main(argv=None) -> int:
           f"{step_flop / 1e9:.2f} GFLOP per step (forward {per_sample['forward'] * cfg.batch / 1e9:.2f})")
 
     note = common.load_note()
-    if note:
-        print(note)
     peak_before = common.matmul_peak(args.peak_seconds)
     print(f"numpy matmul peak: {peak_before['gflops']:.1f} GFLOP/s  {peak_before['by_shape']}")
 

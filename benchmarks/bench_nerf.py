@@ -129,8 +129,6 @@ def main(argv=None) -> int:
           f" OMP_NUM_THREADS={threads['OMP_NUM_THREADS']}, numpy {threads['numpy']} with "
           f"{threads['numpy_blas']}, load {threads['loadavg_1min']}")
     note = common.load_note()
-    if note:
-        print(note)
     peak_before = common.matmul_peak(args.peak_seconds)
     print(f"numpy matmul peak: {peak_before['gflops']:.1f} GFLOP/s  {peak_before['by_shape']}")
 

@@ -152,14 +152,17 @@ def threads_info() -> dict:
 
 
 def load_note(threshold: float = 0.5) -> str | None:
-    """A warning line when the 1-minute load average says other processes use the CPUs."""
+    """A warning line (printed, and returned for the JSON) when the 1-minute load average says
+    other processes use the CPUs.  Call it before the benchmark's own work raises the load."""
     if not hasattr(os, "getloadavg"):
         return None
     load = os.getloadavg()[0]
     if load <= threshold:
         return None
-    return (f"note: load average {load:.2f} before the benchmark: other processes are using the "
+    note = (f"note: load average {load:.2f} before the benchmark: other processes are using the "
             f"{os.cpu_count()} CPUs, so timings (and the matmul peak) will be noisy")
+    print(note)
+    return note
 
 
 def import_torch(threads: int = 2):

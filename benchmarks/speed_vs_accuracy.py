@@ -153,8 +153,9 @@ def plot_pareto(path, runs, target):
     reach the target are listed in a box."""
     budget = max(c["train_s"] for r in runs for c in r["curve"])
     fig, ax = plt.subplots(figsize=(8.5, 4.8))
-    reached = [(time_to_reach(r, target), r) for r in runs if time_to_reach(r, target) is not None]
-    never = [r for r in runs if time_to_reach(r, target) is None]
+    timed = [(time_to_reach(r, target), r) for r in runs]
+    reached = [(t, r) for t, r in timed if t is not None]
+    never = [r for t, r in timed if t is None]
     front = pareto_front([(t, r["final_val_psnr"]) for t, r in reached])
     ax.plot([t for t, _ in front], [q for _, q in front], "o", ms=14, mfc="none", color="0.5",
             label="Pareto front (nothing is both faster and better)")
@@ -260,8 +261,6 @@ def main(argv=None) -> int:
     seconds = args.seconds or (45 if args.quick else 150)
     wall0 = time.perf_counter()
     note = common.load_note()                       # before our own work raises the load
-    if note:
-        print(note)
     args.evals = EVALS["quick" if args.quick else "full"]
     threads = common.threads_info()
     peak = common.matmul_peak(2.0)

@@ -71,8 +71,6 @@ def main(argv=None) -> int:
         raise cli.UsageError("give one of --target DB or --reference PRESET")
     out = cli.output_dir(args.out)
     note = common.load_note()                       # before the matmul peak raises the load
-    if note:
-        print(note)
     scene = train_lego.load_scene(argparse.Namespace(data=args.data, scene=args.scene), 100)
     peak = common.matmul_peak(2.0)
     print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s")

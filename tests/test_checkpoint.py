@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 import warnings
 import zipfile
 from pathlib import Path
@@ -207,8 +208,8 @@ def test_sigkill_at_random_moments_then_resume_ends_bit_identical(tmp_path):
             for _ in range(600):                 # until this process has saved once
                 if saved_at(out) != before or run.poll() is not None:
                     break
-                threading.Event().wait(0.05)
-            threading.Event().wait(rng.uniform(0.0, 0.4))
+                time.sleep(0.05)
+            time.sleep(rng.uniform(0.0, 0.4))
             run.kill()                                           # SIGKILL on POSIX
             run.wait(timeout=60)
             with warnings.catch_warnings(record=True) as caught:    # cut between the renames:
