@@ -1,0 +1,64 @@
+"""What a field is: the one interface every scene representation implements.
+
+A *field* maps points (and view directions) to what volume rendering needs:
+
+    sigma(x) >= 0                density at x                  (P,)
+    c(x, d) in [0, 1]^3          colour at x seen along d      (P, 3)
+
+Training and rendering never look inside a field; they call, for a flat list of P points:
+
+    sigma, rgb, cache = field.forward(pts, dirs)      pts, dirs: (P, 3) float32
+    field.backward(dsigma, drgb, cache)               dsigma (P,), drgb (P, 3): dL/dsigma, dL/drgb
+                                                      *adds* dL/dparam into field.grads
+    sigma = field.density(pts)                        (P,): density only, no cache, no backward
+                                                      (occupancy-grid refreshes, coarse passes)
+
+`params` and `grads` are dicts with the same keys (arrays of the same shapes); backward only
+adds into `grads` and never changes `params`: only the optimiser does.  A cache is whatever
+backward needs from its forward (the CS231n `(out, cache)` / `backward(dout, cache)` pair).  It
+may point into buffers that the field reuses for speed, so it is valid until the next call of
+forward on the same field: call backward on a chunk before the next chunk's forward.
+
+The 2D field of the first lesson follows the same pattern with coordinates instead of points:
+`rgb, cache = field.forward(coords)`, `field.backward(drgb, cache)`.
+
+Fields that need more than a gradient step (a regulariser, a grid that grows) implement the
+optional hooks below; the defaults do nothing, so the PE-MLP needs none of them.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class Field:
+    """Base class: parameter bookkeeping shared by every field.  Subclasses set params/grads."""
+
+    params: dict
+    grads: dict
+
+    @property
+    def n_params(self) -> int:
+        """Number of trainable scalars."""
+        return int(sum(p.size for p in self.params.values()))
+
+    def zero_grad(self) -> None:
+        for g in self.grads.values():
+            g.fill(0)
+
+    # ------------------------------------------------ the interface (subclasses implement)
+    def forward(self, pts: np.ndarray, dirs: np.ndarray):
+        """pts, dirs: (P, 3) -> sigma (P,), rgb (P, 3), cache."""
+        raise NotImplementedError
+
+    def backward(self, dsigma: np.ndarray, drgb: np.ndarray, cache) -> None:
+        """Add the parameter gradients of dsigma (P,), drgb (P, 3) into self.grads."""
+        raise NotImplementedError
+
+    def density(self, pts: np.ndarray) -> np.ndarray:
+        """sigma only: (P, 3) -> (P,).  No gradient."""
+        raise NotImplementedError
+
+    # ------------------------------------------------ optional hooks (defaults: nothing to do)
+    def regularize(self, weight: float = 1.0) -> float:
+        """Add the gradient of weight * R(params) into grads; return weight * R.  Default R = 0."""
+        return 0.0
