@@ -11,14 +11,11 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import asdict
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
-
-from numpynerf import cli, data, figures, images                   # noqa: E402
-from numpynerf.field2d import FitConfig, fit_image                 # noqa: E402
-from numpynerf.guards import StallDetector, TrainingDiverged, stall_advice  # noqa: E402
-from numpynerf.progress import Progress                            # noqa: E402
+from numpynerf import cli, figures, images
+from numpynerf.field2d import FitConfig, fit_image
+from numpynerf.guards import StallDetector, TrainingDiverged, stall_advice
+from numpynerf.progress import Progress
 
 PRESETS = {
     # The assignment: PE L=10 -> 3 x [Linear 256 + ReLU] -> Linear 3 -> Sigmoid, Adam 1e-2.
@@ -66,19 +63,12 @@ def make_config(args) -> FitConfig:
     return FitConfig(seed=args.seed, eval_every=args.eval_every, **values)
 
 
-def locate_image(flag):
-    path, origin = data.locate_data_file("fox.jpg", flag, "--image")
-    if path is None:
-        path, origin = images.sample_image_path(), "matplotlib's sample data (no fox.jpg found)"
-    print(f"image: {path}  [{origin}]")
-    return path
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     cfg = make_config(args)
     out = cli.output_dir(args.out, "--out")
-    image = images.load_image(locate_image(args.image))
+    image, origin = images.load_fox(args.image)
+    print(origin)
     H, W = image.shape[:2]
     snaps = sorted({max(1, round(cfg.iters * f)) for f in (0.01, 0.05, 0.15, 0.3, 0.6, 1.0)})
     print(f"fitting {W}x{H} image: L={cfg.L} width={cfg.width} layers={cfg.layers} "

@@ -11,14 +11,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
-
-from numpynerf import cli, data, figures, images                   # noqa: E402
-from numpynerf.field2d import FitConfig, fit_image, render_field   # noqa: E402
-from numpynerf.progress import Progress                            # noqa: E402
-from fit_fox import locate_image                                   # noqa: E402
+from numpynerf import cli, figures, images
+from numpynerf.field2d import FitConfig, fit_image, render_field
+from numpynerf.progress import Progress
 
 
 def parse_args(argv=None):
@@ -37,7 +33,8 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     out = cli.output_dir(args.out, "--out")
-    image = images.load_image(locate_image(args.image))
+    image, origin = images.load_fox(args.image)
+    print(origin)
     H, W = image.shape[:2]
     cells, panels, titles = [], [], []
     for L in args.L:

@@ -43,6 +43,38 @@ def open_unit_float(text):
     return _number(text, float, lambda v: 0 < v < 1, "a number between 0 and 1 (exclusive)")
 
 
+def background_color(text: str) -> tuple:
+    """argparse type for --background: black, white, or 'R,G,B' with numbers in [0, 1]."""
+    named = {"black": (0.0, 0.0, 0.0), "white": (1.0, 1.0, 1.0)}
+    if text.strip().lower() in named:
+        return named[text.strip().lower()]
+    rule = f"black, white or three numbers in [0, 1] as R,G,B (e.g. 1,1,1), got {text!r}"
+    try:
+        rgb = [float(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {rule}") from None
+    if len(rgb) != 3 or not all(math.isfinite(c) and 0.0 <= c <= 1.0 for c in rgb):
+        raise argparse.ArgumentTypeError(f"expected {rule}")
+    return tuple(rgb)
+
+
+def add_config_flags(parser: argparse.ArgumentParser, config_class, skip=()) -> list:
+    """One flag per dataclass field (--name-with-dashes), typed and documented from the
+    field's metadata ("help", "kind": a type of this module, "choices").  Default None: a
+    flag that is not given leaves the preset's value.  Returns the field names added."""
+    import dataclasses
+    names = []
+    for f in dataclasses.fields(config_class):
+        if f.name in skip:
+            continue
+        kind, choices = f.metadata.get("kind"), f.metadata.get("choices")
+        kw = {"choices": choices} if choices else {"type": _TYPES.get(kind, int if kind == "int" else str)}
+        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, default=None,
+                            help=f.metadata.get("help"), **kw)
+        names.append(f.name)
+    return names
+
+
 def output_dir(path, flag: str = "--out") -> Path:
     """Create the output folder, or raise UsageError if it cannot be written."""
     path = Path(path)
@@ -67,3 +99,8 @@ def run(main) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+_TYPES = {"positive_int": positive_int, "nonnegative_int": nonnegative_int,
+          "positive_float": positive_float, "open_unit_float": open_unit_float,
+          "background": background_color}

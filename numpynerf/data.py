@@ -295,3 +295,40 @@ def downsample(images, focal: float, factor: int):
     # blocks: (..., H/f, f, W/f, f, C); averaging the two f axes gives (..., H/f, W/f, C)
     small = blocks.mean(axis=(-4, -2), dtype=np.float64)
     return small.astype(np.float32), float(focal) / factor
+
+
+def load_scene(data=None, resolution: int = 100, synthetic: bool = False, background=None,
+               flag: str = "--data"):
+    """The training scene, wherever it is: the one loader of the demos and benchmarks.
+
+    Lookup: the `data` flag value (a lego .npz, or a Blender scene folder), else
+    $NUMPYNERF_DATA/lego_200x200.npz, else ./data/lego_200x200.npz, else (or with
+    synthetic=True) the built-in synthetic scene (numpynerf.scenes).  Images are brought to
+    `resolution` px by box filtering (data.downsample), the focal length with them.
+    Args:
+        background: (3,) colour the Blender folder's RGBA images are composited over (None:
+            black, the npz's own background).  An npz is over black already.
+    Returns:
+        scene: dict as load_lego returns (float32 images, focal, H, W, ...).
+        origin: one line saying where the scene came from, for the user.
+    """
+    from . import scenes
+    if not synthetic and data is not None and Path(data).expanduser().is_dir():
+        from .blender import load_blender
+        scene = load_blender(Path(data).expanduser(), resolution,
+                             background=(0, 0, 0) if background is None else background)
+        return scene, f"data: {data}  [Blender folder, {flag} flag]"
+    path, source = (None, None) if synthetic else locate_data_file("lego_200x200.npz", data, flag)
+    if path is None:
+        note = "" if synthetic else " (no lego_200x200.npz found)"
+        scene = scenes.training_scene(H=resolution, W=resolution)
+        return scene, f"data: built-in synthetic scene at {resolution} px{note}"
+    scene = load_lego(path)
+    if scene["H"] != scene["W"] or scene["H"] % resolution:
+        raise DataError(f"--resolution {resolution}: must divide the stored size "
+                        f"{scene['H']}x{scene['W']} of {path}")
+    factor = scene["H"] // resolution
+    for k in ("images_train", "images_val"):
+        scene[k], focal = downsample(scene[k], scene["focal"], factor)
+    scene["focal"], scene["H"], scene["W"] = focal, resolution, resolution
+    return scene, f"data: {path}  [{source}]"

@@ -75,3 +75,24 @@ def load_image(path) -> np.ndarray:
     if img.shape[-1] == 1:
         img = np.repeat(img, 3, axis=-1)     # (H, W, 1) -> (H, W, 3)
     return np.ascontiguousarray(img, dtype=np.float32)
+
+
+def load_fox(flag=None, fallback: str = "photo"):
+    """The 2D lesson's image: the --image flag, else fox.jpg ($NUMPYNERF_DATA, ./data).
+
+    Without fox.jpg: fallback "photo" takes matplotlib's sample photo (sample_image_path),
+    "synthetic" a made-up 512 x 512 image (field2d.synthetic_image), for benchmarks that must
+    not depend on matplotlib's data.
+    Returns:
+        image: (H, W, 3) float32 in [0, 1].
+        origin: one line saying which image it is, for the user.
+    """
+    from .data import locate_data_file
+    path, source = locate_data_file("fox.jpg", flag, "--image")
+    if path is not None:
+        return load_image(path), f"image: {path}  [{source}]"
+    if fallback == "synthetic":
+        from .field2d import synthetic_image
+        return synthetic_image(512, 512), "image: synthetic 512 x 512 (no fox.jpg found)"
+    path = sample_image_path()
+    return load_image(path), f"image: {path}  [matplotlib's sample data (no fox.jpg found)]"

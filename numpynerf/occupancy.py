@@ -20,38 +20,6 @@ from __future__ import annotations
 import numpy as np
 
 
-def ray_box_interval(rays_o, rays_d, lo, hi):
-    """Where each ray is inside the axis-aligned box [lo, hi]^3 (slab method).
-
-    Args:
-        rays_o, rays_d: (N, 3).   lo, hi: scalars or (3,).
-    Returns:
-        t_in, t_out: (N,) entry and exit depths (t_in >= t_out means the ray misses).
-    """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / rays_d                                            # (N, 3), inf where d = 0
-        t0, t1 = (lo - rays_o) * inv, (hi - rays_o) * inv             # (N, 3)
-    t0 = np.where(np.isnan(t0), -np.inf, t0)                          # 0 * inf: inside the slab
-    t1 = np.where(np.isnan(t1), np.inf, t1)
-    t_in = np.minimum(t0, t1).max(axis=1)
-    t_out = np.maximum(t0, t1).min(axis=1)
-    return t_in, t_out
-
-
-def clip_to_box(rays_o, rays_d, near, far, box=None):
-    """Per-ray [near, far], intersected with the box [-box, box]^3 when box is given.
-
-    Returns near, far: (N,) float32; far <= near marks a ray that misses the box.
-    """
-    n = len(rays_d)
-    lo, hi = np.full(n, near, np.float32), np.full(n, far, np.float32)
-    if box is not None:
-        t_in, t_out = ray_box_interval(rays_o, rays_d, -box, box)
-        np.maximum(lo, t_in, out=lo)
-        np.minimum(hi, t_out, out=hi)
-    return lo, hi
-
-
 class OccupancyGrid:
     """A boolean R^3 grid over [lo, hi]^3 with a running density estimate per cell.
 

@@ -122,9 +122,7 @@ def sample_along_rays(rays_o, rays_d, near, far, n_samples: int, perturb: bool, 
     near, far = _per_ray(near, dtype), _per_ray(far, dtype)            # (1 or N, 1)
     if not np.all(far > near):
         raise ValueError("sample_along_rays: need far > near for every ray")
-    frac = np.arange(n_samples + 1, dtype=dtype) / dtype.type(n_samples)  # (S+1,) i / S
-    edges = near + (far - near) * frac                                 # (1 or N, S+1)
-    edges[:, -1:] = far                                                # exact, despite rounding
+    edges = bin_edges(near, far, n_samples, dtype)                     # (1 or N, S+1)
     lower, upper = edges[:, :-1], edges[:, 1:]                         # (1 or N, S)
     N = len(rays_d)
     if perturb:
@@ -133,8 +131,25 @@ def sample_along_rays(rays_o, rays_d, near, far, n_samples: int, perturb: bool, 
         np.minimum(t, np.nextafter(upper, dtype.type(-np.inf)), out=t)  # keep t_i < e_{i+1}
     else:
         t = np.broadcast_to(lower, (N, n_samples)).copy()              # (N, S)
-    pts = rays_o[:, None] + t[..., None] * rays_d[:, None]             # (N, S, 3)
-    return t, pts
+    return t, points_on_rays(rays_o, rays_d, t)
+
+
+def bin_edges(near, far, n_bins: int, dtype=np.float32) -> np.ndarray:
+    """e_i = near + (far - near) i / S, i = 0..S, with e_S = far exactly.
+
+    near, far: scalars, (N,) or (N, 1).  Returns (1 or N, S+1) of dtype.
+    """
+    dtype = np.dtype(dtype)
+    near, far = _per_ray(near, dtype), _per_ray(far, dtype)            # (1 or N, 1)
+    frac = np.arange(n_bins + 1, dtype=dtype) / dtype.type(n_bins)     # (S+1,) i / S
+    edges = near + (far - near) * frac                                 # (1 or N, S+1)
+    edges[:, -1:] = far                                                # exact, despite rounding
+    return edges
+
+
+def points_on_rays(rays_o, rays_d, t) -> np.ndarray:
+    """x = o + t d for every depth.  rays_o, rays_d: (N, 3), t: (N, S) -> (N, S, 3)."""
+    return rays_o[:, None] + t[..., None] * rays_d[:, None]            # (N, 1, 3) + (N, S, 1)(N, 1, 3)
 
 
 def deltas(t, far) -> np.ndarray:
@@ -193,3 +208,41 @@ def sample_pdf(edges, weights, n_samples: int, perturb: bool, rng=None) -> np.nd
     e1 = np.take_along_axis(edges, i + 1, axis=1)
     frac = np.clip((u - c0) / np.maximum(c1 - c0, 1e-12), 0.0, 1.0)
     return (e0 + frac * (e1 - e0)).astype(edges.dtype)
+
+
+def ray_box_interval(rays_o, rays_d, lo, hi):
+    """Where each ray is inside the axis-aligned box [lo, hi] (slab method).
+
+    Per axis j the ray is inside the slab lo_j <= o_j + t d_j <= hi_j for t between
+    (lo_j - o_j) / d_j and (hi_j - o_j) / d_j; inside the box for t in [max_j of the smaller
+    ends, min_j of the larger ends].  d_j = 0: inside the slab for every t or for none.
+    Args:
+        rays_o, rays_d: (N, 3).
+        lo, hi: scalars, (3,), or (K, 1, 3) for K boxes at once.
+    Returns:
+        t_in, t_out: (N,) (or (K, N)) entry and exit depths; t_in >= t_out: the ray misses.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / rays_d                                            # (N, 3), inf where d = 0
+        t0, t1 = (lo - rays_o) * inv, (hi - rays_o) * inv             # (N, 3) or (K, N, 3)
+    t0 = np.where(np.isnan(t0), -np.inf, t0)                          # 0 * inf: inside the slab
+    t1 = np.where(np.isnan(t1), np.inf, t1)
+    t_in = np.minimum(t0, t1).max(axis=-1)
+    t_out = np.maximum(t0, t1).min(axis=-1)
+    return t_in, t_out
+
+
+def clip_to_box(rays_o, rays_d, near, far, box=None):
+    """Per-ray [near, far], intersected with the box [-box, box]^3 when box is given.
+
+    near, far: scalars or (N,).  Returns near, far: (N,) float32; far <= near marks a ray
+    that misses the box.
+    """
+    n = len(rays_d)
+    lo = np.array(np.broadcast_to(np.asarray(near, np.float32), (n,)))
+    hi = np.array(np.broadcast_to(np.asarray(far, np.float32), (n,)))
+    if box is not None:
+        t_in, t_out = ray_box_interval(rays_o, rays_d, -box, box)
+        np.maximum(lo, t_in, out=lo)
+        np.minimum(hi, t_out, out=hi)
+    return lo, hi

@@ -5,7 +5,7 @@
 
 For each camera-to-world matrix c2w in the pose file (key c2ws, or c2ws_test of a lego npz):
     rays through every pixel -> samples on [near, far] -> MLP -> volume rendering (NeRF Eq. 3)
-with views.render_image, `--chunk` rays at a time, so memory stays bounded at any resolution.
+with views.render_view, `--chunk` rays at a time, so memory stays bounded at any resolution.
 Writes OUT/000.png, 001.png, ... and OUT/video.gif; with --depth also OUT/depth_000.png, ...
 and OUT/depth.gif (near = white, far = black).  Each PNG is written atomically as soon as it is
 rendered, and a rerun skips the frames already on disk: a killed render loses at most one frame.
@@ -13,34 +13,18 @@ rendered, and a rerun skips the frames already on disk: a killed render loses at
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
 
 from . import cli, data, figures
-from .checkpoint import CheckpointError, load_checkpoint
-from .models import NeRFMLP
-from .occupancy import OccupancyGrid
+from .checkpoint import CheckpointError
 from .progress import Progress
-from .training import ARCH_KEYS
-from .views import depth_to_image, render_image
+from .training import load_field_checkpoint, view_settings
+from .views import depth_to_image, render_view
 
 POSES_RESOLUTION = 200     # a pose file's focal is in pixels of a 200 x 200 image (as lego's)
-CONFIG_KEYS = (*ARCH_KEYS, "resolution", "samples", "near", "far")
-
-
-def background_color(text: str) -> np.ndarray:
-    """argparse type for --background: 'R,G,B', three finite numbers in [0, 1] -> (3,) float32."""
-    rule = f"three numbers in [0, 1] as R,G,B (e.g. 1,1,1 for white), got {text!r}"
-    try:
-        rgb = [float(part) for part in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {rule}") from None
-    if len(rgb) != 3 or not all(math.isfinite(c) and 0.0 <= c <= 1.0 for c in rgb):
-        raise argparse.ArgumentTypeError(f"expected {rule}")
-    return np.array(rgb, dtype=np.float32)
 
 
 def parse_args(argv):
@@ -53,9 +37,10 @@ def parse_args(argv):
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the PNGs and GIFs")
     p.add_argument("--resolution", type=cli.positive_int, metavar="R",
                    help="image size in px (default: the checkpoint's training resolution)")
-    p.add_argument("--background", type=background_color, default=np.zeros(3, np.float32),
+    p.add_argument("--background", type=cli.background_color, default=None,
                    metavar="R,G,B",
-                   help="colour behind the scene, R,G,B in [0, 1] (default 0,0,0: black)")
+                   help="colour behind the scene: black, white or R,G,B in [0, 1] (default: the "
+                        "one the checkpoint trained with)")
     p.add_argument("--depth", action="store_true", help="also write depth maps and depth.gif")
     p.add_argument("--samples", type=cli.positive_int, metavar="S",
                    help="samples per ray (default: the checkpoint's)")
@@ -67,45 +52,14 @@ def parse_args(argv):
 
 
 def load_model(path):
-    """Rebuild the NeRFMLP a training checkpoint was saved from.
+    """training.load_field_checkpoint, with its errors named after the --checkpoint flag.
 
-    Returns:
-        model: NeRFMLP with the checkpoint's parameters.
-        config: dict, the run's NeRFConfig fields (meta 'config').
-        grid: the run's OccupancyGrid, or None when it trained with dense sampling.
-    Raises:
-        cli.UsageError: the file is missing or damaged, or lacks a key the model needs.
+    Returns field, cfg (NeRFConfig), occupancy grid (or None).
     """
     try:
-        ckpt = load_checkpoint(path)
+        return load_field_checkpoint(path)
     except CheckpointError as e:
         raise cli.UsageError(f"--checkpoint {e}") from None
-    where = f"--checkpoint {ckpt['path']}"
-    config = ckpt["meta"].get("config")
-    if not isinstance(config, dict):
-        raise cli.UsageError(f"{where}: no meta 'config': not a checkpoint of a NeRF training run")
-    missing = [key for key in CONFIG_KEYS if key not in config]
-    if missing:
-        raise cli.UsageError(f"{where}: meta 'config' lacks {', '.join(map(repr, missing))}")
-    try:
-        model = NeRFMLP(**{key: config[key] for key in ARCH_KEYS if key != "grid"})
-    except (TypeError, ValueError) as e:
-        raise cli.UsageError(f"{where}: meta 'config' describes no valid model: {e}") from None
-    for name, p in model.params.items():
-        saved = ckpt["params"].get(name)
-        if saved is None:
-            raise cli.UsageError(f"{where}: lacks parameter {name!r}")
-        if saved.shape != p.shape:
-            raise cli.UsageError(f"{where}: parameter {name!r} has shape {saved.shape}; "
-                                 f"its config needs {p.shape}")
-        p[...] = saved
-    grid = None
-    if config.get("grid"):
-        try:
-            grid = OccupancyGrid.from_state(ckpt["extra"])
-        except KeyError as e:
-            raise cli.UsageError(f"{where}: trained with an occupancy grid but lacks {e}") from None
-    return model, config, grid
 
 
 def frame_paths(out: Path, i: int, depth: bool) -> list:
@@ -121,14 +75,14 @@ def is_done(path: Path, resolution: int) -> bool:
         return False
 
 
-def render_frames(model, c2ws, todo, view: dict, out: Path, depth: bool) -> None:
+def render_frames(field, c2ws, todo, view: dict, out: Path, depth: bool) -> None:
     """Render the frames numbered in `todo`, writing each one's PNGs as soon as it is done.
 
-    view: the keyword arguments of views.render_image other than model and c2w.
+    view: the keyword arguments of views.render_view other than the field and c2w.
     """
     bar = Progress(len(todo), "render")
     for n, i in enumerate(todo, start=1):
-        rgb, z, acc = render_image(model, c2ws[i], **view)      # (H, W, 3), (H, W), (H, W)
+        rgb, z, acc = render_view(field, c2ws[i], **view)      # (H, W, 3), (H, W), (H, W)
         paths = frame_paths(out, i, depth)
         figures.save_png(paths[0], rgb)
         if depth:
@@ -147,24 +101,24 @@ def write_gifs(out: Path, n_frames: int, depth: bool, fps: int) -> None:
 
 def render(args) -> int:
     """Load, skip the frames on disk, render the rest, write the GIFs."""
-    model, config, grid = load_model(args.checkpoint)
+    field, cfg, occupancy = load_model(args.checkpoint)
     try:
         c2ws, focal = data.load_poses(args.poses)
     except data.DataError as e:                          # it names the file and the key
         raise data.DataError(f"--poses {e}") from None
     out = cli.output_dir(args.out, "--out")
-    res = args.resolution or int(config["resolution"])
-    view = dict(H=res, W=res, focal=focal * res / POSES_RESOLUTION, near=config["near"],
-                far=config["far"], n_samples=args.samples or int(config["samples"]),
-                background=args.background, chunk=args.chunk, grid=grid,
-                box=config.get("box", 1.5), importance=config.get("importance", 0))
+    res = args.resolution or cfg.resolution
+    view = view_settings(cfg, res, res, focal * res / POSES_RESOLUTION, occupancy)
+    view.update(n_samples=args.samples or cfg.samples, chunk=args.chunk)
+    if args.background is not None:
+        view["background"] = np.asarray(args.background, np.float32)
     todo = [i for i in range(len(c2ws))
             if not all(is_done(path, res) for path in frame_paths(out, i, args.depth))]
     if len(todo) < len(c2ws):
         print(f"skipped {len(c2ws) - len(todo)} of {len(c2ws)} frames already in {out} "
               "(delete them to render them again)")
     try:
-        render_frames(model, c2ws, todo, view, out, args.depth)
+        render_frames(field, c2ws, todo, view, out, args.depth)
     except KeyboardInterrupt:
         print(f"\nthe finished frames are kept in {out}; run the same command to go on")
         raise

@@ -16,7 +16,7 @@ n_k is the outward normal (for a box, of the face whose slab is nearest).
 
 All primitives lie in [-1.2, 1.2]^3, world z is up.  Cameras sit on a sphere of radius 4.03
 around the origin and look at it (poses.py; OpenCV convention, as in the lego data).  Images
-are made with the project's own renderer (render.volrend) over a black background, so the data
+are made with the project's own render path (views.render_rays) over a black background, so the data
 set is exactly what a perfect NeRF with this field would render.
 """
 from __future__ import annotations
@@ -25,10 +25,11 @@ from collections import namedtuple
 
 import numpy as np
 
+from numpynerf import views
 from numpynerf.cameras import get_rays, intrinsics
+from numpynerf.fields import Field
 from numpynerf.poses import random_poses, sphere_poses
-from numpynerf.rays import deltas, sample_along_rays
-from numpynerf.render import volrend
+from numpynerf.rays import ray_box_interval
 
 SIGMA_MAX = 50.0          # density inside a primitive
 SHARPNESS = 100.0         # 1 / length: sigma goes from 12% to 88% over 4 / SHARPNESS = 0.04
@@ -122,23 +123,6 @@ def scene_density_color(pts: np.ndarray):
     return sigma, rgb
 
 
-def _box_intervals(rays_o, rays_d, centres, halves):
-    """Ray-box intersections for K boxes at once, slab method (N rays).
-
-    t_{1,2} = (c -+ h - o) / d per axis j;  t_lo = max_j min(t1_j, t2_j),  t_hi = min_j max(.).
-    Args:
-        rays_o, rays_d: (N, 3).   centres, halves: (K, 3), boxes c +- h.
-    Returns:
-        t_lo, t_hi: (K, N); ray n meets box k where t_lo < t_hi.
-    """
-    d = np.where(np.abs(rays_d.T) < 1e-12, 1e-12, rays_d.T)[:, None]  # (3, 1, N), no 1 / 0
-    o = np.ascontiguousarray(rays_o.T)[:, None]                      # (3, 1, N)
-    c, h = centres.T[:, :, None], halves.T[:, :, None]               # (3, K, 1) each
-    t1, t2 = (c - h - o) / d, (c + h - o) / d                        # (3, K, N)
-    # Axis 0 first: reducing over a leading axis of length 3 is fast, a trailing one is not.
-    return np.minimum(t1, t2).max(axis=0), np.maximum(t1, t2).min(axis=0)
-
-
 def _sphere_chord(rays_o, rays_d, centre, radius):
     """Entry and exit (N,) of unit rays through a ball; exit = -inf where a ray misses.
 
@@ -159,7 +143,8 @@ def _primitive_intervals(rays_o, rays_d, grow: float):
     """
     centres = np.array([prim.centre for prim in PRIMITIVES], dtype=rays_d.dtype)   # (K, 3)
     halves = np.stack([_half_size(prim) for prim in PRIMITIVES]) + grow             # (K, 3)
-    entry, exit_ = _box_intervals(rays_o, rays_d, centres, halves)   # (K, N) each
+    entry, exit_ = ray_box_interval(rays_o, rays_d, (centres - halves)[:, None],   # (K, 1, 3)
+                                    (centres + halves)[:, None])     # (K, N) each
     for k, prim in enumerate(PRIMITIVES):
         if prim.kind == "sphere":
             entry[k], exit_[k] = _sphere_chord(rays_o, rays_d, prim.centre, prim.size + grow)
@@ -177,7 +162,6 @@ def scene_interval(rays_o, rays_d, near=NEAR, far=FAR):
         rays_o, rays_d: (N, 3) origins and unit directions.
     Returns:
         t_enter, t_exit: (N,) float32; t_exit <= t_enter where the ray meets nothing.
-        regions: (K, 2, N) float32, [entry, exit] of each ray in each region G_k.
     """
     t_lo, t_hi = _primitive_intervals(rays_o, rays_d, MARGIN)       # (K, N) each
     hit = t_hi > np.maximum(t_lo, near)                              # (K, N)
@@ -186,51 +170,48 @@ def scene_interval(rays_o, rays_d, near=NEAR, far=FAR):
     entry, exit_ = _primitive_intervals(rays_o, rays_d, 0.0)        # (K, N): the solids
     opaque = (exit_ - entry >= OPAQUE_DEPTH) & (entry >= near)       # (K, N)
     t_stop = np.where(opaque, entry + OPAQUE_DEPTH, np.inf).min(axis=0)     # (N,)
-    regions = np.stack([t_lo, t_hi], axis=1).astype(np.float32)      # (K, 2, N)
-    return t_enter.astype(np.float32), np.minimum(t_exit, t_stop).astype(np.float32), regions
+    return t_enter.astype(np.float32), np.minimum(t_exit, t_stop).astype(np.float32)
+
+
+class SceneField(Field):
+    """The synthetic scene as a field (numpynerf.fields): the analytic sigma and colour of
+    scene_density_color, view-independent, with no parameters.  Rendered by the same
+    pipeline as every learned field (numpynerf.views), so the data set is exactly what a
+    perfect field would render."""
+
+    params: dict = {}
+    grads: dict = {}
+
+    def forward(self, pts, dirs):
+        sigma, rgb = scene_density_color(pts)
+        return sigma, rgb, None
+
+    def density(self, pts):
+        return scene_density_color(pts)[0]
 
 
 def render_rays(rays_o, rays_d, n_samples: int = 64, near=NEAR, far=FAR):
-    """Render rays of the scene with volrend over black (NeRF Eq. 3), no jitter.
+    """Render rays of the scene over black (NeRF Eq. 3), no jitter, no early termination.
 
     The S samples are stratified (bin starts) over [t_enter, t_exit] of scene_interval, not
     over [near, far]: the same image, since sigma is 0 before and invisible behind, at a much
     finer spacing (64 samples over the ~0.7 units a ray spends there, on average, beat 256
-    over [2, 6]).  Primitive k
-    is evaluated only at the samples inside its region G_k, found from the ray's entry and
-    exit: the field of scene_density_color, without testing every point.  Rays that meet no
-    primitive are black with acc = 0 and cost nothing.
+    over [2, 6]).  Rays that meet no primitive are black with acc = 0 and cost nothing.
     Args:
         rays_o, rays_d: (N, 3) origins and unit directions.
         n_samples: S.
     Returns:
         rgb: (N, 3) float32.   acc: (N,) float32, the opacity 1 - T_{S+1} of each ray.
     """
-    rgb = np.zeros((len(rays_d), 3), dtype=np.float32)
-    acc = np.zeros(len(rays_d), dtype=np.float32)
     rays_o, rays_d = rays_o.astype(np.float32), rays_d.astype(np.float32)
-    t_enter, t_exit, regions = scene_interval(rays_o, rays_d, near, far)
-    hit = np.flatnonzero(t_exit > t_enter)
-    if hit.size == 0:
-        return rgb, acc
-    t, pts = sample_along_rays(rays_o[hit], rays_d[hit], t_enter[hit], t_exit[hit], n_samples,
-                               perturb=False)
-    pts = pts.reshape(-1, 3)                                        # (N_hit * S, 3)
-    sigma = np.zeros(len(pts), dtype=np.float32)
-    color = np.zeros((len(pts), 3), dtype=np.float32)
-    for prim, (t_lo, t_hi) in zip(PRIMITIVES, regions[:, :, hit]):
-        inside = (t >= t_lo[:, None]) & (t <= t_hi[:, None])        # (N_hit, S), (N_hit, 1)
-        idx = np.flatnonzero(inside)                                # into the flat samples
-        x = np.take(pts, idx, axis=0) - np.float32(prim.centre)     # (M, 3), (3,) broadcast
-        _add_primitive(prim, x, idx, sigma, color)
-    out, _ = volrend(sigma.reshape(t.shape), color.reshape(t.shape + (3,)),  # (N_hit, S[, 3])
-                     deltas(t, t_exit[hit]))
-    rgb[hit], acc[hit] = out["rgb"], out["acc"]
-    return rgb, acc
+    t_enter, t_exit = scene_interval(rays_o, rays_d, near, far)
+    out = views.render_rays(SceneField(), rays_o, rays_d, t_enter, t_exit, n_samples,
+                            chunk=len(rays_d) or 1, t_stop=0.0, group=n_samples)
+    return out["rgb"], out["acc"]
 
 
-def render_image(H: int, W: int, focal: float, c2w: np.ndarray, n_samples: int = 64,
-                 chunk: int = 8192):
+def render_scene_view(H: int, W: int, focal: float, c2w: np.ndarray, n_samples: int = 64,
+                      chunk: int = 8192):
     """One H x W view of the scene, `chunk` rays at a time so memory stays bounded.
 
     Returns:
@@ -250,7 +231,7 @@ def make_scene(n_train=100, n_val=10, n_test=60, H=100, W=100, focal=None, n_sam
     """The synthetic data set in the lego npz layout (see data.load_lego), deterministic in seed.
 
     Train and val cameras are random_poses from one Generator(seed); the n_test poses lie on a
-    circle at TEST_ELEVATION.  Images are render_image at n_samples per ray (stratified, no
+    circle at TEST_ELEVATION.  Images are render_scene_view at n_samples per ray (stratified, no
     jitter, no supersampling; the samples span only the part of the ray that meets the scene).
     At the default 64 samples a pixel differs from a 1024-sample render by 0.1-0.2 / 255 on
     average, by more than 5 / 255 at ~1% of pixels (colour edges); 128 samples halve that.
@@ -275,7 +256,7 @@ def make_scene(n_train=100, n_val=10, n_test=60, H=100, W=100, focal=None, n_sam
         images = np.empty((len(c2ws), H, W, 3), dtype=np.uint8)
         acc = np.empty((len(c2ws), H, W), dtype=np.float32)
         for m, c2w in enumerate(c2ws):
-            rgb, acc[m] = render_image(H, W, focal, c2w, n_samples)
+            rgb, acc[m] = render_scene_view(H, W, focal, c2w, n_samples)
             images[m] = np.rint(np.clip(rgb, 0.0, 1.0) * 255)         # [0, 1] -> 0..255
         scene[f"images_{split}"], scene[f"acc_{split}"] = images, acc
     return scene

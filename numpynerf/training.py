@@ -1,122 +1,79 @@
-"""Training a NeRF: rays -> samples -> MLP -> volume rendering -> MSE -> backward -> Adam.
+"""Training a NeRF: rays -> samples -> field -> volume rendering -> MSE -> backward -> Adam.
 
-One step (NeRF paper, Sec. 5.3, without the hierarchical pass):
-    r ~ U(all training pixels)                       n rays with their true colours C*(r)
-    t ~ stratified on [near, far], S per ray         pts = o + t d       (Eq. 2)
-    sigma, c = MLP(gamma(pts), gamma(d))
-    C(r) = sum_i T_i (1 - exp(-sigma_i delta_i)) c_i                      (Eq. 3)
-    L = mean (C(r) - C*(r))^2;  backward through volrend and the MLP;  Adam step.
+One step (NeRF paper, Sec. 5.3; with cfg.importance > 0 also its hierarchical pass, Sec. 5.2):
+    r ~ U(all training pixels)                       N rays with their true colours C*(r)
+    C(r), cache = pipeline.render_batch(field, r)    samples, occupancy, field, volrend (Eq. 2-3)
+    L = mean (C(r) - C*(r))^2                        losses.mse_forward
+    dL/dC -> pipeline.render_batch_backward -> field.grads;   Adam step.
+The rays go through the pipeline a micro-batch at a time (about FIELD_POINTS field points
+each); with dL/dC = 2 (C - C*) / (3 N) for the whole batch, the chunks' gradients add up to
+exactly the full-batch gradient, and every activation stays small enough to stay in cache.
 
-Everything a step depends on -- parameters, Adam m/v/t, the RNG state and the iteration -- is in
-the checkpoint, so a resumed run continues bit-identically.
-
-A NonFiniteGuard (numpynerf.guards) stands between backward and Adam: a step with a NaN/inf
-loss or gradient is skipped and undone; three in a row raise TrainingDiverged.
+Everything a step depends on -- parameters, Adam m/v/t, the occupancy grid, the RNG state and
+the counters -- is in the checkpoint, so a resumed run continues bit-identically.  A
+NonFiniteGuard (numpynerf.guards) stands between backward and Adam: a step with a NaN/inf loss
+or gradient is skipped and undone; three in a row raise TrainingDiverged.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import time
-from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from .cameras import intrinsics
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .config import ARCH_KEYS, NeRFConfig, data_fingerprint
 from .guards import NonFiniteGuard, lower_lr_advice
 from .losses import image_psnr, mse_backward, mse_forward, psnr
 from .models import NeRFMLP
-from .occupancy import OccupancyGrid, clip_to_box
+from .occupancy import OccupancyGrid
 from .optim import Adam, make_schedule
-from .rays import RaysData, deltas, sample_along_rays
-from .render import volrend, volrend_backward
-from .views import MLP_POINTS, refine_depths, render_image
-
-ARCH_KEYS = ("width", "depth", "skip", "color_width", "L_x", "L_d", "density_activation", "grid")
+from .pipeline import FIELD_POINTS, render_batch, render_batch_backward
+from .rays import RaysData
+from .views import render_view
 
 
-@dataclass
-class NeRFConfig:
-    resolution: int = 100
-    rays: int = 4096              # rays per step
-    samples: int = 32             # samples per ray
-    width: int = 128
-    depth: int = 4                # trunk Linear layers
-    skip: int = 3                 # 1-based trunk layer that sees [h, gamma(x)]; 0 = none
-    color_width: int = 64
-    L_x: int = 10
-    L_d: int = 4
-    density_activation: str = "relu"
-    lr: float = 5e-4
-    lr_final: float | None = None
-    schedule: str = "constant"
-    iters: int = 1000
-    minutes: float | None = None  # wall-clock training budget (evaluation excluded)
-    near: float = 2.0
-    far: float = 6.0
-    seed: int = 0
-    eval_every: int = 100
-    val_views: int = 2            # views scored at intermediate evaluations (all at the end)
-    checkpoint_every: int = 200
-    chunk: int = 4096             # rays per chunk when rendering
-    grid: int = 0                 # occupancy grid cells per side (0 = dense sampling)
-    grid_every: int = 16          # steps between grid refreshes
-    grid_warmup: int = 100        # steps of in-box sampling before the first refresh
-    warmup_samples: int = 32      # samples per ray during that warm-up (all of them reach the MLP)
-    points_per_step: int = 0      # > 0: rays per step adapt (up to `rays`) so that about this
-                                  # many samples reach the MLP each step (a dynamic batch)
-    grid_threshold: float = 0.01  # a cell is empty when 1 - exp(-sigma delta) <= this
-    grid_decay: float = 0.95      # per-refresh decay of the cells' running density estimate
-    grid_fraction: float = 0.25   # share of the cells re-queried at each refresh
-    box: float = 1.5              # scene box [-box, box]^3 (rays are clipped to it with a grid)
-    importance: int = 0           # extra depths per ray drawn from a coarse pass (0 = none)
-    micro_batch: int = 0          # rays per forward/backward chunk (0: ~8192 points a chunk)
-
-    def fingerprint(self) -> str:
-        """Hash of the settings a checkpoint's parameters depend on (architecture)."""
-        arch = {k: getattr(self, k) for k in ARCH_KEYS}
-        return hashlib.sha256(json.dumps(arch, sort_keys=True).encode()).hexdigest()[:12]
+def build_field(cfg: NeRFConfig):
+    """The field cfg.field names, initialised from cfg.seed."""
+    if cfg.field == "mlp":
+        return NeRFMLP(cfg.L_x, cfg.L_d, cfg.width, cfg.trunk_layers, cfg.skip,
+                       cfg.color_width, cfg.density_activation, seed=cfg.seed)
+    raise ValueError(f"unknown field {cfg.field!r}")
 
 
-def data_fingerprint(scene: dict) -> str:
-    """Hash of the training data (images, poses, focal) a checkpoint was trained on."""
-    h = hashlib.sha256()
-    for key in ("images_train", "c2ws_train"):
-        h.update(np.ascontiguousarray(scene[key], np.float32).tobytes())
-    h.update(repr(round(float(scene["focal"]), 6)).encode())
-    return h.hexdigest()[:12]
+def build_occupancy(cfg: NeRFConfig) -> OccupancyGrid | None:
+    """cfg.occupancy^3 cells over the scene box, or None for dense sampling."""
+    if not cfg.occupancy:
+        return None
+    return OccupancyGrid(cfg.occupancy, -cfg.box, cfg.box, threshold=cfg.occupancy_threshold,
+                         decay=cfg.occupancy_decay,
+                         delta=2 * cfg.box * np.sqrt(3) / cfg.samples)
 
 
 class Trainer:
-    """Owns the model, the optimiser, the RNG and the training rays of one run."""
+    """Owns the field, the optimiser, the occupancy grid, the RNG and the rays of one run."""
 
     def __init__(self, cfg: NeRFConfig, scene: dict):
         self.cfg, self.scene = cfg, scene
         self.H, self.W, self.focal = scene["H"], scene["W"], float(scene["focal"])
-        self.model = NeRFMLP(cfg.L_x, cfg.L_d, cfg.width, cfg.depth, cfg.skip, cfg.color_width,
-                             cfg.density_activation, seed=cfg.seed)
-        self.opt = Adam(self.model.params, self.model.grads, lr=cfg.lr)
+        self.field = build_field(cfg)
+        self.opt = Adam(self.field.params, self.field.grads, lr=cfg.lr)
         self.rng = np.random.default_rng(cfg.seed)
         self.rays = RaysData(scene["images_train"], intrinsics(self.focal, self.H, self.W),
                              scene["c2ws_train"])
         self.iteration, self.train_s, self.curve = 0, 0.0, []
-        self.points_seen = self.rays_seen = 0       # samples that reached the MLP; rays traced
-        self.last_spr = None                        # MLP samples per ray in the last step
-        self.grid = None
-        if cfg.grid:
-            self.grid = OccupancyGrid(cfg.grid, -cfg.box, cfg.box, threshold=cfg.grid_threshold,
-                                      decay=cfg.grid_decay,
-                                      delta=2 * cfg.box * np.sqrt(3) / cfg.samples)
+        self.points_seen = self.rays_seen = 0       # samples that reached the field; rays traced
+        self.last_spr = None                        # field samples per ray in the last step
+        self.occupancy = build_occupancy(cfg)
         self.data_fp = data_fingerprint(scene)
         self.set_schedule()
-        self.guard = NonFiniteGuard(self.model.params, self.model.grads, self.opt,
+        self.guard = NonFiniteGuard(self.field.params, self.field.grads, self.opt,
                                     advice=self.divergence_advice)
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
 
     def divergence_advice(self, lr: float) -> str:
         advice = lower_lr_advice(lr)
-        if self.cfg.density_activation == "relu":
+        if self.cfg.field == "mlp" and self.cfg.density_activation == "relu":
             advice += " or use --density-activation softplus"
         return advice
 
@@ -136,16 +93,21 @@ class Trainer:
         self.opt.schedule = lambda t: by_fraction(min(1.0, self.train_s / budget))
 
     # ------------------------------------------------------------ one step
-    def ray_bounds(self, rays_o, rays_d):
-        """near, far of each ray: [near, far], clipped to the scene box when a grid is used."""
-        cfg = self.cfg
-        return clip_to_box(rays_o, rays_d, cfg.near, cfg.far,
-                           cfg.box if self.grid is not None else None)
+    @property
+    def background(self):
+        """(3,) float32, or None for black (volrend's default: no extra term)."""
+        bg = np.asarray(self.cfg.background, np.float32)
+        return bg if bg.any() else None
+
+    @property
+    def box(self):
+        """Rays are clipped to [-box, box]^3 only when an occupancy grid covers that box."""
+        return self.cfg.box if self.occupancy is not None else None
 
     @property
     def warming_up(self) -> bool:
-        """True while a grid has not been refreshed yet: every in-box sample reaches the MLP."""
-        return self.grid is not None and self.grid.updates == 0
+        """True while the grid has not been refreshed yet: every in-box sample is kept."""
+        return self.occupancy is not None and self.occupancy.updates == 0
 
     def samples_now(self) -> int:
         """Samples per ray: cfg.samples, but only cfg.warmup_samples during the warm-up -- the
@@ -156,116 +118,70 @@ class Trainer:
 
     def rays_now(self) -> int:
         """Rays per step: cfg.rays, or with cfg.points_per_step a dynamic batch,
-            rays = clip(points_per_step / (MLP samples per ray in the last step), 256, cfg.rays):
-        the MLP's work per step stays about constant while the grid empties, so a step covers
-        few rays while every sample still reaches the MLP (warm-up, a foggy early grid) and
+            rays = clip(points_per_step / (field samples per ray in the last step), 256, rays):
+        the field's work per step stays about constant while the grid empties, so a step covers
+        few rays while every sample still reaches the field (warm-up, a foggy early grid) and
         many once only the surface does."""
         cfg = self.cfg
         if not cfg.points_per_step:
             return cfg.rays
-        spr = self.samples_now() if self.last_spr is None else self.last_spr
-        return int(min(cfg.rays, max(256, round(cfg.points_per_step / max(spr, 1e-3)))))
+        return int(min(cfg.rays, max(256, round(cfg.points_per_step / max(self.spr, 1e-3)))))
 
-    def sample_batch(self):
-        """Rays, colours, and stratified samples on the rays that meet the box (`hit`)."""
-        rays_o, rays_d, target = self.rays.sample_rays(self.rays_now(), self.rng)
-        near, far = self.ray_bounds(rays_o, rays_d)
-        hit = far > near                                                     # (N,) bool
-        t, pts = sample_along_rays(rays_o[hit], rays_d[hit], near[hit], far[hit],
-                                   self.samples_now(), perturb=True, rng=self.rng)
-        if self.cfg.importance:
-            t, pts = refine_depths(self.model, rays_o[hit], rays_d[hit], t, near[hit], far[hit],
-                                   self.cfg.importance, self.grid, perturb=True, rng=self.rng)
-        return rays_d[hit], target, hit, t, pts, deltas(t, far[hit])
+    @property
+    def spr(self) -> float:
+        """Field samples per ray expected in this step: the last step's, else all of them."""
+        return self.samples_now() if self.last_spr is None else self.last_spr
 
     def step(self) -> float:
         """One optimisation step on rays_now() rays (N); returns the batch MSE.
 
-        Rays that miss the scene box render as the black background (no samples, no gradient).
-        The others go through the MLP and the renderer `micro_batch` rays at a time, each
-        chunk's gradients adding into the same `grads`; with dL/dC = 2 (C - C*) / (3 N) for the
-        whole batch the sum is exactly the full-batch gradient.  Chunks keep every activation
-        small enough to stay in cache, which makes the matrix products ~1.5x faster than one
-        pass over all N*S points.
         A step whose loss or gradients are not finite is skipped (see numpynerf.guards); it
         still counts as an iteration, but not as an Adam step.
         """
         t0 = time.perf_counter()
         cfg = self.cfg
-        rays_d, target, hit, t, pts, delta = self.sample_batch()
+        rays_o, rays_d, target = self.rays.sample_rays(self.rays_now(), self.rng)
         N = len(target)
-        self.rays_seen += N
-        sq_sum = float(np.sum(np.square(target[~hit], dtype=np.float64)))   # missed: C = 0
-        hit_target = target[hit]
+        chunk = cfg.micro_batch or max(8, int(FIELD_POINTS / max(self.spr, 1e-3)))
         self.opt.zero_grad()
-        n_hit, S = t.shape
-        occupied = None if self.grid is None else self.grid.query(pts.reshape(-1, 3)).reshape(n_hit, S)
-        kept = n_hit * S if occupied is None else int(occupied.sum())
-        chunk = cfg.micro_batch or max(8, MLP_POINTS * n_hit // max(kept, 1))  # MLP points
-        for i in range(0, n_hit, chunk):
-            j = min(i + chunk, n_hit)
-            color, backward = self.forward_rays(pts[i:j], rays_d[i:j], delta[i:j],
-                                                None if occupied is None else occupied[i:j])
-            loss, loss_cache = mse_forward(color, hit_target[i:j])
+        sq_sum, points = 0.0, 0
+        for i in range(0, N, chunk):
+            j = min(i + chunk, N)
+            rgb, cache = render_batch(self.field, rays_o[i:j], rays_d[i:j], cfg.near, cfg.far,
+                                      self.samples_now(), self.occupancy, self.box,
+                                      self.background, perturb=True, rng=self.rng,
+                                      importance=cfg.importance)
+            loss, loss_cache = mse_forward(rgb, target[i:j])
             sq_sum += loss * 3 * (j - i)
-            backward(mse_backward(loss_cache, (j - i) / N))
+            render_batch_backward(mse_backward((j - i) / N, loss_cache), cache)
+            points += cache["points"]
         loss = sq_sum / (3 * N)
-        self.last_spr = kept / N
+        self.field.regularize()
+        self.points_seen, self.rays_seen = self.points_seen + points, self.rays_seen + N
+        self.last_spr = points / N
         if self.guard.check(loss, self.iteration + 1):
             self.opt.step()
             self.guard.accept(self.iteration + 1)
         self.iteration += 1
-        self.maybe_update_grid()
+        self.maybe_update_occupancy()
         self.train_s += time.perf_counter() - t0
         return loss
 
-    def forward_rays(self, pts, rays_d, delta, occupied=None):
-        """MLP + volume rendering of n rays.  pts (n, S, 3), rays_d (n, 3), delta (n, S).
-
-        With a grid, only the samples in occupied cells (occupied: (n, S) bool) go through the
-        MLP, compacted with `keep`; the others get sigma = 0.
-        Returns the colour (n, 3) and a backward(dcolor).
-        """
-        n, S = delta.shape
-        flat_pts = pts.reshape(-1, 3)                                          # (n*S, 3)
-        keep = None if occupied is None else np.flatnonzero(occupied)
-        ray_of = np.repeat(np.arange(n), S) if keep is None else keep // S     # ray of each point
-        sigma_k, rgb_k = self.model.forward(flat_pts if keep is None else flat_pts[keep],
-                                            rays_d[ray_of])
-        self.points_seen += len(sigma_k)
-        sigma, rgb = self.scatter(keep, n * S, sigma_k, rgb_k)
-        out, cache = volrend(sigma.reshape(n, S), rgb.reshape(n, S, 3), delta)
-
-        def backward(dcolor):
-            dsigma, drgb, _ = volrend_backward(dcolor, cache)
-            dsigma, drgb = dsigma.reshape(-1), drgb.reshape(-1, 3)
-            if keep is not None:
-                dsigma, drgb = dsigma[keep], drgb[keep]                        # gather back
-            self.model.backward(dsigma, drgb)
-        return out["rgb"], backward
-
-    @staticmethod
-    def scatter(keep, total, sigma_k, rgb_k):
-        """Put the kept samples' outputs back in place; dropped samples get sigma = 0."""
-        if keep is None:
-            return sigma_k, rgb_k
-        sigma = np.zeros(total, sigma_k.dtype)
-        rgb = np.zeros((total, 3), rgb_k.dtype)
-        sigma[keep], rgb[keep] = sigma_k, rgb_k
-        return sigma, rgb
-
-    def maybe_update_grid(self):
+    def maybe_update_occupancy(self):
         cfg = self.cfg
-        if self.grid is None or self.iteration < cfg.grid_warmup:
+        if self.occupancy is None or self.iteration < cfg.occupancy_warmup:
             return
-        if (self.iteration - cfg.grid_warmup) % cfg.grid_every == 0:
-            self.grid.update(self.model.density, self.rng, fraction=self.cfg.grid_fraction)
+        if (self.iteration - cfg.occupancy_warmup) % cfg.occupancy_every == 0:
+            self.occupancy.update(self.field.density, self.rng, fraction=cfg.occupancy_fraction)
 
     # ------------------------------------------------------------ evaluation
+    def view_settings(self) -> dict:
+        """Keyword arguments of views.render_view for this run's views (H, W, focal, ...)."""
+        return view_settings(self.cfg, self.H, self.W, self.focal, self.occupancy)
+
     def render_view(self, c2w):
-        return render_image(self.model, c2w, self.H, self.W, self.focal, self.cfg.near,
-                            self.cfg.far, self.cfg.samples, chunk=self.cfg.chunk,
-                            grid=self.grid, box=self.cfg.box, importance=self.cfg.importance)
+        """rgb (H, W, 3), depth (H, W), acc (H, W) of the camera c2w."""
+        return render_view(self.field, c2w, **self.view_settings())
 
     def evaluate(self, n_views: int | None = None):
         """PSNR over whole validation images (the first n_views, or all).  Returns (psnr, first).
@@ -281,7 +197,7 @@ class Trainer:
 
     @property
     def samples_per_ray(self) -> float:
-        """Effective samples per ray: samples that reached the MLP / rays traced."""
+        """Effective samples per ray: samples that reached the field / rays traced."""
         return self.points_seen / max(1, self.rays_seen)
 
     def record(self, val_psnr: float, train_loss: float):
@@ -290,38 +206,89 @@ class Trainer:
 
     # ------------------------------------------------------------ checkpoints
     def save(self, path):
-        meta = {"config": asdict(self.cfg), "iteration": self.iteration, "train_s": self.train_s,
-                "rng": self.rng.bit_generator.state, "curve": self.curve,
-                "points_seen": self.points_seen, "rays_seen": self.rays_seen,
-                "last_spr": self.last_spr,
+        meta = {"config": self.cfg.to_dict(), "iteration": self.iteration,
+                "train_s": self.train_s, "rng": self.rng.bit_generator.state,
+                "curve": self.curve, "points_seen": self.points_seen,
+                "rays_seen": self.rays_seen, "last_spr": self.last_spr,
                 "fingerprint": {"config": self.cfg.fingerprint(), "data": self.data_fp}}
-        extra = self.grid.state() if self.grid is not None else None
-        save_checkpoint(path, self.model.params, self.opt.state_dict(), meta, extra)
+        extra = self.occupancy.state() if self.occupancy is not None else None
+        save_checkpoint(path, self.field.params, self.opt.state_dict(), meta, extra)
 
     def restore(self, path):
         """Load parameters, Adam state, RNG and counters; refuse a foreign checkpoint."""
         ckpt = load_checkpoint(path)
-        fp = ckpt["meta"].get("fingerprint", {})
+        fp = ckpt["meta"]["fingerprint"]
         mine = {"config": self.cfg.fingerprint(), "data": self.data_fp}
         if fp != mine:
             raise CheckpointError(
                 f"{ckpt['path']}: made with another configuration or data set "
                 f"(checkpoint config {fp.get('config')} data {fp.get('data')}; "
                 f"this run config {mine['config']} data {mine['data']})")
-        for k, p in self.model.params.items():
-            p[...] = ckpt["params"][k]
+        self.occupancy = load_run_state(ckpt, self.field)
         self.opt.load_state_dict(ckpt["adam"])
-        self.rng.bit_generator.state = ckpt["meta"]["rng"]
-        self.iteration = int(ckpt["meta"]["iteration"])
-        self.train_s = float(ckpt["meta"]["train_s"])
-        self.curve = list(ckpt["meta"]["curve"])
-        self.points_seen = int(ckpt["meta"].get("points_seen", 0))
-        self.rays_seen = int(ckpt["meta"].get("rays_seen", self.iteration * self.cfg.rays))
-        self.last_spr = ckpt["meta"].get("last_spr")
-        if self.grid is not None:
-            self.grid = OccupancyGrid.from_state(ckpt["extra"])
+        meta = ckpt["meta"]
+        self.rng.bit_generator.state = meta["rng"]
+        self.iteration, self.train_s = int(meta["iteration"]), float(meta["train_s"])
+        self.curve, self.last_spr = list(meta["curve"]), meta["last_spr"]
+        self.points_seen, self.rays_seen = int(meta["points_seen"]), int(meta["rays_seen"])
         self.guard.remember()                           # the loaded state is the good one
         return ckpt
 
 
-__all__ = ["NeRFConfig", "Trainer", "data_fingerprint", "image_psnr"]
+def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None) -> dict:
+    """Keyword arguments of views.render_view for a run with settings cfg."""
+    bg = np.asarray(cfg.background, np.float32)
+    return dict(H=H, W=W, focal=focal, near=cfg.near, far=cfg.far, n_samples=cfg.samples,
+                background=bg if bg.any() else None, chunk=cfg.chunk, occupancy=occupancy,
+                box=cfg.box if occupancy is not None else None, importance=cfg.importance)
+
+
+def load_run_state(ckpt: dict, field):
+    """Copy a checkpoint's parameters into `field`; return its occupancy grid (or None).
+
+    The one place a run's checkpoint becomes a field again (Trainer.restore and
+    load_field_checkpoint).  Raises CheckpointError naming the file and what is wrong.
+    """
+    where = ckpt["path"]
+    for name, p in field.params.items():
+        saved = ckpt["params"].get(name)
+        if saved is None:
+            raise CheckpointError(f"{where}: lacks parameter {name!r}")
+        if saved.shape != p.shape:
+            raise CheckpointError(f"{where}: parameter {name!r} has shape {saved.shape}; "
+                                  f"its config needs {p.shape}")
+        p[...] = saved
+    if not ckpt["meta"]["config"]["occupancy"]:
+        return None
+    try:
+        return OccupancyGrid.from_state(ckpt["extra"])
+    except KeyError as e:
+        raise CheckpointError(f"{where}: trained with an occupancy grid but lacks {e}") from None
+
+
+def load_field_checkpoint(path):
+    """A trained field from a checkpoint of Trainer.save, for rendering and evaluation.
+
+    Returns:
+        field: the checkpoint's field with its parameters.
+        cfg: its NeRFConfig.
+        occupancy: its OccupancyGrid, or None when it trained with dense sampling.
+    Raises:
+        CheckpointError: the file is missing or damaged, or describes no valid field.
+    """
+    ckpt = load_checkpoint(path)
+    config = ckpt["meta"].get("config")
+    if not isinstance(config, dict):
+        raise CheckpointError(f"{ckpt['path']}: no meta 'config': not a checkpoint of a NeRF "
+                              "training run")
+    try:
+        cfg = NeRFConfig().replace(**config)
+        field = build_field(cfg)
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{ckpt['path']}: meta 'config' describes no valid field: {e}") \
+            from None
+    return field, cfg, load_run_state(ckpt, field)
+
+
+__all__ = ["ARCH_KEYS", "NeRFConfig", "Trainer", "build_field", "image_psnr",
+           "load_field_checkpoint", "view_settings"]

@@ -1,4 +1,4 @@
-"""Rendering with a trained model: rays -> samples -> MLP -> volume rendering, in chunks.
+"""Rendering whole views of a field: rays -> samples -> field -> volume rendering, in chunks.
 
 No gradients here: this is the evaluation / novel-view path.  Rays are processed `chunk` at a
 time so memory stays bounded at any resolution.  Along each ray the samples are composited
@@ -9,61 +9,26 @@ NeRF Eq. 3, split at group boundaries).  Two savings:
   * early ray termination: rays with T_g < t_stop evaluate no further samples (they could
     change the colour by at most t_stop);
   * empty-space skipping: with an occupancy grid, rays are clipped to the scene box and only
-    samples in occupied cells reach the MLP.
+    samples in occupied cells reach the field (the compaction of numpynerf.pipeline,
+    the same code as training).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .cameras import get_rays, intrinsics
-from .occupancy import clip_to_box
-from .rays import deltas, sample_along_rays, sample_pdf
+from .pipeline import compact, field_forward, sample_rays
 from .render import volrend
 
 
-def refine_depths(model, rays_o, rays_d, t, near, far, n_fine, grid=None, perturb=False,
-                  rng=None):
-    """Hierarchical sampling: add n_fine depths drawn from a coarse, density-only pass.
+def composite(field, s, occupancy=None, t_stop=1e-4, group=16):
+    """Front-to-back compositing of the samples s (pipeline.RaySamples of n rays) in groups.
 
-    The coarse weights w_i = T_i (1 - exp(-sigma_i delta_i)) need only sigma (model.density,
-    no colour branch, no gradient).  Fine depths come from their PDF (rays.sample_pdf) and are
-    merged with the coarse ones, so both are rendered together.
-    Args:
-        rays_o, rays_d: (n, 3).   t: (n, S) coarse depths on bins of [near, far] (n,) each.
-    Returns:
-        t_all: (n, S + n_fine) sorted depths;  pts: (n, S + n_fine, 3).
+    Each group goes through the same compaction and scatter as training (pipeline.compact,
+    pipeline.field_forward), for the rays still visible only.  Returns C (n, 3), depth (n,)
+    (sum_i w_i t_i, not normalised), acc (n,).
     """
-    n, S = t.shape
-    pts = rays_o[:, None] + t[..., None] * rays_d[:, None]              # (n, S, 3)
-    flat = pts.reshape(-1, 3)
-    keep = np.arange(len(flat)) if grid is None else np.flatnonzero(grid.query(flat))
-    sigma = np.zeros(len(flat), np.float32)
-    if len(keep):
-        sigma[keep] = _in_slices(model.density, flat[keep])
-    out, _ = volrend(sigma.reshape(n, S), np.zeros((n, S, 3), np.float32), deltas(t, far))
-    frac = np.arange(S + 1, dtype=np.float32) / S
-    edges = near[:, None] + (far - near)[:, None] * frac                  # (n, S+1) bin edges
-    t_fine = sample_pdf(edges, out["weights"], n_fine, perturb, rng)
-    t_all = np.sort(np.concatenate([t, t_fine], axis=1), axis=1)        # (n, S + n_fine)
-    return t_all, rays_o[:, None] + t_all[..., None] * rays_d[:, None]
-
-
-MLP_POINTS = 8192     # points per MLP call: activations stay in cache (~2x faster than 65k)
-
-
-def _in_slices(fn, *arrays):
-    """fn over MLP_POINTS-point slices of the arrays, outputs concatenated (same values as one
-    call: every point is computed independently)."""
-    size = MLP_POINTS
-    outs = [fn(*(a[i:i + size] for a in arrays)) for i in range(0, len(arrays[0]), size)]
-    if isinstance(outs[0], tuple):
-        return tuple(np.concatenate(parts) for parts in zip(*outs))
-    return np.concatenate(outs)
-
-
-def _composite(model, d, t, pts, delta, grid, t_stop, group):
-    """Front-to-back compositing of n rays in groups of samples.  Returns C, depth, acc."""
-    n, S = t.shape
+    n, S = s.t.shape
     color, depth = np.zeros((n, 3), np.float32), np.zeros(n, np.float32)
     trans = np.ones(n, np.float32)                                     # T on entry to a group
     for s0 in range(0, S, group):
@@ -71,64 +36,58 @@ def _composite(model, d, t, pts, delta, grid, t_stop, group):
         live = np.flatnonzero(trans >= t_stop)                         # rays still visible
         if len(live) == 0:
             break
-        p = pts[live, s0:s1].reshape(-1, 3)                            # (l*G, 3)
-        keep = np.arange(len(p)) if grid is None else np.flatnonzero(grid.query(p))
-        sigma = np.zeros(len(p), np.float32)
-        rgb = np.zeros((len(p), 3), np.float32)
-        if len(keep):
-            dirs = d[live][keep // (s1 - s0)]                          # ray direction per point
-            sigma[keep], rgb[keep] = _in_slices(model.forward, p[keep], dirs)
-        out, _ = volrend(sigma.reshape(len(live), -1), rgb.reshape(len(live), -1, 3),
-                         delta[live, s0:s1], t=t[live, s0:s1])
+        pts = s.pts[live, s0:s1]                                       # (l, G, 3)
+        keep = compact(occupancy, pts.reshape(-1, 3))
+        sigma, rgb, _ = field_forward(field, pts, s.dirs[live], keep, grad=False)
+        out, _ = volrend(sigma, rgb, s.delta[live, s0:s1], t=s.t[live, s0:s1])
         color[live] += trans[live, None] * out["rgb"]
         depth[live] += trans[live] * out["depth"]
         trans[live] *= out["trans_final"]
     return color, depth, 1.0 - trans
 
 
-def render_rays(model, rays_o, rays_d, near, far, n_samples, background=None, chunk=4096,
-                grid=None, box=1.5, t_stop=1e-4, group=16, importance=0):
-    """Render N rays without jitter.
+def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, chunk=4096,
+                occupancy=None, box=None, t_stop=1e-4, group=16, importance=0):
+    """Render N rays without jitter, `chunk` rays at a time.
 
     Args:
-        model: has forward(pts (P, 3), dirs (P, 3)) -> sigma (P,), rgb (P, 3).
-        rays_o, rays_d: (N, 3) float32.   near, far: scalars.
+        field: numpynerf.fields.Field (forward(pts, dirs) -> sigma, rgb, cache).
+        rays_o, rays_d: (N, 3) float32.   near, far: scalars or (N,) arrays.
         background: None (black) or (3,) colour.
-        grid: optional OccupancyGrid (then rays are clipped to [-box, box]^3).
+        occupancy: optional OccupancyGrid;  box: clip rays to [-box, box]^3 (None: no clip).
         t_stop: early-termination threshold on transmittance (0 disables it).
-        importance: extra depths per ray from a coarse pass (refine_depths); 0 = none.
+        importance: extra depths per ray from a coarse pass (pipeline.refine_depths).
     Returns:
         dict of 'rgb' (N, 3), 'depth' (N,) (expected depth, normalised by opacity where
         opacity > 0, far where the ray is empty), 'acc' (N,) float32.
     """
     N = len(rays_d)
-    out = {"rgb": np.zeros((N, 3), np.float32), "depth": np.full(N, far, np.float32),
+    far_n = np.broadcast_to(np.asarray(far, np.float32), (N,))
+    near_n = np.broadcast_to(np.asarray(near, np.float32), (N,))
+    out = {"rgb": np.zeros((N, 3), np.float32), "depth": far_n.copy(),
            "acc": np.zeros(N, np.float32)}
     for i in range(0, N, chunk):
-        o, d = rays_o[i:i + chunk], rays_d[i:i + chunk]
-        lo, hi = clip_to_box(o, d, near, far, box if grid is not None else None)
-        hit = np.flatnonzero(hi > lo)                                  # rays that meet the box
-        if len(hit) == 0:
+        j = min(i + chunk, N)
+        s = sample_rays(rays_o[i:j], rays_d[i:j], near_n[i:j], far_n[i:j], n_samples, box,
+                        field=field, importance=importance, occupancy=occupancy)
+        if len(s.hit) == 0:
             continue
-        t, pts = sample_along_rays(o[hit], d[hit], lo[hit], hi[hit], n_samples, perturb=False)
-        if importance:
-            t, pts = refine_depths(model, o[hit], d[hit], t, lo[hit], hi[hit], importance, grid)
-        color, depth, acc = _composite(model, d[hit], t, pts, deltas(t, hi[hit]), grid,
-                                       t_stop, group)
-        out["rgb"][i + hit] = color
-        out["acc"][i + hit] = acc
-        out["depth"][i + hit] = np.where(acc > 1e-6, depth / np.maximum(acc, 1e-6), far)
+        color, depth, acc = composite(field, s, occupancy, t_stop, group)
+        out["rgb"][i + s.hit] = color
+        out["acc"][i + s.hit] = acc
+        out["depth"][i + s.hit] = np.where(acc > 1e-6, depth / np.maximum(acc, 1e-6),
+                                          far_n[i + s.hit])
     if background is not None:
         out["rgb"] += (1.0 - out["acc"])[:, None] * np.asarray(background, np.float32)
     return out
 
 
-def render_image(model, c2w, H, W, focal, near, far, n_samples, background=None, chunk=4096,
-                 grid=None, box=1.5, importance=0):
-    """One view (H, W).  Returns rgb (H, W, 3), depth (H, W), acc (H, W) float32."""
+def render_view(field, c2w, H, W, focal, near, far, n_samples, background=None, chunk=4096,
+                occupancy=None, box=None, importance=0):
+    """One camera's view (H, W).  Returns rgb (H, W, 3), depth (H, W), acc (H, W) float32."""
     rays_o, rays_d = get_rays(H, W, intrinsics(focal, H, W), c2w)
-    res = render_rays(model, rays_o.astype(np.float32), rays_d.astype(np.float32),
-                      near, far, n_samples, background, chunk, grid, box,
+    res = render_rays(field, rays_o.astype(np.float32), rays_d.astype(np.float32),
+                      near, far, n_samples, background, chunk, occupancy, box,
                       importance=importance)
     return res["rgb"].reshape(H, W, 3), res["depth"].reshape(H, W), res["acc"].reshape(H, W)
 

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from numpynerf.cameras import get_rays, intrinsics
-from numpynerf.occupancy import OccupancyGrid, ray_box_interval
+from numpynerf.occupancy import OccupancyGrid
+from numpynerf.rays import ray_box_interval
 from numpynerf.rays import sample_pdf
 from numpynerf.poses import look_at
 from numpynerf.scenes import scene_density_color

@@ -9,7 +9,8 @@ import pytest
 
 from numpynerf import cli, scenes
 from numpynerf.checkpoint import save_checkpoint
-from numpynerf.render_cli import background_color, load_model, main
+from numpynerf.cli import background_color
+from numpynerf.render_cli import load_model, main
 from numpynerf.training import NeRFConfig, Trainer
 
 ROOT = Path(__file__).resolve().parent.parent

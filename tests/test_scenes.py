@@ -153,7 +153,7 @@ def test_centre_pixel_has_the_primitive_colour(name, surface, direction):
     if surface is None:
         surface = np.array(prim.centre) + prim.size * direction
     eye = np.array(surface) + 3.5 * direction
-    rgb, acc = scenes.render_image(9, 9, 12.5, poses.look_at(eye, surface))
+    rgb, acc = scenes.render_scene_view(9, 9, 12.5, poses.look_at(eye, surface))
     # Odd size: pixel (4, 4) is centred on the principal point, the ray through `surface`.
     just_inside = np.array(surface) - 0.03 * direction                # beneath the soft edge
     expected = scenes.scene_density_color(just_inside[None])[1][0]

@@ -1,0 +1,131 @@
+"""A NeRF run's settings, the presets, and the fingerprints that tie a checkpoint to them.
+
+The dataclass defaults *are* the default preset (`cpu`); every other preset lists only what it
+changes.  `NeRFConfig.preset(name, **overrides)` refuses an unknown preset or setting (a typo
+never passes silently), and the command line of demos/train_lego.py is derived from the fields
+below (`help` and `type` in each field's metadata), so a new setting is one line here.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+ARCH_KEYS = ("field", "width", "trunk_layers", "skip", "color_width", "L_x", "L_d",
+             "density_activation", "occupancy")
+
+
+def _setting(default, help: str, kind: str | None = None, choices=None):
+    """A dataclass field with its command-line help; kind names a numpynerf.cli type."""
+    return field(default=default, metadata={"help": help, "kind": kind, "choices": choices})
+
+
+@dataclass(frozen=True)
+class NeRFConfig:
+    # ---- the field
+    field: str = _setting("mlp", "scene representation", choices=("mlp",))
+    width: int = _setting(128, "trunk width of the MLP", "positive_int")
+    trunk_layers: int = _setting(4, "Linear layers of the MLP trunk", "positive_int")
+    skip: int = _setting(3, "trunk layer (1-based) re-fed gamma(x); 0 = none", "nonnegative_int")
+    color_width: int = _setting(64, "width of the colour branch", "positive_int")
+    L_x: int = _setting(10, "PE frequencies of the position", "nonnegative_int")
+    L_d: int = _setting(4, "PE frequencies of the direction", "nonnegative_int")
+    density_activation: str = _setting("relu", "sigma = act(raw)", choices=("relu", "softplus"))
+    # ---- the data and the rays
+    resolution: int = _setting(100, "image size in px", "positive_int")
+    near: float = _setting(2.0, "near bound of every ray", "positive_float")
+    far: float = _setting(6.0, "far bound of every ray", "positive_float")
+    background: tuple = _setting((0.0, 0.0, 0.0), "colour behind the scene: black, white or "
+                                 "R,G,B in [0, 1]", "background")
+    box: float = _setting(1.5, "scene box half-size b: the occupancy grid covers [-b, b]^3 "
+                          "(default: the data's scene_box, else 1.5)", "positive_float")
+    rays: int = _setting(16384, "rays per step (the most, with --points-per-step)", "positive_int")
+    samples: int = _setting(128, "samples per ray", "positive_int")
+    points_per_step: int = _setting(65536, "> 0: a dynamic batch, rays per step chosen so that "
+                                    "about this many samples reach the field; 0 = --rays rays",
+                                    "nonnegative_int")
+    importance: int = _setting(0, "extra depths per ray from a coarse pass (hierarchical)",
+                               "nonnegative_int")
+    # ---- empty-space skipping
+    occupancy: int = _setting(128, "occupancy grid cells per side (0 = dense sampling)",
+                              "nonnegative_int")
+    occupancy_every: int = _setting(16, "steps between occupancy refreshes", "positive_int")
+    occupancy_warmup: int = _setting(30, "steps before the first refresh", "nonnegative_int")
+    warmup_samples: int = _setting(32, "samples per ray until the first refresh", "positive_int")
+    occupancy_threshold: float = _setting(0.01, "a cell is empty when 1 - exp(-sigma delta) "
+                                          "<= this", "open_unit_float")
+    occupancy_decay: float = _setting(0.7, "per-refresh decay of a cell's density estimate",
+                                      "open_unit_float")
+    occupancy_fraction: float = _setting(0.25, "share of the cells re-queried per refresh",
+                                         "open_unit_float")
+    # ---- optimisation
+    lr: float = _setting(2e-3, "Adam learning rate", "positive_float")
+    lr_final: float | None = _setting(6e-4, "learning rate at the end of the schedule",
+                                      "positive_float")
+    schedule: str = _setting("exponential", "learning-rate decay",
+                             choices=("constant", "exponential", "cosine"))
+    iters: int = _setting(1000, "training steps", "positive_int")
+    minutes: float | None = _setting(None, "training time budget (evaluation excluded); the lr "
+                                     "schedule follows the clock", "positive_float")
+    micro_batch: int = _setting(0, "rays per forward/backward chunk (0: ~8192 field points)",
+                                "nonnegative_int")
+    seed: int = _setting(0, "seed of the initialisation and of the ray sampler", "int")
+    # ---- evaluation and checkpoints
+    eval_every: int = _setting(100, "steps between evaluations", "positive_int")
+    val_views: int = _setting(2, "views scored at intermediate evaluations (all at the end)",
+                              "positive_int")
+    checkpoint_every: int = _setting(200, "steps between checkpoints", "positive_int")
+    chunk: int = _setting(4096, "rays per chunk when rendering views", "positive_int")
+
+    @classmethod
+    def preset(cls, name: str = "cpu", **overrides) -> "NeRFConfig":
+        """The preset `name` with `overrides` on top; ValueError for an unknown name or key."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown preset {name!r}; presets: {', '.join(sorted(PRESETS))}")
+        return cls().replace(**{**PRESETS[name], **overrides})
+
+    def replace(self, **changes) -> "NeRFConfig":
+        """A copy with `changes`; ValueError names any key that is not a setting."""
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ValueError(f"unknown setting(s) {', '.join(unknown)}")
+        if "background" in changes:
+            changes["background"] = tuple(float(c) for c in changes["background"])
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def fingerprint(self) -> str:
+        """Hash of the settings a checkpoint's parameters depend on (architecture)."""
+        arch = {k: getattr(self, k) for k in ARCH_KEYS}
+        return hashlib.sha256(json.dumps(arch, sort_keys=True).encode()).hexdigest()[:12]
+
+
+# Each preset names only what differs from the defaults above (= the `cpu` preset).
+PRESETS = {
+    # Ours (the default): a right-sized MLP for a 100 px scene on 2 cores and a 128^3 occupancy
+    # grid, refreshed every 16 steps after a 30-step warm-up at 32 samples per ray; then 128
+    # candidate samples per ray, of which ~7 reach the MLP.  A dynamic batch keeps ~65k MLP
+    # points per step (few rays while the early grid is foggy, up to 16384 once it is sharp).
+    # lr 2e-3 -> 6e-4 (a decay to 2e-4 within 10 minutes cost 2 dB; see README).
+    "cpu": {},
+    # The same MLP with dense sampling: 4096 rays x 32 samples, all through the MLP.
+    "cpu-dense": dict(rays=4096, samples=32, occupancy=0, points_per_step=0, lr_final=2e-4),
+    # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.
+    "cs180": dict(resolution=200, rays=10000, samples=64, width=256, trunk_layers=8, skip=5,
+                  color_width=128, lr=5e-4, lr_final=None, schedule="constant", occupancy=0,
+                  points_per_step=0),
+}
+
+
+def data_fingerprint(scene: dict) -> str:
+    """Hash of the training data (images, poses, focal) a checkpoint was trained on."""
+    h = hashlib.sha256()
+    for key in ("images_train", "c2ws_train"):
+        h.update(np.ascontiguousarray(scene[key], np.float32).tobytes())
+    h.update(repr(round(float(scene["focal"]), 6)).encode())
+    return h.hexdigest()[:12]

@@ -1,0 +1,55 @@
+"""The training loop: step until a step count or a time budget, evaluating on a schedule.
+
+Every NeRF run goes through `train` -- the demo (with checkpoints, the progress bar and Ctrl-C
+in its callbacks), the benchmarks (fixed budgets, time to a target PSNR) and the stability
+maps -- so "what a run of N steps or S seconds is" is defined once.  The clock is the run's
+`train_s`: training time only, evaluations excluded.
+"""
+from __future__ import annotations
+
+import math
+
+
+def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None,
+          evaluate=None, on_eval=None, on_step=None) -> str:
+    """Call run.step() until `iters` iterations or `seconds` of training, whichever comes first.
+
+    Args:
+        run: has step() -> loss, and `iteration`, `train_s` that step() advances (a Trainer,
+            or any object like it, e.g. a PyTorch baseline in the benchmarks).
+        iters, seconds: stop when run.iteration >= iters or run.train_s >= seconds (None: no
+            such limit; at least one must be given).
+        eval_every: evaluate when run.iteration is a multiple of it;  eval_every_s: evaluate
+            each time another eval_every_s seconds of training have passed.
+        evaluate: () -> result, called when an evaluation is due (default: run.evaluate(),
+            with the run's cfg.val_views when it has one).
+        on_eval: (run, result, loss) -> True to stop, after each evaluation (without it,
+            nothing is evaluated).
+        on_step: (run, loss) -> True to stop, after every step.
+    Returns:
+        why it stopped: "iters", "seconds" or "callback".
+    """
+    if iters is None and seconds is None:
+        raise ValueError("train: give iters or seconds")
+    evaluate = evaluate or _default_evaluate(run)
+    next_eval_s = eval_every_s
+    while True:
+        if iters is not None and run.iteration >= iters:
+            return "iters"
+        if seconds is not None and run.train_s >= seconds:
+            return "seconds"
+        loss = run.step()
+        due = bool(eval_every) and run.iteration % eval_every == 0
+        if eval_every_s and run.train_s >= next_eval_s:
+            due = True
+            next_eval_s += eval_every_s * max(1, math.floor((run.train_s - next_eval_s)
+                                                            / eval_every_s) + 1)
+        if due and on_eval is not None and on_eval(run, evaluate(), loss):
+            return "callback"
+        if on_step is not None and on_step(run, loss):
+            return "callback"
+
+
+def _default_evaluate(run):
+    views = getattr(getattr(run, "cfg", None), "val_views", None)
+    return lambda: run.evaluate(views)
