@@ -72,9 +72,10 @@ def compact(occupancy, pts) -> np.ndarray | None:
     return None if occupancy is None else np.flatnonzero(occupancy.query(pts))
 
 
-def in_slices(fn, *arrays, size=FIELD_POINTS):
+def in_slices(fn, *arrays, size=None):
     """fn over `size`-point slices of the arrays, outputs concatenated (the same values as one
     call: every point is computed independently).  For forward-only passes (no cache kept)."""
+    size = size or FIELD_POINTS
     outs = [fn(*(a[i:i + size] for a in arrays)) for i in range(0, len(arrays[0]), size)]
     if not outs:
         return fn(*(a[:0] for a in arrays))

@@ -16,6 +16,7 @@ or gradient is skipped and undone; three in a row raise TrainingDiverged.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -281,6 +282,10 @@ def load_field_checkpoint(path):
     if not isinstance(config, dict):
         raise CheckpointError(f"{ckpt['path']}: no meta 'config': not a checkpoint of a NeRF "
                               "training run")
+    missing = [f.name for f in dataclasses.fields(NeRFConfig) if f.name not in config]
+    if missing:
+        raise CheckpointError(f"{ckpt['path']}: meta 'config' lacks "
+                              f"{', '.join(map(repr, missing))}")
     try:
         cfg = NeRFConfig().replace(**config)
         field = build_field(cfg)

@@ -22,7 +22,8 @@ from numpynerf.models import Field2D, NeRFMLP
 from numpynerf.optim import Adam
 from numpynerf.scenes import make_scene, training_scene
 from numpynerf.training import NeRFConfig, Trainer
-from numpynerf.views import render_image
+from numpynerf.views import render_view
+from conftest import plain_config
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -41,24 +42,24 @@ def scene():
 
 
 def tiny_trainer(scene, **kw):
-    cfg = dict(resolution=16, rays=64, samples=8, width=16, depth=2, skip=0, color_width=8)
-    return Trainer(NeRFConfig(**{**cfg, **kw}), scene)
+    cfg = dict(resolution=16, rays=64, samples=8, width=16, trunk_layers=2, skip=0, color_width=8)
+    return Trainer(plain_config(**{**cfg, **kw}), scene)
 
 
 def inject_nan(trainer, steps, name="trunk_a.0.W"):
     """Make the gradient of `name` NaN at the given (1-based) steps, after the real backward."""
-    real = trainer.model.backward
+    real = trainer.field.backward
 
     def backward(dsigma, drgb):
         real(dsigma, drgb)
         if trainer.iteration + 1 in steps:
-            trainer.model.grads[name].flat[0] = np.nan
-    trainer.model.backward = backward
+            trainer.field.grads[name].flat[0] = np.nan
+    trainer.field.backward = backward
 
 
 def state(trainer):
     """Copies of the parameters and Adam m, v, t."""
-    copy = {k: p.copy() for k, p in trainer.model.params.items()}
+    copy = {k: p.copy() for k, p in trainer.field.params.items()}
     return copy, {k: m.copy() for k, m in trainer.opt.m.items()}, \
         {k: v.copy() for k, v in trainer.opt.v.items()}, trainer.opt.t
 
@@ -107,7 +108,7 @@ def test_a_good_step_in_between_resets_the_counter(scene):
         trainer.step()
     assert trainer.guard.skipped == 4 and trainer.guard.bad_in_a_row == 0
     assert trainer.opt.t == 2
-    assert all(np.isfinite(p).all() for p in trainer.model.params.values())
+    assert all(np.isfinite(p).all() for p in trainer.field.params.values())
 
 
 def test_nonfinite_parameters_after_an_update_are_undone(scene):
@@ -119,7 +120,7 @@ def test_nonfinite_parameters_after_an_update_are_undone(scene):
 
     def step_that_overflows():
         real()
-        trainer.model.params["head.b"][0] = np.inf
+        trainer.field.params["head.b"][0] = np.inf
     trainer.opt.step = step_that_overflows
     trainer.step()
     assert_same_state(state(trainer), before)
@@ -174,8 +175,8 @@ def test_fit_image_skips_a_nan_step(monkeypatch):
     nan_in_field_gradient(monkeypatch, {3})
     skipped = fit_image(image, fit_config(iters=3))           # step 3 is skipped
     assert skipped.skipped == 1
-    for k, p in two_steps.model.params.items():
-        np.testing.assert_array_equal(skipped.model.params[k], p, err_msg=k)
+    for k, p in two_steps.field.params.items():
+        np.testing.assert_array_equal(skipped.field.params[k], p, err_msg=k)
 
 
 def test_fit_image_diverges_after_three_and_resets_on_a_good_step(monkeypatch):
@@ -221,14 +222,14 @@ def test_dead_density_is_diagnosed_and_a_trained_model_is_not(scene):
     model = NeRFMLP(10, 4, 16, 2, 0, 8, "relu", seed=0)
     c2w, focal = scene["c2ws_val"][0], scene["focal"]
     model.params["head.b"][0] = -50.0                         # ReLU(raw sigma) = 0 everywhere
-    acc = render_image(model, c2w, 16, 16, focal, 2.0, 6.0, 8)[2]
+    acc = render_view(model, c2w, 16, 16, focal, 2.0, 6.0, 8)[2]
     assert acc.max() < 1e-6
     assert collapse_check(acc) == (
         "density collapsed (acc≈0): mean opacity 0 in the first validation view, the model "
         "renders only background; try --density-activation softplus, a lower --lr, or more "
         "--samples")
     model.params["head.b"][0] = 50.0                          # sigma >= 50: a wall of fog
-    acc = render_image(model, c2w, 16, 16, focal, 2.0, 6.0, 8)[2]
+    acc = render_view(model, c2w, 16, 16, focal, 2.0, 6.0, 8)[2]
     assert collapse_check(acc).startswith("density exploded (acc≈1): mean opacity 1 ")
     trainer = tiny_trainer(scene)
     for _ in range(200):

@@ -7,8 +7,9 @@ from numpynerf.occupancy import OccupancyGrid
 from numpynerf.rays import ray_box_interval
 from numpynerf.rays import sample_pdf
 from numpynerf.poses import look_at
-from numpynerf.scenes import scene_density_color
+from numpynerf.scenes import SceneField, scene_density_color
 from numpynerf.views import render_rays
+from conftest import plain_config
 
 
 def ball_density(pts):
@@ -16,18 +17,15 @@ def ball_density(pts):
     return np.where(np.linalg.norm(pts, axis=1) < 0.5, 50.0, 0.0).astype(np.float32)
 
 
-class AnalyticModel:
-    """The synthetic scene's field, behind the model interface; counts the points it sees."""
+class AnalyticModel(SceneField):
+    """The synthetic scene's field, behind the field interface; counts the points it sees."""
 
     def __init__(self):
         self.points = 0
 
     def forward(self, pts, dirs):
         self.points += len(pts)
-        return scene_density_color(pts)
-
-    def density(self, pts):
-        return scene_density_color(pts)[0]
+        return super().forward(pts, dirs)
 
 
 def test_ray_box_interval():
@@ -110,7 +108,8 @@ def test_skipping_and_termination_keep_accuracy_and_save_work():
     grid = OccupancyGrid(resolution=64, lo=-1.5, hi=1.5, delta=4.0 / 128, threshold=1e-3)
     grid.update(fast_model.density, np.random.default_rng(0), fraction=1.0)
     fast_model.points = 0
-    fast = render_rays(fast_model, o, d, 2.0, 6.0, 128, grid=grid, box=1.5, t_stop=1e-4)["rgb"]
+    fast = render_rays(fast_model, o, d, 2.0, 6.0, 128, occupancy=grid, box=1.5,
+                       t_stop=1e-4)["rgb"]
     err_dense = np.abs(dense - reference).mean()
     err_fast = np.abs(fast - reference).mean()
     assert err_fast <= 1.5 * err_dense + 1e-3, (err_fast, err_dense)
@@ -118,11 +117,11 @@ def test_skipping_and_termination_keep_accuracy_and_save_work():
 
 
 def test_mlp_slices_do_not_change_the_render(monkeypatch):
-    """views runs the MLP MLP_POINTS points at a time (speed); the pixels must not depend on it."""
-    from numpynerf import views
+    """views runs the field FIELD_POINTS points at a time (speed); the pixels must not depend on it."""
+    from numpynerf import pipeline
     o, d = view_rays()
     whole = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 32, importance=8)
-    monkeypatch.setattr(views, "MLP_POINTS", 37)
+    monkeypatch.setattr(pipeline, "FIELD_POINTS", 37)
     sliced = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 32, importance=8)
     for key in ("rgb", "depth", "acc"):
         np.testing.assert_allclose(sliced[key], whole[key], rtol=0, atol=1e-6)
@@ -142,17 +141,17 @@ def test_compaction_scatter_matches_dense_training_step():
     from numpynerf.training import NeRFConfig, Trainer
     from numpynerf.scenes import training_scene
     scene = training_scene(n_train=4, n_val=1, n_test=1, H=16, W=16, n_samples=32)
-    cfg = dict(resolution=16, rays=64, samples=16, width=16, depth=2, skip=0, color_width=8)
-    dense = Trainer(NeRFConfig(**cfg), scene)
+    cfg = dict(resolution=16, rays=64, samples=16, width=16, trunk_layers=2, skip=0, color_width=8)
+    dense = Trainer(plain_config(**cfg), scene)
     # a box that holds every sample, and no refresh: clipping and skipping change nothing
-    grid = Trainer(NeRFConfig(grid=8, grid_warmup=10 ** 6, box=100.0, **cfg), scene)
+    grid = Trainer(plain_config(occupancy=8, occupancy_warmup=10 ** 6, box=100.0, **cfg), scene)
     for trainer in (dense, grid):
         trainer.opt.step = lambda: None        # compare gradients (Adam's first step is lr * sign(g))
         trainer.step()
     assert grid.points_seen == dense.points_seen == 64 * 16
-    for k, g in dense.model.grads.items():
+    for k, g in dense.field.grads.items():
         scale = max(np.abs(g).max(), 1e-12)
-        assert np.abs(grid.model.grads[k] - g).max() <= 1e-5 * scale, k
+        assert np.abs(grid.field.grads[k] - g).max() <= 1e-5 * scale, k
 
 
 def test_sample_pdf_follows_the_pdf():
@@ -190,10 +189,10 @@ def test_dynamic_batch_keeps_the_mlp_points_per_step_near_the_target(small_scene
     most cfg.rays (and at least 256): the MLP's work per step stays near the target while the
     samples per ray change (8 in the warm-up, 32 candidates after it, fewer as cells empty)."""
     from numpynerf.training import NeRFConfig, Trainer
-    cfg = dict(resolution=24, rays=4096, samples=32, warmup_samples=8, width=16, depth=2, skip=0,
-               color_width=8, grid=16, grid_warmup=3, grid_every=1, points_per_step=4000,
-               density_activation="softplus", grid_threshold=0.3, lr=5e-3)
-    tr = Trainer(NeRFConfig(**cfg), small_scene)
+    cfg = dict(resolution=24, rays=4096, samples=32, warmup_samples=8, width=16, trunk_layers=2, skip=0,
+               color_width=8, occupancy=16, occupancy_warmup=3, occupancy_every=1, points_per_step=4000,
+               density_activation="softplus", occupancy_threshold=0.3, lr=5e-3)
+    tr = Trainer(plain_config(**cfg), small_scene)
     assert tr.rays_now() == 500                          # warm-up: 8 samples/ray, all kept
     seen = []
     for _ in range(8):
@@ -213,23 +212,23 @@ def test_grid_and_importance_train_save_resume_and_render(small_scene, tmp_path)
     """The options end to end: train with grid + importance, checkpoint, resume, render CLI."""
     from numpynerf.render_cli import main as render_main
     from numpynerf.training import NeRFConfig, Trainer
-    cfg = dict(resolution=24, rays=256, samples=16, importance=8, width=32, depth=2, skip=0,
-               color_width=16, grid=16, grid_warmup=4, grid_every=2, lr=5e-3,
-               density_activation="softplus", grid_threshold=0.3,   # high: empties cells early
+    cfg = dict(resolution=24, rays=256, samples=16, importance=8, width=32, trunk_layers=2, skip=0,
+               color_width=16, occupancy=16, occupancy_warmup=4, occupancy_every=2, lr=5e-3,
+               density_activation="softplus", occupancy_threshold=0.3,   # high: empties cells early
                points_per_step=3000)                                # and a dynamic batch
-    a = Trainer(NeRFConfig(**cfg), small_scene)
+    a = Trainer(plain_config(**cfg), small_scene)
     for _ in range(8):
         loss = a.step()
-    assert np.isfinite(loss) and a.grid.updates == 3
-    assert a.grid.occupied_fraction < 1.0
+    assert np.isfinite(loss) and a.occupancy.updates == 3
+    assert a.occupancy.occupied_fraction < 1.0
     assert a.points_seen < 8 * 256 * 24                      # samples were dropped before the MLP
     a.save(tmp_path / "ckpt.npz")
-    b = Trainer(NeRFConfig(**cfg), small_scene)
+    b = Trainer(plain_config(**cfg), small_scene)
     b.restore(tmp_path / "ckpt.npz")
-    np.testing.assert_array_equal(b.grid.occupied, a.grid.occupied)
+    np.testing.assert_array_equal(b.occupancy.occupied, a.occupancy.occupied)
     a.step(), b.step()
-    for k in a.model.params:
-        np.testing.assert_array_equal(a.model.params[k], b.model.params[k])
+    for k in a.field.params:
+        np.testing.assert_array_equal(a.field.params[k], b.field.params[k])
     np.savez(tmp_path / "poses.npz", c2ws=small_scene["c2ws_test"], focal=small_scene["focal"] * 200 / 24)
     assert render_main(["--checkpoint", str(tmp_path / "ckpt.npz"), "--poses", str(tmp_path / "poses.npz"),
                         "--out", str(tmp_path / "frames"), "--depth"]) == 0

@@ -12,6 +12,7 @@ from numpynerf.checkpoint import save_checkpoint
 from numpynerf.cli import background_color
 from numpynerf.render_cli import load_model, main
 from numpynerf.training import NeRFConfig, Trainer
+from conftest import plain_config
 
 ROOT = Path(__file__).resolve().parent.parent
 N_POSES = 3
@@ -22,7 +23,7 @@ def inputs(tmp_path_factory):
     """A one-step checkpoint of a tiny model (trained at 16 px) and a 3-camera pose file."""
     folder = tmp_path_factory.mktemp("render_inputs")
     scene = scenes.training_scene(n_train=4, n_val=1, n_test=N_POSES, H=16, W=16, n_samples=16)
-    cfg = NeRFConfig(resolution=16, rays=64, samples=8, width=16, depth=2, skip=0,
+    cfg = plain_config(resolution=16, rays=64, samples=8, width=16, trunk_layers=2, skip=0,
                      color_width=8, iters=2)
     trainer = Trainer(cfg, scene)
     trainer.step()
@@ -146,10 +147,11 @@ def test_background_parses_three_numbers():
 
 
 def test_load_model_names_what_the_checkpoint_lacks(inputs, tmp_path):
-    model, config, grid = load_model(inputs["ckpt"])
+    model, cfg, grid = load_model(inputs["ckpt"])
     assert grid is None                                   # trained without an occupancy grid
-    assert config["width"] == 16 and set(model.params) == set(inputs["trainer"].model.params)
-    params = dict(inputs["trainer"].model.params)
+    assert cfg.width == 16 and set(model.params) == set(inputs["trainer"].field.params)
+    config = cfg.to_dict()
+    params = dict(inputs["trainer"].field.params)
     params.pop("head.W")
     save_checkpoint(tmp_path / "no_param.npz", params, {}, {"config": config})
     with pytest.raises(cli.UsageError, match="lacks parameter 'head.W'"):
@@ -181,12 +183,12 @@ def test_an_interrupted_render_keeps_its_finished_frames(inputs, tmp_path, monke
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    real = render_cli.render_image
-    monkeypatch.setattr(render_cli, "render_image", render_twice_then_interrupt)
+    real = render_cli.render_view
+    monkeypatch.setattr(render_cli, "render_view", render_twice_then_interrupt)
     assert render(inputs, tmp_path) == 130
     assert (tmp_path / "000.png").is_file() and not (tmp_path / "001.png").exists()
     assert not (tmp_path / "video.gif").exists() and not list(tmp_path.glob(".*"))
-    monkeypatch.setattr(render_cli, "render_image", real)
+    monkeypatch.setattr(render_cli, "render_view", real)
     capsys.readouterr()
     assert render(inputs, tmp_path) == 0
     assert f"skipped 1 of {N_POSES}" in capsys.readouterr().out

@@ -5,6 +5,7 @@ import pytest
 from numpynerf.checkpoint import CheckpointError
 from numpynerf.scenes import training_scene
 from numpynerf.training import NeRFConfig, Trainer
+from conftest import plain_config
 
 
 @pytest.fixture(scope="module")
@@ -14,10 +15,10 @@ def tiny_scene():
 
 
 def tiny_config(**kw):
-    base = dict(resolution=32, rays=512, samples=24, width=64, depth=3, skip=2, color_width=32,
+    base = dict(resolution=32, rays=512, samples=24, width=64, trunk_layers=3, skip=2, color_width=32,
                 lr=5e-3, iters=200, micro_batch=256, density_activation="softplus")
     base.update(kw)
-    return NeRFConfig(**base)
+    return plain_config(**base)
 
 
 def test_training_raises_validation_psnr(tiny_scene):
@@ -36,14 +37,14 @@ def test_micro_batching_gives_the_full_batch_gradient(tiny_scene):
         trainer = Trainer(tiny_config(micro_batch=mb), tiny_scene)
         trainer.opt.step = lambda: None                            # keep the parameters fixed
         trainer.step()
-        grads.append({k: g.copy() for k, g in trainer.model.grads.items()})
+        grads.append({k: g.copy() for k, g in trainer.field.grads.items()})
     for k in grads[0]:
         scale = max(1e-8, np.abs(grads[1][k]).max())
         assert np.abs(grads[0][k] - grads[1][k]).max() <= 1e-4 * scale, k
 
 
 def test_resume_is_bit_identical(tiny_scene, tmp_path):
-    cfg = dict(rays=128, iters=6, width=16, depth=2, skip=0, color_width=8)
+    cfg = dict(rays=128, iters=6, width=16, trunk_layers=2, skip=0, color_width=8)
     straight = Trainer(tiny_config(**cfg), tiny_scene)
     for _ in range(6):
         straight.step()
@@ -56,8 +57,8 @@ def test_resume_is_bit_identical(tiny_scene, tmp_path):
     for _ in range(3):
         resumed.step()
     assert resumed.iteration == straight.iteration == 6
-    for k in straight.model.params:
-        np.testing.assert_array_equal(resumed.model.params[k], straight.model.params[k])
+    for k in straight.field.params:
+        np.testing.assert_array_equal(resumed.field.params[k], straight.field.params[k])
         np.testing.assert_array_equal(resumed.opt.m[k], straight.opt.m[k])
         np.testing.assert_array_equal(resumed.opt.v[k], straight.opt.v[k])
     assert resumed.opt.t == straight.opt.t
@@ -65,9 +66,9 @@ def test_resume_is_bit_identical(tiny_scene, tmp_path):
 
 
 def test_foreign_checkpoint_refused_with_both_fingerprints(tiny_scene, tmp_path):
-    a = Trainer(tiny_config(width=16, depth=2, skip=0, color_width=8), tiny_scene)
+    a = Trainer(tiny_config(width=16, trunk_layers=2, skip=0, color_width=8), tiny_scene)
     a.save(tmp_path / "a.npz")
-    b = Trainer(tiny_config(width=32, depth=2, skip=0, color_width=8), tiny_scene)
+    b = Trainer(tiny_config(width=32, trunk_layers=2, skip=0, color_width=8), tiny_scene)
     with pytest.raises(CheckpointError) as err:
         b.restore(tmp_path / "a.npz")
     msg = str(err.value)
