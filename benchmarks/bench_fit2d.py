@@ -109,7 +109,7 @@ def check_torch_model(torch, tm, cfg: FitConfig) -> dict:
     t_model = tm.Field2DTorch.from_numpy(np_model)
     coords = np.random.default_rng(1).random((2048, 2), dtype=np.float32)
     with torch.no_grad():
-        diff = np.abs(t_model(torch.from_numpy(coords)).numpy() - np_model.forward(coords)).max()
+        diff = np.abs(t_model(torch.from_numpy(coords)).numpy() - np_model.forward(coords)[0]).max()
     return {"numpy_params": np_model.n_params, "torch_params": tm.n_params(t_model),
             "same_params": np_model.n_params == tm.n_params(t_model),
             "init_forward_max_abs_diff": float(diff)}, t_model

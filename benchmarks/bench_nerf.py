@@ -83,7 +83,7 @@ def check_torch_model(torch, tm, np_model) -> tuple[dict, object]:
     pts = rng.uniform(-1.5, 1.5, (4096, 3)).astype(np.float32)
     dirs = rng.standard_normal((4096, 3)).astype(np.float32)
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    sigma_np, rgb_np = np_model.forward(pts, dirs)
+    sigma_np, rgb_np, _ = np_model.forward(pts, dirs)
     with torch.no_grad():
         sigma_t, rgb_t = t_model(torch.from_numpy(pts), torch.from_numpy(dirs))
     return {"numpy_params": np_model.n_params, "torch_params": tm.n_params(t_model),

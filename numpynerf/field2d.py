@@ -44,7 +44,7 @@ def render_field(model: Field2D, H: int, W: int, chunk: int = 65536) -> np.ndarr
     coords = pixel_coords(H, W)
     out = np.empty((H * W, 3), np.float32)
     for i in range(0, H * W, chunk):
-        out[i:i + chunk] = model.forward(coords[i:i + chunk])
+        out[i:i + chunk] = model.forward(coords[i:i + chunk])[0]
     return out.reshape(H, W, 3)
 
 
@@ -81,10 +81,10 @@ def batch_gradient(model: Field2D, coords, colors, micro_batch: int) -> float:
     """
     loss, n = 0.0, len(coords)
     for i in range(0, n, micro_batch):
-        part, cache = mse_forward(model.forward(coords[i:i + micro_batch]),
-                                  colors[i:i + micro_batch])
-        share = len(cache[0]) / n
-        model.backward(mse_backward(cache, share))
+        rgb, field_cache = model.forward(coords[i:i + micro_batch])
+        part, loss_cache = mse_forward(rgb, colors[i:i + micro_batch])
+        share = len(rgb) / n
+        model.backward(mse_backward(share, loss_cache), field_cache)
         loss += part * share
     return loss
 

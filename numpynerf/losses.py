@@ -14,10 +14,10 @@ def mse_forward(pred: np.ndarray, target: np.ndarray):
     return float(np.mean(np.square(diff, dtype=np.float64))), (diff,)
 
 
-def mse_backward(cache, dloss: float = 1.0) -> np.ndarray:
-    """dpred = dloss * 2 (pred - target) / n, pred's shape and dtype."""
+def mse_backward(dout: float, cache) -> np.ndarray:
+    """dpred = dout * 2 (pred - target) / n, pred's shape and dtype.  dout = dL/dMSE (a float)."""
     (diff,) = cache
-    return diff * diff.dtype.type(2.0 * dloss / diff.size)
+    return diff * diff.dtype.type(2.0 * dout / diff.size)
 
 
 def psnr(mse: float) -> float:

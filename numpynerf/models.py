@@ -3,17 +3,27 @@
 2D field (the assignment's Part 1):
     rgb(x) = sigmoid(MLP(gamma(x))),   x in [0, 1]^2,  gamma with L frequencies (42 features at L=10)
     MLP = n_hidden x [Linear width + ReLU] -> Linear 3
+
+Both follow the field interface of numpynerf/fields.py: forward returns the outputs and a cache,
+backward(d_outputs..., cache) adds into `grads`.  The layers reuse their buffers between calls,
+so a cache is valid until the next forward (or density) call on the same model: run a chunk's
+backward before the next chunk's forward.  The outputs themselves are the caller's to keep.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .encoding import encoded_width, positional_encoding
-from .layers import Linear, LinearCat, ReLU, Sequential, Sigmoid, mlp, sigmoid
+from .fields import Field
+from .layers import (Linear, LinearCat, ReLU, Sequential, Sigmoid, mlp, relu_backward,
+                     relu_forward, softplus_backward, softplus_forward)
 
 
-class Field2D:
-    """Pixel coordinates -> colour.  Parameters in `params`, gradients in `grads` (same keys)."""
+class Field2D(Field):
+    """Pixel coordinates -> colour.  Parameters in `params`, gradients in `grads` (same keys).
+
+    The 2D form of the field interface: `rgb, cache = forward(coords)`, `backward(drgb, cache)`.
+    """
 
     def __init__(self, L=10, width=256, n_hidden=3, seed=0, dtype=np.float32):
         self.L, self.width, self.n_hidden, self.dtype = L, width, n_hidden, dtype
@@ -22,14 +32,10 @@ class Field2D:
         self.net = mlp(encoded_width(2, L), width, n_hidden, 3, rng, dtype,
                        out_activation=Sigmoid(), need_dx=False)
         self.params, self.grads = self.net.params, self.net.grads
-        self._pe = None
+        self._pe = None                                  # gamma(x) buffer, reused between calls
 
-    @property
-    def n_params(self) -> int:
-        return int(sum(p.size for p in self.params.values()))
-
-    def forward(self, coords: np.ndarray) -> np.ndarray:
-        """coords: (N, 2) in [0, 1] -> rgb: (N, 3) in (0, 1)."""
+    def forward(self, coords: np.ndarray):
+        """coords: (N, 2) in [0, 1] -> rgb: (N, 3) in (0, 1), cache."""
         coords = coords.astype(self.dtype, copy=False)
         n = coords.shape[0]
         if self._pe is None or self._pe.shape[0] < n:
@@ -37,15 +43,12 @@ class Field2D:
         pe, _ = positional_encoding(coords, self.L, out=self._pe[:n])   # (N, 2(2L+1))
         return self.net.forward(pe)
 
-    def backward(self, drgb: np.ndarray) -> None:
+    def backward(self, drgb: np.ndarray, cache) -> None:
         """Accumulate parameter gradients from drgb = dL/drgb: (N, 3)."""
-        self.net.backward(drgb)
-
-    def zero_grad(self):
-        self.net.zero_grad()
+        self.net.backward(drgb, cache)
 
 
-class NeRFMLP:
+class NeRFMLP(Field):
     """The NeRF MLP (NeRF paper, Fig. 7; the assignment's Part 2).
 
         h_1..h_{skip-1} = ReLU(Linear(...gamma_x(x)))              trunk, `width` wide
@@ -68,10 +71,12 @@ class NeRFMLP:
         if skip and not 2 <= skip <= depth:
             raise ValueError(f"skip must be 0 or in [2, depth={depth}], got {skip}")
         self.L_x, self.L_d, self.dtype, self.density_activation = L_x, L_d, dtype, density_activation
+        self._act = ((relu_forward, relu_backward) if density_activation == "relu"
+                     else (softplus_forward, softplus_backward))
         rng = np.random.default_rng(seed)
         dx, dd = encoded_width(3, L_x), encoded_width(3, L_d)
         n_a = (skip - 1) if skip else depth                      # layers before the re-injection
-        self.trunk_a = self._trunk(dx, width, n_a, rng, dtype)
+        self.trunk_a = self._trunk(dx, width, n_a, rng, dtype, first_needs_dx=False)  # gamma_x: data
         if skip:    # layer `skip` sees [h, gamma_x(x)]; LinearCat never builds the concatenation
             self.skip_layer = LinearCat(width, dx, width, rng, dtype, reuse=True)
             self.trunk_b = self._trunk(width, width, depth - n_a - 1, rng, dtype)
@@ -90,61 +95,57 @@ class NeRFMLP:
                 self.grads.update({f"{prefix}.{k}": v for k, v in part.grads.items()})
 
     @staticmethod
-    def _trunk(d_in, width, n, rng, dtype):
+    def _trunk(d_in, width, n, rng, dtype, first_needs_dx=True):
         layers = []
         for i in range(n):
-            layers += [Linear(d_in if i == 0 else width, width, rng, dtype), ReLU()]
+            layers += [Linear(d_in if i == 0 else width, width, rng, dtype,
+                              need_dx=first_needs_dx or i > 0), ReLU()]
         return Sequential(layers, copy=False)
 
-    @property
-    def n_params(self) -> int:
-        return int(sum(p.size for p in self.params.values()))
-
     def forward(self, pts: np.ndarray, dirs: np.ndarray):
-        """pts, dirs: (P, 3) -> sigma (P,), rgb (P, 3)."""
+        """pts, dirs: (P, 3) -> sigma (P,), rgb (P, 3) (copies the caller owns), cache."""
         pe_x, _ = positional_encoding(pts.astype(self.dtype, copy=False), self.L_x)   # (P, 63)
         pe_d, _ = positional_encoding(dirs.astype(self.dtype, copy=False), self.L_d)  # (P, 27)
-        self.trunk_a.layers[0].need_dx = False                 # gamma_x(x) is data
-        h = self.trunk_a.forward(pe_x)                         # (P, width)
-        if self.skip_layer is not None:
-            h = np.maximum(self.skip_layer.forward(h, pe_x), 0)  # ReLU(Linear([h, gamma_x]))
-            self._h_skip = h
-            h = self.trunk_b.forward(h)                        # (P, width)
-        y = self.head.forward(h)                               # (P, 1 + width)
+        h, trunk_cache = self._trunk_forward(pe_x)             # (P, width)
+        y, head_cache = self.head.forward(h)                   # (P, 1 + width)
         raw, f = y[:, 0], y[:, 1:]                             # views: raw sigma, feature
-        if self.density_activation == "relu":
-            sigma = np.maximum(raw, 0)
-        else:
-            sigma = np.logaddexp(0, raw)
-        self._raw = raw.copy()
-        rgb = self.color.forward(self.color_in.forward(f, pe_d)).copy()   # (P, 3)
-        return sigma, rgb
+        sigma, act_cache = self._act[0](raw)                   # (P,)
+        c, color_in_cache = self.color_in.forward(f, pe_d)     # (P, color_width)
+        rgb, color_cache = self.color.forward(c)               # (P, 3)
+        cache = (trunk_cache, head_cache, act_cache, color_in_cache, color_cache)
+        return sigma.copy(), rgb.copy(), cache
+
+    def _trunk_forward(self, pe_x):
+        """gamma_x(x) (P, Dx) -> h_depth (P, width), and the trunk's caches."""
+        h, cache_a = self.trunk_a.forward(pe_x)                # (P, width)
+        if self.skip_layer is None:
+            return h, (cache_a,)
+        y, cache_skip = self.skip_layer.forward(h, pe_x)       # Linear([h, gamma_x])
+        h, cache_relu = relu_forward(y, out=y)                 # in place, in the layer's buffer
+        h, cache_b = self.trunk_b.forward(h)                   # (P, width)
+        return h, (cache_a, cache_skip, cache_relu, cache_b)
 
     def density(self, pts: np.ndarray) -> np.ndarray:
-        """sigma only (trunk and density head, no colour branch): (P, 3) -> (P,).  No backward."""
+        """sigma only (trunk and density head, no colour branch): (P, 3) -> (P,).  No backward.
+
+        It reuses the trunk's buffers: it invalidates a pending forward's cache."""
         pe_x, _ = positional_encoding(pts.astype(self.dtype, copy=False), self.L_x)
-        h = self.trunk_a.forward(pe_x)
-        if self.skip_layer is not None:
-            h = self.trunk_b.forward(np.maximum(self.skip_layer.forward(h, pe_x), 0))
-        raw = self.head.forward(h)[:, 0]
-        return np.maximum(raw, 0) if self.density_activation == "relu" else np.logaddexp(0, raw)
+        h, _ = self._trunk_forward(pe_x)
+        y, _ = self.head.forward(h)
+        return self._act[0](y[:, 0])[0]
 
-    def backward(self, dsigma: np.ndarray, drgb: np.ndarray) -> None:
+    def backward(self, dsigma: np.ndarray, drgb: np.ndarray, cache) -> None:
         """Accumulate parameter gradients from dsigma (P,) and drgb (P, 3)."""
-        df = self.color_in.backward(self.color.backward(drgb.astype(self.dtype, copy=False)))
+        trunk_cache, head_cache, act_cache, color_in_cache, color_cache = cache
+        dc = self.color.backward(drgb.astype(self.dtype, copy=False), color_cache)
+        df = self.color_in.backward(dc, color_in_cache)        # (P, width)
         dy = np.empty((len(df), 1 + df.shape[1]), self.dtype)  # d[raw sigma, feature]
-        if self.density_activation == "relu":
-            np.multiply(dsigma, self._raw > 0, out=dy[:, 0])   # relu'(0) = 0
-        else:
-            np.multiply(dsigma, sigmoid(self._raw), out=dy[:, 0])
+        self._act[1](dsigma, act_cache, out=dy[:, 0])          # relu'(0) = 0
         dy[:, 1:] = df
-        dh = self.head.backward(dy)                            # (P, width)
+        dh = self.head.backward(dy, head_cache)                # (P, width)
         if self.skip_layer is not None:
-            dh = self.trunk_b.backward(dh)
-            dh *= self._h_skip > 0                             # the skip layer's ReLU
-            dh = self.skip_layer.backward(dh)
-        self.trunk_a.backward(dh)
-
-    def zero_grad(self):
-        for g in self.grads.values():
-            g.fill(0)
+            cache_a, cache_skip, cache_relu, cache_b = trunk_cache
+            dh = self.trunk_b.backward(dh, cache_b)
+            dh = relu_backward(dh, cache_relu, out=dh)         # the skip layer's ReLU
+            dh = self.skip_layer.backward(dh, cache_skip)
+        self.trunk_a.backward(dh, trunk_cache[0])

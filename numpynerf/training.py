@@ -208,7 +208,7 @@ class Trainer:
                                                 None if occupied is None else occupied[i:j])
             loss, loss_cache = mse_forward(color, hit_target[i:j])
             sq_sum += loss * 3 * (j - i)
-            backward(mse_backward(loss_cache, (j - i) / N))
+            backward(mse_backward((j - i) / N, loss_cache))
         loss = sq_sum / (3 * N)
         self.last_spr = kept / N
         if self.guard.check(loss, self.iteration + 1):
@@ -230,8 +230,8 @@ class Trainer:
         flat_pts = pts.reshape(-1, 3)                                          # (n*S, 3)
         keep = None if occupied is None else np.flatnonzero(occupied)
         ray_of = np.repeat(np.arange(n), S) if keep is None else keep // S     # ray of each point
-        sigma_k, rgb_k = self.model.forward(flat_pts if keep is None else flat_pts[keep],
-                                            rays_d[ray_of])
+        sigma_k, rgb_k, field_cache = self.model.forward(
+            flat_pts if keep is None else flat_pts[keep], rays_d[ray_of])
         self.points_seen += len(sigma_k)
         sigma, rgb = self.scatter(keep, n * S, sigma_k, rgb_k)
         out, cache = volrend(sigma.reshape(n, S), rgb.reshape(n, S, 3), delta)
@@ -241,7 +241,7 @@ class Trainer:
             dsigma, drgb = dsigma.reshape(-1), drgb.reshape(-1, 3)
             if keep is not None:
                 dsigma, drgb = dsigma[keep], drgb[keep]                        # gather back
-            self.model.backward(dsigma, drgb)
+            self.model.backward(dsigma, drgb, field_cache)
         return out["rgb"], backward
 
     @staticmethod

@@ -77,7 +77,7 @@ def _composite(model, d, t, pts, delta, grid, t_stop, group):
         rgb = np.zeros((len(p), 3), np.float32)
         if len(keep):
             dirs = d[live][keep // (s1 - s0)]                          # ray direction per point
-            sigma[keep], rgb[keep] = _in_slices(model.forward, p[keep], dirs)
+            sigma[keep], rgb[keep] = _in_slices(lambda *a: model.forward(*a)[:2], p[keep], dirs)
         out, _ = volrend(sigma.reshape(len(live), -1), rgb.reshape(len(live), -1, 3),
                          delta[live, s0:s1], t=t[live, s0:s1])
         color[live] += trans[live, None] * out["rgb"]
@@ -91,7 +91,7 @@ def render_rays(model, rays_o, rays_d, near, far, n_samples, background=None, ch
     """Render N rays without jitter.
 
     Args:
-        model: has forward(pts (P, 3), dirs (P, 3)) -> sigma (P,), rgb (P, 3).
+        model: a field (numpynerf.fields): forward(pts, dirs) -> sigma (P,), rgb (P, 3), cache.
         rays_o, rays_d: (N, 3) float32.   near, far: scalars.
         background: None (black) or (3,) colour.
         grid: optional OccupancyGrid (then rays are clipped to [-box, box]^3).

@@ -1,7 +1,8 @@
 """The 2D neural field end to end on a synthetic image the tests make themselves."""
 import numpy as np
 
-from numpynerf.field2d import FitConfig, PixelSampler, fit_image, pixel_coords, render_field, synthetic_image
+from numpynerf.field2d import (FitConfig, PixelSampler, batch_gradient, fit_image, pixel_coords,
+                              render_field, synthetic_image)
 from numpynerf.gradcheck import check_params
 from numpynerf.losses import image_psnr
 from numpynerf.models import Field2D
@@ -24,12 +25,31 @@ def test_field_parameter_gradients():
     x, t = rng.random((6, 2)), rng.random((6, 3))
 
     def loss():
-        return float(np.mean((model.forward(x) - t) ** 2))
+        return float(np.mean((model.forward(x)[0] - t) ** 2))
 
     model.zero_grad()
-    model.backward(2 * (model.forward(x) - t) / t.size)
+    rgb, cache = model.forward(x)
+    model.backward(2 * (rgb - t) / t.size, cache)
     result = check_params(loss, model.params, model.grads)
     assert result.passed, result.failures
+
+
+def test_batch_gradient_in_chunks_equals_one_chunk():
+    """batch_gradient's chunks (each cache used before the next forward) add up to the
+    full-batch loss and gradient (float64: rounding only)."""
+    rng = np.random.default_rng(2)
+    x, t = rng.random((23, 2)), rng.random((23, 3))
+    out = []
+    for micro_batch in (23, 10):
+        model = Field2D(L=3, width=8, n_hidden=2, seed=0, dtype=np.float64)
+        model.zero_grad()
+        out.append((batch_gradient(model, x, t, micro_batch), model.grads))
+    np.testing.assert_allclose(out[1][0], out[0][0], rtol=1e-13)
+    np.testing.assert_allclose(out[0][0], np.mean((Field2D(L=3, width=8, n_hidden=2, seed=0,
+                               dtype=np.float64).forward(x)[0] - t) ** 2), rtol=1e-13)
+    for k, g in out[0][1].items():
+        np.testing.assert_allclose(out[1][1][k], g, rtol=1e-10, atol=1e-14, err_msg=k)
+        assert np.any(g != 0), k
 
 
 def test_default_model_shape():

@@ -10,9 +10,11 @@ def test_grad_mse():
     rng = np.random.default_rng(0)
     p, t = rng.random((4, 3)), rng.random((4, 3))
     fwd = lambda p: (np.array(mse_forward(p, t)[0]), mse_forward(p, t)[1])   # noqa: E731
-    result = check_backward(fwd, lambda dy, c: (mse_backward(c, float(dy)),), [p], full=True)
+    result = check_backward(fwd, lambda dy, c: (mse_backward(float(dy), c),), [p], full=True)
     assert result.passed
-    np.testing.assert_allclose(mse_backward(mse_forward(p, t)[1]), 2 * (p - t) / p.size, rtol=1e-14)
+    np.testing.assert_allclose(mse_backward(1.0, mse_forward(p, t)[1]), 2 * (p - t) / p.size, rtol=1e-14)
+    np.testing.assert_allclose(mse_backward(0.25, mse_forward(p, t)[1]), 0.5 * (p - t) / p.size,
+                               rtol=1e-14)
 
 
 def test_psnr():
