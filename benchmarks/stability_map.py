@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 import matplotlib.pyplot as plt                                     # noqa: E402
 
 from numpynerf import cli, data, figures, images, scenes           # noqa: E402
-from numpynerf.stability import numerics_table, run_2d_cell, run_nerf_cell   # noqa: E402
+from stability import numerics_table, run_2d_cell, run_nerf_cell   # noqa: E402
 
 LRS_2D = [1e-4, 1e-3, 1e-2, 3e-2, 1e-1, 1.0]
 LS_2D = [0, 2, 4, 6, 10, 14]

@@ -68,7 +68,7 @@ def add_config_flags(parser: argparse.ArgumentParser, config_class, skip=()) -> 
         if f.name in skip:
             continue
         kind, choices = f.metadata.get("kind"), f.metadata.get("choices")
-        kw = {"choices": choices} if choices else {"type": _TYPES.get(kind, int if kind == "int" else str)}
+        kw = {"choices": choices} if choices else {"type": _TYPES[kind]}
         parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, default=None,
                             help=f.metadata.get("help"), **kw)
         names.append(f.name)
@@ -103,4 +103,4 @@ def run(main) -> int:
 
 _TYPES = {"positive_int": positive_int, "nonnegative_int": nonnegative_int,
           "positive_float": positive_float, "open_unit_float": open_unit_float,
-          "background": background_color}
+          "background": background_color, "int": int, "float": float}

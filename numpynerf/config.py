@@ -34,6 +34,8 @@ class NeRFConfig:
     L_x: int = _setting(10, "PE frequencies of the position", "nonnegative_int")
     L_d: int = _setting(4, "PE frequencies of the direction", "nonnegative_int")
     density_activation: str = _setting("relu", "sigma = act(raw)", choices=("relu", "softplus"))
+    density_bias: float | None = _setting(None, "initial bias of the raw density (default: the "
+                                          "Linear init; -50 starts a ReLU density dead)", "float")
     # ---- the data and the rays
     resolution: int = _setting(100, "image size in px", "positive_int")
     near: float = _setting(2.0, "near bound of every ray", "positive_float")

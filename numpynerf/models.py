@@ -65,7 +65,7 @@ class NeRFMLP(Field):
     """
 
     def __init__(self, L_x=10, L_d=4, width=256, depth=8, skip=5, color_width=128,
-                 density_activation="relu", seed=0, dtype=np.float32):
+                 density_activation="relu", seed=0, dtype=np.float32, density_bias=None):
         if density_activation not in ("relu", "softplus"):
             raise ValueError(f"density_activation must be relu or softplus, got {density_activation!r}")
         if skip and not 2 <= skip <= depth:
@@ -83,6 +83,8 @@ class NeRFMLP(Field):
         else:
             self.skip_layer = self.trunk_b = None
         self.head = Linear(width, 1 + width, rng, dtype, reuse=True)  # [raw sigma, feature]
+        if density_bias is not None:      # e.g. -50: a ReLU density starts dead everywhere
+            self.head.params["b"][0] = density_bias
         self.color_in = LinearCat(width, dd, color_width, rng, dtype, reuse=True)   # [f, gamma_d(d)]
         self.color = Sequential([ReLU(), Linear(color_width, 3, rng, dtype), Sigmoid()], copy=False)
         self.params, self.grads = {}, {}

@@ -38,7 +38,8 @@ def build_field(cfg: NeRFConfig):
     """The field cfg.field names, initialised from cfg.seed."""
     if cfg.field == "mlp":
         return NeRFMLP(cfg.L_x, cfg.L_d, cfg.width, cfg.trunk_layers, cfg.skip,
-                       cfg.color_width, cfg.density_activation, seed=cfg.seed)
+                       cfg.color_width, cfg.density_activation, seed=cfg.seed,
+                       density_bias=cfg.density_bias)
     raise ValueError(f"unknown field {cfg.field!r}")
 
 

@@ -24,8 +24,8 @@ from numpynerf import checkpoint, cli
 from numpynerf.checkpoint import CheckpointError, load_checkpoint, prev_path, save_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
-TINY_NERF = ["--scene", "synthetic", "--resolution", "16", "--rays", "64", "--samples", "8",
-             "--width", "16", "--depth", "2", "--skip", "0", "--color-width", "8",
+TINY_NERF = ["--scene", "synthetic", "--preset", "cpu-dense", "--resolution", "16", "--rays", "64", "--samples", "8",
+             "--width", "16", "--trunk-layers", "2", "--skip", "0", "--color-width", "8",
              "--eval-every", "1000", "--no-video"]
 ONE_THREAD = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
@@ -184,7 +184,7 @@ def test_sigkill_at_random_moments_then_resume_ends_bit_identical(tmp_path):
     """SIGKILL (no handler runs, a save may be cut anywhere) at three seeded-random moments of a
     run that checkpoints every step; after each kill the checkpoint loads and --resume goes on
     from it.  The run that finally ends equals a straight run bit for bit."""
-    iters = "90"
+    iters = "400"                            # ~5 ms a step and a save: ~2 s a run
     argv = TINY_NERF + ["--schedule", "constant", "--checkpoint-every", "1", "--iters", iters]
 
     def start(*words):

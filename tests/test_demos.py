@@ -63,8 +63,9 @@ def test_fit_grid_writes_one_figure(tmp_path):
 
 def test_train_lego_synthetic_writes_everything(tmp_path):
     out = tmp_path / "lego"
-    r = run(ROOT / "demos/train_lego.py", "--scene", "synthetic", "--resolution", 16, "--iters", 6,
-            "--rays", 64, "--samples", 8, "--width", 16, "--depth", 2, "--skip", 0,
+    r = run(ROOT / "demos/train_lego.py", "--scene", "synthetic", "--preset", "cpu-dense",
+            "--resolution", 16, "--iters", 6,
+            "--rays", 64, "--samples", 8, "--width", 16, "--trunk-layers", 2, "--skip", 0,
             "--color-width", 8, "--eval-every", 3, "--out", out)
     assert r.returncode == 0, r.stderr
     assert "synthetic" in r.stdout
@@ -83,8 +84,8 @@ def test_train_lego_takes_the_scene_box_from_the_data_unless_box_is_given(tmp_pa
     scene["scene_box"] = np.float64(1.25)
     save_scene(tmp_path / "lego.npz", scene)
     common = ["--data", tmp_path / "lego.npz", "--resolution", 16, "--iters", 2, "--rays", 32,
-              "--samples", 8, "--width", 8, "--depth", 2, "--skip", 0, "--color-width", 8,
-              "--eval-every", 2, "--grid", 8]
+              "--samples", 8, "--width", 8, "--trunk-layers", 2, "--skip", 0, "--color-width", 8,
+              "--eval-every", 2, "--occupancy", 8]
     for extra, box in [([], 1.25), (["--box", 2.0], 2.0)]:
         out = tmp_path / f"run{box}"
         r = run(ROOT / "demos/train_lego.py", *common, *extra, "--out", out)

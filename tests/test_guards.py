@@ -50,8 +50,8 @@ def inject_nan(trainer, steps, name="trunk_a.0.W"):
     """Make the gradient of `name` NaN at the given (1-based) steps, after the real backward."""
     real = trainer.field.backward
 
-    def backward(dsigma, drgb):
-        real(dsigma, drgb)
+    def backward(dsigma, drgb, cache):
+        real(dsigma, drgb, cache)
         if trainer.iteration + 1 in steps:
             trainer.field.grads[name].flat[0] = np.nan
     trainer.field.backward = backward
@@ -157,8 +157,8 @@ def nan_in_field_gradient(monkeypatch, steps):
     """Field2D.backward writes NaN into '0.W' at the given steps (one backward per step)."""
     real, calls = Field2D.backward, []
 
-    def backward(self, drgb):
-        real(self, drgb)
+    def backward(self, drgb, cache):
+        real(self, drgb, cache)
         calls.append(1)
         if len(calls) in steps:
             self.grads["0.W"].flat[0] = np.nan
@@ -175,8 +175,8 @@ def test_fit_image_skips_a_nan_step(monkeypatch):
     nan_in_field_gradient(monkeypatch, {3})
     skipped = fit_image(image, fit_config(iters=3))           # step 3 is skipped
     assert skipped.skipped == 1
-    for k, p in two_steps.field.params.items():
-        np.testing.assert_array_equal(skipped.field.params[k], p, err_msg=k)
+    for k, p in two_steps.model.params.items():
+        np.testing.assert_array_equal(skipped.model.params[k], p, err_msg=k)
 
 
 def test_fit_image_diverges_after_three_and_resets_on_a_good_step(monkeypatch):
@@ -263,8 +263,8 @@ def train_lego():
     return load_demo("train_lego")
 
 
-TINY_NERF = ["--scene", "synthetic", "--resolution", "16", "--rays", "64", "--samples", "8",
-             "--width", "16", "--depth", "2", "--skip", "0", "--color-width", "8",
+TINY_NERF = ["--scene", "synthetic", "--preset", "cpu-dense", "--resolution", "16", "--rays", "64", "--samples", "8",
+             "--width", "16", "--trunk-layers", "2", "--skip", "0", "--color-width", "8",
              "--eval-every", "1000", "--no-video"]
 
 
@@ -312,8 +312,8 @@ def test_train_lego_divergence_exits_3_and_saves_nothing_bad(train_lego, tmp_pat
                                                              monkeypatch):
     real, calls = NeRFMLP.backward, []
 
-    def backward(self, dsigma, drgb):                         # NaN from the third step on
-        real(self, dsigma, drgb)
+    def backward(self, dsigma, drgb, cache):                       # NaN from the third step on
+        real(self, dsigma, drgb, cache)
         calls.append(1)
         if len(calls) >= 3:
             self.grads["color.1.b"][...] = np.nan

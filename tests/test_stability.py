@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from numpynerf.field2d import synthetic_image
-from numpynerf.stability import classify, numerics_table, run_2d_cell, run_nerf_cell
+from stability import classify, numerics_table, run_2d_cell, run_nerf_cell
 
 
 @pytest.fixture(scope="module")

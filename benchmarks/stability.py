@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .encoding import positional_encoding
-from .field2d import FitConfig, fit_image
-from .guards import TrainingDiverged, collapse_check
-from .losses import image_psnr
-from .render import volrend, volrend_backward
+from numpynerf.config import NeRFConfig
+from numpynerf.encoding import positional_encoding
+from numpynerf.field2d import FitConfig, fit_image
+from numpynerf.guards import TrainingDiverged, collapse_check
+from numpynerf.loop import train
+from numpynerf.losses import image_psnr
+from numpynerf.render import volrend, volrend_backward
+from numpynerf.training import Trainer
 
 
 def classify(psnr: float, baseline: float, first_loss: float, last_loss: float,
@@ -55,26 +58,24 @@ def run_2d_cell(image, lr, L, width=64, iters=300, batch=4096, seed=0) -> dict:
 
 def run_nerf_cell(scene, lr, density_activation, samples, iters=300, seed=0,
                   dead_density=False, **model) -> dict:
-    """One NeRF run.  dead_density: start with the density head's bias at -50, so a ReLU
-    density is zero everywhere -- the collapse that ReLU densities can fall into."""
-    from .training import NeRFConfig, Trainer
-    kw = dict(resolution=scene["H"], rays=512, samples=samples, width=64, depth=3, skip=2,
-              color_width=32, lr=lr, iters=iters, density_activation=density_activation,
-              seed=seed)
-    kw.update(model)
-    trainer = Trainer(NeRFConfig(**kw), scene)
-    if dead_density:
-        trainer.model.params["head.b"][0] = -50.0
+    """One NeRF run (dense sampling, constant lr).  dead_density: start with the density
+    bias at -50, so a ReLU density is zero everywhere -- the collapse ReLU densities can fall
+    into."""
+    cfg = NeRFConfig.preset("cpu-dense", resolution=scene["H"], rays=512, samples=samples,
+                            width=64, trunk_layers=3, skip=2, color_width=32, lr=lr,
+                            lr_final=None, schedule="constant", iters=iters, seed=seed,
+                            density_activation=density_activation,
+                            density_bias=-50.0 if dead_density else None, **model)
+    trainer = Trainer(cfg, scene)
     baseline = mean_colour_psnr(scene["images_val"])
-    first, last, diverged, note = None, float("nan"), False, ""
+    losses, diverged, note = [], False, ""
     try:
-        for _ in range(iters):
-            last = trainer.step()
-            first = last if first is None else first
+        train(trainer, iters=iters, on_step=lambda run, loss: losses.append(loss))
         psnr, _ = trainer.evaluate()
     except TrainingDiverged as e:
         psnr, diverged, note = float("nan"), True, str(e)
-    cls = classify(psnr, baseline, first or 1.0, last, diverged)
+    first, last = (losses[0], losses[-1]) if losses else (1.0, float("nan"))
+    cls = classify(psnr, baseline, first, last, diverged)
     collapse = None if diverged else collapse_check(trainer.last_acc)
     if collapse and cls == "trained":
         cls = "stalled"
