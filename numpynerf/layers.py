@@ -68,10 +68,10 @@ def linear_cat_forward(h, e, Wa, Wb, b, out=None):
 def linear_cat_backward(dy, cache, need_de=False, dh_out=None):
     """dh = dy Wa^T,  de = dy Wb^T,  dWa = h^T dy,  dWb = e^T dy,  db = sum_n dy.
 
-    Returns (dh, de, dWa, dWb, db); de is None unless need_de (in NeRF e is data: gamma(x), gamma(d)).
+    Returns (dh, de, dWa, dWb, db); de is None unless need_de (NeRF's e is data: gamma(x), gamma(d)).
     """
     h, e, Wa, Wb = cache
-    dWa, dWb, db = h.T @ dy, e.T @ dy, dy.sum(axis=0)
+    dWa, dWb, db = h.T @ dy, e.T @ dy, dy.sum(axis=0)    # = sum_rows(dy) up to rounding; as in v0.1
     dh = np.matmul(dy, Wa.T, out=dh_out)
     de = dy @ Wb.T if need_de else None
     return dh, de, dWa, dWb, db
@@ -117,17 +117,6 @@ def softplus_backward(dy, cache, out=None):
     """dsoftplus/dx = sigmoid(x)."""
     (x,) = cache
     return np.multiply(dy, sigmoid(x), out=out)
-
-
-def concat_forward(a, b):
-    """y = [a, b] along features.  a: (N, Da), b: (N, Db) -> (N, Da + Db)."""
-    return np.concatenate([a, b], axis=1), (a.shape[1],)
-
-
-def concat_backward(dy, cache):
-    """The gradient splits back: da = dy[:, :Da], db = dy[:, Da:]."""
-    (da,) = cache
-    return dy[:, :da], dy[:, da:]
 
 
 # ---------------------------------------------------------------- layer objects

@@ -71,12 +71,14 @@ class NeRFMLP(Field):
         if skip and not 2 <= skip <= depth:
             raise ValueError(f"skip must be 0 or in [2, depth={depth}], got {skip}")
         self.L_x, self.L_d, self.dtype, self.density_activation = L_x, L_d, dtype, density_activation
-        self._act = ((relu_forward, relu_backward) if density_activation == "relu"
-                     else (softplus_forward, softplus_backward))
+        self._act_forward, self._act_backward = (   # sigma = act(s): the pair for `act`
+            (relu_forward, relu_backward) if density_activation == "relu"
+            else (softplus_forward, softplus_backward))
         rng = np.random.default_rng(seed)
         dx, dd = encoded_width(3, L_x), encoded_width(3, L_d)
         n_a = (skip - 1) if skip else depth                      # layers before the re-injection
-        self.trunk_a = self._trunk(dx, width, n_a, rng, dtype, first_needs_dx=False)  # gamma_x: data
+        # gamma_x(x) is data: the first trunk layer needs no dx = dy W^T
+        self.trunk_a = self._trunk(dx, width, n_a, rng, dtype, first_needs_dx=False)
         if skip:    # layer `skip` sees [h, gamma_x(x)]; LinearCat never builds the concatenation
             self.skip_layer = LinearCat(width, dx, width, rng, dtype, reuse=True)
             self.trunk_b = self._trunk(width, width, depth - n_a - 1, rng, dtype)
@@ -109,7 +111,7 @@ class NeRFMLP(Field):
         h, trunk_cache = self._trunk_forward(pe_x)             # (P, width)
         y, head_cache = self.head.forward(h)                   # (P, 1 + width)
         raw, f = y[:, 0], y[:, 1:]                             # views: raw sigma, feature
-        sigma, act_cache = self._act[0](raw)                   # (P,)
+        sigma, act_cache = self._act_forward(raw)              # (P,)
         c, color_in_cache = self.color_in.forward(f, pe_d)     # (P, color_width)
         rgb, color_cache = self.color.forward(c)               # (P, 3)
         cache = (trunk_cache, head_cache, act_cache, color_in_cache, color_cache)
@@ -132,7 +134,7 @@ class NeRFMLP(Field):
         pe_x, _ = positional_encoding(pts.astype(self.dtype, copy=False), self.L_x)
         h, _ = self._trunk_forward(pe_x)
         y, _ = self.head.forward(h)
-        return self._act[0](y[:, 0])[0]
+        return self._act_forward(y[:, 0])[0]
 
     def backward(self, dsigma: np.ndarray, drgb: np.ndarray, cache) -> None:
         """Accumulate parameter gradients from dsigma (P,) and drgb (P, 3)."""
@@ -140,7 +142,7 @@ class NeRFMLP(Field):
         dc = self.color.backward(drgb.astype(self.dtype, copy=False), color_cache)
         df = self.color_in.backward(dc, color_in_cache)        # (P, width)
         dy = np.empty((len(df), 1 + df.shape[1]), self.dtype)  # d[raw sigma, feature]
-        self._act[1](dsigma, act_cache, out=dy[:, 0])          # relu'(0) = 0
+        self._act_backward(dsigma, act_cache, out=dy[:, 0])   # relu'(0) = 0
         dy[:, 1:] = df
         dh = self.head.backward(dy, head_cache)                # (P, width)
         if self.skip_layer is not None:

@@ -58,12 +58,6 @@ def test_grad_elementwise(pair):
     assert result.passed, result.failures
 
 
-def test_grad_concat():
-    rng = np.random.default_rng(14)
-    a, b = rng.standard_normal((3, 2)), rng.standard_normal((3, 4))
-    assert check_backward(L.concat_forward, L.concat_backward, [a, b], full=True).passed
-
-
 def test_out_buffers_give_the_same_numbers():
     """The out= forms write into the given memory and compute exactly the allocating forms."""
     rng = np.random.default_rng(15)
@@ -81,7 +75,8 @@ def test_out_buffers_give_the_same_numbers():
     ref = L.relu_backward(dy, L.relu_forward(r)[1])
     y, cache = L.relu_forward(r, out=r)                              # in place
     assert y is r and np.all(r >= 0)
-    np.testing.assert_array_equal(L.relu_backward(dy, cache, out=dy, mask=np.empty((6, 3), bool)), ref)
+    dx = L.relu_backward(dy, cache, out=dy, mask=np.empty((6, 3), bool))
+    np.testing.assert_array_equal(dx, ref)
     np.testing.assert_array_equal(dy, ref)                          # dy was overwritten
 
 

@@ -86,7 +86,7 @@ def test_chunk_by_chunk_caches_give_the_one_pass_gradients(act, skip):
 
 
 def test_outputs_are_the_callers_and_density_matches_forward():
-    """Writing into the returned sigma/rgb does not change the gradient; density == forward's sigma."""
+    """Writing into the returned sigma/rgb leaves the gradient as it was; density is forward's sigma."""
     rng = np.random.default_rng(3)
     pts, dirs = points(9, rng)
     ws, wc = rng.standard_normal(9), rng.standard_normal((9, 3))
@@ -100,13 +100,13 @@ def test_outputs_are_the_callers_and_density_matches_forward():
             sigma[...], rgb[...] = -1.0, 7.0
         m.backward(ws, wc, cache)
         grads.append(m.grads)
-        np.testing.assert_array_equal(m.density(pts), expected)   # after backward: it reuses buffers
+        np.testing.assert_array_equal(m.density(pts), expected)   # after backward: reuses buffers
     for k in grads[0]:
         np.testing.assert_array_equal(grads[0][k], grads[1][k], err_msg=k)
 
 
 def test_first_layer_never_computes_dx_and_forward_sets_nothing():
-    """gamma_x(x) is data: the first trunk layer is built without dx; forward changes no attribute."""
+    """gamma_x(x) is data: the first trunk layer is built without dx; forward sets no attribute."""
     m = small_field()
     assert m.trunk_a.layers[0].need_dx is False
     assert all(layer.need_dx for layer in m.trunk_a.layers[2::2] + m.trunk_b.layers[::2])
