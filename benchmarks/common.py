@@ -217,8 +217,7 @@ def nerf_layers(model) -> list:
         for i, layer in enumerate(part.layers):
             if "W" in layer.params:
                 d_in, d_out = layer.params["W"].shape
-                first = part_name == "trunk_a" and i == 0
-                out.append((f"{part_name}.{i}", d_in, d_out, not first))
+                out.append((f"{part_name}.{i}", d_in, d_out, layer.need_dx))
     for name in ("skip_layer", "color_in"):
         layer = getattr(model, name)
         if layer is None:
