@@ -1,5 +1,7 @@
 """Reading one image for the 2D fit: any common file -> (H, W, 3) float32 in [0, 1].
 
+(`load_rgba` keeps the alpha channel instead, for the Blender scene folders of blender.py.)
+
 The policy (in `load_image`) is what a student would want from a photo: 8- and 16-bit integers
 scaled to [0, 1], grayscale replicated to RGB, alpha composited over black like the lego data,
 and every problem -- a missing, empty or undecodable file, a float image outside [0, 1] or with
@@ -75,3 +77,20 @@ def load_image(path) -> np.ndarray:
     if img.shape[-1] == 1:
         img = np.repeat(img, 3, axis=-1)     # (H, W, 1) -> (H, W, 3)
     return np.ascontiguousarray(img, dtype=np.float32)
+
+
+def load_rgba(path) -> np.ndarray:
+    """Read one image as (H, W, 4) float32 in [0, 1]: straight colour and alpha.
+
+    The decoding and scaling policy of load_image (DataError naming the path; uint8 / 255,
+    uint16 / 65535; gray replicated to RGB), but the alpha channel is kept, not composited:
+    RGBA and gray + alpha keep their alpha, RGB and gray get alpha = 1 (opaque).
+    """
+    path = Path(path)
+    img = _to_unit_float(_decode_image(path), str(path))  # (H, W, C), C in 1-4
+    n_colour = 3 if img.shape[-1] >= 3 else 1
+    colour = img[..., :n_colour]                          # (H, W, 3) or (H, W, 1)
+    if n_colour == 1:
+        colour = np.repeat(colour, 3, axis=-1)            # (H, W, 1) -> (H, W, 3)
+    alpha = img[..., n_colour:] if img.shape[-1] in (2, 4) else np.ones_like(img[..., :1])
+    return np.concatenate([colour, alpha], axis=-1).astype(np.float32)  # (H, W, 4)
