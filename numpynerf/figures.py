@@ -91,26 +91,100 @@ def image_strip(path, images, titles, ncols: int | None = None) -> None:
     _save_fig(fig, path)
 
 
-def plot_rays(path, c2ws, rays_o, rays_d, pts, scale: float = 0.4) -> None:
-    """Cameras (as small pyramids), rays and their samples of one batch, in 3D.
-
-    c2ws: (M, 4, 4);  rays_o, rays_d: (R, 3);  pts: (R, S, 3), R <= ~100.
-    """
-    fig = plt.figure(figsize=(6, 6))
-    ax = fig.add_subplot(projection="3d")
+def _draw_frustum(ax, c2w, scale: float, color: str) -> None:
+    """A camera as a small pyramid: its centre joined to the corners of an image plane at
+    depth scale along its +z axis (OpenCV: the camera looks along +z)."""
     corners = np.array([[-1, -1, 1.5], [1, -1, 1.5], [1, 1, 1.5], [-1, 1, 1.5]]) * scale / 1.5
-    for c2w in c2ws:
-        o, R = c2w[:3, 3], c2w[:3, :3]
-        w = corners @ R.T + o                                   # (4, 3) frustum corners
-        for k in range(4):
-            ax.plot(*np.stack([o, w[k]]).T, color="tab:blue", lw=0.5)
-            ax.plot(*np.stack([w[k], w[(k + 1) % 4]]).T, color="tab:blue", lw=0.5)
-    far = pts[:, -1]
-    for o, f in zip(rays_o, far):
-        ax.plot(*np.stack([o, f]).T, color="tab:orange", lw=0.4, alpha=0.6)
-    ax.scatter(*pts.reshape(-1, 3).T, s=1, color="black")
+    o, R = c2w[:3, 3], c2w[:3, :3]
+    w = corners @ R.T + o                                   # (4, 3) corners in world space
+    for k in range(4):
+        ax.plot(*np.stack([o, w[k]]).T, color=color, lw=0.8)
+        ax.plot(*np.stack([w[k], w[(k + 1) % 4]]).T, color=color, lw=0.8)
+
+
+def _equal_axes(ax, points) -> None:
+    """Limits of a 3D axes: a cube around points (P, 3), so that lengths are not distorted."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-6) * 1.05
+    for set_lim, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
+        set_lim(c - half, c + half)
+    ax.set_box_aspect((1, 1, 1))
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")
-    ax.set_title(f"{len(c2ws)} cameras, {len(rays_o)} rays x {pts.shape[1]} samples")
+
+
+def _rays_of_camera(c2ws, rays_o, camera):
+    """(index of the camera, (N,) bool: the rays that start at its centre).
+
+    camera None: the camera whose centre is nearest to the first ray's origin.
+    """
+    centres = c2ws[:, :3, 3]                                             # (M, 3)
+    if camera is None:
+        camera = int(np.argmin(np.linalg.norm(centres - rays_o[0], axis=1)))
+    gap = np.linalg.norm(rays_o - centres[camera], axis=1)               # (N,)
+    return camera, gap <= 1e-4 * max(1.0, float(np.linalg.norm(centres[camera])))
+
+
+def _plot_all_cameras(ax, c2ws, rays_o, rays_d, length: float) -> None:
+    """Panel 1: every camera centre and its optical axis (the ray through the image centre, its
+    +z axis) up to the point nearest the origin; the given rays up to their last sample."""
+    centres, axes = c2ws[:, :3, 3], c2ws[:, :3, 2]                       # (M, 3) each
+    reach = np.clip(-np.einsum("mj,mj->m", centres, axes), 0, length)   # (M,) t nearest 0
+    for o, d, t in zip(centres, axes, reach):
+        ax.plot(*np.stack([o, o + t * d]).T, color="tab:blue", lw=0.5, alpha=0.6)
+    for o, d in zip(rays_o, rays_d):
+        ax.plot(*np.stack([o, o + length * d]).T, color="tab:orange", lw=0.4, alpha=0.6)
+    ax.scatter(*centres.T, s=6, color="black", depthshade=False, label="camera centres")
+    _equal_axes(ax, np.concatenate([centres, centres + length * axes]))
+    ax.set_title(f"{len(c2ws)} cameras and their optical axes (blue), {len(rays_o)} sampled "
+                 "rays (orange)", fontsize=9)
+
+
+def _plot_one_camera(ax, c2w, rays_o, pts, kept, length: float) -> None:
+    """Panel 2: one camera, its rays and their samples coloured by the occupancy grid."""
+    _draw_frustum(ax, c2w, 0.08 * length, "tab:blue")
+    for o, far in zip(rays_o, pts[:, -1]):
+        ax.plot(*np.stack([o, far]).T, color="tab:blue", lw=0.3, alpha=0.4)
+    flat = pts.reshape(-1, 3)                                            # (n * S, 3)
+    if kept is None:
+        ax.scatter(*flat.T, s=2, color="tab:red", depthshade=False, label="samples")
+    else:
+        keep = kept.reshape(-1)
+        ax.scatter(*flat[~keep].T, s=1, color="0.6", alpha=0.5, depthshade=False,
+                   label="skipped (empty space)")
+        ax.scatter(*flat[keep].T, s=4, color="tab:red", depthshade=False,
+                   label="kept by the occupancy grid")
+    ax.legend(loc="upper left", fontsize=8, markerscale=3)
+    _equal_axes(ax, np.concatenate([c2w[None, :3, 3], c2w[None, :3, 3] + length * c2w[None, :3, 2],
+                                    flat]))
+    z = c2w[:3, 2]
+    ax.view_init(elev=20, azim=float(np.degrees(np.arctan2(z[1], z[0]))) + 90)  # side view
+
+
+def plot_rays(path, c2ws, rays_o, rays_d, pts, kept=None, camera=None) -> None:
+    """The rays figure of the NeRF assignment: cameras, rays and samples, in two 3D panels.
+
+    Left: every camera centre (dots) and its optical axis, and the given rays, as thin lines.
+    Right: one camera (a pyramid), its rays among the given ones and their sample points,
+    coloured by whether the occupancy grid kept them for the MLP or skipped them as empty
+    space, e.g. kept = grid.query(pts.reshape(-1, 3)).reshape(pts.shape[:2]).
+    Args:
+        c2ws: (M, 4, 4) camera-to-world, OpenCV (the camera looks along +z).
+        rays_o, rays_d: (N, 3) origins and unit directions.   pts: (N, S, 3) samples on them.
+        kept: (N, S) bool, True where a sample reaches the MLP; None: every dot one colour.
+        camera: index into c2ws of the right panel's camera; None: the first ray's camera.
+    """
+    c2ws, rays_o, rays_d, pts = (np.asarray(a, np.float64) for a in (c2ws, rays_o, rays_d, pts))
+    kept = None if kept is None else np.asarray(kept, bool)
+    camera, mine = _rays_of_camera(c2ws, rays_o, camera)
+    length = float(np.linalg.norm(pts[:, -1] - rays_o, axis=1).max())   # far end of the samples
+    fig = plt.figure(figsize=(12, 6))
+    _plot_all_cameras(fig.add_subplot(1, 2, 1, projection="3d"), c2ws, rays_o, rays_d, length)
+    right = fig.add_subplot(1, 2, 2, projection="3d")
+    _plot_one_camera(right, c2ws[camera], rays_o[mine], pts[mine],
+                     None if kept is None else kept[mine], length)
+    share = "" if kept is None or not mine.any() else f", {kept[mine].mean():.0%} kept"
+    right.set_title(f"camera {camera}: {int(mine.sum())} rays x {pts.shape[1]} samples{share}",
+                    fontsize=9)
     _save_fig(fig, path)
