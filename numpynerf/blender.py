@@ -16,10 +16,10 @@ Focal length in pixels at width W:  f = 0.5 W / tan(0.5 camera_angle_x)  (277.78
 Images are 8-bit RGBA PNGs with straight (not premultiplied) alpha a; RGB files count as opaque.
 The premultiplied colour is p = rgb * a, and the image over a background b is
     C = p + (1 - a) b.
-Downsampling by a factor k averages k x k blocks of p and of a (a box filter), then composites.
-Compositing over a constant b is linear in (p, a), so it commutes with the box filter:
-    mean(p) + (1 - mean(a)) b = mean(p + (1 - a) b),
-and the result equals downsampling the composited full-size image.
+Downsampling by a factor k averages k x k blocks of p and of a (a box filter), then composites
+(images.composite).  Compositing over a constant b is linear in (p, a), so it commutes with the
+box filter:  mean(p) + (1 - mean(a)) b = mean(p + (1 - a) b):  the result equals downsampling
+the composited full-size image.
 
 Loading decodes every PNG, which takes seconds for a few hundred views; the prepared images are
 cached (numpynerf.cache) keyed by every file's size and mtime, the resolution and background.
@@ -36,7 +36,7 @@ import numpy as np
 
 from numpynerf import cache as disk_cache
 from numpynerf.data import DataError, validate_c2ws
-from numpynerf.images import load_rgba
+from numpynerf.images import check_background, composite, load_rgba
 
 FLIP_YZ = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL camera axes <-> OpenCV camera axes
 SPLITS = ("train", "val", "test")
@@ -174,35 +174,6 @@ def _read_rgba(file: Path, where: str) -> np.ndarray:
         raise DataError(f"{where}: {err}") from err
 
 
-def prepare_image(rgba: np.ndarray, factor: int, background: np.ndarray) -> np.ndarray:
-    """Box-filter by `factor` and composite (module docstring):  C = mean(p) + (1 - mean(a)) b.
-
-    Args:
-        rgba: (H, W, 4) float32 straight colour and alpha.   factor: divides H and W.
-        background: (3,) float32 b.
-    Returns:
-        (H / factor, W / factor, 3) float32.
-    """
-    alpha = rgba[..., 3:]                                                # (H, W, 1)
-    pa = np.concatenate([rgba[..., :3] * alpha, alpha], axis=2)          # (H, W, 4): p, a
-    if factor > 1:
-        H, W = pa.shape[:2]
-        pa = pa.reshape(H // factor, factor, W // factor, factor, 4).mean(axis=(1, 3))
-    return pa[..., :3] + (1 - pa[..., 3:]) * background                  # (h, w, 3)
-
-
-def _check_background(background) -> np.ndarray:
-    """(3,) float32 in [0, 1] from one number or three (R, G, B)."""
-    try:
-        b = np.broadcast_to(np.asarray(background, dtype=np.float64), (3,))
-    except (TypeError, ValueError):
-        b = None
-    if b is None or not np.all(np.isfinite(b)) or b.min() < 0 or b.max() > 1:
-        raise DataError(f"background {background!r}: expected one number or three (R, G, B), "
-                        "each in [0, 1]")
-    return b.astype(np.float32)
-
-
 def _factor(size, resolution, where: str, file: Path) -> int:
     """The downsampling factor H / resolution, checked: square images, resolution divides H."""
     H, W = size
@@ -230,7 +201,7 @@ def _load_images(split: Split, factor: int, size, background) -> np.ndarray:
         if rgba.shape[:2] != tuple(size):
             raise DataError(f"{where}: image {file} is {rgba.shape[0]} x {rgba.shape[1]} but "
                             f"the first image is {size[0]} x {size[1]}; all images need one size")
-        images[i] = prepare_image(rgba, factor, background)
+        images[i] = composite(rgba, background, factor)
     return images
 
 
@@ -251,7 +222,7 @@ def _read_splits(folder: Path, splits) -> dict:
     return out
 
 
-def _cache_file(folder: Path, parsed: dict, wanted, resolution, background) -> Path:
+def _cache_file(folder: Path, parsed: dict, wanted, size: int, background) -> Path:
     """Cache entry path for these images: a hash of every input's (name, size, mtime_ns)."""
     stamps = []
     for name in wanted:
@@ -262,7 +233,7 @@ def _cache_file(folder: Path, parsed: dict, wanted, resolution, background) -> P
                 raise DataError(f"{where}: image {file} not found")
             stamps.append(disk_cache.file_stamp(file))
     key = disk_cache.cache_key({"folder": str(folder.resolve()), "splits": list(wanted),
-                                "files": stamps, "resolution": resolution,
+                                "files": stamps, "size": size,
                                 "background": background.tolist()})
     return disk_cache.cache_path("blender", key)
 
@@ -287,16 +258,16 @@ def load_blender(folder, resolution=None, background=(0.0, 0.0, 0.0), splits=SPL
     if not folder.is_dir():
         raise DataError(f"{folder}: not a folder (expected a Blender scene folder holding "
                         "transforms_train.json and transforms_val.json)")
-    background = _check_background(background)
+    background = check_background(background)
     parsed = _read_splits(folder, splits)
     first = parsed["train"]
     size = _image_size(first.files[0], first.where[0])
     factor = _factor(size, resolution, first.where[0], first.files[0])
     wanted = [name for name in SPLITS if name in splits and name in parsed]
     keys = [f"images_{name}" for name in wanted]
-    path = _cache_file(folder, parsed, wanted, resolution, background) if cache else None
+    h = size[0] // factor                                                # output H = W
+    path = _cache_file(folder, parsed, wanted, h, background) if cache else None
     images = disk_cache.read_cached(path, keys) if path is not None else None
-    h = size[0] // factor
     if images is None or any(images[f"images_{n}"].shape != (len(parsed[n].files), h, h, 3)
                              for n in wanted):
         images = {f"images_{n}": _load_images(parsed[n], factor, size, background)

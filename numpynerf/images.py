@@ -1,6 +1,8 @@
 """Reading one image for the 2D fit: any common file -> (H, W, 3) float32 in [0, 1].
 
-(`load_rgba` keeps the alpha channel instead, for the Blender scene folders of blender.py.)
+For the Blender scene folders of blender.py: `load_rgba` keeps the alpha channel instead, and
+`composite` puts an RGBA image over a background b, box-filtered first when asked:
+    premultiplied colour p = rgb * a,      C = p + (1 - a) b.
 
 The policy (in `load_image`) is what a student would want from a photo: 8- and 16-bit integers
 scaled to [0, 1], grayscale replicated to RGB, alpha composited over black like the lego data,
@@ -94,3 +96,35 @@ def load_rgba(path) -> np.ndarray:
         colour = np.repeat(colour, 3, axis=-1)            # (H, W, 1) -> (H, W, 3)
     alpha = img[..., n_colour:] if img.shape[-1] in (2, 4) else np.ones_like(img[..., :1])
     return np.concatenate([colour, alpha], axis=-1).astype(np.float32)  # (H, W, 4)
+
+
+def check_background(background) -> np.ndarray:
+    """(3,) float32 in [0, 1] from one number (gray) or three (R, G, B); DataError otherwise."""
+    try:
+        b = np.broadcast_to(np.asarray(background, dtype=np.float64), (3,))
+    except (TypeError, ValueError):
+        b = None
+    if b is None or not np.all(np.isfinite(b)) or b.min() < 0 or b.max() > 1:
+        raise DataError(f"background {background!r}: expected one number or three (R, G, B), "
+                        "each in [0, 1]")
+    return b.astype(np.float32)
+
+
+def composite(rgba: np.ndarray, background, factor: int = 1) -> np.ndarray:
+    """Box-filter by `factor`, then composite over b:  C = mean(p) + (1 - mean(a)) b.
+
+    Averaging premultiplied colour p = rgb * a and alpha a over factor x factor blocks is the
+    box filter of the full-size composite (compositing over a constant b is linear in p, a).
+    Args:
+        rgba: (H, W, 4) float32 straight colour and alpha (load_rgba).
+        background: (3,) or a number in [0, 1].   factor: a positive integer dividing H and W.
+    Returns:
+        (H / factor, W / factor, 3) float32.
+    """
+    alpha = rgba[..., 3:]                                                # (H, W, 1)
+    pa = np.concatenate([rgba[..., :3] * alpha, alpha], axis=2)          # (H, W, 4): p, a
+    if factor > 1:
+        H, W = pa.shape[:2]
+        pa = pa.reshape(H // factor, factor, W // factor, factor, 4).mean(axis=(1, 3))
+    b = np.asarray(background, dtype=np.float32)
+    return pa[..., :3] + (1 - pa[..., 3:]) * b                           # (h, w, 3)

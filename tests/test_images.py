@@ -78,3 +78,35 @@ def test_sample_image_is_a_colour_photo():
     img = load_image(path)
     assert path.name == "grace_hopper.jpg" and img.shape == (600, 512, 3)
     assert np.abs(img[..., 0] - img[..., 2]).mean() > 0.01    # really in colour
+
+
+# ------------------------------------------------------- load_rgba, composite (Blender folders)
+def test_load_rgba_keeps_alpha(tmp_path):
+    from numpynerf.images import load_rgba
+    rgba = np.random.default_rng(1).integers(0, 256, (4, 6, 4), dtype=np.uint8)
+    np.testing.assert_allclose(load_rgba(write(tmp_path, "a.png", rgba)), rgba / 255.0, atol=1e-7)
+    rgb = load_rgba(write(tmp_path, "b.png", rgba[..., :3]))            # no alpha: opaque
+    assert rgb.shape == (4, 6, 4) and np.all(rgb[..., 3] == 1)
+    gray = load_rgba(write(tmp_path, "c.png", rgba[..., 0]))            # gray: replicated
+    np.testing.assert_allclose(gray[..., :3], np.repeat(rgba[..., :1] / 255.0, 3, -1), atol=1e-7)
+    expect_error(load_rgba, tmp_path / "none.png", contains=("none.png", "not found"))
+
+
+def test_composite_is_the_box_filter_of_the_composite():
+    from numpynerf.images import composite
+    rgba = np.random.default_rng(2).uniform(0, 1, (6, 4, 4)).astype(np.float32)
+    b = np.array([0.1, 0.6, 1.0], np.float32)
+    full = composite(rgba, b)                                           # (6, 4, 3)
+    np.testing.assert_allclose(full, rgba[..., :3] * rgba[..., 3:] + (1 - rgba[..., 3:]) * b,
+                               atol=1e-7)
+    small = composite(rgba, b, factor=2)                                # (3, 2, 3)
+    expected = full.reshape(3, 2, 2, 2, 3).mean(axis=(1, 3))            # box filter after
+    np.testing.assert_allclose(small, expected, atol=1e-6)
+
+
+@pytest.mark.parametrize("bad", [(0, 0), (0, 0, 1.5), "white", (np.nan, 0, 0), -0.1, None])
+def test_check_background(bad):
+    from numpynerf.images import check_background
+    np.testing.assert_array_equal(check_background(1), [1, 1, 1])
+    np.testing.assert_array_equal(check_background((0, 0.5, 1)), [0, 0.5, 1])
+    expect_error(check_background, bad, contains=("background", repr(bad)))
