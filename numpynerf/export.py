@@ -65,6 +65,9 @@ def surface_points(field, box: float, resolution: int = 128, threshold: float = 
         resolution: R cells per axis (R^3 density queries, `chunk` at a time).
         threshold: opacity 1 - exp(-sigma delta) above which a cell is solid.
         delta: sample length for that opacity; None: the cell size 2b / R.
+    Cost: R^3 density queries, then one forward per surface point.  The default NeRFMLP
+    (width 256, depth 8) answers ~24k density queries per second on one CPU core, so R = 128
+    (2.1M queries) takes ~1.5 minutes and R = 64 ~11 s.
     Returns:
         xyz: (M, 3) float32 surface cell centres.   rgb: (M, 3) float32 in [0, 1].
     """

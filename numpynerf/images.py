@@ -90,6 +90,8 @@ def load_rgba(path) -> np.ndarray:
     """
     path = Path(path)
     img = _to_unit_float(_decode_image(path), str(path))  # (H, W, C), C in 1-4
+    if img.shape[-1] == 4:
+        return img                                        # RGBA already
     n_colour = 3 if img.shape[-1] >= 3 else 1
     colour = img[..., :n_colour]                          # (H, W, 3) or (H, W, 1)
     if n_colour == 1:
@@ -121,10 +123,18 @@ def composite(rgba: np.ndarray, background, factor: int = 1) -> np.ndarray:
     Returns:
         (H / factor, W / factor, 3) float32.
     """
-    alpha = rgba[..., 3:]                                                # (H, W, 1)
-    pa = np.concatenate([rgba[..., :3] * alpha, alpha], axis=2)          # (H, W, 4): p, a
-    if factor > 1:
-        H, W = pa.shape[:2]
-        pa = pa.reshape(H // factor, factor, W // factor, factor, 4).mean(axis=(1, 3))
-    b = np.asarray(background, dtype=np.float32)
-    return pa[..., :3] + (1 - pa[..., 3:]) * b                           # (h, w, 3)
+    # Channels first: NumPy is slow on a trailing axis of length 3 or 4, fast along rows.
+    x = np.moveaxis(rgba, -1, 0)                                         # (4, H, W) view
+    pa = np.empty(x.shape, dtype=np.float32)                             # (4, H, W): p, a
+    np.multiply(x[:3], x[3], out=pa[:3])                                 # p = rgb * a
+    pa[3] = x[3]
+    if factor > 1:       # block sums as factor^2 strided slices: faster than reshape + mean
+        total = pa[:, ::factor, ::factor].copy()                         # (4, H/f, W/f)
+        for i in range(factor):
+            for j in range(factor):
+                if i or j:
+                    total += pa[:, i::factor, j::factor]
+        pa = total * np.float32(1.0 / factor ** 2)
+    b = np.broadcast_to(np.asarray(background, dtype=np.float32), (3,))
+    out = pa[:3] + (1 - pa[3]) * b[:, None, None]                        # (3, h, w)
+    return np.ascontiguousarray(np.moveaxis(out, 0, -1))                 # (h, w, 3)
