@@ -21,8 +21,11 @@ Downsampling by a factor k averages k x k blocks of p and of a (a box filter), t
 box filter:  mean(p) + (1 - mean(a)) b = mean(p + (1 - a) b):  the result equals downsampling
 the composited full-size image.
 
-Loading decodes every PNG, which takes seconds for a few hundred views; the prepared images are
-cached (numpynerf.cache) keyed by every file's size and mtime, the resolution and background.
+Loading decodes every PNG: 0.5 s for the 200 views of lego_blender_200 (200 px) loaded at
+100 px, 3-5 s for 200 views at 800 px (one core of a shared 2-core CPU).  The prepared float32
+images are cached (numpynerf.cache: $NUMPYNERF_CACHE or ~/.cache/numpynerf, 24 MB for 200 views
+at 100 px), keyed by every file's size and mtime, the output size and background; a cache hit
+takes 0.03 s.
 """
 from __future__ import annotations
 
