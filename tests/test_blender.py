@@ -318,3 +318,10 @@ def test_bad_background(folder, background):
 def test_unknown_split(folder):
     expect_error(lambda: load_blender(folder, splits=("train", "holdout")),
                  contains=("holdout",))
+
+
+def test_unwritable_cache_still_loads(folder, tmp_path, monkeypatch):
+    (tmp_path / "not_a_folder").write_text("x")
+    monkeypatch.setenv("NUMPYNERF_CACHE", str(tmp_path / "not_a_folder"))
+    data = load_blender(folder, resolution=16)
+    assert data["cache"] is None and data["images_train"].shape == (4, 16, 16, 3)
