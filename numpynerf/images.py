@@ -1,5 +1,9 @@
 """Reading one image for the 2D fit: any common file -> (H, W, 3) float32 in [0, 1].
 
+For the Blender scene folders of blender.py: `load_rgba` keeps the alpha channel instead, and
+`composite` puts an RGBA image over a background b, box-filtered first when asked:
+    premultiplied colour p = rgb * a,      C = p + (1 - a) b.
+
 The policy (in `load_image`) is what a student would want from a photo: 8- and 16-bit integers
 scaled to [0, 1], grayscale replicated to RGB, alpha composited over black like the lego data,
 and every problem -- a missing, empty or undecodable file, a float image outside [0, 1] or with
@@ -75,6 +79,65 @@ def load_image(path) -> np.ndarray:
     if img.shape[-1] == 1:
         img = np.repeat(img, 3, axis=-1)     # (H, W, 1) -> (H, W, 3)
     return np.ascontiguousarray(img, dtype=np.float32)
+
+
+def load_rgba(path) -> np.ndarray:
+    """Read one image as (H, W, 4) float32 in [0, 1]: straight colour and alpha.
+
+    The decoding and scaling policy of load_image (DataError naming the path; uint8 / 255,
+    uint16 / 65535; gray replicated to RGB), but the alpha channel is kept, not composited:
+    RGBA and gray + alpha keep their alpha, RGB and gray get alpha = 1 (opaque).
+    """
+    path = Path(path)
+    img = _to_unit_float(_decode_image(path), str(path))  # (H, W, C), C in 1-4
+    if img.shape[-1] == 4:
+        return img                                        # RGBA already
+    n_colour = 3 if img.shape[-1] >= 3 else 1
+    colour = img[..., :n_colour]                          # (H, W, 3) or (H, W, 1)
+    if n_colour == 1:
+        colour = np.repeat(colour, 3, axis=-1)            # (H, W, 1) -> (H, W, 3)
+    alpha = img[..., n_colour:] if img.shape[-1] in (2, 4) else np.ones_like(img[..., :1])
+    return np.concatenate([colour, alpha], axis=-1).astype(np.float32)  # (H, W, 4)
+
+
+def check_background(background) -> np.ndarray:
+    """(3,) float32 in [0, 1] from one number (gray) or three (R, G, B); DataError otherwise."""
+    try:
+        b = np.broadcast_to(np.asarray(background, dtype=np.float64), (3,))
+    except (TypeError, ValueError):
+        b = None
+    if b is None or not np.all(np.isfinite(b)) or b.min() < 0 or b.max() > 1:
+        raise DataError(f"background {background!r}: expected one number or three (R, G, B), "
+                        "each in [0, 1]")
+    return b.astype(np.float32)
+
+
+def composite(rgba: np.ndarray, background, factor: int = 1) -> np.ndarray:
+    """Box-filter by `factor`, then composite over b:  C = mean(p) + (1 - mean(a)) b.
+
+    Averaging premultiplied colour p = rgb * a and alpha a over factor x factor blocks is the
+    box filter of the full-size composite (compositing over a constant b is linear in p, a).
+    Args:
+        rgba: (H, W, 4) float32 straight colour and alpha (load_rgba).
+        background: (3,) or a number in [0, 1].   factor: a positive integer dividing H and W.
+    Returns:
+        (H / factor, W / factor, 3) float32.
+    """
+    # Channels first: NumPy is slow on a trailing axis of length 3 or 4, fast along rows.
+    x = np.moveaxis(rgba, -1, 0)                                         # (4, H, W) view
+    pa = np.empty(x.shape, dtype=np.float32)                             # (4, H, W): p, a
+    np.multiply(x[:3], x[3], out=pa[:3])                                 # p = rgb * a
+    pa[3] = x[3]
+    if factor > 1:       # block sums as factor^2 strided slices: faster than reshape + mean
+        total = pa[:, ::factor, ::factor].copy()                         # (4, H/f, W/f)
+        for i in range(factor):
+            for j in range(factor):
+                if i or j:
+                    total += pa[:, i::factor, j::factor]
+        pa = total * np.float32(1.0 / factor ** 2)
+    b = np.broadcast_to(np.asarray(background, dtype=np.float32), (3,))
+    out = pa[:3] + (1 - pa[3]) * b[:, None, None]                        # (3, h, w)
+    return np.ascontiguousarray(np.moveaxis(out, 0, -1))                 # (h, w, 3)
 
 
 def load_fox(flag=None, fallback: str = "photo"):
