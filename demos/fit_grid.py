@@ -44,7 +44,7 @@ def main(argv=None) -> int:
         for width in args.width:
             cfg = FitConfig(iters=args.iters, batch=args.batch, lr=args.lr, L=L, width=width,
                             seed=args.seed, eval_every=args.iters)
-            bar = Progress(cfg.iters, f"L={L:<2d} width={width:<4d}")
+            bar = Progress(cfg.iters, f"L={L:<2d} width={width:<4d}", units={"psnr": "dB"})
             result = fit_image(image, cfg, progress=bar)
             bar.close()
             psnr = result.curve[-1]["psnr"]

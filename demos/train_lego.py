@@ -184,8 +184,7 @@ class Diagnoses:
     def __init__(self, trainer: Trainer, bar: Progress):
         cfg = trainer.cfg
         self.trainer, self.bar, self.seen = trainer, bar, set()
-        self.stall = StallDetector(max(3 * cfg.eval_every, cfg.iters // 3), 0.1,
-                                   stall_advice(cfg.lr))
+        self.stall = StallDetector(hint=stall_advice(cfg.lr))     # judged on iterations done
 
     def after_evaluation(self, val: float):
         for message in (self.stall.feed(self.trainer.iteration, val),
@@ -219,7 +218,8 @@ def train_loop(trainer: Trainer, args, out: Path, snapshots: list) -> int:
     budget = cfg.minutes * 60 if cfg.minutes else float("inf")
     timed = cfg.minutes is not None and args.iters is None      # stop on the clock only
     iters = 10 ** 9 if timed else cfg.iters
-    bar = Progress(int(budget) if timed else cfg.iters, "train (s)" if timed else "train")
+    bar = Progress(int(budget) if timed else cfg.iters, "train (s)" if timed else "train",
+                   units={"val": "dB"})
     val, diagnoses = float("nan"), Diagnoses(trainer, bar)
     try:
         with DeferredInterrupt() as stop:
@@ -233,7 +233,7 @@ def train_loop(trainer: Trainer, args, out: Path, snapshots: list) -> int:
                 if trainer.iteration % cfg.checkpoint_every == 0:
                     trainer.save(ckpt)
                 bar.update(int(trainer.train_s) if timed else trainer.iteration,
-                           it=trainer.iteration, loss=f"{loss:.5f}", val=f"{val:.2f} dB")
+                           it=trainer.iteration, loss=loss, val=val)
     except (TrainingDiverged, KeyboardInterrupt) as e:
         bar.close()
         last = f"the last checkpoint is {ckpt}" if ckpt.exists() else "no checkpoint was written"

@@ -126,8 +126,7 @@ def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=Non
             if message:
                 result.diagnoses.append(message)
         if progress is not None:
-            last = result.curve[-1]["psnr"] if result.curve else float("nan")
-            progress.update(it, loss=f"{loss:.5f}", psnr=f"{last:.2f} dB")
+            progress.update(it, loss=loss, psnr=result.curve[-1]["psnr"] if result.curve else None)
     return result
 
 

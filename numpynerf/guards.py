@@ -7,8 +7,9 @@ Three failures, each caught where it is cheapest to see:
     do we look at the entries (a sum can overflow while every entry is finite).  A bad step is
     skipped and the last good parameters and Adam state are put back; three bad steps in a row
     raise TrainingDiverged, naming the step, the learning rate and the first bad tensor.
-  * a stall (StallDetector): the best validation PSNR gains less than min_gain_db over the last
-    `window` iterations.  A warning, not an error: the run may have converged.
+  * a stall (StallDetector): the best validation PSNR gains too little over the last half of
+    the run so far (the window and the required gain grow with the run).  A warning, not an
+    error: the run may have converged.
   * density collapse (collapse_check): a rendered view's opacity acc = 1 - T_final is ~0
     everywhere (the model draws only background) or ~1 everywhere (an opaque fog).
 """
@@ -129,34 +130,56 @@ class NonFiniteGuard:
 
 
 class StallDetector:
-    """Warn once when the best PSNR stops rising.
+    """Warn once when the best PSNR stops rising over the last part of the run.
 
     feed(iteration, psnr) at each evaluation.  With best(i) = the best PSNR fed up to iteration
-    i, the run is stalled at iteration it when best(it) - best(it - window) < min_gain_db.
-    Using the best (not the latest) value keeps a noisy validation score from looking like
-    progress or a stall.  Non-finite scores are ignored (NonFiniteGuard handles those).
+    i and p_1 the first PSNR fed, the run is stalled at iteration `it` when
+
+        gain = best(it) - best(it0)  <  max(min_gain_db, rel_gain * (best(it) - p_1)),
+        it0  = (1 - fraction) * it      (the last evaluation at or before it)
+
+    i.e. the last `fraction` of the run so far gained less than min_gain_db, and less than
+    `rel_gain` of everything gained so far.  The window grows with the run: PSNR curves rise
+    about linearly in log(iterations), so a window of a fixed number of iterations sees ever
+    smaller gains as the run goes on (a 333-iteration window warned at iteration 2500 of a
+    run that then gained 0.9 dB), while a window of half the run sees the same gain each time
+    the run doubles.  For the same reason the required gain grows with the gain so far.
+    Nothing is judged before the window holds `min_evals` evaluations after it0.  Using the
+    best (not the latest) value keeps a noisy validation score from looking like progress or
+    a stall; a curve that goes down keeps its best and stalls.  Non-finite scores are ignored
+    (NonFiniteGuard handles those).  Judged on iterations done, not planned, so a run on a
+    time budget is judged like any other.
     """
 
-    def __init__(self, window: int, min_gain_db: float, hint: str = "try a lower learning rate "
-                 "if the loss jumps around, a higher one if it barely moves"):
-        self.window, self.min_gain_db, self.hint = window, min_gain_db, hint
-        self.history, self.best, self.reported = [], -np.inf, False     # (iteration, best)
+    def __init__(self, min_gain_db: float = 0.1, rel_gain: float = 0.02, fraction: float = 0.5,
+                 min_evals: int = 4, hint: str = "try a lower learning rate if the loss jumps "
+                 "around, a higher one if it barely moves"):
+        if not 0 < fraction < 1:
+            raise ValueError(f"StallDetector: fraction must be in (0, 1), got {fraction}")
+        self.min_gain_db, self.rel_gain, self.fraction = min_gain_db, rel_gain, fraction
+        self.min_evals, self.hint = min_evals, hint
+        self.history, self.best, self.first, self.reported = [], -np.inf, None, False
 
     def feed(self, iteration: int, psnr: float) -> str | None:
         """The stall message the first time the run is stalled, else None."""
         if not np.isfinite(psnr):
             return None
-        self.best = max(self.best, float(psnr))
-        self.history.append((iteration, self.best))
-        before = [b for i, b in self.history if i <= iteration - self.window]
-        if self.reported or not before:
-            return None
-        gain = self.best - before[-1]
-        if gain >= self.min_gain_db:
+        psnr = float(psnr)
+        self.first = psnr if self.first is None else self.first
+        self.best = max(self.best, psnr)
+        self.history.append((iteration, self.best))                    # (iteration, best)
+        it_start = (1 - self.fraction) * iteration                      # the window's start
+        before = [k for k, (i, _) in enumerate(self.history) if i <= it_start]
+        if self.reported or not before or len(self.history) - 1 - before[-1] < self.min_evals:
+            return None                                                 # said, or too early
+        it0, best0 = self.history[before[-1]]
+        gain = self.best - best0
+        required = max(self.min_gain_db, self.rel_gain * (self.best - self.first))
+        if gain >= required:
             return None
         self.reported = True
-        return (f"stalled: PSNR gained {gain:.2f} dB < {self.min_gain_db:g} dB over the last "
-                f"{self.window} iterations (best {before[-1]:.2f} -> {self.best:.2f} dB at "
+        return (f"stalled: PSNR gained {gain:.2f} dB < {required:.2f} dB over the last "
+                f"{iteration - it0} iterations (best {best0:.2f} -> {self.best:.2f} dB at "
                 f"iteration {iteration}); {self.hint}")
 
 

@@ -133,7 +133,7 @@ def render_frames(model, c2ws, todo, view: dict, out: Path, depth: bool) -> None
         figures.save_png(paths[0], rgb)
         if depth:
             figures.save_png(paths[1], depth_to_image(z, acc, view["near"], view["far"]))
-        bar.update(n, frame=f"{i:03d}")
+        bar.update(n, frame=i)
     bar.close()
 
 

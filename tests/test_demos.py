@@ -1,5 +1,6 @@
 """The demos end to end at toy sizes: every promised output is written."""
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -17,19 +18,31 @@ def run(*args, cwd=None):
                           cwd=cwd or ROOT, timeout=120)
 
 
+def progress_lines(stderr: str) -> list:
+    """The progress bar's lines (not a terminal: one line per 10%), checked to hold no NaN."""
+    lines = [line for line in stderr.splitlines() if line.endswith(" s/it")]
+    assert not any(re.search("nan", line, re.IGNORECASE) for line in lines), lines
+    return lines
+
+
 def test_fit_fox_writes_everything_on_any_aspect(tmp_path):
     img_path = tmp_path / "wide.png"
     iio.imwrite(img_path, (synthetic_image(24, 40) * 255).astype(np.uint8))
     out = tmp_path / "out"
-    r = run(ROOT / "demos/fit_fox.py", "--image", img_path, "--iters", 30, "--batch", 256,
+    r = run(ROOT / "demos/fit_fox.py", "--image", img_path, "--iters", 40, "--batch", 256,
             "--width", 16, "--L", 3, "--eval-every", 10, "--out", out)
     assert r.returncode == 0, r.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert {"config", "params", "curve", "final_psnr", "sec_per_iter"} <= set(m)
-    assert [c["iter"] for c in m["curve"]][:3] == [1, 2, 10] or m["curve"][-1]["iter"] == 30
+    # The snapshots, at 1, 5, 15, 30, 60 and 100% of 40 iterations (1, 2, 6, 12, 24, 40), are
+    # scored in the curve between the evaluations every 10 iterations.
+    assert [c["iter"] for c in m["curve"]] == [1, 2, 6, 10, 12, 20, 24, 30, 40]
+    assert m["final_psnr"] == m["curve"][-1]["psnr"]
     assert all({"iter", "train_s", "psnr"} <= set(c) for c in m["curve"])
     assert iio.imread(out / "final.png").shape == (24, 40, 3)
     assert (out / "psnr.png").exists() and (out / "progress.png").exists()
+    bar = progress_lines(r.stderr)
+    assert bar and all(re.search(r"  psnr \d+\.?\d* dB  ", line) for line in bar), bar
 
 
 def test_fit_fox_preset_and_explicit_flags():
@@ -68,6 +81,9 @@ def test_train_lego_synthetic_writes_everything(tmp_path):
             "--color-width", 8, "--eval-every", 3, "--out", out)
     assert r.returncode == 0, r.stderr
     assert "synthetic" in r.stdout
+    bar = progress_lines(r.stderr)                        # iterations 1, 2: no score yet
+    assert len(bar) == 6 and all("  val -  " in line for line in bar[:2]), bar
+    assert all(re.search(r"  val \d+\.?\d* dB  ", line) for line in bar[2:]), bar
     for name in ("checkpoint.npz", "metrics.json", "val_psnr.png", "progress.png", "rays.png",
                  "novel_views.gif"):
         assert (out / name).exists(), name

@@ -191,29 +191,94 @@ def test_fit_with_a_huge_learning_rate_is_detected():
     image = synthetic_image(16, 16)
     cfg = fit_config(iters=300, lr=1e3, eval_every=20)
     try:
-        result = fit_image(image, cfg, stall=StallDetector(100, 0.1))
+        result = fit_image(image, cfg, stall=StallDetector())
         messages = result.diagnoses
     except TrainingDiverged as e:
         messages = [str(e)]
     assert len(messages) == 1, messages
     assert messages[0].startswith(("stalled: PSNR gained", "step ")), messages
     healthy = fit_image(image, fit_config(iters=300, lr=1e-2, eval_every=20),
-                        stall=StallDetector(100, 0.1))
+                        stall=StallDetector())
     assert healthy.diagnoses == [] and healthy.skipped == 0          # no false alarm
 
 
 # ------------------------------------------------------------ StallDetector
-def test_stall_is_reported_once_and_noise_is_not_progress():
-    stall = StallDetector(window=300, min_gain_db=0.5, hint="try something")
-    assert [stall.feed(i, 10.0 + i / 100) for i in (100, 200, 300, 400)] == [None] * 4
-    assert stall.feed(500, 14.0) is None                      # +1 dB over 300 iterations
-    assert stall.feed(600, 20.0) is None                      # one lucky evaluation
-    assert stall.feed(700, 14.2) is None                      # best 20 vs best 14 at 400
-    msg = stall.feed(900, 19.0)                                # best 20 vs 20 at 600: stalled
-    assert msg == ("stalled: PSNR gained 0.00 dB < 0.5 dB over the last 300 iterations (best "
-                   "20.00 -> 20.00 dB at iteration 900); try something")
-    assert stall.feed(1000, 19.0) is None                     # said once
-    assert StallDetector(10, 0.1).feed(50, float("nan")) is None
+EVALS = np.arange(100, 4601, 100)       # an evaluation every 100 iterations up to 4600
+
+
+def first_warning(stall, iterations, scores):
+    """(iteration, message) of the first warning while feeding the scores, else None."""
+    for it, psnr in zip(iterations, scores):
+        message = stall.feed(int(it), float(psnr))
+        if message:
+            return int(it), message
+    return None
+
+
+def test_a_slowly_but_steadily_improving_curve_never_stalls():
+    """PSNR = 20 + 9 (1 - exp(-it / 2000)): +1.9 dB over the last half of a 4600-it run."""
+    curve = 20 + 9 * (1 - np.exp(-EVALS / 2000))
+    for seed in range(20):
+        for noise in (0.05, 0.2):
+            scores = curve + np.random.default_rng(seed).normal(0, noise, len(EVALS))
+            assert first_warning(StallDetector(), EVALS, scores) is None, (seed, noise)
+
+
+def test_a_short_plateau_in_a_long_run_is_not_a_stall():
+    """The false alarm of a 30-minute run: +0.07 dB over 300 iterations near iteration 2500
+    (a fixed 333-iteration window warned there), then +0.9 dB by iteration 4600."""
+    scores = np.interp(EVALS, [100, 1000, 2200, 2500, 4600], [18, 24.5, 26.81, 26.88, 27.78])
+    scores = scores + np.random.default_rng(0).normal(0, 0.05, len(EVALS))
+    assert first_warning(StallDetector(), EVALS, scores) is None
+
+
+def test_a_flat_curve_stalls_once_the_window_holds_enough_evaluations():
+    stall = StallDetector(hint="try something")
+    # At iteration 700 the window is the last half, (300, 700]: 4 evaluations (min_evals).
+    assert first_warning(stall, EVALS, np.full(len(EVALS), 25.0)) == (700, (
+        "stalled: PSNR gained 0.00 dB < 0.10 dB over the last 400 iterations (best 25.00 -> "
+        "25.00 dB at iteration 700); try something"))
+    assert stall.feed(800, 25.0) is None                       # said once
+    for seed in range(20):
+        scores = 25 + np.random.default_rng(seed).normal(0, 0.05, len(EVALS))
+        warning = first_warning(StallDetector(), EVALS, scores)
+        assert warning is not None and warning[0] <= 1500, (seed, warning)
+
+
+def test_a_decreasing_curve_stalls():
+    for seed in range(20):
+        scores = 25 - EVALS / 1000 + np.random.default_rng(seed).normal(0, 0.05, len(EVALS))
+        it, message = first_warning(StallDetector(), EVALS, scores)
+        assert it == 700 and message.startswith("stalled: PSNR gained "), (seed, it, message)
+
+
+def test_a_short_run_is_not_judged():
+    """No warning before the window holds min_evals evaluations, however flat the curve."""
+    stall = StallDetector()
+    assert [stall.feed(it, 25.0) for it in range(100, 700, 100)] == [None] * 6
+    sparse = StallDetector()                                   # 4 evaluations in all
+    assert [sparse.feed(it, 25.0) for it in (1000, 2000, 3000, 4000)] == [None] * 4
+    assert StallDetector().feed(50, float("nan")) is None      # ignored
+
+
+def test_the_required_gain_grows_with_the_gain_so_far():
+    """+0.2 dB over the last half: a stall after +15 dB (0.2 < 2% of 15.2), not after +2 dB."""
+    its = np.arange(100, 1601, 100)
+    big = np.interp(its, [100, 800, 1600], [10.0, 25.0, 25.2])
+    assert first_warning(StallDetector(), its, big) == (1600, (
+        "stalled: PSNR gained 0.20 dB < 0.30 dB over the last 800 iterations (best 25.00 -> "
+        "25.20 dB at iteration 1600); try a lower learning rate if the loss jumps around, a "
+        "higher one if it barely moves"))
+    small = np.interp(its, [100, 800, 1600], [23.2, 25.0, 25.2])
+    assert first_warning(StallDetector(), its, small) is None
+
+
+def test_one_lucky_evaluation_is_not_progress_for_long():
+    """The best, not the latest, score is compared: a spike delays the warning, no more."""
+    scores = np.where(EVALS == 500, 27.0, 25.0)
+    assert first_warning(StallDetector(), EVALS, scores)[0] == 1000   # window (500, 1000]
+    with pytest.raises(ValueError, match="fraction"):
+        StallDetector(fraction=1.0)
 
 
 # ------------------------------------------------------------ density collapse
