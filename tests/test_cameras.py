@@ -1,13 +1,10 @@
 """Tests for numpynerf.cameras: OpenCV pinhole conventions and pixel <-> ray maps."""
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from numpynerf.cameras import (get_rays, intrinsics, pixel_to_camera, pixel_to_ray, project,
                                transform)
-
-LEGO = Path("/work/shared/data/lego_200x200.npz")
+from numpynerf.data import DataError, locate_data_file
 
 
 def random_c2w(rng) -> np.ndarray:
@@ -106,13 +103,26 @@ def test_zero_direction_guard():
         pixel_to_ray(intrinsics(10.0, 8, 8), c2w, np.array([[4.0, 4.0]]))
 
 
-@pytest.mark.skipif(not LEGO.exists(), reason="lego data not available")
-def test_lego_cameras_look_at_origin():
+@pytest.fixture
+def lego_path():
+    """lego_200x200.npz found as the demos find it ($NUMPYNERF_DATA, then ./data/), or skip."""
+    try:
+        path, _ = locate_data_file("lego_200x200.npz", None, "--data")
+    except DataError as e:                                  # $NUMPYNERF_DATA is not a folder
+        pytest.skip(f"lego data: {e}")
+    if path is None:
+        pytest.skip("lego_200x200.npz not found: set $NUMPYNERF_DATA to the folder that holds "
+                    "it (or put it in ./data/)")
+    return path
+
+
+def test_lego_cameras_look_at_origin(lego_path):
     """Pins the convention on the real data: every camera's +z ray passes the origin."""
-    with np.load(LEGO) as data:
+    with np.load(lego_path) as data:
         c2ws, focal = data["c2ws_train"].astype(np.float64), float(data["focal"])
-    K = intrinsics(focal, 200, 200)
-    rays_o, rays_d = pixel_to_ray(K, c2ws, np.full((len(c2ws), 2), 100.0))
+        H, W = data["images_train"].shape[1:3]
+    K = intrinsics(focal, H, W)
+    rays_o, rays_d = pixel_to_ray(K, c2ws, np.tile([W / 2, H / 2], (len(c2ws), 1)))
     s = -np.sum(rays_o * rays_d, axis=1)                              # closest approach
     closest = rays_o + s[:, None] * rays_d
     assert np.all(s > 3.5) and np.all(s < 4.5)                        # in front, at ~4.03
