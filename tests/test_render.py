@@ -11,8 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from numpynerf.cameras import get_rays, intrinsics
+from numpynerf.fields import Field
 from numpynerf.gradcheck import check_backward
+from numpynerf.poses import look_at
 from numpynerf.render import volrend, volrend_backward
+from numpynerf.views import render_image, render_rays
 
 
 def make_inputs(N=3, S=6, seed=0, opaque=True):
@@ -317,3 +321,161 @@ def test_prop_sample_split_invariance(batch, k):
     out_split = volrend(*split, bg)[0]
     np.testing.assert_allclose(out_split["rgb"], out["rgb"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(out_split["trans_final"], out["trans_final"], rtol=0, atol=1e-12)
+
+
+# ---------------------------------------------------------------- background and depth, analytic
+
+def test_background_composites_by_the_known_opacity():
+    """C(c_bg) = C_fg + (1 - acc) c_bg per ray, at opacities known in advance (0.05 .. 0.95)."""
+    rng = np.random.default_rng(12)
+    N, S = 7, 9
+    opacity = np.linspace(0.05, 0.95, N)                              # (N,) chosen per ray
+    delta = rng.uniform(0.05, 0.5, (N, S))
+    shape = rng.uniform(0.5, 2.0, (N, S))                             # uneven along each ray
+    # sigma_i = k shape_i with k such that sum_i sigma_i delta_i = -log(1 - opacity):
+    sigma = shape * (-np.log1p(-opacity) / np.sum(shape * delta, axis=1))[:, None]
+    rgb = rng.uniform(0, 1, (N, S, 3))
+    foreground = volrend(sigma, rgb, delta)[0]                        # black background
+    np.testing.assert_allclose(foreground["acc"], opacity, rtol=1e-12)
+    for bg in (np.array([0.2, 0.9, 0.4]), rng.uniform(0, 1, (N, 3))):  # shared, per ray
+        color = volrend(sigma, rgb, delta, bg)[0]["rgb"]
+        np.testing.assert_allclose(color, foreground["rgb"] + (1 - opacity)[:, None] * bg,
+                                   rtol=1e-12, atol=1e-15)
+
+
+def test_depth_of_an_opaque_plane():
+    """Rays hit the wall z >= z0 at t = (z0 - o_z) / d_z; the depth is the first sample there."""
+    rng = np.random.default_rng(13)
+    N, S, near, far, z0 = 6, 64, 2.0, 6.0, 3.0
+    rays_o = np.column_stack([rng.uniform(-1, 1, (N, 2)), rng.uniform(-0.5, 0.5, N)])
+    rays_d = np.column_stack([rng.uniform(-0.5, 0.5, (N, 2)), np.ones(N)])
+    rays_d /= np.linalg.norm(rays_d, axis=1, keepdims=True)
+    t_plane = (z0 - rays_o[:, 2]) / rays_d[:, 2]                       # (N,)
+    assert np.all((t_plane > near) & (t_plane < far - 0.5))
+    t = np.broadcast_to(np.linspace(near, far, S, endpoint=False), (N, S))
+    z = rays_o[:, 2:] + t * rays_d[:, 2:]                              # (N, S) sample heights
+    sigma = np.where(z >= z0, 1e4, 0.0)                                # opaque behind the plane
+    delta = np.full((N, S), (far - near) / S)
+    out = volrend(sigma, rng.uniform(0, 1, (N, S, 3)), delta, t=t)[0]
+    first = t[np.arange(N), np.argmax(z >= z0, axis=1)]                 # first sample behind
+    np.testing.assert_allclose(out["acc"], 1.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out["depth"], first, rtol=1e-12)
+    assert np.all(out["depth"] >= t_plane) and np.all(out["depth"] - t_plane < delta[:, 0])
+    assert np.ptp(t_plane) > 10 * delta[0, 0]                          # the rays differ
+
+
+class ShellField(Field):
+    """A translucent shell r0 <= |x - c| < r1 around a point c, seen by a camera at c.
+
+    Along a ray x = c + t d from the centre the field is constant, so the opacity is known:
+        sigma(x) = s(d) = 0.8 (1 + d . e)  inside the shell,  0 elsewhere,
+        rgb(x)   = (1 + d) / 2,   d = (x - c) / |x - c|,  e a fixed unit axis,
+        acc      = 1 - exp(-s(d) (r1 - r0)),   C_fg = acc (1 + d) / 2.
+    """
+
+    params, grads = {}, {}
+
+    def __init__(self, centre, r0, r1, axis=(1.0, 0.0, -0.25)):
+        self.centre, self.r0, self.r1 = np.asarray(centre, np.float32), r0, r1
+        self.axis = np.asarray(axis, np.float32) / np.linalg.norm(axis)
+
+    def direction(self, pts):
+        v = pts - self.centre                                          # (P, 3)
+        r = np.linalg.norm(v, axis=1)                                  # (P,)
+        return v / r[:, None], r
+
+    def density_along(self, d):
+        """s(d): (P, 3) unit directions -> (P,)."""
+        return 0.8 * (1 + d @ self.axis)
+
+    def density(self, pts):
+        d, r = self.direction(pts)
+        return np.where((r >= self.r0) & (r < self.r1), self.density_along(d), 0).astype(
+            np.float32)
+
+    def forward(self, pts, dirs):
+        d, _ = self.direction(pts)
+        return self.density(pts), ((1 + d) / 2).astype(np.float32), None
+
+
+class WallField(Field):
+    """An opaque half-space z >= z0 (sigma = 1e4) of one colour."""
+
+    params, grads = {}, {}
+
+    def __init__(self, z0, color=(0.8, 0.3, 0.1)):
+        self.z0, self.color = z0, np.asarray(color, np.float32)
+
+    def density(self, pts):
+        return np.where(pts[:, 2] >= self.z0, 1e4, 0).astype(np.float32)
+
+    def forward(self, pts, dirs):
+        return self.density(pts), np.broadcast_to(self.color, pts.shape).copy(), None
+
+
+class TwoTupleForward:
+    """views.py of today unpacks `sigma, rgb = model.forward(...)`, while the field interface
+    (numpynerf/fields.py) returns (sigma, rgb, cache).  This adapter drops the cache; it is
+    used only while views cannot take the 3-tuple (see views_field)."""
+
+    def __init__(self, field):
+        self.field = field
+
+    def forward(self, pts, dirs):
+        return self.field.forward(pts, dirs)[:2]
+
+    def density(self, pts):
+        return self.field.density(pts)
+
+
+def views_field(field):
+    """`field` itself when views.render_rays takes a (sigma, rgb, cache) forward, else the
+    2-tuple adapter (np.concatenate of the None caches raises ValueError in views today)."""
+    try:
+        render_rays(field, np.zeros((1, 3), np.float32), np.float32([[0, 0, 1]]), 2.0, 6.0, 4)
+    except ValueError:
+        return TwoTupleForward(field)
+    return field
+
+
+def pixel_dirs(c2w, H, W, focal):
+    """(H, W, 3) unit ray directions of the view, as views.render_image draws them."""
+    return get_rays(H, W, intrinsics(focal, H, W), c2w)[1].reshape(H, W, 3)
+
+
+def test_render_image_background_by_the_known_opacity():
+    """A whole view: acc = 1 - exp(-s(d)(r1 - r0)), C_fg = acc c, C(c_bg) = C_fg + (1-acc) c_bg.
+
+    The shell's radii sit a quarter of a sample spacing past a sample depth, so the samples
+    inside it span exactly r1 - r0 (whether a renderer samples bin starts or bin middles).
+    """
+    H, W, focal, near, far, S = 10, 12, 9.0, 2.0, 6.0, 64
+    h = (far - near) / S
+    c2w = look_at((0.3, -0.2, 0.1), (1.0, 0.5, 3.0), up=(0.0, 1.0, 0.0))
+    field = ShellField(c2w[:3, 3], near + 10.25 * h, near + 26.25 * h)   # 16 samples inside
+    model, bg = views_field(field), np.float32([0.2, 0.9, 0.4])
+    rgb_fg, _, acc = render_image(model, c2w, H, W, focal, near, far, S)
+    rgb, _, acc_bg = render_image(model, c2w, H, W, focal, near, far, S, background=bg)
+    d = pixel_dirs(c2w, H, W, focal)
+    opacity = 1 - np.exp(-field.density_along(d.reshape(-1, 3)).reshape(H, W) * 16 * h)
+    assert opacity.min() < 0.4 and opacity.max() > 0.6                 # it varies over the view
+    np.testing.assert_allclose(acc, opacity, rtol=0, atol=2e-5)
+    np.testing.assert_array_equal(acc_bg, acc)
+    np.testing.assert_allclose(rgb_fg, acc[..., None] * (1 + d) / 2, rtol=0, atol=2e-5)
+    np.testing.assert_allclose(rgb, rgb_fg + (1 - acc)[..., None] * bg, rtol=0, atol=1e-6)
+
+
+def test_render_image_depth_of_an_opaque_wall():
+    """Each pixel's depth is the distance to the wall z = z0 along its ray, t = (z0 - o_z)/d_z,
+    up to one sample spacing (the first sample behind the wall takes all the weight)."""
+    H, W, focal, near, far, S, z0 = 10, 12, 9.0, 2.0, 6.0, 128, 3.0
+    c2w = look_at((0.3, -0.2, 0.1), (1.0, 0.5, 3.0), up=(0.0, 1.0, 0.0))
+    model, bg = views_field(WallField(z0)), np.float32([0.0, 0.0, 1.0])
+    rgb, depth, acc = render_image(model, c2w, H, W, focal, near, far, S, background=bg)
+    d = pixel_dirs(c2w, H, W, focal)
+    t_wall = (z0 - c2w[2, 3]) / d[..., 2]                               # (H, W)
+    assert t_wall.min() > near and t_wall.max() < far and np.ptp(t_wall) > 0.3
+    np.testing.assert_allclose(acc, 1.0, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(rgb, np.broadcast_to([0.8, 0.3, 0.1], rgb.shape), atol=1e-5)
+    assert np.all(depth >= t_wall - 1e-4), (depth - t_wall).min()
+    assert np.all(depth - t_wall < (far - near) / S + 1e-4), (depth - t_wall).max()
