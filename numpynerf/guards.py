@@ -136,9 +136,9 @@ class StallDetector:
     i and p_1 the first PSNR fed, the run is stalled at iteration `it` when
 
         gain = best(it) - best(it0)  <  max(min_gain_db, rel_gain * (best(it) - p_1)),
-        it0  = (1 - fraction) * it      (the last evaluation at or before it)
+        it0  = the last evaluation at or before (1 - fraction) * it,
 
-    i.e. the last `fraction` of the run so far gained less than min_gain_db, and less than
+    i.e. the last `fraction` of the run so far gained less than min_gain_db, or less than
     `rel_gain` of everything gained so far.  The window grows with the run: PSNR curves rise
     about linearly in log(iterations), so a window of a fixed number of iterations sees ever
     smaller gains as the run goes on (a 333-iteration window warned at iteration 2500 of a
