@@ -109,8 +109,7 @@ class Diagnoses:
     def __init__(self, trainer: Trainer, bar: Progress):
         cfg = trainer.cfg
         self.trainer, self.bar, self.seen = trainer, bar, set()
-        self.stall = StallDetector(max(3 * cfg.eval_every, cfg.iters // 3), 0.1,
-                                   stall_advice(cfg.lr))
+        self.stall = StallDetector(hint=stall_advice(cfg.lr))     # judged on iterations done
 
     def after_evaluation(self, val: float):
         for message in (self.stall.feed(self.trainer.iteration, val),
@@ -142,7 +141,8 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
     """
     cfg, ckpt = trainer.cfg, out / "checkpoint.npz"
     timed = cfg.minutes is not None and "iters" not in args.settings   # stop on the clock only
-    bar = Progress(int(cfg.minutes * 60) if timed else cfg.iters, "train (s)" if timed else "train")
+    bar = Progress(int(cfg.minutes * 60) if timed else cfg.iters, "train (s)" if timed else "train",
+                   units={"val": "dB"})
     diagnoses, last = Diagnoses(trainer, bar), {"val": None}
 
     def on_eval(tr, result, loss):
@@ -155,8 +155,8 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
     def on_step(tr, loss):
         if tr.iteration % cfg.checkpoint_every == 0:
             tr.save(ckpt)
-        bar.update(int(tr.train_s) if timed else tr.iteration, it=tr.iteration,
-                   loss=f"{loss:.5f}", val="-" if last["val"] is None else f"{last['val']:.2f} dB")
+        bar.update(int(tr.train_s) if timed else tr.iteration, it=tr.iteration, loss=loss,
+                   val=last["val"])
         return stop.requested
 
     try:
