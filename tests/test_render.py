@@ -16,7 +16,7 @@ from numpynerf.fields import Field
 from numpynerf.gradcheck import check_backward
 from numpynerf.poses import look_at
 from numpynerf.render import volrend, volrend_backward
-from numpynerf.views import render_image, render_rays
+from numpynerf.views import render_rays, render_view
 
 
 def make_inputs(N=3, S=6, seed=0, opaque=True):
@@ -413,33 +413,8 @@ class WallField(Field):
         return self.density(pts), np.broadcast_to(self.color, pts.shape).copy(), None
 
 
-class TwoTupleForward:
-    """views.py of today unpacks `sigma, rgb = model.forward(...)`, while the field interface
-    (numpynerf/fields.py) returns (sigma, rgb, cache).  This adapter drops the cache; it is
-    used only while views cannot take the 3-tuple (see views_field)."""
-
-    def __init__(self, field):
-        self.field = field
-
-    def forward(self, pts, dirs):
-        return self.field.forward(pts, dirs)[:2]
-
-    def density(self, pts):
-        return self.field.density(pts)
-
-
-def views_field(field):
-    """`field` itself when views.render_rays takes a (sigma, rgb, cache) forward, else the
-    2-tuple adapter (np.concatenate of the None caches raises ValueError in views today)."""
-    try:
-        render_rays(field, np.zeros((1, 3), np.float32), np.float32([[0, 0, 1]]), 2.0, 6.0, 4)
-    except ValueError:
-        return TwoTupleForward(field)
-    return field
-
-
 def pixel_dirs(c2w, H, W, focal):
-    """(H, W, 3) unit ray directions of the view, as views.render_image draws them."""
+    """(H, W, 3) unit ray directions of the view, as views.render_view draws them."""
     return get_rays(H, W, intrinsics(focal, H, W), c2w)[1].reshape(H, W, 3)
 
 
@@ -453,9 +428,9 @@ def test_render_image_background_by_the_known_opacity():
     h = (far - near) / S
     c2w = look_at((0.3, -0.2, 0.1), (1.0, 0.5, 3.0), up=(0.0, 1.0, 0.0))
     field = ShellField(c2w[:3, 3], near + 10.25 * h, near + 26.25 * h)   # 16 samples inside
-    model, bg = views_field(field), np.float32([0.2, 0.9, 0.4])
-    rgb_fg, _, acc = render_image(model, c2w, H, W, focal, near, far, S)
-    rgb, _, acc_bg = render_image(model, c2w, H, W, focal, near, far, S, background=bg)
+    model, bg = (field), np.float32([0.2, 0.9, 0.4])
+    rgb_fg, _, acc = render_view(model, c2w, H, W, focal, near, far, S)
+    rgb, _, acc_bg = render_view(model, c2w, H, W, focal, near, far, S, background=bg)
     d = pixel_dirs(c2w, H, W, focal)
     opacity = 1 - np.exp(-field.density_along(d.reshape(-1, 3)).reshape(H, W) * 16 * h)
     assert opacity.min() < 0.4 and opacity.max() > 0.6                 # it varies over the view
@@ -470,8 +445,8 @@ def test_render_image_depth_of_an_opaque_wall():
     up to one sample spacing (the first sample behind the wall takes all the weight)."""
     H, W, focal, near, far, S, z0 = 10, 12, 9.0, 2.0, 6.0, 128, 3.0
     c2w = look_at((0.3, -0.2, 0.1), (1.0, 0.5, 3.0), up=(0.0, 1.0, 0.0))
-    model, bg = views_field(WallField(z0)), np.float32([0.0, 0.0, 1.0])
-    rgb, depth, acc = render_image(model, c2w, H, W, focal, near, far, S, background=bg)
+    model, bg = (WallField(z0)), np.float32([0.0, 0.0, 1.0])
+    rgb, depth, acc = render_view(model, c2w, H, W, focal, near, far, S, background=bg)
     d = pixel_dirs(c2w, H, W, focal)
     t_wall = (z0 - c2w[2, 3]) / d[..., 2]                               # (H, W)
     assert t_wall.min() > near and t_wall.max() < far and np.ptp(t_wall) > 0.3
