@@ -206,7 +206,9 @@ def write_figures(trainer: Trainer, args, out: Path, snapshots: list) -> None:
     rng = np.random.default_rng(1234)                               # not the training RNG
     o, d, _ = trainer.rays.sample_rays_per_image(96, 3, rng)      # rays of three cameras
     s = sample_rays(o, d, cfg.near, cfg.far, cfg.samples, perturb=True, rng=rng)
-    figures.plot_rays(out / "rays.png", trainer.rays.c2ws, o[s.hit], d[s.hit], s.pts)
+    kept = None if trainer.occupancy is None else \
+        trainer.occupancy.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
+    figures.plot_rays(out / "rays.png", trainer.rays.c2ws, o[s.hit], d[s.hit], s.pts, kept)
     if not args.no_video and scene.get("c2ws_test") is not None:
         views = [trainer.render_view(c2w) for c2w in scene["c2ws_test"]]
         figures.save_gif(out / "novel_views.gif", [rgb for rgb, _, _ in views])
@@ -232,14 +234,18 @@ def main(argv=None) -> int:
         return code
     val = final_score(trainer, snapshots)
     trainer.save(out / "checkpoint.npz")
+    scores = trainer.last_metrics                                   # all validation views
     metrics = {"config": cfg.to_dict(), "preset": args.preset, "params": trainer.field.n_params,
                "curve": trainer.curve, "final_val_psnr": round(val, 4),
+               "final_val_ssim": round(scores["mean_ssim"], 4),
+               "final_val_psnr_pooled": round(scores["pooled_psnr"], 4), "val_scores": scores,
                "iterations": trainer.iteration, "train_s": round(trainer.train_s, 2),
                "sec_per_iter": round(trainer.train_s / max(trainer.iteration, 1), 4),
                "effective_samples_per_ray": round(trainer.samples_per_ray, 2)}
     write_figures(trainer, args, out, snapshots)
     figures.save_json(out / "metrics.json", metrics)
-    print(f"final validation PSNR {val:.2f} dB after {trainer.iteration} iterations "
+    print(f"final validation PSNR {val:.2f} dB (mean of {scores['n_views']} views; SSIM "
+          f"{scores['mean_ssim']:.4f}) after {trainer.iteration} iterations "
           f"({trainer.train_s:.0f} s training, {metrics['sec_per_iter']:.3f} s/iter) -> {out}/")
     return 0
 

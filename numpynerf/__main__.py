@@ -1,15 +1,21 @@
 """`python -m numpynerf <command> [flags]`: the package's command line.
 
     python -m numpynerf render --checkpoint CKPT --poses POSES.npz --out DIR
+    python -m numpynerf eval --checkpoint CKPT --data DATA --split val --out DIR
+    python -m numpynerf export --checkpoint CKPT --out scene.ply
 
 `python -m numpynerf <command> --help` lists a command's flags.  Training lives in
 demos/train_lego.py, which writes the checkpoint that `render` reads.
 """
 from __future__ import annotations
 
+import importlib
 import sys
 
-COMMANDS = {"render": "novel views (PNGs and a GIF) of a trained NeRF checkpoint"}
+COMMANDS = {"render": "novel views (PNGs and a GIF) of a trained NeRF checkpoint",
+            "eval": "PSNR and SSIM of a checkpoint on a split, as the papers report them",
+            "export": "the surface of a checkpoint as a coloured point cloud (.ply)"}
+MODULES = {"render": "render_cli", "eval": "eval_cli", "export": "export_cli"}
 
 
 def usage() -> str:
@@ -28,10 +34,9 @@ def main(argv=None) -> int:
         problem = f"unknown command {argv[0]!r}" if argv else "no command given"
         print(f"{usage()}\n\nerror: {problem}", file=sys.stderr)
         return 2
-    if argv[0] == "render":
-        from .render_cli import main as render      # imported here: matplotlib loads slowly
-        return render(argv[1:])
-    raise AssertionError(f"command {argv[0]!r} is listed but not dispatched")
+    # imported here, not at the top: matplotlib loads slowly
+    module = importlib.import_module(f"numpynerf.{MODULES[argv[0]]}")
+    return module.main(argv[1:])
 
 
 if __name__ == "__main__":

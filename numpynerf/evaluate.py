@@ -12,6 +12,7 @@ and is not computed here.
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 
@@ -96,3 +97,24 @@ def print_table(metrics: dict, file=None, max_rows: int = 10) -> None:
     extra = f"  {np.mean(seconds):8.2f}" if seconds else ""
     print(f"{'mean':>6}  {metrics['mean_psnr']:9.2f}  {metrics['mean_ssim']:6.4f}{extra}"
           f"   over {n} views", file=file)
+
+
+def render_and_score(render, c2ws, truths):
+    """Render each camera with `render` (c2w -> rgb (H, W, 3), depth, acc) and score it.
+
+    The one evaluation of the project: the demo's final validation score and
+    `python -m numpynerf eval` both call it.
+    Returns:
+        metrics: score_views' dict plus "render_s" (seconds per view) and
+            "pooled_psnr" (the PSNR of the mean MSE over all views, the older convention).
+        preds: the rendered views, (H, W, 3) float32 each.
+    """
+    preds, seconds = [], []
+    for c2w in c2ws:
+        t0 = time.perf_counter()
+        preds.append(render(c2w)[0])
+        seconds.append(round(time.perf_counter() - t0, 4))
+    metrics = score_views(preds, truths)
+    mse = np.mean([np.mean(np.square(p.astype(np.float64) - t)) for p, t in zip(preds, truths)])
+    metrics.update(render_s=seconds, pooled_psnr=float(-10 * np.log10(max(mse, 1e-30))))
+    return metrics, preds

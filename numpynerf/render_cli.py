@@ -3,16 +3,19 @@
     python -m numpynerf render --checkpoint outputs/train_lego/checkpoint.npz \\
         --poses data/lego_200x200.npz --out outputs/render --resolution 200 --depth
 
-For each camera-to-world matrix c2w in the pose file (key c2ws, or c2ws_test of a lego npz):
-    rays through every pixel -> samples on [near, far] -> MLP -> volume rendering (NeRF Eq. 3)
+For each camera-to-world matrix c2w in the pose file (key c2ws, or c2ws_test of a lego npz;
+or a Blender transforms_*.json, e.g. transforms_test.json):
+    rays through every pixel -> samples on [near, far] -> field -> volume rendering (NeRF Eq. 3)
 with views.render_view, `--chunk` rays at a time, so memory stays bounded at any resolution.
 Writes OUT/000.png, 001.png, ... and OUT/video.gif; with --depth also OUT/depth_000.png, ...
-and OUT/depth.gif (near = white, far = black).  Each PNG is written atomically as soon as it is
+and OUT/depth.gif (near = white, far = black) and the raw expected depth of each pixel as
+OUT/depth_000.npy, ... ((H, W) float32, in scene units along the ray).  Each PNG is written atomically as soon as it is
 rendered, and a rerun skips the frames already on disk: a killed render loses at most one frame.
 """
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -32,8 +35,9 @@ def parse_args(argv):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", required=True, metavar="CKPT",
                    help="a checkpoint of demos/train_lego.py")
-    p.add_argument("--poses", required=True, metavar="POSES.npz",
-                   help="npz with c2ws (N, 4, 4) and focal (px at 200 px); a lego npz works too")
+    p.add_argument("--poses", required=True, metavar="POSES",
+                   help="npz with c2ws (N, 4, 4) and focal (px at 200 px; a lego npz works "
+                        "too), or a Blender transforms_*.json")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the PNGs and GIFs")
     p.add_argument("--resolution", type=cli.positive_int, metavar="R",
                    help="image size in px (default: the checkpoint's training resolution)")
@@ -62,6 +66,19 @@ def load_model(path):
         raise cli.UsageError(f"--checkpoint {e}") from None
 
 
+def load_pose_file(path):
+    """Cameras of a pose .npz (c2ws or c2ws_test, focal at 200 px) or a Blender
+    transforms_*.json (OpenGL poses converted; focal from camera_angle_x at its images' width).
+
+    Returns c2ws (N, 4, 4) float32, focal (px), width (the image width that focal is for).
+    """
+    if str(path).lower().endswith(".json"):
+        from .blender import load_blender_poses
+        return load_blender_poses(path)
+    c2ws, focal = data.load_poses(path)
+    return c2ws, focal, POSES_RESOLUTION
+
+
 def frame_paths(out: Path, i: int, depth: bool) -> list:
     """The PNGs of frame i: [OUT/iii.png] plus OUT/depth_iii.png with --depth."""
     return [out / f"{i:03d}.png"] + ([out / f"depth_{i:03d}.png"] if depth else [])
@@ -87,8 +104,17 @@ def render_frames(field, c2ws, todo, view: dict, out: Path, depth: bool) -> None
         figures.save_png(paths[0], rgb)
         if depth:
             figures.save_png(paths[1], depth_to_image(z, acc, view["near"], view["far"]))
+            save_npy(out / f"depth_{i:03d}.npy", z)
         bar.update(n, frame=i)
     bar.close()
+
+
+def save_npy(path: Path, array: np.ndarray) -> None:
+    """np.save, atomically (a temporary file renamed onto path)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        np.save(f, array)
+    os.replace(tmp, path)
 
 
 def write_gifs(out: Path, n_frames: int, depth: bool, fps: int) -> None:
@@ -103,12 +129,12 @@ def render(args) -> int:
     """Load, skip the frames on disk, render the rest, write the GIFs."""
     field, cfg, occupancy = load_model(args.checkpoint)
     try:
-        c2ws, focal = data.load_poses(args.poses)
+        c2ws, focal, width = load_pose_file(args.poses)
     except data.DataError as e:                          # it names the file and the key
         raise data.DataError(f"--poses {e}") from None
     out = cli.output_dir(args.out, "--out")
     res = args.resolution or cfg.resolution
-    view = view_settings(cfg, res, res, focal * res / POSES_RESOLUTION, occupancy)
+    view = view_settings(cfg, res, res, focal * res / width, occupancy)
     view.update(n_samples=args.samples or cfg.samples, chunk=args.chunk)
     if args.background is not None:
         view["background"] = np.asarray(args.background, np.float32)

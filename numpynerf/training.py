@@ -24,6 +24,7 @@ import numpy as np
 from .cameras import intrinsics
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import ARCH_KEYS, NeRFConfig, data_fingerprint
+from .evaluate import render_and_score
 from .guards import NonFiniteGuard, lower_lr_advice
 from .losses import image_psnr, mse_backward, mse_forward, psnr
 from .models import NeRFMLP
@@ -72,6 +73,7 @@ class Trainer:
         self.guard = NonFiniteGuard(self.field.params, self.field.grads, self.opt,
                                     advice=self.divergence_advice)
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
+        self.last_metrics = None      # evaluate.render_and_score's dict of the last evaluate()
 
     def divergence_advice(self, lr: float) -> str:
         advice = lower_lr_advice(lr)
@@ -186,16 +188,22 @@ class Trainer:
         return render_view(self.field, c2w, **self.view_settings())
 
     def evaluate(self, n_views: int | None = None):
-        """PSNR over whole validation images (the first n_views, or all).  Returns (psnr, first).
+        """Score whole validation views (the first n_views, or all) as the papers do.
 
-        The first view's opacity is kept in `last_acc` (H, W) for guards.collapse_check.
+        Returns (mean PSNR over the views, the first view's rgb).  The full scores (per-view
+        PSNR and SSIM, means, render seconds; evaluate.render_and_score) are kept in
+        `last_metrics`, the first view's opacity in `last_acc` (H, W) for guards.collapse_check.
         """
         images, c2ws = self.scene["images_val"], self.scene["c2ws_val"]
         n = len(images) if n_views is None else min(n_views, len(images))
-        views = [self.render_view(c2ws[i]) for i in range(n)]             # (rgb, depth, acc)
+        views = []
+
+        def render(c2w):
+            views.append(self.render_view(c2w))                       # (rgb, depth, acc)
+            return views[-1]
+        self.last_metrics, _ = render_and_score(render, c2ws[:n], images[:n])
         self.last_acc = views[0][2]
-        mse = np.mean([np.mean((v[0] - images[i]) ** 2) for i, v in enumerate(views)])
-        return psnr(mse), views[0][0]
+        return self.last_metrics["mean_psnr"], views[0][0]
 
     @property
     def samples_per_ray(self) -> float:

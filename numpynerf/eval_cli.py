@@ -1,0 +1,79 @@
+"""`python -m numpynerf eval`: score a trained field the way the papers do (PSNR and SSIM).
+
+    python -m numpynerf eval --checkpoint outputs/train_lego/checkpoint.npz \\
+        --data ../shared/data/lego_blender_200 --split val --out outputs/eval
+
+Renders every view of the split (or the first --views K) at --resolution (default: the
+checkpoint's) over --background (default: the checkpoint's), scores each against its image
+(numpynerf.evaluate: per-view PSNR and SSIM, then their means) and writes OUT/metrics.json,
+OUT/compare.png (prediction | truth | absolute error for a few views) and a short table.
+--data takes a lego .npz (val split only: its test split has poses but no images) or a
+Blender scene folder (val, or test where the folder has transforms_test.json).
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from . import cli, data, figures
+from .evaluate import compare_figure, print_table, render_and_score
+from .render_cli import load_model
+from .training import view_settings
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m numpynerf eval", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", required=True, help="a checkpoint of demos/train_lego.py")
+    p.add_argument("--data", help="lego .npz or Blender folder (default: the data lookup)")
+    p.add_argument("--split", choices=["val", "test"], default="val")
+    p.add_argument("--resolution", type=cli.positive_int, help="px (default: the checkpoint's)")
+    p.add_argument("--background", type=cli.background_color,
+                   help="black, white or R,G,B (default: the checkpoint's)")
+    p.add_argument("--views", type=cli.positive_int, help="score the first K views only")
+    p.add_argument("--out", required=True, help="folder for metrics.json and compare.png")
+    return p.parse_args(argv)
+
+
+def split_of(scene: dict, split: str, where: str):
+    """(images, c2ws) of the split, or DataError saying why there are none."""
+    images = scene.get(f"images_{split}")
+    if images is None or len(images) == 0:
+        raise data.DataError(f"--split {split}: {where} has no {split} images (a lego .npz has "
+                             "only val images; a Blender folder needs transforms_test.json)")
+    return images, scene[f"c2ws_{split}"]
+
+
+def evaluate(args) -> int:
+    field, cfg, occupancy = load_model(args.checkpoint)
+    res = args.resolution or cfg.resolution
+    background = cfg.background if args.background is None else args.background
+    scene, origin = data.load_scene(args.data, res, background=background)
+    print(origin)
+    images, c2ws = split_of(scene, args.split, origin.split("  ")[0].removeprefix("data: "))
+    k = len(images) if args.views is None else min(args.views, len(images))
+    view = view_settings(cfg.replace(background=background), res, res, scene["focal"], occupancy)
+    out = cli.output_dir(args.out, "--out")
+    metrics, preds = render_and_score(lambda c2w: _render(field, c2w, view), c2ws[:k], images[:k])
+    metrics.update(checkpoint=str(args.checkpoint), data=origin, split=args.split,
+                   resolution=res, background=list(background))
+    figures.save_json(out / "metrics.json", metrics)
+    compare_figure(out / "compare.png", preds, images[:k])
+    print_table(metrics)
+    print(f"mean PSNR {metrics['mean_psnr']:.2f} dB, mean SSIM {metrics['mean_ssim']:.4f} over "
+          f"{k} {args.split} views -> {out}/")
+    return 0
+
+
+def _render(field, c2w, view):
+    from .views import render_view
+    return render_view(field, np.asarray(c2w), **view)
+
+
+def main(argv=None) -> int:
+    try:
+        args = parse_args(argv)
+    except SystemExit as e:
+        return e.code
+    return cli.run(lambda: evaluate(args))

@@ -1,0 +1,71 @@
+"""`python -m numpynerf export`: a trained field's surface as a coloured point cloud (PLY).
+
+    python -m numpynerf export --checkpoint outputs/train_lego/checkpoint.npz --out scene.ply
+
+The scene box [-b, b]^3 is sampled at the centres of R^3 cells; a cell whose opacity
+1 - exp(-sigma h) crosses --threshold and that has an empty neighbour is a surface point,
+coloured by the field (numpynerf.export.surface_points).  With an occupancy grid in the
+checkpoint, points in its empty cells are not evaluated (sigma = 0 there, as in rendering).
+MeshLab, Blender (File > Import > PLY) and CloudCompare open the file.
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from . import cli
+from .export import surface_points, write_ply
+from .pipeline import in_slices
+from .render_cli import load_model
+
+
+class SkipEmpty:
+    """A field whose density is 0 in the occupancy grid's empty cells, without evaluating them
+    there (the same skipping as rendering); colour comes from the field itself."""
+
+    def __init__(self, field, occupancy):
+        self.field, self.occupancy = field, occupancy
+
+    def density(self, pts):
+        sigma = np.zeros(len(pts), np.float32)
+        keep = np.flatnonzero(self.occupancy.query(pts))
+        if len(keep):
+            sigma[keep] = in_slices(self.field.density, pts[keep])
+        return sigma
+
+    def forward(self, pts, dirs):
+        return self.field.forward(pts, dirs)
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m numpynerf export", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", required=True, help="a checkpoint of demos/train_lego.py")
+    p.add_argument("--out", required=True, help="the .ply file to write")
+    p.add_argument("--resolution", type=cli.positive_int, default=128,
+                   help="cells per side of the sampling grid (default 128)")
+    p.add_argument("--threshold", type=cli.open_unit_float, default=0.5,
+                   help="opacity of a cell that counts as solid (default 0.5)")
+    return p.parse_args(argv)
+
+
+def export(args) -> int:
+    field, cfg, occupancy = load_model(args.checkpoint)
+    source = field if occupancy is None else SkipEmpty(field, occupancy)
+    xyz, rgb = surface_points(source, cfg.box, args.resolution, args.threshold)
+    if not len(xyz):
+        raise cli.UsageError(f"--threshold {args.threshold}: no cell of {args.checkpoint} is "
+                             "that opaque; try a lower threshold")
+    write_ply(args.out, xyz, rgb)
+    print(f"{len(xyz)} surface points ({args.resolution}^3 cells over [-{cfg.box:g}, "
+          f"{cfg.box:g}]^3) -> {args.out}")
+    return 0
+
+
+def main(argv=None) -> int:
+    try:
+        args = parse_args(argv)
+    except SystemExit as e:
+        return e.code
+    return cli.run(lambda: export(args))
