@@ -1,4 +1,8 @@
 """Shared test helpers."""
+import os
+
+import pytest
+
 from numpynerf.config import NeRFConfig
 
 # The settings the small training tests were written for: dense sampling (no occupancy grid),
@@ -10,3 +14,16 @@ PLAIN = dict(rays=4096, samples=32, lr=5e-4, lr_final=None, schedule="constant",
 def plain_config(**overrides) -> NeRFConfig:
     """NeRFConfig with PLAIN under `overrides`; an unknown key raises ValueError."""
     return NeRFConfig.preset("cpu", **{**PLAIN, **overrides})
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_cache(tmp_path_factory):
+    """Blender folders cache their prepared arrays ($NUMPYNERF_CACHE, else ~/.cache): tests
+    (and the demos they start) write theirs to a temporary folder instead."""
+    old = os.environ.get("NUMPYNERF_CACHE")
+    os.environ["NUMPYNERF_CACHE"] = str(tmp_path_factory.mktemp("numpynerf_cache"))
+    yield
+    if old is None:
+        os.environ.pop("NUMPYNERF_CACHE", None)
+    else:
+        os.environ["NUMPYNERF_CACHE"] = old

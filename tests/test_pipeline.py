@@ -1,0 +1,123 @@
+"""The one render path: the whole training step's gradient through occupancy compaction, in
+float64 against finite differences; rays that miss the box; the background; chunking."""
+import numpy as np
+import pytest
+
+from numpynerf import pipeline
+from numpynerf.gradcheck import check_params
+from numpynerf.losses import mse_backward, mse_forward
+from numpynerf.models import NeRFMLP
+from numpynerf.occupancy import OccupancyGrid
+from numpynerf.pipeline import render_batch, render_batch_backward
+from numpynerf.poses import look_at
+from numpynerf.scenes import SceneField
+from numpynerf.cameras import get_rays, intrinsics
+
+
+def some_rays(rng, n=12, dtype=np.float64):
+    """n rays from a camera at (3, -3, 2.5): most cross the box [-1, 1]^3, the last 3 point
+    away from it and miss."""
+    o = np.broadcast_to(np.array([3.0, -3.0, 2.5]), (n, 3)).copy()
+    d = -o + rng.normal(0, 0.6, (n, 3))
+    d[-3:] = o[-3:] + rng.normal(0, 0.2, (3, 3))                # away from the origin
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return o.astype(dtype), d.astype(dtype)
+
+
+def half_empty_grid(rng, R=4, box=1.0):
+    """A grid over [-box, box]^3 whose cells are occupied at random (about half)."""
+    grid = OccupancyGrid(R, -box, box)
+    grid.occupied = rng.random((R, R, R)) < 0.5
+    grid.updates = 1
+    return grid
+
+
+def test_whole_training_step_matches_finite_differences():
+    """params -> samples -> compaction with a grid that drops some samples -> field ->
+    scatter -> volrend -> MSE: the analytic gradient of the loss, checked in float64."""
+    rng = np.random.default_rng(3)
+    field = NeRFMLP(L_x=2, L_d=1, width=8, depth=3, skip=2, color_width=6,
+                    density_activation="softplus", seed=2, dtype=np.float64)
+    o, d = some_rays(rng)
+    target = rng.random((len(o), 3))
+    grid = half_empty_grid(rng)
+    kw = dict(near=2.0, far=7.0, n_samples=16, occupancy=grid, box=1.0, perturb=False)
+
+    def loss():
+        rgb, _ = render_batch(field, o, d, **kw)
+        return mse_forward(rgb, target)[0]
+
+    field.zero_grad()
+    rgb, cache = render_batch(field, o, d, **kw)
+    assert 0 < cache["points"] < len(cache["hit"]) * 16         # the grid dropped samples
+    assert len(cache["hit"]) < len(o)                            # and some rays miss the box
+    _, loss_cache = mse_forward(rgb, target)
+    render_batch_backward(mse_backward(1.0, loss_cache), cache)
+    result = check_params(loss, field.params, field.grads, n_random=3)
+    assert result.passed, result.failures
+
+
+def test_a_wrong_gather_fails_the_check(monkeypatch):
+    """Scatter's adjoint must gather the kept samples; gathering shifted ones is caught."""
+    rng = np.random.default_rng(4)
+    field = NeRFMLP(L_x=1, L_d=1, width=6, depth=2, skip=0, color_width=4,
+                    density_activation="softplus", seed=0, dtype=np.float64)
+    o, d = some_rays(rng)
+    target, grid = rng.random((len(o), 3)), half_empty_grid(rng)
+    kw = dict(near=2.0, far=7.0, n_samples=16, occupancy=grid, box=1.0, perturb=False)
+    real = pipeline.field_backward
+
+    def shifted(dsigma, drgb, cache):
+        f, keep, f_cache = cache
+        real(dsigma, drgb, (f, None if keep is None else (keep + 1) % dsigma.size, f_cache))
+    monkeypatch.setattr(pipeline, "field_backward", shifted)
+    field.zero_grad()
+    rgb, cache = render_batch(field, o, d, **kw)
+    render_batch_backward(mse_backward(1.0, mse_forward(rgb, target)[1]), cache)
+    loss = lambda: mse_forward(render_batch(field, o, d, **kw)[0], target)[0]   # noqa: E731
+    assert not check_params(loss, field.params, field.grads, n_random=2).passed
+
+
+def test_missed_rays_get_the_background_and_hit_rays_composite_it():
+    """C = C_fg + (1 - acc) c_bg for rays through the box; a ray that misses it is c_bg."""
+    rng = np.random.default_rng(5)
+    o, d = some_rays(rng, n=40, dtype=np.float32)
+    bg = np.float32([0.2, 0.9, 0.4])
+    kw = dict(near=2.0, far=8.0, n_samples=64, box=1.5, perturb=False)
+    black, cache = render_batch(SceneField(), o, d, **kw)
+    colour, _ = render_batch(SceneField(), o, d, background=bg, **kw)
+    missed = np.setdiff1d(np.arange(len(o)), cache["hit"])
+    assert len(missed) == 3
+    np.testing.assert_array_equal(colour[missed], np.broadcast_to(bg, (3, 3)))
+    np.testing.assert_array_equal(black[missed], 0)
+    acc = pipeline.volrend(*_dense(o[cache["hit"]], d[cache["hit"]], kw))[0]["acc"]
+    np.testing.assert_allclose(colour[cache["hit"]],
+                               black[cache["hit"]] + (1 - acc)[:, None] * bg, atol=1e-6)
+
+
+def _dense(o, d, kw):
+    """sigma, rgb, delta of the scene at the samples render_batch takes (for acc)."""
+    s = pipeline.sample_rays(o, d, kw["near"], kw["far"], kw["n_samples"], kw["box"])
+    sigma, rgb, _ = pipeline.field_forward(SceneField(), s.pts, s.dirs, None, grad=False)
+    return sigma, rgb, s.delta
+
+
+@pytest.mark.parametrize("occupied", [False, True])
+def test_views_and_training_render_the_same_pixels(occupied):
+    """views.render_rays (chunks, groups, early termination off) and render_batch share the
+    sampler, the compaction and the scatter: without jitter they give the same colours."""
+    from numpynerf.views import render_rays
+    rng = np.random.default_rng(6)
+    c2w = look_at(np.array([2.5, -2.5, 2.0]))
+    o, d = get_rays(12, 12, intrinsics(16.0, 12, 12), c2w)
+    o, d = o.astype(np.float32), d.astype(np.float32)
+    grid = None
+    if occupied:
+        grid = OccupancyGrid(16, -1.5, 1.5, delta=0.05)
+        grid.update(SceneField().density, rng, fraction=1.0)
+    box = 1.5 if occupied else None
+    a = render_rays(SceneField(), o, d, 2.0, 6.0, 48, occupancy=grid, box=box, t_stop=0.0,
+                    chunk=50, group=7)["rgb"]
+    b, _ = render_batch(SceneField(), o, d, 2.0, 6.0, 48, occupancy=grid, box=box,
+                        perturb=False)
+    np.testing.assert_allclose(a, b, atol=2e-6)
