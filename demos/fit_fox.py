@@ -13,19 +13,10 @@ import sys
 from dataclasses import asdict
 
 from numpynerf import cli, figures, images
-from numpynerf.field2d import FitConfig, fit_image
+from numpynerf.field2d import FIT_PRESETS, FitConfig, fit_image
 from numpynerf.guards import StallDetector, TrainingDiverged, stall_advice
 from numpynerf.progress import Progress
 
-PRESETS = {
-    # The assignment: PE L=10 -> 3 x [Linear 256 + ReLU] -> Linear 3 -> Sigmoid, Adam 1e-2.
-    "cs180": dict(iters=2000, batch=10000, lr=1e-2, schedule="constant", lr_final=None,
-                  L=10, width=256, layers=3),
-    # Ours for the best PSNR in ~136 s of training on a 2-core CPU (see README).
-    # Narrower, one layer deeper, half the batch: 3x the steps of cs180 in the same time.
-    "fast": dict(iters=6000, batch=5000, lr=1e-2, schedule="cosine", lr_final=1e-4,
-                 L=12, width=128, layers=4),
-}
 EXIT_CODES = """exit codes:
   0    done
   2    a bad flag or image (one line on stderr says which)
@@ -39,7 +30,7 @@ def parse_args(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--image", help="image to fit (default: $NUMPYNERF_DATA/fox.jpg, "
                    "data/fox.jpg, else a sample photo shipped with matplotlib)")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="cs180")
+    p.add_argument("--preset", choices=sorted(FIT_PRESETS), default="cs180")
     p.add_argument("--iters", type=cli.positive_int)
     p.add_argument("--batch", type=cli.positive_int)
     p.add_argument("--lr", type=cli.positive_float)
@@ -56,11 +47,10 @@ def parse_args(argv=None):
 
 def make_config(args) -> FitConfig:
     """The preset, then every flag given explicitly on top of it."""
-    values = dict(PRESETS[args.preset])
-    for key in ("iters", "batch", "lr", "lr_final", "schedule", "L", "width", "layers"):
-        if getattr(args, key) is not None:
-            values[key] = getattr(args, key)
-    return FitConfig(seed=args.seed, eval_every=args.eval_every, **values)
+    given = {key: getattr(args, key) for key in ("iters", "batch", "lr", "lr_final", "schedule",
+                                                 "L", "width", "layers")
+             if getattr(args, key) is not None}
+    return FitConfig.preset(args.preset, seed=args.seed, eval_every=args.eval_every, **given)
 
 
 def main(argv=None) -> int:

@@ -23,8 +23,7 @@ import numpy as np
 from numpynerf import cli, data, figures
 from numpynerf.checkpoint import CheckpointError, load_checkpoint, prev_path
 from numpynerf.config import PRESETS, NeRFConfig
-from numpynerf.guards import (DeferredInterrupt, StallDetector, TrainingDiverged,
-                              collapse_check, stall_advice)
+from numpynerf.guards import DeferredInterrupt, RunWarnings, TrainingDiverged
 from numpynerf.loop import train
 from numpynerf.pipeline import sample_rays
 from numpynerf.progress import Progress
@@ -103,28 +102,6 @@ def warn(bar: Progress, message: str):
     print(("\n" if bar.tty else "") + f"warning: {message}", file=sys.stderr, flush=True)
 
 
-class Diagnoses:
-    """The warnings of one run, each printed once: stall, density collapse, skipped steps."""
-
-    def __init__(self, trainer: Trainer, bar: Progress):
-        cfg = trainer.cfg
-        self.trainer, self.bar, self.seen = trainer, bar, set()
-        self.stall = StallDetector(hint=stall_advice(cfg.lr))     # judged on iterations done
-
-    def after_evaluation(self, val: float):
-        for message in (self.stall.feed(self.trainer.iteration, val),
-                        collapse_check(self.trainer.last_acc)):
-            if message and message.split(":")[0] not in self.seen:
-                self.seen.add(message.split(":")[0])
-                warn(self.bar, message)
-
-    def at_end(self):
-        guard = self.trainer.guard
-        if guard.skipped:
-            warn(self.bar, f"{guard.skipped} steps skipped for NaN/inf and undone (last: "
-                           f"{guard.last_problem})")
-
-
 def resume_command(args, out: Path) -> str:
     words = [sys.executable, sys.argv[0], "--resume", "--out", str(out)]
     words += ["--data", args.data] if args.data else []
@@ -143,7 +120,7 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
     timed = cfg.minutes is not None and "iters" not in args.settings   # stop on the clock only
     bar = Progress(int(cfg.minutes * 60) if timed else cfg.iters, "train (s)" if timed else "train",
                    units={"val": "dB"})
-    diagnoses, last = Diagnoses(trainer, bar), {"val": None}
+    diagnoses, last = RunWarnings(trainer, lambda message: warn(bar, message)), {"val": None}
 
     def on_eval(tr, result, loss):
         val, view = result

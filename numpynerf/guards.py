@@ -205,6 +205,29 @@ def collapse_check(acc: np.ndarray) -> str | None:
     return None
 
 
+class RunWarnings:
+    """The warnings of one NeRF run, each kind printed once: a stall, a density collapse,
+    steps skipped for NaN/inf.  `emit(message)` prints one (the demo keeps it clear of its
+    progress bar)."""
+
+    def __init__(self, trainer, emit):
+        self.trainer, self.emit, self.seen = trainer, emit, set()
+        self.stall = StallDetector(hint=stall_advice(trainer.cfg.lr))   # judged on iterations done
+
+    def after_evaluation(self, val: float):
+        for message in (self.stall.feed(self.trainer.iteration, val),
+                        collapse_check(self.trainer.last_acc)):
+            if message and message.split(":")[0] not in self.seen:
+                self.seen.add(message.split(":")[0])
+                self.emit(message)
+
+    def at_end(self):
+        guard = self.trainer.guard
+        if guard.skipped:
+            self.emit(f"{guard.skipped} steps skipped for NaN/inf and undone (last: "
+                      f"{guard.last_problem})")
+
+
 class DeferredInterrupt:
     """Ctrl-C (SIGINT) sets `requested` instead of stopping mid-step; a second one stops at once.
 

@@ -98,9 +98,8 @@ class OccupancyGrid:
     @classmethod
     def from_state(cls, state: dict) -> "OccupancyGrid":
         settings = state["occupancy/settings"]
-        R, lo, hi, delta, threshold, decay = settings[:6]
-        adaptive = bool(settings[6]) if len(settings) > 6 else False    # older checkpoints
-        grid = cls(int(R), lo, hi, delta, threshold, decay, adaptive)
+        R, lo, hi, delta, threshold, decay, adaptive = settings
+        grid = cls(int(R), lo, hi, delta, threshold, decay, bool(adaptive))
         grid.density[...] = state["occupancy/density"]
         grid.occupied[...] = state["occupancy/occupied"]
         grid.updates = int(state["occupancy/updates"])
