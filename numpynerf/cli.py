@@ -87,6 +87,16 @@ def output_dir(path, flag: str = "--out") -> Path:
     return path
 
 
+def command(parse_args, action, argv) -> int:
+    """A `python -m numpynerf` command: parse argv (argparse's own exit code for --help or a
+    bad flag, after it printed why), then run(action(args))."""
+    try:
+        args = parse_args(argv)
+    except SystemExit as e:
+        return e.code
+    return run(lambda: action(args))
+
+
 def run(main) -> int:
     """Call main(); turn expected failures into one line on stderr and an exit code."""
     from .checkpoint import CheckpointError

@@ -72,8 +72,5 @@ def _render(field, c2w, view):
 
 
 def main(argv=None) -> int:
-    try:
-        args = parse_args(argv)
-    except SystemExit as e:
-        return e.code
-    return cli.run(lambda: evaluate(args))
+    """`python -m numpynerf eval ...`; returns the exit code (2 for bad input)."""
+    return cli.command(parse_args, evaluate, argv)

@@ -64,8 +64,5 @@ def export(args) -> int:
 
 
 def main(argv=None) -> int:
-    try:
-        args = parse_args(argv)
-    except SystemExit as e:
-        return e.code
-    return cli.run(lambda: export(args))
+    """`python -m numpynerf export ...`; returns the exit code (2 for bad input)."""
+    return cli.command(parse_args, export, argv)

@@ -156,8 +156,4 @@ def render(args) -> int:
 
 def main(argv=None) -> int:
     """`python -m numpynerf render ...`; returns the exit code (2 for bad input)."""
-    try:
-        args = parse_args(argv)
-    except SystemExit as e:            # argparse has printed usage and its error (or --help)
-        return e.code
-    return cli.run(lambda: render(args))
+    return cli.command(parse_args, render, argv)
