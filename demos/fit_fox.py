@@ -42,6 +42,8 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-every", type=cli.positive_int, default=100)
     p.add_argument("--out", default="outputs/fit_fox")
+    p.add_argument("--results", metavar="JSON", help="also write the headline numbers to this "
+                   "small JSON (and the fit, at half size, beside it as .png)")
     return p.parse_args(argv)
 
 
@@ -82,6 +84,11 @@ def main(argv=None) -> int:
                "final_psnr": result.curve[-1]["psnr"], "train_s": round(result.train_s, 3),
                "sec_per_iter": round(result.train_s / cfg.iters, 5)}
     figures.save_json(out / "metrics.json", metrics)
+    if args.results:
+        half = final[: H - H % 2, : W - W % 2].reshape(H // 2, 2, W // 2, 2, 3).mean(axis=(1, 3))
+        figures.save_result(args.results, {k: metrics[k] for k in (
+            "final_psnr", "train_s", "sec_per_iter", "params")} | {
+            "preset": args.preset, "iters": cfg.iters, "image": origin}, half)
     figures.save_png(out / "final.png", final)
     figures.plot_curves(out / "psnr.png", {"whole image": ([c["train_s"] for c in result.curve],
                         [c["psnr"] for c in result.curve])}, "training seconds",

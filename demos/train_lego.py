@@ -49,6 +49,8 @@ def parse_args(argv=None):
                    "its configuration (flags given override it; the model's must match)")
     p.add_argument("--no-video", action="store_true", help="skip the novel-view GIF")
     p.add_argument("--out", default="outputs/train_lego")
+    p.add_argument("--results", metavar="JSON", help="also write the headline numbers to this "
+                   "small JSON (and a validation view beside it as .png), e.g. docs/results/...")
     names = cli.add_config_flags(p.add_argument_group("settings (numpynerf.config.NeRFConfig; "
                                                       "default: the preset's)"), NeRFConfig)
     args = p.parse_args(argv)
@@ -221,6 +223,13 @@ def main(argv=None) -> int:
                "effective_samples_per_ray": round(trainer.samples_per_ray, 2)}
     write_figures(trainer, args, out, snapshots)
     figures.save_json(out / "metrics.json", metrics)
+    if args.results:
+        figures.save_result(args.results, {k: metrics[k] for k in (
+            "final_val_psnr", "final_val_ssim", "final_val_psnr_pooled", "iterations",
+            "train_s", "sec_per_iter", "effective_samples_per_ray", "params")} | {
+            "preset": args.preset, "field": cfg.field, "resolution": cfg.resolution,
+            "minutes": cfg.minutes, "data": trainer.scene["origin"]},
+            np.concatenate([snapshots[-1][1], trainer.scene["images_val"][0]], axis=1))
     print(f"final validation PSNR {val:.2f} dB (mean of {scores['n_views']} views; SSIM "
           f"{scores['mean_ssim']:.4f}) after {trainer.iteration} iterations "
           f"({trainer.train_s:.0f} s training, {metrics['sec_per_iter']:.3f} s/iter) -> {out}/")

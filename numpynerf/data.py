@@ -310,19 +310,21 @@ def load_scene(data=None, resolution: int = 100, synthetic: bool = False, backgr
             black, the npz's own background).  An npz is over black already.
     Returns:
         scene: dict as load_lego returns (float32 images, focal, H, W, ...).
-        origin: one line saying where the scene came from, for the user.
+        origin: one line saying where the scene came from, for the user (also scene["origin"]).
     """
     from . import scenes
     if not synthetic and data is not None and Path(data).expanduser().is_dir():
         from .blender import load_blender
         scene = load_blender(Path(data).expanduser(), resolution,
                              background=(0, 0, 0) if background is None else background)
-        return scene, f"data: {data}  [Blender folder, {flag} flag]"
+        scene["origin"] = f"data: {data}  [Blender folder, {flag} flag]"
+        return scene, scene["origin"]
     path, source = (None, None) if synthetic else locate_data_file("lego_200x200.npz", data, flag)
     if path is None:
         note = "" if synthetic else " (no lego_200x200.npz found)"
         scene = scenes.training_scene(H=resolution, W=resolution)
-        return scene, f"data: built-in synthetic scene at {resolution} px{note}"
+        scene["origin"] = f"data: built-in synthetic scene at {resolution} px{note}"
+        return scene, scene["origin"]
     scene = load_lego(path)
     if scene["H"] != scene["W"] or scene["H"] % resolution:
         raise DataError(f"--resolution {resolution}: must divide the stored size "
@@ -331,4 +333,5 @@ def load_scene(data=None, resolution: int = 100, synthetic: bool = False, backgr
     for k in ("images_train", "images_val"):
         scene[k], focal = downsample(scene[k], scene["focal"], factor)
     scene["focal"], scene["H"], scene["W"] = focal, resolution, resolution
-    return scene, f"data: {path}  [{source}]"
+    scene["origin"] = f"data: {path}  [{source}]"
+    return scene, scene["origin"]

@@ -59,6 +59,38 @@ def save_json(path, obj) -> None:
     _atomic(path, write, ".json")
 
 
+def save_result(path, values: dict, image=None) -> None:
+    """A measured result for the README: a small JSON under docs/results/ (and a small PNG).
+
+    `values` holds the headline numbers (the README quotes them and names the file; a test
+    checks that they agree).  Added: the command line that measured them, the date, the
+    machine (CPU model, cores, load average) and the numpy version.  `image`, if given, is
+    written beside the JSON as the same name with .png (e.g. for docs/make_teaser.py).
+    """
+    import datetime
+    import platform
+    import sys
+    path = Path(path)
+    cpu = next((line.split(":", 1)[1].strip() for line in _read_lines("/proc/cpuinfo")
+                if line.startswith("model name")), platform.processor())
+    save_json(path, {"values": values, "command": " ".join([Path(sys.executable).name,
+                                                            *sys.argv]),
+                     "date": datetime.date.today().isoformat(),
+                     "machine": {"cpu": cpu, "cores": os.cpu_count(),
+                                 "load_1min": round(os.getloadavg()[0], 2)},
+                     "numpy": np.__version__})
+    if image is not None:
+        save_png(path.with_suffix(".png"), image)
+
+
+def _read_lines(path) -> list:
+    try:
+        with open(path) as f:
+            return f.readlines()
+    except OSError:
+        return []
+
+
 def _save_fig(fig, path) -> None:
     _atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"), ".png")
     plt.close(fig)

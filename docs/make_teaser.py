@@ -1,0 +1,46 @@
+"""Make docs/teaser.png from committed results (so the README's picture cannot go stale).
+
+    python docs/make_teaser.py
+
+Reads docs/results/fox_fast.json + .png (demos/fit_fox.py --preset fast --results ...) and
+docs/results/lego_10min.json + .png (demos/train_lego.py --minutes 10 --results ...), and
+lays them out with the numbers from the JSON files in the titles.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import imageio.v3 as iio
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+PANELS = [
+    ("fox_fast", lambda v: f"2D field, {v['params'] / 1e3:.0f}k params\n"
+                           f"{v['final_psnr']:.2f} dB after {v['train_s']:.0f} s"),
+    ("lego_10min", lambda v: f"lego NeRF ({v['field']}), {v['resolution']} px | truth\n"
+                             f"{v['final_val_psnr']:.2f} dB after {v['train_s'] / 60:.0f} min"),
+]
+
+
+def main() -> None:
+    panels = [(n, t) for n, t in PANELS if (RESULTS / f"{n}.json").is_file()]
+    widths = [iio.imread(RESULTS / f"{n}.png").shape[1] / iio.imread(RESULTS / f"{n}.png").shape[0]
+              for n, _ in panels]
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * sum(widths), 3.6),
+                             gridspec_kw={"width_ratios": widths})
+    for ax, (name, title) in zip(list(axes) if len(panels) > 1 else [axes], panels):
+        values = json.loads((RESULTS / f"{name}.json").read_text())["values"]
+        ax.imshow(iio.imread(RESULTS / f"{name}.png"))
+        ax.set_title(title(values), fontsize=10)
+        ax.axis("off")
+    fig.suptitle("numpynerf: from scratch in NumPy, trained on 2 CPU cores", fontsize=11)
+    fig.savefig(RESULTS.parent / "teaser.png", dpi=110, bbox_inches="tight")
+    print(f"-> {RESULTS.parent / 'teaser.png'}")
+
+
+if __name__ == "__main__":
+    main()
