@@ -57,11 +57,6 @@ def locate_data_file(name: str, flag_value=None, flag_name: str = "--image"):
     return None, None
 
 
-def find_data_file(name: str, flag_value=None, flag_name: str = "--image") -> Path | None:
-    """The path part of locate_data_file (same lookup order); None when the file is nowhere."""
-    return locate_data_file(name, flag_value, flag_name)[0]
-
-
 def _check_file(path: Path, what: str) -> None:
     """DataError unless path is an existing, non-empty regular file."""
     if not path.exists():

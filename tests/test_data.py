@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from numpynerf.data import (DataError, downsample, find_data_file, load_lego, load_poses,
+from numpynerf.data import (DataError, downsample, load_lego, load_poses,
                             locate_data_file, validate_c2ws)
 
 
@@ -265,9 +265,9 @@ def test_find_order_flag_env_local_none(places, tmp_path, monkeypatch):
     (env / "fox.jpg").unlink()
     assert locate_data_file("fox.jpg") == (cwd / "data" / "fox.jpg", "./data")
     monkeypatch.delenv("NUMPYNERF_DATA")
-    assert find_data_file("fox.jpg") == cwd / "data" / "fox.jpg"
+    assert locate_data_file("fox.jpg") == (cwd / "data" / "fox.jpg", "./data")
     (cwd / "data" / "fox.jpg").unlink()
-    assert locate_data_file("fox.jpg") == (None, None) and find_data_file("fox.jpg") is None
+    assert locate_data_file("fox.jpg") == (None, None)
 
 
 def test_find_errors_name_the_flag_or_variable(places, tmp_path, monkeypatch):
