@@ -242,7 +242,7 @@ def test_downsample_bad_factor(factor, problem):
     expect_error(downsample, np.zeros((1, 6, 4, 3)), 1.0, factor, contains=[problem])
 
 
-# ---------------------------------------------------------------- find_data_file
+# ---------------------------------------------------------------- locate_data_file
 @pytest.fixture
 def places(tmp_path, monkeypatch):
     """An env folder and a working directory with ./data, both holding fox.jpg."""
@@ -271,11 +271,11 @@ def test_find_order_flag_env_local_none(places, tmp_path, monkeypatch):
 
 
 def test_find_errors_name_the_flag_or_variable(places, tmp_path, monkeypatch):
-    expect_error(find_data_file, "fox.jpg", "missing.jpg", "--image",
+    expect_error(locate_data_file, "fox.jpg", "missing.jpg", "--image",
                  contains=["--image", "missing.jpg", "no such file"])
-    expect_error(find_data_file, "lego.npz", str(tmp_path), "--data", contains=["--data", "folder"])
+    expect_error(locate_data_file, "lego.npz", str(tmp_path), "--data", contains=["--data", "folder"])
     monkeypatch.setenv("NUMPYNERF_DATA", str(places[0] / "fox.jpg"))
-    expect_error(find_data_file, "fox.jpg", contains=["$NUMPYNERF_DATA", "not a folder"])
+    expect_error(locate_data_file, "fox.jpg", contains=["$NUMPYNERF_DATA", "not a folder"])
 
 
 # ---------------------------------------------------------------- the real lego data
