@@ -1,0 +1,133 @@
+"""Benchmark the scatter-add of a trilinear backward: which NumPy primitive adds fastest?
+
+    python benchmarks/bench_scatter.py                     # P = 200k samples, R = 128, C = 1, 3, 12
+    python benchmarks/bench_scatter.py --points 50000 --channels 1 3 --out /tmp/scatter
+
+The backward of a trilinear lookup (numpynerf.voxels) adds w_{p,k} dvals_p into the 8 corner
+rows idx_{p,k} of an (R^3, C) gradient.  Candidates, all on flat 1-D indices, no Python loop
+over samples:
+    add.at        np.add.at on the flat (R^3 C,) gradient, index idx C + c (one call)
+    bincount      np.bincount(idx, weights[:, c], minlength=R^3), one call per channel
+                  (dense: each call writes an (R^3,) float64 array)
+    sort+reduceat argsort idx, np.add.reduceat over runs of equal index, all channels at once;
+                  gives the unique touched rows for free
+    compact       mark touched rows in a bool mask, number them, np.bincount over the compact
+                  numbers (minlength = touched rows, not R^3) -- numpynerf.voxels.scatter_add
+Each adds into a preallocated (R^3, C) float32 gradient, as a field's backward does.
+Indices are drawn like a training batch: rays of `--per-ray` consecutive samples through the
+grid at random places (the access pattern of the real step, not uniform random rows).
+Every candidate's result is checked against np.add.at before it is timed.
+Writes OUT/bench_scatter.json (default OUT = outputs/bench_scatter).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))                        # run from a checkout too
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import common                                        # noqa: E402
+from numpynerf import cli                            # noqa: E402
+from numpynerf.voxels import scatter_add, trilinear_corners   # noqa: E402
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--points", type=cli.positive_int, default=200_000, help="samples P")
+    p.add_argument("--resolution", type=cli.positive_int, default=128, help="vertices per side R")
+    p.add_argument("--channels", type=cli.positive_int, nargs="+", default=[1, 3, 12])
+    p.add_argument("--per-ray", type=cli.positive_int, default=20,
+                   help="consecutive samples per ray (default 20)")
+    p.add_argument("--repeats", type=cli.positive_int, default=5)
+    p.add_argument("--out", default="outputs/bench_scatter")
+    return p.parse_args(argv)
+
+
+def batch_points(n_points, per_ray, rng):
+    """(P, 3) float32 points on short straight rays inside [-1, 1]^3, per_ray points each."""
+    n_rays = -(-n_points // per_ray)
+    start = rng.uniform(-0.8, 0.8, (n_rays, 3))
+    direction = rng.standard_normal((n_rays, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    t = np.linspace(0, 0.4, per_ray)
+    pts = start[:, None] + t[None, :, None] * direction[:, None]       # (rays, per_ray, 3)
+    return pts.reshape(-1, 3)[:n_points].astype(np.float32)
+
+
+# ---------------------------------------------------------------- the candidates
+# Each adds the gradient into a preallocated (R^3, C) float32 `out`, as a field's backward adds
+# into its grads; the same float64 channel-major weights are given to every bincount.
+def by_add_at(dvals, idx, w, out, mask):
+    C = dvals.shape[1]
+    contrib = w[:, :, None] * dvals[:, None, :]                        # (P, 8, C)
+    flat = (idx[:, :, None] * C + np.arange(C)).ravel()                # (P 8 C,)
+    np.add.at(out.reshape(-1), flat, contrib.ravel())
+
+
+def by_bincount(dvals, idx, w, out, mask):
+    flat, w64 = idx.ravel(), w.astype(np.float64)
+    for c, column in enumerate(np.ascontiguousarray(dvals.T, dtype=np.float64)):
+        out[:, c] += np.bincount(flat, (w64 * column[:, None]).ravel(), minlength=len(out))
+
+
+def by_sort_reduceat(dvals, idx, w, out, mask):
+    C = dvals.shape[1]
+    flat = idx.ravel()
+    order = np.argsort(flat)
+    sorted_idx = flat[order]
+    starts = np.flatnonzero(np.r_[True, sorted_idx[1:] != sorted_idx[:-1]])
+    contrib = (w[:, :, None] * dvals[:, None, :]).reshape(-1, C)[order]  # (P 8, C)
+    out[sorted_idx[starts]] += np.add.reduceat(contrib, starts, axis=0)
+
+
+def by_compact(dvals, idx, w, out, mask):
+    rows, sums = scatter_add(dvals, idx, w, len(out), mask)
+    out[rows] += sums
+
+
+CANDIDATES = {"add.at": by_add_at, "bincount": by_bincount,
+              "sort+reduceat": by_sort_reduceat, "compact": by_compact}
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    note = common.load_note()
+    rng = np.random.default_rng(0)
+    R, P = args.resolution, args.points
+    pts = batch_points(P, args.per_ray, rng)
+    idx, w = trilinear_corners(pts, R, -1.0, 1.0)
+    mask = np.zeros(R ** 3, bool)                      # compact's reusable workspace
+    results, rows = [], []
+    for C in args.channels:
+        dvals = rng.standard_normal((P, C), dtype=np.float32)
+        reference = np.zeros((R ** 3, C), np.float32)
+        by_add_at(dvals, idx, w, reference, mask)
+        out = np.zeros((R ** 3, C), np.float32)
+        for name, fn in CANDIDATES.items():
+            out.fill(0)
+            fn(dvals, idx, w, out, mask)
+            np.testing.assert_allclose(out, reference, rtol=1e-4, atol=1e-5)
+            timing = common.time_repeats(lambda: fn(dvals, idx, w, out, mask), args.repeats)
+            results.append({"method": name, "channels": C, **timing})
+        best = min(r["median_s"] for r in results if r["channels"] == C)
+        rows += [[r["method"], C, common.fmt(1e3 * r["median_s"], ".1f"),
+                  common.fmt(r["median_s"] / best, ".2f")]
+                 for r in results if r["channels"] == C]
+    common.print_table(rows, ["method", "C", "median ms", "x best"],
+                       title=f"scatter-add of {P} samples x 8 corners into R = {R} (R^3 = {R**3})")
+    touched = len(np.unique(idx))
+    print(f"touched rows: {touched} of {R ** 3} ({100 * touched / R ** 3:.1f}%)")
+    path = common.write_json(Path(args.out) / "bench_scatter.json", {
+        "points": P, "resolution": R, "per_ray": args.per_ray, "touched_rows": touched,
+        "results": results, "load_note": note, "threads": common.threads_info()})
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,294 @@
+"""Voxel grids: trilinear interpolation, its scatter-add backward, resampling, total variation.
+
+The next chapter after render.py: instead of an MLP, the scene lives in arrays of values at the
+vertices of a regular grid over the scene box [lo, hi]^3 (DVGO, Plenoxels).  R vertices per
+side, spacing h = (hi - lo) / (R - 1); vertex v = (i, j, k) sits at lo + h (i, j, k) and has
+the flat index  v = (i R + j) R + k  (x slowest, like occupancy.OccupancyGrid).  A grid holds
+C channels per vertex: an (R, R, R, C) array, or the same memory as (R^3, C).
+
+Trilinear interpolation.  For a point x, its grid coordinate u = (x - lo) / h is clamped to
+[0, R - 1] (so points outside the box read the nearest point on the box: see
+`trilinear_corners`), split into the cell corner i0 = min(floor(u), R - 2) and the fraction
+f = u - i0 in [0, 1] per axis.  The 8 corners v(a, b, c) = i0 + (a, b, c), a, b, c in {0, 1},
+get the weights
+    w_abc = (a ? f_x : 1 - f_x) (b ? f_y : 1 - f_y) (c ? f_z : 1 - f_z),      sum_abc w_abc = 1,
+and the value is  g(x) = sum_abc w_abc grid[v(a, b, c)]  -- a product of three 1-D linear
+interpolations, exact for any function linear in x (and in each coordinate separately).
+
+Backward.  g(x_p) is linear in the grid, dg(x_p)/dgrid[v] = w_{p,v} (0 unless v is one of
+x_p's 8 corners), so for a loss L with upstream gradient dvals_p = dL/dg(x_p):
+    dL/dgrid[v] = sum_p w_{p,v} dvals_p
+a scatter-add of the 8 weighted rows of each sample into the grid.  The points are data: no
+gradient w.r.t. x is computed.  benchmarks/bench_scatter.py measured the NumPy ways to add
+(np.add.at, np.bincount per channel with minlength R^3, sort + np.add.reduceat, and the
+"compact" bincount below); `scatter_add` keeps the fastest.  It returns only the touched rows,
+which is what a sparse optimiser (optim.SparseAdam) needs.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def grid_resolution(n_rows: int) -> int:
+    """R for a flat grid of R^3 rows (ValueError when n_rows is not a cube)."""
+    R = int(round(n_rows ** (1 / 3)))
+    if R ** 3 != n_rows or R < 2:
+        raise ValueError(f"voxels: a flat grid needs R^3 rows with R >= 2, got {n_rows}")
+    return R
+
+
+def as_rows(grid: np.ndarray) -> np.ndarray:
+    """(R, R, R[, C]) or (R^3[, C]) -> the (R^3, C) view of the same memory (C = 1 if absent)."""
+    if grid.ndim in (3, 4) and grid.shape[0] == grid.shape[1] == grid.shape[2]:
+        return grid.reshape(grid.shape[0] ** 3, -1)
+    if grid.ndim in (1, 2):
+        grid_resolution(grid.shape[0])
+        return grid.reshape(grid.shape[0], -1)
+    raise ValueError(f"voxels: a grid is (R, R, R), (R, R, R, C), (R^3,) or (R^3, C), "
+                     f"got {grid.shape}")
+
+
+def trilinear_corners(pts: np.ndarray, R: int, lo: float, hi: float):
+    """The 8 corner vertices of each point's cell and their trilinear weights.
+
+    Points outside [lo, hi]^3 are clamped onto the box (u clipped to [0, R - 1]): they read the
+    value at the nearest point of the box, with weights that still sum to 1.  Renderers clip
+    rays to the box, so only rounding puts a sample outside; clamping keeps those finite and
+    continuous instead of dropping them.
+
+    Args:
+        pts: (P, 3) float32 or float64 points.   R: vertices per side (>= 2).
+        lo, hi: the box [lo, hi]^3.
+    Returns:
+        idx: (P, 8) int64 flat vertex indices, corner k = 4a + 2b + c.
+        w: (P, 8) weights w_abc (pts' dtype), each row summing to 1.
+    """
+    dtype = pts.dtype if pts.dtype in (np.float32, np.float64) else np.float64
+    scale = dtype.type((R - 1) / (hi - lo))
+    u = np.clip((pts - dtype.type(lo)) * scale, 0, R - 1).astype(dtype, copy=False)  # (P, 3)
+    i0 = np.minimum(u.astype(np.int64), R - 2)                       # floor (u >= 0), (P, 3)
+    f = u - i0                                                       # (P, 3) in [0, 1]
+    base = (i0[:, 0] * R + i0[:, 1]) * R + i0[:, 2]                  # (P,)
+    a, b, c = np.unravel_index(np.arange(8), (2, 2, 2))              # corner k = 4a + 2b + c
+    offsets = (a * R + b) * R + c                                    # (8,)
+    idx = base[:, None] + offsets                                    # (P, 8)
+    wx = np.stack([1 - f[:, 0], f[:, 0]], axis=1)                    # (P, 2) per axis
+    wy = np.stack([1 - f[:, 1], f[:, 1]], axis=1)
+    wz = np.stack([1 - f[:, 2], f[:, 2]], axis=1)
+    w = (wx[:, :, None, None] * wy[:, None, :, None]) * wz[:, None, None, :]   # (P, 2, 2, 2)
+    return idx, w.reshape(-1, 8)
+
+
+def gather(rows: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """g_p = sum_k w_pk rows[idx_pk].  rows (R^3, C), idx, w (P, 8) -> (P, C).
+
+    np.take along axis 0 then one batched (1, 8) @ (8, C) product per point: measured ~2x
+    faster than fancy indexing rows[idx] or 8 separate corner gathers.
+    """
+    corners = np.take(rows, idx, axis=0)                             # (P, 8, C)
+    return np.matmul(w[:, None, :].astype(rows.dtype, copy=False), corners)[:, 0]   # (P, C)
+
+
+def touched_rows(idx: np.ndarray, n_rows: int, mask: np.ndarray | None = None):
+    """The distinct vertices in idx, and each entry's position among them.
+
+        rows = sorted unique values of idx (U,),   compact = position of idx_pk in rows
+    found without sorting: mark the rows in a bool mask of n_rows, list the marks
+    (np.flatnonzero, already sorted), number them 0..U-1 and read each entry's number back.
+    `mask` (n_rows,) bool, all False, may be passed to be reused (it is left all False):
+    a fresh n_rows array every step costs page faults.
+
+    Args:
+        idx: (P, 8) (any shape) vertex indices < n_rows.
+    Returns:
+        rows: (U,) int64.   compact: (idx.size,) int64 in [0, U).
+    """
+    flat = idx.ravel()
+    if mask is None:
+        mask = np.zeros(n_rows, bool)
+    mask[flat] = True
+    rows = np.flatnonzero(mask)                                      # (U,) sorted
+    mask[rows] = False                                               # clean for the next call
+    number = np.empty(n_rows, np.int64)                              # only rows' entries read
+    number[rows] = np.arange(len(rows))
+    return rows, number[flat]
+
+
+def sum_rows(dvals: np.ndarray, compact: np.ndarray, w: np.ndarray, n_touched: int):
+    """sums[u] = sum_{p, k: compact_pk = u} w_pk dvals_p, one np.bincount per channel.
+
+    Channel-major: each channel's dvals column is made contiguous (float64, bincount's own
+    weight type, so bincount converts nothing) before it is multiplied by w: ~2x faster than
+    reading strided columns.  Output length n_touched, not R^3.
+
+    Args:
+        dvals: (P, C) or (P,).   compact: (P 8,) from touched_rows.   w: (P, 8).
+    Returns:
+        sums: (U, C) dvals' dtype.
+    """
+    dvals = dvals.reshape(len(dvals), -1)                            # (P, C)
+    columns = np.ascontiguousarray(dvals.T, dtype=np.float64)        # (C, P)
+    w64 = w.astype(np.float64)
+    sums = np.empty((dvals.shape[1], n_touched))                     # (C, U)
+    for c, column in enumerate(columns):
+        contrib = np.multiply(w64, column[:, None])                  # (P, 8)
+        sums[c] = np.bincount(compact, contrib.ravel(), minlength=n_touched)
+    return sums.T.astype(dvals.dtype)                                # (U, C)
+
+
+def scatter_add(dvals: np.ndarray, idx: np.ndarray, w: np.ndarray, n_rows: int, mask=None):
+    """The trilinear backward as a sparse sum: which rows get a gradient, and how much.
+
+    dL/dgrid[v] = sum_{p, k: idx_pk = v} w_pk dvals_p, computed on the touched rows only
+    (touched_rows, then sum_rows): bincount's output is U long, not R^3, so a step pays for
+    the voxels it touched, not for the whole grid.
+
+    Args:
+        dvals: (P, C) or (P,) dL/dg.   idx, w: (P, 8) from trilinear_corners.
+        n_rows: R^3.   mask: optional reusable (n_rows,) bool workspace (see touched_rows).
+    Returns:
+        rows: (U,) int64 sorted unique vertex indices.   sums: (U, C) dvals' dtype.
+    """
+    rows, compact = touched_rows(idx, n_rows, mask)
+    return rows, sum_rows(dvals, compact, w, len(rows))
+
+
+def trilinear_forward(grid: np.ndarray, pts: np.ndarray, lo: float, hi: float):
+    """Interpolate a vertex grid at points.
+
+    Args:
+        grid: (R, R, R), (R, R, R, C), (R^3,) or (R^3, C) values at the vertices.
+        pts: (P, 3) points (clamped onto [lo, hi]^3, see trilinear_corners).
+    Returns:
+        vals: (P, C) (C = 1 for a grid without a channel axis), grid's dtype.
+        cache: (idx, w, grid shape) for trilinear_backward.
+    """
+    rows = as_rows(grid)
+    idx, w = trilinear_corners(pts, grid_resolution(len(rows)), lo, hi)
+    return gather(rows, idx, w), (idx, w, grid.shape)
+
+
+def trilinear_backward(dvals: np.ndarray, cache) -> np.ndarray:
+    """dgrid[v] = sum_p w_{p,v} dvals_p.  dvals (P, C) -> dgrid with the grid's shape (dense)."""
+    idx, w, shape = cache
+    n_rows = shape[0] ** 3 if len(shape) >= 3 else shape[0]
+    rows, sums = scatter_add(dvals, idx, w, n_rows)
+    dgrid = np.zeros((n_rows, sums.shape[1]), dvals.dtype)
+    dgrid[rows] = sums
+    return dgrid.reshape(shape)
+
+
+# ---------------------------------------------------------------- resampling (coarse to fine)
+def _resample_axis(grid: np.ndarray, axis: int, new_R: int) -> np.ndarray:
+    """Linear interpolation along one axis from R to new_R vertices over the same extent."""
+    R = grid.shape[axis]
+    u = np.arange(new_R) * ((R - 1) / (new_R - 1))                   # (new_R,) old coordinate
+    i0 = np.minimum(u.astype(np.int64), R - 2)
+    f = (u - i0).astype(grid.dtype)
+    shape = [1] * grid.ndim
+    shape[axis] = new_R                                              # f broadcast along axis
+    f = f.reshape(shape)
+    return np.take(grid, i0, axis=axis) * (1 - f) + np.take(grid, i0 + 1, axis=axis) * f
+
+
+def resample(grid: np.ndarray, new_R: int) -> np.ndarray:
+    """The grid's trilinear interpolant sampled at the vertices of an new_R^3 grid.
+
+    Trilinear interpolation is a tensor product of 1-D linear interpolations, so resampling is
+    three 1-D passes, x then y then z: the same numbers as trilinear_forward at every new
+    vertex, without an (new_R^3, 8) index array.  Exact for functions linear in x.
+
+    Args:
+        grid: (R, R, R) or (R, R, R, C).   new_R: vertices per side of the result (>= 2).
+    Returns:
+        (new_R, new_R, new_R[, C]), grid's dtype.
+    """
+    if new_R < 2:
+        raise ValueError(f"voxels.resample: need new_R >= 2, got {new_R}")
+    for axis in range(3):
+        grid = _resample_axis(grid, axis, new_R)
+    return grid
+
+
+# ---------------------------------------------------------------- total variation
+def total_variation(rows: np.ndarray, R: int, grad: np.ndarray | None = None,
+                    weight: float = 1.0, vertices: np.ndarray | None = None) -> float:
+    """Total variation of a vertex grid (Plenoxels' squared form), and its gradient.
+
+        R_TV = 1/(R^3 C) sum_v sum_{a in x,y,z} sum_c (g[v + e_a, c] - g[v, c])^2
+    over the vertices v that have a neighbour v + e_a (no term past the last face); a mean
+    over vertices and channels, so its weight does not depend on R or C.  With D_a(v) the
+    forward difference g[v + e_a] - g[v], each term appears in the derivative of two vertices:
+        dR_TV/dg[v] = 2/(R^3 C) sum_a (D_a(v - e_a) - D_a(v))          (missing terms are 0).
+    With `vertices` the sum runs over those v only (e.g. the rows a step touched: the
+    regulariser then costs what the step costs, like Plenoxels' sparse TV); the gradient
+    reaches v and its +x, +y, +z neighbours.
+
+    Args:
+        rows: (R^3, C) grid values.   R: vertices per side.
+        grad: optional (R^3, C) array that weight * dR_TV/dg is *added* into.
+        weight: the regulariser's weight.
+        vertices: optional (S,) distinct flat vertex indices; None = every vertex.
+    Returns:
+        weight * R_TV (float).
+    """
+    scale = 1.0 / rows.size
+    if vertices is None:
+        return _tv_dense(rows.reshape(R, R, R, -1), grad, weight * scale)
+    value = 0.0
+    coord = np.stack(np.unravel_index(vertices, (R, R, R)))          # (3, S)
+    for a, stride in enumerate((R * R, R, 1)):
+        v = vertices[coord[a] < R - 1]                               # has a +e_a neighbour
+        d = rows[v + stride] - rows[v]                               # (S_a, C) D_a(v)
+        value += float(np.sum(np.square(d, dtype=np.float64)))
+        if grad is not None:
+            d *= 2 * weight * scale
+            grad[v] -= d                                             # v distinct: no collisions
+            grad[v + stride] += d
+    return weight * scale * value
+
+
+def _tv_dense(grid: np.ndarray, grad, coef: float) -> float:
+    """total_variation over every vertex, with slices instead of index arrays.  grid (R,R,R,C)."""
+    value = 0.0
+    g = None if grad is None else grad.reshape(grid.shape)
+    for a in range(3):
+        d = np.diff(grid, axis=a)                                    # (.., R-1 along a, ..)
+        value += float(np.sum(np.square(d, dtype=np.float64)))
+        if g is not None:
+            d *= 2 * coef
+            lower = [slice(None)] * 4
+            upper = [slice(None)] * 4
+            lower[a], upper[a] = slice(0, -1), slice(1, None)
+            g[tuple(lower)] -= d                                     # dR/dg[v] -= D_a(v)
+            g[tuple(upper)] += d                                     # dR/dg[v + e_a] += D_a(v)
+    return coef * value
+
+
+# ---------------------------------------------------------------- cells from vertices
+def box_max(grid: np.ndarray, n_cells: int) -> np.ndarray:
+    """Max of the trilinear interpolant over each cell of an n_cells^3 grid on the same box.
+
+    A trilinear interpolant is bounded by its corner values on every voxel (the weights are
+    >= 0 and sum to 1), so its max over a box is at most the max of the vertices of the voxels
+    the box overlaps (exact when the cells are the voxels, n_cells = R - 1).  Cell j along an
+    axis spans grid coordinates [j r, (j + 1) r], r = (R - 1) / n_cells: vertices
+    floor(j r) .. ceil((j + 1) r).  A max over a box is a max over x of a max over y of a max
+    over z, so one axis at a time, each a few shifted np.maximum passes.
+
+    Args:
+        grid: (R, R, R) vertex values.   n_cells: cells per side.
+    Returns:
+        (n_cells, n_cells, n_cells), an upper bound of the interpolant in each cell.
+    """
+    R = grid.shape[0]
+    r = (R - 1) / n_cells
+    j = np.arange(n_cells)
+    first = np.clip(np.floor(j * r + 1e-9).astype(np.int64), 0, R - 1)    # (n_cells,)
+    last = np.clip(np.ceil((j + 1) * r - 1e-9).astype(np.int64), 0, R - 1)
+    for axis in range(3):
+        out = np.take(grid, first, axis=axis)
+        for k in range(1, int((last - first).max()) + 1):
+            np.maximum(out, np.take(grid, np.minimum(first + k, last), axis=axis), out=out)
+        grid = out
+    return grid
