@@ -83,3 +83,116 @@ class Adam:
             self.m[k][...] = state[f"m/{k}"]
             self.v[k][...] = state[f"v/{k}"]
         self.t = int(state["t"])
+
+
+class SparseAdam(Adam):
+    """Adam that updates only the grid rows a step touched (lazy Adam), densely the rest.
+
+    A voxel field (numpynerf.voxel_field.VoxelField) lists in `field.touched` the vertices that
+    received a gradient since its last zero_grad.  For the arrays named in field.sparse_keys,
+    viewed as (rows, channels) over their first three axes, only those rows are read and
+    written: m, v, the parameter and a per-row step count t_v.  Every other array (a colour
+    MLP's weights) gets the dense Adam update above.  The Adam step itself is unchanged:
+
+        m_v <- b1 m_v + (1 - b1) g_v        v_v <- b2 v_v + (1 - b2) g_v^2        t_v <- t_v + 1
+        p_v <- p_v - lr_t (m_v / (1 - b1^t_v)) / (sqrt(v_v / (1 - b2^t_v)) + eps)
+
+    Bias correction uses the row's own step count t_v (how often row v was touched), not the
+    global t.  So a row's first update moves it by lr sign(g), whenever it comes, exactly like
+    dense Adam's first step.  With the global t (PyTorch's SparseAdam, DVGO's masked Adam) a row
+    first touched late gets no correction, m / sqrt(v) = (1 - b1) / sqrt(1 - b2) ~ 3.2 with the
+    default betas: its first step is ~3.2 lr.  Untouched rows do not move and their m and v do
+    not decay (dense Adam would keep moving them on momentum): they resume where they stopped.
+    When every row is touched at every step this is dense Adam, to the last bit.  The learning
+    rate schedule still follows the global step count t.
+
+    Args:
+        field: an object with params, grads (dicts), sparse_keys (names of grids) and touched
+            ((U,) int rows) -- a VoxelField.   lr, betas, eps: as Adam.
+    After field.upsample, call reset(field.sparse_keys): the grids' shapes changed.
+    """
+
+    def __init__(self, field, lr=0.1, betas=(0.9, 0.999), eps=1e-8):
+        super().__init__(field.params, field.grads, lr, betas, eps)
+        self.field = field
+        self.steps = {}
+        self.reset(field.sparse_keys)
+        self._bias = np.zeros((1, 2))            # row t: 1 - b1^t, 1 - b2^t (row 0 unused)
+
+    def _corrections(self, t: np.ndarray):
+        """1 - b1^t and 1 - b2^t for step counts t (U,), from a table computed with Python
+        floats (as dense Adam computes them), so that both round alike."""
+        n = int(t.max(initial=0)) + 1
+        if n > len(self._bias):
+            more = [(1 - self.b1 ** i, 1 - self.b2 ** i) for i in range(len(self._bias), n)]
+            self._bias = np.concatenate([self._bias, np.array(more)])
+        return self._bias[t, 0], self._bias[t, 1]
+
+    def reset(self, keys) -> None:
+        """Fresh state (m = v = 0, t_v = 0) for the named arrays, at their current shapes."""
+        for k in keys:
+            p = self.params[k]
+            self.m[k], self.v[k] = np.zeros_like(p), np.zeros_like(p)
+            self.steps[k] = np.zeros(int(np.prod(p.shape[:3])), np.int64)
+
+    @staticmethod
+    def _rows(a: np.ndarray) -> np.ndarray:
+        return a.reshape(int(np.prod(a.shape[:3])), -1)              # (rows, channels) view
+
+    def step(self):
+        """One update: touched rows of the sparse arrays, all of every other array."""
+        dense = {k: p for k, p in self.params.items() if k not in self.steps}
+        self.t += 1
+        lr = self.schedule(self.t)
+        for k in self.steps:
+            if self.m[k].shape != self.params[k].shape:
+                raise ValueError(f"SparseAdam: {k!r} is {self.params[k].shape} but its state "
+                                 f"is {self.m[k].shape}; call reset after upsample")
+            self._sparse_step(k, self.field.touched, lr)
+        c1, c2 = 1 - self.b1 ** self.t, 1 - self.b2 ** self.t
+        for k, p in dense.items():
+            g, m, v = self.grads[k], self.m[k], self.v[k]
+            m *= self.b1
+            m += (1 - self.b1) * g
+            v *= self.b2
+            v += (1 - self.b2) * np.square(g)
+            denom = np.sqrt(v / c2)
+            denom += self.eps
+            p -= (lr / c1) * m / denom
+
+    def _sparse_step(self, k: str, rows: np.ndarray, lr: float) -> None:
+        """Adam on rows (U,) of array k, with per-row bias correction (written like step)."""
+        p, g = self._rows(self.params[k]), self._rows(self.grads[k])[rows]          # g: (U, C)
+        m, v = self._rows(self.m[k])[rows], self._rows(self.v[k])[rows]             # copies
+        self.steps[k][rows] += 1
+        t = self.steps[k][rows]                                                     # (U,)
+        dtype = p.dtype
+        c1, c2 = self._corrections(t)                                               # (U,) each
+        # The per-row constants in p's dtype: the rounding of dense Adam's Python floats.
+        c2 = c2.astype(dtype)[:, None]                                              # (U, 1)
+        coef = (lr / c1).astype(dtype)[:, None]                                     # (U, 1)
+        m *= self.b1
+        m += (1 - self.b1) * g
+        v *= self.b2
+        v += (1 - self.b2) * np.square(g)
+        denom = np.sqrt(v / c2)
+        denom += self.eps
+        p[rows] -= coef * m / denom
+        self._rows(self.m[k])[rows], self._rows(self.v[k])[rows] = m, v
+
+    def zero_grad(self):
+        self.field.zero_grad()
+
+    def state_dict(self) -> dict:
+        """Adam's arrays plus 'steps/<name>' (per-row step counts) of the sparse arrays."""
+        state = super().state_dict()
+        state.update({f"steps/{k}": a for k, a in self.steps.items()})
+        return state
+
+    def load_state_dict(self, state: dict):
+        for k in self.steps:
+            if state[f"m/{k}"].shape != self.params[k].shape:
+                raise ValueError(f"SparseAdam: checkpoint state of {k!r} is "
+                                 f"{state[f'm/{k}'].shape}, the field's {self.params[k].shape}")
+            self.steps[k][...] = state[f"steps/{k}"]
+        super().load_state_dict(state)

@@ -55,3 +55,97 @@ def test_schedules():
     p, g = np.zeros(1), np.ones(1)
     opt = Adam({"p": p}, {"p": g}, lr=exp)
     assert opt.lr == pytest.approx(exp(1))
+
+
+# ---------------------------------------------------------------- SparseAdam
+class GridStub:
+    """The part of a voxel field SparseAdam uses: a grid 'g' (R, R, R, C), a dense 'w'."""
+
+    sparse_keys = ("g",)
+
+    def __init__(self, R=4, C=2, dtype=np.float32, seed=0):
+        rng = np.random.default_rng(seed)
+        self.params = {"g": rng.standard_normal((R, R, R, C)).astype(dtype),
+                       "w": rng.standard_normal((3, 5)).astype(dtype)}
+        self.grads = {k: np.zeros_like(v) for k, v in self.params.items()}
+        self.touched = np.arange(R ** 3)
+
+    def zero_grad(self):
+        for g in self.grads.values():
+            g.fill(0)
+
+
+def test_sparse_adam_touched_everywhere_is_dense_adam_bit_for_bit():
+    from numpynerf.optim import SparseAdam
+    sparse_field, dense_field = GridStub(), GridStub()
+    sparse = SparseAdam(sparse_field, lr=make_schedule("cosine", 0.1, 0.01, 7))
+    dense = Adam(dense_field.params, dense_field.grads, lr=make_schedule("cosine", 0.1, 0.01, 7))
+    rng = np.random.default_rng(1)
+    for _ in range(7):
+        for k in sparse_field.grads:
+            g = rng.standard_normal(sparse_field.grads[k].shape).astype(np.float32)
+            sparse_field.grads[k][...] = g
+            dense_field.grads[k][...] = g
+        sparse.step()
+        dense.step()
+    for k in sparse_field.params:
+        np.testing.assert_array_equal(sparse_field.params[k], dense_field.params[k])
+        np.testing.assert_array_equal(sparse.m[k], dense.m[k])
+        np.testing.assert_array_equal(sparse.v[k], dense.v[k])
+
+
+def test_sparse_adam_leaves_untouched_rows_alone_and_corrects_bias_per_row():
+    from numpynerf.optim import SparseAdam
+    field = GridStub(R=3, C=2, dtype=np.float64)
+    opt = SparseAdam(field, lr=0.05)
+    rows_g = field.params["g"].reshape(27, 2)
+    start = rows_g.copy()
+    field.touched = np.array([0, 5, 26])
+    for _ in range(4):                                          # rows 0, 5, 26 only
+        field.grads["g"].reshape(27, 2)[field.touched] = 1.0
+        opt.step()
+    untouched = np.setdiff1d(np.arange(27), field.touched)
+    np.testing.assert_array_equal(rows_g[untouched], start[untouched])
+    assert not opt.m["g"].reshape(27, 2)[untouched].any()
+    assert (rows_g[field.touched] < start[field.touched]).all()
+    np.testing.assert_array_equal(opt.steps["g"][field.touched], 4)
+    # row 7's first step, at global step 5, moves by lr sign(g) like dense Adam's first step
+    field.grads["g"].fill(0)
+    field.touched = np.array([7])
+    field.grads["g"].reshape(27, 2)[7] = [-3.0, 2e-3]
+    opt.step()
+    np.testing.assert_allclose(rows_g[7] - start[7], [0.05, -0.05], rtol=1e-5)
+
+
+def test_sparse_adam_state_round_trip_and_reset():
+    from numpynerf.optim import SparseAdam
+    a_field, b_field = GridStub(seed=2), GridStub(seed=2)
+    a = SparseAdam(a_field, lr=0.1)
+    rng = np.random.default_rng(3)
+    grads = [{k: rng.standard_normal(g.shape).astype(np.float32) for k, g in a_field.grads.items()}
+             for _ in range(3)]
+    touched = [np.array([1, 2, 40]), np.array([2, 63]), np.array([0, 1, 2])]
+    for g, t in zip(grads[:2], touched[:2]):
+        a_field.touched = t
+        for k in g:
+            a_field.grads[k][...] = g[k]
+        a.step()
+    b_field.params = {k: v.copy() for k, v in a_field.params.items()}
+    b_field.grads = {k: np.zeros_like(v) for k, v in b_field.params.items()}
+    b = SparseAdam(b_field, lr=0.1)
+    b.load_state_dict({k: np.array(v) for k, v in a.state_dict().items()})
+    for f, opt in ((a_field, a), (b_field, b)):
+        f.touched = touched[2]
+        for k in grads[2]:
+            f.grads[k][...] = grads[2][k]
+        opt.step()
+    for k in a_field.params:
+        np.testing.assert_array_equal(a_field.params[k], b_field.params[k])
+    a_field.params["g"] = np.zeros((5, 5, 5, 2), np.float32)       # as after field.upsample
+    a_field.grads["g"] = np.zeros_like(a_field.params["g"])
+    a_field.touched = np.array([3])
+    with pytest.raises(ValueError, match="reset"):
+        a.step()
+    a.reset(a_field.sparse_keys)
+    a.step()
+    assert a.steps["g"].shape == (125,) and a.steps["g"][3] == 1

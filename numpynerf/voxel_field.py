@@ -1,0 +1,201 @@
+"""A voxel-grid field (DVGO, Plenoxels): density and colour features stored at grid vertices.
+
+    raw(x)   = trilinear interpolation of the density grid (R, R, R)      numpynerf.voxels
+    sigma(x) = softplus(raw(x) + shift)                                   post-activation
+    f(x)     = trilinear interpolation of the colour grid (R, R, R, C)
+    c(x, d)  = head(f(x), d)                                              numpynerf.color_heads
+
+Post-activation (DVGO, Sun et al. 2022, Sec. 4.1): the activation is applied *after*
+interpolating, so within one voxel sigma follows softplus of a linear ramp -- ~0 on one side,
+large on the other: a surface sharper than the voxel.  (Interpolating activated densities
+gives only a linear ramp between corners.)
+
+The start is transparent.  With raw = 0 everywhere, a sample of length delta has opacity
+    alpha_init = 1 - exp(-softplus(shift) delta),
+so  shift = log(expm1(-log1p(-alpha_init) / delta))   (DVGO: alpha_init ~ 1e-6 .. 1e-2).
+`delta` defaults to the voxel size h of the initial grid; the shift stays fixed when the grid
+is upsampled (the resampled raw grid describes the same sigma).
+
+Backward.  softplus'(z) = s(z) = 1 / (1 + exp(-z)), so
+    dL/draw(x_p) = dL/dsigma_p s(raw(x_p) + shift),     dL/df(x_p) from the head,
+and both go back to their grids through the same 8 trilinear weights (voxels.scatter_add):
+one list of touched vertices, one bincount per channel over [draw, df].
+
+Sparse bookkeeping.  `touched` lists the vertices that received a gradient since the last
+zero_grad (from backward, and from regularize); zero_grad clears only those rows of the
+grids' gradients, and optim.SparseAdam updates only those rows: a step costs what it touches.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .color_heads import make_head
+from .fields import Field
+from .layers import sigmoid
+from .voxels import (box_max, gather, resample, sum_rows, total_variation, touched_rows,
+                     trilinear_corners)
+
+
+def density_shift(alpha_init: float, delta: float) -> float:
+    """shift with 1 - exp(-softplus(shift) delta) = alpha_init, 0 < alpha_init < 1, delta > 0."""
+    if not 0 < alpha_init < 1 or not delta > 0:
+        raise ValueError(f"density_shift: need 0 < alpha_init < 1 and delta > 0, "
+                         f"got alpha_init={alpha_init}, delta={delta}")
+    return float(np.log(np.expm1(-np.log1p(-alpha_init) / delta)))
+
+
+class VoxelField(Field):
+    """Density grid 'density' (R, R, R) and colour grid 'color' (R, R, R, C) over [-box, box]^3.
+
+    Args:
+        resolution: R vertices per side (voxel size h = 2 box / (R - 1)).
+        box: half-size of the scene box.
+        color: 'rgb', 'sh' or 'mlp' (numpynerf.color_heads); head_options go to the head
+            (sh: degree; mlp: features, hidden, L_d).
+        alpha_init: opacity of a delta-long sample at the start (sets the shift).
+        delta: sample length of alpha_init (default: h of the initial grid).
+        tv_density, tv_color: weights of the total variation of each grid (regularize).
+        tv_vertices: 'touched' (TV over the vertices this step touched) or 'all'.
+    The head's parameters appear in params/grads as 'head.<name>'.
+    """
+
+    sparse_keys = ("density", "color")
+
+    def __init__(self, resolution=32, box=1.5, color="rgb", alpha_init=1e-4, delta=None,
+                 tv_density=0.0, tv_color=0.0, tv_vertices="touched", seed=0,
+                 dtype=np.float32, **head_options):
+        if tv_vertices not in ("touched", "all"):
+            raise ValueError(f"tv_vertices must be 'touched' or 'all', got {tv_vertices!r}")
+        if color == "mlp":
+            head_options.update(seed=seed, dtype=dtype)
+        self.head = make_head(color, **head_options)
+        self.color_model, self.box, self.dtype = color, float(box), dtype
+        self.tv_density, self.tv_color, self.tv_vertices = tv_density, tv_color, tv_vertices
+        self.R = int(resolution)
+        h = 2 * self.box / (self.R - 1)
+        self.shift = density_shift(alpha_init, h if delta is None else delta)
+        self.params = {"density": np.zeros((self.R,) * 3, dtype),
+                       "color": np.zeros((self.R,) * 3 + (self.head.channels,), dtype)}
+        self.params.update({f"head.{k}": v for k, v in self.head.params.items()})
+        self.grads = {k: np.zeros_like(v) for k, v in self.params.items() if k in self.sparse_keys}
+        self.grads.update({f"head.{k}": v for k, v in self.head.grads.items()})
+        self._new_masks()
+
+    def _new_masks(self):
+        self._touched_mask = np.zeros(self.R ** 3, bool)    # rows with a gradient
+        self._work = np.zeros(self.R ** 3, bool)            # workspace of voxels.touched_rows
+        self._touched = None                                # flatnonzero(mask), when known
+
+    def _rows(self, tree: dict, key: str) -> np.ndarray:
+        """The (R^3, C) view of a grid in params or grads."""
+        return tree[key].reshape(self.R ** 3, -1)
+
+    # ------------------------------------------------------------ the field interface
+    def forward(self, pts, dirs):
+        """pts, dirs (P, 3) -> sigma (P,), rgb (P, 3), cache."""
+        idx, w = trilinear_corners(pts, self.R, -self.box, self.box)        # (P, 8) each
+        z = gather(self._rows(self.params, "density"), idx, w)[:, 0] + np.asarray(self.shift, self.dtype)
+        sigma = np.logaddexp(0, z)                                          # softplus, (P,)
+        f = gather(self._rows(self.params, "color"), idx, w)                # (P, C)
+        rgb, head_cache = self.head.forward(f, dirs)
+        return sigma, rgb, (idx, w, z, head_cache)
+
+    def density(self, pts):
+        """sigma only: (P, 3) -> (P,)."""
+        idx, w = trilinear_corners(pts, self.R, -self.box, self.box)
+        z = gather(self._rows(self.params, "density"), idx, w)[:, 0] + np.asarray(self.shift, self.dtype)
+        return np.logaddexp(0, z)
+
+    def backward(self, dsigma, drgb, cache):
+        """Add dL/dgrid (touched rows only) and the head's gradients into grads."""
+        idx, w, z, head_cache = cache
+        df = self.head.backward(drgb, head_cache)                           # (P, C)
+        dvals = np.empty((len(z), 1 + df.shape[1]), df.dtype)               # [draw, df]
+        np.multiply(dsigma, sigmoid(z), out=dvals[:, 0])                    # softplus' = s
+        dvals[:, 1:] = df
+        rows, compact = touched_rows(idx, self.R ** 3, self._work)
+        sums = sum_rows(dvals, compact, w, len(rows))                       # (U, 1 + C)
+        self._rows(self.grads, "density")[rows] += sums[:, :1]
+        self._rows(self.grads, "color")[rows] += sums[:, 1:]
+        self._touched_mask[rows] = True
+        self._touched = None
+
+    @property
+    def touched(self) -> np.ndarray:
+        """(U,) sorted flat vertex indices with a gradient since the last zero_grad."""
+        if self._touched is None:
+            self._touched = np.flatnonzero(self._touched_mask)
+        return self._touched
+
+    def zero_grad(self):
+        """Clear the touched rows of the grids' gradients (the rest are zero) and the head's."""
+        rows = self.touched
+        for key in self.sparse_keys:
+            self._rows(self.grads, key)[rows] = 0
+        for key in self.head.grads:
+            self.grads[f"head.{key}"].fill(0)
+        self._touched_mask[rows] = False
+        self._touched = rows[:0]
+
+    # ------------------------------------------------------------ hooks
+    def regularize(self, weight: float = 1.0) -> float:
+        """Add weight * (tv_density TV(density) + tv_color TV(color)) into grads; return it.
+
+        TV is voxels.total_variation, over the touched vertices or all (tv_vertices); the
+        rows it reaches (v and v + e_a) join `touched`.
+        """
+        if not (self.tv_density or self.tv_color):
+            return 0.0
+        vertices = None if self.tv_vertices == "all" else self.touched
+        total = 0.0
+        for key, tv in (("density", self.tv_density), ("color", self.tv_color)):
+            if tv:
+                total += total_variation(self._rows(self.params, key), self.R,
+                                         self._rows(self.grads, key), weight * tv, vertices)
+        if vertices is None:
+            self._touched_mask[:] = True
+        else:
+            coord = np.unravel_index(vertices, (self.R,) * 3)
+            for a, stride in enumerate((self.R ** 2, self.R, 1)):
+                self._touched_mask[vertices[coord[a] < self.R - 1] + stride] = True
+        self._touched = None
+        return total
+
+    def upsample(self, new_R: int) -> None:
+        """Resample both grids trilinearly to new_R vertices per side (coarse to fine).
+
+        Gradients start at zero.  An optimiser's state for the grids no longer fits: call
+        its reset(field.sparse_keys) (optim.SparseAdam), as DVGO restarts its optimiser.
+        """
+        for key in self.sparse_keys:
+            self.params[key] = resample(self.params[key], int(new_R)).astype(self.dtype)
+            self.grads[key] = np.zeros_like(self.params[key])
+        self.R = int(new_R)
+        self._new_masks()
+
+    # ------------------------------------------------------------ free pruning
+    def cell_density(self, n_cells: int) -> np.ndarray:
+        """An upper bound of sigma in each cell of an n_cells^3 grid on the box.
+
+        softplus is increasing, so the max of sigma = softplus(max raw + shift), and the max of
+        the interpolated raw is bounded by voxels.box_max.  Returns (n_cells,)*3.
+        """
+        return np.logaddexp(0, box_max(self.params["density"], n_cells) + np.asarray(self.shift, self.dtype))
+
+    def occupied_cells(self, n_cells: int, threshold: float, delta: float) -> np.ndarray:
+        """(n_cells,)*3 bool: cells where a delta-long sample could be more opaque than
+        threshold, 1 - exp(-sigma_max delta) > threshold.  No point is queried."""
+        return -np.expm1(-self.cell_density(n_cells) * delta) > threshold
+
+    def fill_occupancy(self, grid) -> None:
+        """Set an occupancy.OccupancyGrid's density and occupied cells from the density grid.
+
+        Uses the grid's own delta and threshold (its `adaptive` option is not applied: the
+        bound is exact, not a running estimate).  The grid must cover this field's box.
+        """
+        if not (np.isclose(grid.lo, -self.box) and np.isclose(grid.hi, self.box)):
+            raise ValueError(f"fill_occupancy: grid box [{grid.lo}, {grid.hi}] is not the "
+                             f"field's box [{-self.box}, {self.box}]")
+        grid.density[...] = self.cell_density(grid.R)
+        grid.occupied = -np.expm1(-grid.density * grid.delta) > grid.threshold
+        grid.updates += 1
