@@ -85,6 +85,13 @@ class Adam:
         self.t = int(state["t"])
 
 
+def _put_rows(a: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
+    """a[rows] = values for a C-contiguous (n, C) a, each row moved as one opaque item: a 1-D
+    assignment, several times faster than NumPy's 2-D fancy assignment of short rows."""
+    item = np.dtype((np.void, a.shape[1] * a.itemsize))
+    a.view(item)[rows, 0] = np.ascontiguousarray(values, a.dtype).view(item)[:, 0]
+
+
 class SparseAdam(Adam):
     """Adam that updates only the grid rows a step touched (lazy Adam), densely the rest.
 
@@ -115,7 +122,7 @@ class SparseAdam(Adam):
     def __init__(self, field, lr=0.1, betas=(0.9, 0.999), eps=1e-8):
         super().__init__(field.params, field.grads, lr, betas, eps)
         self.field = field
-        self.steps = {}
+        self.steps, self._state = {}, {}
         self.reset(field.sparse_keys)
         self._bias = np.zeros((1, 2))            # row t: 1 - b1^t, 1 - b2^t (row 0 unused)
 
@@ -129,11 +136,22 @@ class SparseAdam(Adam):
         return self._bias[t, 0], self._bias[t, 1]
 
     def reset(self, keys) -> None:
-        """Fresh state (m = v = 0, t_v = 0) for the named arrays, at their current shapes."""
+        """Fresh state (m = v = 0, t_v = 0) for the named arrays, at their current shapes.
+
+        The state of one array lives in one (rows, 2 C + 1) block [m | v | t_v] (t_v as a float,
+        exact up to 2^24 steps), so that a step gathers and scatters each touched row once
+        instead of three times: random row access, not arithmetic, is what a sparse step costs.
+        self.m[k], self.v[k] and self.steps[k] are views into it, shaped like the parameter.
+        """
         for k in keys:
             p = self.params[k]
-            self.m[k], self.v[k] = np.zeros_like(p), np.zeros_like(p)
-            self.steps[k] = np.zeros(int(np.prod(p.shape[:3])), np.int64)
+            rows = int(np.prod(p.shape[:3]))
+            C = p.size // rows
+            block = np.zeros((rows, 2 * C + 1), p.dtype)
+            self._state[k] = block
+            self.m[k] = block[:, :C].reshape(p.shape)                  # views, not copies
+            self.v[k] = block[:, C:2 * C].reshape(p.shape)
+            self.steps[k] = block[:, 2 * C]
 
     @staticmethod
     def _rows(a: np.ndarray) -> np.ndarray:
@@ -162,23 +180,24 @@ class SparseAdam(Adam):
 
     def _sparse_step(self, k: str, rows: np.ndarray, lr: float) -> None:
         """Adam on rows (U,) of array k, with per-row bias correction (written like step)."""
-        p, g = self._rows(self.params[k]), self._rows(self.grads[k])[rows]          # g: (U, C)
-        m, v = self._rows(self.m[k])[rows], self._rows(self.v[k])[rows]             # copies
-        self.steps[k][rows] += 1
-        t = self.steps[k][rows]                                                     # (U,)
-        dtype = p.dtype
-        c1, c2 = self._corrections(t)                                               # (U,) each
+        p = self._rows(self.params[k])                               # (n, C) view
+        C = p.shape[1]
+        g = np.take(self._rows(self.grads[k]), rows, axis=0)         # (U, C)
+        state = np.take(self._state[k], rows, axis=0)                # (U, 2C + 1), one gather
+        m, v = state[:, :C], state[:, C:2 * C]                       # views into the copy
+        state[:, 2 * C] += 1
+        c1, c2 = self._corrections(state[:, 2 * C].astype(np.int64))           # (U,) each
         # The per-row constants in p's dtype: the rounding of dense Adam's Python floats.
-        c2 = c2.astype(dtype)[:, None]                                              # (U, 1)
-        coef = (lr / c1).astype(dtype)[:, None]                                     # (U, 1)
+        c2 = c2.astype(p.dtype)[:, None]                                        # (U, 1)
+        coef = (lr / c1).astype(p.dtype)[:, None]                               # (U, 1)
         m *= self.b1
         m += (1 - self.b1) * g
         v *= self.b2
         v += (1 - self.b2) * np.square(g)
         denom = np.sqrt(v / c2)
         denom += self.eps
-        p[rows] -= coef * m / denom
-        self._rows(self.m[k])[rows], self._rows(self.v[k])[rows] = m, v
+        _put_rows(p, rows, np.take(p, rows, axis=0) - coef * m / denom)
+        _put_rows(self._state[k], rows, state)                       # one scatter
 
     def zero_grad(self):
         self.field.zero_grad()
@@ -194,5 +213,6 @@ class SparseAdam(Adam):
             if state[f"m/{k}"].shape != self.params[k].shape:
                 raise ValueError(f"SparseAdam: checkpoint state of {k!r} is "
                                  f"{state[f'm/{k}'].shape}, the field's {self.params[k].shape}")
+        super().load_state_dict(state)                   # writes through the views m, v
+        for k in self.steps:
             self.steps[k][...] = state[f"steps/{k}"]
-        super().load_state_dict(state)
