@@ -1,4 +1,5 @@
-"""Shared helpers of the benchmarks: matmul peak, thread report, timing, FLOP counts, output.
+"""Shared helpers of the benchmarks: matmul peak, thread report, timing, scored runs, FLOP
+counts, output.
 
 Nothing here imports torch: the benchmarks run without it and only skip the comparison.
 
@@ -24,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
+from numpynerf.loop import train
+from numpynerf.losses import psnr
 
 
 # ---------------------------------------------------------------- timing
@@ -113,6 +115,13 @@ def torch_matmul_peak(torch, seconds: float = 1.0, shapes=PEAK_SHAPES) -> dict:
             "seconds": round(time.perf_counter() - t_start, 3)}
 
 
+def better_peak(before: dict, after: dict) -> dict:
+    """The better of two matmul_peak measurements (a busy machine only ever lowers one), with
+    both rates kept as 'before' and 'after'."""
+    best = before if before["gflops"] >= after["gflops"] else after
+    return dict(best, before=before["gflops"], after=after["gflops"])
+
+
 # ---------------------------------------------------------------- environment
 def numpy_blas_name() -> str | None:
     """Name (and version) of the BLAS numpy was built with, from np.show_config(mode='dicts')."""
@@ -151,6 +160,13 @@ def threads_info() -> dict:
             "loadavg_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None}
 
 
+def print_threads(threads: dict) -> None:
+    """One line: CPUs, the thread variables, numpy and its BLAS, the load (threads_info)."""
+    print(f"threads: {threads['cpu_count']} CPUs, OPENBLAS_NUM_THREADS="
+          f"{threads['OPENBLAS_NUM_THREADS']} OMP_NUM_THREADS={threads['OMP_NUM_THREADS']}, "
+          f"numpy {threads['numpy']} with {threads['numpy_blas']}, load {threads['loadavg_1min']}")
+
+
 def load_note(threshold: float = 0.5) -> str | None:
     """A warning line (printed, and returned for the JSON) when the 1-minute load average says
     other processes use the CPUs.  Call it before the benchmark's own work raises the load."""
@@ -175,6 +191,46 @@ def import_torch(threads: int = 2):
         return None
     torch.set_num_threads(threads)
     return torch
+
+
+# ---------------------------------------------------------------- scored runs
+def curve_point(run, val_psnr: float, loss: float) -> dict:
+    """One point of a run's learning curve: iteration, training seconds, val and train PSNR."""
+    return {"iter": run.iteration, "train_s": round(run.train_s, 3),
+            "val_psnr": round(float(val_psnr), 4), "train_psnr": round(psnr(loss), 4)}
+
+
+def train_scored(run, seconds: float, every_s: float, target=None, log=None):
+    """numpynerf.loop.train for `seconds` of training, scoring all validation views every
+    `every_s` training seconds and once more at the end (evaluation time is not counted).
+
+    Args:
+        run: a numpynerf Trainer, or anything with step(), iteration, train_s and
+            evaluate() -> (psnr, image) (e.g. torch_models.TorchRun).
+        target: stop at the first score >= target (None: train for all `seconds`).
+        log: called with each new curve point (e.g. to print it).
+    Returns:
+        curve: list of curve_point dicts.   reached_s: training seconds of the first score
+        >= target, or None.
+    """
+    curve, last_loss, reached = [], [float("nan")], []
+
+    def score(run, val, loss):
+        curve.append(curve_point(run, val, loss))
+        if log is not None:
+            log(curve[-1])
+        if target is not None and val >= target:
+            reached.append(run.train_s)
+        return bool(reached)
+
+    def remember(run, loss):
+        last_loss[0] = loss
+
+    why = train(run, seconds=seconds, eval_every_s=every_s, evaluate=lambda: run.evaluate()[0],
+                on_eval=score, on_step=remember)
+    if why != "callback" and (not curve or curve[-1]["iter"] != run.iteration):
+        score(run, run.evaluate()[0], last_loss[0])            # the end of the budget
+    return curve, (reached[0] if reached else None)
 
 
 # ---------------------------------------------------------------- FLOP counts

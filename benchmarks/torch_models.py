@@ -12,17 +12,28 @@ Same layouts as numpynerf:
               sigma = ReLU(Linear_1(h)); f = Linear_width(h);
               rgb = sigmoid(Linear_3(ReLU(Linear_cw([f, gamma_d(d)]))))
     volrend:  T_i = exp(-sum_{j<i} sigma_j delta_j) (cumsum in log space, no cumprod),
-              w_i = T_i (1 - exp(-sigma_i delta_i)), C = sum_i w_i c_i (black background)
+              w_i = T_i (1 - exp(-sigma_i delta_i)), C = sum_i w_i c_i + (1 - sum_i w_i) c_bg
 The `from_numpy` constructors copy a numpynerf model's parameters (numpy W is (Din, Dout),
-torch's weight is (Dout, Din)), so both start from the same initialisation.
+torch's weight is (Dout, Din)), so both start from the same initialisation.  `TorchRun` is a
+whole NeRF run trained by PyTorch, with the step()/iteration/train_s/evaluate() that
+numpynerf.loop.train expects of a run.
 """
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import torch
 from torch import nn
+
+from numpynerf.cameras import intrinsics
+from numpynerf.losses import psnr
+from numpynerf.optim import make_schedule
+from numpynerf.pipeline import RaySamples, sample_rays
+from numpynerf.rays import RaysData
+from numpynerf.training import build_field, view_settings
+from numpynerf.views import render_view
 
 torch.set_num_threads(2)
 
@@ -174,13 +185,18 @@ def copy_to_numpy(model: NeRFTorch, m) -> None:
     lin.params["W"][...], lin.params["b"][...] = w(model.color_out)
 
 
-def volrend(sigma: torch.Tensor, rgb: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-    """sigma (N, S), rgb (N, S, 3), delta (N, S) -> colour (N, 3) on a black background."""
+def volrend(sigma: torch.Tensor, rgb: torch.Tensor, delta: torch.Tensor,
+            background: torch.Tensor | None = None) -> torch.Tensor:
+    """sigma (N, S), rgb (N, S, 3), delta (N, S) -> colour (N, 3); background (3,) or None
+    (black)."""
     tau = sigma * delta
     log_T = -torch.cumsum(tau, dim=1)                                        # -sum_{j<=i}
     log_T = torch.cat([torch.zeros_like(log_T[:, :1]), log_T[:, :-1]], dim=1)  # -sum_{j<i}
     weights = torch.exp(log_T) * (-torch.expm1(-tau))                         # T_i alpha_i
-    return torch.einsum("ns,nsc->nc", weights, rgb)
+    color = torch.einsum("ns,nsc->nc", weights, rgb)
+    if background is not None:
+        color = color + (1 - weights.sum(dim=1, keepdim=True)) * background  # T_{S+1} c_bg
+    return color
 
 
 # ---------------------------------------------------------------- training steps
@@ -213,32 +229,110 @@ def render_field(model: Field2DTorch, H: int, W: int, chunk: int = 65536) -> np.
     return out.numpy().reshape(H, W, 3)
 
 
-def nerf_step(model: NeRFTorch, opt, rays_d: np.ndarray, target: np.ndarray, hit: np.ndarray,
-              pts: np.ndarray, delta: np.ndarray, micro_batch: int = 512) -> float:
+def nerf_step(model: NeRFTorch, opt, samples: RaySamples, target: np.ndarray,
+              micro_batch: int, background: np.ndarray | None = None) -> float:
     """One Adam step on the batch MSE of rendered colours, as numpynerf's Trainer.step.
 
-    Inputs as Trainer.sample_batch() returns them (numpy float32): target (N, 3) for all N rays,
-    hit (N,) the rays that meet the scene, and for those M rays rays_d (M, 3), pts (M, S, 3),
-    delta (M, S).  Missed rays render black (a constant loss, no gradient).  The hit rays go
-    through `micro_batch` rays at a time, each chunk's loss weighted by 1 / (3 N) so the
-    accumulated gradient is the full-batch one (and activations stay small).  Every sample
-    goes through the MLP (no occupancy grid).  Returns the batch MSE.
+    Inputs (numpy float32) as numpynerf.pipeline.sample_rays returns them for N rays: target
+    (N, 3), and for the M rays that meet the box samples.hit (M,) their indices, samples.dirs
+    (M, 3), samples.pts (M, S, 3), samples.delta (M, S).  Missed rays render as the
+    background (a constant loss, no gradient).  The hit rays go through `micro_batch` rays at
+    a time, each chunk's loss weighted by 1 / (3 N) so the accumulated gradient is the
+    full-batch one.  Every sample goes through the MLP (no occupancy grid).  Returns the MSE.
     """
     N = len(target)
-    M, S = delta.shape
-    sq_sum = float(np.sum(np.square(target[~hit], dtype=np.float64)))
-    pts_t, d_t = torch.from_numpy(pts), torch.from_numpy(rays_d)
-    delta_t = torch.from_numpy(delta)
-    target_t = torch.from_numpy(np.ascontiguousarray(target[hit]))
+    M, S = samples.delta.shape
+    bg = np.zeros(3, np.float32) if background is None else np.asarray(background, np.float32)
+    missed = np.ones(N, bool)
+    missed[samples.hit] = False
+    sq_sum = float(np.sum(np.square(target[missed] - bg, dtype=np.float64)))
+    pts_t, d_t = torch.from_numpy(samples.pts), torch.from_numpy(samples.dirs)
+    delta_t = torch.from_numpy(samples.delta)
+    target_t = torch.from_numpy(np.ascontiguousarray(target[samples.hit]))
+    bg_t = None if background is None else torch.from_numpy(bg)
     opt.zero_grad(set_to_none=False)
     for i in range(0, M, micro_batch):
         j = min(i + micro_batch, M)
         n = j - i
         dirs = d_t[i:j, None].expand(n, S, 3).reshape(-1, 3)
         sigma, rgb = model(pts_t[i:j].reshape(-1, 3), dirs)
-        color = volrend(sigma.reshape(n, S), rgb.reshape(n, S, 3), delta_t[i:j])
+        color = volrend(sigma.reshape(n, S), rgb.reshape(n, S, 3), delta_t[i:j], bg_t)
         sq = torch.sum((color - target_t[i:j]) ** 2)
         (sq / (3 * N)).backward()
         sq_sum += float(sq.detach())
     opt.step()
     return sq_sum / (3 * N)
+
+
+class TorchRun:
+    """A dense NeRF run trained by PyTorch: the baseline of bench_nerf and speed_vs_accuracy.
+
+    What is not the point of the comparison is numpynerf's own: the initial parameters
+    (training.build_field(cfg), copied by NeRFTorch.from_numpy), the rays (RaysData with a
+    Generator(cfg.seed), as the Trainer draws them), the samples (pipeline.sample_rays:
+    stratified, jittered, clipped to the box when cfg has an occupancy grid) and the lr
+    schedule (as Trainer.set_schedule: over cfg.iters steps, or over cfg.minutes of
+    training).  PyTorch does the forward, backward and Adam, on every sample (no occupancy
+    grid).  The run keeps its own counters, as a Trainer does, so numpynerf.loop.train drives
+    it; evaluate() copies the weights into the NeRFMLP `field` it owns and renders the views
+    with numpynerf.views.render_view (dense, cfg.samples per ray).
+
+    Args:
+        rays, samples: rays per step and samples per ray (default cfg.rays, cfg.samples).
+        micro_batch: rays per forward/backward chunk (default: the whole batch at once).
+    """
+
+    def __init__(self, cfg, scene: dict, rays=None, samples=None, micro_batch=None):
+        if cfg.importance:
+            raise ValueError("TorchRun: no hierarchical sampling (cfg.importance must be 0)")
+        self.cfg, self.scene = cfg, scene
+        self.rays_per_step, self.samples = rays or cfg.rays, samples or cfg.samples
+        self.micro_batch = micro_batch or self.rays_per_step
+        self.field = build_field(cfg)                # init weights, later the scored copy
+        self.model = NeRFTorch.from_numpy(self.field)
+        self.opt = make_adam(self.model, cfg.lr)
+        self.rng = np.random.default_rng(cfg.seed)
+        H, W, focal = scene["H"], scene["W"], float(scene["focal"])
+        self.rays = RaysData(scene["images_train"], intrinsics(focal, H, W), scene["c2ws_train"])
+        self.view = view_settings(cfg, H, W, focal)  # no occupancy grid: dense views
+        self.box = cfg.box if cfg.occupancy else None
+        self.iteration, self.train_s = 0, 0.0
+        self.points_seen = self.rays_seen = 0
+
+    @property
+    def samples_per_ray(self) -> float:
+        return self.points_seen / max(1, self.rays_seen)
+
+    def lr_now(self) -> float:
+        """The learning rate of the next step (Trainer.set_schedule's rule)."""
+        cfg = self.cfg
+        if cfg.minutes is None:
+            return make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters)(self.iteration + 1)
+        fraction = min(1.0, self.train_s / (cfg.minutes * 60.0))
+        return make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, 1)(fraction)
+
+    def step(self) -> float:
+        """One PyTorch step on rays_per_step rays; returns the batch MSE."""
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        rays_o, rays_d, target = self.rays.sample_rays(self.rays_per_step, self.rng)
+        s = sample_rays(rays_o, rays_d, cfg.near, cfg.far, self.samples, self.box,
+                        perturb=True, rng=self.rng)
+        set_lr(self.opt, self.lr_now())
+        loss = nerf_step(self.model, self.opt, s, target, self.micro_batch,
+                         self.view["background"])
+        self.iteration += 1
+        self.rays_seen += len(target)
+        self.points_seen += s.pts.shape[0] * s.pts.shape[1]
+        self.train_s += time.perf_counter() - t0
+        return loss
+
+    def evaluate(self, n_views=None):
+        """PSNR over whole validation images (the first n_views, or all), as Trainer.evaluate.
+        Returns (psnr, the first view's image (H, W, 3))."""
+        copy_to_numpy(self.model, self.field)
+        images, c2ws = self.scene["images_val"], self.scene["c2ws_val"]
+        n = len(images) if n_views is None else min(n_views, len(images))
+        preds = [render_view(self.field, c2ws[i], **self.view)[0] for i in range(n)]
+        mse = np.mean([np.mean((p - images[i]) ** 2) for i, p in enumerate(preds)])
+        return psnr(mse), preds[0]

@@ -9,6 +9,7 @@ three in a row raise TrainingDiverged.
 from __future__ import annotations
 
 import time
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,6 +62,28 @@ class FitConfig:
     seed: int = 0
     eval_every: int = 100
     micro_batch: int = 5000           # pixels per forward/backward chunk (same gradient, faster)
+
+    @classmethod
+    def preset(cls, name: str = "cs180", **overrides) -> "FitConfig":
+        """The preset `name` (FIT_PRESETS) with `overrides` on top; ValueError for an unknown
+        name or key (a typo never passes silently)."""
+        if name not in FIT_PRESETS:
+            raise ValueError(f"unknown preset {name!r}; presets: {', '.join(sorted(FIT_PRESETS))}")
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown setting(s) {', '.join(unknown)}")
+        return cls(**{**FIT_PRESETS[name], **overrides})
+
+
+FIT_PRESETS = {
+    # The assignment: PE L=10 -> 3 x [Linear 256 + ReLU] -> Linear 3 -> Sigmoid, Adam 1e-2.
+    "cs180": dict(iters=2000, batch=10000, lr=1e-2, schedule="constant", lr_final=None,
+                  L=10, width=256, layers=3),
+    # Ours for the best PSNR in ~136 s of training on a 2-core CPU (see README).
+    # Narrower, one layer deeper, half the batch: 3x the steps of cs180 in the same time.
+    "fast": dict(iters=6000, batch=5000, lr=1e-2, schedule="cosine", lr_final=1e-4,
+                 L=12, width=128, layers=4),
+}
 
 
 @dataclass

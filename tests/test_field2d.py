@@ -1,5 +1,6 @@
 """The 2D neural field end to end on a synthetic image the tests make themselves."""
 import numpy as np
+import pytest
 
 from numpynerf.field2d import (FitConfig, PixelSampler, batch_gradient, fit_image, pixel_coords,
                               render_field, synthetic_image)
@@ -82,3 +83,17 @@ def test_fit_is_reproducible():
     a, b = fit_image(img, cfg), fit_image(img, cfg)
     for k in a.model.params:
         np.testing.assert_array_equal(a.model.params[k], b.model.params[k])
+
+
+def test_fit_presets_and_overrides():
+    fast = FitConfig.preset("fast", iters=7, seed=3)
+    assert (fast.iters, fast.seed, fast.schedule, fast.L) == (7, 3, "cosine", 12)
+    assert FitConfig.preset() == FitConfig.preset("cs180")
+    assert FitConfig.preset().lr_final is None and FitConfig.preset().width == 256
+
+
+def test_fit_preset_refuses_a_typo():
+    with pytest.raises(ValueError, match="unknown preset 'fats'"):
+        FitConfig.preset("fats")
+    with pytest.raises(ValueError, match="unknown setting.*itres"):
+        FitConfig.preset("cs180", itres=10)
