@@ -4,8 +4,10 @@
     python benchmarks/bench_fit2d.py --preset fast      # the fast preset (its own iterations)
     python benchmarks/bench_fit2d.py --time-only        # ~50 timed steps each, no full training
 
-The numpy side is numpynerf.field2d.fit_image itself; a timing hook in its progress callback
-gives the time of every step (evaluation renders are excluded).  If PyTorch is importable the
+Presets: numpynerf.field2d.FIT_PRESETS (FitConfig.preset).  Image: images.load_fox (--image,
+else fox.jpg via $NUMPYNERF_DATA or ./data, else a synthetic 512 x 512 image).  The numpy
+side is numpynerf.field2d.fit_image itself; a timing hook in its progress callback gives the
+time of every step (evaluation renders are excluded).  If PyTorch is importable the
 same model (same initial parameters), the same pixel batches (same RNG) and the same learning
 rate schedule are trained in PyTorch in the same process, after the numpy run.
 
@@ -20,31 +22,27 @@ import statistics
 import sys
 import time
 from dataclasses import asdict
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))                        # run from a checkout too
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-import common                                        # noqa: E402
-from demos.fit_fox import PRESETS                    # noqa: E402
-from numpynerf import cli, data, images              # noqa: E402
-from numpynerf.field2d import FitConfig, PixelSampler, fit_image, synthetic_image  # noqa: E402
-from numpynerf.losses import image_psnr              # noqa: E402
-from numpynerf.models import Field2D                 # noqa: E402
-from numpynerf.optim import make_schedule            # noqa: E402
+import common
+from numpynerf import cli, images
+from numpynerf.field2d import FIT_PRESETS, FitConfig, PixelSampler, fit_image
+from numpynerf.losses import image_psnr
+from numpynerf.models import Field2D
+from numpynerf.optim import make_schedule
 
 WARMUP = 3               # first steps left out of the per-step median
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--image", help="image to fit (default: fox.jpg via $NUMPYNERF_DATA or "
                    "./data, else a 512 x 512 synthetic image)")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="cs180")
-    p.add_argument("--iters", type=cli.positive_int, help="training iterations (default 2000)")
+    p.add_argument("--preset", choices=sorted(FIT_PRESETS), default="cs180")
+    p.add_argument("--iters", type=cli.positive_int,
+                   help="training iterations (default: the preset's)")
     p.add_argument("--torch-iters", type=cli.positive_int,
                    help="iterations of the PyTorch run (default: the same as numpy)")
     p.add_argument("--time-only", action="store_true",
@@ -57,15 +55,6 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="outputs/bench_fit2d")
     return p.parse_args(argv)
-
-
-def load_target(flag):
-    path, origin = data.locate_data_file("fox.jpg", flag, "--image")
-    if path is None:
-        print("image: synthetic 512 x 512 (no fox.jpg found; set $NUMPYNERF_DATA or --image)")
-        return synthetic_image(512, 512), "synthetic_image(512, 512)"
-    print(f"image: {path}  [{origin}]")
-    return images.load_image(path), str(path)
 
 
 class StepClock:
@@ -81,14 +70,11 @@ class StepClock:
 
 
 def make_config(args) -> FitConfig:
-    values = dict(PRESETS[args.preset])
-    if args.iters is not None:
-        values["iters"] = args.iters
+    """The preset (FitConfig.preset), --iters, and one render at the end."""
+    iters = FIT_PRESETS[args.preset]["iters"] if args.iters is None else args.iters
     if args.time_only:
-        values["iters"] = WARMUP + min(args.time_steps, values["iters"])
-    cfg = FitConfig(seed=args.seed, **values)
-    cfg.eval_every = cfg.iters                       # one render, at the end
-    return cfg
+        iters = WARMUP + min(args.time_steps, iters)
+    return FitConfig.preset(args.preset, seed=args.seed, iters=iters, eval_every=iters)
 
 
 def run_numpy(image, cfg: FitConfig) -> dict:
@@ -103,8 +89,8 @@ def run_numpy(image, cfg: FitConfig) -> dict:
             "final_loss": result.curve[-1]["loss"], "n_params": result.model.n_params}
 
 
-def check_torch_model(torch, tm, cfg: FitConfig) -> dict:
-    """Same parameter count and the same outputs at initialisation as numpynerf's Field2D."""
+def check_torch_model(torch, tm, cfg: FitConfig) -> tuple[dict, object]:
+    """A PyTorch copy of numpynerf's Field2D; same parameter count and outputs at init?"""
     np_model = Field2D(cfg.L, cfg.width, cfg.layers, seed=cfg.seed)
     t_model = tm.Field2DTorch.from_numpy(np_model)
     coords = np.random.default_rng(1).random((2048, 2), dtype=np.float32)
@@ -137,89 +123,105 @@ def run_torch(torch, tm, t_model, image, cfg: FitConfig, iters: int) -> dict:
             "version": torch.__version__}
 
 
-def main(argv=None) -> int:
-    args = parse_args(argv)
-    out = cli.output_dir(args.out, "--out")
-    image, image_name = load_target(args.image)
-    H, W = image.shape[:2]
-    cfg = make_config(args)
-    threads = common.threads_info()
-    print(f"threads: {threads['cpu_count']} CPUs, OPENBLAS_NUM_THREADS={threads['OPENBLAS_NUM_THREADS']}"
-          f" OMP_NUM_THREADS={threads['OMP_NUM_THREADS']}, numpy {threads['numpy']} with "
-          f"{threads['numpy_blas']}, load {threads['loadavg_1min']}")
-
+def model_flops(cfg: FitConfig):
+    """Layer shapes and FLOPs of the preset's Field2D: (layers, per sample, per step)."""
     layers = common.field2d_layers(Field2D(cfg.L, cfg.width, cfg.layers, seed=cfg.seed))
     per_sample = common.step_flops(layers)
     step_flop = per_sample["total"] * cfg.batch
     print(f"model: PE L={cfg.L} -> {cfg.layers} x {cfg.width} -> 3; batch {cfg.batch}; "
-          f"{step_flop / 1e9:.2f} GFLOP per step (forward {per_sample['forward'] * cfg.batch / 1e9:.2f})")
+          f"{step_flop / 1e9:.2f} GFLOP per step (forward "
+          f"{per_sample['forward'] * cfg.batch / 1e9:.2f})")
+    return layers, per_sample, step_flop
 
-    note = common.load_note()
+
+def numpy_side(args, image, cfg: FitConfig, step_flop: float):
+    """fit_image timed, between two matmul-peak measurements.  Returns (result, peak)."""
     peak_before = common.matmul_peak(args.peak_seconds)
     print(f"numpy matmul peak: {peak_before['gflops']:.1f} GFLOP/s  {peak_before['by_shape']}")
-
-    mode = f"time-only, {cfg.iters - WARMUP} timed steps" if args.time_only else f"{cfg.iters} iterations"
+    H, W = image.shape[:2]
+    mode = (f"time-only, {cfg.iters - WARMUP} timed steps" if args.time_only
+            else f"{cfg.iters} iterations")
     print(f"numpy: training {W}x{H}, preset {args.preset}, {mode} ...")
-    res_np = run_numpy(image, cfg)
-    # Measured again after the run; the better of the two is the peak (a busy machine only
-    # ever lowers a measurement).
-    peak_after = common.matmul_peak(args.peak_seconds)
-    peak = dict(peak_before if peak_before["gflops"] >= peak_after["gflops"] else peak_after,
-                before=peak_before["gflops"], after=peak_after["gflops"])
-    print(f"numpy matmul peak after the run: {peak_after['gflops']:.1f} GFLOP/s; using "
+    res = run_numpy(image, cfg)
+    peak = common.better_peak(peak_before, common.matmul_peak(args.peak_seconds))
+    print(f"numpy matmul peak after the run: {peak['after']:.1f} GFLOP/s; using "
           f"{peak['gflops']:.1f}")
-    res_np["gflops"] = step_flop / res_np["sec_per_iter"] / 1e9
-    res_np["peak_fraction"] = res_np["gflops"] / peak["gflops"]
-    print(f"numpy: {res_np['sec_per_iter'] * 1e3:.1f} ms/iter, {res_np['gflops']:.1f} GFLOP/s "
-          f"({100 * res_np['peak_fraction']:.0f}% of peak), PSNR {res_np['psnr']:.2f} dB "
-          f"after {res_np['iters']} iterations, {res_np['train_s']:.1f} s training")
+    res["gflops"] = step_flop / res["sec_per_iter"] / 1e9
+    res["peak_fraction"] = res["gflops"] / peak["gflops"]
+    print(f"numpy: {res['sec_per_iter'] * 1e3:.1f} ms/iter, {res['gflops']:.1f} GFLOP/s "
+          f"({100 * res['peak_fraction']:.0f}% of peak), PSNR {res['psnr']:.2f} dB "
+          f"after {res['iters']} iterations, {res['train_s']:.1f} s training")
+    return res, peak
 
-    report = {"benchmark": "fit2d", "preset": args.preset, "config": asdict(cfg),
-              "time_only": args.time_only, "load_note": note, "image": image_name, "image_size": [H, W],
-              "threads": threads, "layers": layers, "flops_per_sample": per_sample,
-              "flops_per_step": step_flop, "matmul_peak": peak, "numpy": res_np, "torch": None}
 
-    torch = None if args.no_torch else common.import_torch(2)
+def torch_side(args, image, cfg: FitConfig, step_flop: float, res_np: dict):
+    """The same fit in PyTorch (None without torch or with --no-torch)."""
     if args.no_torch:
         print("note: --no-torch: skipping the PyTorch comparison")
-    if torch is not None:
-        import torch_models as tm
-        check, t_model = check_torch_model(torch, tm, cfg)
-        t_iters = cfg.iters if args.torch_iters is None else min(args.torch_iters, cfg.iters)
-        t_peak = common.torch_matmul_peak(torch, args.peak_seconds)
-        print(f"torch {torch.__version__}: {check['torch_params']} params (numpy "
-              f"{check['numpy_params']}), init output max |diff| {check['init_forward_max_abs_diff']:.2e}; "
-              f"matmul peak {t_peak['gflops']:.1f} GFLOP/s")
-        print(f"torch: training, {t_iters} iterations ...")
-        res_t = run_torch(torch, tm, t_model, image, cfg, t_iters)
-        res_t.update(check=check, matmul_peak=t_peak,
-                     gflops=step_flop / res_t["sec_per_iter"] / 1e9)
-        res_t["peak_fraction"] = res_t["gflops"] / t_peak["gflops"]
-        res_t["numpy_over_torch"] = res_np["sec_per_iter"] / res_t["sec_per_iter"]
-        res_t["psnr_comparable"] = t_iters == cfg.iters
-        report["torch"] = res_t
-        print(f"torch: {res_t['sec_per_iter'] * 1e3:.1f} ms/iter, PSNR {res_t['psnr']:.2f} dB "
-              f"after {t_iters} iterations; numpy/torch time ratio {res_t['numpy_over_torch']:.2f}")
+        return None
+    torch = common.import_torch(2)
+    if torch is None:
+        return None
+    import torch_models as tm
+    check, t_model = check_torch_model(torch, tm, cfg)
+    t_iters = cfg.iters if args.torch_iters is None else min(args.torch_iters, cfg.iters)
+    t_peak = common.torch_matmul_peak(torch, args.peak_seconds)
+    print(f"torch {torch.__version__}: {check['torch_params']} params (numpy "
+          f"{check['numpy_params']}), init output max |diff| "
+          f"{check['init_forward_max_abs_diff']:.2e}; matmul peak {t_peak['gflops']:.1f} GFLOP/s")
+    print(f"torch: training, {t_iters} iterations ...")
+    res = run_torch(torch, tm, t_model, image, cfg, t_iters)
+    res.update(check=check, matmul_peak=t_peak, gflops=step_flop / res["sec_per_iter"] / 1e9,
+               psnr_comparable=t_iters == cfg.iters)
+    res["peak_fraction"] = res["gflops"] / t_peak["gflops"]
+    res["numpy_over_torch"] = res_np["sec_per_iter"] / res["sec_per_iter"]
+    print(f"torch: {res['sec_per_iter'] * 1e3:.1f} ms/iter, PSNR {res['psnr']:.2f} dB "
+          f"after {t_iters} iterations; numpy/torch time ratio {res['numpy_over_torch']:.2f}")
+    return res
 
-    path = common.write_json(out / "bench_fit2d.json", report)
-    rows = [["numpy (numpynerf)", f"{res_np['sec_per_iter'] * 1e3:.1f}",
-             f"{res_np['gflops']:.1f}", f"{peak['gflops']:.1f}",
-             f"{100 * res_np['peak_fraction']:.0f}%", res_np["iters"], f"{res_np['psnr']:.2f}",
-             f"{res_np['train_s']:.1f}", "1.00"]]
-    if report["torch"] is not None:
-        t = report["torch"]
-        rows.append([f"torch {t['version']}", f"{t['sec_per_iter'] * 1e3:.1f}", f"{t['gflops']:.1f}",
-                     f"{t['matmul_peak']['gflops']:.1f}", f"{100 * t['peak_fraction']:.0f}%",
-                     t["iters"], f"{t['psnr']:.2f}", f"{t['train_s']:.1f}",
-                     f"{t['numpy_over_torch']:.2f}"])
+
+def print_summary(report: dict, path) -> None:
+    res, peak, t = report["numpy"], report["matmul_peak"], report["torch"]
+    rows = [["numpy (numpynerf)", f"{res['sec_per_iter'] * 1e3:.1f}", f"{res['gflops']:.1f}",
+             f"{peak['gflops']:.1f}", f"{100 * res['peak_fraction']:.0f}%", res["iters"],
+             f"{res['psnr']:.2f}", f"{res['train_s']:.1f}", "1.00"]]
+    if t is not None:
+        rows.append([f"torch {t['version']}", f"{t['sec_per_iter'] * 1e3:.1f}",
+                     f"{t['gflops']:.1f}", f"{t['matmul_peak']['gflops']:.1f}",
+                     f"{100 * t['peak_fraction']:.0f}%", t["iters"], f"{t['psnr']:.2f}",
+                     f"{t['train_s']:.1f}", f"{t['numpy_over_torch']:.2f}"])
+    H, W = report["image_size"]
     common.print_table(rows, ["", "ms/iter", "GFLOP/s", "peak GFLOP/s", "of peak", "iters",
                               "PSNR dB", "train s", "numpy time / this"],
-                       title=f"fit2d, preset {args.preset}, {W}x{H}, batch {cfg.batch}, "
-                             f"{step_flop / 1e9:.2f} GFLOP/step"
-                             + (" (time-only: PSNR after the timed steps only)" if args.time_only else ""))
-    if report["torch"] is not None:
-        print(f"numpy / torch time per iteration: {report['torch']['numpy_over_torch']:.2f}")
+                       title=f"fit2d, preset {report['preset']}, {W}x{H}, batch "
+                             f"{report['config']['batch']}, "
+                             f"{report['flops_per_step'] / 1e9:.2f} GFLOP/step"
+                             + (" (time-only: PSNR after the timed steps only)"
+                                if report["time_only"] else ""))
+    if t is not None:
+        print(f"numpy / torch time per iteration: {t['numpy_over_torch']:.2f}")
     print(f"-> {path}")
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    out = cli.output_dir(args.out, "--out")
+    image, origin = images.load_fox(args.image, fallback="synthetic")
+    print(origin)
+    cfg = make_config(args)
+    threads = common.threads_info()
+    common.print_threads(threads)
+    layers, per_sample, step_flop = model_flops(cfg)
+    note = common.load_note()
+    res_np, peak = numpy_side(args, image, cfg, step_flop)
+    report = {"benchmark": "fit2d", "preset": args.preset, "config": asdict(cfg),
+              "time_only": args.time_only, "load_note": note, "image": origin,
+              "image_size": list(image.shape[:2]), "threads": threads, "layers": layers,
+              "flops_per_sample": per_sample, "flops_per_step": step_flop,
+              "matmul_peak": peak, "numpy": res_np,
+              "torch": torch_side(args, image, cfg, step_flop, res_np)}
+    path = common.write_json(out / "bench_fit2d.json", report)
+    print_summary(report, path)
     return 0
 
 

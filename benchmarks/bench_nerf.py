@@ -133,7 +133,7 @@ def run_numpy(name: str, args) -> tuple[dict, Trainer]:
     sample = time_sampling(trainer)
     print(f"[{name}] numpy: {args.warmup} warm-up + {args.repeats} timed steps ...", flush=True)
     res = time_steps(trainer, args.warmup, args.repeats)
-    res.update(samples_per_ray=trainer.samples_now(), sample_batch_s=sample["median_s"])
+    res.update(samples_per_ray=trainer.samples_now(), sampling_s=sample["median_s"])
     res["candidate_points_per_step"] = res["rays_per_step"] * trainer.samples_now()
     run["numpy"] = res
     print(f"[{name}] numpy: {res['times']['median_s']:.3f} s/step (steps "

@@ -2,12 +2,15 @@
 
     python benchmarks/speed_vs_accuracy.py             # 3D configurations + 2D sweep (see README for its run time)
     python benchmarks/speed_vs_accuracy.py --quick     # ~4 min, fewer and shorter runs
+    python benchmarks/speed_vs_accuracy.py --quick --seconds 5 --field-seconds 2   # a smoke run
 
 3D (lego at 100 px unless said; the synthetic scene when no lego data is found): dense sampling
 vs the occupancy grid vs hierarchical sampling, MLP widths 64/128/256, 32/64 samples, 100 and
-200 px, and -- when torch is importable -- the same dense model trained by PyTorch (scored by
-numpynerf's renderer after copying its weights).  Every configuration is scored on all
-validation views at regular points of its training clock (evaluation is not counted).
+200 px, and -- when torch is importable -- the same dense model trained by PyTorch
+(torch_models.TorchRun, scored by numpynerf's renderer from a copy of its weights).  Every
+configuration trains through numpynerf.loop.train (common.train_scored) and is scored on all
+validation views at regular points of its training clock and at its end (evaluation is not
+counted).  Scenes come from data.load_scene, the 2D image from images.load_fox.
 The capacity sweep: the grid runs differ only in width (64/128/256), and the report names the
 smallest model that reaches --target-psnr (default: what the dense model reaches in the same
 budget) and when it gets there.
@@ -26,29 +29,24 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "demos"))
-sys.path.insert(0, str(ROOT / "benchmarks"))
+import matplotlib.pyplot as plt
 
-import matplotlib.pyplot as plt                                   # noqa: E402
+import common
+from numpynerf import cli, data, figures, images
+from numpynerf.config import NeRFConfig
+from numpynerf.field2d import FitConfig, fit_image
+from numpynerf.training import Trainer
 
-import common                                                     # noqa: E402
-import train_lego                                                 # noqa: E402
-from numpynerf import cli, data, figures, images                  # noqa: E402
-from numpynerf.field2d import FitConfig, fit_image                # noqa: E402
-from numpynerf.training import NeRFConfig, Trainer                # noqa: E402
-
-CPU = train_lego.PRESETS["cpu"]                     # the default: grid + dynamic batch
-DENSE = train_lego.PRESETS["cpu-dense"]
+# name -> (preset, overrides): "cpu" is the default (grid + dynamic batch), "cpu-dense" the
+# same MLP with every sample through it.
 NERF_CONFIGS = {
-    "dense w128, 32 samples": dict(DENSE),
-    "dense w128, 64 samples": dict(DENSE, samples=64, rays=2048),
-    "importance 32+32": dict(DENSE, samples=32, importance=32, rays=2048),
-    "grid w64": dict(CPU, width=64, color_width=32),
-    "grid w128 (default)": dict(CPU),
-    "grid w256": dict(CPU, width=256, color_width=128, lr=1e-3, lr_final=3e-4),
-    "grid w128, 200 px": dict(CPU, resolution=200),
+    "dense w128, 32 samples": ("cpu-dense", {}),
+    "dense w128, 64 samples": ("cpu-dense", dict(samples=64, rays=2048)),
+    "importance 32+32": ("cpu-dense", dict(samples=32, importance=32, rays=2048)),
+    "grid w64": ("cpu", dict(width=64, color_width=32)),
+    "grid w128 (default)": ("cpu", {}),
+    "grid w256": ("cpu", dict(width=256, color_width=128, lr=1e-3, lr_final=3e-4)),
+    "grid w128, 200 px": ("cpu", dict(resolution=200)),
 }
 TORCH_CONFIG = "dense w128, 32 samples"             # drawn again as "PyTorch ..." if importable
 CAPACITY = ["grid w64", "grid w128 (default)", "grid w256"]
@@ -61,74 +59,52 @@ EVALS = {"full": 4, "quick": 3}                     # evaluations per run, evenl
 FIELD_EVALS = 10                                    # 2D: whole-image scores per fit (~1 s each)
 
 
-def nerf_config(overrides, seconds) -> NeRFConfig:
-    return NeRFConfig(**{**overrides, "iters": 10 ** 9, "checkpoint_every": 10 ** 9,
-                         "minutes": seconds / 60})
+def nerf_config(name, seconds) -> NeRFConfig:
+    """The settings of NERF_CONFIGS[name], with an lr schedule over `seconds` of training."""
+    preset, overrides = NERF_CONFIGS[name]
+    return NeRFConfig.preset(preset, **overrides, iters=10 ** 9, checkpoint_every=10 ** 9,
+                             minutes=seconds / 60)
 
 
 def scene_for(cfg, args, scenes):
+    """The scene at cfg.resolution (data.load_scene), loaded once per resolution."""
     if cfg.resolution not in scenes:
-        ns = argparse.Namespace(data=args.data, scene=args.scene)
-        scenes[cfg.resolution] = train_lego.load_scene(ns, cfg.resolution)
+        scene, origin = data.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
+        print(f"  {origin}")
+        scenes[cfg.resolution] = scene
     return scenes[cfg.resolution]
 
 
-def train_for(trainer, seconds, step, score, evals):
-    """Call step() until trainer.train_s reaches `seconds`, scoring at `evals` even intervals."""
-    marks = [seconds * (k + 1) / evals for k in range(evals)]
-    while trainer.train_s < seconds:
-        loss = step()
-        if (marks and trainer.train_s >= marks[0]) or trainer.train_s >= seconds:
-            while marks and trainer.train_s >= marks[0]:
-                marks.pop(0)
-            trainer.record(score(), loss)
-    return trainer.curve[-1]["val_psnr"]
+def summary(name, run, curve, label=None, framework=None):
+    """The report of one run (a Trainer or a TorchRun) and its printed line."""
+    spr, val, label = run.samples_per_ray, curve[-1]["val_psnr"], label or name
+    preset, overrides = NERF_CONFIGS[name]
+    print(f"  {label:28s} {val:6.2f} dB  {run.iteration:5d} it  {spr:6.1f} samples/ray"
+          f"  {run.field.n_params} params", flush=True)
+    report = {"name": label, "config": {"preset": preset, **overrides},
+              "params": run.field.n_params, "effective_samples_per_ray": round(spr, 2),
+              "iterations": run.iteration,
+              "rays_per_step": round(run.rays_seen / max(1, run.iteration), 1),
+              "final_val_psnr": round(val, 3), "curve": curve}
+    return dict(report, framework=framework) if framework else report
 
 
-def summary(name, trainer, overrides, val, extra=None):
-    spr = trainer.samples_per_ray
-    print(f"  {name:28s} {val:6.2f} dB  {trainer.iteration:5d} it  {spr:6.1f} samples/ray"
-          f"  {trainer.model.n_params} params", flush=True)
-    return {"name": name, "config": overrides, "params": trainer.model.n_params,
-            "effective_samples_per_ray": round(spr, 2), "iterations": trainer.iteration,
-            "rays_per_step": round(trainer.rays_seen / max(1, trainer.iteration), 1),
-            "final_val_psnr": round(val, 3), "curve": trainer.curve, **(extra or {})}
-
-
-def run_nerf(name, overrides, seconds, args, scenes):
-    cfg = nerf_config(overrides, seconds)
+def run_nerf(name, seconds, args, scenes):
+    cfg = nerf_config(name, seconds)
     trainer = Trainer(cfg, scene_for(cfg, args, scenes))
-    val = train_for(trainer, seconds, trainer.step, lambda: trainer.evaluate()[0], args.evals)
-    return summary(name, trainer, overrides, val)
+    curve, _ = common.train_scored(trainer, seconds, seconds / args.evals)
+    return summary(name, trainer, curve)
 
 
-def run_torch(name, overrides, seconds, args, scenes, torch):
-    """The same dense model, sampler, schedule and budget; PyTorch does forward/backward/Adam.
-    Scored by copying the weights into a numpynerf model and rendering it the same way."""
+def run_torch(name, seconds, args, scenes, torch):
+    """The same dense model, sampler, schedule and budget; PyTorch does forward/backward/Adam
+    (torch_models.TorchRun, scored by numpynerf's renderer from a copy of its weights)."""
     import torch_models as tm
-    from bench_nerf import unpack_batch
-    cfg = nerf_config(overrides, seconds)
-    trainer = Trainer(cfg, scene_for(cfg, args, scenes))
-    t_model = tm.NeRFTorch.from_numpy(trainer.model)
-    opt = tm.make_adam(t_model, cfg.lr)
-
-    def step():
-        t0 = time.perf_counter()
-        rays_d, target, hit, pts, delta = unpack_batch(trainer)
-        tm.set_lr(opt, trainer.opt.schedule(trainer.iteration + 1))
-        loss = tm.nerf_step(t_model, opt, rays_d, target, hit, pts, delta, micro_batch=cfg.rays)
-        trainer.iteration += 1
-        trainer.rays_seen += len(target)
-        trainer.points_seen += pts.shape[0] * pts.shape[1]
-        trainer.train_s += time.perf_counter() - t0
-        return loss
-
-    def score():
-        tm.copy_to_numpy(t_model, trainer.model)
-        return trainer.evaluate()[0]
-    val = train_for(trainer, seconds, step, score, args.evals)
-    return summary(f"PyTorch {torch.__version__.split('+')[0]} {name}", trainer, overrides, val,
-                   {"framework": "torch"})
+    cfg = nerf_config(name, seconds)
+    run = tm.TorchRun(cfg, scene_for(cfg, args, scenes))
+    curve, _ = common.train_scored(run, seconds, seconds / args.evals)
+    label = f"PyTorch {torch.__version__.split('+')[0]} {name}"
+    return summary(name, run, curve, label, framework="torch")
 
 
 def time_to_reach(run, target):
@@ -241,59 +217,71 @@ def replot(path, out) -> int:
     return 0
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="a reduced set, under 5 minutes")
-    p.add_argument("--seconds", type=cli.positive_float, help="training budget per 3D configuration")
-    p.add_argument("--field-seconds", type=cli.positive_float, help="budget per 2D configuration")
+    p.add_argument("--seconds", type=cli.positive_float,
+                   help="training budget per 3D configuration (default 150, --quick 45)")
+    p.add_argument("--field-seconds", type=cli.positive_float,
+                   help="budget per 2D configuration (default 15, --quick 10)")
     p.add_argument("--target-psnr", type=cli.positive_float,
                    help="capacity sweep target (default: the dense model's final PSNR)")
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch dense baseline")
-    p.add_argument("--data")
-    p.add_argument("--scene", choices=["synthetic"])
-    p.add_argument("--image")
+    p.add_argument("--data", help="lego npz or Blender folder (default: data.load_scene's lookup)")
+    p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
+    p.add_argument("--image", help="2D target (default: fox.jpg, else matplotlib's sample photo)")
     p.add_argument("--out", default="outputs/speed_vs_accuracy")
     p.add_argument("--replot", metavar="JSON", help="only redraw the figures of an earlier run")
     args = p.parse_args(argv)
+    args.evals = EVALS["quick" if args.quick else "full"]
+    args.seconds = args.seconds or (45 if args.quick else 150)
+    args.field_seconds = args.field_seconds or (10 if args.quick else 15)
+    return args
+
+
+def run_3d(args) -> tuple[list, object]:
+    """Every 3D configuration, then the PyTorch baseline.  Returns (runs, torch or None)."""
+    print(f"3D: {args.seconds:.0f} s of training per configuration")
+    scenes, runs = {}, []
+    for name in (QUICK_NERF if args.quick else NERF_CONFIGS):
+        runs.append(run_nerf(name, args.seconds, args, scenes))
+    torch = None if args.no_torch else common.import_torch(2)
+    if torch is not None:
+        runs.append(run_torch(TORCH_CONFIG, args.seconds, args, scenes, torch))
+    return runs, torch
+
+
+def run_2d(args) -> list:
+    image, origin = images.load_fox(args.image)
+    print(f"2D: {args.field_seconds:.0f} s of training per configuration; {origin}")
+    return [run_field(c, args.field_seconds, image)
+            for c in (QUICK_FIELD if args.quick else FIELD_CONFIGS)]
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
     out = cli.output_dir(args.out)
     if args.replot:
         return replot(args.replot, out)
-    seconds = args.seconds or (45 if args.quick else 150)
     wall0 = time.perf_counter()
     note = common.load_note()                       # before our own work raises the load
-    args.evals = EVALS["quick" if args.quick else "full"]
     threads = common.threads_info()
     peak = common.matmul_peak(2.0)
-    print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s; 3D: {seconds:.0f} s of training "
-          "per configuration")
-    scenes, runs = {}, []
-    for name in (QUICK_NERF if args.quick else NERF_CONFIGS):
-        runs.append(run_nerf(name, NERF_CONFIGS[name], seconds, args, scenes))
-    torch = None if args.no_torch else common.import_torch(2)
-    if torch is not None:
-        runs.append(run_torch(TORCH_CONFIG, NERF_CONFIGS[TORCH_CONFIG], seconds, args, scenes,
-                              torch))
+    print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s")
+    runs, torch = run_3d(args)
     dense = next(r for r in runs if r["name"] == TORCH_CONFIG)
     capacity = capacity_report(runs, args.target_psnr or dense["final_val_psnr"])
-
-    image = images.load_image(fox_image(args.image))
-    field_s = args.field_seconds or (10 if args.quick else 15)
-    print(f"2D: {field_s:.0f} s of training per configuration")
-    fields = [run_field(c, field_s, image) for c in (QUICK_FIELD if args.quick else FIELD_CONFIGS)]
-    plot_all(out, seconds, field_s, runs, fields, capacity["target_psnr"])
+    fields = run_2d(args)
+    plot_all(out, args.seconds, args.field_seconds, runs, fields, capacity["target_psnr"])
     figures.save_json(out / "speed_vs_accuracy.json", {
-        "seconds_per_config": seconds, "field_seconds_per_config": field_s,
+        "seconds_per_config": args.seconds, "field_seconds_per_config": args.field_seconds,
         "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": note,
         "torch_version": None if torch is None else torch.__version__,
         "nerf": runs, "capacity": capacity, "field2d": fields,
         "wall_s": round(time.perf_counter() - wall0, 1)})
     print(f"{(time.perf_counter() - wall0) / 60:.1f} min in all -> {out}/")
     return 0
-
-
-def fox_image(flag):
-    path, _ = data.locate_data_file("fox.jpg", flag, "--image")
-    return path or images.sample_image_path()
 
 
 if __name__ == "__main__":

@@ -4,9 +4,11 @@
     python benchmarks/stability_map.py              # the full maps (~15-25 min on 2 cores)
 
 2D fit: learning rate x L on a fixed 64x64 crop (width 64, 300 steps, batch 4096).
-NeRF: learning rate x density activation x samples per ray on a small scene (lego at 25 px
-with 8 views when found, else the synthetic scene), 300 steps; collapse (opacity ~0 or ~1
-everywhere) is marked.  Numerics: float32 vs float64 renderer and PE.
+NeRF: learning rate x density activation x samples per ray on a small scene (data.load_scene
+at 25 px -- lego when found, else the built-in scene -- cut to 8 training views), 300 steps,
+each run through numpynerf.loop.train (stability.run_nerf_cell); collapse (opacity ~0 or ~1
+everywhere) is marked.  The 2D crop comes from images.load_fox (fox.jpg, else matplotlib's
+sample photo).  Numerics: float32 vs float64 renderer and PE.
 Writes OUT/stability_map.json and OUT/map_2d.png, OUT/map_nerf.png (default
 OUT = outputs/stability_map).  Seeded: the same command gives the same map.
 """
@@ -14,17 +16,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-import matplotlib.pyplot as plt                                     # noqa: E402
-
-from numpynerf import cli, data, figures, images, scenes           # noqa: E402
-from stability import numerics_table, run_2d_cell, run_nerf_cell   # noqa: E402
+from numpynerf import cli, data, figures, images
+from stability import numerics_table, run_2d_cell, run_nerf_cell
 
 LRS_2D = [1e-4, 1e-3, 1e-2, 3e-2, 1e-1, 1.0]
 LS_2D = [0, 2, 4, 6, 10, 14]
@@ -34,25 +31,20 @@ MARK = {"trained": "", "stalled": "S", "diverged": "D"}
 
 
 def crop_image(flag):
-    path, _ = data.locate_data_file("fox.jpg", flag, "--image")
-    img = images.load_image(path or images.sample_image_path())
+    """The central 64 x 64 of images.load_fox (fox.jpg, else matplotlib's sample photo)."""
+    img, origin = images.load_fox(flag)
+    print(origin)
     H, W = img.shape[:2]
     return img[H // 2 - 32: H // 2 + 32, W // 2 - 32: W // 2 + 32].copy()   # (64, 64, 3)
 
 
 def small_scene(flag, res=25, views=8):
-    path, _ = data.locate_data_file("lego_200x200.npz", flag, "--data")
-    if path is not None and 200 % res == 0:
-        d = data.load_lego(path)
-        scene = {"images_train": data.downsample(d["images_train"][:views], d["focal"], 200 // res)[0],
-                 "images_val": data.downsample(d["images_val"][:1], d["focal"], 200 // res)[0],
-                 "c2ws_train": d["c2ws_train"][:views], "c2ws_val": d["c2ws_val"][:1],
-                 "focal": d["focal"] * res / 200}
-    else:
-        scene = scenes.make_scene(n_train=views, n_val=1, n_test=0, H=res, W=res)
-        for k in ("images_train", "images_val"):
-            scene[k] = scene[k].astype(np.float32) / 255
-    scene["H"] = scene["W"] = res
+    """data.load_scene at `res` px, cut to its first `views` training views and 1 val view."""
+    scene, origin = data.load_scene(flag, res)
+    print(f"{origin}; {views} training views, 1 validation view")
+    for split, n in (("train", views), ("val", 1)):
+        scene[f"images_{split}"] = scene[f"images_{split}"][:n]
+        scene[f"c2ws_{split}"] = scene[f"c2ws_{split}"][:n]
     return scene
 
 

@@ -7,54 +7,43 @@
 The run trains `--preset` (default cpu) with the lr schedule of a `--minutes` run (default 10,
 as `python demos/train_lego.py --minutes 10`) and scores all validation views every `--every`
 seconds of training (evaluation is not counted); it stops at the first score >= target, or at
-`--budget` seconds.  The speed-up is reference seconds / seconds to reach.  Writes
-OUT/time_to_psnr.json (default OUT = outputs/time_to_psnr).
+`--budget` seconds (numpynerf.loop.train, through common.train_scored).  The speed-up is
+reference seconds / seconds to reach.  Data: data.load_scene at 100 px (lego_200x200.npz via
+--data, $NUMPYNERF_DATA or ./data; else, or with --scene synthetic, the built-in scene).
+Writes OUT/time_to_psnr.json (default OUT = outputs/time_to_psnr).
 """
 from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "demos"))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-import common                                                     # noqa: E402
-import train_lego                                                 # noqa: E402
-from numpynerf import cli, figures                                # noqa: E402
-from numpynerf.training import NeRFConfig, Trainer                # noqa: E402
+import common
+from numpynerf import cli, data, figures
+from numpynerf.config import PRESETS, NeRFConfig
+from numpynerf.training import Trainer
 
 
-def train_until(preset, minutes, target, budget_s, every_s, scene):
+def run_preset(preset, minutes, target, budget_s, every_s, scene):
     """Train preset with a `minutes` schedule; score every every_s; stop at target or budget."""
-    cfg = NeRFConfig(**{**train_lego.PRESETS[preset], "iters": 10 ** 9, "minutes": minutes,
-                        "checkpoint_every": 10 ** 9})
+    cfg = NeRFConfig.preset(preset, iters=10 ** 9, minutes=minutes, checkpoint_every=10 ** 9)
     trainer = Trainer(cfg, scene)
-    next_eval, reached = every_s, None
-    while trainer.train_s < budget_s:
-        loss = trainer.step()
-        if trainer.train_s >= next_eval or trainer.train_s >= budget_s:
-            next_eval += every_s
-            val = trainer.evaluate()[0]
-            trainer.record(val, loss)
-            print(f"  [{preset}] {trainer.train_s:6.1f} s  it {trainer.iteration:5d}  "
-                  f"val {val:5.2f} dB  {trainer.samples_per_ray:5.1f} samples/ray", flush=True)
-            if target is not None and val >= target:
-                reached = trainer.train_s
-                break
+
+    def log(point):
+        print(f"  [{preset}] {point['train_s']:6.1f} s  it {point['iter']:5d}  "
+              f"val {point['val_psnr']:5.2f} dB  {trainer.samples_per_ray:5.1f} samples/ray",
+              flush=True)
+    curve, reached = common.train_scored(trainer, budget_s, every_s, target, log)
     return {"preset": preset, "minutes_schedule": minutes, "reached_s": reached,
-            "final_val_psnr": trainer.curve[-1]["val_psnr"], "iterations": trainer.iteration,
-            "effective_samples_per_ray": round(trainer.samples_per_ray, 2),
-            "curve": trainer.curve}
+            "final_val_psnr": curve[-1]["val_psnr"], "iterations": trainer.iteration,
+            "effective_samples_per_ray": round(trainer.samples_per_ray, 2), "curve": curve}
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", choices=sorted(train_lego.PRESETS), default="cpu")
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
     p.add_argument("--target", type=cli.positive_float, help="validation PSNR to reach (dB)")
-    p.add_argument("--reference", choices=sorted(train_lego.PRESETS),
+    p.add_argument("--reference", choices=sorted(PRESETS),
                    help="train this preset for --minutes first; its final PSNR is the target")
     p.add_argument("--reference-seconds", type=cli.positive_float,
                    help="with --target: the reference's seconds, for the speed-up (default "
@@ -69,19 +58,25 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if (args.target is None) == (args.reference is None):
         raise cli.UsageError("give one of --target DB or --reference PRESET")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
     out = cli.output_dir(args.out)
     note = common.load_note()                       # before the matmul peak raises the load
-    scene = train_lego.load_scene(argparse.Namespace(data=args.data, scene=args.scene), 100)
+    scene, origin = data.load_scene(args.data, 100, args.scene == "synthetic")
+    print(origin)
     peak = common.matmul_peak(2.0)
     print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s")
     report = {"matmul_peak_gflops": peak["gflops"], "threads": common.threads_info(),
-              "load_note": note}
+              "load_note": note, "data": origin}
     target, ref_s = args.target, args.reference_seconds or args.minutes * 60
     if args.reference:
-        ref = train_until(args.reference, args.minutes, None, args.minutes * 60,
+        ref = run_preset(args.reference, args.minutes, None, args.minutes * 60,
                           args.minutes * 60 / 5, scene)
         target, report["reference"] = ref["final_val_psnr"], ref
-    run = train_until(args.preset, args.minutes, target, args.budget, args.every, scene)
+    run = run_preset(args.preset, args.minutes, target, args.budget, args.every, scene)
     speedup = None if run["reached_s"] is None else ref_s / run["reached_s"]
     report.update(target_psnr=target, reference_seconds=ref_s, run=run, speedup=speedup)
     figures.save_json(out / "time_to_psnr.json", report)
