@@ -130,9 +130,9 @@ def run_numpy(name: str, args) -> tuple[dict, Trainer]:
            "flops_per_point": per_point, "n_params": trainer.field.n_params,
            "flops_per_step_all_candidates": per_point["total"] * cfg.rays * cfg.samples}
     print(f"[{name}] {describe(cfg)}; {trainer.field.n_params} params")
-    sample = time_sampling(trainer)
     print(f"[{name}] numpy: {args.warmup} warm-up + {args.repeats} timed steps ...", flush=True)
     res = time_steps(trainer, args.warmup, args.repeats)
+    sample = time_sampling(trainer)                 # at the batch size of the timed steps
     res.update(samples_per_ray=trainer.samples_now(), sampling_s=sample["median_s"])
     res["candidate_points_per_step"] = res["rays_per_step"] * trainer.samples_now()
     run["numpy"] = res
