@@ -1,8 +1,10 @@
 """Speed against accuracy: each configuration trains for the same wall-clock budget.
 
-    python benchmarks/speed_vs_accuracy.py             # 3D configurations + 2D sweep (see README for its run time)
+    python benchmarks/speed_vs_accuracy.py             # all of it (run time: see README)
     python benchmarks/speed_vs_accuracy.py --quick     # ~4 min, fewer and shorter runs
-    python benchmarks/speed_vs_accuracy.py --quick --seconds 5 --field-seconds 2   # a smoke run
+    python benchmarks/speed_vs_accuracy.py --quick --seconds 4 --field-seconds 2
+                                                       # a check that it runs (the scoring of
+                                                       # all val views still takes minutes)
 
 3D (lego at 100 px unless said; the synthetic scene when no lego data is found): dense sampling
 vs the occupancy grid vs hierarchical sampling, MLP widths 64/128/256, 32/64 samples, 100 and

@@ -1,6 +1,5 @@
 """The benchmarks' scored runs: numpynerf.loop.train with a score every K seconds and at the end."""
 import numpy as np
-import pytest
 
 from common import curve_point, train_scored
 
