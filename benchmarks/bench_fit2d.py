@@ -71,7 +71,7 @@ class StepClock:
 
 def make_config(args) -> FitConfig:
     """The preset (FitConfig.preset), --iters, and one render at the end."""
-    iters = FIT_PRESETS[args.preset]["iters"] if args.iters is None else args.iters
+    iters = FitConfig.preset(args.preset).iters if args.iters is None else args.iters
     if args.time_only:
         iters = WARMUP + min(args.time_steps, iters)
     return FitConfig.preset(args.preset, seed=args.seed, iters=iters, eval_every=iters)

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from numpynerf.cameras import intrinsics
-from numpynerf.losses import psnr
+from numpynerf.losses import image_psnr
 from numpynerf.optim import make_schedule
 from numpynerf.pipeline import RaySamples, sample_rays
 from numpynerf.rays import RaysData
@@ -328,11 +328,10 @@ class TorchRun:
         return loss
 
     def evaluate(self, n_views=None):
-        """PSNR over whole validation images (the first n_views, or all), as Trainer.evaluate.
-        Returns (psnr, the first view's image (H, W, 3))."""
+        """The mean PSNR of whole validation views (the first n_views, or all), the papers'
+        score as Trainer.evaluate gives it.  Returns (psnr, the first view's image (H, W, 3))."""
         copy_to_numpy(self.model, self.field)
         images, c2ws = self.scene["images_val"], self.scene["c2ws_val"]
         n = len(images) if n_views is None else min(n_views, len(images))
         preds = [render_view(self.field, c2ws[i], **self.view)[0] for i in range(n)]
-        mse = np.mean([np.mean((p - images[i]) ** 2) for i, p in enumerate(preds)])
-        return psnr(mse), preds[0]
+        return float(np.mean([image_psnr(p, images[i]) for i, p in enumerate(preds)])), preds[0]

@@ -9,8 +9,7 @@ three in a row raise TrainingDiverged.
 from __future__ import annotations
 
 import time
-import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -65,20 +64,21 @@ class FitConfig:
 
     @classmethod
     def preset(cls, name: str = "cs180", **overrides) -> "FitConfig":
-        """The preset `name` (FIT_PRESETS) with `overrides` on top; ValueError for an unknown
-        name or key (a typo never passes silently)."""
+        """The preset `name` (the defaults are `cs180`) with overrides; ValueError for an
+        unknown preset or setting."""
         if name not in FIT_PRESETS:
             raise ValueError(f"unknown preset {name!r}; presets: {', '.join(sorted(FIT_PRESETS))}")
-        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(cls)})
+        values = {**FIT_PRESETS[name], **overrides}
+        unknown = sorted(set(values) - {f.name for f in fields(cls)})
         if unknown:
             raise ValueError(f"unknown setting(s) {', '.join(unknown)}")
-        return cls(**{**FIT_PRESETS[name], **overrides})
+        return cls(**values)
 
 
 FIT_PRESETS = {
-    # The assignment: PE L=10 -> 3 x [Linear 256 + ReLU] -> Linear 3 -> Sigmoid, Adam 1e-2.
-    "cs180": dict(iters=2000, batch=10000, lr=1e-2, schedule="constant", lr_final=None,
-                  L=10, width=256, layers=3),
+    # The assignment (the defaults above): PE L=10 -> 3 x [Linear 256 + ReLU] -> Linear 3 ->
+    # Sigmoid, Adam 1e-2, 2000 iterations of 10,000 pixels.
+    "cs180": {},
     # Ours for the best PSNR in ~136 s of training on a 2-core CPU (see README).
     # Narrower, one layer deeper, half the batch: 3x the steps of cs180 in the same time.
     "fast": dict(iters=6000, batch=5000, lr=1e-2, schedule="cosine", lr_final=1e-4,
