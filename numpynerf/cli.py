@@ -39,6 +39,10 @@ def positive_float(text):
     return _number(text, float, lambda v: v > 0, "a finite number > 0")
 
 
+def nonnegative_float(text):
+    return _number(text, float, lambda v: v >= 0, "a finite number >= 0")
+
+
 def open_unit_float(text):
     return _number(text, float, lambda v: 0 < v < 1, "a number between 0 and 1 (exclusive)")
 
@@ -113,4 +117,5 @@ def run(main) -> int:
 
 _TYPES = {"positive_int": positive_int, "nonnegative_int": nonnegative_int,
           "positive_float": positive_float, "open_unit_float": open_unit_float,
+          "nonnegative_float": nonnegative_float, None: str,
           "background": background_color, "int": int, "float": float}

@@ -106,12 +106,13 @@ class MLPHead:
 
     def forward(self, f, dirs):
         pe_d, _ = positional_encoding(dirs.astype(f.dtype, copy=False), self.L_d)  # (P, 3(2L+1))
-        rgb = self.rest.forward(self.first.forward(f, pe_d))         # (P, 3)
-        # The layers keep their inputs as attributes: the cache is valid until the next forward.
-        return rgb, None
+        h, first_cache = self.first.forward(f, pe_d)                 # (P, hidden)
+        rgb, rest_cache = self.rest.forward(h)                       # (P, 3)
+        return rgb, (first_cache, rest_cache)
 
     def backward(self, drgb, cache):
-        return self.first.backward(self.rest.backward(drgb))         # (P, C) dL/df
+        first_cache, rest_cache = cache
+        return self.first.backward(self.rest.backward(drgb, rest_cache), first_cache)  # dL/df
 
 
 def make_head(kind: str, **options):

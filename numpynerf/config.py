@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-ARCH_KEYS = ("field", "width", "trunk_layers", "skip", "color_width", "L_x", "L_d",
-             "density_activation", "occupancy")
+ARCH_KEYS = {"mlp": ("field", "width", "trunk_layers", "skip", "color_width", "L_x", "L_d",
+                     "density_activation", "occupancy"),
+             "voxels": ("field", "voxel_schedule", "voxel_color", "box", "occupancy")}
 
 
 def _setting(default, help: str, kind: str | None = None, choices=None):
@@ -26,7 +27,8 @@ def _setting(default, help: str, kind: str | None = None, choices=None):
 @dataclass(frozen=True)
 class NeRFConfig:
     # ---- the field
-    field: str = _setting("mlp", "scene representation", choices=("mlp",))
+    field: str = _setting("mlp", "scene representation: the PE MLP, or explicit voxel grids",
+                          choices=("mlp", "voxels"))
     width: int = _setting(128, "trunk width of the MLP", "positive_int")
     trunk_layers: int = _setting(4, "Linear layers of the MLP trunk", "positive_int")
     skip: int = _setting(3, "trunk layer (1-based) re-fed gamma(x); 0 = none", "nonnegative_int")
@@ -36,6 +38,18 @@ class NeRFConfig:
     density_activation: str = _setting("relu", "sigma = act(raw)", choices=("relu", "softplus"))
     density_bias: float | None = _setting(None, "initial bias of the raw density (default: the "
                                           "Linear init; -50 starts a ReLU density dead)", "float")
+    # ---- the voxel field (field = voxels; numpynerf.voxel_field)
+    voxel_schedule: str = _setting("32:0,64:0.1,128:0.25", "coarse to fine: vertices per side "
+                                   "R:at, the grid upsampled to R when this share of the "
+                                   "training (steps, or the --minutes budget) is done")
+    voxel_color: str = _setting("rgb", "colour model of the voxels",
+                                choices=("rgb", "sh", "mlp"))
+    voxel_alpha_init: float = _setting(1e-4, "opacity of a voxel-long sample at the start",
+                                       "open_unit_float")
+    tv_density: float = _setting(0.0, "weight of the density grid's total variation",
+                                 "nonnegative_float")
+    tv_color: float = _setting(0.0, "weight of the colour grid's total variation",
+                               "nonnegative_float")
     # ---- the data and the rays
     resolution: int = _setting(100, "image size in px", "positive_int")
     near: float = _setting(2.0, "near bound of every ray", "positive_float")
@@ -82,6 +96,19 @@ class NeRFConfig:
     checkpoint_every: int = _setting(200, "steps between checkpoints", "positive_int")
     chunk: int = _setting(4096, "rays per chunk when rendering views", "positive_int")
 
+    def voxel_stages(self) -> list:
+        """voxel_schedule as [(R, at), ...], at in [0, 1) increasing, the first at 0."""
+        try:
+            stages = [(int(r), float(a)) for r, a in (s.split(":") for s in
+                                                      self.voxel_schedule.split(","))]
+        except ValueError:
+            stages = []
+        if not stages or stages[0][1] != 0 or any(r < 2 for r, _ in stages) or any(
+                not a0 < a1 < 1 for (_, a0), (_, a1) in zip(stages, stages[1:])):
+            raise ValueError(f"voxel_schedule {self.voxel_schedule!r}: expected R:at pairs "
+                             "like 32:0,64:0.1,128:0.25 (R >= 2, at from 0, increasing, < 1)")
+        return stages
+
     @classmethod
     def preset(cls, name: str = "cpu", **overrides) -> "NeRFConfig":
         """The preset `name` with `overrides` on top; ValueError for an unknown name or key."""
@@ -103,7 +130,7 @@ class NeRFConfig:
 
     def fingerprint(self) -> str:
         """Hash of the settings a checkpoint's parameters depend on (architecture)."""
-        arch = {k: getattr(self, k) for k in ARCH_KEYS}
+        arch = {k: getattr(self, k) for k in ARCH_KEYS[self.field]}
         return hashlib.sha256(json.dumps(arch, sort_keys=True).encode()).hexdigest()[:12]
 
 

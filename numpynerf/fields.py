@@ -62,3 +62,9 @@ class Field:
     def regularize(self, weight: float = 1.0) -> float:
         """Add the gradient of weight * R(params) into grads; return weight * R.  Default R = 0."""
         return 0.0
+
+    def update_occupancy(self, grid, rng, fraction: float = 0.25) -> None:
+        """Refresh an occupancy.OccupancyGrid from this field: by default query the density
+        at a jittered point in a random `fraction` of the cells (OccupancyGrid.update).  A
+        field that knows its density per cell (a voxel grid) fills the grid directly."""
+        grid.update(self.density, rng, fraction=fraction)

@@ -70,37 +70,76 @@ class NonFiniteGuard:
         opt: the Adam whose m, v, t are saved and restored.
         patience: bad steps in a row that raise TrainingDiverged.
         advice: lr -> a hint appended to the TrainingDiverged message.
+        sparse: None, or (keys, touched): arrays (voxel grids, optim.SparseAdam) of which a
+            step changes only the rows touched() returns; for them only those rows are
+            tested and copied, so the guard costs what the step touches, not the grid's size.
     """
 
-    def __init__(self, params: dict, grads: dict, opt, patience: int = 3, advice=lower_lr_advice):
+    def __init__(self, params: dict, grads: dict, opt, patience: int = 3, advice=lower_lr_advice,
+                 sparse=None):
         self.params, self.grads, self.opt = params, grads, opt
         self.patience, self.advice = patience, advice
+        self.sparse_keys, self.touched = sparse if sparse is not None else ((), None)
         self.bad_in_a_row, self.skipped, self.last_problem = 0, 0, None
+        self.reset()
+
+    def reset(self):
+        """(Re)allocate the copy of the good state and fill it: at the start, and whenever
+        arrays change shape (a voxel grid upsampled) or are loaded from a checkpoint."""
         self.good = {k: {n: np.empty_like(a) for n, a in part.items()}
                      for k, part in self._state().items()}
-        self.good_t = 0
-        self.remember()
+        self.remember(full=True)
 
     def _state(self) -> dict:
-        return {"params": self.params, "m": self.opt.m, "v": self.opt.v}
+        state = {"params": self.params, "m": self.opt.m, "v": self.opt.v}
+        if getattr(self.opt, "steps", None):
+            state["steps"] = self.opt.steps                 # SparseAdam's per-row counts
+        return state
 
-    def remember(self):
-        """Copy the current parameters and Adam state as the last good state."""
+    def _pairs(self, full: bool):
+        """(current, good) pairs to copy: whole arrays, or for the sparse arrays (a voxel
+        grid) only the rows this step touched -- a sparse step changes no other row, so the
+        good copy of every other row is already up to date."""
+        rows = None if full or self.touched is None else self.touched()
         for key, part in self._state().items():
             for name, a in part.items():
-                np.copyto(self.good[key][name], a)
+                g = self.good[key][name]
+                if rows is None or name not in self.sparse_keys:
+                    yield a, g, None
+                else:
+                    yield a.reshape(len(self.opt.steps[name]), -1), \
+                        g.reshape(len(self.opt.steps[name]), -1), rows
+
+    def remember(self, full: bool = False):
+        """Copy the current parameters and Adam state as the last good state."""
+        for a, g, rows in self._pairs(full):
+            if rows is None:
+                np.copyto(g, a)
+            else:
+                g[rows] = a[rows]
         self.good_t = self.opt.t
 
     def restore(self):
         """Put the last good parameters and Adam state back (in place)."""
-        for key, part in self._state().items():
-            for name, a in part.items():
-                np.copyto(a, self.good[key][name])
+        for a, g, rows in self._pairs(False):
+            if rows is None:
+                np.copyto(a, g)
+            else:
+                a[rows] = g[rows]
         self.opt.t = self.good_t
+
+    def _watched(self, arrays: dict) -> dict:
+        """The arrays to test for NaN/inf: for sparse ones only the touched rows."""
+        if self.touched is None:
+            return arrays
+        rows = self.touched()
+        return {k: (np.take(a.reshape(len(self.opt.steps[k]), -1), rows, axis=0)
+                    if k in self.sparse_keys else a) for k, a in arrays.items()}
 
     def check(self, loss: float, step: int) -> bool:
         """Before the update: True if it may go ahead, False if the step is skipped."""
-        kind, grad = nonfinite_kind(loss), first_nonfinite(self.grads, "gradient of")
+        kind = nonfinite_kind(loss)
+        grad = first_nonfinite(self._watched(self.grads), "gradient of")
         problems = ([f"loss is {kind}"] if kind else []) + ([grad] if grad else [])
         if not problems:
             return True
@@ -109,7 +148,7 @@ class NonFiniteGuard:
 
     def accept(self, step: int) -> bool:
         """After the update: keep it if every parameter is finite, else undo it."""
-        problem = first_nonfinite(self.params, "parameter")
+        problem = first_nonfinite(self._watched(self.params), "parameter")
         if problem:
             self.reject(step, problem + " after the update")
             return False

@@ -99,6 +99,10 @@ def field_forward(field, pts, dirs, keep, grad=True):
     flat = pts.reshape(-1, 3)                                            # (n*S, 3)
     ray_of = np.repeat(np.arange(n), S) if keep is None else keep // S  # (K,) ray of each point
     p_k = flat if keep is None else flat[keep]
+    if len(p_k) == 0:                                  # nothing kept: the field is not called
+        dtype = np.result_type(pts.dtype, np.float32)
+        cache = (field, keep, None) if grad else None
+        return np.zeros((n, S), dtype), np.zeros((n, S, 3), dtype), cache
     if grad:
         sigma_k, rgb_k, field_cache = field.forward(p_k, dirs[ray_of])
     else:
@@ -117,6 +121,8 @@ def field_forward(field, pts, dirs, keep, grad=True):
 def field_backward(dsigma, drgb, cache) -> None:
     """Adjoint of field_forward: gather the kept samples' gradients, then field.backward."""
     field, keep, field_cache = cache
+    if keep is not None and len(keep) == 0:
+        return                                          # no sample reached the field
     dsigma, drgb = dsigma.reshape(-1), drgb.reshape(-1, 3)
     if keep is not None:
         dsigma, drgb = dsigma[keep], drgb[keep]                          # gather

@@ -29,19 +29,31 @@ from .guards import NonFiniteGuard, lower_lr_advice
 from .losses import image_psnr, mse_backward, mse_forward, psnr
 from .models import NeRFMLP
 from .occupancy import OccupancyGrid
-from .optim import Adam, make_schedule
+from .optim import Adam, SparseAdam, make_schedule
+from .voxel_field import VoxelField
 from .pipeline import FIELD_POINTS, render_batch, render_batch_backward
 from .rays import RaysData
 from .views import render_view
 
 
 def build_field(cfg: NeRFConfig):
-    """The field cfg.field names, initialised from cfg.seed."""
+    """The field cfg.field names, initialised from cfg.seed (voxels: at the first stage's R)."""
     if cfg.field == "mlp":
         return NeRFMLP(cfg.L_x, cfg.L_d, cfg.width, cfg.trunk_layers, cfg.skip,
                        cfg.color_width, cfg.density_activation, seed=cfg.seed,
                        density_bias=cfg.density_bias)
+    if cfg.field == "voxels":
+        return VoxelField(cfg.voxel_stages()[0][0], cfg.box, cfg.voxel_color,
+                          alpha_init=cfg.voxel_alpha_init, tv_density=cfg.tv_density,
+                          tv_color=cfg.tv_color, seed=cfg.seed)
     raise ValueError(f"unknown field {cfg.field!r}")
+
+
+def build_optimizer(cfg: NeRFConfig, field):
+    """Adam for the MLP; for voxel grids SparseAdam, which updates only the touched rows."""
+    if cfg.field == "voxels":
+        return SparseAdam(field, lr=cfg.lr)
+    return Adam(field.params, field.grads, lr=cfg.lr)
 
 
 def build_occupancy(cfg: NeRFConfig) -> OccupancyGrid | None:
@@ -60,7 +72,7 @@ class Trainer:
         self.cfg, self.scene = cfg, scene
         self.H, self.W, self.focal = scene["H"], scene["W"], float(scene["focal"])
         self.field = build_field(cfg)
-        self.opt = Adam(self.field.params, self.field.grads, lr=cfg.lr)
+        self.opt = build_optimizer(cfg, self.field)
         self.rng = np.random.default_rng(cfg.seed)
         self.rays = RaysData(scene["images_train"], intrinsics(self.focal, self.H, self.W),
                              scene["c2ws_train"])
@@ -70,8 +82,10 @@ class Trainer:
         self.occupancy = build_occupancy(cfg)
         self.data_fp = data_fingerprint(scene)
         self.set_schedule()
+        sparse = getattr(self.field, "sparse_keys", None)
         self.guard = NonFiniteGuard(self.field.params, self.field.grads, self.opt,
-                                    advice=self.divergence_advice)
+                                    advice=self.divergence_advice,
+                                    sparse=sparse and (sparse, lambda: self.field.touched))
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
         self.last_metrics = None      # evaluate.render_and_score's dict of the last evaluate()
 
@@ -167,6 +181,7 @@ class Trainer:
             self.opt.step()
             self.guard.accept(self.iteration + 1)
         self.iteration += 1
+        self.maybe_upsample()
         self.maybe_update_occupancy()
         self.train_s += time.perf_counter() - t0
         return loss
@@ -176,7 +191,29 @@ class Trainer:
         if self.occupancy is None or self.iteration < cfg.occupancy_warmup:
             return
         if (self.iteration - cfg.occupancy_warmup) % cfg.occupancy_every == 0:
-            self.occupancy.update(self.field.density, self.rng, fraction=cfg.occupancy_fraction)
+            self.field.update_occupancy(self.occupancy, self.rng, cfg.occupancy_fraction)
+
+    @property
+    def progress(self) -> float:
+        """Share of the training done: of the --minutes budget, else of cfg.iters steps."""
+        if self.cfg.minutes is not None:
+            return self.train_s / (self.cfg.minutes * 60.0)
+        return self.iteration / self.cfg.iters
+
+    def maybe_upsample(self):
+        """Coarse to fine (voxels): the next stage's resolution once its share is done."""
+        if self.cfg.field != "voxels":
+            return
+        later = [r for r, at in self.cfg.voxel_stages() if r > self.field.R and at <= self.progress]
+        if later:
+            self.resize_field(later[-1])
+
+    def resize_field(self, R: int):
+        """Upsample the voxel grids to R per side; the optimiser and the guard start afresh
+        for them (their old state has the old shape; DVGO restarts its optimiser too)."""
+        self.field.upsample(R)
+        self.opt.reset(self.field.sparse_keys)
+        self.guard.reset()
 
     # ------------------------------------------------------------ evaluation
     def view_settings(self) -> dict:
@@ -234,6 +271,9 @@ class Trainer:
                 f"{ckpt['path']}: made with another configuration or data set "
                 f"(checkpoint config {fp.get('config')} data {fp.get('data')}; "
                 f"this run config {mine['config']} data {mine['data']})")
+        saved_R = ckpt["params"].get("density")
+        if self.cfg.field == "voxels" and saved_R is not None and saved_R.shape[0] != self.field.R:
+            self.resize_field(saved_R.shape[0])              # the run had upsampled
         self.occupancy = load_run_state(ckpt, self.field)
         self.opt.load_state_dict(ckpt["adam"])
         meta = ckpt["meta"]
@@ -241,7 +281,7 @@ class Trainer:
         self.iteration, self.train_s = int(meta["iteration"]), float(meta["train_s"])
         self.curve, self.last_spr = list(meta["curve"]), meta["last_spr"]
         self.points_seen, self.rays_seen = int(meta["points_seen"]), int(meta["rays_seen"])
-        self.guard.remember()                           # the loaded state is the good one
+        self.guard.reset()                              # the loaded state is the good one
         return ckpt
 
 
@@ -260,6 +300,9 @@ def load_run_state(ckpt: dict, field):
     load_field_checkpoint).  Raises CheckpointError naming the file and what is wrong.
     """
     where = ckpt["path"]
+    saved_R = ckpt["params"].get("density")
+    if hasattr(field, "upsample") and saved_R is not None and saved_R.shape[0] != field.R:
+        field.upsample(saved_R.shape[0])                 # a voxel run that went coarse to fine
     for name, p in field.params.items():
         saved = ckpt["params"].get(name)
         if saved is None:

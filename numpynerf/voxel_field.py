@@ -199,3 +199,9 @@ class VoxelField(Field):
         grid.density[...] = self.cell_density(grid.R)
         grid.occupied = -np.expm1(-grid.density * grid.delta) > grid.threshold
         grid.updates += 1
+
+    def update_occupancy(self, grid, rng=None, fraction: float = 1.0) -> None:
+        """fields.Field's hook: free pruning, every cell from the density grid at once (no
+        point queried, no RNG drawn, nothing left stale)."""
+        self.fill_occupancy(grid)
+        grid.updates += 1
