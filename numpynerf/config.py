@@ -39,9 +39,9 @@ class NeRFConfig:
     density_bias: float | None = _setting(None, "initial bias of the raw density (default: the "
                                           "Linear init; -50 starts a ReLU density dead)", "float")
     # ---- the voxel field (field = voxels; numpynerf.voxel_field)
-    voxel_schedule: str = _setting("32:0,64:0.1,128:0.25", "coarse to fine: vertices per side "
-                                   "R:at, the grid upsampled to R when this share of the "
-                                   "training (steps, or the --minutes budget) is done")
+    voxel_schedule: str = _setting("32:0,64:800,128:1500", "coarse to fine: R:step pairs, the "
+                                   "grids upsampled to R vertices per side at that step "
+                                   "(steps, not seconds: a resumed run repeats them exactly)")
     voxel_color: str = _setting("rgb", "colour model of the voxels",
                                 choices=("rgb", "sh", "mlp"))
     voxel_alpha_init: float = _setting(1e-4, "opacity of a voxel-long sample at the start",
@@ -97,16 +97,16 @@ class NeRFConfig:
     chunk: int = _setting(4096, "rays per chunk when rendering views", "positive_int")
 
     def voxel_stages(self) -> list:
-        """voxel_schedule as [(R, at), ...], at in [0, 1) increasing, the first at 0."""
+        """voxel_schedule as [(R, step), ...]: R increasing from 2, steps increasing from 0."""
         try:
-            stages = [(int(r), float(a)) for r, a in (s.split(":") for s in
-                                                      self.voxel_schedule.split(","))]
+            stages = [(int(r), int(a)) for r, a in (s.split(":") for s in
+                                                    self.voxel_schedule.split(","))]
         except ValueError:
             stages = []
-        if not stages or stages[0][1] != 0 or any(r < 2 for r, _ in stages) or any(
-                not a0 < a1 < 1 for (_, a0), (_, a1) in zip(stages, stages[1:])):
-            raise ValueError(f"voxel_schedule {self.voxel_schedule!r}: expected R:at pairs "
-                             "like 32:0,64:0.1,128:0.25 (R >= 2, at from 0, increasing, < 1)")
+        if not stages or stages[0][1] != 0 or stages[0][0] < 2 or any(
+                not (r0 < r1 and a0 < a1) for (r0, a0), (r1, a1) in zip(stages, stages[1:])):
+            raise ValueError(f"voxel_schedule {self.voxel_schedule!r}: expected R:step pairs "
+                             "like 32:0,64:800,128:1500 (R >= 2 and steps increasing, from 0)")
         return stages
 
     @classmethod

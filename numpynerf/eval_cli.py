@@ -33,6 +33,8 @@ def parse_args(argv):
                    help="black, white or R,G,B (default: the checkpoint's)")
     p.add_argument("--views", type=cli.positive_int, help="score the first K views only")
     p.add_argument("--out", required=True, help="folder for metrics.json and compare.png")
+    p.add_argument("--results", metavar="JSON", help="also write the means to this small JSON "
+                   "(e.g. docs/results/...)")
     return p.parse_args(argv)
 
 
@@ -61,6 +63,12 @@ def evaluate(args) -> int:
     figures.save_json(out / "metrics.json", metrics)
     compare_figure(out / "compare.png", preds, images[:k])
     print_table(metrics)
+    if args.results:
+        figures.save_result(args.results, {
+            "mean_psnr": round(metrics["mean_psnr"], 4), "mean_ssim": round(metrics["mean_ssim"], 4),
+            "pooled_psnr": round(metrics["pooled_psnr"], 4), "n_views": k, "split": args.split,
+            "resolution": res, "render_s_per_view": round(float(np.mean(metrics["render_s"])), 3),
+            "data": origin})
     print(f"mean PSNR {metrics['mean_psnr']:.2f} dB, mean SSIM {metrics['mean_ssim']:.4f} over "
           f"{k} {args.split} views -> {out}/")
     return 0

@@ -129,9 +129,13 @@ class Trainer:
 
     def samples_now(self) -> int:
         """Samples per ray: cfg.samples, but only cfg.warmup_samples during the warm-up -- the
-        fine spacing would be wasted on empty space the grid does not know about yet."""
+        fine spacing would be wasted on empty space the grid does not know about yet -- and,
+        for voxels, in proportion to the grid's resolution at the coarse stages."""
         if self.warming_up:
             return min(self.cfg.warmup_samples, self.cfg.samples)
+        if self.cfg.field == "voxels":       # a coarse grid needs no finer spacing than its voxels
+            final_R = self.cfg.voxel_stages()[-1][0]
+            return max(8, round(self.cfg.samples * self.field.R / final_R))
         return self.cfg.samples
 
     def rays_now(self) -> int:
@@ -193,18 +197,12 @@ class Trainer:
         if (self.iteration - cfg.occupancy_warmup) % cfg.occupancy_every == 0:
             self.field.update_occupancy(self.occupancy, self.rng, cfg.occupancy_fraction)
 
-    @property
-    def progress(self) -> float:
-        """Share of the training done: of the --minutes budget, else of cfg.iters steps."""
-        if self.cfg.minutes is not None:
-            return self.train_s / (self.cfg.minutes * 60.0)
-        return self.iteration / self.cfg.iters
-
     def maybe_upsample(self):
-        """Coarse to fine (voxels): the next stage's resolution once its share is done."""
+        """Coarse to fine (voxels): the grids go to the next stage's R at its step."""
         if self.cfg.field != "voxels":
             return
-        later = [r for r, at in self.cfg.voxel_stages() if r > self.field.R and at <= self.progress]
+        later = [r for r, at in self.cfg.voxel_stages()
+                 if r > self.field.R and at <= self.iteration]
         if later:
             self.resize_field(later[-1])
 
