@@ -65,15 +65,15 @@ def batch_points(n_points, per_ray, rng):
 # into its grads; the same float64 channel-major weights are given to every bincount.
 def by_add_at(dvals, idx, w, out, mask):
     C = dvals.shape[1]
-    contrib = w[:, :, None] * dvals[:, None, :]                        # (P, 8, C)
-    flat = (idx[:, :, None] * C + np.arange(C)).ravel()                # (P 8 C,)
+    contrib = w[:, :, None] * dvals[None, :, :]                        # (8, P, C)
+    flat = (idx[:, :, None] * C + np.arange(C)).ravel()                # (8 P C,)
     np.add.at(out.reshape(-1), flat, contrib.ravel())
 
 
 def by_bincount(dvals, idx, w, out, mask):
     flat, w64 = idx.ravel(), w.astype(np.float64)
     for c, column in enumerate(np.ascontiguousarray(dvals.T, dtype=np.float64)):
-        out[:, c] += np.bincount(flat, (w64 * column[:, None]).ravel(), minlength=len(out))
+        out[:, c] += np.bincount(flat, (w64 * column).ravel(), minlength=len(out))
 
 
 def by_sort_reduceat(dvals, idx, w, out, mask):
@@ -82,7 +82,7 @@ def by_sort_reduceat(dvals, idx, w, out, mask):
     order = np.argsort(flat)
     sorted_idx = flat[order]
     starts = np.flatnonzero(np.r_[True, sorted_idx[1:] != sorted_idx[:-1]])
-    contrib = (w[:, :, None] * dvals[:, None, :]).reshape(-1, C)[order]  # (P 8, C)
+    contrib = (w[:, :, None] * dvals[None, :, :]).reshape(-1, C)[order]  # (8 P, C)
     out[sorted_idx[starts]] += np.add.reduceat(contrib, starts, axis=0)
 
 

@@ -116,12 +116,18 @@ class SparseAdam(Adam):
     Args:
         field: an object with params, grads (dicts), sparse_keys (names of grids) and touched
             ((U,) int rows) -- a VoxelField.   lr, betas, eps: as Adam.
+        dense_lr: learning rate (float or lr(t)) of the dense arrays, when it differs from the
+            grids' (DVGO: 0.1 for the grids, 1e-3 for the colour MLP); default: lr.
     After field.upsample, call reset(field.sparse_keys): the grids' shapes changed.
     """
 
-    def __init__(self, field, lr=0.1, betas=(0.9, 0.999), eps=1e-8):
+    def __init__(self, field, lr=0.1, betas=(0.9, 0.999), eps=1e-8, dense_lr=None):
         super().__init__(field.params, field.grads, lr, betas, eps)
         self.field = field
+        if dense_lr is None:
+            self.dense_schedule = lambda t: self.schedule(t)
+        else:
+            self.dense_schedule = dense_lr if callable(dense_lr) else (lambda t: dense_lr)
         self.steps, self._state = {}, {}
         self.reset(field.sparse_keys)
         self._bias = np.zeros((1, 2))            # row t: 1 - b1^t, 1 - b2^t (row 0 unused)
@@ -168,6 +174,7 @@ class SparseAdam(Adam):
                                  f"is {self.m[k].shape}; call reset after upsample")
             self._sparse_step(k, self.field.touched, lr)
         c1, c2 = 1 - self.b1 ** self.t, 1 - self.b2 ** self.t
+        lr = self.dense_schedule(self.t)
         for k, p in dense.items():
             g, m, v = self.grads[k], self.m[k], self.v[k]
             m *= self.b1

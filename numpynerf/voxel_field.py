@@ -93,7 +93,7 @@ class VoxelField(Field):
     # ------------------------------------------------------------ the field interface
     def forward(self, pts, dirs):
         """pts, dirs (P, 3) -> sigma (P,), rgb (P, 3), cache."""
-        idx, w = trilinear_corners(pts, self.R, -self.box, self.box)        # (P, 8) each
+        idx, w = trilinear_corners(pts, self.R, -self.box, self.box)        # (8, P) each
         z = gather(self._rows(self.params, "density"), idx, w)[:, 0] + np.asarray(self.shift, self.dtype)
         sigma = np.logaddexp(0, z)                                          # softplus, (P,)
         f = gather(self._rows(self.params, "color"), idx, w)                # (P, C)
@@ -190,12 +190,18 @@ class VoxelField(Field):
     def fill_occupancy(self, grid) -> None:
         """Set an occupancy.OccupancyGrid's density and occupied cells from the density grid.
 
-        Uses the grid's own delta and threshold (its `adaptive` option is not applied: the
-        bound is exact, not a running estimate).  The grid must cover this field's box.
+        A cell is occupied when its density bound exceeds the grid's threshold density
+        -log(1 - threshold) / delta, or, with the grid's `adaptive` option, the smaller of that
+        and the mean cell density (as OccupancyGrid.update: while the whole scene is still
+        transparent, the cells above the mean stay occupied instead of the grid going empty).
+        The grid must cover this field's box.
         """
         if not (np.isclose(grid.lo, -self.box) and np.isclose(grid.hi, self.box)):
             raise ValueError(f"fill_occupancy: grid box [{grid.lo}, {grid.hi}] is not the "
                              f"field's box [{-self.box}, {self.box}]")
         grid.density[...] = self.cell_density(grid.R)
-        grid.occupied = -np.expm1(-grid.density * grid.delta) > grid.threshold
+        sigma_threshold = -np.log1p(-grid.threshold) / grid.delta
+        if grid.adaptive:
+            sigma_threshold = min(sigma_threshold, float(grid.density.mean(dtype=np.float64)))
+        grid.occupied = grid.density > sigma_threshold
         grid.updates += 1

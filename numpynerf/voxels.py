@@ -55,38 +55,49 @@ def trilinear_corners(pts: np.ndarray, R: int, lo: float, hi: float):
     value at the nearest point of the box, with weights that still sum to 1.  Renderers clip
     rays to the box, so only rounding puts a sample outside; clamping keeps those finite and
     continuous instead of dropping them.
+    Corner-major layout, (8, P): each corner's indices and weights are contiguous, so every
+    line below is a 1-D pass over P numbers (~3x faster than building (P, 8) rows, whose
+    inner loops run over 2 or 8 entries).
 
     Args:
         pts: (P, 3) float32 or float64 points.   R: vertices per side (>= 2).
         lo, hi: the box [lo, hi]^3.
     Returns:
-        idx: (P, 8) int64 flat vertex indices, corner k = 4a + 2b + c.
-        w: (P, 8) weights w_abc (pts' dtype), each row summing to 1.
+        idx: (8, P) int64 flat vertex indices, corner k = 4a + 2b + c.
+        w: (8, P) weights w_abc (pts' dtype), each column summing to 1.
     """
-    dtype = pts.dtype if pts.dtype in (np.float32, np.float64) else np.float64
-    scale = dtype.type((R - 1) / (hi - lo))
-    u = np.clip((pts - dtype.type(lo)) * scale, 0, R - 1).astype(dtype, copy=False)  # (P, 3)
-    i0 = np.minimum(u.astype(np.int64), R - 2)                       # floor (u >= 0), (P, 3)
-    f = u - i0                                                       # (P, 3) in [0, 1]
-    base = (i0[:, 0] * R + i0[:, 1]) * R + i0[:, 2]                  # (P,)
+    dtype = pts.dtype if pts.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+    u = np.array(pts.T, dtype=dtype)                                 # (3, P), a copy
+    u -= dtype.type(lo)
+    u *= dtype.type((R - 1) / (hi - lo))
+    np.clip(u, 0, R - 1, out=u)                                      # grid coordinates
+    i0 = np.minimum(u.astype(np.int64), R - 2)                       # floor (u >= 0), (3, P)
+    f = np.subtract(u, i0, out=u)                                    # (3, P) in [0, 1]
+    g = 1 - f
+    base = (i0[0] * R + i0[1]) * R + i0[2]                           # (P,)
     a, b, c = np.unravel_index(np.arange(8), (2, 2, 2))              # corner k = 4a + 2b + c
-    offsets = (a * R + b) * R + c                                    # (8,)
-    idx = base[:, None] + offsets                                    # (P, 8)
-    wx = np.stack([1 - f[:, 0], f[:, 0]], axis=1)                    # (P, 2) per axis
-    wy = np.stack([1 - f[:, 1], f[:, 1]], axis=1)
-    wz = np.stack([1 - f[:, 2], f[:, 2]], axis=1)
-    w = (wx[:, :, None, None] * wy[:, None, :, None]) * wz[:, None, None, :]   # (P, 2, 2, 2)
-    return idx, w.reshape(-1, 8)
+    idx = base + ((a * R + b) * R + c)[:, None]                      # (8, P)
+    wxy = [g[0] * g[1], g[0] * f[1], f[0] * g[1], f[0] * f[1]]       # (P,) each, k // 2
+    w = np.empty((8, len(base)), dtype)
+    for k in range(8):                                               # 8 corners, not points
+        np.multiply(wxy[k // 2], f[2] if k % 2 else g[2], out=w[k])
+    return idx, w
 
 
 def gather(rows: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """g_p = sum_k w_pk rows[idx_pk].  rows (R^3, C), idx, w (P, 8) -> (P, C).
+    """g_p = sum_k w_kp rows[idx_kp].  rows (R^3, C), idx, w (8, P) -> (P, C).
 
-    np.take along axis 0 then one batched (1, 8) @ (8, C) product per point: measured ~2x
-    faster than fancy indexing rows[idx] or 8 separate corner gathers.
+    One np.take of P rows per corner, weighted and summed: measured faster than fancy
+    indexing rows[idx] or one (8, P, C) take, which leaves a large temporary behind.
     """
-    corners = np.take(rows, idx, axis=0)                             # (P, 8, C)
-    return np.matmul(w[:, None, :].astype(rows.dtype, copy=False), corners)[:, 0]   # (P, C)
+    w = w.astype(rows.dtype, copy=False)
+    out = np.take(rows, idx[0], axis=0)                              # (P, C)
+    out *= w[0][:, None]
+    for k in range(1, 8):
+        corner = np.take(rows, idx[k], axis=0)
+        corner *= w[k][:, None]                                      # (P, C) * (P, 1)
+        out += corner
+    return out
 
 
 def touched_rows(idx: np.ndarray, n_rows: int, mask: np.ndarray | None = None):
@@ -99,7 +110,7 @@ def touched_rows(idx: np.ndarray, n_rows: int, mask: np.ndarray | None = None):
     a fresh n_rows array every step costs page faults.
 
     Args:
-        idx: (P, 8) (any shape) vertex indices < n_rows.
+        idx: (8, P) (any shape) vertex indices < n_rows.
     Returns:
         rows: (U,) int64.   compact: (idx.size,) int64 in [0, U).
     """
@@ -115,23 +126,23 @@ def touched_rows(idx: np.ndarray, n_rows: int, mask: np.ndarray | None = None):
 
 
 def sum_rows(dvals: np.ndarray, compact: np.ndarray, w: np.ndarray, n_touched: int):
-    """sums[u] = sum_{p, k: compact_pk = u} w_pk dvals_p, one np.bincount per channel.
+    """sums[u] = sum_{k, p: compact_kp = u} w_kp dvals_p, one np.bincount per channel.
 
     Channel-major: each channel's dvals column is made contiguous (float64, bincount's own
     weight type, so bincount converts nothing) before it is multiplied by w: ~2x faster than
     reading strided columns.  Output length n_touched, not R^3.
 
     Args:
-        dvals: (P, C) or (P,).   compact: (P 8,) from touched_rows.   w: (P, 8).
+        dvals: (P, C) or (P,).   compact: (8 P,) from touched_rows.   w: (8, P).
     Returns:
         sums: (U, C) dvals' dtype.
     """
-    dvals = dvals.reshape(len(dvals), -1)                            # (P, C)
+    dvals = dvals[:, None] if dvals.ndim == 1 else dvals             # (P, C)
     columns = np.ascontiguousarray(dvals.T, dtype=np.float64)        # (C, P)
     w64 = w.astype(np.float64)
     sums = np.empty((dvals.shape[1], n_touched))                     # (C, U)
     for c, column in enumerate(columns):
-        contrib = np.multiply(w64, column[:, None])                  # (P, 8)
+        contrib = np.multiply(w64, column)                           # (8, P)
         sums[c] = np.bincount(compact, contrib.ravel(), minlength=n_touched)
     return sums.T.astype(dvals.dtype)                                # (U, C)
 
@@ -139,12 +150,12 @@ def sum_rows(dvals: np.ndarray, compact: np.ndarray, w: np.ndarray, n_touched: i
 def scatter_add(dvals: np.ndarray, idx: np.ndarray, w: np.ndarray, n_rows: int, mask=None):
     """The trilinear backward as a sparse sum: which rows get a gradient, and how much.
 
-    dL/dgrid[v] = sum_{p, k: idx_pk = v} w_pk dvals_p, computed on the touched rows only
+    dL/dgrid[v] = sum_{k, p: idx_kp = v} w_kp dvals_p, computed on the touched rows only
     (touched_rows, then sum_rows): bincount's output is U long, not R^3, so a step pays for
     the voxels it touched, not for the whole grid.
 
     Args:
-        dvals: (P, C) or (P,) dL/dg.   idx, w: (P, 8) from trilinear_corners.
+        dvals: (P, C) or (P,) dL/dg.   idx, w: (8, P) from trilinear_corners.
         n_rows: R^3.   mask: optional reusable (n_rows,) bool workspace (see touched_rows).
     Returns:
         rows: (U,) int64 sorted unique vertex indices.   sums: (U, C) dvals' dtype.

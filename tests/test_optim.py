@@ -149,3 +149,14 @@ def test_sparse_adam_state_round_trip_and_reset():
     a.reset(a_field.sparse_keys)
     a.step()
     assert a.steps["g"].shape == (125,) and a.steps["g"][3] == 1
+
+
+def test_sparse_adam_dense_lr_applies_to_the_dense_arrays_only():
+    from numpynerf.optim import SparseAdam
+    field = GridStub(R=2, C=1, dtype=np.float64)
+    start = {k: v.copy() for k, v in field.params.items()}
+    for g in field.grads.values():
+        g.fill(1.0)
+    SparseAdam(field, lr=0.1, dense_lr=1e-3).step()              # first step: lr sign(g)
+    np.testing.assert_allclose(start["g"] - field.params["g"], 0.1, rtol=1e-6)
+    np.testing.assert_allclose(start["w"] - field.params["w"], 1e-3, rtol=1e-6)

@@ -189,7 +189,7 @@ def test_occupied_cells_and_fill_occupancy():
     field.params["density"][2, 2, 2] = 30.0                    # one dense vertex at the centre
     occupied = field.occupied_cells(R - 1, 0.01, 0.05)
     assert occupied[1:3, 1:3, 1:3].all() and occupied.sum() == 8   # the 8 voxels around it
-    grid = OccupancyGrid(8, -BOX, BOX, delta=0.05, threshold=0.01)
+    grid = OccupancyGrid(8, -BOX, BOX, delta=0.05, threshold=0.01, adaptive=False)
     field.fill_occupancy(grid)
     assert grid.updates == 1 and grid.query(np.zeros((1, 3), np.float32))[0]
     assert not grid.query(np.full((1, 3), 1.2, np.float32))[0]
@@ -200,3 +200,22 @@ def test_occupied_cells_and_fill_occupancy():
     assert opaque.any() and grid.query(pts)[opaque].all()
     with pytest.raises(ValueError, match="box"):
         field.fill_occupancy(OccupancyGrid(8, -1.0, 1.0))
+
+
+def test_adaptive_occupancy_keeps_the_densest_cells_of_a_transparent_scene():
+    field = VoxelField(5, BOX, "rgb", alpha_init=1e-6, dtype=np.float64)
+    field.params["density"][2, 2, 2] = 3.0                     # denser, but still transparent
+    fixed = OccupancyGrid(4, -BOX, BOX, delta=0.05, threshold=0.01, adaptive=False)
+    adaptive = OccupancyGrid(4, -BOX, BOX, delta=0.05, threshold=0.01, adaptive=True)
+    field.fill_occupancy(fixed)
+    field.fill_occupancy(adaptive)
+    assert not fixed.occupied.any()
+    assert adaptive.occupied[1:3, 1:3, 1:3].all() and adaptive.occupied.sum() == 8
+
+
+def test_an_empty_batch_is_a_no_op():
+    field = make_field("mlp", features=3, hidden=4)
+    sigma, rgb, cache = field.forward(np.zeros((0, 3)), np.zeros((0, 3)))
+    field.zero_grad()
+    field.backward(sigma, rgb, cache)
+    assert sigma.shape == (0,) and rgb.shape == (0, 3) and len(field.touched) == 0

@@ -69,7 +69,7 @@ def test_weights_sum_to_one_and_reproduce_linear_functions():
                      for c in range(2)], axis=-1)                # (R, R, R, 2) linear in x
     pts = random_points(200, rng)
     idx, w = trilinear_corners(pts, R, LO, HI)
-    np.testing.assert_allclose(w.sum(axis=1), 1.0, rtol=1e-14)
+    np.testing.assert_allclose(w.sum(axis=0), 1.0, rtol=1e-14)
     assert (w >= 0).all() and (idx >= 0).all() and (idx < R ** 3).all()
     expected = pts @ coef[:3] + coef[3]
     np.testing.assert_allclose(trilinear_forward(grid, pts, LO, HI)[0], expected, atol=1e-12)
@@ -133,7 +133,7 @@ def test_wrong_trilinear_backward_fails():
 
     def swapped_weights(dvals, cache):                          # corner weights reversed
         idx, w, shape = cache
-        return (trilinear_backward(dvals, (idx, w[:, ::-1], shape)),)
+        return (trilinear_backward(dvals, (idx, w[::-1], shape)),)
     assert not check_backward(forward, swapped_weights, [rng.standard_normal((3, 3, 3))],
                               full=True)
 
@@ -145,7 +145,7 @@ def test_scatter_add_matches_add_at_and_lists_touched_rows():
     idx, w = trilinear_corners(pts, R, LO, HI)
     dvals = rng.standard_normal((60, C)).astype(np.float32)
     reference = np.zeros((R ** 3, C))
-    np.add.at(reference, idx.ravel(), (w[:, :, None] * dvals[:, None, :]).reshape(-1, C))
+    np.add.at(reference, idx.ravel(), (w[:, :, None] * dvals[None, :, :]).reshape(-1, C))
     mask = np.zeros(R ** 3, bool)
     rows, sums = scatter_add(dvals, idx, w, R ** 3, mask)
     np.testing.assert_array_equal(rows, np.unique(idx))
