@@ -35,6 +35,7 @@ import common                                        # noqa: E402
 from numpynerf import cli                            # noqa: E402
 from numpynerf.voxels import scatter_add, trilinear_corners   # noqa: E402
 
+# Indices and weights are corner-major, (8, P), as numpynerf.voxels.trilinear_corners gives them.
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
@@ -63,20 +64,20 @@ def batch_points(n_points, per_ray, rng):
 # ---------------------------------------------------------------- the candidates
 # Each adds the gradient into a preallocated (R^3, C) float32 `out`, as a field's backward adds
 # into its grads; the same float64 channel-major weights are given to every bincount.
-def by_add_at(dvals, idx, w, out, mask):
+def by_add_at(dvals, idx, w, out, work):
     C = dvals.shape[1]
     contrib = w[:, :, None] * dvals[None, :, :]                        # (8, P, C)
     flat = (idx[:, :, None] * C + np.arange(C)).ravel()                # (8 P C,)
     np.add.at(out.reshape(-1), flat, contrib.ravel())
 
 
-def by_bincount(dvals, idx, w, out, mask):
+def by_bincount(dvals, idx, w, out, work):
     flat, w64 = idx.ravel(), w.astype(np.float64)
     for c, column in enumerate(np.ascontiguousarray(dvals.T, dtype=np.float64)):
         out[:, c] += np.bincount(flat, (w64 * column).ravel(), minlength=len(out))
 
 
-def by_sort_reduceat(dvals, idx, w, out, mask):
+def by_sort_reduceat(dvals, idx, w, out, work):
     C = dvals.shape[1]
     flat = idx.ravel()
     order = np.argsort(flat)
@@ -86,8 +87,8 @@ def by_sort_reduceat(dvals, idx, w, out, mask):
     out[sorted_idx[starts]] += np.add.reduceat(contrib, starts, axis=0)
 
 
-def by_compact(dvals, idx, w, out, mask):
-    rows, sums = scatter_add(dvals, idx, w, len(out), mask)
+def by_compact(dvals, idx, w, out, work):
+    rows, sums = scatter_add(dvals, idx, w, len(out), *work)
     out[rows] += sums
 
 
@@ -102,18 +103,18 @@ def main(argv=None):
     R, P = args.resolution, args.points
     pts = batch_points(P, args.per_ray, rng)
     idx, w = trilinear_corners(pts, R, -1.0, 1.0)
-    mask = np.zeros(R ** 3, bool)                      # compact's reusable workspace
+    work = (np.zeros(R ** 3, bool), np.empty(R ** 3, np.int64))   # compact's workspaces
     results, rows = [], []
     for C in args.channels:
         dvals = rng.standard_normal((P, C), dtype=np.float32)
         reference = np.zeros((R ** 3, C), np.float32)
-        by_add_at(dvals, idx, w, reference, mask)
+        by_add_at(dvals, idx, w, reference, work)
         out = np.zeros((R ** 3, C), np.float32)
         for name, fn in CANDIDATES.items():
             out.fill(0)
-            fn(dvals, idx, w, out, mask)
+            fn(dvals, idx, w, out, work)
             np.testing.assert_allclose(out, reference, rtol=1e-4, atol=1e-5)
-            timing = common.time_repeats(lambda: fn(dvals, idx, w, out, mask), args.repeats)
+            timing = common.time_repeats(lambda: fn(dvals, idx, w, out, work), args.repeats)
             results.append({"method": name, "channels": C, **timing})
         best = min(r["median_s"] for r in results if r["channels"] == C)
         rows += [[r["method"], C, common.fmt(1e3 * r["median_s"], ".1f"),

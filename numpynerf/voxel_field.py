@@ -83,7 +83,8 @@ class VoxelField(Field):
 
     def _new_masks(self):
         self._touched_mask = np.zeros(self.R ** 3, bool)    # rows with a gradient
-        self._work = np.zeros(self.R ** 3, bool)            # workspace of voxels.touched_rows
+        self._work = np.zeros(self.R ** 3, bool)            # workspaces of voxels.touched_rows
+        self._number = np.empty(self.R ** 3, np.int64)
         self._touched = None                                # flatnonzero(mask), when known
 
     def _rows(self, tree: dict, key: str) -> np.ndarray:
@@ -113,7 +114,7 @@ class VoxelField(Field):
         dvals = np.empty((len(z), 1 + df.shape[1]), df.dtype)               # [draw, df]
         np.multiply(dsigma, sigmoid(z), out=dvals[:, 0])                    # softplus' = s
         dvals[:, 1:] = df
-        rows, compact = touched_rows(idx, self.R ** 3, self._work)
+        rows, compact = touched_rows(idx, self.R ** 3, self._work, self._number)
         sums = sum_rows(dvals, compact, w, len(rows))                       # (U, 1 + C)
         self._rows(self.grads, "density")[rows] += sums[:, :1]
         self._rows(self.grads, "color")[rows] += sums[:, 1:]

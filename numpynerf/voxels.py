@@ -19,10 +19,14 @@ Backward.  g(x_p) is linear in the grid, dg(x_p)/dgrid[v] = w_{p,v} (0 unless v 
 x_p's 8 corners), so for a loss L with upstream gradient dvals_p = dL/dg(x_p):
     dL/dgrid[v] = sum_p w_{p,v} dvals_p
 a scatter-add of the 8 weighted rows of each sample into the grid.  The points are data: no
-gradient w.r.t. x is computed.  benchmarks/bench_scatter.py measured the NumPy ways to add
-(np.add.at, np.bincount per channel with minlength R^3, sort + np.add.reduceat, and the
-"compact" bincount below); `scatter_add` keeps the fastest.  It returns only the touched rows,
-which is what a sparse optimiser (optim.SparseAdam) needs.
+gradient w.r.t. x is computed.  `scatter_add` sums over the touched rows only (a bincount per
+channel whose output is U rows long, not R^3) and returns those rows, which a sparse optimiser
+(optim.SparseAdam) needs.  benchmarks/bench_scatter.py compares it with np.add.at, a dense
+np.bincount per channel and sort + np.add.reduceat on random short rays: there np.add.at is
+fastest at C = 1 and 12 (e.g. 57 vs 77 ms, R = 128, P = 50k, C = 12), but on the samples of
+real training steps (lego at 100 px, 1 + 12 channels, timed interleaved on the same inputs)
+this one was 1.5-1.7x faster (R = 32, P = 96k: 39 vs 62 ms; R = 64, P = 44k: 18 vs 31 ms):
+surface samples share vertices, which the random rays do not.  So the module keeps it.
 """
 from __future__ import annotations
 
@@ -100,27 +104,30 @@ def gather(rows: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
     return out
 
 
-def touched_rows(idx: np.ndarray, n_rows: int, mask: np.ndarray | None = None):
+def touched_rows(idx: np.ndarray, n_rows: int, mask: np.ndarray | None = None,
+                 number: np.ndarray | None = None):
     """The distinct vertices in idx, and each entry's position among them.
 
-        rows = sorted unique values of idx (U,),   compact = position of idx_pk in rows
+        rows = sorted unique values of idx (U,),   compact = position of idx_kp in rows
     found without sorting: mark the rows in a bool mask of n_rows, list the marks
     (np.flatnonzero, already sorted), number them 0..U-1 and read each entry's number back.
-    `mask` (n_rows,) bool, all False, may be passed to be reused (it is left all False):
-    a fresh n_rows array every step costs page faults.
+    `mask` (n_rows,) bool, all False, and `number` (n_rows,) int64 may be passed to be reused
+    (mask is left all False; number's contents do not matter): fresh n_rows arrays every step
+    cost page faults (16 MB for `number` at R = 128).
 
     Args:
         idx: (8, P) (any shape) vertex indices < n_rows.
     Returns:
-        rows: (U,) int64.   compact: (idx.size,) int64 in [0, U).
+        rows: (U,) int64.   compact: (idx.size,) int64 in [0, U), in idx.ravel() order.
     """
     flat = idx.ravel()
     if mask is None:
         mask = np.zeros(n_rows, bool)
+    if number is None:
+        number = np.empty(n_rows, np.int64)                          # only rows' entries read
     mask[flat] = True
     rows = np.flatnonzero(mask)                                      # (U,) sorted
     mask[rows] = False                                               # clean for the next call
-    number = np.empty(n_rows, np.int64)                              # only rows' entries read
     number[rows] = np.arange(len(rows))
     return rows, number[flat]
 
@@ -147,7 +154,8 @@ def sum_rows(dvals: np.ndarray, compact: np.ndarray, w: np.ndarray, n_touched: i
     return sums.T.astype(dvals.dtype)                                # (U, C)
 
 
-def scatter_add(dvals: np.ndarray, idx: np.ndarray, w: np.ndarray, n_rows: int, mask=None):
+def scatter_add(dvals: np.ndarray, idx: np.ndarray, w: np.ndarray, n_rows: int, mask=None,
+                number=None):
     """The trilinear backward as a sparse sum: which rows get a gradient, and how much.
 
     dL/dgrid[v] = sum_{k, p: idx_kp = v} w_kp dvals_p, computed on the touched rows only
@@ -156,11 +164,11 @@ def scatter_add(dvals: np.ndarray, idx: np.ndarray, w: np.ndarray, n_rows: int, 
 
     Args:
         dvals: (P, C) or (P,) dL/dg.   idx, w: (8, P) from trilinear_corners.
-        n_rows: R^3.   mask: optional reusable (n_rows,) bool workspace (see touched_rows).
+        n_rows: R^3.   mask, number: optional reusable workspaces (see touched_rows).
     Returns:
         rows: (U,) int64 sorted unique vertex indices.   sums: (U, C) dvals' dtype.
     """
-    rows, compact = touched_rows(idx, n_rows, mask)
+    rows, compact = touched_rows(idx, n_rows, mask, number)
     return rows, sum_rows(dvals, compact, w, len(rows))
 
 
