@@ -83,7 +83,8 @@ class VoxelField(Field):
 
     def _new_masks(self):
         self._touched_mask = np.zeros(self.R ** 3, bool)    # rows with a gradient
-        self._work = np.zeros(self.R ** 3, bool)            # workspace of voxels.touched_rows
+        self._work = np.zeros(self.R ** 3, bool)            # workspaces of voxels.touched_rows
+        self._number = np.empty(self.R ** 3, np.int64)
         self._touched = None                                # flatnonzero(mask), when known
 
     def _rows(self, tree: dict, key: str) -> np.ndarray:
@@ -93,7 +94,7 @@ class VoxelField(Field):
     # ------------------------------------------------------------ the field interface
     def forward(self, pts, dirs):
         """pts, dirs (P, 3) -> sigma (P,), rgb (P, 3), cache."""
-        idx, w = trilinear_corners(pts, self.R, -self.box, self.box)        # (P, 8) each
+        idx, w = trilinear_corners(pts, self.R, -self.box, self.box)        # (8, P) each
         z = gather(self._rows(self.params, "density"), idx, w)[:, 0] + np.asarray(self.shift, self.dtype)
         sigma = np.logaddexp(0, z)                                          # softplus, (P,)
         f = gather(self._rows(self.params, "color"), idx, w)                # (P, C)
@@ -113,7 +114,7 @@ class VoxelField(Field):
         dvals = np.empty((len(z), 1 + df.shape[1]), df.dtype)               # [draw, df]
         np.multiply(dsigma, sigmoid(z), out=dvals[:, 0])                    # softplus' = s
         dvals[:, 1:] = df
-        rows, compact = touched_rows(idx, self.R ** 3, self._work)
+        rows, compact = touched_rows(idx, self.R ** 3, self._work, self._number)
         sums = sum_rows(dvals, compact, w, len(rows))                       # (U, 1 + C)
         self._rows(self.grads, "density")[rows] += sums[:, :1]
         self._rows(self.grads, "color")[rows] += sums[:, 1:]
@@ -190,14 +191,20 @@ class VoxelField(Field):
     def fill_occupancy(self, grid) -> None:
         """Set an occupancy.OccupancyGrid's density and occupied cells from the density grid.
 
-        Uses the grid's own delta and threshold (its `adaptive` option is not applied: the
-        bound is exact, not a running estimate).  The grid must cover this field's box.
+        A cell is occupied when its density bound exceeds the grid's threshold density
+        -log(1 - threshold) / delta, or, with the grid's `adaptive` option, the smaller of that
+        and the mean cell density (as OccupancyGrid.update: while the whole scene is still
+        transparent, the cells above the mean stay occupied instead of the grid going empty).
+        The grid must cover this field's box.
         """
         if not (np.isclose(grid.lo, -self.box) and np.isclose(grid.hi, self.box)):
             raise ValueError(f"fill_occupancy: grid box [{grid.lo}, {grid.hi}] is not the "
                              f"field's box [{-self.box}, {self.box}]")
         grid.density[...] = self.cell_density(grid.R)
-        grid.occupied = -np.expm1(-grid.density * grid.delta) > grid.threshold
+        sigma_threshold = -np.log1p(-grid.threshold) / grid.delta
+        if grid.adaptive:
+            sigma_threshold = min(sigma_threshold, float(grid.density.mean(dtype=np.float64)))
+        grid.occupied = grid.density > sigma_threshold
         grid.updates += 1
 
     def update_occupancy(self, grid, rng=None, fraction: float = 1.0) -> None:
