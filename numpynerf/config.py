@@ -50,6 +50,14 @@ class NeRFConfig:
                                  "nonnegative_float")
     tv_color: float = _setting(0.0, "weight of the colour grid's total variation",
                                "nonnegative_float")
+    head_lr: float | None = _setting(None, "learning rate of the voxels' colour MLP "
+                                     "(--voxel-color mlp; default: --lr)", "positive_float")
+    acc_entropy: float = _setting(0.0, "weight of the opacity prior: the entropy of each ray's "
+                                  "opacity (opacity.py; clears the fog a black background "
+                                  "cannot)", "nonnegative_float")
+    weight_threshold: float = _setting(0.0, "drop samples whose weight T (1 - exp(-sigma "
+                                       "delta)) is below this before the field (0: keep)",
+                                       "nonnegative_float")
     # ---- the data and the rays
     resolution: int = _setting(100, "image size in px", "positive_int")
     near: float = _setting(2.0, "near bound of every ray", "positive_float")
@@ -144,6 +152,14 @@ PRESETS = {
     "cpu": {},
     # The same MLP with dense sampling: 4096 rays x 32 samples, all through the MLP.
     "cpu-dense": dict(rays=4096, samples=32, occupancy=0, points_per_step=0, lr_final=2e-4),
+    # Explicit voxel grids (numpynerf.voxel_field; README "Voxel grids"): spherical harmonics
+    # of degree 1 per vertex, 32^3 -> 64^3 -> 128^3, Adam lr 0.1 -> 0.01 on the touched voxels,
+    # the opacity prior, free pruning from the density grid, 192 samples per ray at 128^3.
+    "voxels": dict(field="voxels", voxel_color="sh", voxel_schedule="32:0,64:800,128:1300",
+                   voxel_alpha_init=1e-2, lr=0.1, lr_final=0.01, acc_entropy=0.1,
+                   weight_threshold=1e-4, samples=192, rays=8192, points_per_step=49152,
+                   occupancy=128, occupancy_every=8, occupancy_warmup=20, warmup_samples=64,
+                   occupancy_threshold=1e-3, iters=3000),
     # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.
     "cs180": dict(resolution=200, rays=10000, samples=64, width=256, trunk_layers=8, skip=5,
                   color_width=128, lr=5e-4, lr_final=None, schedule="constant", occupancy=0,

@@ -130,15 +130,19 @@ def field_backward(dsigma, drgb, cache) -> None:
 
 
 def render_batch(field, rays_o, rays_d, near, far, n_samples, occupancy=None, box=None,
-                 background=None, perturb=True, rng=None, importance=0):
+                 background=None, perturb=True, rng=None, importance=0, weight_threshold=0.0):
     """Render N rays for training: steps 1-6.  Returns (rgb (N, 3), cache).
 
     Rays that miss the box get the background (black when None).  cache["points"] counts the
-    samples that reached the field.  Pair with render_batch_backward.
+    samples that reached the field, cache["acc"] is the opacity (n,) of the rays that hit the
+    box (cache["hit"]).  weight_threshold > 0: drop_faint after the compaction.  Pair with
+    render_batch_backward.
     """
     s = sample_rays(rays_o, rays_d, near, far, n_samples, box, perturb, rng, field,
                     importance, occupancy)
     keep = compact(occupancy, s.pts.reshape(-1, 3))
+    if weight_threshold:
+        keep = drop_faint(field, s, keep, weight_threshold)
     sigma, rgb, f_cache = field_forward(field, s.pts, s.dirs, keep)
     out, v_cache = volrend(sigma, rgb, s.delta, background)
     color = np.zeros((len(rays_d), 3), out["rgb"].dtype)
@@ -146,13 +150,35 @@ def render_batch(field, rays_o, rays_d, near, far, n_samples, occupancy=None, bo
         color[:] = np.asarray(background, color.dtype)                  # missed rays
     color[s.hit] = out["rgb"]
     points = sigma.size if keep is None else len(keep)
-    return color, {"hit": s.hit, "volrend": v_cache, "field": f_cache, "points": points}
+    return color, {"hit": s.hit, "volrend": v_cache, "field": f_cache, "points": points,
+                   "acc": out["acc"]}
 
 
-def render_batch_backward(dcolor, cache) -> None:
-    """Backward of render_batch: dcolor (N, 3) = dL/dC -> field.grads (accumulated)."""
-    dsigma, drgb, _ = volrend_backward(dcolor[cache["hit"]], cache["volrend"])
+def render_batch_backward(dcolor, cache, dacc=None) -> None:
+    """Backward of render_batch: dcolor (N, 3) = dL/dC (and dacc (n,) = dL/dacc of the rays
+    that hit the box, for an opacity prior) -> field.grads (accumulated)."""
+    dsigma, drgb, _ = volrend_backward(dcolor[cache["hit"]], cache["volrend"], dacc=dacc)
     field_backward(dsigma, drgb, cache["field"])
+
+
+def drop_faint(field, s: RaySamples, keep, threshold: float):
+    """Keep only the samples whose weight w_i = T_i (1 - exp(-sigma_i delta_i)) >= threshold.
+
+    A density-only pass (field.density, no gradient) at the kept samples gives the weights;
+    a sample behind an opaque surface (T ~ 0) or in faint fog contributes w_i < threshold to
+    the colour and is dropped before the field's forward and backward -- an approximation, like
+    early ray termination: the colour changes by at most sum of the dropped w_i.  Worth it when
+    the density is much cheaper than the whole field (a voxel grid: one lookup).
+    Returns the kept flat indices into n * S.
+    """
+    n, S = s.t.shape
+    flat = s.pts.reshape(-1, 3)
+    keep = np.arange(n * S) if keep is None else keep
+    sigma = np.zeros(n * S, np.float32)
+    if len(keep):
+        sigma[keep] = in_slices(field.density, flat[keep])
+    out, _ = volrend(sigma.reshape(n, S), np.zeros((n, S, 3), np.float32), s.delta)
+    return keep[out["weights"].reshape(-1)[keep] >= threshold]
 
 
 def refine_depths(field, rays_o, rays_d, t, near, far, n_fine, occupancy=None, perturb=False,

@@ -29,6 +29,7 @@ from .guards import NonFiniteGuard, lower_lr_advice
 from .losses import image_psnr, mse_backward, mse_forward, psnr
 from .models import NeRFMLP
 from .occupancy import OccupancyGrid
+from .opacity import acc_entropy
 from .optim import Adam, SparseAdam, make_schedule
 from .voxel_field import VoxelField
 from .pipeline import FIELD_POINTS, render_batch, render_batch_backward
@@ -43,16 +44,16 @@ def build_field(cfg: NeRFConfig):
                        cfg.color_width, cfg.density_activation, seed=cfg.seed,
                        density_bias=cfg.density_bias)
     if cfg.field == "voxels":
-        return VoxelField(cfg.voxel_stages()[0][0], cfg.box, cfg.voxel_color,
-                          alpha_init=cfg.voxel_alpha_init, tv_density=cfg.tv_density,
-                          tv_color=cfg.tv_color, seed=cfg.seed)
+        R0 = cfg.voxel_stages()[0][0]
+        return VoxelField(R0, cfg.box, cfg.voxel_color, alpha_init=cfg.voxel_alpha_init,
+                          tv_density=cfg.tv_density, tv_color=cfg.tv_color, seed=cfg.seed)
     raise ValueError(f"unknown field {cfg.field!r}")
 
 
 def build_optimizer(cfg: NeRFConfig, field):
     """Adam for the MLP; for voxel grids SparseAdam, which updates only the touched rows."""
     if cfg.field == "voxels":
-        return SparseAdam(field, lr=cfg.lr)
+        return SparseAdam(field, lr=cfg.lr, dense_lr=cfg.head_lr)
     return Adam(field.params, field.grads, lr=cfg.lr)
 
 
@@ -172,10 +173,15 @@ class Trainer:
             rgb, cache = render_batch(self.field, rays_o[i:j], rays_d[i:j], cfg.near, cfg.far,
                                       self.samples_now(), self.occupancy, self.box,
                                       self.background, perturb=True, rng=self.rng,
-                                      importance=cfg.importance)
+                                      importance=cfg.importance,
+                                      weight_threshold=0.0 if self.warming_up
+                                      else cfg.weight_threshold)
             loss, loss_cache = mse_forward(rgb, target[i:j])
             sq_sum += loss * 3 * (j - i)
-            render_batch_backward(mse_backward((j - i) / N, loss_cache), cache)
+            dacc = None
+            if cfg.acc_entropy:              # the opacity prior (opacity.py), mean over N rays
+                dacc = acc_entropy(cache["acc"], cfg.acc_entropy, N)[1]
+            render_batch_backward(mse_backward((j - i) / N, loss_cache), cache, dacc)
             points += cache["points"]
         loss = sq_sum / (3 * N)
         self.field.regularize()

@@ -1,0 +1,93 @@
+"""The voxel field behind the Trainer: coarse to fine, exact resume across an upsample, the
+opacity prior and the faint-sample drop, and the demo / render / eval on a voxel checkpoint."""
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from numpynerf.__main__ import main as numpynerf_main
+from numpynerf.config import NeRFConfig
+from numpynerf.scenes import training_scene
+from numpynerf.training import Trainer, load_field_checkpoint
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return training_scene(n_train=8, n_val=1, n_test=2, H=24, W=24, n_samples=32)
+
+
+def small(**kw):
+    """The voxels preset shrunk to a 24 px scene: 8^3 -> 16^3 at step 6 -> 24^3 at step 12."""
+    base = dict(resolution=24, iters=20, voxel_schedule="8:0,16:6,24:12", samples=48,
+                rays=512, points_per_step=6000, occupancy=16, occupancy_warmup=3,
+                occupancy_every=2, eval_every=1000)
+    return NeRFConfig.preset("voxels", **{**base, **kw})
+
+
+def test_the_preset_is_voxels_and_refuses_a_bad_schedule():
+    cfg = NeRFConfig.preset("voxels")
+    assert cfg.field == "voxels" and cfg.voxel_stages()[-1][0] == 128
+    with pytest.raises(ValueError, match="voxel_schedule"):
+        NeRFConfig.preset("voxels", voxel_schedule="64:0,32:10").voxel_stages()
+
+
+def test_coarse_to_fine_trains_and_resumes_bit_identically_across_an_upsample(scene, tmp_path):
+    straight = Trainer(small(), scene)
+    for _ in range(10):
+        straight.step()
+    assert straight.field.R == 16                                     # upsampled at step 6
+    straight.save(tmp_path / "ckpt.npz")
+    resumed = Trainer(small(), scene)
+    resumed.restore(tmp_path / "ckpt.npz")
+    assert resumed.field.R == 16
+    for _ in range(6):                                               # across the step-12 upsample
+        assert straight.step() == resumed.step()
+    assert straight.field.R == resumed.field.R == 24
+    for k, p in straight.field.params.items():
+        np.testing.assert_array_equal(resumed.field.params[k], p, err_msg=k)
+        np.testing.assert_array_equal(resumed.opt.m[k], straight.opt.m[k], err_msg=k)
+    assert resumed.rng.bit_generator.state == straight.rng.bit_generator.state
+
+
+def test_training_lowers_the_loss_and_the_prior_and_pruning_cut_the_samples(scene):
+    tr = Trainer(small(iters=100, voxel_schedule="8:0,16:30,24:60", lr=0.3, lr_final=0.03),
+                 scene)
+    first = tr.step()
+    losses = [tr.step() for _ in range(99)]
+    assert np.mean(losses[-5:]) < 0.5 * first
+    assert tr.occupancy.occupied_fraction < 1.0
+    assert tr.last_spr < tr.samples_now()                           # samples were dropped
+
+
+def test_a_voxel_checkpoint_renders_and_evaluates(scene, tmp_path):
+    tr = Trainer(small(), scene)
+    for _ in range(14):
+        tr.step()
+    tr.save(tmp_path / "ckpt.npz")
+    field, cfg, occupancy = load_field_checkpoint(tmp_path / "ckpt.npz")
+    assert field.R == 24 and cfg.field == "voxels" and occupancy is not None
+    np.savez(tmp_path / "poses.npz", c2ws=scene["c2ws_test"], focal=scene["focal"] * 200 / 24)
+    assert numpynerf_main(["render", "--checkpoint", str(tmp_path / "ckpt.npz"), "--poses",
+                           str(tmp_path / "poses.npz"), "--out", str(tmp_path / "r")]) == 0
+    rgb = tr.render_view(scene["c2ws_test"][0])[0]
+    frame = np.asarray(__import__("imageio.v3").v3.imread(tmp_path / "r" / "000.png"))
+    np.testing.assert_array_equal(frame, (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8))
+
+
+def test_train_lego_preset_voxels_end_to_end(tmp_path):
+    spec = importlib.util.spec_from_file_location("demo_train_lego", ROOT / "demos/train_lego.py")
+    demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(demo)
+    out = tmp_path / "run"
+    argv = ["--scene", "synthetic", "--preset", "voxels", "--resolution", "16", "--iters", "12",
+            "--voxel-schedule", "8:0,16:6", "--samples", "32", "--rays", "256",
+            "--points-per-step", "4000", "--occupancy", "16", "--occupancy-warmup", "3",
+            "--eval-every", "6", "--no-video", "--out", str(out)]
+    assert demo.main(argv) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["config"]["field"] == "voxels" and metrics["iterations"] == 12
+    assert np.isfinite(metrics["final_val_psnr"])
