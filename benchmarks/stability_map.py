@@ -72,6 +72,8 @@ def main(argv=None) -> int:
     p.add_argument("--image")
     p.add_argument("--data")
     p.add_argument("--out", default="outputs/stability_map")
+    p.add_argument("--results", metavar="JSON", help="also write the maps' cells and the "
+                   "numerics to this small JSON (e.g. docs/results/...)")
     args = p.parse_args(argv)
     out = cli.output_dir(args.out)
     lrs, Ls = (LRS_2D, LS_2D) if not args.quick else ([1e-3, 1e-2, 1e-1, 1.0], [0, 4, 10])
@@ -102,6 +104,12 @@ def main(argv=None) -> int:
         print("numerics", row)
     figures.save_json(out / "stability_map.json", {"seed": 0, "map_2d": cells_2d,
                       "map_nerf": cells_nerf, "numerics": numerics})
+    if args.results:
+        keep = ("lr", "L", "density_activation", "samples", "psnr", "class", "collapse")
+        figures.save_result(args.results, {
+            "quick": args.quick, "map_2d": [{k: c[k] for k in keep if k in c} for c in cells_2d],
+            "map_nerf": [{k: c[k] for k in keep if k in c} for c in cells_nerf],
+            "numerics": numerics})
     print(f"-> {out}/")
     return 0
 

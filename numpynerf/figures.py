@@ -64,13 +64,16 @@ def save_result(path, values: dict, image=None) -> None:
 
     `values` holds the headline numbers (the README quotes them and names the file; a test
     checks that they agree).  Added: the command line that measured them, the date, the
-    machine (CPU model, cores, load average) and the numpy version.  `image`, if given, is
+    machine (CPU model, cores, load average), the process's peak resident memory so far and
+    the numpy version.  `image`, if given, is
     written beside the JSON as the same name with .png (e.g. for docs/make_teaser.py).
     """
     import datetime
     import platform
+    import resource
     import sys
     path = Path(path)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024        # KiB on Linux
     cpu = next((line.split(":", 1)[1].strip() for line in _read_lines("/proc/cpuinfo")
                 if line.startswith("model name")), platform.processor())
     save_json(path, {"values": values, "command": " ".join([Path(sys.executable).name,
@@ -78,6 +81,7 @@ def save_result(path, values: dict, image=None) -> None:
                      "date": datetime.date.today().isoformat(),
                      "machine": {"cpu": cpu, "cores": os.cpu_count(),
                                  "load_1min": round(os.getloadavg()[0], 2)},
+                     "peak_rss_mb": round(peak_mb, 1),
                      "numpy": np.__version__})
     if image is not None:
         save_png(path.with_suffix(".png"), image)

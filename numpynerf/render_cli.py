@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import time
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -52,6 +53,8 @@ def parse_args(argv):
                    help="rays per chunk (default 4096)")
     p.add_argument("--fps", type=cli.positive_int, default=15,
                    help="GIF frames per second (default 15)")
+    p.add_argument("--results", metavar="JSON", help="also write the render time per frame "
+                   "to this small JSON (e.g. docs/results/...)")
     return p.parse_args(argv)
 
 
@@ -143,12 +146,19 @@ def render(args) -> int:
     if len(todo) < len(c2ws):
         print(f"skipped {len(c2ws) - len(todo)} of {len(c2ws)} frames already in {out} "
               "(delete them to render them again)")
+    t0 = time.perf_counter()
     try:
         render_frames(field, c2ws, todo, view, out, args.depth)
     except KeyboardInterrupt:
         print(f"\nthe finished frames are kept in {out}; run the same command to go on")
         raise
+    seconds = time.perf_counter() - t0
     write_gifs(out, len(c2ws), args.depth, args.fps)
+    if args.results and todo:
+        figures.save_result(args.results, {
+            "frames": len(todo), "resolution": res, "seconds": round(seconds, 2),
+            "seconds_per_frame": round(seconds / len(todo), 3), "field": cfg.field,
+            "samples": view["n_samples"]})
     print(f"{len(c2ws)} frames of {res} x {res} px, {view['n_samples']} samples per ray "
           f"-> {out / 'video.gif'}" + (f", {out / 'depth.gif'}" if args.depth else ""))
     return 0

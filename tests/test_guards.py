@@ -21,7 +21,7 @@ from numpynerf.guards import (DeferredInterrupt, NonFiniteGuard, StallDetector, 
 from numpynerf.models import Field2D, NeRFMLP
 from numpynerf.optim import Adam
 from numpynerf.scenes import make_scene, training_scene
-from numpynerf.training import NeRFConfig, Trainer
+from numpynerf.training import Trainer
 from numpynerf.views import render_view
 from conftest import plain_config
 

@@ -7,7 +7,7 @@ from numpynerf.occupancy import OccupancyGrid
 from numpynerf.rays import ray_box_interval
 from numpynerf.rays import sample_pdf
 from numpynerf.poses import look_at
-from numpynerf.scenes import SceneField, scene_density_color
+from numpynerf.scenes import SceneField
 from numpynerf.views import render_rays
 from conftest import plain_config
 
@@ -138,7 +138,7 @@ def test_early_termination_alone_is_nearly_exact():
 
 def test_compaction_scatter_matches_dense_training_step():
     """With every cell occupied, the compacted step equals the dense step exactly."""
-    from numpynerf.training import NeRFConfig, Trainer
+    from numpynerf.training import Trainer
     from numpynerf.scenes import training_scene
     scene = training_scene(n_train=4, n_val=1, n_test=1, H=16, W=16, n_samples=32)
     cfg = dict(resolution=16, rays=64, samples=16, width=16, trunk_layers=2, skip=0, color_width=8)
@@ -188,7 +188,7 @@ def test_dynamic_batch_keeps_the_mlp_points_per_step_near_the_target(small_scene
     """points_per_step: rays per step = target / (MLP samples per ray of the last step), at
     most cfg.rays (and at least 256): the MLP's work per step stays near the target while the
     samples per ray change (8 in the warm-up, 32 candidates after it, fewer as cells empty)."""
-    from numpynerf.training import NeRFConfig, Trainer
+    from numpynerf.training import Trainer
     cfg = dict(resolution=24, rays=4096, samples=32, warmup_samples=8, width=16, trunk_layers=2, skip=0,
                color_width=8, occupancy=16, occupancy_warmup=3, occupancy_every=1, points_per_step=4000,
                density_activation="softplus", occupancy_threshold=0.3, lr=5e-3)
@@ -211,7 +211,7 @@ def test_dynamic_batch_keeps_the_mlp_points_per_step_near_the_target(small_scene
 def test_grid_and_importance_train_save_resume_and_render(small_scene, tmp_path):
     """The options end to end: train with grid + importance, checkpoint, resume, render CLI."""
     from numpynerf.render_cli import main as render_main
-    from numpynerf.training import NeRFConfig, Trainer
+    from numpynerf.training import Trainer
     cfg = dict(resolution=24, rays=256, samples=16, importance=8, width=32, trunk_layers=2, skip=0,
                color_width=16, occupancy=16, occupancy_warmup=4, occupancy_every=2, lr=5e-3,
                density_activation="softplus", occupancy_threshold=0.3,   # high: empties cells early

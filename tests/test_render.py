@@ -16,7 +16,7 @@ from numpynerf.fields import Field
 from numpynerf.gradcheck import check_backward
 from numpynerf.poses import look_at
 from numpynerf.render import volrend, volrend_backward
-from numpynerf.views import render_rays, render_view
+from numpynerf.views import render_view
 
 
 def make_inputs(N=3, S=6, seed=0, opaque=True):

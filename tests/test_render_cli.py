@@ -11,7 +11,7 @@ from numpynerf import cli, scenes
 from numpynerf.checkpoint import save_checkpoint
 from numpynerf.cli import background_color
 from numpynerf.render_cli import load_model, main
-from numpynerf.training import NeRFConfig, Trainer
+from numpynerf.training import Trainer
 from conftest import plain_config
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -1,5 +1,4 @@
 """A tiny stability map: the cells that must train train, the ones that must fail are detected."""
-import numpy as np
 import pytest
 
 from numpynerf.field2d import synthetic_image

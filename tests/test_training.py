@@ -4,7 +4,7 @@ import pytest
 
 from numpynerf.checkpoint import CheckpointError
 from numpynerf.scenes import training_scene
-from numpynerf.training import NeRFConfig, Trainer
+from numpynerf.training import Trainer
 from conftest import plain_config
 
 
