@@ -203,8 +203,9 @@ def main(argv=None) -> int:
     except (CheckpointError, ValueError) as e:     # unreadable checkpoint, bad setting
         raise cli.UsageError(str(e)) from None
     cfg = trainer.cfg
-    print(f"field: {cfg.field}, {trainer.field.n_params} params (width {cfg.width}, "
-          f"{cfg.trunk_layers} trunk layers, skip {cfg.skip}); {cfg.rays} rays x {cfg.samples} "
+    shape = (f"voxels {cfg.voxel_schedule} ({cfg.voxel_color})" if cfg.field == "voxels" else
+             f"mlp width {cfg.width}, {cfg.trunk_layers} trunk layers, skip {cfg.skip}")
+    print(f"field: {shape}, {trainer.field.n_params} params; {cfg.rays} rays x {cfg.samples} "
           f"samples at {cfg.resolution} px; lr {cfg.lr} ({cfg.schedule}); "
           + (f"{cfg.minutes} min budget" if cfg.minutes else f"{cfg.iters} iterations"))
     snapshots = []
