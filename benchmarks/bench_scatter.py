@@ -22,18 +22,13 @@ Writes OUT/bench_scatter.json (default OUT = outputs/bench_scatter).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))                        # run from a checkout too
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-import common                                        # noqa: E402
-from numpynerf import cli                            # noqa: E402
-from numpynerf.voxels import scatter_add, trilinear_corners   # noqa: E402
+import common
+from numpynerf import cli
+from numpynerf.voxels import scatter_add, trilinear_corners
 
 # Indices and weights are corner-major, (8, P), as numpynerf.voxels.trilinear_corners gives them.
 

@@ -16,20 +16,15 @@ Writes OUT/bench_voxel_step.json (default OUT = outputs/bench_voxel_step).
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))                        # run from a checkout too
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-import common                                        # noqa: E402
-from numpynerf import cli                            # noqa: E402
-from numpynerf.optim import Adam, SparseAdam         # noqa: E402
-from numpynerf.voxel_field import VoxelField         # noqa: E402
+import common
+from numpynerf import cli
+from numpynerf.optim import Adam, SparseAdam      
+from numpynerf.voxel_field import VoxelField      
 
 MODELS = {"rgb": {}, "sh1": {"degree": 1}}
 

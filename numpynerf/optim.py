@@ -55,17 +55,21 @@ class Adam:
         """One update of every parameter from its current gradient."""
         self.t += 1
         lr = self.schedule(self.t)
+        for k in self.params:
+            self._update(k, lr)
+
+    def _update(self, k: str, lr: float) -> None:
+        """Algorithm 1 on array k (in place), with the bias corrections of step t."""
         c1, c2 = 1 - self.b1 ** self.t, 1 - self.b2 ** self.t
-        for k, p in self.params.items():
-            g, m, v = self.grads[k], self.m[k], self.v[k]
-            m *= self.b1
-            m += (1 - self.b1) * g
-            v *= self.b2
-            v += (1 - self.b2) * np.square(g)
-            # p -= lr * (m / c1) / (sqrt(v / c2) + eps), evaluated without extra full-size copies
-            denom = np.sqrt(v / c2)
-            denom += self.eps
-            p -= (lr / c1) * m / denom
+        p, g, m, v = self.params[k], self.grads[k], self.m[k], self.v[k]
+        m *= self.b1
+        m += (1 - self.b1) * g
+        v *= self.b2
+        v += (1 - self.b2) * np.square(g)
+        # p -= lr * (m / c1) / (sqrt(v / c2) + eps), evaluated without extra full-size copies
+        denom = np.sqrt(v / c2)
+        denom += self.eps
+        p -= (lr / c1) * m / denom
 
     def zero_grad(self):
         for g in self.grads.values():
@@ -173,17 +177,9 @@ class SparseAdam(Adam):
                 raise ValueError(f"SparseAdam: {k!r} is {self.params[k].shape} but its state "
                                  f"is {self.m[k].shape}; call reset after upsample")
             self._sparse_step(k, self.field.touched, lr)
-        c1, c2 = 1 - self.b1 ** self.t, 1 - self.b2 ** self.t
         lr = self.dense_schedule(self.t)
-        for k, p in dense.items():
-            g, m, v = self.grads[k], self.m[k], self.v[k]
-            m *= self.b1
-            m += (1 - self.b1) * g
-            v *= self.b2
-            v += (1 - self.b2) * np.square(g)
-            denom = np.sqrt(v / c2)
-            denom += self.eps
-            p -= (lr / c1) * m / denom
+        for k in dense:
+            self._update(k, lr)
 
     def _sparse_step(self, k: str, rows: np.ndarray, lr: float) -> None:
         """Adam on rows (U,) of array k, with per-row bias correction (written like step)."""
