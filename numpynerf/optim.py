@@ -61,15 +61,21 @@ class Adam:
     def _update(self, k: str, lr: float) -> None:
         """Algorithm 1 on array k (in place), with the bias corrections of step t."""
         c1, c2 = 1 - self.b1 ** self.t, 1 - self.b2 ** self.t
-        p, g, m, v = self.params[k], self.grads[k], self.m[k], self.v[k]
+        m = self.m[k]
+        denom = self._moments(self.grads[k], m, self.v[k], c2)
+        self.params[k] -= (lr / c1) * m / denom
+
+    def _moments(self, g, m, v, c2):
+        """m <- b1 m + (1 - b1) g,  v <- b2 v + (1 - b2) g^2 (in place); returns the step's
+        denominator sqrt(v / c2) + eps, so that p -= lr * (m / c1) / denominator -- written
+        without extra full-size copies."""
         m *= self.b1
         m += (1 - self.b1) * g
         v *= self.b2
         v += (1 - self.b2) * np.square(g)
-        # p -= lr * (m / c1) / (sqrt(v / c2) + eps), evaluated without extra full-size copies
         denom = np.sqrt(v / c2)
         denom += self.eps
-        p -= (lr / c1) * m / denom
+        return denom
 
     def zero_grad(self):
         for g in self.grads.values():
@@ -193,12 +199,7 @@ class SparseAdam(Adam):
         # The per-row constants in p's dtype: the rounding of dense Adam's Python floats.
         c2 = c2.astype(p.dtype)[:, None]                                        # (U, 1)
         coef = (lr / c1).astype(p.dtype)[:, None]                               # (U, 1)
-        m *= self.b1
-        m += (1 - self.b1) * g
-        v *= self.b2
-        v += (1 - self.b2) * np.square(g)
-        denom = np.sqrt(v / c2)
-        denom += self.eps
+        denom = self._moments(g, m, v, c2)
         _put_rows(p, rows, np.take(p, rows, axis=0) - coef * m / denom)
         _put_rows(self._state[k], rows, state)                       # one scatter
 
