@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from numpynerf import cli, data, figures
-from numpynerf.checkpoint import CheckpointError, load_checkpoint, prev_path
+from numpynerf.checkpoint import CheckpointError, prev_path
 from numpynerf.config import PRESETS, NeRFConfig
 from numpynerf.guards import DeferredInterrupt, RunWarnings, TrainingDiverged
 from numpynerf.loop import train
 from numpynerf.pipeline import sample_rays
 from numpynerf.progress import Progress
-from numpynerf.training import Trainer
+from numpynerf.training import Trainer, resume_config
 from numpynerf.views import depth_to_image
 
 EXIT_CODES = """exit codes:
@@ -82,12 +82,7 @@ def build_trainer(args, out: Path) -> Trainer:
     ckpt = out / "checkpoint.npz"
     if not ckpt.exists() and not prev_path(ckpt).exists():   # load falls back to .prev
         raise cli.UsageError(f"--resume: no checkpoint at {ckpt}")
-    saved = NeRFConfig().replace(**load_checkpoint(ckpt)["meta"]["config"])
-    changed = {k: (v, getattr(saved, k)) for k, v in args.settings.items()
-               if v != getattr(saved, k)}
-    flags = ", ".join(f"--{k.replace('_', '-')} {new} (checkpoint: {old})"
-                      for k, (new, old) in changed.items())
-    cfg = saved.replace(**{k: new for k, (new, _) in changed.items()})
+    cfg, flags = resume_config(ckpt, args.settings)
     trainer = Trainer(cfg, data.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
                                            cfg.background)[0])
     try:

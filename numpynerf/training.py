@@ -323,6 +323,21 @@ def load_run_state(ckpt: dict, field):
         raise CheckpointError(f"{where}: trained with an occupancy grid but lacks {e}") from None
 
 
+def resume_config(path, settings: dict):
+    """The configuration to resume the run of checkpoint `path` with: its own, with the
+    `settings` given now (e.g. more iters, a lower lr) on top.
+
+    Returns cfg and a text listing the settings that differ from the checkpoint's, as flags
+    ("--lr 0.001 (checkpoint: 0.002)"), "" when none do.  A setting that changes the model or
+    the data makes Trainer.restore refuse the checkpoint (fingerprints).
+    """
+    saved = NeRFConfig().replace(**load_checkpoint(path)["meta"]["config"])
+    changed = {k: (v, getattr(saved, k)) for k, v in settings.items() if v != getattr(saved, k)}
+    flags = ", ".join(f"--{k.replace('_', '-')} {new} (checkpoint: {old})"
+                      for k, (new, old) in changed.items())
+    return saved.replace(**{k: new for k, (new, _) in changed.items()}), flags
+
+
 def load_field_checkpoint(path):
     """A trained field from a checkpoint of Trainer.save, for rendering and evaluation.
 
