@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
 
 from . import cli
 from .export import surface_points, write_ply
-from .pipeline import in_slices
+from .pipeline import compact, density_at
 from .render_cli import load_model
 
 
@@ -28,11 +27,7 @@ class SkipEmpty:
         self.field, self.occupancy = field, occupancy
 
     def density(self, pts):
-        sigma = np.zeros(len(pts), np.float32)
-        keep = np.flatnonzero(self.occupancy.query(pts))
-        if len(keep):
-            sigma[keep] = in_slices(self.field.density, pts[keep])
-        return sigma
+        return density_at(self.field, pts, compact(self.occupancy, pts))
 
     def forward(self, pts, dirs):
         return self.field.forward(pts, dirs)

@@ -172,13 +172,28 @@ def drop_faint(field, s: RaySamples, keep, threshold: float):
     Returns the kept flat indices into n * S.
     """
     n, S = s.t.shape
-    flat = s.pts.reshape(-1, 3)
     keep = np.arange(n * S) if keep is None else keep
-    sigma = np.zeros(n * S, np.float32)
+    weights = density_weights(field, s.pts, keep, s.delta)
+    return keep[weights.reshape(-1)[keep] >= threshold]
+
+
+def density_at(field, pts, keep) -> np.ndarray:
+    """sigma (P,) of points pts (P, 3): field.density at the kept ones (all when keep is
+    None), 0 elsewhere -- no colour, no gradient."""
+    if keep is None:
+        return in_slices(field.density, pts)
+    sigma = np.zeros(len(pts), np.float32)
     if len(keep):
-        sigma[keep] = in_slices(field.density, flat[keep])
-    out, _ = volrend(sigma.reshape(n, S), np.zeros((n, S, 3), np.float32), s.delta)
-    return keep[out["weights"].reshape(-1)[keep] >= threshold]
+        sigma[keep] = in_slices(field.density, pts[keep])
+    return sigma
+
+
+def density_weights(field, pts, keep, delta) -> np.ndarray:
+    """w_i = T_i (1 - exp(-sigma_i delta_i)) (n, S) from a density-only pass over the samples
+    pts (n, S, 3) that `keep` lists (flat indices, None = all)."""
+    n, S = delta.shape
+    sigma = density_at(field, pts.reshape(-1, 3), keep).reshape(n, S)
+    return volrend(sigma, np.zeros((n, S, 3), np.float32), delta)[0]["weights"]
 
 
 def refine_depths(field, rays_o, rays_d, t, near, far, n_fine, occupancy=None, perturb=False,
@@ -194,14 +209,8 @@ def refine_depths(field, rays_o, rays_d, t, near, far, n_fine, occupancy=None, p
         t_all: (n, S + n_fine) sorted depths;  pts: (n, S + n_fine, 3).
     """
     n, S = t.shape
-    flat = points_on_rays(rays_o, rays_d, t).reshape(-1, 3)             # (n*S, 3)
-    keep = compact(occupancy, flat)
-    if keep is None:
-        sigma = in_slices(field.density, flat)
-    else:
-        sigma = np.zeros(len(flat), np.float32)
-        sigma[keep] = in_slices(field.density, flat[keep])
-    out, _ = volrend(sigma.reshape(n, S), np.zeros((n, S, 3), np.float32), deltas(t, far))
-    t_fine = sample_pdf(bin_edges(near, far, S, t.dtype), out["weights"], n_fine, perturb, rng)
+    pts = points_on_rays(rays_o, rays_d, t)                              # (n, S, 3)
+    weights = density_weights(field, pts, compact(occupancy, pts.reshape(-1, 3)), deltas(t, far))
+    t_fine = sample_pdf(bin_edges(near, far, S, t.dtype), weights, n_fine, perturb, rng)
     t_all = np.sort(np.concatenate([t, t_fine], axis=1), axis=1)        # (n, S + n_fine)
     return t_all, points_on_rays(rays_o, rays_d, t_all)
