@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 
-
 from . import cli
 from .export import surface_points, write_ply
 from .pipeline import compact, density_at

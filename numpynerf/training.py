@@ -115,8 +115,7 @@ class Trainer:
     @property
     def background(self):
         """(3,) float32, or None for black (volrend's default: no extra term)."""
-        bg = np.asarray(self.cfg.background, np.float32)
-        return bg if bg.any() else None
+        return background_of(self.cfg)
 
     @property
     def box(self):
@@ -291,10 +290,15 @@ class Trainer:
 
 def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None) -> dict:
     """Keyword arguments of views.render_view for a run with settings cfg."""
-    bg = np.asarray(cfg.background, np.float32)
     return dict(H=H, W=W, focal=focal, near=cfg.near, far=cfg.far, n_samples=cfg.samples,
-                background=bg if bg.any() else None, chunk=cfg.chunk, occupancy=occupancy,
+                background=background_of(cfg), chunk=cfg.chunk, occupancy=occupancy,
                 box=cfg.box if occupancy is not None else None, importance=cfg.importance)
+
+
+def background_of(cfg: NeRFConfig):
+    """cfg.background as (3,) float32, or None for black (volrend adds no term then)."""
+    bg = np.asarray(cfg.background, np.float32)
+    return bg if bg.any() else None
 
 
 def load_run_state(ckpt: dict, field):
