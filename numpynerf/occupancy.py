@@ -57,6 +57,23 @@ class OccupancyGrid:
         idx, inside = self.cell_index(pts)
         return inside & self.occupied.ravel()[idx]
 
+    def query_rays(self, rays_o, rays_d, t) -> np.ndarray:
+        """query(o + t d) for the depths t (n, S) of n rays, one axis at a time: the (n, S, 3)
+        points are never formed (the same arithmetic per coordinate, so the same answer).
+        rays_o, rays_d: (n, 3).  Returns (n, S) bool."""
+        flat, inside = None, None
+        for axis in range(3):
+            x = t * rays_d[:, axis, None]                               # (n, S) x_a = o_a + t d_a
+            x += rays_o[:, axis, None]
+            x -= self.lo
+            x /= self.cell_size
+            i = np.floor(x, out=x).astype(np.int32)                     # cell index along axis
+            ok = (i >= 0) & (i < self.R)
+            np.clip(i, 0, self.R - 1, out=i)
+            flat = i if flat is None else flat * self.R + i
+            inside = ok if inside is None else inside & ok
+        return inside & self.occupied.ravel()[flat]
+
     def cell_centres_jittered(self, cells, rng):
         """One uniform random point inside each given flat cell index.  Returns (C, 3)."""
         ijk = np.stack(np.unravel_index(cells, (self.R,) * 3), axis=1)    # (C, 3)

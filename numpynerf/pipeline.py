@@ -21,10 +21,12 @@ field.backward.  A ray that misses the box renders as the background and has no 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
-from .rays import bin_edges, clip_to_box, deltas, points_on_rays, sample_along_rays, sample_pdf
+from .rays import (bin_edges, clip_to_box, deltas, points_on_rays, sample_pdf,
+                   stratified_depths)
 from .render import volrend, volrend_backward
 
 FIELD_POINTS = 8192   # points per field call: an MLP's activations stay in cache (~2x faster)
@@ -36,17 +38,41 @@ class RaySamples:
 
     Attributes:
         hit: (n,) int, which of the N rays these are.
-        dirs: (n, 3) unit directions.   t: (n, S) depths.   pts: (n, S, 3) = o + t d.
+        origins, dirs: (n, 3) origins and unit directions.   t: (n, S) depths.
         delta: (n, S) interval lengths (rays.deltas; the last interval ends at far).
         near, far: (n,) the rays' bounds.
+        pts: (n, S, 3) = o + t d, formed on first use only: with an occupancy grid the
+            pipeline forms the points of the kept samples alone (`points`).
     """
     hit: np.ndarray
+    origins: np.ndarray
     dirs: np.ndarray
     t: np.ndarray
-    pts: np.ndarray
     delta: np.ndarray
     near: np.ndarray
     far: np.ndarray
+
+    @cached_property
+    def pts(self) -> np.ndarray:
+        return points_on_rays(self.origins, self.dirs, self.t)
+
+    def ray_of(self, keep) -> np.ndarray:
+        """(K,) the ray of each listed sample (keep: flat indices into n * S; None = all)."""
+        n, S = self.t.shape
+        return np.repeat(np.arange(n), S) if keep is None else keep // S
+
+    def points(self, keep) -> np.ndarray:
+        """(K, 3) x = o + t d of the listed samples only (all n * S when keep is None)."""
+        if keep is None:
+            return self.pts.reshape(-1, 3)
+        ray = keep // self.t.shape[1]
+        return self.origins[ray] + self.t.reshape(-1)[keep, None] * self.dirs[ray]
+
+    def occupied(self, occupancy) -> np.ndarray | None:
+        """Step 3: flat indices of the samples in occupied cells; None = all (no grid)."""
+        if occupancy is None:
+            return None
+        return np.flatnonzero(occupancy.query_rays(self.origins, self.dirs, self.t))
 
 
 def sample_rays(rays_o, rays_d, near, far, n_samples, box=None, perturb=False, rng=None,
@@ -61,15 +87,64 @@ def sample_rays(rays_o, rays_d, near, far, n_samples, box=None, perturb=False, r
     lo, hi = clip_to_box(rays_o, rays_d, near, far, box)
     hit = np.flatnonzero(hi > lo)                                       # (n,)
     o, d, lo, hi = rays_o[hit], rays_d[hit], lo[hit], hi[hit]
-    t, pts = sample_along_rays(o, d, lo, hi, n_samples, perturb=perturb, rng=rng)
+    dtype = np.result_type(o.dtype, d.dtype)
+    t = stratified_depths(lo, hi, len(hit), n_samples, perturb, rng, dtype)
     if importance:
-        t, pts = refine_depths(field, o, d, t, lo, hi, importance, occupancy, perturb, rng)
-    return RaySamples(hit, d, t, pts, deltas(t, hi), lo, hi)
+        t = refine_depths(field, o, d, t, lo, hi, importance, occupancy, perturb, rng)
+    return RaySamples(hit, o, d, t, deltas(t, hi), lo, hi)
 
 
 def compact(occupancy, pts) -> np.ndarray | None:
-    """Step 3: flat indices of the points (P, 3) in occupied cells; None = keep all (no grid)."""
+    """Step 3 for points (P, 3): flat indices of those in occupied cells; None = keep all."""
     return None if occupancy is None else np.flatnonzero(occupancy.query(pts))
+
+
+@dataclass
+class Packed:
+    """The kept samples of n rays side by side, in (n, S_max) slots, in their order.
+
+    A dropped sample has sigma = 0: it changes neither T nor C (w_i = T_i (1 - e^0) = 0), so
+    volume rendering over the kept samples alone, each with its own delta_i and t_i, gives
+    the same C, acc and depth as over all S.  With ~20 of S = 192 samples kept per ray, the
+    renderer and the scatter then work on (n, ~20) arrays instead of (n, 192).
+    Attributes:
+        keep: (K,) flat indices into (n, S), sorted (None: all samples, no packing).
+        slot: (K,) flat indices into (n, S_max) (None: the identity).
+        shape: (n, S_max).
+    """
+    keep: np.ndarray | None
+    slot: np.ndarray | None
+    shape: tuple
+
+    def put(self, values_k) -> np.ndarray:
+        """(K, ...) values of the kept samples -> (n, S_max, ...), 0 in the empty slots."""
+        if self.slot is None:
+            return values_k.reshape(self.shape + values_k.shape[1:])
+        out = np.zeros((self.shape[0] * self.shape[1],) + values_k.shape[1:], values_k.dtype)
+        out[self.slot] = values_k
+        return out.reshape(self.shape + values_k.shape[1:])
+
+    def take(self, values) -> np.ndarray:
+        """Adjoint of put: (n, S_max, ...) -> (K, ...) at the kept samples' slots."""
+        flat = values.reshape((-1,) + values.shape[2:])
+        return flat if self.slot is None else flat[self.slot]
+
+    def pick(self, per_sample) -> np.ndarray:
+        """(n, S) per-sample values (delta, t) -> packed (n, S_max)."""
+        return per_sample if self.keep is None else self.put(per_sample.reshape(-1)[self.keep])
+
+
+def pack(keep, n: int, S: int) -> Packed:
+    """Packed slots of the kept samples: sample k of ray r goes to slot (r, rank of k in r)."""
+    if keep is None:
+        return Packed(None, None, (n, S))
+    ray = keep // S
+    counts = np.bincount(ray, minlength=n)                              # (n,) kept per ray
+    start = np.zeros(n, np.int64)
+    np.cumsum(counts[:-1], out=start[1:])                               # first kept of each ray
+    S_max = max(int(counts.max(initial=0)), 1)
+    slot = ray * S_max + (np.arange(len(keep)) - start[ray])
+    return Packed(keep, slot, (n, S_max))
 
 
 def in_slices(fn, *arrays, size=None):
@@ -84,49 +159,36 @@ def in_slices(fn, *arrays, size=None):
     return np.concatenate(outs)
 
 
-def field_forward(field, pts, dirs, keep, grad=True):
-    """Steps 4-5: the field at the kept samples, scattered back to every sample.
+def field_forward(field, pts, dirs, packed: Packed, grad=True):
+    """Steps 4-5: the field at the kept samples, scattered into their packed slots.
 
     Args:
-        pts: (n, S, 3) samples.   dirs: (n, 3) their rays' directions.
-        keep: flat indices into n * S (from `compact`), or None for all samples.
+        pts: (K, 3) the kept samples.   dirs: (K, 3) their rays' directions.
+        packed: where each goes (pack).
         grad: keep the field's cache for field_backward (one call); else slices, no cache.
     Returns:
-        sigma: (n, S), 0 at dropped samples.   rgb: (n, S, 3).
+        sigma: (n, S_max), 0 in empty slots.   rgb: (n, S_max, 3).
         cache: for field_backward (None when grad is False).
     """
-    n, S = pts.shape[:2]
-    flat = pts.reshape(-1, 3)                                            # (n*S, 3)
-    ray_of = np.repeat(np.arange(n), S) if keep is None else keep // S  # (K,) ray of each point
-    p_k = flat if keep is None else flat[keep]
-    if len(p_k) == 0:                                  # nothing kept: the field is not called
+    if len(pts) == 0:                                  # nothing kept: the field is not called
         dtype = np.result_type(pts.dtype, np.float32)
-        cache = (field, keep, None) if grad else None
-        return np.zeros((n, S), dtype), np.zeros((n, S, 3), dtype), cache
+        cache = (field, packed, None, False) if grad else None
+        return np.zeros(packed.shape, dtype), np.zeros(packed.shape + (3,), dtype), cache
     if grad:
-        sigma_k, rgb_k, field_cache = field.forward(p_k, dirs[ray_of])
+        sigma_k, rgb_k, field_cache = field.forward(pts, dirs)
     else:
-        sigma_k, rgb_k = in_slices(lambda p, d: field.forward(p, d)[:2], p_k, dirs[ray_of])
+        sigma_k, rgb_k = in_slices(lambda p, d: field.forward(p, d)[:2], pts, dirs)
         field_cache = None
-    if keep is None:
-        sigma, rgb = sigma_k, rgb_k
-    else:
-        sigma = np.zeros(n * S, sigma_k.dtype)                          # scatter
-        rgb = np.zeros((n * S, 3), rgb_k.dtype)
-        sigma[keep], rgb[keep] = sigma_k, rgb_k
-    cache = (field, keep, field_cache) if grad else None
-    return sigma.reshape(n, S), rgb.reshape(n, S, 3), cache
+    cache = (field, packed, field_cache, True) if grad else None
+    return packed.put(sigma_k), packed.put(rgb_k), cache
 
 
 def field_backward(dsigma, drgb, cache) -> None:
     """Adjoint of field_forward: gather the kept samples' gradients, then field.backward."""
-    field, keep, field_cache = cache
-    if keep is not None and len(keep) == 0:
+    field, packed, field_cache, called = cache
+    if not called:
         return                                          # no sample reached the field
-    dsigma, drgb = dsigma.reshape(-1), drgb.reshape(-1, 3)
-    if keep is not None:
-        dsigma, drgb = dsigma[keep], drgb[keep]                          # gather
-    field.backward(dsigma, drgb, field_cache)
+    field.backward(packed.take(dsigma), packed.take(drgb), field_cache)
 
 
 def render_batch(field, rays_o, rays_d, near, far, n_samples, occupancy=None, box=None,
@@ -135,21 +197,23 @@ def render_batch(field, rays_o, rays_d, near, far, n_samples, occupancy=None, bo
 
     Rays that miss the box get the background (black when None).  cache["points"] counts the
     samples that reached the field, cache["acc"] is the opacity (n,) of the rays that hit the
-    box (cache["hit"]).  weight_threshold > 0: drop_faint after the compaction.  Pair with
+    box (cache["hit"]).  weight_threshold > 0: drop_faint after the compaction.  With an
+    occupancy grid the kept samples are rendered packed (Packed).  Pair with
     render_batch_backward.
     """
     s = sample_rays(rays_o, rays_d, near, far, n_samples, box, perturb, rng, field,
                     importance, occupancy)
-    keep = compact(occupancy, s.pts.reshape(-1, 3))
+    keep = s.occupied(occupancy)
     if weight_threshold:
         keep = drop_faint(field, s, keep, weight_threshold)
-    sigma, rgb, f_cache = field_forward(field, s.pts, s.dirs, keep)
-    out, v_cache = volrend(sigma, rgb, s.delta, background)
+    packed = pack(keep, *s.t.shape)
+    sigma, rgb, f_cache = field_forward(field, s.points(keep), s.dirs[s.ray_of(keep)], packed)
+    out, v_cache = volrend(sigma, rgb, packed.pick(s.delta), background)
     color = np.zeros((len(rays_d), 3), out["rgb"].dtype)
     if background is not None:
         color[:] = np.asarray(background, color.dtype)                  # missed rays
     color[s.hit] = out["rgb"]
-    points = sigma.size if keep is None else len(keep)
+    points = s.t.size if keep is None else len(keep)
     return color, {"hit": s.hit, "volrend": v_cache, "field": f_cache, "points": points,
                    "acc": out["acc"]}
 
@@ -173,8 +237,9 @@ def drop_faint(field, s: RaySamples, keep, threshold: float):
     """
     n, S = s.t.shape
     keep = np.arange(n * S) if keep is None else keep
-    weights = density_weights(field, s.pts, keep, s.delta)
-    return keep[weights.reshape(-1)[keep] >= threshold]
+    packed = pack(keep, n, S)
+    weights = packed_weights(field, s.points(keep), packed, packed.pick(s.delta))
+    return keep[packed.take(weights) >= threshold]
 
 
 def density_at(field, pts, keep) -> np.ndarray:
@@ -188,12 +253,12 @@ def density_at(field, pts, keep) -> np.ndarray:
     return sigma
 
 
-def density_weights(field, pts, keep, delta) -> np.ndarray:
-    """w_i = T_i (1 - exp(-sigma_i delta_i)) (n, S) from a density-only pass over the samples
-    pts (n, S, 3) that `keep` lists (flat indices, None = all)."""
-    n, S = delta.shape
-    sigma = density_at(field, pts.reshape(-1, 3), keep).reshape(n, S)
-    return volrend(sigma, np.zeros((n, S, 3), np.float32), delta)[0]["weights"]
+def packed_weights(field, pts, packed: Packed, delta) -> np.ndarray:
+    """w_i = T_i (1 - exp(-sigma_i delta_i)) (n, S_max) from a density-only pass over the
+    kept samples pts (K, 3) in their packed slots; delta (n, S_max) packed."""
+    sigma = packed.put(in_slices(field.density, pts)) if len(pts) else np.zeros(packed.shape,
+                                                                                 np.float32)
+    return volrend(sigma, np.zeros(packed.shape + (3,), np.float32), delta)[0]["weights"]
 
 
 def refine_depths(field, rays_o, rays_d, t, near, far, n_fine, occupancy=None, perturb=False,
@@ -206,11 +271,15 @@ def refine_depths(field, rays_o, rays_d, t, near, far, n_fine, occupancy=None, p
     Args:
         rays_o, rays_d: (n, 3).   t: (n, S) coarse depths on the bins of [near, far] (n,).
     Returns:
-        t_all: (n, S + n_fine) sorted depths;  pts: (n, S + n_fine, 3).
+        t_all: (n, S + n_fine) sorted depths.
     """
     n, S = t.shape
-    pts = points_on_rays(rays_o, rays_d, t)                              # (n, S, 3)
-    weights = density_weights(field, pts, compact(occupancy, pts.reshape(-1, 3)), deltas(t, far))
-    t_fine = sample_pdf(bin_edges(near, far, S, t.dtype), weights, n_fine, perturb, rng)
-    t_all = np.sort(np.concatenate([t, t_fine], axis=1), axis=1)        # (n, S + n_fine)
-    return t_all, points_on_rays(rays_o, rays_d, t_all)
+    coarse = RaySamples(np.arange(n), rays_o, rays_d, t, deltas(t, far), near, far)
+    keep = coarse.occupied(occupancy)
+    packed = pack(keep, n, S)
+    w = packed_weights(field, coarse.points(keep), packed, packed.pick(coarse.delta))
+    weights = np.zeros(n * S, w.dtype)
+    weights[np.arange(n * S) if keep is None else keep] = packed.take(w)
+    t_fine = sample_pdf(bin_edges(near, far, S, t.dtype), weights.reshape(n, S), n_fine,
+                        perturb, rng)
+    return np.sort(np.concatenate([t, t_fine], axis=1), axis=1)         # (n, S + n_fine)

@@ -119,19 +119,26 @@ def sample_along_rays(rays_o, rays_d, near, far, n_samples: int, perturb: bool, 
         pts: (N, S, 3) rays_o + t * rays_d.
     """
     dtype = np.result_type(rays_o.dtype, rays_d.dtype)
+    t = stratified_depths(near, far, len(rays_d), n_samples, perturb, rng, dtype)
+    return t, points_on_rays(rays_o, rays_d, t)
+
+
+def stratified_depths(near, far, N: int, n_samples: int, perturb: bool, rng=None,
+                      dtype=np.float32) -> np.ndarray:
+    """The depths t (N, S) of sample_along_rays alone, without the points."""
+    dtype = np.dtype(dtype)
     near, far = _per_ray(near, dtype), _per_ray(far, dtype)            # (1 or N, 1)
     if not np.all(far > near):
         raise ValueError("sample_along_rays: need far > near for every ray")
     edges = bin_edges(near, far, n_samples, dtype)                     # (1 or N, S+1)
     lower, upper = edges[:, :-1], edges[:, 1:]                         # (1 or N, S)
-    N = len(rays_d)
     if perturb:
         u = rng.random((N, n_samples), dtype=dtype)                    # (N, S) in [0, 1)
         t = lower + (upper - lower) * u
         np.minimum(t, np.nextafter(upper, dtype.type(-np.inf)), out=t)  # keep t_i < e_{i+1}
     else:
         t = np.broadcast_to(lower, (N, n_samples)).copy()              # (N, S)
-    return t, points_on_rays(rays_o, rays_d, t)
+    return t
 
 
 def bin_edges(near, far, n_bins: int, dtype=np.float32) -> np.ndarray:

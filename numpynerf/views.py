@@ -17,29 +17,38 @@ from __future__ import annotations
 import numpy as np
 
 from .cameras import get_rays, intrinsics
-from .pipeline import compact, field_forward, sample_rays
+from .pipeline import Packed, field_forward, pack, sample_rays
 from .render import volrend
 
 
 def composite(field, s, occupancy=None, t_stop=1e-4, group=16):
     """Front-to-back compositing of the samples s (pipeline.RaySamples of n rays) in groups.
 
-    Each group goes through the same compaction and scatter as training (pipeline.compact,
-    pipeline.field_forward), for the rays still visible only.  Returns C (n, 3), depth (n,)
-    (sum_i w_i t_i, not normalised), acc (n,).
+    The samples in occupied cells are packed first (pipeline.pack: the same compaction as
+    training), so the groups run over the kept samples of each ray, `group` at a time, for
+    the rays still visible only.  Returns C (n, 3), depth (n,) (sum_i w_i t_i, not
+    normalised), acc (n,).
     """
     n, S = s.t.shape
+    keep = s.occupied(occupancy)
+    packed = pack(keep, n, S)
+    n, S_max = packed.shape
+    source = packed.put(np.arange(n * S) if keep is None else keep)   # (n, S_max) sample of slot
+    filled = packed.put(np.ones(n * S if keep is None else len(keep), bool))
+    t_p, delta_p = packed.pick(s.t), packed.pick(s.delta)             # (n, S_max), 0 if empty
     color, depth = np.zeros((n, 3), np.float32), np.zeros(n, np.float32)
     trans = np.ones(n, np.float32)                                     # T on entry to a group
-    for s0 in range(0, S, group):
-        s1 = min(s0 + group, S)
+    for s0 in range(0, S_max, group):
+        s1 = min(s0 + group, S_max)
         live = np.flatnonzero(trans >= t_stop)                         # rays still visible
         if len(live) == 0:
             break
-        pts = s.pts[live, s0:s1]                                       # (l, G, 3)
-        keep = compact(occupancy, pts.reshape(-1, 3))
-        sigma, rgb, _ = field_forward(field, pts, s.dirs[live], keep, grad=False)
-        out, _ = volrend(sigma, rgb, s.delta[live, s0:s1], t=s.t[live, s0:s1])
+        in_group = np.flatnonzero(filled[live, s0:s1])                 # flat into (l, G)
+        samples = source[live, s0:s1].reshape(-1)[in_group]           # their flat (n * S) index
+        sub = Packed(None, in_group, (len(live), s1 - s0))
+        sigma, rgb, _ = field_forward(field, s.points(samples), s.dirs[samples // S], sub,
+                                      grad=False)
+        out, _ = volrend(sigma, rgb, delta_p[live, s0:s1], t=t_p[live, s0:s1])
         color[live] += trans[live, None] * out["rgb"]
         depth[live] += trans[live] * out["depth"]
         trans[live] *= out["trans_final"]

@@ -233,3 +233,18 @@ def test_grid_and_importance_train_save_resume_and_render(small_scene, tmp_path)
     assert render_main(["--checkpoint", str(tmp_path / "ckpt.npz"), "--poses", str(tmp_path / "poses.npz"),
                         "--out", str(tmp_path / "frames"), "--depth"]) == 0
     assert (tmp_path / "frames" / "video.gif").exists() and (tmp_path / "frames" / "depth_001.png").exists()
+
+
+def test_query_rays_is_query_of_the_points_without_forming_them():
+    """One axis at a time gives the same cells as query(o + t d), inside and outside the box."""
+    rng = np.random.default_rng(3)
+    grid = OccupancyGrid(16, -1.0, 1.0)
+    grid.occupied = rng.random((16,) * 3) < 0.3
+    o = (rng.normal(size=(50, 3)) * 2).astype(np.float32)
+    d = rng.normal(size=(50, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t = np.sort(rng.random((50, 40)) * 5, axis=1).astype(np.float32)
+    pts = o[:, None] + t[..., None] * d[:, None]
+    expected = grid.query(pts.reshape(-1, 3)).reshape(t.shape)
+    assert 0 < expected.mean() < 0.3
+    np.testing.assert_array_equal(grid.query_rays(o, d, t), expected)

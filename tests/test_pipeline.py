@@ -68,8 +68,9 @@ def test_a_wrong_gather_fails_the_check(monkeypatch):
     real = pipeline.field_backward
 
     def shifted(dsigma, drgb, cache):
-        f, keep, f_cache = cache
-        real(dsigma, drgb, (f, None if keep is None else (keep + 1) % dsigma.size, f_cache))
+        f, packed, f_cache, called = cache
+        wrong = pipeline.Packed(packed.keep, (packed.slot + 1) % dsigma.size, packed.shape)
+        real(dsigma, drgb, (f, wrong, f_cache, called))
     monkeypatch.setattr(pipeline, "field_backward", shifted)
     field.zero_grad()
     rgb, cache = render_batch(field, o, d, **kw)
@@ -98,7 +99,8 @@ def test_missed_rays_get_the_background_and_hit_rays_composite_it():
 def _dense(o, d, kw):
     """sigma, rgb, delta of the scene at the samples render_batch takes (for acc)."""
     s = pipeline.sample_rays(o, d, kw["near"], kw["far"], kw["n_samples"], kw["box"])
-    sigma, rgb, _ = pipeline.field_forward(SceneField(), s.pts, s.dirs, None, grad=False)
+    sigma, rgb, _ = pipeline.field_forward(SceneField(), s.points(None), s.dirs[s.ray_of(None)],
+                                           pipeline.pack(None, *s.t.shape), grad=False)
     return sigma, rgb, s.delta
 
 
@@ -121,3 +123,30 @@ def test_views_and_training_render_the_same_pixels(occupied):
     b, _ = render_batch(SceneField(), o, d, 2.0, 6.0, 48, occupancy=grid, box=box,
                         perturb=False)
     np.testing.assert_allclose(a, b, atol=2e-6)
+
+
+def test_packed_rendering_equals_rendering_every_sample_with_the_dropped_at_zero():
+    """Packing the kept samples side by side changes nothing: the colour, opacity and their
+    gradients equal volrend over all S samples with sigma = 0 at the dropped ones."""
+    rng = np.random.default_rng(8)
+    field = SceneField()
+    o, d = some_rays(rng, n=30)
+    grid = half_empty_grid(rng, R=6)
+    kw = dict(near=2.0, far=7.0, n_samples=32, box=1.0, perturb=False)
+    rgb, cache = render_batch(field, o, d, occupancy=grid, **kw)
+    s = pipeline.sample_rays(o, d, kw["near"], kw["far"], kw["n_samples"], kw["box"])
+    sigma, colours, _ = pipeline.field_forward(field, s.points(None), s.dirs[s.ray_of(None)],
+                                               pipeline.pack(None, *s.t.shape), grad=False)
+    occupied = grid.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
+    assert 0 < occupied.mean() < 1
+    sigma = np.where(occupied, sigma, 0.0)
+    out, v_cache = pipeline.volrend(sigma, colours, s.delta)
+    np.testing.assert_allclose(rgb[s.hit], out["rgb"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cache["acc"], out["acc"], rtol=1e-12, atol=1e-12)
+    assert cache["volrend"][0].shape[1] < kw["n_samples"]          # rendered packed
+    g = rng.normal(size=(len(o), 3))
+    packed_grads = pipeline.volrend_backward(g[s.hit], cache["volrend"])[0]
+    dense_grads = pipeline.volrend_backward(g[s.hit], v_cache)[0]
+    packed = cache["field"][1]
+    np.testing.assert_allclose(packed.take(packed_grads), dense_grads.reshape(-1)[packed.keep],
+                               rtol=1e-10, atol=1e-12)
