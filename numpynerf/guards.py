@@ -19,6 +19,8 @@ import signal
 
 import numpy as np
 
+from .optim import copy_rows
+
 
 class TrainingDiverged(RuntimeError):
     """Training produced NaN/inf several steps running; the message says where and what to try."""
@@ -60,10 +62,11 @@ class NonFiniteGuard:
         if guard.check(loss, step):      # after backward: loss and grads finite?
             opt.step()
             guard.accept(step)           # new parameters finite? keep them as the good state
-    The last good state (parameters, Adam m, v and t) is copied after every accepted step; the
-    parameters are small (< 1M floats), so the copy costs far less than the step.  A rejected
-    step puts that state back.  Call `remember()` after changing parameters from outside
-    (e.g. after loading a checkpoint).
+    The good state (parameters, Adam m, v and t) is copied every `every` accepted steps (every
+    step by default; an MLP's < 1M floats cost far less than its step).  A rejected step puts
+    the last copy back: with every = K that undoes up to K - 1 good steps as well, a small price
+    for a rare event.  Call `remember()` after changing parameters from outside (e.g. after
+    loading a checkpoint).
 
     Args:
         params, grads: the model's name -> array dicts (the arrays Adam updates / reads).
@@ -72,13 +75,16 @@ class NonFiniteGuard:
         advice: lr -> a hint appended to the TrainingDiverged message.
         sparse: None, or (keys, touched): arrays (voxel grids, optim.SparseAdam) of which a
             step changes only the rows touched() returns; for them only those rows are
-            tested and copied, so the guard costs what the step touches, not the grid's size.
+            tested, and only the rows changed since the last copy are copied (the union of
+            the touched rows, as opaque row items: optim.copy_rows), so the guard costs what
+            the steps touch, not the grid's size.
+        every: copy the good state every `every` accepted steps.
     """
 
     def __init__(self, params: dict, grads: dict, opt, patience: int = 3, advice=lower_lr_advice,
-                 sparse=None):
+                 sparse=None, every: int = 1):
         self.params, self.grads, self.opt = params, grads, opt
-        self.patience, self.advice = patience, advice
+        self.patience, self.advice, self.every = patience, advice, max(1, int(every))
         self.sparse_keys, self.touched = sparse if sparse is not None else ((), None)
         self.bad_in_a_row, self.skipped, self.last_problem = 0, 0, None
         self.reset()
@@ -86,46 +92,44 @@ class NonFiniteGuard:
     def reset(self):
         """(Re)allocate the copy of the good state and fill it: at the start, and whenever
         arrays change shape (a voxel grid upsampled) or are loaded from a checkpoint."""
-        self.good = {k: {n: np.empty_like(a) for n, a in part.items()}
-                     for k, part in self._state().items()}
+        self.good = {name: np.empty_like(a) for name, (a, _) in self._state().items()}
+        rows = [len(a) for a, sparse in self._state().values() if sparse]
+        self.changed = np.zeros(rows[0] if rows else 0, bool)   # rows changed since the copy
+        self.accepted = 0
         self.remember(full=True)
 
     def _state(self) -> dict:
-        state = {"params": self.params, "m": self.opt.m, "v": self.opt.v}
-        if getattr(self.opt, "steps", None):
-            state["steps"] = self.opt.steps                 # SparseAdam's per-row counts
+        """name -> (array, sparse): the parameters and Adam's state.  A sparse array is the
+        (rows, C) view of a grid, or SparseAdam's (rows, 2 C + 1) block [m | v | t_v]."""
+        blocks = getattr(self.opt, "blocks", {})
+        state = {}
+        for k, p in self.params.items():
+            if k in self.sparse_keys:
+                state[f"params/{k}"] = (p.reshape(len(blocks[k]), -1), True)
+                state[f"adam/{k}"] = (blocks[k], True)
+            else:
+                state[f"params/{k}"] = (p, False)
+                state[f"m/{k}"], state[f"v/{k}"] = (self.opt.m[k], False), (self.opt.v[k], False)
         return state
 
-    def _pairs(self, full: bool):
-        """(current, good) pairs to copy: whole arrays, or for the sparse arrays (a voxel
-        grid) only the rows this step touched -- a sparse step changes no other row, so the
-        good copy of every other row is already up to date."""
-        rows = None if full or self.touched is None else self.touched()
-        for key, part in self._state().items():
-            for name, a in part.items():
-                g = self.good[key][name]
-                if rows is None or name not in self.sparse_keys:
-                    yield a, g, None
-                else:
-                    yield a.reshape(len(self.opt.steps[name]), -1), \
-                        g.reshape(len(self.opt.steps[name]), -1), rows
+    def _copy(self, to_good: bool, full: bool):
+        rows = None if full else np.flatnonzero(self.changed)
+        for name, (a, sparse) in self._state().items():
+            src, dst = (a, self.good[name]) if to_good else (self.good[name], a)
+            if sparse and rows is not None:
+                copy_rows(dst, src, rows)
+            else:
+                np.copyto(dst, src)
+        self.changed[:] = False
 
     def remember(self, full: bool = False):
         """Copy the current parameters and Adam state as the last good state."""
-        for a, g, rows in self._pairs(full):
-            if rows is None:
-                np.copyto(g, a)
-            else:
-                g[rows] = a[rows]
+        self._copy(True, full)
         self.good_t = self.opt.t
 
     def restore(self):
         """Put the last good parameters and Adam state back (in place)."""
-        for a, g, rows in self._pairs(False):
-            if rows is None:
-                np.copyto(a, g)
-            else:
-                a[rows] = g[rows]
+        self._copy(False, False)
         self.opt.t = self.good_t
 
     def _watched(self, arrays: dict) -> dict:
@@ -143,22 +147,28 @@ class NonFiniteGuard:
         problems = ([f"loss is {kind}"] if kind else []) + ([grad] if grad else [])
         if not problems:
             return True
-        self.reject(step, ", ".join(problems))
+        self.reject(step, ", ".join(problems), undo=False)   # nothing was changed yet
         return False
 
     def accept(self, step: int) -> bool:
         """After the update: keep it if every parameter is finite, else undo it."""
+        if self.touched is not None:
+            self.changed[self.touched()] = True          # rows this update changed
         problem = first_nonfinite(self._watched(self.params), "parameter")
         if problem:
             self.reject(step, problem + " after the update")
             return False
         self.bad_in_a_row = 0
-        self.remember()
+        self.accepted += 1
+        if self.accepted % self.every == 0:
+            self.remember()
         return True
 
-    def reject(self, step: int, problem: str):
-        """Undo to the last good state, count the failure, raise after `patience` in a row."""
-        self.restore()
+    def reject(self, step: int, problem: str, undo: bool = True):
+        """Count the failure (undo: back to the last good state), raise after `patience` in
+        a row."""
+        if undo:
+            self.restore()
         self.bad_in_a_row += 1
         self.skipped += 1
         self.last_problem = f"step {step}: {problem}"

@@ -102,6 +102,13 @@ def _put_rows(a: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
     a.view(item)[rows, 0] = np.ascontiguousarray(values, a.dtype).view(item)[:, 0]
 
 
+def copy_rows(dst: np.ndarray, src: np.ndarray, rows: np.ndarray) -> None:
+    """dst[rows] = src[rows] for C-contiguous (n, C) arrays of one dtype, rows as opaque items
+    (see _put_rows): ~10x faster than dst[rows] = src[rows] on short rows."""
+    item = np.dtype((np.void, src.shape[1] * src.itemsize))
+    dst.view(item)[rows, 0] = src.view(item)[rows, 0]
+
+
 class SparseAdam(Adam):
     """Adam that updates only the grid rows a step touched (lazy Adam), densely the rest.
 
@@ -138,7 +145,7 @@ class SparseAdam(Adam):
             self.dense_schedule = lambda t: self.schedule(t)
         else:
             self.dense_schedule = dense_lr if callable(dense_lr) else (lambda t: dense_lr)
-        self.steps, self._state = {}, {}
+        self.steps, self.blocks = {}, {}
         self.reset(field.sparse_keys)
         self._bias = np.zeros((1, 2))            # row t: 1 - b1^t, 1 - b2^t (row 0 unused)
 
@@ -157,14 +164,15 @@ class SparseAdam(Adam):
         The state of one array lives in one (rows, 2 C + 1) block [m | v | t_v] (t_v as a float,
         exact up to 2^24 steps), so that a step gathers and scatters each touched row once
         instead of three times: random row access, not arithmetic, is what a sparse step costs.
-        self.m[k], self.v[k] and self.steps[k] are views into it, shaped like the parameter.
+        self.m[k], self.v[k] and self.steps[k] are views into it, shaped like the parameter;
+        self.blocks[k] is the (rows, 2 C + 1) block itself.
         """
         for k in keys:
             p = self.params[k]
             rows = int(np.prod(p.shape[:3]))
             C = p.size // rows
             block = np.zeros((rows, 2 * C + 1), p.dtype)
-            self._state[k] = block
+            self.blocks[k] = block
             self.m[k] = block[:, :C].reshape(p.shape)                  # views, not copies
             self.v[k] = block[:, C:2 * C].reshape(p.shape)
             self.steps[k] = block[:, 2 * C]
@@ -192,7 +200,7 @@ class SparseAdam(Adam):
         p = self._rows(self.params[k])                               # (n, C) view
         C = p.shape[1]
         g = np.take(self._rows(self.grads[k]), rows, axis=0)         # (U, C)
-        state = np.take(self._state[k], rows, axis=0)                # (U, 2C + 1), one gather
+        state = np.take(self.blocks[k], rows, axis=0)                 # (U, 2C + 1), one gather
         m, v = state[:, :C], state[:, C:2 * C]                       # views into the copy
         state[:, 2 * C] += 1
         c1, c2 = self._corrections(state[:, 2 * C].astype(np.int64))           # (U,) each
@@ -201,7 +209,7 @@ class SparseAdam(Adam):
         coef = (lr / c1).astype(p.dtype)[:, None]                               # (U, 1)
         denom = self._moments(g, m, v, c2)
         _put_rows(p, rows, np.take(p, rows, axis=0) - coef * m / denom)
-        _put_rows(self._state[k], rows, state)                       # one scatter
+        _put_rows(self.blocks[k], rows, state)                       # one scatter
 
     def zero_grad(self):
         self.field.zero_grad()

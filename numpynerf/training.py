@@ -33,6 +33,10 @@ from .opacity import acc_entropy
 from .optim import Adam, SparseAdam, make_schedule
 from .voxel_field import VoxelField
 from .pipeline import FIELD_POINTS, render_batch, render_batch_backward
+
+# A voxel grid's good state is copied every 16 accepted steps (the rows changed since): every
+# step, the copy of ~100k touched rows x 40 floats cost 45 ms, a sixth of a 128^3 step.
+SPARSE_GUARD_EVERY = 16
 from .rays import RaysData
 from .views import render_view
 
@@ -86,7 +90,8 @@ class Trainer:
         sparse = getattr(self.field, "sparse_keys", None)
         self.guard = NonFiniteGuard(self.field.params, self.field.grads, self.opt,
                                     advice=self.divergence_advice,
-                                    sparse=sparse and (sparse, lambda: self.field.touched))
+                                    sparse=sparse and (sparse, lambda: self.field.touched),
+                                    every=SPARSE_GUARD_EVERY if sparse else 1)
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
         self.last_metrics = None      # evaluate.render_and_score's dict of the last evaluate()
 

@@ -91,3 +91,31 @@ def test_train_lego_preset_voxels_end_to_end(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["config"]["field"] == "voxels" and metrics["iterations"] == 12
     assert np.isfinite(metrics["final_val_psnr"])
+
+
+def test_the_guard_undoes_a_bad_voxel_update_to_its_last_copy(scene):
+    """A grid's good state is copied every SPARSE_GUARD_EVERY accepted steps (the rows changed
+    since); inf written by an update is undone to that copy, rows touched since included."""
+    from numpynerf.training import SPARSE_GUARD_EVERY
+    trainer = Trainer(small(voxel_schedule="8:0"), scene)
+    for _ in range(SPARSE_GUARD_EVERY):
+        trainer.step()
+    copy = {k: p.copy() for k, p in trainer.field.params.items()}
+    adam = {k: b.copy() for k, b in trainer.opt.blocks.items()}
+    t = trainer.opt.t
+    for _ in range(3):
+        trainer.step()                                       # changes rows after the copy
+    assert not np.array_equal(trainer.field.params["density"], copy["density"])
+    real = trainer.opt.step
+
+    def step_that_overflows():
+        real()
+        trainer.field.params["density"].flat[trainer.field.touched[0]] = np.inf
+    trainer.opt.step = step_that_overflows
+    trainer.step()
+    assert trainer.guard.last_problem.endswith("parameter 'density' is inf after the update")
+    for k in copy:
+        np.testing.assert_array_equal(trainer.field.params[k], copy[k], err_msg=k)
+    for k in adam:
+        np.testing.assert_array_equal(trainer.opt.blocks[k], adam[k], err_msg=k)
+    assert trainer.opt.t == t
