@@ -12,6 +12,9 @@ Three failures, each caught where it is cheapest to see:
     error: the run may have converged.
   * density collapse (collapse_check): a rendered view's opacity acc = 1 - T_final is ~0
     everywhere (the model draws only background) or ~1 everywhere (an opaque fog).
+  * floaters (floaters_check): opacity where the true view shows only the background.  Over a
+    black background a black fog costs no colour error, so PSNR cannot see it; the opacity
+    can.
 """
 from __future__ import annotations
 
@@ -244,18 +247,82 @@ def collapse_check(acc: np.ndarray) -> str | None:
     return None
 
 
+FLOATERS = 0.1             # mean opacity on background pixels above which floaters_check warns
+BACKGROUND_TOL = 2 / 255  # a true pixel is background when every channel is this close to it
+
+
+def background_pixels(target: np.ndarray, background=None, tol: float = BACKGROUND_TOL):
+    """(..., H, W) bool: the true pixels target (..., H, W, 3) within tol of the background
+    colour (3,) in every channel (None: black).  The object's anti-aliased edges, partly
+    background, are not within tol and are left out."""
+    bg = np.zeros(3) if background is None else np.asarray(background, np.float64)
+    return np.all(np.abs(np.asarray(target, np.float64) - bg) <= tol, axis=-1)
+
+
+def floaters_opacity(acc: np.ndarray, target: np.ndarray, background=None,
+                     tol: float = BACKGROUND_TOL):
+    """(mean opacity, share above 1/2, count) over the background pixels.
+
+    Args:
+        acc: (..., H, W) rendered opacity 1 - T_final of the views.
+        target: (..., H, W, 3) their true colours;  background: (3,) or None (black).
+    Returns:
+        mean acc on background pixels (nan when there are none), the share of them with
+        acc > 1/2 and their count.
+    """
+    mask = background_pixels(target, background, tol)                     # (..., H, W)
+    on_bg = np.asarray(acc, np.float64)[mask]                             # (count,)
+    if not on_bg.size:
+        return float("nan"), 0.0, 0
+    return float(on_bg.mean()), float(np.mean(on_bg > 0.5)), int(on_bg.size)
+
+
+def floaters_check(acc: np.ndarray, target: np.ndarray, background=None,
+                   threshold: float = FLOATERS, tol: float = BACKGROUND_TOL) -> str | None:
+    """Diagnose floaters: density in empty space, seen as opacity on the background pixels.
+
+    acc (..., H, W), target (..., H, W, 3) and background (3,) or None as floaters_opacity.
+    A warning when their mean opacity exceeds threshold, else None (also when no pixel of the
+    views is background).  Over black a fog renders black, so the colour loss never clears it;
+    the opacity prior (acc entropy), total variation and a more transparent start do.
+    """
+    mean, share, count = floaters_opacity(acc, target, background, tol)
+    if not mean > threshold:
+        return None
+    return (f"floaters: mean opacity {mean:.3g} on the {count} background pixels of the "
+            f"validation views (threshold {threshold:g}; {share:.0%} of them above 0.5), "
+            "density floats in empty space; try a higher --acc-entropy, and for voxel grids "
+            "a higher --tv-density or a lower --voxel-alpha-init")
+
+
 class RunWarnings:
     """The warnings of one NeRF run, each kind printed once: a stall, a density collapse,
-    steps skipped for NaN/inf.  `emit(message)` prints one (the demo keeps it clear of its
-    progress bar)."""
+    floaters, steps skipped for NaN/inf.  `emit(message)` prints one (the demo keeps it clear
+    of its progress bar).  Floaters are judged from half the run on: every run starts with
+    some fog (a voxel grid's alpha_init) that training has not cleared yet."""
 
     def __init__(self, trainer, emit):
         self.trainer, self.emit, self.seen = trainer, emit, set()
         self.stall = StallDetector(hint=stall_advice(trainer.cfg.lr))   # judged on iterations done
 
+    def run_fraction(self) -> float:
+        """The share of the run done: of cfg.minutes when the run has a budget, else of iters."""
+        trainer, cfg = self.trainer, self.trainer.cfg
+        if cfg.minutes:
+            return trainer.train_s / (60.0 * cfg.minutes)
+        return trainer.iteration / cfg.iters
+
+    def floaters(self) -> str | None:
+        """floaters_check of the views the last evaluation rendered, once half the run is done."""
+        accs = self.trainer.last_accs                                    # (n, H, W)
+        if accs is None or self.run_fraction() < 0.5:
+            return None
+        truth = self.trainer.scene["images_val"][:len(accs)]             # (n, H, W, 3)
+        return floaters_check(accs, truth, self.trainer.background)
+
     def after_evaluation(self, val: float):
         for message in (self.stall.feed(self.trainer.iteration, val),
-                        collapse_check(self.trainer.last_acc)):
+                        collapse_check(self.trainer.last_acc), self.floaters()):
             if message and message.split(":")[0] not in self.seen:
                 self.seen.add(message.split(":")[0])
                 self.emit(message)

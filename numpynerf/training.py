@@ -88,6 +88,7 @@ class Trainer:
                                     advice=self.divergence_advice,
                                     sparse=sparse and (sparse, lambda: self.field.touched))
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
+        self.last_accs = None         # opacity (n, H, W) of every view of the last evaluate()
         self.last_metrics = None      # evaluate.render_and_score's dict of the last evaluate()
 
     def divergence_advice(self, lr: float) -> str:
@@ -232,7 +233,8 @@ class Trainer:
 
         Returns (mean PSNR over the views, the first view's rgb).  The full scores (per-view
         PSNR and SSIM, means, render seconds; evaluate.render_and_score) are kept in
-        `last_metrics`, the first view's opacity in `last_acc` (H, W) for guards.collapse_check.
+        `last_metrics`, the first view's opacity in `last_acc` (H, W) for guards.collapse_check,
+        every scored view's in `last_accs` (n, H, W) for guards.floaters_check.
         """
         images, c2ws = self.scene["images_val"], self.scene["c2ws_val"]
         n = len(images) if n_views is None else min(n_views, len(images))
@@ -242,7 +244,8 @@ class Trainer:
             views.append(self.render_view(c2w))                       # (rgb, depth, acc)
             return views[-1]
         self.last_metrics, _ = render_and_score(render, c2ws[:n], images[:n])
-        self.last_acc = views[0][2]
+        self.last_accs = np.stack([acc for _, _, acc in views])        # (n, H, W)
+        self.last_acc = self.last_accs[0]
         return self.last_metrics["mean_psnr"], views[0][0]
 
     @property

@@ -1,4 +1,5 @@
-"""Failures are detected and explained: NaN steps, stalls, density collapse, bad flags.
+"""Failures are detected and explained: NaN steps, stalls, density collapse, floaters, bad
+flags.
 
 Each test injects one failure into a tiny run (16 x 16 px, a few hundred parameters) and checks
 what is detected, what is undone, and the message.
@@ -16,8 +17,9 @@ import pytest
 from numpynerf import cli, figures, scenes
 from numpynerf.checkpoint import load_checkpoint
 from numpynerf.field2d import FitConfig, fit_image, synthetic_image
-from numpynerf.guards import (DeferredInterrupt, NonFiniteGuard, StallDetector, TrainingDiverged,
-                              collapse_check, nonfinite_kind)
+from numpynerf.guards import (FLOATERS, DeferredInterrupt, NonFiniteGuard, RunWarnings,
+                              StallDetector, TrainingDiverged, collapse_check, floaters_check,
+                              floaters_opacity, nonfinite_kind)
 from numpynerf.models import Field2D, NeRFMLP
 from numpynerf.optim import Adam
 from numpynerf.scenes import make_scene, training_scene
@@ -302,6 +304,55 @@ def test_dead_density_is_diagnosed_and_a_trained_model_is_not(scene):
     trainer.evaluate()
     assert trainer.last_acc.shape == (16, 16)
     assert collapse_check(trainer.last_acc) is None, trainer.last_acc.mean()
+    assert trainer.last_accs.shape == (1, 16, 16)                  # for floaters_check
+    assert np.array_equal(trainer.last_accs[0], trainer.last_acc)
+
+
+# ------------------------------------------------------------ floaters
+def object_views(background):
+    """Two 16 x 16 true views (2, 16, 16, 3): an orange square over `background`, its
+    anti-aliased rim half-way between; and the clean opacity (2, 16, 16) of a perfect model."""
+    truth = np.broadcast_to(np.asarray(background, np.float32), (2, 16, 16, 3)).copy()
+    acc = np.zeros((2, 16, 16))
+    truth[:, 3:13, 3:13] = 0.5 * (truth[:, 3:13, 3:13] + [1.0, 0.5, 0.0])   # the rim
+    truth[:, 4:12, 4:12], acc[:, 4:12, 4:12] = [1.0, 0.5, 0.0], 1.0
+    acc[:, 3:13, 3:13] = np.maximum(acc[:, 3:13, 3:13], 0.5)
+    return truth, acc
+
+
+@pytest.mark.parametrize("background", [None, (1.0, 1.0, 1.0)])
+def test_floaters_are_diagnosed_over_black_and_white_and_a_clean_view_is_not(background):
+    truth, acc = object_views((0, 0, 0) if background is None else background)
+    assert floaters_opacity(acc, truth, background) == (0.0, 0.0, 2 * (256 - 100))
+    assert floaters_check(acc, truth, background) is None          # the rim is not background
+    fog = acc.copy()
+    fog[:, :2, :] = 0.9                                            # a cloud over the top rows
+    mean = 0.9 * 2 * 32 / (2 * 156)
+    assert floaters_opacity(fog, truth, background) == pytest.approx((mean, 64 / 312, 312))
+    message = floaters_check(fog, truth, background)
+    assert message.startswith(f"floaters: mean opacity {mean:.3g} on the 312 background pixels")
+    assert f"(threshold {FLOATERS:g}; 21% of them above 0.5)" in message
+    assert "--acc-entropy" in message and "--tv-density" in message
+    assert floaters_check(fog, truth, background, threshold=0.3) is None
+    if background is not None:                    # a white view judged as if over black:
+        assert floaters_opacity(fog, truth)[2] == 0                # no background pixel at all
+        assert floaters_check(fog, truth) is None
+
+
+def test_run_warnings_judge_floaters_from_half_the_run_on(scene):
+    truth, acc = object_views((0, 0, 0))
+    acc[:, :2, :] = 0.9
+    trainer = tiny_trainer(scene, iters=100)
+    trainer.scene = {**scene, "images_val": truth}
+    trainer.last_acc, trainer.last_accs = acc[0], acc
+    said = []
+    warnings = RunWarnings(trainer, said.append)
+    trainer.iteration = 40
+    warnings.after_evaluation(20.0)
+    assert said == []                                              # the fog may still clear
+    for trainer.iteration in (50, 60):
+        warnings.after_evaluation(20.0)
+    assert len(said) == 1 and said[0].startswith("floaters: mean opacity 0.185 "), said
 
 
 # ------------------------------------------------------------ Ctrl-C
