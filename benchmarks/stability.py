@@ -1,10 +1,14 @@
-"""Where methods fail: one small training run classified as trained, stalled or diverged.
+"""Where methods fail: one small training run classified as trained, stalled, diverged or
+floaters.
 
     trained   final PSNR >= (mean-colour baseline + 5 dB)  and  final loss <= half the first loss
     stalled   finite throughout, but not trained
     diverged  a non-finite loss or gradient was detected (guards.TrainingDiverged)
-For NeRF runs a trained-looking loss can still hide a collapsed density, so `collapse` records
-whether the validation opacity is ~0 or ~1 everywhere (guards.collapse_check).
+    floaters  trained by PSNR and loss, but the validation views are opaque where their truth is
+              background (guards.floaters_check: a fog over black costs no colour error)
+For NeRF runs (an MLP, run_nerf_cell, or voxel grids, run_voxel_cell) a trained-looking loss
+can also hide a collapsed density, so `collapse` records whether the validation opacity is ~0
+or ~1 everywhere (guards.collapse_check); such a run counts as stalled.
 
 Numerics (`numerics_table`): float32 against float64 for the renderer and the positional
 encoding where they are known to be delicate (high L, opaque samples, tiny deltas).
@@ -16,7 +20,7 @@ import numpy as np
 from numpynerf.config import NeRFConfig
 from numpynerf.encoding import positional_encoding
 from numpynerf.field2d import FitConfig, fit_image
-from numpynerf.guards import TrainingDiverged, collapse_check
+from numpynerf.guards import TrainingDiverged, collapse_check, floaters_check, floaters_opacity
 from numpynerf.loop import train
 from numpynerf.losses import image_psnr
 from numpynerf.render import volrend, volrend_backward
@@ -24,12 +28,19 @@ from numpynerf.training import Trainer
 
 
 def classify(psnr: float, baseline: float, first_loss: float, last_loss: float,
-             diverged: bool) -> str:
+             diverged: bool, floaters: bool = False) -> str:
+    """The class of a run (module docstring); floaters: guards.floaters_check warned."""
     if diverged or not np.isfinite(last_loss) or not np.isfinite(psnr):
         return "diverged"
     if psnr >= baseline + 5.0 and last_loss <= 0.5 * first_loss:
-        return "trained"
+        return "floaters" if floaters else "trained"
     return "stalled"
+
+
+def stall_note(psnr: float, baseline: float, iters: int, lower: bool) -> str:
+    """The diagnosis of a stalled cell; lower: the lr was high, advise a lower one."""
+    return (f"stalled: PSNR {psnr:.1f} dB vs baseline {baseline:.1f} + 5 dB after {iters} "
+            f"steps, or loss not halved; try {'a lower' if lower else 'a higher'} lr")
 
 
 def mean_colour_psnr(images: np.ndarray) -> float:
@@ -50,10 +61,47 @@ def run_2d_cell(image, lr, L, width=64, iters=300, batch=4096, seed=0) -> dict:
         psnr, losses, diverged, note, first = float("nan"), [float("nan")], True, str(e), 1.0
     cls = classify(psnr, baseline, first, losses[-1], diverged)
     if cls == "stalled":
-        note = (f"stalled: PSNR {psnr:.1f} dB vs baseline {baseline:.1f} + 5 dB after {iters} "
-                f"steps, or loss not halved; try {'a lower' if lr >= 1e-2 else 'a higher'} lr")
+        note = stall_note(psnr, baseline, iters, lower=lr >= 1e-2)
     return {"lr": lr, "L": L, "width": width, "psnr": round(float(psnr), 3),
             "baseline": round(baseline, 3), "class": cls, "diagnosis": note}
+
+
+def train_cell(cfg: NeRFConfig, scene: dict, high_lr: float) -> dict:
+    """Train cfg on scene for cfg.iters steps (loop.train), score every validation view, and
+    class the run (classify, collapse_check, floaters_check).
+
+    Args:
+        cfg: the run's settings.   scene: data.load_scene's dict (images_val (V, H, W, 3)).
+        high_lr: from this lr on a stalled run is told to lower it, below to raise it.
+    Returns:
+        dict: psnr (mean over the V views), baseline (mean-colour PSNR), class, collapse and
+        floaters (the guards' messages or ""), bg_opacity (mean opacity on the background
+        pixels, nan when diverged), diagnosis.
+    """
+    trainer = Trainer(cfg, scene)
+    baseline = mean_colour_psnr(scene["images_val"])
+    losses, diverged, note = [], False, ""
+    try:
+        train(trainer, iters=cfg.iters, on_step=lambda run, loss: losses.append(loss))
+        psnr, _ = trainer.evaluate()
+    except TrainingDiverged as e:
+        psnr, diverged, note = float("nan"), True, str(e)
+    first, last = (losses[0], losses[-1]) if losses else (1.0, float("nan"))
+    collapse = floaters = None
+    bg_opacity = float("nan")
+    if not diverged:
+        views = (trainer.last_accs, scene["images_val"], trainer.background)
+        collapse, floaters = collapse_check(trainer.last_acc, cfg.field), floaters_check(*views)
+        bg_opacity = floaters_opacity(*views)[0]
+    cls = classify(psnr, baseline, first, last, diverged, floaters=bool(floaters))
+    if collapse and cls in ("trained", "floaters"):
+        cls = "stalled"
+    if cls == "stalled" and not collapse:
+        note = stall_note(psnr, baseline, cfg.iters, lower=cfg.lr >= high_lr)
+        note += f"; {floaters}" if floaters else ""
+    return {"psnr": round(float(psnr), 3), "baseline": round(baseline, 3), "class": cls,
+            "collapse": collapse or "", "floaters": floaters or "",
+            "bg_opacity": round(bg_opacity, 4), "diagnosis": note or collapse or floaters or ""}
 
 
 def run_nerf_cell(scene, lr, density_activation, samples, iters=300, seed=0,
@@ -66,25 +114,26 @@ def run_nerf_cell(scene, lr, density_activation, samples, iters=300, seed=0,
                             lr_final=None, schedule="constant", iters=iters, seed=seed,
                             density_activation=density_activation,
                             density_bias=-50.0 if dead_density else None, **model)
-    trainer = Trainer(cfg, scene)
-    baseline = mean_colour_psnr(scene["images_val"])
-    losses, diverged, note = [], False, ""
-    try:
-        train(trainer, iters=iters, on_step=lambda run, loss: losses.append(loss))
-        psnr, _ = trainer.evaluate()
-    except TrainingDiverged as e:
-        psnr, diverged, note = float("nan"), True, str(e)
-    first, last = (losses[0], losses[-1]) if losses else (1.0, float("nan"))
-    cls = classify(psnr, baseline, first, last, diverged)
-    collapse = None if diverged else collapse_check(trainer.last_acc)
-    if collapse and cls == "trained":
-        cls = "stalled"
-    if cls == "stalled" and not collapse:
-        note = (f"stalled: PSNR {psnr:.1f} dB vs baseline {baseline:.1f} + 5 dB after {iters} "
-                f"steps, or loss not halved; try {'a lower' if lr >= 5e-2 else 'a higher'} lr")
     return {"lr": lr, "density_activation": density_activation, "samples": samples,
-            "psnr": round(float(psnr), 3), "baseline": round(baseline, 3), "class": cls,
-            "collapse": collapse or "", "diagnosis": note or collapse or ""}
+            **train_cell(cfg, scene, high_lr=5e-2)}
+
+
+def run_voxel_cell(scene, lr, tv, alpha_init, iters=300, seed=0, **settings) -> dict:
+    """One voxel-grid run: the `voxels` preset made small, at a constant lr.
+
+    The grids go 16^3 -> 32^3 half-way, 64 samples per ray, 1024 rays per step, a 32^3
+    occupancy grid filled from the density grid; the opacity prior (acc_entropy) as in the
+    preset.  tv: the density grid's total-variation weight (tv_density); alpha_init: the
+    opacity of a voxel-long sample at the start (voxel_alpha_init).  settings: any other
+    NeRFConfig setting on top.
+    """
+    cfg = NeRFConfig.preset("voxels", **{
+        "resolution": scene["H"], "box": float(scene.get("box", 1.5)), "lr": lr,
+        "lr_final": None, "schedule": "constant", "iters": iters, "seed": seed,
+        "tv_density": tv, "voxel_alpha_init": alpha_init,
+        "voxel_schedule": f"16:0,32:{max(1, iters // 2)}", "samples": 64, "rays": 1024,
+        "points_per_step": 0, "occupancy": 32, "warmup_samples": 32, **settings})
+    return {"lr": lr, "tv": tv, "alpha_init": alpha_init, **train_cell(cfg, scene, high_lr=1.0)}
 
 
 def numerics_table() -> list:

@@ -1,16 +1,21 @@
-"""Stability maps: where each method trains, stalls or diverges.
+"""Stability maps: where each method trains, stalls, diverges or leaves floaters.
 
-    python benchmarks/stability_map.py --quick      # a reduced map, a few minutes
-    python benchmarks/stability_map.py              # the full maps (~15-25 min on 2 cores)
+    python benchmarks/stability_map.py --quick      # reduced maps, a few minutes
+    python benchmarks/stability_map.py              # the full maps (~30-45 min on 2 cores)
+    python benchmarks/stability_map.py --quick --maps voxels    # only the voxel map
 
 2D fit: learning rate x L on a fixed 64x64 crop (width 64, 300 steps, batch 4096).
 NeRF: learning rate x density activation x samples per ray on a small scene (data.load_scene
 at 25 px -- lego when found, else the built-in scene -- cut to 8 training views), 300 steps,
 each run through numpynerf.loop.train (stability.run_nerf_cell); collapse (opacity ~0 or ~1
-everywhere) is marked.  The 2D crop comes from images.load_fox (fox.jpg, else matplotlib's
-sample photo).  Numerics: float32 vs float64 renderer and PE.
-Writes OUT/stability_map.json and OUT/map_2d.png, OUT/map_nerf.png (default
-OUT = outputs/stability_map).  Seeded: the same command gives the same map.
+everywhere) is marked.  Voxels: learning rate x total-variation weight x initial opacity
+(voxel_alpha_init) on the same scene (stability.run_voxel_cell, the `voxels` preset made
+small), one panel per alpha_init; floaters (opacity on the validation view's background,
+guards.floaters_check) are a class of their own.  The 2D crop comes from images.load_fox
+(fox.jpg, else matplotlib's sample photo).  Numerics: float32 vs float64 renderer and PE.
+Writes OUT/stability_map.json and OUT/map_2d.png, OUT/map_nerf.png, OUT/map_voxels.png
+(default OUT = outputs/stability_map), each for the maps asked for.  Seeded: the same
+command gives the same map.
 """
 from __future__ import annotations
 
@@ -21,13 +26,29 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from numpynerf import cli, data, figures, images
-from stability import numerics_table, run_2d_cell, run_nerf_cell
+from stability import numerics_table, run_2d_cell, run_nerf_cell, run_voxel_cell
 
 LRS_2D = [1e-4, 1e-3, 1e-2, 3e-2, 1e-1, 1.0]
 LS_2D = [0, 2, 4, 6, 10, 14]
 LRS_NERF = [5e-4, 5e-3, 5e-2]
 SAMPLES_NERF = [8, 16, 32, 64]
-MARK = {"trained": "", "stalled": "S", "diverged": "D"}
+# The voxel map: (lrs, TV weights, alpha_inits, iterations), full and --quick.
+VOXELS = {"full": ([1e-2, 1e-1, 1.0, 10.0], [0.0, 1e-3, 1e-2, 1e-1, 1.0],
+                   [1e-4, 1e-3, 1e-2, 1e-1, 0.2], 300),
+          "quick": ([1e-2, 1e-1, 1.0, 10.0], [0.0, 1e-2, 1.0], [1e-4, 1e-2, 0.15], 150)}
+MAPS = ("2d", "nerf", "voxels")
+MARK = {"trained": "", "stalled": "S", "diverged": "D", "floaters": "F"}
+KEEP = ("lr", "L", "density_activation", "samples", "tv", "alpha_init", "psnr", "class",
+        "collapse", "bg_opacity")               # the keys of a cell in the --results file
+
+
+def map_names(text: str) -> list:
+    """--maps: comma-separated names out of MAPS."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in MAPS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected names out of {', '.join(MAPS)}")
+    return names
 
 
 def crop_image(flag):
@@ -48,27 +69,97 @@ def small_scene(flag, res=25, views=8):
     return scene
 
 
-def heatmap(path, cells, rows, cols, rkey, ckey, title):
-    grid = np.full((len(rows), len(cols)), np.nan)
-    fig, ax = plt.subplots(figsize=(1.1 * len(cols) + 2, 0.7 * len(rows) + 1.5))
+def draw_cells(ax, cells, rows, cols, rkey, ckey, vmin=None, vmax=None):
+    """One heatmap panel: cell c at (rows.index(c[rkey]), cols.index(c[ckey])), coloured by its
+    final PSNR and labelled with it and its class mark (MARK).  Returns the image."""
+    grid = np.full((len(rows), len(cols)), np.nan)                    # (rows, cols) PSNR
     for c in cells:
         i, j = rows.index(c[rkey]), cols.index(c[ckey])
         grid[i, j] = c["psnr"] if np.isfinite(c["psnr"]) else np.nan
         ax.text(j, i, f"{c['psnr']:.1f}\n{MARK[c['class']]}" if np.isfinite(c["psnr"]) else "D",
                 ha="center", va="center", fontsize=8)
-    im = ax.imshow(grid, cmap="viridis", aspect="auto")
-    ax.set_xticks(range(len(cols)), [str(c) for c in cols])
-    ax.set_yticks(range(len(rows)), [str(r) for r in rows])
+    im = ax.imshow(grid, cmap="viridis", aspect="auto", vmin=vmin, vmax=vmax)
+    ax.set_xticks(range(len(cols)), [f"{c:g}" if isinstance(c, float) else str(c) for c in cols])
+    ax.set_yticks(range(len(rows)), [f"{r:g}" for r in rows])
     ax.set_xlabel(ckey)
     ax.set_ylabel(rkey)
-    ax.set_title(title + "  (S stalled, D diverged)", fontsize=9)
+    return im
+
+
+def heatmap(path, cells, rows, cols, rkey, ckey, title):
+    fig, ax = plt.subplots(figsize=(1.1 * len(cols) + 2, 0.7 * len(rows) + 1.5))
+    im = draw_cells(ax, cells, rows, cols, rkey, ckey)
+    ax.set_title(title + "  (S stalled, D diverged, F floaters)", fontsize=9)
     fig.colorbar(im, label="final PSNR (dB)")
     figures._save_fig(fig, path)
+
+
+def voxel_heatmap(path, cells, lrs, tvs, alphas):
+    """The voxel map: one panel (rows lr, columns TV weight) per alpha_init, one colour scale."""
+    psnrs = [c["psnr"] for c in cells if np.isfinite(c["psnr"])]
+    vmin, vmax = (min(psnrs), max(psnrs)) if psnrs else (None, None)
+    fig, axes = plt.subplots(1, len(alphas), figsize=(1.0 * len(tvs) * len(alphas) + 2.5,
+                                                      0.7 * len(lrs) + 1.8), squeeze=False)
+    for ax, a in zip(axes[0], alphas):
+        im = draw_cells(ax, [c for c in cells if c["alpha_init"] == a], lrs, tvs, "lr", "tv",
+                        vmin, vmax)
+        ax.set_title(f"alpha_init {a:g}", fontsize=9)
+    fig.suptitle("voxel grids: final val PSNR  (S stalled, D diverged, F floaters)", fontsize=9)
+    fig.colorbar(im, ax=axes[0].tolist(), label="final PSNR (dB)")
+    figures._save_fig(fig, path)
+
+
+def report(prefix: str, cell: dict) -> None:
+    print(f"{prefix} {cell['psnr']:6.2f} dB  {cell['class']:9s} {cell['diagnosis'][:90]}",
+          flush=True)
+
+
+def map_2d(flag, out, quick: bool) -> list:
+    """The 2D map's cells (stability.run_2d_cell); draws OUT/map_2d.png."""
+    lrs, Ls = (LRS_2D, LS_2D) if not quick else ([1e-3, 1e-2, 1e-1, 1.0], [0, 4, 10])
+    img, cells = crop_image(flag), []
+    for lr in lrs:
+        for L in Ls:
+            cells.append(run_2d_cell(img, lr, L, iters=300 if not quick else 150))
+            report(f"2D lr={lr:<7g} L={L:<3d}", cells[-1])
+    heatmap(out / "map_2d.png", cells, lrs, Ls, "lr", "L", "2D field: final PSNR")
+    return cells
+
+
+def map_nerf(scene, out, quick: bool) -> list:
+    """The NeRF map's cells (stability.run_nerf_cell); draws OUT/map_nerf.png."""
+    samples, cells = SAMPLES_NERF if not quick else [16], []
+    for lr in LRS_NERF:
+        for act in ("relu", "softplus"):
+            for s in samples:
+                cells.append(run_nerf_cell(scene, lr, act, s, iters=300 if not quick else 120))
+                report(f"NeRF lr={lr:<7g} {act:8s} S={s:<3d}", cells[-1])
+    for c in cells:
+        c["act/samples"] = f"{c['density_activation']}/{c['samples']}"
+    cols = [f"{a}/{s}" for a in ("relu", "softplus") for s in samples]
+    heatmap(out / "map_nerf.png", cells, LRS_NERF, cols, "lr", "act/samples",
+            "NeRF: final val PSNR")
+    return cells
+
+
+def map_voxels(scene, out, quick: bool) -> list:
+    """The voxel map's cells (stability.run_voxel_cell); draws OUT/map_voxels.png."""
+    lrs, tvs, alphas, iters = VOXELS["quick" if quick else "full"]
+    cells = []
+    for a in alphas:
+        for lr in lrs:
+            for tv in tvs:
+                cells.append(run_voxel_cell(scene, lr, tv, a, iters=iters))
+                report(f"voxels alpha_init={a:<6g} lr={lr:<5g} tv={tv:<6g}", cells[-1])
+    voxel_heatmap(out / "map_voxels.png", cells, lrs, tvs, alphas)
+    return cells
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--maps", default=",".join(MAPS), type=map_names,
+                   help=f"the maps to draw, comma-separated (default: all of {','.join(MAPS)})")
     p.add_argument("--image")
     p.add_argument("--data")
     p.add_argument("--out", default="outputs/stability_map")
@@ -76,40 +167,22 @@ def main(argv=None) -> int:
                    "numerics to this small JSON (e.g. docs/results/...)")
     args = p.parse_args(argv)
     out = cli.output_dir(args.out)
-    lrs, Ls = (LRS_2D, LS_2D) if not args.quick else ([1e-3, 1e-2, 1e-1, 1.0], [0, 4, 10])
-    img = crop_image(args.image)
-    cells_2d = []
-    for lr in lrs:
-        for L in Ls:
-            cells_2d.append(run_2d_cell(img, lr, L, iters=300 if not args.quick else 150))
-            c = cells_2d[-1]
-            print(f"2D lr={lr:<7g} L={L:<3d} {c['psnr']:6.2f} dB  {c['class']:9s} {c['diagnosis'][:90]}", flush=True)
-    heatmap(out / "map_2d.png", cells_2d, lrs, Ls, "lr", "L", "2D field: final PSNR")
-    scene = small_scene(args.data)
-    samples = SAMPLES_NERF if not args.quick else [16]
-    cells_nerf = []
-    for lr in LRS_NERF:
-        for act in ("relu", "softplus"):
-            for s in samples:
-                cells_nerf.append(run_nerf_cell(scene, lr, act, s, iters=300 if not args.quick else 120))
-                c = cells_nerf[-1]
-                print(f"NeRF lr={lr:<7g} {act:8s} S={s:<3d} {c['psnr']:6.2f} dB  {c['class']:9s} "
-                      f"{c['diagnosis'][:80]}", flush=True)
-    for c in cells_nerf:
-        c["act/samples"] = f"{c['density_activation']}/{c['samples']}"
-    cols = [f"{a}/{s}" for a in ("relu", "softplus") for s in samples]
-    heatmap(out / "map_nerf.png", cells_nerf, LRS_NERF, cols, "lr", "act/samples", "NeRF: final val PSNR")
+    maps = {}
+    if "2d" in args.maps:
+        maps["map_2d"] = map_2d(args.image, out, args.quick)
+    scene = small_scene(args.data) if {"nerf", "voxels"} & set(args.maps) else None
+    if "nerf" in args.maps:
+        maps["map_nerf"] = map_nerf(scene, out, args.quick)
+    if "voxels" in args.maps:
+        maps["map_voxels"] = map_voxels(scene, out, args.quick)
     numerics = numerics_table()
     for row in numerics:
         print("numerics", row)
-    figures.save_json(out / "stability_map.json", {"seed": 0, "map_2d": cells_2d,
-                      "map_nerf": cells_nerf, "numerics": numerics})
+    figures.save_json(out / "stability_map.json", {"seed": 0, **maps, "numerics": numerics})
     if args.results:
-        keep = ("lr", "L", "density_activation", "samples", "psnr", "class", "collapse")
-        figures.save_result(args.results, {
-            "quick": args.quick, "map_2d": [{k: c[k] for k in keep if k in c} for c in cells_2d],
-            "map_nerf": [{k: c[k] for k in keep if k in c} for c in cells_nerf],
-            "numerics": numerics})
+        figures.save_result(args.results, {"quick": args.quick, **{
+            name: [{k: c[k] for k in KEEP if k in c} for c in cells]
+            for name, cells in maps.items()}, "numerics": numerics})
     print(f"-> {out}/")
     return 0
 

@@ -228,22 +228,29 @@ class StallDetector:
 COLLAPSED, EXPLODED = 0.01, 0.99    # mean opacity thresholds of collapse_check
 
 
-def collapse_check(acc: np.ndarray) -> str | None:
+COLLAPSE_ADVICE = {   # field -> (what to try when acc ~ 0, when acc ~ 1)
+    "mlp": ("--density-activation softplus, a lower --lr, or more --samples", "a lower --lr"),
+    "voxels": ("a higher --voxel-alpha-init (a start this transparent gets almost no density "
+               "gradient) or a higher --lr", "a lower --voxel-alpha-init or a lower --lr")}
+
+
+def collapse_check(acc: np.ndarray, field: str = "mlp") -> str | None:
     """Diagnose a density collapse from a view's opacity acc (H, W) = 1 - T_final; None if fine.
 
     A NeRF whose density died (ReLU stuck below 0, sigma = 0 everywhere) renders acc ~ 0: only
     the background, and no gradient reaches sigma.  One whose density blew up renders acc ~ 1
-    over the whole view, background included.
+    over the whole view, background included.  field ('mlp' or 'voxels', cfg.field) picks
+    the advice.
     """
     mean = float(np.mean(acc))
+    dead, fog = COLLAPSE_ADVICE[field]
     if mean < COLLAPSED:
         return (f"density collapsed (acc≈0): mean opacity {mean:.3g} in the first validation "
-                "view, the model renders only background; try --density-activation softplus, "
-                "a lower --lr, or more --samples")
+                f"view, the model renders only background; try {dead}")
     if mean > EXPLODED:
         return (f"density exploded (acc≈1): mean opacity {mean:.3g} in the first validation "
                 "view, the model renders an opaque fog over the whole view, background "
-                "included; try a lower --lr")
+                f"included; try {fog}")
     return None
 
 
@@ -292,7 +299,7 @@ def floaters_check(acc: np.ndarray, target: np.ndarray, background=None,
     return (f"floaters: mean opacity {mean:.3g} on the {count} background pixels of the "
             f"validation views (threshold {threshold:g}; {share:.0%} of them above 0.5), "
             "density floats in empty space; try a higher --acc-entropy, and for voxel grids "
-            "a higher --tv-density or a lower --voxel-alpha-init")
+            "a lower --voxel-alpha-init (a more transparent start)")
 
 
 class RunWarnings:
@@ -322,7 +329,8 @@ class RunWarnings:
 
     def after_evaluation(self, val: float):
         for message in (self.stall.feed(self.trainer.iteration, val),
-                        collapse_check(self.trainer.last_acc), self.floaters()):
+                        collapse_check(self.trainer.last_acc, self.trainer.cfg.field),
+                        self.floaters()):
             if message and message.split(":")[0] not in self.seen:
                 self.seen.add(message.split(":")[0])
                 self.emit(message)

@@ -332,7 +332,7 @@ def test_floaters_are_diagnosed_over_black_and_white_and_a_clean_view_is_not(bac
     message = floaters_check(fog, truth, background)
     assert message.startswith(f"floaters: mean opacity {mean:.3g} on the 312 background pixels")
     assert f"(threshold {FLOATERS:g}; 21% of them above 0.5)" in message
-    assert "--acc-entropy" in message and "--tv-density" in message
+    assert "--acc-entropy" in message and "--voxel-alpha-init" in message
     assert floaters_check(fog, truth, background, threshold=0.3) is None
     if background is not None:                    # a white view judged as if over black:
         assert floaters_opacity(fog, truth)[2] == 0                # no background pixel at all
