@@ -1,7 +1,7 @@
 """Stability maps: where each method trains, stalls, diverges or leaves floaters.
 
     python benchmarks/stability_map.py --quick      # reduced maps, a few minutes
-    python benchmarks/stability_map.py              # the full maps (~30-45 min on 2 cores)
+    python benchmarks/stability_map.py              # the full maps (~30-40 min on 2 cores)
     python benchmarks/stability_map.py --quick --maps voxels    # only the voxel map
 
 2D fit: learning rate x L on a fixed 64x64 crop (width 64, 300 steps, batch 4096).
@@ -34,7 +34,7 @@ LRS_NERF = [5e-4, 5e-3, 5e-2]
 SAMPLES_NERF = [8, 16, 32, 64]
 # The voxel map: (lrs, TV weights, alpha_inits, iterations), full and --quick.
 VOXELS = {"full": ([1e-2, 1e-1, 1.0, 10.0], [0.0, 1e-3, 1e-2, 1e-1, 1.0],
-                   [1e-4, 1e-3, 1e-2, 1e-1, 0.2], 300),
+                   [1e-4, 1e-3, 1e-2, 0.1, 0.15, 0.3], 300),
           "quick": ([1e-2, 1e-1, 1.0, 10.0], [0.0, 1e-2, 1.0], [1e-4, 1e-2, 0.15], 150)}
 MAPS = ("2d", "nerf", "voxels")
 MARK = {"trained": "", "stalled": "S", "diverged": "D", "floaters": "F"}
@@ -74,11 +74,13 @@ def draw_cells(ax, cells, rows, cols, rkey, ckey, vmin=None, vmax=None):
     final PSNR and labelled with it and its class mark (MARK).  Returns the image."""
     grid = np.full((len(rows), len(cols)), np.nan)                    # (rows, cols) PSNR
     for c in cells:
-        i, j = rows.index(c[rkey]), cols.index(c[ckey])
-        grid[i, j] = c["psnr"] if np.isfinite(c["psnr"]) else np.nan
-        ax.text(j, i, f"{c['psnr']:.1f}\n{MARK[c['class']]}" if np.isfinite(c["psnr"]) else "D",
-                ha="center", va="center", fontsize=8)
+        grid[rows.index(c[rkey]), cols.index(c[ckey])] = c["psnr"]   # nan when diverged
     im = ax.imshow(grid, cmap="viridis", aspect="auto", vmin=vmin, vmax=vmax)
+    for c in cells:
+        dark = np.isfinite(c["psnr"]) and im.norm(c["psnr"]) < 0.5    # white text on dark cells
+        ax.text(cols.index(c[ckey]), rows.index(c[rkey]),
+                f"{c['psnr']:.1f}\n{MARK[c['class']]}" if np.isfinite(c["psnr"]) else "D",
+                ha="center", va="center", fontsize=8, color="white" if dark else "black")
     ax.set_xticks(range(len(cols)), [f"{c:g}" if isinstance(c, float) else str(c) for c in cols])
     ax.set_yticks(range(len(rows)), [f"{r:g}" for r in rows])
     ax.set_xlabel(ckey)
@@ -99,11 +101,13 @@ def voxel_heatmap(path, cells, lrs, tvs, alphas):
     psnrs = [c["psnr"] for c in cells if np.isfinite(c["psnr"])]
     vmin, vmax = (min(psnrs), max(psnrs)) if psnrs else (None, None)
     fig, axes = plt.subplots(1, len(alphas), figsize=(1.0 * len(tvs) * len(alphas) + 2.5,
-                                                      0.7 * len(lrs) + 1.8), squeeze=False)
+                                                      0.7 * len(lrs) + 1.8), squeeze=False,
+                             constrained_layout=True)
     for ax, a in zip(axes[0], alphas):
         im = draw_cells(ax, [c for c in cells if c["alpha_init"] == a], lrs, tvs, "lr", "tv",
                         vmin, vmax)
         ax.set_title(f"alpha_init {a:g}", fontsize=9)
+        ax.set_ylabel("lr" if a == alphas[0] else "")
     fig.suptitle("voxel grids: final val PSNR  (S stalled, D diverged, F floaters)", fontsize=9)
     fig.colorbar(im, ax=axes[0].tolist(), label="final PSNR (dB)")
     figures._save_fig(fig, path)
