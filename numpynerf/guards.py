@@ -291,7 +291,8 @@ def floaters_check(acc: np.ndarray, target: np.ndarray, background=None,
     acc (..., H, W), target (..., H, W, 3) and background (3,) or None as floaters_opacity.
     A warning when their mean opacity exceeds threshold, else None (also when no pixel of the
     views is background).  Over black a fog renders black, so the colour loss never clears it;
-    the opacity prior (acc entropy), total variation and a more transparent start do.
+    the opacity prior (acc entropy) and a more transparent start do.  (Total variation of the
+    density does not: it smooths a fog as readily as a surface.)
     """
     mean, share, count = floaters_opacity(acc, target, background, tol)
     if not mean > threshold:
