@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from .grid2d import GridField2D, level_resolutions
 from .guards import NonFiniteGuard
 from .losses import image_psnr, mse_backward, mse_forward
 from .models import Field2D
@@ -34,9 +35,11 @@ class PixelSampler:
         self.colors = np.ascontiguousarray(image.reshape(-1, 3), np.float32)  # (H*W, 3)
 
     def sample(self, n: int, rng: np.random.Generator):
-        """n pixels drawn uniformly with replacement -> coords (n, 2), colors (n, 3)."""
+        """n pixels drawn uniformly with replacement -> coords (n, 2), colors (n, 3).
+
+        np.take of whole rows: the same arrays as self.coords[idx], ~4x faster."""
         idx = rng.integers(0, self.coords.shape[0], n)
-        return self.coords[idx], self.colors[idx]
+        return np.take(self.coords, idx, axis=0), np.take(self.colors, idx, axis=0)
 
 
 def render_field(model: Field2D, H: int, W: int, chunk: int = 65536) -> np.ndarray:
@@ -61,6 +64,15 @@ class FitConfig:
     seed: int = 0
     eval_every: int = 100
     micro_batch: int = 5000           # pixels per forward/backward chunk (same gradient, faster)
+    seconds: float | None = None      # a training-time budget: stop there (iters is then an
+    #                                   upper bound) and let the lr schedule follow the clock
+    field: str = "mlp"                # mlp: gamma(x) -> MLP (models.Field2D); grid: grid2d.py
+    grid_levels: int = 3              # grid: levels, resolutions geometric from grid_min ...
+    grid_min: int = 64                # ... vertices per side (coarsest)
+    grid_max: int = 256               # ... to grid_max (finest)
+    grid_channels: int = 3            # grid: features per vertex (3 without a head)
+    head_width: int = 0               # grid: 0 = no network (features are RGB logits), else
+    head_layers: int = 1              #   a tiny MLP head of head_layers x head_width
 
     @classmethod
     def preset(cls, name: str = "cs180", **overrides) -> "FitConfig":
@@ -94,6 +106,7 @@ class FitResult:
     train_s: float = 0.0
     skipped: int = 0                               # steps skipped for a NaN/inf loss or gradient
     diagnoses: list = field(default_factory=list)  # warning lines (e.g. a stall)
+    final: np.ndarray | None = None                # the last render (H, W, 3)
 
 
 def batch_gradient(model: Field2D, coords, colors, micro_batch: int) -> float:
@@ -112,23 +125,44 @@ def batch_gradient(model: Field2D, coords, colors, micro_batch: int) -> float:
     return loss
 
 
+def make_field(cfg: FitConfig):
+    """The 2D field cfg.field names: "mlp", models.Field2D(L, width, layers), or "grid",
+    grid2d.GridField2D over level_resolutions(grid_levels, grid_min, grid_max)."""
+    if cfg.field == "mlp":
+        return Field2D(cfg.L, cfg.width, cfg.layers, seed=cfg.seed)
+    if cfg.field == "grid":
+        return GridField2D(level_resolutions(cfg.grid_levels, cfg.grid_min, cfg.grid_max),
+                           cfg.grid_channels, cfg.head_width, cfg.head_layers, seed=cfg.seed)
+    raise ValueError(f"unknown 2D field {cfg.field!r}: use mlp or grid")
+
+
+def make_optimizer(model, cfg: FitConfig, result: "FitResult") -> Adam:
+    """Adam with cfg's schedule over cfg.iters steps, or, with a time budget cfg.seconds, over
+    the training clock: lr = schedule(result.train_s / cfg.seconds) (as training.Trainer)."""
+    if cfg.seconds is None:
+        lr = make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters)
+    else:
+        by_fraction = make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, 1)
+        lr = lambda t: by_fraction(min(1.0, result.train_s / cfg.seconds))  # noqa: E731
+    return Adam(model.params, model.grads, lr=lr)
+
+
 def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=None,
               stall=None) -> FitResult:
-    """Train a Field2D on `image` (H, W, 3) float32 in [0, 1].
+    """Train the 2D field of cfg (make_field) on `image` (H, W, 3) float32 in [0, 1].
 
+    It runs cfg.iters steps, or fewer when cfg.seconds of training have passed.
     Evaluation (a full-image render every cfg.eval_every iterations and at the end) is timed
     apart: `train_s` counts only the training steps.  `stall`: an optional
     guards.StallDetector fed at each evaluation; its message goes to result.diagnoses.
     Raises guards.TrainingDiverged after three non-finite steps in a row.
     """
     rng = np.random.default_rng(cfg.seed)
-    model = Field2D(cfg.L, cfg.width, cfg.layers, seed=cfg.seed)
-    opt = Adam(model.params, model.grads,
-               lr=make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters))
+    model = make_field(cfg)
+    result, snapshot_iters = FitResult(model), set(snapshot_iters)
+    opt = make_optimizer(model, cfg, result)
     guard = NonFiniteGuard(model.params, model.grads, opt)
     sampler = PixelSampler(image)
-    H, W = image.shape[:2]
-    result, snapshot_iters = FitResult(model), set(snapshot_iters)
     for it in range(1, cfg.iters + 1):
         t0 = time.perf_counter()
         coords, colors = sampler.sample(cfg.batch, rng)
@@ -139,18 +173,28 @@ def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=Non
             guard.accept(it)
         result.skipped = guard.skipped
         result.train_s += time.perf_counter() - t0
-        if it % cfg.eval_every == 0 or it == cfg.iters or it in snapshot_iters:
-            pred = render_field(model, H, W)
-            result.curve.append({"iter": it, "train_s": round(result.train_s, 4),
-                                 "psnr": round(image_psnr(pred, image), 4), "loss": loss})
-            if it in snapshot_iters:
-                result.snapshots.append((it, pred))
-            message = None if stall is None else stall.feed(it, result.curve[-1]["psnr"])
-            if message:
-                result.diagnoses.append(message)
+        last = it == cfg.iters or (cfg.seconds is not None and result.train_s >= cfg.seconds)
+        if it % cfg.eval_every == 0 or last or it in snapshot_iters:
+            _evaluate(result, it, loss, image, it in snapshot_iters or last, stall)
         if progress is not None:
             progress.update(it, loss=loss, psnr=result.curve[-1]["psnr"] if result.curve else None)
+        if last:
+            break
     return result
+
+
+def _evaluate(result: FitResult, it: int, loss: float, image, keep: bool, stall) -> None:
+    """Render the whole image, score it into result.curve, keep it as result.final (and a
+    snapshot when it is one of snapshot_iters), feed the stall detector."""
+    pred = render_field(result.model, *image.shape[:2])
+    result.curve.append({"iter": it, "train_s": round(result.train_s, 4),
+                         "psnr": round(image_psnr(pred, image), 4), "loss": loss})
+    result.final = pred
+    if keep:
+        result.snapshots.append((it, pred))
+    message = None if stall is None else stall.feed(it, result.curve[-1]["psnr"])
+    if message:
+        result.diagnoses.append(message)
 
 
 def synthetic_image(H: int = 64, W: int = 64) -> np.ndarray:

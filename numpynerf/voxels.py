@@ -89,7 +89,9 @@ def trilinear_corners(pts: np.ndarray, R: int, lo: float, hi: float):
 
 
 def gather(rows: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """g_p = sum_k w_kp rows[idx_kp].  rows (R^3, C), idx, w (8, P) -> (P, C).
+    """g_p = sum_k w_kp rows[idx_kp].  rows (n, C), idx, w (K, P) -> (P, C).
+
+    K corners per point: 8 for trilinear_corners on R^3 rows, 4 for grid2d's bilinear ones.
 
     One np.take of P rows per corner, weighted and summed: measured faster than fancy
     indexing rows[idx] or one (8, P, C) take, which leaves a large temporary behind.
@@ -97,7 +99,7 @@ def gather(rows: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
     w = w.astype(rows.dtype, copy=False)
     out = np.take(rows, idx[0], axis=0)                              # (P, C)
     out *= w[0][:, None]
-    for k in range(1, 8):
+    for k in range(1, len(idx)):
         corner = np.take(rows, idx[k], axis=0)
         corner *= w[k][:, None]                                      # (P, C) * (P, 1)
         out += corner
