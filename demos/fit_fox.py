@@ -2,6 +2,9 @@
 
     python demos/fit_fox.py                      # the assignment's configuration (cs180)
     python demos/fit_fox.py --preset fast        # best PSNR in about two minutes on 2 cores
+    python demos/fit_fox.py --preset grid        # a multiresolution grid + tiny MLP, no PE
+    python demos/fit_fox.py --field grid --head-width 0 --grid-channels 3
+                                                 # any grid: no network, RGB logits
 
 Writes OUT/metrics.json, OUT/psnr.png, OUT/progress.png and OUT/final.png (default
 OUT = outputs/fit_fox).  A stall (PSNR no longer rising) is reported as a warning.
@@ -13,7 +16,8 @@ import sys
 from dataclasses import asdict
 
 from numpynerf import cli, figures, images
-from numpynerf.field2d import FIT_PRESETS, FitConfig, fit_image
+from numpynerf.field2d import FIT_PRESETS, FitConfig, fit_image, make_field
+from numpynerf.grid2d import level_resolutions
 from numpynerf.guards import StallDetector, TrainingDiverged, stall_advice
 from numpynerf.progress import Progress
 
@@ -39,6 +43,17 @@ def parse_args(argv=None):
     p.add_argument("--L", type=cli.nonnegative_int, help="positional-encoding frequencies")
     p.add_argument("--width", type=cli.positive_int)
     p.add_argument("--layers", type=cli.positive_int, help="hidden Linear+ReLU layers")
+    p.add_argument("--micro-batch", type=cli.positive_int, help="pixels per forward/backward")
+    p.add_argument("--field", choices=["mlp", "grid"], help="mlp: PE -> MLP; grid: a "
+                   "multiresolution grid (numpynerf/grid2d.py; the --grid-* and --head-* flags)")
+    p.add_argument("--grid-levels", type=cli.positive_int, help="grid levels")
+    p.add_argument("--grid-min", type=cli.positive_int, help="coarsest level's vertices per side")
+    p.add_argument("--grid-max", type=cli.positive_int, help="finest level's vertices per side")
+    p.add_argument("--grid-channels", type=cli.positive_int, help="features per vertex "
+                   "(3 without a head)")
+    p.add_argument("--head-width", type=cli.nonnegative_int, help="the grid's MLP head width "
+                   "(0: no network, the features are RGB logits)")
+    p.add_argument("--head-layers", type=cli.positive_int, help="hidden layers of the head")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-every", type=cli.positive_int, default=100)
     p.add_argument("--out", default="outputs/fit_fox")
@@ -47,12 +62,31 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
+FLAGS = ("iters", "batch", "lr", "lr_final", "schedule", "L", "width", "layers", "micro_batch",
+         "field", "grid_levels", "grid_min", "grid_max", "grid_channels", "head_width",
+         "head_layers")            # the FitConfig settings a flag may override
+
+
 def make_config(args) -> FitConfig:
-    """The preset, then every flag given explicitly on top of it."""
-    given = {key: getattr(args, key) for key in ("iters", "batch", "lr", "lr_final", "schedule",
-                                                 "L", "width", "layers")
-             if getattr(args, key) is not None}
-    return FitConfig.preset(args.preset, seed=args.seed, eval_every=args.eval_every, **given)
+    """The preset, then every flag given explicitly on top of it (UsageError for a grid
+    that cannot be built)."""
+    given = {key: getattr(args, key) for key in FLAGS if getattr(args, key) is not None}
+    cfg = FitConfig.preset(args.preset, seed=args.seed, eval_every=args.eval_every, **given)
+    try:
+        make_field(cfg)              # a grid that cannot be built is a bad flag, not a traceback
+    except ValueError as e:
+        raise cli.UsageError(str(e)) from None
+    return cfg
+
+
+def describe(cfg: FitConfig) -> str:
+    """One line: the field's shape (grid resolutions and head, or L, width and layers)."""
+    if cfg.field == "grid":
+        levels = level_resolutions(cfg.grid_levels, cfg.grid_min, cfg.grid_max)
+        head = f"MLP head {cfg.head_layers} x {cfg.head_width}" if cfg.head_width else "no network"
+        return (f"grid levels {levels} x {cfg.grid_channels} channels, {head}, "
+                f"{make_field(cfg).n_params} parameters")
+    return f"L={cfg.L} width={cfg.width} layers={cfg.layers}"
 
 
 def main(argv=None) -> int:
@@ -63,7 +97,7 @@ def main(argv=None) -> int:
     print(origin)
     H, W = image.shape[:2]
     snaps = sorted({max(1, round(cfg.iters * f)) for f in (0.01, 0.05, 0.15, 0.3, 0.6, 1.0)})
-    print(f"fitting {W}x{H} image: L={cfg.L} width={cfg.width} layers={cfg.layers} "
+    print(f"fitting {W}x{H} image: {describe(cfg)} "
           f"batch={cfg.batch} iters={cfg.iters} lr={cfg.lr} ({cfg.schedule})")
     bar = Progress(cfg.iters, "fit", units={"psnr": "dB"})
     stall = StallDetector(hint=stall_advice(cfg.lr))
@@ -78,7 +112,7 @@ def main(argv=None) -> int:
         result.diagnoses.append(f"{result.skipped} steps skipped for NaN/inf and undone")
     for message in result.diagnoses:
         print(f"warning: {message}", file=sys.stderr)
-    final = result.snapshots[-1][1]
+    final = result.final
     metrics = {"config": asdict(cfg), "preset": args.preset, "image": str(args.image or ""),
                "image_size": [H, W], "params": result.model.n_params, "curve": result.curve,
                "final_psnr": result.curve[-1]["psnr"], "train_s": round(result.train_s, 3),
@@ -88,7 +122,8 @@ def main(argv=None) -> int:
         half = final[: H - H % 2, : W - W % 2].reshape(H // 2, 2, W // 2, 2, 3).mean(axis=(1, 3))
         figures.save_result(args.results, {k: metrics[k] for k in (
             "final_psnr", "train_s", "sec_per_iter", "params")} | {
-            "preset": args.preset, "iters": cfg.iters, "image": origin}, half)
+            "preset": args.preset, "field": cfg.field, "iters": cfg.iters, "image": origin},
+            half)
     figures.save_png(out / "final.png", final)
     figures.plot_curves(out / "psnr.png", {"whole image": ([c["train_s"] for c in result.curve],
                         [c["psnr"] for c in result.curve])}, "training seconds",

@@ -67,12 +67,13 @@ class FitConfig:
     seconds: float | None = None      # a training-time budget: stop there (iters is then an
     #                                   upper bound) and let the lr schedule follow the clock
     field: str = "mlp"                # mlp: gamma(x) -> MLP (models.Field2D); grid: grid2d.py
-    grid_levels: int = 3              # grid: levels, resolutions geometric from grid_min ...
-    grid_min: int = 64                # ... vertices per side (coarsest)
-    grid_max: int = 256               # ... to grid_max (finest)
-    grid_channels: int = 3            # grid: features per vertex (3 without a head)
-    head_width: int = 0               # grid: 0 = no network (features are RGB logits), else
-    head_layers: int = 1              #   a tiny MLP head of head_layers x head_width
+    # The grid field (field="grid"; the defaults are the `grid` preset's, 399,621 parameters):
+    grid_levels: int = 3              # levels, resolutions geometric from grid_min ...
+    grid_min: int = 98                # ... vertices per side (coarsest)
+    grid_max: int = 390               # ... to grid_max (finest)
+    grid_channels: int = 2            # features per vertex (3 without a head)
+    head_width: int = 16              # 0: no network (the features are RGB logits), else a
+    head_layers: int = 1              #   tiny MLP head of head_layers x [Linear + ReLU]
 
     @classmethod
     def preset(cls, name: str = "cs180", **overrides) -> "FitConfig":
@@ -95,6 +96,15 @@ FIT_PRESETS = {
     # Narrower, one layer deeper, half the batch: 3x the steps of cs180 in the same time.
     "fast": dict(iters=6000, batch=5000, lr=1e-2, schedule="cosine", lr_final=1e-4,
                  L=12, width=128, layers=4),
+    # No MLP of gamma(x): a multiresolution grid (grid2d.py), 98, 195 and 390 vertices per
+    # side, 2 features per vertex, concatenated into a 16-wide one-layer MLP head; a high lr
+    # and whole batches in one chunk (a grid step is cheap; see README, "the same idea in 2D").
+    "grid": dict(field="grid", iters=4000, batch=25000, micro_batch=25000, lr=5e-2,
+                 schedule="cosine", lr_final=5e-4),
+    # The same without a network: one 364 x 364 grid of RGB logits (397,488 parameters).
+    "grid-rgb": dict(field="grid", grid_levels=1, grid_max=364, grid_channels=3, head_width=0,
+                     iters=4000, batch=50000, micro_batch=50000, lr=1e-1, schedule="cosine",
+                     lr_final=1e-3),
 }
 
 

@@ -100,11 +100,13 @@ def _save_fig(fig, path) -> None:
     plt.close(fig)
 
 
-def plot_curves(path, curves: dict, xlabel: str, ylabel: str = "PSNR (dB)", title: str = "") -> None:
-    """curves: label -> (x list, y list); one line each."""
+def plot_curves(path, curves: dict, xlabel: str, ylabel: str = "PSNR (dB)", title: str = "",
+                xscale: str = "linear") -> None:
+    """curves: label -> (x list, y list); one line each.  xscale: "linear" or "log"."""
     fig, ax = plt.subplots(figsize=(6, 4))
     for label, (x, y) in curves.items():
         ax.plot(x, y, label=label, marker="." if len(x) < 30 else None)
+    ax.set_xscale(xscale)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)

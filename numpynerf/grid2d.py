@@ -41,12 +41,13 @@ from .voxels import gather, sum_rows
 
 def level_resolutions(levels: int, coarsest: int, finest: int) -> list:
     """R_l = round(coarsest b^l), b = (finest / coarsest)^(1 / (levels - 1)): a geometric
-    pyramid from coarsest to finest vertices per side (instant-NGP Eq. 2, dense)."""
-    if levels < 1 or coarsest < 2 or finest < coarsest:
-        raise ValueError(f"grid2d: need levels >= 1 and 2 <= coarsest <= finest, got "
-                         f"{levels}, {coarsest}, {finest}")
-    if levels == 1:
+    pyramid from coarsest to finest vertices per side (instant-NGP Eq. 2, dense).  One level
+    is [finest] (coarsest is then not used)."""
+    if levels == 1 and finest >= 2:
         return [int(finest)]
+    if levels < 1 or coarsest < 2 or finest < coarsest:
+        raise ValueError(f"grid2d: need levels >= 1 and 2 <= coarsest <= finest vertices per "
+                         f"side, got levels {levels}, coarsest {coarsest}, finest {finest}")
     b = (finest / coarsest) ** (1 / (levels - 1))
     return [int(round(coarsest * b ** l)) for l in range(levels)]
 
@@ -91,13 +92,15 @@ def count_params(resolutions, channels: int = 3, head_width: int = 0,
 
 def resolutions_for_budget(budget: int, levels: int = 1, growth: float = 2.0,
                            channels: int = 3, head_width: int = 0, head_layers: int = 1) -> list:
-    """The finest pyramid within `budget` parameters: R_l = round(R / growth^(levels - 1 - l))
-    (each >= 2), R the largest finest resolution with count_params(...) <= budget.
+    """The finest pyramid within `budget` parameters: level_resolutions(levels, R / growth^
+    (levels - 1), R) (coarsest >= 2), R the largest finest resolution with
+    count_params(...) <= budget.  So FitConfig(grid_levels=levels, grid_min=res[0],
+    grid_max=res[-1]) builds the same grid.
 
-    Returns the resolutions, coarsest first (ValueError when even R = 2 does not fit).
+    Returns the resolutions res, coarsest first (ValueError when even R = 2 does not fit).
     """
     def pyramid(R):
-        return [max(2, int(round(R / growth ** (levels - 1 - l)))) for l in range(levels)]
+        return level_resolutions(levels, max(2, int(round(R / growth ** (levels - 1)))), R)
 
     R = int((budget / channels) ** 0.5) + 1                          # C R^2 <= budget: an upper bound
     while R >= 2 and count_params(pyramid(R), channels, head_width, head_layers) > budget:
