@@ -102,7 +102,7 @@ def resolutions_for_budget(budget: int, levels: int = 1, growth: float = 2.0,
     def pyramid(R):
         return level_resolutions(levels, max(2, int(round(R / growth ** (levels - 1)))), R)
 
-    R = int((budget / channels) ** 0.5) + 1                          # C R^2 <= budget: an upper bound
+    R = int((budget / channels) ** 0.5) + 1                  # C R^2 <= budget: an upper bound
     while R >= 2 and count_params(pyramid(R), channels, head_width, head_layers) > budget:
         R -= 1
     if R < 2:
@@ -131,6 +131,8 @@ class GridField2D(Field):
         if not head_width and channels != 3:
             raise ValueError(f"grid2d: without a head the features are RGB: channels must be "
                              f"3, got {channels}")
+        if head_width and head_layers < 1:
+            raise ValueError(f"grid2d: a head needs head_layers >= 1, got {head_layers}")
         self.channels, self.dtype = int(channels), dtype
         self.offsets = np.cumsum([0] + [R * R for R in self.resolutions])   # (levels + 1,)
         rng = np.random.default_rng(seed)

@@ -211,11 +211,11 @@ def test_fit_fox_grid_preset_writes_everything(tmp_path):
     img_path = tmp_path / "wide.png"
     iio.imwrite(img_path, (synthetic_image(24, 40) * 255).astype(np.uint8))
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, ROOT / "demos/fit_fox.py", "--preset", "grid",
-                        "--image", img_path, "--iters", 30, "--batch", 512, "--grid-min", 8,
-                        "--grid-max", 32, "--eval-every", 10, "--out", out, "--results",
-                        tmp_path / "r.json"], capture_output=True, text=True, cwd=ROOT,
-                       timeout=120)
+    args = [ROOT / "demos/fit_fox.py", "--preset", "grid", "--image", img_path, "--iters", 30,
+            "--batch", 512, "--grid-min", 8, "--grid-max", 32, "--eval-every", 10, "--out", out,
+            "--results", tmp_path / "r.json"]
+    r = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True,
+                       cwd=ROOT, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "grid levels [8, 16, 32] x 2 channels, MLP head 1 x 16" in r.stdout
     m = json.loads((out / "metrics.json").read_text())
