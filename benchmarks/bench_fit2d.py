@@ -40,7 +40,8 @@ def parse_args(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--image", help="image to fit (default: fox.jpg via $NUMPYNERF_DATA or "
                    "./data, else a 512 x 512 synthetic image)")
-    p.add_argument("--preset", choices=sorted(FIT_PRESETS), default="cs180")
+    p.add_argument("--preset", default="cs180", choices=sorted(   # the PE-MLP presets (FLOPs,
+        k for k, v in FIT_PRESETS.items() if v.get("field", "mlp") == "mlp"))  # torch twin)
     p.add_argument("--iters", type=cli.positive_int,
                    help="training iterations (default: the preset's)")
     p.add_argument("--torch-iters", type=cli.positive_int,
