@@ -27,6 +27,12 @@ so the two thread pools never compete.
 FLOPs are counted from the layer shapes (matrix products only, per point that reaches the
 field; see benchmarks/common.py).  Writes OUT/bench_nerf.json (default OUT =
 outputs/bench_nerf).
+
+voxels (`--configs voxels`): a voxel step has no matrix products worth counting; its time is
+memory traffic.  The preset trains `--voxel-warmup` steps first (by default past its last
+upsample, so the grid is at 128^3 and carved), then `--voxel-steps` steps are timed by stage
+(step_breakdown.py: sampling, occupancy test, faint drop, gather, volrend, scatter, TV,
+optimiser, guard) with the process's peak RSS.  No PyTorch twin.
 """
 from __future__ import annotations
 
@@ -37,7 +43,8 @@ from dataclasses import asdict
 import numpy as np
 
 import common
-from numpynerf import cli, data, pipeline
+import step_breakdown
+from numpynerf import cli, data, figures, pipeline
 from numpynerf.config import PRESETS, NeRFConfig
 from numpynerf.training import Trainer
 
@@ -58,7 +65,13 @@ def parse_args(argv=None):
                    help="rays per forward/backward chunk in PyTorch (default: the whole batch, "
                         "as plain PyTorch code does)")
     p.add_argument("--peak-seconds", type=cli.positive_float, default=1.0)
+    p.add_argument("--voxel-warmup", type=cli.nonnegative_int, default=2200,
+                   help="voxels: untimed training steps first (default 2200: past 128^3)")
+    p.add_argument("--voxel-steps", type=cli.positive_int, default=50,
+                   help="voxels: steps timed by stage (default 50)")
     p.add_argument("--out", default="outputs/bench_nerf")
+    p.add_argument("--results", metavar="JSON", help="also write the headline numbers (s/step, "
+                   "GFLOP/s, numpy/torch, the voxel stages) to this small JSON")
     args = p.parse_args(argv)
     args.configs = [c.strip() for c in args.configs.split(",") if c.strip()]
     unknown = [c for c in args.configs if c not in PRESETS]
@@ -141,6 +154,66 @@ def run_numpy(name: str, args) -> tuple[dict, Trainer]:
           f"{res['samples_per_ray']} samples, {res['mlp_points_per_step']:.0f} reached the "
           f"field; drawing rays and samples {sample['median_s'] * 1e3:.0f} ms", flush=True)
     return run, trainer
+
+
+def run_voxels(name: str, args) -> tuple[dict, Trainer]:
+    """Train the voxel preset `name` for --voxel-warmup steps, then time --voxel-steps by
+    stage; returns the report (rays, points, ms per stage, peak RSS) and the trainer."""
+    cfg = NeRFConfig.preset(name)
+    scene, origin = data.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
+    print(origin)
+    trainer = Trainer(cfg, scene)
+    print(f"[{name}] voxels {cfg.voxel_schedule} ({cfg.voxel_color}): {args.voxel_warmup} "
+          f"training steps, then {args.voxel_steps} timed by stage ...", flush=True)
+    for _ in range(args.voxel_warmup):
+        trainer.step()
+    res = step_breakdown.breakdown(trainer, args.voxel_steps)
+    res.update(R=trainer.field.R, samples_per_ray=trainer.samples_now(),
+               sec_per_step=res["step_ms"] / 1e3, n_params=trainer.field.n_params,
+               occupied_fraction=trainer.occupancy.occupied_fraction,
+               touched_rows=len(trainer.field.touched))
+    print(f"[{name}] {res['step_ms']:.1f} ms/step at {res['R']}^3: {res['rays_per_step']:.0f} "
+          f"rays x {res['samples_per_ray']} samples, {res['field_points_per_step']:.0f} reached "
+          f"the grid; peak RSS {res['peak_rss_mb']:.0f} MB", flush=True)
+    return {"config": asdict(cfg), "data": origin, "voxels": res}, trainer
+
+
+def headline(report: dict) -> dict:
+    """The numbers a README quotes, per config (rounded)."""
+    values = {"matmul_peak_gflops": round(report["matmul_peak"]["gflops"], 1)}
+    for name, run in report["configs"].items():
+        if "voxels" in run:
+            res = run["voxels"]
+            values[name] = {"step_ms": round(res["step_ms"], 1), "R": res["R"],
+                            "rays_per_step": round(res["rays_per_step"]),
+                            "field_points_per_step": round(res["field_points_per_step"]),
+                            "ms_per_step": {k: round(v, 1) for k, v in res["ms_per_step"].items()},
+                            "peak_rss_mb": round(res["peak_rss_mb"])}
+            continue
+        res, t = run["numpy"], run.get("torch")
+        values[name] = {"sec_per_step": round(res["sec_per_step"], 3),
+                        "gflops": round(res["gflops"], 1),
+                        "peak_fraction": round(res["peak_fraction"], 3),
+                        "rays_per_step": round(res["rays_per_step"])}
+        if t is not None:
+            values[name].update(torch_sec_per_step=round(t["sec_per_step"], 3),
+                                numpy_over_torch=round(t["numpy_over_torch"], 2))
+    return values
+
+
+def print_breakdown(report: dict) -> None:
+    """The voxel runs' ms per step by stage."""
+    for name, run in report["configs"].items():
+        res = run.get("voxels")
+        if res is None:
+            continue
+        rows = [[stage, f"{ms:.1f}", f"{100 * ms / res['step_ms']:.0f}%"]
+                for stage, ms in sorted(res["ms_per_step"].items(), key=lambda kv: -kv[1])]
+        rows.append(["step", f"{res['step_ms']:.1f}", "100%"])
+        common.print_table(rows, ["stage", "ms/step", "share"],
+                           title=f"{name}: one step at {res['R']}^3, {res['rays_per_step']:.0f} "
+                                 f"rays, {res['field_points_per_step']:.0f} grid points; "
+                                 f"peak RSS {res['peak_rss_mb']:.0f} MB")
 
 
 def check_torch_model(torch, tm, t_run) -> dict:
@@ -239,21 +312,26 @@ def main(argv=None) -> int:
     print(f"numpy matmul peak: {peak_before['gflops']:.1f} GFLOP/s  {peak_before['by_shape']}")
     runs, trainers = {}, {}
     for name in args.configs:                                    # numpy, every config
-        runs[name], trainers[name] = run_numpy(name, args)
+        run = run_voxels if PRESETS[name].get("field") == "voxels" else run_numpy
+        runs[name], trainers[name] = run(name, args)
     peak = common.better_peak(peak_before, common.matmul_peak(args.peak_seconds))
     print(f"numpy matmul peak after the runs: {peak['after']:.1f} GFLOP/s; using "
           f"{peak['gflops']:.1f}")
-    for run in runs.values():
+    mlp_runs = {k: r for k, r in runs.items() if "numpy" in r}
+    for run in mlp_runs.values():
         res = run["numpy"]
         res.update(rates(res, run["flops_per_point"]["total"], res["candidate_points_per_step"],
                          peak["gflops"]))
-    torch, t_peak = torch_side(args, runs, trainers)             # then torch, every config
+    torch, t_peak = torch_side(args, mlp_runs, trainers)         # then torch, every MLP config
     report = {"benchmark": "nerf_step", "threads": threads, "load_note": note,
               "matmul_peak": peak, "torch_matmul_peak": t_peak,
               "torch_version": None if torch is None else torch.__version__,
               "repeats": args.repeats, "warmup": args.warmup, "configs": runs}
     path = common.write_json(out / "bench_nerf.json", report)
-    print_summary(report, path)
+    print_breakdown(report)
+    print_summary({**report, "configs": mlp_runs}, path)
+    if args.results:
+        figures.save_result(args.results, headline(report))
     return 0
 
 

@@ -157,13 +157,14 @@ PRESETS = {
     # the opacity prior, free pruning from the density grid, 192 samples per ray at 128^3.
     # Small steps (~12k field points: 1500-8192 rays) and many of them: at equal time 12k
     # points per step gave 25.8 dB at 2 min, 49k 24.3 dB; all rays in one forward/backward
-    # (a grid keeps no activations that would fall out of the cache).
+    # (a grid keeps no activations that would fall out of the cache).  A checkpoint every 2000
+    # steps (~90 s): at 128^3 one is ~350 MB, every 200 steps doubled a run's wall time.
     "voxels": dict(field="voxels", voxel_color="sh", voxel_schedule="32:0,64:800,128:2000",
                    voxel_alpha_init=1e-2, lr=0.1, lr_final=0.01, acc_entropy=0.1,
                    weight_threshold=1e-4, samples=192, rays=8192, points_per_step=12288,
                    micro_batch=8192,
                    occupancy=128, occupancy_every=8, occupancy_warmup=20, warmup_samples=64,
-                   occupancy_threshold=1e-3, iters=3000),
+                   occupancy_threshold=1e-3, iters=3000, checkpoint_every=2000),
     # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.
     "cs180": dict(resolution=200, rays=10000, samples=64, width=256, trunk_layers=8, skip=5,
                   color_width=128, lr=5e-4, lr_final=None, schedule="constant", occupancy=0,
