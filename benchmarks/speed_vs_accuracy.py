@@ -1,27 +1,47 @@
 """Speed against accuracy: each configuration trains for the same wall-clock budget.
 
-    python benchmarks/speed_vs_accuracy.py             # all of it (run time: see README)
-    python benchmarks/speed_vs_accuracy.py --quick     # ~4 min, fewer and shorter runs
-    python benchmarks/speed_vs_accuracy.py --quick --seconds 4 --field-seconds 2
+    python benchmarks/speed_vs_accuracy.py             # all of it: ~45 min on 2 cores
+    python benchmarks/speed_vs_accuracy.py --quick     # ~5 min: QUICK_NERF (dense and default
+                                                       # MLP, voxel preset, voxels 64^3 and
+                                                       # 128^3 rgb) at 30 s, two 2D fits
+    python benchmarks/speed_vs_accuracy.py --quick --seconds 3 --field-seconds 2
                                                        # a check that it runs (the scoring of
                                                        # all val views still takes minutes)
 
-3D (lego at 100 px unless said; the synthetic scene when no lego data is found): dense sampling
-vs the occupancy grid vs hierarchical sampling, MLP widths 64/128/256, 32/64 samples, 100 and
-200 px, and -- when torch is importable -- the same dense model trained by PyTorch
-(torch_models.TorchRun, scored by numpynerf's renderer from a copy of its weights).  Every
-configuration trains through numpynerf.loop.train (common.train_scored) and is scored on all
-validation views at regular points of its training clock and at its end (evaluation is not
-counted).  Scenes come from data.load_scene, the 2D image from images.load_fox.
-The capacity sweep: the grid runs differ only in width (64/128/256), and the report names the
-smallest model that reaches --target-psnr (default: what the dense model reaches in the same
-budget) and when it gets there.
+3D (lego at 100 px unless said; the synthetic scene when no lego data is found), two fields.
+The MLP: dense sampling vs the occupancy grid vs hierarchical sampling, MLP widths 64/128/256,
+32/64 samples, 100 and 200 px, and -- when torch is importable -- the same dense model trained
+by PyTorch (torch_models.TorchRun, scored by numpynerf's renderer from a copy of its weights).
+The voxel grids (numpynerf.voxel_field): the `voxels` preset as it is, and a sweep of the final
+grid resolution R (64, 96, 128 vertices per side) x the colour model (rgb: 3 channels per
+vertex, sh: spherical harmonics of degree 1, 12 channels), each with the preset's other
+settings.  Every configuration trains through numpynerf.loop.train (common.train_scored) and is
+scored on all validation views at regular points of its training clock and at its end
+(evaluation is not counted).  Scenes come from data.load_scene, the 2D image from
+images.load_fox.  Parameters are counted at the end (field.n_params: for voxels the final
+grids, (1 + channels) R^3).
+
+The voxel stages of the sweep.  The preset's coarse-to-fine schedule is in steps (64^3 at step
+800, 128^3 at 2000: tuned for runs of minutes): a run of seconds reaches 128^3 late or never.
+The sweep's runs go 32^3 -> 64^3 at step 3 S -> R at step 8 S for a budget of S seconds
+(budget_schedule): at 100 px a step costs ~0.02 s at 32^3 and ~0.03-0.07 s at 64^3 on 2 cores
+(rgb to sh), so the final grid arrives after a fifth to two fifths of the budget and trains
+for the rest -- still before the end on a machine twice as slow.  The runs of the sweep differ
+only in R and the colour model.
+
+The capacity sweeps: the MLP grid runs differ only in width (64/128/256), and the report names
+the smallest model that reaches --target-psnr (default: what the dense model reaches in the
+same budget) and when it gets there; the voxel report names the smallest voxel grid (all voxel
+runs, preset included, by parameters) that reaches what the default MLP ("grid w128
+(default)") reaches in the same run.
 2D (fox.jpg or matplotlib's sample photo): L x width x learning-rate schedule.
 
 Writes OUT/speed_vs_accuracy.json, OUT/nerf_curves.png (validation PSNR against training
-seconds), OUT/nerf_pareto.png (final PSNR against the time to reach it, each point labelled with
-params and effective samples per ray), OUT/field2d_curves.png (default OUT =
-outputs/speed_vs_accuracy).
+seconds; solid: MLP, dash-dot: voxels, dotted: PyTorch), OUT/nerf_pareto.png (final PSNR
+against the time to reach it, each point labelled with params and effective samples per ray;
+circles: MLP, triangles: voxels, squares: PyTorch), OUT/field2d_curves.png (default OUT =
+outputs/speed_vs_accuracy); --results docs/results/NAME.json the final PSNR, parameters and
+training seconds of every configuration and the capacity answers (figures.save_result).
 """
 from __future__ import annotations
 
@@ -40,7 +60,8 @@ from numpynerf.field2d import FitConfig, fit_image
 from numpynerf.training import Trainer
 
 # name -> (preset, overrides): "cpu" is the default (grid + dynamic batch), "cpu-dense" the
-# same MLP with every sample through it.
+# same MLP with every sample through it; "voxels" the voxel grids.  final_R is not a setting:
+# overrides_of turns it into a voxel_schedule that ends at that R (budget_schedule).
 NERF_CONFIGS = {
     "dense w128, 32 samples": ("cpu-dense", {}),
     "dense w128, 64 samples": ("cpu-dense", dict(samples=64, rays=2048)),
@@ -49,10 +70,16 @@ NERF_CONFIGS = {
     "grid w128 (default)": ("cpu", {}),
     "grid w256": ("cpu", dict(width=256, color_width=128, lr=1e-3, lr_final=3e-4)),
     "grid w128, 200 px": ("cpu", dict(resolution=200)),
+    "voxels preset": ("voxels", {}),
+    **{f"voxels {R}^3 {color}": ("voxels", dict(voxel_color=color, final_R=R))
+       for R in (64, 96, 128) for color in ("rgb", "sh")},
 }
 TORCH_CONFIG = "dense w128, 32 samples"             # drawn again as "PyTorch ..." if importable
 CAPACITY = ["grid w64", "grid w128 (default)", "grid w256"]
-QUICK_NERF = ["dense w128, 32 samples", "grid w128 (default)"]
+MLP_DEFAULT = "grid w128 (default)"                 # its final PSNR: the voxel sweep's target
+QUICK_NERF = ["dense w128, 32 samples", MLP_DEFAULT, "voxels preset", "voxels 64^3 rgb",
+              "voxels 128^3 rgb"]
+VOXEL_STAGE_STEPS = (3, 8)                          # 64^3, then the final R, at these x S steps
 FIELD_CONFIGS = [dict(L=L, width=w, schedule=s, lr=1e-2, lr_final=1e-4 if s == "cosine" else None)
                  for L in (6, 12) for w in (128, 256) for s in ("constant", "cosine")]
 QUICK_FIELD = [dict(L=10, width=256, schedule="constant", lr=1e-2, lr_final=None),
@@ -61,9 +88,27 @@ EVALS = {"full": 4, "quick": 3}                     # evaluations per run, evenl
 FIELD_EVALS = 10                                    # 2D: whole-image scores per fit (~1 s each)
 
 
+def budget_schedule(final_R: int, seconds: float) -> str:
+    """The voxel_schedule of a sweep run of `seconds` (module docstring): 32^3 from step 0,
+    64^3 from step 3 S, final_R from step 8 S (a final_R of 64 stops at 64^3)."""
+    at_64, at_final = (max(1, round(k * seconds)) for k in VOXEL_STAGE_STEPS)
+    stages = [(32, 0), (64, at_64)] + ([(final_R, max(at_final, at_64 + 1))]
+                                       if final_R > 64 else [])
+    return ",".join(f"{R}:{step}" for R, step in stages)
+
+
+def overrides_of(name, seconds) -> tuple[str, dict]:
+    """NERF_CONFIGS[name] as (preset, settings): final_R made into its voxel_schedule."""
+    preset, overrides = NERF_CONFIGS[name]
+    overrides = dict(overrides)
+    if "final_R" in overrides:
+        overrides["voxel_schedule"] = budget_schedule(overrides.pop("final_R"), seconds)
+    return preset, overrides
+
+
 def nerf_config(name, seconds) -> NeRFConfig:
     """The settings of NERF_CONFIGS[name], with an lr schedule over `seconds` of training."""
-    preset, overrides = NERF_CONFIGS[name]
+    preset, overrides = overrides_of(name, seconds)
     return NeRFConfig.preset(preset, **overrides, iters=10 ** 9, checkpoint_every=10 ** 9,
                              minutes=seconds / 60)
 
@@ -78,14 +123,18 @@ def scene_for(cfg, args, scenes):
 
 
 def summary(name, run, curve, label=None, framework=None):
-    """The report of one run (a Trainer or a TorchRun) and its printed line."""
+    """The report of one run (a Trainer or a TorchRun) and its printed line; a voxel run's
+    config also holds the voxel_schedule it trained with."""
     spr, val, label = run.samples_per_ray, curve[-1]["val_psnr"], label or name
     preset, overrides = NERF_CONFIGS[name]
     print(f"  {label:28s} {val:6.2f} dB  {run.iteration:5d} it  {spr:6.1f} samples/ray"
           f"  {run.field.n_params} params", flush=True)
-    report = {"name": label, "config": {"preset": preset, **overrides},
+    config = {"preset": preset, **overrides}
+    if run.cfg.field == "voxels":
+        config["voxel_schedule"] = run.cfg.voxel_schedule
+    report = {"name": label, "field": run.cfg.field, "config": config,
               "params": run.field.n_params, "effective_samples_per_ray": round(spr, 2),
-              "iterations": run.iteration,
+              "iterations": run.iteration, "train_s": curve[-1]["train_s"],
               "rays_per_step": round(run.rays_seen / max(1, run.iteration), 1),
               "final_val_psnr": round(val, 3), "curve": curve}
     return dict(report, framework=framework) if framework else report
@@ -124,13 +173,47 @@ def pareto_front(points):
     return front
 
 
+# How each kind of run is drawn: marker and colour on the Pareto chart, marker and line on the
+# curves (the 2D fields have no "field" key and are drawn as the MLP they are).
+KIND_STYLE = {"mlp": dict(marker="o", color="tab:blue", ls="-", label="MLP (numpynerf)"),
+              "voxels": dict(marker="^", color="tab:orange", ls="-.", label="voxel grids"),
+              "torch": dict(marker="s", color="tab:green", ls=":", label="MLP (PyTorch)")}
+
+
+def kind_of(run) -> str:
+    """'torch' for the PyTorch baseline, else the run's field ('mlp' or 'voxels')."""
+    return "torch" if run.get("framework") else run.get("field", "mlp")
+
+
+def count(n: int) -> str:
+    """A parameter count in a label: 92612 -> '93k', 27262976 -> '27.3M'."""
+    return f"{n / 1e6:.1f}M" if n >= 1e6 else f"{n / 1e3:.0f}k"
+
+
+def label_of(run) -> str:
+    """'93k params, 7 samples/ray': the size and the effective samples of a run."""
+    return f"{count(run['params'])} params, {run['effective_samples_per_ray']:.0f} samples/ray"
+
+
+def draw_points(ax, reached):
+    """The runs that reach the target: one marker per run, by kind (KIND_STYLE), labelled."""
+    for kind in sorted({kind_of(r) for _, r in reached}):
+        style = KIND_STYLE[kind]
+        runs = [(t, r) for t, r in reached if kind_of(r) == kind]
+        ax.scatter([t for t, _ in runs], [r["final_val_psnr"] for _, r in runs],
+                   marker=style["marker"], color=style["color"], label=style["label"], zorder=3)
+    for t, r in reached:
+        ax.annotate(f"{r['name']}\n{label_of(r)}", (t, r["final_val_psnr"]), fontsize=6,
+                    xytext=(6, 2), textcoords="offset points")
+
+
 def plot_pareto(path, runs, target):
     """Final PSNR against the training seconds to reach `target` (the dense model's PSNR at
     the end of its budget).  "Time to reach the final PSNR" would put every point at the
     budget here, since no configuration has converged in a few minutes.  Runs that never
     reach the target are listed in a box."""
     budget = max(c["train_s"] for r in runs for c in r["curve"])
-    fig, ax = plt.subplots(figsize=(8.5, 4.8))
+    fig, ax = plt.subplots(figsize=(9.5, 5.4))
     timed = [(time_to_reach(r, target), r) for r in runs]
     reached = [(t, r) for t, r in timed if t is not None]
     never = [r for t, r in timed if t is None]
@@ -139,14 +222,10 @@ def plot_pareto(path, runs, target):
             label="Pareto front (nothing is both faster and better)")
     if len(front) > 1:
         ax.step([t for t, _ in front], [q for _, q in front], where="post", color="0.6", lw=1)
-    for t, r in reached:
-        ax.scatter(t, r["final_val_psnr"], marker="s" if r.get("framework") else "o")
-        ax.annotate(f"{r['name']}\n{r['params'] / 1000:.0f}k params, "
-                    f"{r['effective_samples_per_ray']:.0f} samples/ray", (t, r["final_val_psnr"]),
-                    fontsize=7, xytext=(6, 2), textcoords="offset points")
+    draw_points(ax, reached)
     if never:
-        lines = [f"{r['name']}: {r['final_val_psnr']:.2f} dB ({r['params'] / 1000:.0f}k, "
-                 f"{r['effective_samples_per_ray']:.0f} spr)" for r in never]
+        lines = [f"{r['name']}: {r['final_val_psnr']:.2f} dB ({label_of(r)})"
+                 for r in never]
         ax.text(0.98, 0.97, f"never reached {target:.2f} dB in {budget:.0f} s:\n" + "\n".join(lines),
                 transform=ax.transAxes, ha="right", va="top", fontsize=7,
                 bbox=dict(boxstyle="round", fc="white", ec="0.7"))
@@ -154,18 +233,21 @@ def plot_pareto(path, runs, target):
     ax.set_xlabel(f"training seconds to reach {target:.2f} dB (the dense model's PSNR at "
                   f"{budget:.0f} s)")
     ax.set_ylabel(f"validation PSNR at {budget:.0f} s (dB), all views")
-    ax.set_title("NeRF: accuracy against speed, same budget each")
-    ax.legend(loc="lower left", fontsize=8)
+    ax.set_title("NeRF, MLP and voxel grids: accuracy against speed, same budget each")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=4, fontsize=8)  # off the points
     ax.grid(alpha=0.3)
     figures._save_fig(fig, path)
 
 
 def plot_runs(path, runs, key, ylabel, title):
-    """One curve per run (PSNR `key` against training seconds), the legend beside the axes."""
+    """One curve per run (PSNR `key` against training seconds), the legend beside the axes;
+    marker and line style by kind (KIND_STYLE), a colour per run."""
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    for r in runs:
+    for i, r in enumerate(runs):
+        style = KIND_STYLE[kind_of(r)]
         ax.plot([c["train_s"] for c in r["curve"]], [c[key] for c in r["curve"]],
-                marker=".", ls="--" if r.get("framework") else "-", label=r["name"])
+                marker=style["marker"], ms=4, ls=style["ls"], color=plt.cm.tab20(i % 20),
+                label=r["name"])
     ax.set_xlabel("training seconds (evaluation not counted)")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -174,21 +256,31 @@ def plot_runs(path, runs, key, ylabel, title):
     figures._save_fig(fig, path)
 
 
-def capacity_report(runs, target):
-    """Smallest model among the capacity sweep that reaches target within the budget."""
-    rows = []
-    for r in sorted((r for r in runs if r["name"] in CAPACITY), key=lambda r: r["params"]):
-        rows.append({"name": r["name"], "params": r["params"],
-                     "reaches_s": time_to_reach(r, target), "final": r["final_val_psnr"]})
+def capacity_report(runs, target, title):
+    """The smallest of `runs` (by parameters) that reaches target within the budget, and when
+    each of them reaches it; printed under `title`."""
+    rows = [{"name": r["name"], "params": r["params"], "reaches_s": time_to_reach(r, target),
+             "final": r["final_val_psnr"]} for r in sorted(runs, key=lambda r: r["params"])]
     best = next((row for row in rows if row["reaches_s"] is not None), None)
-    print(f"capacity sweep, target {target:.2f} dB:")
+    print(f"{title}, target {target:.2f} dB:")
     for row in rows:
         when = "never" if row["reaches_s"] is None else f"at {row['reaches_s']:.0f} s"
-        print(f"  {row['name']:28s} {row['params']:7d} params  reaches it {when}"
+        print(f"  {row['name']:28s} {row['params']:9d} params  reaches it {when}"
               f" (final {row['final']:.2f} dB)")
     print("  smallest that reaches it: " + (best["name"] if best else "none"))
     return {"target_psnr": round(target, 3), "rows": rows,
             "smallest": best["name"] if best else None}
+
+
+def capacity_reports(runs, target=None) -> tuple[dict, dict]:
+    """The MLP sweep (CAPACITY) against target (default: the dense model's final PSNR) and the
+    voxel grids (every voxel run) against the default MLP's final PSNR in the same run."""
+    final = {r["name"]: r["final_val_psnr"] for r in runs}
+    mlp = capacity_report([r for r in runs if r["name"] in CAPACITY],
+                          target or final[TORCH_CONFIG], "MLP capacity sweep")
+    voxels = capacity_report([r for r in runs if r.get("field") == "voxels"],
+                             final[MLP_DEFAULT], f"voxel grids against {MLP_DEFAULT}")
+    return mlp, voxels
 
 
 def run_field(cfg_kw, seconds, image):
@@ -224,7 +316,7 @@ def parse_args(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="a reduced set, under 5 minutes")
     p.add_argument("--seconds", type=cli.positive_float,
-                   help="training budget per 3D configuration (default 150, --quick 45)")
+                   help="training budget per 3D configuration (default 150, --quick 30)")
     p.add_argument("--field-seconds", type=cli.positive_float,
                    help="budget per 2D configuration (default 15, --quick 10)")
     p.add_argument("--target-psnr", type=cli.positive_float,
@@ -235,9 +327,12 @@ def parse_args(argv=None):
     p.add_argument("--image", help="2D target (default: fox.jpg, else matplotlib's sample photo)")
     p.add_argument("--out", default="outputs/speed_vs_accuracy")
     p.add_argument("--replot", metavar="JSON", help="only redraw the figures of an earlier run")
+    p.add_argument("--results", metavar="JSON", help="also write the final PSNR, parameters and "
+                   "seconds of every configuration and the capacity answers to this small "
+                   "JSON (figures.save_result, e.g. docs/results/...)")
     args = p.parse_args(argv)
     args.evals = EVALS["quick" if args.quick else "full"]
-    args.seconds = args.seconds or (45 if args.quick else 150)
+    args.seconds = args.seconds or (30 if args.quick else 150)
     args.field_seconds = args.field_seconds or (10 if args.quick else 15)
     return args
 
@@ -261,6 +356,18 @@ def run_2d(args) -> list:
             for c in (QUICK_FIELD if args.quick else FIELD_CONFIGS)]
 
 
+def result_values(args, runs, capacity, voxel_capacity, fields) -> dict:
+    """The --results file's values: per configuration its final PSNR, parameters, training
+    seconds and iterations; the two capacity answers (target, smallest, every row)."""
+    keys = ("field", "params", "final_val_psnr", "train_s", "iterations")
+    return {"quick": args.quick, "seconds_per_config": args.seconds,
+            "field_seconds_per_config": args.field_seconds,
+            "nerf": {r["name"]: {k: r[k] for k in keys} for r in runs},
+            "capacity_mlp": capacity, "capacity_voxels": voxel_capacity,
+            "field2d": {r["name"]: {"params": r["params"], "final_psnr": round(r["final_psnr"], 3),
+                                    "iterations": r["iterations"]} for r in fields}}
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     out = cli.output_dir(args.out)
@@ -272,16 +379,18 @@ def main(argv=None) -> int:
     peak = common.matmul_peak(2.0)
     print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s")
     runs, torch = run_3d(args)
-    dense = next(r for r in runs if r["name"] == TORCH_CONFIG)
-    capacity = capacity_report(runs, args.target_psnr or dense["final_val_psnr"])
+    capacity, voxel_capacity = capacity_reports(runs, args.target_psnr)
     fields = run_2d(args)
     plot_all(out, args.seconds, args.field_seconds, runs, fields, capacity["target_psnr"])
     figures.save_json(out / "speed_vs_accuracy.json", {
         "seconds_per_config": args.seconds, "field_seconds_per_config": args.field_seconds,
         "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": note,
         "torch_version": None if torch is None else torch.__version__,
-        "nerf": runs, "capacity": capacity, "field2d": fields,
-        "wall_s": round(time.perf_counter() - wall0, 1)})
+        "nerf": runs, "capacity": capacity, "voxel_capacity": voxel_capacity,
+        "field2d": fields, "wall_s": round(time.perf_counter() - wall0, 1)})
+    if args.results:
+        figures.save_result(args.results, result_values(args, runs, capacity, voxel_capacity,
+                                                        fields))
     print(f"{(time.perf_counter() - wall0) / 60:.1f} min in all -> {out}/")
     return 0
 
