@@ -54,6 +54,9 @@ def parse_args(argv=None):
     p.add_argument("--head-width", type=cli.nonnegative_int, help="the grid's MLP head width "
                    "(0: no network, the features are RGB logits)")
     p.add_argument("--head-layers", type=cli.positive_int, help="hidden layers of the head")
+    p.add_argument("--seconds", type=cli.positive_float, help="a training-time budget: stop "
+                   "after this many seconds of training, the lr schedule following the clock "
+                   "(--iters is then an upper bound)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-every", type=cli.positive_int, default=100)
     p.add_argument("--out", default="outputs/fit_fox")
@@ -64,7 +67,7 @@ def parse_args(argv=None):
 
 FLAGS = ("iters", "batch", "lr", "lr_final", "schedule", "L", "width", "layers", "micro_batch",
          "field", "grid_levels", "grid_min", "grid_max", "grid_channels", "head_width",
-         "head_layers")            # the FitConfig settings a flag may override
+         "head_layers", "seconds")  # the FitConfig settings a flag may override
 
 
 def make_config(args) -> FitConfig:

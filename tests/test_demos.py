@@ -51,6 +51,8 @@ def test_fit_fox_preset_and_explicit_flags():
     cfg = fit_fox.make_config(fit_fox.parse_args(["--preset", "fast", "--L", "7"]))
     assert cfg.L == 7 and cfg.schedule == "cosine"
     assert fit_fox.make_config(fit_fox.parse_args([])).L == 10
+    timed = fit_fox.make_config(fit_fox.parse_args(["--preset", "grid", "--seconds", "60"]))
+    assert timed.seconds == 60 and timed.field == "grid"
 
 
 def test_fit_fox_without_any_image_uses_matplotlib_sample(tmp_path):
