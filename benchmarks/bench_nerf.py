@@ -329,7 +329,10 @@ def main(argv=None) -> int:
               "repeats": args.repeats, "warmup": args.warmup, "configs": runs}
     path = common.write_json(out / "bench_nerf.json", report)
     print_breakdown(report)
-    print_summary({**report, "configs": mlp_runs}, path)
+    if mlp_runs:
+        print_summary({**report, "configs": mlp_runs}, path)
+    else:
+        print(f"-> {path}")
     if args.results:
         figures.save_result(args.results, headline(report))
     return 0
