@@ -119,13 +119,15 @@ def main(argv=None) -> int:
     metrics = {"config": asdict(cfg), "preset": args.preset, "image": str(args.image or ""),
                "image_size": [H, W], "params": result.model.n_params, "curve": result.curve,
                "final_psnr": result.curve[-1]["psnr"], "train_s": round(result.train_s, 3),
-               "sec_per_iter": round(result.train_s / cfg.iters, 5)}
+               "iters": result.curve[-1]["iter"],          # fewer than cfg.iters with --seconds
+               "sec_per_iter": round(result.train_s / result.curve[-1]["iter"], 5)}
     figures.save_json(out / "metrics.json", metrics)
     if args.results:
         half = final[: H - H % 2, : W - W % 2].reshape(H // 2, 2, W // 2, 2, 3).mean(axis=(1, 3))
         figures.save_result(args.results, {k: metrics[k] for k in (
             "final_psnr", "train_s", "sec_per_iter", "params")} | {
-            "preset": args.preset, "field": cfg.field, "iters": cfg.iters, "image": origin},
+            "preset": args.preset, "field": cfg.field, "iters": metrics["iters"],
+            "image": origin},
             half)
     figures.save_png(out / "final.png", final)
     figures.plot_curves(out / "psnr.png", {"whole image": ([c["train_s"] for c in result.curve],
