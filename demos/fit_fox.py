@@ -102,7 +102,8 @@ def main(argv=None) -> int:
     snaps = sorted({max(1, round(cfg.iters * f)) for f in (0.01, 0.05, 0.15, 0.3, 0.6, 1.0)})
     print(f"fitting {W}x{H} image: {describe(cfg)} "
           f"batch={cfg.batch} iters={cfg.iters} lr={cfg.lr} ({cfg.schedule})")
-    bar = Progress(cfg.iters, "fit", units={"psnr": "dB"})
+    bar = (Progress(int(cfg.seconds), "fit (s)", units={"psnr": "dB"}) if cfg.seconds
+           else Progress(cfg.iters, "fit", units={"psnr": "dB"}))
     stall = StallDetector(hint=stall_advice(cfg.lr))
     try:
         result = fit_image(image, cfg, snapshot_iters=snaps, progress=bar, stall=stall)

@@ -187,7 +187,12 @@ def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=Non
         if it % cfg.eval_every == 0 or last or it in snapshot_iters:
             _evaluate(result, it, loss, image, it in snapshot_iters or last, stall)
         if progress is not None:
-            progress.update(it, loss=loss, psnr=result.curve[-1]["psnr"] if result.curve else None)
+            psnr_now = result.curve[-1]["psnr"] if result.curve else None
+            if cfg.seconds is None:
+                progress.update(it, loss=loss, psnr=psnr_now)
+            else:                                  # a time budget: the bar counts seconds
+                progress.update(min(int(result.train_s), int(cfg.seconds)), it=it, loss=loss,
+                                psnr=psnr_now)
         if last:
             break
     return result
