@@ -7,13 +7,16 @@ through the functions below, whatever the field (numpynerf.fields) is:
                   an occupancy grid (rays.clip_to_box); a ray that misses the box has far <= near
     2. samples    t_i stratified on [near, far] (NeRF Eq. 2), pts = o + t d    (rays.py)
                   (+ `importance` depths from a coarse, density-only pass, NeRF Sec. 5.2)
-    3. compact    keep = the flat indices of the samples in occupied cells (`compact`)
+    3. compact    keep = the flat indices of the samples in occupied cells
+                  (RaySamples.occupied: from t one axis at a time, no (n, S, 3) points)
     4. field      sigma_k, c_k = field(pts[keep], d[ray of keep])
-    5. scatter    sigma[keep] = sigma_k, rgb[keep] = c_k; every dropped sample gets sigma = 0
+    5. scatter    into packed slots (Packed): the kept samples of each ray side by side in an
+                  (n, S_max) array, S_max = the most any ray kept, empty slots sigma = 0
     6. volrend    C = sum_i T_i (1 - exp(-sigma_i delta_i)) c_i + T_{S+1} c_bg    (NeRF Eq. 3)
+                  over the packed samples, each with its own delta_i
 
 Dropping a sample is exact: with sigma = 0 it has weight w_i = T_i (1 - e^0) = 0 and leaves T
-unchanged.  The backward retraces the same steps in reverse: volrend_backward gives dL/dsigma
+unchanged -- so is rendering the kept samples packed, without the dropped ones between them.  The backward retraces the same steps in reverse: volrend_backward gives dL/dsigma
 and dL/drgb for every sample; the *gather* dsigma[keep], drgb[keep] is the adjoint of the
 scatter (a dropped sample's gradient goes nowhere: it never reached the field); then
 field.backward.  A ray that misses the box renders as the background and has no gradient.
