@@ -52,8 +52,12 @@ def lower_lr_advice(lr: float) -> str:
     return f"lower the learning rate (e.g. --lr {lr / 10:.3g})"
 
 
-def stall_advice(lr: float) -> str:
-    """What to try when training at learning rate lr stalls."""
+def stall_advice(lr: float, field: str = "mlp") -> str:
+    """What to try when training at learning rate lr stalls (field: 'mlp' or 'voxels')."""
+    if field == "voxels":       # measured: benchmarks/voxel_plateau.py, README "Voxel grids"
+        return (f"a voxel grid needs its learning rate kept up (--lr {lr:g}, --schedule "
+                f"constant: a decayed rate froze the grid 5 dB short); past that it holds what "
+                f"its resolution holds: try a finer last stage of --voxel-schedule")
     return (f"try a lower learning rate (e.g. --lr {lr / 10:g}: too high a rate saturates the "
             f"units and the loss stops moving) or, if {lr:g} is already small, a higher one")
 
@@ -321,7 +325,7 @@ class RunWarnings:
 
     def __init__(self, trainer, emit):
         self.trainer, self.emit, self.seen = trainer, emit, set()
-        self.stall = StallDetector(hint=stall_advice(trainer.cfg.lr))   # judged on iterations done
+        self.stall = StallDetector(hint=stall_advice(trainer.cfg.lr, trainer.cfg.field))   # judged on iterations done
 
     def run_fraction(self) -> float:
         """The share of the run done: of cfg.minutes when the run has a budget, else of iters."""

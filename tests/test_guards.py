@@ -19,7 +19,7 @@ from numpynerf.checkpoint import load_checkpoint
 from numpynerf.field2d import FitConfig, fit_image, synthetic_image
 from numpynerf.guards import (FLOATERS, DeferredInterrupt, NonFiniteGuard, RunWarnings,
                               StallDetector, TrainingDiverged, collapse_check, floaters_check,
-                              floaters_opacity, nonfinite_kind)
+                              floaters_opacity, nonfinite_kind, stall_advice)
 from numpynerf.models import Field2D, NeRFMLP
 from numpynerf.optim import Adam
 from numpynerf.scenes import make_scene, training_scene
@@ -465,3 +465,10 @@ def test_help_lists_the_exit_codes(fit_fox, train_lego, capsys):
             module.parse_args(["--help"])
         text = capsys.readouterr().out
         assert "exit codes:" in text and "3    training diverged" in text and "130" in text
+
+
+def test_the_stall_advice_fits_the_field():
+    assert "lower learning rate" in stall_advice(2e-3)                # an MLP: saturated units
+    voxels = stall_advice(0.1, "voxels")
+    assert "--schedule constant" in voxels and "--voxel-schedule" in voxels
+    assert "lower learning rate" not in voxels                        # that froze the grid
