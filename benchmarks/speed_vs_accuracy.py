@@ -32,8 +32,8 @@ only in R and the colour model.
 The capacity sweeps: the MLP grid runs differ only in width (64/128/256), and the report names
 the smallest model that reaches --target-psnr (default: what the dense model reaches in the
 same budget) and when it gets there; the voxel report names the smallest voxel grid (all voxel
-runs, preset included, by parameters) that reaches what the default MLP ("grid w128
-(default)") reaches in the same run.
+runs, preset included, by parameters) that reaches what the MLP of the cpu preset ("grid
+w128 (cpu preset)") reaches in the same run.
 2D (fox.jpg or matplotlib's sample photo): L x width x learning-rate schedule.
 
 Writes OUT/speed_vs_accuracy.json, OUT/nerf_curves.png (validation PSNR against training
@@ -67,7 +67,7 @@ NERF_CONFIGS = {
     "dense w128, 64 samples": ("cpu-dense", dict(samples=64, rays=2048)),
     "importance 32+32": ("cpu-dense", dict(samples=32, importance=32, rays=2048)),
     "grid w64": ("cpu", dict(width=64, color_width=32)),
-    "grid w128 (default)": ("cpu", {}),
+    "grid w128 (cpu preset)": ("cpu", {}),
     "grid w256": ("cpu", dict(width=256, color_width=128, lr=1e-3, lr_final=3e-4)),
     "grid w128, 200 px": ("cpu", dict(resolution=200)),
     "voxels preset": ("voxels", {}),
@@ -75,8 +75,8 @@ NERF_CONFIGS = {
        for R in (64, 96, 128) for color in ("rgb", "sh")},
 }
 TORCH_CONFIG = "dense w128, 32 samples"             # drawn again as "PyTorch ..." if importable
-CAPACITY = ["grid w64", "grid w128 (default)", "grid w256"]
-MLP_DEFAULT = "grid w128 (default)"                 # its final PSNR: the voxel sweep's target
+CAPACITY = ["grid w64", "grid w128 (cpu preset)", "grid w256"]
+MLP_DEFAULT = "grid w128 (cpu preset)"              # its final PSNR: the voxel sweep's target
 QUICK_NERF = ["dense w128, 32 samples", MLP_DEFAULT, "voxels preset", "voxels 64^3 rgb",
               "voxels 128^3 rgb"]
 VOXEL_STAGE_STEPS = (3, 8)                          # 64^3, then the final R, at these x S steps

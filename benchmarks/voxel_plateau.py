@@ -12,11 +12,9 @@ the others by a margin larger than the noise between variants names the bottlene
 Measured on the checkpoint of the previous voxel preset's 10-minute run (lr 0.1 -> 0.01
 exponential, acc_entropy 0.1: `train_lego.py --preset voxels --schedule exponential
 --lr-final 0.01 --acc-entropy 0.1 --minutes 10`), see README "Voxel grids": the plateau was
-the decayed learning rate, which is why the preset now keeps lr 0.1 constant.  The per-row
-bias correction of SparseAdam does not shrink a rarely touched voxel's step, but its v
-(a running mean of g^2 with b2 = 0.999, decaying only when the row is touched) remembers the
-large gradients of the early steps, so m / sqrt(v) is small late in a run: a decayed lr on
-top leaves the grid all but frozen.
+the decayed learning rate, which is why the preset now keeps lr 0.1 constant.  (Adam moves a
+voxel by about lr whenever a ray touches it, whatever the gradient's scale, and a voxel is
+touched in few of the steps: at lr 0.01 it moves too little in the steps it gets.)
 
 Variants: `--variants "lr=0.01,acc_entropy=0.1;lr=0.1,acc_entropy=0.01"` (settings of
 numpynerf.config.NeRFConfig that do not change the model; ';' between variants).  Writes
@@ -120,11 +118,12 @@ def main(argv=None) -> int:
                 title=f"{args.seconds:g} s more from iteration {meta['iteration']} "
                       f"({meta['train_s']:.0f} s trained)")
     write_json(args.results, {
+        "values": {"seconds": args.seconds, "checkpoint_iteration": meta["iteration"],
+                   "checkpoint_train_s": round(meta["train_s"], 1), "variants": rows},
         "command": " ".join(["python"] + sys.argv), "checkpoint": str(args.checkpoint),
-        "checkpoint_iteration": meta["iteration"], "checkpoint_train_s": meta["train_s"],
         "checkpoint_config": {k: meta["config"][k] for k in
                               ("lr", "lr_final", "schedule", "acc_entropy", "voxel_schedule")},
-        "seconds": args.seconds, "variants": rows, "machine": {"cpu": cpu_model(), "threads": threads_info()}, "load_note": note})
+        "machine": {"cpu": cpu_model(), "threads": threads_info()}, "load_note": note})
     print(f"wrote {args.results}")
     return 0
 

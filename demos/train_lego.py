@@ -1,7 +1,8 @@
 """Train a NeRF of the lego scene on a CPU (the NeRF assignment's Part 2).
 
-    python demos/train_lego.py                     # our CPU configuration, 100 px
+    python demos/train_lego.py                     # voxel grids (the default), 100 px
     python demos/train_lego.py --minutes 10        # a wall-clock budget for training
+    python demos/train_lego.py --preset cpu        # the PE MLP, sized for a CPU (the lesson)
     python demos/train_lego.py --preset cs180      # the assignment's model and batch (slow on a CPU)
     python demos/train_lego.py --resume            # continue OUT/checkpoint.npz exactly
 
@@ -44,7 +45,8 @@ def parse_args(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", help="lego npz (layout of shared/data/README.md) or Blender folder")
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="voxels",
+                   help="voxels (default): explicit voxel grids; cpu: the PE MLP (the assignment)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz with "
                    "its configuration (flags given override it; the model's must match)")
     p.add_argument("--no-video", action="store_true", help="skip the novel-view GIF")

@@ -1,8 +1,9 @@
 """A NeRF run's settings, the presets, and the fingerprints that tie a checkpoint to them.
 
-The dataclass defaults *are* the default preset (`cpu`); every other preset lists only what it
-changes.  `NeRFConfig.preset(name, **overrides)` refuses an unknown preset or setting (a typo
-never passes silently), and the command line of demos/train_lego.py is derived from the fields
+The dataclass defaults *are* the `cpu` preset (the PE MLP); every other preset lists only what
+it changes.  demos/train_lego.py trains `voxels` unless --preset says otherwise.
+`NeRFConfig.preset(name, **overrides)` refuses an unknown preset or setting (a typo never
+passes silently), and the command line of demos/train_lego.py is derived from the fields
 below (`help` and `type` in each field's metadata), so a new setting is one line here.
 """
 from __future__ import annotations
@@ -144,10 +145,11 @@ class NeRFConfig:
 
 # Each preset names only what differs from the defaults above (= the `cpu` preset).
 PRESETS = {
-    # Ours (the default): a right-sized MLP for a 100 px scene on 2 cores and a 128^3 occupancy
-    # grid, refreshed every 16 steps after a 30-step warm-up at 32 samples per ray; then 128
-    # candidate samples per ray, of which ~7 reach the MLP.  A dynamic batch keeps ~65k MLP
-    # points per step (few rays while the early grid is foggy, up to 16384 once it is sharp).
+    # The MLP (the assignment's lesson): a right-sized MLP for a 100 px scene on 2 cores and a
+    # 128^3 occupancy grid, refreshed every 16 steps after a 30-step warm-up at 32 samples per
+    # ray; then 128 candidate samples per ray, of which ~7 reach the MLP.  A dynamic batch keeps
+    # ~65k MLP points per step (few rays while the early grid is foggy, up to 16384 once it is
+    # sharp).
     # lr 2e-3 -> 6e-4 (a decay to 2e-4 within 10 minutes cost 2 dB; see README).
     "cpu": {},
     # The same MLP with dense sampling: 4096 rays x 32 samples, all through the MLP.

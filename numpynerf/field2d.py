@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from .grid2d import GridField2D, level_resolutions
-from .guards import NonFiniteGuard
+from .nan_guard import NonFiniteGuard
 from .losses import image_psnr, mse_backward, mse_forward
 from .models import Field2D
 from .optim import Adam, make_schedule

@@ -25,7 +25,7 @@ from .cameras import intrinsics
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import ARCH_KEYS, NeRFConfig, data_fingerprint
 from .evaluate import render_and_score
-from .guards import NonFiniteGuard, lower_lr_advice
+from .nan_guard import NonFiniteGuard, lower_lr_advice
 from .losses import image_psnr, mse_backward, mse_forward, psnr
 from .models import NeRFMLP
 from .occupancy import OccupancyGrid

@@ -101,7 +101,8 @@ def test_train_lego_takes_the_scene_box_from_the_data_unless_box_is_given(tmp_pa
     scene = make_scene(n_train=3, n_val=1, n_test=1, H=16, W=16, n_samples=16)
     scene["scene_box"] = np.float64(1.25)
     save_scene(tmp_path / "lego.npz", scene)
-    common = ["--data", tmp_path / "lego.npz", "--resolution", 16, "--iters", 2, "--rays", 32,
+    common = ["--data", tmp_path / "lego.npz", "--preset", "cpu", "--resolution", 16,
+              "--iters", 2, "--rays", 32,
               "--samples", 8, "--width", 8, "--trunk-layers", 2, "--skip", 0, "--color-width", 8,
               "--eval-every", 2, "--occupancy", 8]
     for extra, box in [([], 1.25), (["--box", 2.0], 2.0)]:
