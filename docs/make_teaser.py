@@ -3,7 +3,8 @@
     python docs/make_teaser.py
 
 Reads docs/results/fox_fast.json + .png (demos/fit_fox.py --preset fast --results ...) and
-docs/results/lego_10min.json + .png (demos/train_lego.py --minutes 10 --results ...), and
+docs/results/lego_10min.json + .png (demos/train_lego.py --preset cpu --minutes 10 --results
+...: the MLP) and docs/results/voxels_10min.json + .png (--preset voxels, the voxel grid), and
 lays them out with the numbers from the JSON files in the titles.
 """
 from __future__ import annotations
@@ -23,6 +24,8 @@ PANELS = [
                            f"{v['final_psnr']:.2f} dB after {v['train_s']:.0f} s"),
     ("lego_10min", lambda v: f"lego NeRF ({v['field']}), {v['resolution']} px | truth\n"
                              f"{v['final_val_psnr']:.2f} dB after {v['train_s'] / 60:.0f} min"),
+    ("voxels_10min", lambda v: f"lego NeRF ({v['field']}), {v['resolution']} px | truth\n"
+                               f"{v['final_val_psnr']:.2f} dB after {v['train_s'] / 60:.0f} min"),
 ]
 
 
