@@ -68,9 +68,13 @@ def parse_variants(text: str) -> list:
     return variants
 
 
-def continue_run(ckpt_path, scene, settings: dict, seconds: float) -> dict:
-    """Restore the checkpoint, train `seconds` more with `settings` at a constant lr, score."""
-    saved = NeRFConfig().replace(**load_checkpoint(ckpt_path)["meta"]["config"])
+def continue_run(ckpt_path, scene, settings: dict, seconds: float, saved=None) -> dict:
+    """Restore the checkpoint, train `seconds` more with `settings` at a constant lr, score.
+
+    saved: the checkpoint's NeRFConfig when the caller has it (a 128^3 checkpoint is ~350 MB:
+    read it once per variant, in restore, not twice)."""
+    if saved is None:
+        saved = NeRFConfig().replace(**load_checkpoint(ckpt_path)["meta"]["config"])
     cfg = saved.replace(minutes=None, schedule="constant", lr_final=None, **settings)
     tr = Trainer(cfg, scene)
     tr.restore(ckpt_path)
@@ -103,12 +107,13 @@ def main(argv=None) -> int:
     if meta["config"].get("field") != "voxels":
         raise cli.UsageError(f"--checkpoint {args.checkpoint}: not a voxel run "
                              f"(field {meta['config'].get('field')!r})")
+    saved = NeRFConfig().replace(**meta["config"])
     note = load_note()
     scene, origin = data.load_scene(args.data, meta["config"]["resolution"])
     print(origin)
     rows = []
     for settings in variants:
-        rows.append(continue_run(args.checkpoint, scene, settings, args.seconds))
+        rows.append(continue_run(args.checkpoint, scene, settings, args.seconds, saved))
         r = rows[-1]
         print(f"{settings}: {r['val_psnr']:.2f} dB, SSIM {r['val_ssim']:.4f}, {r['steps']} steps",
               flush=True)
