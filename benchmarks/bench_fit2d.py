@@ -4,9 +4,9 @@
     python benchmarks/bench_fit2d.py --preset fast      # the fast preset (its own iterations)
     python benchmarks/bench_fit2d.py --time-only        # ~50 timed steps each, no full training
 
-Presets: numpynerf.field2d.FIT_PRESETS (FitConfig.preset).  Image: images.load_fox (--image,
+Presets: numpynerf.train.fit2d.FIT_PRESETS (FitConfig.preset).  Image: lookup.load_fox (--image,
 else fox.jpg via $NUMPYNERF_DATA or ./data, else a synthetic 512 x 512 image).  The numpy
-side is numpynerf.field2d.fit_image itself; a timing hook in its progress callback gives the
+side is numpynerf.train.fit2d.fit_image itself; a timing hook in its progress callback gives the
 time of every step (evaluation renders are excluded).  If PyTorch is importable the
 same model (same initial parameters), the same pixel batches (same RNG) and the same learning
 rate schedule are trained in PyTorch in the same process, after the numpy run.
@@ -23,14 +23,15 @@ import sys
 import time
 from dataclasses import asdict
 
+import common
 import numpy as np
 
-import common
-from numpynerf import cli, images
-from numpynerf.field2d import FIT_PRESETS, FitConfig, PixelSampler, fit_image
-from numpynerf.losses import image_psnr
-from numpynerf.models import Field2D
-from numpynerf.optim import make_schedule
+from numpynerf.cli import flags as cli
+from numpynerf.data import lookup
+from numpynerf.fields.field2d import Field2D
+from numpynerf.nn.losses import image_psnr
+from numpynerf.nn.optim import make_schedule
+from numpynerf.train.fit2d import FIT_PRESETS, FitConfig, PixelSampler, fit_image
 
 WARMUP = 3               # first steps left out of the per-step median
 
@@ -207,7 +208,7 @@ def print_summary(report: dict, path) -> None:
 def main(argv=None) -> int:
     args = parse_args(argv)
     out = cli.output_dir(args.out, "--out")
-    image, origin = images.load_fox(args.image, fallback="synthetic")
+    image, origin = lookup.load_fox(args.image, fallback="synthetic")
     print(origin)
     cfg = make_config(args)
     threads = common.threads_info()

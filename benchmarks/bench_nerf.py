@@ -11,12 +11,12 @@ grid (trunk 4 x 128): once the grid is sharp ~7 samples per ray reach the MLP, a
 keeps ~65k field points per step.  The timed steps of 'cpu' come right after --warmup steps:
 with the default warm-up they are early steps (32 samples per ray until the first grid refresh
 at step 30; the field sees about as many points per step, the sampling is cheaper); the
-measured rays and field points per step are printed and written.  Data: data.load_scene
+measured rays and field points per step are printed and written.  Data: lookup.load_scene
 (lego_200x200.npz via --data, $NUMPYNERF_DATA or ./data, downsampled to the preset's
 resolution; else, or with --scene synthetic, the built-in scene: a step's cost does not
 depend on the images).
 
-numpy: numpynerf.training.Trainer.step() itself (ray sampling, occupancy compaction,
+numpy: numpynerf.train.trainer.Trainer.step() itself (ray sampling, occupancy compaction,
 micro-batched MLP + volume rendering forward and backward, Adam), `--warmup` untimed steps
 then the median of `--repeats`.  torch: torch_models.TorchRun with the same model shapes
 and initial parameters, the same sampler (RaysData + pipeline.sample_rays, seeded alike),
@@ -40,13 +40,16 @@ import argparse
 import sys
 from dataclasses import asdict
 
-import numpy as np
-
 import common
+import numpy as np
 import step_breakdown
-from numpynerf import cli, data, figures, pipeline
-from numpynerf.config import PRESETS, NeRFConfig
-from numpynerf.training import Trainer
+
+from numpynerf.cli import flags as cli
+from numpynerf.data import lookup
+from numpynerf.eval import figures
+from numpynerf.render import pipeline
+from numpynerf.train.config import PRESETS, NeRFConfig
+from numpynerf.train.trainer import Trainer
 
 
 def parse_args(argv=None):
@@ -134,7 +137,7 @@ def rates(res: dict, per_point: int, candidates: float, peak: float) -> dict:
 def run_numpy(name: str, args) -> tuple[dict, Trainer]:
     """Time Trainer.step() of preset `name`; returns the run's report and the trainer."""
     cfg = NeRFConfig.preset(name)
-    scene, origin = data.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
+    scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
     print(origin)
     trainer = Trainer(cfg, scene)
     layers = common.nerf_layers(trainer.field)
@@ -160,7 +163,7 @@ def run_voxels(name: str, args) -> tuple[dict, Trainer]:
     """Train the voxel preset `name` for --voxel-warmup steps, then time --voxel-steps by
     stage; returns the report (rays, points, ms per stage, peak RSS) and the trainer."""
     cfg = NeRFConfig.preset(name)
-    scene, origin = data.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
+    scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
     print(origin)
     trainer = Trainer(cfg, scene)
     print(f"[{name}] voxels {cfg.voxel_schedule} ({cfg.voxel_color}): {args.voxel_warmup} "

@@ -12,7 +12,7 @@ over samples:
     sort+reduceat argsort idx, np.add.reduceat over runs of equal index, all channels at once;
                   gives the unique touched rows for free
     compact       mark touched rows in a bool mask, number them, np.bincount over the compact
-                  numbers (minlength = touched rows, not R^3) -- numpynerf.voxels.scatter_add
+                  numbers (minlength = touched rows, not R^3) -- numpynerf.fields.interp.scatter_add
 Each adds into a preallocated (R^3, C) float32 gradient, as a field's backward does.
 Indices are drawn like a training batch: rays of `--per-ray` consecutive samples through the
 grid at random places (the access pattern of the real step, not uniform random rows).
@@ -24,13 +24,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import common
 import numpy as np
 
-import common
-from numpynerf import cli
-from numpynerf.voxels import scatter_add, trilinear_corners
+from numpynerf.cli import flags as cli
+from numpynerf.fields.interp import scatter_add, trilinear_corners
 
-# Indices and weights are corner-major, (8, P), as numpynerf.voxels.trilinear_corners gives them.
+# Indices and weights are corner-major, (8, P), as numpynerf.fields.interp.trilinear_corners gives them.
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__,

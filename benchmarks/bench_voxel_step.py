@@ -19,12 +19,12 @@ import argparse
 import time
 from pathlib import Path
 
+import common
 import numpy as np
 
-import common
-from numpynerf import cli
-from numpynerf.optim import Adam, SparseAdam      
-from numpynerf.voxel_field import VoxelField      
+from numpynerf.cli import flags as cli
+from numpynerf.fields.voxels import VoxelField
+from numpynerf.nn.optim import Adam, SparseAdam
 
 MODELS = {"rgb": {}, "sh1": {"degree": 1}}
 
@@ -55,7 +55,8 @@ def touch(field, rows, rng):
 def touched_by_rays(R, share, rng):
     """Rows a batch of short rays touches (8 corners per sample), about `share` of R^3."""
     from bench_scatter import batch_points
-    from numpynerf.voxels import trilinear_corners
+
+    from numpynerf.fields.interp import trilinear_corners
     pts = batch_points(int(share * R ** 3 / 3), 20, rng)         # ~3 new vertices per sample
     return np.unique(trilinear_corners(pts, R, -1.5, 1.5)[0])
 

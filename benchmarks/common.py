@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from numpynerf.loop import train
-from numpynerf.losses import psnr
+from numpynerf.nn.losses import psnr
+from numpynerf.train.loop import train
 
 
 # ---------------------------------------------------------------- timing
@@ -201,7 +201,7 @@ def curve_point(run, val_psnr: float, loss: float) -> dict:
 
 
 def train_scored(run, seconds: float, every_s: float, target=None, log=None):
-    """numpynerf.loop.train for `seconds` of training, scoring all validation views every
+    """numpynerf.train.loop.train for `seconds` of training, scoring all validation views every
     `every_s` training seconds and once more at the end (evaluation time is not counted).
 
     Args:

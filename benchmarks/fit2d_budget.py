@@ -12,7 +12,7 @@ model within every parameter budget and trained with its preset's recipe (FIT_PR
     grid + MLP head          3 levels (R/4, R/2, R) x 2 features -> MLP 1 x 16 (`grid`)
 Each run trains for --seconds of training time (evaluation excluded; the learning-rate
 schedule follows the clock: FitConfig.seconds) and is scored once, on the whole image.
-Image: images.load_fox (--image, else fox.jpg in $NUMPYNERF_DATA or ./data, else a synthetic
+Image: lookup.load_fox (--image, else fox.jpg in $NUMPYNERF_DATA or ./data, else a synthetic
 512 x 512 image).  Writes OUT/budget.json and OUT/budget.png (PSNR against parameters, one
 line per representation); default OUT = outputs/fit2d_budget.
 """
@@ -23,10 +23,13 @@ import sys
 from dataclasses import asdict
 
 import common
-from numpynerf import cli, figures, images
-from numpynerf.encoding import encoded_width
-from numpynerf.field2d import FitConfig, fit_image
-from numpynerf.grid2d import resolutions_for_budget
+
+from numpynerf.cli import flags as cli
+from numpynerf.data import lookup
+from numpynerf.eval import figures
+from numpynerf.fields.grid2d import resolutions_for_budget
+from numpynerf.nn.encoding import encoded_width
+from numpynerf.train.fit2d import FitConfig, fit_image
 
 BUDGETS = (10_000, 30_000, 100_000, 300_000)
 QUICK_BUDGETS = (3_000, 10_000)
@@ -64,7 +67,7 @@ REPRESENTATIONS = {"PE-MLP": sized_mlp, "grid (RGB, no network)": sized_grid("gr
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--image", help="image to fit (default: fox.jpg, see images.load_fox)")
+    p.add_argument("--image", help="image to fit (default: fox.jpg, see lookup.load_fox)")
     p.add_argument("--seconds", type=cli.positive_float,
                    help="training seconds per run (default 60; 3 with --quick)")
     p.add_argument("--budgets", type=cli.positive_int, nargs="+",
@@ -110,7 +113,7 @@ def main(argv=None) -> int:
     budgets = args.budgets or (QUICK_BUDGETS if args.quick else BUDGETS)
     out = cli.output_dir(args.out, "--out")
     note = common.load_note()
-    image, origin = images.load_fox(args.image, fallback="synthetic")
+    image, origin = lookup.load_fox(args.image, fallback="synthetic")
     print(f"{origin}\n{seconds:g} s of training per run")
     print(f"  {'representation':24s} {'budget':>8s} {'params':>8s} {'PSNR':>10s} "
           f"{'s/iter':>14s} {'iterations':>10s}")

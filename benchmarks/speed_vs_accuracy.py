@@ -15,10 +15,10 @@ by PyTorch (torch_models.TorchRun, scored by numpynerf's renderer from a copy of
 The voxel grids (numpynerf.voxel_field): the `voxels` preset as it is, and a sweep of the final
 grid resolution R (64, 96, 128 vertices per side) x the colour model (rgb: 3 channels per
 vertex, sh: spherical harmonics of degree 1, 12 channels), each with the preset's other
-settings.  Every configuration trains through numpynerf.loop.train (common.train_scored) and is
+settings.  Every configuration trains through numpynerf.train.loop.train (common.train_scored) and is
 scored on all validation views at regular points of its training clock and at its end
-(evaluation is not counted).  Scenes come from data.load_scene, the 2D image from
-images.load_fox.  Parameters are counted at the end (field.n_params: for voxels the final
+(evaluation is not counted).  Scenes come from lookup.load_scene, the 2D image from
+lookup.load_fox.  Parameters are counted at the end (field.n_params: for voxels the final
 grids, (1 + channels) R^3).
 
 The voxel stages of the sweep.  The preset's coarse-to-fine schedule is in steps (64^3 at step
@@ -51,13 +51,15 @@ import sys
 import time
 from pathlib import Path
 
+import common
 import matplotlib.pyplot as plt
 
-import common
-from numpynerf import cli, data, figures, images
-from numpynerf.config import NeRFConfig
-from numpynerf.field2d import FitConfig, fit_image
-from numpynerf.training import Trainer
+from numpynerf.cli import flags as cli
+from numpynerf.data import lookup
+from numpynerf.eval import figures
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.fit2d import FitConfig, fit_image
+from numpynerf.train.trainer import Trainer
 
 # name -> (preset, overrides): "cpu" is the default (grid + dynamic batch), "cpu-dense" the
 # same MLP with every sample through it; "voxels" the voxel grids.  final_R is not a setting:
@@ -114,9 +116,9 @@ def nerf_config(name, seconds) -> NeRFConfig:
 
 
 def scene_for(cfg, args, scenes):
-    """The scene at cfg.resolution (data.load_scene), loaded once per resolution."""
+    """The scene at cfg.resolution (lookup.load_scene), loaded once per resolution."""
     if cfg.resolution not in scenes:
-        scene, origin = data.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
+        scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
         print(f"  {origin}")
         scenes[cfg.resolution] = scene
     return scenes[cfg.resolution]
@@ -322,7 +324,7 @@ def parse_args(argv=None):
     p.add_argument("--target-psnr", type=cli.positive_float,
                    help="capacity sweep target (default: the dense model's final PSNR)")
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch dense baseline")
-    p.add_argument("--data", help="lego npz or Blender folder (default: data.load_scene's lookup)")
+    p.add_argument("--data", help="lego npz or Blender folder (default: lookup.load_scene's lookup)")
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
     p.add_argument("--image", help="2D target (default: fox.jpg, else matplotlib's sample photo)")
     p.add_argument("--out", default="outputs/speed_vs_accuracy")
@@ -350,7 +352,7 @@ def run_3d(args) -> tuple[list, object]:
 
 
 def run_2d(args) -> list:
-    image, origin = images.load_fox(args.image)
+    image, origin = lookup.load_fox(args.image)
     print(f"2D: {args.field_seconds:.0f} s of training per configuration; {origin}")
     return [run_field(c, args.field_seconds, image)
             for c in (QUICK_FIELD if args.quick else FIELD_CONFIGS)]

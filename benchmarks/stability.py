@@ -17,14 +17,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from numpynerf.config import NeRFConfig
-from numpynerf.encoding import positional_encoding
-from numpynerf.field2d import FitConfig, fit_image
-from numpynerf.guards import TrainingDiverged, collapse_check, floaters_check, floaters_opacity
-from numpynerf.loop import train
-from numpynerf.losses import image_psnr
-from numpynerf.render import volrend, volrend_backward
-from numpynerf.training import Trainer
+from numpynerf.nn.encoding import positional_encoding
+from numpynerf.nn.losses import image_psnr
+from numpynerf.render.volrend import volrend, volrend_backward
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.fit2d import FitConfig, fit_image
+from numpynerf.train.guards import collapse_check, floaters_check, floaters_opacity
+from numpynerf.train.loop import train
+from numpynerf.train.nan_guard import TrainingDiverged
+from numpynerf.train.trainer import Trainer
 
 
 def classify(psnr: float, baseline: float, first_loss: float, last_loss: float,

@@ -5,13 +5,13 @@
     python benchmarks/stability_map.py --quick --maps voxels    # only the voxel map
 
 2D fit: learning rate x L on a fixed 64x64 crop (width 64, 300 steps, batch 4096).
-NeRF: learning rate x density activation x samples per ray on a small scene (data.load_scene
+NeRF: learning rate x density activation x samples per ray on a small scene (lookup.load_scene
 at 25 px -- lego when found, else the built-in scene -- cut to 8 training views), 300 steps,
-each run through numpynerf.loop.train (stability.run_nerf_cell); collapse (opacity ~0 or ~1
+each run through numpynerf.train.loop.train (stability.run_nerf_cell); collapse (opacity ~0 or ~1
 everywhere) is marked.  Voxels: learning rate x total-variation weight x initial opacity
 (voxel_alpha_init) on the same scene (stability.run_voxel_cell, the `voxels` preset made
 small), one panel per alpha_init; floaters (opacity on the validation view's background,
-guards.floaters_check) are a class of their own.  The 2D crop comes from images.load_fox
+guards.floaters_check) are a class of their own.  The 2D crop comes from lookup.load_fox
 (fox.jpg, else matplotlib's sample photo).  Numerics: float32 vs float64 renderer and PE.
 Writes OUT/stability_map.json and OUT/map_2d.png, OUT/map_nerf.png, OUT/map_voxels.png
 (default OUT = outputs/stability_map), each for the maps asked for.  Seeded: the same
@@ -24,9 +24,11 @@ import sys
 
 import matplotlib.pyplot as plt
 import numpy as np
-
-from numpynerf import cli, data, figures, images
 from stability import numerics_table, run_2d_cell, run_nerf_cell, run_voxel_cell
+
+from numpynerf.cli import flags as cli
+from numpynerf.data import lookup
+from numpynerf.eval import figures
 
 LRS_2D = [1e-4, 1e-3, 1e-2, 3e-2, 1e-1, 1.0]
 LS_2D = [0, 2, 4, 6, 10, 14]
@@ -52,16 +54,16 @@ def map_names(text: str) -> list:
 
 
 def crop_image(flag):
-    """The central 64 x 64 of images.load_fox (fox.jpg, else matplotlib's sample photo)."""
-    img, origin = images.load_fox(flag)
+    """The central 64 x 64 of lookup.load_fox (fox.jpg, else matplotlib's sample photo)."""
+    img, origin = lookup.load_fox(flag)
     print(origin)
     H, W = img.shape[:2]
     return img[H // 2 - 32: H // 2 + 32, W // 2 - 32: W // 2 + 32].copy()   # (64, 64, 3)
 
 
 def small_scene(flag, res=25, views=8):
-    """data.load_scene at `res` px, cut to its first `views` training views and 1 val view."""
-    scene, origin = data.load_scene(flag, res)
+    """lookup.load_scene at `res` px, cut to its first `views` training views and 1 val view."""
+    scene, origin = lookup.load_scene(flag, res)
     print(f"{origin}; {views} training views, 1 validation view")
     for split, n in (("train", views), ("val", 1)):
         scene[f"images_{split}"] = scene[f"images_{split}"][:n]

@@ -13,7 +13,7 @@ import resource
 import time
 from contextlib import contextmanager
 
-from numpynerf import pipeline
+from numpynerf.render import pipeline
 
 
 class StageTimer:

@@ -7,8 +7,8 @@
 The run trains `--preset` (default cpu) with the lr schedule of a `--minutes` run (default 10,
 as `python demos/train_lego.py --minutes 10`) and scores all validation views every `--every`
 seconds of training (evaluation is not counted); it stops at the first score >= target, or at
-`--budget` seconds (numpynerf.loop.train, through common.train_scored).  The speed-up is
-reference seconds / seconds to reach.  Data: data.load_scene at 100 px (lego_200x200.npz via
+`--budget` seconds (numpynerf.train.loop.train, through common.train_scored).  The speed-up is
+reference seconds / seconds to reach.  Data: lookup.load_scene at 100 px (lego_200x200.npz via
 --data, $NUMPYNERF_DATA or ./data; else, or with --scene synthetic, the built-in scene).
 Writes OUT/time_to_psnr.json (default OUT = outputs/time_to_psnr).
 """
@@ -18,9 +18,12 @@ import argparse
 import sys
 
 import common
-from numpynerf import cli, data, figures
-from numpynerf.config import PRESETS, NeRFConfig
-from numpynerf.training import Trainer
+
+from numpynerf.cli import flags as cli
+from numpynerf.data import lookup
+from numpynerf.eval import figures
+from numpynerf.train.config import PRESETS, NeRFConfig
+from numpynerf.train.trainer import Trainer
 
 
 def run_preset(preset, minutes, target, budget_s, every_s, scene):
@@ -65,7 +68,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     out = cli.output_dir(args.out)
     note = common.load_note()                       # before the matmul peak raises the load
-    scene, origin = data.load_scene(args.data, 100, args.scene == "synthetic")
+    scene, origin = lookup.load_scene(args.data, 100, args.scene == "synthetic")
     print(origin)
     peak = common.matmul_peak(2.0)
     print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s")

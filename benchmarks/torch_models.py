@@ -16,7 +16,7 @@ Same layouts as numpynerf:
 The `from_numpy` constructors copy a numpynerf model's parameters (numpy W is (Din, Dout),
 torch's weight is (Dout, Din)), so both start from the same initialisation.  `TorchRun` is a
 whole NeRF run trained by PyTorch, with the step()/iteration/train_s/evaluate() that
-numpynerf.loop.train expects of a run.
+numpynerf.train.loop.train expects of a run.
 """
 from __future__ import annotations
 
@@ -27,13 +27,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from numpynerf.cameras import intrinsics
-from numpynerf.losses import image_psnr
-from numpynerf.optim import make_schedule
-from numpynerf.pipeline import RaySamples, sample_rays
-from numpynerf.rays import RaysData
-from numpynerf.training import build_field, view_settings
-from numpynerf.views import render_view
+from numpynerf.nn.losses import image_psnr
+from numpynerf.nn.optim import make_schedule
+from numpynerf.render.cameras import intrinsics
+from numpynerf.render.pipeline import RaySamples, sample_rays
+from numpynerf.render.rays import RaysData
+from numpynerf.render.views import render_view
+from numpynerf.train.runs import build_field, view_settings
 
 torch.set_num_threads(2)
 
@@ -85,7 +85,7 @@ class Field2DTorch(nn.Module):
 
     @classmethod
     def from_numpy(cls, np_model) -> "Field2DTorch":
-        """A copy of a numpynerf.models.Field2D (same shapes, same parameter values)."""
+        """A copy of a numpynerf.fields.mlp.Field2D (same shapes, same parameter values)."""
         model = cls(np_model.L, np_model.width, np_model.n_hidden)
         np_linears = [layer for layer in np_model.net.layers if "W" in layer.params]
         t_linears = [m for m in model.net if isinstance(m, nn.Linear)]
@@ -130,7 +130,7 @@ class NeRFTorch(nn.Module):
 
     @classmethod
     def from_numpy(cls, m) -> "NeRFTorch":
-        """A copy of a numpynerf.models.NeRFMLP with ReLU density (same shapes and values)."""
+        """A copy of a numpynerf.fields.mlp.NeRFMLP with ReLU density (same shapes and values)."""
         if m.density_activation != "relu":
             raise ValueError("NeRFTorch implements the ReLU density only")
         width = m.head.params["W"].shape[0]          # head = [density | feature] in one Linear
@@ -206,7 +206,7 @@ def set_lr(opt: torch.optim.Optimizer, lr: float) -> None:
 
 
 def make_adam(model: nn.Module, lr: float) -> torch.optim.Adam:
-    """Adam as numpynerf.optim.Adam: betas (0.9, 0.999), eps 1e-8, bias-corrected."""
+    """Adam as numpynerf.nn.optim.Adam: betas (0.9, 0.999), eps 1e-8, bias-corrected."""
     return torch.optim.Adam(model.parameters(), lr=lr, betas=(0.9, 0.999), eps=1e-8)
 
 
@@ -223,7 +223,7 @@ def field2d_step(model: Field2DTorch, opt, coords: np.ndarray, colors: np.ndarra
 @torch.no_grad()
 def render_field(model: Field2DTorch, H: int, W: int, chunk: int = 65536) -> np.ndarray:
     """The whole image (H, W, 3) from the field, at numpynerf's pixel centres."""
-    from numpynerf.field2d import pixel_coords
+    from numpynerf.train.fit2d import pixel_coords
     coords = torch.from_numpy(pixel_coords(H, W))
     out = torch.cat([model(coords[i:i + chunk]) for i in range(0, H * W, chunk)])
     return out.numpy().reshape(H, W, 3)
@@ -233,7 +233,7 @@ def nerf_step(model: NeRFTorch, opt, samples: RaySamples, target: np.ndarray,
               micro_batch: int, background: np.ndarray | None = None) -> float:
     """One Adam step on the batch MSE of rendered colours, as numpynerf's Trainer.step.
 
-    Inputs (numpy float32) as numpynerf.pipeline.sample_rays returns them for N rays: target
+    Inputs (numpy float32) as numpynerf.render.pipeline.sample_rays returns them for N rays: target
     (N, 3), and for the M rays that meet the box samples.hit (M,) their indices, samples.dirs
     (M, 3), samples.pts (M, S, 3), samples.delta (M, S).  Missed rays render as the
     background (a constant loss, no gradient).  The hit rays go through `micro_batch` rays at
@@ -273,9 +273,9 @@ class TorchRun:
     stratified, jittered, clipped to the box when cfg has an occupancy grid) and the lr
     schedule (as Trainer.set_schedule: over cfg.iters steps, or over cfg.minutes of
     training).  PyTorch does the forward, backward and Adam, on every sample (no occupancy
-    grid).  The run keeps its own counters, as a Trainer does, so numpynerf.loop.train drives
+    grid).  The run keeps its own counters, as a Trainer does, so numpynerf.train.loop.train drives
     it; evaluate() copies the weights into the NeRFMLP `field` it owns and renders the views
-    with numpynerf.views.render_view (dense, cfg.samples per ray).
+    with numpynerf.render.views.render_view (dense, cfg.samples per ray).
 
     Args:
         rays, samples: rays per step and samples per ray (default cfg.rays, cfg.samples).

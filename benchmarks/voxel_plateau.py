@@ -17,7 +17,7 @@ voxel by about lr whenever a ray touches it, whatever the gradient's scale, and 
 touched in few of the steps: at lr 0.01 it moves too little in the steps it gets.)
 
 Variants: `--variants "lr=0.01,acc_entropy=0.1;lr=0.1,acc_entropy=0.01"` (settings of
-numpynerf.config.NeRFConfig that do not change the model; ';' between variants).  Writes
+numpynerf.train.config.NeRFConfig that do not change the model; ';' between variants).  Writes
 --results (default outputs/voxel_plateau/voxel_plateau.json).  Data: --data, $NUMPYNERF_DATA
 or ./data (the checkpoint's data: restore refuses another).
 """
@@ -33,11 +33,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import cpu_model, load_note, print_table, threads_info, write_json  # noqa: E402
 
-from numpynerf import cli, data  # noqa: E402
-from numpynerf.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
-from numpynerf.config import NeRFConfig  # noqa: E402
-from numpynerf.loop import train  # noqa: E402
-from numpynerf.training import Trainer  # noqa: E402
+from numpynerf.cli import flags as cli
+from numpynerf.data import lookup
+from numpynerf.train.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
+from numpynerf.train.config import NeRFConfig  # noqa: E402
+from numpynerf.train.loop import train  # noqa: E402
+from numpynerf.train.trainer import Trainer  # noqa: E402
 
 DEFAULT_VARIANTS = ("lr=0.01,acc_entropy=0.1;lr=0.01,acc_entropy=0.01;lr=0.03,acc_entropy=0.01;"
                     "lr=0.1,acc_entropy=0.01;lr=0.3,acc_entropy=0.01")
@@ -55,7 +56,7 @@ def parse_variants(text: str) -> list:
             key = key.strip()
             if not sep or key not in types:
                 raise ValueError(f"--variants {part!r}: {item!r} is not setting=value with a "
-                                 "setting of numpynerf.config.NeRFConfig")
+                                 "setting of numpynerf.train.config.NeRFConfig")
             kind = float if types[key] in (float, type(None)) else types[key]
             try:
                 settings[key] = kind(value)
@@ -109,7 +110,7 @@ def main(argv=None) -> int:
                              f"(field {meta['config'].get('field')!r})")
     saved = NeRFConfig().replace(**meta["config"])
     note = load_note()
-    scene, origin = data.load_scene(args.data, meta["config"]["resolution"])
+    scene, origin = lookup.load_scene(args.data, meta["config"]["resolution"])
     print(origin)
     rows = []
     for settings in variants:

@@ -15,11 +15,14 @@ import argparse
 import sys
 from dataclasses import asdict
 
-from numpynerf import cli, figures, images
-from numpynerf.field2d import FIT_PRESETS, FitConfig, fit_image, make_field
-from numpynerf.grid2d import level_resolutions
-from numpynerf.guards import StallDetector, TrainingDiverged, stall_advice
-from numpynerf.progress import Progress
+from numpynerf.cli import flags as cli
+from numpynerf.data import lookup
+from numpynerf.eval import figures
+from numpynerf.fields.grid2d import level_resolutions
+from numpynerf.train.fit2d import FIT_PRESETS, FitConfig, fit_image, make_field
+from numpynerf.train.guards import StallDetector, stall_advice
+from numpynerf.train.nan_guard import TrainingDiverged
+from numpynerf.train.progress import Progress
 
 EXIT_CODES = """exit codes:
   0    done
@@ -96,7 +99,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     cfg = make_config(args)
     out = cli.output_dir(args.out, "--out")
-    image, origin = images.load_fox(args.image)
+    image, origin = lookup.load_fox(args.image)
     print(origin)
     H, W = image.shape[:2]
     snaps = sorted({max(1, round(cfg.iters * f)) for f in (0.01, 0.05, 0.15, 0.3, 0.6, 1.0)})

@@ -12,9 +12,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from numpynerf import cli, figures, images
-from numpynerf.field2d import FitConfig, fit_image, render_field
-from numpynerf.progress import Progress
+from numpynerf.cli import flags as cli
+from numpynerf.data import lookup
+from numpynerf.eval import figures
+from numpynerf.train.fit2d import FitConfig, fit_image, render_field
+from numpynerf.train.progress import Progress
 
 
 def parse_args(argv=None):
@@ -33,7 +35,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     out = cli.output_dir(args.out, "--out")
-    image, origin = images.load_fox(args.image)
+    image, origin = lookup.load_fox(args.image)
     print(origin)
     H, W = image.shape[:2]
     cells, panels, titles = [], [], []

@@ -9,7 +9,7 @@
 Data: --data (a lego .npz or a Blender scene folder), else $NUMPYNERF_DATA/lego_200x200.npz,
 else data/lego_200x200.npz, else the built-in synthetic scene (numpynerf.scenes).  Writes
 OUT/checkpoint.npz, metrics.json, val_psnr.png, progress.png, rays.png and novel_views.gif
-(default OUT = outputs/train_lego).  Every setting of numpynerf.config.NeRFConfig is a flag.
+(default OUT = outputs/train_lego).  Every setting of numpynerf.train.config.NeRFConfig is a flag.
 Warnings (stalled PSNR, collapsed density, skipped NaN steps) are printed as they are found.
 """
 from __future__ import annotations
@@ -21,15 +21,19 @@ from pathlib import Path
 
 import numpy as np
 
-from numpynerf import cli, data, figures
-from numpynerf.checkpoint import CheckpointError, prev_path
-from numpynerf.config import PRESETS, NeRFConfig
-from numpynerf.guards import DeferredInterrupt, RunWarnings, TrainingDiverged
-from numpynerf.loop import train
-from numpynerf.pipeline import sample_rays
-from numpynerf.progress import Progress
-from numpynerf.training import Trainer, resume_config
-from numpynerf.views import depth_to_image
+from numpynerf.cli import flags as cli
+from numpynerf.data import lookup
+from numpynerf.eval import figures
+from numpynerf.render.pipeline import sample_rays
+from numpynerf.render.views import depth_to_image
+from numpynerf.train.checkpoint import CheckpointError, prev_path
+from numpynerf.train.config import PRESETS, NeRFConfig
+from numpynerf.train.guards import DeferredInterrupt, RunWarnings
+from numpynerf.train.loop import train
+from numpynerf.train.nan_guard import TrainingDiverged
+from numpynerf.train.progress import Progress
+from numpynerf.train.runs import resume_config
+from numpynerf.train.trainer import Trainer
 
 EXIT_CODES = """exit codes:
   0    done
@@ -53,7 +57,7 @@ def parse_args(argv=None):
     p.add_argument("--out", default="outputs/train_lego")
     p.add_argument("--results", metavar="JSON", help="also write the headline numbers to this "
                    "small JSON (and a validation view beside it as .png), e.g. docs/results/...")
-    names = cli.add_config_flags(p.add_argument_group("settings (numpynerf.config.NeRFConfig; "
+    names = cli.add_config_flags(p.add_argument_group("settings (numpynerf.train.config.NeRFConfig; "
                                                       "default: the preset's)"), NeRFConfig)
     args = p.parse_args(argv)
     args.settings = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
@@ -62,7 +66,7 @@ def parse_args(argv=None):
 
 def load_scene(args, cfg: NeRFConfig):
     """The scene at cfg.resolution; the data's own scene box unless --box was given."""
-    scene, origin = data.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
+    scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
                                     cfg.background)
     print(origin)
     if "box" not in args.settings and "box" in scene:
@@ -85,7 +89,7 @@ def build_trainer(args, out: Path) -> Trainer:
     if not ckpt.exists() and not prev_path(ckpt).exists():   # load falls back to .prev
         raise cli.UsageError(f"--resume: no checkpoint at {ckpt}")
     cfg, flags = resume_config(ckpt, args.settings)
-    trainer = Trainer(cfg, data.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
+    trainer = Trainer(cfg, lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
                                            cfg.background)[0])
     try:
         loaded = trainer.restore(ckpt)["path"]
@@ -110,7 +114,7 @@ def resume_command(args, out: Path) -> str:
 
 
 def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
-    """numpynerf.loop.train with the demo's callbacks: progress bar, warnings, checkpoints.
+    """numpynerf.train.loop.train with the demo's callbacks: progress bar, warnings, checkpoints.
 
     Returns 0 when done; 130 after Ctrl-C (the state after the last whole step is saved); 3
     when training diverged (nothing is saved: the last checkpoint is the last good state).

@@ -15,7 +15,7 @@ import sys
 COMMANDS = {"render": "novel views (PNGs and a GIF) of a trained NeRF checkpoint",
             "eval": "PSNR and SSIM of a checkpoint on a split, as the papers report them",
             "export": "the surface of a checkpoint as a coloured point cloud (.ply)"}
-MODULES = {"render": "render_cli", "eval": "eval_cli", "export": "export_cli"}
+MODULES = {"render": "cli.render", "eval": "cli.eval", "export": "cli.export"}
 
 
 def usage() -> str:

@@ -3,7 +3,7 @@ import os
 
 import pytest
 
-from numpynerf.config import NeRFConfig
+from numpynerf.train.config import NeRFConfig
 
 # The settings the small training tests were written for: dense sampling (no occupancy grid),
 # a fixed batch, a constant learning rate.  The defaults (the `cpu` preset) suit a 100 px scene.

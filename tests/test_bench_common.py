@@ -1,6 +1,5 @@
-"""The benchmarks' scored runs: numpynerf.loop.train with a score every K seconds and at the end."""
+"""The benchmarks' scored runs: numpynerf.train.loop.train with a score every K seconds and at the end."""
 import numpy as np
-
 from common import curve_point, train_scored
 
 

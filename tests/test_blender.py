@@ -13,13 +13,13 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 import pytest
+from test_data import expect_error  # tests/ is on sys.path (pytest rootdir)
 
-from numpynerf import blender, scenes
-from numpynerf.blender import (is_blender_folder, load_blender, load_blender_poses,
-                               save_blender)
-from numpynerf.cameras import intrinsics, project
-from numpynerf.data import downsample, load_lego
-from test_data import expect_error                  # tests/ is on sys.path (pytest rootdir)
+from numpynerf.data import blender, scenes
+from numpynerf.data.blender import (is_blender_folder, load_blender, load_blender_poses,
+                                    save_blender)
+from numpynerf.data.npz import downsample, load_lego
+from numpynerf.render.cameras import intrinsics, project
 
 H = W = 32
 # Loading un-premultiplies 8-bit straight colour s8 and alpha a8: s8 a8 / 255^2 differs from the

@@ -4,7 +4,7 @@ import os
 
 import numpy as np
 
-from numpynerf import cache
+from numpynerf.data import cache
 
 
 def test_folder_from_environment(tmp_path, monkeypatch):

@@ -2,9 +2,10 @@
 import numpy as np
 import pytest
 
-from numpynerf.cameras import (get_rays, intrinsics, pixel_to_camera, pixel_to_ray, project,
-                               transform)
-from numpynerf.data import DataError, locate_data_file
+from numpynerf.data.checks import DataError
+from numpynerf.data.lookup import locate_data_file
+from numpynerf.render.cameras import (get_rays, intrinsics, pixel_to_camera, pixel_to_ray, project,
+                                      transform)
 
 
 def random_c2w(rng) -> np.ndarray:

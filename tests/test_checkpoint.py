@@ -20,8 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from numpynerf import checkpoint, cli
-from numpynerf.checkpoint import CheckpointError, load_checkpoint, prev_path, save_checkpoint
+from numpynerf.cli import flags as cli
+from numpynerf.train import checkpoint
+from numpynerf.train.checkpoint import CheckpointError, load_checkpoint, prev_path, save_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY_NERF = ["--scene", "synthetic", "--preset", "cpu-dense", "--resolution", "16", "--rays", "64", "--samples", "8",

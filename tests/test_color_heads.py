@@ -3,8 +3,8 @@ the spherical-harmonics constants against their defining integrals, and the extr
 import numpy as np
 import pytest
 
-from numpynerf.color_heads import MLPHead, RGBHead, SHHead, make_head, sh_basis
-from numpynerf.gradcheck import check_backward, check_params
+from numpynerf.fields.color_heads import MLPHead, RGBHead, SHHead, make_head, sh_basis
+from numpynerf.nn.gradcheck import check_backward, check_params
 
 
 def unit_dirs(n, rng):

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from numpynerf.data import (DataError, downsample, load_lego, load_poses,
-                            locate_data_file, validate_c2ws)
+from numpynerf.data.checks import DataError, validate_c2ws
+from numpynerf.data.lookup import locate_data_file
+from numpynerf.data.npz import downsample, load_lego, load_poses
 
 
 def expect_error(fn, *args, contains=()):

@@ -8,7 +8,7 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from numpynerf.field2d import synthetic_image
+from numpynerf.data.scenes import synthetic_image
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -97,7 +97,7 @@ def test_train_lego_synthetic_writes_everything(tmp_path):
 
 
 def test_train_lego_takes_the_scene_box_from_the_data_unless_box_is_given(tmp_path):
-    from numpynerf.scenes import make_scene, save_scene
+    from numpynerf.data.scenes import make_scene, save_scene
     scene = make_scene(n_train=3, n_val=1, n_test=1, H=16, W=16, n_samples=16)
     scene["scene_box"] = np.float64(1.25)
     save_scene(tmp_path / "lego.npz", scene)

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from numpynerf.encoding import encoded_width, positional_encoding, positional_encoding_backward
-from numpynerf.gradcheck import check_backward
+from numpynerf.nn.encoding import encoded_width, positional_encoding, positional_encoding_backward
+from numpynerf.nn.gradcheck import check_backward
 
 
 @pytest.mark.parametrize("L", [0, 1, 4, 10])

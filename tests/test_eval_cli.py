@@ -8,12 +8,12 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from numpynerf import scenes
 from numpynerf.__main__ import main as numpynerf_main
-from numpynerf.blender import save_blender
-from numpynerf.export import read_ply
-from numpynerf.training import load_field_checkpoint
-from numpynerf.views import render_view
+from numpynerf.data import scenes
+from numpynerf.data.blender import save_blender
+from numpynerf.eval.export import read_ply
+from numpynerf.render.views import render_view
+from numpynerf.train.runs import load_field_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["--preset", "cpu-dense", "--resolution", "16", "--rays", "64", "--samples", "8",
@@ -86,7 +86,8 @@ def test_export_writes_the_surface_as_a_ply_that_reads_back(tmp_path):
     """A field that is opaque everywhere (density bias 50): its surface is the outer shell of
     the sampling grid, R^3 - (R - 2)^3 cells, coloured by the field."""
     from conftest import plain_config
-    from numpynerf.training import Trainer
+
+    from numpynerf.train.trainer import Trainer
     scene = scenes.training_scene(n_train=2, n_val=1, n_test=0, H=8, W=8, n_samples=8)
     trainer = Trainer(plain_config(resolution=8, width=8, trunk_layers=2, skip=0, color_width=4,
                                    density_bias=50.0, box=1.0), scene)

@@ -6,9 +6,9 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from numpynerf.evaluate import compare_figure, print_table, score_views
-from numpynerf.losses import image_psnr, psnr
-from numpynerf.ssim import ssim
+from numpynerf.eval.metrics import compare_figure, print_table, score_views
+from numpynerf.eval.ssim import ssim
+from numpynerf.nn.losses import image_psnr, psnr
 
 
 def views(n=4, size=24, seed=0):

@@ -1,10 +1,10 @@
 """Tests for numpynerf.export: surface points of an analytic sphere, the PLY writer and reader."""
 import numpy as np
 import pytest
+from test_data import expect_error  # tests/ is on sys.path (pytest rootdir)
 
-from numpynerf.export import read_ply, surface_cells, surface_points, write_ply
-from numpynerf.models import NeRFMLP
-from test_data import expect_error                  # tests/ is on sys.path (pytest rootdir)
+from numpynerf.eval.export import read_ply, surface_cells, surface_points, write_ply
+from numpynerf.fields.mlp import NeRFMLP
 
 RADIUS, BOX, RES = 0.8, 1.5, 48
 CELL = 2 * BOX / RES

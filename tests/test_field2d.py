@@ -2,11 +2,12 @@
 import numpy as np
 import pytest
 
-from numpynerf.field2d import (FitConfig, PixelSampler, batch_gradient, fit_image, pixel_coords,
-                              render_field, synthetic_image)
-from numpynerf.gradcheck import check_params
-from numpynerf.losses import image_psnr
-from numpynerf.models import Field2D
+from numpynerf.data.scenes import synthetic_image
+from numpynerf.fields.field2d import Field2D
+from numpynerf.nn.gradcheck import check_params
+from numpynerf.nn.losses import image_psnr
+from numpynerf.train.fit2d import (FitConfig, PixelSampler, batch_gradient, fit_image,
+                                   pixel_coords, render_field)
 
 
 def test_pixel_sampler_pairs_coords_with_colours():
@@ -61,7 +62,10 @@ def test_default_model_shape():
 
 def test_render_in_chunks_equals_one_pass():
     m = Field2D(L=4, width=16, n_hidden=2, seed=0)
-    np.testing.assert_array_equal(render_field(m, 9, 7, chunk=10), render_field(m, 9, 7, chunk=10 ** 6))
+    # Equal up to float32 rounding: BLAS picks its kernel by the matrix size, so a 10-row chunk
+    # and a 63-row one may sum a dot product in another order (seen: 1 ulp at 2 of 189 values).
+    np.testing.assert_allclose(render_field(m, 9, 7, chunk=10), render_field(m, 9, 7, chunk=10 ** 6),
+                               rtol=0, atol=2e-7)
 
 
 def test_small_field_fits_synthetic_image():

@@ -1,13 +1,13 @@
-"""Tests for numpynerf.figures.plot_rays: the two-panel rays figure is written, with and without
+"""Tests for numpynerf.eval.figures.plot_rays: the two-panel rays figure is written, with and without
 the occupancy mask, for the demo's call and for a chosen camera."""
 import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from numpynerf import figures
-from numpynerf.cameras import get_rays, intrinsics
-from numpynerf.poses import random_poses
-from numpynerf.rays import sample_along_rays
+from numpynerf.eval import figures
+from numpynerf.render.cameras import get_rays, intrinsics
+from numpynerf.render.poses import random_poses
+from numpynerf.render.rays import sample_along_rays
 
 
 @pytest.fixture(scope="module")

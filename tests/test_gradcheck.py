@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from numpynerf.gradcheck import GradcheckError, check_backward, check_params
-from numpynerf.layers import linear_backward, linear_forward
+from numpynerf.nn.gradcheck import GradcheckError, check_backward, check_params
+from numpynerf.nn.layers import linear_backward, linear_forward
 
 
 def test_right_backward_passes_full_and_projected():

@@ -9,12 +9,12 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from numpynerf.field2d import (FIT_PRESETS, FitConfig, batch_gradient, fit_image, make_field,
-                               synthetic_image)
-from numpynerf.gradcheck import check_params
-from numpynerf.grid2d import (GridField2D, bilinear_corners, count_params, level_resolutions,
-                              resolutions_for_budget)
-from numpynerf.voxels import gather
+from numpynerf.data.scenes import synthetic_image
+from numpynerf.fields.grid2d import (GridField2D, bilinear_corners, count_params,
+                                     level_resolutions, resolutions_for_budget)
+from numpynerf.fields.interp import gather
+from numpynerf.nn.gradcheck import check_params
+from numpynerf.train.fit2d import FIT_PRESETS, FitConfig, batch_gradient, fit_image, make_field
 
 ROOT = Path(__file__).resolve().parent.parent
 

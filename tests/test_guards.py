@@ -13,19 +13,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from numpynerf import cli, figures, scenes
-from numpynerf.checkpoint import load_checkpoint
-from numpynerf.field2d import FitConfig, fit_image, synthetic_image
-from numpynerf.guards import (FLOATERS, DeferredInterrupt, NonFiniteGuard, RunWarnings,
-                              StallDetector, TrainingDiverged, collapse_check, floaters_check,
-                              floaters_opacity, nonfinite_kind, stall_advice)
-from numpynerf.models import Field2D, NeRFMLP
-from numpynerf.optim import Adam
-from numpynerf.scenes import make_scene, training_scene
-from numpynerf.training import Trainer
-from numpynerf.views import render_view
 from conftest import plain_config
+
+from numpynerf.cli import flags as cli
+from numpynerf.data import scenes
+from numpynerf.data.scenes import make_scene, synthetic_image, training_scene
+from numpynerf.eval import figures
+from numpynerf.fields.field2d import Field2D
+from numpynerf.fields.mlp import NeRFMLP
+from numpynerf.nn.optim import Adam
+from numpynerf.render.views import render_view
+from numpynerf.train.checkpoint import load_checkpoint
+from numpynerf.train.fit2d import FitConfig, fit_image
+from numpynerf.train.guards import (FLOATERS, DeferredInterrupt, RunWarnings, StallDetector,
+                                    collapse_check, floaters_check, floaters_opacity, stall_advice)
+from numpynerf.train.nan_guard import NonFiniteGuard, TrainingDiverged, nonfinite_kind
+from numpynerf.train.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -2,9 +2,9 @@
 import imageio.v3 as iio
 import numpy as np
 import pytest
+from test_data import expect_error  # tests/ is on sys.path (pytest rootdir)
 
-from numpynerf.images import load_image, sample_image_path
-from test_data import expect_error                  # tests/ is on sys.path (pytest rootdir)
+from numpynerf.data.images import load_image, sample_image_path
 
 
 def write(tmp_path, name, array):
@@ -82,7 +82,7 @@ def test_sample_image_is_a_colour_photo():
 
 # ------------------------------------------------------- load_rgba, composite (Blender folders)
 def test_load_rgba_keeps_alpha(tmp_path):
-    from numpynerf.images import load_rgba
+    from numpynerf.data.images import load_rgba
     rgba = np.random.default_rng(1).integers(0, 256, (4, 6, 4), dtype=np.uint8)
     np.testing.assert_allclose(load_rgba(write(tmp_path, "a.png", rgba)), rgba / 255.0, atol=1e-7)
     rgb = load_rgba(write(tmp_path, "b.png", rgba[..., :3]))            # no alpha: opaque
@@ -93,7 +93,7 @@ def test_load_rgba_keeps_alpha(tmp_path):
 
 
 def test_composite_is_the_box_filter_of_the_composite():
-    from numpynerf.images import composite
+    from numpynerf.data.images import composite
     rgba = np.random.default_rng(2).uniform(0, 1, (6, 4, 4)).astype(np.float32)
     b = np.array([0.1, 0.6, 1.0], np.float32)
     full = composite(rgba, b)                                           # (6, 4, 3)
@@ -106,7 +106,7 @@ def test_composite_is_the_box_filter_of_the_composite():
 
 @pytest.mark.parametrize("bad", [(0, 0), (0, 0, 1.5), "white", (np.nan, 0, 0), -0.1, None])
 def test_check_background(bad):
-    from numpynerf.images import check_background
+    from numpynerf.data.images import check_background
     np.testing.assert_array_equal(check_background(1), [1, 1, 1])
     np.testing.assert_array_equal(check_background((0, 0.5, 1)), [0, 0.5, 1])
     expect_error(check_background, bad, contains=("background", repr(bad)))

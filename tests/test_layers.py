@@ -5,8 +5,8 @@ Each test draws its inputs from its own seeded generator, so no test depends on 
 import numpy as np
 import pytest
 
-from numpynerf import layers as L
-from numpynerf.gradcheck import check_backward, check_params
+from numpynerf.nn import layers as L
+from numpynerf.nn.gradcheck import check_backward, check_params
 
 
 def away_from_zero(shape, rng):

@@ -2,8 +2,8 @@ import warnings
 
 import numpy as np
 
-from numpynerf.gradcheck import check_backward
-from numpynerf.losses import image_psnr, mse_backward, mse_forward, psnr
+from numpynerf.nn.gradcheck import check_backward
+from numpynerf.nn.losses import image_psnr, mse_backward, mse_forward, psnr
 
 
 def test_grad_mse():

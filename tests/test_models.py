@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from numpynerf.gradcheck import check_params
-from numpynerf.models import NeRFMLP
+from numpynerf.fields.mlp import NeRFMLP
+from numpynerf.nn.gradcheck import check_params
 
 
 def test_assignment_architecture():

@@ -1,15 +1,14 @@
 """Empty-space skipping: the grid, compaction/scatter, early termination, importance sampling."""
 import numpy as np
 import pytest
-
-from numpynerf.cameras import get_rays, intrinsics
-from numpynerf.occupancy import OccupancyGrid
-from numpynerf.rays import ray_box_interval
-from numpynerf.rays import sample_pdf
-from numpynerf.poses import look_at
-from numpynerf.scenes import SceneField
-from numpynerf.views import render_rays
 from conftest import plain_config
+
+from numpynerf.data.scenes import SceneField
+from numpynerf.render.cameras import get_rays, intrinsics
+from numpynerf.render.occupancy import OccupancyGrid
+from numpynerf.render.poses import look_at
+from numpynerf.render.rays import ray_box_interval, sample_pdf
+from numpynerf.render.views import render_rays
 
 
 def ball_density(pts):
@@ -118,7 +117,7 @@ def test_skipping_and_termination_keep_accuracy_and_save_work():
 
 def test_mlp_slices_do_not_change_the_render(monkeypatch):
     """views runs the field FIELD_POINTS points at a time (speed); the pixels must not depend on it."""
-    from numpynerf import pipeline
+    from numpynerf.render import pipeline
     o, d = view_rays()
     whole = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 32, importance=8)
     monkeypatch.setattr(pipeline, "FIELD_POINTS", 37)
@@ -138,8 +137,8 @@ def test_early_termination_alone_is_nearly_exact():
 
 def test_compaction_scatter_matches_dense_training_step():
     """With every cell occupied, the compacted step equals the dense step exactly."""
-    from numpynerf.training import Trainer
-    from numpynerf.scenes import training_scene
+    from numpynerf.data.scenes import training_scene
+    from numpynerf.train.trainer import Trainer
     scene = training_scene(n_train=4, n_val=1, n_test=1, H=16, W=16, n_samples=32)
     cfg = dict(resolution=16, rays=64, samples=16, width=16, trunk_layers=2, skip=0, color_width=8)
     dense = Trainer(plain_config(**cfg), scene)
@@ -179,7 +178,7 @@ def test_sample_pdf_many_rays_vectorised_equals_loop():
 
 @pytest.fixture(scope="module")
 def small_scene():
-    from numpynerf.scenes import training_scene
+    from numpynerf.data.scenes import training_scene
     scene = training_scene(n_train=8, n_val=1, n_test=2, H=24, W=24, n_samples=32)
     return scene
 
@@ -188,7 +187,7 @@ def test_dynamic_batch_keeps_the_mlp_points_per_step_near_the_target(small_scene
     """points_per_step: rays per step = target / (MLP samples per ray of the last step), at
     most cfg.rays (and at least 256): the MLP's work per step stays near the target while the
     samples per ray change (8 in the warm-up, 32 candidates after it, fewer as cells empty)."""
-    from numpynerf.training import Trainer
+    from numpynerf.train.trainer import Trainer
     cfg = dict(resolution=24, rays=4096, samples=32, warmup_samples=8, width=16, trunk_layers=2, skip=0,
                color_width=8, occupancy=16, occupancy_warmup=3, occupancy_every=1, points_per_step=4000,
                density_activation="softplus", occupancy_threshold=0.3, lr=5e-3)
@@ -210,8 +209,8 @@ def test_dynamic_batch_keeps_the_mlp_points_per_step_near_the_target(small_scene
 
 def test_grid_and_importance_train_save_resume_and_render(small_scene, tmp_path):
     """The options end to end: train with grid + importance, checkpoint, resume, render CLI."""
-    from numpynerf.render_cli import main as render_main
-    from numpynerf.training import Trainer
+    from numpynerf.cli.render import main as render_main
+    from numpynerf.train.trainer import Trainer
     cfg = dict(resolution=24, rays=256, samples=16, importance=8, width=32, trunk_layers=2, skip=0,
                color_width=16, occupancy=16, occupancy_warmup=4, occupancy_every=2, lr=5e-3,
                density_activation="softplus", occupancy_threshold=0.3,   # high: empties cells early

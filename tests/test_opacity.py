@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from numpynerf.gradcheck import check_backward
-from numpynerf.opacity import acc_entropy
-from numpynerf.render import volrend, volrend_backward
+from numpynerf.nn.gradcheck import check_backward
+from numpynerf.render.volrend import volrend, volrend_backward
+from numpynerf.train.priors import acc_entropy
 
 
 def test_entropy_values_and_signs():

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from numpynerf.optim import Adam, make_schedule
+from numpynerf.nn.optim import Adam, make_schedule
 
 
 def test_adam_matches_hand_computed_reference():
@@ -76,7 +76,7 @@ class GridStub:
 
 
 def test_sparse_adam_touched_everywhere_is_dense_adam_bit_for_bit():
-    from numpynerf.optim import SparseAdam
+    from numpynerf.nn.optim import SparseAdam
     sparse_field, dense_field = GridStub(), GridStub()
     sparse = SparseAdam(sparse_field, lr=make_schedule("cosine", 0.1, 0.01, 7))
     dense = Adam(dense_field.params, dense_field.grads, lr=make_schedule("cosine", 0.1, 0.01, 7))
@@ -95,7 +95,7 @@ def test_sparse_adam_touched_everywhere_is_dense_adam_bit_for_bit():
 
 
 def test_sparse_adam_leaves_untouched_rows_alone_and_corrects_bias_per_row():
-    from numpynerf.optim import SparseAdam
+    from numpynerf.nn.optim import SparseAdam
     field = GridStub(R=3, C=2, dtype=np.float64)
     opt = SparseAdam(field, lr=0.05)
     rows_g = field.params["g"].reshape(27, 2)
@@ -118,7 +118,7 @@ def test_sparse_adam_leaves_untouched_rows_alone_and_corrects_bias_per_row():
 
 
 def test_sparse_adam_state_round_trip_and_reset():
-    from numpynerf.optim import SparseAdam
+    from numpynerf.nn.optim import SparseAdam
     a_field, b_field = GridStub(seed=2), GridStub(seed=2)
     a = SparseAdam(a_field, lr=0.1)
     rng = np.random.default_rng(3)
@@ -152,7 +152,7 @@ def test_sparse_adam_state_round_trip_and_reset():
 
 
 def test_sparse_adam_dense_lr_applies_to_the_dense_arrays_only():
-    from numpynerf.optim import SparseAdam
+    from numpynerf.nn.optim import SparseAdam
     field = GridStub(R=2, C=1, dtype=np.float64)
     start = {k: v.copy() for k, v in field.params.items()}
     for g in field.grads.values():

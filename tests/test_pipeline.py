@@ -3,15 +3,15 @@ float64 against finite differences; rays that miss the box; the background; chun
 import numpy as np
 import pytest
 
-from numpynerf import pipeline
-from numpynerf.gradcheck import check_params
-from numpynerf.losses import mse_backward, mse_forward
-from numpynerf.models import NeRFMLP
-from numpynerf.occupancy import OccupancyGrid
-from numpynerf.pipeline import render_batch, render_batch_backward
-from numpynerf.poses import look_at
-from numpynerf.scenes import SceneField
-from numpynerf.cameras import get_rays, intrinsics
+from numpynerf.data.scenes import SceneField
+from numpynerf.fields.mlp import NeRFMLP
+from numpynerf.nn.gradcheck import check_params
+from numpynerf.nn.losses import mse_backward, mse_forward
+from numpynerf.render import pipeline, volrend
+from numpynerf.render.cameras import get_rays, intrinsics
+from numpynerf.render.occupancy import OccupancyGrid
+from numpynerf.render.pipeline import render_batch, render_batch_backward
+from numpynerf.render.poses import look_at
 
 
 def some_rays(rng, n=12, dtype=np.float64):
@@ -91,7 +91,7 @@ def test_missed_rays_get_the_background_and_hit_rays_composite_it():
     assert len(missed) == 3
     np.testing.assert_array_equal(colour[missed], np.broadcast_to(bg, (3, 3)))
     np.testing.assert_array_equal(black[missed], 0)
-    acc = pipeline.volrend(*_dense(o[cache["hit"]], d[cache["hit"]], kw))[0]["acc"]
+    acc = volrend.volrend(*_dense(o[cache["hit"]], d[cache["hit"]], kw))[0]["acc"]
     np.testing.assert_allclose(colour[cache["hit"]],
                                black[cache["hit"]] + (1 - acc)[:, None] * bg, atol=1e-6)
 
@@ -108,7 +108,7 @@ def _dense(o, d, kw):
 def test_views_and_training_render_the_same_pixels(occupied):
     """views.render_rays (chunks, groups, early termination off) and render_batch share the
     sampler, the compaction and the scatter: without jitter they give the same colours."""
-    from numpynerf.views import render_rays
+    from numpynerf.render.views import render_rays
     rng = np.random.default_rng(6)
     c2w = look_at(np.array([2.5, -2.5, 2.0]))
     o, d = get_rays(12, 12, intrinsics(16.0, 12, 12), c2w)
@@ -140,13 +140,13 @@ def test_packed_rendering_equals_rendering_every_sample_with_the_dropped_at_zero
     occupied = grid.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
     assert 0 < occupied.mean() < 1
     sigma = np.where(occupied, sigma, 0.0)
-    out, v_cache = pipeline.volrend(sigma, colours, s.delta)
+    out, v_cache = volrend.volrend(sigma, colours, s.delta)
     np.testing.assert_allclose(rgb[s.hit], out["rgb"], rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(cache["acc"], out["acc"], rtol=1e-12, atol=1e-12)
     assert cache["volrend"][0].shape[1] < kw["n_samples"]          # rendered packed
     g = rng.normal(size=(len(o), 3))
-    packed_grads = pipeline.volrend_backward(g[s.hit], cache["volrend"])[0]
-    dense_grads = pipeline.volrend_backward(g[s.hit], v_cache)[0]
+    packed_grads = volrend.volrend_backward(g[s.hit], cache["volrend"])[0]
+    dense_grads = volrend.volrend_backward(g[s.hit], v_cache)[0]
     packed = cache["field"][1]
     np.testing.assert_allclose(packed.take(packed_grads), dense_grads.reshape(-1)[packed.keep],
                                rtol=1e-10, atol=1e-12)

@@ -5,8 +5,9 @@ import re
 import numpy as np
 import pytest
 
-from numpynerf.field2d import FitConfig, fit_image, synthetic_image
-from numpynerf.progress import Progress, format_value
+from numpynerf.data.scenes import synthetic_image
+from numpynerf.train.fit2d import FitConfig, fit_image
+from numpynerf.train.progress import Progress, format_value
 
 NAN = re.compile(r"nan", re.IGNORECASE)
 

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from numpynerf.cameras import get_rays, intrinsics
-from numpynerf.rays import RaysData, deltas, sample_along_rays
+from numpynerf.render.cameras import get_rays, intrinsics
+from numpynerf.render.rays import RaysData, deltas, sample_along_rays
 
 M, H, W = 3, 4, 5
 

@@ -11,12 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from numpynerf.cameras import get_rays, intrinsics
-from numpynerf.fields import Field
-from numpynerf.gradcheck import check_backward
-from numpynerf.poses import look_at
-from numpynerf.render import volrend, volrend_backward
-from numpynerf.views import render_view
+from numpynerf.fields.base import Field
+from numpynerf.nn.gradcheck import check_backward
+from numpynerf.render.cameras import get_rays, intrinsics
+from numpynerf.render.poses import look_at
+from numpynerf.render.views import render_view
+from numpynerf.render.volrend import volrend, volrend_backward
 
 
 def make_inputs(N=3, S=6, seed=0, opaque=True):

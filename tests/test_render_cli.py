@@ -6,13 +6,14 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 import pytest
-
-from numpynerf import cli, scenes
-from numpynerf.checkpoint import save_checkpoint
-from numpynerf.cli import background_color
-from numpynerf.render_cli import load_model, main
-from numpynerf.training import Trainer
 from conftest import plain_config
+
+from numpynerf.cli import flags as cli
+from numpynerf.cli.flags import background_color
+from numpynerf.cli.render import load_model, main
+from numpynerf.data import scenes
+from numpynerf.train.checkpoint import save_checkpoint
+from numpynerf.train.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parent.parent
 N_POSES = 3
@@ -174,7 +175,7 @@ def test_module_without_a_known_command_prints_usage_and_exits_2(args):
 
 
 def test_an_interrupted_render_keeps_its_finished_frames(inputs, tmp_path, monkeypatch, capsys):
-    import numpynerf.render_cli as render_cli
+    from numpynerf.cli import render as render_cli
     calls = []
 
     def render_twice_then_interrupt(*args, **kwargs):

@@ -2,11 +2,12 @@
 import numpy as np
 import pytest
 
-from numpynerf import poses, scenes
-from numpynerf.cameras import get_rays, intrinsics, project
-from numpynerf.data import load_lego
-from numpynerf.rays import deltas, sample_along_rays
-from numpynerf.render import volrend
+from numpynerf.data import scenes
+from numpynerf.data.npz import load_lego
+from numpynerf.render import poses
+from numpynerf.render.cameras import get_rays, intrinsics, project
+from numpynerf.render.rays import deltas, sample_along_rays
+from numpynerf.render.volrend import volrend
 
 H = W = 32
 N_TRAIN, N_VAL, N_TEST = 6, 2, 60

@@ -1,12 +1,13 @@
 """benchmarks/speed_vs_accuracy.py: a tiny --quick run, MLP and voxel grids side by side."""
 import json
 
-import numpy as np
-
 import common
+import numpy as np
 import speed_vs_accuracy as sva
-from numpynerf import data, figures
-from numpynerf.scenes import training_scene
+
+from numpynerf.data import lookup
+from numpynerf.data.scenes import training_scene
+from numpynerf.eval import figures
 
 
 def test_budget_schedule_scales_the_stages_with_the_budget_and_ends_at_final_R():
@@ -23,7 +24,7 @@ def test_budget_schedule_scales_the_stages_with_the_budget_and_ends_at_final_R()
 
 def test_quick_run_reports_voxels_beside_the_mlp(tmp_path, monkeypatch):
     scene = training_scene(n_train=4, n_val=2, n_test=1, H=12, W=12, n_samples=16)
-    monkeypatch.setattr(data, "load_scene", lambda *a, **k: (scene, "tiny synthetic scene"))
+    monkeypatch.setattr(lookup, "load_scene", lambda *a, **k: (scene, "tiny synthetic scene"))
     monkeypatch.setattr(common, "matmul_peak", lambda seconds: {"gflops": 1.0})
     image = tmp_path / "tiny.png"
     figures.save_png(image, np.random.default_rng(0).random((16, 16, 3)).astype(np.float32))

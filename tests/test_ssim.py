@@ -3,7 +3,7 @@ per-window loop (the definition)."""
 import numpy as np
 import pytest
 
-from numpynerf.ssim import K1, K2, WINDOW, gaussian_window, ssim, ssim_map
+from numpynerf.eval.ssim import K1, K2, WINDOW, gaussian_window, ssim, ssim_map
 
 C1, C2 = K1 ** 2, K2 ** 2
 

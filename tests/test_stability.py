@@ -1,8 +1,8 @@
 """A tiny stability map: the cells that must train train, the ones that must fail are detected."""
 import pytest
-
-from numpynerf.field2d import synthetic_image
 from stability import classify, numerics_table, run_2d_cell, run_nerf_cell, run_voxel_cell
+
+from numpynerf.data.scenes import synthetic_image
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +33,7 @@ def test_bad_2d_cells_are_detected_with_a_diagnosis(crop, lr):
 
 
 def tiny_scene():
-    from numpynerf.scenes import training_scene
+    from numpynerf.data.scenes import training_scene
     scene = training_scene(n_train=16, n_val=1, n_test=0, H=32, W=32, n_samples=32)
     return scene
 
@@ -48,7 +48,7 @@ def test_nerf_cells(crop):
 
 @pytest.fixture(scope="module")
 def voxel_scene():
-    from numpynerf.scenes import training_scene
+    from numpynerf.data.scenes import training_scene
     return training_scene(n_train=8, n_val=1, n_test=0, H=24, W=24, n_samples=32)
 
 

@@ -3,12 +3,12 @@ import time
 import types
 
 import numpy as np
-
 import step_breakdown
-from numpynerf import pipeline
-from numpynerf.config import NeRFConfig
-from numpynerf.scenes import training_scene
-from numpynerf.training import Trainer
+
+from numpynerf.data.scenes import training_scene
+from numpynerf.render import pipeline, volrend
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.trainer import Trainer
 
 
 def test_a_stage_excludes_the_wrapped_stages_it_calls():
@@ -32,9 +32,9 @@ def test_voxel_step_breakdown_covers_the_step_and_leaves_nothing_patched():
     trainer = Trainer(cfg, scene)
     for _ in range(3):
         trainer.step()
-    functions = (pipeline.sample_rays, pipeline.volrend, pipeline.RaySamples.occupied)
+    functions = (pipeline.sample_rays, volrend.volrend, pipeline.RaySamples.occupied)
     res = step_breakdown.breakdown(trainer, 3)
-    assert (pipeline.sample_rays, pipeline.volrend, pipeline.RaySamples.occupied) == functions
+    assert (pipeline.sample_rays, volrend.volrend, pipeline.RaySamples.occupied) == functions
     assert "step" not in vars(trainer.opt) and "check" not in vars(trainer.guard)
     ms = res["ms_per_step"]
     for stage in ("occupancy test", "gather + colour (field forward)", "volrend",

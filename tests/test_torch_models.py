@@ -5,11 +5,12 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-import torch_models as tm                                       # noqa: E402
-from numpynerf.loop import train                                # noqa: E402
-from numpynerf.scenes import training_scene                     # noqa: E402
-from numpynerf.training import Trainer                          # noqa: E402
-from conftest import plain_config                               # noqa: E402
+import torch_models as tm  # noqa: E402
+from conftest import plain_config  # noqa: E402
+
+from numpynerf.data.scenes import training_scene  # noqa: E402
+from numpynerf.train.loop import train  # noqa: E402
+from numpynerf.train.trainer import Trainer  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +51,7 @@ def test_first_step_loss_is_the_trainers(scene, grid, background):
 
 @pytest.mark.parametrize("schedule", [{}, dict(schedule="exponential", lr_final=2e-4, iters=30)])
 def test_loop_trains_it_in_step_with_the_trainer(scene, schedule):
-    """Driven by numpynerf.loop.train, in 16-ray chunks, it follows the Trainer's losses step
+    """Driven by numpynerf.train.loop.train, in 16-ray chunks, it follows the Trainer's losses step
     by step (same rays, samples, lr schedule and Adam; only float32 rounding differs), and
     evaluate() scores a copy of its weights as the Trainer scores its own."""
     cfg = small_config(samples=16, **schedule)

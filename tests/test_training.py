@@ -1,11 +1,11 @@
 """NeRF training on a tiny synthetic scene: it learns, and checkpoint -> resume is exact."""
 import numpy as np
 import pytest
-
-from numpynerf.checkpoint import CheckpointError
-from numpynerf.scenes import training_scene
-from numpynerf.training import Trainer
 from conftest import plain_config
+
+from numpynerf.data.scenes import training_scene
+from numpynerf.train.checkpoint import CheckpointError
+from numpynerf.train.trainer import Trainer
 
 
 @pytest.fixture(scope="module")

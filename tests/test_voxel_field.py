@@ -1,13 +1,13 @@
-"""Tests for numpynerf.voxel_field.VoxelField: the whole forward/backward against finite
+"""Tests for numpynerf.fields.voxels.VoxelField: the whole forward/backward against finite
 differences w.r.t. every parameter (float64), the post-activated density and its shift, the
 touched-row bookkeeping, chunks, extremes, TV through regularize, upsampling and pruning."""
 import numpy as np
 import pytest
 
-from numpynerf.gradcheck import check_params
-from numpynerf.occupancy import OccupancyGrid
-from numpynerf.voxel_field import VoxelField, density_shift
-from numpynerf.voxels import total_variation
+from numpynerf.fields.interp import total_variation
+from numpynerf.fields.voxels import VoxelField, density_shift
+from numpynerf.nn.gradcheck import check_params
+from numpynerf.render.occupancy import OccupancyGrid
 
 BOX = 1.5
 MODELS = [("rgb", {}), ("sh", {"degree": 1}), ("sh", {"degree": 2}),

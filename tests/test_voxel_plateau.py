@@ -1,11 +1,11 @@
 """benchmarks/voxel_plateau.py: variants parsed with clear errors; a checkpoint continued."""
 import numpy as np
 import pytest
-
 import voxel_plateau
-from numpynerf.config import NeRFConfig
-from numpynerf.scenes import training_scene
-from numpynerf.training import Trainer
+
+from numpynerf.data.scenes import training_scene
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.trainer import Trainer
 
 
 def test_variants_are_typed_and_bad_ones_are_named():

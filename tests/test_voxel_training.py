@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from numpynerf.__main__ import main as numpynerf_main
-from numpynerf.config import NeRFConfig
-from numpynerf.scenes import training_scene
-from numpynerf.training import Trainer, load_field_checkpoint
+from numpynerf.data.scenes import training_scene
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.runs import load_field_checkpoint
+from numpynerf.train.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -96,7 +97,7 @@ def test_train_lego_preset_voxels_end_to_end(tmp_path):
 def test_the_guard_undoes_a_bad_voxel_update_to_its_last_copy(scene):
     """A grid's good state is copied every SPARSE_GUARD_EVERY accepted steps (the rows changed
     since); inf written by an update is undone to that copy, rows touched since included."""
-    from numpynerf.training import SPARSE_GUARD_EVERY
+    from numpynerf.train.trainer import SPARSE_GUARD_EVERY
     trainer = Trainer(small(voxel_schedule="8:0"), scene)
     for _ in range(SPARSE_GUARD_EVERY):
         trainer.step()

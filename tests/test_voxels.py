@@ -9,10 +9,10 @@ import itertools
 import numpy as np
 import pytest
 
-from numpynerf.gradcheck import check_backward, check_params
-from numpynerf.voxels import (as_rows, box_max, gather, grid_resolution, resample,
-                              scatter_add, total_variation, touched_rows, trilinear_backward,
-                              trilinear_corners, trilinear_forward)
+from numpynerf.fields.interp import (as_rows, box_max, gather, grid_resolution, resample,
+                                     scatter_add, total_variation, touched_rows,
+                                     trilinear_backward, trilinear_corners, trilinear_forward)
+from numpynerf.nn.gradcheck import check_backward, check_params
 
 LO, HI = -1.5, 1.5
 

@@ -28,9 +28,9 @@ from functools import cached_property
 
 import numpy as np
 
-from .rays import (bin_edges, clip_to_box, deltas, points_on_rays, sample_pdf,
-                   stratified_depths)
-from .render import volrend, volrend_backward
+from numpynerf.render.rays import (bin_edges, clip_to_box, deltas, points_on_rays, sample_pdf,
+                                   stratified_depths)
+from numpynerf.render.volrend import volrend, volrend_backward
 
 FIELD_POINTS = 8192   # points per field call: an MLP's activations stay in cache (~2x faster)
 

@@ -9,7 +9,7 @@ functions; the layer classes below call them.  A layer object holds a `params` d
     dx = layer.backward(dy, cache)        # *adds* dL/dparam into layer.grads
 
 `backward` only adds into `grads` (so a parameter used twice gets the sum) and never changes
-`params` -- only the optimiser does (`numpynerf.optim.Adam.step`).
+`params` -- only the optimiser does (`numpynerf.nn.optim.Adam.step`).
 
 Speed: the pairs accept `out=` buffers, and the classes can reuse their buffers between calls
 (`reuse=True`, the default inside `Sequential`), so a training step allocates no large

@@ -16,12 +16,12 @@ import dataclasses
 
 import numpy as np
 
-from .checkpoint import CheckpointError, load_checkpoint
-from .config import NeRFConfig
-from .models import NeRFMLP
-from .occupancy import OccupancyGrid
-from .optim import Adam, SparseAdam
-from .voxel_field import VoxelField
+from numpynerf.fields.mlp import NeRFMLP
+from numpynerf.fields.voxels import VoxelField
+from numpynerf.nn.optim import Adam, SparseAdam
+from numpynerf.render.occupancy import OccupancyGrid
+from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
+from numpynerf.train.config import NeRFConfig
 
 
 def build_field(cfg: NeRFConfig):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from numpynerf.cameras import get_rays
+from numpynerf.render.cameras import get_rays
 
 
 class RaysData:

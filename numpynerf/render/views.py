@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cameras import get_rays, intrinsics
-from .pipeline import Packed, field_forward, pack, sample_rays
-from .render import volrend
+from numpynerf.render.cameras import get_rays, intrinsics
+from numpynerf.render.pipeline import Packed, field_forward, pack, sample_rays
+from numpynerf.render.volrend import volrend
 
 
 def composite(field, s, occupancy=None, t_stop=1e-4, group=16):
@@ -60,7 +60,7 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
     """Render N rays without jitter, `chunk` rays at a time.
 
     Args:
-        field: numpynerf.fields.Field (forward(pts, dirs) -> sigma, rgb, cache).
+        field: numpynerf.fields.base.Field (forward(pts, dirs) -> sigma, rgb, cache).
         rays_o, rays_d: (N, 3) float32.   near, far: scalars or (N,) arrays.
         background: None (black) or (3,) colour.
         occupancy: optional OccupancyGrid;  box: clip rays to [-box, box]^3 (None: no clip).

@@ -4,7 +4,7 @@
 
 The scene box [-b, b]^3 is sampled at the centres of R^3 cells; a cell whose opacity
 1 - exp(-sigma h) crosses --threshold and that has an empty neighbour is a surface point,
-coloured by the field (numpynerf.export.surface_points).  With an occupancy grid in the
+coloured by the field (numpynerf.eval.export.surface_points).  With an occupancy grid in the
 checkpoint, points in its empty cells are not evaluated (sigma = 0 there, as in rendering).
 MeshLab, Blender (File > Import > PLY) and CloudCompare open the file.
 """
@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import argparse
 
-from . import cli
-from .export import surface_points, write_ply
-from .pipeline import compact, density_at
-from .render_cli import load_model
+from numpynerf.cli import flags as cli
+from numpynerf.cli.render import load_model
+from numpynerf.eval.export import surface_points, write_ply
+from numpynerf.render.pipeline import compact, density_at
 
 
 class SkipEmpty:

@@ -103,8 +103,8 @@ def command(parse_args, action, argv) -> int:
 
 def run(main) -> int:
     """Call main(); turn expected failures into one line on stderr and an exit code."""
-    from .checkpoint import CheckpointError
-    from .data import DataError
+    from numpynerf.data.checks import DataError
+    from numpynerf.train.checkpoint import CheckpointError
     try:
         return main()
     except (DataError, UsageError, CheckpointError) as e:

@@ -20,8 +20,8 @@ import signal
 
 import numpy as np
 
-from .nan_guard import (NonFiniteGuard, TrainingDiverged, first_nonfinite,
-                        lower_lr_advice, nonfinite_kind)
+from numpynerf.train.nan_guard import (NonFiniteGuard, TrainingDiverged, first_nonfinite,
+                                       lower_lr_advice, nonfinite_kind)
 
 
 def stall_advice(lr: float, field: str = "mlp") -> str:

@@ -22,11 +22,14 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from . import cli, data, figures
-from .checkpoint import CheckpointError
-from .progress import Progress
-from .training import load_field_checkpoint, view_settings
-from .views import depth_to_image, render_view
+from numpynerf.cli import flags as cli
+from numpynerf.data import checks
+from numpynerf.data import npz as data
+from numpynerf.eval import figures
+from numpynerf.render.views import depth_to_image, render_view
+from numpynerf.train.checkpoint import CheckpointError
+from numpynerf.train.progress import Progress
+from numpynerf.train.runs import load_field_checkpoint, view_settings
 
 POSES_RESOLUTION = 200     # a pose file's focal is in pixels of a 200 x 200 image (as lego's)
 
@@ -76,7 +79,7 @@ def load_pose_file(path):
     Returns c2ws (N, 4, 4) float32, focal (px), width (the image width that focal is for).
     """
     if str(path).lower().endswith(".json"):
-        from .blender import load_blender_poses
+        from numpynerf.data.blender import load_blender_poses
         return load_blender_poses(path)
     c2ws, focal = data.load_poses(path)
     return c2ws, focal, POSES_RESOLUTION
@@ -133,8 +136,8 @@ def render(args) -> int:
     field, cfg, occupancy = load_model(args.checkpoint)
     try:
         c2ws, focal, width = load_pose_file(args.poses)
-    except data.DataError as e:                          # it names the file and the key
-        raise data.DataError(f"--poses {e}") from None
+    except checks.DataError as e:                          # it names the file and the key
+        raise checks.DataError(f"--poses {e}") from None
     out = cli.output_dir(args.out, "--out")
     res = args.resolution or cfg.resolution
     view = view_settings(cfg, res, res, focal * res / width, occupancy)

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .encoding import encoded_width, positional_encoding
-from .layers import Linear, LinearCat, ReLU, Sequential, Sigmoid, sigmoid
+from numpynerf.nn.encoding import encoded_width, positional_encoding
+from numpynerf.nn.layers import Linear, LinearCat, ReLU, Sequential, Sigmoid, sigmoid
 
 # Real spherical harmonics (the constants of Plenoxels / PlenOctrees), d = (x, y, z) unit:
 #   Y_0 = 1 / (2 sqrt(pi))                                        = 0.28209...
@@ -90,7 +90,7 @@ class MLPHead:
         features: C, channels of the feature grid.   hidden: width of the hidden layer.
         L_d: frequencies of gamma(d) (0: d itself).
     Parameters: 'in.Wa' (C, hidden), 'in.Wb' (3(2 L_d + 1), hidden), 'in.b', 'out.0.W'
-    (hidden, 3), 'out.0.b' -- PyTorch's default initialisation (numpynerf.layers.Linear).
+    (hidden, 3), 'out.0.b' -- PyTorch's default initialisation (numpynerf.nn.layers.Linear).
     """
 
     def __init__(self, features: int = 12, hidden: int = 64, L_d: int = 2, seed: int = 0,

@@ -25,11 +25,11 @@ from collections import namedtuple
 
 import numpy as np
 
-from numpynerf import views
-from numpynerf.cameras import get_rays, intrinsics
-from numpynerf.fields import Field
-from numpynerf.poses import random_poses, sphere_poses
-from numpynerf.rays import ray_box_interval
+from numpynerf.fields.base import Field
+from numpynerf.render import views
+from numpynerf.render.cameras import get_rays, intrinsics
+from numpynerf.render.poses import random_poses, sphere_poses
+from numpynerf.render.rays import ray_box_interval
 
 SIGMA_MAX = 50.0          # density inside a primitive
 SHARPNESS = 100.0         # 1 / length: sigma goes from 12% to 88% over 4 / SHARPNESS = 0.04
@@ -277,3 +277,17 @@ def training_scene(**kwargs) -> dict:
     scene["H"], scene["W"] = scene["images_val"].shape[1:3] if len(scene["images_val"]) else (
         kwargs.get("H", 100), kwargs.get("W", 100))
     return scene
+
+
+def synthetic_image(H: int = 64, W: int = 64) -> np.ndarray:
+    """A synthetic target: smooth colour gradients, a sharp-edged disc and a stripe band.
+
+    Returns (H, W, 3) float32 in [0, 1].  Used by the tests and when no photo is available.
+    """
+    y, x = np.meshgrid(np.linspace(0, 1, H), np.linspace(0, 1, W), indexing="ij")   # (H, W)
+    img = np.stack([x, y, 0.5 + 0.5 * np.sin(2 * np.pi * (x + y))], axis=-1)       # (H, W, 3)
+    disc = (x - 0.35) ** 2 + (y - 0.4) ** 2 < 0.2 ** 2
+    img[disc] = [0.9, 0.2, 0.1]
+    band = (np.abs(y - 0.8) < 0.06) & (np.floor(x * 8) % 2 == 0)
+    img[band] = [0.05, 0.05, 0.3]
+    return img.astype(np.float32)

@@ -37,9 +37,9 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from numpynerf import cache as disk_cache
-from numpynerf.data import DataError, validate_c2ws
-from numpynerf.images import check_background, composite, load_rgba
+from numpynerf.data import cache as disk_cache
+from numpynerf.data.checks import DataError, validate_c2ws
+from numpynerf.data.images import check_background, composite, load_rgba
 
 FLIP_YZ = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL camera axes <-> OpenCV camera axes
 SPLITS = ("train", "val", "test")

@@ -16,10 +16,12 @@ import argparse
 
 import numpy as np
 
-from . import cli, data, figures
-from .evaluate import compare_figure, print_table, render_and_score
-from .render_cli import load_model
-from .training import view_settings
+from numpynerf.cli import flags as cli
+from numpynerf.cli.render import load_model
+from numpynerf.data import checks, lookup
+from numpynerf.eval import figures
+from numpynerf.eval.metrics import compare_figure, print_table, render_and_score
+from numpynerf.train.runs import view_settings
 
 
 def parse_args(argv):
@@ -42,7 +44,7 @@ def split_of(scene: dict, split: str, where: str):
     """(images, c2ws) of the split, or DataError saying why there are none."""
     images = scene.get(f"images_{split}")
     if images is None or len(images) == 0:
-        raise data.DataError(f"--split {split}: {where} has no {split} images (a lego .npz has "
+        raise checks.DataError(f"--split {split}: {where} has no {split} images (a lego .npz has "
                              "only val images; a Blender folder needs transforms_test.json)")
     return images, scene[f"c2ws_{split}"]
 
@@ -51,7 +53,7 @@ def evaluate(args) -> int:
     field, cfg, occupancy = load_model(args.checkpoint)
     res = args.resolution or cfg.resolution
     background = cfg.background if args.background is None else args.background
-    scene, origin = data.load_scene(args.data, res, background=background)
+    scene, origin = lookup.load_scene(args.data, res, background=background)
     print(origin)
     images, c2ws = split_of(scene, args.split, origin.split("  ")[0].removeprefix("data: "))
     k = len(images) if args.views is None else min(args.views, len(images))
@@ -75,7 +77,7 @@ def evaluate(args) -> int:
 
 
 def _render(field, c2w, view):
-    from .views import render_view
+    from numpynerf.render.views import render_view
     return render_view(field, np.asarray(c2w), **view)
 
 

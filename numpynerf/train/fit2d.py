@@ -13,11 +13,11 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from .grid2d import GridField2D, level_resolutions
-from .nan_guard import NonFiniteGuard
-from .losses import image_psnr, mse_backward, mse_forward
-from .models import Field2D
-from .optim import Adam, make_schedule
+from numpynerf.fields.field2d import Field2D
+from numpynerf.fields.grid2d import GridField2D, level_resolutions
+from numpynerf.nn.losses import image_psnr, mse_backward, mse_forward
+from numpynerf.nn.optim import Adam, make_schedule
+from numpynerf.train.nan_guard import NonFiniteGuard
 
 
 def pixel_coords(H: int, W: int, dtype=np.float32) -> np.ndarray:
@@ -210,17 +210,3 @@ def _evaluate(result: FitResult, it: int, loss: float, image, keep: bool, stall)
     message = None if stall is None else stall.feed(it, result.curve[-1]["psnr"])
     if message:
         result.diagnoses.append(message)
-
-
-def synthetic_image(H: int = 64, W: int = 64) -> np.ndarray:
-    """A synthetic target: smooth colour gradients, a sharp-edged disc and a stripe band.
-
-    Returns (H, W, 3) float32 in [0, 1].  Used by the tests and when no photo is available.
-    """
-    y, x = np.meshgrid(np.linspace(0, 1, H), np.linspace(0, 1, W), indexing="ij")   # (H, W)
-    img = np.stack([x, y, 0.5 + 0.5 * np.sin(2 * np.pi * (x + y))], axis=-1)       # (H, W, 3)
-    disc = (x - 0.35) ** 2 + (y - 0.4) ** 2 < 0.2 ** 2
-    img[disc] = [0.9, 0.2, 0.1]
-    band = (np.abs(y - 0.8) < 0.06) & (np.floor(x * 8) % 2 == 0)
-    img[band] = [0.05, 0.05, 0.3]
-    return img.astype(np.float32)

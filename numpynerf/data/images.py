@@ -17,7 +17,7 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from .data import DataError, _check_file, _to_unit_float
+from numpynerf.data.checks import DataError, _check_file, _to_unit_float
 
 
 def sample_image_path() -> Path:
@@ -138,24 +138,3 @@ def composite(rgba: np.ndarray, background, factor: int = 1) -> np.ndarray:
     b = np.broadcast_to(np.asarray(background, dtype=np.float32), (3,))
     out = pa[:3] + (1 - pa[3]) * b[:, None, None]                        # (3, h, w)
     return np.ascontiguousarray(np.moveaxis(out, 0, -1))                 # (h, w, 3)
-
-
-def load_fox(flag=None, fallback: str = "photo"):
-    """The 2D lesson's image: the --image flag, else fox.jpg ($NUMPYNERF_DATA, ./data).
-
-    Without fox.jpg: fallback "photo" takes matplotlib's sample photo (sample_image_path),
-    "synthetic" a made-up 512 x 512 image (field2d.synthetic_image), for benchmarks that must
-    not depend on matplotlib's data.
-    Returns:
-        image: (H, W, 3) float32 in [0, 1].
-        origin: one line saying which image it is, for the user.
-    """
-    from .data import locate_data_file
-    path, source = locate_data_file("fox.jpg", flag, "--image")
-    if path is not None:
-        return load_image(path), f"image: {path}  [{source}]"
-    if fallback == "synthetic":
-        from .field2d import synthetic_image
-        return synthetic_image(512, 512), "image: synthetic 512 x 512 (no fox.jpg found)"
-    path = sample_image_path()
-    return load_image(path), f"image: {path}  [matplotlib's sample data (no fox.jpg found)]"

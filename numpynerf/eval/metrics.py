@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
-from numpynerf.figures import _save_fig, plt
-from numpynerf.losses import image_psnr
-from numpynerf.ssim import ssim
+from numpynerf.eval.figures import _save_fig, plt
+from numpynerf.eval.ssim import ssim
+from numpynerf.nn.losses import image_psnr
 
 
 def _check_views(preds, truths):

@@ -112,7 +112,7 @@ def copy_rows(dst: np.ndarray, src: np.ndarray, rows: np.ndarray) -> None:
 class SparseAdam(Adam):
     """Adam that updates only the grid rows a step touched (lazy Adam), densely the rest.
 
-    A voxel field (numpynerf.voxel_field.VoxelField) lists in `field.touched` the vertices that
+    A voxel field (numpynerf.fields.voxels.VoxelField) lists in `field.touched` the vertices that
     received a gradient since its last zero_grad.  For the arrays named in field.sparse_keys,
     viewed as (rows, channels) over their first three axes, only those rows are read and
     written: m, v, the parameter and a per-row step count t_v.  Every other array (a colour

@@ -29,11 +29,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .color_heads import make_head
-from .fields import Field
-from .layers import sigmoid
-from .voxels import (box_max, gather, resample, sum_rows, total_variation, touched_rows,
-                     trilinear_corners)
+from numpynerf.fields.base import Field
+from numpynerf.fields.color_heads import make_head
+from numpynerf.fields.interp import (box_max, gather, resample, sum_rows, total_variation,
+                                     touched_rows, trilinear_corners)
+from numpynerf.nn.layers import sigmoid
 
 
 def density_shift(alpha_init: float, delta: float) -> float:

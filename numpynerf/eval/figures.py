@@ -13,9 +13,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")            # files only, no screen needed
-import imageio.v3 as iio         # noqa: E402
+import imageio.v3 as iio  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np               # noqa: E402
+import numpy as np  # noqa: E402
 
 
 def _atomic(path, write, suffix):

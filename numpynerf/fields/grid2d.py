@@ -34,9 +34,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fields import Field
-from .layers import Sigmoid, mlp, sigmoid_backward, sigmoid_forward
-from .voxels import gather, sum_rows
+from numpynerf.fields.base import Field
+from numpynerf.fields.interp import gather, sum_rows
+from numpynerf.nn.layers import Sigmoid, mlp, sigmoid_backward, sigmoid_forward
 
 
 def level_resolutions(levels: int, coarsest: int, finest: int) -> list:

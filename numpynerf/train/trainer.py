@@ -14,7 +14,7 @@ the counters -- is in the checkpoint, so a resumed run continues bit-identically
 NonFiniteGuard (numpynerf.nan_guard) stands between backward and Adam: a step with a NaN/inf
 loss or gradient is skipped and undone; three in a row raise TrainingDiverged.  What a
 configuration builds (field, optimiser, occupancy grid) and how a checkpoint becomes a field
-again: numpynerf.runs.
+again: numpynerf.train.runs.
 """
 from __future__ import annotations
 
@@ -22,19 +22,20 @@ import time
 
 import numpy as np
 
-from .cameras import intrinsics
-from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from .config import ARCH_KEYS, NeRFConfig, data_fingerprint
-from .evaluate import render_and_score
-from .losses import image_psnr, mse_backward, mse_forward, psnr
-from .nan_guard import NonFiniteGuard, lower_lr_advice
-from .opacity import acc_entropy
-from .optim import make_schedule
-from .pipeline import FIELD_POINTS, render_batch, render_batch_backward
-from .rays import RaysData
-from .runs import (background_of, build_field, build_occupancy, build_optimizer,
-                   load_field_checkpoint, load_run_state, resume_config, view_settings)
-from .views import render_view
+from numpynerf.eval.metrics import render_and_score
+from numpynerf.nn.losses import image_psnr, mse_backward, mse_forward, psnr
+from numpynerf.nn.optim import make_schedule
+from numpynerf.render.cameras import intrinsics
+from numpynerf.render.pipeline import FIELD_POINTS, render_batch, render_batch_backward
+from numpynerf.render.rays import RaysData
+from numpynerf.render.views import render_view
+from numpynerf.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from numpynerf.train.config import ARCH_KEYS, NeRFConfig, data_fingerprint
+from numpynerf.train.nan_guard import NonFiniteGuard, lower_lr_advice
+from numpynerf.train.priors import acc_entropy
+from numpynerf.train.runs import (background_of, build_field, build_occupancy, build_optimizer,
+                                  load_field_checkpoint, load_run_state, resume_config,
+                                  view_settings)
 
 # A voxel grid's good state is copied every 16 accepted steps (the rows changed since): every
 # step, the copy of ~100k touched rows x 40 floats cost 45 ms, a sixth of a 128^3 step.

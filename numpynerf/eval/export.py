@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from numpynerf.data import DataError
-from numpynerf.figures import _atomic
+from numpynerf.data.checks import DataError
+from numpynerf.eval.figures import _atomic
 
 PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
