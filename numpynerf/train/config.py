@@ -11,18 +11,15 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+
+from numpynerf.settings import setting as _setting
 
 ARCH_KEYS = {"mlp": ("field", "width", "trunk_layers", "skip", "color_width", "L_x", "L_d",
                      "density_activation", "occupancy"),
              "voxels": ("field", "voxel_schedule", "voxel_color", "box", "occupancy")}
-
-
-def _setting(default, help: str, kind: str | None = None, choices=None):
-    """A dataclass field with its command-line help; kind names a numpynerf.cli type."""
-    return field(default=default, metadata={"help": help, "kind": kind, "choices": choices})
 
 
 @dataclass(frozen=True)
