@@ -27,6 +27,20 @@ def make_schedule(kind: str, lr0: float, lr_final: float | None = None, total: i
     raise ValueError(f"unknown learning-rate schedule {kind!r}: use constant, exponential or cosine")
 
 
+
+def budget_schedule(kind: str, lr0: float, lr_final: float | None, iters: int | None = None,
+                    seconds: float | None = None, clock=None):
+    """lr(t) over a run's budget: `iters` steps, or, with `seconds`, the training clock.
+
+    With a time budget the decay follows clock() (the training seconds so far, evaluation
+    excluded), lr = schedule(min(1, clock() / seconds)): however fast the steps get, the
+    decay ends when the budget does.  A run given in steps stays deterministic.
+    """
+    if seconds is None:
+        return make_schedule(kind, lr0, lr_final, iters or 1)
+    by_fraction = make_schedule(kind, lr0, lr_final, 1)
+    return lambda t: by_fraction(min(1.0, clock() / seconds))
+
 class Adam:
     """Adam over a dict of parameter arrays, updated in place.
 
