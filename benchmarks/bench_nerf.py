@@ -85,8 +85,7 @@ def parse_args(argv=None):
 
 def describe(cfg: NeRFConfig) -> str:
     """A preset's training step in words."""
-    net = (f"trunk {cfg.trunk_layers} x {cfg.width}, skip {cfg.skip}, colour width "
-           f"{cfg.color_width}")
+    net = cfg.kind.banner(cfg.model)
     if cfg.occupancy and cfg.points_per_step:
         batch = (f"dynamic batch of up to {cfg.rays} rays x {cfg.samples} candidate samples "
                  f"(~{cfg.points_per_step} field points per step), {cfg.occupancy}^3 grid")
@@ -166,7 +165,7 @@ def run_voxels(name: str, args) -> tuple[dict, Trainer]:
     scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
     print(origin)
     trainer = Trainer(cfg, scene)
-    print(f"[{name}] voxels {cfg.voxel_schedule} ({cfg.voxel_color}): {args.voxel_warmup} "
+    print(f"[{name}] {cfg.kind.banner(cfg.model)}: {args.voxel_warmup} "
           f"training steps, then {args.voxel_steps} timed by stage ...", flush=True)
     for _ in range(args.voxel_warmup):
         trainer.step()

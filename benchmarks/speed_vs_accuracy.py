@@ -2,8 +2,8 @@
 
     python benchmarks/speed_vs_accuracy.py             # all of it: ~45 min on 2 cores
     python benchmarks/speed_vs_accuracy.py --quick     # ~5 min: QUICK_NERF (dense and default
-                                                       # MLP, voxel preset, voxels 64^3 and
-                                                       # 128^3 rgb) at 30 s, two 2D fits
+                                                       # MLP, voxel preset, voxels 65^3 and
+                                                       # 129^3 rgb) at 30 s, two 2D fits
     python benchmarks/speed_vs_accuracy.py --quick --seconds 3 --field-seconds 2
                                                        # a check that it runs (the scoring of
                                                        # all val views still takes minutes)
@@ -13,7 +13,7 @@ The MLP: dense sampling vs the occupancy grid vs hierarchical sampling, MLP widt
 32/64 samples, 100 and 200 px, and -- when torch is importable -- the same dense model trained
 by PyTorch (torch_models.TorchRun, scored by numpynerf's renderer from a copy of its weights).
 The voxel grids (numpynerf.voxel_field): the `voxels` preset as it is, and a sweep of the final
-grid resolution R (64, 96, 128 vertices per side) x the colour model (rgb: 3 channels per
+grid resolution R (65, 97, 129 vertices per side) x the colour model (rgb: 3 channels per
 vertex, sh: spherical harmonics of degree 1, 12 channels), each with the preset's other
 settings.  Every configuration trains through numpynerf.train.loop.train (common.train_scored) and is
 scored on all validation views at regular points of its training clock and at its end
@@ -21,10 +21,12 @@ scored on all validation views at regular points of its training clock and at it
 lookup.load_fox.  Parameters are counted at the end (field.n_params: for voxels the final
 grids, (1 + channels) R^3).
 
-The voxel stages of the sweep.  The preset's coarse-to-fine schedule is in steps (64^3 at step
-800, 128^3 at 2000: tuned for runs of minutes): a run of seconds reaches 128^3 late or never.
-The sweep's runs go 32^3 -> 64^3 at step 3 S -> R at step 8 S for a budget of S seconds
-(budget_schedule): at 100 px a step costs ~0.02 s at 32^3 and ~0.03-0.07 s at 64^3 on 2 cores
+The voxel stages of the sweep.  The preset's coarse-to-fine schedule is in steps (65^3 at step
+800, 129^3 at 2000: tuned for runs of minutes): a run of seconds reaches 129^3 late or never.
+The sweep's runs go 33^3 -> 65^3 at step 3 S -> R at step 8 S for a budget of S seconds
+(budget_schedule; nested sizes, so each upsampling keeps the field: a final R that the
+65-lattice does not divide, 97, follows 33^3 directly at step 3 S): at 100 px a step costs
+~0.02 s at 33^3 and ~0.03-0.07 s at 65^3 on 2 cores
 (rgb to sh), so the final grid arrives after a fifth to two fifths of the budget and trains
 for the rest -- still before the end on a machine twice as slow.  The runs of the sweep differ
 only in R and the colour model.
@@ -74,14 +76,14 @@ NERF_CONFIGS = {
     "grid w128, 200 px": ("cpu", dict(resolution=200)),
     "voxels preset": ("voxels", {}),
     **{f"voxels {R}^3 {color}": ("voxels", dict(voxel_color=color, final_R=R))
-       for R in (64, 96, 128) for color in ("rgb", "sh")},
+       for R in (65, 97, 129) for color in ("rgb", "sh")},
 }
 TORCH_CONFIG = "dense w128, 32 samples"             # drawn again as "PyTorch ..." if importable
 CAPACITY = ["grid w64", "grid w128 (cpu preset)", "grid w256"]
 MLP_DEFAULT = "grid w128 (cpu preset)"              # its final PSNR: the voxel sweep's target
-QUICK_NERF = ["dense w128, 32 samples", MLP_DEFAULT, "voxels preset", "voxels 64^3 rgb",
-              "voxels 128^3 rgb"]
-VOXEL_STAGE_STEPS = (3, 8)                          # 64^3, then the final R, at these x S steps
+QUICK_NERF = ["dense w128, 32 samples", MLP_DEFAULT, "voxels preset", "voxels 65^3 rgb",
+              "voxels 129^3 rgb"]
+VOXEL_STAGE_STEPS = (3, 8)                          # 65^3, then the final R, at these x S steps
 FIELD_CONFIGS = [dict(L=L, width=w, schedule=s, lr=1e-2, lr_final=1e-4 if s == "cosine" else None)
                  for L in (6, 12) for w in (128, 256) for s in ("constant", "cosine")]
 QUICK_FIELD = [dict(L=10, width=256, schedule="constant", lr=1e-2, lr_final=None),
@@ -91,11 +93,15 @@ FIELD_EVALS = 10                                    # 2D: whole-image scores per
 
 
 def budget_schedule(final_R: int, seconds: float) -> str:
-    """The voxel_schedule of a sweep run of `seconds` (module docstring): 32^3 from step 0,
-    64^3 from step 3 S, final_R from step 8 S (a final_R of 64 stops at 64^3)."""
-    at_64, at_final = (max(1, round(k * seconds)) for k in VOXEL_STAGE_STEPS)
-    stages = [(32, 0), (64, at_64)] + ([(final_R, max(at_final, at_64 + 1))]
-                                       if final_R > 64 else [])
+    """The voxel_schedule of a sweep run of `seconds` (module docstring): 33^3 from step 0,
+    65^3 from step 3 S, final_R from step 8 S (a final_R of 65 stops at 65^3; one that is
+    not nested in the 65-lattice goes from 33^3 to final_R at step 3 S)."""
+    at_65, at_final = (max(1, round(k * seconds)) for k in VOXEL_STAGE_STEPS)
+    if final_R != 65 and (final_R - 1) % 64:
+        stages = [(33, 0), (final_R, at_65)]
+    else:
+        stages = [(33, 0), (65, at_65)] + ([(final_R, max(at_final, at_65 + 1))]
+                                           if final_R > 65 else [])
     return ",".join(f"{R}:{step}" for R, step in stages)
 
 
@@ -111,8 +117,7 @@ def overrides_of(name, seconds) -> tuple[str, dict]:
 def nerf_config(name, seconds) -> NeRFConfig:
     """The settings of NERF_CONFIGS[name], with an lr schedule over `seconds` of training."""
     preset, overrides = overrides_of(name, seconds)
-    return NeRFConfig.preset(preset, **overrides, iters=10 ** 9, checkpoint_every=10 ** 9,
-                             minutes=seconds / 60)
+    return NeRFConfig.preset(preset, **overrides, minutes=seconds / 60)
 
 
 def scene_for(cfg, args, scenes):
@@ -133,7 +138,7 @@ def summary(name, run, curve, label=None, framework=None):
           f"  {run.field.n_params} params", flush=True)
     config = {"preset": preset, **overrides}
     if run.cfg.field == "voxels":
-        config["voxel_schedule"] = run.cfg.voxel_schedule
+        config["voxel_schedule"] = run.cfg.model.voxel_schedule
     report = {"name": label, "field": run.cfg.field, "config": config,
               "params": run.field.n_params, "effective_samples_per_ray": round(spr, 2),
               "iterations": run.iteration, "train_s": curve[-1]["train_s"],

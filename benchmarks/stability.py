@@ -68,7 +68,7 @@ def run_2d_cell(image, lr, L, width=64, iters=300, batch=4096, seed=0) -> dict:
 
 
 def train_cell(cfg: NeRFConfig, scene: dict, high_lr: float) -> dict:
-    """Train cfg on scene for cfg.iters steps (loop.train), score every validation view, and
+    """Train cfg on scene for cfg.run.iters steps (loop.train), score every validation view, and
     class the run (classify, collapse_check, floaters_check).
 
     Args:
@@ -83,7 +83,7 @@ def train_cell(cfg: NeRFConfig, scene: dict, high_lr: float) -> dict:
     baseline = mean_colour_psnr(scene["images_val"])
     losses, diverged, note = [], False, ""
     try:
-        train(trainer, iters=cfg.iters, on_step=lambda run, loss: losses.append(loss))
+        train(trainer, iters=cfg.run.iters, on_step=lambda run, loss: losses.append(loss))
         psnr, _ = trainer.evaluate()
     except TrainingDiverged as e:
         psnr, diverged, note = float("nan"), True, str(e)
@@ -98,7 +98,7 @@ def train_cell(cfg: NeRFConfig, scene: dict, high_lr: float) -> dict:
     if collapse and cls in ("trained", "floaters"):
         cls = "stalled"
     if cls == "stalled" and not collapse:
-        note = stall_note(psnr, baseline, cfg.iters, lower=cfg.lr >= high_lr)
+        note = stall_note(psnr, baseline, cfg.run.iters, lower=cfg.lr >= high_lr)
         note += f"; {floaters}" if floaters else ""
     return {"psnr": round(float(psnr), 3), "baseline": round(baseline, 3), "class": cls,
             "collapse": collapse or "", "floaters": floaters or "",
@@ -122,7 +122,7 @@ def run_nerf_cell(scene, lr, density_activation, samples, iters=300, seed=0,
 def run_voxel_cell(scene, lr, tv, alpha_init, iters=300, seed=0, **settings) -> dict:
     """One voxel-grid run: the `voxels` preset made small, at a constant lr.
 
-    The grids go 16^3 -> 32^3 half-way, 64 samples per ray, 1024 rays per step, a 32^3
+    The grids go 17^3 -> 33^3 half-way, 64 samples per ray, 1024 rays per step, a 32^3
     occupancy grid filled from the density grid; the opacity prior (acc_entropy) as in the
     preset.  tv: the density grid's total-variation weight (tv_density); alpha_init: the
     opacity of a voxel-long sample at the start (voxel_alpha_init).  settings: any other
@@ -132,7 +132,7 @@ def run_voxel_cell(scene, lr, tv, alpha_init, iters=300, seed=0, **settings) -> 
         "resolution": scene["H"], "box": float(scene.get("box", 1.5)), "lr": lr,
         "lr_final": None, "schedule": "constant", "iters": iters, "seed": seed,
         "tv_density": tv, "voxel_alpha_init": alpha_init,
-        "voxel_schedule": f"16:0,32:{max(1, iters // 2)}", "samples": 64, "rays": 1024,
+        "voxel_schedule": f"17:0,33:{max(1, iters // 2)}", "samples": 64, "rays": 1024,
         "points_per_step": 0, "occupancy": 32, "warmup_samples": 32, **settings})
     return {"lr": lr, "tv": tv, "alpha_init": alpha_init, **train_cell(cfg, scene, high_lr=1.0)}
 

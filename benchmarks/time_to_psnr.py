@@ -28,7 +28,7 @@ from numpynerf.train.trainer import Trainer
 
 def run_preset(preset, minutes, target, budget_s, every_s, scene):
     """Train preset with a `minutes` schedule; score every every_s; stop at target or budget."""
-    cfg = NeRFConfig.preset(preset, iters=10 ** 9, minutes=minutes, checkpoint_every=10 ** 9)
+    cfg = NeRFConfig.preset(preset, minutes=minutes)
     trainer = Trainer(cfg, scene)
 
     def log(point):

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from numpynerf.nn.losses import image_psnr
-from numpynerf.nn.optim import make_schedule
+from numpynerf.nn.optim import budget_schedule
 from numpynerf.render.cameras import intrinsics
 from numpynerf.render.pipeline import RaySamples, sample_rays
 from numpynerf.render.rays import RaysData
@@ -305,11 +305,10 @@ class TorchRun:
 
     def lr_now(self) -> float:
         """The learning rate of the next step (Trainer.set_schedule's rule)."""
-        cfg = self.cfg
-        if cfg.minutes is None:
-            return make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters)(self.iteration + 1)
-        fraction = min(1.0, self.train_s / (cfg.minutes * 60.0))
-        return make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, 1)(fraction)
+        cfg, run = self.cfg, self.cfg.run
+        seconds = None if run.minutes is None else run.minutes * 60.0
+        return budget_schedule(cfg.schedule, cfg.lr, cfg.lr_final, run.iters, seconds,
+                               clock=lambda: self.train_s)(self.iteration + 1)
 
     def step(self) -> float:
         """One PyTorch step on rays_per_step rays; returns the batch MSE."""

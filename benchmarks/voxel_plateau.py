@@ -24,21 +24,18 @@ or ./data (the checkpoint's data: restore refuses another).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from common import cpu_model, load_note, print_table, threads_info, write_json  # noqa: E402
+from common import cpu_model, load_note, print_table, threads_info, write_json
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
-from numpynerf.train.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
-from numpynerf.train.config import NeRFConfig  # noqa: E402
-from numpynerf.train.loop import train  # noqa: E402
-from numpynerf.train.trainer import Trainer  # noqa: E402
+from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.loop import train
+from numpynerf.train.runs import saved_config
+from numpynerf.train.trainer import Trainer
 
 DEFAULT_VARIANTS = ("lr=0.01,acc_entropy=0.1;lr=0.01,acc_entropy=0.01;lr=0.03,acc_entropy=0.01;"
                     "lr=0.1,acc_entropy=0.01;lr=0.3,acc_entropy=0.01")
@@ -47,7 +44,7 @@ DEFAULT_VARIANTS = ("lr=0.01,acc_entropy=0.1;lr=0.01,acc_entropy=0.01;lr=0.03,ac
 def parse_variants(text: str) -> list:
     """'k=v,k=v;k=v' -> [{k: v, ...}, ...], values typed like the NeRFConfig field; ValueError
     names the variant and setting that are wrong."""
-    types = {f.name: type(f.default) for f in dataclasses.fields(NeRFConfig)}
+    types = {k: type(v) for k, v in NeRFConfig.preset("voxels").to_dict().items()}
     variants = []
     for part in filter(None, (p.strip() for p in text.split(";"))):
         settings = {}
@@ -75,8 +72,8 @@ def continue_run(ckpt_path, scene, settings: dict, seconds: float, saved=None) -
     saved: the checkpoint's NeRFConfig when the caller has it (a 128^3 checkpoint is ~350 MB:
     read it once per variant, in restore, not twice)."""
     if saved is None:
-        saved = NeRFConfig().replace(**load_checkpoint(ckpt_path)["meta"]["config"])
-    cfg = saved.replace(minutes=None, schedule="constant", lr_final=None, **settings)
+        saved = saved_config(load_checkpoint(ckpt_path))
+    cfg = saved.routed(dict(minutes=None, schedule="constant", lr_final=None, **settings))
     tr = Trainer(cfg, scene)
     tr.restore(ckpt_path)
     start_iter, start_s = tr.iteration, tr.train_s

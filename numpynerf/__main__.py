@@ -1,21 +1,23 @@
 """`python -m numpynerf <command> [flags]`: the package's command line.
 
+    python -m numpynerf train [--preset voxels|cpu|cpu-dense|cs180] [--minutes M] --out DIR
     python -m numpynerf render --checkpoint CKPT --poses POSES.npz --out DIR
     python -m numpynerf eval --checkpoint CKPT --data DATA --split val --out DIR
     python -m numpynerf export --checkpoint CKPT --out scene.ply
 
-`python -m numpynerf <command> --help` lists a command's flags.  Training lives in
-demos/train_lego.py, which writes the checkpoint that `render` reads.
+`python -m numpynerf <command> --help` lists a command's flags.  `train` writes the
+checkpoint that the other three read (numpynerf/cli/: one module per command).
 """
 from __future__ import annotations
 
 import importlib
 import sys
 
-COMMANDS = {"render": "novel views (PNGs and a GIF) of a trained NeRF checkpoint",
+COMMANDS = {"train": "train a NeRF (voxel grids by default; --preset cpu: the PE MLP)",
+            "render": "novel views (PNGs and a GIF) of a trained NeRF checkpoint",
             "eval": "PSNR and SSIM of a checkpoint on a split, as the papers report them",
             "export": "the surface of a checkpoint as a coloured point cloud (.ply)"}
-MODULES = {"render": "cli.render", "eval": "cli.eval", "export": "cli.export"}
+MODULES = {"train": "cli.train", "render": "cli.render", "eval": "cli.eval", "export": "cli.export"}
 
 
 def usage() -> str:

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from numpynerf.cli import flags as cli
+from numpynerf.cli import train as train_cli
 from numpynerf.train import checkpoint
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint, prev_path, save_checkpoint
 
@@ -255,12 +256,12 @@ def test_stop_and_resume_is_bit_identical_to_a_straight_run(train_lego, tmp_path
 
 def test_resume_with_another_configuration_exits_2_with_both_fingerprints(train_lego, tmp_path,
                                                                           capsys):
-    trainer = train_lego.build_trainer(train_lego.parse_args(TINY_NERF), tmp_path)
+    trainer = train_cli.build_trainer(train_cli.parse_args(TINY_NERF), tmp_path)
     trainer.save(tmp_path / "checkpoint.npz")
     argv = ["--resume", "--width", "32", "--scene", "synthetic", "--out", str(tmp_path)]
     assert cli.run(lambda: train_lego.main(argv)) == 2
     err = capsys.readouterr().err.splitlines()
-    wide = train_lego.NeRFConfig(**{**trainer.cfg.__dict__, "width": 32}).fingerprint()
+    wide = trainer.cfg.replace(width=32).fingerprint()
     assert len(err) == 1 and err[0].startswith(f"error: {tmp_path / 'checkpoint.npz'}: made with "
                                                "another configuration or data set")
     assert f"checkpoint config {trainer.cfg.fingerprint()}" in err[0]
@@ -270,11 +271,11 @@ def test_resume_with_another_configuration_exits_2_with_both_fingerprints(train_
 
 def test_resume_finds_the_previous_checkpoint_when_the_latest_is_missing(train_lego, tmp_path):
     """A save killed between its renames leaves only checkpoint.prev.npz: --resume uses it."""
-    trainer = train_lego.build_trainer(train_lego.parse_args(TINY_NERF), tmp_path)
+    trainer = train_cli.build_trainer(train_cli.parse_args(TINY_NERF), tmp_path)
     trainer.step()
     trainer.save(tmp_path / "checkpoint.npz")
     os.replace(tmp_path / "checkpoint.npz", tmp_path / "checkpoint.prev.npz")
-    args = train_lego.parse_args(["--resume", "--scene", "synthetic", "--out", str(tmp_path)])
+    args = train_cli.parse_args(["--resume", "--scene", "synthetic", "--out", str(tmp_path)])
     with pytest.warns(UserWarning, match="using the previous checkpoint"):
-        resumed = train_lego.build_trainer(args, tmp_path)
+        resumed = train_cli.build_trainer(args, tmp_path)
     assert resumed.iteration == 1

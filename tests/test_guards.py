@@ -16,6 +16,7 @@ import pytest
 from conftest import plain_config
 
 from numpynerf.cli import flags as cli
+from numpynerf.cli import train as train_cli
 from numpynerf.data import scenes
 from numpynerf.data.scenes import make_scene, synthetic_image, training_scene
 from numpynerf.eval import figures
@@ -462,10 +463,10 @@ def test_fit_fox_divergence_exits_3_and_writes_nothing(fit_fox, tmp_path, capsys
     assert list(out.iterdir()) == []
 
 
-def test_help_lists_the_exit_codes(fit_fox, train_lego, capsys):
-    for module in (fit_fox, train_lego):
+def test_help_lists_the_exit_codes(fit_fox, capsys):
+    for parse_args in (fit_fox.parse_args, train_cli.parse_args):
         with pytest.raises(SystemExit):
-            module.parse_args(["--help"])
+            parse_args(["--help"])
         text = capsys.readouterr().out
         assert "exit codes:" in text and "3    training diverged" in text and "130" in text
 

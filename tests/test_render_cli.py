@@ -150,7 +150,7 @@ def test_background_parses_three_numbers():
 def test_load_model_names_what_the_checkpoint_lacks(inputs, tmp_path):
     model, cfg, grid = load_model(inputs["ckpt"])
     assert grid is None                                   # trained without an occupancy grid
-    assert cfg.width == 16 and set(model.params) == set(inputs["trainer"].field.params)
+    assert cfg.model.width == 16 and set(model.params) == set(inputs["trainer"].field.params)
     config = cfg.to_dict()
     params = dict(inputs["trainer"].field.params)
     params.pop("head.W")
@@ -160,10 +160,21 @@ def test_load_model_names_what_the_checkpoint_lacks(inputs, tmp_path):
     save_checkpoint(tmp_path / "no_config.npz", params, {}, {"iteration": 1})
     with pytest.raises(cli.UsageError, match="no meta 'config'"):
         load_model(tmp_path / "no_config.npz")
-    save_checkpoint(tmp_path / "no_far.npz", params, {},
-                    {"config": {k: v for k, v in config.items() if k != "far"}})
-    with pytest.raises(cli.UsageError, match="lacks 'far'"):
-        load_model(tmp_path / "no_far.npz")
+
+
+def test_a_checkpoint_older_than_a_setting_loads_with_its_default_said_once(inputs, tmp_path,
+                                                                           capsys):
+    """A checkpoint saved before a setting existed renders with that setting's default."""
+    _, cfg, _ = load_model(inputs["ckpt"])
+    capsys.readouterr()
+    old = {k: v for k, v in cfg.to_dict().items() if k not in ("far", "chunk")}
+    save_checkpoint(tmp_path / "old.npz", dict(inputs["trainer"].field.params), {},
+                    {"config": old})
+    model, loaded, _ = load_model(tmp_path / "old.npz")
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "predates the setting(s) chunk, far" in err[0]
+    assert "far=6.0" in err[0] and loaded.far == 6.0 and loaded.model == cfg.model
+    assert set(model.params) == set(inputs["trainer"].field.params)
 
 
 @pytest.mark.parametrize("args", [[], ["draw"]])

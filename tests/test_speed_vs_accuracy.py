@@ -8,18 +8,20 @@ import speed_vs_accuracy as sva
 from numpynerf.data import lookup
 from numpynerf.data.scenes import training_scene
 from numpynerf.eval import figures
+from numpynerf.fields.voxels import voxel_stages
 
 
 def test_budget_schedule_scales_the_stages_with_the_budget_and_ends_at_final_R():
-    assert sva.budget_schedule(128, 30) == "32:0,64:90,128:240"
-    assert sva.budget_schedule(64, 150) == "32:0,64:450"
-    assert sva.budget_schedule(96, 0.01) == "32:0,64:1,96:2"          # steps still increase
+    assert sva.budget_schedule(129, 30) == "33:0,65:90,129:240"
+    assert sva.budget_schedule(65, 150) == "33:0,65:450"
+    assert sva.budget_schedule(129, 0.01) == "33:0,65:1,129:2"        # steps still increase
+    assert sva.budget_schedule(97, 30) == "33:0,97:90"               # 97 is not nested in 65
     preset = sva.nerf_config("voxels preset", 45)
     for name, (_, overrides) in sva.NERF_CONFIGS.items():
         if "final_R" in overrides:                       # the sweep: only R and colour differ
             cfg = sva.nerf_config(name, 45)
-            assert cfg.voxel_stages()[-1][0] == overrides["final_R"]
-            assert cfg.replace(voxel_schedule=preset.voxel_schedule) == \
+            assert voxel_stages(cfg.model)[-1][0] == overrides["final_R"]
+            assert cfg.replace(voxel_schedule=preset.model.voxel_schedule) == \
                 preset.replace(voxel_color=overrides["voxel_color"])
 
 def test_quick_run_reports_voxels_beside_the_mlp(tmp_path, monkeypatch):
@@ -36,7 +38,7 @@ def test_quick_run_reports_voxels_beside_the_mlp(tmp_path, monkeypatch):
     assert set(values["nerf"]) == set(sva.QUICK_NERF)
     voxels = {k: v for k, v in values["nerf"].items() if v["field"] == "voxels"}
     assert len(voxels) == 3
-    assert voxels["voxels 64^3 rgb"]["params"] == 4 * 64 ** 3         # the grids at the end
+    assert voxels["voxels 65^3 rgb"]["params"] == 4 * 65 ** 3         # the grids at the end
     for run in values["nerf"].values():
         assert run["params"] > 0 and np.isfinite(run["final_val_psnr"]) and run["train_s"] >= 0.4
     assert values["capacity_voxels"]["target_psnr"] == \

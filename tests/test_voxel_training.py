@@ -9,6 +9,7 @@ import pytest
 
 from numpynerf.__main__ import main as numpynerf_main
 from numpynerf.data.scenes import training_scene
+from numpynerf.fields.voxels import voxel_stages
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.runs import load_field_checkpoint
 from numpynerf.train.trainer import Trainer
@@ -22,8 +23,9 @@ def scene():
 
 
 def small(**kw):
-    """The voxels preset shrunk to a 24 px scene: 8^3 -> 16^3 at step 6 -> 24^3 at step 12."""
-    base = dict(resolution=24, iters=20, voxel_schedule="8:0,16:6,24:12", samples=48,
+    """The voxels preset shrunk to a 24 px scene: 7^3 -> 13^3 at step 6 -> 25^3 at step 12
+    (nested lattices: R' - 1 a multiple of R - 1)."""
+    base = dict(resolution=24, iters=20, voxel_schedule="7:0,13:6,25:12", samples=48,
                 rays=512, points_per_step=6000, occupancy=16, occupancy_warmup=3,
                 occupancy_every=2, eval_every=1000)
     return NeRFConfig.preset("voxels", **{**base, **kw})
@@ -31,23 +33,34 @@ def small(**kw):
 
 def test_the_preset_is_voxels_and_refuses_a_bad_schedule():
     cfg = NeRFConfig.preset("voxels")
-    assert cfg.field == "voxels" and cfg.voxel_stages()[-1][0] == 128
-    with pytest.raises(ValueError, match="voxel_schedule"):
-        NeRFConfig.preset("voxels", voxel_schedule="64:0,32:10").voxel_stages()
+    assert cfg.field == "voxels" and voxel_stages(cfg.model) == [(33, 0), (65, 800), (129, 2000)]
+    with pytest.raises(ValueError, match="voxel-schedule '64:0,32:10': expected R:step pairs"):
+        NeRFConfig.preset("voxels", voxel_schedule="64:0,32:10")
+    with pytest.raises(ValueError, match="32 -> 64 vertices is not nested"):
+        NeRFConfig.preset("voxels", voxel_schedule="32:0,64:10")
+
+
+def test_a_setting_of_another_field_is_refused_in_one_line():
+    with pytest.raises(ValueError, match="^--width is a setting of --field mlp; this run's "
+                                         "field is voxels$"):
+        NeRFConfig.preset("voxels", width=256)
+    with pytest.raises(ValueError, match="--voxel-color is a setting of --field voxels"):
+        NeRFConfig.preset("cpu", voxel_color="sh")
+    assert NeRFConfig.preset("cpu", field="voxels", voxel_color="sh").model.voxel_color == "sh"
 
 
 def test_coarse_to_fine_trains_and_resumes_bit_identically_across_an_upsample(scene, tmp_path):
     straight = Trainer(small(), scene)
     for _ in range(10):
         straight.step()
-    assert straight.field.R == 16                                     # upsampled at step 6
+    assert straight.field.R == 13                                     # upsampled at step 6
     straight.save(tmp_path / "ckpt.npz")
     resumed = Trainer(small(), scene)
     resumed.restore(tmp_path / "ckpt.npz")
-    assert resumed.field.R == 16
+    assert resumed.field.R == 13
     for _ in range(6):                                               # across the step-12 upsample
         assert straight.step() == resumed.step()
-    assert straight.field.R == resumed.field.R == 24
+    assert straight.field.R == resumed.field.R == 25
     for k, p in straight.field.params.items():
         np.testing.assert_array_equal(resumed.field.params[k], p, err_msg=k)
         np.testing.assert_array_equal(resumed.opt.m[k], straight.opt.m[k], err_msg=k)
@@ -55,7 +68,7 @@ def test_coarse_to_fine_trains_and_resumes_bit_identically_across_an_upsample(sc
 
 
 def test_training_lowers_the_loss_and_the_prior_and_pruning_cut_the_samples(scene):
-    tr = Trainer(small(iters=100, voxel_schedule="8:0,16:30,24:60", lr=0.3, lr_final=0.03),
+    tr = Trainer(small(iters=100, voxel_schedule="7:0,13:30,25:60", lr=0.3, lr_final=0.03),
                  scene)
     first = tr.step()
     losses = [tr.step() for _ in range(99)]
@@ -70,7 +83,7 @@ def test_a_voxel_checkpoint_renders_and_evaluates(scene, tmp_path):
         tr.step()
     tr.save(tmp_path / "ckpt.npz")
     field, cfg, occupancy = load_field_checkpoint(tmp_path / "ckpt.npz")
-    assert field.R == 24 and cfg.field == "voxels" and occupancy is not None
+    assert field.R == 25 and cfg.field == "voxels" and occupancy is not None
     np.savez(tmp_path / "poses.npz", c2ws=scene["c2ws_test"], focal=scene["focal"] * 200 / 24)
     assert numpynerf_main(["render", "--checkpoint", str(tmp_path / "ckpt.npz"), "--poses",
                            str(tmp_path / "poses.npz"), "--out", str(tmp_path / "r")]) == 0
@@ -85,7 +98,7 @@ def test_train_lego_preset_voxels_end_to_end(tmp_path):
     spec.loader.exec_module(demo)
     out = tmp_path / "run"
     argv = ["--scene", "synthetic", "--preset", "voxels", "--resolution", "16", "--iters", "12",
-            "--voxel-schedule", "8:0,16:6", "--samples", "32", "--rays", "256",
+            "--voxel-schedule", "9:0,17:6", "--samples", "32", "--rays", "256",
             "--points-per-step", "4000", "--occupancy", "16", "--occupancy-warmup", "3",
             "--eval-every", "6", "--no-video", "--out", str(out)]
     assert demo.main(argv) == 0

@@ -24,8 +24,15 @@ The 2D field of the first lesson follows the same pattern with coordinates inste
 
 Fields that need more than a gradient step (a regulariser, a grid that grows) implement the
 optional hooks below; the defaults do nothing, so the PE-MLP needs none of them.
+
+`FieldKind` (below) is what the trainer, the renderer and the command line know of a kind of
+field: how to build it and its optimiser, its settings, its schedule hooks and its advice.
+The kinds are listed in numpynerf.fields.registry.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -63,8 +70,71 @@ class Field:
         """Add the gradient of weight * R(params) into grads; return weight * R.  Default R = 0."""
         return 0.0
 
+    def match_saved(self, params: dict) -> bool:
+        """Take the shapes of saved parameters before they are copied in (a grid saved after
+        it grew); return True when the field changed shape.  Default: nothing to match."""
+        return False
+
     def update_occupancy(self, grid, rng, fraction: float = 0.25) -> None:
         """Refresh an occupancy.OccupancyGrid from this field: by default query the density
         at a jittered point in a random `fraction` of the cells (OccupancyGrid.update).  A
         field that knows its density per cell (a voxel grid) fills the grid directly."""
         grid.update(self.density, rng, fraction=fraction)
+
+
+def _no_stages(settings) -> list:
+    return []
+
+
+def _all_samples(field, settings, n_samples: int) -> int:
+    return n_samples
+
+
+def _any_settings(settings) -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class FieldKind:
+    """Everything the rest of numpynerf needs to know about one kind of NeRF field.
+
+    Training, rendering, checkpoints and the command line ask the kind, never the field's
+    name: a new field is its own module (the Field subclass, its settings dataclass, one
+    FieldKind) plus one entry in numpynerf.fields.registry.
+
+        name, summary          the --field value, one line for the banner and --help
+        settings               frozen dataclass of the model's settings (numpynerf.settings);
+                               each is a flag, refused with one line under another --field
+        build(s, box, seed)    -> the Field, initialised (at its first stage, if staged)
+        optimizer(field, lr, s)-> the optimiser (nn.optim.Adam or SparseAdam)
+        arch_keys              settings (model or shared) a checkpoint's parameters depend on
+        banner(s)              the model in a few words, for the run's first line
+        bounded                True: the field exists only inside the scene box, so rays are
+                               clipped to the box even without an occupancy grid
+        stages(s)              coarse-to-fine [(R, step), ...]; [] for a field that never grows
+                               (a staged field implements upsample(R), sparse_keys and R)
+        samples(field, s, n)   samples per ray now, given the configured n
+        validate(s)            raise ValueError for settings a new run must not start with
+        advice                 dict of what to try: "dead" / "fog" (density collapsed to
+                               opacity ~0 / ~1), "stall" and "diverge" (str.format with lr=...)
+    """
+    name: str
+    summary: str
+    settings: type
+    build: Callable
+    optimizer: Callable
+    arch_keys: tuple
+    banner: Callable
+    advice: dict
+    bounded: bool = False
+    stages: Callable = _no_stages
+    samples: Callable = _all_samples
+    validate: Callable = _any_settings
+
+    def advise(self, what: str, lr: float, settings=None) -> str:
+        """The advice `what` ("dead", "fog", "stall", "diverge") at learning rate lr: a format
+        string of lr and lr10 = lr / 10, or a function of (lr, settings)."""
+        advice = self.advice[what]
+        if callable(advice):
+            return advice(lr, self.settings() if settings is None else settings)
+        return advice.format(lr=lr, lr10=lr / 10)

@@ -27,13 +27,17 @@ grids' gradients, and optim.SparseAdam updates only those rows: a step costs wha
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from numpynerf.fields.base import Field
+from numpynerf.fields.base import Field, FieldKind
 from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.interp import (box_max, gather, resample, sum_rows, total_variation,
                                      touched_rows, trilinear_corners)
 from numpynerf.nn.layers import sigmoid
+from numpynerf.nn.optim import SparseAdam
+from numpynerf.settings import setting
 
 
 def density_shift(alpha_init: float, delta: float) -> float:
@@ -174,6 +178,14 @@ class VoxelField(Field):
         self.R = int(new_R)
         self._new_masks()
 
+    def match_saved(self, params: dict) -> bool:
+        """Upsample to the saved grids' R (a checkpoint of a run that went coarse to fine)."""
+        saved = params.get("density")
+        if saved is None or saved.shape[0] == self.R:
+            return False
+        self.upsample(saved.shape[0])
+        return True
+
     # ------------------------------------------------------------ free pruning
     def cell_density(self, n_cells: int) -> np.ndarray:
         """An upper bound of sigma in each cell of an n_cells^3 grid on the box.
@@ -212,3 +224,71 @@ class VoxelField(Field):
         point queried, no RNG drawn, nothing left stale)."""
         self.fill_occupancy(grid)
         grid.updates += 1
+
+
+# ------------------------------------------------------------ the field kind "voxels"
+@dataclass(frozen=True)
+class VoxelSettings:
+    """The voxel grids' settings (--field voxels)."""
+    voxel_schedule: str = setting("33:0,65:800,129:2000", "coarse to fine: R:step pairs, the "
+                                  "grids upsampled to R vertices per side at that step (steps, "
+                                  "not seconds: a resumed run repeats them exactly); nested "
+                                  "sizes, R' - 1 a multiple of R - 1, keep the function")
+    voxel_color: str = setting("rgb", "colour model of the voxels", choices=("rgb", "sh", "mlp"))
+    voxel_alpha_init: float = setting(1e-4, "opacity of a voxel-long sample at the start",
+                                      "open_unit_float")
+    tv_density: float = setting(0.0, "weight of the density grid's total variation",
+                                "nonnegative_float")
+    tv_color: float = setting(0.0, "weight of the colour grid's total variation",
+                              "nonnegative_float")
+    head_lr: float | None = setting(None, "learning rate of the voxels' colour MLP "
+                                    "(--voxel-color mlp; default: --lr)", "positive_float")
+
+
+def voxel_stages(s: VoxelSettings) -> list:
+    """s.voxel_schedule as [(R, step), ...]: R increasing from 2, steps increasing from 0."""
+    try:
+        stages = [(int(r), int(a)) for r, a in (p.split(":") for p in s.voxel_schedule.split(","))]
+    except ValueError:
+        stages = []
+    if not stages or stages[0][1] != 0 or stages[0][0] < 2 or any(
+            not (r0 < r1 and a0 < a1) for (r0, a0), (r1, a1) in zip(stages, stages[1:])):
+        raise ValueError(f"--voxel-schedule {s.voxel_schedule!r}: expected R:step pairs like "
+                         "33:0,65:800,129:2000 (R >= 2 and steps increasing, from 0)")
+    return stages
+
+
+def check_nested(s: VoxelSettings) -> None:
+    """Refuse a schedule whose lattices are not nested.  Vertices span [-b, b] at spacing
+    2b / (R - 1); the R'-lattice contains the R-lattice iff (R' - 1) is a multiple of (R - 1),
+    and only then is trilinear upsampling exact (the finer grid holds the same function)."""
+    stages = voxel_stages(s)
+    for (r0, _), (r1, _) in zip(stages, stages[1:]):
+        if (r1 - 1) % (r0 - 1):
+            raise ValueError(f"--voxel-schedule {s.voxel_schedule!r}: {r0} -> {r1} vertices "
+                             f"is not nested (upsampling would change the field); use "
+                             f"{r0} -> {2 * (r0 - 1) + 1}, i.e. R' = k (R - 1) + 1")
+
+
+def _stage_samples(field, s: VoxelSettings, n_samples: int) -> int:
+    """A coarse grid needs no finer spacing than its voxels: n * R / R_final (at least 8)."""
+    return max(8, round(n_samples * field.R / voxel_stages(s)[-1][0]))
+
+
+KIND = FieldKind(
+    name="voxels", summary="explicit voxel grids: density and colour stored at the vertices",
+    settings=VoxelSettings,
+    build=lambda s, box, seed: VoxelField(voxel_stages(s)[0][0], box, s.voxel_color,
+                                          alpha_init=s.voxel_alpha_init, tv_density=s.tv_density,
+                                          tv_color=s.tv_color, seed=seed),
+    optimizer=lambda field, lr, s: SparseAdam(field, lr=lr, dense_lr=s.head_lr),
+    arch_keys=("field", "voxel_schedule", "voxel_color", "box", "occupancy"),
+    banner=lambda s: f"voxels {s.voxel_schedule} ({s.voxel_color})",
+    advice={"dead": "a higher --voxel-alpha-init (a start this transparent gets almost no "
+                    "density gradient) or a higher --lr",
+            "fog": "a lower --voxel-alpha-init or a lower --lr",
+            "stall": "a voxel grid needs its learning rate kept up (--lr {lr:g}, --schedule "
+                     "constant: a decayed rate froze the grid 5 dB short); past that it holds "
+                     "what its resolution holds: try a finer last stage of --voxel-schedule",
+            "diverge": "lower the learning rate (e.g. --lr {lr10:.3g})"},
+    bounded=True, stages=voxel_stages, samples=_stage_samples, validate=check_nested)

@@ -1,10 +1,19 @@
 """A NeRF run's settings, the presets, and the fingerprints that tie a checkpoint to them.
 
-The dataclass defaults *are* the `cpu` preset (the PE MLP); every other preset lists only what
-it changes.  demos/train_lego.py trains `voxels` unless --preset says otherwise.
-`NeRFConfig.preset(name, **overrides)` refuses an unknown preset or setting (a typo never
-passes silently), and the command line of demos/train_lego.py is derived from the fields
-below (`help` and `type` in each field's metadata), so a new setting is one line here.
+A configuration has three parts, each a frozen dataclass of `numpynerf.settings.setting`s:
+
+    cfg.field, cfg.model    the field kind (numpynerf.fields.registry) and *its* settings
+                            (MLPSettings, VoxelSettings, ...): a setting of another kind is
+                            refused with one line naming it
+    cfg.<name>              what every field shares: data, rays, sampling, occupancy, optimiser
+    cfg.run                 run control: how long, how often to evaluate and to checkpoint
+
+Settings are given flat, as the command line gives them: `NeRFConfig.preset(name, **flat)`
+and `cfg.replace(**flat)` route each name to its part and refuse unknown names (a typo never
+passes silently).  `to_dict()` is flat too (checkpoints, metrics.json), and `from_dict` reads a
+checkpoint's settings back, filling the ones it predates with their defaults.
+
+DEFAULT_PRESET is the one place that says which preset runs when none is named.
 """
 from __future__ import annotations
 
@@ -15,130 +24,168 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from numpynerf.settings import setting as _setting
-
-ARCH_KEYS = {"mlp": ("field", "width", "trunk_layers", "skip", "color_width", "L_x", "L_d",
-                     "density_activation", "occupancy"),
-             "voxels": ("field", "voxel_schedule", "voxel_color", "box", "occupancy")}
+from numpynerf import settings
+from numpynerf.fields import registry
+from numpynerf.settings import setting
 
 
 @dataclass(frozen=True)
-class NeRFConfig:
-    # ---- the field
-    field: str = _setting("mlp", "scene representation: the PE MLP, or explicit voxel grids",
-                          choices=("mlp", "voxels"))
-    width: int = _setting(128, "trunk width of the MLP", "positive_int")
-    trunk_layers: int = _setting(4, "Linear layers of the MLP trunk", "positive_int")
-    skip: int = _setting(3, "trunk layer (1-based) re-fed gamma(x); 0 = none", "nonnegative_int")
-    color_width: int = _setting(64, "width of the colour branch", "positive_int")
-    L_x: int = _setting(10, "PE frequencies of the position", "nonnegative_int")
-    L_d: int = _setting(4, "PE frequencies of the direction", "nonnegative_int")
-    density_activation: str = _setting("relu", "sigma = act(raw)", choices=("relu", "softplus"))
-    density_bias: float | None = _setting(None, "initial bias of the raw density (default: the "
-                                          "Linear init; -50 starts a ReLU density dead)", "float")
-    # ---- the voxel field (field = voxels; numpynerf.voxel_field)
-    voxel_schedule: str = _setting("32:0,64:800,128:1500", "coarse to fine: R:step pairs, the "
-                                   "grids upsampled to R vertices per side at that step "
-                                   "(steps, not seconds: a resumed run repeats them exactly)")
-    voxel_color: str = _setting("rgb", "colour model of the voxels",
-                                choices=("rgb", "sh", "mlp"))
-    voxel_alpha_init: float = _setting(1e-4, "opacity of a voxel-long sample at the start",
-                                       "open_unit_float")
-    tv_density: float = _setting(0.0, "weight of the density grid's total variation",
-                                 "nonnegative_float")
-    tv_color: float = _setting(0.0, "weight of the colour grid's total variation",
-                               "nonnegative_float")
-    head_lr: float | None = _setting(None, "learning rate of the voxels' colour MLP "
-                                     "(--voxel-color mlp; default: --lr)", "positive_float")
-    acc_entropy: float = _setting(0.0, "weight of the opacity prior: the entropy of each ray's "
-                                  "opacity (opacity.py; clears the fog a black background "
-                                  "cannot)", "nonnegative_float")
-    weight_threshold: float = _setting(0.0, "drop samples whose weight T (1 - exp(-sigma "
-                                       "delta)) is below this before the field (0: keep)",
-                                       "nonnegative_float")
-    # ---- the data and the rays
-    resolution: int = _setting(100, "image size in px", "positive_int")
-    near: float = _setting(2.0, "near bound of every ray", "positive_float")
-    far: float = _setting(6.0, "far bound of every ray", "positive_float")
-    background: tuple = _setting((0.0, 0.0, 0.0), "colour behind the scene: black, white or "
-                                 "R,G,B in [0, 1]", "background")
-    box: float = _setting(1.5, "scene box half-size b: the occupancy grid covers [-b, b]^3 "
-                          "(default: the data's scene_box, else 1.5)", "positive_float")
-    rays: int = _setting(16384, "rays per step (the most, with --points-per-step)", "positive_int")
-    samples: int = _setting(128, "samples per ray", "positive_int")
-    points_per_step: int = _setting(65536, "> 0: a dynamic batch, rays per step chosen so that "
-                                    "about this many samples reach the field; 0 = --rays rays",
-                                    "nonnegative_int")
-    importance: int = _setting(0, "extra depths per ray from a coarse pass (hierarchical)",
-                               "nonnegative_int")
-    # ---- empty-space skipping
-    occupancy: int = _setting(128, "occupancy grid cells per side (0 = dense sampling)",
-                              "nonnegative_int")
-    occupancy_every: int = _setting(16, "steps between occupancy refreshes", "positive_int")
-    occupancy_warmup: int = _setting(30, "steps before the first refresh", "nonnegative_int")
-    warmup_samples: int = _setting(32, "samples per ray until the first refresh", "positive_int")
-    occupancy_threshold: float = _setting(0.01, "a cell is empty when 1 - exp(-sigma delta) "
-                                          "<= this", "open_unit_float")
-    occupancy_decay: float = _setting(0.7, "per-refresh decay of a cell's density estimate",
-                                      "open_unit_float")
-    occupancy_fraction: float = _setting(0.25, "share of the cells re-queried per refresh",
-                                         "open_unit_float")
-    # ---- optimisation
-    lr: float = _setting(2e-3, "Adam learning rate", "positive_float")
-    lr_final: float | None = _setting(6e-4, "learning rate at the end of the schedule",
-                                      "positive_float")
-    schedule: str = _setting("exponential", "learning-rate decay",
-                             choices=("constant", "exponential", "cosine"))
-    iters: int = _setting(1000, "training steps", "positive_int")
-    minutes: float | None = _setting(None, "training time budget (evaluation excluded); the lr "
-                                     "schedule follows the clock", "positive_float")
-    micro_batch: int = _setting(0, "rays per forward/backward chunk (0: ~8192 field points)",
-                                "nonnegative_int")
-    seed: int = _setting(0, "seed of the initialisation and of the ray sampler", "int")
-    # ---- evaluation and checkpoints
-    eval_every: int = _setting(100, "steps between evaluations", "positive_int")
-    val_views: int = _setting(2, "views scored at intermediate evaluations (all at the end)",
-                              "positive_int")
-    checkpoint_every: int = _setting(200, "steps between checkpoints", "positive_int")
-    chunk: int = _setting(4096, "rays per chunk when rendering views", "positive_int")
+class RunControl:
+    """How long a run trains and how often it evaluates and saves: nothing of the model."""
+    iters: int = setting(1000, "training steps", "positive_int")
+    minutes: float | None = setting(None, "training time budget (evaluation excluded); the lr "
+                                    "schedule follows the clock", "positive_float")
+    eval_every: int = setting(100, "steps between evaluations", "positive_int")
+    val_views: int = setting(2, "views scored at intermediate evaluations (all at the end)",
+                             "positive_int")
+    checkpoint_every: int = setting(200, "steps between checkpoints", "positive_int")
 
-    def voxel_stages(self) -> list:
-        """voxel_schedule as [(R, step), ...]: R increasing from 2, steps increasing from 0."""
-        try:
-            stages = [(int(r), int(a)) for r, a in (s.split(":") for s in
-                                                    self.voxel_schedule.split(","))]
-        except ValueError:
-            stages = []
-        if not stages or stages[0][1] != 0 or stages[0][0] < 2 or any(
-                not (r0 < r1 and a0 < a1) for (r0, a0), (r1, a1) in zip(stages, stages[1:])):
-            raise ValueError(f"voxel_schedule {self.voxel_schedule!r}: expected R:step pairs "
-                             "like 32:0,64:800,128:1500 (R >= 2 and steps increasing, from 0)")
-        return stages
+
+@dataclass(frozen=True)
+class Shared:
+    """The settings every field kind shares (the flat part of NeRFConfig; see below)."""
+    field: str = setting("mlp", "scene representation (numpynerf.fields.registry)",
+                         choices=tuple(registry.KINDS))
+    # ---- the loss
+    acc_entropy: float = setting(0.0, "weight of the opacity prior: the entropy of each ray's "
+                                 "opacity (train/priors.py; clears the fog a black background "
+                                 "cannot)", "nonnegative_float")
+    weight_threshold: float = setting(0.0, "drop samples whose weight T (1 - exp(-sigma "
+                                      "delta)) is below this before the field (0: keep)",
+                                      "nonnegative_float")
+    # ---- the data and the rays
+    resolution: int = setting(100, "image size in px", "positive_int")
+    near: float = setting(2.0, "near bound of every ray", "positive_float")
+    far: float = setting(6.0, "far bound of every ray", "positive_float")
+    background: tuple = setting((0.0, 0.0, 0.0), "colour behind the scene: black, white or "
+                                "R,G,B in [0, 1]", "background")
+    box: float = setting(1.5, "scene box half-size b: the occupancy grid (and a bounded field) "
+                         "covers [-b, b]^3 (default: the data's scene_box, else 1.5)",
+                         "positive_float")
+    rays: int = setting(16384, "rays per step (the most, with --points-per-step)", "positive_int")
+    samples: int = setting(128, "samples per ray", "positive_int")
+    points_per_step: int = setting(65536, "> 0: a dynamic batch, rays per step chosen so that "
+                                   "about this many samples reach the field; 0 = --rays rays",
+                                   "nonnegative_int")
+    importance: int = setting(0, "extra depths per ray from a coarse pass (hierarchical)",
+                              "nonnegative_int")
+    # ---- empty-space skipping
+    occupancy: int = setting(128, "occupancy grid cells per side (0 = dense sampling)",
+                             "nonnegative_int")
+    occupancy_every: int = setting(16, "steps between occupancy refreshes", "positive_int")
+    occupancy_warmup: int = setting(30, "steps before the first refresh", "nonnegative_int")
+    warmup_samples: int = setting(32, "samples per ray until the first refresh", "positive_int")
+    occupancy_threshold: float = setting(0.01, "a cell is empty when 1 - exp(-sigma delta) "
+                                         "<= this", "open_unit_float")
+    occupancy_decay: float = setting(0.7, "per-refresh decay of a cell's density estimate",
+                                     "open_unit_float")
+    occupancy_fraction: float = setting(0.25, "share of the cells re-queried per refresh",
+                                        "open_unit_float")
+    # ---- optimisation
+    lr: float = setting(2e-3, "Adam learning rate", "positive_float")
+    lr_final: float | None = setting(6e-4, "learning rate at the end of the schedule",
+                                     "positive_float")
+    schedule: str = setting("exponential", "learning-rate decay",
+                            choices=("constant", "exponential", "cosine"))
+    micro_batch: int = setting(0, "rays per forward/backward chunk (0: ~8192 field points)",
+                               "nonnegative_int")
+    seed: int = setting(0, "seed of the initialisation and of the ray sampler", "int")
+    chunk: int = setting(4096, "rays per chunk when rendering views", "positive_int")
+
+
+@dataclass(frozen=True)
+class NeRFConfig(Shared):
+    """Shared settings, plus `model` (the field kind's settings) and `run` (run control).
+
+    The defaults are the base every preset starts from (they are the `cpu` preset).
+    """
+    model: object = None                  # cfg.kind.settings instance; None: its defaults
+    run: RunControl = RunControl()
+
+    def __post_init__(self):
+        if self.model is None:
+            object.__setattr__(self, "model", self.kind.settings())
+
+    @property
+    def kind(self):
+        """The FieldKind of cfg.field (numpynerf.fields.base.FieldKind)."""
+        return registry.get(self.field)
 
     @classmethod
-    def preset(cls, name: str = "cpu", **overrides) -> "NeRFConfig":
-        """The preset `name` with `overrides` on top; ValueError for an unknown name or key."""
+    def preset(cls, name: str | None = None, **overrides) -> "NeRFConfig":
+        """The preset `name` (default DEFAULT_PRESET) with flat `overrides` on top; ValueError
+        for an unknown name or setting, or a setting of another field kind."""
+        name = DEFAULT_PRESET if name is None else name
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; presets: {', '.join(sorted(PRESETS))}")
         return cls().replace(**{**PRESETS[name], **overrides})
 
     def replace(self, **changes) -> "NeRFConfig":
-        """A copy with `changes`; ValueError names any key that is not a setting."""
-        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
-        if unknown:
-            raise ValueError(f"unknown setting(s) {', '.join(unknown)}")
-        if "background" in changes:
-            changes["background"] = tuple(float(c) for c in changes["background"])
-        return dataclasses.replace(self, **changes)
+        """A copy with flat `changes` routed to their part; the new model's settings checked."""
+        cfg = self.routed(changes)
+        cfg.kind.validate(cfg.model)
+        return cfg
+
+    def routed(self, changes: dict) -> "NeRFConfig":
+        """replace without the kind's validation: for the settings a checkpoint was trained
+        with, which load and resume as they were (unknown names are still refused)."""
+        changes = dict(changes)
+        field = changes.pop("field", self.field)
+        model = self.model if field == self.field else registry.get(field).settings()
+        parts = {"model": {}, "run": {}, "shared": {}}
+        for key, value in changes.items():
+            parts[self._part(key, field)][key] = value
+        if "background" in parts["shared"]:
+            parts["shared"]["background"] = tuple(float(c) for c in parts["shared"]["background"])
+        return dataclasses.replace(self, field=field, model=dataclasses.replace(
+            model, **parts["model"]), run=dataclasses.replace(self.run, **parts["run"]),
+            **parts["shared"])
+
+    @staticmethod
+    def _part(key: str, field: str) -> str:
+        """Which part a flat setting belongs to, or ValueError naming it."""
+        if key in settings.names(Shared):
+            return "shared"
+        if key in settings.names(RunControl):
+            return "run"
+        if key in settings.names(registry.get(field).settings):
+            return "model"
+        owner = registry.owner(key)
+        if owner is not None:
+            raise ValueError(f"--{key.replace('_', '-')} is a setting of --field {owner}; this "
+                             f"run's field is {field}")
+        raise ValueError(f"unknown setting {key}")
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """Every setting, flat: shared, the model's, the run's."""
+        shared = {k: getattr(self, k) for k in settings.names(Shared)}
+        return shared | dataclasses.asdict(self.model) | dataclasses.asdict(self.run)
+
+    @classmethod
+    def from_dict(cls, flat: dict) -> tuple:
+        """A saved config back: (cfg, the settings it lacked, filled with their defaults).
+
+        Settings of other field kinds (older checkpoints saved all of them) are ignored.  The
+        model is not validated: a checkpoint trained with it loads as it was trained.
+        """
+        field = flat.get("field", "mlp")
+        kind = registry.get(field)
+        known = set(settings.names(Shared)) | set(settings.names(RunControl)) | set(
+            settings.names(kind.settings))
+        given = {k: v for k, v in flat.items() if k in known}
+        missing = sorted(known - set(given))
+        if isinstance(given.get("background"), list):
+            given["background"] = tuple(given["background"])
+        return cls().routed(given), missing
 
     def fingerprint(self) -> str:
-        """Hash of the settings a checkpoint's parameters depend on (architecture)."""
-        arch = {k: getattr(self, k) for k in ARCH_KEYS[self.field]}
+        """Hash of the settings a checkpoint's parameters depend on (the kind's arch_keys)."""
+        flat = self.to_dict()
+        arch = {k: flat[k] for k in self.kind.arch_keys}
         return hashlib.sha256(json.dumps(arch, sort_keys=True).encode()).hexdigest()[:12]
 
+
+DEFAULT_PRESET = "voxels"     # what `python -m numpynerf train` and the demos run by default
 
 # Each preset names only what differs from the defaults above (= the `cpu` preset).
 PRESETS = {
@@ -160,7 +207,7 @@ PRESETS = {
     # points per step gave 25.8 dB at 2 min, 49k 24.3 dB; all rays in one forward/backward
     # (a grid keeps no activations that would fall out of the cache).  A checkpoint every 2000
     # steps (~90 s): at 128^3 one is ~350 MB, every 200 steps doubled a run's wall time.
-    "voxels": dict(field="voxels", voxel_color="sh", voxel_schedule="32:0,64:800,128:2000",
+    "voxels": dict(field="voxels", voxel_color="sh", voxel_schedule="33:0,65:800,129:2000",
                    voxel_alpha_init=1e-2, lr=0.1, lr_final=None, schedule="constant",
                    acc_entropy=0.01,
                    weight_threshold=1e-4, samples=192, rays=8192, points_per_step=12288,

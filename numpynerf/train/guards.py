@@ -2,7 +2,7 @@
 
 Three failures, each caught where it is cheapest to see:
 
-  * non-finite steps (NonFiniteGuard, numpynerf.nan_guard, re-exported here): after backward,
+  * non-finite steps (NonFiniteGuard, numpynerf.train.nan_guard): after backward,
     before Adam, the loss and every gradient must be finite; a bad step is skipped and undone,
     three in a row raise TrainingDiverged.
   * a stall (StallDetector): the best validation PSNR gains too little over the last half of
@@ -20,18 +20,13 @@ import signal
 
 import numpy as np
 
-from numpynerf.train.nan_guard import (NonFiniteGuard, TrainingDiverged, first_nonfinite,
-                                       lower_lr_advice, nonfinite_kind)
+from numpynerf.fields import registry
 
 
 def stall_advice(lr: float, field: str = "mlp") -> str:
-    """What to try when training at learning rate lr stalls (field: 'mlp' or 'voxels')."""
-    if field == "voxels":       # measured: benchmarks/voxel_plateau.py, README "Voxel grids"
-        return (f"a voxel grid needs its learning rate kept up (--lr {lr:g}, --schedule "
-                f"constant: a decayed rate froze the grid 5 dB short); past that it holds what "
-                f"its resolution holds: try a finer last stage of --voxel-schedule")
-    return (f"try a lower learning rate (e.g. --lr {lr / 10:g}: too high a rate saturates the "
-            f"units and the loss stops moving) or, if {lr:g} is already small, a higher one")
+    """What to try when training at learning rate lr stalls: the field kind's advice
+    (numpynerf.fields.registry; the 2D fits take the MLP's)."""
+    return registry.get(field).advise("stall", lr)
 
 
 class StallDetector:
@@ -91,22 +86,17 @@ class StallDetector:
 COLLAPSED, EXPLODED = 0.01, 0.99    # mean opacity thresholds of collapse_check
 
 
-COLLAPSE_ADVICE = {   # field -> (what to try when acc ~ 0, when acc ~ 1)
-    "mlp": ("--density-activation softplus, a lower --lr, or more --samples", "a lower --lr"),
-    "voxels": ("a higher --voxel-alpha-init (a start this transparent gets almost no density "
-               "gradient) or a higher --lr", "a lower --voxel-alpha-init or a lower --lr")}
-
-
 def collapse_check(acc: np.ndarray, field: str = "mlp") -> str | None:
     """Diagnose a density collapse from a view's opacity acc (H, W) = 1 - T_final; None if fine.
 
     A NeRF whose density died (ReLU stuck below 0, sigma = 0 everywhere) renders acc ~ 0: only
     the background, and no gradient reaches sigma.  One whose density blew up renders acc ~ 1
-    over the whole view, background included.  field ('mlp' or 'voxels', cfg.field) picks
-    the advice.
+    over the whole view, background included.  field (cfg.field) picks the advice: its
+    kind's "dead" and "fog" (numpynerf.fields.registry).
     """
     mean = float(np.mean(acc))
-    dead, fog = COLLAPSE_ADVICE[field]
+    kind = registry.get(field)
+    dead, fog = kind.advise("dead", 0.0), kind.advise("fog", 0.0)
     if mean < COLLAPSED:
         return (f"density collapsed (acc≈0): mean opacity {mean:.3g} in the first validation "
                 f"view, the model renders only background; try {dead}")
@@ -177,11 +167,11 @@ class RunWarnings:
         self.stall = StallDetector(hint=stall_advice(trainer.cfg.lr, trainer.cfg.field))  # on iterations done
 
     def run_fraction(self) -> float:
-        """The share of the run done: of cfg.minutes when the run has a budget, else of iters."""
-        trainer, cfg = self.trainer, self.trainer.cfg
-        if cfg.minutes:
-            return trainer.train_s / (60.0 * cfg.minutes)
-        return trainer.iteration / cfg.iters
+        """The share of the run done: of run.minutes when the run has a budget, else of iters."""
+        trainer, run = self.trainer, self.trainer.cfg.run
+        if run.minutes:
+            return trainer.train_s / (60.0 * run.minutes)
+        return trainer.iteration / run.iters
 
     def floaters(self) -> str | None:
         """floaters_check of the views the last evaluation rendered, once half the run is done."""
@@ -227,8 +217,3 @@ class DeferredInterrupt:
     def __exit__(self, *exc):
         signal.signal(signal.SIGINT, self.previous)
 
-
-__all__ = ["BACKGROUND_TOL", "COLLAPSE_ADVICE", "DeferredInterrupt", "FLOATERS", "NonFiniteGuard",
-           "RunWarnings", "StallDetector", "TrainingDiverged", "background_pixels",
-           "collapse_check", "first_nonfinite", "floaters_check", "floaters_opacity",
-           "lower_lr_advice", "nonfinite_kind", "stall_advice"]

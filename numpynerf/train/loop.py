@@ -22,7 +22,7 @@ def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None,
         eval_every: evaluate when run.iteration is a multiple of it;  eval_every_s: evaluate
             each time another eval_every_s seconds of training have passed.
         evaluate: () -> result, called when an evaluation is due (default: run.evaluate(),
-            with the run's cfg.val_views when it has one).
+            with the run's val_views when it has one).
         on_eval: (run, result, loss) -> True to stop, after each evaluation (without it,
             nothing is evaluated).
         on_step: (run, loss) -> True to stop, after every step.
@@ -51,5 +51,5 @@ def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None,
 
 
 def _default_evaluate(run):
-    views = getattr(getattr(run, "cfg", None), "val_views", None)
+    views = getattr(run, "val_views", None)
     return lambda: run.evaluate(views)

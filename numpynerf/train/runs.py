@@ -1,47 +1,36 @@
 """What a run's configuration builds, and a saved run back as a field.
 
-    build_field / build_optimizer / build_occupancy    a NeRFConfig -> the field, its optimiser
-                                                       (Adam, or SparseAdam for voxel grids),
-                                                       the occupancy grid
-    view_settings, background_of                       how the run's views are rendered
+    build_field / build_optimizer / build_occupancy    a NeRFConfig -> the field and its
+                                                       optimiser (both asked of cfg.kind, the
+                                                       field's registry entry), the occupancy grid
+    fit_to_scene                                       the data's scene box, unless --box was given
+    view_settings, background_of, clip_box             how the run's views are rendered
     load_run_state, load_field_checkpoint              a checkpoint of Trainer.save -> a field
-    resume_config                                      the settings a resumed run continues with
+    saved_config, resume_config                        the settings a checkpoint holds; those a
+                                                       resumed run continues with
 
-numpynerf.training (the Trainer) builds its run from these; the render, eval and export
+numpynerf.train.trainer (the Trainer) builds its run from these; the render, eval and export
 commands read a finished run's checkpoint with load_field_checkpoint.
 """
 from __future__ import annotations
 
-import dataclasses
+import sys
 
 import numpy as np
 
-from numpynerf.fields.mlp import NeRFMLP
-from numpynerf.fields.voxels import VoxelField
-from numpynerf.nn.optim import Adam, SparseAdam
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
 from numpynerf.train.config import NeRFConfig
 
 
 def build_field(cfg: NeRFConfig):
-    """The field cfg.field names, initialised from cfg.seed (voxels: at the first stage's R)."""
-    if cfg.field == "mlp":
-        return NeRFMLP(cfg.L_x, cfg.L_d, cfg.width, cfg.trunk_layers, cfg.skip,
-                       cfg.color_width, cfg.density_activation, seed=cfg.seed,
-                       density_bias=cfg.density_bias)
-    if cfg.field == "voxels":
-        R0 = cfg.voxel_stages()[0][0]
-        return VoxelField(R0, cfg.box, cfg.voxel_color, alpha_init=cfg.voxel_alpha_init,
-                          tv_density=cfg.tv_density, tv_color=cfg.tv_color, seed=cfg.seed)
-    raise ValueError(f"unknown field {cfg.field!r}")
+    """The field cfg.field names, initialised from cfg.seed (a staged field at its first stage)."""
+    return cfg.kind.build(cfg.model, cfg.box, cfg.seed)
 
 
 def build_optimizer(cfg: NeRFConfig, field):
-    """Adam for the MLP; for voxel grids SparseAdam, which updates only the touched rows."""
-    if cfg.field == "voxels":
-        return SparseAdam(field, lr=cfg.lr, dense_lr=cfg.head_lr)
-    return Adam(field.params, field.grads, lr=cfg.lr)
+    """The kind's optimiser (Adam; SparseAdam, which updates only the touched rows, for grids)."""
+    return cfg.kind.optimizer(field, cfg.lr, cfg.model)
 
 
 def build_occupancy(cfg: NeRFConfig) -> OccupancyGrid | None:
@@ -53,11 +42,26 @@ def build_occupancy(cfg: NeRFConfig) -> OccupancyGrid | None:
                          delta=2 * cfg.box * np.sqrt(3) / cfg.samples)
 
 
+def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
+    """The scene box rule: the data's own scene_box (an npz key) unless "box" is in `given`
+    (the settings the user gave).  Returns (cfg, one line to tell the user, or None)."""
+    if "box" in given or "box" not in scene:
+        return cfg, None
+    cfg = cfg.replace(box=float(scene["box"]))
+    return cfg, f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (the data's scene_box)"
+
+
+def clip_box(cfg: NeRFConfig, occupancy) -> float | None:
+    """Rays are clipped to [-box, box]^3 when an occupancy grid covers that box, or when the
+    field exists only inside it (cfg.kind.bounded: a voxel grid has no value outside)."""
+    return cfg.box if occupancy is not None or cfg.kind.bounded else None
+
+
 def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None) -> dict:
     """Keyword arguments of views.render_view for a run with settings cfg."""
     return dict(H=H, W=W, focal=focal, near=cfg.near, far=cfg.far, n_samples=cfg.samples,
                 background=background_of(cfg), chunk=cfg.chunk, occupancy=occupancy,
-                box=cfg.box if occupancy is not None else None, importance=cfg.importance)
+                box=clip_box(cfg, occupancy), importance=cfg.importance)
 
 
 def background_of(cfg: NeRFConfig):
@@ -73,9 +77,7 @@ def load_run_state(ckpt: dict, field):
     load_field_checkpoint).  Raises CheckpointError naming the file and what is wrong.
     """
     where = ckpt["path"]
-    saved_R = ckpt["params"].get("density")
-    if hasattr(field, "upsample") and saved_R is not None and saved_R.shape[0] != field.R:
-        field.upsample(saved_R.shape[0])                 # a voxel run that went coarse to fine
+    field.match_saved(ckpt["params"])                    # e.g. a grid that grew while training
     for name, p in field.params.items():
         saved = ckpt["params"].get(name)
         if saved is None:
@@ -92,19 +94,41 @@ def load_run_state(ckpt: dict, field):
         raise CheckpointError(f"{where}: trained with an occupancy grid but lacks {e}") from None
 
 
+def saved_config(ckpt: dict) -> NeRFConfig:
+    """The NeRFConfig a checkpoint was trained with.  Settings it predates take their
+    defaults, said once on stderr; CheckpointError when it holds no valid configuration."""
+    config = ckpt["meta"].get("config")
+    if not isinstance(config, dict):
+        raise CheckpointError(f"{ckpt['path']}: no meta 'config': not a checkpoint of a NeRF "
+                              "training run")
+    try:
+        cfg, missing = NeRFConfig.from_dict(config)
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{ckpt['path']}: meta 'config' describes no valid field: {e}") \
+            from None
+    if missing:
+        print(f"note: {ckpt['path']} predates the setting(s) {', '.join(missing)}; using the "
+              f"default(s) " + ", ".join(f"{k}={v!r}" for k, v in cfg.to_dict().items()
+                                         if k in missing), file=sys.stderr)
+    return cfg
+
+
 def resume_config(path, settings: dict):
     """The configuration to resume the run of checkpoint `path` with: its own, with the
     `settings` given now (e.g. more iters, a lower lr) on top.
 
     Returns cfg and a text listing the settings that differ from the checkpoint's, as flags
     ("--lr 0.001 (checkpoint: 0.002)"), "" when none do.  A setting that changes the model or
-    the data makes Trainer.restore refuse the checkpoint (fingerprints).
+    the data makes Trainer.restore refuse the checkpoint (fingerprints); a setting of another
+    field kind is refused here (ValueError).
     """
-    saved = NeRFConfig().replace(**load_checkpoint(path)["meta"]["config"])
-    changed = {k: (v, getattr(saved, k)) for k, v in settings.items() if v != getattr(saved, k)}
+    saved = saved_config(load_checkpoint(path))
+    flat = saved.to_dict()
+    changed = {k: (v, flat.get(k)) for k, v in settings.items() if v != flat.get(k)}
+    cfg = saved.routed({k: new for k, (new, _) in changed.items()})
     flags = ", ".join(f"--{k.replace('_', '-')} {new} (checkpoint: {old})"
                       for k, (new, old) in changed.items())
-    return saved.replace(**{k: new for k, (new, _) in changed.items()}), flags
+    return cfg, flags
 
 
 def load_field_checkpoint(path):
@@ -118,16 +142,8 @@ def load_field_checkpoint(path):
         CheckpointError: the file is missing or damaged, or describes no valid field.
     """
     ckpt = load_checkpoint(path)
-    config = ckpt["meta"].get("config")
-    if not isinstance(config, dict):
-        raise CheckpointError(f"{ckpt['path']}: no meta 'config': not a checkpoint of a NeRF "
-                              "training run")
-    missing = [f.name for f in dataclasses.fields(NeRFConfig) if f.name not in config]
-    if missing:
-        raise CheckpointError(f"{ckpt['path']}: meta 'config' lacks "
-                              f"{', '.join(map(repr, missing))}")
+    cfg = saved_config(ckpt)
     try:
-        cfg = NeRFConfig().replace(**config)
         field = build_field(cfg)
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{ckpt['path']}: meta 'config' describes no valid field: {e}") \

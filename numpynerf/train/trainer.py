@@ -23,19 +23,18 @@ import time
 import numpy as np
 
 from numpynerf.eval.metrics import render_and_score
-from numpynerf.nn.losses import image_psnr, mse_backward, mse_forward, psnr
-from numpynerf.nn.optim import make_schedule
+from numpynerf.nn.losses import mse_backward, mse_forward, psnr
+from numpynerf.nn.optim import budget_schedule
 from numpynerf.render.cameras import intrinsics
 from numpynerf.render.pipeline import FIELD_POINTS, render_batch, render_batch_backward
 from numpynerf.render.rays import RaysData
 from numpynerf.render.views import render_view
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from numpynerf.train.config import ARCH_KEYS, NeRFConfig, data_fingerprint
-from numpynerf.train.nan_guard import NonFiniteGuard, lower_lr_advice
+from numpynerf.train.config import NeRFConfig, data_fingerprint
+from numpynerf.train.nan_guard import NonFiniteGuard
 from numpynerf.train.priors import acc_entropy
 from numpynerf.train.runs import (background_of, build_field, build_occupancy, build_optimizer,
-                                  load_field_checkpoint, load_run_state, resume_config,
-                                  view_settings)
+                                  clip_box, load_run_state, view_settings)
 
 # A voxel grid's good state is copied every 16 accepted steps (the rows changed since): every
 # step, the copy of ~100k touched rows x 40 floats cost 45 ms, a sixth of a 128^3 step.
@@ -69,25 +68,16 @@ class Trainer:
         self.last_metrics = None      # evaluate.render_and_score's dict of the last evaluate()
 
     def divergence_advice(self, lr: float) -> str:
-        advice = lower_lr_advice(lr)
-        if self.cfg.field == "mlp" and self.cfg.density_activation == "relu":
-            advice += " or use --density-activation softplus"
-        return advice
+        return self.cfg.kind.advise("diverge", lr, self.cfg.model)
 
     def set_schedule(self):
-        """The learning rate decays over cfg.iters steps, or over cfg.minutes of training.
-
-        With a time budget the schedule follows the training clock, lr = schedule(train_s /
-        budget): however fast the steps get (the occupancy grid speeds them up as it empties),
-        the decay ends when the budget does.  Runs given in iterations stay deterministic.
-        """
-        cfg = self.cfg
-        if cfg.minutes is None:
-            self.opt.schedule = make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters)
-            return
-        by_fraction = make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, 1)
-        budget = cfg.minutes * 60.0
-        self.opt.schedule = lambda t: by_fraction(min(1.0, self.train_s / budget))
+        """The learning rate decays over cfg.run.iters steps, or over cfg.run.minutes of
+        training (nn.optim.budget_schedule: with a time budget it follows the training clock,
+        so the decay ends when the budget does however fast the steps get)."""
+        cfg, run = self.cfg, self.cfg.run
+        seconds = None if run.minutes is None else run.minutes * 60.0
+        self.opt.schedule = budget_schedule(cfg.schedule, cfg.lr, cfg.lr_final, run.iters,
+                                            seconds, clock=lambda: self.train_s)
 
     # ------------------------------------------------------------ one step
     @property
@@ -97,8 +87,8 @@ class Trainer:
 
     @property
     def box(self):
-        """Rays are clipped to [-box, box]^3 only when an occupancy grid covers that box."""
-        return self.cfg.box if self.occupancy is not None else None
+        """The box rays are clipped to, or None (runs.clip_box)."""
+        return clip_box(self.cfg, self.occupancy)
 
     @property
     def warming_up(self) -> bool:
@@ -107,14 +97,11 @@ class Trainer:
 
     def samples_now(self) -> int:
         """Samples per ray: cfg.samples, but only cfg.warmup_samples during the warm-up -- the
-        fine spacing would be wasted on empty space the grid does not know about yet -- and,
-        for voxels, in proportion to the grid's resolution at the coarse stages."""
+        fine spacing would be wasted on empty space the grid does not know about yet -- then
+        what the field kind asks for (a coarse grid: in proportion to its resolution)."""
         if self.warming_up:
             return min(self.cfg.warmup_samples, self.cfg.samples)
-        if self.cfg.field == "voxels":       # a coarse grid needs no finer spacing than its voxels
-            final_R = self.cfg.voxel_stages()[-1][0]
-            return max(8, round(self.cfg.samples * self.field.R / final_R))
-        return self.cfg.samples
+        return self.cfg.kind.samples(self.field, self.cfg.model, self.cfg.samples)
 
     def rays_now(self) -> int:
         """Rays per step: cfg.rays, or with cfg.points_per_step a dynamic batch,
@@ -181,18 +168,16 @@ class Trainer:
             self.field.update_occupancy(self.occupancy, self.rng, cfg.occupancy_fraction)
 
     def maybe_upsample(self):
-        """Coarse to fine (voxels): the grids go to the next stage's R at its step."""
-        if self.cfg.field != "voxels":
-            return
-        later = [r for r, at in self.cfg.voxel_stages()
+        """Coarse to fine (a staged field): the grids go to the next stage's R at its step."""
+        later = [r for r, at in self.cfg.kind.stages(self.cfg.model)
                  if r > self.field.R and at <= self.iteration]
         if later:
-            self.resize_field(later[-1])
+            self.field.upsample(later[-1])
+            self.after_resize()
 
-    def resize_field(self, R: int):
-        """Upsample the voxel grids to R per side; the optimiser and the guard start afresh
-        for them (their old state has the old shape; DVGO restarts its optimiser too)."""
-        self.field.upsample(R)
+    def after_resize(self):
+        """The optimiser and the guard start afresh for the resized grids (their old state has
+        the old shape; DVGO restarts its optimiser too)."""
         self.opt.reset(self.field.sparse_keys)
         self.guard.reset()
 
@@ -226,6 +211,11 @@ class Trainer:
         return self.last_metrics["mean_psnr"], views[0][0]
 
     @property
+    def val_views(self) -> int:
+        """Views scored at an intermediate evaluation (loop.train's default evaluate)."""
+        return self.cfg.run.val_views
+
+    @property
     def samples_per_ray(self) -> float:
         """Effective samples per ray: samples that reached the field / rays traced."""
         return self.points_seen / max(1, self.rays_seen)
@@ -254,9 +244,8 @@ class Trainer:
                 f"{ckpt['path']}: made with another configuration or data set "
                 f"(checkpoint config {fp.get('config')} data {fp.get('data')}; "
                 f"this run config {mine['config']} data {mine['data']})")
-        saved_R = ckpt["params"].get("density")
-        if self.cfg.field == "voxels" and saved_R is not None and saved_R.shape[0] != self.field.R:
-            self.resize_field(saved_R.shape[0])              # the run had upsampled
+        if self.field.match_saved(ckpt["params"]):           # the run had upsampled
+            self.after_resize()
         self.occupancy = load_run_state(ckpt, self.field)
         self.opt.load_state_dict(ckpt["adam"])
         meta = ckpt["meta"]
@@ -267,7 +256,3 @@ class Trainer:
         self.guard.reset()                              # the loaded state is the good one
         return ckpt
 
-
-__all__ = ["ARCH_KEYS", "NeRFConfig", "Trainer", "background_of", "build_field",
-           "build_occupancy", "build_optimizer", "image_psnr", "load_field_checkpoint",
-           "load_run_state", "resume_config", "view_settings"]

@@ -1,0 +1,214 @@
+"""`python -m numpynerf train`: train a NeRF (voxel grids by default, the PE MLP one flag away).
+
+    python -m numpynerf train                       # the default preset, 100 px
+    python -m numpynerf train --minutes 10          # a wall-clock budget for training
+    python -m numpynerf train --preset cpu          # the PE MLP, sized for a CPU (the lesson)
+    python -m numpynerf train --preset cs180        # the assignment's model and batch (slow)
+    python -m numpynerf train --resume              # continue OUT/checkpoint.npz exactly
+
+Data: --data (a lego .npz or a Blender scene folder), else $NUMPYNERF_DATA/lego_200x200.npz,
+else data/lego_200x200.npz, else the built-in synthetic scene.  Writes OUT/checkpoint.npz,
+metrics.json, val_psnr.png, progress.png, rays.png and novel_views.gif.  Every setting is a
+flag; a setting of another field kind than the run's is refused.  Warnings (stalled PSNR,
+collapsed density, floaters, skipped NaN steps) are printed as they are found.
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from numpynerf.cli import flags
+from numpynerf.data import lookup
+from numpynerf.eval import figures
+from numpynerf.fields import registry
+from numpynerf.train import report
+from numpynerf.train.checkpoint import CheckpointError, prev_path
+from numpynerf.train.config import DEFAULT_PRESET, PRESETS, NeRFConfig, RunControl, Shared
+from numpynerf.train.guards import DeferredInterrupt, RunWarnings
+from numpynerf.train.loop import train
+from numpynerf.train.nan_guard import TrainingDiverged
+from numpynerf.train.progress import Progress
+from numpynerf.train.runs import fit_to_scene, resume_config
+from numpynerf.train.trainer import Trainer
+
+EXIT_CODES = """exit codes:
+  0    done
+  2    a bad flag, data file or checkpoint (one line on stderr says which)
+  3    training diverged: NaN/inf loss or gradients 3 steps running; nothing is saved, so
+       OUT/checkpoint.npz still holds the last good state (lower --lr and start again)
+  130  interrupted (Ctrl-C): the run stops after the current step, saves it and prints the
+       command that resumes it; a second Ctrl-C stops at once without saving"""
+
+
+def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "outputs/train"):
+    """The command line: data, preset, resume, outputs, then every setting as a flag."""
+    p = argparse.ArgumentParser(prog=prog, description=__doc__, epilog=EXIT_CODES,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", help="lego npz (layout of shared/data/README.md) or Blender folder")
+    p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
+    p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
+                   help=f"default {DEFAULT_PRESET}; cpu: the PE MLP (the assignment)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz with "
+                   "its configuration (flags given override it; the model's must match)")
+    p.add_argument("--no-video", action="store_true", help="skip the novel-view GIF")
+    p.add_argument("--out", default=out)
+    p.add_argument("--results", metavar="JSON", help="also write the headline numbers to this "
+                   "small JSON (and a validation view beside it as .png), e.g. docs/results/...")
+    names = flags.add_config_flags(p.add_argument_group("settings (default: the preset's)"),
+                                   Shared)
+    names += flags.add_config_flags(p.add_argument_group("run control"), RunControl)
+    for kind in registry.KINDS.values():
+        names += flags.add_config_flags(p.add_argument_group(
+            f"--field {kind.name}: {kind.summary}"), kind.settings)
+    args = p.parse_args(argv)
+    args.settings = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
+    args.prog = prog
+    return args
+
+
+def load_scene(args, cfg: NeRFConfig):
+    """The scene at cfg.resolution; cfg with the data's scene box unless --box was given."""
+    scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
+                                      cfg.background)
+    print(origin)
+    cfg, said = fit_to_scene(cfg, scene, args.settings)
+    if said:
+        print(said)
+    return scene, cfg
+
+
+def build_trainer(args, out: Path) -> Trainer:
+    """A fresh run, or (--resume) the run saved in OUT/checkpoint.npz with its own config.
+
+    A resumed run takes the flags given on its command line over the checkpoint's (more
+    --iters, a lower --lr); a flag that changes the model or the data makes the checkpoint
+    unusable, and restore() refuses it showing both fingerprints.
+    """
+    if not args.resume:
+        scene, cfg = load_scene(args, NeRFConfig.preset(args.preset, **args.settings))
+        return Trainer(cfg, scene)
+    ckpt = out / "checkpoint.npz"
+    if not ckpt.exists() and not prev_path(ckpt).exists():   # load falls back to .prev
+        raise flags.UsageError(f"--resume: no checkpoint at {ckpt}")
+    cfg, changed = resume_config(ckpt, args.settings)
+    trainer = Trainer(cfg, lookup.load_scene(args.data, cfg.resolution,
+                                             args.scene == "synthetic", cfg.background)[0])
+    try:
+        loaded = trainer.restore(ckpt)["path"]
+    except CheckpointError as e:
+        raise CheckpointError(f"{e}" + (f"; flags that differ: {changed}" if changed else "")) \
+            from None
+    print(f"resumed {loaded} at iteration {trainer.iteration} ({trainer.train_s:.0f} s trained)"
+          + (f" with {changed}" if changed else ""))
+    return trainer
+
+
+def banner(trainer: Trainer) -> str:
+    """The run's first line: the field (its kind's banner), its size, the batch, the budget."""
+    cfg, run = trainer.cfg, trainer.cfg.run
+    return (f"field: {cfg.kind.banner(cfg.model)}, {trainer.field.n_params} params; "
+            f"{cfg.rays} rays x {cfg.samples} samples at {cfg.resolution} px; lr {cfg.lr} "
+            f"({cfg.schedule}); " + (f"{run.minutes} min budget" if run.minutes
+                                     else f"{run.iters} iterations"))
+
+
+def resume_command(args, out: Path) -> str:
+    """The command line that continues this run from its checkpoint."""
+    words = args.prog.replace("python", sys.executable, 1).split() + ["--resume", "--out", str(out)]
+    words += ["--data", args.data] if args.data else []
+    words += ["--scene", args.scene] if args.scene else []
+    words += ["--no-video"] if args.no_video else []
+    return " ".join(shlex.quote(w) for w in words)
+
+
+def warn(bar: Progress, message: str):
+    """A warning line on stderr that does not run into the progress bar."""
+    print(("\n" if bar.tty else "") + f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
+    """loop.train with the command's callbacks: progress bar, warnings, checkpoints, Ctrl-C.
+
+    Returns 0 when done; 130 after Ctrl-C (the state after the last whole step is saved); 3
+    when training diverged (nothing is saved: the last checkpoint is the last good state).
+    """
+    run, ckpt = trainer.cfg.run, out / "checkpoint.npz"
+    timed = run.minutes is not None and "iters" not in args.settings   # stop on the clock only
+    bar = Progress(int(run.minutes * 60) if timed else run.iters,
+                   "train (s)" if timed else "train", units={"val": "dB"})
+    diagnoses, last = RunWarnings(trainer, lambda message: warn(bar, message)), {"val": None}
+
+    def on_eval(tr, result, loss):
+        tr.record(result[0], loss)
+        snapshots.append((tr.iteration, result[1]))
+        diagnoses.after_evaluation(result[0])
+        last["val"] = result[0]
+
+    def on_step(tr, loss):
+        if tr.iteration % run.checkpoint_every == 0:
+            tr.save(ckpt)
+        bar.update(int(tr.train_s) if timed else tr.iteration, it=tr.iteration, loss=loss,
+                   val=last["val"])
+        return stop.requested
+
+    try:
+        with DeferredInterrupt() as stop:
+            train(trainer, iters=None if timed else run.iters,
+                  seconds=run.minutes * 60 if run.minutes else None,
+                  eval_every=run.eval_every, on_eval=on_eval, on_step=on_step)
+    except (TrainingDiverged, KeyboardInterrupt) as e:
+        bar.close()
+        return stopped_early(e, ckpt)
+    bar.close()
+    diagnoses.at_end()
+    if stop.requested:
+        trainer.save(ckpt)
+        print(f"\ninterrupted at iteration {trainer.iteration}; saved {ckpt}\n"
+              f"resume with: {resume_command(args, out)}")
+        return 130
+    return 0
+
+
+def stopped_early(e: BaseException, ckpt: Path) -> int:
+    """The line for a run that diverged (exit 3) or was interrupted twice (exit 130)."""
+    saved = f"the last checkpoint is {ckpt}" if ckpt.exists() else "no checkpoint was written"
+    if isinstance(e, KeyboardInterrupt):
+        print(f"\ninterrupted twice: stopped mid-step, nothing saved; {saved}", file=sys.stderr)
+        return 130
+    print(f"\nerror: training diverged at {e}\nnothing saved; {saved}", file=sys.stderr)
+    return 3
+
+
+def finish(trainer: Trainer, args, out: Path, snapshots: list) -> dict:
+    """Score all validation views, save the checkpoint, write metrics, figures, result file."""
+    val = report.final_score(trainer, snapshots)
+    trainer.save(out / "checkpoint.npz")
+    metrics = report.run_metrics(trainer, args.preset)
+    report.write_figures(trainer, out, snapshots, video=not args.no_video)
+    figures.save_json(out / "metrics.json", metrics)
+    if args.results:
+        report.write_result(args.results, metrics, trainer, snapshots)
+    scores = trainer.last_metrics
+    print(f"final validation PSNR {val:.2f} dB (mean of {scores['n_views']} views; SSIM "
+          f"{scores['mean_ssim']:.4f}) after {trainer.iteration} iterations "
+          f"({trainer.train_s:.0f} s training, {metrics['sec_per_iter']:.3f} s/iter) -> {out}/")
+    return metrics
+
+
+def main(argv=None, prog: str = "python -m numpynerf train", out: str = "outputs/train") -> int:
+    """Train, report, return the exit code (0 done, 2 bad input, 3 diverged, 130 interrupted)."""
+    def action(args):
+        out_dir = flags.output_dir(args.out, "--out")
+        try:
+            trainer = build_trainer(args, out_dir)
+        except (CheckpointError, ValueError) as e:     # unreadable checkpoint, bad setting
+            raise flags.UsageError(str(e)) from None
+        print(banner(trainer))
+        snapshots = []
+        code = run_training(trainer, args, out_dir, snapshots)
+        if not code:
+            finish(trainer, args, out_dir, snapshots)
+        return code
+    return flags.command(lambda a: parse_args(a, prog, out), action, argv)

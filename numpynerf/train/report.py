@@ -1,0 +1,92 @@
+"""What a finished NeRF run reports: its final score, metrics.json, figures and result file.
+
+    final_score(trainer, snapshots)     every validation view scored, as the papers do
+    run_metrics(trainer, preset)        the numbers of metrics.json
+    write_figures(trainer, out, ...)    val_psnr.png, progress.png, rays.png, the novel-view GIFs
+    write_result(path, metrics, ...)    the headline numbers as a small JSON (docs/results/)
+
+`python -m numpynerf train`, demos/train_lego.py and the benchmarks report through these, so
+every run is scored and described the same way.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from numpynerf.eval import figures
+from numpynerf.render.pipeline import sample_rays
+from numpynerf.render.views import depth_to_image
+
+RESULT_KEYS = ("final_val_psnr", "final_val_ssim", "final_val_psnr_pooled", "iterations",
+               "train_s", "sec_per_iter", "effective_samples_per_ray", "params")
+
+
+def final_score(trainer, snapshots: list) -> float:
+    """Score every validation view; the curve's last point becomes that all-views score.
+
+    snapshots: [(iteration, first validation view (H, W, 3)), ...], the last one replaced.
+    Returns the mean per-view PSNR (trainer.last_metrics holds the full scores).
+    """
+    val, view = trainer.evaluate()
+    last_loss = 10 ** (-trainer.curve[-1]["train_psnr"] / 10) if trainer.curve else float("nan")
+    if trainer.curve and trainer.curve[-1]["iter"] == trainer.iteration:
+        trainer.curve.pop()                                         # replaced by all the views
+        if snapshots:
+            snapshots.pop()
+    trainer.record(val, last_loss)
+    snapshots.append((trainer.iteration, view))
+    return val
+
+
+def run_metrics(trainer, preset: str | None = None) -> dict:
+    """metrics.json of a scored run (after final_score): settings, curve, scores, speed."""
+    scores, cfg = trainer.last_metrics, trainer.cfg
+    return {"config": cfg.to_dict(), "preset": preset, "params": trainer.field.n_params,
+            "curve": trainer.curve, "final_val_psnr": round(scores["mean_psnr"], 4),
+            "final_val_ssim": round(scores["mean_ssim"], 4),
+            "final_val_psnr_pooled": round(scores["pooled_psnr"], 4), "val_scores": scores,
+            "iterations": trainer.iteration, "train_s": round(trainer.train_s, 2),
+            "sec_per_iter": round(trainer.train_s / max(trainer.iteration, 1), 4),
+            "effective_samples_per_ray": round(trainer.samples_per_ray, 2)}
+
+
+def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
+    """The headline numbers (RESULT_KEYS, the run's preset, field, resolution, budget, data)
+    to the small JSON `path`, with the last validation view beside its truth as a PNG."""
+    cfg = trainer.cfg
+    values = {k: metrics[k] for k in RESULT_KEYS} | {
+        "preset": metrics["preset"], "field": cfg.field, "resolution": cfg.resolution,
+        "minutes": cfg.run.minutes, "data": trainer.scene["origin"]}
+    figures.save_result(path, values, np.concatenate([snapshots[-1][1],
+                                                      trainer.scene["images_val"][0]], axis=1))
+
+
+def write_figures(trainer, out, snapshots: list, video: bool = True) -> None:
+    """val_psnr.png (curves), progress.png (a validation view across training), rays.png
+    (rays of three cameras, samples coloured by the occupancy grid) and, when the scene has
+    test poses and `video`, novel_views.gif / novel_depth.gif."""
+    cfg, scene, curve = trainer.cfg, trainer.scene, trainer.curve
+    figures.plot_curves(out / "val_psnr.png", {
+        "train (batch)": ([c["train_s"] for c in curve], [c["train_psnr"] for c in curve]),
+        "validation": ([c["train_s"] for c in curve], [c["val_psnr"] for c in curve])},
+        "training seconds", title=f"NeRF, {cfg.resolution} px")
+    picks = [snapshots[int(round(i))]
+             for i in np.linspace(0, len(snapshots) - 1, min(6, len(snapshots)))]
+    figures.image_strip(out / "progress.png", [im for _, im in picks] + [scene["images_val"][0]],
+                        [f"iter {it}" for it, _ in picks] + ["ground truth"])
+    write_rays_figure(trainer, out / "rays.png")
+    if video and scene.get("c2ws_test") is not None:
+        views = [trainer.render_view(c2w) for c2w in scene["c2ws_test"]]
+        figures.save_gif(out / "novel_views.gif", [rgb for rgb, _, _ in views])
+        figures.save_gif(out / "novel_depth.gif", [depth_to_image(z, acc, cfg.near, cfg.far)
+                                                   for _, z, acc in views])
+
+
+def write_rays_figure(trainer, path) -> None:
+    """96 rays of each of three training cameras and their samples, kept or skipped."""
+    cfg = trainer.cfg
+    rng = np.random.default_rng(1234)                               # not the training RNG
+    o, d, _ = trainer.rays.sample_rays_per_image(96, 3, rng)        # rays of three cameras
+    s = sample_rays(o, d, cfg.near, cfg.far, cfg.samples, perturb=True, rng=rng)
+    kept = None if trainer.occupancy is None else \
+        trainer.occupancy.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
+    figures.plot_rays(path, trainer.rays.c2ws, o[s.hit], d[s.hit], s.pts, kept)
