@@ -202,6 +202,19 @@ def test_occupied_cells_and_fill_occupancy():
         field.fill_occupancy(OccupancyGrid(8, -1.0, 1.0))
 
 
+def test_one_occupancy_refresh_counts_one_update():
+    """OccupancyGrid.updates counts refreshes, whichever field refreshes the grid: the voxel
+    field's update_occupancy (free pruning) and the queried OccupancyGrid.update both add 1."""
+    field = make_field(R=5)
+    grid = OccupancyGrid(4, -BOX, BOX)
+    queried = OccupancyGrid(4, -BOX, BOX)
+    rng = np.random.default_rng(0)
+    for n in range(1, 4):
+        field.update_occupancy(grid, rng)
+        queried.update(field.density, rng, fraction=1.0)
+        assert grid.updates == queried.updates == n
+
+
 def test_adaptive_occupancy_keeps_the_densest_cells_of_a_transparent_scene():
     field = VoxelField(5, BOX, "rgb", alpha_init=1e-6, dtype=np.float64)
     field.params["density"][2, 2, 2] = 3.0                     # denser, but still transparent

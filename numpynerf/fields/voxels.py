@@ -209,6 +209,6 @@ class VoxelField(Field):
 
     def update_occupancy(self, grid, rng=None, fraction: float = 1.0) -> None:
         """fields.Field's hook: free pruning, every cell from the density grid at once (no
-        point queried, no RNG drawn, nothing left stale)."""
+        point queried, no RNG drawn, nothing left stale).  One call is one refresh:
+        fill_occupancy counts it in grid.updates, as OccupancyGrid.update does."""
         self.fill_occupancy(grid)
-        grid.updates += 1
