@@ -182,6 +182,21 @@ def test_upsample_keeps_a_linear_field_and_resets_gradients():
     assert len(field.touched) == 0 and not field.grads["density"].any()
 
 
+def test_upsample_to_a_nested_lattice_keeps_a_sharp_density():
+    """33 -> 65 vertices (interp.nested): sigma = softplus(raw + shift) of a sharp sphere of
+    raw density is the same function after upsample, to float32 rounding."""
+    rng = np.random.default_rng(9)
+    field = VoxelField(33, BOX, "rgb", alpha_init=0.01)
+    a = np.linspace(-BOX, BOX, 33)
+    X, Y, Z = np.meshgrid(a, a, a, indexing="ij")
+    field.params["density"][...] = np.where(X ** 2 + Y ** 2 + Z ** 2 < 0.8 ** 2, 12.0, -4.0)
+    pts = rng.uniform(-BOX, BOX, (20000, 3)).astype(np.float32)
+    sigma = field.density(pts)
+    field.upsample(65)
+    assert field.params["density"].dtype == np.float32
+    np.testing.assert_allclose(field.density(pts), sigma, rtol=1e-5, atol=1e-6)
+
+
 def test_occupied_cells_and_fill_occupancy():
     R = 5
     field = VoxelField(R, BOX, "rgb", alpha_init=1e-6, dtype=np.float64)

@@ -9,8 +9,8 @@ import itertools
 import numpy as np
 import pytest
 
-from numpynerf.fields.interp import (as_rows, box_max, gather, grid_resolution, resample,
-                                     scatter_add, total_variation, touched_rows,
+from numpynerf.fields.interp import (as_rows, box_max, gather, grid_resolution, nested,
+                                     resample, scatter_add, total_variation, touched_rows,
                                      trilinear_backward, trilinear_corners, trilinear_forward)
 from numpynerf.nn.gradcheck import check_backward, check_params
 
@@ -181,6 +181,56 @@ def test_resample_equals_trilinear_at_the_new_vertices():
     np.testing.assert_allclose(resample(grid, 4), grid, atol=1e-14)       # same R: identity
     with pytest.raises(ValueError, match="new_R"):
         resample(grid, 1)
+
+
+def sphere_grid(R, radius=0.8):
+    """(R, R, R) float32: 1 at the vertices inside a sphere, 0 outside -- a sharp surface."""
+    a = np.linspace(LO, HI, R, dtype=np.float32)
+    X, Y, Z = np.meshgrid(a, a, a, indexing="ij")
+    return (X ** 2 + Y ** 2 + Z ** 2 < radius ** 2).astype(np.float32)
+
+
+def interpolant_change(R, new_R, rng):
+    """max |g_new - g_old| of a sphere grid's interpolant resampled from R to new_R, at random
+    points and at the old vertices (both grids read with trilinear_forward)."""
+    grid = sphere_grid(R)
+    fine = resample(grid, new_R)
+    pts = random_points(20000, rng).astype(np.float32)
+    at_points = trilinear_forward(fine, pts, LO, HI)[0] - trilinear_forward(grid, pts, LO, HI)[0]
+    a = np.linspace(LO, HI, R, dtype=np.float32)
+    vertices = np.stack(np.meshgrid(a, a, a, indexing="ij"), axis=-1).reshape(-1, 3)
+    at_vertices = trilinear_forward(fine, vertices, LO, HI)[0][:, 0] - grid.ravel()
+    return np.abs(at_points).max(), np.abs(at_vertices).max()
+
+
+@pytest.mark.parametrize("R, new_R", [(33, 65), (33, 129), (17, 33)])
+def test_nested_resampling_keeps_a_sharp_field(R, new_R):
+    """The interpolant of a trilinear interpolant on a refined lattice is itself: the sphere's
+    values survive to float32 rounding at random points, exactly at the old vertices."""
+    assert nested(R, new_R)
+    at_points, at_vertices = interpolant_change(R, new_R, np.random.default_rng(R + new_R))
+    assert at_points <= 1e-6 and at_vertices == 0.0
+
+
+@pytest.mark.parametrize("R, new_R", [(32, 64), (32, 128)])
+def test_non_nested_resampling_blurs_a_sharp_field(R, new_R):
+    """32 -> 64 vertices puts the old vertices between new ones: the resampled sphere differs
+    from the old one by a good part of its unit jump (why schedules go 33 -> 65 -> 129)."""
+    assert not nested(R, new_R)
+    at_points, at_vertices = interpolant_change(R, new_R, np.random.default_rng(R + new_R))
+    assert at_points > 0.05 and at_vertices > 0.1
+
+
+def test_nested_is_true_when_the_new_lattice_contains_the_old():
+    """(R1 - 1) a multiple of (R0 - 1), checked against the lattices' coordinates themselves."""
+    for R0 in range(2, 12):
+        for R1 in range(2, 40):
+            old = np.arange(R0) * (R1 - 1) / (R0 - 1)          # old vertices in new coordinates
+            assert nested(R0, R1) == bool(np.allclose(old, np.round(old), atol=1e-9)), (R0, R1)
+    assert nested(33, 65) and nested(65, 129) and nested(33, 129) and nested(33, 33)
+    assert not nested(32, 64) and not nested(64, 128) and not nested(65, 33)
+    with pytest.raises(ValueError, match="R0, R1"):
+        nested(1, 5)
 
 
 # ---------------------------------------------------------------- total variation

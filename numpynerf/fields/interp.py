@@ -217,7 +217,9 @@ def resample(grid: np.ndarray, new_R: int) -> np.ndarray:
 
     Trilinear interpolation is a tensor product of 1-D linear interpolations, so resampling is
     three 1-D passes, x then y then z: the same numbers as trilinear_forward at every new
-    vertex, without an (new_R^3, 8) index array.  Exact for functions linear in x.
+    vertex, without an (new_R^3, 8) index array.  Exact for functions linear in x, and for
+    every grid when nested(R, new_R): the new lattice contains the old one, and the resampled
+    grid's interpolant is the old interpolant (see `nested`).
 
     Args:
         grid: (R, R, R) or (R, R, R, C).   new_R: vertices per side of the result (>= 2).
@@ -229,6 +231,28 @@ def resample(grid: np.ndarray, new_R: int) -> np.ndarray:
     for axis in range(3):
         grid = _resample_axis(grid, axis, new_R)
     return grid
+
+
+def nested(R0: int, R1: int) -> bool:
+    """True when the R1-vertex lattice contains the R0-vertex one (over the same box).
+
+    R vertices span [lo, hi] with spacing h = (hi - lo) / (R - 1), so vertex i of R0 sits at
+    grid coordinate u = i (R1 - 1) / (R0 - 1) of R1: on a vertex for every i exactly when
+    (R1 - 1) is a multiple of (R0 - 1), e.g. 33 -> 65 -> 129 (R1 = 2 (R0 - 1) + 1).  Then
+    every fine voxel lies inside one coarse voxel, where the coarse interpolant is trilinear,
+    so resample(grid, R1) describes the same function: trilinear interpolation on the fine
+    grid gives the coarse values everywhere (to rounding).  Otherwise some fine voxels
+    straddle a coarse vertex, where the coarse interpolant has a kink, and resampling changes
+    the function: a sphere of density 1 in 0 sampled at 32 vertices and resampled to 64 moves
+    by ~0.2-0.3 at points and at its own old vertices (tests/test_voxels.py).
+
+    Args:
+        R0, R1: vertices per side, >= 2 (R1 >= R0 to be nested, R1 = R0 included).
+    """
+    R0, R1 = int(R0), int(R1)
+    if R0 < 2 or R1 < 2:
+        raise ValueError(f"voxels.nested: need R0, R1 >= 2, got {R0}, {R1}")
+    return (R1 - 1) % (R0 - 1) == 0
 
 
 # ---------------------------------------------------------------- total variation

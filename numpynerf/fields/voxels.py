@@ -14,7 +14,8 @@ The start is transparent.  With raw = 0 everywhere, a sample of length delta has
     alpha_init = 1 - exp(-softplus(shift) delta),
 so  shift = log(expm1(-log1p(-alpha_init) / delta))   (DVGO: alpha_init ~ 1e-6 .. 1e-2).
 `delta` defaults to the voxel size h of the initial grid; the shift stays fixed when the grid
-is upsampled (the resampled raw grid describes the same sigma).
+is upsampled (the resampled raw grid describes the same sigma when the new lattice contains
+the old one, interp.nested: R -> 2 (R - 1) + 1, e.g. 33 -> 65 -> 129).
 
 Backward.  softplus'(z) = s(z) = 1 / (1 + exp(-z)), so
     dL/draw(x_p) = dL/dsigma_p s(raw(x_p) + shift),     dL/df(x_p) from the head,
@@ -165,6 +166,8 @@ class VoxelField(Field):
     def upsample(self, new_R: int) -> None:
         """Resample both grids trilinearly to new_R vertices per side (coarse to fine).
 
+        The field is unchanged when interp.nested(R, new_R) (e.g. 33 -> 65); otherwise the
+        resampled grids only approximate it (32 -> 64 blurs every sharp surface).
         Gradients start at zero.  An optimiser's state for the grids no longer fits: call
         its reset(field.sparse_keys) (optim.SparseAdam), as DVGO restarts its optimiser.
         """
