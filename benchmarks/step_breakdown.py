@@ -6,6 +6,12 @@ which stage spends it.  Each stage is a set of functions (pipeline stages, the o
 guard, ...) replaced for the duration of the measurement by a timed wrapper; a stage's time
 excludes the wrapped stages called inside it (the volume rendering of the faint-sample pass
 counts as volrend, not as sampling), and "other" is what no wrapper saw.
+
+Exclusive time.  Each wrapped call reads the clock on entry and exit, dt = t_exit - t_entry,
+and keeps a running sum `inner` of the dt of the wrapped calls made inside it (a stack, one
+entry per open call); its stage gets dt - inner, and its own dt joins its caller's inner.  The
+clock is a parameter (time.perf_counter by default), so the arithmetic is tested with a fake
+clock.
 """
 from __future__ import annotations
 
@@ -17,22 +23,26 @@ from numpynerf.render import pipeline
 
 
 class StageTimer:
-    """Exclusive seconds per stage name, summed over every call of the wrapped functions."""
+    """Exclusive seconds per stage name, summed over every call of the wrapped functions.
 
-    def __init__(self):
+    clock: () -> seconds, read on entry to and exit from each wrapped call.
+    """
+
+    def __init__(self, clock=time.perf_counter):
         self.seconds, self._inner, self._patches = {}, [], []
+        self.clock = clock
 
     def wrap(self, owner, attr: str, stage: str) -> None:
         """Replace owner.attr (a module function, a method or a bound method) by a timed call."""
         fn = getattr(owner, attr)
 
         def timed(*args, **kwargs):
-            t0 = time.perf_counter()
+            t0 = self.clock()
             self._inner.append(0.0)
             try:
                 return fn(*args, **kwargs)
             finally:
-                dt, inner = time.perf_counter() - t0, self._inner.pop()
+                dt, inner = self.clock() - t0, self._inner.pop()
                 self.seconds[stage] = self.seconds.get(stage, 0.0) + dt - inner
                 if self._inner:
                     self._inner[-1] += dt              # the caller's stage excludes this time
@@ -70,9 +80,9 @@ def trainer_stages(trainer) -> list:
 
 
 @contextmanager
-def timed_stages(trainer):
+def timed_stages(trainer, clock=time.perf_counter):
     """with timed_stages(trainer) as timer: ... -- timer.seconds after the block."""
-    timer = StageTimer()
+    timer = StageTimer(clock)
     for owner, attr, stage in trainer_stages(trainer):
         timer.wrap(owner, attr, stage)
     try:
@@ -81,15 +91,16 @@ def timed_stages(trainer):
         timer.undo()
 
 
-def breakdown(trainer, steps: int) -> dict:
-    """Time `steps` trainer.step() calls by stage.  Returns ms per step by stage (with
-    'other'), the total, rays and field points per step, and the process's peak RSS."""
+def breakdown(trainer, steps: int, clock=time.perf_counter) -> dict:
+    """Time `steps` trainer.step() calls by stage (clock as StageTimer's).  Returns ms per step
+    by stage (with 'other'), the total, rays and field points per step, and the process's peak
+    RSS."""
     points0, rays0 = trainer.points_seen, trainer.rays_seen
-    with timed_stages(trainer) as timer:
-        t0 = time.perf_counter()
+    with timed_stages(trainer, clock) as timer:
+        t0 = clock()
         for _ in range(steps):
             trainer.step()
-        total = time.perf_counter() - t0
+        total = clock() - t0
     ms = {k: 1e3 * v / steps for k, v in timer.seconds.items()}
     ms["other"] = 1e3 * total / steps - sum(ms.values())
     return {"ms_per_step": ms, "step_ms": 1e3 * total / steps, "steps": steps,

@@ -1,8 +1,9 @@
-"""benchmarks/step_breakdown.py: exclusive stage times, wrappers removed afterwards."""
-import time
+"""benchmarks/step_breakdown.py: exclusive stage times (with a fake clock: exact, no sleeps),
+wrappers removed afterwards."""
 import types
 
 import numpy as np
+import pytest
 import step_breakdown
 
 from numpynerf.data.scenes import training_scene
@@ -11,17 +12,71 @@ from numpynerf.train.config import NeRFConfig
 from numpynerf.train.trainer import Trainer
 
 
+class FakeClock:
+    """A clock that moves only when told: clock() reads it, advance(dt) moves it (integer
+    ticks, so every sum of times is exact)."""
+
+    def __init__(self):
+        self.now = 0
+
+    def __call__(self):
+        return self.now
+
+    def advance(self, dt):
+        self.now += dt
+
+
 def test_a_stage_excludes_the_wrapped_stages_it_calls():
-    box = types.SimpleNamespace()
-    box.inner = lambda: time.sleep(0.02)
-    box.outer = lambda: (time.sleep(0.01), box.inner())
-    timer = step_breakdown.StageTimer()
+    """outer spends 10 + 5 ticks itself around two inner calls of 20; inner is also called on
+    its own: inner gets its 3 calls, outer its own 15, not 55."""
+    clock, box = FakeClock(), types.SimpleNamespace()
+    box.inner = lambda: clock.advance(20)
+
+    def outer():
+        clock.advance(10)
+        box.inner()
+        clock.advance(5)
+        box.inner()
+    box.outer = outer
+    originals = (box.inner, box.outer)
+    timer = step_breakdown.StageTimer(clock)
     timer.wrap(box, "inner", "inner")
     timer.wrap(box, "outer", "outer")
     box.outer()
+    box.inner()
     timer.undo()
-    assert 0.02 <= timer.seconds["inner"] < 0.03
-    assert 0.01 <= timer.seconds["outer"] < 0.02                 # its own 10 ms, not 30
+    assert timer.seconds == {"inner": 60, "outer": 15}
+    assert (box.inner, box.outer) == originals
+
+
+def test_exclusive_time_three_levels_deep_and_through_an_exception():
+    """a -> b -> c, c raising: each stage gets its own ticks (a 1 + 2, b 4, c 8), a's exclude
+    b's whole call (c included), and the exception reaches the caller."""
+    clock, box = FakeClock(), types.SimpleNamespace()
+
+    def a():
+        clock.advance(1)
+        try:
+            box.b()
+        finally:
+            clock.advance(2)
+
+    def b():
+        clock.advance(4)
+        box.c()
+
+    def c():
+        clock.advance(8)
+        raise RuntimeError("c failed")
+    box.a, box.b, box.c = a, b, c
+    timer = step_breakdown.StageTimer(clock)
+    for name in "abc":
+        timer.wrap(box, name, name)
+    with pytest.raises(RuntimeError, match="c failed"):
+        box.a()
+    timer.undo()
+    assert timer.seconds == {"a": 3, "b": 4, "c": 8}
+    assert sum(timer.seconds.values()) == clock.now
 
 
 def test_voxel_step_breakdown_covers_the_step_and_leaves_nothing_patched():
