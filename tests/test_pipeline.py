@@ -5,6 +5,7 @@ import pytest
 
 from numpynerf.data.scenes import SceneField
 from numpynerf.fields.mlp import NeRFMLP
+from numpynerf.fields.voxels import VoxelField
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.nn.losses import mse_backward, mse_forward
 from numpynerf.render import pipeline, volrend
@@ -12,6 +13,7 @@ from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.render.pipeline import render_batch, render_batch_backward
 from numpynerf.render.poses import look_at
+from numpynerf.render.views import render_view
 
 
 def some_rays(rng, n=12, dtype=np.float64):
@@ -150,3 +152,77 @@ def test_packed_rendering_equals_rendering_every_sample_with_the_dropped_at_zero
     packed = cache["field"][1]
     np.testing.assert_allclose(packed.take(packed_grads), dense_grads.reshape(-1)[packed.keep],
                                rtol=1e-10, atol=1e-12)
+
+
+# ---------------------------------------------------------------- the faint-sample drop
+def foggy_voxels(rng, scale=3.0, dtype=np.float64, R=6, box=1.0):
+    """A VoxelField on [-box, box]^3 with random grids: patches of fog and of dense matter,
+    colours sigmoid(N(0, 2)) spread over (0, 1)."""
+    field = VoxelField(R, box, "rgb", alpha_init=0.05, dtype=dtype)
+    field.params["density"][...] = rng.normal(0, scale, field.params["density"].shape)
+    field.params["color"][...] = rng.normal(0, 2, field.params["color"].shape)
+    return field
+
+
+def test_dropping_one_sample_changes_the_colour_by_its_weight_times_its_contrast():
+    """The identity behind drop_faint's bound: tau_k = 0 changes C by w_k (R_k - c_k), R_k the
+    colour seen behind k, (sum_{i>k} w_i c_i + T_{S+1} c_bg) / T_{k+1}."""
+    rng = np.random.default_rng(11)
+    sigma, rgb = rng.uniform(0, 3, (5, 9)), rng.random((5, 9, 3))
+    delta, bg = rng.uniform(0.05, 0.5, (5, 9)), rng.random(3)
+    out = volrend.volrend(sigma, rgb, delta, bg)[0]
+    w, trans = out["weights"], np.concatenate([out["trans"], out["trans_final"][:, None]], 1)
+    for k in range(9):
+        dropped = volrend.volrend(np.where(np.arange(9) == k, 0.0, sigma), rgb, delta, bg)[0]
+        behind = np.einsum("ns,nsc->nc", w[:, k + 1:], rgb[:, k + 1:])
+        R_k = (behind + trans[:, -1:] * bg) / trans[:, k + 1, None]
+        np.testing.assert_allclose(dropped["rgb"] - out["rgb"], w[:, k, None] * (R_k - rgb[:, k]),
+                                   rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("tau", [1e-3, 1e-2, 5e-2])
+def test_dropping_faint_samples_changes_the_colour_within_the_bound(tau):
+    """render_batch with weight_threshold tau against tau = 0, on random rays (float64):
+        |C_tau - C_0| <= (sum of the dropped w_k) (max - min of the ray's c_i and c_bg)
+    per channel (pipeline.drop_faint's derivation), with w_k the weights without the drop."""
+    rng = np.random.default_rng(12)
+    field = foggy_voxels(rng)
+    o, d = some_rays(rng, n=200)
+    bg = np.array([0.2, 0.9, 0.4])
+    kw = dict(near=2.0, far=7.0, n_samples=32, box=1.0, perturb=False, background=bg)
+    full, cache = render_batch(field, o, d, **kw)
+    faint, faint_cache = render_batch(field, o, d, weight_threshold=tau, **kw)
+    s = pipeline.sample_rays(o, d, kw["near"], kw["far"], kw["n_samples"], kw["box"])
+    sigma, rgb, _ = field.forward(s.points(None), s.dirs[s.ray_of(None)])
+    rgb = rgb.reshape(s.t.shape + (3,))                                  # (n, S, 3)
+    w = volrend.volrend(sigma.reshape(s.t.shape), rgb, s.delta, bg)[0]["weights"]
+    colours = np.concatenate([rgb, np.broadcast_to(bg, (len(s.hit), 1, 3))], axis=1)
+    spread = colours.max(axis=1) - colours.min(axis=1)                   # (n, 3)
+    bound = np.sum(np.where(w < tau, w, 0.0), axis=1)[:, None] * spread
+    change = np.abs(faint - full)[s.hit]
+    assert faint_cache["points"] == np.count_nonzero(w >= tau) < cache["points"]
+    assert np.all(change <= bound + 1e-12)
+    assert np.any(change > 0.5 * bound)                  # the bound is sharp on some rays
+
+
+@pytest.mark.parametrize("occupied", [False, True])
+def test_views_drop_the_faint_samples_training_drops(occupied):
+    """render_view with weight_threshold renders the pixels render_batch renders with it
+    (same rays, field, grid and threshold, no jitter), to float32 rounding; the threshold
+    matters here, so a view that kept the faint samples would differ."""
+    rng = np.random.default_rng(13)
+    field = foggy_voxels(rng, scale=1.0, dtype=np.float32)
+    H = W = 12
+    c2w, focal = look_at(np.array([2.5, -2.5, 2.0])), 16.0
+    o, d = get_rays(H, W, intrinsics(focal, H, W), c2w)
+    grid = half_empty_grid(rng, R=6) if occupied else None
+    bg = np.float32([0.2, 0.9, 0.4])
+    kw = dict(near=2.0, far=6.0, n_samples=48, background=bg, occupancy=grid, box=1.0)
+    rgb, _, acc = render_view(field, c2w, H, W, focal, weight_threshold=0.01, chunk=50, **kw)
+    expected, cache = render_batch(field, o.astype(np.float32), d.astype(np.float32),
+                                   perturb=False, weight_threshold=0.01, **kw)
+    kept_all, _ = render_batch(field, o.astype(np.float32), d.astype(np.float32),
+                               perturb=False, **kw)
+    assert acc.max() < 1 - 1e-3                    # no ray reaches render_view's t_stop
+    assert np.abs(kept_all - expected).max() > 1e-3
+    np.testing.assert_allclose(rgb.reshape(-1, 3), expected, atol=2e-6)

@@ -200,15 +200,13 @@ def render_batch(field, rays_o, rays_d, near, far, n_samples, occupancy=None, bo
 
     Rays that miss the box get the background (black when None).  cache["points"] counts the
     samples that reached the field, cache["acc"] is the opacity (n,) of the rays that hit the
-    box (cache["hit"]).  weight_threshold > 0: drop_faint after the compaction.  With an
-    occupancy grid the kept samples are rendered packed (Packed).  Pair with
-    render_batch_backward.
+    box (cache["hit"]).  weight_threshold > 0: drop_faint after the compaction (kept_samples,
+    as views.render_rays).  With an occupancy grid the kept samples are rendered packed
+    (Packed).  Pair with render_batch_backward.
     """
     s = sample_rays(rays_o, rays_d, near, far, n_samples, box, perturb, rng, field,
                     importance, occupancy)
-    keep = s.occupied(occupancy)
-    if weight_threshold:
-        keep = drop_faint(field, s, keep, weight_threshold)
+    keep = kept_samples(field, s, occupancy, weight_threshold)
     packed = pack(keep, *s.t.shape)
     sigma, rgb, f_cache = field_forward(field, s.points(keep), s.dirs[s.ray_of(keep)], packed)
     out, v_cache = volrend(sigma, rgb, packed.pick(s.delta), background)
@@ -228,14 +226,34 @@ def render_batch_backward(dcolor, cache, dacc=None) -> None:
     field_backward(dsigma, drgb, cache["field"])
 
 
+def kept_samples(field, s: RaySamples, occupancy=None, weight_threshold: float = 0.0):
+    """Step 3, as training and evaluation both take it: the flat indices (into n * S) of the
+    samples in occupied cells (RaySamples.occupied) and, with weight_threshold > 0, not faint
+    (drop_faint).  None = every sample (no grid, no threshold)."""
+    keep = s.occupied(occupancy)
+    if weight_threshold:
+        keep = drop_faint(field, s, keep, weight_threshold)
+    return keep
+
+
 def drop_faint(field, s: RaySamples, keep, threshold: float):
     """Keep only the samples whose weight w_i = T_i (1 - exp(-sigma_i delta_i)) >= threshold.
 
     A density-only pass (field.density, no gradient) at the kept samples gives the weights;
     a sample behind an opaque surface (T ~ 0) or in faint fog contributes w_i < threshold to
     the colour and is dropped before the field's forward and backward -- an approximation, like
-    early ray termination: the colour changes by at most sum of the dropped w_i.  Worth it when
-    the density is much cheaper than the whole field (a voxel grid: one lookup).
+    early ray termination.  Worth it when the density is much cheaper than the whole field (a
+    voxel grid: one lookup).
+    The error.  Setting tau_k = 0 for one sample k changes C = P + w_k c_k + T_{k+1} R_k
+    (P: the samples in front, R_k: the colour seen behind k, a convex combination of the
+    later c_i and c_bg) into P + T_k R_k; with T_k - T_{k+1} = w_k,
+        C_dropped - C = w_k (R_k - c_k).
+    Dropping the faint samples one at a time from the back, each still has its weight w_k
+    (only the samples in front of it set it), so per channel
+        |C_dropped - C| <= sum_{k dropped} w_k |R_k - c_k|
+                        <= (sum_{k dropped} w_k) (max - min of {c_i} and c_bg on the ray),
+    and sum_{k dropped} w_k < (number dropped) threshold.  Colours and c_bg in [0, 1]: at most
+    the sum of the dropped weights (tests/test_pipeline.py checks it on random rays).
     Returns the kept flat indices into n * S.
     """
     n, S = s.t.shape

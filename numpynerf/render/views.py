@@ -10,27 +10,31 @@ NeRF Eq. 3, split at group boundaries).  Two savings:
     change the colour by at most t_stop);
   * empty-space skipping: with an occupancy grid, rays are clipped to the scene box and only
     samples in occupied cells reach the field (the compaction of numpynerf.pipeline,
-    the same code as training).
+    the same code as training);
+  * faint samples: with weight_threshold > 0 the samples of weight w_i < weight_threshold are
+    dropped before the field, as training drops them (pipeline.kept_samples, drop_faint).
+Without early termination (t_stop = 0) a view renders each ray as pipeline.render_batch does
+without jitter, to float32 rounding; early termination is the one approximation of its own.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from numpynerf.render.cameras import get_rays, intrinsics
-from numpynerf.render.pipeline import Packed, field_forward, pack, sample_rays
+from numpynerf.render.pipeline import Packed, field_forward, kept_samples, pack, sample_rays
 from numpynerf.render.volrend import volrend
 
 
-def composite(field, s, occupancy=None, t_stop=1e-4, group=16):
+def composite(field, s, occupancy=None, t_stop=1e-4, group=16, weight_threshold=0.0):
     """Front-to-back compositing of the samples s (pipeline.RaySamples of n rays) in groups.
 
-    The samples in occupied cells are packed first (pipeline.pack: the same compaction as
-    training), so the groups run over the kept samples of each ray, `group` at a time, for
-    the rays still visible only.  Returns C (n, 3), depth (n,) (sum_i w_i t_i, not
-    normalised), acc (n,).
+    The samples that reach the field (pipeline.kept_samples: in occupied cells, not fainter
+    than weight_threshold -- the same compaction as training) are packed first, so the groups
+    run over the kept samples of each ray, `group` at a time, for the rays still visible only.
+    Returns C (n, 3), depth (n,) (sum_i w_i t_i, not normalised), acc (n,).
     """
     n, S = s.t.shape
-    keep = s.occupied(occupancy)
+    keep = kept_samples(field, s, occupancy, weight_threshold)
     packed = pack(keep, n, S)
     n, S_max = packed.shape
     source = packed.put(np.arange(n * S) if keep is None else keep)   # (n, S_max) sample of slot
@@ -56,7 +60,8 @@ def composite(field, s, occupancy=None, t_stop=1e-4, group=16):
 
 
 def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, chunk=4096,
-                occupancy=None, box=None, t_stop=1e-4, group=16, importance=0):
+                occupancy=None, box=None, t_stop=1e-4, group=16, importance=0,
+                weight_threshold=0.0):
     """Render N rays without jitter, `chunk` rays at a time.
 
     Args:
@@ -66,6 +71,8 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
         occupancy: optional OccupancyGrid;  box: clip rays to [-box, box]^3 (None: no clip).
         t_stop: early-termination threshold on transmittance (0 disables it).
         importance: extra depths per ray from a coarse pass (pipeline.refine_depths).
+        weight_threshold: drop the samples of weight below it before the field (as
+            pipeline.render_batch; 0 keeps them all).
     Returns:
         dict of 'rgb' (N, 3), 'depth' (N,) (expected depth, normalised by opacity where
         opacity > 0, far where the ray is empty), 'acc' (N,) float32.
@@ -81,7 +88,7 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
                         field=field, importance=importance, occupancy=occupancy)
         if len(s.hit) == 0:
             continue
-        color, depth, acc = composite(field, s, occupancy, t_stop, group)
+        color, depth, acc = composite(field, s, occupancy, t_stop, group, weight_threshold)
         out["rgb"][i + s.hit] = color
         out["acc"][i + s.hit] = acc
         out["depth"][i + s.hit] = np.where(acc > 1e-6, depth / np.maximum(acc, 1e-6),
@@ -92,12 +99,13 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
 
 
 def render_view(field, c2w, H, W, focal, near, far, n_samples, background=None, chunk=4096,
-                occupancy=None, box=None, importance=0):
-    """One camera's view (H, W).  Returns rgb (H, W, 3), depth (H, W), acc (H, W) float32."""
+                occupancy=None, box=None, importance=0, weight_threshold=0.0):
+    """One camera's view (H, W) with render_rays.  Returns rgb (H, W, 3), depth (H, W),
+    acc (H, W) float32."""
     rays_o, rays_d = get_rays(H, W, intrinsics(focal, H, W), c2w)
     res = render_rays(field, rays_o.astype(np.float32), rays_d.astype(np.float32),
                       near, far, n_samples, background, chunk, occupancy, box,
-                      importance=importance)
+                      importance=importance, weight_threshold=weight_threshold)
     return res["rgb"].reshape(H, W, 3), res["depth"].reshape(H, W), res["acc"].reshape(H, W)
 
 
