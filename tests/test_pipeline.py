@@ -226,3 +226,37 @@ def test_views_drop_the_faint_samples_training_drops(occupied):
     assert acc.max() < 1 - 1e-3                    # no ray reaches render_view's t_stop
     assert np.abs(kept_all - expected).max() > 1e-3
     np.testing.assert_allclose(rgb.reshape(-1, 3), expected, atol=2e-6)
+
+
+class PointLog(VoxelField):
+    """A VoxelField that records every point its forward or density is asked about."""
+
+    def forward(self, pts, dirs):
+        self.seen.append(pts)
+        return super().forward(pts, dirs)
+
+    def density(self, pts):
+        self.seen.append(pts)
+        return super().density(pts)
+
+
+@pytest.mark.parametrize("box", [1.0, None])
+def test_a_box_without_an_occupancy_grid_keeps_the_voxel_field_in_its_grid(box):
+    """render_batch and render_view clip the rays to `box` whether or not there is an
+    occupancy grid: with box = 1 and occupancy None every point the voxel field is asked
+    about (coarse pass, faint drop, forward) lies in its grid [-1, 1]^3, to float32 rounding.
+    With box None the samples run from near to far, far outside the grid."""
+    rng = np.random.default_rng(14)
+    field = PointLog(6, 1.0, "rgb", alpha_init=0.05)
+    field.params["density"][...] = rng.normal(0, 1, field.params["density"].shape)
+    field.seen = []
+    o, d = some_rays(rng, n=60, dtype=np.float32)
+    kw = dict(near=2.0, far=7.0, n_samples=32, occupancy=None, box=box, importance=8,
+              weight_threshold=1e-4)
+    render_batch(field, o, d, perturb=True, rng=rng, **kw)
+    render_view(field, look_at(np.array([2.5, -2.5, 2.0])), 8, 8, 16.0, **kw)
+    reach = np.abs(np.concatenate(field.seen)).max()
+    if box is None:
+        assert reach > 2.0
+    else:
+        assert reach <= box * (1 + 1e-6)
