@@ -9,8 +9,8 @@ import itertools
 import numpy as np
 import pytest
 
-from numpynerf.fields.interp import (as_rows, box_max, gather, grid_resolution, nested,
-                                     resample, scatter_add, total_variation, touched_rows,
+from numpynerf.fields.interp import (as_rows, box_max, gather, grid_resolution, nested, resample,
+                                     scatter_add, total_variation, touched_rows,
                                      trilinear_backward, trilinear_corners, trilinear_forward)
 from numpynerf.nn.gradcheck import check_backward, check_params
 
