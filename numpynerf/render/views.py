@@ -5,7 +5,7 @@ time so memory stays bounded at any resolution.  Along each ray the samples are 
 `group` at a time, front to back: a group g with transmittance T_g on entry adds
     C += T_g C_g,   depth += T_g depth_g,   T_{g+1} = T_g T_final(g)
 where C_g, depth_g, T_final(g) are volrend's outputs for that group alone (this is exactly
-NeRF Eq. 3, split at group boundaries).  Two savings:
+NeRF Eq. 3, split at group boundaries).  Three savings:
   * early ray termination: rays with T_g < t_stop evaluate no further samples (they could
     change the colour by at most t_stop);
   * empty-space skipping: with an occupancy grid, rays are clipped to the scene box and only
