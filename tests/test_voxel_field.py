@@ -182,6 +182,21 @@ def test_upsample_keeps_a_linear_field_and_resets_gradients():
     assert len(field.touched) == 0 and not field.grads["density"].any()
 
 
+def test_upsample_to_a_nested_lattice_keeps_a_sharp_density():
+    """33 -> 65 vertices (interp.nested): sigma = softplus(raw + shift) of a sharp sphere of
+    raw density is the same function after upsample, to float32 rounding."""
+    rng = np.random.default_rng(9)
+    field = VoxelField(33, BOX, "rgb", alpha_init=0.01)
+    a = np.linspace(-BOX, BOX, 33)
+    X, Y, Z = np.meshgrid(a, a, a, indexing="ij")
+    field.params["density"][...] = np.where(X ** 2 + Y ** 2 + Z ** 2 < 0.8 ** 2, 12.0, -4.0)
+    pts = rng.uniform(-BOX, BOX, (20000, 3)).astype(np.float32)
+    sigma = field.density(pts)
+    field.upsample(65)
+    assert field.params["density"].dtype == np.float32
+    np.testing.assert_allclose(field.density(pts), sigma, rtol=1e-5, atol=1e-6)
+
+
 def test_occupied_cells_and_fill_occupancy():
     R = 5
     field = VoxelField(R, BOX, "rgb", alpha_init=1e-6, dtype=np.float64)
@@ -200,6 +215,19 @@ def test_occupied_cells_and_fill_occupancy():
     assert opaque.any() and grid.query(pts)[opaque].all()
     with pytest.raises(ValueError, match="box"):
         field.fill_occupancy(OccupancyGrid(8, -1.0, 1.0))
+
+
+def test_one_occupancy_refresh_counts_one_update():
+    """OccupancyGrid.updates counts refreshes, whichever field refreshes the grid: the voxel
+    field's update_occupancy (free pruning) and the queried OccupancyGrid.update both add 1."""
+    field = make_field(R=5)
+    grid = OccupancyGrid(4, -BOX, BOX)
+    queried = OccupancyGrid(4, -BOX, BOX)
+    rng = np.random.default_rng(0)
+    for n in range(1, 4):
+        field.update_occupancy(grid, rng)
+        queried.update(field.density, rng, fraction=1.0)
+        assert grid.updates == queried.updates == n
 
 
 def test_adaptive_occupancy_keeps_the_densest_cells_of_a_transparent_scene():

@@ -133,3 +133,15 @@ def test_the_guard_undoes_a_bad_voxel_update_to_its_last_copy(scene):
     for k in adam:
         np.testing.assert_array_equal(trainer.opt.blocks[k], adam[k], err_msg=k)
     assert trainer.opt.t == t
+
+
+def test_without_an_occupancy_grid_a_voxel_run_still_clips_its_rays_to_the_box(scene):
+    """A voxel grid has no value outside its box: with --occupancy 0 the rays of training and
+    of the views are still clipped to it (the MLP, unbounded, is not clipped without a grid)."""
+    tr = Trainer(small(occupancy=0), scene)
+    assert tr.occupancy is None and tr.box == tr.cfg.box
+    assert tr.view_settings()["box"] == tr.cfg.box
+    mlp = Trainer(NeRFConfig.preset("cpu", occupancy=0, resolution=24), scene)
+    assert mlp.box is None and mlp.view_settings()["box"] is None
+    tr.step()
+    assert np.isfinite(tr.evaluate(1)[0])

@@ -14,7 +14,8 @@ The start is transparent.  With raw = 0 everywhere, a sample of length delta has
     alpha_init = 1 - exp(-softplus(shift) delta),
 so  shift = log(expm1(-log1p(-alpha_init) / delta))   (DVGO: alpha_init ~ 1e-6 .. 1e-2).
 `delta` defaults to the voxel size h of the initial grid; the shift stays fixed when the grid
-is upsampled (the resampled raw grid describes the same sigma).
+is upsampled (the resampled raw grid describes the same sigma when the new lattice contains
+the old one, interp.nested: R -> 2 (R - 1) + 1, e.g. 33 -> 65 -> 129).
 
 Backward.  softplus'(z) = s(z) = 1 / (1 + exp(-z)), so
     dL/draw(x_p) = dL/dsigma_p s(raw(x_p) + shift),     dL/df(x_p) from the head,
@@ -33,7 +34,7 @@ import numpy as np
 
 from numpynerf.fields.base import Field, FieldKind
 from numpynerf.fields.color_heads import make_head
-from numpynerf.fields.interp import (box_max, gather, resample, sum_rows, total_variation,
+from numpynerf.fields.interp import (box_max, gather, nested, resample, sum_rows, total_variation,
                                      touched_rows, trilinear_corners)
 from numpynerf.nn.layers import sigmoid
 from numpynerf.nn.optim import SparseAdam
@@ -169,6 +170,8 @@ class VoxelField(Field):
     def upsample(self, new_R: int) -> None:
         """Resample both grids trilinearly to new_R vertices per side (coarse to fine).
 
+        The field is unchanged when interp.nested(R, new_R) (e.g. 33 -> 65); otherwise the
+        resampled grids only approximate it (32 -> 64 blurs every sharp surface).
         Gradients start at zero.  An optimiser's state for the grids no longer fits: call
         its reset(field.sparse_keys) (optim.SparseAdam), as DVGO restarts its optimiser.
         """
@@ -221,9 +224,9 @@ class VoxelField(Field):
 
     def update_occupancy(self, grid, rng=None, fraction: float = 1.0) -> None:
         """fields.Field's hook: free pruning, every cell from the density grid at once (no
-        point queried, no RNG drawn, nothing left stale)."""
+        point queried, no RNG drawn, nothing left stale).  One call is one refresh:
+        fill_occupancy counts it in grid.updates, as OccupancyGrid.update does."""
         self.fill_occupancy(grid)
-        grid.updates += 1
 
 
 # ------------------------------------------------------------ the field kind "voxels"
@@ -259,12 +262,11 @@ def voxel_stages(s: VoxelSettings) -> list:
 
 
 def check_nested(s: VoxelSettings) -> None:
-    """Refuse a schedule whose lattices are not nested.  Vertices span [-b, b] at spacing
-    2b / (R - 1); the R'-lattice contains the R-lattice iff (R' - 1) is a multiple of (R - 1),
-    and only then is trilinear upsampling exact (the finer grid holds the same function)."""
+    """Refuse a schedule whose lattices are not nested (interp.nested: only then is trilinear
+    upsampling exact, the finer grid holding the same function)."""
     stages = voxel_stages(s)
     for (r0, _), (r1, _) in zip(stages, stages[1:]):
-        if (r1 - 1) % (r0 - 1):
+        if not nested(r0, r1):
             raise ValueError(f"--voxel-schedule {s.voxel_schedule!r}: {r0} -> {r1} vertices "
                              f"is not nested (upsampling would change the field); use "
                              f"{r0} -> {2 * (r0 - 1) + 1}, i.e. R' = k (R - 1) + 1")

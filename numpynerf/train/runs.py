@@ -58,10 +58,12 @@ def clip_box(cfg: NeRFConfig, occupancy) -> float | None:
 
 
 def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None) -> dict:
-    """Keyword arguments of views.render_view for a run with settings cfg."""
+    """Keyword arguments of views.render_view for a run with settings cfg: the samples
+    training keeps are the samples a view keeps (the occupancy grid, the faint-sample drop)."""
     return dict(H=H, W=W, focal=focal, near=cfg.near, far=cfg.far, n_samples=cfg.samples,
                 background=background_of(cfg), chunk=cfg.chunk, occupancy=occupancy,
-                box=clip_box(cfg, occupancy), importance=cfg.importance)
+                box=clip_box(cfg, occupancy), importance=cfg.importance,
+                weight_threshold=cfg.weight_threshold)
 
 
 def background_of(cfg: NeRFConfig):
