@@ -3,7 +3,7 @@
     python benchmarks/bench_nerf.py                          # cs180 and cpu presets, + torch
     python benchmarks/bench_nerf.py --configs cpu --repeats 1
 
-Configs are the presets of numpynerf.config (NeRFConfig.preset): 'cs180' is the assignment's
+Configs are the presets of numpynerf.train.config (NeRFConfig.preset): 'cs180' is the assignment's
 standard step (10,000 rays x 64 samples, all through the MLP, at 200 px; trunk 8 x 256 with
 the skip at 5, colour width 128: many seconds a step on 2 cores); 'cpu', our default, is a
 dynamic batch of up to 16384 rays x 128 candidate samples at 100 px with a 128^3 occupancy

@@ -3,7 +3,7 @@
     python benchmarks/bench_scatter.py                     # P = 200k samples, R = 128, C = 1, 3, 12
     python benchmarks/bench_scatter.py --points 50000 --channels 1 3 --out /tmp/scatter
 
-The backward of a trilinear lookup (numpynerf.voxels) adds w_{p,k} dvals_p into the 8 corner
+The backward of a trilinear lookup (numpynerf.fields.interp) adds w_{p,k} dvals_p into the 8 corner
 rows idx_{p,k} of an (R^3, C) gradient.  Candidates, all on flat 1-D indices, no Python loop
 over samples:
     add.at        np.add.at on the flat (R^3 C,) gradient, index idx C + c (one call)

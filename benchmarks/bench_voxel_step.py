@@ -5,7 +5,7 @@
 
 A VoxelField at R^3 vertices has 1 + C channels per vertex (density + colour: C = 3 for 'rgb',
 12 for 'sh' degree 1); Adam with a high learning rate updates all of them every step, a pass
-over m, v, the gradient and the parameters.  SparseAdam (numpynerf.optim) updates only the
+over m, v, the gradient and the parameters.  SparseAdam (numpynerf.nn.optim) updates only the
 rows the step touched.  Both are timed with the zero_grad that goes with them (dense: fill
 every gradient; sparse: VoxelField.zero_grad clears the touched rows).  The touched rows are
 a `--touched` share of the vertices: uniformly random rows (the worst case for memory access),

@@ -5,7 +5,7 @@
     python benchmarks/fit2d_budget.py --quick      # a smoke run: two small budgets, 3 s each
     python benchmarks/fit2d_budget.py --results docs/results/fit2d_budget.json
 
-Three representations of the same 2D field (numpynerf/field2d.py), each sized to the largest
+Three representations of the same 2D field (numpynerf/train/fit2d.py), each sized to the largest
 model within every parameter budget and trained with its preset's recipe (FIT_PRESETS):
     PE-MLP                   gamma(x), L = 12 -> 4 hidden layers, the width that fits (`fast`)
     grid (RGB, no network)   one R x R grid of RGB logits, R that fits (`grid-rgb`)

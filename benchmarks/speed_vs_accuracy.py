@@ -12,7 +12,7 @@
 The MLP: dense sampling vs the occupancy grid vs hierarchical sampling, MLP widths 64/128/256,
 32/64 samples, 100 and 200 px, and -- when torch is importable -- the same dense model trained
 by PyTorch (torch_models.TorchRun, scored by numpynerf's renderer from a copy of its weights).
-The voxel grids (numpynerf.voxel_field): the `voxels` preset as it is, and a sweep of the final
+The voxel grids (numpynerf.fields.voxels): the `voxels` preset as it is, and a sweep of the final
 grid resolution R (65, 97, 129 vertices per side) x the colour model (rgb: 3 channels per
 vertex, sh: spherical harmonics of degree 1, 12 channels), each with the preset's other
 settings.  Every configuration trains through numpynerf.train.loop.train (common.train_scored) and is

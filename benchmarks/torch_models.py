@@ -6,7 +6,7 @@ the obvious way (nn.Linear, torch.cat, autograd), no compilation.
 
 Same layouts as numpynerf:
     gamma(x) = [x, sin(2^0 pi x), cos(2^0 pi x), ..., sin(2^{L-1} pi x), cos(2^{L-1} pi x)],
-        one (sin, cos) block of d features per frequency (numpynerf/encoding.py)
+        one (sin, cos) block of d features per frequency (numpynerf/nn/encoding.py)
     Field2D:  gamma_L(x) -> n_hidden x [Linear width + ReLU] -> Linear 3 -> Sigmoid
     NeRFMLP:  trunk of `depth` Linear+ReLU, layer `skip` (1-based) sees [h, gamma_x(x)];
               sigma = ReLU(Linear_1(h)); f = Linear_width(h);
@@ -37,7 +37,7 @@ from numpynerf.train.runs import build_field, view_settings
 
 torch.set_num_threads(2)
 
-PHASE_FLOAT64_FROM_L = 13     # as numpynerf.encoding: float64 phase for large L
+PHASE_FLOAT64_FROM_L = 13     # as numpynerf.nn.encoding: float64 phase for large L
 
 
 def encoded_width(d: int, L: int) -> int:

@@ -9,10 +9,10 @@ it `--seconds` more under each variant -- a constant learning rate and an opacit
 -- every variant from the same state, then score all validation views.  A variant that beats
 the others by a margin larger than the noise between variants names the bottleneck.
 
-Measured on the checkpoint of the previous voxel preset's 10-minute run (lr 0.1 -> 0.01
-exponential, acc_entropy 0.1: `train_lego.py --preset voxels --schedule exponential
---lr-final 0.01 --acc-entropy 0.1 --minutes 10`), see README "Voxel grids": the plateau was
-the decayed learning rate, which is why the preset now keeps lr 0.1 constant.  (Adam moves a
+docs/voxels.md reports it on the checkpoint of a 10-minute run with a decaying rate (lr
+0.1 -> 0.01 exponential, acc_entropy 0.1: `python -m numpynerf train --preset voxels
+--schedule exponential --lr-final 0.01 --acc-entropy 0.1 --minutes 10`): the plateau was the
+decayed learning rate, which is why the voxels preset keeps lr 0.1 constant.  (Adam moves a
 voxel by about lr whenever a ray touches it, whatever the gradient's scale, and a voxel is
 touched in few of the steps: at lr 0.01 it moves too little in the steps it gets.)
 

@@ -48,7 +48,7 @@ def parse_args(argv=None):
     p.add_argument("--layers", type=cli.positive_int, help="hidden Linear+ReLU layers")
     p.add_argument("--micro-batch", type=cli.positive_int, help="pixels per forward/backward")
     p.add_argument("--field", choices=["mlp", "grid"], help="mlp: PE -> MLP; grid: a "
-                   "multiresolution grid (numpynerf/grid2d.py; the --grid-* and --head-* flags)")
+                   "multiresolution grid (numpynerf/fields/grid2d.py; the --grid-* and --head-* flags)")
     p.add_argument("--grid-levels", type=cli.positive_int, help="grid levels")
     p.add_argument("--grid-min", type=cli.positive_int, help="coarsest level's vertices per side")
     p.add_argument("--grid-max", type=cli.positive_int, help="finest level's vertices per side")

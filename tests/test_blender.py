@@ -1,4 +1,4 @@
-"""Tests for numpynerf.blender: a Blender folder written from the synthetic scene loads to the
+"""Tests for numpynerf.data.blender: a Blender folder written from the synthetic scene loads to the
 same images and poses as the npz route, every bad input gives a DataError naming the file (and
 the frame), and the cache returns what a fresh load returns.
 

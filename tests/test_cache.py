@@ -1,4 +1,4 @@
-"""Tests for numpynerf.cache: keys see every change, entries round-trip, and a cache that cannot
+"""Tests for numpynerf.data.cache: keys see every change, entries round-trip, and a cache that cannot
 be read or written is treated as absent (the caller runs without one)."""
 import os
 

@@ -1,4 +1,4 @@
-"""Tests for numpynerf.cameras: OpenCV pinhole conventions and pixel <-> ray maps."""
+"""Tests for numpynerf.render.cameras: OpenCV pinhole conventions and pixel <-> ray maps."""
 import numpy as np
 import pytest
 

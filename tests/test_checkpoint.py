@@ -1,6 +1,6 @@
 """Nothing is lost: atomic checkpoints, checksums, the previous file, Ctrl-C and exact resume.
 
-The first tests call numpynerf.checkpoint directly with a few small arrays; the last ones run
+The first tests call numpynerf.train.checkpoint directly with a few small arrays; the last ones run
 demos/train_lego.py on a 16 x 16 synthetic scene (a few seconds each).
 """
 import importlib.util

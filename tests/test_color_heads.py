@@ -1,4 +1,4 @@
-"""Tests for numpynerf.color_heads: each head's backward against finite differences (float64),
+"""Tests for numpynerf.fields.color_heads: each head's backward against finite differences (float64),
 the spherical-harmonics constants against their defining integrals, and the extremes."""
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Tests for numpynerf.data: every bad input gives a DataError naming the file and the problem.
+"""Tests for numpynerf.data (npz, checks, lookup): every bad input gives a DataError naming the file and the problem.
 
 All inputs are tiny files made in tmp_path; one optional test reads the real lego data through
 $NUMPYNERF_DATA.

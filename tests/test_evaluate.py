@@ -1,4 +1,4 @@
-"""Tests for numpynerf.evaluate: per-view scores and their means, the comparison figure, the
+"""Tests for numpynerf.eval.metrics: per-view scores and their means, the comparison figure, the
 text table; all on small synthetic images."""
 import io
 

@@ -1,4 +1,4 @@
-"""Tests for numpynerf.export: surface points of an analytic sphere, the PLY writer and reader."""
+"""Tests for numpynerf.eval.export: surface points of an analytic sphere, the PLY writer and reader."""
 import numpy as np
 import pytest
 from test_data import expect_error  # tests/ is on sys.path (pytest rootdir)

@@ -1,4 +1,4 @@
-"""Tests for numpynerf.images: the image policy, and a DataError naming the file for bad images."""
+"""Tests for numpynerf.data.images: the image policy, and a DataError naming the file for bad images."""
 import imageio.v3 as iio
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Tests for numpynerf.opacity: the entropy of ray opacity, checked against finite differences
+"""Tests for numpynerf.train.priors: the entropy of ray opacity, checked against finite differences
 and through volrend_backward."""
 import math
 

@@ -1,4 +1,4 @@
-"""Tests for numpynerf.rays: the per-pixel ray table and stratified sampling."""
+"""Tests for numpynerf.render.rays: the per-pixel ray table and stratified sampling."""
 import numpy as np
 import pytest
 

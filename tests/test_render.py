@@ -1,4 +1,4 @@
-"""Tests for numpynerf.render: volume rendering (NeRF Eq. 3) and its analytic backward.
+"""Tests for numpynerf.render.volrend: volume rendering (NeRF Eq. 3) and its analytic backward.
 
 Run with `-W error::RuntimeWarning`: overflow, invalid and divide warnings are failures.
 """

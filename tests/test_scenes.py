@@ -1,4 +1,4 @@
-"""Tests for numpynerf.scenes: the analytic field, its cameras, its images and its npz file."""
+"""Tests for numpynerf.data.scenes: the analytic field, its cameras, its images and its npz file."""
 import numpy as np
 import pytest
 

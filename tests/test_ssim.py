@@ -1,4 +1,4 @@
-"""Tests for numpynerf.ssim: cases with known answers, and the vectorised filter against a plain
+"""Tests for numpynerf.eval.ssim: cases with known answers, and the vectorised filter against a plain
 per-window loop (the definition)."""
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Tests for numpynerf.voxels: trilinear interpolation, its scatter-add backward, resampling,
+"""Tests for numpynerf.fields.interp: trilinear interpolation, its scatter-add backward, resampling,
 total variation and the per-cell bound used for pruning.
 
 The plain loops below are the definitions (8 corners, one point at a time); the vectorised

@@ -5,7 +5,7 @@
 
 Renders every view of the split (or the first --views K) at --resolution (default: the
 checkpoint's) over --background (default: the checkpoint's), scores each against its image
-(numpynerf.evaluate: per-view PSNR and SSIM, then their means) and writes OUT/metrics.json,
+(numpynerf.eval.metrics: per-view PSNR and SSIM, then their means) and writes OUT/metrics.json,
 OUT/compare.png (prediction | truth | absolute error for a few views) and a short table.
 --data takes a lego .npz (val split only: its test split has poses but no images) or a
 Blender scene folder (val, or test where the folder has transforms_test.json).

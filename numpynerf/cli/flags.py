@@ -2,7 +2,7 @@
 
 Bad input ends with one clear line and exit code 2, never a traceback:
 flag values are checked by the argparse types below, data problems raise `DataError`
-(numpynerf.data), and `run` turns both into a message.
+(numpynerf.data.checks), and `run` turns both into a message.
 """
 from __future__ import annotations
 

@@ -23,7 +23,7 @@ the composited full-size image.
 
 Loading decodes every PNG: 0.5 s for the 200 views of lego_blender_200 (200 px) loaded at
 100 px, 3-5 s for 200 views at 800 px (one core of a shared 2-core CPU).  The prepared float32
-images are cached (numpynerf.cache: $NUMPYNERF_CACHE or ~/.cache/numpynerf, 24 MB for 200 views
+images are cached (numpynerf.data.cache: $NUMPYNERF_CACHE or ~/.cache/numpynerf, 24 MB for 200 views
 at 100 px), keyed by every file's size and mtime, the output size and background; a cache hit
 takes 0.03 s.
 """
@@ -251,7 +251,7 @@ def load_blender(folder, resolution=None, background=(0.0, 0.0, 0.0), splits=SPL
         background: one number or (R, G, B) in [0, 1] to composite over; black matches the
             lego npz, white is the papers' protocol.
         splits: whose images to decode (poses of train, val, test are always returned).
-        cache: reuse / store the prepared images in numpynerf.cache (prints nothing).
+        cache: reuse / store the prepared images in numpynerf.data.cache (prints nothing).
     Returns a dict:
         images_<split>: (N, H, W, 3) float32 in [0, 1] for each split in `splits` that exists.
         c2ws_train, c2ws_val: (N, 4, 4) float32 OpenCV.   c2ws_test: (T, 4, 4) or None.

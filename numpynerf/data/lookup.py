@@ -50,7 +50,7 @@ def load_scene(data=None, resolution: int = 100, synthetic: bool = False, backgr
 
     Lookup: the `data` flag value (a lego .npz, or a Blender scene folder), else
     $NUMPYNERF_DATA/lego_200x200.npz, else ./data/lego_200x200.npz, else (or with
-    synthetic=True) the built-in synthetic scene (numpynerf.scenes).  Images are brought to
+    synthetic=True) the built-in synthetic scene (numpynerf.data.scenes).  Images are brought to
     `resolution` px by box filtering (data.downsample), the focal length with them.
     Args:
         background: (3,) colour the Blender folder's RGBA images are composited over (None:

@@ -174,9 +174,9 @@ def scene_interval(rays_o, rays_d, near=NEAR, far=FAR):
 
 
 class SceneField(Field):
-    """The synthetic scene as a field (numpynerf.fields): the analytic sigma and colour of
+    """The synthetic scene as a field (numpynerf.fields.base): the analytic sigma and colour of
     scene_density_color, view-independent, with no parameters.  Rendered by the same
-    pipeline as every learned field (numpynerf.views), so the data set is exactly what a
+    pipeline as every learned field (numpynerf.render.views), so the data set is exactly what a
     perfect field would render."""
 
     params: dict = {}

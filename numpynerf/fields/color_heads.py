@@ -1,7 +1,7 @@
 """Colour from interpolated grid features: three heads, from no network to a tiny MLP.
 
-A voxel field (numpynerf.voxel_field) interpolates C feature channels f(x) at each sample
-(numpynerf.voxels); a head turns them, with the view direction d, into a colour in [0, 1]^3.
+A voxel field (numpynerf.fields.voxels) interpolates C feature channels f(x) at each sample
+(numpynerf.fields.interp); a head turns them, with the view direction d, into a colour in [0, 1]^3.
 Every head is a forward/backward pair over a batch of P samples:
 
     rgb, cache = head.forward(f (P, C), dirs (P, 3))       head.backward(drgb (P, 3), cache) -> df
@@ -13,7 +13,7 @@ gradients, if it has any, into `head.grads`.  s(z) = 1 / (1 + exp(-z)), s' = s (
   SHHead   (Plenoxels):         C = 3 K,  c_ch = s(sum_k f_{ch,k} Y_k(d)),  K = (degree + 1)^2
            dL/df_{ch,k} = z_ch Y_k(d),   z_ch = drgb_ch s_ch (1 - s_ch)
   MLPHead  (DVGO):              c = s(W2 ReLU([f, gamma(d)] W1 + b1) + b2), gamma = NeRF Eq. 4;
-           the layers' own backward (numpynerf.layers) gives dL/df and dW1, db1, dW2, db2.
+           the layers' own backward (numpynerf.nn.layers) gives dL/df and dW1, db1, dW2, db2.
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The 2D field as a multiresolution grid: the image stored in arrays, read back bilinearly.
 
-The 2D form of voxels.py (the same idea as the voxel field of the NeRF, one dimension less):
+The 2D form of interp.py (the same idea as the voxel field of the NeRF, one dimension less):
 instead of an MLP of gamma(x), the field keeps values at the vertices of a few regular grids
 over [0, 1]^2 ("levels"), R_l vertices per side, the resolutions growing geometrically
 (instant-NGP's pyramid, dense: no hashing).  Vertex (i, j) of level l sits at (i, j) / (R_l - 1)

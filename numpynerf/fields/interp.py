@@ -1,6 +1,6 @@
 """Voxel grids: trilinear interpolation, its scatter-add backward, resampling, total variation.
 
-The next chapter after render.py: instead of an MLP, the scene lives in arrays of values at the
+The next chapter after render/volrend.py: instead of an MLP, the scene lives in arrays of values at the
 vertices of a regular grid over the scene box [lo, hi]^3 (DVGO, Plenoxels).  R vertices per
 side, spacing h = (hi - lo) / (R - 1); vertex v = (i, j, k) sits at lo + h (i, j, k) and has
 the flat index  v = (i R + j) R + k  (x slowest, like occupancy.OccupancyGrid).  A grid holds

@@ -1,13 +1,12 @@
-"""The networks: the 2D neural field and the NeRF MLP.
+"""The NeRF MLP (the assignment's Part 2) and its field kind "mlp".
 
-2D field (the assignment's Part 1):
-    rgb(x) = sigmoid(MLP(gamma(x))),   x in [0, 1]^2,  gamma with L frequencies (42 features at L=10)
-    MLP = n_hidden x [Linear width + ReLU] -> Linear 3
+It follows the field interface of numpynerf/fields/base.py: forward returns the outputs and a
+cache, backward(d_outputs..., cache) adds into `grads`.  The layers reuse their buffers between
+calls, so a cache is valid until the next forward (or density) call on the same model: run a
+chunk's backward before the next chunk's forward.  The outputs themselves are the caller's to
+keep.  The 2D field of Part 1 is numpynerf/fields/field2d.py.
 
-Both follow the field interface of numpynerf/fields.py: forward returns the outputs and a cache,
-backward(d_outputs..., cache) adds into `grads`.  The layers reuse their buffers between calls,
-so a cache is valid until the next forward (or density) call on the same model: run a chunk's
-backward before the next chunk's forward.  The outputs themselves are the caller's to keep.
+At the end, KIND: what training asks of this field (numpynerf.fields.registry).
 """
 from __future__ import annotations
 

@@ -1,9 +1,9 @@
 """A voxel-grid field (DVGO, Plenoxels): density and colour features stored at grid vertices.
 
-    raw(x)   = trilinear interpolation of the density grid (R, R, R)      numpynerf.voxels
+    raw(x)   = trilinear interpolation of the density grid (R, R, R)      numpynerf.fields.interp
     sigma(x) = softplus(raw(x) + shift)                                   post-activation
     f(x)     = trilinear interpolation of the colour grid (R, R, R, C)
-    c(x, d)  = head(f(x), d)                                              numpynerf.color_heads
+    c(x, d)  = head(f(x), d)                                              numpynerf.fields.color_heads
 
 Post-activation (DVGO, Sun et al. 2022, Sec. 4.1): the activation is applied *after*
 interpolating, so within one voxel sigma follows softplus of a linear ramp -- ~0 on one side,
@@ -55,7 +55,7 @@ class VoxelField(Field):
     Args:
         resolution: R vertices per side (voxel size h = 2 box / (R - 1)).
         box: half-size of the scene box.
-        color: 'rgb', 'sh' or 'mlp' (numpynerf.color_heads); head_options go to the head
+        color: 'rgb', 'sh' or 'mlp' (numpynerf.fields.color_heads); head_options go to the head
             (sh: degree; mlp: features, hidden, L_d).
         alpha_init: opacity of a delta-long sample at the start (sets the shift).
         delta: sample length of alpha_init (default: h of the initial grid).

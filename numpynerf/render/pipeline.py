@@ -1,7 +1,7 @@
 """The one render path: rays -> samples -> occupancy compaction -> field -> scatter -> volrend.
 
 Training, evaluation, the coarse pass of hierarchical sampling and the benchmarks all go
-through the functions below, whatever the field (numpynerf.fields) is:
+through the functions below, whatever the field (numpynerf.fields.base) is:
 
     1. bounds     [near, far] of each ray, clipped to the scene box [-b, b]^3 when there is
                   an occupancy grid (rays.clip_to_box); a ray that misses the box has far <= near

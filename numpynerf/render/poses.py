@@ -1,6 +1,6 @@
 """Where the cameras are: a look-at camera, and poses on a sphere around the origin.
 
-The synthetic scene (scenes.py) places its training, validation and test cameras with these,
+The synthetic scene (numpynerf.data.scenes) places its training, validation and test cameras with these,
 at the lego data's distance RADIUS from the origin.  Conventions as in cameras.py (OpenCV:
 +z forward, +y down), world z up:
 

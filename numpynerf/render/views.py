@@ -9,7 +9,7 @@ NeRF Eq. 3, split at group boundaries).  Three savings:
   * early ray termination: rays with T_g < t_stop evaluate no further samples (they could
     change the colour by at most t_stop);
   * empty-space skipping: with an occupancy grid, rays are clipped to the scene box and only
-    samples in occupied cells reach the field (the compaction of numpynerf.pipeline,
+    samples in occupied cells reach the field (the compaction of numpynerf.render.pipeline,
     the same code as training);
   * faint samples: with weight_threshold > 0 the samples of weight w_i < weight_threshold are
     dropped before the field, as training drops them (pipeline.kept_samples, drop_faint).

@@ -194,19 +194,20 @@ PRESETS = {
     # ray; then 128 candidate samples per ray, of which ~7 reach the MLP.  A dynamic batch keeps
     # ~65k MLP points per step (few rays while the early grid is foggy, up to 16384 once it is
     # sharp).
-    # lr 2e-3 -> 6e-4 (a decay to 2e-4 within 10 minutes cost 2 dB; see README).
+    # lr 2e-3 -> 6e-4.
     "cpu": {},
     # The same MLP with dense sampling: 4096 rays x 32 samples, all through the MLP.
     "cpu-dense": dict(rays=4096, samples=32, occupancy=0, points_per_step=0, lr_final=2e-4),
-    # Explicit voxel grids (numpynerf.voxel_field; README "Voxel grids"): spherical harmonics
-    # of degree 1 per vertex, 32^3 -> 64^3 -> 128^3, Adam at a constant lr 0.1 on the touched
+    # Explicit voxel grids (numpynerf.fields.voxels; docs/voxels.md): spherical harmonics
+    # of degree 1 per vertex, 33^3 -> 65^3 -> 129^3 (nested lattices: each upsampling keeps
+    # the field), Adam at a constant lr 0.1 on the touched
     # voxels (a decay to 0.01 froze the grid at 27 dB: benchmarks/voxel_plateau.py), a light
     # opacity prior (0.01; it pulls the partial opacity of edge pixels to 0 or 1), free
-    # pruning from the density grid, 192 samples per ray at 128^3.
+    # pruning from the density grid, 192 samples per ray at 129^3.
     # Small steps (~12k field points: 1500-8192 rays) and many of them: at equal time 12k
     # points per step gave 25.8 dB at 2 min, 49k 24.3 dB; all rays in one forward/backward
     # (a grid keeps no activations that would fall out of the cache).  A checkpoint every 2000
-    # steps (~90 s): at 128^3 one is ~350 MB, every 200 steps doubled a run's wall time.
+    # steps (~90 s): at 129^3 one is ~350 MB, every 200 steps doubled a run's wall time.
     "voxels": dict(field="voxels", voxel_color="sh", voxel_schedule="33:0,65:800,129:2000",
                    voxel_alpha_init=1e-2, lr=0.1, lr_final=None, schedule="constant",
                    acc_entropy=0.01,

@@ -3,7 +3,7 @@
 Each iteration draws N random pixels, predicts their colours, and takes one Adam step on
     L = (1/3N) sum_n ||F(x_n) - c_n||^2
 Coordinates are pixel centres normalised to [0, 1]: x = (u + 0.5) / W, y = (v + 0.5) / H.
-A NonFiniteGuard (numpynerf.guards) skips and undoes steps with a NaN/inf loss or gradient;
+A NonFiniteGuard (numpynerf.train.guards) skips and undoes steps with a NaN/inf loss or gradient;
 three in a row raise TrainingDiverged.
 """
 from __future__ import annotations

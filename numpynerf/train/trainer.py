@@ -11,7 +11,7 @@ exactly the full-batch gradient, and every activation stays small enough to stay
 
 Everything a step depends on -- parameters, Adam m/v/t, the occupancy grid, the RNG state and
 the counters -- is in the checkpoint, so a resumed run continues bit-identically.  A
-NonFiniteGuard (numpynerf.nan_guard) stands between backward and Adam: a step with a NaN/inf
+NonFiniteGuard (numpynerf.train.nan_guard) stands between backward and Adam: a step with a NaN/inf
 loss or gradient is skipped and undone; three in a row raise TrainingDiverged.  What a
 configuration builds (field, optimiser, occupancy grid) and how a checkpoint becomes a field
 again: numpynerf.train.runs.
@@ -122,7 +122,7 @@ class Trainer:
     def step(self) -> float:
         """One optimisation step on rays_now() rays (N); returns the batch MSE.
 
-        A step whose loss or gradients are not finite is skipped (see numpynerf.guards); it
+        A step whose loss or gradients are not finite is skipped (see numpynerf.train.guards); it
         still counts as an iteration, but not as an Adam step.
         """
         t0 = time.perf_counter()
@@ -143,7 +143,7 @@ class Trainer:
             loss, loss_cache = mse_forward(rgb, target[i:j])
             sq_sum += loss * 3 * (j - i)
             dacc = None
-            if cfg.acc_entropy:              # the opacity prior (opacity.py), mean over N rays
+            if cfg.acc_entropy:              # the opacity prior (train/priors.py), mean over N rays
                 dacc = acc_entropy(cache["acc"], cfg.acc_entropy, N)[1]
             render_batch_backward(mse_backward((j - i) / N, loss_cache), cache, dacc)
             points += cache["points"]
