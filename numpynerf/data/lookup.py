@@ -1,0 +1,101 @@
+"""Where the data is: the lookup (flag, then $NUMPYNERF_DATA, then ./data/) and the loaders it picks.
+
+`load_scene` is the one entry of the demos and benchmarks for a NeRF scene (a lego .npz, a
+Blender folder, or the built-in synthetic scene); `load_fox` the one for the 2D lesson's photo.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from numpynerf.data import scenes
+from numpynerf.data.blender import load_blender
+from numpynerf.data.checks import DataError
+from numpynerf.data.images import load_image, sample_image_path
+from numpynerf.data.npz import downsample, load_lego
+
+
+def locate_data_file(name: str, flag_value=None, flag_name: str = "--image"):
+    """Find a data file and say where it came from.
+
+    Lookup order: the explicit flag value (it must exist), else $NUMPYNERF_DATA/<name>
+    ($NUMPYNERF_DATA names a folder), else ./data/<name> (relative to the working directory).
+    Returns:
+        path: Path of the file, or None when it is nowhere.
+        source: "<flag_name> flag", "$NUMPYNERF_DATA" or "./data"; None when path is None.
+    """
+    if flag_value is not None:
+        path = Path(flag_value).expanduser()
+        if not path.is_file():
+            what = "is a folder, not a file" if path.is_dir() else "no such file"
+            raise DataError(f"{flag_name} {str(flag_value)!r}: {what}")
+        return path, f"{flag_name} flag"
+    env = os.environ.get("NUMPYNERF_DATA")
+    if env:
+        folder = Path(env).expanduser()
+        if not folder.is_dir():
+            raise DataError(f"$NUMPYNERF_DATA={env!r} is not a folder (it should name the "
+                            f"folder that holds {name})")
+        if (folder / name).is_file():
+            return folder / name, "$NUMPYNERF_DATA"
+    local = Path.cwd() / "data" / name
+    if local.is_file():
+        return local, "./data"
+    return None, None
+
+
+def load_scene(data=None, resolution: int = 100, synthetic: bool = False, background=None,
+               flag: str = "--data"):
+    """The training scene, wherever it is: the one loader of the demos and benchmarks.
+
+    Lookup: the `data` flag value (a lego .npz, or a Blender scene folder), else
+    $NUMPYNERF_DATA/lego_200x200.npz, else ./data/lego_200x200.npz, else (or with
+    synthetic=True) the built-in synthetic scene (numpynerf.scenes).  Images are brought to
+    `resolution` px by box filtering (data.downsample), the focal length with them.
+    Args:
+        background: (3,) colour the Blender folder's RGBA images are composited over (None:
+            black, the npz's own background).  An npz is over black already.
+    Returns:
+        scene: dict as load_lego returns (float32 images, focal, H, W, ...).
+        origin: one line saying where the scene came from, for the user (also scene["origin"]).
+    """
+    if not synthetic and data is not None and Path(data).expanduser().is_dir():
+        scene = load_blender(Path(data).expanduser(), resolution,
+                             background=(0, 0, 0) if background is None else background)
+        scene["origin"] = f"data: {data}  [Blender folder, {flag} flag]"
+        return scene, scene["origin"]
+    path, source = (None, None) if synthetic else locate_data_file("lego_200x200.npz", data, flag)
+    if path is None:
+        note = "" if synthetic else " (no lego_200x200.npz found)"
+        scene = scenes.training_scene(H=resolution, W=resolution)
+        scene["origin"] = f"data: built-in synthetic scene at {resolution} px{note}"
+        return scene, scene["origin"]
+    scene = load_lego(path)
+    if scene["H"] != scene["W"] or scene["H"] % resolution:
+        raise DataError(f"--resolution {resolution}: must divide the stored size "
+                        f"{scene['H']}x{scene['W']} of {path}")
+    factor = scene["H"] // resolution
+    for k in ("images_train", "images_val"):
+        scene[k], focal = downsample(scene[k], scene["focal"], factor)
+    scene["focal"], scene["H"], scene["W"] = focal, resolution, resolution
+    scene["origin"] = f"data: {path}  [{source}]"
+    return scene, scene["origin"]
+
+
+def load_fox(flag=None, fallback: str = "photo"):
+    """The 2D lesson's image: the --image flag, else fox.jpg ($NUMPYNERF_DATA, ./data).
+
+    Without fox.jpg: fallback "photo" takes matplotlib's sample photo (sample_image_path),
+    "synthetic" a made-up 512 x 512 image (field2d.synthetic_image), for benchmarks that must
+    not depend on matplotlib's data.
+    Returns:
+        image: (H, W, 3) float32 in [0, 1].
+        origin: one line saying which image it is, for the user.
+    """
+    path, source = locate_data_file("fox.jpg", flag, "--image")
+    if path is not None:
+        return load_image(path), f"image: {path}  [{source}]"
+    if fallback == "synthetic":
+        return scenes.synthetic_image(512, 512), "image: synthetic 512 x 512 (no fox.jpg found)"
+    path = sample_image_path()
+    return load_image(path), f"image: {path}  [matplotlib's sample data (no fox.jpg found)]"
