@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from numpynerf.files import atomic_write
 from numpynerf.nn.losses import psnr
 from numpynerf.train.loop import train
 
@@ -299,13 +300,10 @@ def _json_default(obj):
 
 
 def write_json(path, obj) -> Path:
-    """Write obj as indented JSON (numpy scalars and arrays allowed), creating the folder."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
-    os.replace(tmp, path)
-    return path
+    """Write obj as indented JSON (numpy scalars and arrays allowed), creating the folder,
+    atomically (numpynerf.files.atomic_write)."""
+    text = json.dumps(obj, indent=2, default=_json_default) + "\n"
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text), ".json")
 
 
 def print_table(rows, headers, title: str | None = None, file=sys.stdout) -> None:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from numpynerf import files
 from numpynerf.cli import flags as cli
 from numpynerf.train import checkpoint
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint, prev_path, save_checkpoint
@@ -77,7 +78,7 @@ def test_a_write_killed_between_the_renames_falls_back_to_prev(tmp_path, monkeyp
         if len(calls) == 2:                                     # tmp -> checkpoint.npz
             raise OSError("killed between the renames")
         real(src, dst)
-    monkeypatch.setattr(checkpoint.os, "replace", rename_once_then_die)
+    monkeypatch.setattr(files.os, "replace", rename_once_then_die)   # the one atomic writer
     with pytest.raises(OSError):
         save(path, 3)
     assert files_in(tmp_path) == ["checkpoint.prev.npz"]

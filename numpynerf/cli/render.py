@@ -15,7 +15,6 @@ rendered, and a rerun skips the frames already on disk: a killed render loses at
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from numpynerf.cli import flags as cli
 from numpynerf.data import checks
 from numpynerf.data import npz as data
 from numpynerf.eval import figures
+from numpynerf.files import atomic_save
 from numpynerf.render.views import depth_to_image, render_view
 from numpynerf.train.checkpoint import CheckpointError
 from numpynerf.train.progress import Progress
@@ -116,11 +116,8 @@ def render_frames(field, c2ws, todo, view: dict, out: Path, depth: bool) -> None
 
 
 def save_npy(path: Path, array: np.ndarray) -> None:
-    """np.save, atomically (a temporary file renamed onto path)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        np.save(f, array)
-    os.replace(tmp, path)
+    """np.save, atomically (files.atomic_save: a temporary file renamed onto path)."""
+    atomic_save(path, lambda f: np.save(f, array))
 
 
 def write_gifs(out: Path, n_frames: int, depth: bool, fps: int) -> None:

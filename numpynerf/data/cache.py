@@ -6,8 +6,9 @@ entry, named by a hash of everything the arrays depend on (`cache_key`): change 
 (its size or modification time), any option, or CACHE_VERSION, and the name changes, so a stale
 entry is never read; it simply stays behind (delete the folder to reclaim the space).
 
-Writes go to a temporary file in the same folder and then `os.replace`, so a killed run never
-leaves a half-written entry under the real name.  An entry that cannot be read (truncated,
+Writes go to a temporary file in the same folder and then `os.replace`
+(numpynerf.files.atomic_save), so a killed run never leaves a half-written entry under the real
+name.  An entry that cannot be read (truncated,
 corrupt, or without the expected keys) is treated as missing and rewritten.  The cache prints
 nothing; a folder that cannot be written just means no caching (callers get None as the path).
 """
@@ -16,12 +17,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 import zlib
 from pathlib import Path
 
 import numpy as np
+
+from numpynerf.files import atomic_save
 
 CACHE_VERSION = 1        # bump when the preparation of cached arrays changes
 READ_ERRORS = (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, zlib.error)
@@ -70,17 +72,7 @@ def write_cached(path, arrays: dict) -> Path | None:
     np.savez, not savez_compressed: images in float32 barely compress, and reading an
     uncompressed entry is a plain copy from disk.
     """
-    path = Path(path)
-    tmp = None
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npz")
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-        return path
+        return atomic_save(path, lambda f: np.savez(f, **arrays), ".npz")
     except OSError:                      # read-only or full disk: run without a cache
         return None
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.remove(tmp)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from numpynerf.data.checks import DataError
-from numpynerf.eval.figures import _atomic
+from numpynerf.files import atomic_save
 
 PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
@@ -98,7 +98,7 @@ def ply_header(n_vertices: int) -> bytes:
 
 
 def write_ply(path, xyz: np.ndarray, rgb: np.ndarray) -> None:
-    """Write a coloured point cloud as a binary PLY, atomically (tmp file + os.replace).
+    """Write a coloured point cloud as a binary PLY, atomically (files.atomic_save).
 
     Args:
         xyz: (M, 3) float positions.   rgb: (M, 3) float in [0, 1] (stored as 8 bits) or uint8.
@@ -113,11 +113,10 @@ def write_ply(path, xyz: np.ndarray, rgb: np.ndarray) -> None:
     for c, name in enumerate(("red", "green", "blue")):
         vertices[name] = colour[:, c]
 
-    def write(tmp):
-        with open(tmp, "wb") as f:
-            f.write(ply_header(len(xyz)))
-            f.write(vertices.tobytes())
-    _atomic(path, write, ".ply")
+    def write(f):
+        f.write(ply_header(len(xyz)))
+        f.write(vertices.tobytes())
+    atomic_save(path, write, ".ply")
 
 
 def _parse_header(f, path):

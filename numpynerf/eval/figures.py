@@ -1,13 +1,12 @@
 """Writers for the results people look at: PNG images, GIFs, curves, strips, JSON.
 
-Every writer goes through a temporary file and `os.replace`, so a killed run never leaves a
-half-written figure or JSON behind.
+Every writer goes through numpynerf.files.atomic_write (a temporary file, then `os.replace`), so
+a killed run never leaves a half-written figure or JSON behind.
 """
 from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -17,20 +16,7 @@ import imageio.v3 as iio  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-
-def _atomic(path, write, suffix):
-    """Call write(tmp_path) then move tmp_path onto path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)             # mkstemp makes 0600 files; outputs are for reading
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+from numpynerf.files import atomic_write  # noqa: E402
 
 
 def to_uint8(image: np.ndarray) -> np.ndarray:
@@ -41,13 +27,13 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
 def save_png(path, image: np.ndarray) -> None:
     """Write an (H, W, 3) / (H, W) float image in [0, 1] (or uint8) as PNG."""
     data = image if image.dtype == np.uint8 else to_uint8(image)
-    _atomic(path, lambda tmp: iio.imwrite(tmp, data, extension=".png"), ".png")
+    atomic_write(path, lambda tmp: iio.imwrite(tmp, data, extension=".png"), ".png")
 
 
 def save_gif(path, frames, fps: int = 15) -> None:
     """Write a looping GIF from a list of (H, W, 3) float/uint8 frames."""
     data = np.stack([f if f.dtype == np.uint8 else to_uint8(f) for f in frames])
-    _atomic(path, lambda tmp: iio.imwrite(tmp, data, extension=".gif",
+    atomic_write(path, lambda tmp: iio.imwrite(tmp, data, extension=".gif",
                                           duration=1000 / fps, loop=0), ".gif")
 
 
@@ -56,7 +42,7 @@ def save_json(path, obj) -> None:
         with open(tmp, "w") as f:
             json.dump(obj, f, indent=2, default=float)
             f.write("\n")
-    _atomic(path, write, ".json")
+    atomic_write(path, write, ".json")
 
 
 def save_result(path, values: dict, image=None) -> None:
@@ -96,7 +82,7 @@ def _read_lines(path) -> list:
 
 
 def _save_fig(fig, path) -> None:
-    _atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"), ".png")
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"), ".png")
     plt.close(fig)
 
 

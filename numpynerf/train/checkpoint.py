@@ -7,23 +7,24 @@ A checkpoint is one .npz (loaded with allow_pickle=False) holding flat arrays:
     extra/<key>             any other array (e.g. an occupancy grid)
     checksum                sha256 over every other entry (name, dtype, shape, bytes)
 
-Writing: the arrays go to a temporary file in the same folder, which is flushed and fsync'ed;
-then the current checkpoint is renamed to `<name>.prev.npz` and the temporary file renamed onto
-`<name>.npz` (os.replace is atomic on POSIX).  A write killed at any point leaves either the new
-or the previous checkpoint loadable.  np.savez is handed an open file, so it cannot append a
-second ".npz" to the name.  Parameters with NaN/inf are never saved.
+Writing (numpynerf.files.atomic_save): the arrays go to a temporary file in the same folder,
+which is fsync'ed; then the current checkpoint is renamed to `<name>.prev.npz` and the
+temporary file renamed onto `<name>.npz` (os.replace is atomic on POSIX).  A write killed at
+any point leaves either the new or the previous checkpoint loadable.  np.savez is handed an
+open file, so it cannot append a second ".npz" to the name.  Parameters with NaN/inf are never
+saved.
 """
 from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import warnings
 import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from numpynerf.files import atomic_save
 
 
 class CheckpointError(ValueError):
@@ -56,19 +57,7 @@ def save_checkpoint(path, params: dict, adam_state: dict, meta: dict, extra: dic
     arrays.update({f"meta/{k}": np.array(json.dumps(v)) for k, v in meta.items()})
     arrays.update({f"extra/{k}": np.asarray(v) for k, v in (extra or {}).items()})
     arrays["checksum"] = np.array(_digest(arrays))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        if path.exists():
-            os.replace(path, prev_path(path))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    atomic_save(path, lambda f: np.savez(f, **arrays), durable=True, previous=prev_path(path))
 
 
 def _read(path: Path) -> dict:
