@@ -275,14 +275,13 @@ def nerf_layers(model) -> list:
             if "W" in layer.params:
                 d_in, d_out = layer.params["W"].shape
                 out.append((f"{part_name}.{i}", d_in, d_out, layer.need_dx))
-    for name in ("skip_layer", "color_in"):
-        layer = getattr(model, name)
+    for name, layer in (("skip_layer", model.skip_layer), ("color_in", model.color_head.first)):
         if layer is None:
             continue
         out.append((f"{name}.Wa", *layer.params["Wa"].shape, True))
         out.append((f"{name}.Wb", *layer.params["Wb"].shape, False))
     out.append(("head", *model.head.params["W"].shape, True))       # [density | feature]
-    for i, layer in enumerate(model.color.layers):
+    for i, layer in enumerate(model.color_head.rest.layers):
         if "W" in layer.params:
             out.append((f"color.{i}", *layer.params["W"].shape, True))
     return out

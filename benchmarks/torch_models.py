@@ -139,7 +139,7 @@ class NeRFTorch(nn.Module):
         if m.skip_layer is not None:
             skip = len(trunk_np) + 1
             trunk_np += [m.skip_layer] + [l for l in m.trunk_b.layers if "W" in l.params]
-        color_width = m.color_in.params["Wa"].shape[1]
+        color_width = m.color_head.first.params["Wa"].shape[1]
         model = cls(m.L_x, m.L_d, width, len(trunk_np), skip, color_width)
         for layer, src in zip(model.trunk, trunk_np):
             if "Wa" in src.params:          # LinearCat: [h, gamma] W = h Wa + gamma Wb
@@ -150,9 +150,9 @@ class NeRFTorch(nn.Module):
         hW, hb = m.head.params["W"], m.head.params["b"]
         _copy_linear(model.sigma_head, hW[:, :1], hb[:1])
         _copy_linear(model.feature, hW[:, 1:], hb[1:])
-        ci = m.color_in.params
+        ci = m.color_head.first.params
         _copy_linear(model.color_in, np.concatenate([ci["Wa"], ci["Wb"]], axis=0), ci["b"])
-        lin = [l for l in m.color.layers if "W" in l.params][0]
+        lin = [l for l in m.color_head.rest.layers if "W" in l.params][0]
         _copy_linear(model.color_out, lin.params["W"], lin.params["b"])
         return model
 
@@ -178,10 +178,10 @@ def copy_to_numpy(model: NeRFTorch, m) -> None:
     m.head.params["W"][...] = np.concatenate([sW, fW], axis=1)
     m.head.params["b"][...] = np.concatenate([sb, fb])
     W, b = w(model.color_in)
-    na = m.color_in.params["Wa"].shape[0]
-    m.color_in.params["Wa"][...], m.color_in.params["Wb"][...] = W[:na], W[na:]
-    m.color_in.params["b"][...] = b
-    lin = [l for l in m.color.layers if "W" in l.params][0]
+    na = m.color_head.first.params["Wa"].shape[0]
+    m.color_head.first.params["Wa"][...], m.color_head.first.params["Wb"][...] = W[:na], W[na:]
+    m.color_head.first.params["b"][...] = b
+    lin = [l for l in m.color_head.rest.layers if "W" in l.params][0]
     lin.params["W"][...], lin.params["b"][...] = w(model.color_out)
 
 

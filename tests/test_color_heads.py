@@ -47,6 +47,31 @@ def test_grad_mlp_head_wrt_its_parameters():
     assert result, result.failures[:3]
 
 
+def test_mlp_head_from_a_generator_with_reused_buffers_computes_the_same():
+    """rng= draws the same initialisation as seed=; reuse=True changes where the layers keep
+    their arrays, not a single bit of the outputs or gradients."""
+    rng = np.random.default_rng(3)
+    dirs, f, drgb = unit_dirs(9, rng), rng.standard_normal((9, 4)), rng.standard_normal((9, 3))
+    plain = MLPHead(features=4, hidden=8, L_d=2, seed=5, dtype=np.float64)
+    shared = MLPHead(features=4, hidden=8, L_d=2, dtype=np.float64,
+                     rng=np.random.default_rng(5), reuse=True)
+    assert list(shared.params) == ["in.Wa", "in.Wb", "in.b", "out.1.W", "out.1.b"]
+    for head in (plain, shared):
+        for g in head.grads.values():
+            g.fill(0)
+    for _ in range(2):                                        # the buffers' second use too
+        outputs = []
+        for head in (plain, shared):
+            rgb, cache = head.forward(f, dirs)
+            rgb = rgb.copy()
+            outputs.append((rgb, head.backward(drgb.copy(), cache).copy()))
+        for a, b in zip(*outputs):
+            np.testing.assert_array_equal(a, b)
+    for k in plain.params:
+        np.testing.assert_array_equal(plain.params[k], shared.params[k], err_msg=k)
+        np.testing.assert_array_equal(plain.grads[k], shared.grads[k], err_msg=k)
+
+
 def test_wrong_sh_backward_fails():
     rng = np.random.default_rng(2)
     head, dirs = SHHead(1), unit_dirs(5, rng)

@@ -2,7 +2,9 @@
 import numpy as np
 import pytest
 
+from numpynerf.fields.color_heads import MLPHead
 from numpynerf.fields.mlp import NeRFMLP
+from numpynerf.nn.encoding import positional_encoding
 from numpynerf.nn.gradcheck import check_params
 
 
@@ -44,6 +46,26 @@ def test_grad_nerf_mlp(act, skip):
     m.backward(ws, wc, cache)
     result = check_params(loss, m.params, m.grads, n_random=3)
     assert result.passed, result.failures
+
+
+def test_the_colour_branch_is_the_mlp_head():
+    """NeRFMLP's colour parameters are its MLPHead's arrays under the names 'color_in.*' and
+    'color.*', and rgb is the head applied to the feature f = the head Linear's columns 1:."""
+    m = NeRFMLP(L_x=2, L_d=1, width=8, depth=4, skip=3, color_width=6, seed=2, dtype=np.float64)
+    head = m.color_head
+    assert isinstance(head, MLPHead) and head.channels == 8 and head.L_d == 1
+    for name, key in [("color_in.Wa", "in.Wa"), ("color_in.Wb", "in.Wb"), ("color_in.b", "in.b"),
+                      ("color.1.W", "out.1.W"), ("color.1.b", "out.1.b")]:
+        assert m.params[name] is head.params[key] and m.grads[name] is head.grads[key], name
+    rng = np.random.default_rng(0)
+    pts, dirs = rng.uniform(-1, 1, (5, 3)), rng.standard_normal((5, 3))
+    _, rgb, _ = m.forward(pts, dirs)
+    h, _ = m._trunk_forward(positional_encoding(pts, m.L_x)[0])
+    f = h @ m.params["head.W"][:, 1:] + m.params["head.b"][1:]            # (5, width)
+    standalone = MLPHead(8, 6, 1, dtype=np.float64)
+    for k in standalone.params:
+        standalone.params[k][...] = head.params[k]
+    np.testing.assert_allclose(rgb, standalone.forward(f, dirs)[0], rtol=1e-12)
 
 
 def test_bad_arguments():

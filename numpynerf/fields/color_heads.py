@@ -86,19 +86,31 @@ class SHHead:
 class MLPHead:
     """c = s(W2 ReLU([f, gamma(d)] W1 + b1) + b2): DVGO's colour network, one hidden layer.
 
+    Also the colour branch of the NeRF MLP (numpynerf.fields.mlp), where f is the trunk's
+    feature vector.
+
     Args:
         features: C, channels of the feature grid.   hidden: width of the hidden layer.
         L_d: frequencies of gamma(d) (0: d itself).
-    Parameters: 'in.Wa' (C, hidden), 'in.Wb' (3(2 L_d + 1), hidden), 'in.b', 'out.0.W'
-    (hidden, 3), 'out.0.b' -- PyTorch's default initialisation (numpynerf.nn.layers.Linear).
+        seed: seeds the initialisation; rng: draw it from this generator instead (a model
+            that initialises its layers one after another from one generator).
+        reuse: the layers keep their buffers between calls (numpynerf.nn.layers): the rgb
+            returned and the cache are then valid only until the next forward, and backward
+            may overwrite drgb; for a model that copies what it keeps.
+    Parameters: 'in.Wa' (C, hidden), 'in.Wb' (3(2 L_d + 1), hidden), 'in.b', 'out.1.W'
+    (hidden, 3), 'out.1.b' -- PyTorch's default initialisation (numpynerf.nn.layers.Linear),
+    drawn in that order; `first` and `rest` are the two parts ([f, gamma(d)] -> hidden, and
+    ReLU -> Linear 3 -> sigmoid).
     """
 
     def __init__(self, features: int = 12, hidden: int = 64, L_d: int = 2, seed: int = 0,
-                 dtype=np.float32):
-        rng = np.random.default_rng(seed)
+                 dtype=np.float32, rng: np.random.Generator | None = None, reuse: bool = False):
+        rng = np.random.default_rng(seed) if rng is None else rng
         self.channels, self.L_d = int(features), int(L_d)
-        self.first = LinearCat(self.channels, encoded_width(3, self.L_d), hidden, rng, dtype)
-        self.rest = Sequential([ReLU(), Linear(hidden, 3, rng, dtype), Sigmoid()], reuse=False)
+        self.first = LinearCat(self.channels, encoded_width(3, self.L_d), hidden, rng, dtype,
+                               reuse=reuse)
+        self.rest = Sequential([ReLU(), Linear(hidden, 3, rng, dtype), Sigmoid()], reuse=reuse,
+                               copy=False)
         self.params = {f"in.{k}": v for k, v in self.first.params.items()}
         self.params.update({f"out.{k}": v for k, v in self.rest.params.items()})
         self.grads = {f"in.{k}": v for k, v in self.first.grads.items()}

@@ -14,9 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from numpynerf.fields.base import Field
+from numpynerf.fields.color_heads import MLPHead
 from numpynerf.nn.encoding import encoded_width, positional_encoding
-from numpynerf.nn.layers import (Linear, LinearCat, ReLU, Sequential, Sigmoid, relu_backward,
-                                 relu_forward, softplus_backward, softplus_forward)
+from numpynerf.nn.layers import (Linear, LinearCat, ReLU, Sequential, relu_backward, relu_forward,
+                                 softplus_backward, softplus_forward)
 
 
 class NeRFMLP(Field):
@@ -26,7 +27,12 @@ class NeRFMLP(Field):
         h_skip..h_depth = ReLU(Linear([h_{skip-1}, gamma_x(x)]))    PE(x) re-injected at layer `skip`
         [s, f]          = Linear_{1 + width}(h_depth)               no activation
         sigma           = act(s)                                    act = ReLU (or softplus)
-        rgb             = sigmoid(Linear_3(ReLU(Linear_cw([f, gamma_d(d)]))))
+        rgb             = sigmoid(Linear_3(ReLU(Linear_cw([f, gamma_d(d)]))))   colour head
+
+    The colour branch is color_heads.MLPHead(width, color_width, L_d), the head a voxel field
+    puts on its interpolated features, initialised from the trunk's generator after the trunk;
+    its parameters are named 'color_in.*' ([f, gamma_d(d)] -> color_width) and 'color.1.*'
+    (the Linear 3).
 
     Layers are counted from 1, as in the paper: skip = 5 means the fifth Linear sees
     [h_4, gamma_x(x)] (63 + 256 inputs at the defaults); skip = 0 disables the re-injection.
@@ -46,7 +52,7 @@ class NeRFMLP(Field):
             (relu_forward, relu_backward) if density_activation == "relu"
             else (softplus_forward, softplus_backward))
         rng = np.random.default_rng(seed)
-        dx, dd = encoded_width(3, L_x), encoded_width(3, L_d)
+        dx = encoded_width(3, L_x)
         n_a = (skip - 1) if skip else depth                      # layers before the re-injection
         # gamma_x(x) is data: the first trunk layer needs no dx = dy W^T
         self.trunk_a = self._trunk(dx, width, n_a, rng, dtype, first_needs_dx=False)
@@ -58,13 +64,12 @@ class NeRFMLP(Field):
         self.head = Linear(width, 1 + width, rng, dtype, reuse=True)  # [raw sigma, feature]
         if density_bias is not None:      # e.g. -50: a ReLU density starts dead everywhere
             self.head.params["b"][0] = density_bias
-        self.color_in = LinearCat(width, dd, color_width, rng, dtype, reuse=True)   # [f, gamma_d(d)]
-        self.color = Sequential([ReLU(), Linear(color_width, 3, rng, dtype), Sigmoid()], copy=False)
+        self.color_head = MLPHead(width, color_width, L_d, dtype=dtype, rng=rng, reuse=True)
         self.params, self.grads = {}, {}
         for prefix, part in [("trunk_a", self.trunk_a), ("skip", self.skip_layer),
                              ("trunk_b", self.trunk_b), ("head", self.head),
-                             ("color_in", self.color_in),
-                             ("color", self.color)]:
+                             ("color_in", self.color_head.first),
+                             ("color", self.color_head.rest)]:
             if part is not None:
                 self.params.update({f"{prefix}.{k}": v for k, v in part.params.items()})
                 self.grads.update({f"{prefix}.{k}": v for k, v in part.grads.items()})
@@ -80,14 +85,12 @@ class NeRFMLP(Field):
     def forward(self, pts: np.ndarray, dirs: np.ndarray):
         """pts, dirs: (P, 3) -> sigma (P,), rgb (P, 3) (copies the caller owns), cache."""
         pe_x, _ = positional_encoding(pts.astype(self.dtype, copy=False), self.L_x)   # (P, 63)
-        pe_d, _ = positional_encoding(dirs.astype(self.dtype, copy=False), self.L_d)  # (P, 27)
         h, trunk_cache = self._trunk_forward(pe_x)             # (P, width)
         y, head_cache = self.head.forward(h)                   # (P, 1 + width)
         raw, f = y[:, 0], y[:, 1:]                             # views: raw sigma, feature
         sigma, act_cache = self._act_forward(raw)              # (P,)
-        c, color_in_cache = self.color_in.forward(f, pe_d)     # (P, color_width)
-        rgb, color_cache = self.color.forward(c)               # (P, 3)
-        cache = (trunk_cache, head_cache, act_cache, color_in_cache, color_cache)
+        rgb, color_cache = self.color_head.forward(f, dirs)    # (P, 3), from [f, gamma_d(d)]
+        cache = (trunk_cache, head_cache, act_cache, color_cache)
         return sigma.copy(), rgb.copy(), cache
 
     def _trunk_forward(self, pe_x):
@@ -111,9 +114,9 @@ class NeRFMLP(Field):
 
     def backward(self, dsigma: np.ndarray, drgb: np.ndarray, cache) -> None:
         """Accumulate parameter gradients from dsigma (P,) and drgb (P, 3)."""
-        trunk_cache, head_cache, act_cache, color_in_cache, color_cache = cache
-        dc = self.color.backward(drgb.astype(self.dtype, copy=False), color_cache)
-        df = self.color_in.backward(dc, color_in_cache)        # (P, width)
+        trunk_cache, head_cache, act_cache, color_cache = cache
+        drgb = drgb.astype(self.dtype, copy=False)
+        df = self.color_head.backward(drgb, color_cache)       # (P, width)
         dy = np.empty((len(df), 1 + df.shape[1]), self.dtype)  # d[raw sigma, feature]
         self._act_backward(dsigma, act_cache, out=dy[:, 0])   # relu'(0) = 0
         dy[:, 1:] = df
