@@ -214,7 +214,7 @@ def train_scored(run, seconds: float, every_s: float, target=None, log=None):
         curve: list of curve_point dicts.   reached_s: training seconds of the first score
         >= target, or None.
     """
-    curve, last_loss, reached = [], [float("nan")], []
+    curve, reached = [], []
 
     def score(run, val, loss):
         curve.append(curve_point(run, val, loss))
@@ -224,13 +224,8 @@ def train_scored(run, seconds: float, every_s: float, target=None, log=None):
             reached.append(run.train_s)
         return bool(reached)
 
-    def remember(run, loss):
-        last_loss[0] = loss
-
-    why = train(run, seconds=seconds, eval_every_s=every_s, evaluate=lambda: run.evaluate()[0],
-                on_eval=score, on_step=remember)
-    if why != "callback" and (not curve or curve[-1]["iter"] != run.iteration):
-        score(run, run.evaluate()[0], last_loss[0])            # the end of the budget
+    train(run, seconds=seconds, eval_every_s=every_s, eval_last=True,   # and at the end
+          evaluate=lambda: run.evaluate()[0], on_eval=score)
     return curve, (reached[0] if reached else None)
 
 

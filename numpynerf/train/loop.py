@@ -1,8 +1,9 @@
 """The training loop: step until a step count or a time budget, evaluating on a schedule.
 
-Every NeRF run goes through `train` -- the demo (with checkpoints, the progress bar and Ctrl-C
-in its callbacks), the benchmarks (fixed budgets, time to a target PSNR) and the stability
-maps -- so "what a run of N steps or S seconds is" is defined once.  The clock is the run's
+Every run goes through `train` -- the NeRF demo (with checkpoints, the progress bar and Ctrl-C
+in its callbacks), the 2D fits (numpynerf.train.fit2d), the benchmarks (fixed budgets, time to
+a target PSNR) and the stability maps -- so "what a run of N steps or S seconds is" is defined
+once.  The clock is the run's
 `train_s`: training time only, evaluations excluded.
 """
 from __future__ import annotations
@@ -10,8 +11,8 @@ from __future__ import annotations
 import math
 
 
-def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None,
-          evaluate=None, on_eval=None, on_step=None) -> str:
+def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None, eval_at=(),
+          eval_last=False, evaluate=None, on_eval=None, on_step=None) -> str:
     """Call run.step() until `iters` iterations or `seconds` of training, whichever comes first.
 
     Args:
@@ -20,7 +21,9 @@ def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None,
         iters, seconds: stop when run.iteration >= iters or run.train_s >= seconds (None: no
             such limit; at least one must be given).
         eval_every: evaluate when run.iteration is a multiple of it;  eval_every_s: evaluate
-            each time another eval_every_s seconds of training have passed.
+            each time another eval_every_s seconds of training have passed;  eval_at:
+            iterations evaluated as well (a set);  eval_last: evaluate after the step that
+            reaches `iters` or `seconds`, so the final state is always scored.
         evaluate: () -> result, called when an evaluation is due (default: run.evaluate(),
             with the run's cfg.val_views when it has one).
         on_eval: (run, result, loss) -> True to stop, after each evaluation (without it,
@@ -34,20 +37,30 @@ def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None,
     evaluate = evaluate or _default_evaluate(run)
     next_eval_s = eval_every_s
     while True:
-        if iters is not None and run.iteration >= iters:
-            return "iters"
-        if seconds is not None and run.train_s >= seconds:
-            return "seconds"
+        limit = _limit_reached(run, iters, seconds)
+        if limit:
+            return limit
         loss = run.step()
-        due = bool(eval_every) and run.iteration % eval_every == 0
+        due = (bool(eval_every) and run.iteration % eval_every == 0) or run.iteration in eval_at
         if eval_every_s and run.train_s >= next_eval_s:
             due = True
             next_eval_s += eval_every_s * max(1, math.floor((run.train_s - next_eval_s)
                                                             / eval_every_s) + 1)
+        if eval_last and _limit_reached(run, iters, seconds):
+            due = True
         if due and on_eval is not None and on_eval(run, evaluate(), loss):
             return "callback"
         if on_step is not None and on_step(run, loss):
             return "callback"
+
+
+def _limit_reached(run, iters, seconds) -> str | None:
+    """"iters" or "seconds" when the run has reached that limit, else None."""
+    if iters is not None and run.iteration >= iters:
+        return "iters"
+    if seconds is not None and run.train_s >= seconds:
+        return "seconds"
+    return None
 
 
 def _default_evaluate(run):
