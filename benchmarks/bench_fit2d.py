@@ -30,7 +30,7 @@ from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
 from numpynerf.fields.field2d import Field2D
 from numpynerf.nn.losses import image_psnr
-from numpynerf.nn.optim import make_schedule
+from numpynerf.nn.optim import budget_schedule
 from numpynerf.train.fit2d import FIT_PRESETS, FitConfig, PixelSampler, fit_image
 
 WARMUP = 3               # first steps left out of the per-step median
@@ -107,7 +107,7 @@ def run_torch(torch, tm, t_model, image, cfg: FitConfig, iters: int) -> dict:
     """The fit_image loop in PyTorch: same sampler and RNG, same schedule, same Adam."""
     rng = np.random.default_rng(cfg.seed)
     sampler = PixelSampler(image)
-    schedule = make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters)
+    schedule = budget_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters)   # as fit_image
     opt = tm.make_adam(t_model, cfg.lr)
     times, loss = [], float("nan")
     for it in range(1, iters + 1):

@@ -38,46 +38,20 @@ def parse_args(argv=None):
     p.add_argument("--image", help="image to fit (default: $NUMPYNERF_DATA/fox.jpg, "
                    "data/fox.jpg, else a sample photo shipped with matplotlib)")
     p.add_argument("--preset", choices=sorted(FIT_PRESETS), default="cs180")
-    p.add_argument("--iters", type=cli.positive_int)
-    p.add_argument("--batch", type=cli.positive_int)
-    p.add_argument("--lr", type=cli.positive_float)
-    p.add_argument("--lr-final", type=cli.positive_float, help="last lr of the schedule")
-    p.add_argument("--schedule", choices=["constant", "exponential", "cosine"])
-    p.add_argument("--L", type=cli.nonnegative_int, help="positional-encoding frequencies")
-    p.add_argument("--width", type=cli.positive_int)
-    p.add_argument("--layers", type=cli.positive_int, help="hidden Linear+ReLU layers")
-    p.add_argument("--micro-batch", type=cli.positive_int, help="pixels per forward/backward")
-    p.add_argument("--field", choices=["mlp", "grid"], help="mlp: PE -> MLP; grid: a "
-                   "multiresolution grid (numpynerf/grid2d.py; the --grid-* and --head-* flags)")
-    p.add_argument("--grid-levels", type=cli.positive_int, help="grid levels")
-    p.add_argument("--grid-min", type=cli.positive_int, help="coarsest level's vertices per side")
-    p.add_argument("--grid-max", type=cli.positive_int, help="finest level's vertices per side")
-    p.add_argument("--grid-channels", type=cli.positive_int, help="features per vertex "
-                   "(3 without a head)")
-    p.add_argument("--head-width", type=cli.nonnegative_int, help="the grid's MLP head width "
-                   "(0: no network, the features are RGB logits)")
-    p.add_argument("--head-layers", type=cli.positive_int, help="hidden layers of the head")
-    p.add_argument("--seconds", type=cli.positive_float, help="a training-time budget: stop "
-                   "after this many seconds of training, the lr schedule following the clock "
-                   "(--iters is then an upper bound)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--eval-every", type=cli.positive_int, default=100)
     p.add_argument("--out", default="outputs/fit_fox")
     p.add_argument("--results", metavar="JSON", help="also write the headline numbers to this "
                    "small JSON (and the fit, at half size, beside it as .png)")
-    return p.parse_args(argv)
-
-
-FLAGS = ("iters", "batch", "lr", "lr_final", "schedule", "L", "width", "layers", "micro_batch",
-         "field", "grid_levels", "grid_min", "grid_max", "grid_channels", "head_width",
-         "head_layers", "seconds")  # the FitConfig settings a flag may override
+    names = cli.add_config_flags(p.add_argument_group(
+        "settings (numpynerf.train.fit2d.FitConfig; default: the preset's)"), FitConfig)
+    args = p.parse_args(argv)
+    args.settings = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
+    return args
 
 
 def make_config(args) -> FitConfig:
     """The preset, then every flag given explicitly on top of it (UsageError for a grid
     that cannot be built)."""
-    given = {key: getattr(args, key) for key in FLAGS if getattr(args, key) is not None}
-    cfg = FitConfig.preset(args.preset, seed=args.seed, eval_every=args.eval_every, **given)
+    cfg = FitConfig.preset(args.preset, **args.settings)
     try:
         make_field(cfg)              # a grid that cannot be built is a bad flag, not a traceback
     except ValueError as e:

@@ -1,12 +1,18 @@
 """The 2D neural field end to end on a synthetic image the tests make themselves."""
+import dataclasses
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from numpynerf.cli import flags as cli
 from numpynerf.data.scenes import synthetic_image
 from numpynerf.fields.field2d import Field2D
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.nn.losses import image_psnr
-from numpynerf.train.fit2d import (FitConfig, PixelSampler, batch_gradient, fit_image,
+from numpynerf.settings import names
+from numpynerf.train.fit2d import (FIT_PRESETS, FitConfig, PixelSampler, batch_gradient, fit_image,
                                    pixel_coords, render_field)
 
 
@@ -101,3 +107,29 @@ def test_fit_preset_refuses_a_typo():
         FitConfig.preset("fats")
     with pytest.raises(ValueError, match="unknown setting.*itres"):
         FitConfig.preset("cs180", itres=10)
+
+
+def test_every_fit_setting_is_a_typed_documented_flag_and_every_preset_builds():
+    for f in dataclasses.fields(FitConfig):
+        assert f.metadata["help"], f.name
+        assert f.metadata["choices"] or f.metadata["kind"] in cli._TYPES, f.name
+        assert f.metadata["choices"] is None or f.default in f.metadata["choices"], f.name
+    for name, changes in FIT_PRESETS.items():                 # a typo in a preset raises here
+        cfg = FitConfig.preset(name)
+        assert all(getattr(cfg, k) == v for k, v in changes.items()), name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        FitConfig().iters = 3
+
+
+def test_fit_fox_has_one_flag_per_setting_and_a_flag_beats_the_preset():
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "demos"))
+    import fit_fox
+    args = fit_fox.parse_args(["--preset", "grid", "--grid-levels", "2", "--seed", "4",
+                               "--eval-every", "7", "--lr-final", "0.001"])
+    assert args.settings == {"grid_levels": 2, "seed": 4, "eval_every": 7, "lr_final": 1e-3}
+    cfg = fit_fox.make_config(args)
+    assert (cfg.grid_levels, cfg.seed, cfg.eval_every, cfg.lr_final) == (2, 4, 7, 1e-3)
+    assert cfg.lr == FIT_PRESETS["grid"]["lr"] and cfg.field == "grid"      # the preset's
+    every = fit_fox.parse_args(["--" + n.replace("_", "-") + "=1" for n in names(FitConfig)
+                                if n not in ("schedule", "field")])
+    assert set(every.settings) == set(names(FitConfig)) - {"schedule", "field"}

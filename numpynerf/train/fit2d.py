@@ -3,20 +3,23 @@
 Each iteration draws N random pixels, predicts their colours, and takes one Adam step on
     L = (1/3N) sum_n ||F(x_n) - c_n||^2
 Coordinates are pixel centres normalised to [0, 1]: x = (u + 0.5) / W, y = (v + 0.5) / H.
-A NonFiniteGuard (numpynerf.guards) skips and undoes steps with a NaN/inf loss or gradient;
-three in a row raise TrainingDiverged.
+The steps run on numpynerf.train.loop.train, the loop of every NeRF run too (ImageFit is the
+run it drives).  A NonFiniteGuard (numpynerf.train.nan_guard) skips and undoes steps with a
+NaN/inf loss or gradient; three in a row raise TrainingDiverged.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from numpynerf.fields.field2d import Field2D
 from numpynerf.fields.grid2d import GridField2D, level_resolutions
 from numpynerf.nn.losses import image_psnr, mse_backward, mse_forward
-from numpynerf.nn.optim import Adam, make_schedule
+from numpynerf.nn.optim import Adam, budget_schedule
+from numpynerf.settings import replace_checked, setting
+from numpynerf.train.loop import train
 from numpynerf.train.nan_guard import NonFiniteGuard
 
 
@@ -51,41 +54,48 @@ def render_field(model: Field2D, H: int, W: int, chunk: int = 65536) -> np.ndarr
     return out.reshape(H, W, 3)
 
 
-@dataclass
+@dataclass(frozen=True)
 class FitConfig:
-    iters: int = 2000
-    batch: int = 10000
-    lr: float = 1e-2
-    lr_final: float | None = None     # with a schedule: the last learning rate
-    schedule: str = "constant"        # constant | exponential | cosine
-    L: int = 10
-    width: int = 256
-    layers: int = 3                   # hidden [Linear + ReLU] layers
-    seed: int = 0
-    eval_every: int = 100
-    micro_batch: int = 5000           # pixels per forward/backward chunk (same gradient, faster)
-    seconds: float | None = None      # a training-time budget: stop there (iters is then an
-    #                                   upper bound) and let the lr schedule follow the clock
-    field: str = "mlp"                # mlp: gamma(x) -> MLP (models.Field2D); grid: grid2d.py
+    """The settings of a 2D fit; the defaults are the `cs180` preset (FIT_PRESETS).  The flags
+    of demos/fit_fox.py are made from these fields (numpynerf.cli.flags.add_config_flags)."""
+    iters: int = setting(2000, "training iterations (an upper bound with --seconds)",
+                         "positive_int")
+    batch: int = setting(10000, "pixels per iteration", "positive_int")
+    lr: float = setting(1e-2, "Adam learning rate", "positive_float")
+    lr_final: float | None = setting(None, "last lr of the schedule", "positive_float")
+    schedule: str = setting("constant", "learning-rate schedule",
+                            choices=("constant", "exponential", "cosine"))
+    L: int = setting(10, "positional-encoding frequencies", "nonnegative_int")
+    width: int = setting(256, "width of the hidden layers", "positive_int")
+    layers: int = setting(3, "hidden Linear+ReLU layers", "positive_int")
+    seed: int = setting(0, "seed of the initialisation and of the pixel batches", "int")
+    eval_every: int = setting(100, "render and score the whole image every this many "
+                              "iterations (and at the end)", "positive_int")
+    micro_batch: int = setting(5000, "pixels per forward/backward (the same gradient, faster)",
+                               "positive_int")
+    seconds: float | None = setting(None, "a training-time budget: stop after this many seconds "
+                                    "of training, the lr schedule following the clock (--iters "
+                                    "is then an upper bound)", "positive_float")
+    field: str = setting("mlp", "mlp: PE -> MLP; grid: a multiresolution grid "
+                         "(numpynerf/fields/grid2d.py; the --grid-* and --head-* flags)",
+                         choices=("mlp", "grid"))
     # The grid field (field="grid"; the defaults are the `grid` preset's, 399,621 parameters):
-    grid_levels: int = 3              # levels, resolutions geometric from grid_min ...
-    grid_min: int = 98                # ... vertices per side (coarsest)
-    grid_max: int = 390               # ... to grid_max (finest)
-    grid_channels: int = 2            # features per vertex (3 without a head)
-    head_width: int = 16              # 0: no network (the features are RGB logits), else a
-    head_layers: int = 1              #   tiny MLP head of head_layers x [Linear + ReLU]
+    grid_levels: int = setting(3, "grid levels (resolutions geometric from --grid-min to "
+                               "--grid-max)", "positive_int")
+    grid_min: int = setting(98, "coarsest level's vertices per side", "positive_int")
+    grid_max: int = setting(390, "finest level's vertices per side", "positive_int")
+    grid_channels: int = setting(2, "features per vertex (3 without a head)", "positive_int")
+    head_width: int = setting(16, "the grid's MLP head width (0: no network, the features are "
+                              "RGB logits)", "nonnegative_int")
+    head_layers: int = setting(1, "hidden layers of the head", "positive_int")
 
     @classmethod
     def preset(cls, name: str = "cs180", **overrides) -> "FitConfig":
         """The preset `name` (the defaults are `cs180`) with overrides; ValueError for an
-        unknown preset or setting."""
+        unknown preset or setting, naming it."""
         if name not in FIT_PRESETS:
             raise ValueError(f"unknown preset {name!r}; presets: {', '.join(sorted(FIT_PRESETS))}")
-        values = {**FIT_PRESETS[name], **overrides}
-        unknown = sorted(set(values) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown setting(s) {', '.join(unknown)}")
-        return cls(**values)
+        return replace_checked(cls(), "FitConfig", **{**FIT_PRESETS[name], **overrides})
 
 
 FIT_PRESETS = {
@@ -146,67 +156,97 @@ def make_field(cfg: FitConfig):
     raise ValueError(f"unknown 2D field {cfg.field!r}: use mlp or grid")
 
 
-def make_optimizer(model, cfg: FitConfig, result: "FitResult") -> Adam:
+def make_optimizer(model, cfg: FitConfig, clock) -> Adam:
     """Adam with cfg's schedule over cfg.iters steps, or, with a time budget cfg.seconds, over
-    the training clock: lr = schedule(result.train_s / cfg.seconds) (as training.Trainer)."""
-    if cfg.seconds is None:
-        lr = make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters)
-    else:
-        by_fraction = make_schedule(cfg.schedule, cfg.lr, cfg.lr_final, 1)
-        lr = lambda t: by_fraction(min(1.0, result.train_s / cfg.seconds))  # noqa: E731
+    the training clock: lr = schedule(clock() / cfg.seconds) (optim.budget_schedule)."""
+    lr = budget_schedule(cfg.schedule, cfg.lr, cfg.lr_final, cfg.iters, cfg.seconds, clock)
     return Adam(model.params, model.grads, lr=lr)
+
+
+class ImageFit:
+    """One 2D fit as numpynerf.train.loop.train drives it: step() -> loss advances
+    `iteration` and `train_s` (the training seconds: sampling, forward, backward, Adam).
+
+    The pixel batches come from numpy.random.default_rng(cfg.seed); the field (make_field)
+    draws its initialisation from its own generator, seeded with cfg.seed too.
+    """
+
+    def __init__(self, image: np.ndarray, cfg: FitConfig):
+        self.cfg, self.image = cfg, image
+        self.rng = np.random.default_rng(cfg.seed)
+        self.model = make_field(cfg)
+        self.iteration, self.train_s = 0, 0.0
+        self.opt = make_optimizer(self.model, cfg, clock=lambda: self.train_s)
+        self.guard = NonFiniteGuard(self.model.params, self.model.grads, self.opt)
+        self.sampler = PixelSampler(image)
+
+    def step(self) -> float:
+        """One Adam step on cfg.batch random pixels (skipped and undone when the loss or a
+        gradient is not finite: NonFiniteGuard).  Returns the batch loss L."""
+        t0 = time.perf_counter()
+        coords, colors = self.sampler.sample(self.cfg.batch, self.rng)
+        self.opt.zero_grad()
+        loss = batch_gradient(self.model, coords, colors, self.cfg.micro_batch)
+        if self.guard.check(loss, self.iteration + 1):
+            self.opt.step()
+            self.guard.accept(self.iteration + 1)
+        self.iteration += 1
+        self.train_s += time.perf_counter() - t0
+        return loss
+
+    def render(self) -> np.ndarray:
+        """The field at every pixel of the image: (H, W, 3)."""
+        return render_field(self.model, *self.image.shape[:2])
 
 
 def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=None,
               stall=None) -> FitResult:
     """Train the 2D field of cfg (make_field) on `image` (H, W, 3) float32 in [0, 1].
 
-    It runs cfg.iters steps, or fewer when cfg.seconds of training have passed.
-    Evaluation (a full-image render every cfg.eval_every iterations and at the end) is timed
-    apart: `train_s` counts only the training steps.  `stall`: an optional
+    It runs cfg.iters steps, or fewer when cfg.seconds of training have passed (loop.train).
+    The whole image is rendered and scored every cfg.eval_every iterations, at snapshot_iters
+    and at the end; evaluation is timed apart: `train_s` counts only the training steps.
+    `progress`: an optional progress bar updated after every step.  `stall`: an optional
     guards.StallDetector fed at each evaluation; its message goes to result.diagnoses.
     Raises guards.TrainingDiverged after three non-finite steps in a row.
     """
-    rng = np.random.default_rng(cfg.seed)
-    model = make_field(cfg)
-    result, snapshot_iters = FitResult(model), set(snapshot_iters)
-    opt = make_optimizer(model, cfg, result)
-    guard = NonFiniteGuard(model.params, model.grads, opt)
-    sampler = PixelSampler(image)
-    for it in range(1, cfg.iters + 1):
-        t0 = time.perf_counter()
-        coords, colors = sampler.sample(cfg.batch, rng)
-        opt.zero_grad()
-        loss = batch_gradient(model, coords, colors, cfg.micro_batch)
-        if guard.check(loss, it):
-            opt.step()
-            guard.accept(it)
-        result.skipped = guard.skipped
-        result.train_s += time.perf_counter() - t0
-        last = it == cfg.iters or (cfg.seconds is not None and result.train_s >= cfg.seconds)
-        if it % cfg.eval_every == 0 or last or it in snapshot_iters:
-            _evaluate(result, it, loss, image, it in snapshot_iters or last, stall)
+    run = ImageFit(image, cfg)
+    result, snapshot_iters = FitResult(run.model), set(snapshot_iters)
+
+    def on_eval(run, pred, loss):
+        _record(result, run, pred, loss, stall)
+        if run.iteration in snapshot_iters:
+            result.snapshots.append((run.iteration, pred))
+
+    def on_step(run, loss):
         if progress is not None:
-            psnr_now = result.curve[-1]["psnr"] if result.curve else None
-            if cfg.seconds is None:
-                progress.update(it, loss=loss, psnr=psnr_now)
-            else:                                  # a time budget: the bar counts seconds
-                progress.update(min(int(result.train_s), int(cfg.seconds)), it=it, loss=loss,
-                                psnr=psnr_now)
-        if last:
-            break
+            _show_progress(progress, run, loss, result.curve)
+
+    train(run, iters=cfg.iters, seconds=cfg.seconds, eval_every=cfg.eval_every,
+          eval_at=snapshot_iters, eval_last=True, evaluate=run.render, on_eval=on_eval,
+          on_step=on_step)
+    result.train_s, result.skipped = run.train_s, run.guard.skipped
+    if not result.snapshots or result.snapshots[-1][0] != run.iteration:
+        result.snapshots.append((run.iteration, result.final))      # the end is a snapshot
     return result
 
 
-def _evaluate(result: FitResult, it: int, loss: float, image, keep: bool, stall) -> None:
-    """Render the whole image, score it into result.curve, keep it as result.final (and a
-    snapshot when it is one of snapshot_iters), feed the stall detector."""
-    pred = render_field(result.model, *image.shape[:2])
-    result.curve.append({"iter": it, "train_s": round(result.train_s, 4),
-                         "psnr": round(image_psnr(pred, image), 4), "loss": loss})
+def _record(result: FitResult, run: ImageFit, pred, loss: float, stall) -> None:
+    """Score the render pred (H, W, 3) into result.curve, keep it as result.final, feed the
+    stall detector."""
+    result.curve.append({"iter": run.iteration, "train_s": round(run.train_s, 4),
+                         "psnr": round(image_psnr(pred, run.image), 4), "loss": loss})
     result.final = pred
-    if keep:
-        result.snapshots.append((it, pred))
-    message = None if stall is None else stall.feed(it, result.curve[-1]["psnr"])
+    message = None if stall is None else stall.feed(run.iteration, result.curve[-1]["psnr"])
     if message:
         result.diagnoses.append(message)
+
+
+def _show_progress(progress, run: ImageFit, loss: float, curve: list) -> None:
+    """Iterations on the bar, or with a time budget, training seconds (and the iteration)."""
+    psnr_now = curve[-1]["psnr"] if curve else None
+    if run.cfg.seconds is None:
+        progress.update(run.iteration, loss=loss, psnr=psnr_now)
+    else:
+        progress.update(min(int(run.train_s), int(run.cfg.seconds)), it=run.iteration,
+                        loss=loss, psnr=psnr_now)
