@@ -12,8 +12,8 @@ from numpynerf.fields.field2d import Field2D
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.nn.losses import image_psnr
 from numpynerf.settings import names
-from numpynerf.train.fit2d import (FIT_PRESETS, FitConfig, PixelSampler, batch_gradient, fit_image,
-                                   pixel_coords, render_field)
+from numpynerf.train.fit2d import (FIT_PRESETS, FitConfig, ImageFit, PixelSampler, batch_gradient,
+                                   fit_image, pixel_coords, render_field)
 
 
 def test_pixel_sampler_pairs_coords_with_colours():
@@ -133,3 +133,18 @@ def test_fit_fox_has_one_flag_per_setting_and_a_flag_beats_the_preset():
     every = fit_fox.parse_args(["--" + n.replace("_", "-") + "=1" for n in names(FitConfig)
                                 if n not in ("schedule", "field")])
     assert set(every.settings) == set(names(FitConfig)) - {"schedule", "field"}
+
+
+def test_the_learning_rate_follows_the_steps_or_the_training_clock():
+    image = synthetic_image(8, 8)
+    kw = dict(batch=16, L=1, width=4, layers=1, schedule="cosine", lr=1e-2, lr_final=1e-4)
+    by_steps = ImageFit(image, FitConfig(iters=10, **kw))
+    for _ in range(4):
+        by_steps.step()
+    assert by_steps.opt.lr == pytest.approx(1e-4 + (1e-2 - 1e-4) * 0.5 * (1 + np.cos(np.pi / 2)))
+    timed = ImageFit(image, FitConfig(iters=10 ** 9, seconds=8.0, **kw))
+    assert timed.opt.lr == pytest.approx(1e-2)
+    timed.train_s = 4.0                                       # half the budget: half-way down
+    assert timed.opt.lr == pytest.approx(1e-4 + (1e-2 - 1e-4) * 0.5)
+    timed.train_s = 9.0                                       # past the budget: the last lr
+    assert timed.opt.lr == pytest.approx(1e-4)

@@ -49,10 +49,14 @@ def test_a_failing_rename_keeps_the_old_file_and_no_temporary(tmp_path, monkeypa
 
 def test_the_temporary_is_in_the_same_folder_with_the_suffix(tmp_path):
     seen = []
-    atomic_write(tmp_path / "sub" / "x.png", lambda tmp: seen.append(tmp) or open(tmp, "w").close(),
-                 ".png")
-    tmp = Path(seen[0])
-    assert tmp.parent == tmp_path / "sub" and tmp.name.startswith(".x.png.") and tmp.suffix == ".png"
+
+    def write(tmp):
+        seen.append(Path(tmp))
+        Path(tmp).write_bytes(b"png")
+    atomic_write(tmp_path / "sub" / "x.png", write, ".png")
+    tmp = seen[0]
+    assert tmp.parent == tmp_path / "sub" and tmp.name.startswith(".x.png.")
+    assert tmp.suffix == ".png"
     assert os.listdir(tmp_path / "sub") == ["x.png"]
 
 
