@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from numpynerf.files import atomic_write
 from numpynerf.nn.losses import psnr
 from numpynerf.train.loop import train
 
@@ -213,7 +214,7 @@ def train_scored(run, seconds: float, every_s: float, target=None, log=None):
         curve: list of curve_point dicts.   reached_s: training seconds of the first score
         >= target, or None.
     """
-    curve, last_loss, reached = [], [float("nan")], []
+    curve, reached = [], []
 
     def score(run, val, loss):
         curve.append(curve_point(run, val, loss))
@@ -223,13 +224,8 @@ def train_scored(run, seconds: float, every_s: float, target=None, log=None):
             reached.append(run.train_s)
         return bool(reached)
 
-    def remember(run, loss):
-        last_loss[0] = loss
-
-    why = train(run, seconds=seconds, eval_every_s=every_s, evaluate=lambda: run.evaluate()[0],
-                on_eval=score, on_step=remember)
-    if why != "callback" and (not curve or curve[-1]["iter"] != run.iteration):
-        score(run, run.evaluate()[0], last_loss[0])            # the end of the budget
+    train(run, seconds=seconds, eval_every_s=every_s, eval_last=True,   # and at the end
+          evaluate=lambda: run.evaluate()[0], on_eval=score)
     return curve, (reached[0] if reached else None)
 
 
@@ -274,14 +270,13 @@ def nerf_layers(model) -> list:
             if "W" in layer.params:
                 d_in, d_out = layer.params["W"].shape
                 out.append((f"{part_name}.{i}", d_in, d_out, layer.need_dx))
-    for name in ("skip_layer", "color_in"):
-        layer = getattr(model, name)
+    for name, layer in (("skip_layer", model.skip_layer), ("color_in", model.color_head.first)):
         if layer is None:
             continue
         out.append((f"{name}.Wa", *layer.params["Wa"].shape, True))
         out.append((f"{name}.Wb", *layer.params["Wb"].shape, False))
     out.append(("head", *model.head.params["W"].shape, True))       # [density | feature]
-    for i, layer in enumerate(model.color.layers):
+    for i, layer in enumerate(model.color_head.rest.layers):
         if "W" in layer.params:
             out.append((f"color.{i}", *layer.params["W"].shape, True))
     return out
@@ -299,13 +294,10 @@ def _json_default(obj):
 
 
 def write_json(path, obj) -> Path:
-    """Write obj as indented JSON (numpy scalars and arrays allowed), creating the folder."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
-    os.replace(tmp, path)
-    return path
+    """Write obj as indented JSON (numpy scalars and arrays allowed), creating the folder,
+    atomically (numpynerf.files.atomic_write)."""
+    text = json.dumps(obj, indent=2, default=_json_default) + "\n"
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text), ".json")
 
 
 def print_table(rows, headers, title: str | None = None, file=sys.stdout) -> None:
