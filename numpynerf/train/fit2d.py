@@ -102,13 +102,13 @@ FIT_PRESETS = {
     # The assignment (the defaults above): PE L=10 -> 3 x [Linear 256 + ReLU] -> Linear 3 ->
     # Sigmoid, Adam 1e-2, 2000 iterations of 10,000 pixels.
     "cs180": {},
-    # Ours for the best PSNR in ~136 s of training on a 2-core CPU (see README).
+    # Ours for the best PSNR in ~136 s of training on a 2-core CPU (docs/results.md).
     # Narrower, one layer deeper, half the batch: 3x the steps of cs180 in the same time.
     "fast": dict(iters=6000, batch=5000, lr=1e-2, schedule="cosine", lr_final=1e-4,
                  L=12, width=128, layers=4),
     # No MLP of gamma(x): a multiresolution grid (grid2d.py), 98, 195 and 390 vertices per
     # side, 2 features per vertex, concatenated into a 16-wide one-layer MLP head; a high lr
-    # and whole batches in one chunk (a grid step is cheap; see README, "the same idea in 2D").
+    # and whole batches in one chunk (a grid step is cheap; docs/results.md, "The 2D field: the fox").
     "grid": dict(field="grid", iters=4000, batch=25000, micro_batch=25000, lr=5e-2,
                  schedule="cosine", lr_final=5e-4),
     # The same without a network: one 364 x 364 grid of RGB logits (397,488 parameters).
