@@ -1,5 +1,8 @@
 """Tests for numpynerf.eval.figures.plot_rays: the two-panel rays figure is written, with and without
 the occupancy mask, for the demo's call and for a chosen camera."""
+import json
+from pathlib import Path
+
 import imageio.v3 as iio
 import numpy as np
 import pytest
@@ -43,3 +46,14 @@ def test_plot_rays_writes_a_png(tmp_path, batch, with_kept, camera):
     assert image.ndim == 3 and image.shape[1] > 1.5 * image.shape[0]   # two panels side by side
     assert image[..., :3].std() > 10                                   # not a blank canvas
     assert not list(path.parent.glob(".*"))                            # no temporary left
+
+
+def test_a_result_file_names_the_command_as_typed_and_the_cores_it_had(tmp_path):
+    from numpynerf.eval.figures import command_line
+    main = str(Path("/somewhere/numpynerf/__main__.py"))
+    assert command_line([main, "train", "--minutes", "2"]) == "python -m numpynerf train --minutes 2"
+    assert command_line(["demos/fit_fox.py", "--preset", "fast"]) == \
+        "python demos/fit_fox.py --preset fast"
+    figures.save_result(tmp_path / "r.json", {"x": 1})
+    machine = json.loads((tmp_path / "r.json").read_text())["machine"]
+    assert 1 <= machine["cores_usable"] <= machine["cores"]

@@ -45,12 +45,25 @@ def save_json(path, obj) -> None:
     atomic_write(path, write, ".json")
 
 
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def command_line(argv) -> str:
+    """The command as a user would type it: `python -m numpynerf ...` for the package's own
+    commands (argv[0] is then the path of numpynerf/__main__.py), else `python SCRIPT ...`."""
+    words = list(argv)
+    if words and Path(words[0]).parts[-2:] == ("numpynerf", "__main__.py"):
+        words[0:1] = ["-m", "numpynerf"]
+    return " ".join(["python", *words])
+
+
 def save_result(path, values: dict, image=None) -> None:
     """A measured result for the README: a small JSON under docs/results/ (and a small PNG).
 
     `values` holds the headline numbers (the README quotes them and names the file; a test
     checks that they agree).  Added: the command line that measured them, the date, the
-    machine (CPU model, cores, load average), the process's peak resident memory so far and
+    machine (CPU model, cores, the cores this process may use, thread limits, load average),
+    the process's peak resident memory so far and
     the numpy version.  `image`, if given, is
     written beside the JSON as the same name with .png (e.g. for docs/make_teaser.py).
     """
@@ -62,10 +75,12 @@ def save_result(path, values: dict, image=None) -> None:
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024        # KiB on Linux
     cpu = next((line.split(":", 1)[1].strip() for line in _read_lines("/proc/cpuinfo")
                 if line.startswith("model name")), platform.processor())
-    save_json(path, {"values": values, "command": " ".join([Path(sys.executable).name,
-                                                            *sys.argv]),
+    save_json(path, {"values": values, "command": command_line(sys.argv),
                      "date": datetime.date.today().isoformat(),
                      "machine": {"cpu": cpu, "cores": os.cpu_count(),
+                                 "cores_usable": len(os.sched_getaffinity(0)),
+                                 "threads": {k: os.environ[k] for k in THREAD_VARS
+                                             if k in os.environ},
                                  "load_1min": round(os.getloadavg()[0], 2)},
                      "peak_rss_mb": round(peak_mb, 1),
                      "numpy": np.__version__})
