@@ -49,6 +49,7 @@ from numpynerf.data import lookup
 from numpynerf.eval import figures
 from numpynerf.render import pipeline
 from numpynerf.train.config import PRESETS, NeRFConfig
+from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
 
 
@@ -138,7 +139,7 @@ def run_numpy(name: str, args) -> tuple[dict, Trainer]:
     cfg = NeRFConfig.preset(name)
     scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
     print(origin)
-    trainer = Trainer(cfg, scene)
+    trainer = Trainer(fit_to_scene(cfg, scene)[0], scene)       # the data's scene box
     layers = common.nerf_layers(trainer.field)
     per_point = common.step_flops(layers)
     run = {"config": asdict(cfg), "data": origin, "layers": layers,
@@ -164,7 +165,7 @@ def run_voxels(name: str, args) -> tuple[dict, Trainer]:
     cfg = NeRFConfig.preset(name)
     scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
     print(origin)
-    trainer = Trainer(cfg, scene)
+    trainer = Trainer(fit_to_scene(cfg, scene)[0], scene)       # the data's scene box
     print(f"[{name}] {cfg.kind.banner(cfg.model)}: {args.voxel_warmup} "
           f"training steps, then {args.voxel_steps} timed by stage ...", flush=True)
     for _ in range(args.voxel_warmup):

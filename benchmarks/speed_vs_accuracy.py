@@ -61,6 +61,7 @@ from numpynerf.data import lookup
 from numpynerf.eval import figures
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.fit2d import FitConfig, fit_image
+from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
 
 # name -> (preset, overrides): "cpu" is the default (grid + dynamic batch), "cpu-dense" the
@@ -149,7 +150,8 @@ def summary(name, run, curve, label=None, framework=None):
 
 def run_nerf(name, seconds, args, scenes):
     cfg = nerf_config(name, seconds)
-    trainer = Trainer(cfg, scene_for(cfg, args, scenes))
+    scene = scene_for(cfg, args, scenes)
+    trainer = Trainer(fit_to_scene(cfg, scene)[0], scene)       # the data's scene box
     curve, _ = common.train_scored(trainer, seconds, seconds / args.evals)
     return summary(name, trainer, curve)
 

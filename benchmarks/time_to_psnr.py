@@ -23,13 +23,14 @@ from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
 from numpynerf.eval import figures
 from numpynerf.train.config import PRESETS, NeRFConfig
+from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
 
 
 def run_preset(preset, minutes, target, budget_s, every_s, scene):
     """Train preset with a `minutes` schedule; score every every_s; stop at target or budget."""
     cfg = NeRFConfig.preset(preset, minutes=minutes)
-    trainer = Trainer(cfg, scene)
+    trainer = Trainer(fit_to_scene(cfg, scene)[0], scene)       # the data's scene box
 
     def log(point):
         print(f"  [{preset}] {point['train_s']:6.1f} s  it {point['iter']:5d}  "
