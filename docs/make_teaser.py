@@ -18,6 +18,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from numpynerf.files import atomic_write  # noqa: E402
+
 RESULTS = Path(__file__).resolve().parent / "results"
 PANELS = [
     ("fox_fast", lambda v: f"2D field, {v['params'] / 1e3:.0f}k params\n"
@@ -41,7 +43,8 @@ def main() -> None:
         ax.set_title(title(values), fontsize=10)
         ax.axis("off")
     fig.suptitle("numpynerf: from scratch in NumPy, trained on 2 CPU cores", fontsize=11)
-    fig.savefig(RESULTS.parent / "teaser.png", dpi=110, bbox_inches="tight")
+    atomic_write(RESULTS.parent / "teaser.png",
+                 lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"), ".png")
     print(f"-> {RESULTS.parent / 'teaser.png'}")
 
 

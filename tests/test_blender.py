@@ -323,5 +323,6 @@ def test_unknown_split(folder):
 def test_unwritable_cache_still_loads(folder, tmp_path, monkeypatch):
     (tmp_path / "not_a_folder").write_text("x")
     monkeypatch.setenv("NUMPYNERF_CACHE", str(tmp_path / "not_a_folder"))
-    data = load_blender(folder, resolution=16)
+    with pytest.warns(UserWarning, match="not cached"):
+        data = load_blender(folder, resolution=16)
     assert data["cache"] is None and data["images_train"].shape == (4, 16, 16, 3)

@@ -3,6 +3,7 @@ be read or written is treated as absent (the caller runs without one)."""
 import os
 
 import numpy as np
+import pytest
 
 from numpynerf.data import cache
 
@@ -42,4 +43,5 @@ def test_round_trip_and_unreadable_entries(tmp_path, monkeypatch):
 def test_unwritable_folder_means_no_cache(tmp_path, monkeypatch):
     (tmp_path / "file").write_text("a file where the cache folder should be")
     monkeypatch.setenv("NUMPYNERF_CACHE", str(tmp_path / "file"))
-    assert cache.write_cached(cache.cache_path("test", "00" * 32), {"x": np.ones(2)}) is None
+    with pytest.warns(UserWarning, match="not cached, the run goes on"):
+        assert cache.write_cached(cache.cache_path("test", "00" * 32), {"x": np.ones(2)}) is None

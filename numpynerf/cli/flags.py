@@ -2,7 +2,10 @@
 
 Bad input ends with one clear line and exit code 2, never a traceback:
 flag values are checked by the argparse types below, data problems raise `DataError`
-(numpynerf.data.checks), and `run` turns both into a message.
+(numpynerf.data.checks), and `run` turns both into a message.  A fault of the machine -- a
+write the disk refused (numpynerf.files.DiskFault), a run refused for want of memory
+(numpynerf.train.resources.MemoryFault) or an allocation that failed (MemoryError) -- ends the
+same way with exit code 4.
 """
 from __future__ import annotations
 
@@ -101,15 +104,26 @@ def command(parse_args, action, argv) -> int:
     return run(lambda: action(args))
 
 
+EXIT_BAD_INPUT, EXIT_MACHINE = 2, 4
+
+
 def run(main) -> int:
     """Call main(); turn expected failures into one line on stderr and an exit code."""
     from numpynerf.data.checks import DataError
+    from numpynerf.files import DiskFault
     from numpynerf.train.checkpoint import CheckpointError
+    from numpynerf.train.resources import MemoryFault, out_of_memory
     try:
         return main()
     except (DataError, UsageError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except (DiskFault, MemoryFault) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_MACHINE
+    except MemoryError as e:
+        print(f"error: {out_of_memory(e)}", file=sys.stderr)
+        return EXIT_MACHINE
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

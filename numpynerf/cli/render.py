@@ -15,6 +15,8 @@ rendered, and a rerun skips the frames already on disk: a killed render loses at
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 from pathlib import Path
 
@@ -25,9 +27,11 @@ from numpynerf.cli import flags as cli
 from numpynerf.data import checks
 from numpynerf.data import npz as data
 from numpynerf.eval import figures
-from numpynerf.files import atomic_save
+from numpynerf.files import DiskFault, atomic_save
 from numpynerf.render.views import depth_to_image, render_view
-from numpynerf.train.checkpoint import CheckpointError
+from numpynerf.train import resources
+from numpynerf.train.checkpoint import CheckpointError, peek_meta
+from numpynerf.train.config import NeRFConfig
 from numpynerf.train.progress import Progress
 from numpynerf.train.runs import load_field_checkpoint, view_settings
 
@@ -70,6 +74,22 @@ def load_model(path):
         return load_field_checkpoint(path)
     except CheckpointError as e:
         raise cli.UsageError(f"--checkpoint {e}") from None
+
+
+def check_render_memory(args) -> None:
+    """Refuse (exit 4) a render whose estimated peak exceeds the memory available, before the
+    checkpoint is read (resources.render_memory); a warning when it comes close.  A checkpoint
+    whose configuration cannot be read is left to load_model to report."""
+    try:
+        cfg = NeRFConfig.from_dict(peek_meta(args.checkpoint, "config"))[0]
+        size = os.path.getsize(args.checkpoint)
+    except (TypeError, ValueError, AttributeError, OSError):
+        return
+    res = args.resolution or cfg.resolution
+    said = resources.check_memory(resources.render_memory(
+        cfg, size, res, res, args.chunk, args.samples or cfg.samples), "rendering")
+    if said:
+        print(f"warning: {said}", file=sys.stderr)
 
 
 def load_pose_file(path):
@@ -117,7 +137,7 @@ def render_frames(field, c2ws, todo, view: dict, out: Path, depth: bool) -> None
 
 def save_npy(path: Path, array: np.ndarray) -> None:
     """np.save, atomically (files.atomic_save: a temporary file renamed onto path)."""
-    atomic_save(path, lambda f: np.save(f, array))
+    atomic_save(path, lambda f: np.save(f, array), size=array.nbytes + 128)
 
 
 def write_gifs(out: Path, n_frames: int, depth: bool, fps: int) -> None:
@@ -130,6 +150,7 @@ def write_gifs(out: Path, n_frames: int, depth: bool, fps: int) -> None:
 
 def render(args) -> int:
     """Load, skip the frames on disk, render the rest, write the GIFs."""
+    check_render_memory(args)
     field, cfg, occupancy = load_model(args.checkpoint)
     try:
         c2ws, focal, width = load_pose_file(args.poses)
@@ -149,11 +170,14 @@ def render(args) -> int:
     t0 = time.perf_counter()
     try:
         render_frames(field, c2ws, todo, view, out, args.depth)
+        seconds = time.perf_counter() - t0
+        write_gifs(out, len(c2ws), args.depth, args.fps)
     except KeyboardInterrupt:
         print(f"\nthe finished frames are kept in {out}; run the same command to go on")
         raise
-    seconds = time.perf_counter() - t0
-    write_gifs(out, len(c2ws), args.depth, args.fps)
+    except DiskFault as e:                                  # one line, exit 4 (cli.run)
+        raise e.with_advice(f"the finished frames are kept in {out}; free some space and run "
+                            "the same command to go on") from None
     if args.results and todo:
         figures.save_result(args.results, {
             "frames": len(todo), "resolution": res, "seconds": round(seconds, 2),

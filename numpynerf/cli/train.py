@@ -19,12 +19,15 @@ import shlex
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from numpynerf.cli import flags
 from numpynerf.data import lookup
 from numpynerf.eval import figures
 from numpynerf.fields import registry
-from numpynerf.train import report
-from numpynerf.train.checkpoint import CheckpointError, prev_path
+from numpynerf.files import DiskFault, check_space
+from numpynerf.train import report, resources
+from numpynerf.train.checkpoint import CheckpointError, peek_meta, prev_path
 from numpynerf.train.config import DEFAULT_PRESET, PRESETS, NeRFConfig, RunControl, Shared
 from numpynerf.train.guards import DeferredInterrupt, RunWarnings
 from numpynerf.train.loop import train
@@ -38,6 +41,9 @@ EXIT_CODES = """exit codes:
   2    a bad flag, data file or checkpoint (one line on stderr says which)
   3    training diverged: NaN/inf loss or gradients 3 steps running; nothing is saved, so
        OUT/checkpoint.npz still holds the last good state (lower --lr and start again)
+  4    a fault of the machine: a write the disk refused (full, quota, read-only, permission)
+       or too little memory; one line says what was needed and what is free, the last
+       complete checkpoint is kept, and the line ends with the command that resumes
   130  interrupted (Ctrl-C): the run stops after the current step, saves it and prints the
        command that resumes it; a second Ctrl-C stops at once without saving"""
 
@@ -88,13 +94,17 @@ def build_trainer(args, out: Path) -> Trainer:
     """
     if not args.resume:
         scene, cfg = load_scene(args, NeRFConfig.preset(args.preset, **args.settings))
+        check_training_memory(cfg, scene)
         return Trainer(cfg, scene)
     ckpt = out / "checkpoint.npz"
     if not ckpt.exists() and not prev_path(ckpt).exists():   # load falls back to .prev
         raise flags.UsageError(f"--resume: no checkpoint at {ckpt}")
     cfg, changed = resume_config(ckpt, args.settings)
-    trainer = Trainer(cfg, lookup.load_scene(args.data, cfg.resolution,
-                                             args.scene == "synthetic", cfg.background)[0])
+    scene = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
+                              cfg.background)[0]
+    check_training_memory(cfg, scene, max((p.stat().st_size for p in (ckpt, prev_path(ckpt))
+                                           if p.exists()), default=0))
+    trainer = Trainer(cfg, scene)
     try:
         loaded = trainer.restore(ckpt)["path"]
     except CheckpointError as e:
@@ -103,6 +113,16 @@ def build_trainer(args, out: Path) -> Trainer:
     print(f"resumed {loaded} at iteration {trainer.iteration} ({trainer.train_s:.0f} s trained)"
           + (f" with {changed}" if changed else ""))
     return trainer
+
+
+def check_training_memory(cfg: NeRFConfig, scene: dict, resume_bytes: int = 0) -> None:
+    """Refuse (resources.MemoryFault, exit 4) a run whose estimated peak exceeds the memory
+    available, before it allocates its field; a warning line when it comes close."""
+    pixels = int(np.prod(np.shape(scene["images_train"])[:3]))
+    said = resources.check_memory(resources.training_memory(cfg, pixels, resume_bytes),
+                                  "this run")
+    if said:
+        print(f"warning: {said}", file=sys.stderr)
 
 
 def banner(trainer: Trainer) -> str:
@@ -121,6 +141,22 @@ def resume_command(args, out: Path) -> str:
     words += ["--scene", args.scene] if args.scene else []
     words += ["--no-video"] if args.no_video else []
     return " ".join(shlex.quote(w) for w in words)
+
+
+def machine_fault(e: Exception, args, out: Path) -> Exception:
+    """A DiskFault or MemoryError during the run as the one line to end it with (exit 4): what
+    failed, which checkpoint is kept, and the command that resumes from it."""
+    ckpt = out / "checkpoint.npz"
+    kept = next((p for p in (ckpt, prev_path(ckpt)) if p.exists()), None)
+    if kept is None:
+        advice = "no checkpoint was written yet; run again with --out on a disk with space"
+    else:
+        advice = (f"the last complete checkpoint {kept} (iteration {peek_meta(kept, 'iteration')}) is "
+                  f"kept; free some space (or copy {out} to another disk and resume there); "
+                  f"resume with: {resume_command(args, out)}")
+    if isinstance(e, DiskFault):
+        return e.with_advice(advice)
+    return resources.MemoryFault(f"{resources.out_of_memory(e)}; {advice}")
 
 
 def warn(bar: Progress, message: str):
@@ -154,17 +190,24 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
         return stop.requested
 
     try:
+        said = check_space(ckpt, resources.checkpoint_disk(trainer.cfg, ckpt), "the checkpoints")
+        if said:
+            warn(bar, said)
         with DeferredInterrupt() as stop:
             train(trainer, iters=None if timed else run.iters,
                   seconds=run.minutes * 60 if run.minutes else None,
                   eval_every=run.eval_every, on_eval=on_eval, on_step=on_step)
+        bar.close()
+        diagnoses.at_end()
+        if stop.requested:
+            trainer.save(ckpt)
     except (TrainingDiverged, KeyboardInterrupt) as e:
         bar.close()
         return stopped_early(e, ckpt)
-    bar.close()
-    diagnoses.at_end()
+    except (DiskFault, MemoryError) as e:
+        bar.close()
+        raise machine_fault(e, args, out) from None
     if stop.requested:
-        trainer.save(ckpt)
         print(f"\ninterrupted at iteration {trainer.iteration}; saved {ckpt}\n"
               f"resume with: {resume_command(args, out)}")
         return 130
@@ -182,14 +225,18 @@ def stopped_early(e: BaseException, ckpt: Path) -> int:
 
 
 def finish(trainer: Trainer, args, out: Path, snapshots: list) -> dict:
-    """Score all validation views, save the checkpoint, write metrics, figures, result file."""
-    val = report.final_score(trainer, snapshots)
-    trainer.save(out / "checkpoint.npz")
-    metrics = report.run_metrics(trainer, args.preset)
-    report.write_figures(trainer, out, snapshots, video=not args.no_video)
-    figures.save_json(out / "metrics.json", metrics)
-    if args.results:
-        report.write_result(args.results, metrics, trainer, snapshots)
+    """Score all validation views, save the checkpoint, write metrics, figures, result file.
+    A fault of the machine on the way ends it with one line (machine_fault)."""
+    try:
+        val = report.final_score(trainer, snapshots)
+        trainer.save(out / "checkpoint.npz")
+        metrics = report.run_metrics(trainer, args.preset)
+        report.write_figures(trainer, out, snapshots, video=not args.no_video)
+        figures.save_json(out / "metrics.json", metrics)
+        if args.results:
+            report.write_result(args.results, metrics, trainer, snapshots)
+    except (DiskFault, MemoryError) as e:
+        raise machine_fault(e, args, out) from None
     scores = trainer.last_metrics
     print(f"final validation PSNR {val:.2f} dB (mean of {scores['n_views']} views; SSIM "
           f"{scores['mean_ssim']:.4f}) after {trainer.iteration} iterations "
@@ -198,7 +245,8 @@ def finish(trainer: Trainer, args, out: Path, snapshots: list) -> dict:
 
 
 def main(argv=None, prog: str = "python -m numpynerf train", out: str = "outputs/train") -> int:
-    """Train, report, return the exit code (0 done, 2 bad input, 3 diverged, 130 interrupted)."""
+    """Train, report, return the exit code (0 done, 2 bad input, 3 diverged, 4 a fault of the
+    machine, 130 interrupted)."""
     def action(args):
         out_dir = flags.output_dir(args.out, "--out")
         try:

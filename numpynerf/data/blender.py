@@ -40,6 +40,7 @@ import numpy as np
 from numpynerf.data import cache as disk_cache
 from numpynerf.data.checks import DataError, validate_c2ws
 from numpynerf.data.images import check_background, composite, load_rgba
+from numpynerf.files import atomic_write
 
 FLIP_YZ = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL camera axes <-> OpenCV camera axes
 SPLITS = ("train", "val", "test")
@@ -308,9 +309,11 @@ def save_blender(folder, scene: dict, camera_angle_x: float | None = None,
         (folder / name).mkdir(parents=True, exist_ok=True)
         frames = []
         for i, (image, c2w) in enumerate(zip(rgba, scene[f"c2ws_{name}"])):
-            iio.imwrite(folder / name / f"r_{i}.png", image, extension=".png")
+            atomic_write(folder / name / f"r_{i}.png",
+                         lambda tmp, image=image: iio.imwrite(tmp, image, extension=".png"), ".png")
             frames.append({"file_path": f"./{name}/r_{i}",
                            "transform_matrix": (np.asarray(c2w, np.float64) @ FLIP_YZ).tolist()})
-        with open(folder / f"transforms_{name}.json", "w") as f:
-            json.dump({"camera_angle_x": angle, "frames": frames}, f, indent=2)
+        text = json.dumps({"camera_angle_x": angle, "frames": frames}, indent=2)
+        atomic_write(folder / f"transforms_{name}.json",
+                     lambda tmp, text=text: Path(tmp).write_text(text), ".json")
     return folder

@@ -9,21 +9,23 @@ entry is never read; it simply stays behind (delete the folder to reclaim the sp
 Writes go to a temporary file in the same folder and then `os.replace`
 (numpynerf.files.atomic_save), so a killed run never leaves a half-written entry under the real
 name.  An entry that cannot be read (truncated,
-corrupt, or without the expected keys) is treated as missing and rewritten.  The cache prints
-nothing; a folder that cannot be written just means no caching (callers get None as the path).
+corrupt, or without the expected keys) is treated as missing and rewritten.  A folder that
+cannot be written (full, read-only, or not a folder) means no caching: one warning that names
+the entry and why, and callers get None as the path; the run goes on from the prepared arrays.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import warnings
 import zipfile
 import zlib
 from pathlib import Path
 
 import numpy as np
 
-from numpynerf.files import atomic_save
+from numpynerf.files import DiskFault, atomic_save
 
 CACHE_VERSION = 1        # bump when the preparation of cached arrays changes
 READ_ERRORS = (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, zlib.error)
@@ -70,9 +72,14 @@ def write_cached(path, arrays: dict) -> Path | None:
     """Store arrays (name -> np.ndarray) at path atomically; None when that is not possible.
 
     np.savez, not savez_compressed: images in float32 barely compress, and reading an
-    uncompressed entry is a plain copy from disk.
+    uncompressed entry is a plain copy from disk.  A write that fails is a warning, not an
+    error: the arrays are prepared, only their copy on disk is missing.
     """
+    size = sum(np.asarray(a).nbytes for a in arrays.values())
     try:
-        return atomic_save(path, lambda f: np.savez(f, **arrays), ".npz")
-    except OSError:                      # read-only or full disk: run without a cache
+        return atomic_save(path, lambda f: np.savez(f, **arrays), ".npz", size=size)
+    except OSError as e:                 # full, read-only or not a folder: run without a cache
+        why = e if isinstance(e, DiskFault) else f"cannot write {path}: {e.strerror or e}"
+        warnings.warn(f"{why}; not cached, the run goes on (set $NUMPYNERF_CACHE to a folder "
+                      "with space to cache it)")
         return None

@@ -26,6 +26,7 @@ from collections import namedtuple
 import numpy as np
 
 from numpynerf.fields.base import Field
+from numpynerf.files import atomic_save
 from numpynerf.render import views
 from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.poses import random_poses, sphere_poses
@@ -266,7 +267,7 @@ def save_scene(path, scene: dict) -> None:
     """Write a make_scene dict as an .npz that data.load_lego reads (extra keys are kept)."""
     arrays = {key: np.asarray(value) for key, value in scene.items()}
     arrays["focal"] = np.asarray(scene["focal"], dtype=np.float64)   # () like the lego file
-    np.savez_compressed(path, **arrays)
+    atomic_save(path, lambda f: np.savez_compressed(f, **arrays), ".npz")
 
 
 def training_scene(**kwargs) -> dict:

@@ -116,7 +116,7 @@ def write_ply(path, xyz: np.ndarray, rgb: np.ndarray) -> None:
     def write(f):
         f.write(ply_header(len(xyz)))
         f.write(vertices.tobytes())
-    atomic_save(path, write, ".ply")
+    atomic_save(path, write, ".ply", size=len(ply_header(len(xyz))) + vertices.nbytes)
 
 
 def _parse_header(f, path):

@@ -27,14 +27,20 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
 def save_png(path, image: np.ndarray) -> None:
     """Write an (H, W, 3) / (H, W) float image in [0, 1] (or uint8) as PNG."""
     data = image if image.dtype == np.uint8 else to_uint8(image)
-    atomic_write(path, lambda tmp: iio.imwrite(tmp, data, extension=".png"), ".png")
+    _save_encoded(path, data, ".png")
 
 
 def save_gif(path, frames, fps: int = 15) -> None:
     """Write a looping GIF from a list of (H, W, 3) float/uint8 frames."""
     data = np.stack([f if f.dtype == np.uint8 else to_uint8(f) for f in frames])
-    atomic_write(path, lambda tmp: iio.imwrite(tmp, data, extension=".gif",
-                                          duration=1000 / fps, loop=0), ".gif")
+    _save_encoded(path, data, ".gif", duration=1000 / fps, loop=0)
+
+
+def _save_encoded(path, data: np.ndarray, extension: str, **options) -> None:
+    """Encode in memory, then write the bytes: the encoder never sees the disk (a full disk
+    fails one plain write, of a size the message can name)."""
+    encoded = iio.imwrite("<bytes>", data, extension=extension, **options)
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(encoded), extension, size=len(encoded))
 
 
 def save_json(path, obj) -> None:
@@ -82,8 +88,11 @@ def _read_lines(path) -> list:
 
 
 def _save_fig(fig, path) -> None:
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"), ".png")
-    plt.close(fig)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight",
+                                                   format="png"), ".png")
+    finally:
+        plt.close(fig)
 
 
 def plot_curves(path, curves: dict, xlabel: str, ylabel: str = "PSNR (dB)", title: str = "",

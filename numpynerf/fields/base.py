@@ -32,7 +32,7 @@ The kinds are listed in numpynerf.fields.registry.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -94,6 +94,27 @@ def _any_settings(settings) -> None:
     return None
 
 
+class FieldMemory(NamedTuple):
+    """Bytes a field of some settings needs, at its largest stage (FieldKind.memory).
+
+        params     its parameters
+        training   all it holds while training: parameters, gradients, optimiser state, the
+                   NaN guard's good copy (numpynerf.train.nan_guard), its own workspaces
+        saved      one checkpoint's arrays: parameters and optimiser state
+        largest    the largest single array of a checkpoint (a save copies it twice)
+        per_point  forward and backward work per field point (activations, indices, caches)
+    """
+    params: int = 0
+    training: int = 0
+    saved: int = 0
+    largest: int = 0
+    per_point: int = 0
+
+
+def _memory_unknown(settings) -> FieldMemory:
+    return FieldMemory()
+
+
 @dataclass(frozen=True)
 class FieldKind:
     """Everything the rest of numpynerf needs to know about one kind of NeRF field.
@@ -115,8 +136,12 @@ class FieldKind:
                                (a staged field implements upsample(R), sparse_keys and R)
         samples(field, s, n)   samples per ray now, given the configured n
         validate(s)            raise ValueError for settings a new run must not start with
+        memory(s)              -> FieldMemory, the bytes it needs, for the estimate a run makes
+                               before it allocates (numpynerf.train.resources); default: all 0,
+                               nothing known beyond the rest of the run
         advice                 dict of what to try: "dead" / "fog" (density collapsed to
-                               opacity ~0 / ~1), "stall" and "diverge" (str.format with lr=...)
+                               opacity ~0 / ~1), "stall" and "diverge" (str.format with lr=...);
+                               optionally "memory": the settings that shrink the field
     """
     name: str
     summary: str
@@ -130,6 +155,7 @@ class FieldKind:
     stages: Callable = _no_stages
     samples: Callable = _all_samples
     validate: Callable = _any_settings
+    memory: Callable = _memory_unknown
 
     def advise(self, what: str, lr: float, settings=None) -> str:
         """The advice `what` ("dead", "fog", "stall", "diverge") at learning rate lr: a format

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from numpynerf.fields.base import Field, FieldKind
+from numpynerf.fields.base import Field, FieldKind, FieldMemory
 from numpynerf.fields.color_heads import MLPHead
 from numpynerf.nn.encoding import encoded_width, positional_encoding
 from numpynerf.nn.layers import (Linear, LinearCat, ReLU, Sequential, relu_backward, relu_forward,
@@ -152,6 +152,22 @@ def _diverge_advice(lr: float, s: MLPSettings) -> str:
     return f"lower the learning rate (e.g. --lr {lr / 10:.3g}){softplus}"
 
 
+def mlp_memory(s: MLPSettings) -> FieldMemory:
+    """The bytes of the MLP of settings s (float32; its shape is fixed, no stages):
+        params   4 n, n = the weights and biases of trunk, skip input, head and colour branch
+        training 4 n x 7: parameters, gradients, Adam's m and v, the guard's copy of three
+        saved    4 n x 3: parameters, m and v
+    Per point: gamma_x(x) and gamma_d(d), each Linear's output and its gradient (two buffers
+    of its width: trunk, head, colour branch) and each ReLU's mask.
+    """
+    dx, dd, w, cw = encoded_width(3, s.L_x), encoded_width(3, s.L_d), s.width, s.color_width
+    n = (dx * w + w + (s.trunk_layers - 1) * (w * w + w) + (dx * w if s.skip else 0)
+         + w * (1 + w) + (1 + w) + (w + dd) * cw + cw + cw * 3 + 3)
+    widths = s.trunk_layers * w + (1 + w) + cw + 3
+    return FieldMemory(params=4 * n, training=28 * n, saved=12 * n, largest=4 * w * (1 + w),
+                       per_point=4 * (dx + dd) + 8 * widths + s.trunk_layers * w)
+
+
 KIND = FieldKind(
     name="mlp", summary="the PE MLP: a network of gamma(x) learns the scene (the lesson)",
     settings=MLPSettings,
@@ -167,4 +183,6 @@ KIND = FieldKind(
             "stall": "try a lower learning rate (e.g. --lr {lr10:g}: too high a rate saturates "
                      "the units and the loss stops moving) or, if {lr:g} is already small, a "
                      "higher one",
-            "diverge": _diverge_advice})
+            "diverge": _diverge_advice,
+            "memory": "--width or --trunk-layers (or the points per call, --micro-batch)"},
+    memory=mlp_memory)

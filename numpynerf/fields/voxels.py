@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from numpynerf.fields.base import Field, FieldKind
+from numpynerf.fields.base import Field, FieldKind, FieldMemory
 from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.interp import (box_max, gather, nested, resample, sum_rows, total_variation,
                                      touched_rows, trilinear_corners)
@@ -277,6 +277,28 @@ def _stage_samples(field, s: VoxelSettings, n_samples: int) -> int:
     return max(8, round(n_samples * field.R / voxel_stages(s)[-1][0]))
 
 
+def voxel_memory(s: VoxelSettings) -> FieldMemory:
+    """The bytes of the grids at the last stage of the schedule, V = R^3 vertices of P = 1 + C
+    float32 channels (density and C colour channels; the head's few parameters besides):
+        params   4 V P
+        training 4 V (7 P + 4) + 11 V: parameters and gradients (2 P), SparseAdam's blocks
+                 [m | v | t] (2 P + 2), the guard's copy of both (3 P + 2); the touched mask,
+                 touched_rows' workspaces (bool, int64) and the guard's changed rows (11 bytes)
+        saved    4 V (3 P + 2): parameters, m, v and the per-row step counts
+    Per point: 8 corner indices (int64) and weights (float32), 8 compacted indices (int64),
+    z and sigma, the interpolated features and their gradients (2 P), rgb: 172 + 8 P bytes.
+    The upsample before the last stage holds less: the previous stage's state (1/8 of the
+    vertices, nested) and the new grids.
+    """
+    head = make_head(s.voxel_color)
+    V, P = voxel_stages(s)[-1][0] ** 3, 1 + head.channels
+    head_bytes = sum(a.nbytes for a in head.params.values())
+    return FieldMemory(params=4 * V * P + head_bytes,
+                       training=4 * V * (7 * P + 4) + 11 * V + 7 * head_bytes,
+                       saved=4 * V * (3 * P + 2) + 3 * head_bytes,
+                       largest=4 * V * max(head.channels, 1), per_point=172 + 8 * P)
+
+
 KIND = FieldKind(
     name="voxels", summary="explicit voxel grids: density and colour stored at the vertices",
     settings=VoxelSettings,
@@ -292,5 +314,8 @@ KIND = FieldKind(
             "stall": "a voxel grid needs its learning rate kept up (--lr {lr:g}, --schedule "
                      "constant: a decayed rate froze the grid 5 dB short); past that it holds "
                      "what its resolution holds: try a finer last stage of --voxel-schedule",
-            "diverge": "lower the learning rate (e.g. --lr {lr10:.3g})"},
-    bounded=True, stages=voxel_stages, samples=_stage_samples, validate=check_nested)
+            "diverge": "lower the learning rate (e.g. --lr {lr10:.3g})",
+            "memory": "the last R of --voxel-schedule (memory grows as R^3, e.g. "
+                      "33:0,65:800,129:2000)"},
+    bounded=True, stages=voxel_stages, samples=_stage_samples, validate=check_nested,
+    memory=voxel_memory)

@@ -57,7 +57,24 @@ def save_checkpoint(path, params: dict, adam_state: dict, meta: dict, extra: dic
     arrays.update({f"meta/{k}": np.array(json.dumps(v)) for k, v in meta.items()})
     arrays.update({f"extra/{k}": np.asarray(v) for k, v in (extra or {}).items()})
     arrays["checksum"] = np.array(_digest(arrays))
-    atomic_save(path, lambda f: np.savez(f, **arrays), durable=True, previous=prev_path(path))
+    atomic_save(path, lambda f: np.savez(f, **arrays), durable=True, previous=prev_path(path),
+                size=saved_bytes(arrays))
+
+
+def saved_bytes(arrays: dict) -> int:
+    """About the bytes of an uncompressed .npz of `arrays` (their data plus ~200 of headers
+    each): what a checkpoint of them takes on the disk."""
+    return int(sum(np.asarray(a).nbytes + 200 for a in arrays.values()))
+
+
+def peek_meta(path, key: str):
+    """meta/<key> of a checkpoint, decoded, read alone without the other arrays (and without
+    the checksum: for a message or an estimate, never to resume); None when it cannot be read."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return json.loads(str(z[f"meta/{key}"]))
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError):
+        return None
 
 
 def _read(path: Path) -> dict:

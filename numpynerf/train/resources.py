@@ -1,0 +1,133 @@
+"""What a run needs of the machine -- memory and disk -- estimated before it allocates.
+
+Memory.  The peak of a training run is the sum of what it holds at its largest stage:
+    field      parameters, gradients, optimiser state, the NaN guard's good copy and the field's
+               workspaces (the field kind's `memory` hook, numpynerf.fields.base.FieldMemory)
+    field work the field's activations for the points of one forward/backward call (with a
+               dynamic batch, at most twice --points-per-step points)
+    rays       every training pixel as a ray (render.rays.RaysData: direction, origin, pixel
+               coordinates, image index: 36 bytes a ray)
+    samples    the candidate samples of one chunk of rays and the batch's rays
+    checkpoint the copies a save makes of its largest array (checksum and contiguous copy), or,
+               when resuming, the whole checkpoint read at once
+    occupancy  the occupancy grid (float32 density and a bool mask per cell)
+The training images themselves are already in memory when the estimate is made, and so already
+missing from the memory the machine reports as available.  `check_memory` compares the sum with
+`available_memory` (MemAvailable of /proc/meminfo, and what an address-space limit leaves):
+beyond it the run is refused (MemoryFault) with the estimate and the setting that scales its
+largest part; above MEMORY_WARN of it, a warning.  The estimate counts every array as if all its
+pages were touched; a sparse voxel grid touches fewer, so the measured peak stays below it
+(tests/test_faults.py measures the factor).
+
+Disk.  A checkpoint is written beside the current one and its previous copy (numpynerf.files):
+for a moment three are on the disk.  `checkpoint_disk` is what that needs beyond the files
+already there, for numpynerf.files.check_space before the first save.
+"""
+from __future__ import annotations
+
+import resource
+from pathlib import Path
+
+from numpynerf.files import megabytes
+from numpynerf.render.pipeline import FIELD_POINTS
+from numpynerf.train.checkpoint import prev_path
+
+MEMORY_WARN = 0.8       # warn above this fraction of the available memory
+RAY_BYTES = 36          # RaysData per training pixel: rays_d, rays_o (float32 x 3), uvs, index
+SAMPLE_BYTES = 48       # per candidate sample: t, delta, occupancy lookups, keep and slot indices
+
+
+class MemoryFault(Exception):
+    """A run refused before it allocates: its estimated peak is more than the machine has."""
+
+
+def available_memory() -> int | None:
+    """Bytes this process may still allocate: MemAvailable of /proc/meminfo, or less under an
+    address-space limit (ulimit -v); None where neither can be read."""
+    free = [_meminfo_kb("/proc/meminfo", "MemAvailable:")]
+    limit = resource.getrlimit(resource.RLIMIT_AS)[0]
+    used = _meminfo_kb("/proc/self/status", "VmSize:")
+    if limit != resource.RLIM_INFINITY and used is not None:
+        free.append(max(0, limit - used))
+    free = [f for f in free if f is not None]
+    return min(free) if free else None
+
+
+def _meminfo_kb(path: str, key: str) -> int | None:
+    """The value of `key` (in kB) in a /proc file of "key: value kB" lines, in bytes."""
+    try:
+        with open(path) as f:
+            for line in f:
+                if line.startswith(key):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def training_memory(cfg, n_pixels: int, resume_bytes: int = 0) -> list:
+    """The parts of a training run's peak memory: [(name, bytes, the setting to lower)].
+
+    Args:
+        cfg: the run's NeRFConfig.   n_pixels: training pixels (images x H x W).
+        resume_bytes: size of the checkpoint a resumed run reads (0 for a fresh run).
+    """
+    kind, lower = cfg.kind, cfg.kind.advice.get("memory", "the model's size")
+    need = kind.memory(cfg.model)
+    field_points = cfg.micro_batch * cfg.samples if cfg.micro_batch else FIELD_POINTS
+    if cfg.points_per_step:        # a dynamic batch: about that many points a step, taken 2x
+        field_points = min(field_points, 2 * cfg.points_per_step)   # (it follows the last step)
+    candidates = max(min(cfg.rays, cfg.micro_batch or FIELD_POINTS) * cfg.samples,
+                     cfg.chunk * cfg.samples) * (1 + (cfg.importance > 0))
+    return [("field", need.training, lower),
+            ("field work", need.per_point * field_points,
+             "--micro-batch" if cfg.micro_batch else lower),
+            ("rays", RAY_BYTES * n_pixels, "--resolution"),
+            ("samples", SAMPLE_BYTES * candidates + RAY_BYTES * cfg.rays,
+             "--chunk, --rays or --samples"),
+            ("checkpoint", max(resume_bytes, 2 * need.largest), lower),
+            ("occupancy", 5 * cfg.occupancy ** 3, "--occupancy")]
+
+
+def render_memory(cfg, checkpoint_bytes: int, H: int, W: int, chunk: int, samples: int) -> list:
+    """The parts of rendering views of a checkpoint: it is read whole, the field built from it,
+    `chunk` rays of `samples` samples at a time, each frame (H, W) kept as rgb, depth and acc."""
+    need = cfg.kind.memory(cfg.model)
+    return [("checkpoint", checkpoint_bytes, "(the checkpoint is read whole)"),
+            ("field", need.params + need.per_point * FIELD_POINTS, "(the trained field)"),
+            ("samples", SAMPLE_BYTES * chunk * samples * (1 + (cfg.importance > 0)),
+             "--chunk or --samples"),
+            ("frame", 5 * 4 * H * W, "--resolution")]
+
+
+def check_memory(parts: list, what: str, available: int | None = None) -> str | None:
+    """MemoryFault when the parts add up to more than the available memory; a warning line
+    above MEMORY_WARN of it; None otherwise or when the machine does not say.
+
+    parts: [(name, bytes, the setting to lower)], e.g. training_memory.
+    """
+    available = available_memory() if available is None else available
+    total = sum(n for _, n, _ in parts)
+    if available is None or total <= MEMORY_WARN * available:
+        return None
+    largest = max(parts, key=lambda part: part[1])
+    listed = ", ".join(f"{name} {megabytes(n)}" for name, n, _ in parts if n >= 0.01 * total)
+    line = (f"{what} needs about {megabytes(total)} of memory ({listed}); "
+            f"{megabytes(available)} available")
+    if total > available:
+        raise MemoryFault(f"{line}: refused before allocating; lower {largest[2]} "
+                          f"(the {largest[0]} is the largest part)")
+    return f"{line}: close to the limit, the machine may start swapping; lower {largest[2]}"
+
+
+def checkpoint_disk(cfg, ckpt: Path) -> int:
+    """Bytes a run's checkpoints need beyond the ones already at `ckpt` (and its .prev): three
+    of the largest stage's size at once, the new one being written beside the two kept."""
+    there = sum(p.stat().st_size for p in (Path(ckpt), prev_path(ckpt)) if p.exists())
+    return max(0, 3 * cfg.kind.memory(cfg.model).saved - there)
+
+
+def out_of_memory(e: MemoryError) -> str:
+    """The line for an allocation that failed despite the estimate (numpy names the array)."""
+    return (f"out of memory: {e or 'an allocation failed'}; lower the resolution, the model's "
+            "size or the batch")
