@@ -169,6 +169,8 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
 
     Returns 0 when done; 130 after Ctrl-C (the state after the last whole step is saved); 3
     when training diverged (nothing is saved: the last checkpoint is the last good state).
+    Raises machine_fault's one line (exit 4) when the disk refuses a write or memory runs out;
+    the disk is checked for the checkpoints before the first one is written.
     """
     run, ckpt = trainer.cfg.run, out / "checkpoint.npz"
     timed = run.minutes is not None and "iters" not in args.settings   # stop on the clock only
