@@ -19,7 +19,7 @@ depend on the images).
 numpy: numpynerf.train.trainer.Trainer.step() itself (ray sampling, occupancy compaction,
 micro-batched MLP + volume rendering forward and backward, Adam), `--warmup` untimed steps
 then the median of `--repeats`.  torch: torch_models.TorchRun with the same model shapes
-and initial parameters, the same sampler (RaysData + pipeline.sample_rays, seeded alike),
+and initial parameters, the same sampler (RaysData + pipeline.ray_samples, seeded alike),
 as many rays and samples per ray as the numpy run's timed steps, and Adam, in PyTorch, every
 sample through its MLP (no occupancy grid); all numpy runs come first, then all torch runs,
 so the two thread pools never compete.
@@ -98,13 +98,13 @@ def describe(cfg: NeRFConfig) -> str:
 
 
 def time_sampling(trainer: Trainer) -> dict:
-    """Drawing one step's rays and samples (RaysData + pipeline.sample_rays), with an RNG of
+    """Drawing one step's rays and samples (RaysData + pipeline.ray_samples), with an RNG of
     its own: the trainer is only read."""
     cfg, rng = trainer.cfg, np.random.default_rng(1)
 
     def draw():
         rays_o, rays_d, _ = trainer.rays.sample_rays(trainer.rays_now(), rng)
-        pipeline.sample_rays(rays_o, rays_d, cfg.near, cfg.far, trainer.samples_now(),
+        pipeline.ray_samples(rays_o, rays_d, cfg.near, cfg.far, trainer.samples_now(),
                              trainer.box, perturb=True, rng=rng)
     return common.time_repeats(draw, 3, 1)
 

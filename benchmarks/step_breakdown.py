@@ -64,7 +64,7 @@ _MISSING = object()
 def trainer_stages(trainer) -> list:
     """(owner, attribute, stage) of one Trainer.step, in the order a step runs them."""
     return [(trainer.rays, "sample_rays", "pixels"),
-            (pipeline, "sample_rays", "depths (stratified, box clip)"),
+            (pipeline, "ray_samples", "depths (stratified, box clip)"),
             (pipeline.RaySamples, "occupied", "occupancy test"),
             (pipeline, "drop_faint", "faint drop (density pass)"),
             (pipeline, "field_forward", "gather + colour (field forward)"),

@@ -30,7 +30,7 @@ from torch import nn
 from numpynerf.nn.losses import image_psnr
 from numpynerf.nn.optim import budget_schedule
 from numpynerf.render.cameras import intrinsics
-from numpynerf.render.pipeline import RaySamples, sample_rays
+from numpynerf.render.pipeline import RaySamples, ray_samples
 from numpynerf.render.rays import RaysData
 from numpynerf.render.views import render_view
 from numpynerf.train.runs import build_field, view_settings
@@ -233,7 +233,7 @@ def nerf_step(model: NeRFTorch, opt, samples: RaySamples, target: np.ndarray,
               micro_batch: int, background: np.ndarray | None = None) -> float:
     """One Adam step on the batch MSE of rendered colours, as numpynerf's Trainer.step.
 
-    Inputs (numpy float32) as numpynerf.render.pipeline.sample_rays returns them for N rays: target
+    Inputs (numpy float32) as numpynerf.render.pipeline.ray_samples returns them for N rays: target
     (N, 3), and for the M rays that meet the box samples.hit (M,) their indices, samples.dirs
     (M, 3), samples.pts (M, S, 3), samples.delta (M, S).  Missed rays render as the
     background (a constant loss, no gradient).  The hit rays go through `micro_batch` rays at
@@ -269,7 +269,7 @@ class TorchRun:
 
     What is not the point of the comparison is numpynerf's own: the initial parameters
     (training.build_field(cfg), copied by NeRFTorch.from_numpy), the rays (RaysData with a
-    Generator(cfg.seed), as the Trainer draws them), the samples (pipeline.sample_rays:
+    Generator(cfg.seed), as the Trainer draws them), the samples (pipeline.ray_samples:
     stratified, jittered, clipped to the box when cfg has an occupancy grid) and the lr
     schedule (as Trainer.set_schedule: over cfg.iters steps, or over cfg.minutes of
     training).  PyTorch does the forward, backward and Adam, on every sample (no occupancy
@@ -315,7 +315,7 @@ class TorchRun:
         t0 = time.perf_counter()
         cfg = self.cfg
         rays_o, rays_d, target = self.rays.sample_rays(self.rays_per_step, self.rng)
-        s = sample_rays(rays_o, rays_d, cfg.near, cfg.far, self.samples, self.box,
+        s = ray_samples(rays_o, rays_d, cfg.near, cfg.far, self.samples, self.box,
                         perturb=True, rng=self.rng)
         set_lr(self.opt, self.lr_now())
         loss = nerf_step(self.model, self.opt, s, target, self.micro_batch,

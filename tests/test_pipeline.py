@@ -100,7 +100,7 @@ def test_missed_rays_get_the_background_and_hit_rays_composite_it():
 
 def _dense(o, d, kw):
     """sigma, rgb, delta of the scene at the samples render_batch takes (for acc)."""
-    s = pipeline.sample_rays(o, d, kw["near"], kw["far"], kw["n_samples"], kw["box"])
+    s = pipeline.ray_samples(o, d, kw["near"], kw["far"], kw["n_samples"], kw["box"])
     sigma, rgb, _ = pipeline.field_forward(SceneField(), s.points(None), s.dirs[s.ray_of(None)],
                                            pipeline.pack(None, *s.t.shape), grad=False)
     return sigma, rgb, s.delta
@@ -136,7 +136,7 @@ def test_packed_rendering_equals_rendering_every_sample_with_the_dropped_at_zero
     grid = half_empty_grid(rng, R=6)
     kw = dict(near=2.0, far=7.0, n_samples=32, box=1.0, perturb=False)
     rgb, cache = render_batch(field, o, d, occupancy=grid, **kw)
-    s = pipeline.sample_rays(o, d, kw["near"], kw["far"], kw["n_samples"], kw["box"])
+    s = pipeline.ray_samples(o, d, kw["near"], kw["far"], kw["n_samples"], kw["box"])
     sigma, colours, _ = pipeline.field_forward(field, s.points(None), s.dirs[s.ray_of(None)],
                                                pipeline.pack(None, *s.t.shape), grad=False)
     occupied = grid.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
@@ -192,7 +192,7 @@ def test_dropping_faint_samples_changes_the_colour_within_the_bound(tau):
     kw = dict(near=2.0, far=7.0, n_samples=32, box=1.0, perturb=False, background=bg)
     full, cache = render_batch(field, o, d, **kw)
     faint, faint_cache = render_batch(field, o, d, weight_threshold=tau, **kw)
-    s = pipeline.sample_rays(o, d, kw["near"], kw["far"], kw["n_samples"], kw["box"])
+    s = pipeline.ray_samples(o, d, kw["near"], kw["far"], kw["n_samples"], kw["box"])
     sigma, rgb, _ = field.forward(s.points(None), s.dirs[s.ray_of(None)])
     rgb = rgb.reshape(s.t.shape + (3,))                                  # (n, S, 3)
     w = volrend.volrend(sigma.reshape(s.t.shape), rgb, s.delta, bg)[0]["weights"]

@@ -170,7 +170,7 @@ def test_render_matches_brute_force_volrend():
     t, pts = sample_along_rays(rays_o, rays_d, 2.0, 6.0, 4096, perturb=False)
     sigma, color = scenes.scene_density_color(pts.reshape(-1, 3))
     ref, _ = volrend(sigma.reshape(t.shape), color.reshape(t.shape + (3,)), deltas(t, 6.0))
-    rgb, acc = scenes.render_rays(rays_o, rays_d, n_samples=512)
+    rgb, acc = scenes.render_scene_rays(rays_o, rays_d, n_samples=512)
     assert 0.2 < ref["acc"].mean() < 0.9                             # the view shows both
     np.testing.assert_allclose(acc, ref["acc"], atol=0.01)
     np.testing.assert_allclose(rgb, ref["rgb"], atol=0.03)
@@ -180,6 +180,6 @@ def test_render_matches_brute_force_volrend():
 def test_rays_that_miss_are_black():
     rays_o = np.array([[0.0, 0.0, 4.0], [4.0, 0.0, 0.0]])
     rays_d = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])            # away from the scene
-    rgb, acc = scenes.render_rays(rays_o, rays_d)
+    rgb, acc = scenes.render_scene_rays(rays_o, rays_d)
     np.testing.assert_array_equal(rgb, 0)
     np.testing.assert_array_equal(acc, 0)

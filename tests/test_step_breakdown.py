@@ -87,9 +87,9 @@ def test_voxel_step_breakdown_covers_the_step_and_leaves_nothing_patched():
     trainer = Trainer(cfg, scene)
     for _ in range(3):
         trainer.step()
-    functions = (pipeline.sample_rays, volrend.volrend, pipeline.RaySamples.occupied)
+    functions = (pipeline.ray_samples, volrend.volrend, pipeline.RaySamples.occupied)
     res = step_breakdown.breakdown(trainer, 3)
-    assert (pipeline.sample_rays, volrend.volrend, pipeline.RaySamples.occupied) == functions
+    assert (pipeline.ray_samples, volrend.volrend, pipeline.RaySamples.occupied) == functions
     assert "step" not in vars(trainer.opt) and "check" not in vars(trainer.guard)
     ms = res["ms_per_step"]
     for stage in ("occupancy test", "gather + colour (field forward)", "volrend",

@@ -49,7 +49,7 @@ def split_of(scene: dict, split: str, where: str):
     return images, scene[f"c2ws_{split}"]
 
 
-def evaluate(args) -> int:
+def score_checkpoint(args) -> int:
     field, cfg, occupancy = load_model(args.checkpoint)
     res = args.resolution or cfg.resolution
     background = cfg.background if args.background is None else args.background
@@ -83,4 +83,4 @@ def _render(field, c2w, view):
 
 def main(argv=None) -> int:
     """`python -m numpynerf eval ...`; returns the exit code (2 for bad input)."""
-    return cli.command(parse_args, evaluate, argv)
+    return cli.command(parse_args, score_checkpoint, argv)

@@ -191,7 +191,7 @@ class SceneField(Field):
         return scene_density_color(pts)[0]
 
 
-def render_rays(rays_o, rays_d, n_samples: int = 64, near=NEAR, far=FAR):
+def render_scene_rays(rays_o, rays_d, n_samples: int = 64, near=NEAR, far=FAR):
     """Render rays of the scene over black (NeRF Eq. 3), no jitter, no early termination.
 
     The S samples are stratified (bin starts) over [t_enter, t_exit] of scene_interval, not
@@ -222,7 +222,7 @@ def render_scene_view(H: int, W: int, focal: float, c2w: np.ndarray, n_samples: 
     rgb = np.empty((H * W, 3), dtype=np.float32)
     acc = np.empty(H * W, dtype=np.float32)
     for i in range(0, H * W, chunk):
-        rgb[i:i + chunk], acc[i:i + chunk] = render_rays(rays_o[i:i + chunk],
+        rgb[i:i + chunk], acc[i:i + chunk] = render_scene_rays(rays_o[i:i + chunk],
                                                          rays_d[i:i + chunk], n_samples)
     return rgb.reshape(H, W, 3), acc.reshape(H, W)                  # row-major: v * W + u
 

@@ -78,7 +78,7 @@ class RaySamples:
         return np.flatnonzero(occupancy.query_rays(self.origins, self.dirs, self.t))
 
 
-def sample_rays(rays_o, rays_d, near, far, n_samples, box=None, perturb=False, rng=None,
+def ray_samples(rays_o, rays_d, near, far, n_samples, box=None, perturb=False, rng=None,
                 field=None, importance=0, occupancy=None) -> RaySamples:
     """Steps 1-2: bounds, stratified depths, and (importance > 0) hierarchical depths.
 
@@ -204,7 +204,7 @@ def render_batch(field, rays_o, rays_d, near, far, n_samples, occupancy=None, bo
     as views.render_rays).  With an occupancy grid the kept samples are rendered packed
     (Packed).  Pair with render_batch_backward.
     """
-    s = sample_rays(rays_o, rays_d, near, far, n_samples, box, perturb, rng, field,
+    s = ray_samples(rays_o, rays_d, near, far, n_samples, box, perturb, rng, field,
                     importance, occupancy)
     keep = kept_samples(field, s, occupancy, weight_threshold)
     packed = pack(keep, *s.t.shape)

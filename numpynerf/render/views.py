@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from numpynerf.render.cameras import get_rays, intrinsics
-from numpynerf.render.pipeline import Packed, field_forward, kept_samples, pack, sample_rays
+from numpynerf.render.pipeline import Packed, field_forward, kept_samples, pack, ray_samples
 from numpynerf.render.volrend import volrend
 
 
@@ -84,7 +84,7 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
            "acc": np.zeros(N, np.float32)}
     for i in range(0, N, chunk):
         j = min(i + chunk, N)
-        s = sample_rays(rays_o[i:j], rays_d[i:j], near_n[i:j], far_n[i:j], n_samples, box,
+        s = ray_samples(rays_o[i:j], rays_d[i:j], near_n[i:j], far_n[i:j], n_samples, box,
                         field=field, importance=importance, occupancy=occupancy)
         if len(s.hit) == 0:
             continue

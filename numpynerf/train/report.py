@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from numpynerf.eval import figures
-from numpynerf.render.pipeline import sample_rays
+from numpynerf.render.pipeline import ray_samples
 from numpynerf.render.views import depth_to_image
 
 RESULT_KEYS = ("final_val_psnr", "final_val_ssim", "final_val_psnr_pooled", "iterations",
@@ -86,7 +86,7 @@ def write_rays_figure(trainer, path) -> None:
     cfg = trainer.cfg
     rng = np.random.default_rng(1234)                               # not the training RNG
     o, d, _ = trainer.rays.sample_rays_per_image(96, 3, rng)        # rays of three cameras
-    s = sample_rays(o, d, cfg.near, cfg.far, cfg.samples, perturb=True, rng=rng)
+    s = ray_samples(o, d, cfg.near, cfg.far, cfg.samples, perturb=True, rng=rng)
     kept = None if trainer.occupancy is None else \
         trainer.occupancy.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
     figures.plot_rays(path, trainer.rays.c2ws, o[s.hit], d[s.hit], s.pts, kept)
