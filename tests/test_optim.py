@@ -31,6 +31,28 @@ def test_first_step_moves_by_lr():
     np.testing.assert_allclose(p, -0.01 * np.sign(g), rtol=1e-4)
 
 
+def test_scales_give_an_array_its_own_rate_on_the_same_schedule_and_reset_restarts_it():
+    params = {"grid": np.ones(3), "head": np.ones(2)}
+    grads = {"grid": np.full(3, 0.5), "head": np.full(2, -2.0)}
+    opt = Adam(params, grads, lr=make_schedule("exponential", 0.1, 0.01, 2),
+               scales={"head": 0.05})
+    opt.step()                                     # the first Adam step is lr sign(g)
+    np.testing.assert_allclose(params["grid"], 1 - 0.1 * 10 ** -0.5)
+    np.testing.assert_allclose(params["head"], 1 + 0.005 * 10 ** -0.5)
+    params["grid"] = np.zeros(5)                   # a resized array
+    grads["grid"] = np.full(5, 1.0)
+    opt.reset(["grid"])
+    assert opt.m["grid"].shape == (5,) and not opt.v["grid"].any()
+    head_m = opt.m["head"].copy()
+    opt.step()                                     # t = 2, lr 0.01: its first step again
+    np.testing.assert_allclose(params["grid"], -0.01, rtol=1e-6)
+    assert not np.array_equal(opt.m["head"], head_m)
+    state = opt.state_dict()
+    again = Adam({k: p.copy() for k, p in params.items()}, grads, lr=0.1)
+    again.load_state_dict(state)
+    assert again.start == {"grid": 1} and again.t == 2
+
+
 def test_state_round_trip():
     p, g = np.ones(4), np.arange(4.0)
     a = Adam({"p": p}, {"p": g}, lr=0.1)

@@ -212,7 +212,7 @@ def _resample_axis(grid: np.ndarray, axis: int, new_R: int) -> np.ndarray:
     return np.take(grid, i0, axis=axis) * (1 - f) + np.take(grid, i0 + 1, axis=axis) * f
 
 
-def resample(grid: np.ndarray, new_R: int) -> np.ndarray:
+def resample(grid: np.ndarray, new_R: int, axes=(0, 1, 2)) -> np.ndarray:
     """The grid's trilinear interpolant sampled at the vertices of an new_R^3 grid.
 
     Trilinear interpolation is a tensor product of 1-D linear interpolations, so resampling is
@@ -221,14 +221,19 @@ def resample(grid: np.ndarray, new_R: int) -> np.ndarray:
     every grid when nested(R, new_R): the new lattice contains the old one, and the resampled
     grid's interpolant is the old interpolant (see `nested`).
 
+    With other `axes`, the same 1-D passes along those axes only: axes=(1,) resamples the
+    lines (3, R, C) of a TensoRF field (numpynerf.fields.tensorf) linearly, axes=(1, 2) its
+    planes (3, R, R, C) bilinearly.
+
     Args:
         grid: (R, R, R) or (R, R, R, C).   new_R: vertices per side of the result (>= 2).
+        axes: the axes resampled (each of length R).
     Returns:
-        (new_R, new_R, new_R[, C]), grid's dtype.
+        (new_R, new_R, new_R[, C]), grid's dtype (new_R along `axes`).
     """
     if new_R < 2:
         raise ValueError(f"voxels.resample: need new_R >= 2, got {new_R}")
-    for axis in range(3):
+    for axis in axes:
         grid = _resample_axis(grid, axis, new_R)
     return grid
 

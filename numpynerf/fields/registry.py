@@ -5,9 +5,9 @@ settings, optimiser, schedule hooks and advice.  Adding a field = its module + o
 """
 from __future__ import annotations
 
-from numpynerf.fields import mlp, voxels
+from numpynerf.fields import mlp, tensorf, voxels
 
-KINDS = {kind.name: kind for kind in (mlp.KIND, voxels.KIND)}
+KINDS = {kind.name: kind for kind in (mlp.KIND, voxels.KIND, tensorf.KIND)}
 
 
 def get(name: str):

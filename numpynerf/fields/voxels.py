@@ -49,6 +49,13 @@ def density_shift(alpha_init: float, delta: float) -> float:
     return float(np.log(np.expm1(-np.log1p(-alpha_init) / delta)))
 
 
+def check_box(grid, box: float) -> None:
+    """ValueError unless an occupancy grid covers exactly the field's box [-box, box]^3."""
+    if not (np.isclose(grid.lo, -box) and np.isclose(grid.hi, box)):
+        raise ValueError(f"fill_occupancy: grid box [{grid.lo}, {grid.hi}] is not the "
+                         f"field's box [{-box}, {box}]")
+
+
 class VoxelField(Field):
     """Density grid 'density' (R, R, R) and colour grid 'color' (R, R, R, C) over [-box, box]^3.
 
@@ -212,15 +219,8 @@ class VoxelField(Field):
         transparent, the cells above the mean stay occupied instead of the grid going empty).
         The grid must cover this field's box.
         """
-        if not (np.isclose(grid.lo, -self.box) and np.isclose(grid.hi, self.box)):
-            raise ValueError(f"fill_occupancy: grid box [{grid.lo}, {grid.hi}] is not the "
-                             f"field's box [{-self.box}, {self.box}]")
-        grid.density[...] = self.cell_density(grid.R)
-        sigma_threshold = -np.log1p(-grid.threshold) / grid.delta
-        if grid.adaptive:
-            sigma_threshold = min(sigma_threshold, float(grid.density.mean(dtype=np.float64)))
-        grid.occupied = grid.density > sigma_threshold
-        grid.updates += 1
+        check_box(grid, self.box)
+        grid.fill(self.cell_density(grid.R))
 
     def update_occupancy(self, grid, rng=None, fraction: float = 1.0) -> None:
         """fields.Field's hook: free pruning, every cell from the density grid at once (no
@@ -248,28 +248,39 @@ class VoxelSettings:
                                     "(--voxel-color mlp; default: --lr)", "positive_float")
 
 
-def voxel_stages(s: VoxelSettings) -> list:
-    """s.voxel_schedule as [(R, step), ...]: R increasing from 2, steps increasing from 0."""
+def parse_stages(schedule: str, flag: str = "--voxel-schedule") -> list:
+    """A coarse-to-fine schedule "R:step,..." as [(R, step), ...]: R increasing from 2, steps
+    increasing from 0; ValueError naming the flag otherwise."""
     try:
-        stages = [(int(r), int(a)) for r, a in (p.split(":") for p in s.voxel_schedule.split(","))]
+        stages = [(int(r), int(a)) for r, a in (p.split(":") for p in schedule.split(","))]
     except ValueError:
         stages = []
     if not stages or stages[0][1] != 0 or stages[0][0] < 2 or any(
             not (r0 < r1 and a0 < a1) for (r0, a0), (r1, a1) in zip(stages, stages[1:])):
-        raise ValueError(f"--voxel-schedule {s.voxel_schedule!r}: expected R:step pairs like "
+        raise ValueError(f"{flag} {schedule!r}: expected R:step pairs like "
                          "33:0,65:800,129:2000 (R >= 2 and steps increasing, from 0)")
     return stages
 
 
-def check_nested(s: VoxelSettings) -> None:
-    """Refuse a schedule whose lattices are not nested (interp.nested: only then is trilinear
+def check_nested_stages(schedule: str, flag: str = "--voxel-schedule") -> None:
+    """Refuse a schedule whose lattices are not nested (interp.nested: only then is linear
     upsampling exact, the finer grid holding the same function)."""
-    stages = voxel_stages(s)
+    stages = parse_stages(schedule, flag)
     for (r0, _), (r1, _) in zip(stages, stages[1:]):
         if not nested(r0, r1):
-            raise ValueError(f"--voxel-schedule {s.voxel_schedule!r}: {r0} -> {r1} vertices "
+            raise ValueError(f"{flag} {schedule!r}: {r0} -> {r1} vertices "
                              f"is not nested (upsampling would change the field); use "
                              f"{r0} -> {2 * (r0 - 1) + 1}, i.e. R' = k (R - 1) + 1")
+
+
+def voxel_stages(s: VoxelSettings) -> list:
+    """s.voxel_schedule as [(R, step), ...] (parse_stages)."""
+    return parse_stages(s.voxel_schedule)
+
+
+def check_nested(s: VoxelSettings) -> None:
+    """check_nested_stages of s.voxel_schedule."""
+    check_nested_stages(s.voxel_schedule)
 
 
 def _stage_samples(field, s: VoxelSettings, n_samples: int) -> int:

@@ -48,17 +48,23 @@ class Adam:
         params: name -> array (the model's own arrays; updated in place).
         grads: name -> array with the same keys and shapes.
         lr: a float, or a callable lr(t) (see `make_schedule`).
-    State: `m`, `v` (dicts like params) and `t` (steps taken) -- see `state_dict`.
+        scales: optional name -> factor: array k steps at scales[k] * lr(t) (TensoRF: the
+            grids at lr, its basis and colour head at lr / 20, on the same schedule).
+    State: `m`, `v` (dicts like params), `t` (steps taken) and `start` (name -> the t at
+    which reset restarted that array) -- see `state_dict`.
     """
 
-    def __init__(self, params: dict, grads: dict, lr=1e-3, betas=(0.9, 0.999), eps=1e-8):
+    def __init__(self, params: dict, grads: dict, lr=1e-3, betas=(0.9, 0.999), eps=1e-8,
+                 scales: dict | None = None):
         self.params, self.grads = params, grads
+        self.scales = dict(scales or {})
         self.schedule = lr if callable(lr) else (lambda t, lr=lr: lr)
         self.b1, self.b2 = betas
         self.eps = eps
         self.m = {k: np.zeros_like(p) for k, p in params.items()}
         self.v = {k: np.zeros_like(p) for k, p in params.items()}
         self.t = 0
+        self.start = {}
 
     @property
     def lr(self) -> float:
@@ -70,11 +76,22 @@ class Adam:
         self.t += 1
         lr = self.schedule(self.t)
         for k in self.params:
-            self._update(k, lr)
+            self._update(k, lr * self.scales[k] if k in self.scales else lr)
+
+    def reset(self, keys) -> None:
+        """Fresh state (m = v = 0) for the named arrays at their current shapes: after a field
+        resized them (coarse to fine).  The schedule goes on with the global t; their bias
+        correction counts their own steps, t - start[k], so that the next step is again a first
+        step, lr sign(g) (as a new optimiser would make it: TensoRF and DVGO make one)."""
+        for k in keys:
+            self.m[k] = np.zeros_like(self.params[k])
+            self.v[k] = np.zeros_like(self.params[k])
+            self.start[k] = self.t
 
     def _update(self, k: str, lr: float) -> None:
-        """Algorithm 1 on array k (in place), with the bias corrections of step t."""
-        c1, c2 = 1 - self.b1 ** self.t, 1 - self.b2 ** self.t
+        """Algorithm 1 on array k (in place), with the bias corrections of its step t - start."""
+        t = self.t - self.start.get(k, 0)
+        c1, c2 = 1 - self.b1 ** t, 1 - self.b2 ** t
         m = self.m[k]
         denom = self._moments(self.grads[k], m, self.v[k], c2)
         self.params[k] -= (lr / c1) * m / denom
@@ -96,9 +113,10 @@ class Adam:
             g.fill(0)
 
     def state_dict(self) -> dict:
-        """Flat arrays for a checkpoint: 'm/<name>', 'v/<name>', 't'."""
+        """Flat arrays for a checkpoint: 'm/<name>', 'v/<name>', 't', 'start/<name>'."""
         state = {f"m/{k}": a for k, a in self.m.items()}
         state.update({f"v/{k}": a for k, a in self.v.items()})
+        state.update({f"start/{k}": np.array(t0) for k, t0 in self.start.items()})
         state["t"] = np.array(self.t)
         return state
 
@@ -107,6 +125,8 @@ class Adam:
             self.m[k][...] = state[f"m/{k}"]
             self.v[k][...] = state[f"v/{k}"]
         self.t = int(state["t"])
+        self.start = {k[len("start/"):]: int(t0) for k, t0 in state.items()
+                      if k.startswith("start/")}
 
 
 def _put_rows(a: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:

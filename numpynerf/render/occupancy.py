@@ -95,6 +95,17 @@ class OccupancyGrid:
         flat = self.density.ravel()                                     # view
         flat *= self.decay                                              # every cell decays
         flat[cells] = np.maximum(flat[cells], sigma)
+        self._mark_occupied()
+
+    def fill(self, density: np.ndarray) -> None:
+        """Refresh every cell at once from a density per cell (R, R, R), e.g. a grid field's
+        upper bound of sigma in each cell (free pruning: no point queried, no RNG drawn).
+        The cells are then marked as update does; one call is one refresh (updates + 1)."""
+        self.density[...] = density
+        self._mark_occupied()
+
+    def _mark_occupied(self) -> None:
+        """occupied = density > the threshold density (adaptive: at most the mean); updates + 1."""
         sigma_threshold = -np.log1p(-self.threshold) / self.delta       # alpha > threshold
         if self.adaptive:
             sigma_threshold = min(sigma_threshold, float(self.density.mean(dtype=np.float64)))

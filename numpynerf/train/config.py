@@ -215,6 +215,18 @@ PRESETS = {
                    micro_batch=8192,
                    occupancy=128, occupancy_every=8, occupancy_warmup=20, warmup_samples=64,
                    occupancy_threshold=1e-3, iters=3000, checkpoint_every=2000),
+    # TensoRF (numpynerf.fields.tensorf): VM with density rank 16 and appearance rank 48 ->
+    # SH of degree 1 through the basis matrix, lines and planes 33 -> 65 -> 129 (nested),
+    # Adam 0.02 on the grids and 1e-3 on basis and head (TensoRF's rates), decayed to half
+    # over the budget: TensoRF's decay to a tenth, squeezed into 2 minutes (~440 steps here),
+    # gave 25.9 dB, against 29.7 dB on 2 validation views at step 400 with lr still ~0.015.
+    # Free pruning from the lines and planes, samples per ray by the lattice spacing as voxels.
+    "tensorf": dict(field="tensorf", tensorf_schedule="33:0,65:200,129:300", lr=0.02,
+                    lr_final=0.01, schedule="exponential", tensorf_alpha_init=1e-2,
+                    acc_entropy=0.01, weight_threshold=1e-4, samples=192, rays=8192,
+                    points_per_step=12288, micro_batch=8192, occupancy=128, occupancy_every=8,
+                    occupancy_warmup=20, warmup_samples=64, occupancy_threshold=1e-3,
+                    iters=3000, checkpoint_every=2000),
     # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.
     "cs180": dict(resolution=200, rays=10000, samples=64, width=256, trunk_layers=8, skip=5,
                   color_width=128, lr=5e-4, lr_final=None, schedule="constant", occupancy=0,

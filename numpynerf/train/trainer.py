@@ -176,9 +176,10 @@ class Trainer:
             self.after_resize()
 
     def after_resize(self):
-        """The optimiser and the guard start afresh for the resized grids (their old state has
-        the old shape; DVGO restarts its optimiser too)."""
-        self.opt.reset(self.field.sparse_keys)
+        """The optimiser and the guard start afresh for the resized arrays, those whose shape
+        no longer matches their Adam state (DVGO restarts its optimiser too)."""
+        params = self.field.params
+        self.opt.reset([k for k, p in params.items() if self.opt.m[k].shape != p.shape])
         self.guard.reset()
 
     # ------------------------------------------------------------ evaluation

@@ -1,0 +1,193 @@
+"""Tests for numpynerf.fields.tensorf: the VM and CP fields against a plain loop, their backward
+against finite differences (float64, every parameter), the L1 gradient, exact upsampling of
+nested lattices, the per-cell density bound behind free pruning, and a run through the Trainer.
+"""
+import numpy as np
+import pytest
+
+from numpynerf.data.scenes import training_scene
+from numpynerf.fields.tensorf import PLANE_AXES, TensoRFField
+from numpynerf.nn.gradcheck import check_params
+from numpynerf.render.occupancy import OccupancyGrid
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.trainer import Trainer
+
+BOX = 1.5
+
+
+def small_field(mode, color="sh", R=5, seed=0):
+    """A float64 field with lines and planes of order 1 (products of 0.1-scale entries would
+    make every gradient tiny and the check weak)."""
+    head = dict(hidden=6) if color == "mlp" else {}
+    return TensoRFField(R, BOX, mode, density_rank=2, appearance_rank=3, color=color,
+                        features=4, alpha_init=0.3, init_scale=1.0, seed=seed,
+                        dtype=np.float64, **head)
+
+
+def points_and_dirs(n, rng, margin=0.0):
+    pts = rng.uniform(-BOX - margin, BOX + margin, (n, 3))
+    dirs = rng.standard_normal((n, 3))
+    return pts, dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
+# ---------------------------------------------------------------- plain-loop reference
+def interp_loop(values, coords):
+    """Multilinear interpolation of values (R, .., R, C) at one point's coordinates in
+    [-BOX, BOX] (one per leading axis), corner by corner: the definition."""
+    R = values.shape[0]
+    lows, fracs = [], []
+    for x in coords:
+        u = min(max((x + BOX) / (2 * BOX) * (R - 1), 0.0), R - 1)
+        i0 = min(int(np.floor(u)), R - 2)
+        lows.append(i0)
+        fracs.append(u - i0)
+    out = np.zeros(values.shape[-1])
+    for corner in np.ndindex(*(2,) * len(coords)):
+        weight = np.prod([f if s else 1 - f for f, s in zip(fracs, corner)])
+        out += weight * values[tuple(i + s for i, s in zip(lows, corner))]
+    return out
+
+
+def components_loop(field, name, x):
+    """A (K,) at one point: [v^a M^a]_a in VM, v^0 v^1 v^2 in CP."""
+    lines = field.params[f"{name}.lines"]
+    v = [interp_loop(lines[a], [x[a]]) for a in range(3)]
+    if field.mode == "cp":
+        return v[0] * v[1] * v[2]
+    planes = field.params[f"{name}.planes"]
+    M = [interp_loop(planes[a], [x[b], x[c]]) for a, (b, c) in enumerate(PLANE_AXES)]
+    return np.concatenate([v[a] * M[a] for a in range(3)])
+
+
+@pytest.mark.parametrize("mode", ["vm", "cp"])
+def test_forward_matches_the_loop(mode):
+    field = small_field(mode)
+    pts, dirs = points_and_dirs(30, np.random.default_rng(1), margin=0.2)   # some outside
+    sigma, rgb, _ = field.forward(pts, dirs)
+    z = np.array([components_loop(field, "density", x).sum() for x in pts]) + field.shift
+    np.testing.assert_allclose(sigma, np.logaddexp(0, z), rtol=1e-12, atol=1e-14)
+    F = np.array([components_loop(field, "appearance", x) for x in pts]) @ field.params["basis"]
+    np.testing.assert_allclose(rgb, field.head.forward(F, dirs)[0], rtol=1e-12)
+    np.testing.assert_allclose(field.density(pts), sigma, rtol=1e-14)
+
+
+# ---------------------------------------------------------------- backward
+def loss_and_grads(field, pts, dirs, rng):
+    """L = sum(dsigma sigma + drgb rgb) for fixed random dsigma, drgb; field.grads filled."""
+    dsigma, drgb = rng.standard_normal(len(pts)), rng.standard_normal((len(pts), 3))
+
+    def loss():
+        sigma, rgb, _ = field.forward(pts, dirs)
+        return float(np.sum(dsigma * sigma) + np.sum(drgb * rgb))
+    field.zero_grad()
+    field.backward(dsigma, drgb, field.forward(pts, dirs)[2])
+    return loss
+
+
+@pytest.mark.parametrize("mode, color", [("vm", "sh"), ("cp", "sh"), ("vm", "mlp"),
+                                         ("cp", "mlp")])
+def test_every_parameter_gradient_matches_finite_differences(mode, color):
+    field = small_field(mode, color)
+    rng = np.random.default_rng(2)
+    pts, dirs = points_and_dirs(40, rng)
+    loss = loss_and_grads(field, pts, dirs, rng)
+    expected = {"density.lines", "appearance.lines", "basis"} | (
+        {"density.planes", "appearance.planes"} if mode == "vm" else set())
+    assert expected <= set(field.params) and set(field.params) == set(field.grads)
+    result = check_params(loss, field.params, field.grads, n_random=6)
+    assert result, result.failures
+    if color == "sh":                    # smooth: the CS231n bound (the MLP head has kinks)
+        assert result.max_rel_error < 1e-6
+    for key in expected:                                # no parameter is checked vacuously
+        assert np.abs(field.grads[key]).max() > 1e-3, key
+
+
+def test_a_wrong_backward_fails_the_check():
+    """Planes read [i_b, i_c]: a backward that scatters into the transposed plane is caught."""
+    field = small_field("vm")
+    rng = np.random.default_rng(3)
+    pts, dirs = points_and_dirs(40, rng)
+    loss = loss_and_grads(field, pts, dirs, rng)
+    grads = dict(field.grads)
+    grads["density.planes"] = field.grads["density.planes"].transpose(0, 2, 1, 3)
+    assert not check_params(loss, field.params, grads, n_random=6)
+
+
+def test_l1_gradient_is_sign_over_size_and_checks():
+    field = small_field("vm")
+    field.l1 = 0.5
+    field.zero_grad()
+    value = field.regularize(weight=2.0)
+    lines, planes = field.params["density.lines"], field.params["density.planes"]
+    assert value == pytest.approx(1.0 * (np.abs(lines).mean() + np.abs(planes).mean()))
+    np.testing.assert_allclose(field.grads["density.lines"], np.sign(lines) / lines.size)
+    assert not field.grads["appearance.planes"].any()                # density only
+
+    def loss():
+        return 1.0 * (np.abs(lines).mean() + np.abs(planes).mean())
+    assert check_params(loss, {k: field.params[k] for k in ("density.lines", "density.planes")},
+                        field.grads)
+
+
+# ---------------------------------------------------------------- coarse to fine
+@pytest.mark.parametrize("mode", ["vm", "cp"])
+def test_nested_upsampling_keeps_the_field(mode):
+    field = small_field(mode, R=5)
+    pts, dirs = points_and_dirs(200, np.random.default_rng(4))
+    sigma, rgb, _ = field.forward(pts, dirs)
+    field.upsample(9)                                                 # 4 -> 8 intervals
+    assert field.R == 9 and field.params["density.lines"].shape == (3, 9, 2)
+    assert all(field.grads[k].shape == field.params[k].shape for k in field.params)
+    sigma2, rgb2, _ = field.forward(pts, dirs)
+    np.testing.assert_allclose(sigma2, sigma, rtol=1e-12)
+    np.testing.assert_allclose(rgb2, rgb, rtol=1e-12)
+    other = small_field(mode, R=5)
+    other.upsample(8)                                                 # 4 -> 7: not nested
+    assert np.abs(other.forward(pts, dirs)[0] - sigma).max() > 1e-3
+
+
+# ---------------------------------------------------------------- free pruning
+@pytest.mark.parametrize("mode", ["vm", "cp"])
+def test_cell_density_bounds_sigma_in_every_cell(mode):
+    field = small_field(mode, R=5)
+    n = 8                                                             # (R - 1) divides n
+    axis = np.linspace(-BOX, BOX, n + 1)
+    lattice = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    z = field.lattice_density(n + 1).ravel() + field.shift
+    np.testing.assert_allclose(np.logaddexp(0, z), field.density(lattice), rtol=1e-12)
+    rng = np.random.default_rng(5)
+    cells = rng.integers(0, n, (500, 3))
+    pts = -BOX + (cells + rng.random((500, 3))) * (2 * BOX / n)       # a point inside each
+    bound = field.cell_density(n)[cells[:, 0], cells[:, 1], cells[:, 2]]
+    assert (field.density(pts) <= bound * (1 + 1e-12)).all()
+    grid = OccupancyGrid(n, -BOX, BOX, delta=0.05, threshold=0.01)
+    field.update_occupancy(grid)
+    assert grid.updates == 1
+    np.testing.assert_array_equal(grid.density, field.cell_density(n).astype(np.float32))
+    with pytest.raises(ValueError, match="not the field's box"):
+        field.update_occupancy(OccupancyGrid(n, -1.0, 1.0))
+
+
+# ---------------------------------------------------------------- through the Trainer
+def test_the_preset_trains_coarse_to_fine_and_resumes_bit_identically(tmp_path):
+    scene = training_scene(n_train=8, n_val=1, n_test=2, H=24, W=24, n_samples=32)
+    cfg = NeRFConfig.preset("tensorf", resolution=24, iters=12, tensorf_schedule="9:0,17:4",
+                            tensorf_density_rank=4, tensorf_appearance_rank=6, samples=48,
+                            rays=512, points_per_step=4000, occupancy=16, occupancy_warmup=3,
+                            occupancy_every=2, eval_every=1000, lr=0.1, tensorf_alpha_init=0.1)
+    with pytest.raises(ValueError, match="9 -> 16 vertices is not nested"):
+        cfg.replace(tensorf_schedule="9:0,16:4")
+    trainer = Trainer(cfg, scene)
+    untrained = trainer.evaluate()[0]
+    for _ in range(12):
+        trainer.step()
+    assert trainer.field.R == 17 and trainer.occupancy.updates >= 1    # upsampled at step 4
+    assert trainer.evaluate()[0] > untrained + 0.5
+    trainer.save(tmp_path / "ckpt.npz")
+    resumed = Trainer(cfg, scene)
+    resumed.restore(tmp_path / "ckpt.npz")
+    assert resumed.field.R == 17
+    for _ in range(3):
+        assert trainer.step() == resumed.step()
+    for key, p in trainer.field.params.items():
+        np.testing.assert_array_equal(resumed.field.params[key], p)
