@@ -4,8 +4,11 @@ import pytest
 
 from numpynerf.data.checks import DataError
 from numpynerf.data.lookup import locate_data_file
-from numpynerf.render.cameras import (get_rays, intrinsics, pixel_to_camera, pixel_to_ray, project,
-                                      transform)
+from numpynerf.render.cameras import (_distort_jacobian, distort, get_rays, intrinsics, pinhole,
+                                      pixel_to_camera, pixel_to_ray, project, transform, undistort)
+
+FOX_DIST = (0.0578421, -0.0805099, -0.000980296, 0.00015575)   # ngp_fox's transforms.json
+FOX_K = pinhole(1375.52, 1374.49, 554.558, 965.268)            # its 1080 x 1920 intrinsics
 
 
 def random_c2w(rng) -> np.ndarray:
@@ -128,3 +131,52 @@ def test_lego_cameras_look_at_origin(lego_path):
     closest = rays_o + s[:, None] * rays_d
     assert np.all(s > 3.5) and np.all(s < 4.5)                        # in front, at ~4.03
     assert np.linalg.norm(closest, axis=1).max() < 1e-3
+
+
+def _normalised_pixels(K, H, W) -> np.ndarray:
+    """(H*W, 2) float64 K^-1 of every pixel centre of an H x W image."""
+    v, u = np.meshgrid(np.arange(H) + 0.5, np.arange(W) + 0.5, indexing="ij")
+    return (np.stack([u.ravel(), v.ravel()], 1) - K[:2, 2]) / np.diag(K)[:2]
+
+
+@pytest.mark.parametrize("dist", [FOX_DIST, (-0.25, 0.08, 0.002, -0.003), (0.0, 0.0, 0.0, 0.0)])
+def test_undistort_inverts_distort_over_the_image(dist):
+    xy = _normalised_pixels(FOX_K, 1920, 1080)[::37]                 # ~56k pixels, whole image
+    np.testing.assert_array_less(np.abs(undistort(distort(xy, *dist), *dist) - xy), 1e-6)
+    np.testing.assert_array_less(np.abs(distort(undistort(xy, *dist), *dist) - xy), 1e-9)
+
+
+def test_distort_by_hand_and_its_jacobian_by_central_differences():
+    k1, k2, p1, p2 = 0.1, -0.05, 0.01, 0.02
+    x, y = 0.3, -0.2
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 * r2
+    hand = [x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y]
+    np.testing.assert_allclose(distort(np.array([[x, y]]), k1, k2, p1, p2)[0], hand, rtol=1e-14)
+    xy, eps = np.random.default_rng(3).uniform(-0.6, 0.6, (20, 2)), 1e-6
+    J = _distort_jacobian(xy, k1, k2, p1, p2)
+    for b in range(2):
+        step = np.zeros(2)
+        step[b] = eps
+        fd = (distort(xy + step, k1, k2, p1, p2) - distort(xy - step, k1, k2, p1, p2)) / (2 * eps)
+        np.testing.assert_allclose(J[:, :, b], fd, atol=1e-8)
+
+
+def test_get_rays_general_pinhole_with_distortion_reprojects_to_each_pixel():
+    """Each ray, projected by the ideal pinhole and then distorted, lands on its pixel centre."""
+    H, W = 12, 20
+    K = pinhole(30.0, 26.0, 9.3, 6.8)                         # fx != fy, principal point off-centre
+    dist = (-0.2, 0.05, 0.003, -0.002)
+    c2w = random_c2w(np.random.default_rng(4))
+    rays_o, rays_d = get_rays(H, W, K, c2w, dist)
+    d_c = rays_d @ c2w[:3, :3]                                  # (H*W, 3) camera frame, R^T d
+    xy_d = distort(d_c[:, :2] / d_c[:, 2:3], *dist)
+    uv = xy_d * np.diag(K)[:2] + K[:2, 2]
+    v, u = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+    np.testing.assert_allclose(uv, np.stack([u.ravel(), v.ravel()], 1) + 0.5, atol=1e-9)
+    np.testing.assert_allclose(rays_o, np.broadcast_to(c2w[:3, 3], rays_o.shape))
+    plain = get_rays(H, W, K, c2w)[1]                            # no distortion: the pinhole
+    np.testing.assert_allclose(project(K, np.linalg.inv(c2w), rays_o + 3 * plain),
+                               np.stack([u.ravel(), v.ravel()], 1) + 0.5, atol=1e-9)
+    assert np.abs(plain - rays_d).max() > 1e-3                  # the distortion moved the rays

@@ -1,7 +1,8 @@
 """Where the data is: the lookup (flag, then $NUMPYNERF_DATA, then ./data/) and the loaders it picks.
 
 `load_scene` is the one entry of the demos and benchmarks for a NeRF scene (a lego .npz, a
-Blender folder, or the built-in synthetic scene); `load_fox` the one for the 2D lesson's photo.
+Blender folder, an LLFF capture, an instant-ngp / nerfstudio transforms.json capture, or the
+built-in synthetic scene); `load_fox` the one for the 2D lesson's photo.
 """
 from __future__ import annotations
 
@@ -9,9 +10,11 @@ import os
 from pathlib import Path
 
 from numpynerf.data import scenes
-from numpynerf.data.blender import load_blender
+from numpynerf.data.blender import is_blender_folder, load_blender
 from numpynerf.data.checks import DataError
 from numpynerf.data.images import load_image, sample_image_path
+from numpynerf.data.llff import is_llff_folder, load_llff
+from numpynerf.data.ngp import is_ngp_folder, load_ngp
 from numpynerf.data.npz import downsample, load_lego
 
 
@@ -44,11 +47,35 @@ def locate_data_file(name: str, flag_value=None, flag_name: str = "--image"):
     return None, None
 
 
+def load_folder(folder: Path, resolution: int, background, capture: dict, flag: str):
+    """A scene folder by its layout: Blender (transforms_*.json), LLFF (poses_bounds.npy) or
+    instant-ngp / nerfstudio (transforms.json), tried in that order.
+
+    capture: downscale, skip_missing, holdout for the two capture layouts (Blender folders
+    follow `resolution`).  Returns (scene, the layout's name for the origin line).
+    """
+    background = (0, 0, 0) if background is None else background
+    if is_blender_folder(folder):
+        return load_blender(folder, resolution, background=background), "Blender folder"
+    if is_llff_folder(folder):
+        scene = load_llff(folder, capture.get("downscale", 1), capture.get("holdout", 8))
+        return scene, f"LLFF capture, {scene['W']} x {scene['H']} px"
+    if is_ngp_folder(folder):
+        scene = load_ngp(folder, capture.get("downscale", 1), background,
+                         capture.get("skip_missing", False), capture.get("holdout", 8))
+        note = f"; {scene['note']}" if scene["note"] else ""
+        return scene, f"transforms.json capture, {scene['W']} x {scene['H']} px{note}"
+    raise DataError(f"{flag} {str(folder)!r}: not a scene folder; looked for "
+                    "transforms_train.json (Blender), poses_bounds.npy (LLFF) and "
+                    "transforms.json (instant-ngp / nerfstudio)")
+
+
 def load_scene(data=None, resolution: int = 100, synthetic: bool = False, background=None,
-               flag: str = "--data"):
+               flag: str = "--data", **capture):
     """The training scene, wherever it is: the one loader of the demos and benchmarks.
 
-    Lookup: the `data` flag value (a lego .npz, or a Blender scene folder), else
+    Lookup: the `data` flag value (a lego .npz, or a scene folder: Blender, LLFF or
+    transforms.json, see load_folder; capture= downscale, skip_missing, holdout), else
     $NUMPYNERF_DATA/lego_200x200.npz, else ./data/lego_200x200.npz, else (or with
     synthetic=True) the built-in synthetic scene (numpynerf.data.scenes).  Images are brought to
     `resolution` px by box filtering (data.downsample), the focal length with them.
@@ -60,9 +87,9 @@ def load_scene(data=None, resolution: int = 100, synthetic: bool = False, backgr
         origin: one line saying where the scene came from, for the user (also scene["origin"]).
     """
     if not synthetic and data is not None and Path(data).expanduser().is_dir():
-        scene = load_blender(Path(data).expanduser(), resolution,
-                             background=(0, 0, 0) if background is None else background)
-        scene["origin"] = f"data: {data}  [Blender folder, {flag} flag]"
+        scene, layout = load_folder(Path(data).expanduser(), resolution, background, capture,
+                                    flag)
+        scene["origin"] = f"data: {data}  [{layout}, {flag} flag]"
         return scene, scene["origin"]
     path, source = (None, None) if synthetic else locate_data_file("lego_200x200.npz", data, flag)
     if path is None:

@@ -15,6 +15,21 @@ so u grows to the right (columns) and v grows downwards (rows).  A camera-to-wor
 Pixel centres.  Pixel (u, v) (integer column u, row v) covers [u, u+1) x [v, v+1), so its centre
 is (u + 0.5, v + 0.5).  Every function below takes *continuous* pixel coordinates: a caller who
 wants the ray through the centre of pixel (u, v) passes uv + 0.5 (`get_rays` does this).
+
+General pinhole and lens distortion.  A real camera has two focal lengths and a principal point
+off the centre, K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (`pinhole`), and a lens that bends
+rays.  The OpenCV radial-tangential model (k1, k2, p1, p2) acts on normalised coordinates
+(x, y) = (X / Z, Y / Z) of the ideal pinhole:
+    r^2 = x^2 + y^2,   radial = 1 + k1 r^2 + k2 r^4
+    x_d = x radial + 2 p1 x y + p2 (r^2 + 2 x^2)
+    y_d = y radial + p1 (r^2 + 2 y^2) + 2 p2 x y
+and the pixel is [u, v, 1] = K [x_d, y_d, 1].  A pixel's ray therefore needs the inverse:
+(x_d, y_d) = K^-1 [u, v, 1], then (x, y) = undistort(x_d, y_d), direction R [x, y, 1].
+
+Why the rays and not the images: undistorting the images resamples every photo (interpolation
+blurs it and leaves black borders or crops pixels), while undistorting the rays keeps every
+captured pixel exactly as recorded and only moves the line it is taken along.  It costs a
+Newton solve per pixel once, when the rays of a data set are built.
 """
 from __future__ import annotations
 
@@ -33,6 +48,74 @@ def intrinsics(focal: float, H: int, W: int) -> np.ndarray:
     return np.array([[focal, 0.0, W / 2.0],
                      [0.0, focal, H / 2.0],
                      [0.0, 0.0, 1.0]])
+
+
+def pinhole(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """General pinhole intrinsics K (3, 3) float64, [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]."""
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
+
+
+def distort(xy: np.ndarray, k1: float, k2: float, p1: float, p2: float) -> np.ndarray:
+    """The OpenCV radial-tangential model on normalised coordinates (module docstring).
+
+    Args:
+        xy: (N, 2) ideal (undistorted) normalised coordinates (X / Z, Y / Z).
+        k1, k2: radial coefficients.   p1, p2: tangential (decentering) coefficients.
+    Returns:
+        xy_d: (N, 2) distorted normalised coordinates, K^-1 of the pixel the lens hits.
+    """
+    x, y = xy[:, 0], xy[:, 1]                                  # (N,) each
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + k2 * r2)
+    x_d = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    y_d = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return np.stack([x_d, y_d], axis=1)                        # (N, 2)
+
+
+def _distort_jacobian(xy: np.ndarray, k1, k2, p1, p2) -> np.ndarray:
+    """d xy_d / d xy of `distort`: (N, 2, 2), [i, a, b] = d (xy_d)_a / d xy_b.
+
+    With radial' = d radial / d r^2 = k1 + 2 k2 r^2 and d r^2 / dx = 2x:
+        dx_d/dx = radial + 2 x^2 radial' + 2 p1 y + 6 p2 x
+        dx_d/dy = 2 x y radial' + 2 p1 x + 2 p2 y
+        dy_d/dx = 2 x y radial' + 2 p1 x + 2 p2 y
+        dy_d/dy = radial + 2 y^2 radial' + 6 p1 y + 2 p2 x
+    """
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    radial, slope = 1.0 + r2 * (k1 + k2 * r2), k1 + 2.0 * k2 * r2
+    cross = 2.0 * x * y * slope + 2.0 * p1 * x + 2.0 * p2 * y
+    J = np.empty((len(xy), 2, 2))
+    J[:, 0, 0] = radial + 2.0 * x * x * slope + 2.0 * p1 * y + 6.0 * p2 * x
+    J[:, 0, 1] = J[:, 1, 0] = cross
+    J[:, 1, 1] = radial + 2.0 * y * y * slope + 6.0 * p1 * y + 2.0 * p2 * x
+    return J
+
+
+def undistort(xy_d: np.ndarray, k1: float, k2: float, p1: float, p2: float,
+              iters: int = 20, tol: float = 1e-12) -> np.ndarray:
+    """Invert `distort` by Newton's method:  xy <- xy - J^-1 (distort(xy) - xy_d).
+
+    Starts from xy = xy_d (exact without distortion) and stops when every residual is below
+    tol or after `iters` steps; for the lenses of phone and DSLR captures (|k1| < 0.3 over
+    the image) it converges in 3-5 steps.  The 2 x 2 systems are solved in closed form
+    (Cramer's rule), all pixels at once.
+    Args:
+        xy_d: (N, 2) distorted normalised coordinates, K^-1 [u, v, 1] of pixels.
+    Returns:
+        xy: (N, 2) float64 with distort(xy) = xy_d to tol.
+    """
+    xy_d = np.asarray(xy_d, dtype=np.float64)
+    xy = xy_d.copy()
+    for _ in range(iters):
+        res = distort(xy, k1, k2, p1, p2) - xy_d                  # (N, 2)
+        if np.abs(res).max(initial=0.0) < tol:
+            break
+        J = _distort_jacobian(xy, k1, k2, p1, p2)                 # (N, 2, 2)
+        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]   # (N,)
+        xy[:, 0] -= (J[:, 1, 1] * res[:, 0] - J[:, 0, 1] * res[:, 1]) / det
+        xy[:, 1] -= (J[:, 0, 0] * res[:, 1] - J[:, 1, 0] * res[:, 0]) / det
+    return xy
 
 
 def _rotate(c2w: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -55,25 +138,31 @@ def transform(c2w: np.ndarray, x: np.ndarray) -> np.ndarray:
     return _rotate(c2w, x) + c2w[..., :3, 3]          # t: (3,) or (N, 3), broadcast over N
 
 
-def pixel_to_camera(K: np.ndarray, uv: np.ndarray, s) -> np.ndarray:
+def pixel_to_camera(K: np.ndarray, uv: np.ndarray, s, dist=None) -> np.ndarray:
     """Back-project pixels to camera space at depth s:  x_c = s K^-1 [u, v, 1]^T.
 
-    Because the last row of K is [0, 0, 1], the z coordinate of x_c is exactly s.
+    Because the last row of K is [0, 0, 1], the z coordinate of x_c is exactly s.  With lens
+    distortion dist = (k1, k2, p1, p2), the x, y of K^-1 [u, v, 1] are undistorted first.
 
     Args:
         K: (3, 3) intrinsics.
         uv: (N, 2) continuous pixel coordinates (u = column, v = row; centres at +0.5).
         s: scalar or (N,) depth along the camera's z axis.
+        dist: None or (4,) OpenCV coefficients (k1, k2, p1, p2).
     Returns:
         x_c: (N, 3) camera-space points with z = s.
     """
     uv1 = np.concatenate([uv, np.ones_like(uv[:, :1])], axis=1)      # (N, 3) homogeneous
     x_c = uv1 @ np.linalg.inv(K).T                                    # (N, 3), z = 1
+    if dist is not None and np.any(np.asarray(dist) != 0):
+        x_c[:, :2] = undistort(x_c[:, :2], *np.asarray(dist, np.float64))
     return x_c * np.reshape(s, (-1, 1))                               # (N, 1) broadcast
 
 
-def pixel_to_ray(K: np.ndarray, c2w: np.ndarray, uv: np.ndarray):
+def pixel_to_ray(K: np.ndarray, c2w: np.ndarray, uv: np.ndarray, dist=None):
     """World-space rays through pixels:  o = t,  d = R K^-1 [u, v, 1]^T / ||.||.
+
+    With dist = (k1, k2, p1, p2) the direction is R [undistort(x_d, y_d), 1] / ||.||.
 
     Args:
         K: (3, 3) intrinsics.
@@ -85,7 +174,7 @@ def pixel_to_ray(K: np.ndarray, c2w: np.ndarray, uv: np.ndarray):
     Raises:
         ValueError: a direction has zero length (a degenerate c2w with R = 0).
     """
-    dirs_c = pixel_to_camera(K, uv, 1.0)                  # (N, 3), points on the plane z = 1
+    dirs_c = pixel_to_camera(K, uv, 1.0, dist)            # (N, 3), points on the plane z = 1
     rays_d = _rotate(c2w, dirs_c)                         # (N, 3)
     norm = np.linalg.norm(rays_d, axis=1, keepdims=True)  # (N, 1)
     if not np.all(norm > 0):
@@ -111,17 +200,19 @@ def project(K: np.ndarray, w2c: np.ndarray, x_w: np.ndarray) -> np.ndarray:
     return uvw[:, :2] / uvw[:, 2:3]                       # (N, 2)
 
 
-def get_rays(H: int, W: int, K: np.ndarray, c2w: np.ndarray):
+def get_rays(H: int, W: int, K: np.ndarray, c2w: np.ndarray, dist=None):
     """All rays of one H x W image, through pixel centres (u + 0.5, v + 0.5).
 
     Args:
         H, W: image size.
-        K: (3, 3) intrinsics.
+        K: (3, 3) intrinsics, any pinhole (fx, fy, cx, cy; `pinhole`).
         c2w: (4, 4) camera-to-world.
+        dist: None or (4,) lens distortion (k1, k2, p1, p2): each ray is then the undistorted
+            direction of its pixel (module docstring).
     Returns:
         rays_o, rays_d: (H*W, 3) each, in row-major order: ray v*W + u is pixel
         (row v, column u), i.e. image[v, u].
     """
     v, u = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")     # (H, W) each
     uv = np.stack([u.ravel(), v.ravel()], axis=1) + 0.5                # (H*W, 2) centres
-    return pixel_to_ray(K, c2w, uv)
+    return pixel_to_ray(K, c2w, uv, dist)

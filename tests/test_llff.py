@@ -1,0 +1,98 @@
+"""Tests for numpynerf.data.llff: LLFF folders written here from the synthetic scene."""
+import numpy as np
+import pytest
+
+from numpynerf.data.checks import DataError
+from numpynerf.data.llff import POSES_BOUNDS, c2ws_to_llff, llff_to_c2ws, load_llff, save_llff
+from numpynerf.data.lookup import load_scene
+from numpynerf.data.scenes import render_scene_view
+from numpynerf.render.cameras import intrinsics
+from numpynerf.render.poses import sphere_poses
+
+N, H, W, FOCAL = 10, 12, 16, 20.0
+
+
+def views(c2ws, h, w, focal):
+    """(N, h, w, 3) uint8 renders of the synthetic scene."""
+    return np.stack([np.round(255 * render_scene_view(h, w, focal, c2w, n_samples=16)[0])
+                     for c2w in c2ws]).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def capture():
+    """A forward-facing capture: cameras within 20 degrees of azimuth 0, looking at the origin."""
+    c2ws = sphere_poses(np.linspace(-20, 20, N), np.linspace(15, 30, N)).astype(np.float64)
+    bounds = np.stack([np.linspace(2.2, 2.6, N), np.linspace(5.0, 5.8, N)], axis=1)
+    return c2ws, bounds, views(c2ws, H, W, FOCAL)
+
+
+@pytest.fixture
+def folder(tmp_path, capture):
+    c2ws, bounds, images = capture
+    return save_llff(tmp_path / "llff", images, c2ws, FOCAL, bounds, factor=8)
+
+
+def test_axes_conversion_is_a_column_permutation_with_one_sign():
+    """(down, right, backwards) -> (right, down, forwards), and back."""
+    poses = np.zeros((1, 3, 4))
+    poses[0, :, :3] = [[0, 1, 0], [1, 0, 0], [0, 0, -1]]   # down = y, right = x, back = -z
+    np.testing.assert_array_equal(llff_to_c2ws(poses)[0, :3, :3], np.eye(3))
+    c2ws = sphere_poses([10.0, 50.0], [20.0, 40.0]).astype(np.float64)
+    np.testing.assert_array_equal(llff_to_c2ws(c2ws_to_llff(c2ws)), c2ws)
+
+
+def test_images_8_poses_intrinsics_bounds_and_split(folder, capture):
+    c2ws, bounds, images = capture
+    scene = load_llff(folder, downscale=8)
+    val, train = np.arange(0, N, 8), np.setdiff1d(np.arange(N), np.arange(0, N, 8))
+    np.testing.assert_allclose(scene["c2ws_train"], c2ws[train], atol=1e-6)
+    np.testing.assert_allclose(scene["c2ws_val"], c2ws[val], atol=1e-6)
+    np.testing.assert_array_equal(scene["images_train"], images[train] / np.float32(255))
+    np.testing.assert_array_equal(scene["images_val"], images[val] / np.float32(255))
+    assert (scene["H"], scene["W"]) == (H, W) and scene["focal"] == pytest.approx(FOCAL)
+    np.testing.assert_allclose(scene["K"], intrinsics(FOCAL, H, W))
+    assert scene["near"] == pytest.approx(0.9 * 2.2) and scene["far"] == pytest.approx(5.8)
+
+
+def test_full_size_images_are_box_downsampled_when_images_K_is_missing(tmp_path, capture):
+    c2ws, bounds, _ = capture
+    full = views(c2ws, 2 * H, 2 * W, 2 * FOCAL)
+    save_llff(tmp_path / "full", full, c2ws, 2 * FOCAL, bounds, factor=1)
+    scene = load_llff(tmp_path / "full", downscale=2, holdout=4)
+    boxed = full.astype(np.float32).reshape(N, H, 2, W, 2, 3).mean(axis=(2, 4)) / 255
+    np.testing.assert_allclose(scene["images_val"], boxed[[0, 4, 8]], atol=1e-6)
+    assert scene["focal"] == pytest.approx(FOCAL) and scene["K"][0, 2] == W / 2
+    with pytest.raises(DataError, match="downscale 3 does not divide the image size 24 x 32"):
+        load_llff(tmp_path / "full", downscale=3)
+
+
+def edit_rows(folder, change):
+    rows = np.load(folder / POSES_BOUNDS)
+    np.save(folder / POSES_BOUNDS, change(rows))
+
+
+def flipped(rows):
+    """Row 3's camera turned round (R -> R diag(-1, 1, -1)): it looks away from the others."""
+    poses = rows[:, :15].reshape(-1, 3, 5).copy()
+    poses[3, :, [0, 2]] *= -1
+    return np.concatenate([poses.reshape(-1, 15), rows[:, 15:]], axis=1)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda r: r[:, :16], r"shape \(10, 16\).*expected \(N, 17\)"),
+    (lambda r: r[:-1], "10 images but .*poses_bounds.npy has 9 rows"),
+    (lambda r: np.where(np.arange(17) == 4, np.nan, r), "non-finite value"),
+    (lambda r: np.where(np.arange(17) == 16, 1.0, r), "row 0 has bounds near = 2.2, far = 1"),
+    (lambda r: np.where(np.arange(17) == 15, 0.0, r), "expected 0 < near < far"),
+    (flipped, "row 3 looks 1[0-9][0-9] degrees away from the mean viewing direction"),
+])
+def test_refused_with_one_line_naming_the_file(folder, change, message):
+    edit_rows(folder, change)
+    with pytest.raises(DataError, match=message) as err:
+        load_llff(folder, downscale=8)
+    assert POSES_BOUNDS in str(err.value) and "\n" not in str(err.value)
+
+
+def test_lookup_detects_llff_and_says_so(folder):
+    scene, origin = load_scene(str(folder), downscale=8)
+    assert "LLFF" in origin and scene["near"] == pytest.approx(0.9 * 2.2)
