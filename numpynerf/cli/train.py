@@ -52,7 +52,14 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
     """The command line: data, preset, resume, outputs, then every setting as a flag."""
     p = argparse.ArgumentParser(prog=prog, description=__doc__, epilog=EXIT_CODES,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", help="lego npz (layout of shared/data/README.md) or Blender folder")
+    p.add_argument("--data", help="lego npz (layout of shared/data/README.md), or a folder: "
+                   "Blender, LLFF (poses_bounds.npy) or transforms.json (instant-ngp)")
+    p.add_argument("--downscale", type=int, default=1, metavar="K", help="captures (LLFF, "
+                   "transforms.json): box-filter the photos by K (LLFF reads images_K/)")
+    p.add_argument("--skip-missing", action="store_true", help="transforms.json: train "
+                   "without frames whose image is missing (default: refuse)")
+    p.add_argument("--holdout", type=int, default=8, metavar="N", help="captures: every "
+                   "N-th frame from 0 is a validation view (default 8)")
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
                    help=f"default {DEFAULT_PRESET}; cpu: the PE MLP (the assignment)")
@@ -77,12 +84,17 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
 def load_scene(args, cfg: NeRFConfig):
     """The scene at cfg.resolution; cfg with the data's scene box unless --box was given."""
     scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
-                                      cfg.background)
+                                      cfg.background, **capture_options(args))
     print(origin)
     cfg, said = fit_to_scene(cfg, scene, args.settings)
     if said:
         print(said)
     return scene, cfg
+
+
+def capture_options(args) -> dict:
+    """The flags of the capture layouts, as lookup.load_scene's keyword arguments."""
+    return dict(downscale=args.downscale, skip_missing=args.skip_missing, holdout=args.holdout)
 
 
 def build_trainer(args, out: Path) -> Trainer:
@@ -101,7 +113,7 @@ def build_trainer(args, out: Path) -> Trainer:
         raise flags.UsageError(f"--resume: no checkpoint at {ckpt}")
     cfg, changed = resume_config(ckpt, args.settings)
     scene = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
-                              cfg.background)[0]
+                              cfg.background, **capture_options(args))[0]
     check_training_memory(cfg, scene, max((p.stat().st_size for p in (ckpt, prev_path(ckpt))
                                            if p.exists()), default=0))
     trainer = Trainer(cfg, scene)
@@ -140,6 +152,9 @@ def resume_command(args, out: Path) -> str:
     words += ["--data", args.data] if args.data else []
     words += ["--scene", args.scene] if args.scene else []
     words += ["--no-video"] if args.no_video else []
+    words += ["--downscale", str(args.downscale)] if args.downscale != 1 else []
+    words += ["--skip-missing"] if args.skip_missing else []
+    words += ["--holdout", str(args.holdout)] if args.holdout != 8 else []
     return " ".join(shlex.quote(w) for w in words)
 
 

@@ -20,6 +20,8 @@ class RaysData:
     Attributes:
         images: (M, H, W, 3) float32 in [0, 1].
         K: (3, 3) intrinsics, shared by all images.   c2ws: (M, 4, 4) camera-to-world.
+        dist: None or (4,) lens distortion (k1, k2, p1, p2) shared by all images: each ray
+            is its pixel's undistorted direction (cameras.get_rays).
         uvs: (M*H*W, 2) int32 integer pixel coordinates (u, v) = (column, row).
         image_index: (M*H*W,) int32, m for each ray.
         pixels: (M*H*W, 3) float32 colours, pixels[r] == images[m, v, u].
@@ -28,7 +30,7 @@ class RaysData:
             one origin, so the samplers read `origins` (M, 3) float32 instead.
     """
 
-    def __init__(self, images: np.ndarray, K: np.ndarray, c2ws: np.ndarray):
+    def __init__(self, images: np.ndarray, K: np.ndarray, c2ws: np.ndarray, dist=None):
         images = np.asarray(images)
         if images.ndim != 4 or images.shape[-1] != 3:
             raise ValueError(f"RaysData: images must be (M, H, W, 3), got {images.shape}")
@@ -38,7 +40,7 @@ class RaysData:
         if images.dtype == np.uint8:
             images = images.astype(np.float32) / np.float32(255)     # [0, 255] -> [0, 1]
         self.images = images.astype(np.float32, copy=False)
-        self.K, self.c2ws = np.asarray(K), np.asarray(c2ws)
+        self.K, self.c2ws, self.dist = np.asarray(K), np.asarray(c2ws), dist
         self.H, self.W = H, W
         r = np.arange(M * H * W)                                     # flat ray index
         self.image_index = (r // (H * W)).astype(np.int32)           # m
@@ -46,7 +48,7 @@ class RaysData:
         self.pixels = self.images.reshape(-1, 3)                     # view, (M*H*W, 3)
         self.rays_d = np.empty((M * H * W, 3), dtype=np.float32)
         for m in range(M):                                           # one image at a time
-            _, d = get_rays(H, W, self.K, self.c2ws[m])              # keeps memory bounded
+            _, d = get_rays(H, W, self.K, self.c2ws[m], dist)        # keeps memory bounded
             self.rays_d[m * H * W:(m + 1) * H * W] = d
         self.origins = self.c2ws[:, :3, 3].astype(np.float32)        # (M, 3) camera centres
         self._rays_o = None

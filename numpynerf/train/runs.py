@@ -43,12 +43,20 @@ def build_occupancy(cfg: NeRFConfig) -> OccupancyGrid | None:
 
 
 def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
-    """The scene box rule: the data's own scene_box (an npz key) unless "box" is in `given`
-    (the settings the user gave).  Returns (cfg, one line to tell the user, or None)."""
-    if "box" in given or "box" not in scene:
-        return cfg, None
-    cfg = cfg.replace(box=float(scene["box"]))
-    return cfg, f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (the data's scene_box)"
+    """The scene rules: the data's own scene box (an npz key scene_box) and ray bounds (an
+    LLFF capture's near, far) replace the configuration's, unless that setting is in `given`
+    (the settings the user gave).  Returns (cfg, one line to tell the user, or None); the
+    line is None when nothing changed (the synthetic scene's 2, 6 are the defaults)."""
+    said = []
+    if "box" not in given and "box" in scene:
+        cfg = cfg.replace(box=float(scene["box"]))
+        said.append(f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (the data's scene_box)")
+    bounds = {k: float(scene[k]) for k in ("near", "far") if k in scene and k not in given}
+    if any(getattr(cfg, k) != v for k, v in bounds.items()):
+        cfg = cfg.replace(**bounds)
+        said.append(f"ray bounds: near {cfg.near:.4g}, far {cfg.far:.4g} (the data's; "
+                    "--near / --far override)")
+    return cfg, "; ".join(said) or None
 
 
 def clip_box(cfg: NeRFConfig, occupancy) -> float | None:
@@ -57,13 +65,15 @@ def clip_box(cfg: NeRFConfig, occupancy) -> float | None:
     return cfg.box if occupancy is not None or cfg.kind.bounded else None
 
 
-def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None) -> dict:
+def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None, K=None,
+                  dist=None) -> dict:
     """Keyword arguments of views.render_view for a run with settings cfg: the samples
-    training keeps are the samples a view keeps (the occupancy grid, the faint-sample drop)."""
+    training keeps are the samples a view keeps (the occupancy grid, the faint-sample drop).
+    K, dist: the scene's own intrinsics and lens distortion, when it has them."""
     return dict(H=H, W=W, focal=focal, near=cfg.near, far=cfg.far, n_samples=cfg.samples,
                 background=background_of(cfg), chunk=cfg.chunk, occupancy=occupancy,
                 box=clip_box(cfg, occupancy), importance=cfg.importance,
-                weight_threshold=cfg.weight_threshold)
+                weight_threshold=cfg.weight_threshold, K=K, dist=dist)
 
 
 def background_of(cfg: NeRFConfig):

@@ -50,8 +50,11 @@ class Trainer:
         self.field = build_field(cfg)
         self.opt = build_optimizer(cfg, self.field)
         self.rng = np.random.default_rng(cfg.seed)
-        self.rays = RaysData(scene["images_train"], intrinsics(self.focal, self.H, self.W),
-                             scene["c2ws_train"])
+        # The scene's own K (a capture: fx, fy, cx, cy) and lens, else the centred pinhole.
+        self.K = scene.get("K")
+        self.K = intrinsics(self.focal, self.H, self.W) if self.K is None else self.K
+        self.dist = scene.get("dist")
+        self.rays = RaysData(scene["images_train"], self.K, scene["c2ws_train"], self.dist)
         self.iteration, self.train_s, self.curve = 0, 0.0, []
         self.points_seen = self.rays_seen = 0       # samples that reached the field; rays traced
         self.last_spr = None                        # field samples per ray in the last step
@@ -184,7 +187,8 @@ class Trainer:
     # ------------------------------------------------------------ evaluation
     def view_settings(self) -> dict:
         """Keyword arguments of views.render_view for this run's views (H, W, focal, ...)."""
-        return view_settings(self.cfg, self.H, self.W, self.focal, self.occupancy)
+        return view_settings(self.cfg, self.H, self.W, self.focal, self.occupancy, self.K,
+                             self.dist)
 
     def render_view(self, c2w):
         """rgb (H, W, 3), depth (H, W), acc (H, W) of the camera c2w."""
