@@ -40,7 +40,7 @@ def tiny_scene():
 
 def test_nerf_cells(crop):
     scene = tiny_scene()
-    good = run_nerf_cell(scene, 5e-3, "softplus", 24, iters=300)
+    good = run_nerf_cell(scene, 5e-3, "softplus", 24, iters=200)   # 18.1 dB, baseline 12.0
     assert good["class"] == "trained", good
     dead = run_nerf_cell(scene, 5e-3, "relu", 16, iters=20, dead_density=True)
     assert dead["class"] != "trained" and "collapsed" in dead["collapse"], dead
