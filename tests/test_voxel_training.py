@@ -11,7 +11,7 @@ from numpynerf.__main__ import main as numpynerf_main
 from numpynerf.data.scenes import training_scene
 from numpynerf.fields.voxels import voxel_stages
 from numpynerf.train.config import NeRFConfig
-from numpynerf.train.runs import load_field_checkpoint
+from numpynerf.train.runs import load_field_checkpoint, resume_config
 from numpynerf.train.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -145,3 +145,19 @@ def test_without_an_occupancy_grid_a_voxel_run_still_clips_its_rays_to_the_box(s
     assert mlp.box is None and mlp.view_settings()["box"] is None
     tr.step()
     assert np.isfinite(tr.evaluate(1)[0])
+
+
+def test_a_checkpoint_of_a_non_nested_schedule_still_loads_and_resumes(scene, tmp_path):
+    """New runs refuse a non-nested schedule; a checkpoint trained with one (saved before the
+    rule) loads for render/eval and resumes as it was trained."""
+    cfg = small().routed({"voxel_schedule": "8:0,16:6"})          # as an older run saved it
+    tr = Trainer(cfg, scene)
+    for _ in range(7):
+        tr.step()
+    tr.save(tmp_path / "old.npz")
+    field, loaded, _ = load_field_checkpoint(tmp_path / "old.npz")
+    assert field.R == 16 and loaded.model.voxel_schedule == "8:0,16:6"
+    resumed, flags = resume_config(tmp_path / "old.npz", {"iters": 30})
+    assert resumed.run.iters == 30 and resumed.model == cfg.model and "--iters 30" in flags
+    with pytest.raises(ValueError, match="not nested"):
+        NeRFConfig.preset("voxels", voxel_schedule="8:0,16:6")

@@ -57,7 +57,8 @@ def score_checkpoint(args) -> int:
     print(origin)
     images, c2ws = split_of(scene, args.split, origin.split("  ")[0].removeprefix("data: "))
     k = len(images) if args.views is None else min(args.views, len(images))
-    view = view_settings(cfg.replace(background=background), res, res, scene["focal"], occupancy)
+    view = view_settings(cfg.routed({"background": background}), scene["H"], scene["W"],
+                         scene["focal"], occupancy, K=scene.get("K"), dist=scene.get("dist"))
     out = cli.output_dir(args.out, "--out")
     metrics, preds = render_and_score(lambda c2w: _render(field, c2w, view), c2ws[:k], images[:k])
     metrics.update(checkpoint=str(args.checkpoint), data=origin, split=args.split,
