@@ -87,11 +87,13 @@ def test_train_lego_synthetic_writes_everything(tmp_path):
     bar = progress_lines(r.stderr)                        # iterations 1, 2: no score yet
     assert len(bar) == 6 and all("  val -  " in line for line in bar[:2]), bar
     assert all(re.search(r"  val \d+\.?\d* dB  ", line) for line in bar[2:]), bar
-    for name in ("checkpoint.npz", "metrics.json", "val_psnr.png", "progress.png", "rays.png",
-                 "novel_views.gif"):
+    for name in ("checkpoint.npz", "field.npz", "metrics.json", "val_psnr.png", "progress.png",
+                 "rays.png", "novel_views.gif"):
         assert (out / name).exists(), name
     m = json.loads((out / "metrics.json").read_text())
     assert {"config", "params", "curve", "final_val_psnr", "sec_per_iter"} <= set(m)
+    assert m["field_mb"] < m["checkpoint_mb"]             # no Adam state in the field alone
+    assert f"checkpoint {m['checkpoint_mb']} MB, field alone {m['field_mb']} MB" in r.stdout
     assert m["effective_samples_per_ray"] == 8.0          # dense: every sample reaches the MLP
     assert all({"iter", "train_s", "val_psnr"} <= set(c) for c in m["curve"])
 

@@ -235,7 +235,7 @@ def test_a_disk_full_at_the_figures_exits_4_with_the_final_checkpoint_kept(tmp_p
     err = error_lines(capsys)
     assert len(err) == 1 and err[0].startswith(f"error: cannot write {out / 'val_psnr.png'}")
     assert "(iteration 3) is kept" in err[0] and " --resume --out " in err[0]
-    assert os.listdir(out) == ["checkpoint.npz"]
+    assert sorted(os.listdir(out)) == ["checkpoint.npz", "field.npz"]
 
 
 def test_memory_running_out_mid_run_is_one_line_with_the_resume_command(tmp_path, monkeypatch,

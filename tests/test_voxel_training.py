@@ -161,3 +161,21 @@ def test_a_checkpoint_of_a_non_nested_schedule_still_loads_and_resumes(scene, tm
     assert resumed.run.iters == 30 and resumed.model == cfg.model and "--iters 30" in flags
     with pytest.raises(ValueError, match="not nested"):
         NeRFConfig.preset("voxels", voxel_schedule="8:0,16:6")
+
+
+def test_the_field_alone_renders_as_the_checkpoint_does_at_a_fraction_of_its_size(scene,
+                                                                                  tmp_path):
+    tr = Trainer(small(), scene)
+    for _ in range(13):                                    # past the last stage: 25^3
+        tr.step()
+    tr.save(tmp_path / "checkpoint.npz")
+    tr.save(tmp_path / "field.npz", optimizer=False)
+    full, cfg, occ = load_field_checkpoint(tmp_path / "checkpoint.npz")
+    alone, cfg_alone, occ_alone = load_field_checkpoint(tmp_path / "field.npz")
+    assert cfg_alone == cfg and alone.R == full.R == 25
+    for name in full.params:
+        assert np.array_equal(full.params[name], alone.params[name]), name
+    assert np.array_equal(occ.occupied, occ_alone.occupied)
+    size = {p.name: p.stat().st_size for p in tmp_path.iterdir()}
+    assert size["field.npz"] < 0.5 * size["checkpoint.npz"]
+    assert not (tmp_path / "field.prev.npz").exists()

@@ -242,12 +242,14 @@ def stopped_early(e: BaseException, ckpt: Path) -> int:
 
 
 def finish(trainer: Trainer, args, out: Path, snapshots: list) -> dict:
-    """Score all validation views, save the checkpoint, write metrics, figures, result file.
+    """Score all validation views, save the checkpoint and the field alone (OUT/field.npz, no
+    optimiser state: what render, eval and export need), write metrics, figures, result file.
     A fault of the machine on the way ends it with one line (machine_fault)."""
     try:
         val = report.final_score(trainer, snapshots)
         trainer.save(out / "checkpoint.npz")
-        metrics = report.run_metrics(trainer, args.preset)
+        trainer.save(out / "field.npz", optimizer=False)
+        metrics = report.run_metrics(trainer, args.preset) | report.sizes(out)
         report.write_figures(trainer, out, snapshots, video=not args.no_video)
         figures.save_json(out / "metrics.json", metrics)
         if args.results:
@@ -257,7 +259,9 @@ def finish(trainer: Trainer, args, out: Path, snapshots: list) -> dict:
     scores = trainer.last_metrics
     print(f"final validation PSNR {val:.2f} dB (mean of {scores['n_views']} views; SSIM "
           f"{scores['mean_ssim']:.4f}) after {trainer.iteration} iterations "
-          f"({trainer.train_s:.0f} s training, {metrics['sec_per_iter']:.3f} s/iter) -> {out}/")
+          f"({trainer.train_s:.0f} s training, {metrics['sec_per_iter']:.3f} s/iter); "
+          f"{trainer.field.n_params} parameters, checkpoint {metrics['checkpoint_mb']} MB, "
+          f"field alone {metrics['field_mb']} MB (field.npz) -> {out}/")
     return metrics
 
 

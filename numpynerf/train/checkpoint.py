@@ -45,8 +45,11 @@ def prev_path(path) -> Path:
     return path.with_name(path.stem + ".prev" + path.suffix)
 
 
-def save_checkpoint(path, params: dict, adam_state: dict, meta: dict, extra: dict | None = None):
-    """Write a checkpoint atomically (see the module docstring).  meta values must be JSON-able."""
+def save_checkpoint(path, params: dict, adam_state: dict, meta: dict, extra: dict | None = None,
+                    keep_previous: bool = True):
+    """Write a checkpoint atomically (see the module docstring).  meta values must be JSON-able.
+    keep_previous: the file it replaces is kept as the .prev copy (False for a file that is
+    rewritten whole from a checkpoint, such as the field alone)."""
     path = Path(path)
     for name, p in params.items():
         if not np.all(np.isfinite(p)):
@@ -57,8 +60,8 @@ def save_checkpoint(path, params: dict, adam_state: dict, meta: dict, extra: dic
     arrays.update({f"meta/{k}": np.array(json.dumps(v)) for k, v in meta.items()})
     arrays.update({f"extra/{k}": np.asarray(v) for k, v in (extra or {}).items()})
     arrays["checksum"] = np.array(_digest(arrays))
-    atomic_save(path, lambda f: np.savez(f, **arrays), durable=True, previous=prev_path(path),
-                size=saved_bytes(arrays))
+    atomic_save(path, lambda f: np.savez(f, **arrays), durable=True,
+                previous=prev_path(path) if keep_previous else None, size=saved_bytes(arrays))
 
 
 def saved_bytes(arrays: dict) -> int:

@@ -18,6 +18,7 @@ from numpynerf.render.views import depth_to_image
 
 RESULT_KEYS = ("final_val_psnr", "final_val_ssim", "final_val_psnr_pooled", "iterations",
                "train_s", "sec_per_iter", "effective_samples_per_ray", "params")
+SIZE_KEYS = ("checkpoint_mb", "field_mb")                  # written when the run has them
 
 
 def final_score(trainer, snapshots: list) -> float:
@@ -49,11 +50,18 @@ def run_metrics(trainer, preset: str | None = None) -> dict:
             "effective_samples_per_ray": round(trainer.samples_per_ray, 2)}
 
 
+def sizes(out) -> dict:
+    """The run's files on disk: checkpoint.npz (with Adam state) and field.npz (the field
+    alone), in MB."""
+    return {f"{name}_mb": round((out / f"{name}.npz").stat().st_size / 2 ** 20, 2)
+            for name in ("checkpoint", "field")}
+
+
 def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
     """The headline numbers (RESULT_KEYS, the run's preset, field, resolution, budget, data)
     to the small JSON `path`, with the last validation view beside its truth as a PNG."""
     cfg = trainer.cfg
-    values = {k: metrics[k] for k in RESULT_KEYS} | {
+    values = {k: metrics[k] for k in RESULT_KEYS + SIZE_KEYS if k in metrics} | {
         "preset": metrics["preset"], "field": cfg.field, "resolution": cfg.resolution,
         "minutes": cfg.run.minutes, "data": trainer.scene["origin"]}
     figures.save_result(path, values, np.concatenate([snapshots[-1][1],

@@ -122,9 +122,11 @@ def check_memory(parts: list, what: str, available: int | None = None) -> str | 
 
 def checkpoint_disk(cfg, ckpt: Path) -> int:
     """Bytes a run's checkpoints need beyond the ones already at `ckpt` (and its .prev): three
-    of the largest stage's size at once, the new one being written beside the two kept."""
+    of the largest stage's size at once, the new one being written beside the two kept, and
+    at the end the field alone (field.npz beside it: its parameters)."""
     there = sum(p.stat().st_size for p in (Path(ckpt), prev_path(ckpt)) if p.exists())
-    return max(0, 3 * cfg.kind.memory(cfg.model).saved - there)
+    need = cfg.kind.memory(cfg.model)
+    return max(0, 3 * need.saved + need.params - there)
 
 
 def out_of_memory(e: MemoryError) -> str:

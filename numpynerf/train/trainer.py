@@ -230,14 +230,18 @@ class Trainer:
                            "val_psnr": round(val_psnr, 4), "train_psnr": round(psnr(train_loss), 4)})
 
     # ------------------------------------------------------------ checkpoints
-    def save(self, path):
+    def save(self, path, optimizer: bool = True):
+        """The run's checkpoint (everything --resume needs); with optimizer=False the field
+        alone (parameters, occupancy grid, settings; no Adam state, no .prev copy), which
+        render, eval and export read as they read a checkpoint, at about a third the size."""
         meta = {"config": self.cfg.to_dict(), "iteration": self.iteration,
                 "train_s": self.train_s, "rng": self.rng.bit_generator.state,
                 "curve": self.curve, "points_seen": self.points_seen,
                 "rays_seen": self.rays_seen, "last_spr": self.last_spr,
                 "fingerprint": {"config": self.cfg.fingerprint(), "data": self.data_fp}}
         extra = self.occupancy.state() if self.occupancy is not None else None
-        save_checkpoint(path, self.field.params, self.opt.state_dict(), meta, extra)
+        save_checkpoint(path, self.field.params, self.opt.state_dict() if optimizer else {}, meta,
+                        extra, keep_previous=optimizer)
 
     def restore(self, path):
         """Load parameters, Adam state, RNG and counters; refuse a foreign checkpoint."""
