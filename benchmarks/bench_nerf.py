@@ -46,7 +46,7 @@ import step_breakdown
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
-from numpynerf.eval import figures
+from numpynerf.eval import figures, probe
 from numpynerf.render import pipeline
 from numpynerf.train.config import PRESETS, NeRFConfig
 from numpynerf.train.runs import fit_to_scene
@@ -77,6 +77,8 @@ def parse_args(argv=None):
     p.add_argument("--results", metavar="JSON", help="also write the headline numbers (s/step, "
                    "GFLOP/s, numpy/torch, the voxel stages) to this small JSON")
     args = p.parse_args(argv)
+    if args.results:
+        probe.at_start()             # the machine's speed as the run starts (result file)
     args.configs = [c.strip() for c in args.configs.split(",") if c.strip()]
     unknown = [c for c in args.configs if c not in PRESETS]
     if unknown or not args.configs:

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from numpynerf.eval.probe import best_time
 from numpynerf.files import atomic_write
 from numpynerf.nn.losses import psnr
 from numpynerf.train.loop import train
@@ -83,19 +84,6 @@ def matmul_peak(seconds: float = 1.0, shapes=PEAK_SHAPES, dtype=np.float32) -> d
         by_shape[f"{m}x{k}x{n}"] = round(2 * m * k * n / best / 1e9, 2)
     return {"gflops": max(by_shape.values()), "by_shape": by_shape,
             "seconds": round(time.perf_counter() - t_start, 3)}
-
-
-def best_time(fn, seconds: float) -> float:
-    """Fastest of repeated calls of fn() over about `seconds`, after one warm-up call."""
-    fn()                                  # warm-up (thread pool, pages)
-    best, t0 = math.inf, time.perf_counter()
-    while True:
-        t1 = time.perf_counter()
-        fn()
-        t2 = time.perf_counter()
-        best = min(best, t2 - t1)
-        if t2 - t0 >= seconds:
-            return best
 
 
 def torch_matmul_peak(torch, seconds: float = 1.0, shapes=PEAK_SHAPES) -> dict:

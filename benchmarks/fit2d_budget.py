@@ -26,7 +26,7 @@ import common
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
-from numpynerf.eval import figures
+from numpynerf.eval import figures, probe
 from numpynerf.fields.grid2d import resolutions_for_budget
 from numpynerf.nn.encoding import encoded_width
 from numpynerf.train.fit2d import FitConfig, fit_image
@@ -78,7 +78,10 @@ def parse_args(argv=None):
     p.add_argument("--out", default="outputs/fit2d_budget")
     p.add_argument("--results", metavar="JSON", help="also write the table to this small "
                    "JSON (figures.save_result, for docs/results/)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.results:
+        probe.at_start()             # the machine's speed as the run starts (result file)
+    return args
 
 
 def run_one(image, name: str, budget: int, seconds: float, seed: int) -> dict:

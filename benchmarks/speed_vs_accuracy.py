@@ -58,7 +58,7 @@ import matplotlib.pyplot as plt
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
-from numpynerf.eval import figures
+from numpynerf.eval import figures, probe
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.fit2d import FitConfig, fit_image
 from numpynerf.train.runs import fit_to_scene
@@ -340,6 +340,8 @@ def parse_args(argv=None):
                    "seconds of every configuration and the capacity answers to this small "
                    "JSON (figures.save_result, e.g. docs/results/...)")
     args = p.parse_args(argv)
+    if args.results:
+        probe.at_start()             # the machine's speed as the run starts (result file)
     args.evals = EVALS["quick" if args.quick else "full"]
     args.seconds = args.seconds or (30 if args.quick else 150)
     args.field_seconds = args.field_seconds or (10 if args.quick else 15)

@@ -28,7 +28,7 @@ from stability import numerics_table, run_2d_cell, run_nerf_cell, run_voxel_cell
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
-from numpynerf.eval import figures
+from numpynerf.eval import figures, probe
 
 LRS_2D = [1e-4, 1e-3, 1e-2, 3e-2, 1e-1, 1.0]
 LS_2D = [0, 2, 4, 6, 10, 14]
@@ -172,6 +172,8 @@ def main(argv=None) -> int:
     p.add_argument("--results", metavar="JSON", help="also write the maps' cells and the "
                    "numerics to this small JSON (e.g. docs/results/...)")
     args = p.parse_args(argv)
+    if args.results:
+        probe.at_start()             # the machine's speed as the run starts (result file)
     out = cli.output_dir(args.out)
     maps = {}
     if "2d" in args.maps:

@@ -17,7 +17,7 @@ from dataclasses import asdict
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
-from numpynerf.eval import figures
+from numpynerf.eval import figures, probe
 from numpynerf.fields.grid2d import level_resolutions
 from numpynerf.train.fit2d import FIT_PRESETS, FitConfig, fit_image, make_field
 from numpynerf.train.guards import StallDetector, stall_advice
@@ -44,6 +44,8 @@ def parse_args(argv=None):
     names = cli.add_config_flags(p.add_argument_group(
         "settings (numpynerf.train.fit2d.FitConfig; default: the preset's)"), FitConfig)
     args = p.parse_args(argv)
+    if args.results:
+        probe.at_start()             # the machine's speed as the run starts (result file)
     args.settings = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
     return args
 

@@ -19,7 +19,7 @@ import numpy as np
 from numpynerf.cli import flags as cli
 from numpynerf.cli.render import load_model
 from numpynerf.data import checks, lookup
-from numpynerf.eval import figures
+from numpynerf.eval import figures, probe
 from numpynerf.eval.metrics import compare_figure, print_table, render_and_score
 from numpynerf.train.runs import view_settings
 
@@ -37,7 +37,10 @@ def parse_args(argv):
     p.add_argument("--out", required=True, help="folder for metrics.json and compare.png")
     p.add_argument("--results", metavar="JSON", help="also write the means to this small JSON "
                    "(e.g. docs/results/...)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.results:
+        probe.at_start()             # the machine's speed as the run starts (result file)
+    return args
 
 
 def split_of(scene: dict, split: str, where: str):

@@ -26,7 +26,7 @@ import numpy as np
 from numpynerf.cli import flags as cli
 from numpynerf.data import checks
 from numpynerf.data import npz as data
-from numpynerf.eval import figures
+from numpynerf.eval import figures, probe
 from numpynerf.files import DiskFault, atomic_save
 from numpynerf.render.views import depth_to_image, render_view
 from numpynerf.train import resources
@@ -62,7 +62,10 @@ def parse_args(argv):
                    help="GIF frames per second (default 15)")
     p.add_argument("--results", metavar="JSON", help="also write the render time per frame "
                    "to this small JSON (e.g. docs/results/...)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.results:
+        probe.at_start()             # the machine's speed as the run starts (result file)
+    return args
 
 
 def load_model(path):

@@ -23,7 +23,7 @@ import numpy as np
 
 from numpynerf.cli import flags
 from numpynerf.data import lookup
-from numpynerf.eval import figures
+from numpynerf.eval import figures, probe
 from numpynerf.fields import registry
 from numpynerf.files import DiskFault, check_space
 from numpynerf.train import report, resources
@@ -76,6 +76,8 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
         names += flags.add_config_flags(p.add_argument_group(
             f"--field {kind.name}: {kind.summary}"), kind.settings)
     args = p.parse_args(argv)
+    if args.results:
+        probe.at_start()             # the machine's speed as the run starts (result file)
     args.settings = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
     args.prog = prog
     return args

@@ -16,6 +16,7 @@ import imageio.v3 as iio  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from numpynerf.eval import probe  # noqa: E402
 from numpynerf.files import atomic_write  # noqa: E402
 
 
@@ -69,8 +70,8 @@ def save_result(path, values: dict, image=None) -> None:
     `values` holds the headline numbers (the README quotes them and names the file; a test
     checks that they agree).  Added: the command line that measured them, the date, the
     machine (CPU model, cores, the cores this process may use, thread limits, load average),
-    the process's peak resident memory so far and
-    the numpy version.  `image`, if given, is
+    its speed (eval.probe: matmul GFLOP/s and copy GB/s at the run's start, when the run
+    probed then, and now), the process's peak resident memory so far and the numpy version.  `image`, if given, is
     written beside the JSON as the same name with .png (e.g. for docs/make_teaser.py).
     """
     import datetime
@@ -87,7 +88,8 @@ def save_result(path, values: dict, image=None) -> None:
                                  "cores_usable": len(os.sched_getaffinity(0)),
                                  "threads": {k: os.environ[k] for k in THREAD_VARS
                                              if k in os.environ},
-                                 "load_1min": round(os.getloadavg()[0], 2)},
+                                 "load_1min": round(os.getloadavg()[0], 2),
+                                 "speed": probe.machine_speed()},
                      "peak_rss_mb": round(peak_mb, 1),
                      "numpy": np.__version__})
     if image is not None:
