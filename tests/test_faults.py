@@ -300,6 +300,21 @@ def test_near_the_limit_a_warning_beyond_it_a_refusal():
         resources.check_memory(parts, "this run", available=total - 1)
 
 
+def test_a_container_memory_limit_counts_with_its_reclaimable_cache_as_free(tmp_path):
+    group = tmp_path / "cg" / "job"
+    group.mkdir(parents=True)
+    membership = tmp_path / "cgroup"
+    membership.write_text("0::/job\n")
+    (group / "memory.max").write_text("4000000000\n")
+    (group / "memory.current").write_text("1500000000\n")
+    (group / "memory.stat").write_text("anon 1000000000\ninactive_file 500000000\n")
+    free = resources.cgroup_available(str(tmp_path / "cg"), str(membership))
+    assert free == 4_000_000_000 - 1_500_000_000 + 500_000_000
+    (group / "memory.max").write_text("max\n")                       # no limit
+    assert resources.cgroup_available(str(tmp_path / "cg"), str(membership)) is None
+    assert resources.cgroup_available(str(tmp_path / "none"), str(membership)) is None
+
+
 def test_the_field_estimates_count_the_parameters_exactly():
     for name, settings in [("cpu", {}), ("cs180", {}), ("voxels", {"voxel_schedule": "17:0"}),
                            ("voxels", {"voxel_schedule": "9:0", "voxel_color": "mlp"})]:

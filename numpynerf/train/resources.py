@@ -42,15 +42,37 @@ class MemoryFault(Exception):
 
 
 def available_memory() -> int | None:
-    """Bytes this process may still allocate: MemAvailable of /proc/meminfo, or less under an
-    address-space limit (ulimit -v); None where neither can be read."""
-    free = [_meminfo_kb("/proc/meminfo", "MemAvailable:")]
+    """Bytes this process may still allocate: MemAvailable of /proc/meminfo, or less under a
+    cgroup memory limit (a container's) or an address-space limit (ulimit -v); None where
+    none of them can be read."""
+    free = [_meminfo_kb("/proc/meminfo", "MemAvailable:"), cgroup_available()]
     limit = resource.getrlimit(resource.RLIMIT_AS)[0]
     used = _meminfo_kb("/proc/self/status", "VmSize:")
     if limit != resource.RLIM_INFINITY and used is not None:
         free.append(max(0, limit - used))
     free = [f for f in free if f is not None]
     return min(free) if free else None
+
+
+def cgroup_available(root: str = "/sys/fs/cgroup", membership: str = "/proc/self/cgroup") -> int | None:
+    """What this process's cgroup (v2) still lets it use, or None without a limit:
+
+        memory.max - (memory.current - inactive_file)
+    memory.current counts the page cache too; its inactive file pages are reclaimed before the
+    limit is hit, so they count as free (the "working set" a container's limit is held to).
+    """
+    try:
+        with open(membership) as f:
+            path = next(line.split("::", 1)[1].strip() for line in f if line.startswith("0::"))
+        folder = Path(root) / path.lstrip("/")
+        limit = (folder / "memory.max").read_text().strip()
+        if limit == "max":
+            return None
+        current = int((folder / "memory.current").read_text())
+        stat = dict(line.split() for line in (folder / "memory.stat").read_text().splitlines())
+        return max(0, int(limit) - current + int(stat.get("inactive_file", 0)))
+    except (OSError, ValueError, StopIteration):
+        return None
 
 
 def _meminfo_kb(path: str, key: str) -> int | None:
