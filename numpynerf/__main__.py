@@ -4,9 +4,10 @@
     python -m numpynerf render --checkpoint CKPT --poses POSES.npz --out DIR
     python -m numpynerf eval --checkpoint CKPT --data DATA --split val --out DIR
     python -m numpynerf export --checkpoint CKPT --out scene.ply
+    python -m numpynerf view --data DATA [--checkpoint CKPT] [--port 8080]
 
 `python -m numpynerf <command> --help` lists a command's flags.  `train` writes the
-checkpoint that the other three read (numpynerf/cli/: one module per command).
+checkpoint that the others read (numpynerf/cli/: one module per command).
 """
 from __future__ import annotations
 
@@ -16,8 +17,10 @@ import sys
 COMMANDS = {"train": "train a NeRF (voxel grids by default; --preset cpu: the PE MLP)",
             "render": "novel views (PNGs and a GIF) of a trained NeRF checkpoint",
             "eval": "PSNR and SSIM of a checkpoint on a split, as the papers report them",
-            "export": "the surface of a checkpoint as a coloured point cloud (.ply)"}
-MODULES = {"train": "cli.train", "render": "cli.render", "eval": "cli.eval", "export": "cli.export"}
+            "export": "the surface of a checkpoint as a coloured point cloud (.ply)",
+            "view": "cameras, rays, samples and live renders in a browser (viser)"}
+MODULES = {"train": "cli.train", "render": "cli.render", "eval": "cli.eval", "export": "cli.export",
+           "view": "cli.view"}
 
 
 def usage() -> str:

@@ -14,22 +14,7 @@ import argparse
 
 from numpynerf.cli import flags as cli
 from numpynerf.cli.render import load_model
-from numpynerf.eval.export import surface_points, write_ply
-from numpynerf.render.pipeline import compact, density_at
-
-
-class SkipEmpty:
-    """A field whose density is 0 in the occupancy grid's empty cells, without evaluating them
-    there (the same skipping as rendering); colour comes from the field itself."""
-
-    def __init__(self, field, occupancy):
-        self.field, self.occupancy = field, occupancy
-
-    def density(self, pts):
-        return density_at(self.field, pts, compact(self.occupancy, pts))
-
-    def forward(self, pts, dirs):
-        return self.field.forward(pts, dirs)
+from numpynerf.eval.export import SkipEmpty, surface_points, write_ply
 
 
 def parse_args(argv):

@@ -24,6 +24,7 @@ import numpy as np
 
 from numpynerf.data.checks import DataError
 from numpynerf.files import atomic_save
+from numpynerf.render.pipeline import compact, density_at
 
 PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
@@ -86,6 +87,20 @@ def surface_points(field, box: float, resolution: int = 128, threshold: float = 
         out = field.forward(xyz[start:start + chunk], dirs[start:start + chunk].astype(np.float32))
         rgb[start:start + chunk] = out[1]                                # (sigma, rgb[, cache])
     return xyz.astype(np.float32), np.clip(rgb, 0.0, 1.0)
+
+
+class SkipEmpty:
+    """A field whose density is 0 in the occupancy grid's empty cells, without evaluating them
+    there (the same skipping as rendering); colour comes from the field itself."""
+
+    def __init__(self, field, occupancy):
+        self.field, self.occupancy = field, occupancy
+
+    def density(self, pts):
+        return density_at(self.field, pts, compact(self.occupancy, pts))
+
+    def forward(self, pts, dirs):
+        return self.field.forward(pts, dirs)
 
 
 def ply_header(n_vertices: int) -> bytes:

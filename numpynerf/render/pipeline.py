@@ -282,6 +282,18 @@ def packed_weights(field, pts, packed: Packed, delta) -> np.ndarray:
     return volrend(sigma, np.zeros(packed.shape + (3,), np.float32), delta)[0]["weights"]
 
 
+def sample_weights(field, s: RaySamples, keep) -> np.ndarray:
+    """w_i = T_i (1 - exp(-sigma_i delta_i)) (n, S) of every sample of s, from a density-only
+    pass over the kept ones (flat indices into n * S; None = all); a dropped sample has
+    sigma = 0, so w = 0 there and T passes it unchanged (the weights the render sees)."""
+    n, S = s.t.shape
+    packed = pack(keep, n, S)
+    w = packed_weights(field, s.points(keep), packed, packed.pick(s.delta))  # (n, S_max)
+    weights = np.zeros(n * S, w.dtype)
+    weights[np.arange(n * S) if keep is None else keep] = packed.take(w)
+    return weights.reshape(n, S)
+
+
 def refine_depths(field, rays_o, rays_d, t, near, far, n_fine, occupancy=None, perturb=False,
                   rng=None):
     """Hierarchical sampling: add n_fine depths drawn from a coarse, density-only pass.
@@ -296,11 +308,6 @@ def refine_depths(field, rays_o, rays_d, t, near, far, n_fine, occupancy=None, p
     """
     n, S = t.shape
     coarse = RaySamples(np.arange(n), rays_o, rays_d, t, deltas(t, far), near, far)
-    keep = coarse.occupied(occupancy)
-    packed = pack(keep, n, S)
-    w = packed_weights(field, coarse.points(keep), packed, packed.pick(coarse.delta))
-    weights = np.zeros(n * S, w.dtype)
-    weights[np.arange(n * S) if keep is None else keep] = packed.take(w)
-    t_fine = sample_pdf(bin_edges(near, far, S, t.dtype), weights.reshape(n, S), n_fine,
-                        perturb, rng)
+    weights = sample_weights(field, coarse, coarse.occupied(occupancy))
+    t_fine = sample_pdf(bin_edges(near, far, S, t.dtype), weights, n_fine, perturb, rng)
     return np.sort(np.concatenate([t, t_fine], axis=1), axis=1)         # (n, S + n_fine)
