@@ -132,12 +132,13 @@ def test_progressive_refines_when_still_and_budget_caps_the_share():
         assert p.next_height("b", t) == {1.4: 16, 2.0: 32}[t]
         p.rendered(t)
     assert p.next_height("b", 9.0) is None                   # done
-    clock = iter([0.0, 1.0, 2.0, 10.0]).__next__
+    clock = iter([0.0, 1.0, 2.0, 4.0, 10.0]).__next__
     budget = drawn.RenderBudget(share=0.2, clock=clock)      # start at 0
-    assert budget.allows()                                   # t = 1: 0 <= 0.2
-    budget.charge(1.0)
-    assert not budget.allows()                               # t = 2: 1 > 0.4
-    assert budget.allows()                                   # t = 10: 1 <= 2
+    assert budget.allows(100)                                # t = 1: 0 + 0 <= 0.2
+    budget.charge(0.1, 100)                                  # 1 ms per pixel
+    assert not budget.allows(400)                            # t = 2: 0.1 + 0.4 > 0.4
+    assert budget.allows(100)                                # t = 4: 0.1 + 0.1 <= 0.8
+    assert not budget.allows(10000)                          # t = 10: 0.1 + 10 > 2
 
 
 def test_view_without_viser_says_how_to_install(monkeypatch, capsys):

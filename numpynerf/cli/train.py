@@ -67,6 +67,12 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
                    "its configuration (flags given override it; the model's must match)")
     p.add_argument("--no-video", action="store_true", help="skip the novel-view GIF")
     p.add_argument("--out", default=out)
+    p.add_argument("--view", action="store_true", help="show the run in a browser while it "
+                   "trains (numpynerf view; needs the viewer extra)")
+    p.add_argument("--view-port", type=flags.nonnegative_int, default=8080, metavar="PORT",
+                   help="--view: port of the page (default 8080)")
+    p.add_argument("--view-share", type=flags.open_unit_float, default=0.2, metavar="F",
+                   help="--view: the most of the wall time live renders may take (default 0.2)")
     p.add_argument("--results", metavar="JSON", help="also write the headline numbers to this "
                    "small JSON (and a validation view beside it as .png), e.g. docs/results/...")
     names = flags.add_config_flags(p.add_argument_group("settings (default: the preset's)"),
@@ -193,15 +199,22 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
                    "train (s)" if timed else "train", units={"val": "dB"})
     diagnoses, last = RunWarnings(trainer, lambda message: warn(bar, message)), {"val": None}
 
+    viewer = attach_viewer(trainer, args)
+
     def on_eval(tr, result, loss):
         tr.record(result[0], loss)
         snapshots.append((tr.iteration, result[1]))
         diagnoses.after_evaluation(result[0])
         last["val"] = result[0]
+        if viewer:
+            viewer.add_record()
+            viewer.refresh_layers()
 
     def on_step(tr, loss):
         if tr.iteration % run.checkpoint_every == 0:
             tr.save(ckpt)
+        if viewer:
+            viewer.update()
         bar.update(int(tr.train_s) if timed else tr.iteration, it=tr.iteration, loss=loss,
                    val=last["val"])
         return stop.requested
@@ -224,11 +237,22 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
     except (DiskFault, MemoryError) as e:
         bar.close()
         raise machine_fault(e, args, out) from None
+    finally:
+        if viewer:
+            viewer.close()
     if stop.requested:
         print(f"\ninterrupted at iteration {trainer.iteration}; saved {ckpt}\n"
               f"resume with: {resume_command(args, out)}")
         return 130
     return 0
+
+
+def attach_viewer(trainer: Trainer, args):
+    """With --view, the browser viewer of the live run (cli.view.training_viewer), else None."""
+    if not args.view:
+        return None
+    from numpynerf.cli.view import training_viewer  # viser: only when asked for
+    return training_viewer(trainer, args.view_port, args.view_share)
 
 
 def stopped_early(e: BaseException, ckpt: Path) -> int:

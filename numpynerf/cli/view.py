@@ -95,14 +95,30 @@ def stop_on_signals() -> threading.Event:
     return stop
 
 
-def view(args) -> int:
+def viewer_class(flag: str = "view"):
+    """numpynerf.view.server.Viewer, imported only now (viser is an optional extra)."""
     try:
         from numpynerf.view.server import Viewer
     except ImportError:
-        raise cli.UsageError(INSTALL) from None
+        raise cli.UsageError(f"{flag}: {INSTALL}") from None
+    return Viewer
+
+
+def say(line: str) -> None:
+    print(line, flush=True)
+
+
+def training_viewer(trainer, port: int, share: float, host: str = "127.0.0.1"):
+    """The viewer of `train --view`: the live Trainer's field, renders within `share` of the
+    wall time (RenderBudget), a still camera rendered again every second as the field trains."""
+    return viewer_class("--view")(trainer, port, host, share=share, refresh_s=1.0, log=say)
+
+
+def view(args) -> int:
+    Viewer = viewer_class()
     run = load_run(args)
     stop = stop_on_signals()
-    viewer = Viewer(run, args.port, args.host, log=lambda line: print(line, flush=True))
+    viewer = Viewer(run, args.port, args.host, log=say)
     try:
         viewer.serve(stop)
     finally:

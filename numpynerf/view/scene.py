@@ -229,14 +229,19 @@ class Progressive:
 
 
 class RenderBudget:
-    """Rendering allowed while its seconds stay within `share` of the wall time since start:
-    spent <= share (now - start).  Over a run the share exceeds `share` by at most one render."""
+    """Renders allowed while their seconds stay within `share` of the wall time since start:
+        spent + (the next render's estimate) <= share (now - start),
+    the estimate being the last render's seconds per pixel times the next one's pixels (0
+    before the first render).  A render is never cut short, so the share can exceed `share`
+    by as much as one estimate misses."""
 
     def __init__(self, share: float = 1.0, clock=time.perf_counter):
-        self.share, self.clock, self.start, self.spent = share, clock, clock(), 0.0
+        self.share, self.clock, self.start = share, clock, clock()
+        self.spent, self.per_pixel = 0.0, 0.0
 
-    def allows(self) -> bool:
-        return self.spent <= self.share * (self.clock() - self.start)
+    def allows(self, pixels: int) -> bool:
+        return self.spent + self.per_pixel * pixels <= self.share * (self.clock() - self.start)
 
-    def charge(self, seconds: float) -> None:
+    def charge(self, seconds: float, pixels: int) -> None:
         self.spent += seconds
+        self.per_pixel = seconds / max(pixels, 1)

@@ -56,8 +56,8 @@ class Viewer:
         scene = self.run.scene
         c2ws, images = np.asarray(scene["c2ws_train"]), scene["images_train"]
         scale, step = drawn.frustum_scale(c2ws), max(1, max(scene["H"], scene["W"]) // THUMBNAIL)
-        for i, c2w in enumerate(c2ws):
-            pose = drawn.camera_pose(self.run.K, c2w, scene["H"], scene["W"])
+        for i in range(len(c2ws)):
+            pose = self.pose(i)
             thumb = (np.clip(images[i][::step, ::step, :3], 0, 1) * 255).astype(np.uint8)
             frustum = self.server.scene.add_camera_frustum(
                 f"/cameras/{i}", pose["fov"], pose["aspect"], scale=scale, image=thumb,
@@ -95,19 +95,26 @@ class Viewer:
         return (x, y), ({"label": "iteration"}, {"label": "PSNR", "stroke": "#e0462a"})
 
     def on_connect(self, client) -> None:
-        """A new browser starts where training camera 0 stands, looking at the origin."""
-        self.view_from(client, 0, look_at_origin=True)
+        """A new browser starts behind training camera 0 (1.6 times as far from the origin,
+        looking at it), so that camera's frustum and rays are in view."""
+        pose = self.pose(0)
+        with client.atomic():
+            client.camera.position = 1.6 * pose["position"]
+            client.camera.look_at = (0.0, 0.0, 0.0)
+            client.camera.up_direction = (0.0, 0.0, 1.0)
+            client.camera.fov = pose["fov"]
 
-    def view_from(self, client, i: int, look_at_origin: bool = False) -> None:
-        pose = drawn.camera_pose(self.run.K, self.run.scene["c2ws_train"][i],
-                                 self.run.scene["H"], self.run.scene["W"])
+    def pose(self, i: int) -> dict:
+        """Training camera i as view.scene.camera_pose places it."""
+        scene = self.run.scene
+        return drawn.camera_pose(self.run.K, scene["c2ws_train"][i], scene["H"], scene["W"])
+
+    def view_from(self, client, i: int) -> None:
+        """Put the browser's camera where training camera i stands (its pose and fov)."""
+        pose = self.pose(i)
         with client.atomic():
             client.camera.position = pose["position"]
-            if look_at_origin:
-                client.camera.look_at = (0.0, 0.0, 0.0)
-                client.camera.up_direction = (0.0, 0.0, 1.0)
-            else:
-                client.camera.wxyz = pose["wxyz"]
+            client.camera.wxyz = pose["wxyz"]
             client.camera.fov = pose["fov"]
 
     def ask(self, **what) -> None:
@@ -147,7 +154,8 @@ class Viewer:
 
     def draw_grid(self) -> None:
         occupancy = self.run.occupancy
-        if occupancy is None or not self.show_grid.value:
+        # a grid never refreshed has every cell occupied: nothing to see, much to draw
+        if occupancy is None or not occupancy.updates or not self.show_grid.value:
             self.server.scene.remove_by_name("/occupancy")
             return
         centres = drawn.occupied_centres(occupancy)
@@ -173,15 +181,17 @@ class Viewer:
         except AssertionError:                          # the browser sent no camera yet
             return
         height = state.next_height(key, time.perf_counter())
-        if height is None or not self.budget.allows():
+        if height is None:
             return
         c2w, H, W, focal = drawn.viewer_camera(cam.wxyz, cam.position, cam.fov, cam.aspect,
                                                height)
+        if not self.budget.allows(H * W):
+            return
         t0 = time.perf_counter()
         image = drawn.render_image(self.run.field, self.run.view_settings(), c2w, H, W, focal,
                                    self.mode.value, np.asarray(self.background.value) / 255.0)
         seconds = time.perf_counter() - t0
-        self.budget.charge(seconds)
+        self.budget.charge(seconds, H * W)
         client.scene.set_background_image((image * 255).astype(np.uint8), format="jpeg")
         state.rendered(time.perf_counter())
         self.timing.content = f"render: {W} x {H} px in {seconds:.2f} s ({self.mode.value})"
