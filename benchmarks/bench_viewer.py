@@ -70,7 +70,8 @@ def timed_run(cfg, scene, iters: int, share=None) -> dict:
     wall = time.perf_counter() - t0
     out = {"iters": iters, "wall_s": round(wall, 2), "steps_per_s": round(iters / wall, 3)}
     if viewer is not None:
-        out.update(render_share=round(viewer.budget.spent / wall, 3), frames=browser.frames)
+        out.update(render_share=round(viewer.budget.spent / wall, 3), frames=browser.frames,
+                   first_render_s=round(viewer.first_render_s or 0.0, 3))
         viewer.close()
     return out
 

@@ -40,7 +40,7 @@ class Viewer:
         self.budget = drawn.RenderBudget(share)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
-        self.live, self.first_render = {}, set()
+        self.live, self.first_render, self.first_render_s = {}, set(), None
         self.lock = threading.Lock()
         self.asked = {"camera": 0, "rays": True, "grid": True, "surface": False, "restart": False}
         self.add_cameras()
@@ -63,7 +63,7 @@ class Viewer:
                 f"/cameras/{i}", pose["fov"], pose["aspect"], scale=scale, image=thumb,
                 format="jpeg", wxyz=pose["wxyz"], position=pose["position"],
                 color=(40, 90, 200), thickness=scale * 0.03)
-            frustum.on_click(lambda event, i=i: self.ask(camera=i, rays=True))
+            frustum.on_click(lambda event, i=i: self.select(i))
 
     def add_panel(self) -> None:
         """The controls: what the live render shows, its background, the chosen camera and
@@ -74,7 +74,7 @@ class Viewer:
         self.camera = gui.add_slider("camera", 0, max(n - 1, 1), 1, 0)
         self.color_by = gui.add_dropdown("samples by", ("occupancy", "weight"))
         self.go_to = gui.add_button("view from this camera")
-        self.show_grid = gui.add_checkbox("occupancy grid", self.run.occupancy is not None)
+        self.show_grid = gui.add_checkbox("occupancy grid", False)
         self.make_surface = gui.add_button("surface points (export)")
         self.timing = gui.add_markdown("render: waiting for a browser")
         self.curve = gui.add_uplot(*self.curve_data(), title="validation PSNR (dB)",
@@ -116,6 +116,11 @@ class Viewer:
             client.camera.position = pose["position"]
             client.camera.wxyz = pose["wxyz"]
             client.camera.fov = pose["fov"]
+
+    def select(self, i: int) -> None:
+        """A click on frustum i: it becomes the chosen camera (the slider follows)."""
+        self.camera.value = i
+        self.ask(camera=i, rays=True)
 
     def ask(self, **what) -> None:
         """Record a request of the panel (viser's thread); update() carries it out."""
@@ -197,6 +202,7 @@ class Viewer:
         self.timing.content = f"render: {W} x {H} px in {seconds:.2f} s ({self.mode.value})"
         if client.client_id not in self.first_render:
             self.first_render.add(client.client_id)
+            self.first_render_s = self.first_render_s or seconds
             self.log(f"browser {client.client_id}: first live render, {W} x {H} px in "
                      f"{seconds:.2f} s")
 
