@@ -5,9 +5,9 @@ settings, optimiser, schedule hooks and advice.  Adding a field = its module + o
 """
 from __future__ import annotations
 
-from numpynerf.fields import mlp, tensorf, voxels
+from numpynerf.fields import hashgrid, mlp, tensorf, voxels
 
-KINDS = {kind.name: kind for kind in (mlp.KIND, voxels.KIND, tensorf.KIND)}
+KINDS = {kind.name: kind for kind in (mlp.KIND, voxels.KIND, tensorf.KIND, hashgrid.KIND)}
 
 
 def get(name: str):

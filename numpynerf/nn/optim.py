@@ -164,6 +164,9 @@ class SparseAdam(Adam):
     When every row is touched at every step this is dense Adam, to the last bit.  The learning
     rate schedule still follows the global step count t.
 
+    A row is one vertex of a grid (its first three axes); a field whose rows are the first
+    `row_axes` axes says so (a hash table (entries, F): row_axes = 1; default 3).
+
     Args:
         field: an object with params, grads (dicts), sparse_keys (names of grids) and touched
             ((U,) int rows) -- a VoxelField.   lr, betas, eps: as Adam.
@@ -175,6 +178,7 @@ class SparseAdam(Adam):
     def __init__(self, field, lr=0.1, betas=(0.9, 0.999), eps=1e-8, dense_lr=None):
         super().__init__(field.params, field.grads, lr, betas, eps)
         self.field = field
+        self.row_axes = getattr(field, "row_axes", 3)
         if dense_lr is None:
             self.dense_schedule = lambda t: self.schedule(t)
         else:
@@ -203,7 +207,7 @@ class SparseAdam(Adam):
         """
         for k in keys:
             p = self.params[k]
-            rows = int(np.prod(p.shape[:3]))
+            rows = len(self._rows(p))
             C = p.size // rows
             block = np.zeros((rows, 2 * C + 1), p.dtype)
             self.blocks[k] = block
@@ -211,9 +215,8 @@ class SparseAdam(Adam):
             self.v[k] = block[:, C:2 * C].reshape(p.shape)
             self.steps[k] = block[:, 2 * C]
 
-    @staticmethod
-    def _rows(a: np.ndarray) -> np.ndarray:
-        return a.reshape(int(np.prod(a.shape[:3])), -1)              # (rows, channels) view
+    def _rows(self, a: np.ndarray) -> np.ndarray:
+        return a.reshape(int(np.prod(a.shape[:self.row_axes])), -1)  # (rows, channels) view
 
     def step(self):
         """One update: touched rows of the sparse arrays, all of every other array."""

@@ -227,6 +227,14 @@ PRESETS = {
                     points_per_step=12288, micro_batch=8192, occupancy=128, occupancy_every=8,
                     occupancy_warmup=20, warmup_samples=64, occupancy_threshold=1e-3,
                     iters=3000, checkpoint_every=2000),
+    # A multiresolution hash grid (numpynerf.fields.hashgrid, Instant-NGP): L = 16 levels of
+    # 2 features, 16 -> 512 cells per side, 2^19 entries per level, a 64-wide MLP into SH of
+    # degree 1; Adam 0.01 (Instant-NGP's rate) on the touched entries and on the MLP.
+    "hashgrid": dict(field="hashgrid", lr=0.01, lr_final=0.003, schedule="exponential",
+                     acc_entropy=0.01, weight_threshold=1e-4, samples=192, rays=8192,
+                     points_per_step=12288, micro_batch=8192, occupancy=64, occupancy_every=16,
+                     occupancy_warmup=20, warmup_samples=64, occupancy_threshold=1e-3,
+                     iters=3000, checkpoint_every=2000),
     # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.
     "cs180": dict(resolution=200, rays=10000, samples=64, width=256, trunk_layers=8, skip=5,
                   color_width=128, lr=5e-4, lr_final=None, schedule="constant", occupancy=0,
