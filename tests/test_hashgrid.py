@@ -155,12 +155,16 @@ def test_sparse_adam_moves_only_the_touched_entries_and_zero_grad_clears_them():
 
 
 def test_a_few_steps_on_the_synthetic_scene_lower_the_loss():
+    """The preset shrunk to a 20 px scene: 25 steps raise a validation view's PSNR by > 2 dB
+    (12.1 -> 14.7 and 15.0 dB with seeds 0 and 1) and lower the batch loss."""
     scene = training_scene(n_train=6, n_val=1, n_test=1, H=20, W=20, n_samples=32)
-    cfg = NeRFConfig.preset("hashgrid", resolution=20, iters=30, samples=32, rays=256,
+    cfg = NeRFConfig.preset("hashgrid", resolution=20, samples=32, rays=256,
                             points_per_step=4000, occupancy=16, occupancy_warmup=10,
                             occupancy_every=5, hash_levels=4, hash_table_log2=12,
-                            hash_max_res=64, eval_every=1000, checkpoint_every=1000)
+                            hash_max_res=64)
     trainer = Trainer(cfg, scene)
-    losses = [trainer.step() for _ in range(30)]
+    before = trainer.evaluate(1)[0]
+    losses = [trainer.step() for _ in range(25)]
     assert np.isfinite(losses).all()
-    assert np.mean(losses[-5:]) < 0.6 * np.mean(losses[:5])
+    assert np.mean(losses[-5:]) < 0.8 * np.mean(losses[:5])
+    assert trainer.evaluate(1)[0] > before + 2

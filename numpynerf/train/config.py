@@ -227,14 +227,21 @@ PRESETS = {
                     points_per_step=12288, micro_batch=8192, occupancy=128, occupancy_every=8,
                     occupancy_warmup=20, warmup_samples=64, occupancy_threshold=1e-3,
                     iters=3000, checkpoint_every=2000),
-    # A multiresolution hash grid (numpynerf.fields.hashgrid, Instant-NGP): L = 16 levels of
-    # 2 features, 16 -> 512 cells per side, 2^19 entries per level, a 64-wide MLP into SH of
-    # degree 1; Adam 0.01 (Instant-NGP's rate) on the touched entries and on the MLP.
-    "hashgrid": dict(field="hashgrid", lr=0.01, lr_final=0.003, schedule="exponential",
-                     acc_entropy=0.01, weight_threshold=1e-4, samples=192, rays=8192,
-                     points_per_step=12288, micro_batch=8192, occupancy=64, occupancy_every=16,
-                     occupancy_warmup=20, warmup_samples=64, occupancy_threshold=1e-3,
-                     iters=3000, checkpoint_every=2000),
+    # A multiresolution hash grid (numpynerf.fields.hashgrid, Instant-NGP): L = 8 levels of
+    # 2 features, 16 -> 256 cells per side, 2^15 entries per level, a 64-wide MLP into SH of
+    # degree 1; Adam 0.03 -> 0.01 on the touched entries and on the MLP.  Every sample costs L
+    # gathers and scatters and the MLP, so few of them: 96 per ray, ~4k field points per step,
+    # no faint-sample density pass (it would cost a second encoding), and an occupancy grid
+    # that carves early (threshold 0.01, a start 10x more transparent than the voxels': with
+    # 1e-3 and alpha_init 1e-2 the grid stayed 99% occupied after 25 steps, each 1 s long).
+    # 30-second runs on lego at 100 px (2 validation views): 16.0 dB without the earlier carving,
+    # 18.6 dB with it (L = 6, 2^16, N_max 128: the same within noise).
+    "hashgrid": dict(field="hashgrid", hash_levels=8, hash_table_log2=15, hash_max_res=256,
+                     hash_alpha_init=1e-3, lr=0.03, lr_final=0.01, schedule="exponential",
+                     acc_entropy=0.01, weight_threshold=0.0, samples=96, rays=8192,
+                     points_per_step=4096, micro_batch=8192, occupancy=64, occupancy_every=8,
+                     occupancy_warmup=10, warmup_samples=32, occupancy_threshold=1e-2,
+                     occupancy_fraction=0.125, iters=3000, checkpoint_every=2000),
     # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.
     "cs180": dict(resolution=200, rays=10000, samples=64, width=256, trunk_layers=8, skip=5,
                   color_width=128, lr=5e-4, lr_final=None, schedule="constant", occupancy=0,
