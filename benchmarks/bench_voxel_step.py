@@ -48,8 +48,7 @@ def touch(field, rows, rng):
     for key in field.sparse_keys:
         g = field.grads[key].reshape(field.R ** 3, -1)
         g[rows] = rng.standard_normal((len(rows), g.shape[1]), dtype=np.float32)
-    field._touched_mask[rows] = True
-    field._touched = None
+    field.tracker.mark(rows)
 
 
 def touched_by_rays(R, share, rng):

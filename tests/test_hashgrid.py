@@ -8,6 +8,7 @@ from numpynerf.data.scenes import training_scene
 from numpynerf.fields import registry
 from numpynerf.fields.hashgrid import (HashGridField, encode, encode_backward, hash_corners,
                                        level_corners, level_resolutions)
+from numpynerf.fields.interp import TouchedRows
 from numpynerf.nn.gradcheck import check_backward, check_params
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.trainer import Trainer
@@ -86,7 +87,7 @@ def encoding_pair(field, pts):
 
     def backward(dy, cache):
         dtable = np.zeros((field.n_rows, 2))
-        rows, sums = encode_backward(dy, idx, w, field.n_rows)
+        rows, sums = encode_backward(dy, idx, w, TouchedRows(field.n_rows))
         dtable[rows] = sums
         return (dtable,)
     return forward, backward, idx

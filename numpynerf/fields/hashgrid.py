@@ -53,7 +53,7 @@ import numpy as np
 
 from numpynerf.fields.base import Field, FieldKind, FieldMemory
 from numpynerf.fields.color_heads import make_head
-from numpynerf.fields.interp import gather, sum_rows, touched_rows, trilinear_corners
+from numpynerf.fields.interp import TouchedRows, gather, sum_rows, trilinear_corners
 from numpynerf.fields.voxels import density_shift
 from numpynerf.nn.layers import mlp, sigmoid
 from numpynerf.nn.optim import SparseAdam
@@ -120,15 +120,15 @@ def encode(table: np.ndarray, idx: np.ndarray, w: np.ndarray, levels: int) -> np
     return y.reshape(levels, P, F).transpose(1, 0, 2).reshape(P, levels * F)
 
 
-def encode_backward(dy: np.ndarray, idx: np.ndarray, w: np.ndarray, n_rows: int,
-                    mask=None, number=None):
+def encode_backward(dy: np.ndarray, idx: np.ndarray, w: np.ndarray, tracker):
     """dL/dtable on the touched rows: dy (P, L F) -> rows (U,) sorted, sums (U, F).
 
     sums[u] = sum_{k, q: idx_kq = rows_u} w_kq dy_q, q = l P + p the level-major rows of dy
-    (interp.touched_rows, interp.sum_rows; mask, number: their reusable workspaces)."""
+    (interp.touched_rows, interp.sum_rows); tracker: an interp.TouchedRows of the table, which
+    marks the rows."""
     P, L = len(dy), idx.shape[1] // len(dy)
     dvals = dy.reshape(P, L, -1).transpose(1, 0, 2).reshape(L * P, -1)   # (L P, F)
-    rows, compact = touched_rows(idx, n_rows, mask, number)
+    rows, compact = tracker.compact(idx)
     return rows, sum_rows(dvals, compact, w, len(rows))
 
 
@@ -171,10 +171,7 @@ class HashGridField(Field):
         for prefix, part in (("mlp", self.mlp), ("head", self.head)):
             self.params.update({f"{prefix}.{k}": v for k, v in part.params.items()})
             self.grads.update({f"{prefix}.{k}": v for k, v in part.grads.items()})
-        self._touched_mask = np.zeros(self.n_rows, bool)
-        self._work = np.zeros(self.n_rows, bool)          # touched_rows' workspaces
-        self._number = np.empty(self.n_rows, np.int64)
-        self._touched = None
+        self.tracker = TouchedRows(self.n_rows)
 
     @property
     def levels(self) -> int:
@@ -212,24 +209,17 @@ class HashGridField(Field):
         np.multiply(dsigma, sigmoid(z), out=dout[:, 0])                  # softplus' = s
         dout[:, 1:] = dg
         dy = self.mlp.backward(dout, mlp_cache)                          # (P, L F)
-        rows, sums = encode_backward(dy, idx, w, self.n_rows, self._work, self._number)
+        rows, sums = encode_backward(dy, idx, w, self.tracker)
         self.grads["table"][rows] += sums
-        self._touched_mask[rows] = True
-        self._touched = None
 
     @property
     def touched(self) -> np.ndarray:
         """(U,) sorted table rows with a gradient since the last zero_grad."""
-        if self._touched is None:
-            self._touched = np.flatnonzero(self._touched_mask)
-        return self._touched
+        return self.tracker.rows
 
     def zero_grad(self):
         """Clear the touched table rows (the rest are zero), the MLP's and the head's grads."""
-        rows = self.touched
-        self.grads["table"][rows] = 0
-        self._touched_mask[rows] = False
-        self._touched = rows[:0]
+        self.grads["table"][self.tracker.clear()] = 0
         for key, g in self.grads.items():
             if key != "table":
                 g.fill(0)

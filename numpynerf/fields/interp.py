@@ -134,6 +134,45 @@ def touched_rows(idx: np.ndarray, n_rows: int, mask: np.ndarray | None = None,
     return rows, number[flat]
 
 
+class TouchedRows:
+    """Which rows of a sparse parameter (a grid's vertices, a hash table's entries) received a
+    gradient since the last clear: what optim.SparseAdam updates and zero_grad clears.
+
+        rows, compact = tracker.compact(idx)   touched_rows of idx with reused workspaces;
+                                               marks rows as touched
+        tracker.mark(rows)                     marks more rows (a regulariser's neighbours)
+        tracker.rows                           (U,) sorted touched rows (flatnonzero, cached)
+        tracker.clear()                        returns tracker.rows and forgets them
+    """
+
+    def __init__(self, n_rows: int):
+        self.mask = np.zeros(n_rows, bool)           # rows with a gradient
+        self._work = np.zeros(n_rows, bool)          # touched_rows' workspaces
+        self._number = np.empty(n_rows, np.int64)
+        self._rows = None                            # flatnonzero(mask), when known
+
+    def compact(self, idx: np.ndarray):
+        rows, compact = touched_rows(idx, len(self.mask), self._work, self._number)
+        self.mark(rows)
+        return rows, compact
+
+    def mark(self, rows) -> None:
+        self.mask[rows] = True
+        self._rows = None
+
+    @property
+    def rows(self) -> np.ndarray:
+        if self._rows is None:
+            self._rows = np.flatnonzero(self.mask)
+        return self._rows
+
+    def clear(self) -> np.ndarray:
+        rows = self.rows
+        self.mask[rows] = False
+        self._rows = rows[:0]
+        return rows
+
+
 def sum_rows(dvals: np.ndarray, compact: np.ndarray, w: np.ndarray, n_touched: int):
     """sums[u] = sum_{k, p: compact_kp = u} w_kp dvals_p, one np.bincount per channel.
 

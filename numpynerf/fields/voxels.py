@@ -34,8 +34,8 @@ import numpy as np
 
 from numpynerf.fields.base import Field, FieldKind, FieldMemory
 from numpynerf.fields.color_heads import make_head
-from numpynerf.fields.interp import (box_max, gather, nested, resample, sum_rows, total_variation,
-                                     touched_rows, trilinear_corners)
+from numpynerf.fields.interp import (TouchedRows, box_max, gather, nested, resample, sum_rows,
+                                     total_variation, trilinear_corners)
 from numpynerf.nn.layers import sigmoid
 from numpynerf.nn.optim import SparseAdam
 from numpynerf.settings import setting
@@ -91,13 +91,7 @@ class VoxelField(Field):
         self.params.update({f"head.{k}": v for k, v in self.head.params.items()})
         self.grads = {k: np.zeros_like(v) for k, v in self.params.items() if k in self.sparse_keys}
         self.grads.update({f"head.{k}": v for k, v in self.head.grads.items()})
-        self._new_masks()
-
-    def _new_masks(self):
-        self._touched_mask = np.zeros(self.R ** 3, bool)    # rows with a gradient
-        self._work = np.zeros(self.R ** 3, bool)            # workspaces of voxels.touched_rows
-        self._number = np.empty(self.R ** 3, np.int64)
-        self._touched = None                                # flatnonzero(mask), when known
+        self.tracker = TouchedRows(self.R ** 3)
 
     def _rows(self, tree: dict, key: str) -> np.ndarray:
         """The (R^3, C) view of a grid in params or grads."""
@@ -126,29 +120,23 @@ class VoxelField(Field):
         dvals = np.empty((len(z), 1 + df.shape[1]), df.dtype)               # [draw, df]
         np.multiply(dsigma, sigmoid(z), out=dvals[:, 0])                    # softplus' = s
         dvals[:, 1:] = df
-        rows, compact = touched_rows(idx, self.R ** 3, self._work, self._number)
+        rows, compact = self.tracker.compact(idx)
         sums = sum_rows(dvals, compact, w, len(rows))                       # (U, 1 + C)
         self._rows(self.grads, "density")[rows] += sums[:, :1]
         self._rows(self.grads, "color")[rows] += sums[:, 1:]
-        self._touched_mask[rows] = True
-        self._touched = None
 
     @property
     def touched(self) -> np.ndarray:
         """(U,) sorted flat vertex indices with a gradient since the last zero_grad."""
-        if self._touched is None:
-            self._touched = np.flatnonzero(self._touched_mask)
-        return self._touched
+        return self.tracker.rows
 
     def zero_grad(self):
         """Clear the touched rows of the grids' gradients (the rest are zero) and the head's."""
-        rows = self.touched
+        rows = self.tracker.clear()
         for key in self.sparse_keys:
             self._rows(self.grads, key)[rows] = 0
         for key in self.head.grads:
             self.grads[f"head.{key}"].fill(0)
-        self._touched_mask[rows] = False
-        self._touched = rows[:0]
 
     # ------------------------------------------------------------ hooks
     def regularize(self, weight: float = 1.0) -> float:
@@ -166,12 +154,11 @@ class VoxelField(Field):
                 total += total_variation(self._rows(self.params, key), self.R,
                                          self._rows(self.grads, key), weight * tv, vertices)
         if vertices is None:
-            self._touched_mask[:] = True
+            self.tracker.mark(slice(None))
         else:
             coord = np.unravel_index(vertices, (self.R,) * 3)
             for a, stride in enumerate((self.R ** 2, self.R, 1)):
-                self._touched_mask[vertices[coord[a] < self.R - 1] + stride] = True
-        self._touched = None
+                self.tracker.mark(vertices[coord[a] < self.R - 1] + stride)
         return total
 
     def upsample(self, new_R: int) -> None:
@@ -186,7 +173,7 @@ class VoxelField(Field):
             self.params[key] = resample(self.params[key], int(new_R)).astype(self.dtype)
             self.grads[key] = np.zeros_like(self.params[key])
         self.R = int(new_R)
-        self._new_masks()
+        self.tracker = TouchedRows(self.R ** 3)
 
     def match_saved(self, params: dict) -> bool:
         """Upsample to the saved grids' R (a checkpoint of a run that went coarse to fine)."""
