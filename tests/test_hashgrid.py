@@ -10,6 +10,7 @@ from numpynerf.fields.hashgrid import (HashGridField, encode, encode_backward, h
                                        level_corners, level_resolutions)
 from numpynerf.fields.interp import TouchedRows
 from numpynerf.nn.gradcheck import check_backward, check_params
+from numpynerf.nn.optim import SparseAdam
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.trainer import Trainer
 
@@ -143,7 +144,9 @@ def test_sparse_adam_moves_only_the_touched_entries_and_zero_grad_clears_them():
     rng = np.random.default_rng(5)
     field = HashGridField(levels=2, table_log2=10, min_res=4, max_res=32, width=8,
                           dtype=np.float32)
-    opt = registry.get("hashgrid").optimizer(field, 0.01, NeRFConfig.preset("hashgrid").model)
+    opt = registry.get("hashgrid").optimizer(
+        field, 0.01, NeRFConfig.preset("hashgrid", hash_adam="sparse").model)
+    assert isinstance(opt, SparseAdam)
     before = field.params["table"].copy()
     pts, dirs = points_and_dirs(5, rng)
     sigma, rgb, cache = field.forward(pts.astype(np.float32), dirs.astype(np.float32))
@@ -169,3 +172,20 @@ def test_a_few_steps_on_the_synthetic_scene_lower_the_loss():
     assert np.isfinite(losses).all()
     assert np.mean(losses[-5:]) < 0.8 * np.mean(losses[:5])
     assert trainer.evaluate(1)[0] > before + 2
+
+
+def test_dense_adam_updates_the_whole_table_and_the_field_declares_no_sparse_rows():
+    rng = np.random.default_rng(6)
+    kind = registry.get("hashgrid")
+    settings = NeRFConfig.preset("hashgrid", hash_adam="dense").model
+    field = kind.build(NeRFConfig.preset("hashgrid", hash_levels=2, hash_table_log2=10,
+                                         hash_max_res=32, hash_adam="dense").model, BOX, 0)
+    opt = kind.optimizer(field, 0.01, settings)
+    assert not hasattr(field, "sparse_keys") and not isinstance(opt, SparseAdam)
+    pts, dirs = points_and_dirs(5, rng)
+    sigma, rgb, cache = field.forward(pts.astype(np.float32), dirs.astype(np.float32))
+    field.backward(np.ones_like(sigma), np.ones_like(rgb), cache)
+    before = field.params["table"].copy()
+    opt.step()                                       # first step: lr sign(g) where g != 0
+    moved = np.any(field.params["table"] != before, axis=1)
+    np.testing.assert_array_equal(moved, np.any(field.grads["table"] != 0, axis=1))

@@ -56,7 +56,7 @@ from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.interp import TouchedRows, gather, sum_rows, trilinear_corners
 from numpynerf.fields.voxels import density_shift
 from numpynerf.nn.layers import mlp, sigmoid
-from numpynerf.nn.optim import SparseAdam
+from numpynerf.nn.optim import Adam, SparseAdam
 from numpynerf.settings import setting
 
 PRIMES = (1, 2654435761, 805459861)          # Instant-NGP's pi_1, pi_2, pi_3
@@ -142,17 +142,20 @@ class HashGridField(Field):
         alpha_init: opacity of a delta-long sample at the start (sets the shift).
         delta: sample length of alpha_init (default: a coarsest cell, 2 box / N_0).
         init_scale: table entries start as U(-init_scale, init_scale).
+        sparse: the table is a sparse parameter (sparse_keys, for optim.SparseAdam and the NaN
+            guard); False: a dense one, for plain Adam.
     Parameters: 'table' (sum_l T_l, F), the MLP's as 'mlp.<i>.W' / 'mlp.<i>.b', the head's as
     'head.<name>'.  `touched` lists the table rows with a gradient since the last zero_grad.
     """
 
-    sparse_keys = ("table",)
     row_axes = 1                                     # SparseAdam: a row is one entry (F,)
 
     def __init__(self, levels=16, table_log2=19, features=2, min_res=16, max_res=512, width=64,
                  box=1.5, color="sh", geo_features=15, alpha_init=1e-2, delta=None,
-                 init_scale=1e-4, seed=0, dtype=np.float32, **head_options):
+                 init_scale=1e-4, sparse=True, seed=0, dtype=np.float32, **head_options):
         rng = np.random.default_rng(seed)
+        if sparse:                                   # no sparse_keys: a dense parameter
+            self.sparse_keys = ("table",)
         if color == "mlp":
             head_options.update(features=geo_features, rng=rng, dtype=dtype)
         self.head = make_head(color, **head_options)
@@ -241,6 +244,10 @@ class HashGridSettings:
                                      "positive_int")
     hash_alpha_init: float = setting(1e-2, "opacity of a coarsest-cell-long sample at the "
                                      "start", "open_unit_float")
+    hash_adam: str = setting("sparse", "Adam on the table: sparse (the touched entries only, "
+                             "each with its own step count) or dense (every entry, every step: "
+                             "cheaper when a step touches most of a small table)",
+                             choices=("sparse", "dense"))
     hash_mlp_lr: float | None = setting(None, "learning rate of the MLP and the colour head "
                                         "(default: --lr)", "positive_float")
 
@@ -257,7 +264,18 @@ def check_hash_settings(s: HashGridSettings) -> None:
 def build_hashgrid(s: HashGridSettings, box: float, seed: int) -> HashGridField:
     return HashGridField(s.hash_levels, s.hash_table_log2, s.hash_features, s.hash_min_res,
                          s.hash_max_res, s.hash_hidden, box, s.hash_color, s.hash_geo_features,
-                         alpha_init=s.hash_alpha_init, seed=seed)
+                         alpha_init=s.hash_alpha_init, sparse=s.hash_adam == "sparse", seed=seed)
+
+
+def hashgrid_optimizer(field: HashGridField, lr: float, s: HashGridSettings):
+    """SparseAdam on the touched table rows (or Adam on all of it, hash_adam dense), dense Adam
+    on the MLP and head at hash_mlp_lr; Instant-NGP's beta2 = 0.99, eps = 1e-15."""
+    options = dict(lr=lr, betas=(0.9, 0.99), eps=1e-15)
+    if s.hash_adam == "sparse":
+        return SparseAdam(field, dense_lr=s.hash_mlp_lr, **options)
+    scales = {} if s.hash_mlp_lr is None else {k: s.hash_mlp_lr / lr for k in field.params
+                                                if k != "table"}
+    return Adam(field.params, field.grads, scales=scales, **options)
 
 
 def hashgrid_memory(s: HashGridSettings) -> FieldMemory:
@@ -281,8 +299,7 @@ KIND = FieldKind(
     name="hashgrid", summary="multiresolution hash grid (Instant-NGP) into a one-hidden-layer "
     "MLP: density and a colour head",
     settings=HashGridSettings, build=build_hashgrid,
-    optimizer=lambda field, lr, s: SparseAdam(field, lr=lr, betas=(0.9, 0.99), eps=1e-15,
-                                              dense_lr=s.hash_mlp_lr),
+    optimizer=hashgrid_optimizer,
     arch_keys=("field", "hash_levels", "hash_table_log2", "hash_features", "hash_min_res",
                "hash_max_res", "hash_hidden", "hash_color", "hash_geo_features", "box",
                "occupancy"),

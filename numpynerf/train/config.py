@@ -235,8 +235,11 @@ PRESETS = {
     # that carves early (threshold 0.01, a start 10x more transparent than the voxels': with
     # 1e-3 and alpha_init 1e-2 the grid stayed 99% occupied after 25 steps, each 1 s long).
     # 30-second runs on lego at 100 px (2 validation views): 16.0 dB without the earlier carving,
-    # 18.6 dB with it (L = 6, 2^16, N_max 128: the same within noise).
+    # 18.6 dB with it (L = 6, 2^16, N_max 128: the same within noise).  Dense Adam on the
+    # table: a step touches most of its 215k entries, and SparseAdam's row gathers cost 67 of a
+    # 256 ms step; dense, 138 steps and 19.1 dB in 30 s against 85 steps and 17.9 dB side by side.
     "hashgrid": dict(field="hashgrid", hash_levels=8, hash_table_log2=15, hash_max_res=256,
+                     hash_adam="dense",
                      hash_alpha_init=1e-3, lr=0.03, lr_final=0.01, schedule="exponential",
                      acc_entropy=0.01, weight_threshold=0.0, samples=96, rays=8192,
                      points_per_step=4096, micro_batch=8192, occupancy=64, occupancy_every=8,
