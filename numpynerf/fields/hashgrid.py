@@ -39,11 +39,14 @@ entries that appear several times in that list: their terms add, which is the de
 the sum (the forward reads the same entry for each of them).  tests/test_hashgrid.py checks
 all of it against central differences in float64, on dense and hashed levels.
 
-Sparse Adam.  A step touches at most 8 P entries per level (most of a coarse level, a small
-share of a 2^19-entry fine one), so the table is updated by optim.SparseAdam on the touched
-rows only, with `row_axes = 1` (a row is one entry, F numbers); the MLP and the head get dense
-Adam.  Instant-NGP's Adam: beta2 = 0.99, eps = 1e-15 (a table entry's gradients are tiny:
-eps = 1e-8 would damp its steps).
+Adam.  A step touches at most 8 P entries per level (most of a coarse level, a small share
+of a 2^19-entry fine one), so by default the table is updated by optim.SparseAdam on the
+touched rows only, with `row_axes = 1` (a row is one entry, F numbers); the MLP and the head
+get dense Adam.  With a small table a step touches most of it, and the sparse row gathers cost
+more than a dense update of every entry (lego at 100 px, 2^15 entries x 8 levels, ~4k points a
+step: SparseAdam 67 ms of a 256 ms step), so `hash_adam = dense` (the preset's) gives the
+table plain Adam: the field then declares no sparse_keys.  Instant-NGP's Adam: beta2 = 0.99,
+eps = 1e-15 (a table entry's gradients are tiny: eps = 1e-8 would damp its steps).
 """
 from __future__ import annotations
 
