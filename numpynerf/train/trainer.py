@@ -61,10 +61,10 @@ class Trainer:
         self.occupancy = build_occupancy(cfg)
         self.data_fp = data_fingerprint(scene)
         self.set_schedule()
-        sparse = getattr(self.field, "sparse_keys", None)
+        sparse = getattr(self.field, "sparse_keys", None) or None      # () = no sparse key
         self.guard = NonFiniteGuard(self.field.params, self.field.grads, self.opt,
                                     advice=self.divergence_advice,
-                                    sparse=sparse and (sparse, lambda: self.field.touched),
+                                    sparse=(sparse, lambda: self.field.touched) if sparse else None,
                                     every=SPARSE_GUARD_EVERY if sparse else 1)
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
         self.last_accs = None         # opacity (n, H, W) of every view of the last evaluate()
