@@ -202,6 +202,8 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
         last["val"] = result[0]
 
     def on_step(tr, loss):
+        while tr.notes:                                  # e.g. the box fitted to the scene
+            print(("\n" if bar.tty else "") + tr.notes.pop(0), flush=True)
         if tr.iteration % run.checkpoint_every == 0:
             tr.save(ckpt)
         bar.update(int(tr.train_s) if timed else tr.iteration, it=tr.iteration, loss=loss,

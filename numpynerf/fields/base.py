@@ -70,10 +70,16 @@ class Field:
         """Add the gradient of weight * R(params) into grads; return weight * R.  Default R = 0."""
         return 0.0
 
-    def match_saved(self, params: dict) -> bool:
+    def match_saved(self, params: dict, extra: dict | None = None) -> bool:
         """Take the shapes of saved parameters before they are copied in (a grid saved after
-        it grew); return True when the field changed shape.  Default: nothing to match."""
+        it grew; `extra`: the checkpoint's other arrays, e.g. the field's state()); return
+        True when the field changed shape.  Default: nothing to match."""
         return False
+
+    def state(self) -> dict:
+        """Arrays besides params a checkpoint keeps for match_saved (a fitted box).  Default:
+        none."""
+        return {}
 
     def update_occupancy(self, grid, rng, fraction: float = 0.25) -> None:
         """Refresh an occupancy.OccupancyGrid from this field: by default query the density

@@ -6,6 +6,11 @@ side, spacing h = (hi - lo) / (R - 1); vertex v = (i, j, k) sits at lo + h (i, j
 the flat index  v = (i R + j) R + k  (x slowest, like occupancy.OccupancyGrid).  A grid holds
 C channels per vertex: an (R, R, R, C) array, or the same memory as (R^3, C).
 
+A box need not be a cube: lo, hi may be (3,) (the box [lo_x, hi_x] x [lo_y, hi_y] x [lo_z, hi_z])
+and R a vertex count per axis (Rx, Ry, Rz), spacing h_a = (hi_a - lo_a) / (R_a - 1), flat index
+v = (i Ry + j) Rz + k, an (Rx, Ry, Rz, C) array.  Every function below takes either form; a
+scalar box and one R give the cube's numbers bit for bit (the per-axis constants are the same).
+
 Trilinear interpolation.  For a point x, its grid coordinate u = (x - lo) / h is clamped to
 [0, R - 1] (so points outside the box read the nearest point on the box: see
 `trilinear_corners`), split into the cell corner i0 = min(floor(u), R - 2) and the fraction
@@ -52,10 +57,15 @@ def as_rows(grid: np.ndarray) -> np.ndarray:
                      f"got {grid.shape}")
 
 
-def trilinear_corners(pts: np.ndarray, R: int, lo: float, hi: float):
+def axis_counts(R) -> np.ndarray:
+    """R (one count for every axis) or (Rx, Ry, Rz) as a (3,) int64 array."""
+    return np.array(np.broadcast_to(np.asarray(R, np.int64), (3,)))
+
+
+def trilinear_corners(pts: np.ndarray, R, lo, hi):
     """The 8 corner vertices of each point's cell and their trilinear weights.
 
-    Points outside [lo, hi]^3 are clamped onto the box (u clipped to [0, R - 1]): they read the
+    Points outside the box are clamped onto it (u clipped to [0, R - 1]): they read the
     value at the nearest point of the box, with weights that still sum to 1.  Renderers clip
     rays to the box, so only rounding puts a sample outside; clamping keeps those finite and
     continuous instead of dropping them.
@@ -64,23 +74,26 @@ def trilinear_corners(pts: np.ndarray, R: int, lo: float, hi: float):
     inner loops run over 2 or 8 entries).
 
     Args:
-        pts: (P, 3) float32 or float64 points.   R: vertices per side (>= 2).
-        lo, hi: the box [lo, hi]^3.
+        pts: (P, 3) float32 or float64 points.   R: vertices per side (>= 2), or (Rx, Ry, Rz).
+        lo, hi: the box: scalars ([lo, hi]^3) or (3,) per axis.
     Returns:
-        idx: (8, P) int64 flat vertex indices, corner k = 4a + 2b + c.
+        idx: (8, P) int64 flat vertex indices (i Ry + j) Rz + k, corner k = 4a + 2b + c.
         w: (8, P) weights w_abc (pts' dtype), each column summing to 1.
     """
     dtype = pts.dtype if pts.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+    n = axis_counts(R)                                               # (3,) Rx, Ry, Rz
+    lo3 = np.broadcast_to(np.asarray(lo, np.float64), (3,))
+    hi3 = np.broadcast_to(np.asarray(hi, np.float64), (3,))
     u = np.array(pts.T, dtype=dtype)                                 # (3, P), a copy
-    u -= dtype.type(lo)
-    u *= dtype.type((R - 1) / (hi - lo))
-    np.clip(u, 0, R - 1, out=u)                                      # grid coordinates
-    i0 = np.minimum(u.astype(np.int64), R - 2)                       # floor (u >= 0), (3, P)
+    u -= lo3.astype(dtype)[:, None]
+    u *= ((n - 1) / (hi3 - lo3)).astype(dtype)[:, None]              # (3, 1) per axis 1 / h_a
+    np.clip(u, 0, (n - 1)[:, None], out=u)                           # grid coordinates
+    i0 = np.minimum(u.astype(np.int64), (n - 2)[:, None])            # floor (u >= 0), (3, P)
     f = np.subtract(u, i0, out=u)                                    # (3, P) in [0, 1]
     g = 1 - f
-    base = (i0[0] * R + i0[1]) * R + i0[2]                           # (P,)
+    base = (i0[0] * n[1] + i0[1]) * n[2] + i0[2]                     # (P,)
     a, b, c = np.unravel_index(np.arange(8), (2, 2, 2))              # corner k = 4a + 2b + c
-    idx = base + ((a * R + b) * R + c)[:, None]                      # (8, P)
+    idx = base + ((a * n[1] + b) * n[2] + c)[:, None]                # (8, P)
     wxy = [g[0] * g[1], g[0] * f[1], f[0] * g[1], f[0] * f[1]]       # (P,) each, k // 2
     w = np.empty((8, len(base)), dtype)
     for k in range(8):                                               # 8 corners, not points
@@ -174,25 +187,30 @@ def scatter_add(dvals: np.ndarray, idx: np.ndarray, w: np.ndarray, n_rows: int, 
     return rows, sum_rows(dvals, compact, w, len(rows))
 
 
-def trilinear_forward(grid: np.ndarray, pts: np.ndarray, lo: float, hi: float):
+def trilinear_forward(grid: np.ndarray, pts: np.ndarray, lo, hi, R=None):
     """Interpolate a vertex grid at points.
 
     Args:
-        grid: (R, R, R), (R, R, R, C), (R^3,) or (R^3, C) values at the vertices.
-        pts: (P, 3) points (clamped onto [lo, hi]^3, see trilinear_corners).
+        grid: (R, R, R), (R, R, R, C), (R^3,) or (R^3, C) values at the vertices; with R =
+            (Rx, Ry, Rz) given, (Rx, Ry, Rz[, C]) or (Rx Ry Rz[, C]).
+        pts: (P, 3) points (clamped onto the box [lo, hi], see trilinear_corners).
     Returns:
         vals: (P, C) (C = 1 for a grid without a channel axis), grid's dtype.
         cache: (idx, w, grid shape) for trilinear_backward.
     """
-    rows = as_rows(grid)
-    idx, w = trilinear_corners(pts, grid_resolution(len(rows)), lo, hi)
+    if R is None:
+        rows = as_rows(grid)
+        R = grid_resolution(len(rows))
+    else:
+        rows = grid.reshape(int(np.prod(axis_counts(R))), -1)
+    idx, w = trilinear_corners(pts, R, lo, hi)
     return gather(rows, idx, w), (idx, w, grid.shape)
 
 
 def trilinear_backward(dvals: np.ndarray, cache) -> np.ndarray:
     """dgrid[v] = sum_p w_{p,v} dvals_p.  dvals (P, C) -> dgrid with the grid's shape (dense)."""
     idx, w, shape = cache
-    n_rows = shape[0] ** 3 if len(shape) >= 3 else shape[0]
+    n_rows = int(np.prod(shape[:3])) if len(shape) >= 3 else shape[0]
     rows, sums = scatter_add(dvals, idx, w, n_rows)
     dgrid = np.zeros((n_rows, sums.shape[1]), dvals.dtype)
     dgrid[rows] = sums
@@ -200,19 +218,18 @@ def trilinear_backward(dvals: np.ndarray, cache) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- resampling (coarse to fine)
-def _resample_axis(grid: np.ndarray, axis: int, new_R: int) -> np.ndarray:
-    """Linear interpolation along one axis from R to new_R vertices over the same extent."""
+def _resample_axis(grid: np.ndarray, axis: int, u: np.ndarray) -> np.ndarray:
+    """Linear interpolation along one axis at the old grid coordinates u (n,) in [0, R - 1]."""
     R = grid.shape[axis]
-    u = np.arange(new_R) * ((R - 1) / (new_R - 1))                   # (new_R,) old coordinate
     i0 = np.minimum(u.astype(np.int64), R - 2)
     f = (u - i0).astype(grid.dtype)
     shape = [1] * grid.ndim
-    shape[axis] = new_R                                              # f broadcast along axis
+    shape[axis] = len(u)                                             # f broadcast along axis
     f = f.reshape(shape)
     return np.take(grid, i0, axis=axis) * (1 - f) + np.take(grid, i0 + 1, axis=axis) * f
 
 
-def resample(grid: np.ndarray, new_R: int, axes=(0, 1, 2)) -> np.ndarray:
+def resample(grid: np.ndarray, new_R, axes=(0, 1, 2)) -> np.ndarray:
     """The grid's trilinear interpolant sampled at the vertices of an new_R^3 grid.
 
     Trilinear interpolation is a tensor product of 1-D linear interpolations, so resampling is
@@ -226,15 +243,46 @@ def resample(grid: np.ndarray, new_R: int, axes=(0, 1, 2)) -> np.ndarray:
     planes (3, R, R, C) bilinearly.
 
     Args:
-        grid: (R, R, R) or (R, R, R, C).   new_R: vertices per side of the result (>= 2).
-        axes: the axes resampled (each of length R).
+        grid: (R, R, R) or (R, R, R, C) (or (Rx, Ry, Rz[, C])).
+        new_R: vertices per side of the result (>= 2), or one count per axis in `axes`.
+        axes: the axes resampled (each keeps its extent).
     Returns:
         (new_R, new_R, new_R[, C]), grid's dtype (new_R along `axes`).
     """
-    if new_R < 2:
+    counts = np.broadcast_to(np.asarray(new_R, np.int64), (len(axes),))
+    if counts.min() < 2:
         raise ValueError(f"voxels.resample: need new_R >= 2, got {new_R}")
-    for axis in axes:
-        grid = _resample_axis(grid, axis, new_R)
+    for axis, n in zip(axes, counts):
+        R = grid.shape[axis]
+        grid = _resample_axis(grid, axis, np.arange(n) * ((R - 1) / (n - 1)))  # old coordinate
+    return grid
+
+
+def resample_box(grid: np.ndarray, lo, hi, new_lo, new_hi, new_R) -> np.ndarray:
+    """The interpolant of a grid over [lo, hi] sampled at the vertices of a grid over a box
+    [new_lo, new_hi] inside it, new_R = (Rx', Ry', Rz') vertices.
+
+    New vertex i along axis a sits at x = new_lo_a + i (new_hi_a - new_lo_a) / (R'_a - 1), old
+    grid coordinate u = (x - lo_a) (R_a - 1) / (hi_a - lo_a) (clipped to the old box); the
+    same three 1-D passes as `resample`.  Exact (to rounding) when the new lattice contains
+    the old vertices inside the new box: new_lo, new_hi on old vertices and the old spacing a
+    multiple of the new one (a fitted box, numpynerf.train.boxfit).
+
+    Args:
+        grid: (Rx, Ry, Rz[, C]).   lo, hi, new_lo, new_hi: scalars or (3,).   new_R: (3,) ints.
+    Returns:
+        (Rx', Ry', Rz'[, C]), grid's dtype.
+    """
+    lo, hi, new_lo, new_hi = (np.broadcast_to(np.asarray(b, np.float64), (3,))
+                              for b in (lo, hi, new_lo, new_hi))
+    counts = axis_counts(new_R)
+    if counts.min() < 2:
+        raise ValueError(f"voxels.resample_box: need new_R >= 2, got {new_R}")
+    for a in range(3):
+        R = grid.shape[a]
+        x = new_lo[a] + np.arange(counts[a]) * ((new_hi[a] - new_lo[a]) / (counts[a] - 1))
+        u = np.clip((x - lo[a]) * ((R - 1) / (hi[a] - lo[a])), 0, R - 1)    # (R'_a,)
+        grid = _resample_axis(grid, a, u)
     return grid
 
 
@@ -261,34 +309,36 @@ def nested(R0: int, R1: int) -> bool:
 
 
 # ---------------------------------------------------------------- total variation
-def total_variation(rows: np.ndarray, R: int, grad: np.ndarray | None = None,
+def total_variation(rows: np.ndarray, R, grad: np.ndarray | None = None,
                     weight: float = 1.0, vertices: np.ndarray | None = None) -> float:
     """Total variation of a vertex grid (Plenoxels' squared form), and its gradient.
 
-        R_TV = 1/(R^3 C) sum_v sum_{a in x,y,z} sum_c (g[v + e_a, c] - g[v, c])^2
-    over the vertices v that have a neighbour v + e_a (no term past the last face); a mean
+        R_TV = 1/(V C) sum_v sum_{a in x,y,z} sum_c (g[v + e_a, c] - g[v, c])^2
+    over the V vertices v that have a neighbour v + e_a (no term past the last face); a mean
     over vertices and channels, so its weight does not depend on R or C.  With D_a(v) the
     forward difference g[v + e_a] - g[v], each term appears in the derivative of two vertices:
-        dR_TV/dg[v] = 2/(R^3 C) sum_a (D_a(v - e_a) - D_a(v))          (missing terms are 0).
+        dR_TV/dg[v] = 2/(V C) sum_a (D_a(v - e_a) - D_a(v))           (missing terms are 0).
     With `vertices` the sum runs over those v only (e.g. the rows a step touched: the
     regulariser then costs what the step costs, like Plenoxels' sparse TV); the gradient
     reaches v and its +x, +y, +z neighbours.
 
     Args:
-        rows: (R^3, C) grid values.   R: vertices per side.
-        grad: optional (R^3, C) array that weight * dR_TV/dg is *added* into.
+        rows: (V, C) grid values, V = R^3 (or Rx Ry Rz).
+        R: vertices per side, or (Rx, Ry, Rz).
+        grad: optional (V, C) array that weight * dR_TV/dg is *added* into.
         weight: the regulariser's weight.
         vertices: optional (S,) distinct flat vertex indices; None = every vertex.
     Returns:
         weight * R_TV (float).
     """
     scale = 1.0 / rows.size
+    n = tuple(int(r) for r in axis_counts(R))
     if vertices is None:
-        return _tv_dense(rows.reshape(R, R, R, -1), grad, weight * scale)
+        return _tv_dense(rows.reshape(n + (-1,)), grad, weight * scale)
     value = 0.0
-    coord = np.stack(np.unravel_index(vertices, (R, R, R)))          # (3, S)
-    for a, stride in enumerate((R * R, R, 1)):
-        v = vertices[coord[a] < R - 1]                               # has a +e_a neighbour
+    coord = np.stack(np.unravel_index(vertices, n))                  # (3, S)
+    for a, stride in enumerate((n[1] * n[2], n[2], 1)):
+        v = vertices[coord[a] < n[a] - 1]                            # has a +e_a neighbour
         d = rows[v + stride] - rows[v]                               # (S_a, C) D_a(v)
         value += float(np.sum(np.square(d, dtype=np.float64)))
         if grad is not None:
@@ -299,7 +349,7 @@ def total_variation(rows: np.ndarray, R: int, grad: np.ndarray | None = None,
 
 
 def _tv_dense(grid: np.ndarray, grad, coef: float) -> float:
-    """total_variation over every vertex, with slices instead of index arrays.  grid (R,R,R,C)."""
+    """total_variation over every vertex, with slices instead of index arrays.  grid (Rx,Ry,Rz,C)."""
     value = 0.0
     g = None if grad is None else grad.reshape(grid.shape)
     for a in range(3):
@@ -316,7 +366,7 @@ def _tv_dense(grid: np.ndarray, grad, coef: float) -> float:
 
 
 # ---------------------------------------------------------------- cells from vertices
-def box_max(grid: np.ndarray, n_cells: int) -> np.ndarray:
+def box_max(grid: np.ndarray, n_cells) -> np.ndarray:
     """Max of the trilinear interpolant over each cell of an n_cells^3 grid on the same box.
 
     A trilinear interpolant is bounded by its corner values on every voxel (the weights are
@@ -327,16 +377,17 @@ def box_max(grid: np.ndarray, n_cells: int) -> np.ndarray:
     over z, so one axis at a time, each a few shifted np.maximum passes.
 
     Args:
-        grid: (R, R, R) vertex values.   n_cells: cells per side.
+        grid: (Rx, Ry, Rz) vertex values (R^3 for a cube).
+        n_cells: cells per side, or one count per axis.
     Returns:
-        (n_cells, n_cells, n_cells), an upper bound of the interpolant in each cell.
+        (n_x, n_y, n_z) cells, an upper bound of the interpolant in each cell.
     """
-    R = grid.shape[0]
-    r = (R - 1) / n_cells
-    j = np.arange(n_cells)
-    first = np.clip(np.floor(j * r + 1e-9).astype(np.int64), 0, R - 1)    # (n_cells,)
-    last = np.clip(np.ceil((j + 1) * r - 1e-9).astype(np.int64), 0, R - 1)
-    for axis in range(3):
+    for axis, n in enumerate(axis_counts(n_cells)):
+        R = grid.shape[axis]
+        r = (R - 1) / n
+        j = np.arange(n)
+        first = np.clip(np.floor(j * r + 1e-9).astype(np.int64), 0, R - 1)    # (n,)
+        last = np.clip(np.ceil((j + 1) * r - 1e-9).astype(np.int64), 0, R - 1)
         out = np.take(grid, first, axis=axis)
         for k in range(1, int((last - first).max()) + 1):
             np.maximum(out, np.take(grid, np.minimum(first + k, last), axis=axis), out=out)

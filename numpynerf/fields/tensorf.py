@@ -253,7 +253,7 @@ class TensoRFField(Field):
             self.grads[key] = np.zeros_like(self.params[key])
         self.R = int(new_R)
 
-    def match_saved(self, params: dict) -> bool:
+    def match_saved(self, params: dict, extra: dict | None = None) -> bool:
         """Upsample to the saved lines' R (a checkpoint of a run that went coarse to fine)."""
         saved = params.get("density.lines")
         if saved is None or saved.shape[1] == self.R:

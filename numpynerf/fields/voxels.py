@@ -22,6 +22,12 @@ Backward.  softplus'(z) = s(z) = 1 / (1 + exp(-z)), so
 and both go back to their grids through the same 8 trilinear weights (voxels.scatter_add):
 one list of touched vertices, one bincount per channel over [draw, df].
 
+A box fitted to the scene.  The grids need not span the cube [-box, box]^3: `upsample(R, lo,
+hi)` moves them onto a smaller box [lo, hi] (snapped outward to the current lattice, inside the
+current box) with (Rx, Ry, Rz) vertices at the spacing of R vertices over the cube,
+h = 2 box / (R - 1), the same on every axis; the resampled grids hold the same function there
+(interp.resample_box, exact when nested).  numpynerf.train.boxfit finds the box.
+
 Sparse bookkeeping.  `touched` lists the vertices that received a gradient since the last
 zero_grad (from backward, and from regularize); zero_grad clears only those rows of the
 grids' gradients, and optim.SparseAdam updates only those rows: a step costs what it touches.
@@ -34,8 +40,8 @@ import numpy as np
 
 from numpynerf.fields.base import Field, FieldKind, FieldMemory
 from numpynerf.fields.color_heads import make_head
-from numpynerf.fields.interp import (box_max, gather, nested, resample, sum_rows, total_variation,
-                                     touched_rows, trilinear_corners)
+from numpynerf.fields.interp import (box_max, gather, nested, resample, resample_box, sum_rows,
+                                     total_variation, touched_rows, trilinear_corners)
 from numpynerf.nn.layers import sigmoid
 from numpynerf.nn.optim import SparseAdam
 from numpynerf.settings import setting
@@ -49,15 +55,33 @@ def density_shift(alpha_init: float, delta: float) -> float:
     return float(np.log(np.expm1(-np.log1p(-alpha_init) / delta)))
 
 
-def check_box(grid, box: float) -> None:
-    """ValueError unless an occupancy grid covers exactly the field's box [-box, box]^3."""
-    if not (np.isclose(grid.lo, -box) and np.isclose(grid.hi, box)):
+def check_box(grid, lo, hi=None) -> None:
+    """ValueError unless an occupancy grid covers exactly the field's box [lo, hi] (each a
+    scalar for a cube or (3,)); lo alone is b, the box [-b, b]^3."""
+    lo, hi = (-lo, lo) if hi is None else (lo, hi)
+    if not (np.allclose(grid.lo, lo) and np.allclose(grid.hi, hi)):
         raise ValueError(f"fill_occupancy: grid box [{grid.lo}, {grid.hi}] is not the "
-                         f"field's box [{-box}, {box}]")
+                         f"field's box [{lo}, {hi}]")
+
+
+def snap_box(lo, hi, grid_lo, h: float, shape) -> tuple:
+    """The box [lo, hi] grown outward to the lattice grid_lo + h i, i = 0 .. shape - 1.
+
+    Returns (first (3,) int, last (3,) int): the vertices i at or below lo, at or above hi,
+    clipped to the lattice.  A small tolerance keeps a bound already on a vertex there.
+    """
+    n = np.asarray(shape, np.int64)
+    first = np.floor((np.asarray(lo) - grid_lo) / h + 1e-6).astype(np.int64)
+    last = np.ceil((np.asarray(hi) - grid_lo) / h - 1e-6).astype(np.int64)
+    return np.clip(first, 0, n - 1), np.clip(last, 0, n - 1)
 
 
 class VoxelField(Field):
-    """Density grid 'density' (R, R, R) and colour grid 'color' (R, R, R, C) over [-box, box]^3.
+    """Density grid 'density' (Rx, Ry, Rz) and colour grid 'color' (Rx, Ry, Rz, C) over a box.
+
+    The box is [-box, box]^3 with R vertices per side until upsample(R, lo, hi) fits it to the
+    scene: then [lo, hi] with `shape` (Rx, Ry, Rz) vertices at the spacing h = 2 box / (R - 1).
+    `R` is always the stage's R (vertices per side of the cube at this spacing).
 
     Args:
         resolution: R vertices per side (voxel size h = 2 box / (R - 1)).
@@ -84,29 +108,54 @@ class VoxelField(Field):
         self.color_model, self.box, self.dtype = color, float(box), dtype
         self.tv_density, self.tv_color, self.tv_vertices = tv_density, tv_color, tv_vertices
         self.R = int(resolution)
+        self.shape = (self.R,) * 3
+        self.lo, self.hi = np.full(3, -self.box), np.full(3, self.box)     # (3,) the box
+        self.fitted = False
         h = 2 * self.box / (self.R - 1)
         self.shift = density_shift(alpha_init, h if delta is None else delta)
-        self.params = {"density": np.zeros((self.R,) * 3, dtype),
-                       "color": np.zeros((self.R,) * 3 + (self.head.channels,), dtype)}
+        self.params = {"density": np.zeros(self.shape, dtype),
+                       "color": np.zeros(self.shape + (self.head.channels,), dtype)}
         self.params.update({f"head.{k}": v for k, v in self.head.params.items()})
         self.grads = {k: np.zeros_like(v) for k, v in self.params.items() if k in self.sparse_keys}
         self.grads.update({f"head.{k}": v for k, v in self.head.grads.items()})
         self._new_masks()
 
     def _new_masks(self):
-        self._touched_mask = np.zeros(self.R ** 3, bool)    # rows with a gradient
-        self._work = np.zeros(self.R ** 3, bool)            # workspaces of voxels.touched_rows
-        self._number = np.empty(self.R ** 3, np.int64)
+        V = self.n_vertices
+        self._touched_mask = np.zeros(V, bool)              # rows with a gradient
+        self._work = np.zeros(V, bool)                      # workspaces of voxels.touched_rows
+        self._number = np.empty(V, np.int64)
         self._touched = None                                # flatnonzero(mask), when known
 
+    @property
+    def n_vertices(self) -> int:
+        """V = Rx Ry Rz."""
+        return int(np.prod(self.shape))
+
+    @property
+    def spacing(self) -> float:
+        """h = 2 box / (R - 1), the vertex spacing on every axis."""
+        return 2 * self.box / (self.R - 1)
+
+    @property
+    def bounds(self):
+        """The field's box for rays.clip_to_box: box for the cube, (lo, hi) float32 once fitted."""
+        return (self.lo.astype(np.float32), self.hi.astype(np.float32)) if self.fitted else self.box
+
     def _rows(self, tree: dict, key: str) -> np.ndarray:
-        """The (R^3, C) view of a grid in params or grads."""
-        return tree[key].reshape(self.R ** 3, -1)
+        """The (V, C) view of a grid in params or grads."""
+        return tree[key].reshape(self.n_vertices, -1)
+
+    def _corners(self, pts):
+        """trilinear_corners on this field's lattice (scalars for the cube: its exact numbers)."""
+        if self.fitted:
+            return trilinear_corners(pts, self.shape, self.lo, self.hi)
+        return trilinear_corners(pts, self.R, -self.box, self.box)
 
     # ------------------------------------------------------------ the field interface
     def forward(self, pts, dirs):
         """pts, dirs (P, 3) -> sigma (P,), rgb (P, 3), cache."""
-        idx, w = trilinear_corners(pts, self.R, -self.box, self.box)        # (8, P) each
+        idx, w = self._corners(pts)                                         # (8, P) each
         z = gather(self._rows(self.params, "density"), idx, w)[:, 0] + np.asarray(self.shift, self.dtype)
         sigma = np.logaddexp(0, z)                                          # softplus, (P,)
         f = gather(self._rows(self.params, "color"), idx, w)                # (P, C)
@@ -115,7 +164,7 @@ class VoxelField(Field):
 
     def density(self, pts):
         """sigma only: (P, 3) -> (P,)."""
-        idx, w = trilinear_corners(pts, self.R, -self.box, self.box)
+        idx, w = self._corners(pts)
         z = gather(self._rows(self.params, "density"), idx, w)[:, 0] + np.asarray(self.shift, self.dtype)
         return np.logaddexp(0, z)
 
@@ -126,7 +175,7 @@ class VoxelField(Field):
         dvals = np.empty((len(z), 1 + df.shape[1]), df.dtype)               # [draw, df]
         np.multiply(dsigma, sigmoid(z), out=dvals[:, 0])                    # softplus' = s
         dvals[:, 1:] = df
-        rows, compact = touched_rows(idx, self.R ** 3, self._work, self._number)
+        rows, compact = touched_rows(idx, self.n_vertices, self._work, self._number)
         sums = sum_rows(dvals, compact, w, len(rows))                       # (U, 1 + C)
         self._rows(self.grads, "density")[rows] += sums[:, :1]
         self._rows(self.grads, "color")[rows] += sums[:, 1:]
@@ -163,50 +212,88 @@ class VoxelField(Field):
         total = 0.0
         for key, tv in (("density", self.tv_density), ("color", self.tv_color)):
             if tv:
-                total += total_variation(self._rows(self.params, key), self.R,
+                total += total_variation(self._rows(self.params, key), self.shape,
                                          self._rows(self.grads, key), weight * tv, vertices)
         if vertices is None:
             self._touched_mask[:] = True
         else:
-            coord = np.unravel_index(vertices, (self.R,) * 3)
-            for a, stride in enumerate((self.R ** 2, self.R, 1)):
-                self._touched_mask[vertices[coord[a] < self.R - 1] + stride] = True
+            n = self.shape
+            coord = np.unravel_index(vertices, n)
+            for a, stride in enumerate((n[1] * n[2], n[2], 1)):
+                self._touched_mask[vertices[coord[a] < n[a] - 1] + stride] = True
         self._touched = None
         return total
 
-    def upsample(self, new_R: int) -> None:
-        """Resample both grids trilinearly to new_R vertices per side (coarse to fine).
+    def upsample(self, new_R: int, lo=None, hi=None) -> None:
+        """Resample both grids trilinearly to the spacing of new_R vertices per side (coarse
+        to fine); with lo, hi (3,), onto that box instead (fitted to the scene: snapped
+        outward to the current lattice, clipped to the current box).
 
-        The field is unchanged when interp.nested(R, new_R) (e.g. 33 -> 65); otherwise the
-        resampled grids only approximate it (32 -> 64 blurs every sharp surface).
-        Gradients start at zero.  An optimiser's state for the grids no longer fits: call
-        its reset(field.sparse_keys) (optim.SparseAdam), as DVGO restarts its optimiser.
+        The field is unchanged (inside the new box) when interp.nested(R, new_R) (e.g. 33 ->
+        65); otherwise the resampled grids only approximate it (32 -> 64 blurs every sharp
+        surface).  Gradients start at zero.  An optimiser's state for the grids no longer
+        fits: call its reset(field.sparse_keys) (optim.SparseAdam), as DVGO restarts its
+        optimiser.
         """
+        new_R = int(new_R)
+        if lo is None and not self.fitted:
+            for key in self.sparse_keys:
+                self.params[key] = resample(self.params[key], new_R).astype(self.dtype)
+        else:
+            old_lo, old_hi = self.lo, self.hi
+            if lo is not None:
+                first, last = snap_box(lo, hi, old_lo, self.spacing, self.shape)
+                self.lo, self.hi = old_lo + first * self.spacing, old_lo + last * self.spacing
+                self.fitted = True
+            h = 2 * self.box / (new_R - 1)
+            shape = tuple(int(n) for n in np.round((self.hi - self.lo) / h).astype(int) + 1)
+            self.hi = self.lo + h * (np.array(shape) - 1)       # whole voxels of spacing h
+            for key in self.sparse_keys:
+                self.params[key] = resample_box(self.params[key], old_lo, old_hi, self.lo,
+                                                self.hi, shape).astype(self.dtype)
         for key in self.sparse_keys:
-            self.params[key] = resample(self.params[key], int(new_R)).astype(self.dtype)
             self.grads[key] = np.zeros_like(self.params[key])
-        self.R = int(new_R)
+        self.R, self.shape = new_R, self.params["density"].shape
         self._new_masks()
 
-    def match_saved(self, params: dict) -> bool:
-        """Upsample to the saved grids' R (a checkpoint of a run that went coarse to fine)."""
+    def state(self) -> dict:
+        """Extra arrays a checkpoint keeps beside params: the fitted box as 'voxels/lattice'
+        = [lo (3), hi (3), R] (nothing for the cube)."""
+        if not self.fitted:
+            return {}
+        return {"voxels/lattice": np.concatenate([self.lo, self.hi, [self.R]])}
+
+    def match_saved(self, params: dict, extra: dict | None = None) -> bool:
+        """Take the saved grids' lattice: a fitted box (extra 'voxels/lattice') or the saved R
+        of a run that went coarse to fine over the cube.  The grids are zeros until copied."""
         saved = params.get("density")
-        if saved is None or saved.shape[0] == self.R:
+        lattice = (extra or {}).get("voxels/lattice")
+        if saved is None or (lattice is None and saved.shape == self.shape):
             return False
-        self.upsample(saved.shape[0])
+        if lattice is None:
+            self.upsample(saved.shape[0])
+            return True
+        self.lo, self.hi, self.R = np.array(lattice[:3]), np.array(lattice[3:6]), int(lattice[6])
+        self.fitted, self.shape = True, tuple(saved.shape)
+        self.params["density"] = np.zeros(self.shape, self.dtype)
+        self.params["color"] = np.zeros(self.shape + (self.head.channels,), self.dtype)
+        for key in self.sparse_keys:
+            self.grads[key] = np.zeros_like(self.params[key])
+        self._new_masks()
         return True
 
     # ------------------------------------------------------------ free pruning
-    def cell_density(self, n_cells: int) -> np.ndarray:
-        """An upper bound of sigma in each cell of an n_cells^3 grid on the box.
+    def cell_density(self, n_cells) -> np.ndarray:
+        """An upper bound of sigma in each cell of an n_cells^3 (or (n_x, n_y, n_z)) grid on
+        the field's box.
 
         softplus is increasing, so the max of sigma = softplus(max raw + shift), and the max of
-        the interpolated raw is bounded by voxels.box_max.  Returns (n_cells,)*3.
+        the interpolated raw is bounded by voxels.box_max.  Returns (n_x, n_y, n_z).
         """
         return np.logaddexp(0, box_max(self.params["density"], n_cells) + np.asarray(self.shift, self.dtype))
 
-    def occupied_cells(self, n_cells: int, threshold: float, delta: float) -> np.ndarray:
-        """(n_cells,)*3 bool: cells where a delta-long sample could be more opaque than
+    def occupied_cells(self, n_cells, threshold: float, delta: float) -> np.ndarray:
+        """(n_x, n_y, n_z) bool: cells where a delta-long sample could be more opaque than
         threshold, 1 - exp(-sigma_max delta) > threshold.  No point is queried."""
         return -np.expm1(-self.cell_density(n_cells) * delta) > threshold
 
@@ -219,8 +306,8 @@ class VoxelField(Field):
         transparent, the cells above the mean stay occupied instead of the grid going empty).
         The grid must cover this field's box.
         """
-        check_box(grid, self.box)
-        grid.fill(self.cell_density(grid.R))
+        check_box(grid, *((self.lo, self.hi) if self.fitted else (-self.box, self.box)))
+        grid.fill(self.cell_density(grid.shape))
 
     def update_occupancy(self, grid, rng=None, fraction: float = 1.0) -> None:
         """fields.Field's hook: free pruning, every cell from the density grid at once (no
@@ -238,6 +325,11 @@ class VoxelSettings:
                                   "not seconds: a resumed run repeats them exactly); nested "
                                   "sizes, R' - 1 a multiple of R - 1, keep the function")
     voxel_color: str = setting("rgb", "colour model of the voxels", choices=("rgb", "sh", "mlp"))
+    fit_box: str = setting("off", "at the first upsampling, move the grids onto the box of the "
+                           "occupied cells (padded by 2 coarse voxels), the occupancy grid and "
+                           "the rays with them, and set the last stage's spacing from the "
+                           "image's pixel footprint (numpynerf.train.boxfit); the voxels preset "
+                           "turns it on", choices=("on", "off"))
     voxel_alpha_init: float = setting(1e-4, "opacity of a voxel-long sample at the start",
                                       "open_unit_float")
     tv_density: float = setting(0.0, "weight of the density grid's total variation",
@@ -290,7 +382,10 @@ def _stage_samples(field, s: VoxelSettings, n_samples: int) -> int:
 
 def voxel_memory(s: VoxelSettings) -> FieldMemory:
     """The bytes of the grids at the last stage of the schedule, V = R^3 vertices of P = 1 + C
-    float32 channels (density and C colour channels; the head's few parameters besides):
+    float32 channels (density and C colour channels; the head's few parameters besides).
+    A box fitted to the scene (fit_box) holds fewer vertices at the same spacing: R^3, the
+    whole cube, is an upper bound for it (the schedule's last R is the image's, set before
+    the estimate is made):
         params   4 V P
         training 4 V (7 P + 4) + 11 V: parameters and gradients (2 P), SparseAdam's blocks
                  [m | v | t] (2 P + 2), the guard's copy of both (3 P + 2); the touched mask,
@@ -318,7 +413,8 @@ KIND = FieldKind(
                                           tv_color=s.tv_color, seed=seed),
     optimizer=lambda field, lr, s: SparseAdam(field, lr=lr, dense_lr=s.head_lr),
     arch_keys=("field", "voxel_schedule", "voxel_color", "box", "occupancy"),
-    banner=lambda s: f"voxels {s.voxel_schedule} ({s.voxel_color})",
+    banner=lambda s: f"voxels {s.voxel_schedule} ({s.voxel_color}"
+                     + (", box fitted to the scene" if s.fit_box == "on" else "") + ")",
     advice={"dead": "a higher --voxel-alpha-init (a start this transparent gets almost no "
                     "density gradient) or a higher --lr",
             "fog": "a lower --voxel-alpha-init or a lower --lr",

@@ -14,43 +14,87 @@ instead of the whole grid going empty (which would stop all gradients: nothing r
 Samples in empty cells, or outside the box, are dropped before the MLP and given sigma = 0.
 Volume rendering of the remaining samples is then exact: a dropped sample contributes
 w_i = T_i (1 - exp(0)) = 0 and leaves T unchanged.
+
+The box may be any axis-aligned box, lo, hi (3,) with (Rx, Ry, Rz) cells (a box fitted to the
+scene, numpynerf.train.boxfit); `occupied_box` gives the box of the occupied cells.
 """
 from __future__ import annotations
 
 import numpy as np
 
 
+def _bound(b):
+    """A box corner: a float where every axis agrees (a cube), else a (3,) float64 array."""
+    b = np.broadcast_to(np.asarray(b, np.float64), (3,))
+    return float(b[0]) if np.all(b == b[0]) else np.array(b)
+
+
+def occupied_box(occupied: np.ndarray, lo, hi):
+    """The smallest box of whole cells holding every occupied cell, or None when none is.
+
+    Cell j along axis a spans [lo_a + j c_a, lo_a + (j + 1) c_a], c_a = (hi_a - lo_a) / n_a.
+    Args:
+        occupied: (n_x, n_y, n_z) bool.   lo, hi: scalars or (3,), the cells' box.
+    Returns:
+        (box_lo, box_hi): (3,) float64 each, or None.
+    """
+    if not occupied.any():
+        return None
+    lo, hi = (np.broadcast_to(np.asarray(b, np.float64), (3,)) for b in (lo, hi))
+    cell = (hi - lo) / np.array(occupied.shape)                     # (3,)
+    first, last = np.empty(3, np.int64), np.empty(3, np.int64)
+    for a in range(3):
+        along = np.flatnonzero(occupied.any(axis=tuple(b for b in range(3) if b != a)))
+        first[a], last[a] = along[0], along[-1]
+    return lo + first * cell, lo + (last + 1) * cell
+
+
 class OccupancyGrid:
-    """A boolean R^3 grid over [lo, hi]^3 with a running density estimate per cell.
+    """A boolean grid of R^3 cells over [lo, hi]^3 with a running density estimate per cell.
 
     Args:
-        resolution: R cells per side.
-        lo, hi: the box (scalars: a cube).
+        resolution: R cells per side, or (Rx, Ry, Rz).
+        lo, hi: the box: scalars (a cube) or (3,) per axis.
         delta: sample length used for the opacity test (e.g. the training sample spacing).
         threshold: a cell is occupied when 1 - exp(-sigma_cell * delta) > threshold.
         decay: per-update decay of the running estimate.
         adaptive: lower the threshold to the mean cell density when that is smaller.
+    `shape` is always (Rx, Ry, Rz); `R` is the int R for a cube of cells, else that shape.
     """
 
     def __init__(self, resolution=64, lo=-1.5, hi=1.5, delta=0.05, threshold=0.01, decay=0.95,
                  adaptive=True):
-        self.R, self.lo, self.hi = int(resolution), float(lo), float(hi)
+        self.shape = tuple(int(r) for r in np.broadcast_to(np.asarray(resolution), (3,)))
+        self.R = self.shape[0] if len(set(self.shape)) == 1 else self.shape
+        self.lo, self.hi = _bound(lo), _bound(hi)
         self.delta, self.threshold, self.decay = float(delta), float(threshold), float(decay)
         self.adaptive = bool(adaptive)
-        self.density = np.zeros((self.R,) * 3, np.float32)             # (R, R, R)
-        self.occupied = np.ones((self.R,) * 3, bool)                   # all occupied until updated
+        self.density = np.zeros(self.shape, np.float32)                 # (Rx, Ry, Rz)
+        self.occupied = np.ones(self.shape, bool)                       # all occupied until updated
         self.updates = 0
 
     @property
-    def cell_size(self) -> float:
-        return (self.hi - self.lo) / self.R
+    def cell_size(self):
+        """(hi - lo) / R: a float for a cube, else (3,)."""
+        return (self.hi - self.lo) / (self.R if isinstance(self.R, int) else np.array(self.R))
+
+    @property
+    def box(self):
+        """The box for rays.clip_to_box: b for [-b, b]^3, else the pair (lo (3,), hi (3,))."""
+        if isinstance(self.lo, float) and isinstance(self.hi, float) and self.lo == -self.hi:
+            return self.hi
+        return tuple(np.broadcast_to(b, (3,)).astype(np.float32) for b in (self.lo, self.hi))
 
     def cell_index(self, pts):
         """Flat cell index of each point, and whether it is inside the box.  pts (P, 3)."""
-        ijk = np.floor((pts - self.lo) / self.cell_size).astype(np.int64)   # (P, 3)
-        inside = np.all((ijk >= 0) & (ijk < self.R), axis=1)
-        np.clip(ijk, 0, self.R - 1, out=ijk)
-        return (ijk[:, 0] * self.R + ijk[:, 1]) * self.R + ijk[:, 2], inside
+        lo, cell = self.lo, self.cell_size
+        if not isinstance(cell, float):                      # per-axis, in pts' dtype as query_rays
+            lo, cell = (np.broadcast_to(b, (3,)).astype(pts.dtype) for b in (lo, cell))
+        ijk = np.floor((pts - lo) / cell).astype(np.int64)                 # (P, 3)
+        n = np.array(self.shape)
+        inside = np.all((ijk >= 0) & (ijk < n), axis=1)
+        np.clip(ijk, 0, n - 1, out=ijk)
+        return (ijk[:, 0] * n[1] + ijk[:, 1]) * n[2] + ijk[:, 2], inside
 
     def query(self, pts) -> np.ndarray:
         """True for points inside the box and in an occupied cell.  pts (P, 3) -> (P,) bool."""
@@ -62,21 +106,24 @@ class OccupancyGrid:
         points are never formed (the same arithmetic per coordinate, so the same answer).
         rays_o, rays_d: (n, 3).  Returns (n, S) bool."""
         flat, inside = None, None
+        lo, cell = ([float(v) for v in np.broadcast_to(b, (3,))]        # Python floats: the
+                    for b in (self.lo, self.cell_size))                 # arithmetic stays float32
         for axis in range(3):
             x = t * rays_d[:, axis, None]                               # (n, S) x_a = o_a + t d_a
             x += rays_o[:, axis, None]
-            x -= self.lo
-            x /= self.cell_size
+            x -= lo[axis]
+            x /= cell[axis]
             i = np.floor(x, out=x).astype(np.int32)                     # cell index along axis
-            ok = (i >= 0) & (i < self.R)
-            np.clip(i, 0, self.R - 1, out=i)
-            flat = i if flat is None else flat * self.R + i
+            R = self.shape[axis]
+            ok = (i >= 0) & (i < R)
+            np.clip(i, 0, R - 1, out=i)
+            flat = i if flat is None else flat * R + i
             inside = ok if inside is None else inside & ok
         return inside & self.occupied.ravel()[flat]
 
     def cell_centres_jittered(self, cells, rng):
         """One uniform random point inside each given flat cell index.  Returns (C, 3)."""
-        ijk = np.stack(np.unravel_index(cells, (self.R,) * 3), axis=1)    # (C, 3)
+        ijk = np.stack(np.unravel_index(cells, self.shape), axis=1)      # (C, 3)
         u = rng.random((len(cells), 3))
         return (self.lo + (ijk + u) * self.cell_size).astype(np.float32)
 
@@ -85,7 +132,7 @@ class OccupancyGrid:
 
         density_fn: pts (P, 3) float32 -> sigma (P,), e.g. NeRFMLP.density.
         """
-        n_cells = self.R ** 3
+        n_cells = self.density.size
         if self.updates == 0 or fraction >= 1:
             cells = np.arange(n_cells)
         else:
@@ -98,7 +145,7 @@ class OccupancyGrid:
         self._mark_occupied()
 
     def fill(self, density: np.ndarray) -> None:
-        """Refresh every cell at once from a density per cell (R, R, R), e.g. a grid field's
+        """Refresh every cell at once from a density per cell (Rx, Ry, Rz), e.g. a grid field's
         upper bound of sigma in each cell (free pruning: no point queried, no RNG drawn).
         The cells are then marked as update does; one call is one refresh (updates + 1)."""
         self.density[...] = density
@@ -116,18 +163,33 @@ class OccupancyGrid:
     def occupied_fraction(self) -> float:
         return float(self.occupied.mean())
 
+    def occupied_box(self):
+        """occupied_box of this grid's occupied cells: (lo (3,), hi (3,)), or None."""
+        return occupied_box(self.occupied, self.lo, self.hi)
+
     def state(self) -> dict:
-        """Arrays for a checkpoint."""
-        return {"occupancy/density": self.density, "occupancy/occupied": self.occupied,
-                "occupancy/updates": np.array(self.updates),
-                "occupancy/settings": np.array([self.R, self.lo, self.hi, self.delta,
-                                                self.threshold, self.decay, self.adaptive])}
+        """Arrays for a checkpoint ('occupancy/box' only for a box that is not a cube)."""
+        lo0, hi0 = (float(np.ravel(b)[0]) for b in (self.lo, self.hi))
+        state = {"occupancy/density": self.density, "occupancy/occupied": self.occupied,
+                 "occupancy/updates": np.array(self.updates),
+                 "occupancy/settings": np.array([self.shape[0], lo0, hi0, self.delta,
+                                                 self.threshold, self.decay, self.adaptive])}
+        if not isinstance(self.R, int) or not isinstance(self.lo, float) \
+                or not isinstance(self.hi, float):
+            state["occupancy/box"] = np.concatenate([self.shape, np.broadcast_to(self.lo, (3,)),
+                                                     np.broadcast_to(self.hi, (3,))])
+        return state
 
     @classmethod
     def from_state(cls, state: dict) -> "OccupancyGrid":
         settings = state["occupancy/settings"]
         R, lo, hi, delta, threshold, decay, adaptive = settings
-        grid = cls(int(R), lo, hi, delta, threshold, decay, bool(adaptive))
+        if "occupancy/box" in state:
+            box = state["occupancy/box"]                                 # (9,) shape, lo, hi
+            R, lo, hi = box[:3].astype(np.int64), box[3:6], box[6:9]
+        else:
+            R = int(R)
+        grid = cls(R, lo, hi, delta, threshold, decay, bool(adaptive))
         grid.density[...] = state["occupancy/density"]
         grid.occupied[...] = state["occupancy/occupied"]
         grid.updates = int(state["occupancy/updates"])

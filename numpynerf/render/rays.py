@@ -242,7 +242,8 @@ def ray_box_interval(rays_o, rays_d, lo, hi):
 
 
 def clip_to_box(rays_o, rays_d, near, far, box=None):
-    """Per-ray [near, far], intersected with the box [-box, box]^3 when box is given.
+    """Per-ray [near, far], intersected with the box [-box, box]^3 when box is given (a pair
+    (lo, hi) of (3,) arrays: the box [lo, hi], e.g. one fitted to the scene).
 
     near, far: scalars or (N,).  Returns near, far: (N,) float32; far <= near marks a ray
     that misses the box.
@@ -251,7 +252,8 @@ def clip_to_box(rays_o, rays_d, near, far, box=None):
     lo = np.array(np.broadcast_to(np.asarray(near, np.float32), (n,)))
     hi = np.array(np.broadcast_to(np.asarray(far, np.float32), (n,)))
     if box is not None:
-        t_in, t_out = ray_box_interval(rays_o, rays_d, -box, box)
+        t_in, t_out = ray_box_interval(rays_o, rays_d, *(box if isinstance(box, tuple)
+                                                         else (-box, box)))
         np.maximum(lo, t_in, out=lo)
         np.minimum(hi, t_out, out=hi)
     return lo, hi

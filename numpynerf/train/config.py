@@ -209,6 +209,7 @@ PRESETS = {
     # (a grid keeps no activations that would fall out of the cache).  A checkpoint every 2000
     # steps (~90 s): at 129^3 one is ~350 MB, every 200 steps doubled a run's wall time.
     "voxels": dict(field="voxels", voxel_color="sh", voxel_schedule="33:0,65:800,129:2000",
+                   fit_box="on",
                    voxel_alpha_init=1e-2, lr=0.1, lr_final=None, schedule="constant",
                    acc_entropy=0.01,
                    weight_threshold=1e-4, samples=192, rays=8192, points_per_step=12288,

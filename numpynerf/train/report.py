@@ -15,6 +15,7 @@ import numpy as np
 from numpynerf.eval import figures
 from numpynerf.render.pipeline import ray_samples
 from numpynerf.render.views import depth_to_image
+from numpynerf.train.boxfit import box_summary
 
 RESULT_KEYS = ("final_val_psnr", "final_val_ssim", "final_val_psnr_pooled", "iterations",
                "train_s", "sec_per_iter", "effective_samples_per_ray", "params")
@@ -47,7 +48,8 @@ def run_metrics(trainer, preset: str | None = None) -> dict:
             "final_val_psnr_pooled": round(scores["pooled_psnr"], 4), "val_scores": scores,
             "iterations": trainer.iteration, "train_s": round(trainer.train_s, 2),
             "sec_per_iter": round(trainer.train_s / max(trainer.iteration, 1), 4),
-            "effective_samples_per_ray": round(trainer.samples_per_ray, 2)}
+            "effective_samples_per_ray": round(trainer.samples_per_ray, 2),
+            "box_fit": box_summary(trainer.field)}
 
 
 def sizes(out) -> dict:
@@ -63,7 +65,8 @@ def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
     cfg = trainer.cfg
     values = {k: metrics[k] for k in RESULT_KEYS + SIZE_KEYS if k in metrics} | {
         "preset": metrics["preset"], "field": cfg.field, "resolution": cfg.resolution,
-        "minutes": cfg.run.minutes, "data": trainer.scene["origin"]}
+        "minutes": cfg.run.minutes, "data": trainer.scene["origin"]} | (
+        {"box_fit": metrics["box_fit"]} if metrics.get("box_fit") else {})
     figures.save_result(path, values, np.concatenate([snapshots[-1][1],
                                                       trainer.scene["images_val"][0]], axis=1))
 

@@ -19,6 +19,7 @@ import sys
 import numpy as np
 
 from numpynerf.render.occupancy import OccupancyGrid
+from numpynerf.train.boxfit import fit_schedule
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
 from numpynerf.train.config import NeRFConfig
 
@@ -46,7 +47,8 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
     """The scene rules: the data's own scene box (an npz key scene_box) and ray bounds (an
     LLFF capture's near, far) replace the configuration's, unless that setting is in `given`
     (the settings the user gave).  Returns (cfg, one line to tell the user, or None); the
-    line is None when nothing changed (the synthetic scene's 2, 6 are the defaults)."""
+    line is None when nothing changed (the synthetic scene's 2, 6 are the defaults).  A voxel
+    field fitting its box takes its finest spacing from the image (boxfit.fit_schedule)."""
     said = []
     if "box" not in given and "box" in scene:
         cfg = cfg.replace(box=float(scene["box"]))
@@ -56,23 +58,31 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
         cfg = cfg.replace(**bounds)
         said.append(f"ray bounds: near {cfg.near:.4g}, far {cfg.far:.4g} (the data's; "
                     "--near / --far override)")
+    cfg, spacing = fit_schedule(cfg, scene, given)
+    said += [spacing] if spacing else []
     return cfg, "; ".join(said) or None
 
 
-def clip_box(cfg: NeRFConfig, occupancy) -> float | None:
-    """Rays are clipped to [-box, box]^3 when an occupancy grid covers that box, or when the
-    field exists only inside it (cfg.kind.bounded: a voxel grid has no value outside)."""
-    return cfg.box if occupancy is not None or cfg.kind.bounded else None
+def clip_box(cfg: NeRFConfig, occupancy, field=None):
+    """The box rays are clipped to: the occupancy grid's (the field's box: [-box, box]^3, or
+    the box fitted to the scene as a pair (lo, hi)), else the field's when it exists only
+    inside its box (cfg.kind.bounded: a voxel grid has no value outside), else None."""
+    if occupancy is not None:
+        return occupancy.box
+    if cfg.kind.bounded:
+        return getattr(field, "bounds", cfg.box)
+    return None
 
 
 def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None, K=None,
-                  dist=None) -> dict:
+                  dist=None, field=None) -> dict:
     """Keyword arguments of views.render_view for a run with settings cfg: the samples
     training keeps are the samples a view keeps (the occupancy grid, the faint-sample drop).
-    K, dist: the scene's own intrinsics and lens distortion, when it has them."""
+    K, dist: the scene's own intrinsics and lens distortion, when it has them.  field: the
+    field rendered, whose box bounds the rays (clip_box) when there is no occupancy grid."""
     return dict(H=H, W=W, focal=focal, near=cfg.near, far=cfg.far, n_samples=cfg.samples,
                 background=background_of(cfg), chunk=cfg.chunk, occupancy=occupancy,
-                box=clip_box(cfg, occupancy), importance=cfg.importance,
+                box=clip_box(cfg, occupancy, field), importance=cfg.importance,
                 weight_threshold=cfg.weight_threshold, K=K, dist=dist)
 
 
@@ -89,7 +99,7 @@ def load_run_state(ckpt: dict, field):
     load_field_checkpoint).  Raises CheckpointError naming the file and what is wrong.
     """
     where = ckpt["path"]
-    field.match_saved(ckpt["params"])                    # e.g. a grid that grew while training
+    field.match_saved(ckpt["params"], ckpt["extra"])     # a grid that grew, or a fitted box
     for name, p in field.params.items():
         saved = ckpt["params"].get(name)
         if saved is None:

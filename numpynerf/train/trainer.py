@@ -29,6 +29,7 @@ from numpynerf.render.cameras import intrinsics
 from numpynerf.render.pipeline import FIELD_POINTS, render_batch, render_batch_backward
 from numpynerf.render.rays import RaysData
 from numpynerf.render.views import render_view
+from numpynerf.train.boxfit import box_line, fitting, follow_box, scene_bounds
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from numpynerf.train.config import NeRFConfig, data_fingerprint
 from numpynerf.train.nan_guard import NonFiniteGuard
@@ -69,6 +70,7 @@ class Trainer:
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
         self.last_accs = None         # opacity (n, H, W) of every view of the last evaluate()
         self.last_metrics = None      # evaluate.render_and_score's dict of the last evaluate()
+        self.notes = []               # lines for the user from inside training (the box fit)
 
     def divergence_advice(self, lr: float) -> str:
         return self.cfg.kind.advise("diverge", lr, self.cfg.model)
@@ -91,7 +93,7 @@ class Trainer:
     @property
     def box(self):
         """The box rays are clipped to, or None (runs.clip_box)."""
-        return clip_box(self.cfg, self.occupancy)
+        return clip_box(self.cfg, self.occupancy, self.field)
 
     @property
     def warming_up(self) -> bool:
@@ -171,12 +173,23 @@ class Trainer:
             self.field.update_occupancy(self.occupancy, self.rng, cfg.occupancy_fraction)
 
     def maybe_upsample(self):
-        """Coarse to fine (a staged field): the grids go to the next stage's R at its step."""
-        later = [r for r, at in self.cfg.kind.stages(self.cfg.model)
-                 if r > self.field.R and at <= self.iteration]
-        if later:
-            self.field.upsample(later[-1])
-            self.after_resize()
+        """Coarse to fine (a staged field): the grids go to the next stage's R at its step;
+        leaving the first stage, a field that fits its box (boxfit) moves onto the scene's."""
+        stages = self.cfg.kind.stages(self.cfg.model)
+        later = [r for r, at in stages if r > self.field.R and at <= self.iteration]
+        if not later:
+            return
+        bounds = None
+        if fitting(self.cfg) and not self.field.fitted and self.field.R == stages[0][0]:
+            bounds = scene_bounds(self.field, self.occupancy, self.cfg)
+            if bounds is None:
+                self.notes.append("box not fitted: no occupied cell after the first stage")
+        self.field.upsample(later[-1], *(bounds or ()))
+        if bounds is not None:
+            if self.occupancy is not None:
+                self.occupancy = follow_box(self.occupancy, self.field)
+            self.notes.append(box_line(self.field, stages[-1][0]))
+        self.after_resize()
 
     def after_resize(self):
         """The optimiser and the guard start afresh for the resized arrays, those whose shape
@@ -189,7 +202,7 @@ class Trainer:
     def view_settings(self) -> dict:
         """Keyword arguments of views.render_view for this run's views (H, W, focal, ...)."""
         return view_settings(self.cfg, self.H, self.W, self.focal, self.occupancy, self.K,
-                             self.dist)
+                             self.dist, self.field)
 
     def render_view(self, c2w):
         """rgb (H, W, 3), depth (H, W), acc (H, W) of the camera c2w."""
@@ -239,7 +252,7 @@ class Trainer:
                 "curve": self.curve, "points_seen": self.points_seen,
                 "rays_seen": self.rays_seen, "last_spr": self.last_spr,
                 "fingerprint": {"config": self.cfg.fingerprint(), "data": self.data_fp}}
-        extra = self.occupancy.state() if self.occupancy is not None else None
+        extra = (self.occupancy.state() if self.occupancy is not None else {}) | self.field.state()
         save_checkpoint(path, self.field.params, self.opt.state_dict() if optimizer else {}, meta,
                         extra, keep_previous=optimizer)
 
@@ -253,7 +266,7 @@ class Trainer:
                 f"{ckpt['path']}: made with another configuration or data set "
                 f"(checkpoint config {fp.get('config')} data {fp.get('data')}; "
                 f"this run config {mine['config']} data {mine['data']})")
-        if self.field.match_saved(ckpt["params"]):           # the run had upsampled
+        if self.field.match_saved(ckpt["params"], ckpt["extra"]):   # upsampled, fitted its box
             self.after_resize()
         self.occupancy = load_run_state(ckpt, self.field)
         self.opt.load_state_dict(ckpt["adam"])
