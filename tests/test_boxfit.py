@@ -64,6 +64,15 @@ def fitted_field(shape_lo, shape_hi, R=5, new_R=9, seed=0):
     return field
 
 
+def field_loss(field, pts, dirs, a, b, backward=False) -> float:
+    """L = sum a sigma + sum b rgb; with backward, dL/dparams into field.grads (cleared first)."""
+    sigma, rgb, cache = field.forward(pts, dirs)
+    if backward:
+        field.zero_grad()
+        field.backward(a, b, cache)
+    return float(np.sum(a * sigma) + np.sum(b * rgb))
+
+
 def test_grad_of_a_field_on_an_anisotropic_box_against_finite_differences():
     field = fitted_field([-0.6, -1.4, 0.1], [0.7, 0.2, 0.5])
     assert len(set(field.shape)) == 3 and field.fitted              # three different counts
@@ -72,20 +81,17 @@ def test_grad_of_a_field_on_an_anisotropic_box_against_finite_differences():
     dirs = rng.standard_normal((30, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     a, b = rng.standard_normal(30), rng.standard_normal((30, 3))
-    sigma, rgb, cache = field.forward(pts, dirs)
-    field.zero_grad()
-    field.backward(a, b, cache)
+    field_loss(field, pts, dirs, a, b, backward=True)
     grads = {k: g.copy() for k, g in field.grads.items()}
-
-    def loss():
-        sigma, rgb, _ = field.forward(pts, dirs)
-        return float(np.sum(a * sigma) + np.sum(b * rgb))
-    result = check_params(loss, field.params, grads, full=False, n_random=6)
-    assert result, result.failures[:3]
-    assert result.max_rel_error < 1e-6
+    result = check_params(lambda: field_loss(field, pts, dirs, a, b), field.params, grads,
+                          full=False, n_random=6)
+    assert result and result.max_rel_error < 1e-6, result.failures[:3]
     rows = field.params["density"].reshape(-1, 1)                   # TV on the anisotropic grid
     tv_grad = np.zeros_like(rows)
     total_variation(rows, field.shape, tv_grad)
+    result = check_params(lambda: total_variation(rows, field.shape), {"density": rows},
+                          {"density": tv_grad}, full=False, n_random=4)
+    assert result and result.max_rel_error < 1e-6, result.failures[:3]
     direct = sum(np.sum(np.diff(field.params["density"], axis=k) ** 2) for k in range(3))
     assert total_variation(rows, field.shape) == pytest.approx(direct / rows.size, rel=1e-12)
 

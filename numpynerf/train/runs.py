@@ -48,7 +48,8 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
     LLFF capture's near, far) replace the configuration's, unless that setting is in `given`
     (the settings the user gave).  Returns (cfg, one line to tell the user, or None); the
     line is None when nothing changed (the synthetic scene's 2, 6 are the defaults).  A voxel
-    field fitting its box takes its finest spacing from the image (boxfit.fit_schedule)."""
+    field fitting its box takes its finest spacing from the image (boxfit.fit_schedule),
+    which the line states whether or not it changed the schedule."""
     said = []
     if "box" not in given and "box" in scene:
         cfg = cfg.replace(box=float(scene["box"]))
