@@ -76,8 +76,8 @@ NERF_CONFIGS = {
     "grid w256": ("cpu", dict(width=256, color_width=128, lr=1e-3, lr_final=3e-4)),
     "grid w128, 200 px": ("cpu", dict(resolution=200)),
     "voxels preset": ("voxels", {}),
-    **{f"voxels {R}^3 {color}": ("voxels", dict(voxel_color=color, final_R=R))
-       for R in (65, 97, 129) for color in ("rgb", "sh")},
+    **{f"voxels {R}^3 {color}": ("voxels", dict(voxel_color=color, final_R=R, fit_box="off"))
+       for R in (65, 97, 129) for color in ("rgb", "sh")},           # the whole cube at R^3
 }
 TORCH_CONFIG = "dense w128, 32 samples"             # drawn again as "PyTorch ..." if importable
 CAPACITY = ["grid w64", "grid w128 (cpu preset)", "grid w256"]

@@ -18,11 +18,11 @@ def test_budget_schedule_scales_the_stages_with_the_budget_and_ends_at_final_R()
     assert sva.budget_schedule(97, 30) == "33:0,97:90"               # 97 is not nested in 65
     preset = sva.nerf_config("voxels preset", 45)
     for name, (_, overrides) in sva.NERF_CONFIGS.items():
-        if "final_R" in overrides:                       # the sweep: only R and colour differ
+        if "final_R" in overrides:           # the sweep: only R and colour differ, on the cube
             cfg = sva.nerf_config(name, 45)
             assert voxel_stages(cfg.model)[-1][0] == overrides["final_R"]
             assert cfg.replace(voxel_schedule=preset.model.voxel_schedule) == \
-                preset.replace(voxel_color=overrides["voxel_color"])
+                preset.replace(voxel_color=overrides["voxel_color"], fit_box="off")
 
 def test_quick_run_reports_voxels_beside_the_mlp(tmp_path, monkeypatch):
     scene = training_scene(n_train=4, n_val=2, n_test=1, H=12, W=12, n_samples=16)
