@@ -213,6 +213,8 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
             viewer.refresh_layers()
 
     def on_step(tr, loss):
+        while tr.notes:                                  # e.g. the box fitted to the scene
+            print(("\n" if bar.tty else "") + tr.notes.pop(0), flush=True)
         if tr.iteration % run.checkpoint_every == 0:
             tr.save(ckpt)
         if viewer:
