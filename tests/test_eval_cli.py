@@ -46,6 +46,7 @@ def test_eval_val_equals_the_demos_final_score(run, tmp_path, capsys):
     assert m["mean_ssim"] == pytest.approx(run["metrics"]["final_val_ssim"], abs=1e-4)
     assert m["mean_psnr"] == pytest.approx(np.mean(m["psnr"]))
     assert (tmp_path / "compare.png").is_file()
+    assert sorted(p.name for p in (tmp_path / "renders").iterdir()) == ["000.png", "001.png"]
     assert "mean PSNR" in capsys.readouterr().out
 
 

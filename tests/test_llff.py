@@ -3,11 +3,12 @@ import numpy as np
 import pytest
 
 from numpynerf.data.checks import DataError
-from numpynerf.data.llff import POSES_BOUNDS, c2ws_to_llff, llff_to_c2ws, load_llff, save_llff
+from numpynerf.data.llff import (POSES_BOUNDS, c2ws_to_llff, capture_poses, llff_to_c2ws,
+                                 load_llff, save_llff)
 from numpynerf.data.lookup import load_scene
-from numpynerf.data.scenes import render_scene_view
-from numpynerf.render.cameras import intrinsics
-from numpynerf.render.poses import sphere_poses
+from numpynerf.data.scenes import render_scene_view, save_forward_facing
+from numpynerf.render.cameras import intrinsics, project, transform
+from numpynerf.render.poses import mean_pose, sphere_poses
 
 N, H, W, FOCAL = 10, 12, 16, 20.0
 
@@ -41,17 +42,65 @@ def test_axes_conversion_is_a_column_permutation_with_one_sign():
     np.testing.assert_array_equal(llff_to_c2ws(c2ws_to_llff(c2ws)), c2ws)
 
 
+def loaded_poses(scene):
+    """All N loaded c2ws in file order (train and val interleaved back)."""
+    out = np.empty((N, 4, 4))
+    val = np.arange(0, N, 8)
+    out[val], out[np.setdiff1d(np.arange(N), val)] = scene["c2ws_val"], scene["c2ws_train"]
+    return out
+
+
 def test_images_8_poses_intrinsics_bounds_and_split(folder, capture):
     c2ws, bounds, images = capture
     scene = load_llff(folder, downscale=8)
     val, train = np.arange(0, N, 8), np.setdiff1d(np.arange(N), np.arange(0, N, 8))
-    np.testing.assert_allclose(scene["c2ws_train"], c2ws[train], atol=1e-6)
-    np.testing.assert_allclose(scene["c2ws_val"], c2ws[val], atol=1e-6)
+    np.testing.assert_allclose(capture_poses(loaded_poses(scene), scene["capture_frame"]), c2ws,
+                               atol=1e-5)
     np.testing.assert_array_equal(scene["images_train"], images[train] / np.float32(255))
     np.testing.assert_array_equal(scene["images_val"], images[val] / np.float32(255))
     assert (scene["H"], scene["W"]) == (H, W) and scene["focal"] == pytest.approx(FOCAL)
     np.testing.assert_allclose(scene["K"], intrinsics(FOCAL, H, W))
-    assert scene["near"] == pytest.approx(0.9 * 2.2) and scene["far"] == pytest.approx(5.8)
+    s = 1 / (0.75 * 2.2)                                  # min near -> 1 / 0.75
+    assert scene["capture_frame"][1] == pytest.approx(s)
+    assert scene["near"] == pytest.approx(0.9 * 2.2 * s) and scene["far"] == pytest.approx(5.8 * s)
+    np.testing.assert_allclose(scene["bounds"], bounds * s)
+
+
+def test_recentred_poses_have_the_identity_as_mean_and_keep_what_each_camera_sees(folder,
+                                                                                  capture):
+    """The loaded capture is the original moved into its mean camera's frame and scaled: the
+    mean pose is the identity, and each world point of the scene is seen at the same pixel."""
+    c2ws, bounds, _ = capture
+    scene = load_llff(folder, downscale=8)
+    loaded = loaded_poses(scene)
+    np.testing.assert_allclose(mean_pose(loaded), np.eye(4), atol=1e-6)
+    mean, s = scene["capture_frame"]
+    np.testing.assert_allclose(mean, mean_pose(c2ws), atol=1e-6)
+    x = np.random.default_rng(0).uniform(-0.5, 0.5, (7, 3))          # points near the origin
+    x_new = s * transform(np.linalg.inv(mean), x)                     # the same points, loaded
+    K = intrinsics(FOCAL, H, W)
+    for old, new in zip(c2ws, loaded):
+        np.testing.assert_allclose(project(K, np.linalg.inv(new), x_new),
+                                   project(K, np.linalg.inv(old), x), atol=1e-4)
+    box = scene["box"]                                    # every camera and frustum inside
+    assert np.abs(loaded[:, :3, 3]).max() < box < 3 * scene["far"]
+
+
+def test_synthetic_capture_folder_round_trip(tmp_path):
+    """scenes.save_forward_facing writes the LLFF layout; the loader gets its poses back."""
+    folder, cap = save_forward_facing(tmp_path / "ff", n_views=9, H=6, W=8, n_samples=8)
+    rows = np.load(folder / POSES_BOUNDS)
+    assert rows.shape == (9, 17) and sorted(p.name for p in folder.iterdir()) == [
+        "images_8", POSES_BOUNDS]
+    np.testing.assert_allclose(rows[:, :15].reshape(9, 3, 5)[:, :, 4], np.tile(
+        [48, 64, 8 * cap["focal"]], (9, 1)))                          # hwf at the full size
+    np.testing.assert_allclose(rows[:, 15:], cap["bounds"])
+    scene = load_llff(folder, downscale=8)
+    got = np.concatenate([scene["c2ws_val"][:1], scene["c2ws_train"][:7], scene["c2ws_val"][1:]])
+    np.testing.assert_allclose(capture_poses(got, scene["capture_frame"]), cap["c2ws"], atol=1e-5)
+    assert scene["forward_facing"] and np.all(cap["bounds"][:, 0] > 0)
+    near, far = cap["bounds"].T                               # the scene lies between them
+    assert np.all(near < np.linalg.norm(cap["c2ws"][:, :3, 3], axis=1)) and np.all(far > near)
 
 
 def test_full_size_images_are_box_downsampled_when_images_K_is_missing(tmp_path, capture):
@@ -95,4 +144,4 @@ def test_refused_with_one_line_naming_the_file(folder, change, message):
 
 def test_lookup_detects_llff_and_says_so(folder):
     scene, origin = load_scene(str(folder), downscale=8)
-    assert "LLFF" in origin and scene["near"] == pytest.approx(0.9 * 2.2)
+    assert "LLFF" in origin and scene["near"] == pytest.approx(0.9 / 0.75)

@@ -3,12 +3,16 @@
     python -m numpynerf eval --checkpoint outputs/train_lego/checkpoint.npz \\
         --data ../shared/data/lego_blender_200 --split val --out outputs/eval
 
-Renders every view of the split (or the first --views K) at --resolution (default: the
+Renders every view of the split (or the first --views K) with the scene's own size,
+intrinsics and lens (--resolution for a lego .npz or Blender folder; default: the
 checkpoint's) over --background (default: the checkpoint's), scores each against its image
-(numpynerf.eval.metrics: per-view PSNR and SSIM, then their means) and writes OUT/metrics.json,
+(numpynerf.eval.metrics: per-view PSNR and SSIM, then their means) and writes
+OUT/renders/000.png, 001.png, ... (the rendered views, in split order), OUT/metrics.json,
 OUT/compare.png (prediction | truth | absolute error for a few views) and a short table.
---data takes a lego .npz (val split only: its test split has poses but no images) or a
-Blender scene folder (val, or test where the folder has transforms_test.json).
+Splits: a lego .npz has val only (its test split has poses but no images); a Blender folder
+val, and test where it has transforms_test.json; a capture (LLFF, transforms.json) holds out
+every --holdout-th frame from 0 (8: the LLFF protocol), and both val and test are those.
+--downscale, --holdout, --skip-missing read a capture as `train` did.
 """
 from __future__ import annotations
 
@@ -30,18 +34,24 @@ def parse_args(argv):
     p.add_argument("--checkpoint", required=True, help="a checkpoint of demos/train_lego.py")
     p.add_argument("--data", help="lego .npz or Blender folder (default: the data lookup)")
     p.add_argument("--split", choices=["val", "test"], default="val")
+    cli.add_capture_flags(p)
     p.add_argument("--resolution", type=cli.positive_int, help="px (default: the checkpoint's)")
     p.add_argument("--background", type=cli.background_color,
                    help="black, white or R,G,B (default: the checkpoint's)")
     p.add_argument("--views", type=cli.positive_int, help="score the first K views only")
-    p.add_argument("--out", required=True, help="folder for metrics.json and compare.png")
+    p.add_argument("--out", required=True, help="folder for renders/, metrics.json and "
+                   "compare.png")
     p.add_argument("--results", metavar="JSON", help="also write the means to this small JSON "
                    "(e.g. docs/results/...)")
     return p.parse_args(argv)
 
 
 def split_of(scene: dict, split: str, where: str):
-    """(images, c2ws) of the split, or DataError saying why there are none."""
+    """(images, c2ws) of the split, or DataError saying why there are none.  A capture's
+    test split is its held-out frames (scene["holdout"]: every holdout-th from 0)."""
+    if split == "test" and scene.get("images_test") is None and scene.get("holdout"):
+        print(f"test split: the held-out frames (every {scene['holdout']}th from 0)")
+        split = "val"
     images = scene.get(f"images_{split}")
     if images is None or len(images) == 0:
         raise checks.DataError(f"--split {split}: {where} has no {split} images (a lego .npz has "
@@ -53,7 +63,8 @@ def score_checkpoint(args) -> int:
     field, cfg, occupancy = load_model(args.checkpoint)
     res = args.resolution or cfg.resolution
     background = cfg.background if args.background is None else args.background
-    scene, origin = lookup.load_scene(args.data, res, background=background)
+    scene, origin = lookup.load_scene(args.data, res, background=background,
+                                      **cli.capture_options(args))
     print(origin)
     images, c2ws = split_of(scene, args.split, origin.split("  ")[0].removeprefix("data: "))
     k = len(images) if args.views is None else min(args.views, len(images))
@@ -61,6 +72,8 @@ def score_checkpoint(args) -> int:
                          scene["focal"], occupancy, K=scene.get("K"), dist=scene.get("dist"))
     out = cli.output_dir(args.out, "--out")
     metrics, preds = render_and_score(lambda c2w: _render(field, c2w, view), c2ws[:k], images[:k])
+    for i, pred in enumerate(preds):
+        figures.save_png(out / "renders" / f"{i:03d}.png", pred)
     metrics.update(checkpoint=str(args.checkpoint), data=origin, split=args.split,
                    resolution=res, background=list(background))
     figures.save_json(out / "metrics.json", metrics)

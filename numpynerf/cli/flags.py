@@ -82,6 +82,24 @@ def add_config_flags(parser: argparse.ArgumentParser, config_class, skip=()) -> 
     return names
 
 
+def add_capture_flags(parser: argparse.ArgumentParser) -> None:
+    """--downscale, --skip-missing, --holdout: how a capture folder (LLFF, transforms.json) is
+    read, the same for train, eval and render (capture_options passes them on)."""
+    parser.add_argument("--downscale", type=positive_int, default=1, metavar="K",
+                        help="captures (LLFF, transforms.json): box-filter the photos by K "
+                        "(LLFF reads images_K/)")
+    parser.add_argument("--skip-missing", action="store_true", help="transforms.json: "
+                        "without the frames whose image is missing (default: refuse)")
+    parser.add_argument("--holdout", type=int, default=8, metavar="N", help="captures: every "
+                        "N-th frame from 0 is held out, the validation and test views "
+                        "(default 8, the LLFF protocol)")
+
+
+def capture_options(args) -> dict:
+    """The capture flags of add_capture_flags, as data.lookup.load_scene's keyword arguments."""
+    return dict(downscale=args.downscale, skip_missing=args.skip_missing, holdout=args.holdout)
+
+
 def output_dir(path, flag: str = "--out") -> Path:
     """Create the output folder, or raise UsageError if it cannot be written."""
     path = Path(path)

@@ -3,8 +3,19 @@
     python -m numpynerf render --checkpoint outputs/train_lego/checkpoint.npz \\
         --poses data/lego_200x200.npz --out outputs/render --resolution 200 --depth
 
-For each camera-to-world matrix c2w in the pose file (key c2ws, or c2ws_test of a lego npz;
-or a Blender transforms_*.json, e.g. transforms_test.json):
+    python -m numpynerf render --checkpoint outputs/train/checkpoint.npz \
+        --data my_llff_capture --downscale 8 --out outputs/spiral          # the spiral
+
+The cameras: with --poses, each camera-to-world matrix c2w in the pose file (key c2ws, or
+c2ws_test of a lego npz; or a Blender transforms_*.json, e.g. transforms_test.json) at
+--resolution; else a path of the scene (--data, or the data lookup of `train`) at the scene's
+own image size, intrinsics K and lens distortion, --path
+    test     the scene's test poses (c2ws_test; a capture: its held-out frames)
+    spiral   the spiral around the mean pose (render.poses.spiral_poses; the default for a
+             forward-facing LLFF capture), --frames views over 2 turns
+    orbit    a turntable around the origin at the cameras' mean distance and elevation
+             (render.poses.orbit_poses), --frames views
+--downscale, --holdout, --skip-missing read a capture as `train` did.  For each camera:
     rays through every pixel -> samples on [near, far] -> field -> volume rendering (NeRF Eq. 3)
 with views.render_view, `--chunk` rays at a time, so memory stays bounded at any resolution.
 Writes OUT/000.png, 001.png, ... and OUT/video.gif; with --depth also OUT/depth_000.png, ...
@@ -24,10 +35,11 @@ import imageio.v3 as iio
 import numpy as np
 
 from numpynerf.cli import flags as cli
-from numpynerf.data import checks
+from numpynerf.data import checks, lookup
 from numpynerf.data import npz as data
 from numpynerf.eval import figures
 from numpynerf.files import DiskFault, atomic_save
+from numpynerf.render.poses import orbit_poses, spiral_poses
 from numpynerf.render.views import depth_to_image, render_view
 from numpynerf.train import resources
 from numpynerf.train.checkpoint import CheckpointError, peek_meta
@@ -43,9 +55,16 @@ def parse_args(argv):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", required=True, metavar="CKPT",
                    help="a checkpoint of demos/train_lego.py")
-    p.add_argument("--poses", required=True, metavar="POSES",
+    p.add_argument("--poses", metavar="POSES",
                    help="npz with c2ws (N, 4, 4) and focal (px at 200 px; a lego npz works "
-                        "too), or a Blender transforms_*.json")
+                        "too), or a Blender transforms_*.json (default: a path of --data)")
+    p.add_argument("--data", help="the scene whose cameras, size and intrinsics to render "
+                   "with (as train's --data; default: the data lookup)")
+    p.add_argument("--path", choices=["test", "spiral", "orbit"], help="which cameras of the "
+                   "scene (default: spiral for a forward-facing capture, else test)")
+    p.add_argument("--frames", type=cli.positive_int, default=120, metavar="N",
+                   help="views along the spiral or orbit (default 120)")
+    cli.add_capture_flags(p)
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the PNGs and GIFs")
     p.add_argument("--resolution", type=cli.positive_int, metavar="R",
                    help="image size in px (default: the checkpoint's training resolution)")
@@ -110,10 +129,49 @@ def frame_paths(out: Path, i: int, depth: bool) -> list:
     return [out / f"{i:03d}.png"] + ([out / f"depth_{i:03d}.png"] if depth else [])
 
 
-def is_done(path: Path, resolution: int) -> bool:
-    """True when path is a readable PNG of resolution x resolution pixels (a finished frame)."""
+def scene_path(scene: dict, path: str | None, frames: int) -> np.ndarray:
+    """The cameras (N, 4, 4) of --path on the scene (module docstring); UsageError for a path
+    the scene cannot have."""
+    forward = bool(scene.get("forward_facing"))
+    path = path or ("spiral" if forward else "test")
+    cams = np.concatenate([scene["c2ws_train"], scene["c2ws_val"]])
+    if path == "spiral":
+        if not forward:
+            raise cli.UsageError("--path spiral: the spiral is the path of a forward-facing "
+                                 "capture (LLFF); this scene is not one (try --path orbit)")
+        bounds = scene["bounds"]
+        return spiral_poses(cams, float(bounds[:, 0].min()), float(bounds[:, 1].max()), frames)
+    if path == "orbit":
+        if forward:
+            raise cli.UsageError("--path orbit: a forward-facing capture has no views around "
+                                 "its scene; use --path spiral or test")
+        return orbit_poses(cams, frames)
+    test = scene.get("c2ws_test")
+    return scene["c2ws_val"] if test is None else test
+
+
+def plan(args, cfg, occupancy):
+    """(cameras (N, 4, 4), views.render_view's keyword arguments) of the command line: the
+    --poses file at --resolution, or the --path of the scene at its own size, K and lens."""
+    res = args.resolution or cfg.resolution
+    if args.poses:
+        try:
+            c2ws, focal, width = load_pose_file(args.poses)
+        except checks.DataError as e:                      # it names the file and the key
+            raise checks.DataError(f"--poses {e}") from None
+        return c2ws, view_settings(cfg, res, res, focal * res / width, occupancy)
+    scene, origin = lookup.load_scene(args.data, res, background=cfg.background,
+                                      **cli.capture_options(args))
+    print(origin)
+    c2ws = scene_path(scene, args.path, args.frames)
+    return c2ws, view_settings(cfg, scene["H"], scene["W"], scene["focal"], occupancy,
+                               K=scene.get("K"), dist=scene.get("dist"))
+
+
+def is_done(path: Path, size) -> bool:
+    """True when path is a readable PNG of size = (H, W) pixels (a finished frame)."""
     try:
-        return iio.improps(path).shape[:2] == (resolution, resolution)
+        return iio.improps(path).shape[:2] == tuple(size)
     except (OSError, ValueError):      # absent, or not an image: render it (again)
         return False
 
@@ -152,18 +210,14 @@ def render(args) -> int:
     """Load, skip the frames on disk, render the rest, write the GIFs."""
     check_render_memory(args)
     field, cfg, occupancy = load_model(args.checkpoint)
-    try:
-        c2ws, focal, width = load_pose_file(args.poses)
-    except checks.DataError as e:                          # it names the file and the key
-        raise checks.DataError(f"--poses {e}") from None
+    c2ws, view = plan(args, cfg, occupancy)
     out = cli.output_dir(args.out, "--out")
-    res = args.resolution or cfg.resolution
-    view = view_settings(cfg, res, res, focal * res / width, occupancy)
     view.update(n_samples=args.samples or cfg.samples, chunk=args.chunk)
     if args.background is not None:
         view["background"] = np.asarray(args.background, np.float32)
+    size = (view["H"], view["W"])
     todo = [i for i in range(len(c2ws))
-            if not all(is_done(path, res) for path in frame_paths(out, i, args.depth))]
+            if not all(is_done(path, size) for path in frame_paths(out, i, args.depth))]
     if len(todo) < len(c2ws):
         print(f"skipped {len(c2ws) - len(todo)} of {len(c2ws)} frames already in {out} "
               "(delete them to render them again)")
@@ -180,10 +234,12 @@ def render(args) -> int:
                             "the same command to go on") from None
     if args.results and todo:
         figures.save_result(args.results, {
-            "frames": len(todo), "resolution": res, "seconds": round(seconds, 2),
+            "frames": len(todo), "resolution": size[0] if size[0] == size[1] else
+            f"{size[1]} x {size[0]}", "width": size[1], "height": size[0],
+            "seconds": round(seconds, 2),
             "seconds_per_frame": round(seconds / len(todo), 3), "field": cfg.field,
             "samples": view["n_samples"]})
-    print(f"{len(c2ws)} frames of {res} x {res} px, {view['n_samples']} samples per ray "
+    print(f"{len(c2ws)} frames of {size[1]} x {size[0]} px, {view['n_samples']} samples per ray "
           f"-> {out / 'video.gif'}" + (f", {out / 'depth.gif'}" if args.depth else ""))
     return 0
 

@@ -54,12 +54,7 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", help="lego npz (layout of shared/data/README.md), or a folder: "
                    "Blender, LLFF (poses_bounds.npy) or transforms.json (instant-ngp)")
-    p.add_argument("--downscale", type=int, default=1, metavar="K", help="captures (LLFF, "
-                   "transforms.json): box-filter the photos by K (LLFF reads images_K/)")
-    p.add_argument("--skip-missing", action="store_true", help="transforms.json: train "
-                   "without frames whose image is missing (default: refuse)")
-    p.add_argument("--holdout", type=int, default=8, metavar="N", help="captures: every "
-                   "N-th frame from 0 is a validation view (default 8)")
+    flags.add_capture_flags(p)
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
                    help=f"default {DEFAULT_PRESET}; cpu: the PE MLP (the assignment)")
@@ -84,17 +79,12 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
 def load_scene(args, cfg: NeRFConfig):
     """The scene at cfg.resolution; cfg with the data's scene box unless --box was given."""
     scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
-                                      cfg.background, **capture_options(args))
+                                      cfg.background, **flags.capture_options(args))
     print(origin)
     cfg, said = fit_to_scene(cfg, scene, args.settings)
     if said:
         print(said)
     return scene, cfg
-
-
-def capture_options(args) -> dict:
-    """The flags of the capture layouts, as lookup.load_scene's keyword arguments."""
-    return dict(downscale=args.downscale, skip_missing=args.skip_missing, holdout=args.holdout)
 
 
 def build_trainer(args, out: Path) -> Trainer:
@@ -113,7 +103,7 @@ def build_trainer(args, out: Path) -> Trainer:
         raise flags.UsageError(f"--resume: no checkpoint at {ckpt}")
     cfg, changed = resume_config(ckpt, args.settings)
     scene = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
-                              cfg.background, **capture_options(args))[0]
+                              cfg.background, **flags.capture_options(args))[0]
     check_training_memory(cfg, scene, max((p.stat().st_size for p in (ckpt, prev_path(ckpt))
                                            if p.exists()), default=0))
     trainer = Trainer(cfg, scene)

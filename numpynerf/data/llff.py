@@ -19,15 +19,25 @@ principal point is the image centre, K = [[f, 0, W/2], [0, f, H/2], [0, 0, 1]].
 Downscale K: images_K/ is read when it exists, else images/ is box-filtered by K (K must divide
 the full size); h, w, f scale with the images: f_K = f * W_K / w.
 
+Recentring and scale (the reference protocol, always applied).  The poses are moved into
+the frame of their mean camera (render.poses.mean_pose: centre, mean viewing direction, mean
+down axis) and scaled by s = 1 / (BD_FACTOR min(near)), BD_FACTOR = 0.75:
+    c2w_k <- [[R_mean^T R_k,  s R_mean^T (t_k - centre)], [0, 0, 0, 1]],   bounds <- s bounds
+so the mean camera is the identity (looking down +z) and every near bound is >= 1 / 0.75:
+beyond the plane z = 1 that normalised device coordinates (render/ndc.py) take as their near
+plane.  scene["capture_frame"] keeps (c2w_mean, s); capture_poses undoes it.
+
 Bounds: near and far are the depth range of the scene points each view sees (COLMAP's
-sparse points).  The scene's ray bounds are near = 0.9 * min(near) (a margin in front of the
-closest point) and far = max(far).  Refused: a file not (N, 17), N different from the number of
+sparse points).  The scene's ray bounds (for plain, non-NDC rays) are near = 0.9 * min(near)
+(a margin in front of the closest point) and far = max(far), and its box the cube around every
+camera's frustum out to far (frustum_box).  Refused: a file not (N, 17), N different from the number of
 images, a non-finite value, a view with near <= 0 or far <= near, and poses that do not face
 one way: with m the unit mean of the viewing directions z_cv, every camera must look within
 90 degrees of m (z_cv . m > 0) -- a forward-facing capture is within about 30, and a failure
 usually means the axes are not in LLFF's (down, right, backwards) order.
 
 The standard split (llffhold = 8): images 0, 8, 16, ... are the test views, the rest train.
+The render path of the video is the spiral around the mean pose (render.poses.spiral_poses).
 """
 from __future__ import annotations
 
@@ -40,11 +50,13 @@ from numpynerf.data.checks import DataError, _check_finite, validate_c2ws
 from numpynerf.data.frames import holdout_split, load_frames
 from numpynerf.data.images import check_background
 from numpynerf.files import atomic_save, atomic_write
-from numpynerf.render.cameras import intrinsics
+from numpynerf.render.cameras import intrinsics, pixel_to_camera, transform
+from numpynerf.render.poses import mean_pose, spiral_poses
 
 POSES_BOUNDS = "poses_bounds.npy"
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 NEAR_MARGIN = 0.9        # scene near = NEAR_MARGIN * the smallest per-view near bound
+BD_FACTOR = 0.75         # the capture is scaled so that min(near) = 1 / BD_FACTOR
 
 
 def is_llff_folder(path) -> bool:
@@ -104,6 +116,39 @@ def _check_facing(c2ws: np.ndarray, path: Path) -> None:
                         "(down, right, backwards)?")
 
 
+def recentre(c2ws: np.ndarray, bounds: np.ndarray):
+    """The capture in its mean camera's frame, scaled (module docstring).
+
+    Args:
+        c2ws: (N, 4, 4) OpenCV camera-to-worlds.   bounds: (N, 2) (near, far).
+    Returns:
+        c2ws (N, 4, 4) float64 with mean_pose = identity, bounds (N, 2) * s, and
+        (c2w_mean (4, 4), s).
+    """
+    mean = mean_pose(c2ws)
+    scale = 1.0 / (BD_FACTOR * float(np.min(bounds[:, 0])))
+    out = np.linalg.inv(mean) @ np.asarray(c2ws, np.float64)             # (N, 4, 4)
+    out[:, :3, 3] *= scale
+    return out, bounds * scale, (mean, scale)
+
+
+def capture_poses(c2ws: np.ndarray, frame) -> np.ndarray:
+    """The inverse of recentre: loaded (N, 4, 4) c2ws -> the capture's own (float64)."""
+    mean, scale = frame
+    c2ws = np.array(c2ws, np.float64)
+    c2ws[:, :3, 3] /= scale
+    return np.asarray(mean) @ c2ws
+
+
+def frustum_box(c2ws: np.ndarray, K: np.ndarray, H: int, W: int, far: float) -> float:
+    """Half-size b of the cube [-b, b]^3 holding every camera and its frustum out to depth far:
+    max |x_j| over the camera centres and the four image corners back-projected to depth far
+    (for plain rays; NDC rays live in [-1, 1]^3)."""
+    corners = pixel_to_camera(K, np.array([[0, 0], [W, 0], [0, H], [W, H]], float), far)
+    points = [transform(c2w, corners) for c2w in np.asarray(c2ws, np.float64)]   # (4, 3) each
+    return float(np.abs(np.concatenate(points + [c2ws[:, :3, 3]])).max())
+
+
 def _image_files(folder: Path, n: int, where: str) -> list:
     """The n sorted image files of folder, DataError when the count differs."""
     files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES) \
@@ -119,15 +164,20 @@ def load_llff(folder, downscale: int = 1, holdout: int = 8, cache: bool = True) 
 
     Returns a dict:
         images_train (N, H, W, 3), images_val (V, H, W, 3) float32 in [0, 1] (val = every
-        holdout-th image from 0);  c2ws_train, c2ws_val (., 4, 4) float32 OpenCV;  c2ws_test:
-        None;  K (3, 3) float64;  focal;  H, W;  near, far: the scene's ray bounds;
-        bounds: (N_all, 2) float64 per-image (near, far);  cache: Path or None.
+        holdout-th image from 0, the test split of the protocol);  c2ws_train, c2ws_val
+        (., 4, 4) float32 OpenCV, recentred and scaled;  c2ws_test: None;  c2ws_spiral
+        (120, 4, 4): the render path;  K (3, 3) float64;  focal;  H, W;  near, far: the ray
+        bounds and box: the scene box of plain rays;  bounds: (N_all, 2) float64 per-image
+        (near, far), scaled;  capture_frame: (c2w_mean, s) of recentre;  forward_facing: True
+        (train.runs.fit_to_scene turns NDC rays on);  cache: Path or None.
     """
     folder = Path(folder)
     path = folder / POSES_BOUNDS
     poses, bounds = _read_poses_bounds(path)
-    c2ws = validate_c2ws(llff_to_c2ws(poses[:, :, :4]), f"{path}: poses")  # (N, 4, 4) float32
-    _check_facing(c2ws.astype(np.float64), path)
+    c2ws = llff_to_c2ws(poses[:, :, :4])                                # (N, 4, 4) float64
+    validate_c2ws(c2ws, f"{path}: poses")
+    _check_facing(c2ws, path)
+    c2ws, bounds, frame = recentre(c2ws, bounds)
     small = folder / f"images_{downscale}"
     use_small = downscale != 1 and small.is_dir()
     files = _image_files(small if use_small else folder / "images", len(poses), str(path))
@@ -141,12 +191,15 @@ def load_llff(folder, downscale: int = 1, holdout: int = 8, cache: bool = True) 
                         f"{h:g} x {w:g}, so images_{downscale} should be about "
                         f"{h / downscale:g} x {w / downscale:g}")
     train, val = holdout_split(len(files), holdout, str(path))
-    focal = float(f * W / w)
+    focal, far = float(f * W / w), float(bounds[:, 1].max())
+    K, c2ws = intrinsics(focal, H, W), c2ws.astype(np.float32)
     return {"images_train": images[train], "images_val": images[val],
             "c2ws_train": c2ws[train], "c2ws_val": c2ws[val], "c2ws_test": None,
-            "K": intrinsics(focal, H, W), "focal": focal, "H": int(H), "W": int(W),
-            "near": float(NEAR_MARGIN * bounds[:, 0].min()), "far": float(bounds[:, 1].max()),
-            "bounds": bounds, "cache": entry}
+            "c2ws_spiral": spiral_poses(c2ws, float(bounds[:, 0].min()), far),
+            "K": K, "focal": focal, "H": int(H), "W": int(W),
+            "near": float(NEAR_MARGIN * bounds[:, 0].min()), "far": far,
+            "box": frustum_box(c2ws, K, H, W, far), "bounds": bounds, "capture_frame": frame,
+            "forward_facing": True, "cache": entry}
 
 
 def save_llff(folder, images, c2ws, focal: float, bounds, factor: int) -> Path:

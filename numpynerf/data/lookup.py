@@ -57,12 +57,15 @@ def load_folder(folder: Path, resolution: int, background, capture: dict, flag: 
     background = (0, 0, 0) if background is None else background
     if is_blender_folder(folder):
         return load_blender(folder, resolution, background=background), "Blender folder"
+    holdout = capture.get("holdout", 8)
     if is_llff_folder(folder):
-        scene = load_llff(folder, capture.get("downscale", 1), capture.get("holdout", 8))
+        scene = load_llff(folder, capture.get("downscale", 1), holdout)
+        scene["holdout"] = holdout            # its test split: the held-out frames
         return scene, f"LLFF capture, {scene['W']} x {scene['H']} px"
     if is_ngp_folder(folder):
         scene = load_ngp(folder, capture.get("downscale", 1), background,
-                         capture.get("skip_missing", False), capture.get("holdout", 8))
+                         capture.get("skip_missing", False), holdout)
+        scene["holdout"] = holdout
         note = f"; {scene['note']}" if scene["note"] else ""
         return scene, f"transforms.json capture, {scene['W']} x {scene['H']} px{note}"
     raise DataError(f"{flag} {str(folder)!r}: not a scene folder; looked for "

@@ -29,7 +29,7 @@ from numpynerf.fields.base import Field
 from numpynerf.files import atomic_save
 from numpynerf.render import views
 from numpynerf.render.cameras import get_rays, intrinsics
-from numpynerf.render.poses import random_poses, sphere_poses
+from numpynerf.render.poses import look_at, random_poses, sphere_poses
 from numpynerf.render.rays import ray_box_interval
 
 SIGMA_MAX = 50.0          # density inside a primitive
@@ -41,6 +41,8 @@ LIGHT = (np.array([0.3, -0.4, 1.0]) / np.linalg.norm([0.3, -0.4, 1.0])).astype(n
 NEAR, FAR = 2.0, 6.0               # ray bounds of the lego data
 FOCAL_PER_WIDTH = 1.3888889       # lego: 1111.11 px at 800 px (277.78 at 200)
 TEST_ELEVATION = 30.0             # degrees, of the 60 poses on a circle (c2ws_test)
+FF_DISTANCE = 3.0                 # forward-facing capture: the centre camera's distance
+FF_FOCAL_PER_WIDTH = 0.8          # its focal length: a 64-degree horizontal field of view
 
 Primitive = namedtuple("Primitive", "name kind centre size albedo")
 # size: (3,) half-extents of a box, or the radius of a sphere.  Order matters for ties only.
@@ -261,6 +263,62 @@ def make_scene(n_train=100, n_val=10, n_test=60, H=100, W=100, focal=None, n_sam
             images[m] = np.rint(np.clip(rgb, 0.0, 1.0) * 255)         # [0, 1] -> 0..255
         scene[f"images_{split}"], scene[f"acc_{split}"] = images, acc
     return scene
+
+
+def scene_bounds(c2w: np.ndarray) -> tuple:
+    """(near, far): the depth range (camera z) of the corners of every primitive's box, the
+    bounds an LLFF capture records per view (there: of the COLMAP points it sees)."""
+    centres = np.array([prim.centre for prim in PRIMITIVES])                   # (K, 3)
+    halves = np.stack([_half_size(prim) for prim in PRIMITIVES])                # (K, 3)
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T  # (8, 3)
+    corners = (centres[:, None] + signs[None] * halves[:, None]).reshape(-1, 3)  # (8K, 3)
+    z = (corners - c2w[:3, 3]) @ np.asarray(c2w, np.float64)[:3, 2]           # (8K,)
+    return float(z.min()), float(z.max())
+
+
+def forward_facing_poses(n_views: int, distance: float = FF_DISTANCE,
+                         spread=(0.6, 0.35), elevation: float = 20.0) -> np.ndarray:
+    """(n_views, 4, 4) float64 cameras of a forward-facing capture of the scene.
+
+    The centre camera sits at `distance` from the origin (azimuth 0, `elevation` degrees),
+    looking at it; the others on a filled ellipse of half-axes `spread` (right, up) in its
+    image plane (a sunflower: radius sqrt((k + 0.5) / n), angle k x the golden angle), each
+    looking at the origin too, as a hand-held capture circles its subject a little.
+    """
+    centre = sphere_poses([0.0], [elevation], distance)[0].astype(np.float64)
+    k = np.arange(n_views)
+    radius, angle = np.sqrt((k + 0.5) / n_views), k * np.pi * (3.0 - np.sqrt(5.0))
+    right, down = centre[:3, 0], centre[:3, 1]
+    eyes = centre[:3, 3] + (spread[0] * radius * np.cos(angle))[:, None] * right \
+        - (spread[1] * radius * np.sin(angle))[:, None] * down            # (n_views, 3)
+    return np.stack([look_at(eye) for eye in eyes])
+
+
+def forward_facing_capture(n_views: int = 20, H: int = 378, W: int = 504, focal=None,
+                           n_samples: int = 64) -> dict:
+    """The scene seen by forward_facing_poses, as an LLFF capture would record it.
+
+    Returns a dict: images (n_views, H, W, 3) uint8 (render_scene_view over black), c2ws
+    (n_views, 4, 4) float64, bounds (n_views, 2) (scene_bounds of each view), focal (default
+    FF_FOCAL_PER_WIDTH * W: a 64-degree horizontal field of view, as the paper's phones).
+    """
+    focal = FF_FOCAL_PER_WIDTH * W if focal is None else float(focal)
+    c2ws = forward_facing_poses(n_views)
+    images = np.stack([np.rint(np.clip(render_scene_view(H, W, focal, c2w, n_samples)[0], 0, 1)
+                               * 255) for c2w in c2ws]).astype(np.uint8)
+    bounds = np.array([scene_bounds(c2w) for c2w in c2ws])
+    return {"images": images, "c2ws": c2ws, "bounds": bounds, "focal": focal}
+
+
+def save_forward_facing(folder, n_views: int = 20, H: int = 378, W: int = 504,
+                        factor: int = 8, n_samples: int = 64):
+    """Write forward_facing_capture as an LLFF folder (data.llff.save_llff): poses_bounds.npy
+    (axes down, right, backwards; hwf at factor x (H, W)) and images_<factor>/.  Returns
+    (the folder as a Path, the capture dict)."""
+    from numpynerf.data.llff import save_llff
+    capture = forward_facing_capture(n_views, H, W, n_samples=n_samples)
+    return save_llff(folder, capture["images"], capture["c2ws"], capture["focal"],
+                     capture["bounds"], factor), capture
 
 
 def save_scene(path, scene: dict) -> None:

@@ -28,9 +28,13 @@ class RaysData:
         rays_d: (M*H*W, 3) float32 unit directions.
         rays_o: (M*H*W, 3) float32 origins; built on first access.  Rays of one image share
             one origin, so the samplers read `origins` (M, 3) float32 instead.
+        ray_map: None, or a function (rays_o, rays_d) -> (rays_o', rays_d') the samplers
+            apply to every batch they draw (render.ndc.NDC.rays: rays in NDC, each with its
+            own origin); rays_o, rays_d above stay the world rays.
     """
 
-    def __init__(self, images: np.ndarray, K: np.ndarray, c2ws: np.ndarray, dist=None):
+    def __init__(self, images: np.ndarray, K: np.ndarray, c2ws: np.ndarray, dist=None,
+                 ray_map=None):
         images = np.asarray(images)
         if images.ndim != 4 or images.shape[-1] != 3:
             raise ValueError(f"RaysData: images must be (M, H, W, 3), got {images.shape}")
@@ -52,6 +56,7 @@ class RaysData:
             self.rays_d[m * H * W:(m + 1) * H * W] = d
         self.origins = self.c2ws[:, :3, 3].astype(np.float32)        # (M, 3) camera centres
         self._rays_o = None
+        self.ray_map = ray_map
 
     def __len__(self) -> int:
         return len(self.pixels)
@@ -64,8 +69,12 @@ class RaysData:
         return self._rays_o
 
     def rays_at(self, index: np.ndarray):
-        """rays_o, rays_d, pixels: (n, 3) float32 each, for flat ray indices (n,)."""
-        return self.origins[self.image_index[index]], self.rays_d[index], self.pixels[index]
+        """rays_o, rays_d, pixels: (n, 3) float32 each, for flat ray indices (n,) (through
+        ray_map when there is one)."""
+        rays_o, rays_d = self.origins[self.image_index[index]], self.rays_d[index]
+        if self.ray_map is not None:
+            rays_o, rays_d = self.ray_map(rays_o, rays_d)
+        return rays_o, rays_d, self.pixels[index]
 
     def sample_rays(self, n: int, rng: np.random.Generator):
         """n rays drawn uniformly (with replacement) over all pixels of all images.

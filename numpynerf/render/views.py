@@ -99,12 +99,16 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
 
 
 def render_view(field, c2w, H, W, focal, near, far, n_samples, background=None, chunk=4096,
-                occupancy=None, box=None, importance=0, weight_threshold=0.0, K=None, dist=None):
+                occupancy=None, box=None, importance=0, weight_threshold=0.0, K=None, dist=None,
+                ndc=None):
     """One camera's view (H, W) with render_rays.  Returns rgb (H, W, 3), depth (H, W),
     acc (H, W) float32.  K: (3, 3) intrinsics (None: intrinsics(focal, H, W));  dist: None or
-    the lens's (k1, k2, p1, p2) (cameras.get_rays)."""
+    the lens's (k1, k2, p1, p2) (cameras.get_rays);  ndc: None, or a render.ndc.NDC the rays
+    are mapped with (depth is then a length in NDC space)."""
     K = intrinsics(focal, H, W) if K is None else K
     rays_o, rays_d = get_rays(H, W, K, c2w, dist)
+    if ndc is not None:
+        rays_o, rays_d = ndc.rays(rays_o, rays_d)
     res = render_rays(field, rays_o.astype(np.float32), rays_d.astype(np.float32),
                       near, far, n_samples, background, chunk, occupancy, box,
                       importance=importance, weight_threshold=weight_threshold)

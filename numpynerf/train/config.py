@@ -55,10 +55,13 @@ class Shared:
                                       "nonnegative_float")
     # ---- the data and the rays
     resolution: int = setting(100, "image size in px", "positive_int")
-    near: float = setting(2.0, "near bound of every ray", "positive_float")
+    near: float = setting(2.0, "near bound of every ray", "nonnegative_float")
     far: float = setting(6.0, "far bound of every ray", "positive_float")
     background: tuple = setting((0.0, 0.0, 0.0), "colour behind the scene: black, white or "
                                 "R,G,B in [0, 1]", "background")
+    ndc: str = setting("auto", "rays in normalised device coordinates (render/ndc.py: the "
+                       "frustum of a forward-facing capture -> [-1, 1]^3); auto: on for LLFF",
+                       choices=("auto", "on", "off"))
     box: float = setting(1.5, "scene box half-size b: the occupancy grid (and a bounded field) "
                          "covers [-b, b]^3 (default: the data's scene_box, else 1.5)",
                          "positive_float")
@@ -182,6 +185,8 @@ class NeRFConfig(Shared):
         """Hash of the settings a checkpoint's parameters depend on (the kind's arch_keys)."""
         flat = self.to_dict()
         arch = {k: flat[k] for k in self.kind.arch_keys}
+        if self.ndc == "on":                 # the field's coordinates are NDC, not world
+            arch["ndc"] = "on"
         return hashlib.sha256(json.dumps(arch, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -235,9 +240,13 @@ PRESETS = {
 
 
 def data_fingerprint(scene: dict) -> str:
-    """Hash of the training data (images, poses, focal) a checkpoint was trained on."""
+    """Hash of the training data (images, poses, focal, intrinsics K and lens distortion)
+    a checkpoint was trained on."""
     h = hashlib.sha256()
     for key in ("images_train", "c2ws_train"):
         h.update(np.ascontiguousarray(scene[key], np.float32).tobytes())
     h.update(repr(round(float(scene["focal"]), 6)).encode())
+    for key in ("K", "dist"):             # a scene without K (lego npz) or lens: as before
+        if scene.get(key) is not None and (key == "K" or np.any(scene[key])):
+            h.update(key.encode() + np.round(np.asarray(scene[key], np.float64), 6).tobytes())
     return h.hexdigest()[:12]

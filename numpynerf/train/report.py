@@ -71,7 +71,8 @@ def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
 def write_figures(trainer, out, snapshots: list, video: bool = True) -> None:
     """val_psnr.png (curves), progress.png (a validation view across training), rays.png
     (rays of three cameras, samples coloured by the occupancy grid) and, when the scene has
-    test poses and `video`, novel_views.gif / novel_depth.gif."""
+    test poses (or, a forward-facing capture, its spiral path) and `video`, novel_views.gif /
+    novel_depth.gif."""
     cfg, scene, curve = trainer.cfg, trainer.scene, trainer.curve
     figures.plot_curves(out / "val_psnr.png", {
         "train (batch)": ([c["train_s"] for c in curve], [c["train_psnr"] for c in curve]),
@@ -82,8 +83,10 @@ def write_figures(trainer, out, snapshots: list, video: bool = True) -> None:
     figures.image_strip(out / "progress.png", [im for _, im in picks] + [scene["images_val"][0]],
                         [f"iter {it}" for it, _ in picks] + ["ground truth"])
     write_rays_figure(trainer, out / "rays.png")
-    if video and scene.get("c2ws_test") is not None:
-        views = [trainer.render_view(c2w) for c2w in scene["c2ws_test"]]
+    path = scene.get("c2ws_test")
+    path = scene.get("c2ws_spiral") if path is None else path    # a forward-facing capture's
+    if video and path is not None:
+        views = [trainer.render_view(c2w) for c2w in path]
         figures.save_gif(out / "novel_views.gif", [rgb for rgb, _, _ in views])
         figures.save_gif(out / "novel_depth.gif", [depth_to_image(z, acc, cfg.near, cfg.far)
                                                    for _, z, acc in views])
@@ -94,7 +97,7 @@ def write_rays_figure(trainer, path) -> None:
     cfg = trainer.cfg
     rng = np.random.default_rng(1234)                               # not the training RNG
     o, d, _ = trainer.rays.sample_rays_per_image(96, 3, rng)        # rays of three cameras
-    s = ray_samples(o, d, cfg.near, cfg.far, cfg.samples, perturb=True, rng=rng)
+    s = ray_samples(o, d, cfg.near, cfg.far, cfg.samples, trainer.box, perturb=True, rng=rng)
     kept = None if trainer.occupancy is None else \
         trainer.occupancy.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
     figures.plot_rays(path, trainer.rays.c2ws, o[s.hit], d[s.hit], s.pts, kept)

@@ -18,6 +18,8 @@ import sys
 
 import numpy as np
 
+from numpynerf.render.cameras import intrinsics
+from numpynerf.render.ndc import FAR, NDC
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
 from numpynerf.train.config import NeRFConfig
@@ -46,11 +48,27 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
     """The scene rules: the data's own scene box (an npz key scene_box) and ray bounds (an
     LLFF capture's near, far) replace the configuration's, unless that setting is in `given`
     (the settings the user gave).  Returns (cfg, one line to tell the user, or None); the
-    line is None when nothing changed (the synthetic scene's 2, 6 are the defaults)."""
-    said = []
+    line is None when nothing changed (the synthetic scene's 2, 6 are the defaults).
+
+    NDC (render/ndc.py): --ndc auto turns on for a forward-facing capture (an LLFF folder:
+    scene["forward_facing"]) and off otherwise; with NDC on the box is [-1, 1]^3 and the ray
+    bounds 0, ndc.FAR (the box clip ends each ray at z' = 1), whatever the data says --
+    --box / --near / --far given still win.  --ndc on for a scene that is not forward-facing
+    is refused (ValueError): NDC needs the capture's mean camera as its frame."""
+    forward = bool(scene.get("forward_facing"))
+    if cfg.ndc == "on" and not forward:
+        raise ValueError("--ndc on: needs a forward-facing capture (an LLFF folder); this "
+                         "scene is not one")
+    if cfg.ndc == "auto":
+        cfg = cfg.replace(ndc="on" if forward else "off")
+    if cfg.ndc == "on":
+        scene = {**scene, "box": 1.0, "near": 0.0, "far": FAR}
+    said = ["rays: NDC (normalised device coordinates, near plane 1; --ndc off: plain "
+            "rays)"] if cfg.ndc == "on" else []
     if "box" not in given and "box" in scene:
         cfg = cfg.replace(box=float(scene["box"]))
-        said.append(f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (the data's scene_box)")
+        said.append(f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (" + (
+            "NDC)" if cfg.ndc == "on" else "the data's scene_box)"))
     bounds = {k: float(scene[k]) for k in ("near", "far") if k in scene and k not in given}
     if any(getattr(cfg, k) != v for k, v in bounds.items()):
         cfg = cfg.replace(**bounds)
@@ -60,17 +78,25 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
 
 
 def clip_box(cfg: NeRFConfig, occupancy) -> float | None:
-    """Rays are clipped to [-box, box]^3 when an occupancy grid covers that box, or when the
-    field exists only inside it (cfg.kind.bounded: a voxel grid has no value outside)."""
-    return cfg.box if occupancy is not None or cfg.kind.bounded else None
+    """Rays are clipped to [-box, box]^3 when an occupancy grid covers that box, when the
+    field exists only inside it (cfg.kind.bounded: a voxel grid has no value outside), or in
+    NDC (cfg.ndc on: the clip ends every ray at z' = 1, the image of infinity)."""
+    return cfg.box if occupancy is not None or cfg.kind.bounded or cfg.ndc == "on" else None
+
+
+def ndc_of(cfg: NeRFConfig, K, H: int, W: int):
+    """The NDC map of a run's rays (render.ndc.NDC of the scene's camera), None without."""
+    return NDC.of_camera(K, H, W) if cfg.ndc == "on" else None
 
 
 def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None, K=None,
                   dist=None) -> dict:
     """Keyword arguments of views.render_view for a run with settings cfg: the samples
     training keeps are the samples a view keeps (the occupancy grid, the faint-sample drop).
-    K, dist: the scene's own intrinsics and lens distortion, when it has them."""
-    return dict(H=H, W=W, focal=focal, near=cfg.near, far=cfg.far, n_samples=cfg.samples,
+    K, dist: the scene's own intrinsics and lens distortion, when it has them (K None: the
+    centred pinhole of focal); with cfg.ndc on, the rays go to NDC (ndc_of)."""
+    K = intrinsics(focal, H, W) if K is None else K
+    return dict(ndc=ndc_of(cfg, K, H, W), H=H, W=W, focal=focal, near=cfg.near, far=cfg.far, n_samples=cfg.samples,
                 background=background_of(cfg), chunk=cfg.chunk, occupancy=occupancy,
                 box=clip_box(cfg, occupancy), importance=cfg.importance,
                 weight_threshold=cfg.weight_threshold, K=K, dist=dist)

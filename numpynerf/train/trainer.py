@@ -34,7 +34,7 @@ from numpynerf.train.config import NeRFConfig, data_fingerprint
 from numpynerf.train.nan_guard import NonFiniteGuard
 from numpynerf.train.priors import acc_entropy
 from numpynerf.train.runs import (background_of, build_field, build_occupancy, build_optimizer,
-                                  clip_box, load_run_state, view_settings)
+                                  clip_box, load_run_state, ndc_of, view_settings)
 
 # A voxel grid's good state is copied every 16 accepted steps (the rows changed since): every
 # step, the copy of ~100k touched rows x 40 floats cost 45 ms, a sixth of a 128^3 step.
@@ -54,7 +54,9 @@ class Trainer:
         self.K = scene.get("K")
         self.K = intrinsics(self.focal, self.H, self.W) if self.K is None else self.K
         self.dist = scene.get("dist")
-        self.rays = RaysData(scene["images_train"], self.K, scene["c2ws_train"], self.dist)
+        self.ndc = ndc_of(cfg, self.K, self.H, self.W)       # None: plain world rays
+        self.rays = RaysData(scene["images_train"], self.K, scene["c2ws_train"], self.dist,
+                             None if self.ndc is None else self.ndc.rays)
         self.iteration, self.train_s, self.curve = 0, 0.0, []
         self.points_seen = self.rays_seen = 0       # samples that reached the field; rays traced
         self.last_spr = None                        # field samples per ray in the last step

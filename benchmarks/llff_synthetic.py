@@ -1,0 +1,83 @@
+"""A forward-facing synthetic LLFF capture, and NDC against plain rays on it.
+
+    python benchmarks/llff_synthetic.py --folder outputs/llff_synthetic            # write it
+    python benchmarks/llff_synthetic.py --folder outputs/llff_synthetic --compare 3 \\
+        --results docs/results/llff_synthetic_ndc_vs_plain.json
+
+The folder is the built-in synthetic scene (numpynerf.data.scenes) seen by --views cameras on
+a small ellipse, all facing it (scenes.forward_facing_poses), written in the exact LLFF layout:
+poses_bounds.npy ((N, 17): [R | t | hwf] with axes (down, right, backwards), then near, far)
+and images_8/ at --width x --height (504 x 378, the paper's factor-8 size, by default).
+Train on it with `python -m numpynerf train --data FOLDER --downscale 8` (NDC turns on).
+
+--compare M trains the default voxel field for M minutes twice on the same capture, with NDC
+rays (the box [-1, 1]^3 in NDC) and with plain rays (the box around every frustum,
+data.llff.frustum_box), and scores both on the held-out views (every 8th from 0).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from numpynerf.data.llff import is_llff_folder
+from numpynerf.data.lookup import load_scene
+from numpynerf.data.scenes import save_forward_facing
+from numpynerf.eval import figures
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.loop import train
+from numpynerf.train.runs import fit_to_scene
+from numpynerf.train.trainer import Trainer
+
+
+def write_folder(folder: Path, views: int, H: int, W: int) -> Path:
+    """The capture at folder (kept when it is there already)."""
+    if is_llff_folder(folder):
+        print(f"{folder}: an LLFF folder already; kept")
+        return folder
+    t0 = time.perf_counter()
+    save_forward_facing(folder, views, H, W, factor=8)
+    print(f"wrote {folder} ({views} views of {W} x {H} px) in {time.perf_counter() - t0:.1f} s")
+    return folder
+
+
+def scored_run(scene: dict, ndc: str, minutes: float) -> dict:
+    """Train the default preset for `minutes` with --ndc `ndc`; score every held-out view."""
+    cfg, said = fit_to_scene(NeRFConfig.preset(None, ndc=ndc, minutes=minutes), scene)
+    print(said)
+    trainer = Trainer(cfg, scene)
+    train(trainer, seconds=minutes * 60, eval_every=10 ** 9)
+    trainer.evaluate()
+    scores = trainer.last_metrics
+    return {"ndc": ndc, "box": cfg.box, "near": cfg.near, "far": cfg.far,
+            "iterations": trainer.iteration, "train_s": round(trainer.train_s, 1),
+            "test_psnr": round(scores["mean_psnr"], 3), "test_ssim": round(scores["mean_ssim"], 4),
+            "render_s_per_view": round(sum(scores["render_s"]) / len(scores["render_s"]), 2)}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--folder", type=Path, default=Path("outputs/llff_synthetic"))
+    p.add_argument("--views", type=int, default=24)
+    p.add_argument("--height", type=int, default=378)
+    p.add_argument("--width", type=int, default=504)
+    p.add_argument("--compare", type=float, metavar="MINUTES",
+                   help="train NDC and plain rays this long each and score them")
+    p.add_argument("--results", help="JSON for --compare's numbers (docs/results/...)")
+    args = p.parse_args(argv)
+    folder = write_folder(args.folder, args.views, args.height, args.width)
+    if args.compare:
+        scene, origin = load_scene(str(folder), downscale=8)
+        runs = [scored_run(scene, ndc, args.compare) for ndc in ("on", "off")]
+        for r in runs:
+            print(f"ndc {r['ndc']:3}: {r['iterations']} steps, test PSNR {r['test_psnr']:.2f} dB,"
+                  f" SSIM {r['test_ssim']:.4f}, {r['render_s_per_view']} s per view")
+        if args.results:
+            figures.save_result(args.results, {"minutes": args.compare, "data": origin,
+                                               "views": args.views, "runs": runs})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,43 @@
+"""Tests for numpynerf.render.poses: the mean pose and the spiral render path."""
+import numpy as np
+import pytest
+
+from numpynerf.render.poses import look_at, mean_pose, spiral_focus, spiral_poses
+
+
+def capture(rng):
+    """Six cameras near (0.5, -0.2, 0.1) looking roughly along a tilted forward axis."""
+    forward = np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0])
+    eyes = np.array([0.5, -0.2, 0.1]) + rng.normal(0, 0.3, (6, 3))
+    return np.stack([look_at(e, e + forward + rng.normal(0, 0.05, 3), up=(0, -1, 0))
+                     for e in eyes])
+
+
+def test_mean_pose_is_a_rotation_at_the_mean_position_along_the_mean_direction():
+    c2ws = capture(np.random.default_rng(0))
+    mean = mean_pose(c2ws)
+    R = mean[:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(mean[:3, 3], c2ws[:, :3, 3].mean(axis=0))
+    z = c2ws[:, :3, 2].sum(axis=0)
+    np.testing.assert_allclose(R[:, 2], z / np.linalg.norm(z), atol=1e-12)
+    assert R[:, 1] @ c2ws[:, :3, 1].sum(axis=0) > 0                 # down stays down
+    np.testing.assert_allclose(mean_pose(np.stack([mean, mean])), mean, atol=1e-12)
+
+
+def test_spiral_faces_its_focus_and_circles_the_mean_position():
+    c2ws = capture(np.random.default_rng(1))
+    near, far = 2.0, 30.0
+    path = spiral_poses(c2ws, near, far, n_views=40).astype(np.float64)
+    mean = mean_pose(c2ws)
+    focus = mean[:3, 3] + spiral_focus(near, far) * mean[:3, 2]
+    eyes = path[:, :3, 3]
+    to_focus = (focus - eyes) / np.linalg.norm(focus - eyes, axis=1, keepdims=True)
+    np.testing.assert_allclose(path[:, :3, 2], to_focus, atol=1e-6)   # each view faces it
+    assert np.all(path[:, :3, 1] @ mean[:3, 1] > 0.9)                 # and is upright
+    np.testing.assert_allclose(eyes.mean(axis=0), mean[:3, 3], atol=1e-6)   # around the mean
+    local = (eyes - mean[:3, 3]) @ mean[:3, :3]                       # offsets in its frame
+    radii = np.percentile(np.abs((c2ws[:, :3, 3] - mean[:3, 3]) @ mean[:3, :3]), 90, axis=0)
+    np.testing.assert_allclose(np.abs(local).max(axis=0), radii, rtol=0.05)
+    assert near < spiral_focus(near, far) < far
