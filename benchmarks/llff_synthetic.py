@@ -10,9 +10,11 @@ poses_bounds.npy ((N, 17): [R | t | hwf] with axes (down, right, backwards), the
 and images_8/ at --width x --height (504 x 378, the paper's factor-8 size, by default).
 Train on it with `python -m numpynerf train --data FOLDER --downscale 8` (NDC turns on).
 
---compare M trains the default voxel field for M minutes twice on the same capture, with NDC
-rays (the box [-1, 1]^3 in NDC) and with plain rays (the box around every frustum,
-data.llff.frustum_box), and scores both on the held-out views (every 8th from 0).
+--compare STEPS trains the default voxel field for STEPS steps twice on the same capture, with
+NDC rays (the box [-1, 1]^3 in NDC) and with plain rays (the box around every frustum,
+data.llff.frustum_box), and scores both on the held-out views (every 8th from 0).  Equal steps,
+not equal minutes: the scores do not depend on how busy the machine is (seconds are reported
+too, as measured).
 """
 from __future__ import annotations
 
@@ -41,12 +43,12 @@ def write_folder(folder: Path, views: int, H: int, W: int) -> Path:
     return folder
 
 
-def scored_run(scene: dict, ndc: str, minutes: float) -> dict:
-    """Train the default preset for `minutes` with --ndc `ndc`; score every held-out view."""
-    cfg, said = fit_to_scene(NeRFConfig.preset(None, ndc=ndc, minutes=minutes), scene)
+def scored_run(scene: dict, ndc: str, steps: int) -> dict:
+    """Train the default preset for `steps` with --ndc `ndc`; score every held-out view."""
+    cfg, said = fit_to_scene(NeRFConfig.preset(None, ndc=ndc, iters=steps), scene)
     print(said)
     trainer = Trainer(cfg, scene)
-    train(trainer, seconds=minutes * 60, eval_every=10 ** 9)
+    train(trainer, iters=steps, eval_every=10 ** 9)
     trainer.evaluate()
     scores = trainer.last_metrics
     return {"ndc": ndc, "box": cfg.box, "near": cfg.near, "far": cfg.far,
@@ -62,8 +64,8 @@ def main(argv=None) -> int:
     p.add_argument("--views", type=int, default=24)
     p.add_argument("--height", type=int, default=378)
     p.add_argument("--width", type=int, default=504)
-    p.add_argument("--compare", type=float, metavar="MINUTES",
-                   help="train NDC and plain rays this long each and score them")
+    p.add_argument("--compare", type=int, metavar="STEPS",
+                   help="train NDC and plain rays this many steps each and score them")
     p.add_argument("--results", help="JSON for --compare's numbers (docs/results/...)")
     args = p.parse_args(argv)
     folder = write_folder(args.folder, args.views, args.height, args.width)
@@ -74,7 +76,7 @@ def main(argv=None) -> int:
             print(f"ndc {r['ndc']:3}: {r['iterations']} steps, test PSNR {r['test_psnr']:.2f} dB,"
                   f" SSIM {r['test_ssim']:.4f}, {r['render_s_per_view']} s per view")
         if args.results:
-            figures.save_result(args.results, {"minutes": args.compare, "data": origin,
+            figures.save_result(args.results, {"steps": args.compare, "data": origin,
                                                "views": args.views, "runs": runs})
     return 0
 

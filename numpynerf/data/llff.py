@@ -57,6 +57,7 @@ POSES_BOUNDS = "poses_bounds.npy"
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 NEAR_MARGIN = 0.9        # scene near = NEAR_MARGIN * the smallest per-view near bound
 BD_FACTOR = 0.75         # the capture is scaled so that min(near) = 1 / BD_FACTOR
+SPIRAL_FRAMES = 40       # views of the training video's spiral (render --frames: any number)
 
 
 def is_llff_folder(path) -> bool:
@@ -166,7 +167,7 @@ def load_llff(folder, downscale: int = 1, holdout: int = 8, cache: bool = True) 
         images_train (N, H, W, 3), images_val (V, H, W, 3) float32 in [0, 1] (val = every
         holdout-th image from 0, the test split of the protocol);  c2ws_train, c2ws_val
         (., 4, 4) float32 OpenCV, recentred and scaled;  c2ws_test: None;  c2ws_spiral
-        (120, 4, 4): the render path;  K (3, 3) float64;  focal;  H, W;  near, far: the ray
+        (SPIRAL_FRAMES, 4, 4): the render path of the training video;  K (3, 3) float64;  focal;  H, W;  near, far: the ray
         bounds and box: the scene box of plain rays;  bounds: (N_all, 2) float64 per-image
         (near, far), scaled;  capture_frame: (c2w_mean, s) of recentre;  forward_facing: True
         (train.runs.fit_to_scene turns NDC rays on);  cache: Path or None.
@@ -195,7 +196,7 @@ def load_llff(folder, downscale: int = 1, holdout: int = 8, cache: bool = True) 
     K, c2ws = intrinsics(focal, H, W), c2ws.astype(np.float32)
     return {"images_train": images[train], "images_val": images[val],
             "c2ws_train": c2ws[train], "c2ws_val": c2ws[val], "c2ws_test": None,
-            "c2ws_spiral": spiral_poses(c2ws, float(bounds[:, 0].min()), far),
+            "c2ws_spiral": spiral_poses(c2ws, float(bounds[:, 0].min()), far, SPIRAL_FRAMES),
             "K": K, "focal": focal, "H": int(H), "W": int(W),
             "near": float(NEAR_MARGIN * bounds[:, 0].min()), "far": far,
             "box": frustum_box(c2ws, K, H, W, far), "bounds": bounds, "capture_frame": frame,

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from numpynerf.eval import figures
+from numpynerf.render.ndc import world_points
 from numpynerf.render.pipeline import ray_samples
 from numpynerf.render.views import depth_to_image
 
@@ -93,11 +94,21 @@ def write_figures(trainer, out, snapshots: list, video: bool = True) -> None:
 
 
 def write_rays_figure(trainer, path) -> None:
-    """96 rays of each of three training cameras and their samples, kept or skipped."""
-    cfg = trainer.cfg
+    """96 rays of each of three training cameras and their samples, kept or skipped.  In NDC
+    the samples are drawn in world space (ndc.world_points, depth capped at the data's far
+    bound): spaced evenly in disparity, not in depth."""
+    cfg, ndc = trainer.cfg, trainer.ndc
     rng = np.random.default_rng(1234)                               # not the training RNG
+    ray_map, trainer.rays.ray_map = trainer.rays.ray_map, None      # world rays for the plot
     o, d, _ = trainer.rays.sample_rays_per_image(96, 3, rng)        # rays of three cameras
-    s = ray_samples(o, d, cfg.near, cfg.far, cfg.samples, trainer.box, perturb=True, rng=rng)
+    trainer.rays.ray_map = ray_map
+    o_s, d_s = (o, d) if ndc is None else ndc.rays(o, d)
+    s = ray_samples(o_s, d_s, cfg.near, cfg.far, cfg.samples, trainer.box, perturb=True, rng=rng)
     kept = None if trainer.occupancy is None else \
         trainer.occupancy.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
-    figures.plot_rays(path, trainer.rays.c2ws, o[s.hit], d[s.hit], s.pts, kept)
+    pts = s.pts
+    if ndc is not None:
+        z_max = 1.0 - 2.0 * ndc.near / float(trainer.scene.get("far", 1e3))
+        p = np.concatenate([pts[..., :2], np.minimum(pts[..., 2:], z_max)], axis=-1)
+        pts = world_points(p.reshape(-1, 3), ndc.ax, ndc.ay, ndc.near).reshape(pts.shape)
+    figures.plot_rays(path, trainer.rays.c2ws, o[s.hit], d[s.hit], pts, kept)
