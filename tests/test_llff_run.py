@@ -60,7 +60,7 @@ def test_eval_test_split_is_every_8th_frame_and_writes_the_renders(run, tmp_path
     assert numpynerf_main(["eval", "--checkpoint", str(run["ckpt"]), "--data",
                            str(run["folder"]), "--downscale", "8", "--split", "test",
                            "--out", str(tmp_path)]) == 0
-    assert "test split: the held-out frames (every 8th from 0)" in capsys.readouterr().out
+    assert "test split: the held-out frames 0, 8, 16, ... (--holdout 8)" in capsys.readouterr().out
     m = json.loads((tmp_path / "metrics.json").read_text())
     truths = load_scene(str(run["folder"]), downscale=8)[0]["images_val"]
     assert m["split"] == "test" and m["n_views"] == len(range(0, N_VIEWS, 8)) == len(truths)

@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from numpynerf.render.poses import look_at, mean_pose, spiral_focus, spiral_poses
+from numpynerf.render.poses import (look_at, mean_pose, orbit_poses, sphere_poses, spiral_focus,
+                                    spiral_poses)
 
 
 def capture(rng):
@@ -41,3 +42,14 @@ def test_spiral_faces_its_focus_and_circles_the_mean_position():
     radii = np.percentile(np.abs((c2ws[:, :3, 3] - mean[:3, 3]) @ mean[:3, :3]), 90, axis=0)
     np.testing.assert_allclose(np.abs(local).max(axis=0), radii, rtol=0.05)
     assert near < spiral_focus(near, far) < far
+
+
+def test_orbit_circles_the_origin_at_the_cameras_mean_distance_and_elevation():
+    cams = sphere_poses([10.0, 100.0, 250.0], [20.0, 30.0, 40.0], radius=3.0)
+    path = orbit_poses(cams, 8).astype(np.float64)
+    eyes = path[:, :3, 3]
+    np.testing.assert_allclose(np.linalg.norm(eyes, axis=1), 3.0, rtol=1e-6)
+    np.testing.assert_allclose(np.degrees(np.arcsin(eyes[:, 2] / 3.0)), 30.0, atol=1e-4)
+    np.testing.assert_allclose(path[:, :3, 2], -eyes / 3.0, atol=1e-6)      # looks at 0
+    azimuth = np.degrees(np.arctan2(eyes[:, 1], eyes[:, 0])) % 360
+    np.testing.assert_allclose(azimuth, np.arange(8) * 45.0, atol=1e-4)

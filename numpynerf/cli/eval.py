@@ -50,7 +50,8 @@ def split_of(scene: dict, split: str, where: str):
     """(images, c2ws) of the split, or DataError saying why there are none.  A capture's
     test split is its held-out frames (scene["holdout"]: every holdout-th from 0)."""
     if split == "test" and scene.get("images_test") is None and scene.get("holdout"):
-        print(f"test split: the held-out frames (every {scene['holdout']}th from 0)")
+        h = scene["holdout"]
+        print(f"test split: the held-out frames {0}, {h}, {2 * h}, ... (--holdout {h})")
         split = "val"
     images = scene.get(f"images_{split}")
     if images is None or len(images) == 0:

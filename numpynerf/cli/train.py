@@ -6,8 +6,9 @@
     python -m numpynerf train --preset cs180        # the assignment's model and batch (slow)
     python -m numpynerf train --resume              # continue OUT/checkpoint.npz exactly
 
-Data: --data (a lego .npz or a Blender scene folder), else $NUMPYNERF_DATA/lego_200x200.npz,
-else data/lego_200x200.npz, else the built-in synthetic scene.  Writes OUT/checkpoint.npz,
+Data: --data (a lego .npz, a Blender scene folder, an LLFF capture -- NDC rays, --ndc -- or
+a transforms.json capture), else $NUMPYNERF_DATA/lego_200x200.npz, else
+data/lego_200x200.npz, else the built-in synthetic scene.  Writes OUT/checkpoint.npz,
 metrics.json, val_psnr.png, progress.png, rays.png and novel_views.gif.  Every setting is a
 flag; a setting of another field kind than the run's is refused.  Warnings (stalled PSNR,
 collapsed density, floaters, skipped NaN steps) are printed as they are found.

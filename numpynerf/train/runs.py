@@ -72,8 +72,8 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
     bounds = {k: float(scene[k]) for k in ("near", "far") if k in scene and k not in given}
     if any(getattr(cfg, k) != v for k, v in bounds.items()):
         cfg = cfg.replace(**bounds)
-        said.append(f"ray bounds: near {cfg.near:.4g}, far {cfg.far:.4g} (the data's; "
-                    "--near / --far override)")
+        said.append(f"ray bounds: near {cfg.near:.4g}, far {cfg.far:.4g} (" + (
+            "NDC" if cfg.ndc == "on" else "the data's") + "; --near / --far override)")
     return cfg, "; ".join(said) or None
 
 
