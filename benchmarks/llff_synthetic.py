@@ -10,6 +10,9 @@ poses_bounds.npy ((N, 17): [R | t | hwf] with axes (down, right, backwards), the
 and images_8/ at --width x --height (504 x 378, the paper's factor-8 size, by default).
 Train on it with `python -m numpynerf train --data FOLDER --downscale 8` (NDC turns on).
 
+--curve OUT/metrics.json copies the validation curve of a `train` run on the folder to
+--results (iteration, training seconds, validation and batch PSNR), for the docs.
+
 --compare STEPS trains the default voxel field for STEPS steps twice on the same capture, with
 NDC rays (the box [-1, 1]^3 in NDC) and with plain rays (the box around every frustum,
 data.llff.frustum_box), and scores both on the held-out views (every 8th from 0).  Equal steps,
@@ -19,6 +22,7 @@ too, as measured).
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -66,8 +70,18 @@ def main(argv=None) -> int:
     p.add_argument("--width", type=int, default=504)
     p.add_argument("--compare", type=int, metavar="STEPS",
                    help="train NDC and plain rays this many steps each and score them")
-    p.add_argument("--results", help="JSON for --compare's numbers (docs/results/...)")
+    p.add_argument("--curve", type=Path, metavar="METRICS",
+                   help="a train run's metrics.json whose curve to write to --results")
+    p.add_argument("--results", help="JSON for --compare's or --curve's numbers "
+                   "(docs/results/...)")
     args = p.parse_args(argv)
+    if args.curve:
+        metrics = json.loads(args.curve.read_text())
+        figures.save_result(args.results, {"curve": metrics["curve"], "config": {
+            k: metrics["config"][k] for k in ("field", "ndc", "box", "near", "far", "samples")},
+            "val_views": metrics["config"]["val_views"], "final_n_views":
+            metrics["val_scores"]["n_views"]})
+        return 0
     folder = write_folder(args.folder, args.views, args.height, args.width)
     if args.compare:
         scene, origin = load_scene(str(folder), downscale=8)

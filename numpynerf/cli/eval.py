@@ -76,7 +76,8 @@ def score_checkpoint(args) -> int:
     for i, pred in enumerate(preds):
         figures.save_png(out / "renders" / f"{i:03d}.png", pred)
     metrics.update(checkpoint=str(args.checkpoint), data=origin, split=args.split,
-                   resolution=res, background=list(background))
+                   resolution=res, width=scene["W"], height=scene["H"],
+                   background=list(background))
     figures.save_json(out / "metrics.json", metrics)
     compare_figure(out / "compare.png", preds, images[:k])
     print_table(metrics)
@@ -84,7 +85,8 @@ def score_checkpoint(args) -> int:
         figures.save_result(args.results, {
             "mean_psnr": round(metrics["mean_psnr"], 4), "mean_ssim": round(metrics["mean_ssim"], 4),
             "pooled_psnr": round(metrics["pooled_psnr"], 4), "n_views": k, "split": args.split,
-            "resolution": res, "render_s_per_view": round(float(np.mean(metrics["render_s"])), 3),
+            "resolution": res, "width": scene["W"], "height": scene["H"],
+            "render_s_per_view": round(float(np.mean(metrics["render_s"])), 3),
             "data": origin})
     print(f"mean PSNR {metrics['mean_psnr']:.2f} dB, mean SSIM {metrics['mean_ssim']:.4f} over "
           f"{k} {args.split} views -> {out}/")
