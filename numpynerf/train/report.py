@@ -59,11 +59,13 @@ def sizes(out) -> dict:
 
 
 def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
-    """The headline numbers (RESULT_KEYS, the run's preset, field, resolution, budget, data)
-    to the small JSON `path`, with the last validation view beside its truth as a PNG."""
+    """The headline numbers (RESULT_KEYS, the run's preset, field, resolution and image size,
+    budget, data) to the small JSON `path`, with the last validation view beside its truth as
+    a PNG."""
     cfg = trainer.cfg
     values = {k: metrics[k] for k in RESULT_KEYS + SIZE_KEYS if k in metrics} | {
         "preset": metrics["preset"], "field": cfg.field, "resolution": cfg.resolution,
+        "width": trainer.W, "height": trainer.H,
         "minutes": cfg.run.minutes, "data": trainer.scene["origin"]}
     figures.save_result(path, values, np.concatenate([snapshots[-1][1],
                                                       trainer.scene["images_val"][0]], axis=1))
