@@ -50,15 +50,20 @@ def pixel_footprint(scene: dict) -> float:
     return float(np.median(distance)) / focal
 
 
-def image_schedule(schedule: str, box: float, footprint: float) -> str:
+MAX_R = 257        # vertices per side a fitted schedule may reach by itself (~2 GB trained)
+
+
+def image_schedule(schedule: str, box: float, footprint: float, max_R: int = MAX_R) -> str:
     """The schedule with its last stage at the coarsest R = (R0 - 1) 2^m + 1 (m >= 0) whose
-    spacing 2 box / (R - 1) is at most `footprint`, at the last stage's step; the stages
-    between that are not coarser than R are dropped.  A one-stage schedule stays as it is."""
+    spacing 2 box / (R - 1) is at most `footprint`, at the last stage's step, but not above
+    max_R (a dense 513^3 grid with its Adam state would need ~20 GB; --voxel-schedule asks for
+    more by hand); the stages between that are not coarser than R are dropped.  A one-stage
+    schedule stays as it is."""
     stages = parse_stages(schedule)
     if len(stages) == 1:
         return schedule
     R = stages[0][0]
-    while 2 * box / (R - 1) > footprint:
+    while 2 * box / (R - 1) > footprint and 2 * (R - 1) + 1 <= max_R:
         R = 2 * (R - 1) + 1
     *earlier, (_, last_step) = stages
     kept = [(r, at) for r, at in earlier if r < R] + [(R, last_step)]
@@ -73,8 +78,11 @@ def fit_schedule(cfg, scene: dict, given=()) -> tuple:
     footprint = pixel_footprint(scene)
     schedule = image_schedule(cfg.model.voxel_schedule, cfg.box, footprint)
     R = parse_stages(schedule)[-1][0]
+    capped = 2 * cfg.box / (R - 1) > footprint and R * 2 - 1 > MAX_R
     line = (f"voxel spacing: {2 * cfg.box / (R - 1):.4g} at the last stage (a pixel covers "
-            f"{footprint:.3g} at the object): --voxel-schedule {schedule}")
+            f"{footprint:.3g} at the object" + (f"; capped at {MAX_R} vertices per side"
+                                                 if capped else "") +
+            f"): --voxel-schedule {schedule}")
     if schedule == cfg.model.voxel_schedule:
         return cfg, line
     return cfg.replace(voxel_schedule=schedule), line

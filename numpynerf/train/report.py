@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from numpynerf.eval import figures
+from numpynerf.render.ndc import world_points
 from numpynerf.render.pipeline import ray_samples
 from numpynerf.render.views import depth_to_image
 from numpynerf.train.boxfit import box_summary
@@ -60,11 +61,13 @@ def sizes(out) -> dict:
 
 
 def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
-    """The headline numbers (RESULT_KEYS, the run's preset, field, resolution, budget, data)
-    to the small JSON `path`, with the last validation view beside its truth as a PNG."""
+    """The headline numbers (RESULT_KEYS, the run's preset, field, resolution and image size,
+    budget, data) to the small JSON `path`, with the last validation view beside its truth as
+    a PNG."""
     cfg = trainer.cfg
     values = {k: metrics[k] for k in RESULT_KEYS + SIZE_KEYS if k in metrics} | {
         "preset": metrics["preset"], "field": cfg.field, "resolution": cfg.resolution,
+        "width": trainer.W, "height": trainer.H,
         "minutes": cfg.run.minutes, "data": trainer.scene["origin"]} | (
         {"box_fit": metrics["box_fit"]} if metrics.get("box_fit") else {})
     figures.save_result(path, values, np.concatenate([snapshots[-1][1],
@@ -74,7 +77,8 @@ def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
 def write_figures(trainer, out, snapshots: list, video: bool = True) -> None:
     """val_psnr.png (curves), progress.png (a validation view across training), rays.png
     (rays of three cameras, samples coloured by the occupancy grid) and, when the scene has
-    test poses and `video`, novel_views.gif / novel_depth.gif."""
+    test poses (or, a forward-facing capture, its spiral path) and `video`, novel_views.gif /
+    novel_depth.gif."""
     cfg, scene, curve = trainer.cfg, trainer.scene, trainer.curve
     figures.plot_curves(out / "val_psnr.png", {
         "train (batch)": ([c["train_s"] for c in curve], [c["train_psnr"] for c in curve]),
@@ -85,19 +89,31 @@ def write_figures(trainer, out, snapshots: list, video: bool = True) -> None:
     figures.image_strip(out / "progress.png", [im for _, im in picks] + [scene["images_val"][0]],
                         [f"iter {it}" for it, _ in picks] + ["ground truth"])
     write_rays_figure(trainer, out / "rays.png")
-    if video and scene.get("c2ws_test") is not None:
-        views = [trainer.render_view(c2w) for c2w in scene["c2ws_test"]]
+    path = scene.get("c2ws_test")
+    path = scene.get("c2ws_spiral") if path is None else path    # a forward-facing capture's
+    if video and path is not None:
+        views = [trainer.render_view(c2w) for c2w in path]
         figures.save_gif(out / "novel_views.gif", [rgb for rgb, _, _ in views])
         figures.save_gif(out / "novel_depth.gif", [depth_to_image(z, acc, cfg.near, cfg.far)
                                                    for _, z, acc in views])
 
 
 def write_rays_figure(trainer, path) -> None:
-    """96 rays of each of three training cameras and their samples, kept or skipped."""
-    cfg = trainer.cfg
+    """96 rays of each of three training cameras and their samples, kept or skipped.  In NDC
+    the samples are drawn in world space (ndc.world_points, depth capped at the data's far
+    bound): spaced evenly in disparity, not in depth."""
+    cfg, ndc = trainer.cfg, trainer.ndc
     rng = np.random.default_rng(1234)                               # not the training RNG
+    ray_map, trainer.rays.ray_map = trainer.rays.ray_map, None      # world rays for the plot
     o, d, _ = trainer.rays.sample_rays_per_image(96, 3, rng)        # rays of three cameras
-    s = ray_samples(o, d, cfg.near, cfg.far, cfg.samples, perturb=True, rng=rng)
+    trainer.rays.ray_map = ray_map
+    o_s, d_s = (o, d) if ndc is None else ndc.rays(o, d)
+    s = ray_samples(o_s, d_s, cfg.near, cfg.far, cfg.samples, trainer.box, perturb=True, rng=rng)
     kept = None if trainer.occupancy is None else \
         trainer.occupancy.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
-    figures.plot_rays(path, trainer.rays.c2ws, o[s.hit], d[s.hit], s.pts, kept)
+    pts = s.pts
+    if ndc is not None:
+        z_max = 1.0 - 2.0 * ndc.near / float(trainer.scene.get("far", 1e3))
+        p = np.concatenate([pts[..., :2], np.minimum(pts[..., 2:], z_max)], axis=-1)
+        pts = world_points(p.reshape(-1, 3), ndc.ax, ndc.ay, ndc.near).reshape(pts.shape)
+    figures.plot_rays(path, trainer.rays.c2ws, o[s.hit], d[s.hit], pts, kept)

@@ -18,6 +18,8 @@ import sys
 
 import numpy as np
 
+from numpynerf.render.cameras import intrinsics
+from numpynerf.render.ndc import FAR, NDC
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.train.boxfit import fit_schedule
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
@@ -49,39 +51,66 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
     (the settings the user gave).  Returns (cfg, one line to tell the user, or None); the
     line is None when nothing changed (the synthetic scene's 2, 6 are the defaults).  A voxel
     field fitting its box takes its finest spacing from the image (boxfit.fit_schedule),
-    which the line states whether or not it changed the schedule."""
-    said = []
+    which the line states whether or not it changed the schedule (not in NDC, where a
+    pixel's footprint is not a length of the scene).
+
+    NDC (render/ndc.py): --ndc auto turns on for a forward-facing capture (an LLFF folder:
+    scene["forward_facing"]) and off otherwise; with NDC on the box is [-1, 1]^3 and the ray
+    bounds 0, ndc.FAR (the box clip ends each ray at z' = 1), whatever the data says --
+    --box / --near / --far given still win.  --ndc on for a scene that is not forward-facing
+    is refused (ValueError): NDC needs the capture's mean camera as its frame."""
+    forward = bool(scene.get("forward_facing"))
+    if cfg.ndc == "on" and not forward:
+        raise ValueError("--ndc on: needs a forward-facing capture (an LLFF folder); this "
+                         "scene is not one")
+    if cfg.ndc == "auto":
+        cfg = cfg.replace(ndc="on" if forward else "off")
+    if cfg.ndc == "on":
+        scene = {**scene, "box": 1.0, "near": 0.0, "far": FAR}
+    said = ["rays: NDC (normalised device coordinates, near plane 1; --ndc off: plain "
+            "rays)"] if cfg.ndc == "on" else []
     if "box" not in given and "box" in scene:
         cfg = cfg.replace(box=float(scene["box"]))
-        said.append(f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (the data's scene_box)")
+        said.append(f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (" + (
+            "NDC)" if cfg.ndc == "on" else "the data's scene_box)"))
     bounds = {k: float(scene[k]) for k in ("near", "far") if k in scene and k not in given}
     if any(getattr(cfg, k) != v for k, v in bounds.items()):
         cfg = cfg.replace(**bounds)
-        said.append(f"ray bounds: near {cfg.near:.4g}, far {cfg.far:.4g} (the data's; "
-                    "--near / --far override)")
-    cfg, spacing = fit_schedule(cfg, scene, given)
-    said += [spacing] if spacing else []
+        said.append(f"ray bounds: near {cfg.near:.4g}, far {cfg.far:.4g} (" + (
+            "NDC" if cfg.ndc == "on" else "the data's") + "; --near / --far override)")
+    if cfg.ndc != "on":
+        cfg, spacing = fit_schedule(cfg, scene, given)
+        said += [spacing] if spacing else []
     return cfg, "; ".join(said) or None
 
 
 def clip_box(cfg: NeRFConfig, occupancy, field=None):
     """The box rays are clipped to: the occupancy grid's (the field's box: [-box, box]^3, or
     the box fitted to the scene as a pair (lo, hi)), else the field's when it exists only
-    inside its box (cfg.kind.bounded: a voxel grid has no value outside), else None."""
+    inside its box (cfg.kind.bounded: a voxel grid has no value outside) or in NDC (cfg.ndc
+    on: the clip ends every ray at z' = 1, the image of infinity), else None."""
     if occupancy is not None:
         return occupancy.box
-    if cfg.kind.bounded:
+    if cfg.kind.bounded or cfg.ndc == "on":
         return getattr(field, "bounds", cfg.box)
     return None
+
+
+def ndc_of(cfg: NeRFConfig, K, H: int, W: int):
+    """The NDC map of a run's rays (render.ndc.NDC of the scene's camera), None without."""
+    return NDC.of_camera(K, H, W) if cfg.ndc == "on" else None
 
 
 def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None, K=None,
                   dist=None, field=None) -> dict:
     """Keyword arguments of views.render_view for a run with settings cfg: the samples
     training keeps are the samples a view keeps (the occupancy grid, the faint-sample drop).
-    K, dist: the scene's own intrinsics and lens distortion, when it has them.  field: the
+    K, dist: the scene's own intrinsics and lens distortion, when it has them (K None: the
+    centred pinhole of focal); with cfg.ndc on, the rays go to NDC (ndc_of).  field: the
     field rendered, whose box bounds the rays (clip_box) when there is no occupancy grid."""
-    return dict(H=H, W=W, focal=focal, near=cfg.near, far=cfg.far, n_samples=cfg.samples,
+    K = intrinsics(focal, H, W) if K is None else K
+    return dict(ndc=ndc_of(cfg, K, H, W), H=H, W=W, focal=focal, near=cfg.near, far=cfg.far,
+                n_samples=cfg.samples,
                 background=background_of(cfg), chunk=cfg.chunk, occupancy=occupancy,
                 box=clip_box(cfg, occupancy, field), importance=cfg.importance,
                 weight_threshold=cfg.weight_threshold, K=K, dist=dist)
