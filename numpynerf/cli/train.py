@@ -140,8 +140,10 @@ def check_training_memory(cfg: NeRFConfig, scene: dict, resume_bytes: int = 0) -
 def banner(trainer: Trainer) -> str:
     """The run's first line: the field (its kind's banner), its size, the batch, the budget."""
     cfg, run = trainer.cfg, trainer.cfg.run
+    size = f"{trainer.W} x {trainer.H}" if (trainer.H, trainer.W) != (cfg.resolution,) * 2 \
+        else f"{cfg.resolution}"
     return (f"field: {cfg.kind.banner(cfg.model)}, {trainer.field.n_params} params; "
-            f"{cfg.rays} rays x {cfg.samples} samples at {cfg.resolution} px; lr {cfg.lr} "
+            f"{cfg.rays} rays x {cfg.samples} samples at {size} px; lr {cfg.lr} "
             f"({cfg.schedule}); " + (f"{run.minutes} min budget" if run.minutes
                                      else f"{run.iters} iterations"))
 

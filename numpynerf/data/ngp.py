@@ -14,6 +14,11 @@ differs is refused, naming it.
 Cameras.  transform_matrix is a camera-to-world in the OpenGL camera convention, as in the
 Blender layout (+x right, +y up, looking down -z):  c2w_cv = c2w_gl @ diag(1, -1, -1, 1).
 
+Scene: the poses are normalised around the point nearest every optical axis, at mean camera
+distance 1 (data/capture.py), with the ray bounds and box of each space (contracted, or a
+bounded box from aabb_scale); c2ws_test is an orbit on the cameras' own arc
+(poses.capture_orbit), for the video.
+
 Downscale k: the images are box-filtered by k, the intrinsics become fx/k, fy/k, cx/k, cy/k
 (derived in data/frames.py); the distortion coefficients are unchanged.
 
@@ -32,13 +37,16 @@ import imageio.v3 as iio
 import numpy as np
 
 from numpynerf.data.blender import FLIP_YZ, _image_size, _parse_frame, focal_from_angle
+from numpynerf.data.capture import capture_scene_keys
 from numpynerf.data.checks import DataError, validate_c2ws
 from numpynerf.data.frames import check_factor, holdout_split, load_frames
 from numpynerf.data.images import check_background
 from numpynerf.files import atomic_write
 from numpynerf.render.cameras import pinhole
+from numpynerf.render.poses import capture_orbit
 
 TRANSFORMS = "transforms.json"
+ORBIT_VIEWS = 40        # frames of the video path (c2ws_test)
 DIST_KEYS = ("k1", "k2", "p1", "p2")
 EXTENSIONS = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")
 
@@ -135,8 +143,10 @@ def load_ngp(folder, downscale: int = 1, background=(0.0, 0.0, 0.0), skip_missin
     Returns a dict:
         images_train (N, H, W, 3), images_val (V, H, W, 3) float32 in [0, 1];
         c2ws_train (N, 4, 4), c2ws_val (V, 4, 4) float32 OpenCV;  c2ws_test: None;
+        c2ws_test: (ORBIT_VIEWS, 4, 4) the orbit of poses.capture_orbit;  all c2ws normalised;
         K: (3, 3) float64 at H x W;  dist: (4,) float64 (k1, k2, p1, p2);  focal: fx;  H, W;
-        aabb_scale: float or None;  note: skipped frames, or None;  cache: Path or None.
+        aabb_scale: float or None;  note: skipped frames, or None;  cache: Path or None;
+        space, bounds, box, near, far, normalisation: data/capture.capture_scene_keys.
     """
     path = Path(folder) / TRANSFORMS
     meta = _read_meta(path)
@@ -151,12 +161,15 @@ def load_ngp(folder, downscale: int = 1, background=(0.0, 0.0, 0.0), skip_missin
     train, val = holdout_split(len(files), holdout, str(path))
     images, entry = load_frames(files, wheres, k, check_background(background), "ngp", cache)
     aabb = meta.get("aabb_scale")
+    aabb = None if aabb is None else _number(aabb, str(path), "aabb_scale", True)
+    move, keys = capture_scene_keys(c2ws, f"{path}: frames", aabb)
+    c2ws = move(c2ws)
     return {"images_train": images[train], "images_val": images[val],
-            "c2ws_train": c2ws[train], "c2ws_val": c2ws[val], "c2ws_test": None,
+            "c2ws_train": c2ws[train], "c2ws_val": c2ws[val],
+            "c2ws_test": capture_orbit(c2ws, ORBIT_VIEWS),
             "K": pinhole(fx / k, fy / k, cx / k, cy / k), "dist": np.array(cam[6:]),
             "focal": fx / k, "H": size[0] // k, "W": size[1] // k, "note": note,
-            "aabb_scale": None if aabb is None else _number(aabb, str(path), "aabb_scale", True),
-            "cache": entry}
+            "aabb_scale": aabb, "cache": entry, **keys}
 
 
 def save_ngp(folder, images, c2ws, camera: dict, per_frame: bool = False,

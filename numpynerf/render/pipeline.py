@@ -6,6 +6,8 @@ through the functions below, whatever the field (numpynerf.fields.base) is:
     1. bounds     [near, far] of each ray, clipped to the scene box [-b, b]^3 when there is
                   an occupancy grid (rays.clip_to_box); a ray that misses the box has far <= near
     2. samples    t_i stratified on [near, far] (NeRF Eq. 2), pts = o + t d    (rays.py)
+                  (contract: no box; t_i even inside the unit ball, even in 1/t beyond it, and
+                  pts = contract(o + t d) in [-2, 2]^3: render/contraction.py)
                   (+ `importance` depths from a coarse, density-only pass, NeRF Sec. 5.2)
     3. compact    keep = the flat indices of the samples in occupied cells
                   (RaySamples.occupied: from t one axis at a time, no (n, S, 3) points)
@@ -28,6 +30,7 @@ from functools import cached_property
 
 import numpy as np
 
+from numpynerf.render.contraction import contract_points, contracted_depths
 from numpynerf.render.rays import (bin_edges, clip_to_box, deltas, points_on_rays, sample_pdf,
                                    stratified_depths)
 from numpynerf.render.volrend import volrend, volrend_backward
@@ -44,6 +47,7 @@ class RaySamples:
         origins, dirs: (n, 3) origins and unit directions.   t: (n, S) depths.
         delta: (n, S) interval lengths (rays.deltas; the last interval ends at far).
         near, far: (n,) the rays' bounds.
+        contract: the points are contract(o + t d) (an unbounded scene), else o + t d.
         pts: (n, S, 3) = o + t d, formed on first use only: with an occupancy grid the
             pipeline forms the points of the kept samples alone (`points`).
     """
@@ -54,10 +58,12 @@ class RaySamples:
     delta: np.ndarray
     near: np.ndarray
     far: np.ndarray
+    contract: bool = False
 
     @cached_property
     def pts(self) -> np.ndarray:
-        return points_on_rays(self.origins, self.dirs, self.t)
+        pts = points_on_rays(self.origins, self.dirs, self.t)
+        return contract_points(pts) if self.contract else pts
 
     def ray_of(self, keep) -> np.ndarray:
         """(K,) the ray of each listed sample (keep: flat indices into n * S; None = all)."""
@@ -69,32 +75,42 @@ class RaySamples:
         if keep is None:
             return self.pts.reshape(-1, 3)
         ray = keep // self.t.shape[1]
-        return self.origins[ray] + self.t.reshape(-1)[keep, None] * self.dirs[ray]
+        pts = self.origins[ray] + self.t.reshape(-1)[keep, None] * self.dirs[ray]
+        return contract_points(pts) if self.contract else pts
 
     def occupied(self, occupancy) -> np.ndarray | None:
         """Step 3: flat indices of the samples in occupied cells; None = all (no grid)."""
         if occupancy is None:
             return None
+        if self.contract:                   # the grid is over the contracted points
+            return np.flatnonzero(occupancy.query(self.pts.reshape(-1, 3)))
         return np.flatnonzero(occupancy.query_rays(self.origins, self.dirs, self.t))
 
 
 def ray_samples(rays_o, rays_d, near, far, n_samples, box=None, perturb=False, rng=None,
-                field=None, importance=0, occupancy=None) -> RaySamples:
+                field=None, importance=0, occupancy=None, contract=False) -> RaySamples:
     """Steps 1-2: bounds, stratified depths, and (importance > 0) hierarchical depths.
 
     Args:
         rays_o, rays_d: (N, 3) float32.   near, far: scalars or (N,) arrays.
         box: clip the rays to [-box, box]^3 (None: no clipping).
         field, importance, occupancy: for the coarse pass (refine_depths) when importance > 0.
+        contract: an unbounded scene (render/contraction.py): no box clip, depths even up to
+            the unit ball's exit and even in disparity beyond, points contracted.
     """
+    if contract and (box is not None or importance):
+        raise ValueError("ray_samples: a contracted scene has no box and no importance pass")
     lo, hi = clip_to_box(rays_o, rays_d, near, far, box)
     hit = np.flatnonzero(hi > lo)                                       # (n,)
     o, d, lo, hi = rays_o[hit], rays_d[hit], lo[hit], hi[hit]
     dtype = np.result_type(o.dtype, d.dtype)
-    t = stratified_depths(lo, hi, len(hit), n_samples, perturb, rng, dtype)
+    if contract:
+        t = contracted_depths(o, d, lo, hi, n_samples, perturb, rng, dtype)
+    else:
+        t = stratified_depths(lo, hi, len(hit), n_samples, perturb, rng, dtype)
     if importance:
         t = refine_depths(field, o, d, t, lo, hi, importance, occupancy, perturb, rng)
-    return RaySamples(hit, o, d, t, deltas(t, hi), lo, hi)
+    return RaySamples(hit, o, d, t, deltas(t, hi), lo, hi, contract)
 
 
 def compact(occupancy, pts) -> np.ndarray | None:
@@ -195,17 +211,18 @@ def field_backward(dsigma, drgb, cache) -> None:
 
 
 def render_batch(field, rays_o, rays_d, near, far, n_samples, occupancy=None, box=None,
-                 background=None, perturb=True, rng=None, importance=0, weight_threshold=0.0):
+                 background=None, perturb=True, rng=None, importance=0, weight_threshold=0.0,
+                 contract=False):
     """Render N rays for training: steps 1-6.  Returns (rgb (N, 3), cache).
 
     Rays that miss the box get the background (black when None).  cache["points"] counts the
     samples that reached the field, cache["acc"] is the opacity (n,) of the rays that hit the
     box (cache["hit"]).  weight_threshold > 0: drop_faint after the compaction (kept_samples,
     as views.render_rays).  With an occupancy grid the kept samples are rendered packed
-    (Packed).  Pair with render_batch_backward.
+    (Packed).  contract: an unbounded scene (ray_samples).  Pair with render_batch_backward.
     """
     s = ray_samples(rays_o, rays_d, near, far, n_samples, box, perturb, rng, field,
-                    importance, occupancy)
+                    importance, occupancy, contract)
     keep = kept_samples(field, s, occupancy, weight_threshold)
     packed = pack(keep, *s.t.shape)
     sigma, rgb, f_cache = field_forward(field, s.points(keep), s.dirs[s.ray_of(keep)], packed)

@@ -7,6 +7,7 @@ at the lego data's distance RADIUS from the origin.  Conventions as in cameras.p
     look_at:       z = (target - eye) / ||.||,  x = z cross up (right),  y = z cross x (down)
     sphere_poses:  eye = r (cos e cos a, cos e sin a, sin e)   (azimuth a, elevation e)
     random_poses:  a ~ U[0, 360),  sin e ~ U[sin lo, sin hi]    (uniform over the zone's area)
+    capture_orbit: a captured rig's own arc around the origin (its height, radius and span)
 """
 from __future__ import annotations
 
@@ -60,3 +61,40 @@ def random_poses(n: int, rng: np.random.Generator, elevation_deg=(10.0, 60.0)) -
     azimuth = rng.uniform(0.0, 360.0, size=n)
     elevation = np.degrees(np.arcsin(rng.uniform(lo, hi, size=n)))
     return sphere_poses(azimuth, elevation)
+
+
+def capture_orbit(c2ws, n: int = 40) -> np.ndarray:
+    """(n, 4, 4) float32 cameras on the arc a capture's cameras c2ws (M, 4, 4) span.
+
+    For a capture normalised around its centre (data/capture.py: the origin).  up = the
+    mean of the cameras' up axes (-y, OpenCV), unit; e1, e2 an orthonormal basis across it,
+    e1 along the first camera.  Each camera i has height h_i = o_i . up, radius
+    r_i = ||o_i - h_i up|| and azimuth a_i = atan2(o_i . e2, o_i . e1).  The path:
+        eye_k = h up + r (cos a_k e1 + sin a_k e2),   h, r the means of h_i, r_i,
+    a_k sweeping the azimuths the cameras cover (the largest gap between neighbours left
+    out) there and back (a loop that stays where there are photos), each eye looking at the
+    origin with world `up` up (look_at).  A rig all around the object gets a full circle.
+    """
+    c2ws = np.asarray(c2ws, np.float64)
+    o = c2ws[:, :3, 3]                                                  # (M, 3)
+    up = -c2ws[:, :3, 1].mean(axis=0)
+    up /= np.linalg.norm(up)
+    h = o @ up                                                          # (M,)
+    flat = o - h[:, None] * up                                          # (M, 3)
+    e1 = flat[np.argmax(np.linalg.norm(flat, axis=1))]
+    e1 = e1 / np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    a = np.sort(np.arctan2(flat @ e2, flat @ e1))                       # (M,) in (-pi, pi]
+    gaps = np.diff(np.concatenate([a, a[:1] + 2 * np.pi]))             # (M,) to the next
+    start = (np.argmax(gaps) + 1) % len(a)                              # after the largest gap
+    span = 2 * np.pi - gaps.max()
+    if span > 1.5 * np.pi:                                              # all around: a circle
+        sweep = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    else:                                                               # there and back
+        sweep = span * (1 - np.cos(np.linspace(0, 2 * np.pi, n, endpoint=False))) / 2
+    radius, height = np.linalg.norm(flat, axis=1).mean(), h.mean()
+    out = np.empty((n, 4, 4), np.float32)
+    for k, ak in enumerate(a[start] + sweep):
+        eye = height * up + radius * (np.cos(ak) * e1 + np.sin(ak) * e2)
+        out[k] = look_at(eye, (0.0, 0.0, 0.0), up)
+    return out

@@ -133,13 +133,19 @@ def stratified_depths(near, far, N: int, n_samples: int, perturb: bool, rng=None
     if not np.all(far > near):
         raise ValueError("sample_along_rays: need far > near for every ray")
     edges = bin_edges(near, far, n_samples, dtype)                     # (1 or N, S+1)
-    lower, upper = edges[:, :-1], edges[:, 1:]                         # (1 or N, S)
+    return jitter_bins(np.broadcast_to(edges, (N, n_samples + 1)), perturb, rng)
+
+
+def jitter_bins(edges, perturb: bool, rng=None) -> np.ndarray:
+    """One depth per bin [e_i, e_{i+1}) of edges (N, S+1): e_i + (e_{i+1} - e_i) u_i with
+    u_i ~ U[0, 1) (perturb), else e_i; clamped below e_{i+1}, so t (N, S) is increasing."""
+    lower, upper = edges[:, :-1], edges[:, 1:]                         # (N, S)
     if perturb:
-        u = rng.random((N, n_samples), dtype=dtype)                    # (N, S) in [0, 1)
+        u = rng.random(lower.shape, dtype=edges.dtype)                 # (N, S) in [0, 1)
         t = lower + (upper - lower) * u
-        np.minimum(t, np.nextafter(upper, dtype.type(-np.inf)), out=t)  # keep t_i < e_{i+1}
+        np.minimum(t, np.nextafter(upper, edges.dtype.type(-np.inf)), out=t)  # t_i < e_{i+1}
     else:
-        t = np.broadcast_to(lower, (N, n_samples)).copy()              # (N, S)
+        t = lower.copy()                                               # (N, S)
     return t
 
 

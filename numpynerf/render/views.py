@@ -61,7 +61,7 @@ def composite(field, s, occupancy=None, t_stop=1e-4, group=16, weight_threshold=
 
 def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, chunk=4096,
                 occupancy=None, box=None, t_stop=1e-4, group=16, importance=0,
-                weight_threshold=0.0):
+                weight_threshold=0.0, contract=False):
     """Render N rays without jitter, `chunk` rays at a time.
 
     Args:
@@ -73,6 +73,7 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
         importance: extra depths per ray from a coarse pass (pipeline.refine_depths).
         weight_threshold: drop the samples of weight below it before the field (as
             pipeline.render_batch; 0 keeps them all).
+        contract: an unbounded scene (pipeline.ray_samples, render/contraction.py).
     Returns:
         dict of 'rgb' (N, 3), 'depth' (N,) (expected depth, normalised by opacity where
         opacity > 0, far where the ray is empty), 'acc' (N,) float32.
@@ -85,7 +86,8 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
     for i in range(0, N, chunk):
         j = min(i + chunk, N)
         s = ray_samples(rays_o[i:j], rays_d[i:j], near_n[i:j], far_n[i:j], n_samples, box,
-                        field=field, importance=importance, occupancy=occupancy)
+                        field=field, importance=importance, occupancy=occupancy,
+                        contract=contract)
         if len(s.hit) == 0:
             continue
         color, depth, acc = composite(field, s, occupancy, t_stop, group, weight_threshold)
@@ -99,15 +101,17 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
 
 
 def render_view(field, c2w, H, W, focal, near, far, n_samples, background=None, chunk=4096,
-                occupancy=None, box=None, importance=0, weight_threshold=0.0, K=None, dist=None):
+                occupancy=None, box=None, importance=0, weight_threshold=0.0, K=None, dist=None,
+                contract=False):
     """One camera's view (H, W) with render_rays.  Returns rgb (H, W, 3), depth (H, W),
     acc (H, W) float32.  K: (3, 3) intrinsics (None: intrinsics(focal, H, W));  dist: None or
-    the lens's (k1, k2, p1, p2) (cameras.get_rays)."""
+    the lens's (k1, k2, p1, p2) (cameras.get_rays);  contract: an unbounded scene."""
     K = intrinsics(focal, H, W) if K is None else K
     rays_o, rays_d = get_rays(H, W, K, c2w, dist)
     res = render_rays(field, rays_o.astype(np.float32), rays_d.astype(np.float32),
                       near, far, n_samples, background, chunk, occupancy, box,
-                      importance=importance, weight_threshold=weight_threshold)
+                      importance=importance, weight_threshold=weight_threshold,
+                      contract=contract)
     return res["rgb"].reshape(H, W, 3), res["depth"].reshape(H, W), res["acc"].reshape(H, W)
 
 

@@ -62,6 +62,10 @@ class Shared:
     box: float = setting(1.5, "scene box half-size b: the occupancy grid (and a bounded field) "
                          "covers [-b, b]^3 (default: the data's scene_box, else 1.5)",
                          "positive_float")
+    space: str = setting("box", "box: the scene is inside [-box, box]^3 (behind it the "
+                         "background colour); contract: unbounded, mip-NeRF 360's contraction "
+                         "of the world into the ball of radius 2 (render/contraction.py; "
+                         "the field's box is then 2)", choices=["box", "contract"])
     rays: int = setting(16384, "rays per step (the most, with --points-per-step)", "positive_int")
     samples: int = setting(128, "samples per ray", "positive_int")
     points_per_step: int = setting(65536, "> 0: a dynamic batch, rays per step chosen so that "

@@ -86,13 +86,14 @@ class StallDetector:
 COLLAPSED, EXPLODED = 0.01, 0.99    # mean opacity thresholds of collapse_check
 
 
-def collapse_check(acc: np.ndarray, field: str = "mlp") -> str | None:
+def collapse_check(acc: np.ndarray, field: str = "mlp", opaque_ok: bool = False) -> str | None:
     """Diagnose a density collapse from a view's opacity acc (H, W) = 1 - T_final; None if fine.
 
     A NeRF whose density died (ReLU stuck below 0, sigma = 0 everywhere) renders acc ~ 0: only
     the background, and no gradient reaches sigma.  One whose density blew up renders acc ~ 1
     over the whole view, background included.  field (cfg.field) picks the advice: its
-    kind's "dead" and "fog" (numpynerf.fields.registry).
+    kind's "dead" and "fog" (numpynerf.fields.registry).  opaque_ok: an unbounded scene (the
+    contracted space), where the background is part of the field and acc ~ 1 is right.
     """
     mean = float(np.mean(acc))
     kind = registry.get(field)
@@ -100,7 +101,7 @@ def collapse_check(acc: np.ndarray, field: str = "mlp") -> str | None:
     if mean < COLLAPSED:
         return (f"density collapsed (acc≈0): mean opacity {mean:.3g} in the first validation "
                 f"view, the model renders only background; try {dead}")
-    if mean > EXPLODED:
+    if mean > EXPLODED and not opaque_ok:
         return (f"density exploded (acc≈1): mean opacity {mean:.3g} in the first validation "
                 "view, the model renders an opaque fog over the whole view, background "
                 f"included; try {fog}")
@@ -176,14 +177,20 @@ class RunWarnings:
     def floaters(self) -> str | None:
         """floaters_check of the views the last evaluation rendered, once half the run is done."""
         accs = self.trainer.last_accs                                    # (n, H, W)
-        if accs is None or self.run_fraction() < 0.5:
+        if accs is None or self.run_fraction() < 0.5 or self.unbounded:
             return None
         truth = self.trainer.scene["images_val"][:len(accs)]             # (n, H, W, 3)
         return floaters_check(accs, truth, self.trainer.background)
 
+    @property
+    def unbounded(self) -> bool:
+        """A contracted scene: its field paints the background, every view is opaque."""
+        return self.trainer.cfg.space == "contract"
+
     def after_evaluation(self, val: float):
         for message in (self.stall.feed(self.trainer.iteration, val),
-                        collapse_check(self.trainer.last_acc, self.trainer.cfg.field),
+                        collapse_check(self.trainer.last_acc, self.trainer.cfg.field,
+                                       self.unbounded),
                         self.floaters()):
             if message and message.split(":")[0] not in self.seen:
                 self.seen.add(message.split(":")[0])

@@ -43,11 +43,18 @@ def build_occupancy(cfg: NeRFConfig) -> OccupancyGrid | None:
 
 
 def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
-    """The scene rules: the data's own scene box (an npz key scene_box) and ray bounds (an
-    LLFF capture's near, far) replace the configuration's, unless that setting is in `given`
-    (the settings the user gave).  Returns (cfg, one line to tell the user, or None); the
-    line is None when nothing changed (the synthetic scene's 2, 6 are the defaults)."""
-    said = []
+    """The scene rules: the data's own scene box (an npz key scene_box), ray bounds (an
+    LLFF capture's near, far) and space (a normalised capture, data/capture.py: its
+    "bounds" per space) replace the configuration's, unless that setting is in `given` (the
+    settings the user gave).  Returns (cfg, one line to tell the user, or None); the line is
+    None when nothing changed (the synthetic scene's 2, 6 are the defaults)."""
+    said = [scene["normalisation"]] if "normalisation" in scene else []
+    if "space" in scene and "space" not in given:
+        cfg = cfg.replace(space=scene["space"])
+    if "bounds" in scene:                  # a capture: box, near, far of the space chosen
+        scene = dict(scene, **dict(zip(("box", "near", "far"), scene["bounds"][cfg.space])))
+        said.append(f"space {cfg.space}" + (" (unbounded: mip-NeRF 360 contraction)"
+                                            if cfg.space == "contract" else ""))
     if "box" not in given and "box" in scene:
         cfg = cfg.replace(box=float(scene["box"]))
         said.append(f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (the data's scene_box)")
@@ -61,7 +68,10 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
 
 def clip_box(cfg: NeRFConfig, occupancy) -> float | None:
     """Rays are clipped to [-box, box]^3 when an occupancy grid covers that box, or when the
-    field exists only inside it (cfg.kind.bounded: a voxel grid has no value outside)."""
+    field exists only inside it (cfg.kind.bounded: a voxel grid has no value outside); never
+    in a contracted scene (every contracted point is inside the field's box already)."""
+    if cfg.space == "contract":
+        return None
     return cfg.box if occupancy is not None or cfg.kind.bounded else None
 
 
@@ -73,7 +83,8 @@ def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None,
     return dict(H=H, W=W, focal=focal, near=cfg.near, far=cfg.far, n_samples=cfg.samples,
                 background=background_of(cfg), chunk=cfg.chunk, occupancy=occupancy,
                 box=clip_box(cfg, occupancy), importance=cfg.importance,
-                weight_threshold=cfg.weight_threshold, K=K, dist=dist)
+                weight_threshold=cfg.weight_threshold, K=K, dist=dist,
+                contract=cfg.space == "contract")
 
 
 def background_of(cfg: NeRFConfig):

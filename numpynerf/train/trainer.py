@@ -142,7 +142,8 @@ class Trainer:
                                       self.background, perturb=True, rng=self.rng,
                                       importance=cfg.importance,
                                       weight_threshold=0.0 if self.warming_up
-                                      else cfg.weight_threshold)
+                                      else cfg.weight_threshold,
+                                      contract=cfg.space == "contract")
             loss, loss_cache = mse_forward(rgb, target[i:j])
             sq_sum += loss * 3 * (j - i)
             dacc = None

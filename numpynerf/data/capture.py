@@ -1,0 +1,112 @@
+"""Scene normalisation of a hand-held capture: where the scene is, how big, and the ray bounds.
+
+A capture's poses come in the units and the origin COLMAP happened to pick.  The field covers
+a fixed box around the origin, so the cameras are moved and scaled first (rotations kept):
+
+    centre   p = argmin_p sum_i ||P_i (p - o_i)||^2,   P_i = I - z_i z_i^T
+             the point closest, in least squares, to every camera's optical axis (o_i the
+             centre of camera i, z_i its unit viewing direction, the OpenCV +z column of its
+             c2w; P_i projects onto the plane across that axis, so ||P_i (p - o_i)|| is the
+             distance of p from the axis).  Setting the gradient to 0:
+                 (sum_i P_i) p = sum_i P_i o_i          (3 x 3, solved once)
+    scale    s = 1 / mean_i ||o_i - p||: the cameras sit at mean distance 1 from the centre
+    poses    o_i' = s (o_i - p),  R_i' = R_i                   (c2w stays OpenCV)
+
+Then, with d_i = ||o_i'|| the cameras' distances from the centre:
+
+    near     0.1 min_i d_i   (nothing is closer to a camera than a tenth of its distance)
+    contract (mip-NeRF 360, render/contraction.py): the unit ball, inside the cameras' ring,
+             holds the object; the field covers the contracted world, box 2;
+             far = 64 max_i d_i, where contract() is within 1/64 of radius 2 (less than one
+             cell of a 129^3 grid over [-2, 2]^3: 4/128 = 1/32)
+    box      a bounded box of half-size b = aabb_scale / (2 * 0.33 D), D = mean_i ||o_i - p||
+             in the file's units: instant-ngp scales a transforms.json by 0.33 so that the
+             object fits its unit cube (half-size 1/2) and aabb_scale multiplies that cube;
+             far = max_i d_i + sqrt(3) b, the farthest corner from the farthest camera.
+
+Guards (DataError, one line naming the file): the optical axes all parallel (sum_i P_i
+singular: no point is closest), the centre behind more than half of the cameras
+(z_i . (p - o_i) <= 0: the cameras look away from each other), and bounds that are not
+finite or have near <= 0 or far <= near.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from numpynerf.data.checks import DataError
+from numpynerf.render.contraction import CONTRACTED_BOX
+
+NGP_SCALE = 0.33        # instant-ngp's scale of a transforms.json's positions
+NEAR_SHARE = 0.1        # near = NEAR_SHARE * the nearest camera's distance from the centre
+FAR_CONTRACTED = 64.0   # contract: far = FAR_CONTRACTED * the farthest camera's distance
+
+
+def axes_centre(c2ws, where: str) -> np.ndarray:
+    """p (3,) float64: the point closest to every optical axis (least squares, see above).
+
+    c2ws: (N, 4, 4) OpenCV camera-to-world.  Raises DataError (naming `where`) when the axes
+    are parallel or p lies behind more than half of the cameras."""
+    c2ws = np.asarray(c2ws, np.float64)
+    z, o = c2ws[:, :3, 2], c2ws[:, :3, 3]                              # (N, 3) each
+    z = z / np.linalg.norm(z, axis=1, keepdims=True)
+    P = np.eye(3) - z[:, :, None] * z[:, None, :]                      # (N, 3, 3) projectors
+    A, b = P.sum(axis=0), np.einsum("nij,nj->i", P, o)
+    if np.linalg.cond(A) > 1e8:
+        raise DataError(f"{where}: the cameras' optical axes are all parallel; no point is "
+                        "closest to them (a capture must look at a common scene)")
+    p = np.linalg.solve(A, b)
+    behind = int(np.sum(np.einsum("nj,nj->n", z, p - o) <= 0))
+    if 2 * behind > len(c2ws):
+        raise DataError(f"{where}: the cameras point away from each other: the point nearest "
+                        f"to all optical axes is behind {behind} of {len(c2ws)} cameras")
+    return p
+
+
+def check_bounds(near: float, far: float, where: str) -> None:
+    """DataError unless 0 < near < far, both finite."""
+    if not (np.isfinite(near) and np.isfinite(far) and 0 < near < far):
+        raise DataError(f"{where}: absurd ray bounds near {near!r}, far {far!r}; expected "
+                        "finite 0 < near < far")
+
+
+def normalise_capture(c2ws, where: str, aabb_scale=None) -> tuple:
+    """The capture moved to its centre and scaled (module docstring).
+
+    Args:
+        c2ws: (N, 4, 4) OpenCV camera-to-world, in the file's units (every frame).
+        aabb_scale: the file's aabb_scale (None: 1), for the bounded box.
+    Returns:
+        centre (3,), scale s, and a function that maps (M, 4, 4) c2ws to the normalised
+        frame (float32), and bounds {"contract": (box, near, far), "box": (box, near, far)}.
+    """
+    c2ws = np.asarray(c2ws, np.float64)
+    centre = axes_centre(c2ws, where)
+    dist = np.linalg.norm(c2ws[:, :3, 3] - centre, axis=1)             # (N,) file units
+    if not np.all(np.isfinite(dist)) or dist.mean() <= 0:
+        raise DataError(f"{where}: the cameras' distances from their centre are not finite "
+                        "and positive")
+    scale = 1.0 / dist.mean()
+    d = dist * scale                                                    # (N,) mean 1
+    near = NEAR_SHARE * d.min()
+    b = (1.0 if aabb_scale is None else float(aabb_scale)) / (2 * NGP_SCALE * dist.mean())
+    bounds = {"contract": (CONTRACTED_BOX, near, FAR_CONTRACTED * d.max()),
+              "box": (b, near, d.max() + np.sqrt(3) * b)}
+    for box, lo, hi in bounds.values():
+        check_bounds(lo, hi, where)
+
+    def move(m):
+        out = np.array(m, np.float64)
+        out[:, :3, 3] = (out[:, :3, 3] - centre) * scale
+        return out.astype(np.float32)
+    return centre, scale, move, bounds
+
+
+def capture_scene_keys(c2ws_all, where: str, aabb_scale=None, space: str = "contract"):
+    """The scene-dict keys of a normalised capture: (move, keys) with keys space, bounds,
+    box, near, far (of `space`) and normalisation (one line for the user); move maps c2ws."""
+    centre, scale, move, bounds = normalise_capture(c2ws_all, where, aabb_scale)
+    box, near, far = bounds[space]
+    line = (f"scene normalised: centre ({', '.join(f'{c:.3g}' for c in centre)}) = the point "
+            f"nearest the optical axes, scale {scale:.4g} (cameras at mean distance 1)")
+    return move, {"space": space, "bounds": bounds, "box": box, "near": near, "far": far,
+                  "normalisation": line}
