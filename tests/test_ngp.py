@@ -13,6 +13,7 @@ from numpynerf.data.checks import DataError
 from numpynerf.data.lookup import load_scene
 from numpynerf.data.ngp import load_ngp, save_ngp
 from numpynerf.render.cameras import pinhole
+from numpynerf.render.poses import RADIUS
 
 N, SIZE = 10, 32
 CAMERA = dict(fl_x=23.0, fl_y=21.5, cx=7.4, cy=8.9, w=SIZE, h=SIZE,
@@ -31,16 +32,25 @@ def write(folder, scene, **options):
     return save_ngp(folder, scene["images_train"], scene["c2ws_train"], CAMERA, **options)
 
 
+def normalised(c2ws):
+    """The synthetic rig after load_ngp's normalisation: every camera looks at the origin
+    from distance poses.RADIUS, so the centre is the origin and the scale 1 / RADIUS."""
+    out = np.array(c2ws, np.float64)
+    out[:, :3, 3] /= RADIUS
+    return out
+
+
 def test_png_frames_poses_intrinsics_distortion_and_holdout(tmp_path, scene):
     folder = write(tmp_path / "png", scene, ext=".png")
     out = load_ngp(folder, holdout=4)
     train, val = [1, 2, 3, 5, 6, 7, 9], [0, 4, 8]
-    np.testing.assert_allclose(out["c2ws_train"], scene["c2ws_train"][train], atol=1e-6)
-    np.testing.assert_allclose(out["c2ws_val"], scene["c2ws_train"][val], atol=1e-6)
+    np.testing.assert_allclose(out["c2ws_train"], normalised(scene["c2ws_train"][train]),
+                               atol=1e-5)
+    np.testing.assert_allclose(out["c2ws_val"], normalised(scene["c2ws_train"][val]), atol=1e-5)
     np.testing.assert_array_equal(out["images_val"], scene["images_train"][val] / np.float32(255))
     np.testing.assert_array_equal(out["K"], pinhole(23.0, 21.5, 7.4, 8.9))
     np.testing.assert_array_equal(out["dist"], [-0.05, 0.01, 0.002, -0.001])
-    assert out["aabb_scale"] == 4 and out["note"] is None and out["c2ws_test"] is None
+    assert out["aabb_scale"] == 4 and out["note"] is None and out["c2ws_test"].shape == (24, 4, 4)
 
 
 def test_per_frame_jpeg_intrinsics_and_downscale(tmp_path, scene):
@@ -78,7 +88,8 @@ def test_missing_frames_refused_then_skipped(tmp_path, scene):
     assert len(out["images_train"]) + len(out["images_val"]) == 7
     assert out["note"] == "3 of 10 frames skipped (image missing)"
     kept = [0, 2, 3, 5, 7, 8, 9]
-    np.testing.assert_allclose(out["c2ws_val"], scene["c2ws_train"][kept[0]][None], atol=1e-6)
+    np.testing.assert_allclose(out["c2ws_val"], normalised(scene["c2ws_train"][kept[:1]]),
+                               atol=1e-5)
 
 
 def test_frames_with_another_camera_are_refused(tmp_path, scene):

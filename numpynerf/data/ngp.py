@@ -46,7 +46,7 @@ from numpynerf.render.cameras import pinhole
 from numpynerf.render.poses import capture_orbit
 
 TRANSFORMS = "transforms.json"
-ORBIT_VIEWS = 40        # frames of the video path (c2ws_test)
+ORBIT_VIEWS = 24        # frames of the video path (c2ws_test)
 DIST_KEYS = ("k1", "k2", "p1", "p2")
 EXTENSIONS = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")
 

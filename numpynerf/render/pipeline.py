@@ -15,7 +15,9 @@ through the functions below, whatever the field (numpynerf.fields.base) is:
     5. scatter    into packed slots (Packed): the kept samples of each ray side by side in an
                   (n, S_max) array, S_max = the most any ray kept, empty slots sigma = 0
     6. volrend    C = sum_i T_i (1 - exp(-sigma_i delta_i)) c_i + T_{S+1} c_bg    (NeRF Eq. 3)
-                  over the packed samples, each with its own delta_i
+                  over the packed samples, each with its own delta_i; c_bg the background
+                  colour, or c_bg(d) of the field's environment map when it has one
+                  (fields/environment.py: a learned colour per direction behind the box)
 
 Dropping a sample is exact: with sigma = 0 it has weight w_i = T_i (1 - e^0) = 0 and leaves T
 unchanged -- so is rendering the kept samples packed, without the dropped ones between them.  The backward retraces the same steps in reverse: volrend_backward gives dL/dsigma
@@ -226,21 +228,35 @@ def render_batch(field, rays_o, rays_d, near, far, n_samples, occupancy=None, bo
     keep = kept_samples(field, s, occupancy, weight_threshold)
     packed = pack(keep, *s.t.shape)
     sigma, rgb, f_cache = field_forward(field, s.points(keep), s.dirs[s.ray_of(keep)], packed)
-    out, v_cache = volrend(sigma, rgb, packed.pick(s.delta), background)
+    environment = getattr(field, "environment", None)
+    env_cache = None
+    if environment is not None:                                         # c_bg(d), (N, 3)
+        background, env_cache = environment.forward(rays_d)
+    per_ray = background is not None and np.ndim(background) == 2
+    out, v_cache = volrend(sigma, rgb, packed.pick(s.delta),
+                           background[s.hit] if per_ray else background)
     color = np.zeros((len(rays_d), 3), out["rgb"].dtype)
     if background is not None:
         color[:] = np.asarray(background, color.dtype)                  # missed rays
     color[s.hit] = out["rgb"]
     points = s.t.size if keep is None else len(keep)
     return color, {"hit": s.hit, "volrend": v_cache, "field": f_cache, "points": points,
-                   "acc": out["acc"]}
+                   "acc": out["acc"], "environment": (environment, env_cache)}
 
 
 def render_batch_backward(dcolor, cache, dacc=None) -> None:
     """Backward of render_batch: dcolor (N, 3) = dL/dC (and dacc (n,) = dL/dacc of the rays
-    that hit the box, for an opacity prior) -> field.grads (accumulated)."""
-    dsigma, drgb, _ = volrend_backward(dcolor[cache["hit"]], cache["volrend"], dacc=dacc)
+    that hit the box, for an opacity prior) -> field.grads (accumulated).  With an
+    environment map, dL/dc_bg = T_{S+1} dL/dC on the rays that hit the box and dL/dC itself
+    on those that miss it (their colour is c_bg)."""
+    hit = cache["hit"]
+    dsigma, drgb, dbackground = volrend_backward(dcolor[hit], cache["volrend"], dacc=dacc)
     field_backward(dsigma, drgb, cache["field"])
+    environment, env_cache = cache["environment"]
+    if environment is not None:
+        dfull = np.array(dcolor)
+        dfull[hit] = dbackground
+        environment.backward(dfull, env_cache)
 
 
 def kept_samples(field, s: RaySamples, occupancy=None, weight_threshold: float = 0.0):

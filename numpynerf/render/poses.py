@@ -67,7 +67,10 @@ def capture_orbit(c2ws, n: int = 40) -> np.ndarray:
     """(n, 4, 4) float32 cameras on the arc a capture's cameras c2ws (M, 4, 4) span.
 
     For a capture normalised around its centre (data/capture.py: the origin).  up = the
-    mean of the cameras' up axes (-y, OpenCV), unit; e1, e2 an orthonormal basis across it,
+    normal of the plane that fits the camera centres best (the last right-singular vector
+    of the centred o_i), signed to agree with the mean of the cameras' up axes (-y, OpenCV)
+    -- that mean alone tilts towards the object on a partial ring of cameras looking down --
+    or that mean itself when the centres lie on a line; e1, e2 an orthonormal basis across it,
     e1 along the first camera.  Each camera i has height h_i = o_i . up, radius
     r_i = ||o_i - h_i up|| and azimuth a_i = atan2(o_i . e2, o_i . e1).  The path:
         eye_k = h up + r (cos a_k e1 + sin a_k e2),   h, r the means of h_i, r_i,
@@ -77,8 +80,10 @@ def capture_orbit(c2ws, n: int = 40) -> np.ndarray:
     """
     c2ws = np.asarray(c2ws, np.float64)
     o = c2ws[:, :3, 3]                                                  # (M, 3)
-    up = -c2ws[:, :3, 1].mean(axis=0)
-    up /= np.linalg.norm(up)
+    mean_up = -c2ws[:, :3, 1].mean(axis=0)
+    sing, axes = np.linalg.svd(o - o.mean(axis=0))[1:]
+    up = axes[2] if len(o) > 2 and sing[1] > 1e-6 * sing[0] else mean_up
+    up = up * np.sign(up @ mean_up) / np.linalg.norm(up)
     h = o @ up                                                          # (M,)
     flat = o - h[:, None] * up                                          # (M, 3)
     e1 = flat[np.argmax(np.linalg.norm(flat, axis=1))]

@@ -67,7 +67,8 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
     Args:
         field: numpynerf.fields.base.Field (forward(pts, dirs) -> sigma, rgb, cache).
         rays_o, rays_d: (N, 3) float32.   near, far: scalars or (N,) arrays.
-        background: None (black) or (3,) colour.
+        background: None (black) or (3,) colour; the field's environment map (c_bg(d),
+            fields/environment.py) instead when it has one.
         occupancy: optional OccupancyGrid;  box: clip rays to [-box, box]^3 (None: no clip).
         t_stop: early-termination threshold on transmittance (0 disables it).
         importance: extra depths per ray from a coarse pass (pipeline.refine_depths).
@@ -95,6 +96,8 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
         out["acc"][i + s.hit] = acc
         out["depth"][i + s.hit] = np.where(acc > 1e-6, depth / np.maximum(acc, 1e-6),
                                           far_n[i + s.hit])
+    if getattr(field, "environment", None) is not None:
+        background = field.environment.colour(rays_d)                  # (N, 3)
     if background is not None:
         out["rgb"] += (1.0 - out["acc"])[:, None] * np.asarray(background, np.float32)
     return out

@@ -66,6 +66,10 @@ class Shared:
                          "background colour); contract: unbounded, mip-NeRF 360's contraction "
                          "of the world into the ball of radius 2 (render/contraction.py; "
                          "the field's box is then 2)", choices=["box", "contract"])
+    environment: int = setting(0, "> 0: a learned background colour per direction behind "
+                               "the box, an R x 2R latitude-longitude map of R rows "
+                               "(fields/environment.py); 0: the fixed --background",
+                               "nonnegative_int")
     rays: int = setting(16384, "rays per step (the most, with --points-per-step)", "positive_int")
     samples: int = setting(128, "samples per ray", "positive_int")
     points_per_step: int = setting(65536, "> 0: a dynamic batch, rays per step chosen so that "

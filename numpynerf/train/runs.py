@@ -18,14 +18,17 @@ import sys
 
 import numpy as np
 
+from numpynerf.fields.environment import attach_environment
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
 from numpynerf.train.config import NeRFConfig
 
 
 def build_field(cfg: NeRFConfig):
-    """The field cfg.field names, initialised from cfg.seed (a staged field at its first stage)."""
-    return cfg.kind.build(cfg.model, cfg.box, cfg.seed)
+    """The field cfg.field names, initialised from cfg.seed (a staged field at its first
+    stage), with its environment map when cfg.environment > 0."""
+    field = cfg.kind.build(cfg.model, cfg.box, cfg.seed)
+    return attach_environment(field, cfg.environment) if cfg.environment else field
 
 
 def build_optimizer(cfg: NeRFConfig, field):

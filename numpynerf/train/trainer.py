@@ -134,6 +134,8 @@ class Trainer:
         N = len(target)
         chunk = cfg.micro_batch or max(8, int(FIELD_POINTS / max(self.spr, 1e-3)))
         self.opt.zero_grad()
+        if getattr(self.field, "environment", None) is not None:
+            self.field.environment.zero_grad()     # a grid field clears only its own rows
         sq_sum, points = 0.0, 0
         for i in range(0, N, chunk):
             j = min(i + chunk, N)

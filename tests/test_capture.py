@@ -1,0 +1,169 @@
+"""Tests for a capture's normalisation and guards (data/capture.py), mip-NeRF 360's
+contraction (render/contraction.py) through the render path, and the capture's orbit."""
+import json
+
+import numpy as np
+import pytest
+
+from numpynerf.__main__ import main as numpynerf_main
+from numpynerf.data.capture import axes_centre, check_bounds, normalise_capture
+from numpynerf.data.checks import DataError
+from numpynerf.data.ngp import load_ngp, save_ngp
+from numpynerf.nn.gradcheck import check_backward
+from numpynerf.render import pipeline
+from numpynerf.render.contraction import (ball_exit, contract_backward, contract_forward,
+                                          contracted_edges)
+from numpynerf.render.poses import capture_orbit, look_at
+
+TARGET = np.array([3.0, -2.0, 5.0])
+
+
+def rig(n=12, radius=7.0, target=TARGET, seed=0, outward=False):
+    """n cameras at distance `radius` from `target` looking at it (or, outward, away)."""
+    rng = np.random.default_rng(seed)
+    c2ws = []
+    for _ in range(n):
+        a, e = rng.uniform(0, 2 * np.pi), rng.uniform(0.2, 1.0)
+        eye = target + radius * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a),
+                                          np.sin(e)])
+        c2ws.append(look_at(eye, 2 * eye - target if outward else target))
+    return np.stack(c2ws)
+
+
+def test_normalisation_puts_the_look_at_point_at_the_origin_at_scale_one():
+    c2ws = rig()
+    np.testing.assert_allclose(axes_centre(c2ws, "rig"), TARGET, atol=1e-9)
+    centre, scale, move, bounds = normalise_capture(c2ws, "rig", aabb_scale=4)
+    assert scale == pytest.approx(1 / 7.0, rel=1e-9)
+    moved = move(c2ws)
+    np.testing.assert_allclose(np.linalg.norm(moved[:, :3, 3], axis=1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(moved[:, :3, :3], c2ws[:, :3, :3], atol=1e-6)   # rotations kept
+    box, near, far = bounds["contract"]
+    assert (box, near, far) == pytest.approx((2.0, 0.1, 64.0))
+    b = 4 / (2 * 0.33 * 7.0)
+    assert bounds["box"] == pytest.approx((b, 0.1, 1 + np.sqrt(3) * b))
+
+
+def test_normalisation_of_a_capture_folder(tmp_path):
+    """load_ngp moves the poses (written in the file's frame) to the normalised one."""
+    c2ws = rig(n=8)
+    images = np.full((8, 4, 4, 3), 128, np.uint8)
+    folder = save_ngp(tmp_path / "cap", images, c2ws, dict(fl_x=4.0, w=4, h=4), ext=".png")
+    out = load_ngp(folder, holdout=4)
+    expected = c2ws[[1, 2, 3, 5, 6, 7]].copy()
+    expected[:, :3, 3] = (expected[:, :3, 3] - TARGET) / 7.0
+    np.testing.assert_allclose(out["c2ws_train"], expected, atol=1e-5)
+    assert out["space"] == "contract" and (out["box"], out["near"]) == pytest.approx((2, 0.1))
+    assert "centre (3, -2, 5)" in out["normalisation"]
+
+
+def test_cameras_pointing_away_are_refused(tmp_path):
+    with pytest.raises(DataError, match="rig: the cameras point away from each other: the "
+                                        "point nearest to all optical axes is behind 12 of 12"):
+        axes_centre(rig(outward=True), "rig")
+    parallel = np.stack([look_at((x, 0.0, 0.0), (x, 5.0, 0.0)) for x in range(4)])
+    with pytest.raises(DataError, match="optical axes are all parallel"):
+        axes_centre(parallel, "rig")
+    folder = save_ngp(tmp_path / "away", np.zeros((6, 4, 4, 3), np.uint8), rig(6, outward=True),
+                      dict(fl_x=4.0, w=4, h=4), ext=".png")
+    with pytest.raises(DataError, match=r"away[/\\]transforms.json: frames: the cameras point "
+                                        "away from each other"):
+        load_ngp(folder)
+
+
+@pytest.mark.parametrize("near, far", [(0.0, 1.0), (-1.0, 2.0), (2.0, 2.0), (3.0, 1.0),
+                                       (np.nan, 1.0), (0.1, np.inf)])
+def test_absurd_bounds_are_refused(near, far):
+    with pytest.raises(DataError, match=r"cap.json: absurd ray bounds near .*expected finite "
+                                        "0 < near < far"):
+        check_bounds(near, far, "cap.json")
+
+
+def test_nan_pose_is_refused_with_the_file(tmp_path):
+    folder = save_ngp(tmp_path / "nan", np.zeros((4, 4, 4, 3), np.uint8), rig(4),
+                      dict(fl_x=4.0, w=4, h=4), ext=".png")
+    meta = json.loads((folder / "transforms.json").read_text())
+    meta["frames"][2]["transform_matrix"][0][3] = float("nan")
+    (folder / "transforms.json").write_text(json.dumps(meta))
+    with pytest.raises(DataError, match="transforms.json"):
+        load_ngp(folder)
+
+
+def test_contraction_jacobian_against_finite_differences():
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((40, 3)) * 3                    # inside and outside the ball
+    x = x[np.abs(np.linalg.norm(x, axis=1) - 1) > 1e-2]     # away from the kink at r = 1
+    assert check_backward(contract_forward, contract_backward, [x], full=True)
+    wrong = lambda dy, cache: (contract_backward(dy, cache)[0] * 1.01,)   # noqa: E731
+    assert not check_backward(contract_forward, wrong, [x], full=True)
+
+
+def test_contraction_values_and_limits():
+    x = np.array([[0.3, -0.4, 0.0], [2.0, 0.0, 0.0], [0.0, 0.0, -1e9]])
+    y = contract_forward(x)[0]
+    np.testing.assert_allclose(y, [[0.3, -0.4, 0.0], [1.5, 0.0, 0.0], [0.0, 0.0, -2.0]])
+    # continuous at the unit sphere, C^1 there too (J -> I from outside: 1/r^2 = (2r-1)/r^2 = 1)
+    u = np.array([[0.0, 1 + 1e-9, 0.0]])
+    np.testing.assert_allclose(contract_forward(u)[0], u, atol=1e-8)
+
+
+def test_contracted_edges_even_inside_the_ball_and_in_disparity_beyond():
+    o, d = np.array([[0.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]])
+    assert ball_exit(o, d, np.array([0.1]), np.array([50.0])) == pytest.approx([1.0])
+    e = contracted_edges(o, d, np.array([0.1]), np.array([50.0]), 8, np.float64)[0]
+    np.testing.assert_allclose(e[:5], np.linspace(0.1, 1.0, 5), rtol=1e-3)
+    np.testing.assert_allclose(np.diff(1 / e[4:]), np.diff(1 / e[4:])[0], rtol=1e-9)
+    assert e[-1] == 50.0 and np.all(np.diff(e) > 0)
+
+
+def test_contracted_samples_lie_in_the_radius_2_ball_and_render():
+    rng = np.random.default_rng(1)
+    o = np.tile([[0.9, 0.0, 0.3]], (16, 1)).astype(np.float32)
+    d = rng.standard_normal((16, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    s = pipeline.ray_samples(o, d, 0.1, 100.0, 32, perturb=True, rng=rng, contract=True)
+    r = np.linalg.norm(s.pts, axis=-1)
+    assert np.all(r < 2) and np.all(r[:, -1] > 1.8) and np.all(np.diff(s.t, axis=1) > 0)
+    with pytest.raises(ValueError, match="no box"):
+        pipeline.ray_samples(o, d, 0.1, 100.0, 32, box=1.5, contract=True)
+
+
+def test_capture_orbit_follows_the_rig():
+    """A half ring of cameras 30 degrees up, looking down at the origin: the orbit keeps
+    their height and radius, looks at the origin, sweeps their arc there and back."""
+    a = np.radians(np.linspace(20, 200, 9))
+    eyes = np.stack([np.cos(a) * np.cos(0.5), np.sin(a) * np.cos(0.5), np.full(9, np.sin(0.5))])
+    c2ws = np.stack([look_at(eye) for eye in eyes.T])
+    orbit = capture_orbit(c2ws, 16)
+    np.testing.assert_allclose(orbit[:, 2, 3], np.sin(0.5), atol=1e-5)            # height
+    np.testing.assert_allclose(np.linalg.norm(orbit[:, :2, 3], axis=1), np.cos(0.5), atol=1e-5)
+    ahead = np.einsum("nj,nj->n", orbit[:, :3, 2], -orbit[:, :3, 3])     # look at the origin
+    np.testing.assert_allclose(ahead, 1.0, atol=1e-5)
+    azimuth = np.degrees(np.arctan2(orbit[:, 1, 3], orbit[:, 0, 3])) % 360
+    assert azimuth.min() == pytest.approx(20, abs=1e-3) and azimuth.max() > 190
+    np.testing.assert_allclose(orbit[1, :3, 3], orbit[-1, :3, 3], atol=1e-5)      # a loop
+
+
+@pytest.mark.parametrize("field", ["voxels", "mlp"])
+def test_training_a_contracted_capture_runs(tmp_path, capsys, field):
+    """A few steps of the whole command on a tiny capture, contracted (the default), with
+    the occupancy grid over the contracted box; the voxel field and the MLP."""
+    rng = np.random.default_rng(2)
+    images = rng.integers(0, 255, (6, 12, 12, 3), dtype=np.uint8)
+    folder = save_ngp(tmp_path / "cap", images, rig(6), dict(fl_x=12.0, w=12, h=12), ext=".png")
+    tiny = {"voxels": ["--voxel-schedule", "9:0", "--rays", "64", "--points-per-step", "0",
+                       "--samples", "16", "--occupancy", "8", "--occupancy-warmup", "2",
+                       "--occupancy-every", "2"],
+            "mlp": ["--preset", "cpu", "--width", "16", "--trunk-layers", "2", "--skip", "0",
+                    "--color-width", "8", "--rays", "64", "--points-per-step", "0",
+                    "--samples", "8", "--occupancy", "8", "--occupancy-warmup", "2",
+                    "--occupancy-every", "2", "--warmup-samples", "8"]}[field]
+    out = tmp_path / "out"
+    code = numpynerf_main(["train", "--data", str(folder), "--iters", "6", "--eval-every", "3",
+                           *tiny, "--out", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "space contract" in printed and "at 12 x 12 px" in printed and "100 px" not in printed
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["iterations"] == 6 and np.isfinite(metrics["final_val_psnr"])
+    assert (out / "novel_views.gif").is_file()
