@@ -53,7 +53,8 @@ def test_normalisation_of_a_capture_folder(tmp_path):
     expected = c2ws[[1, 2, 3, 5, 6, 7]].copy()
     expected[:, :3, 3] = (expected[:, :3, 3] - TARGET) / 7.0
     np.testing.assert_allclose(out["c2ws_train"], expected, atol=1e-5)
-    assert out["space"] == "contract" and (out["box"], out["near"]) == pytest.approx((2, 0.1))
+    assert out["space"] == "box" and out["environment"] == 16
+    assert (out["box"], out["near"]) == pytest.approx((4 / (2 * 0.33 * 7.0), 0.1))
     assert "centre (3, -2, 5)" in out["normalisation"]
 
 
@@ -144,26 +145,23 @@ def test_capture_orbit_follows_the_rig():
     np.testing.assert_allclose(orbit[1, :3, 3], orbit[-1, :3, 3], atol=1e-5)      # a loop
 
 
-@pytest.mark.parametrize("field", ["voxels", "mlp"])
-def test_training_a_contracted_capture_runs(tmp_path, capsys, field):
-    """A few steps of the whole command on a tiny capture, contracted (the default), with
-    the occupancy grid over the contracted box; the voxel field and the MLP."""
+@pytest.mark.parametrize("space, said", [
+    ([], "space box, behind it a learned 16 x 32 environment map"),
+    (["--space", "contract", "--no-video"], "space contract (unbounded: mip-NeRF 360")])
+def test_training_a_capture_runs(tmp_path, capsys, space, said):
+    """A few steps of the whole command on a tiny capture with the voxel field and the
+    occupancy grid: the default (a bounded box with its environment map) and contracted."""
     rng = np.random.default_rng(2)
     images = rng.integers(0, 255, (6, 12, 12, 3), dtype=np.uint8)
     folder = save_ngp(tmp_path / "cap", images, rig(6), dict(fl_x=12.0, w=12, h=12), ext=".png")
-    tiny = {"voxels": ["--voxel-schedule", "9:0", "--rays", "64", "--points-per-step", "0",
-                       "--samples", "16", "--occupancy", "8", "--occupancy-warmup", "2",
-                       "--occupancy-every", "2"],
-            "mlp": ["--preset", "cpu", "--width", "16", "--trunk-layers", "2", "--skip", "0",
-                    "--color-width", "8", "--rays", "64", "--points-per-step", "0",
-                    "--samples", "8", "--occupancy", "8", "--occupancy-warmup", "2",
-                    "--occupancy-every", "2", "--warmup-samples", "8"]}[field]
     out = tmp_path / "out"
     code = numpynerf_main(["train", "--data", str(folder), "--iters", "6", "--eval-every", "3",
-                           *tiny, "--out", str(out)])
+                           "--voxel-schedule", "9:0", "--rays", "64", "--points-per-step", "0",
+                           "--samples", "16", "--occupancy", "8", "--occupancy-warmup", "2",
+                           "--occupancy-every", "2", *space, "--out", str(out)])
     printed = capsys.readouterr().out
     assert code == 0
-    assert "space contract" in printed and "at 12 x 12 px" in printed and "100 px" not in printed
+    assert said in printed and "at 12 x 12 px" in printed and "100 px" not in printed
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["iterations"] == 6 and np.isfinite(metrics["final_val_psnr"])
-    assert (out / "novel_views.gif").is_file()
+    assert (out / "novel_views.gif").is_file() != ("--no-video" in space)

@@ -39,6 +39,8 @@ from numpynerf.render.contraction import CONTRACTED_BOX
 NGP_SCALE = 0.33        # instant-ngp's scale of a transforms.json's positions
 NEAR_SHARE = 0.1        # near = NEAR_SHARE * the nearest camera's distance from the centre
 FAR_CONTRACTED = 64.0   # contract: far = FAR_CONTRACTED * the farthest camera's distance
+SPACE = "box"           # a capture's default space, and the rows of its environment map:
+ENVIRONMENT_ROWS = 16   # measured on the fox against the contraction (docs/results/fox_space_*)
 
 
 def axes_centre(c2ws, where: str) -> np.ndarray:
@@ -101,12 +103,13 @@ def normalise_capture(c2ws, where: str, aabb_scale=None) -> tuple:
     return centre, scale, move, bounds
 
 
-def capture_scene_keys(c2ws_all, where: str, aabb_scale=None, space: str = "contract"):
-    """The scene-dict keys of a normalised capture: (move, keys) with keys space, bounds,
-    box, near, far (of `space`) and normalisation (one line for the user); move maps c2ws."""
+def capture_scene_keys(c2ws_all, where: str, aabb_scale=None, space: str = SPACE):
+    """The scene-dict keys of a normalised capture: (move, keys) with keys space,
+    environment (the rows of the learned background behind the box), bounds, box, near, far
+    (of `space`) and normalisation (one line for the user); move maps c2ws."""
     centre, scale, move, bounds = normalise_capture(c2ws_all, where, aabb_scale)
     box, near, far = bounds[space]
     line = (f"scene normalised: centre ({', '.join(f'{c:.3g}' for c in centre)}) = the point "
             f"nearest the optical axes, scale {scale:.4g} (cameras at mean distance 1)")
-    return move, {"space": space, "bounds": bounds, "box": box, "near": near, "far": far,
+    return move, {"space": space, "environment": ENVIRONMENT_ROWS, "bounds": bounds, "box": box, "near": near, "far": far,
                   "normalisation": line}

@@ -63,7 +63,8 @@ def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
     cfg = trainer.cfg
     values = {k: metrics[k] for k in RESULT_KEYS + SIZE_KEYS if k in metrics} | {
         "preset": metrics["preset"], "field": cfg.field, "resolution": cfg.resolution,
-        "minutes": cfg.run.minutes, "data": trainer.scene["origin"]}
+        "minutes": cfg.run.minutes, "data": trainer.scene["origin"],
+        "image_hw": [trainer.H, trainer.W], "space": cfg.space, "environment": cfg.environment}
     figures.save_result(path, values, np.concatenate([snapshots[-1][1],
                                                       trainer.scene["images_val"][0]], axis=1))
 
@@ -94,7 +95,8 @@ def write_rays_figure(trainer, path) -> None:
     cfg = trainer.cfg
     rng = np.random.default_rng(1234)                               # not the training RNG
     o, d, _ = trainer.rays.sample_rays_per_image(96, 3, rng)        # rays of three cameras
-    s = ray_samples(o, d, cfg.near, cfg.far, cfg.samples, perturb=True, rng=rng)
+    s = ray_samples(o, d, cfg.near, cfg.far, cfg.samples, perturb=True, rng=rng,
+                    contract=cfg.space == "contract")               # contracted: in the ball
     kept = None if trainer.occupancy is None else \
         trainer.occupancy.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
     figures.plot_rays(path, trainer.rays.c2ws, o[s.hit], d[s.hit], s.pts, kept)

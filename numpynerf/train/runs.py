@@ -52,12 +52,13 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
     settings the user gave).  Returns (cfg, one line to tell the user, or None); the line is
     None when nothing changed (the synthetic scene's 2, 6 are the defaults)."""
     said = [scene["normalisation"]] if "normalisation" in scene else []
-    if "space" in scene and "space" not in given:
-        cfg = cfg.replace(space=scene["space"])
+    cfg = cfg.replace(**{k: scene[k] for k in ("space", "environment")
+                         if k in scene and k not in given})
+    if cfg.space == "contract" and "environment" not in given:
+        cfg = cfg.replace(environment=0)   # nothing lies behind a contracted scene
     if "bounds" in scene:                  # a capture: box, near, far of the space chosen
         scene = dict(scene, **dict(zip(("box", "near", "far"), scene["bounds"][cfg.space])))
-        said.append(f"space {cfg.space}" + (" (unbounded: mip-NeRF 360 contraction)"
-                                            if cfg.space == "contract" else ""))
+        said.append(space_line(cfg))
     if "box" not in given and "box" in scene:
         cfg = cfg.replace(box=float(scene["box"]))
         said.append(f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (the data's scene_box)")
@@ -67,6 +68,15 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
         said.append(f"ray bounds: near {cfg.near:.4g}, far {cfg.far:.4g} (the data's; "
                     "--near / --far override)")
     return cfg, "; ".join(said) or None
+
+
+def space_line(cfg: NeRFConfig) -> str:
+    """How the run treats what lies beyond the scene, in words (--space, --environment)."""
+    if cfg.space == "contract":
+        return "space contract (unbounded: mip-NeRF 360 contraction; --space box bounds it)"
+    behind = (f"a learned {cfg.environment} x {2 * cfg.environment} environment map"
+              if cfg.environment else "the fixed --background")
+    return f"space box, behind it {behind} (--space contract: unbounded)"
 
 
 def clip_box(cfg: NeRFConfig, occupancy) -> float | None:
