@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from numpynerf.__main__ import main as numpynerf_main
+from numpynerf.cli import train as train_cli
 from numpynerf.data.capture import axes_centre, check_bounds, normalise_capture
 from numpynerf.data.checks import DataError
 from numpynerf.data.ngp import load_ngp, save_ngp
@@ -14,6 +14,8 @@ from numpynerf.render import pipeline
 from numpynerf.render.contraction import (ball_exit, contract_backward, contract_forward,
                                           contracted_edges)
 from numpynerf.render.poses import capture_orbit, look_at
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.runs import build_occupancy, field_box, fit_to_scene
 
 TARGET = np.array([3.0, -2.0, 5.0])
 
@@ -147,21 +149,43 @@ def test_capture_orbit_follows_the_rig():
 
 @pytest.mark.parametrize("space, said", [
     ([], "space box, behind it a learned 16 x 32 environment map"),
-    (["--space", "contract", "--no-video"], "space contract (unbounded: mip-NeRF 360")])
+    (["--space", "contract"], "space contract (unbounded: mip-NeRF 360")])
 def test_training_a_capture_runs(tmp_path, capsys, space, said):
-    """A few steps of the whole command on a tiny capture with the voxel field and the
-    occupancy grid: the default (a bounded box with its environment map) and contracted."""
+    """A few steps of the train command's trainer on a tiny capture with the voxel field and
+    the occupancy grid: the default (a bounded box with its environment map) and contracted;
+    then a view of its orbit (the video path)."""
     rng = np.random.default_rng(2)
     images = rng.integers(0, 255, (6, 12, 12, 3), dtype=np.uint8)
     folder = save_ngp(tmp_path / "cap", images, rig(6), dict(fl_x=12.0, w=12, h=12), ext=".png")
-    out = tmp_path / "out"
-    code = numpynerf_main(["train", "--data", str(folder), "--iters", "6", "--eval-every", "3",
-                           "--voxel-schedule", "9:0", "--rays", "64", "--points-per-step", "0",
-                           "--samples", "16", "--occupancy", "8", "--occupancy-warmup", "2",
-                           "--occupancy-every", "2", *space, "--out", str(out)])
-    printed = capsys.readouterr().out
-    assert code == 0
-    assert said in printed and "at 12 x 12 px" in printed and "100 px" not in printed
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["iterations"] == 6 and np.isfinite(metrics["final_val_psnr"])
-    assert (out / "novel_views.gif").is_file() != ("--no-video" in space)
+    args = train_cli.parse_args(["--data", str(folder), "--voxel-schedule", "9:0", "--rays",
+                                 "64", "--points-per-step", "0", "--samples", "16",
+                                 "--occupancy", "8", "--occupancy-warmup", "2",
+                                 "--occupancy-every", "2", *space])
+    trainer = train_cli.build_trainer(args, tmp_path / "out")
+    assert said in capsys.readouterr().out and "at 12 x 12 px" in train_cli.banner(trainer)
+    losses = [trainer.step() for _ in range(6)]
+    assert trainer.occupancy.updates > 0 and np.all(np.isfinite(losses))
+    val = trainer.evaluate()[0]
+    rgb, depth, acc = trainer.render_view(trainer.scene["c2ws_test"][0])
+    assert np.isfinite(val) and rgb.shape == (12, 12, 3) and np.all(np.isfinite(rgb))
+    environment = getattr(trainer.field, "environment", None)
+    assert (environment is not None) == (space == [])
+    if environment is not None:                 # it learned: no longer the grey it began as
+        assert np.abs(trainer.field.params["environment"]).max() > 1e-3
+
+
+def test_space_settings_and_the_scene_rules():
+    """A capture's space and environment apply unless given; contraction covers [-2, 2]^3
+    whatever the box, drops the environment and refuses an importance pass."""
+    scene = {"space": "box", "environment": 16, "normalisation": "scene normalised: ...",
+             "bounds": {"box": (1.2, 0.1, 3.0), "contract": (2.0, 0.1, 64.0)}}
+    cfg, said = fit_to_scene(NeRFConfig.preset("voxels"), scene)
+    assert (cfg.space, cfg.environment, cfg.box, cfg.near, cfg.far) == ("box", 16, 1.2, 0.1, 3.0)
+    assert "capture's aabb_scale" in said and said.startswith("scene normalised")
+    given = {"space": "contract"}
+    cfg, said = fit_to_scene(NeRFConfig.preset("voxels", **given), scene, given)
+    assert (cfg.space, cfg.environment, cfg.box, cfg.far) == ("contract", 0, 2.0, 64.0)
+    lego = NeRFConfig.preset("voxels", space="contract")
+    assert field_box(lego) == 2.0 and build_occupancy(lego).hi == 2.0 and lego.box == 1.5
+    with pytest.raises(ValueError, match="--space contract takes no --importance"):
+        NeRFConfig.preset("cpu", space="contract", importance=8)

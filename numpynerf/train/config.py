@@ -132,6 +132,9 @@ class NeRFConfig(Shared):
         """A copy with flat `changes` routed to their part; the new model's settings checked."""
         cfg = self.routed(changes)
         cfg.kind.validate(cfg.model)
+        if cfg.space == "contract" and cfg.importance:
+            raise ValueError("--space contract takes no --importance (its coarse pass would "
+                             "sample [near, far] evenly, not in disparity)")
         return cfg
 
     def routed(self, changes: dict) -> "NeRFConfig":

@@ -19,6 +19,7 @@ import sys
 import numpy as np
 
 from numpynerf.fields.environment import attach_environment
+from numpynerf.render.contraction import CONTRACTED_BOX
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
 from numpynerf.train.config import NeRFConfig
@@ -27,7 +28,7 @@ from numpynerf.train.config import NeRFConfig
 def build_field(cfg: NeRFConfig):
     """The field cfg.field names, initialised from cfg.seed (a staged field at its first
     stage), with its environment map when cfg.environment > 0."""
-    field = cfg.kind.build(cfg.model, cfg.box, cfg.seed)
+    field = cfg.kind.build(cfg.model, field_box(cfg), cfg.seed)
     return attach_environment(field, cfg.environment) if cfg.environment else field
 
 
@@ -40,9 +41,16 @@ def build_occupancy(cfg: NeRFConfig) -> OccupancyGrid | None:
     """cfg.occupancy^3 cells over the scene box, or None for dense sampling."""
     if not cfg.occupancy:
         return None
-    return OccupancyGrid(cfg.occupancy, -cfg.box, cfg.box, threshold=cfg.occupancy_threshold,
-                         decay=cfg.occupancy_decay,
-                         delta=2 * cfg.box * np.sqrt(3) / cfg.samples)
+    b = field_box(cfg)
+    return OccupancyGrid(cfg.occupancy, -b, b, threshold=cfg.occupancy_threshold,
+                         decay=cfg.occupancy_decay, delta=2 * b * np.sqrt(3) / cfg.samples)
+
+
+def field_box(cfg: NeRFConfig) -> float:
+    """The half-size of the cube the field and the occupancy grid cover: cfg.box, or in a
+    contracted scene the contracted world's [-2, 2]^3 (render/contraction.py), whatever the
+    data's box."""
+    return CONTRACTED_BOX if cfg.space == "contract" else cfg.box
 
 
 def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
@@ -61,7 +69,9 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
         said.append(space_line(cfg))
     if "box" not in given and "box" in scene:
         cfg = cfg.replace(box=float(scene["box"]))
-        said.append(f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (the data's scene_box)")
+        source = "the data's scene_box" if "bounds" not in scene else (
+            "the contracted world" if cfg.space == "contract" else "the capture's aabb_scale")
+        said.append(f"scene box: [-{cfg.box:.4g}, {cfg.box:.4g}]^3 ({source})")
     bounds = {k: float(scene[k]) for k in ("near", "far") if k in scene and k not in given}
     if any(getattr(cfg, k) != v for k, v in bounds.items()):
         cfg = cfg.replace(**bounds)
