@@ -24,6 +24,18 @@ Then, with d_i = ||o_i'|| the cameras' distances from the centre:
              object fits its unit cube (half-size 1/2) and aabb_scale multiplies that cube;
              far = max_i d_i + sqrt(3) b, the farthest corner from the farthest camera.
 
+Which space.  A capture trains in the bounded box with a learned colour per direction behind
+it (SPACE, ENVIRONMENT_ROWS; fields/environment.py), chosen by measurement on ngp_fox at
+--downscale 8 (135 x 240), 3 minutes of training each, two runs side by side on one core each
+(docs/results/fox_space_*_3min.json; validation PSNR / SSIM over the 7 held-out frames):
+    box 20.87 / 0.546  vs  contract 20.09 / 0.495      (822 and 828 steps)
+    box + environment 20.69 / 0.535  vs  contract 19.89 / 0.487      (612 and 620 steps)
+    box + environment 20.93 / 0.542  vs  box 20.76 / 0.540      (782 and 805 steps)
+The contraction spends half of each axis of the grid on the background, so the object gets
+half the cells a bounded box of the same R gives it; on this capture the room behind the fox
+is a wall about as far as the cameras, which the box (aabb_scale 4) already holds.
+--space contract keeps the unbounded alternative.
+
 Guards (DataError, one line naming the file): the optical axes all parallel (sum_i P_i
 singular: no point is closest), the centre behind more than half of the cameras
 (z_i . (p - o_i) <= 0: the cameras look away from each other), and bounds that are not
