@@ -145,6 +145,11 @@ def test_capture_orbit_follows_the_rig():
     azimuth = np.degrees(np.arctan2(orbit[:, 1, 3], orbit[:, 0, 3])) % 360
     assert azimuth.min() == pytest.approx(20, abs=1e-3) and azimuth.max() > 190
     np.testing.assert_allclose(orbit[1, :3, 3], orbit[-1, :3, 3], atol=1e-5)      # a loop
+    # cameras in front of a wall, spread up and down more than sideways: the orbit is upright
+    grid = [(-1.0, y, z) for y in (-0.2, 0.0, 0.2) for z in (-0.6, 0.0, 0.6)]
+    wall = capture_orbit(np.stack([look_at(eye) for eye in grid]), 8)
+    assert np.all(wall[:, 2, 1] < -0.99)                       # image down is world -z
+    np.testing.assert_allclose(wall[:, 2, 3], 0.0, atol=1e-6)  # at the cameras' height
 
 
 @pytest.mark.parametrize("space, said", [

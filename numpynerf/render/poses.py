@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 RADIUS = 4.03                     # camera distance from the origin in the lego data
+UP_AGREE = 30.0                   # capture_orbit: the ring's normal is up within this angle
 
 
 def look_at(eye, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -68,9 +69,11 @@ def capture_orbit(c2ws, n: int = 40) -> np.ndarray:
 
     For a capture normalised around its centre (data/capture.py: the origin).  up = the
     normal of the plane that fits the camera centres best (the last right-singular vector
-    of the centred o_i), signed to agree with the mean of the cameras' up axes (-y, OpenCV)
-    -- that mean alone tilts towards the object on a partial ring of cameras looking down --
-    or that mean itself when the centres lie on a line; e1, e2 an orthonormal basis across it,
+    of the centred o_i), signed to agree with the mean of the cameras' up axes (-y, OpenCV),
+    when it lies within UP_AGREE degrees of that mean (a ring of cameras: the mean alone
+    tilts towards the object when the ring is partial and looks down); else the mean itself
+    (cameras in front of a wall, moving up and down as much as sideways, or on a line);
+    e1, e2 an orthonormal basis across it,
     e1 along the first camera.  Each camera i has height h_i = o_i . up, radius
     r_i = ||o_i - h_i up|| and azimuth a_i = atan2(o_i . e2, o_i . e1).  The path:
         eye_k = h up + r (cos a_k e1 + sin a_k e2),   h, r the means of h_i, r_i,
@@ -81,9 +84,12 @@ def capture_orbit(c2ws, n: int = 40) -> np.ndarray:
     c2ws = np.asarray(c2ws, np.float64)
     o = c2ws[:, :3, 3]                                                  # (M, 3)
     mean_up = -c2ws[:, :3, 1].mean(axis=0)
+    mean_up /= np.linalg.norm(mean_up)
     sing, axes = np.linalg.svd(o - o.mean(axis=0))[1:]
-    up = axes[2] if len(o) > 2 and sing[1] > 1e-6 * sing[0] else mean_up
-    up = up * np.sign(up @ mean_up) / np.linalg.norm(up)
+    normal = axes[2] * np.sign(axes[2] @ mean_up)
+    ring = len(o) > 2 and sing[1] > 1e-6 * sing[0] and normal @ mean_up > np.cos(
+        np.radians(UP_AGREE))
+    up = normal if ring else mean_up
     h = o @ up                                                          # (M,)
     flat = o - h[:, None] * up                                          # (M, 3)
     e1 = flat[np.argmax(np.linalg.norm(flat, axis=1))]
