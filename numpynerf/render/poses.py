@@ -13,12 +13,14 @@ at the lego data's distance RADIUS from the origin.  Conventions as in cameras.p
                    mean pose, all looking at one focus point in front of it
     orbit_poses:   a turntable: sphere_poses on a circle at the cameras' mean distance and
                    elevation, looking at the origin
+    capture_orbit: a captured rig's own arc around the origin (its height, radius and span)
 """
 from __future__ import annotations
 
 import numpy as np
 
 RADIUS = 4.03                     # camera distance from the origin in the lego data
+UP_AGREE = 30.0                   # capture_orbit: the ring's normal is up within this angle
 
 
 def look_at(eye, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -138,3 +140,50 @@ def orbit_poses(c2ws: np.ndarray, n_views: int = 120) -> np.ndarray:
     elevation = np.degrees(np.arcsin(np.clip(t[:, 2] / np.maximum(r, 1e-12), -1, 1))).mean()
     return sphere_poses(np.linspace(0.0, 360.0, n_views, endpoint=False),
                         np.full(n_views, elevation), float(r.mean()))
+
+
+def capture_orbit(c2ws, n: int = 40) -> np.ndarray:
+    """(n, 4, 4) float32 cameras on the arc a capture's cameras c2ws (M, 4, 4) span.
+
+    For a capture normalised around its centre (data/capture.py: the origin).  up = the
+    normal of the plane that fits the camera centres best (the last right-singular vector
+    of the centred o_i), signed to agree with the mean of the cameras' up axes (-y, OpenCV),
+    when it lies within UP_AGREE degrees of that mean (a ring of cameras: the mean alone
+    tilts towards the object when the ring is partial and looks down); else the mean itself
+    (cameras in front of a wall, moving up and down as much as sideways, or on a line);
+    e1, e2 an orthonormal basis across it,
+    e1 along the first camera.  Each camera i has height h_i = o_i . up, radius
+    r_i = ||o_i - h_i up|| and azimuth a_i = atan2(o_i . e2, o_i . e1).  The path:
+        eye_k = h up + r (cos a_k e1 + sin a_k e2),   h, r the means of h_i, r_i,
+    a_k sweeping the azimuths the cameras cover (the largest gap between neighbours left
+    out) there and back (a loop that stays where there are photos), each eye looking at the
+    origin with world `up` up (look_at).  A rig all around the object gets a full circle.
+    """
+    c2ws = np.asarray(c2ws, np.float64)
+    o = c2ws[:, :3, 3]                                                  # (M, 3)
+    mean_up = -c2ws[:, :3, 1].mean(axis=0)
+    mean_up /= np.linalg.norm(mean_up)
+    sing, axes = np.linalg.svd(o - o.mean(axis=0))[1:]
+    normal = axes[2] * np.sign(axes[2] @ mean_up)
+    ring = len(o) > 2 and sing[1] > 1e-6 * sing[0] and normal @ mean_up > np.cos(
+        np.radians(UP_AGREE))
+    up = normal if ring else mean_up
+    h = o @ up                                                          # (M,)
+    flat = o - h[:, None] * up                                          # (M, 3)
+    e1 = flat[np.argmax(np.linalg.norm(flat, axis=1))]
+    e1 = e1 / np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    a = np.sort(np.arctan2(flat @ e2, flat @ e1))                       # (M,) in (-pi, pi]
+    gaps = np.diff(np.concatenate([a, a[:1] + 2 * np.pi]))             # (M,) to the next
+    start = (np.argmax(gaps) + 1) % len(a)                              # after the largest gap
+    span = 2 * np.pi - gaps.max()
+    if span > 1.5 * np.pi:                                              # all around: a circle
+        sweep = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    else:                                                               # there and back
+        sweep = span * (1 - np.cos(np.linspace(0, 2 * np.pi, n, endpoint=False))) / 2
+    radius, height = np.linalg.norm(flat, axis=1).mean(), h.mean()
+    out = np.empty((n, 4, 4), np.float32)
+    for k, ak in enumerate(a[start] + sweep):
+        eye = height * up + radius * (np.cos(ak) * e1 + np.sin(ak) * e2)
+        out[k] = look_at(eye, (0.0, 0.0, 0.0), up)
+    return out

@@ -37,8 +37,9 @@ PAD = 2            # coarse voxels of margin on each side of the occupied cells
 
 
 def fitting(cfg) -> bool:
-    """True when cfg's field fits its box to the scene (a voxel field, --fit-box on)."""
-    return getattr(cfg.model, "fit_box", "off") == "on"
+    """True when cfg's field fits its box to the scene (a voxel field, --fit-box on), in
+    plain world space: not in a contracted scene, whose rays are not clipped to a box."""
+    return getattr(cfg.model, "fit_box", "off") == "on" and getattr(cfg, "space", "box") == "box"
 
 
 def pixel_footprint(scene: dict) -> float:

@@ -67,7 +67,8 @@ def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
     cfg = trainer.cfg
     values = {k: metrics[k] for k in RESULT_KEYS + SIZE_KEYS if k in metrics} | {
         "preset": metrics["preset"], "field": cfg.field, "resolution": cfg.resolution,
-        "width": trainer.W, "height": trainer.H,
+        "width": trainer.W, "height": trainer.H, "space": cfg.space,
+        "environment": cfg.environment,
         "minutes": cfg.run.minutes, "data": trainer.scene["origin"]} | (
         {"box_fit": metrics["box_fit"]} if metrics.get("box_fit") else {})
     figures.save_result(path, values, np.concatenate([snapshots[-1][1],
@@ -108,7 +109,8 @@ def write_rays_figure(trainer, path) -> None:
     o, d, _ = trainer.rays.sample_rays_per_image(96, 3, rng)        # rays of three cameras
     trainer.rays.ray_map = ray_map
     o_s, d_s = (o, d) if ndc is None else ndc.rays(o, d)
-    s = ray_samples(o_s, d_s, cfg.near, cfg.far, cfg.samples, trainer.box, perturb=True, rng=rng)
+    s = ray_samples(o_s, d_s, cfg.near, cfg.far, cfg.samples, trainer.box, perturb=True,
+                    rng=rng, contract=cfg.space == "contract")      # contracted: in the ball
     kept = None if trainer.occupancy is None else \
         trainer.occupancy.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
     pts = s.pts

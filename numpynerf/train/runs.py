@@ -18,17 +18,21 @@ import sys
 
 import numpy as np
 
+from numpynerf.fields.environment import attach_environment
 from numpynerf.render.cameras import intrinsics
+from numpynerf.render.contraction import CONTRACTED_BOX
 from numpynerf.render.ndc import FAR, NDC
 from numpynerf.render.occupancy import OccupancyGrid
-from numpynerf.train.boxfit import fit_schedule
+from numpynerf.train.boxfit import fit_schedule, fitting
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
 from numpynerf.train.config import NeRFConfig
 
 
 def build_field(cfg: NeRFConfig):
-    """The field cfg.field names, initialised from cfg.seed (a staged field at its first stage)."""
-    return cfg.kind.build(cfg.model, cfg.box, cfg.seed)
+    """The field cfg.field names, initialised from cfg.seed (a staged field at its first
+    stage), with its environment map when cfg.environment > 0."""
+    field = cfg.kind.build(cfg.model, field_box(cfg), cfg.seed)
+    return attach_environment(field, cfg.environment) if cfg.environment else field
 
 
 def build_optimizer(cfg: NeRFConfig, field):
@@ -40,19 +44,28 @@ def build_occupancy(cfg: NeRFConfig) -> OccupancyGrid | None:
     """cfg.occupancy^3 cells over the scene box, or None for dense sampling."""
     if not cfg.occupancy:
         return None
-    return OccupancyGrid(cfg.occupancy, -cfg.box, cfg.box, threshold=cfg.occupancy_threshold,
-                         decay=cfg.occupancy_decay,
-                         delta=2 * cfg.box * np.sqrt(3) / cfg.samples)
+    b = field_box(cfg)
+    return OccupancyGrid(cfg.occupancy, -b, b, threshold=cfg.occupancy_threshold,
+                         decay=cfg.occupancy_decay, delta=2 * b * np.sqrt(3) / cfg.samples)
+
+
+def field_box(cfg: NeRFConfig) -> float:
+    """The half-size of the cube the field and the occupancy grid cover: cfg.box, or in a
+    contracted scene the contracted world's [-2, 2]^3 (render/contraction.py), whatever the
+    data's box."""
+    return CONTRACTED_BOX if cfg.space == "contract" else cfg.box
 
 
 def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
-    """The scene rules: the data's own scene box (an npz key scene_box) and ray bounds (an
-    LLFF capture's near, far) replace the configuration's, unless that setting is in `given`
-    (the settings the user gave).  Returns (cfg, one line to tell the user, or None); the
-    line is None when nothing changed (the synthetic scene's 2, 6 are the defaults).  A voxel
-    field fitting its box takes its finest spacing from the image (boxfit.fit_schedule),
-    which the line states whether or not it changed the schedule (not in NDC, where a
-    pixel's footprint is not a length of the scene).
+    """The scene rules: the data's own scene box (an npz key scene_box), ray bounds (an
+    LLFF capture's near, far) and space (a normalised capture, data/capture.py: its
+    "bounds" per space) replace the configuration's, unless that setting is in `given` (the
+    settings the user gave).  Returns (cfg, one line to tell the user, or None); the line is
+    None when nothing changed (the synthetic scene's 2, 6 are the defaults).  A voxel field
+    fitting its box takes its finest spacing from the image (boxfit.fit_schedule), which the
+    line states whether or not it changed the schedule -- for object scenes only: not in NDC,
+    where a pixel's footprint is not a length of the scene, nor for a normalised capture,
+    whose box holds the room around the object (the preset's schedule is what was measured).
 
     NDC (render/ndc.py): --ndc auto turns on for a forward-facing capture (an LLFF folder:
     scene["forward_facing"]) and off otherwise; with NDC on the box is [-1, 1]^3 and the ray
@@ -69,26 +82,51 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
         scene = {**scene, "box": 1.0, "near": 0.0, "far": FAR}
     said = ["rays: NDC (normalised device coordinates, near plane 1; --ndc off: plain "
             "rays)"] if cfg.ndc == "on" else []
+    said += [scene["normalisation"]] if "normalisation" in scene else []
+    cfg = cfg.replace(**{k: scene[k] for k in ("space", "environment")
+                         if k in scene and k not in given})
+    if cfg.space == "contract" and "environment" not in given:
+        cfg = cfg.replace(environment=0)   # nothing lies behind a contracted scene
+    capture = "bounds" in scene
+    if capture:                            # a capture: box, near, far of the space chosen
+        scene = dict(scene, **dict(zip(("box", "near", "far"), scene["bounds"][cfg.space])))
+        said.append(space_line(cfg))
     if "box" not in given and "box" in scene:
         cfg = cfg.replace(box=float(scene["box"]))
-        said.append(f"scene box: [-{cfg.box:g}, {cfg.box:g}]^3 (" + (
-            "NDC)" if cfg.ndc == "on" else "the data's scene_box)"))
+        source = "NDC" if cfg.ndc == "on" else "the data's scene_box" if not capture else (
+            "the contracted world" if cfg.space == "contract" else "the capture's aabb_scale")
+        said.append(f"scene box: [-{cfg.box:.4g}, {cfg.box:.4g}]^3 ({source})")
     bounds = {k: float(scene[k]) for k in ("near", "far") if k in scene and k not in given}
     if any(getattr(cfg, k) != v for k, v in bounds.items()):
         cfg = cfg.replace(**bounds)
         said.append(f"ray bounds: near {cfg.near:.4g}, far {cfg.far:.4g} (" + (
             "NDC" if cfg.ndc == "on" else "the data's") + "; --near / --far override)")
-    if cfg.ndc != "on":
+    if cfg.ndc == "on" or capture:
+        if fitting(cfg) and "fit_box" not in given:
+            cfg = cfg.replace(fit_box="off")       # the box is the capture's or NDC's cube
+    else:
         cfg, spacing = fit_schedule(cfg, scene, given)
         said += [spacing] if spacing else []
     return cfg, "; ".join(said) or None
 
 
+def space_line(cfg: NeRFConfig) -> str:
+    """How the run treats what lies beyond the scene, in words (--space, --environment)."""
+    if cfg.space == "contract":
+        return "space contract (unbounded: mip-NeRF 360 contraction; --space box bounds it)"
+    behind = (f"a learned {cfg.environment} x {2 * cfg.environment} environment map"
+              if cfg.environment else "the fixed --background")
+    return f"space box, behind it {behind} (--space contract: unbounded)"
+
+
 def clip_box(cfg: NeRFConfig, occupancy, field=None):
-    """The box rays are clipped to: the occupancy grid's (the field's box: [-box, box]^3, or
-    the box fitted to the scene as a pair (lo, hi)), else the field's when it exists only
-    inside its box (cfg.kind.bounded: a voxel grid has no value outside) or in NDC (cfg.ndc
-    on: the clip ends every ray at z' = 1, the image of infinity), else None."""
+    """The box rays are clipped to: never in a contracted scene (every contracted point is
+    inside the field's box already); else the occupancy grid's (the field's box:
+    [-box, box]^3, or the box fitted to the scene as a pair (lo, hi)); else the field's when
+    it exists only inside its box (cfg.kind.bounded: a voxel grid has no value outside) or
+    in NDC (cfg.ndc on: the clip ends every ray at z' = 1, the image of infinity); else None."""
+    if cfg.space == "contract":
+        return None
     if occupancy is not None:
         return occupancy.box
     if cfg.kind.bounded or cfg.ndc == "on":
@@ -113,7 +151,8 @@ def view_settings(cfg: NeRFConfig, H: int, W: int, focal: float, occupancy=None,
                 n_samples=cfg.samples,
                 background=background_of(cfg), chunk=cfg.chunk, occupancy=occupancy,
                 box=clip_box(cfg, occupancy, field), importance=cfg.importance,
-                weight_threshold=cfg.weight_threshold, K=K, dist=dist)
+                weight_threshold=cfg.weight_threshold, K=K, dist=dist,
+                contract=cfg.space == "contract")
 
 
 def background_of(cfg: NeRFConfig):

@@ -138,6 +138,8 @@ class Trainer:
         N = len(target)
         chunk = cfg.micro_batch or max(8, int(FIELD_POINTS / max(self.spr, 1e-3)))
         self.opt.zero_grad()
+        if getattr(self.field, "environment", None) is not None:
+            self.field.environment.zero_grad()     # a grid field clears only its own rows
         sq_sum, points = 0.0, 0
         for i in range(0, N, chunk):
             j = min(i + chunk, N)
@@ -146,7 +148,8 @@ class Trainer:
                                       self.background, perturb=True, rng=self.rng,
                                       importance=cfg.importance,
                                       weight_threshold=0.0 if self.warming_up
-                                      else cfg.weight_threshold)
+                                      else cfg.weight_threshold,
+                                      contract=cfg.space == "contract")
             loss, loss_cache = mse_forward(rgb, target[i:j])
             sq_sum += loss * 3 * (j - i)
             dacc = None
