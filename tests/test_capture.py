@@ -171,7 +171,7 @@ def test_training_a_capture_runs(tmp_path, capsys, space, said):
     losses = [trainer.step() for _ in range(6)]
     assert trainer.occupancy.updates > 0 and np.all(np.isfinite(losses))
     val = trainer.evaluate()[0]
-    rgb, depth, acc = trainer.render_view(trainer.scene["c2ws_test"][0])
+    rgb, depth, acc = trainer.render_view(trainer.scene["c2ws_orbit"][0])
     assert np.isfinite(val) and rgb.shape == (12, 12, 3) and np.all(np.isfinite(rgb))
     environment = getattr(trainer.field, "environment", None)
     assert (environment is not None) == (space == [])
@@ -183,7 +183,7 @@ def test_space_settings_and_the_scene_rules():
     """A capture's space and environment apply unless given; contraction covers [-2, 2]^3
     whatever the box, drops the environment and refuses an importance pass."""
     scene = {"space": "box", "environment": 16, "normalisation": "scene normalised: ...",
-             "bounds": {"box": (1.2, 0.1, 3.0), "contract": (2.0, 0.1, 64.0)}}
+             "space_bounds": {"box": (1.2, 0.1, 3.0), "contract": (2.0, 0.1, 64.0)}}
     cfg, said = fit_to_scene(NeRFConfig.preset("voxels"), scene)
     assert (cfg.space, cfg.environment, cfg.box, cfg.near, cfg.far) == ("box", 16, 1.2, 0.1, 3.0)
     assert "capture's aabb_scale" in said and said.startswith("scene normalised")

@@ -50,7 +50,8 @@ def test_png_frames_poses_intrinsics_distortion_and_holdout(tmp_path, scene):
     np.testing.assert_array_equal(out["images_val"], scene["images_train"][val] / np.float32(255))
     np.testing.assert_array_equal(out["K"], pinhole(23.0, 21.5, 7.4, 8.9))
     np.testing.assert_array_equal(out["dist"], [-0.05, 0.01, 0.002, -0.001])
-    assert out["aabb_scale"] == 4 and out["note"] is None and out["c2ws_test"].shape == (24, 4, 4)
+    assert out["aabb_scale"] == 4 and out["note"] is None and out["c2ws_test"] is None \
+        and out["c2ws_orbit"].shape == (24, 4, 4)
 
 
 def test_per_frame_jpeg_intrinsics_and_downscale(tmp_path, scene):

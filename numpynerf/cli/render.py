@@ -14,7 +14,8 @@ own image size, intrinsics K and lens distortion, --path
     spiral   the spiral around the mean pose (render.poses.spiral_poses; the default for a
              forward-facing LLFF capture), --frames views over 2 turns
     orbit    a turntable around the origin at the cameras' mean distance and elevation
-             (render.poses.orbit_poses), --frames views
+             (render.poses.orbit_poses); for a transforms.json capture, the arc its own cameras
+             span (render.poses.capture_orbit); --frames views
 --downscale, --holdout, --skip-missing read a capture as `train` did.  For each camera:
     rays through every pixel -> samples on [near, far] -> field -> volume rendering (NeRF Eq. 3)
 with views.render_view, `--chunk` rays at a time, so memory stays bounded at any resolution.
@@ -39,7 +40,7 @@ from numpynerf.data import checks, lookup
 from numpynerf.data import npz as data
 from numpynerf.eval import figures, probe
 from numpynerf.files import DiskFault, atomic_save
-from numpynerf.render.poses import orbit_poses, spiral_poses
+from numpynerf.render.poses import capture_orbit, orbit_poses, spiral_poses
 from numpynerf.render.views import depth_to_image, render_view
 from numpynerf.train import resources
 from numpynerf.train.checkpoint import CheckpointError, peek_meta
@@ -148,7 +149,7 @@ def scene_path(scene: dict, path: str | None, frames: int) -> np.ndarray:
         if forward:
             raise cli.UsageError("--path orbit: a forward-facing capture has no views around "
                                  "its scene; use --path spiral or test")
-        return orbit_poses(cams, frames)
+        return capture_orbit(cams, frames) if "c2ws_orbit" in scene else orbit_poses(cams, frames)
     test = scene.get("c2ws_test")
     return scene["c2ws_val"] if test is None else test
 

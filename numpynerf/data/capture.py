@@ -117,11 +117,11 @@ def normalise_capture(c2ws, where: str, aabb_scale=None) -> tuple:
 
 def capture_scene_keys(c2ws_all, where: str, aabb_scale=None, space: str = SPACE):
     """The scene-dict keys of a normalised capture: (move, keys) with keys space,
-    environment (the rows of the learned background behind the box), bounds, box, near, far
+    environment (the rows of the learned background behind the box), space_bounds, box, near, far
     (of `space`) and normalisation (one line for the user); move maps c2ws."""
     centre, scale, move, bounds = normalise_capture(c2ws_all, where, aabb_scale)
     box, near, far = bounds[space]
     line = (f"scene normalised: centre ({', '.join(f'{c:.3g}' for c in centre)}) = the point "
             f"nearest the optical axes, scale {scale:.4g} (cameras at mean distance 1)")
-    return move, {"space": space, "environment": ENVIRONMENT_ROWS, "bounds": bounds, "box": box, "near": near, "far": far,
-                  "normalisation": line}
+    return move, {"space": space, "environment": ENVIRONMENT_ROWS, "space_bounds": bounds,
+                  "box": box, "near": near, "far": far, "normalisation": line}

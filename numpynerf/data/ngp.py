@@ -16,7 +16,7 @@ Blender layout (+x right, +y up, looking down -z):  c2w_cv = c2w_gl @ diag(1, -1
 
 Scene: the poses are normalised around the point nearest every optical axis, at mean camera
 distance 1 (data/capture.py), with the ray bounds and box of each space (contracted, or a
-bounded box from aabb_scale); c2ws_test is an orbit on the cameras' own arc
+bounded box from aabb_scale); c2ws_orbit is an orbit on the cameras' own arc
 (poses.capture_orbit), for the video.
 
 Downscale k: the images are box-filtered by k, the intrinsics become fx/k, fy/k, cx/k, cy/k
@@ -46,7 +46,7 @@ from numpynerf.render.cameras import pinhole
 from numpynerf.render.poses import capture_orbit
 
 TRANSFORMS = "transforms.json"
-ORBIT_VIEWS = 24        # frames of the video path (c2ws_test)
+ORBIT_VIEWS = 24        # frames of the video path (c2ws_orbit)
 DIST_KEYS = ("k1", "k2", "p1", "p2")
 EXTENSIONS = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")
 
@@ -142,11 +142,12 @@ def load_ngp(folder, downscale: int = 1, background=(0.0, 0.0, 0.0), skip_missin
         holdout: every holdout-th frame from 0 is a validation view.
     Returns a dict:
         images_train (N, H, W, 3), images_val (V, H, W, 3) float32 in [0, 1];
-        c2ws_train (N, 4, 4), c2ws_val (V, 4, 4) float32 OpenCV;  c2ws_test: None;
-        c2ws_test: (ORBIT_VIEWS, 4, 4) the orbit of poses.capture_orbit;  all c2ws normalised;
+        c2ws_train (N, 4, 4), c2ws_val (V, 4, 4) float32 OpenCV;  c2ws_test: None (the test
+        split is the held-out frames, c2ws_val);  c2ws_orbit: (ORBIT_VIEWS, 4, 4) the video
+        path, poses.capture_orbit;  all c2ws normalised;
         K: (3, 3) float64 at H x W;  dist: (4,) float64 (k1, k2, p1, p2);  focal: fx;  H, W;
         aabb_scale: float or None;  note: skipped frames, or None;  cache: Path or None;
-        space, bounds, box, near, far, normalisation: data/capture.capture_scene_keys.
+        space, space_bounds, box, near, far, normalisation: data/capture.capture_scene_keys.
     """
     path = Path(folder) / TRANSFORMS
     meta = _read_meta(path)
@@ -166,7 +167,7 @@ def load_ngp(folder, downscale: int = 1, background=(0.0, 0.0, 0.0), skip_missin
     c2ws = move(c2ws)
     return {"images_train": images[train], "images_val": images[val],
             "c2ws_train": c2ws[train], "c2ws_val": c2ws[val],
-            "c2ws_test": capture_orbit(c2ws, ORBIT_VIEWS),
+            "c2ws_test": None, "c2ws_orbit": capture_orbit(c2ws, ORBIT_VIEWS),
             "K": pinhole(fx / k, fy / k, cx / k, cy / k), "dist": np.array(cam[6:]),
             "focal": fx / k, "H": size[0] // k, "W": size[1] // k, "note": note,
             "aabb_scale": aabb, "cache": entry, **keys}

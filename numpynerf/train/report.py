@@ -90,8 +90,8 @@ def write_figures(trainer, out, snapshots: list, video: bool = True) -> None:
     figures.image_strip(out / "progress.png", [im for _, im in picks] + [scene["images_val"][0]],
                         [f"iter {it}" for it, _ in picks] + ["ground truth"])
     write_rays_figure(trainer, out / "rays.png")
-    path = scene.get("c2ws_test")
-    path = scene.get("c2ws_spiral") if path is None else path    # a forward-facing capture's
+    path = next((scene[k] for k in ("c2ws_test", "c2ws_spiral", "c2ws_orbit")   # a capture's
+                 if scene.get(k) is not None), None)               # own video path
     if video and path is not None:
         views = [trainer.render_view(c2w) for c2w in path]
         figures.save_gif(out / "novel_views.gif", [rgb for rgb, _, _ in views])

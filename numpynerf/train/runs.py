@@ -59,7 +59,7 @@ def field_box(cfg: NeRFConfig) -> float:
 def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
     """The scene rules: the data's own scene box (an npz key scene_box), ray bounds (an
     LLFF capture's near, far) and space (a normalised capture, data/capture.py: its
-    "bounds" per space) replace the configuration's, unless that setting is in `given` (the
+    "space_bounds": box, near, far per space) replace the configuration's, unless that setting is in `given` (the
     settings the user gave).  Returns (cfg, one line to tell the user, or None); the line is
     None when nothing changed (the synthetic scene's 2, 6 are the defaults).  A voxel field
     fitting its box takes its finest spacing from the image (boxfit.fit_schedule), which the
@@ -87,9 +87,9 @@ def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
                          if k in scene and k not in given})
     if cfg.space == "contract" and "environment" not in given:
         cfg = cfg.replace(environment=0)   # nothing lies behind a contracted scene
-    capture = "bounds" in scene
+    capture = "space_bounds" in scene
     if capture:                            # a capture: box, near, far of the space chosen
-        scene = dict(scene, **dict(zip(("box", "near", "far"), scene["bounds"][cfg.space])))
+        scene = dict(scene, **dict(zip(("box", "near", "far"), scene["space_bounds"][cfg.space])))
         said.append(space_line(cfg))
     if "box" not in given and "box" in scene:
         cfg = cfg.replace(box=float(scene["box"]))
