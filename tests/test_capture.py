@@ -194,3 +194,12 @@ def test_space_settings_and_the_scene_rules():
     assert field_box(lego) == 2.0 and build_occupancy(lego).hi == 2.0 and lego.box == 1.5
     with pytest.raises(ValueError, match="--space contract takes no --importance"):
         NeRFConfig.preset("cpu", space="contract", importance=8)
+
+
+def test_the_inverse_contraction_undoes_the_contraction_and_drops_infinity():
+    from numpynerf.render.contraction import contract_points, uncontract_points
+    x = np.random.default_rng(3).standard_normal((200, 3)) * np.array([[0.3], [5.0]]).repeat(
+        100, axis=0)                                            # inside and far outside the ball
+    np.testing.assert_allclose(uncontract_points(contract_points(x)), x, rtol=1e-9, atol=1e-12)
+    edge = uncontract_points(np.array([[0.0, 0.0, 1.99999999], [0.0, 1.5, 0.0]]))
+    assert np.isnan(edge[0]).all() and np.allclose(edge[1], [0.0, 2.0, 0.0])

@@ -101,3 +101,21 @@ def test_the_data_fingerprint_includes_the_intrinsics():
     assert data_fingerprint({**scene, "K": K}) != data_fingerprint({**scene, "K": moved})
     assert data_fingerprint({**scene, "K": K, "dist": np.zeros(4)}) == \
         data_fingerprint({**scene, "K": K})
+
+
+def test_export_maps_an_ndc_field_back_to_the_world_with_the_captures_camera(run):
+    from argparse import Namespace
+
+    from numpynerf.cli.export import to_world
+    from numpynerf.cli.flags import UsageError
+    from numpynerf.render.ndc import NDC, ndc_points
+    scene = load_scene(str(run["folder"]), downscale=8)[0]
+    ndc = NDC.of_camera(scene["K"], scene["H"], scene["W"])
+    world = np.array([[0.1, -0.2, 3.0], [0.3, 0.1, 5.0], [-0.4, 0.2, 1.5]])
+    args = Namespace(data=str(run["folder"]), downscale=8, skip_missing=False, holdout=8,
+                     checkpoint="field.npz")
+    back = to_world(args, run["cfg"], ndc_points(world, ndc.ax, ndc.ay, ndc.near))
+    np.testing.assert_allclose(back, world, rtol=1e-5)
+    args.data = None
+    with pytest.raises(UsageError, match="--data: field.npz is a field in normalised device"):
+        to_world(args, run["cfg"], world)

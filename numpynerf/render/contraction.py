@@ -66,6 +66,18 @@ def contract_points(x) -> np.ndarray:
     return contract_forward(x.reshape(-1, 3))[0].reshape(shape).astype(x.dtype, copy=False)
 
 
+def uncontract_points(y, r_max: float = 1e3) -> np.ndarray:
+    """contract^-1 of points y (P, 3) inside the ball of radius 2: x = y for |y| <= 1, else
+    x = y / (|y| (2 - |y|)) (|x| = 1 / (2 - |y|), from |y| = 2 - 1/|x|).  Points whose |x|
+    would pass r_max (|y| -> 2 is infinity) are set to NaN for the caller to drop."""
+    y = np.asarray(y, np.float64)
+    s = np.sqrt(np.einsum("pj,pj->p", y, y))[:, None]                 # (P, 1) |y|
+    far = s > 1
+    r = 1 / np.maximum(2 - s, 1 / r_max)                               # |x| beyond the ball
+    x = np.where(far, y / np.maximum(s, 1e-12) * r, y)
+    return np.where(far & (2 - s < 1 / r_max), np.nan, x)
+
+
 def ball_exit(rays_o, rays_d, near, far) -> np.ndarray:
     """t_ball (N,): where each ray leaves the unit ball (near where it misses the ball).
 
