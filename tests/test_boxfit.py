@@ -172,9 +172,10 @@ def test_the_finest_spacing_follows_the_pixel_footprint():
     assert pixel_footprint(scene) == pytest.approx(4.03 / scene["focal"], rel=1e-3)
     schedule = "33:0,65:800,129:2000"
     assert image_schedule(schedule, 1.5, 4.03 / 138.9) == schedule                # lego 100 px
-    assert image_schedule(schedule, 1.5, 4.03 / 277.8) == "33:0,65:800,257:2000"  # 200 px
+    assert image_schedule(schedule, 1.5, 4.03 / 277.8) == schedule                # 200 px: capped
+    assert image_schedule(schedule, 1.5, 4.03 / 277.8, max_R=257) == "33:0,65:800,257:2000"
     assert image_schedule(schedule, 1.5, 0.05) == "33:0,65:2000"
-    assert image_schedule(schedule, 1.5, 4.03 / 555.6) == "33:0,65:800,257:2000"  # 400 px: capped
+    assert image_schedule(schedule, 1.5, 4.03 / 555.6, max_R=257) == "33:0,65:800,257:2000"
     assert image_schedule(schedule, 1.5, 4.03 / 555.6, max_R=513) == "33:0,65:800,513:2000"
 
 

@@ -51,14 +51,17 @@ def pixel_footprint(scene: dict) -> float:
     return float(np.median(distance)) / focal
 
 
-MAX_R = 257        # vertices per side a fitted schedule may reach by itself (~2 GB trained)
+# The finest stage a schedule may reach by itself.  At 200 px the footprint asks for 257 per
+# side, but in a 10-minute run on 2 cores that grid trains too few steps per vertex and loses
+# to 129 (docs/voxels.md: 28.63 against 29.48 dB); --voxel-schedule asks for more.
+MAX_R = 129
 
 
 def image_schedule(schedule: str, box: float, footprint: float, max_R: int = MAX_R) -> str:
     """The schedule with its last stage at the coarsest R = (R0 - 1) 2^m + 1 (m >= 0) whose
     spacing 2 box / (R - 1) is at most `footprint`, at the last stage's step, but not above
-    max_R (a dense 513^3 grid with its Adam state would need ~20 GB; --voxel-schedule asks for
-    more by hand); the stages between that are not coarser than R are dropped.  A one-stage
+    max_R (MAX_R: what a 10-minute run trains best; a dense 513^3 grid with its Adam state
+    would need ~20 GB; --voxel-schedule asks for more by hand); the stages between that are not coarser than R are dropped.  A one-stage
     schedule stays as it is."""
     stages = parse_stages(schedule)
     if len(stages) == 1:
