@@ -180,21 +180,10 @@ def warn(bar: Progress, message: str):
     print(("\n" if bar.tty else "") + f"warning: {message}", file=sys.stderr, flush=True)
 
 
-def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
-    """loop.train with the command's callbacks: progress bar, warnings, checkpoints, Ctrl-C.
-
-    Returns 0 when done; 130 after Ctrl-C (the state after the last whole step is saved); 3
-    when training diverged (nothing is saved: the last checkpoint is the last good state).
-    Raises machine_fault's one line (exit 4) when the disk refuses a write or memory runs out;
-    the disk is checked for the checkpoints before the first one is written.
-    """
-    run, ckpt = trainer.cfg.run, out / "checkpoint.npz"
-    timed = run.minutes is not None and "iters" not in args.settings   # stop on the clock only
-    bar = Progress(int(run.minutes * 60) if timed else run.iters,
-                   "train (s)" if timed else "train", units={"val": "dB"})
-    diagnoses, last = RunWarnings(trainer, lambda message: warn(bar, message)), {"val": None}
-
-    viewer = attach_viewer(trainer, args)
+def callbacks(bar: Progress, timed: bool, ckpt: Path, diagnoses, viewer, stop, snapshots: list):
+    """loop.train's on_eval and on_step for the command: curve, snapshots, warnings, notes,
+    periodic checkpoints, the viewer, the progress bar; on_step asks to stop after Ctrl-C."""
+    last = {"val": None}
 
     def on_eval(tr, result, loss):
         tr.record(result[0], loss)
@@ -208,7 +197,7 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
     def on_step(tr, loss):
         while tr.notes:                                  # e.g. the box fitted to the scene
             print(("\n" if bar.tty else "") + tr.notes.pop(0), flush=True)
-        if tr.iteration % run.checkpoint_every == 0:
+        if tr.iteration % tr.cfg.run.checkpoint_every == 0:
             tr.save(ckpt)
         if viewer:
             viewer.update()
@@ -216,11 +205,30 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
                    val=last["val"])
         return stop.requested
 
+    return on_eval, on_step
+
+
+def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
+    """loop.train with the command's callbacks: progress bar, warnings, checkpoints, Ctrl-C.
+
+    Returns 0 when done; 130 after Ctrl-C (the state after the last whole step is saved); 3
+    when training diverged (nothing is saved: the last checkpoint is the last good state).
+    Raises machine_fault's one line (exit 4) when the disk refuses a write or memory runs out;
+    the disk is checked for the checkpoints before the first one is written.
+    """
+    run, ckpt = trainer.cfg.run, out / "checkpoint.npz"
+    timed = run.minutes is not None and "iters" not in args.settings   # stop on the clock only
+    bar = Progress(int(run.minutes * 60) if timed else run.iters,
+                   "train (s)" if timed else "train", units={"val": "dB"})
+    diagnoses = RunWarnings(trainer, lambda message: warn(bar, message))
+    viewer, stop = attach_viewer(trainer, args), DeferredInterrupt()
+    on_eval, on_step = callbacks(bar, timed, ckpt, diagnoses, viewer, stop, snapshots)
+
     try:
         said = check_space(ckpt, resources.checkpoint_disk(trainer.cfg, ckpt), "the checkpoints")
         if said:
             warn(bar, said)
-        with DeferredInterrupt() as stop:
+        with stop:
             train(trainer, iters=None if timed else run.iters,
                   seconds=run.minutes * 60 if run.minutes else None,
                   eval_every=run.eval_every, on_eval=on_eval, on_step=on_step)
