@@ -28,11 +28,25 @@ FLOPs are counted from the layer shapes (matrix products only, per point that re
 field; see benchmarks/common.py).  Writes OUT/bench_nerf.json (default OUT =
 outputs/bench_nerf).
 
-voxels (`--configs voxels`): a voxel step has no matrix products worth counting; its time is
-memory traffic.  The preset trains `--voxel-warmup` steps first (by default past its last
-upsample, so the grid is at 128^3 and carved), then `--voxel-steps` steps are timed by stage
-(step_breakdown.py: sampling, occupancy test, faint drop, gather, volrend, scatter, TV,
-optimiser, guard) with the process's peak RSS.  No PyTorch twin.
+The grid fields (`--configs voxels,tensorf,hashgrid`): their steps have few matrix products
+worth counting; the time is memory traffic.  Each preset trains `--breakdown-warmup` steps
+first (by default 200 past its last upsample, or past the occupancy warm-up of a field that
+never grows: voxels 2200, at 129^3 and carved; tensorf 500, at 129; hashgrid 210), then
+`--breakdown-steps` steps are timed by stage (step_breakdown.py): the shared ones (pixels,
+depths, occupancy test, faint drop, volrend, optimiser, NaN guard, occupancy refresh) and the
+field's own -- voxels: gather, scatter, TV; tensorf: corners, line and plane gathers, the
+products v M, the basis matrix, the SH head, line and plane scatters, L1, Adam per group;
+hashgrid: corners and hash (dense and hashed levels), table gathers, MLP forward and
+backward, SH head, scatter, Adam per group.  Each stage in ms per step and in ns per field
+sample (per point that reached the field), and, when the voxel preset is in the same run, each
+other field's time per step and per sample against the voxel grid's.  Peak RSS is the
+process's high-water mark when the config's timed steps end: in a run of several configs it
+includes the ones before (the memory at the config's start is recorded too); run a config
+alone for its own.  No PyTorch twin.
+
+    python benchmarks/bench_nerf.py --configs voxels,tensorf,hashgrid --no-torch
+    python benchmarks/bench_nerf.py --configs tensorf --scene synthetic --breakdown-warmup 5 \
+        --breakdown-steps 3 --no-torch                                # a smoke test: < 1 minute
 """
 from __future__ import annotations
 
@@ -69,13 +83,15 @@ def parse_args(argv=None):
                    help="rays per forward/backward chunk in PyTorch (default: the whole batch, "
                         "as plain PyTorch code does)")
     p.add_argument("--peak-seconds", type=cli.positive_float, default=1.0)
-    p.add_argument("--voxel-warmup", type=cli.nonnegative_int, default=2200,
-                   help="voxels: untimed training steps first (default 2200: past 128^3)")
-    p.add_argument("--voxel-steps", type=cli.positive_int, default=50,
-                   help="voxels: steps timed by stage (default 50)")
+    p.add_argument("--breakdown-warmup", "--voxel-warmup", type=cli.nonnegative_int,
+                   help="grid fields: untimed training steps first (default: 200 past the "
+                        "last upsample or the occupancy warm-up; voxels 2200, tensorf 500, "
+                        "hashgrid 210)")
+    p.add_argument("--breakdown-steps", "--voxel-steps", type=cli.positive_int, default=50,
+                   help="grid fields: steps timed by stage (default 50)")
     p.add_argument("--out", default="outputs/bench_nerf")
     p.add_argument("--results", metavar="JSON", help="also write the headline numbers (s/step, "
-                   "GFLOP/s, numpy/torch, the voxel stages) to this small JSON")
+                   "GFLOP/s, numpy/torch, the grid fields' stages) to this small JSON")
     args = p.parse_args(argv)
     if args.results:
         probe.at_start()             # the machine's speed as the run starts (result file)
@@ -161,39 +177,12 @@ def run_numpy(name: str, args) -> tuple[dict, Trainer]:
     return run, trainer
 
 
-def run_voxels(name: str, args) -> tuple[dict, Trainer]:
-    """Train the voxel preset `name` for --voxel-warmup steps, then time --voxel-steps by
-    stage; returns the report (rays, points, ms per stage, peak RSS) and the trainer."""
-    cfg = NeRFConfig.preset(name)
-    scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
-    print(origin)
-    trainer = Trainer(fit_to_scene(cfg, scene)[0], scene)       # the data's scene box
-    print(f"[{name}] {cfg.kind.banner(cfg.model)}: {args.voxel_warmup} "
-          f"training steps, then {args.voxel_steps} timed by stage ...", flush=True)
-    for _ in range(args.voxel_warmup):
-        trainer.step()
-    res = step_breakdown.breakdown(trainer, args.voxel_steps)
-    res.update(R=trainer.field.R, samples_per_ray=trainer.samples_now(),
-               sec_per_step=res["step_ms"] / 1e3, n_params=trainer.field.n_params,
-               occupied_fraction=trainer.occupancy.occupied_fraction,
-               touched_rows=len(trainer.field.touched))
-    print(f"[{name}] {res['step_ms']:.1f} ms/step at {res['R']}^3: {res['rays_per_step']:.0f} "
-          f"rays x {res['samples_per_ray']} samples, {res['field_points_per_step']:.0f} reached "
-          f"the grid; peak RSS {res['peak_rss_mb']:.0f} MB", flush=True)
-    return {"config": asdict(cfg), "data": origin, "voxels": res}, trainer
-
-
 def headline(report: dict) -> dict:
     """The numbers a README quotes, per config (rounded)."""
     values = {"matmul_peak_gflops": round(report["matmul_peak"]["gflops"], 1)}
     for name, run in report["configs"].items():
-        if "voxels" in run:
-            res = run["voxels"]
-            values[name] = {"step_ms": round(res["step_ms"], 1), "R": res["R"],
-                            "rays_per_step": round(res["rays_per_step"]),
-                            "field_points_per_step": round(res["field_points_per_step"]),
-                            "ms_per_step": {k: round(v, 1) for k, v in res["ms_per_step"].items()},
-                            "peak_rss_mb": round(res["peak_rss_mb"])}
+        if "breakdown" in run:
+            values[name] = step_breakdown.headline(run["breakdown"])
             continue
         res, t = run["numpy"], run.get("torch")
         values[name] = {"sec_per_step": round(res["sec_per_step"], 3),
@@ -204,21 +193,6 @@ def headline(report: dict) -> dict:
             values[name].update(torch_sec_per_step=round(t["sec_per_step"], 3),
                                 numpy_over_torch=round(t["numpy_over_torch"], 2))
     return values
-
-
-def print_breakdown(report: dict) -> None:
-    """The voxel runs' ms per step by stage."""
-    for name, run in report["configs"].items():
-        res = run.get("voxels")
-        if res is None:
-            continue
-        rows = [[stage, f"{ms:.1f}", f"{100 * ms / res['step_ms']:.0f}%"]
-                for stage, ms in sorted(res["ms_per_step"].items(), key=lambda kv: -kv[1])]
-        rows.append(["step", f"{res['step_ms']:.1f}", "100%"])
-        common.print_table(rows, ["stage", "ms/step", "share"],
-                           title=f"{name}: one step at {res['R']}^3, {res['rays_per_step']:.0f} "
-                                 f"rays, {res['field_points_per_step']:.0f} grid points; "
-                                 f"peak RSS {res['peak_rss_mb']:.0f} MB")
 
 
 def check_torch_model(torch, tm, t_run) -> dict:
@@ -317,8 +291,13 @@ def main(argv=None) -> int:
     print(f"numpy matmul peak: {peak_before['gflops']:.1f} GFLOP/s  {peak_before['by_shape']}")
     runs, trainers = {}, {}
     for name in args.configs:                                    # numpy, every config
-        run = run_voxels if PRESETS[name].get("field") == "voxels" else run_numpy
-        runs[name], trainers[name] = run(name, args)
+        if PRESETS[name].get("field") in step_breakdown.FIELDS:
+            runs[name] = step_breakdown.run_preset(name, args.data, args.scene == "synthetic",
+                                                   args.breakdown_warmup, args.breakdown_steps)
+        else:
+            runs[name], trainers[name] = run_numpy(name, args)
+    done = {k: r["breakdown"] for k, r in runs.items() if "breakdown" in r}
+    step_breakdown.against_voxels(done)
     peak = common.better_peak(peak_before, common.matmul_peak(args.peak_seconds))
     print(f"numpy matmul peak after the runs: {peak['after']:.1f} GFLOP/s; using "
           f"{peak['gflops']:.1f}")
@@ -333,7 +312,7 @@ def main(argv=None) -> int:
               "torch_version": None if torch is None else torch.__version__,
               "repeats": args.repeats, "warmup": args.warmup, "configs": runs}
     path = common.write_json(out / "bench_nerf.json", report)
-    print_breakdown(report)
+    step_breakdown.print_report(done)
     if mlp_runs:
         print_summary({**report, "configs": mlp_runs}, path)
     else:

@@ -131,6 +131,17 @@ def cp_backward(dA, cache, corners, dlines) -> None:
     scatter_into(dlines, [dA * v[1] * v[2], dA * v[0] * v[2], dA * v[0] * v[1]], corners[0])
 
 
+def basis_forward(A, B):
+    """F = A B: the appearance components A (P, K) through the basis matrix B (K, C)."""
+    return A @ B, (A, B)                                             # F (P, C)
+
+
+def basis_backward(dF, cache):
+    """dA = dF B^T (P, K),  dB = A^T dF (K, C)."""
+    A, B = cache
+    return dF @ B.T, A.T @ dF
+
+
 class TensoRFField(Field):
     """TensoRF over [-box, box]^3: density and appearance as VM (or CP) tensors, a basis, a head.
 
@@ -213,8 +224,9 @@ class TensoRFField(Field):
         z, sigma_cache = self._raw_density(corners)
         sigma = np.logaddexp(0, z)                                   # softplus, (P,)
         A, app_cache = self._components("appearance", corners)       # (P, K)
-        rgb, head_cache = self.head.forward(A @ self.params["basis"], dirs)   # F (P, C)
-        return sigma, rgb, (corners, z, sigma_cache, A, app_cache, head_cache)
+        F, basis_cache = basis_forward(A, self.params["basis"])      # (P, C)
+        rgb, head_cache = self.head.forward(F, dirs)
+        return sigma, rgb, (corners, z, sigma_cache, basis_cache, app_cache, head_cache)
 
     def density(self, pts):
         """sigma only: (P, 3) -> (P,)."""
@@ -222,10 +234,11 @@ class TensoRFField(Field):
 
     def backward(self, dsigma, drgb, cache):
         """Add dL/d(lines, planes, basis, head) into grads (module docstring)."""
-        corners, z, sigma_cache, A, app_cache, head_cache = cache
+        corners, z, sigma_cache, basis_cache, app_cache, head_cache = cache
         dF = self.head.backward(drgb, head_cache)                    # (P, C)
-        self.grads["basis"] += A.T @ dF                              # (K, C)
-        self._components_backward("appearance", dF @ self.params["basis"].T, app_cache, corners)
+        dA, dB = basis_backward(dF, basis_cache)                     # (P, K), (K, C)
+        self.grads["basis"] += dB
+        self._components_backward("appearance", dA, app_cache, corners)
         dz = (dsigma * sigmoid(z)).astype(z.dtype)[:, None]          # (P, 1), softplus' = s
         self._components_backward("density", dz, sigma_cache, corners)
 
