@@ -1,72 +1,113 @@
 """Speed against accuracy: each configuration trains for the same wall-clock budget.
 
-    python benchmarks/speed_vs_accuracy.py             # all of it: ~45 min on 2 cores
-    python benchmarks/speed_vs_accuracy.py --quick     # ~5 min: QUICK_NERF (dense and default
+    python benchmarks/speed_vs_accuracy.py             # all of it: ~80 min on 2 cores
+                                                       # (estimated: 26 runs of 150 s, their
+                                                       # scoring, eight 2D fits of 15 s)
+    python benchmarks/speed_vs_accuracy.py --quick     # ~7 min: QUICK_NERF (dense and default
                                                        # MLP, voxel preset, voxels 65^3 and
-                                                       # 129^3 rgb) at 30 s, two 2D fits
+                                                       # 129^3 rgb, the tensorf and hashgrid
+                                                       # presets) at 30 s, two 2D fits
     python benchmarks/speed_vs_accuracy.py --quick --seconds 3 --field-seconds 2
                                                        # a check that it runs (the scoring of
                                                        # all val views still takes minutes)
 
-3D (lego at 100 px unless said; the synthetic scene when no lego data is found), two fields.
+3D (lego at 100 px unless said; the synthetic scene when no lego data is found), four fields.
 The MLP: dense sampling vs the occupancy grid vs hierarchical sampling, MLP widths 64/128/256,
 32/64 samples, 100 and 200 px, and -- when torch is importable -- the same dense model trained
 by PyTorch (torch_models.TorchRun, scored by numpynerf's renderer from a copy of its weights).
-The voxel grids (numpynerf.fields.voxels): the `voxels` preset as it is, and a sweep of the final
-grid resolution R (65, 97, 129 vertices per side) x the colour model (rgb: 3 channels per
-vertex, sh: spherical harmonics of degree 1, 12 channels), each with the preset's other
-settings.  Every configuration trains through numpynerf.train.loop.train (common.train_scored) and is
-scored on all validation views at regular points of its training clock and at its end
-(evaluation is not counted).  Scenes come from lookup.load_scene, the 2D image from
-lookup.load_fox.  Parameters are counted at the end (field.n_params: for voxels the final
-grids, (1 + channels) R^3).
+The voxel grids (numpynerf.fields.voxels): the `voxels` preset as it is (at 100 and 200 px),
+a sweep of the final grid resolution R (65, 97, 129 vertices per side) x the colour model
+(rgb: 3 channels per vertex, sh: spherical harmonics of degree 1, 12 channels) on the whole
+cube, each with the preset's other settings, and the preset with its box fitted to the scene
+but a final R of 65 (a small fitted grid).  The compact fields, each preset's other settings
+kept: TensoRF (numpynerf.fields.tensorf) VM at density/appearance ranks 8/24, 16/48 (the
+`tensorf` preset, also at 200 px) and 32/96, and CP at 48/144 (lines only: its smallest); the
+hash grid (numpynerf.fields.hashgrid) with 2^13, 2^15 (the `hashgrid` preset, also at 200 px)
+and 2^17 entries per level.  Every configuration trains through numpynerf.train.loop.train
+(common.train_scored) and is scored on all validation views at regular points of its training
+clock and at its end (evaluation is not counted).  Scenes come from lookup.load_scene, the 2D
+image from lookup.load_fox.  Parameters are counted at the end (field.n_params: for voxels the
+final grids, (1 + channels) R^3 on the cube; for TensoRF the lines and planes of its last
+stage); params_mb is n_params x 4 bytes (float32), the field without Adam's state or a
+checkpoint's other arrays.
 
 The voxel stages of the sweep.  The preset's coarse-to-fine schedule is in steps (65^3 at step
 800, 129^3 at 2000: tuned for runs of minutes): a run of seconds reaches 129^3 late or never.
 The sweep's runs go 33^3 -> 65^3 at step 3 S -> R at step 8 S for a budget of S seconds
 (budget_schedule; nested sizes, so each upsampling keeps the field: a final R that the
 65-lattice does not divide, 97, follows 33^3 directly at step 3 S): at 100 px a step costs
-~0.02 s at 33^3 and ~0.03-0.07 s at 65^3 on 2 cores
-(rgb to sh), so the final grid arrives after a fifth to two fifths of the budget and trains
-for the rest -- still before the end on a machine twice as slow.  The runs of the sweep differ
-only in R and the colour model.
+~0.02 s at 33^3 and ~0.03-0.07 s at 65^3 on 2 cores (rgb to sh), so the final grid arrives after a fifth to two fifths of the budget and trains
+for the rest -- still before the end on a machine twice as slow.  The cube sweep differs
+only in R and the colour model.  The fitted 65 run has the same budget schedule, 33^3 -> 65
+at step 3 S, given as the schedule so that the image does not set its last stage (boxfit:
+fit_schedule would make it 129): the box is fitted at that upsampling and the grid keeps the
+cube's spacing at 65, on the scene's box only.  TensoRF and the hash grid keep their presets'
+schedules (TensoRF: 65 at step 200, 129 at 300; the hash grid has all its levels from step 0).
 
 The capacity sweeps: the MLP grid runs differ only in width (64/128/256), and the report names
 the smallest model that reaches --target-psnr (default: what the dense model reaches in the
-same budget) and when it gets there; the voxel report names the smallest voxel grid (all voxel
-runs, preset included, by parameters) that reaches what the MLP of the cpu preset ("grid
-w128 (cpu preset)") reaches in the same run.
+same budget) and when it gets there; the voxel report names the smallest voxel grid (the voxel
+runs at the default MLP's 100 px, preset included, by parameters) that reaches what the MLP of
+the cpu preset ("grid w128 (cpu preset)") reaches in the same run.
 2D (fox.jpg or matplotlib's sample photo): L x width x learning-rate schedule.
 
-Writes OUT/speed_vs_accuracy.json, OUT/nerf_curves.png (validation PSNR against training
-seconds; solid: MLP, dash-dot: voxels, dotted: PyTorch), OUT/nerf_pareto.png (final PSNR
-against the time to reach it, each point labelled with params and effective samples per ray;
-circles: MLP, triangles: voxels, squares: PyTorch), OUT/field2d_curves.png (default OUT =
-outputs/speed_vs_accuracy); --results docs/results/NAME.json the final PSNR, parameters and
+The charts (speed_charts.py), in OUT (default outputs/speed_vs_accuracy):
+    nerf_curves.png     validation PSNR against training seconds, a curve per run (solid: MLP,
+                        dash-dot: voxels, dashed: TensoRF, dash-dot-dot: hash grid, dotted:
+                        PyTorch)
+    nerf_pareto.png     final PSNR against the training seconds to reach the dense model's
+                        final PSNR, each point labelled with params and effective samples per
+                        ray, the front of the runs nothing is both faster and better than
+    nerf_params.png     final PSNR against parameters (log axis), a panel per image size
+                        (100 px, 200 px), every point named, and the front of the runs that
+                        no run with fewer (or as many) parameters beats, as a step line
+    field2d_curves.png  the 2D fits' PSNR against training seconds
+Markers by kind on all of them: circles MLP, triangles voxels, diamonds TensoRF, plus signs
+hash grid, squares PyTorch.  OUT/speed_vs_accuracy.json holds every run's curve and settings;
+--results docs/results/NAME.json the final PSNR, resolution, parameters, params_mb and
 training seconds of every configuration and the capacity answers (figures.save_result).
+
+Shards.  --shard K/N runs only the configurations whose index in the ordered list (3D:
+NERF_CONFIGS or QUICK_NERF, then the PyTorch baseline; 2D: fit2d_runs.CONFIGS or QUICK) is
+K mod N (shards.py), and writes its speed_vs_accuracy.json (and the charts of its own runs;
+no capacity answers, no --results).  --merge A.json B.json ... joins shard reports into one
+(refused, in one line, when their budgets differ or a configuration is in two of them),
+answers the capacity questions, redraws every chart and writes --results, with each shard's
+machine speed and threads under "shards".  --replot JSON redraws the charts of any report,
+merged or not.  The full run as two processes side by side, one core each (about 50 min
+each, estimated: 13 runs of 150 s, their scoring on one core, four 2D fits), then the merge
+(seconds; into the default --out, outputs/speed_vs_accuracy):
+
+    export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
+    taskset -c 0 python benchmarks/speed_vs_accuracy.py --shard 0/2 --out outputs/sva/0 &
+    taskset -c 1 python benchmarks/speed_vs_accuracy.py --shard 1/2 --out outputs/sva/1 &
+    wait
+    python benchmarks/speed_vs_accuracy.py --merge outputs/sva/*/speed_vs_accuracy.json \\
+        --results docs/results/speed_vs_accuracy.json
 """
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import sys
 import time
-from pathlib import Path
 
 import common
-import matplotlib.pyplot as plt
+import fit2d_runs
+import shards
+import speed_charts as charts
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
 from numpynerf.eval import figures, probe
 from numpynerf.train.config import NeRFConfig
-from numpynerf.train.fit2d import FitConfig, fit_image
 from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
 
 # name -> (preset, overrides): "cpu" is the default (grid + dynamic batch), "cpu-dense" the
-# same MLP with every sample through it; "voxels" the voxel grids.  final_R is not a setting:
-# overrides_of turns it into a voxel_schedule that ends at that R (budget_schedule).
+# same MLP with every sample through it; "voxels", "tensorf", "hashgrid" the grid fields.
+# final_R is not a setting: overrides_of turns it into a voxel_schedule that ends at that R
+# (budget_schedule).  The order is the shards' (shards.in_shard).
 NERF_CONFIGS = {
     "dense w128, 32 samples": ("cpu-dense", {}),
     "dense w128, 64 samples": ("cpu-dense", dict(samples=64, rays=2048)),
@@ -78,19 +119,27 @@ NERF_CONFIGS = {
     "voxels preset": ("voxels", {}),
     **{f"voxels {R}^3 {color}": ("voxels", dict(voxel_color=color, final_R=R, fit_box="off"))
        for R in (65, 97, 129) for color in ("rgb", "sh")},           # the whole cube at R^3
+    "voxels fitted, R 65": ("voxels", dict(final_R=65)),            # the preset's fitted box
+    "tensorf VM 8/24": ("tensorf", dict(tensorf_density_rank=8, tensorf_appearance_rank=24)),
+    "tensorf VM 16/48 (preset)": ("tensorf", {}),
+    "tensorf VM 32/96": ("tensorf", dict(tensorf_density_rank=32, tensorf_appearance_rank=96)),
+    "tensorf CP 48/144": ("tensorf", dict(tensorf_mode="cp", tensorf_density_rank=48,
+                                          tensorf_appearance_rank=144)),   # lines only
+    "hash 2^13": ("hashgrid", dict(hash_table_log2=13)),
+    "hash 2^15 (preset)": ("hashgrid", {}),
+    "hash 2^17": ("hashgrid", dict(hash_table_log2=17)),
+    "voxels preset, 200 px": ("voxels", dict(resolution=200)),
+    "tensorf preset, 200 px": ("tensorf", dict(resolution=200)),
+    "hash preset, 200 px": ("hashgrid", dict(resolution=200)),
 }
 TORCH_CONFIG = "dense w128, 32 samples"             # drawn again as "PyTorch ..." if importable
 CAPACITY = ["grid w64", "grid w128 (cpu preset)", "grid w256"]
 MLP_DEFAULT = "grid w128 (cpu preset)"              # its final PSNR: the voxel sweep's target
 QUICK_NERF = ["dense w128, 32 samples", MLP_DEFAULT, "voxels preset", "voxels 65^3 rgb",
-              "voxels 129^3 rgb"]
+              "voxels 129^3 rgb", "tensorf VM 16/48 (preset)", "hash 2^15 (preset)"]
 VOXEL_STAGE_STEPS = (3, 8)                          # 65^3, then the final R, at these x S steps
-FIELD_CONFIGS = [dict(L=L, width=w, schedule=s, lr=1e-2, lr_final=1e-4 if s == "cosine" else None)
-                 for L in (6, 12) for w in (128, 256) for s in ("constant", "cosine")]
-QUICK_FIELD = [dict(L=10, width=256, schedule="constant", lr=1e-2, lr_final=None),
-               dict(L=12, width=256, schedule="cosine", lr=1e-2, lr_final=1e-4)]
 EVALS = {"full": 4, "quick": 3}                     # evaluations per run, evenly spaced in time
-FIELD_EVALS = 10                                    # 2D: whole-image scores per fit (~1 s each)
+REPORT_KEYS = ("seconds_per_config", "field_seconds_per_config", "nerf", "field2d")  # charts
 
 
 def budget_schedule(final_R: int, seconds: float) -> str:
@@ -130,146 +179,60 @@ def scene_for(cfg, args, scenes):
     return scenes[cfg.resolution]
 
 
-def summary(name, run, curve, label=None, framework=None):
-    """The report of one run (a Trainer or a TorchRun) and its printed line; a voxel run's
-    config also holds the voxel_schedule it trained with."""
+def summary(name, run, curve, wall_s, label=None, framework=None):
+    """The report of one run (a Trainer or a TorchRun) and its printed line; a grid field's
+    config also holds the coarse-to-fine schedule it trained with.  wall_s: the run's
+    wall-clock seconds, setup and scoring included."""
     spr, val, label = run.samples_per_ray, curve[-1]["val_psnr"], label or name
     preset, overrides = NERF_CONFIGS[name]
+    n = run.field.n_params
     print(f"  {label:28s} {val:6.2f} dB  {run.iteration:5d} it  {spr:6.1f} samples/ray"
-          f"  {run.field.n_params} params", flush=True)
+          f"  {n} params  {wall_s:.0f} s", flush=True)
     config = {"preset": preset, **overrides}
-    if run.cfg.field == "voxels":
-        config["voxel_schedule"] = run.cfg.model.voxel_schedule
+    for key in ("voxel_schedule", "tensorf_schedule"):
+        if hasattr(run.cfg.model, key):
+            config[key] = getattr(run.cfg.model, key)
     report = {"name": label, "field": run.cfg.field, "config": config,
-              "params": run.field.n_params, "effective_samples_per_ray": round(spr, 2),
+              "resolution": run.cfg.resolution, "params": n,
+              "params_mb": round(n * 4 / 1e6, 3),           # float32, no Adam state
+              "effective_samples_per_ray": round(spr, 2),
               "iterations": run.iteration, "train_s": curve[-1]["train_s"],
+              "wall_s": round(wall_s, 1),
               "rays_per_step": round(run.rays_seen / max(1, run.iteration), 1),
               "final_val_psnr": round(val, 3), "curve": curve}
     return dict(report, framework=framework) if framework else report
 
 
 def run_nerf(name, seconds, args, scenes):
+    """One configuration: its settings fitted to the scene (the data's scene box; a schedule
+    that overrides_of made is kept as given), trained and scored."""
+    wall0 = time.perf_counter()
     cfg = nerf_config(name, seconds)
     scene = scene_for(cfg, args, scenes)
-    trainer = Trainer(fit_to_scene(cfg, scene)[0], scene)       # the data's scene box
+    given = ("voxel_schedule",) if "final_R" in NERF_CONFIGS[name][1] else ()
+    trainer = Trainer(fit_to_scene(cfg, scene, given)[0], scene)
     curve, _ = common.train_scored(trainer, seconds, seconds / args.evals)
-    return summary(name, trainer, curve)
+    return summary(name, trainer, curve, time.perf_counter() - wall0)
 
 
 def run_torch(name, seconds, args, scenes, torch):
     """The same dense model, sampler, schedule and budget; PyTorch does forward/backward/Adam
     (torch_models.TorchRun, scored by numpynerf's renderer from a copy of its weights)."""
     import torch_models as tm
+    wall0 = time.perf_counter()
     cfg = nerf_config(name, seconds)
     run = tm.TorchRun(cfg, scene_for(cfg, args, scenes))
     curve, _ = common.train_scored(run, seconds, seconds / args.evals)
     label = f"PyTorch {torch.__version__.split('+')[0]} {name}"
-    return summary(name, run, curve, label, framework="torch")
-
-
-def time_to_reach(run, target):
-    """Training seconds of the first evaluation at or above target (None: never)."""
-    return next((c["train_s"] for c in run["curve"] if c["val_psnr"] >= target), None)
-
-
-def pareto_front(points):
-    """The (time, psnr) points no other point beats on both: sorted by time."""
-    front, best = [], -float("inf")
-    for t, q in sorted(points, key=lambda p: (p[0], -p[1])):
-        if q > best:
-            front.append((t, q))
-            best = q
-    return front
-
-
-# How each kind of run is drawn: marker and colour on the Pareto chart, marker and line on the
-# curves (the 2D fields have no "field" key and are drawn as the MLP they are).
-KIND_STYLE = {"mlp": dict(marker="o", color="tab:blue", ls="-", label="MLP (numpynerf)"),
-              "voxels": dict(marker="^", color="tab:orange", ls="-.", label="voxel grids"),
-              "torch": dict(marker="s", color="tab:green", ls=":", label="MLP (PyTorch)")}
-
-
-def kind_of(run) -> str:
-    """'torch' for the PyTorch baseline, else the run's field ('mlp' or 'voxels')."""
-    return "torch" if run.get("framework") else run.get("field", "mlp")
-
-
-def count(n: int) -> str:
-    """A parameter count in a label: 92612 -> '93k', 27262976 -> '27.3M'."""
-    return f"{n / 1e6:.1f}M" if n >= 1e6 else f"{n / 1e3:.0f}k"
-
-
-def label_of(run) -> str:
-    """'93k params, 7 samples/ray': the size and the effective samples of a run."""
-    return f"{count(run['params'])} params, {run['effective_samples_per_ray']:.0f} samples/ray"
-
-
-def draw_points(ax, reached):
-    """The runs that reach the target: one marker per run, by kind (KIND_STYLE), labelled."""
-    for kind in sorted({kind_of(r) for _, r in reached}):
-        style = KIND_STYLE[kind]
-        runs = [(t, r) for t, r in reached if kind_of(r) == kind]
-        ax.scatter([t for t, _ in runs], [r["final_val_psnr"] for _, r in runs],
-                   marker=style["marker"], color=style["color"], label=style["label"], zorder=3)
-    for t, r in reached:
-        ax.annotate(f"{r['name']}\n{label_of(r)}", (t, r["final_val_psnr"]), fontsize=6,
-                    xytext=(6, 2), textcoords="offset points")
-
-
-def plot_pareto(path, runs, target):
-    """Final PSNR against the training seconds to reach `target` (the dense model's PSNR at
-    the end of its budget).  "Time to reach the final PSNR" would put every point at the
-    budget here, since no configuration has converged in a few minutes.  Runs that never
-    reach the target are listed in a box."""
-    budget = max(c["train_s"] for r in runs for c in r["curve"])
-    fig, ax = plt.subplots(figsize=(9.5, 5.4))
-    timed = [(time_to_reach(r, target), r) for r in runs]
-    reached = [(t, r) for t, r in timed if t is not None]
-    never = [r for t, r in timed if t is None]
-    front = pareto_front([(t, r["final_val_psnr"]) for t, r in reached])
-    ax.plot([t for t, _ in front], [q for _, q in front], "o", ms=14, mfc="none", color="0.5",
-            label="Pareto front (nothing is both faster and better)")
-    if len(front) > 1:
-        ax.step([t for t, _ in front], [q for _, q in front], where="post", color="0.6", lw=1)
-    draw_points(ax, reached)
-    if never:
-        lines = [f"{r['name']}: {r['final_val_psnr']:.2f} dB ({label_of(r)})"
-                 for r in never]
-        ax.text(0.98, 0.97, f"never reached {target:.2f} dB in {budget:.0f} s:\n" + "\n".join(lines),
-                transform=ax.transAxes, ha="right", va="top", fontsize=7,
-                bbox=dict(boxstyle="round", fc="white", ec="0.7"))
-    ax.set_xlim(0, budget * 1.7)                    # room for the labels and the box
-    ax.set_xlabel(f"training seconds to reach {target:.2f} dB (the dense model's PSNR at "
-                  f"{budget:.0f} s)")
-    ax.set_ylabel(f"validation PSNR at {budget:.0f} s (dB), all views")
-    ax.set_title("NeRF, MLP and voxel grids: accuracy against speed, same budget each")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=4, fontsize=8)  # off the points
-    ax.grid(alpha=0.3)
-    figures._save_fig(fig, path)
-
-
-def plot_runs(path, runs, key, ylabel, title):
-    """One curve per run (PSNR `key` against training seconds), the legend beside the axes;
-    marker and line style by kind (KIND_STYLE), a colour per run."""
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    for i, r in enumerate(runs):
-        style = KIND_STYLE[kind_of(r)]
-        ax.plot([c["train_s"] for c in r["curve"]], [c[key] for c in r["curve"]],
-                marker=style["marker"], ms=4, ls=style["ls"], color=plt.cm.tab20(i % 20),
-                label=r["name"])
-    ax.set_xlabel("training seconds (evaluation not counted)")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    figures._save_fig(fig, path)
+    return summary(name, run, curve, time.perf_counter() - wall0, label, framework="torch")
 
 
 def capacity_report(runs, target, title):
     """The smallest of `runs` (by parameters) that reaches target within the budget, and when
     each of them reaches it; printed under `title`."""
-    rows = [{"name": r["name"], "params": r["params"], "reaches_s": time_to_reach(r, target),
-             "final": r["final_val_psnr"]} for r in sorted(runs, key=lambda r: r["params"])]
+    rows = [{"name": r["name"], "params": r["params"],
+             "reaches_s": charts.time_to_reach(r, target), "final": r["final_val_psnr"]}
+            for r in sorted(runs, key=lambda r: r["params"])]
     best = next((row for row in rows if row["reaches_s"] is not None), None)
     print(f"{title}, target {target:.2f} dB:")
     for row in rows:
@@ -281,49 +244,49 @@ def capacity_report(runs, target, title):
             "smallest": best["name"] if best else None}
 
 
-def capacity_reports(runs, target=None) -> tuple[dict, dict]:
-    """The MLP sweep (CAPACITY) against target (default: the dense model's final PSNR) and the
-    voxel grids (every voxel run) against the default MLP's final PSNR in the same run."""
-    final = {r["name"]: r["final_val_psnr"] for r in runs}
-    mlp = capacity_report([r for r in runs if r["name"] in CAPACITY],
-                          target or final[TORCH_CONFIG], "MLP capacity sweep")
-    voxels = capacity_report([r for r in runs if r.get("field") == "voxels"],
-                             final[MLP_DEFAULT], f"voxel grids against {MLP_DEFAULT}")
+def dense_target(runs, given=None):
+    """The capacity and nerf_pareto.png target: `given` (--target-psnr), else the dense
+    model's final PSNR, else None (a shard without it)."""
+    dense = [r["final_val_psnr"] for r in runs if r["name"] == TORCH_CONFIG]
+    return given or (dense[0] if dense else None)
+
+
+def capacity_reports(runs, target=None) -> tuple:
+    """The MLP sweep (the CAPACITY runs present) against target (default: the dense model's
+    final PSNR) and the voxel grids (the voxel runs at the default MLP's resolution) against
+    the default MLP's final PSNR in the same run.  (None, None), said in a line, when the
+    report lacks a run that sets a target (a merge of fewer shards than the run had)."""
+    final = {r["name"]: r for r in runs}
+    target = dense_target(runs, target)
+    missing = [MLP_DEFAULT] * (MLP_DEFAULT not in final) + [TORCH_CONFIG] * (target is None)
+    if missing:
+        print(f"capacity answers: not given, the report lacks {' and '.join(missing)}")
+        return None, None
+    mlp = capacity_report([r for r in runs if r["name"] in CAPACITY], target,
+                          "MLP capacity sweep")
+    resolution = charts.resolution_of(final[MLP_DEFAULT])
+    voxels = capacity_report([r for r in runs if r.get("field") == "voxels"
+                              and charts.resolution_of(r) == resolution],
+                             final[MLP_DEFAULT]["final_val_psnr"],
+                             f"voxel grids against {MLP_DEFAULT}")
     return mlp, voxels
 
 
-def run_field(cfg_kw, seconds, image):
-    probe = fit_image(image, FitConfig(iters=5, **cfg_kw, eval_every=10 ** 9))
-    iters = max(10, int(seconds / (probe.train_s / 5)))         # iterations that fit the budget
-    result = fit_image(image, FitConfig(iters=iters, **cfg_kw,
-                                        eval_every=max(1, iters // FIELD_EVALS)))
-    name = f"L={cfg_kw['L']} w={cfg_kw['width']} {cfg_kw['schedule']}"
-    print(f"  {name:28s} {result.curve[-1]['psnr']:6.2f} dB  {iters} it", flush=True)
-    return {"name": name, "config": cfg_kw, "iterations": iters, "params": result.model.n_params,
-            "final_psnr": result.curve[-1]["psnr"], "curve": result.curve}
-
-
-def plot_all(out, seconds, field_s, runs, fields, target):
-    plot_runs(out / "nerf_curves.png", runs, "val_psnr", "validation PSNR (dB), all views",
-              f"NeRF on lego: {seconds:.0f} s of training each")
-    plot_pareto(out / "nerf_pareto.png", runs, target)
-    plot_runs(out / "field2d_curves.png", fields, "psnr", "PSNR (dB), whole image",
-              f"2D field: ~{field_s:.0f} s of training each (L x width x lr schedule)")
-
-
 def replot(path, out) -> int:
-    """Redraw the figures of an earlier run from its speed_vs_accuracy.json."""
-    report = json.loads(Path(path).read_text())
-    plot_all(out, report["seconds_per_config"], report["field_seconds_per_config"],
-             report["nerf"], report["field2d"], report["capacity"]["target_psnr"])
-    print(f"-> {out}/")
+    """Redraw the figures of an earlier run (or a merge, or a shard) from its
+    speed_vs_accuracy.json."""
+    report = shards.load_reports([path], "--replot", REPORT_KEYS)[0]
+    capacity = report.get("capacity")
+    target = capacity["target_psnr"] if capacity else dense_target(report["nerf"])
+    print(f"-> {out}/: " + ", ".join(charts.plot_all(out, report, target)))
     return 0
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="a reduced set, under 5 minutes")
+    p.add_argument("--quick", action="store_true",
+                   help="a reduced set (QUICK_NERF, fit2d_runs.QUICK)")
     p.add_argument("--seconds", type=cli.positive_float,
                    help="training budget per 3D configuration (default 150, --quick 30)")
     p.add_argument("--field-seconds", type=cli.positive_float,
@@ -335,48 +298,125 @@ def parse_args(argv=None):
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
     p.add_argument("--image", help="2D target (default: fox.jpg, else matplotlib's sample photo)")
     p.add_argument("--out", default="outputs/speed_vs_accuracy")
+    p.add_argument("--shard", type=shards.parse_shard, metavar="K/N",
+                   help="run only the configurations whose index is K mod N (3D and 2D lists)")
+    p.add_argument("--merge", nargs="+", metavar="JSON",
+                   help="join the speed_vs_accuracy.json of shards into one report in --out")
     p.add_argument("--replot", metavar="JSON", help="only redraw the figures of an earlier run")
     p.add_argument("--results", metavar="JSON", help="also write the final PSNR, parameters and "
                    "seconds of every configuration and the capacity answers to this small "
                    "JSON (figures.save_result, e.g. docs/results/...)")
     args = p.parse_args(argv)
-    if args.results:
-        probe.at_start()             # the machine's speed as the run starts (result file)
+    if args.merge and (args.replot or args.shard):
+        p.error("--merge: joins finished shards; give it without --replot and --shard")
+    if args.shard and args.results:
+        p.error("--results: a shard holds part of the run; give --results to --merge")
     args.evals = EVALS["quick" if args.quick else "full"]
     args.seconds = args.seconds or (30 if args.quick else 150)
     args.field_seconds = args.field_seconds or (10 if args.quick else 15)
     return args
 
 
-def run_3d(args) -> tuple[list, object]:
-    """Every 3D configuration, then the PyTorch baseline.  Returns (runs, torch or None)."""
-    print(f"3D: {args.seconds:.0f} s of training per configuration")
+def torch_threads() -> int:
+    """PyTorch's intra-op threads: OMP_NUM_THREADS when set, else the CPUs this process may
+    use (1 for a shard pinned to one core)."""
+    if os.environ.get("OMP_NUM_THREADS", "").isdigit():
+        return max(1, int(os.environ["OMP_NUM_THREADS"]))
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 2
+
+
+def shard_jobs(args) -> tuple[list, list]:
+    """This shard's work (all of it without --shard): the 3D names, None standing for the
+    PyTorch baseline (last in the list), and the 2D fits' settings."""
+    names = list(QUICK_NERF if args.quick else NERF_CONFIGS) + ([] if args.no_torch else [None])
+    fits = fit2d_runs.QUICK if args.quick else fit2d_runs.CONFIGS
+    return shards.in_shard(names, args.shard), shards.in_shard(fits, args.shard)
+
+
+def run_3d(args, names) -> tuple[list, object]:
+    """The 3D configurations `names` (None: the PyTorch baseline).  Returns (runs, torch or
+    None)."""
+    print(f"3D: {args.seconds:.0f} s of training per configuration, {len(names)} of them")
     scenes, runs = {}, []
-    for name in (QUICK_NERF if args.quick else NERF_CONFIGS):
+    for name in [n for n in names if n is not None]:
         runs.append(run_nerf(name, args.seconds, args, scenes))
-    torch = None if args.no_torch else common.import_torch(2)
+    torch = common.import_torch(torch_threads()) if None in names else None
     if torch is not None:
         runs.append(run_torch(TORCH_CONFIG, args.seconds, args, scenes, torch))
     return runs, torch
 
 
-def run_2d(args) -> list:
+def run_2d(args, configs) -> list:
+    """The 2D fits of `configs` (fit2d_runs.run_fit each)."""
+    if not configs:
+        return []
     image, origin = lookup.load_fox(args.image)
     print(f"2D: {args.field_seconds:.0f} s of training per configuration; {origin}")
-    return [run_field(c, args.field_seconds, image)
-            for c in (QUICK_FIELD if args.quick else FIELD_CONFIGS)]
+    return [fit2d_runs.run_fit(c, args.field_seconds, image) for c in configs]
 
 
-def result_values(args, runs, capacity, voxel_capacity, fields) -> dict:
-    """The --results file's values: per configuration its final PSNR, parameters, training
-    seconds and iterations; the two capacity answers (target, smallest, every row)."""
-    keys = ("field", "params", "final_val_psnr", "train_s", "iterations")
-    return {"quick": args.quick, "seconds_per_config": args.seconds,
-            "field_seconds_per_config": args.field_seconds,
-            "nerf": {r["name"]: {k: r[k] for k in keys} for r in runs},
-            "capacity_mlp": capacity, "capacity_voxels": voxel_capacity,
-            "field2d": {r["name"]: {"params": r["params"], "final_psnr": round(r["final_psnr"], 3),
-                                    "iterations": r["iterations"]} for r in fields}}
+def result_values(report) -> dict:
+    """The --results file's values: per configuration its final PSNR, resolution, parameters
+    (and their float32 MB), training seconds and iterations; the two capacity answers
+    (target, smallest, every row); a merge's shards (their speed and threads)."""
+    keys = ("field", "resolution", "params", "params_mb", "final_val_psnr", "train_s",
+            "iterations")
+    values = {key: report[key] for key in ("quick", "seconds_per_config",
+                                           "field_seconds_per_config")}
+    return dict(values, nerf={r["name"]: {k: r.get(k) for k in keys} for r in report["nerf"]},
+                capacity_mlp=report["capacity"], capacity_voxels=report["voxel_capacity"],
+                field2d={r["name"]: {"params": r["params"],
+                                     "final_psnr": round(r["final_psnr"], 3),
+                                     "iterations": r["iterations"]} for r in report["field2d"]},
+                **({"shards": report["shards"]} if report.get("shards") else {}))
+
+
+def finish(report, args, out) -> int:
+    """The capacity answers (not in a shard), the charts, OUT/speed_vs_accuracy.json and the
+    --results file of a report (a run's, a shard's or a merge's)."""
+    capacity, voxel_capacity = (None, None) if report.get("shard") else capacity_reports(
+        report["nerf"], args.target_psnr)
+    report.update(capacity=capacity, voxel_capacity=voxel_capacity)
+    target = capacity["target_psnr"] if capacity else dense_target(report["nerf"],
+                                                                   args.target_psnr)
+    drawn = charts.plot_all(out, report, target)
+    figures.save_json(out / "speed_vs_accuracy.json", report)
+    if args.results:
+        figures.save_result(args.results, result_values(report))
+    print(f"-> {out}/: speed_vs_accuracy.json, " + ", ".join(drawn))
+    return 0
+
+
+def measure(args, out) -> int:
+    """Train this run's (or shard's) configurations and report them (finish)."""
+    wall0 = time.perf_counter()
+    note = common.load_note()                       # before our own work raises the load
+    threads = common.threads_info()
+    probe.at_start()                                # the machine's speed as the run starts
+    peak = common.matmul_peak(2.0)
+    print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s")
+    names, fits = shard_jobs(args)
+    runs, torch = run_3d(args, names)
+    fields = run_2d(args, fits)
+    report = {"quick": args.quick, "seconds_per_config": args.seconds,
+              "field_seconds_per_config": args.field_seconds,
+              "shard": "/".join(map(str, args.shard)) if args.shard else None,
+              "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": note,
+              "speed": probe.machine_speed(),
+              "torch_version": None if torch is None else torch.__version__,
+              "nerf": runs, "field2d": fields, "wall_s": round(time.perf_counter() - wall0, 1)}
+    print(f"{report['wall_s'] / 60:.1f} min of runs")
+    return finish(report, args, out)
+
+
+def merged(paths) -> dict:
+    """One report from shard reports (shards.merge_reports: the same budgets, no configuration
+    twice), rows in the benchmark's order; PyTorch's version from the shard that ran it."""
+    fits = [fit2d_runs.name_of(c) for c in fit2d_runs.CONFIGS + fit2d_runs.QUICK]
+    report = shards.merge_reports(paths, ("quick", *REPORT_KEYS[:2]),
+                                  {"nerf": list(NERF_CONFIGS), "field2d": fits})
+    versions = [shard["torch_version"] for shard in report["shards"] if shard["torch_version"]]
+    return dict(report, torch_version=versions[0] if versions else None)
 
 
 def main(argv=None) -> int:
@@ -384,26 +424,9 @@ def main(argv=None) -> int:
     out = cli.output_dir(args.out)
     if args.replot:
         return replot(args.replot, out)
-    wall0 = time.perf_counter()
-    note = common.load_note()                       # before our own work raises the load
-    threads = common.threads_info()
-    peak = common.matmul_peak(2.0)
-    print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s")
-    runs, torch = run_3d(args)
-    capacity, voxel_capacity = capacity_reports(runs, args.target_psnr)
-    fields = run_2d(args)
-    plot_all(out, args.seconds, args.field_seconds, runs, fields, capacity["target_psnr"])
-    figures.save_json(out / "speed_vs_accuracy.json", {
-        "seconds_per_config": args.seconds, "field_seconds_per_config": args.field_seconds,
-        "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": note,
-        "torch_version": None if torch is None else torch.__version__,
-        "nerf": runs, "capacity": capacity, "voxel_capacity": voxel_capacity,
-        "field2d": fields, "wall_s": round(time.perf_counter() - wall0, 1)})
-    if args.results:
-        figures.save_result(args.results, result_values(args, runs, capacity, voxel_capacity,
-                                                        fields))
-    print(f"{(time.perf_counter() - wall0) / 60:.1f} min in all -> {out}/")
-    return 0
+    if args.merge:
+        return finish(merged(args.merge), args, out)
+    return measure(args, out)
 
 
 if __name__ == "__main__":

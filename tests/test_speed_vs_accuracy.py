@@ -1,14 +1,20 @@
-"""benchmarks/speed_vs_accuracy.py: a tiny --quick run, MLP and voxel grids side by side."""
+"""benchmarks/speed_vs_accuracy.py: the configurations, shards and their merge, the charts'
+fronts and kinds, and a tiny --quick run in two shards, merged."""
 import json
 
 import common
 import numpy as np
+import pytest
+import shards
+import speed_charts as charts
 import speed_vs_accuracy as sva
 
+from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
 from numpynerf.data.scenes import training_scene
 from numpynerf.eval import figures
 from numpynerf.fields.voxels import voxel_stages
+from numpynerf.train.runs import fit_to_scene
 
 
 def test_budget_schedule_scales_the_stages_with_the_budget_and_ends_at_final_R():
@@ -18,31 +24,197 @@ def test_budget_schedule_scales_the_stages_with_the_budget_and_ends_at_final_R()
     assert sva.budget_schedule(97, 30) == "33:0,97:90"               # 97 is not nested in 65
     preset = sva.nerf_config("voxels preset", 45)
     for name, (_, overrides) in sva.NERF_CONFIGS.items():
-        if "final_R" in overrides:           # the sweep: only R and colour differ, on the cube
+        if "final_R" in overrides:      # only the schedule and the named settings differ
             cfg = sva.nerf_config(name, 45)
             assert voxel_stages(cfg.model)[-1][0] == overrides["final_R"]
+            others = {k: v for k, v in overrides.items() if k != "final_R"}
             assert cfg.replace(voxel_schedule=preset.model.voxel_schedule) == \
-                preset.replace(voxel_color=overrides["voxel_color"], fit_box="off")
+                preset.replace(**others)
 
-def test_quick_run_reports_voxels_beside_the_mlp(tmp_path, monkeypatch):
+
+def test_the_fitted_65_run_keeps_its_last_stage_where_the_image_would_ask_for_129():
+    scene = {"focal": 138.9, "c2ws_train": np.tile(np.eye(4), (2, 1, 1))}
+    scene["c2ws_train"][:, 2, 3] = 4.03                  # lego's footprint at 100 px: 0.029
+    cfg = sva.nerf_config("voxels fitted, R 65", 150)
+    assert cfg.model.fit_box == "on" and cfg.model.voxel_schedule == "33:0,65:450"
+    fitted, _ = fit_to_scene(cfg, scene, ("voxel_schedule",))
+    assert fitted.model.voxel_schedule == "33:0,65:450"
+    assert fit_to_scene(cfg, scene)[0].model.voxel_schedule == "33:0,129:450"
+
+
+def test_the_compact_fields_are_configured_with_their_presets_settings():
+    vm = {name: sva.nerf_config(name, 150).model for name in sva.NERF_CONFIGS
+          if name.startswith("tensorf VM")}
+    assert sorted((m.tensorf_density_rank, m.tensorf_appearance_rank) for m in vm.values()) == \
+        [(8, 24), (16, 48), (32, 96)]
+    assert {m.tensorf_mode for m in vm.values()} == {"vm"}
+    cp = sva.nerf_config("tensorf CP 48/144", 150)
+    assert cp.model.tensorf_mode == "cp" and cp.field == "tensorf"
+    hashes = [sva.nerf_config(n, 150).model.hash_table_log2 for n in sva.NERF_CONFIGS
+              if n.startswith("hash 2^")]
+    assert hashes == [13, 15, 17]
+    at_200 = {sva.nerf_config(n, 150).field for n in sva.NERF_CONFIGS if n.endswith("200 px")}
+    assert at_200 == {"mlp", "voxels", "tensorf", "hashgrid"}
+    preset = sva.NeRFConfig.preset("hashgrid", minutes=2.5)
+    assert sva.nerf_config("hash preset, 200 px", 150) == preset.replace(resolution=200)
+
+
+def test_shards_partition_every_configuration_exactly_once():
+    for quick in (False, True):
+        args = sva.parse_args(["--quick"] if quick else [])
+        everything = sva.shard_jobs(args)
+        assert everything[0][-1] is None                  # the PyTorch baseline comes last
+        for n in (1, 2, 3, 5):
+            parts = [sva.shard_jobs(sva.parse_args(["--shard", f"{k}/{n}"] + (
+                ["--quick"] if quick else []))) for k in range(n)]
+            names = [name for names, _ in parts for name in names]
+            fits = [sva.fit2d_runs.name_of(c) for _, configs in parts for c in configs]
+            assert sorted(names, key=str) == sorted(everything[0], key=str)
+            assert len(set(names)) == len(names)          # none in two shards
+            assert sorted(fits) == sorted(sva.fit2d_runs.name_of(c) for c in everything[1])
+            assert len(set(fits)) == len(fits)
+
+
+@pytest.mark.parametrize("text", ["2/2", "1", "a/2", "-1/2", "0/0", "1/2/3"])
+def test_bad_shard_text_is_an_argparse_error_naming_the_flag(text, capsys):
+    with pytest.raises(SystemExit) as e:
+        sva.parse_args(["--shard", text])
+    assert e.value.code == 2
+    assert "--shard" in capsys.readouterr().err
+    assert shards.parse_shard("1/3") == (1, 3)
+
+
+def test_results_with_a_shard_is_refused():
+    with pytest.raises(SystemExit):
+        sva.parse_args(["--shard", "0/2", "--results", "x.json"])
+
+
+def test_kind_of_knows_the_compact_fields_and_each_kind_is_drawn_differently():
+    assert charts.kind_of({"field": "tensorf"}) == "tensorf"
+    assert charts.kind_of({"field": "hashgrid"}) == "hashgrid"
+    assert charts.kind_of({"field": "mlp", "framework": "torch"}) == "torch"
+    assert charts.kind_of({"name": "L=6 w=128 constant"}) == "mlp"          # a 2D fit
+    styles = charts.KIND_STYLE.values()
+    for key in ("marker", "color", "label"):
+        assert len({str(s[key]) for s in styles}) == len(charts.KIND_STYLE)
+
+
+def test_resolution_of_reads_older_reports_from_their_config():
+    assert charts.resolution_of({"resolution": 200, "config": {}}) == 200
+    assert charts.resolution_of({"config": {"preset": "cpu", "resolution": 200}}) == 200
+    assert charts.resolution_of({"config": {"preset": "cpu"}}) == 100
+
+
+def test_params_front_keeps_the_runs_nothing_smaller_beats():
+    runs = [dict(name=n, params=p, final_val_psnr=q) for n, p, q in [
+        ("a", 1000, 20.0), ("b", 2000, 19.0), ("c", 3000, 25.0), ("d", 3000, 24.0),
+        ("e", 500, 18.0), ("f", 10 ** 6, 25.0), ("g", 10 ** 7, 26.5)]]
+    assert [r["name"] for r in charts.params_front(runs)] == ["e", "a", "c", "g"]
+    assert charts.params_front([]) == []
+    assert charts.pareto_front([(3, 1.0), (1, 2.0), (2, 2.0)]) == [(1, 2.0)]
+
+
+def run_row(name, field="mlp", params=1000, psnr=20.0, resolution=100):
+    """A report row as summary() writes it, without training."""
+    curve = [{"iter": i, "train_s": 1.0 * i, "val_psnr": psnr - 3 + i, "train_psnr": psnr}
+             for i in range(1, 4)]
+    return {"name": name, "field": field, "config": {}, "resolution": resolution,
+            "params": params, "params_mb": params * 4 / 1e6, "effective_samples_per_ray": 8.0,
+            "iterations": 3, "train_s": 3.0, "final_val_psnr": psnr, "curve": curve}
+
+
+def shard_report(shard, rows, fits, seconds=3.0):
+    fit = [{"name": n, "config": {}, "iterations": 10, "params": 5, "final_psnr": 20.0,
+            "curve": [{"iter": 10, "train_s": 1.0, "psnr": 20.0}]} for n in fits]
+    return {"quick": False, "seconds_per_config": seconds, "field_seconds_per_config": 2.0,
+            "shard": shard, "wall_s": 10.0, "matmul_peak_gflops": 50.0, "threads": {},
+            "load_note": None, "speed": None, "torch_version": None, "nerf": rows,
+            "field2d": fit}
+
+
+def write_shards(tmp_path, seconds_b=3.0, overlap=False):
+    a = shard_report("0/2", [run_row(sva.TORCH_CONFIG, psnr=15.0),
+                             run_row("grid w64", params=30000, psnr=16.0),
+                             run_row("grid w256", params=350000, psnr=18.0),
+                             run_row("voxels preset", "voxels", 3_000_000, 27.0),
+                             run_row("hash preset, 200 px", "hashgrid", 430000, 22.0, 200)],
+                     ["L=6 w=128 constant"])
+    b = shard_report("1/2", [run_row(sva.MLP_DEFAULT, params=93000, psnr=17.0),
+                             run_row("voxels 65^3 rgb", "voxels", 1_100_000, 23.0),
+                             run_row("tensorf VM 16/48 (preset)", "tensorf", 3_200_000, 25.0),
+                             run_row("voxels preset, 200 px", "voxels", 3_000_000, 26.0, 200)]
+                     + ([run_row("grid w64")] if overlap else []),
+                     ["L=6 w=128 cosine"], seconds=seconds_b)
+    paths = [tmp_path / "a.json", tmp_path / "b.json"]
+    for path, report in zip(paths, (a, b)):
+        path.write_text(json.dumps(report))
+    return [str(p) for p in paths]
+
+
+def test_merge_joins_shards_answers_the_capacity_questions_and_draws_every_chart(tmp_path):
+    out, results = tmp_path / "out", tmp_path / "result.json"
+    assert sva.main(["--merge", *write_shards(tmp_path), "--out", str(out),
+                     "--results", str(results)]) == 0
+    report = json.loads((out / "speed_vs_accuracy.json").read_text())
+    names = [r["name"] for r in report["nerf"]]
+    assert names == sorted(names, key=list(sva.NERF_CONFIGS).index)          # the list's order
+    assert len(names) == 9 and [r["name"] for r in report["field2d"]] == \
+        ["L=6 w=128 constant", "L=6 w=128 cosine"]
+    assert [s["shard"] for s in report["shards"]] == ["0/2", "1/2"]
+    values = json.loads(results.read_text())["values"]
+    assert set(values["nerf"]) == set(names)
+    assert values["nerf"]["hash preset, 200 px"]["resolution"] == 200
+    assert values["capacity_mlp"]["target_psnr"] == 15.0                  # the dense model's
+    assert values["capacity_mlp"]["smallest"] == "grid w64"
+    assert {r["name"] for r in values["capacity_voxels"]["rows"]} == \
+        {"voxels preset", "voxels 65^3 rgb"}                             # 100 px only
+    for png in ("nerf_curves.png", "nerf_pareto.png", "nerf_params.png", "field2d_curves.png"):
+        assert (out / png).stat().st_size > 0
+    again = tmp_path / "again"
+    assert sva.main(["--replot", str(out / "speed_vs_accuracy.json"), "--out", str(again)]) == 0
+    assert (again / "nerf_params.png").is_file() and (again / "nerf_pareto.png").is_file()
+
+
+@pytest.mark.parametrize("kind", ["seconds", "overlap"])
+def test_merge_refuses_shards_of_different_runs_in_one_line(tmp_path, capsys, kind):
+    paths = write_shards(tmp_path, seconds_b=5.0 if kind == "seconds" else 3.0,
+                         overlap=kind == "overlap")
+    code = cli.run(lambda: sva.main(["--merge", *paths, "--out", str(tmp_path / "out")]))
+    err = capsys.readouterr().err.strip()
+    assert code == cli.EXIT_BAD_INPUT and "\n" not in err
+    assert ("seconds_per_config 3.0" in err and "5.0" in err) if kind == "seconds" else \
+        "'grid w64' is in both" in err
+    assert not (tmp_path / "out" / "speed_vs_accuracy.json").exists()
+
+
+def test_quick_run_in_two_shards_merges_into_the_whole(tmp_path, monkeypatch):
     scene = training_scene(n_train=4, n_val=2, n_test=1, H=12, W=12, n_samples=16)
     monkeypatch.setattr(lookup, "load_scene", lambda *a, **k: (scene, "tiny synthetic scene"))
     monkeypatch.setattr(common, "matmul_peak", lambda seconds: {"gflops": 1.0})
     image = tmp_path / "tiny.png"
     figures.save_png(image, np.random.default_rng(0).random((16, 16, 3)).astype(np.float32))
+    flags = ["--quick", "--scene", "synthetic", "--no-torch", "--seconds", "0.4",
+             "--field-seconds", "0.2", "--image", str(image)]
+    for k in (0, 1):
+        assert sva.main(flags + ["--shard", f"{k}/2", "--out", str(tmp_path / f"s{k}")]) == 0
+        shard = json.loads((tmp_path / f"s{k}" / "speed_vs_accuracy.json").read_text())
+        assert shard["shard"] == f"{k}/2" and shard["capacity"] is None
     results = tmp_path / "result.json"
-    assert sva.main(["--quick", "--scene", "synthetic", "--no-torch", "--seconds", "0.4",
-                     "--field-seconds", "0.2", "--image", str(image), "--out",
+    assert sva.main(["--merge", str(tmp_path / "s0" / "speed_vs_accuracy.json"),
+                     str(tmp_path / "s1" / "speed_vs_accuracy.json"), "--out",
                      str(tmp_path / "out"), "--results", str(results)]) == 0
     values = json.loads(results.read_text())["values"]
     assert set(values["nerf"]) == set(sva.QUICK_NERF)
+    assert len(values["field2d"]) == len(sva.fit2d_runs.QUICK)
+    fields = {v["field"] for v in values["nerf"].values()}
+    assert fields == {"mlp", "voxels", "tensorf", "hashgrid"}
     voxels = {k: v for k, v in values["nerf"].items() if v["field"] == "voxels"}
-    assert len(voxels) == 3
     assert voxels["voxels 65^3 rgb"]["params"] == 4 * 65 ** 3         # the grids at the end
     for run in values["nerf"].values():
         assert run["params"] > 0 and np.isfinite(run["final_val_psnr"]) and run["train_s"] >= 0.4
+        assert run["resolution"] == 100 and run["params_mb"] == round(run["params"] * 4 / 1e6, 3)
     assert values["capacity_voxels"]["target_psnr"] == \
         round(values["nerf"][sva.MLP_DEFAULT]["final_val_psnr"], 3)
     assert {r["name"] for r in values["capacity_voxels"]["rows"]} == set(voxels)
-    for png in ("nerf_curves.png", "nerf_pareto.png", "field2d_curves.png"):
+    for png in ("nerf_curves.png", "nerf_pareto.png", "nerf_params.png", "field2d_curves.png"):
         assert (tmp_path / "out" / png).is_file()
