@@ -3,6 +3,7 @@
     python benchmarks/stability_map.py --quick      # reduced maps, a few minutes
     python benchmarks/stability_map.py              # the full maps (~30-40 min on 2 cores)
     python benchmarks/stability_map.py --quick --maps voxels    # only the voxel map
+    python benchmarks/stability_map.py --maps tensorf           # the full TensoRF map (TIME)
 
 2D fit: learning rate x L on a fixed 64x64 crop (width 64, 300 steps, batch 4096).
 NeRF: learning rate x density activation x samples per ray on a small scene (lookup.load_scene
@@ -11,11 +12,13 @@ each run through numpynerf.train.loop.train (stability.run_nerf_cell); collapse 
 everywhere) is marked.  Voxels: learning rate x total-variation weight x initial opacity
 (voxel_alpha_init) on the same scene (stability.run_voxel_cell, the `voxels` preset made
 small), one panel per alpha_init; floaters (opacity on the validation view's background,
-guards.floaters_check) are a class of their own.  The 2D crop comes from lookup.load_fox
-(fox.jpg, else matplotlib's sample photo).  Numerics: float32 vs float64 renderer and PE.
-Writes OUT/stability_map.json and OUT/map_2d.png, OUT/map_nerf.png, OUT/map_voxels.png
-(default OUT = outputs/stability_map), each for the maps asked for.  Seeded: the same
-command gives the same map.
+guards.floaters_check) are a class of their own.  TensoRF: density rank (appearance rank 3x
+it) x learning rate x L1 weight (tensorf_l1) on the same scene (stability.run_tensorf_cell,
+the `tensorf` preset made small the same way), one panel per rank.  The 2D crop comes from
+lookup.load_fox (fox.jpg, else matplotlib's sample photo).  Numerics: float32 vs float64
+renderer and PE.  Writes OUT/stability_map.json and OUT/map_2d.png, OUT/map_nerf.png,
+OUT/map_voxels.png, OUT/map_tensorf.png (default OUT = outputs/stability_map), each for the
+maps asked for.  Seeded: the same command gives the same map.
 """
 from __future__ import annotations
 
@@ -24,7 +27,8 @@ import sys
 
 import matplotlib.pyplot as plt
 import numpy as np
-from stability import numerics_table, run_2d_cell, run_nerf_cell, run_voxel_cell
+from stability import (numerics_table, run_2d_cell, run_nerf_cell, run_tensorf_cell,
+                       run_voxel_cell)
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
@@ -38,10 +42,14 @@ SAMPLES_NERF = [8, 16, 32, 64]
 VOXELS = {"full": ([1e-2, 1e-1, 1.0, 10.0], [0.0, 1e-3, 1e-2, 1e-1, 1.0],
                    [1e-4, 1e-3, 1e-2, 0.1, 0.15, 0.3], 300),
           "quick": ([1e-2, 1e-1, 1.0, 10.0], [0.0, 1e-2, 1.0], [1e-4, 1e-2, 0.15], 150)}
-MAPS = ("2d", "nerf", "voxels")
+# The TensoRF map: (density ranks, lrs, L1 weights, iterations), full and --quick.
+TENSORF = {"full": ([4, 16, 48], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-4, 1e-3, 1e-2], 300),
+           "quick": ([4, 16], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-2], 100)}
+MAPS = ("2d", "nerf", "voxels", "tensorf")
 MARK = {"trained": "", "stalled": "S", "diverged": "D", "floaters": "F"}
-KEEP = ("lr", "L", "density_activation", "samples", "tv", "alpha_init", "psnr", "class",
-        "collapse", "bg_opacity")               # the keys of a cell in the --results file
+# The keys of a cell in the --results file.
+KEEP = ("lr", "L", "density_activation", "samples", "tv", "alpha_init", "l1", "density_rank",
+        "psnr", "class", "collapse", "bg_opacity")
 
 
 def map_names(text: str) -> list:
@@ -98,19 +106,21 @@ def heatmap(path, cells, rows, cols, rkey, ckey, title):
     figures._save_fig(fig, path)
 
 
-def voxel_heatmap(path, cells, lrs, tvs, alphas):
-    """The voxel map: one panel (rows lr, columns TV weight) per alpha_init, one colour scale."""
+def panel_heatmap(path, cells, panels, rows, cols, keys, title, panel_title):
+    """One panel (draw_cells: rows keys[1], columns keys[2]) per value of keys[0] in `panels`,
+    on one colour scale; panel_title(value) names a panel."""
+    pkey, rkey, ckey = keys
     psnrs = [c["psnr"] for c in cells if np.isfinite(c["psnr"])]
     vmin, vmax = (min(psnrs), max(psnrs)) if psnrs else (None, None)
-    fig, axes = plt.subplots(1, len(alphas), figsize=(1.0 * len(tvs) * len(alphas) + 2.5,
-                                                      0.7 * len(lrs) + 1.8), squeeze=False,
+    fig, axes = plt.subplots(1, len(panels), figsize=(1.0 * len(cols) * len(panels) + 2.5,
+                                                      0.7 * len(rows) + 1.8), squeeze=False,
                              constrained_layout=True)
-    for ax, a in zip(axes[0], alphas):
-        im = draw_cells(ax, [c for c in cells if c["alpha_init"] == a], lrs, tvs, "lr", "tv",
+    for ax, a in zip(axes[0], panels):
+        im = draw_cells(ax, [c for c in cells if c[pkey] == a], rows, cols, rkey, ckey,
                         vmin, vmax)
-        ax.set_title(f"alpha_init {a:g}", fontsize=9)
-        ax.set_ylabel("lr" if a == alphas[0] else "")
-    fig.suptitle("voxel grids: final val PSNR  (S stalled, D diverged, F floaters)", fontsize=9)
+        ax.set_title(panel_title(a), fontsize=9)
+        ax.set_ylabel(rkey if a == panels[0] else "")
+    fig.suptitle(f"{title}: final val PSNR  (S stalled, D diverged, F floaters)", fontsize=9)
     fig.colorbar(im, ax=axes[0].tolist(), label="final PSNR (dB)")
     figures._save_fig(fig, path)
 
@@ -157,7 +167,22 @@ def map_voxels(scene, out, quick: bool) -> list:
             for tv in tvs:
                 cells.append(run_voxel_cell(scene, lr, tv, a, iters=iters))
                 report(f"voxels alpha_init={a:<6g} lr={lr:<5g} tv={tv:<6g}", cells[-1])
-    voxel_heatmap(out / "map_voxels.png", cells, lrs, tvs, alphas)
+    panel_heatmap(out / "map_voxels.png", cells, alphas, lrs, tvs, ("alpha_init", "lr", "tv"),
+                  "voxel grids", lambda a: f"alpha_init {a:g}")
+    return cells
+
+
+def map_tensorf(scene, out, quick: bool) -> list:
+    """The TensoRF map's cells (stability.run_tensorf_cell); draws OUT/map_tensorf.png."""
+    ranks, lrs, l1s, iters = TENSORF["quick" if quick else "full"]
+    cells = []
+    for rank in ranks:
+        for lr in lrs:
+            for l1 in l1s:
+                cells.append(run_tensorf_cell(scene, lr, l1, rank, iters=iters))
+                report(f"tensorf rank={rank:<3d} lr={lr:<5g} l1={l1:<6g}", cells[-1])
+    panel_heatmap(out / "map_tensorf.png", cells, ranks, lrs, l1s, ("density_rank", "lr", "l1"),
+                  "TensoRF", lambda r: f"density rank {r} (appearance {3 * r})")
     return cells
 
 
@@ -178,11 +203,13 @@ def main(argv=None) -> int:
     maps = {}
     if "2d" in args.maps:
         maps["map_2d"] = map_2d(args.image, out, args.quick)
-    scene = small_scene(args.data) if {"nerf", "voxels"} & set(args.maps) else None
+    scene = small_scene(args.data) if {"nerf", "voxels", "tensorf"} & set(args.maps) else None
     if "nerf" in args.maps:
         maps["map_nerf"] = map_nerf(scene, out, args.quick)
     if "voxels" in args.maps:
         maps["map_voxels"] = map_voxels(scene, out, args.quick)
+    if "tensorf" in args.maps:
+        maps["map_tensorf"] = map_tensorf(scene, out, args.quick)
     numerics = numerics_table()
     for row in numerics:
         print("numerics", row)

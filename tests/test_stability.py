@@ -1,6 +1,9 @@
 """A tiny stability map: the cells that must train train, the ones that must fail are detected."""
 import pytest
-from stability import classify, numerics_table, run_2d_cell, run_nerf_cell, run_voxel_cell
+import stability
+import stability_map
+from stability import (classify, numerics_table, run_2d_cell, run_nerf_cell, run_tensorf_cell,
+                       run_voxel_cell)
 
 from numpynerf.data.scenes import synthetic_image
 
@@ -70,6 +73,57 @@ def test_voxel_cell_fog_without_the_opacity_prior_is_floaters(voxel_scene):
                           acc_entropy=0.0)          # a foggy start, nothing to clear the fog
     assert cell["class"] == "floaters", cell
     assert cell["diagnosis"].startswith("floaters: mean opacity") and cell["bg_opacity"] > 0.1
+
+
+def test_tensorf_cell_trains(voxel_scene):
+    cell = run_tensorf_cell(voxel_scene, lr=5e-2, l1=1e-3, density_rank=4, iters=60, rays=512)
+    assert cell["class"] == "trained", cell                # 19.4 dB, baseline 12.1 + 5 dB
+    assert cell["bg_opacity"] < 0.1 and not cell["floaters"], cell
+    assert (cell["lr"], cell["l1"], cell["density_rank"]) == (5e-2, 1e-3, 4)
+
+
+def test_tensorf_cell_at_too_high_an_lr_stalls_and_is_told_to_lower_it(voxel_scene):
+    cell = run_tensorf_cell(voxel_scene, lr=2.0, l1=0.0, density_rank=4, iters=30)
+    assert cell["class"] == "stalled" and "try a lower lr" in cell["diagnosis"], cell
+
+
+def test_tensorf_cell_too_transparent_a_start_is_a_collapse_with_tensorf_advice(voxel_scene):
+    cell = run_tensorf_cell(voxel_scene, lr=2e-2, l1=0.0, density_rank=4, iters=30,
+                            tensorf_alpha_init=1e-6)
+    assert cell["class"] == "stalled" and "collapsed" in cell["collapse"], cell
+    assert "--tensorf-alpha-init" in cell["diagnosis"], cell
+
+
+def test_tensorf_cell_settings(monkeypatch):
+    """The preset made small: appearance rank 3x the density rank, constant lr, 17 -> 33."""
+    seen = {}
+    monkeypatch.setattr(stability, "train_cell", lambda cfg, scene, high_lr: seen.update(
+        cfg=cfg, high_lr=high_lr) or {})
+    run_tensorf_cell({"H": 25}, lr=0.2, l1=1e-4, density_rank=16, iters=300)
+    cfg, model = seen["cfg"], seen["cfg"].model
+    assert cfg.field == "tensorf" and cfg.run.iters == 300
+    assert (cfg.lr, cfg.lr_final, cfg.schedule) == (0.2, None, "constant")
+    assert (model.tensorf_density_rank, model.tensorf_appearance_rank) == (16, 48)
+    assert model.tensorf_l1 == 1e-4 and model.tensorf_schedule == "17:0,33:150"
+
+
+@pytest.mark.parametrize("size", ["quick", "full"])
+def test_tensorf_map_axes(monkeypatch, tmp_path, size):
+    """One cell per (rank, lr, L1) of TENSORF[size], one panel per rank in map_tensorf.png."""
+    calls = []
+
+    def fake_cell(scene, lr, l1, density_rank, iters):
+        calls.append((density_rank, lr, l1, iters))
+        return {"lr": lr, "l1": l1, "density_rank": density_rank, "psnr": 20.0 + lr,
+                "class": "trained", "diagnosis": ""}
+
+    monkeypatch.setattr(stability_map, "run_tensorf_cell", fake_cell)
+    cells = stability_map.map_tensorf(None, tmp_path, quick=size == "quick")
+    ranks, lrs, l1s, iters = stability_map.TENSORF[size]
+    assert calls == [(r, lr, l1, iters) for r in ranks for lr in lrs for l1 in l1s]
+    assert len(cells) == len(calls) and (tmp_path / "map_tensorf.png").stat().st_size > 0
+    assert {"l1", "density_rank"} <= set(stability_map.KEEP)
+    assert stability_map.map_names("voxels,tensorf") == ["voxels", "tensorf"]
 
 
 def test_numerics_table_stays_finite():
