@@ -1,9 +1,10 @@
 """Stability maps: where each method trains, stalls, diverges or leaves floaters.
 
-    python benchmarks/stability_map.py --quick      # reduced maps, a few minutes
-    python benchmarks/stability_map.py              # the full maps (~30-40 min on 2 cores)
+    python benchmarks/stability_map.py --quick      # reduced maps, a few minutes + 6.5 TensoRF
+    python benchmarks/stability_map.py              # the full maps (~30-40 min on 2 cores,
+                                                    # and ~1 h more for TensoRF's)
     python benchmarks/stability_map.py --quick --maps voxels    # only the voxel map
-    python benchmarks/stability_map.py --maps tensorf           # the full TensoRF map (TIME)
+    python benchmarks/stability_map.py --maps tensorf           # the full TensoRF map (~1 h)
 
 2D fit: learning rate x L on a fixed 64x64 crop (width 64, 300 steps, batch 4096).
 NeRF: learning rate x density activation x samples per ray on a small scene (lookup.load_scene
@@ -14,7 +15,10 @@ everywhere) is marked.  Voxels: learning rate x total-variation weight x initial
 small), one panel per alpha_init; floaters (opacity on the validation view's background,
 guards.floaters_check) are a class of their own.  TensoRF: density rank (appearance rank 3x
 it) x learning rate x L1 weight (tensorf_l1) on the same scene (stability.run_tensorf_cell,
-the `tensorf` preset made small the same way), one panel per rank.  The 2D crop comes from
+the `tensorf` preset made small the same way), one panel per rank.  Its time, on 2 shared
+cores: the quick map's 16 cells of 100 steps took 6.5 min; single cells took 28 s (rank 4)
+and 35 s (rank 16) for 150 steps, 90 s (rank 48) for 300, so the full map's 48 cells of 300
+steps take about 1 h (an estimate: foggy cells prune less and cost more).  The 2D crop comes from
 lookup.load_fox (fox.jpg, else matplotlib's sample photo).  Numerics: float32 vs float64
 renderer and PE.  Writes OUT/stability_map.json and OUT/map_2d.png, OUT/map_nerf.png,
 OUT/map_voxels.png, OUT/map_tensorf.png (default OUT = outputs/stability_map), each for the
