@@ -6,10 +6,10 @@ floaters.
     diverged  a non-finite loss or gradient was detected (guards.TrainingDiverged)
     floaters  trained by PSNR and loss, but the validation views are opaque where their truth is
               background (guards.floaters_check: a fog over black costs no colour error)
-For NeRF runs (an MLP, run_nerf_cell, voxel grids, run_voxel_cell, or TensoRF,
-run_tensorf_cell) a trained-looking loss
-can also hide a collapsed density, so `collapse` records whether the validation opacity is ~0
-or ~1 everywhere (guards.collapse_check); such a run counts as stalled.
+For NeRF runs (an MLP, run_nerf_cell; voxel grids, run_voxel_cell; TensoRF, run_tensorf_cell)
+a trained-looking loss can also hide a collapsed density, so `collapse` records whether the
+validation opacity is ~0 or ~1 everywhere (guards.collapse_check); such a run counts as
+stalled.
 
 Numerics (`numerics_table`): float32 against float64 for the renderer and the positional
 encoding where they are known to be delicate (high L, opaque samples, tiny deltas).
