@@ -69,6 +69,7 @@ def trainer_stages(trainer) -> list:
             (pipeline, "drop_faint", "faint drop (density pass)"),
             (pipeline, "field_forward", "gather + colour (field forward)"),
             (pipeline, "volrend", "volrend"),
+            (pipeline, "weights_from_density", "volrend"),       # the faint pass's weights
             (pipeline, "volrend_backward", "volrend"),
             (pipeline, "field_backward", "scatter (field backward)"),
             (trainer.field, "regularize", "TV"),

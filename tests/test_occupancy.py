@@ -247,3 +247,25 @@ def test_query_rays_is_query_of_the_points_without_forming_them():
     expected = grid.query(pts.reshape(-1, 3)).reshape(t.shape)
     assert 0 < expected.mean() < 0.3
     np.testing.assert_array_equal(grid.query_rays(o, d, t), expected)
+
+
+def test_query_rays_of_a_fitted_box_block_by_block(monkeypatch):
+    """A box that is not a cube ((3,) corners, (Rx, Ry, Rz) cells), rays looked up a few at a
+    time (QUERY_ROWS = 7), depths reaching far outside the box and onto its faces: the cells
+    of query(o + t d), outside ones empty -- the padded lookup has no inside test of its own."""
+    from numpynerf.render import occupancy
+    monkeypatch.setattr(occupancy, "QUERY_ROWS", 7)
+    rng = np.random.default_rng(8)
+    grid = OccupancyGrid((5, 9, 4), np.array([-1.0, -0.5, -0.25]), np.array([0.5, 1.25, 0.75]))
+    grid.occupied = rng.random(grid.shape) < 0.5
+    grid.occupied[0, :, :] = grid.occupied[-1, :, :] = True      # the faces full: an off-by-one
+    grid.occupied[:, :, 0] = grid.occupied[:, :, -1] = True      # in the padding would show
+    o = (rng.normal(size=(60, 3)) * 1.5).astype(np.float32)
+    d = rng.normal(size=(60, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t = np.sort(rng.random((60, 33)) * 8 - 2, axis=1).astype(np.float32)
+    pts = o[:, None] + t[..., None] * d[:, None]
+    expected = grid.query(pts.reshape(-1, 3)).reshape(t.shape)
+    outside = ~np.all((pts >= grid.lo) & (pts <= grid.hi), axis=2)
+    assert expected.any() and outside.mean() > 0.3
+    np.testing.assert_array_equal(grid.query_rays(o, d, t), expected)

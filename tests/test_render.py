@@ -16,7 +16,7 @@ from numpynerf.nn.gradcheck import check_backward
 from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.poses import look_at
 from numpynerf.render.views import render_view
-from numpynerf.render.volrend import volrend, volrend_backward
+from numpynerf.render.volrend import volrend, volrend_backward, weights_from_density
 
 
 def make_inputs(N=3, S=6, seed=0, opaque=True):
@@ -201,6 +201,19 @@ def test_vectorised_matches_loop():
     np.testing.assert_allclose(drgb, weights[..., None] * dcolor[:, None], rtol=1e-12)
     np.testing.assert_allclose(dbackground, trans_final @ dcolor, rtol=1e-12, atol=1e-300)
 
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_weights_alone_are_volrends_weights_bit_for_bit(dtype):
+    """The faint-sample pass takes weights_from_density instead of a volrend with black
+    samples: the same weights and transmittances, to the last bit, in either precision."""
+    sigma, rgb, delta = (x.astype(dtype) for x in make_inputs(N=5, S=7, seed=12))
+    weights, trans_all = weights_from_density(sigma, delta)
+    out = volrend(sigma, rgb, delta)[0]
+    np.testing.assert_array_equal(weights, out["weights"])
+    np.testing.assert_array_equal(trans_all[:, :-1], out["trans"])
+    np.testing.assert_array_equal(trans_all[:, -1], out["trans_final"])
+    assert weights.dtype == trans_all.dtype == dtype
 
 # ---------------------------------------------------------------- outputs, dtypes, extremes
 

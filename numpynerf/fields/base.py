@@ -38,10 +38,17 @@ import numpy as np
 
 
 class Field:
-    """Base class: parameter bookkeeping shared by every field.  Subclasses set params/grads."""
+    """Base class: parameter bookkeeping shared by every field.  Subclasses set params/grads.
+
+    `concurrent`: True when forward and density write nothing but their fresh outputs (no
+    buffers reused between calls, no counters), so that several threads may call them at
+    once on different points: the renderer then renders chunks in parallel
+    (render.views.render_threads).  False by default: the NeRF MLP reuses its buffers.
+    """
 
     params: dict
     grads: dict
+    concurrent: bool = False
 
     @property
     def n_params(self) -> int:

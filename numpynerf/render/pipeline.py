@@ -35,7 +35,7 @@ import numpy as np
 from numpynerf.render.contraction import contract_points, contracted_depths
 from numpynerf.render.rays import (bin_edges, clip_to_box, deltas, points_on_rays, sample_pdf,
                                    stratified_depths)
-from numpynerf.render.volrend import volrend, volrend_backward
+from numpynerf.render.volrend import volrend, volrend_backward, weights_from_density
 
 FIELD_POINTS = 8192   # points per field call: an MLP's activations stay in cache (~2x faster)
 
@@ -77,7 +77,9 @@ class RaySamples:
         if keep is None:
             return self.pts.reshape(-1, 3)
         ray = keep // self.t.shape[1]
-        pts = self.origins[ray] + self.t.reshape(-1)[keep, None] * self.dirs[ray]
+        t = np.take(self.t.reshape(-1), keep)                           # (K,)
+        # np.take of whole rows: the same numbers as origins[ray], ~2.5x faster
+        pts = np.take(self.origins, ray, axis=0) + t[:, None] * np.take(self.dirs, ray, axis=0)
         return contract_points(pts) if self.contract else pts
 
     def occupied(self, occupancy) -> np.ndarray | None:
@@ -132,10 +134,13 @@ class Packed:
         keep: (K,) flat indices into (n, S), sorted (None: all samples, no packing).
         slot: (K,) flat indices into (n, S_max) (None: the identity).
         shape: (n, S_max).
+        rows: None (row r is ray r), or (m,) the ray of each row when only the m rays that
+            kept a sample have one (pack's skip_empty); shape is then (m, S_max).
     """
     keep: np.ndarray | None
     slot: np.ndarray | None
     shape: tuple
+    rows: np.ndarray | None = None
 
     def put(self, values_k) -> np.ndarray:
         """(K, ...) values of the kept samples -> (n, S_max, ...), 0 in the empty slots."""
@@ -154,9 +159,23 @@ class Packed:
         """(n, S) per-sample values (delta, t) -> packed (n, S_max)."""
         return per_sample if self.keep is None else self.put(per_sample.reshape(-1)[self.keep])
 
+    def spread(self, per_row, n: int) -> np.ndarray:
+        """(rows, ...) values of the packed rows -> (n, ...) per ray, 0 for a ray without a
+        row (it kept no sample: C = 0, acc = 0, as volrend gives a row of empty slots)."""
+        if self.rows is None:
+            return per_row
+        out = np.zeros((n,) + per_row.shape[1:], per_row.dtype)
+        out[self.rows] = per_row
+        return out
 
-def pack(keep, n: int, S: int) -> Packed:
-    """Packed slots of the kept samples: sample k of ray r goes to slot (r, rank of k in r)."""
+
+def pack(keep, n: int, S: int, skip_empty: bool = False) -> Packed:
+    """Packed slots of the kept samples: sample k of ray r goes to slot (r, rank of k in r).
+
+    skip_empty: only the rays that kept a sample get a row (Packed.rows): the others would be
+    rows of empty slots, which volrend turns into C = 0, T = 1 -- and they are many (more
+    than half of the rays that cross the box of a 400 px lego view, through empty cells).
+    """
     if keep is None:
         return Packed(None, None, (n, S))
     ray = keep // S
@@ -164,8 +183,12 @@ def pack(keep, n: int, S: int) -> Packed:
     start = np.zeros(n, np.int64)
     np.cumsum(counts[:-1], out=start[1:])                               # first kept of each ray
     S_max = max(int(counts.max(initial=0)), 1)
-    slot = ray * S_max + (np.arange(len(keep)) - start[ray])
-    return Packed(keep, slot, (n, S_max))
+    rank = np.arange(len(keep)) - start[ray]                            # (K,) place in its ray
+    if not skip_empty:
+        return Packed(keep, ray * S_max + rank, (n, S_max))
+    rows = np.flatnonzero(counts)                                       # (m,) rays with a row
+    row_of = np.cumsum(counts > 0) - 1                                  # (n,) their row
+    return Packed(keep, row_of[ray] * S_max + rank, (len(rows), S_max), rows)
 
 
 def in_slices(fn, *arrays, size=None):
@@ -291,7 +314,7 @@ def drop_faint(field, s: RaySamples, keep, threshold: float):
     """
     n, S = s.t.shape
     keep = np.arange(n * S) if keep is None else keep
-    packed = pack(keep, n, S)
+    packed = pack(keep, n, S, skip_empty=True)                         # the same weights
     weights = packed_weights(field, s.points(keep), packed, packed.pick(s.delta))
     return keep[packed.take(weights) >= threshold]
 
@@ -312,7 +335,7 @@ def packed_weights(field, pts, packed: Packed, delta) -> np.ndarray:
     kept samples pts (K, 3) in their packed slots; delta (n, S_max) packed."""
     sigma = packed.put(in_slices(field.density, pts)) if len(pts) else np.zeros(packed.shape,
                                                                                  np.float32)
-    return volrend(sigma, np.zeros(packed.shape + (3,), np.float32), delta)[0]["weights"]
+    return weights_from_density(sigma, delta)[0]                       # volrend's weights
 
 
 def sample_weights(field, s: RaySamples, keep) -> np.ndarray:

@@ -5,18 +5,25 @@ time so memory stays bounded at any resolution.  Along each ray the samples are 
 `group` at a time, front to back: a group g with transmittance T_g on entry adds
     C += T_g C_g,   depth += T_g depth_g,   T_{g+1} = T_g T_final(g)
 where C_g, depth_g, T_final(g) are volrend's outputs for that group alone (this is exactly
-NeRF Eq. 3, split at group boundaries).  Three savings:
+NeRF Eq. 3, split at group boundaries).  Four savings:
   * early ray termination: rays with T_g < t_stop evaluate no further samples (they could
-    change the colour by at most t_stop);
+    change the colour by at most t_stop); with a faint-sample threshold >= t_stop (the voxels
+    and tensorf presets: 1e-4) there is nothing left to terminate, and the kept samples are
+    composited in one pass, without groups (composite);
   * empty-space skipping: with an occupancy grid, rays are clipped to the scene box and only
     samples in occupied cells reach the field (the compaction of numpynerf.render.pipeline,
     the same code as training);
   * faint samples: with weight_threshold > 0 the samples of weight w_i < weight_threshold are
-    dropped before the field, as training drops them (pipeline.kept_samples, drop_faint).
+    dropped before the field, as training drops them (pipeline.kept_samples, drop_faint);
+  * threads: chunks render in parallel, one per CPU core, for a field that allows it
+    (Field.concurrent; render_threads) -- the same pixels as one thread, to the last bit.
 Without early termination (t_stop = 0) a view renders each ray as pipeline.render_batch does
 without jitter, to float32 rounding; early termination is the one approximation of its own.
 """
 from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -26,15 +33,40 @@ from numpynerf.render.volrend import volrend
 
 
 def composite(field, s, occupancy=None, t_stop=1e-4, group=16, weight_threshold=0.0):
-    """Front-to-back compositing of the samples s (pipeline.RaySamples of n rays) in groups.
+    """Front-to-back compositing of the samples s (pipeline.RaySamples of n rays).
 
     The samples that reach the field (pipeline.kept_samples: in occupied cells, not fainter
-    than weight_threshold -- the same compaction as training) are packed first, so the groups
-    run over the kept samples of each ray, `group` at a time, for the rays still visible only.
+    than weight_threshold -- the same compaction as training) are packed first, then
+    composited in groups with early termination (composite_groups), or all at once
+    (composite_all) when there is nothing to terminate: with weight_threshold >= t_stop a
+    kept sample k has w_k = T_k alpha_k >= weight_threshold in the faint pass, so
+    T_k >= weight_threshold there, and its T in the render, without the dropped samples in
+    front of it, is no smaller -- no kept sample lies where T < t_stop.
     Returns C (n, 3), depth (n,) (sum_i w_i t_i, not normalised), acc (n,).
     """
-    n, S = s.t.shape
     keep = kept_samples(field, s, occupancy, weight_threshold)
+    if weight_threshold >= t_stop:
+        return composite_all(field, s, keep)
+    return composite_groups(field, s, keep, t_stop, group)
+
+
+def composite_all(field, s, keep):
+    """The kept samples keep (flat indices into n * S; None = all) of s in one volrend, as
+    pipeline.render_batch renders them (no groups: the groups' bookkeeping was 8% of a 400 px
+    view), over the rays that kept a sample only (pack's skip_empty; the others get C = 0,
+    acc = 0, as a row of empty slots would).  Returns C (n, 3), depth (n,), acc (n,)."""
+    n, S = s.t.shape
+    packed = pack(keep, n, S, skip_empty=True)
+    sigma, rgb, _ = field_forward(field, s.points(keep), s.dirs[s.ray_of(keep)], packed,
+                                  grad=False)
+    out, _ = volrend(sigma, rgb, packed.pick(s.delta), t=packed.pick(s.t))
+    return tuple(packed.spread(out[k], n) for k in ("rgb", "depth", "acc"))
+
+
+def composite_groups(field, s, keep, t_stop=1e-4, group=16):
+    """The kept samples of s composited `group` at a time, front to back, for the rays still
+    visible only (T >= t_stop; module docstring).  Returns C (n, 3), depth (n,), acc (n,)."""
+    n, S = s.t.shape
     packed = pack(keep, n, S)
     n, S_max = packed.shape
     source = packed.put(np.arange(n * S) if keep is None else keep)   # (n, S_max) sample of slot
@@ -61,7 +93,7 @@ def composite(field, s, occupancy=None, t_stop=1e-4, group=16, weight_threshold=
 
 def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, chunk=4096,
                 occupancy=None, box=None, t_stop=1e-4, group=16, importance=0,
-                weight_threshold=0.0, contract=False):
+                weight_threshold=0.0, contract=False, threads=None):
     """Render N rays without jitter, `chunk` rays at a time.
 
     Args:
@@ -75,6 +107,7 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
         weight_threshold: drop the samples of weight below it before the field (as
             pipeline.render_batch; 0 keeps them all).
         contract: an unbounded scene (pipeline.ray_samples, render/contraction.py).
+        threads: chunks rendered at once (render_threads; None: one per usable CPU core).
     Returns:
         dict of 'rgb' (N, 3), 'depth' (N,) (expected depth, normalised by opacity where
         opacity > 0, far where the ray is empty), 'acc' (N,) float32.
@@ -84,18 +117,20 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
     near_n = np.broadcast_to(np.asarray(near, np.float32), (N,))
     out = {"rgb": np.zeros((N, 3), np.float32), "depth": far_n.copy(),
            "acc": np.zeros(N, np.float32)}
-    for i in range(0, N, chunk):
+
+    def render_chunk(i):                        # rays i .. i + chunk into their rows of out
         j = min(i + chunk, N)
         s = ray_samples(rays_o[i:j], rays_d[i:j], near_n[i:j], far_n[i:j], n_samples, box,
                         field=field, importance=importance, occupancy=occupancy,
                         contract=contract)
         if len(s.hit) == 0:
-            continue
+            return
         color, depth, acc = composite(field, s, occupancy, t_stop, group, weight_threshold)
-        out["rgb"][i + s.hit] = color
-        out["acc"][i + s.hit] = acc
-        out["depth"][i + s.hit] = np.where(acc > 1e-6, depth / np.maximum(acc, 1e-6),
-                                          far_n[i + s.hit])
+        rows = i + s.hit
+        out["rgb"][rows], out["acc"][rows] = color, acc
+        out["depth"][rows] = np.where(acc > 1e-6, depth / np.maximum(acc, 1e-6), far_n[rows])
+
+    in_parallel(render_chunk, range(0, N, chunk), render_threads(field, threads))
     if getattr(field, "environment", None) is not None:
         background = field.environment.colour(rays_d)                  # (N, 3)
     if background is not None:
@@ -103,13 +138,48 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
     return out
 
 
+def render_threads(field, threads=None) -> int:
+    """How many chunks render_rays renders at once: `threads`, or one per CPU core this
+    process may use (os.sched_getaffinity: a run pinned to one core renders on one); always
+    1 for a field whose forward is not safe to call from several threads at once
+    (Field.concurrent: the NeRF MLP reuses its layers' buffers)."""
+    if not getattr(field, "concurrent", False):
+        return 1
+    if threads is None:
+        threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+            else os.cpu_count() or 1
+    return max(1, int(threads))
+
+
+def in_parallel(fn, items, threads: int) -> None:
+    """fn(item) for every item, `threads` at a time (a thread pool; in order when 1).
+
+    Threads, not processes: numpy releases the GIL inside its array loops, so two chunks
+    advance at once on two cores, sharing the field's arrays and `out` without copies; each
+    chunk writes only its own rows.  The pixels are those of one thread to the last bit
+    (every chunk is computed alone, by the same code).
+    """
+    items = list(items)
+    if threads <= 1 or len(items) <= 1:
+        for item in items:
+            fn(item)
+        return
+    pool = ThreadPoolExecutor(min(threads, len(items)))
+    try:
+        for _ in pool.map(fn, items):           # re-raises a chunk's exception here
+            pass
+    finally:
+        pool.shutdown(cancel_futures=True)      # after an error or Ctrl-C no chunk starts
+
+
 def render_view(field, c2w, H, W, focal, near, far, n_samples, background=None, chunk=4096,
                 occupancy=None, box=None, importance=0, weight_threshold=0.0, K=None, dist=None,
-                ndc=None, contract=False):
+                ndc=None, contract=False, threads=None):
     """One camera's view (H, W) with render_rays.  Returns rgb (H, W, 3), depth (H, W),
     acc (H, W) float32.  K: (3, 3) intrinsics (None: intrinsics(focal, H, W));  dist: None or
     the lens's (k1, k2, p1, p2) (cameras.get_rays);  ndc: None, or a render.ndc.NDC the rays
-    are mapped with (depth is then a length in NDC space);  contract: an unbounded scene."""
+    are mapped with (depth is then a length in NDC space);  contract: an unbounded scene;
+    threads: chunks at once (render_threads)."""
     K = intrinsics(focal, H, W) if K is None else K
     rays_o, rays_d = get_rays(H, W, K, c2w, dist)
     if ndc is not None:
@@ -117,7 +187,7 @@ def render_view(field, c2w, H, W, focal, near, far, n_samples, background=None, 
     res = render_rays(field, rays_o.astype(np.float32), rays_d.astype(np.float32),
                       near, far, n_samples, background, chunk, occupancy, box,
                       importance=importance, weight_threshold=weight_threshold,
-                      contract=contract)
+                      contract=contract, threads=threads)
     return res["rgb"].reshape(H, W, 3), res["depth"].reshape(H, W), res["acc"].reshape(H, W)
 
 

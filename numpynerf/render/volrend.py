@@ -40,8 +40,32 @@ def volrend(sigma, rgb, delta, background=None, t=None):
     Raises:
         ValueError: sigma * delta has a NaN (a NaN input, or inf * 0).
     """
-    N, S = sigma.shape
     background = None if background is None else np.asarray(background)
+    weights, trans_all = weights_from_density(sigma, delta)
+    trans, trans_final = trans_all[:, :-1], trans_all[:, -1]                  # T_i, T_{S+1}
+    color = np.matmul(weights[:, None, :], rgb)[:, 0]     # (N, 1, S) @ (N, S, 3) -> (N, 3)
+    if background is not None:
+        color += trans_final[:, None] * background        # (N, 1) * (3,) or (N, 3)
+    out = {"rgb": color, "weights": weights, "trans": trans,
+           "acc": weights.sum(axis=1), "trans_final": trans_final,
+           "depth": None if t is None else np.einsum("ns,ns->n", weights, t)}
+    cache = (rgb, delta, weights, trans_all, background, t)
+    return out, cache
+
+
+def weights_from_density(sigma, delta):
+    """w_i = T_i alpha_i and T_1 .. T_{S+1} of each ray: the first half of volrend, alone.
+
+    The faint-sample pass (pipeline.drop_faint) needs the weights only, not a colour: this is
+    volrend's own arithmetic, so both give the same weights to the last bit.
+    Args:
+        sigma: (N, S) densities >= 0.   delta: (N, S) interval lengths.
+    Returns:
+        weights: (N, S) w_i.   trans_all: (N, S + 1) T_1 .. T_{S+1} (T_1 = 1).
+    Raises:
+        ValueError: sigma * delta has a NaN (a NaN input, or inf * 0).
+    """
+    N, S = sigma.shape
     tau = sigma * delta                                   # (N, S)
     # T_1..T_{S+1} in one (N, S+1) buffer, built in log space (no cumprod, no division):
     trans_all = np.empty((N, S + 1), dtype=tau.dtype)
@@ -51,20 +75,12 @@ def volrend(sigma, rgb, delta, background=None, t=None):
         raise ValueError("volrend: sigma * delta has NaN (NaN input, or inf density with delta 0)")
     np.negative(trans_all, out=trans_all)                 # log T_i = -sum_{j<i} tau_j
     np.exp(trans_all, out=trans_all)                      # T_i
-    trans, trans_final = trans_all[:, :-1], trans_all[:, -1]                  # T_i, T_{S+1}
     # alpha_i = 1 - exp(-tau_i) = -expm1(-tau_i): exact for tiny tau, where 1 - exp(-tau)
     # loses its digits.  Computed in tau's buffer, which is no longer needed.
     alpha = np.expm1(np.negative(tau, out=tau), out=tau)
     alpha *= -1
-    weights = np.multiply(trans, alpha, out=alpha)        # (N, S), w_i = T_i alpha_i
-    color = np.matmul(weights[:, None, :], rgb)[:, 0]     # (N, 1, S) @ (N, S, 3) -> (N, 3)
-    if background is not None:
-        color += trans_final[:, None] * background        # (N, 1) * (3,) or (N, 3)
-    out = {"rgb": color, "weights": weights, "trans": trans,
-           "acc": weights.sum(axis=1), "trans_final": trans_final,
-           "depth": None if t is None else np.einsum("ns,ns->n", weights, t)}
-    cache = (rgb, delta, weights, trans_all, background, t)
-    return out, cache
+    weights = np.multiply(trans_all[:, :-1], alpha, out=alpha)   # (N, S), w_i = T_i alpha_i
+    return weights, trans_all
 
 
 def volrend_backward(dcolor, cache, dacc=None, ddepth=None, dweights=None):
