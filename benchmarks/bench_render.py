@@ -13,7 +13,8 @@ is trained for a few steps on the built-in synthetic scene (seconds): a smoke te
 
 Each configuration runs in its own worker process: this code at each --threads count, and
 with --baseline DIR the numpynerf package in DIR (e.g. `git worktree add /tmp/old <commit>`),
-which renders as that code does.  The workers take turns view by view (the first view is a
+which renders as that code does; a worker keeps freed memory as the render command does
+(train.resources.keep_freed_memory) when its package has that.  The workers take turns view by view (the first view is a
 warm-up, not counted), so a busy machine slows them alike; the ratios of one run are what to
 compare across machines.  Reported per worker:
     seconds per view    the median (and min) wall time of the timed views; CPU seconds beside
@@ -95,7 +96,9 @@ def worker(cameras_path: str, checkpoint: str, threads) -> None:
     import time
 
     from numpynerf.render import views
+    from numpynerf.train import resources
     from numpynerf.train.runs import load_field_checkpoint, view_settings
+    kept = getattr(resources, "keep_freed_memory", lambda: False)()  # as its commands render
     field, cfg, occupancy = load_field_checkpoint(checkpoint)
     with np.load(cameras_path) as z:
         cams = {k: z[k] for k in z.files}
@@ -106,7 +109,7 @@ def worker(cameras_path: str, checkpoint: str, threads) -> None:
         view["threads"] = threads
     used = views.render_threads(field, threads) if "threads" in view else 1
     reply({"package": str(Path(numpynerf.__file__).parent), "threads": used,
-           "n_samples": view["n_samples"]})
+           "n_samples": view["n_samples"], "freed_memory_kept": kept})
     for line in sys.stdin:
         cmd = json.loads(line)
         if "render" in cmd:
@@ -252,6 +255,7 @@ def summary(w, pixels: int, baseline=None) -> dict:
     """The numbers of one worker (and its ratio to the baseline worker)."""
     median = statistics.median(w.times)
     out = {"label": w.label, "package": w.info["package"], "threads": w.info["threads"],
+           "freed_memory_kept": w.info["freed_memory_kept"],
            "seconds_per_view": round(median, 4), "min_s": round(min(w.times), 4),
            "times_s": [round(t, 4) for t in w.times],
            "cpu_s_per_view": round(statistics.median(w.cpu), 4),

@@ -352,3 +352,44 @@ def test_the_memory_estimate_bounds_the_measured_peak_within_a_factor_of_2(tmp_p
     assert r.returncode == 0, r.stderr
     estimate, measured = map(int, r.stdout.split()[-2:])
     assert measured < estimate <= 2 * measured, (estimate, measured)
+
+
+FAULTS = """
+import resource, sys
+import numpy as np
+from numpynerf.fields.voxels import VoxelField
+from numpynerf.render.occupancy import OccupancyGrid
+from numpynerf.render.poses import look_at
+from numpynerf.render.views import render_view
+from numpynerf.train import resources
+kept = sys.argv[1] == "kept" and resources.keep_freed_memory()
+rng = np.random.default_rng(0)
+field = VoxelField(32, 1.0, "rgb", alpha_init=0.05)
+field.params["density"][...] = rng.normal(0, 4, field.params["density"].shape)
+grid = OccupancyGrid(16, -1.0, 1.0)
+grid.occupied = rng.random((16,) * 3) < 0.5
+view = dict(H=64, W=64, focal=80.0, near=2.0, far=6.0, n_samples=192, occupancy=grid, box=1.0,
+            weight_threshold=1e-4, threads=1)
+c2w = look_at(np.array([2.5, -2.5, 2.0]))
+render_view(field, c2w, **view)                                   # warm: the heap grows once
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(3):
+    render_view(field, c2w, **view)
+print(kept, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_kept_memory_serves_a_render_without_page_faults():
+    """Three 64 px renders of 192 samples a ray after a first one: with glibc's defaults their
+    arrays take fresh pages (measured: ~22,000 page faults), with keep_freed_memory they reuse
+    the freed ones (~130): fewer than a tenth."""
+    counts = {}
+    for mode in ("default", "kept"):
+        r = subprocess.run([sys.executable, "-c", FAULTS, mode], cwd=ROOT, capture_output=True,
+                           text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        kept, faults = r.stdout.split()
+        assert kept == str(mode == "kept")
+        counts[mode] = int(faults)
+    assert counts["kept"] < counts["default"] / 10, counts

@@ -25,6 +25,7 @@ from numpynerf.cli.render import load_model
 from numpynerf.data import checks, lookup
 from numpynerf.eval import figures, probe
 from numpynerf.eval.metrics import compare_figure, print_table, render_and_score
+from numpynerf.train import resources
 from numpynerf.train.runs import view_settings
 
 
@@ -64,6 +65,7 @@ def split_of(scene: dict, split: str, where: str):
 
 
 def score_checkpoint(args) -> int:
+    resources.keep_freed_memory()                         # no page faults for each new array
     field, cfg, occupancy = load_model(args.checkpoint)
     res = args.resolution or cfg.resolution
     background = cfg.background if args.background is None else args.background

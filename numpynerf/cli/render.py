@@ -214,6 +214,7 @@ def write_gifs(out: Path, n_frames: int, depth: bool, fps: int) -> None:
 def render(args) -> int:
     """Load, skip the frames on disk, render the rest, write the GIFs."""
     check_render_memory(args)
+    resources.keep_freed_memory()                         # no page faults for each new array
     field, cfg, occupancy = load_model(args.checkpoint)
     c2ws, view = plan(args, cfg, occupancy)
     out = cli.output_dir(args.out, "--out")

@@ -274,6 +274,7 @@ def finish(trainer: Trainer, args, out: Path, snapshots: list) -> dict:
     """Score all validation views, save the checkpoint and the field alone (OUT/field.npz, no
     optimiser state: what render, eval and export need), write metrics, figures, result file.
     A fault of the machine on the way ends it with one line (machine_fault)."""
+    resources.keep_freed_memory()                 # the final evaluation renders every view
     try:
         val = report.final_score(trainer, snapshots)
         trainer.save(out / "checkpoint.npz")

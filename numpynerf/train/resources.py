@@ -19,12 +19,16 @@ largest part; above MEMORY_WARN of it, a warning.  The estimate counts every arr
 pages were touched; a sparse voxel grid touches fewer, so the measured peak stays below it
 (tests/test_faults.py measures the factor).
 
+Page faults.  `keep_freed_memory` asks the C library to keep the memory numpy frees for its
+next arrays (the render and eval commands, and train before its final evaluation).
+
 Disk.  A checkpoint is written beside the current one and its previous copy (numpynerf.files):
 for a moment three are on the disk.  `checkpoint_disk` is what that needs beyond the files
 already there, for numpynerf.files.check_space before the first save.
 """
 from __future__ import annotations
 
+import ctypes
 import resource
 from pathlib import Path
 
@@ -155,3 +159,25 @@ def out_of_memory(e: MemoryError) -> str:
     """The line for an allocation that failed despite the estimate (numpy names the array)."""
     return (f"out of memory: {e or 'an allocation failed'}; lower the resolution, the model's "
             "size or the batch")
+
+
+def keep_freed_memory(mmap_below: int = 32 << 20, trim_above: int = 1 << 30) -> bool:
+    """Keep the memory numpy frees for its next arrays: glibc's mallopt with arrays below
+    `mmap_below` bytes served from the heap (M_MMAP_THRESHOLD) and the heap trimmed only
+    beyond `trim_above` free bytes (M_TRIM_THRESHOLD).
+
+    numpy allocates every temporary afresh.  By default glibc gives an array of more than
+    128 KB (a threshold that adapts, up to 32 MB) new pages, or returns a freed heap top to the
+    kernel, and every new page faults when first written: a 400 px lego view took 15,000 to
+    66,000 page faults (AMD EPYC VM, one thread); with this, 10, and about 10% less CPU time.
+    The process keeps its memory until it ends, so the callers are the commands that render
+    (render, eval, and train before its final evaluation), whose peak is the field's.
+    Returns False (and changes nothing) where the C library has no mallopt (not glibc).
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3                         # glibc's malloc.h
+    done = [mallopt(M_MMAP_THRESHOLD, mmap_below), mallopt(M_TRIM_THRESHOLD, trim_above)]
+    return all(done)                                                     # 1: accepted
