@@ -40,10 +40,12 @@ import numpy as np
 class Field:
     """Base class: parameter bookkeeping shared by every field.  Subclasses set params/grads.
 
-    `concurrent`: True when forward and density write nothing but their fresh outputs (no
-    buffers reused between calls, no counters), so that several threads may call them at
-    once on different points: the renderer then renders chunks in parallel
-    (render.views.render_threads).  False by default: the NeRF MLP reuses its buffers.
+    `concurrent`: the renderer may call forward and density from several threads at once, on
+    different points, and render chunks in parallel (render.views.render_threads).  True for
+    a field whose forward writes nothing but its fresh outputs and spends its time in numpy's
+    elementwise loops, which run one per thread (the voxel grid).  False by default: the NeRF
+    MLP reuses its buffers between calls, and a field whose time goes to matrix products
+    already runs them on the BLAS's threads (the hash grid rendered no faster on two).
     """
 
     params: dict

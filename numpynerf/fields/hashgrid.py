@@ -151,7 +151,6 @@ class HashGridField(Field):
     'head.<name>'.  `touched` lists the table rows with a gradient since the last zero_grad.
     """
 
-    concurrent = True          # forward and density are pure (Field.concurrent)
     row_axes = 1                                     # SparseAdam: a row is one entry (F,)
 
     def __init__(self, levels=16, table_log2=19, features=2, min_res=16, max_res=512, width=64,

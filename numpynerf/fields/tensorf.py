@@ -150,8 +150,6 @@ class TensoRFField(Field):
     'basis' (K, C) with K = 3 R_app (VM) or R_app (CP), and the head's as 'head.<name>'.
     """
 
-    concurrent = True          # forward and density are pure (Field.concurrent)
-
     def __init__(self, resolution=33, box=1.5, mode="vm", density_rank=16, appearance_rank=48,
                  color="sh", features=27, alpha_init=1e-4, delta=None, l1=0.0, init_scale=0.1,
                  seed=0, dtype=np.float32, **head_options):

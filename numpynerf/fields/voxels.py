@@ -95,7 +95,7 @@ class VoxelField(Field):
     The head's parameters appear in params/grads as 'head.<name>'.
     """
 
-    concurrent = True          # forward and density are pure (Field.concurrent)
+    concurrent = True          # pure, elementwise: chunks render in parallel (Field)
     sparse_keys = ("density", "color")
 
     def __init__(self, resolution=32, box=1.5, color="rgb", alpha_init=1e-4, delta=None,

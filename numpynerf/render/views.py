@@ -15,8 +15,8 @@ NeRF Eq. 3, split at group boundaries).  Four savings:
     the same code as training);
   * faint samples: with weight_threshold > 0 the samples of weight w_i < weight_threshold are
     dropped before the field, as training drops them (pipeline.kept_samples, drop_faint);
-  * threads: chunks render in parallel, one per CPU core, for a field that allows it
-    (Field.concurrent; render_threads) -- the same pixels as one thread, to the last bit.
+  * threads: chunks render in parallel, one per CPU core, for a field that allows it (the
+    voxel grid: Field.concurrent; render_threads) -- the pixels of one thread, to the bit.
 Without early termination (t_stop = 0) a view renders each ray as pipeline.render_batch does
 without jitter, to float32 rounding; early termination is the one approximation of its own.
 """
@@ -141,8 +141,8 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
 def render_threads(field, threads=None) -> int:
     """How many chunks render_rays renders at once: `threads`, or one per CPU core this
     process may use (os.sched_getaffinity: a run pinned to one core renders on one); always
-    1 for a field whose forward is not safe to call from several threads at once
-    (Field.concurrent: the NeRF MLP reuses its layers' buffers)."""
+    1 for a field that does not allow or gain from it (Field.concurrent: the NeRF MLP reuses
+    its layers' buffers; the hash grid's matrix products run on the BLAS's threads)."""
     if not getattr(field, "concurrent", False):
         return 1
     if threads is None:
