@@ -172,6 +172,7 @@ def trainer_stages(trainer) -> list:
               (pipeline, "drop_faint", "faint drop (density pass)"),
               (pipeline, "field_forward", spec.forward),
               (pipeline, "volrend", "volrend"),
+              (pipeline, "weights_from_density", "volrend"),       # the faint pass's weights
               (pipeline, "volrend_backward", "volrend"),
               (pipeline, "field_backward", spec.backward),
               (field, "regularize", spec.regularizer),

@@ -18,7 +18,8 @@ own image size, intrinsics K and lens distortion, --path
              span (render.poses.capture_orbit); --frames views
 --downscale, --holdout, --skip-missing read a capture as `train` did.  For each camera:
     rays through every pixel -> samples on [near, far] -> field -> volume rendering (NeRF Eq. 3)
-with views.render_view, `--chunk` rays at a time, so memory stays bounded at any resolution.
+with views.render_view, `--chunk` rays at a time, so memory stays bounded at any resolution
+(a voxel field renders its chunks in parallel, one per usable CPU core).
 Writes OUT/000.png, 001.png, ... and OUT/video.gif; with --depth also OUT/depth_000.png, ...
 and OUT/depth.gif (near = white, far = black) and the raw expected depth of each pixel as
 OUT/depth_000.npy, ... ((H, W) float32, in scene units along the ray).  Each PNG is written atomically as soon as it is
@@ -213,6 +214,7 @@ def write_gifs(out: Path, n_frames: int, depth: bool, fps: int) -> None:
 def render(args) -> int:
     """Load, skip the frames on disk, render the rest, write the GIFs."""
     check_render_memory(args)
+    resources.keep_freed_memory()                         # no page faults for each new array
     field, cfg, occupancy = load_model(args.checkpoint)
     c2ws, view = plan(args, cfg, occupancy)
     out = cli.output_dir(args.out, "--out")

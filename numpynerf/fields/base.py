@@ -38,10 +38,19 @@ import numpy as np
 
 
 class Field:
-    """Base class: parameter bookkeeping shared by every field.  Subclasses set params/grads."""
+    """Base class: parameter bookkeeping shared by every field.  Subclasses set params/grads.
+
+    `concurrent`: the renderer may call forward and density from several threads at once, on
+    different points, and render chunks in parallel (render.views.render_threads).  True for
+    a field whose forward writes nothing but its fresh outputs and spends its time in numpy's
+    elementwise loops, which run one per thread (the voxel grid).  False by default: the NeRF
+    MLP reuses its buffers between calls, and a field whose time goes to matrix products
+    already runs them on the BLAS's threads (the hash grid rendered no faster on two).
+    """
 
     params: dict
     grads: dict
+    concurrent: bool = False
 
     @property
     def n_params(self) -> int:
