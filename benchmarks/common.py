@@ -288,8 +288,10 @@ def write_json(path, obj) -> Path:
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text), ".json")
 
 
-def print_table(rows, headers, title: str | None = None, file=sys.stdout) -> None:
-    """A plain aligned text table; rows are sequences of already-formatted cells."""
+def print_table(rows, headers, title: str | None = None, file=None) -> None:
+    """A plain aligned text table; rows are sequences of already-formatted cells.  `file`
+    defaults to sys.stdout as it is at the call (not at import: pytest's capsys replaces it)."""
+    file = sys.stdout if file is None else file
     cells = [[str(h) for h in headers]] + [[str(c) for c in r] for r in rows]
     widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
     if title:
