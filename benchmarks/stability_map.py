@@ -162,15 +162,24 @@ def map_nerf(scene, out, quick: bool) -> list:
     return cells
 
 
+def panel_cells(panels, lrs, inners, run, describe) -> list:
+    """run(panel, lr, inner) for every cell of a panelled map, panel by panel, row by row, each
+    cell reported as it ends (describe(panel, lr, inner) names it)."""
+    cells = []
+    for panel in panels:
+        for lr in lrs:
+            for inner in inners:
+                cells.append(run(panel, lr, inner))
+                report(describe(panel, lr, inner), cells[-1])
+    return cells
+
+
 def map_voxels(scene, out, quick: bool) -> list:
     """The voxel map's cells (stability.run_voxel_cell); draws OUT/map_voxels.png."""
     lrs, tvs, alphas, iters = VOXELS["quick" if quick else "full"]
-    cells = []
-    for a in alphas:
-        for lr in lrs:
-            for tv in tvs:
-                cells.append(run_voxel_cell(scene, lr, tv, a, iters=iters))
-                report(f"voxels alpha_init={a:<6g} lr={lr:<5g} tv={tv:<6g}", cells[-1])
+    cells = panel_cells(alphas, lrs, tvs,
+                        lambda a, lr, tv: run_voxel_cell(scene, lr, tv, a, iters=iters),
+                        lambda a, lr, tv: f"voxels alpha_init={a:<6g} lr={lr:<5g} tv={tv:<6g}")
     panel_heatmap(out / "map_voxels.png", cells, alphas, lrs, tvs, ("alpha_init", "lr", "tv"),
                   "voxel grids", lambda a: f"alpha_init {a:g}")
     return cells
@@ -179,12 +188,9 @@ def map_voxels(scene, out, quick: bool) -> list:
 def map_tensorf(scene, out, quick: bool) -> list:
     """The TensoRF map's cells (stability.run_tensorf_cell); draws OUT/map_tensorf.png."""
     ranks, lrs, l1s, iters = TENSORF["quick" if quick else "full"]
-    cells = []
-    for rank in ranks:
-        for lr in lrs:
-            for l1 in l1s:
-                cells.append(run_tensorf_cell(scene, lr, l1, rank, iters=iters))
-                report(f"tensorf rank={rank:<3d} lr={lr:<5g} l1={l1:<6g}", cells[-1])
+    cells = panel_cells(ranks, lrs, l1s,
+                        lambda r, lr, l1: run_tensorf_cell(scene, lr, l1, r, iters=iters),
+                        lambda r, lr, l1: f"tensorf rank={r:<3d} lr={lr:<5g} l1={l1:<6g}")
     panel_heatmap(out / "map_tensorf.png", cells, ranks, lrs, l1s, ("density_rank", "lr", "l1"),
                   "TensoRF", lambda r: f"density rank {r} (appearance {3 * r})")
     return cells
