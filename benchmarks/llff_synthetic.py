@@ -48,8 +48,9 @@ def write_folder(folder: Path, views: int, H: int, W: int) -> Path:
 
 
 def scored_run(scene: dict, ndc: str, steps: int) -> dict:
-    """Train the default preset for `steps` with --ndc `ndc`; score every held-out view."""
-    cfg, said = fit_to_scene(NeRFConfig.preset(None, ndc=ndc, iters=steps), scene)
+    """Train the voxel preset (what its result files measured) for `steps` with --ndc `ndc`;
+    score every held-out view."""
+    cfg, said = fit_to_scene(NeRFConfig.preset("voxels", ndc=ndc, iters=steps), scene)
     print(said)
     trainer = Trainer(cfg, scene)
     train(trainer, iters=steps, eval_every=10 ** 9)

@@ -20,8 +20,8 @@ a sweep of the final grid resolution R (65, 97, 129 vertices per side) x the col
 (rgb: 3 channels per vertex, sh: spherical harmonics of degree 1, 12 channels) on the whole
 cube, each with the preset's other settings, and the preset with its box fitted to the scene
 but a final R of 65 (a small fitted grid).  The compact fields, each preset's other settings
-kept: TensoRF (numpynerf.fields.tensorf) VM at density/appearance ranks 8/24, 16/48 (the
-`tensorf` preset, also at 200 px) and 32/96, and CP at 48/144 (lines only: its smallest); the
+kept: TensoRF (numpynerf.fields.tensorf) VM at density/appearance ranks 8/24 (the
+`tensorf` preset, also at 200 px), 16/48 and 32/96, and CP at 48/144 (lines only: its smallest); the
 hash grid (numpynerf.fields.hashgrid) with 2^13, 2^15 (the `hashgrid` preset, also at 200 px)
 and 2^17 entries per level.  Every configuration trains through numpynerf.train.loop.train
 (common.train_scored) and is scored on all validation views at regular points of its training
@@ -120,8 +120,8 @@ NERF_CONFIGS = {
     **{f"voxels {R}^3 {color}": ("voxels", dict(voxel_color=color, final_R=R, fit_box="off"))
        for R in (65, 97, 129) for color in ("rgb", "sh")},           # the whole cube at R^3
     "voxels fitted, R 65": ("voxels", dict(final_R=65)),            # the preset's fitted box
-    "tensorf VM 8/24": ("tensorf", dict(tensorf_density_rank=8, tensorf_appearance_rank=24)),
-    "tensorf VM 16/48 (preset)": ("tensorf", {}),
+    "tensorf VM 8/24 (preset)": ("tensorf", {}),
+    "tensorf VM 16/48": ("tensorf", dict(tensorf_density_rank=16, tensorf_appearance_rank=48)),
     "tensorf VM 32/96": ("tensorf", dict(tensorf_density_rank=32, tensorf_appearance_rank=96)),
     "tensorf CP 48/144": ("tensorf", dict(tensorf_mode="cp", tensorf_density_rank=48,
                                           tensorf_appearance_rank=144)),   # lines only
@@ -136,7 +136,7 @@ TORCH_CONFIG = "dense w128, 32 samples"             # drawn again as "PyTorch ..
 CAPACITY = ["grid w64", "grid w128 (cpu preset)", "grid w256"]
 MLP_DEFAULT = "grid w128 (cpu preset)"              # its final PSNR: the voxel sweep's target
 QUICK_NERF = ["dense w128, 32 samples", MLP_DEFAULT, "voxels preset", "voxels 65^3 rgb",
-              "voxels 129^3 rgb", "tensorf VM 16/48 (preset)", "hash 2^15 (preset)"]
+              "voxels 129^3 rgb", "tensorf VM 8/24 (preset)", "hash 2^15 (preset)"]
 VOXEL_STAGE_STEPS = (3, 8)                          # 65^3, then the final R, at these x S steps
 EVALS = {"full": 4, "quick": 3}                     # evaluations per run, evenly spaced in time
 REPORT_KEYS = ("seconds_per_config", "field_seconds_per_config", "nerf", "field2d")  # charts
@@ -209,7 +209,8 @@ def run_nerf(name, seconds, args, scenes):
     wall0 = time.perf_counter()
     cfg = nerf_config(name, seconds)
     scene = scene_for(cfg, args, scenes)
-    given = ("voxel_schedule",) if "final_R" in NERF_CONFIGS[name][1] else ()
+    given = tuple(k for k in ("voxel_schedule", "tensorf_schedule")
+                  if k in overrides_of(name, seconds)[1])    # a schedule set stays as set
     trainer = Trainer(fit_to_scene(cfg, scene, given)[0], scene)
     curve, _ = common.train_scored(trainer, seconds, seconds / args.evals)
     return summary(name, trainer, curve, time.perf_counter() - wall0)

@@ -1,6 +1,6 @@
 """Train a NeRF of the lego scene on a CPU (the NeRF assignment's Part 2), step by step.
 
-    python demos/train_lego.py                     # voxel grids (the default preset), 100 px
+    python demos/train_lego.py                     # TensoRF (the default preset), 100 px
     python demos/train_lego.py --minutes 10        # a wall-clock budget for training
     python demos/train_lego.py --preset cpu        # the PE MLP, sized for a CPU (the lesson)
     python demos/train_lego.py --resume            # continue OUT/checkpoint.npz exactly
@@ -19,7 +19,7 @@ from numpynerf.train.checkpoint import CheckpointError
 
 
 def main(argv=None) -> int:
-    # 1. The flags: data, preset (voxel grids by default), every setting of the run.
+    # 1. The flags: data, preset (TensoRF by default), every setting of the run.
     args = train_cli.parse_args(argv, prog="python demos/train_lego.py", out="outputs/train_lego")
     out = flags.output_dir(args.out, "--out")
     # 2. The run: the scene (its own scene box), the field its preset names, the optimiser,

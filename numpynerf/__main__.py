@@ -14,7 +14,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-COMMANDS = {"train": "train a NeRF (voxel grids by default; --preset cpu: the PE MLP)",
+COMMANDS = {"train": "train a NeRF (TensoRF by default; --preset cpu: the PE MLP)",
             "render": "novel views (PNGs and a GIF) of a trained NeRF checkpoint",
             "eval": "PSNR and SSIM of a checkpoint on a split, as the papers report them",
             "export": "the surface of a checkpoint as a coloured point cloud (.ply)",

@@ -11,7 +11,7 @@ from numpynerf.fields.voxels import VoxelField
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.render.rays import clip_to_box
-from numpynerf.train.boxfit import image_schedule, pixel_footprint, scene_bounds
+from numpynerf.train.boxfit import fit_schedule, image_schedule, pixel_footprint, scene_bounds
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.runs import load_field_checkpoint
 from numpynerf.train.trainer import Trainer
@@ -177,6 +177,26 @@ def test_the_finest_spacing_follows_the_pixel_footprint():
     assert image_schedule(schedule, 1.5, 0.05) == "33:0,65:2000"
     assert image_schedule(schedule, 1.5, 4.03 / 555.6, max_R=257) == "33:0,65:800,257:2000"
     assert image_schedule(schedule, 1.5, 4.03 / 555.6, max_R=513) == "33:0,65:800,513:2000"
+
+
+def test_each_field_kind_takes_its_finest_stage_from_the_image_up_to_its_own_cap():
+    def at(focal):                       # a lego-like scene: cameras 4.03 from the centre
+        c2w = np.eye(4)[None].repeat(3, 0)
+        c2w[:, :3, 3] = [0.0, 0.0, 4.03]
+        return {"c2ws_train": c2w, "focal": focal}
+    tensorf, voxels = NeRFConfig.preset("tensorf"), NeRFConfig.preset("voxels")
+    assert fit_schedule(tensorf, at(138.9))[0].model.tensorf_schedule == "33:0,65:200,129:300"
+    cfg, line = fit_schedule(tensorf, at(277.8))                                  # 200 px
+    assert cfg.model.tensorf_schedule == "33:0,65:200,257:300"
+    assert line.endswith("--tensorf-schedule 33:0,65:200,257:300")
+    cfg, line = fit_schedule(tensorf, at(555.6))                                  # 400 px
+    assert cfg.model.tensorf_schedule == "33:0,65:200,257:300" and "capped at 257" in line
+    assert fit_schedule(voxels, at(277.8))[0].model.voxel_schedule == "33:0,65:800,129:2000"
+    given = fit_schedule(tensorf, at(555.6), given=("tensorf_schedule",))
+    assert given == (tensorf, None)                     # a schedule given stays as given
+    assert fit_schedule(voxels.replace(fit_box="off"), at(555.6)) == (
+        voxels.replace(fit_box="off"), None)            # a voxel cube keeps its schedule
+    assert fit_schedule(NeRFConfig.preset("cpu"), at(555.6))[1] is None   # no lattice
 
 
 @pytest.fixture(scope="module")

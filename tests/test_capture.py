@@ -152,17 +152,20 @@ def test_capture_orbit_follows_the_rig():
     np.testing.assert_allclose(wall[:, 2, 3], 0.0, atol=1e-6)  # at the cameras' height
 
 
+@pytest.mark.parametrize("field", [["--tensorf-schedule", "9:0"],
+                                   ["--preset", "voxels", "--voxel-schedule", "9:0"]],
+                         ids=["tensorf", "voxels"])
 @pytest.mark.parametrize("space, said", [
     ([], "space box, behind it a learned 16 x 32 environment map"),
     (["--space", "contract"], "space contract (unbounded: mip-NeRF 360")])
-def test_training_a_capture_runs(tmp_path, capsys, space, said):
-    """A few steps of the train command's trainer on a tiny capture with the voxel field and
-    the occupancy grid: the default (a bounded box with its environment map) and contracted;
-    then a view of its orbit (the video path)."""
+def test_training_a_capture_runs(tmp_path, capsys, space, said, field):
+    """A few steps of the train command's trainer on a tiny capture with the default field
+    (TensoRF) and the voxel field, and the occupancy grid: the default space (a bounded box
+    with its environment map) and contracted; then a view of its orbit (the video path)."""
     rng = np.random.default_rng(2)
     images = rng.integers(0, 255, (6, 12, 12, 3), dtype=np.uint8)
     folder = save_ngp(tmp_path / "cap", images, rig(6), dict(fl_x=12.0, w=12, h=12), ext=".png")
-    args = train_cli.parse_args(["--data", str(folder), "--voxel-schedule", "9:0", "--rays",
+    args = train_cli.parse_args(["--data", str(folder), *field, "--rays",
                                  "64", "--points-per-step", "0", "--samples", "16",
                                  "--occupancy", "8", "--occupancy-warmup", "2",
                                  "--occupancy-every", "2", *space])

@@ -274,7 +274,8 @@ def test_an_impossible_grid_is_refused_before_it_allocates_under_a_memory_limit(
     code = ("import resource, sys; from numpynerf.cli import train; rc = train.main(sys.argv[1:]);"
             " print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)")
     r = subprocess.run([sys.executable, "-c", code, "--scene", "synthetic", "--resolution", "16",
-                        "--voxel-schedule", "33:0,513:5", "--voxel-color", "sh",
+                        "--preset", "voxels", "--voxel-schedule", "33:0,513:5",
+                        "--voxel-color", "sh",
                         "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
                        timeout=120, preexec_fn=lambda: resource.setrlimit(
                            resource.RLIMIT_AS, (limit, limit)))
@@ -347,7 +348,8 @@ def test_the_memory_estimate_bounds_the_measured_peak_within_a_factor_of_2(tmp_p
     estimate, and the estimate at most 2x that peak (measured: 241 MB estimated, 157 MB, a
     factor 1.54; at 129^3, the preset's last stage, 442 MB and 358 MB, a factor 1.24)."""
     r = subprocess.run([sys.executable, "-c", PEAK, "--scene", "synthetic", "--resolution", "16",
-                        "--voxel-schedule", "97:0", "--out", str(tmp_path)], cwd=ROOT,
+                        "--preset", "voxels", "--voxel-schedule", "97:0", "--out", str(tmp_path)],
+                       cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     estimate, measured = map(int, r.stdout.split()[-2:])

@@ -27,7 +27,7 @@ def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("llff_run")
     folder = save_forward_facing(root / "capture", N_VIEWS, H, W, n_samples=8)[0]
     scene = load_scene(str(folder), downscale=8)[0]
-    cfg = fit_to_scene(NeRFConfig.preset(**TINY), scene)[0]
+    cfg = fit_to_scene(NeRFConfig.preset("voxels", **TINY), scene)[0]
     trainer = Trainer(cfg, scene)
     for _ in range(3):
         trainer.step()

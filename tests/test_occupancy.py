@@ -91,6 +91,19 @@ def test_grid_state_round_trip():
     assert copy.updates == grid.updates and copy.R == grid.R
 
 
+def test_a_compact_grid_state_keeps_the_occupied_cells_as_bits():
+    grid = OccupancyGrid(resolution=9)                   # 729 cells: not a multiple of 8
+    grid.update(ball_density, np.random.default_rng(0))
+    state = grid.state(compact=True)
+    assert "occupancy/density" not in state and state["occupancy/occupied_bits"].size == 92
+    copy = OccupancyGrid.from_state(state)
+    np.testing.assert_array_equal(copy.occupied, grid.occupied)
+    assert copy.occupied.any() and not copy.density.any()    # the densities are training's
+    with pytest.raises(ValueError, match="occupancy/occupied_bits: 91 bytes of uint8 for 729"):
+        OccupancyGrid.from_state({**state, "occupancy/occupied_bits": state[
+            "occupancy/occupied_bits"][:-1]})
+
+
 def view_rays(H=24):
     K = intrinsics(1.39 * H, H, H)
     o, d = get_rays(H, H, K, look_at(np.array([2.5, -2.5, 2.0])))

@@ -141,7 +141,7 @@ def write_shards(tmp_path, seconds_b=3.0, overlap=False):
                      ["L=6 w=128 constant"])
     b = shard_report("1/2", [run_row(sva.MLP_DEFAULT, params=93000, psnr=17.0),
                              run_row("voxels 65^3 rgb", "voxels", 1_100_000, 23.0),
-                             run_row("tensorf VM 16/48 (preset)", "tensorf", 3_200_000, 25.0),
+                             run_row("tensorf VM 8/24 (preset)", "tensorf", 3_200_000, 25.0),
                              run_row("voxels preset, 200 px", "voxels", 3_000_000, 26.0, 200)]
                      + ([run_row("grid w64")] if overlap else []),
                      ["L=6 w=128 cosine"], seconds=seconds_b)

@@ -191,3 +191,20 @@ def test_the_preset_trains_coarse_to_fine_and_resumes_bit_identically(tmp_path):
         assert trainer.step() == resumed.step()
     for key, p in trainer.field.params.items():
         np.testing.assert_array_equal(resumed.field.params[key], p)
+
+
+def test_the_memory_estimate_counts_the_fields_parameters_and_refuses_a_huge_schedule():
+    from numpynerf.train import resources
+    for kw in ({}, dict(tensorf_mode="cp", tensorf_density_rank=48, tensorf_appearance_rank=144),
+               dict(tensorf_color="mlp", tensorf_schedule="17:0,33:4")):
+        cfg = NeRFConfig.preset("tensorf", **kw)
+        s, need = cfg.model, cfg.kind.memory(cfg.model)
+        R = int(s.tensorf_schedule.split(",")[-1].split(":")[0])
+        field = TensoRFField(R, 1.5, s.tensorf_mode, s.tensorf_density_rank,
+                             s.tensorf_appearance_rank, s.tensorf_color, s.tensorf_features)
+        assert need.params == 4 * field.n_params, kw
+        assert need.saved == 3 * need.params and need.training > 7 * need.params
+    huge = NeRFConfig.preset("tensorf", tensorf_schedule="33:0,4097:5")   # ~22 GB of planes
+    parts = resources.training_memory(huge, n_pixels=100 * 100 * 100)
+    with pytest.raises(resources.MemoryFault, match="the last R of --tensorf-schedule"):
+        resources.check_memory(parts, "this run", available=8 * 2 ** 30)

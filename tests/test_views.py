@@ -6,6 +6,7 @@ import pytest
 from test_pipeline import foggy_voxels, half_empty_grid
 
 from numpynerf.fields.mlp import NeRFMLP
+from numpynerf.fields.tensorf import TensoRFField
 from numpynerf.render import pipeline, views
 from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.poses import look_at
@@ -70,10 +71,19 @@ def test_below_t_stop_the_groups_terminate_and_stay_within_t_stop():
     assert np.abs(early[0] - exact[0]).max() <= 1e-3 + 1e-6
 
 
-def test_threads_render_the_pixels_of_one_thread():
+def tensorf_field(rng):
+    """A random TensoRF field (VM 4/6 at 9 per side), dense enough to stop some rays."""
+    field = TensoRFField(9, 1.0, "vm", 4, 6, alpha_init=0.05, init_scale=0.5, seed=6)
+    field.params["density.planes"] += 0.3 * rng.random(field.params["density.planes"].shape,
+                                                        np.float32)
+    return field
+
+
+@pytest.mark.parametrize("make", [opaque_voxels, tensorf_field], ids=["voxels", "tensorf"])
+def test_threads_render_the_pixels_of_one_thread(make):
     """Chunks rendered by 3 threads at once: the same rgb, depth and opacity, bit for bit."""
     rng = np.random.default_rng(6)
-    field = opaque_voxels(rng)
+    field = make(rng)
     c2w = look_at(np.array([2.5, -2.5, 2.0]))
     kw = dict(H=20, W=20, focal=24.0, near=2.0, far=6.0, n_samples=48, chunk=37,
               occupancy=half_empty_grid(rng, R=6), box=1.0, weight_threshold=1e-4)
@@ -85,11 +95,12 @@ def test_threads_render_the_pixels_of_one_thread():
 
 def test_only_a_concurrent_field_gets_threads():
     """The NeRF MLP reuses its buffers between calls: it renders on one thread whatever is
-    asked; a voxel field gets the threads asked for, or one per usable core."""
+    asked; a voxel or TensoRF field gets the threads asked for, or one per usable core."""
     mlp = NeRFMLP(L_x=2, L_d=1, width=8, depth=2, skip=None, color_width=4)
     voxels = foggy_voxels(np.random.default_rng(0))
     assert views.render_threads(mlp, 4) == 1
     assert views.render_threads(voxels, 4) == 4
+    assert views.render_threads(tensorf_field(np.random.default_rng(0)), 2) == 2
     assert views.render_threads(voxels) >= 1
 
 

@@ -1,4 +1,4 @@
-"""`python -m numpynerf train`: train a NeRF (voxel grids by default, the PE MLP one flag away).
+"""`python -m numpynerf train`: train a NeRF (TensoRF by default, the PE MLP one flag away).
 
     python -m numpynerf train                       # the default preset, 100 px
     python -m numpynerf train --minutes 10          # a wall-clock budget for training

@@ -43,7 +43,8 @@ class Field:
     `concurrent`: the renderer may call forward and density from several threads at once, on
     different points, and render chunks in parallel (render.views.render_threads).  True for
     a field whose forward writes nothing but its fresh outputs and spends its time in numpy's
-    elementwise loops, which run one per thread (the voxel grid).  False by default: the NeRF
+    elementwise loops, which run one per thread (the voxel grid; TensoRF, whose gathers and
+    products are elementwise and whose one matrix product, the basis, is small).  False by default: the NeRF
     MLP reuses its buffers between calls, and a field whose time goes to matrix products
     already runs them on the BLAS's threads (the hash grid rendered no faster on two).
     """
@@ -154,6 +155,10 @@ class FieldKind:
         memory(s)              -> FieldMemory, the bytes it needs, for the estimate a run makes
                                before it allocates (numpynerf.train.resources); default: all 0,
                                nothing known beyond the rest of the run
+        image_schedule         (setting, max R): the coarse-to-fine schedule whose last stage
+                               the image's pixel footprint sets in an object scene, up to
+                               max R vertices per side (numpynerf.train.boxfit.fit_schedule);
+                               () for none
         advice                 dict of what to try: "dead" / "fog" (density collapsed to
                                opacity ~0 / ~1), "stall" and "diverge" (str.format with lr=...);
                                optionally "memory": the settings that shrink the field
@@ -171,6 +176,7 @@ class FieldKind:
     samples: Callable = _all_samples
     validate: Callable = _any_settings
     memory: Callable = _memory_unknown
+    image_schedule: tuple = ()
 
     def advise(self, what: str, lr: float, settings=None) -> str:
         """The advice `what` ("dead", "fog", "stall", "diverge") at learning rate lr: a format

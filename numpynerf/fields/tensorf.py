@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from numpynerf.fields.base import Field, FieldKind
+from numpynerf.fields.base import Field, FieldKind, FieldMemory
 from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.grid2d import bilinear_corners
 from numpynerf.fields.interp import gather, resample, sum_rows
@@ -160,6 +160,8 @@ class TensoRFField(Field):
     'appearance.lines' (3, R, R_app), 'appearance.planes' (3, R, R, R_app) (no planes in CP),
     'basis' (K, C) with K = 3 R_app (VM) or R_app (CP), and the head's as 'head.<name>'.
     """
+
+    concurrent = True   # forward writes only its fresh outputs: chunks render in parallel
 
     def __init__(self, resolution=33, box=1.5, mode="vm", density_rank=16, appearance_rank=48,
                  color="sh", features=27, alpha_init=1e-4, delta=None, l1=0.0, init_scale=0.1,
@@ -346,6 +348,34 @@ def build_tensorf(s: TensoRFSettings, box: float, seed: int) -> TensoRFField:
                         alpha_init=s.tensorf_alpha_init, l1=s.tensorf_l1, seed=seed)
 
 
+def tensorf_memory(s: TensoRFSettings) -> FieldMemory:
+    """The bytes of the field at the last stage of the schedule, R vertices per side, ranks
+    r_s (density) and r_a (appearance), float32 (the head's few parameters besides):
+        params   4 n, n = 3 R (r_s + r_a) (lines) + 3 R^2 (r_s + r_a) (planes, VM only)
+                 + K C (the basis)
+        training 4 n x 7: parameters, gradients, Adam's m and v, the guard's copy of three;
+                 + 4 R^2 max(r_s, r_a): a plane's scatter-add (interp.sum_rows) before it is
+                 added into the gradient
+        saved    4 n x 3: parameters, m and v
+    Per point: 2 line and 4 plane vertices per axis (int64 index, float32 weight: 216 bytes),
+    each tensor's line and plane values and their products (9 rank floats), the products'
+    gradients (6), the appearance components and their gradient (2 x 3 r_a), the features F
+    and dF (2 C): 216 + 4 (15 (r_s + r_a) + 6 r_a + 2 C) bytes (CP: a third of the rank terms).
+    """
+    R, rs, ra = tensorf_stages(s)[-1][0], s.tensorf_density_rank, s.tensorf_appearance_rank
+    head = make_head(s.tensorf_color, **({"features": s.tensorf_features}
+                                         if s.tensorf_color == "mlp" else {}))
+    vm = s.tensorf_mode == "vm"
+    K, C = ra * (3 if vm else 1), head.channels
+    n = 3 * R * (rs + ra) + (3 * R * R * (rs + ra) if vm else 0) + K * C
+    head_bytes = sum(a.nbytes for a in head.params.values())
+    per = (15 * (rs + ra) + 6 * ra) // (1 if vm else 3) + 2 * C
+    return FieldMemory(params=4 * n + head_bytes,
+                       training=28 * n + 7 * head_bytes + 4 * R * (R if vm else 1) * max(rs, ra),
+                       saved=12 * n + 3 * head_bytes,
+                       largest=4 * 3 * R * (R if vm else 1) * ra, per_point=216 + 4 * per)
+
+
 def tensorf_optimizer(field: TensoRFField, lr: float, s: TensoRFSettings) -> Adam:
     """Adam on everything: the lines and planes at lr, the basis and head at tensorf_head_lr
     (both on the run's schedule: nn.optim.Adam's scales)."""
@@ -366,7 +396,10 @@ KIND = FieldKind(
             "fog": "a lower --tensorf-alpha-init, a higher --tensorf-l1 or a lower --lr",
             "stall": "keep --lr near 0.02 with a decay to a tenth (TensoRF); past that a "
                      "finer last stage of --tensorf-schedule or higher ranks",
-            "diverge": "lower the learning rate (e.g. --lr {lr10:.3g})"},
+            "diverge": "lower the learning rate (e.g. --lr {lr10:.3g})",
+            "memory": "the last R of --tensorf-schedule or the ranks (the planes grow as "
+                      "R^2 x rank)"},
     bounded=True, stages=tensorf_stages,
     samples=lambda field, s, n: max(8, round(n * field.R / tensorf_stages(s)[-1][0])),
-    validate=lambda s: check_nested_stages(s.tensorf_schedule, "--tensorf-schedule"))
+    validate=lambda s: check_nested_stages(s.tensorf_schedule, "--tensorf-schedule"),
+    memory=tensorf_memory, image_schedule=("tensorf_schedule", 257))

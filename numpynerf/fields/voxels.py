@@ -412,4 +412,4 @@ KIND = FieldKind(
             "memory": "the last R of --voxel-schedule (memory grows as R^3, e.g. "
                       "33:0,65:800,129:2000)"},
     bounded=True, stages=voxel_stages, samples=_stage_samples, validate=check_nested,
-    memory=voxel_memory)
+    memory=voxel_memory, image_schedule=("voxel_schedule", 129))

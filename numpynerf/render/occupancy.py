@@ -192,11 +192,15 @@ class OccupancyGrid:
         """occupied_box of this grid's occupied cells: (lo (3,), hi (3,)), or None."""
         return occupied_box(self.occupied, self.lo, self.hi)
 
-    def state(self) -> dict:
-        """Arrays for a checkpoint ('occupancy/box' only for a box that is not a cube)."""
+    def state(self, compact: bool = False) -> dict:
+        """Arrays for a checkpoint ('occupancy/box' only for a box that is not a cube).
+        compact: the occupied cells alone, one bit each (np.packbits; a field saved for
+        rendering: 128^3 cells take 262 kB instead of 10.5 MB with the float32 densities,
+        which only training's running max needs -- a grid read back from it starts them at 0)."""
         lo0, hi0 = (float(np.ravel(b)[0]) for b in (self.lo, self.hi))
-        state = {"occupancy/density": self.density, "occupancy/occupied": self.occupied,
-                 "occupancy/updates": np.array(self.updates),
+        cells = ({"occupancy/occupied_bits": np.packbits(self.occupied.ravel())} if compact
+                 else {"occupancy/density": self.density, "occupancy/occupied": self.occupied})
+        state = {**cells, "occupancy/updates": np.array(self.updates),
                  "occupancy/settings": np.array([self.shape[0], lo0, hi0, self.delta,
                                                  self.threshold, self.decay, self.adaptive])}
         if not isinstance(self.R, int) or not isinstance(self.lo, float) \
@@ -215,7 +219,15 @@ class OccupancyGrid:
         else:
             R = int(R)
         grid = cls(R, lo, hi, delta, threshold, decay, bool(adaptive))
-        grid.density[...] = state["occupancy/density"]
-        grid.occupied[...] = state["occupancy/occupied"]
+        if "occupancy/occupied_bits" in state:                          # compact: no densities
+            n, bits = grid.occupied.size, np.asarray(state["occupancy/occupied_bits"])
+            if bits.dtype != np.uint8 or bits.size != (n + 7) // 8:
+                raise ValueError(f"occupancy/occupied_bits: {bits.size} bytes of {bits.dtype} "
+                                 f"for {n} cells (needs {(n + 7) // 8} of uint8)")
+            grid.occupied[...] = np.unpackbits(bits, count=n).reshape(
+                grid.occupied.shape).astype(bool)
+        else:
+            grid.density[...] = state["occupancy/density"]
+            grid.occupied[...] = state["occupancy/occupied"]
         grid.updates = int(state["occupancy/updates"])
         return grid

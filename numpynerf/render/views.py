@@ -16,7 +16,8 @@ NeRF Eq. 3, split at group boundaries).  Four savings:
   * faint samples: with weight_threshold > 0 the samples of weight w_i < weight_threshold are
     dropped before the field, as training drops them (pipeline.kept_samples, drop_faint);
   * threads: chunks render in parallel, one per CPU core, for a field that allows it (the
-    voxel grid: Field.concurrent; render_threads) -- the pixels of one thread, to the bit.
+    voxel grid, TensoRF: Field.concurrent; render_threads) -- the pixels of one thread, to
+    the bit.
 Without early termination (t_stop = 0) a view renders each ray as pipeline.render_batch does
 without jitter, to float32 rounding; early termination is the one approximation of its own.
 """
@@ -142,7 +143,8 @@ def render_threads(field, threads=None) -> int:
     """How many chunks render_rays renders at once: `threads`, or one per CPU core this
     process may use (os.sched_getaffinity: a run pinned to one core renders on one); always
     1 for a field that does not allow or gain from it (Field.concurrent: the NeRF MLP reuses
-    its layers' buffers; the hash grid's matrix products run on the BLAS's threads)."""
+    its layers' buffers; the hash grid's matrix products run on the BLAS's threads; the
+    voxel grid and TensoRF take the threads)."""
     if not getattr(field, "concurrent", False):
         return 1
     if threads is None:

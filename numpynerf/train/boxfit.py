@@ -51,18 +51,19 @@ def pixel_footprint(scene: dict) -> float:
     return float(np.median(distance)) / focal
 
 
-# The finest stage a schedule may reach by itself.  At 200 px the footprint asks for 257 per
-# side, but in a 10-minute run on 2 cores that grid trains too few steps per vertex and loses
-# to 129 (docs/voxels.md: 28.63 against 29.48 dB); --voxel-schedule asks for more.
+# The finest stage a schedule may reach by itself, unless its field kind says otherwise
+# (FieldKind.image_schedule).  At 200 px the footprint asks for 257 per side, but in a
+# 10-minute run on 2 cores a dense 257^3 grid trains too few steps per vertex and loses to 129
+# (docs/voxels.md: 28.63 against 29.48 dB); --voxel-schedule asks for more.
 MAX_R = 129
 
 
 def image_schedule(schedule: str, box: float, footprint: float, max_R: int = MAX_R) -> str:
     """The schedule with its last stage at the coarsest R = (R0 - 1) 2^m + 1 (m >= 0) whose
     spacing 2 box / (R - 1) is at most `footprint`, at the last stage's step, but not above
-    max_R (MAX_R: what a 10-minute run trains best; a dense 513^3 grid with its Adam state
-    would need ~20 GB; --voxel-schedule asks for more by hand); the stages between that are not coarser than R are dropped.  A one-stage
-    schedule stays as it is."""
+    max_R (a dense 513^3 grid with its Adam state would need ~20 GB; the schedule's flag asks
+    for more by hand); the stages between that are not coarser than R are dropped.  A
+    one-stage schedule stays as it is."""
     stages = parse_stages(schedule)
     if len(stages) == 1:
         return schedule
@@ -74,22 +75,32 @@ def image_schedule(schedule: str, box: float, footprint: float, max_R: int = MAX
     return ",".join(f"{r}:{at}" for r, at in (kept if len(kept) > 1 else stages[:1]))
 
 
+def follows_image(cfg) -> bool:
+    """True when cfg's field takes its finest stage from the image (FieldKind.image_schedule):
+    in plain world space, and for a voxel field only with its box fitted (--fit-box on)."""
+    return (bool(cfg.kind.image_schedule) and getattr(cfg, "space", "box") == "box"
+            and getattr(cfg.model, "fit_box", "on") == "on")
+
+
 def fit_schedule(cfg, scene: dict, given=()) -> tuple:
-    """cfg with its voxel schedule's finest stage set by the image (image_schedule), unless
-    --fit-box is off or --voxel-schedule was given.  Returns (cfg, one line, or None)."""
-    if not fitting(cfg) or "voxel_schedule" in given:
+    """cfg with its field's schedule (FieldKind.image_schedule) ending at the stage the image
+    asks for (image_schedule), unless the field follows no image (follows_image) or that
+    schedule was given.  Returns (cfg, one line, or None)."""
+    if not follows_image(cfg) or cfg.kind.image_schedule[0] in given:
         return cfg, None
+    key, max_R = cfg.kind.image_schedule
+    flag = "--" + key.replace("_", "-")
     footprint = pixel_footprint(scene)
-    schedule = image_schedule(cfg.model.voxel_schedule, cfg.box, footprint)
+    schedule = image_schedule(getattr(cfg.model, key), cfg.box, footprint, max_R)
     R = parse_stages(schedule)[-1][0]
-    capped = 2 * cfg.box / (R - 1) > footprint and R * 2 - 1 > MAX_R
-    line = (f"voxel spacing: {2 * cfg.box / (R - 1):.4g} at the last stage (a pixel covers "
-            f"{footprint:.3g} at the object" + (f"; capped at {MAX_R} vertices per side"
+    capped = 2 * cfg.box / (R - 1) > footprint and R * 2 - 1 > max_R
+    line = (f"lattice spacing: {2 * cfg.box / (R - 1):.4g} at the last stage (a pixel covers "
+            f"{footprint:.3g} at the object" + (f"; capped at {max_R} vertices per side"
                                                  if capped else "") +
-            f"): --voxel-schedule {schedule}")
-    if schedule == cfg.model.voxel_schedule:
+            f"): {flag} {schedule}")
+    if schedule == getattr(cfg.model, key):
         return cfg, line
-    return cfg.replace(voxel_schedule=schedule), line
+    return cfg.replace(**{key: schedule}), line
 
 
 def connected(occupied: np.ndarray, density: np.ndarray) -> np.ndarray:

@@ -201,7 +201,7 @@ class NeRFConfig(Shared):
         return hashlib.sha256(json.dumps(arch, sort_keys=True).encode()).hexdigest()[:12]
 
 
-DEFAULT_PRESET = "voxels"     # what `python -m numpynerf train` and the demos run by default
+DEFAULT_PRESET = "tensorf"    # what `python -m numpynerf train` and the demos run by default
 
 # Each preset names only what differs from the defaults above (= the `cpu` preset).
 PRESETS = {
@@ -232,13 +232,17 @@ PRESETS = {
                    micro_batch=8192,
                    occupancy=128, occupancy_every=8, occupancy_warmup=20, warmup_samples=64,
                    occupancy_threshold=1e-3, iters=3000, checkpoint_every=2000),
-    # TensoRF (numpynerf.fields.tensorf): VM with density rank 16 and appearance rank 48 ->
-    # SH of degree 1 through the basis matrix, lines and planes 33 -> 65 -> 129 (nested),
-    # Adam 0.02 on the grids and 1e-3 on basis and head (TensoRF's rates), decayed to half
-    # over the budget: TensoRF's decay to a tenth, squeezed into 2 minutes (~440 steps here),
-    # gave 25.9 dB, against 29.7 dB on 2 validation views at step 400 with lr still ~0.015.
-    # Free pruning from the lines and planes, samples per ray by the lattice spacing as voxels.
-    "tensorf": dict(field="tensorf", tensorf_schedule="33:0,65:200,129:300", lr=0.02,
+    # TensoRF (numpynerf.fields.tensorf; docs/tensorf.md), the default: VM with density rank 8
+    # and appearance rank 24 (1.6M parameters at 129; ranks 16/48 have twice as many and lost
+    # to it at 2 and 10 minutes) -> SH of degree 1 through the basis matrix, lines and planes
+    # 33 -> 65 -> 129 (nested; the last stage set by the image's pixel footprint, up to 257:
+    # train.boxfit.fit_schedule), Adam 0.02 on the grids and 1e-3 on basis and head (TensoRF's
+    # rates), decayed to half over the budget: TensoRF's decay to a tenth, squeezed into 2
+    # minutes (~440 steps here), gave 25.9 dB, against 29.7 dB on 2 validation views at step
+    # 400 with lr still ~0.015.  Free pruning from the lines and planes, samples per ray by
+    # the lattice spacing as voxels.
+    "tensorf": dict(field="tensorf", tensorf_density_rank=8, tensorf_appearance_rank=24,
+                    tensorf_schedule="33:0,65:200,129:300", lr=0.02,
                     lr_final=0.01, schedule="exponential", tensorf_alpha_init=1e-2,
                     acc_entropy=0.01, weight_threshold=1e-4, samples=192, rays=8192,
                     points_per_step=12288, micro_batch=8192, occupancy=128, occupancy_every=8,

@@ -183,6 +183,8 @@ def load_run_state(ckpt: dict, field):
         return OccupancyGrid.from_state(ckpt["extra"])
     except KeyError as e:
         raise CheckpointError(f"{where}: trained with an occupancy grid but lacks {e}") from None
+    except ValueError as e:
+        raise CheckpointError(f"{where}: {e}") from None
 
 
 def saved_config(ckpt: dict) -> NeRFConfig:

@@ -250,14 +250,15 @@ class Trainer:
     # ------------------------------------------------------------ checkpoints
     def save(self, path, optimizer: bool = True):
         """The run's checkpoint (everything --resume needs); with optimizer=False the field
-        alone (parameters, occupancy grid, settings; no Adam state, no .prev copy), which
-        render, eval and export read as they read a checkpoint, at about a third the size."""
+        alone (parameters, the occupancy grid's occupied cells as bits, settings; no Adam
+        state, no .prev copy), which render, eval and export read as they read a checkpoint."""
         meta = {"config": self.cfg.to_dict(), "iteration": self.iteration,
                 "train_s": self.train_s, "rng": self.rng.bit_generator.state,
                 "curve": self.curve, "points_seen": self.points_seen,
                 "rays_seen": self.rays_seen, "last_spr": self.last_spr,
                 "fingerprint": {"config": self.cfg.fingerprint(), "data": self.data_fp}}
-        extra = (self.occupancy.state() if self.occupancy is not None else {}) | self.field.state()
+        extra = (self.occupancy.state(compact=not optimizer) if self.occupancy is not None
+                 else {}) | self.field.state()
         save_checkpoint(path, self.field.params, self.opt.state_dict() if optimizer else {}, meta,
                         extra, keep_previous=optimizer)
 
