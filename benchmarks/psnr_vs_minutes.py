@@ -73,9 +73,25 @@ def summary(label: str, metrics: dict) -> dict:
             "psnr_at_minute": at_minutes(curve)}
 
 
+def label_offsets(values: list, span: float, points: float = 9.0) -> list:
+    """Vertical offsets in points for end labels at `values` (dB) so that none sits within
+    `points` of another: labels about as close as a line of text (on an axis of ~300 points
+    for `span` dB) are pushed apart, the higher one up, the lower down."""
+    order = sorted(range(len(values)), key=lambda i: values[i])
+    y = [values[i] * 300 / span for i in order]                  # label heights in points
+    for k in range(1, len(y)):
+        y[k] = max(y[k], y[k - 1] + points)
+    offsets = [0.0] * len(values)
+    for k, i in enumerate(order):
+        offsets[i] = y[k] - values[i] * 300 / span
+    return offsets
+
+
 def plot(path, runs: list, title: str) -> None:
     """In-training curves as lines, the final all-views score as a marker at the end."""
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    finals = [m["curve"][-1]["val_psnr"] for _, m in runs]
+    nudge = label_offsets(finals, span=max(finals) - min(finals) + 1.0)
     for i, (label, metrics) in enumerate(runs):
         color = plt.cm.tab10(i % 10)
         points, final = metrics["curve"][:-1], metrics["curve"][-1]
@@ -84,7 +100,8 @@ def plot(path, runs: list, title: str) -> None:
                                            f"{metrics['iterations']} steps")
         ax.plot(final["train_s"] / 60, final["val_psnr"], "o", color=color, ms=7)
         ax.annotate(f"{final['val_psnr']:.2f} dB", (final["train_s"] / 60, final["val_psnr"]),
-                    xytext=(6, -3), textcoords="offset points", fontsize=8, color=color)
+                    xytext=(6, -3 + nudge[i]), textcoords="offset points", fontsize=8,
+                    color=color)
     views = runs[0][1]["config"].get("val_views")
     ax.set_xlabel("training minutes (evaluation not counted)")
     ax.set_ylabel("validation PSNR (dB)")

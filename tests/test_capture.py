@@ -182,6 +182,34 @@ def test_training_a_capture_runs(tmp_path, capsys, space, said, field):
         assert np.abs(trainer.field.params["environment"]).max() > 1e-3
 
 
+def test_a_capture_trains_its_layouts_default_unless_a_preset_or_another_kinds_flag_is_given(
+        tmp_path, capsys):
+    images = np.random.default_rng(3).integers(0, 255, (6, 12, 12, 3), dtype=np.uint8)
+    folder = save_ngp(tmp_path / "cap", images, rig(6), dict(fl_x=12.0, w=12, h=12), ext=".png")
+    ngp, llff = {"space_bounds": {}}, {"forward_facing": True}
+    for scene, argv, field, preset in [
+            (ngp, [], "tensorf", "tensorf-capture"),
+            (ngp, ["--tensorf-l1", "0.1"], "tensorf", "tensorf-capture"),
+            (ngp, ["--voxel-schedule", "9:0"], None, None),      # refused: the default is TensoRF
+            (ngp, ["--preset", "voxels"], "voxels", "voxels"),
+            (llff, [], "voxels", "voxels"),
+            (llff, ["--tensorf-l1", "0.1"], "tensorf", "tensorf"),   # a TensoRF flag: TensoRF
+            (llff, ["--preset", "cpu"], "mlp", "cpu"),
+            ({}, [], "tensorf", "tensorf")]:                        # an object scene
+        args = train_cli.parse_args(["--data", str(folder), *argv])
+        if field is None:
+            with pytest.raises(ValueError, match="--voxel-schedule is a setting of --field"):
+                NeRFConfig.preset(args.preset, **args.settings)
+            continue
+        cfg = train_cli.default_preset(args, scene, NeRFConfig.preset(args.preset,
+                                                                      **args.settings))
+        assert (cfg.field, args.preset) == (field, preset), (scene, argv)
+    assert NeRFConfig.preset("tensorf-capture").model.tensorf_alpha_init == 0.1
+    said = capsys.readouterr().out
+    assert "preset: tensorf-capture, the default on a transforms.json capture" in said
+    assert "preset: voxels, the default on an LLFF capture" in said
+
+
 def test_space_settings_and_the_scene_rules():
     """A capture's space and environment apply unless given; contraction covers [-2, 2]^3
     whatever the box, drops the environment and refuses an importance pass."""

@@ -51,3 +51,11 @@ def test_missing_metrics_is_named(tmp_path, capsys):
     with pytest.raises(SystemExit):
         pvm.parse_args(["--run", f"x={tmp_path}", "--out", "x.png"])
     assert "metrics.json not found" in capsys.readouterr().err
+
+
+def test_end_labels_close_together_are_pushed_apart_and_far_ones_stay():
+    offsets = pvm.label_offsets([31.38, 23.40, 31.25, 27.93], span=9.0)
+    height = lambda i, v: v * 300 / 9.0 + offsets[i]
+    assert offsets[1] == offsets[3] == offsets[2] == 0.0          # the lowest of a pair stays
+    assert height(0, 31.38) - height(2, 31.25) == pytest.approx(9.0)
+    assert pvm.label_offsets([20.0, 30.0], span=11.0) == [0.0, 0.0]

@@ -29,7 +29,8 @@ from numpynerf.fields import registry
 from numpynerf.files import DiskFault, check_space
 from numpynerf.train import report, resources
 from numpynerf.train.checkpoint import CheckpointError, peek_meta, prev_path
-from numpynerf.train.config import DEFAULT_PRESET, PRESETS, NeRFConfig, RunControl, Shared
+from numpynerf.train.config import (CAPTURE_PRESETS, DEFAULT_PRESET, PRESETS, NeRFConfig,
+                                    RunControl, Shared)
 from numpynerf.train.guards import DeferredInterrupt, RunWarnings
 from numpynerf.train.loop import train
 from numpynerf.train.nan_guard import TrainingDiverged
@@ -57,8 +58,10 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
                    "Blender, LLFF (poses_bounds.npy) or transforms.json (instant-ngp)")
     flags.add_capture_flags(p)
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
-    p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
-                   help=f"default {DEFAULT_PRESET}; cpu: the PE MLP (the assignment)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                   help=f"default {DEFAULT_PRESET}; on a capture "
+                   + ", ".join(f"{k}: {v}" for k, v in CAPTURE_PRESETS.items())
+                   + "; cpu: the PE MLP (the assignment)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz with "
                    "its configuration (flags given override it; the model's must match)")
     p.add_argument("--no-video", action="store_true", help="skip the novel-view GIF")
@@ -85,11 +88,36 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
     return args
 
 
+def default_preset(args, scene: dict, cfg: NeRFConfig) -> NeRFConfig:
+    """With no --preset: sets args.preset to DEFAULT_PRESET, or on a capture to its layout's
+    CAPTURE_PRESETS entry (an LLFF scene is forward-facing; a transforms.json one normalised,
+    with space_bounds) unless a flag given belongs to another field kind (the user chose the
+    field); returns cfg in that preset."""
+    if args.preset is not None:
+        return cfg
+    args.preset = DEFAULT_PRESET
+    layout = ("llff" if scene.get("forward_facing") else
+              "transforms.json" if "space_bounds" in scene else None)
+    if layout is None:
+        return cfg
+    try:
+        capture = NeRFConfig.preset(CAPTURE_PRESETS[layout], **args.settings)
+    except ValueError:                     # e.g. a --tensorf-... flag on LLFF: keep the default
+        return cfg
+    args.preset = CAPTURE_PRESETS[layout]
+    what = "an LLFF" if layout == "llff" else "a transforms.json"
+    print(f"preset: {args.preset}, the default on {what} capture (docs/captures.md; "
+          "--preset names another)")
+    return capture
+
+
 def load_scene(args, cfg: NeRFConfig):
-    """The scene at cfg.resolution; cfg with the data's scene box unless --box was given."""
+    """The scene at cfg.resolution; cfg with the data's scene box unless --box was given, in
+    the default preset for the scene when no --preset was given (default_preset)."""
     scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
                                       cfg.background, **flags.capture_options(args))
     print(origin)
+    cfg = default_preset(args, scene, cfg)
     cfg, said = fit_to_scene(cfg, scene, args.settings)
     if said:
         print(said)

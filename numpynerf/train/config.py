@@ -13,7 +13,8 @@ and `cfg.replace(**flat)` route each name to its part and refuse unknown names (
 passes silently).  `to_dict()` is flat too (checkpoints, metrics.json), and `from_dict` reads a
 checkpoint's settings back, filling the ones it predates with their defaults.
 
-DEFAULT_PRESET is the one place that says which preset runs when none is named.
+DEFAULT_PRESET is the one place that says which preset runs when none is named
+(CAPTURE_PRESETS on a capture).
 """
 from __future__ import annotations
 
@@ -202,6 +203,13 @@ class NeRFConfig(Shared):
 
 
 DEFAULT_PRESET = "tensorf"    # what `python -m numpynerf train` and the demos run by default
+# ... on a capture: what was measured there.  A transforms.json capture (normalised, a learned
+# environment behind its box) trains `tensorf-capture`: the TensoRF preset at its own start
+# (alpha_init 1e-2) collapsed on the fox capture within a minute -- the environment took the
+# whole image, 12.9 dB on its held-out frames -- and starting ten times as opaque it trains
+# (docs/captures.md).  An LLFF capture (NDC) keeps the voxel grid, the field its NDC runs were
+# measured with; TensoRF in NDC was not measured.  cli.train.default_preset applies them.
+CAPTURE_PRESETS = {"transforms.json": "tensorf-capture", "llff": "voxels"}
 
 # Each preset names only what differs from the defaults above (= the `cpu` preset).
 PRESETS = {
@@ -271,6 +279,9 @@ PRESETS = {
                   color_width=128, lr=5e-4, lr_final=None, schedule="constant", occupancy=0,
                   points_per_step=0),
 }
+
+# TensoRF on a transforms.json capture (CAPTURE_PRESETS): the same, starting ten times as opaque.
+PRESETS["tensorf-capture"] = dict(PRESETS["tensorf"], tensorf_alpha_init=0.1)
 
 
 def data_fingerprint(scene: dict) -> str:
