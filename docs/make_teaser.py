@@ -4,8 +4,9 @@
 
 Reads docs/results/fox_fast.json + .png (demos/fit_fox.py --preset fast --results ...) and
 docs/results/lego_10min.json + .png (demos/train_lego.py --preset cpu --minutes 10 --results
-...: the MLP) and docs/results/voxels_10min.json + .png (--preset voxels, the voxel grid), and
-lays them out with the numbers from the JSON files in the titles.
+...: the MLP) and docs/results/tensorf_vm8_10min_1core.json + .png (the default preset,
+TensoRF, 10 minutes on one core), and lays them out with the numbers from the JSON files in
+the titles.
 """
 from __future__ import annotations
 
@@ -26,8 +27,9 @@ PANELS = [
                            f"{v['final_psnr']:.2f} dB after {v['train_s']:.0f} s"),
     ("lego_10min", lambda v: f"lego NeRF ({v['field']}), {v['resolution']} px | truth\n"
                              f"{v['final_val_psnr']:.2f} dB after {v['train_s'] / 60:.0f} min"),
-    ("voxels_10min", lambda v: f"lego NeRF ({v['field']}), {v['resolution']} px | truth\n"
-                               f"{v['final_val_psnr']:.2f} dB after {v['train_s'] / 60:.0f} min"),
+    ("tensorf_vm8_10min_1core", lambda v: f"lego NeRF ({v['field']}), {v['resolution']} px "
+                                          f"| truth\n{v['final_val_psnr']:.2f} dB after "
+                                          f"{v['train_s'] / 60:.0f} min"),
 ]
 
 
@@ -42,7 +44,7 @@ def main() -> None:
         ax.imshow(iio.imread(RESULTS / f"{name}.png"))
         ax.set_title(title(values), fontsize=10)
         ax.axis("off")
-    fig.suptitle("numpynerf: from scratch in NumPy, trained on 2 CPU cores", fontsize=11)
+    fig.suptitle("numpynerf: from scratch in NumPy, trained on a 2-core CPU", fontsize=11)
     atomic_write(RESULTS.parent / "teaser.png",
                  lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"), ".png")
     print(f"-> {RESULTS.parent / 'teaser.png'}")

@@ -206,9 +206,10 @@ DEFAULT_PRESET = "tensorf"    # what `python -m numpynerf train` and the demos r
 # ... on a capture: what was measured there.  A transforms.json capture (normalised, a learned
 # environment behind its box) trains `tensorf-capture`: the TensoRF preset at its own start
 # (alpha_init 1e-2) collapsed on the fox capture within a minute -- the environment took the
-# whole image, 12.9 dB on its held-out frames -- and starting ten times as opaque it trains
-# (docs/captures.md).  An LLFF capture (NDC) keeps the voxel grid, the field its NDC runs were
-# measured with; TensoRF in NDC was not measured.  cli.train.default_preset applies them.
+# whole image: 12.5 dB on its held-out frames after 2 minutes -- and starting ten times as opaque
+# it reached 26.3 dB in 10 minutes, the voxel grid 22.6 (docs/captures.md).  An LLFF capture
+# (NDC) keeps the voxel grid, the field its NDC runs were measured with; TensoRF in NDC was not
+# measured.  cli.train.default_preset applies them.
 CAPTURE_PRESETS = {"transforms.json": "tensorf-capture", "llff": "voxels"}
 
 # Each preset names only what differs from the defaults above (= the `cpu` preset).
