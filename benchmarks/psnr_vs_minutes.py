@@ -75,8 +75,8 @@ def summary(label: str, metrics: dict) -> dict:
 
 def label_offsets(values: list, span: float, points: float = 9.0) -> list:
     """Vertical offsets in points for end labels at `values` (dB) so that none sits within
-    `points` of another: labels about as close as a line of text (on an axis of ~300 points
-    for `span` dB) are pushed apart, the higher one up, the lower down."""
+    `points` of another (on an axis of ~300 points for `span` dB): from the lowest up, a label
+    closer than that to the one below it is pushed up; the lowest stays."""
     order = sorted(range(len(values)), key=lambda i: values[i])
     y = [values[i] * 300 / span for i in order]                  # label heights in points
     for k in range(1, len(y)):

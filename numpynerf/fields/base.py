@@ -44,9 +44,10 @@ class Field:
     different points, and render chunks in parallel (render.views.render_threads).  True for
     a field whose forward writes nothing but its fresh outputs and spends its time in numpy's
     elementwise loops, which run one per thread (the voxel grid; TensoRF, whose gathers and
-    products are elementwise and whose one matrix product, the basis, is small).  False by default: the NeRF
-    MLP reuses its buffers between calls, and a field whose time goes to matrix products
-    already runs them on the BLAS's threads (the hash grid rendered no faster on two).
+    products are elementwise and whose one matrix product, the basis, is small).  False by
+    default: the NeRF MLP reuses its buffers between calls, and a field whose time goes to
+    matrix products already runs them on the BLAS's threads (the hash grid rendered no faster
+    on two).
     """
 
     params: dict

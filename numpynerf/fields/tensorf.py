@@ -367,13 +367,14 @@ def tensorf_memory(s: TensoRFSettings) -> FieldMemory:
                                          if s.tensorf_color == "mlp" else {}))
     vm = s.tensorf_mode == "vm"
     K, C = ra * (3 if vm else 1), head.channels
+    rows = R * R if vm else R                  # the rows of the largest array: a plane (a line)
     n = 3 * R * (rs + ra) + (3 * R * R * (rs + ra) if vm else 0) + K * C
     head_bytes = sum(a.nbytes for a in head.params.values())
     per = (15 * (rs + ra) + 6 * ra) // (1 if vm else 3) + 2 * C
     return FieldMemory(params=4 * n + head_bytes,
-                       training=28 * n + 7 * head_bytes + 4 * R * (R if vm else 1) * max(rs, ra),
+                       training=28 * n + 7 * head_bytes + 4 * rows * max(rs, ra),
                        saved=12 * n + 3 * head_bytes,
-                       largest=4 * 3 * R * (R if vm else 1) * ra, per_point=216 + 4 * per)
+                       largest=4 * 3 * rows * ra, per_point=216 + 4 * per)
 
 
 def tensorf_optimizer(field: TensoRFField, lr: float, s: TensoRFSettings) -> Adam:

@@ -392,6 +392,12 @@ def voxel_memory(s: VoxelSettings) -> FieldMemory:
                        largest=4 * V * max(head.channels, 1), per_point=172 + 8 * P)
 
 
+# The finest stage the image may set for a voxel schedule (FieldKind.image_schedule,
+# train.boxfit).  At 200 px the footprint asks for 257 per side, but in a 10-minute run on 2
+# cores a dense 257^3 grid trains too few steps per vertex and loses to 129 (docs/voxels.md:
+# 28.63 against 29.48 dB); --voxel-schedule asks for more.
+MAX_R = 129
+
 KIND = FieldKind(
     name="voxels", summary="explicit voxel grids: density and colour stored at the vertices",
     settings=VoxelSettings,
@@ -412,4 +418,4 @@ KIND = FieldKind(
             "memory": "the last R of --voxel-schedule (memory grows as R^3, e.g. "
                       "33:0,65:800,129:2000)"},
     bounded=True, stages=voxel_stages, samples=_stage_samples, validate=check_nested,
-    memory=voxel_memory, image_schedule=("voxel_schedule", 129))
+    memory=voxel_memory, image_schedule=("voxel_schedule", MAX_R))

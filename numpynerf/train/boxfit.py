@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from numpynerf.fields.voxels import parse_stages
+from numpynerf.fields.voxels import MAX_R, parse_stages
 from numpynerf.render.occupancy import OccupancyGrid, occupied_box
 
 PAD = 2            # coarse voxels of margin on each side of the occupied cells
@@ -49,13 +49,6 @@ def pixel_footprint(scene: dict) -> float:
     focal = float(scene["focal"]) if K is None else float(np.asarray(K)[0, 0])
     distance = np.linalg.norm(np.asarray(scene["c2ws_train"])[:, :3, 3], axis=1)   # (n,)
     return float(np.median(distance)) / focal
-
-
-# The finest stage a schedule may reach by itself, unless its field kind says otherwise
-# (FieldKind.image_schedule).  At 200 px the footprint asks for 257 per side, but in a
-# 10-minute run on 2 cores a dense 257^3 grid trains too few steps per vertex and loses to 129
-# (docs/voxels.md: 28.63 against 29.48 dB); --voxel-schedule asks for more.
-MAX_R = 129
 
 
 def image_schedule(schedule: str, box: float, footprint: float, max_R: int = MAX_R) -> str:
