@@ -148,3 +148,32 @@ def test_view_without_viser_says_how_to_install(monkeypatch, capsys):
     assert view.main(["--scene", "synthetic"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'pip install -e ".[viewer]"' in err[0]
+
+
+def test_psnr_curve_has_an_iteration_axis_not_a_time_axis(c2ws):
+    """uPlot reads x as seconds since 1970 unless its x scale says time: false."""
+    pytest.importorskip("viser")
+    from types import SimpleNamespace
+    from numpynerf.view.server import Viewer
+
+    calls = {}
+
+    class Gui:                                     # records each add_*; handles take callbacks
+        def __getattr__(self, name):
+            def add(*args, **kwargs):
+                calls[name] = (args, kwargs)
+                return SimpleNamespace(value=0, on_update=lambda f: f, on_click=lambda f: f)
+            return add
+
+    viewer = Viewer.__new__(Viewer)                # no server: only the panel is built
+    viewer.server = SimpleNamespace(gui=Gui())
+    viewer.run = SimpleNamespace(cfg=NeRFConfig.preset("voxels"), scene={"c2ws_train": c2ws},
+                                 curve=[{"iter": 500, "val_psnr": 18.0},
+                                        {"iter": 1000, "val_psnr": 21.5}])
+    viewer.add_panel()
+    (data, series), options = calls["add_uplot"]
+    np.testing.assert_array_equal(data[0], [500, 1000])
+    np.testing.assert_array_equal(data[1], [18.0, 21.5])
+    assert len(series) == len(data) == 2
+    assert options["scales"]["x"]["time"] is False
+    assert options["axes"][0]["label"] == "iteration" and len(options["axes"]) == 2

@@ -77,8 +77,11 @@ class Viewer:
         self.show_grid = gui.add_checkbox("occupancy grid", False)
         self.make_surface = gui.add_button("surface points (export)")
         self.timing = gui.add_markdown("render: waiting for a browser")
-        self.curve = gui.add_uplot(*self.curve_data(), title="validation PSNR (dB)",
-                                   aspect=1.6) if self.run.curve is not None else None
+        self.curve = None
+        if self.run.curve is not None:       # x: iterations (uPlot's default x is a time in s)
+            self.curve = gui.add_uplot(*self.curve_data(), title="validation PSNR (dB)",
+                                       aspect=1.6, scales={"x": {"time": False}},
+                                       axes=({"label": "iteration"}, {}))
         for control in (self.mode, self.background):
             control.on_update(lambda _: self.ask(restart=True))
         self.camera.on_update(lambda _: self.ask(camera=min(int(self.camera.value), n - 1), rays=True))
