@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from numpynerf.data.scenes import PRIMITIVES, scene_density_color, training_scene
-from numpynerf.fields.interp import box_max, resample_box, total_variation, trilinear_forward
+from numpynerf.fields.interp import trilinear_forward
+from numpynerf.fields.lattice import box_max, resample_box
+from numpynerf.fields.total_variation import total_variation
 from numpynerf.fields.voxels import VoxelField
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.render.occupancy import OccupancyGrid
@@ -171,10 +173,10 @@ def test_the_finest_spacing_follows_the_pixel_footprint():
     scene = training_scene(n_train=4, n_val=1, n_test=0, H=16, W=16, n_samples=8)
     assert pixel_footprint(scene) == pytest.approx(4.03 / scene["focal"], rel=1e-3)
     schedule = "33:0,65:800,129:2000"
-    assert image_schedule(schedule, 1.5, 4.03 / 138.9) == schedule                # lego 100 px
-    assert image_schedule(schedule, 1.5, 4.03 / 277.8) == schedule                # 200 px: capped
+    assert image_schedule(schedule, 1.5, 4.03 / 138.9, max_R=129) == schedule                # lego 100 px
+    assert image_schedule(schedule, 1.5, 4.03 / 277.8, max_R=129) == schedule                # 200 px: capped
     assert image_schedule(schedule, 1.5, 4.03 / 277.8, max_R=257) == "33:0,65:800,257:2000"
-    assert image_schedule(schedule, 1.5, 0.05) == "33:0,65:2000"
+    assert image_schedule(schedule, 1.5, 0.05, max_R=129) == "33:0,65:2000"
     assert image_schedule(schedule, 1.5, 4.03 / 555.6, max_R=257) == "33:0,65:800,257:2000"
     assert image_schedule(schedule, 1.5, 4.03 / 555.6, max_R=513) == "33:0,65:800,513:2000"
 

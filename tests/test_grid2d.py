@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from numpynerf.data.scenes import synthetic_image
-from numpynerf.fields.grid2d import (GridField2D, bilinear_corners, count_params,
-                                     level_resolutions, resolutions_for_budget)
-from numpynerf.fields.interp import gather
+from numpynerf.fields.grid2d import (GridField2D, count_params, level_resolutions,
+                                     resolutions_for_budget)
+from numpynerf.fields.interp import bilinear_corners, gather
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.train.fit2d import FIT_PRESETS, FitConfig, batch_gradient, fit_image, make_field
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from numpynerf.data.scenes import training_scene
-from numpynerf.fields import registry
+from numpynerf.train import kinds as registry
 from numpynerf.fields.hashgrid import (HashGridField, encode, encode_backward, hash_corners,
                                        level_corners, level_resolutions)
 from numpynerf.fields.interp import TouchedRows

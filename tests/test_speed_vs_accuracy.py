@@ -13,7 +13,7 @@ from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
 from numpynerf.data.scenes import training_scene
 from numpynerf.eval import figures
-from numpynerf.fields.voxels import voxel_stages
+from numpynerf.train.kinds.voxels import voxel_stages
 from numpynerf.train.runs import fit_to_scene
 
 

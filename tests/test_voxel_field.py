@@ -4,8 +4,9 @@ touched-row bookkeeping, chunks, extremes, TV through regularize, upsampling and
 import numpy as np
 import pytest
 
-from numpynerf.fields.interp import total_variation
-from numpynerf.fields.voxels import VoxelField, density_shift
+from numpynerf.fields.lattice import density_shift
+from numpynerf.fields.total_variation import total_variation
+from numpynerf.fields.voxels import VoxelField
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.render.occupancy import OccupancyGrid
 

@@ -9,7 +9,7 @@ import pytest
 
 from numpynerf.__main__ import main as numpynerf_main
 from numpynerf.data.scenes import training_scene
-from numpynerf.fields.voxels import voxel_stages
+from numpynerf.train.kinds.voxels import voxel_stages
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.runs import load_field_checkpoint, resume_config
 from numpynerf.train.trainer import Trainer

@@ -9,9 +9,10 @@ import itertools
 import numpy as np
 import pytest
 
-from numpynerf.fields.interp import (as_rows, box_max, gather, grid_resolution, nested, resample,
-                                     scatter_add, total_variation, touched_rows,
+from numpynerf.fields.interp import (as_rows, gather, grid_resolution, scatter_add, touched_rows,
                                      trilinear_backward, trilinear_corners, trilinear_forward)
+from numpynerf.fields.lattice import box_max, nested, resample
+from numpynerf.fields.total_variation import total_variation
 from numpynerf.nn.gradcheck import check_backward, check_params
 
 LO, HI = -1.5, 1.5

@@ -25,7 +25,7 @@ import numpy as np
 from numpynerf.cli import flags
 from numpynerf.data import lookup
 from numpynerf.eval import figures, probe
-from numpynerf.fields import registry
+from numpynerf.train import kinds as registry
 from numpynerf.files import DiskFault, check_space
 from numpynerf.train import report, resources
 from numpynerf.train.checkpoint import CheckpointError, peek_meta, prev_path

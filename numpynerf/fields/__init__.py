@@ -1,6 +1,7 @@
-"""What the renderer queries: the field interface (base), the PE-MLP NeRF (mlp), the 2D
-fields (field2d, grid2d), the voxel grids (voxels, with interp for trilinear lookups and
-colour heads), and the registry that says, per field kind, how it is built and trained.
+"""What the renderer queries, as maths: the field interface (base), the 2D fields of Part 1
+(field2d, grid2d), the NeRF MLP (mlp), the grid fields (voxels, tensorf, hashgrid) with what
+they share (interp, lattice, total_variation, color_heads), and the environment map.
 
-Imports numpynerf.nn only.
+Imports numpynerf.nn only; no field module imports another field's.  How each kind is
+configured and trained: numpynerf.train.kinds.
 """

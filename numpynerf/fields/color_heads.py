@@ -1,19 +1,22 @@
-"""Colour from interpolated grid features: three heads, from no network to a tiny MLP.
+"""Colour heads: a feature and the view direction -> colour (the NeRF MLP's view branch too).
 
-A voxel field (numpynerf.fields.voxels) interpolates C feature channels f(x) at each sample
-(numpynerf.fields.interp); a head turns them, with the view direction d, into a colour in [0, 1]^3.
-Every head is a forward/backward pair over a batch of P samples:
+Every field ends in a colour head: a feature vector f(x) at each sample -- the NeRF MLP's
+trunk feature (numpynerf.fields.mlp), or C channels interpolated from a grid (voxels,
+TensoRF, hash grid) -- turned, with the view direction d, into a colour in [0, 1]^3.  Every
+head is a forward/backward pair over a batch of P samples:
 
     rgb, cache = head.forward(f (P, C), dirs (P, 3))       head.backward(drgb (P, 3), cache) -> df
 
-`backward` returns dL/df (to be scattered into the grid) and adds the head's own parameter
-gradients, if it has any, into `head.grads`.  s(z) = 1 / (1 + exp(-z)), s' = s (1 - s).
+`backward` returns dL/df (to the trunk, or to be scattered into the grid) and adds the head's
+own parameter gradients, if it has any, into `head.grads`.  s(z) = 1 / (1 + exp(-z)),
+s' = s (1 - s).
 
-  RGBHead  (view-independent):  C = 3,    c = s(f)                      dL/df = drgb s (1 - s)
+  MLPHead  (NeRF, DVGO):        c = s(W2 ReLU([f, gamma(d)] W1 + b1) + b2), gamma = NeRF Eq. 4;
+           the layers' own backward (numpynerf.nn.layers) gives dL/df and dW1, db1, dW2, db2.
+           The NeRF MLP's view-direction branch (NeRF Fig. 7), and DVGO's colour network.
   SHHead   (Plenoxels):         C = 3 K,  c_ch = s(sum_k f_{ch,k} Y_k(d)),  K = (degree + 1)^2
            dL/df_{ch,k} = z_ch Y_k(d),   z_ch = drgb_ch s_ch (1 - s_ch)
-  MLPHead  (DVGO):              c = s(W2 ReLU([f, gamma(d)] W1 + b1) + b2), gamma = NeRF Eq. 4;
-           the layers' own backward (numpynerf.nn.layers) gives dL/df and dW1, db1, dW2, db2.
+  RGBHead  (view-independent):  C = 3,    c = s(f)                      dL/df = drgb s (1 - s)
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The 2D field as a multiresolution grid: the image stored in arrays, read back bilinearly.
 
-The 2D form of interp.py (the same idea as the voxel field of the NeRF, one dimension less):
+The 2D form of the voxel field of the NeRF (numpynerf.fields.voxels), one dimension less:
 instead of an MLP of gamma(x), the field keeps values at the vertices of a few regular grids
 over [0, 1]^2 ("levels"), R_l vertices per side, the resolutions growing geometrically
 (instant-NGP's pyramid, dense: no hashing).  Vertex (i, j) of level l sits at (i, j) / (R_l - 1)
@@ -8,9 +8,9 @@ and holds C features; it is row j R_l + i of that level's (R_l^2, C) block, x fa
 image (R_l, R_l, C) indexed [y, x].  All levels are one (sum_l R_l^2, C) array "grid", level l
 from row offset_l = sum_{m<l} R_m^2 on.
 
-Bilinear interpolation (per level; x = (x, y) in [0, 1]^2).  The grid coordinate
-u = x (R - 1), clamped to [0, R - 1], splits into the cell corner i0 = min(floor(u), R - 2)
-and the fraction f = u - i0 in [0, 1]^2.  The 4 corners v(a, b) = i0 + (a, b), a, b in {0, 1}
+Bilinear interpolation (per level, interp.bilinear_corners; x = (x, y) in [0, 1]^2).  The
+grid coordinate u = x (R - 1), clamped to [0, R - 1], splits into the cell corner
+i0 = min(floor(u), R - 2) and the fraction f = u - i0 in [0, 1]^2.  The 4 corners v(a, b) = i0 + (a, b), a, b in {0, 1}
 (a along x, b along y, corner k = 2 b + a) get the weights
     w_ab = (a ? f_x : 1 - f_x) (b ? f_y : 1 - f_y),        sum_ab w_ab = 1,
 and the level's feature is  g_l(x) = sum_ab w_ab grid_l[v(a, b)]  (exact for functions
@@ -18,7 +18,7 @@ linear in each coordinate).
 
 The field.  Without a network (head_width = 0), C = 3 and the levels are summed into RGB
 logits:  rgb(x) = sigmoid(sum_l g_l(x)).  With a tiny MLP head, the levels' features are
-concatenated (instant-NGP): rgb(x) = MLP([g_0(x), ..., g_{n-1}(x)]), the MLP of models.Field2D
+concatenated (instant-NGP): rgb(x) = MLP([g_0(x), ..., g_{n-1}(x)]), the MLP of field2d.Field2D
 (hidden [Linear + ReLU] layers, Linear 3, sigmoid), fed with features instead of gamma(x).
 
 Backward.  g_l is linear in the grid: dg_l(x_p)/dgrid_l[v] = w_{p,v} (0 unless v is one of x_p's
@@ -26,7 +26,7 @@ Backward.  g_l is linear in the grid: dg_l(x_p)/dgrid_l[v] = w_{p,v} (0 unless v
 level when they are summed, the head's input gradient dL/d[g_0, ...] split by level when
 concatenated --
     dL/dgrid_l[v] = sum_p sum_{k: idx_kp = v} w_kp dfeat_p
-a scatter-add of each point's 4 weighted rows, one np.bincount per channel (voxels.sum_rows
+a scatter-add of each point's 4 weighted rows, one np.bincount per channel (interp.sum_rows
 with every row of the level in the output: a 2D grid is small, and a batch touches most of
 it).  The coordinates are data: no dL/dx.
 """
@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from numpynerf.fields.base import Field
-from numpynerf.fields.interp import gather, sum_rows
+from numpynerf.fields.interp import bilinear_corners, gather, sum_rows
 from numpynerf.nn.layers import Sigmoid, mlp, sigmoid_backward, sigmoid_forward
 
 
@@ -50,33 +50,6 @@ def level_resolutions(levels: int, coarsest: int, finest: int) -> list:
                          f"side, got levels {levels}, coarsest {coarsest}, finest {finest}")
     b = (finest / coarsest) ** (1 / (levels - 1))
     return [int(round(coarsest * b ** l)) for l in range(levels)]
-
-
-def bilinear_corners(coords: np.ndarray, R: int):
-    """The 4 corner vertices of each point's cell on an R x R grid over [0, 1]^2, and weights.
-
-    Points outside [0, 1]^2 are clamped onto the square (as voxels.trilinear_corners does).
-    Corner-major layout (4, P), corner k = 2 b + a (a: +x, b: +y).
-
-    Args:
-        coords: (P, 2) (x, y), float32 or float64.   R: vertices per side (>= 2).
-    Returns:
-        idx: (4, P) int64 rows j R + i of the level's block.
-        w: (4, P) weights (coords' dtype), each column summing to 1.
-    """
-    dtype = coords.dtype if coords.dtype in (np.float32, np.float64) else np.dtype(np.float64)
-    u = np.array(coords.T, dtype=dtype)                              # (2, P), a copy
-    u *= dtype.type(R - 1)
-    np.clip(u, 0, R - 1, out=u)                                      # grid coordinates
-    i0 = np.minimum(u.astype(np.int64), R - 2)                       # floor (u >= 0), (2, P)
-    f = np.subtract(u, i0, out=u)                                    # (2, P) in [0, 1]
-    g = 1 - f
-    base = i0[1] * R + i0[0]                                         # (P,) row of corner 0
-    idx = base + np.array([0, 1, R, R + 1])[:, None]                 # (4, P)
-    w = np.empty((4, len(base)), dtype)
-    for k in range(4):                                               # 4 corners, not points
-        np.multiply(f[0] if k % 2 else g[0], f[1] if k // 2 else g[1], out=w[k])
-    return idx, w
 
 
 def count_params(resolutions, channels: int = 3, head_width: int = 0,
@@ -120,7 +93,7 @@ class GridField2D(Field):
         head_layers: hidden [Linear + ReLU] layers of the head (>= 1 with a head).
         init_scale: the grid starts at U(-init_scale, init_scale) (instant-NGP: 1e-4).
     Parameters: 'grid' (sum_l R_l^2, C), and the head's '0.W', '0.b', ... (layers.mlp).
-    The 2D field interface (models.Field2D): rgb, cache = forward(coords); backward(drgb, cache).
+    The 2D field interface (field2d.Field2D): rgb, cache = forward(coords); backward(drgb, cache).
     """
 
     def __init__(self, resolutions=(64, 128, 256), channels=3, head_width=0, head_layers=1,

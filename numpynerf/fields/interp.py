@@ -1,29 +1,32 @@
-"""Voxel grids: trilinear interpolation, its scatter-add backward, resampling, total variation.
+"""Interpolation on vertex lattices: a point's corners and weights, the lookup, its backward.
 
-The next chapter after render/volrend.py: instead of an MLP, the scene lives in arrays of values at the
-vertices of a regular grid over the scene box [lo, hi]^3 (DVGO, Plenoxels).  R vertices per
-side, spacing h = (hi - lo) / (R - 1); vertex v = (i, j, k) sits at lo + h (i, j, k) and has
-the flat index  v = (i R + j) R + k  (x slowest, like occupancy.OccupancyGrid).  A grid holds
-C channels per vertex: an (R, R, R, C) array, or the same memory as (R^3, C).
+What every grid field shares (the voxel grid, TensoRF's lines and planes, the hash grid, the
+2D image grid): values stored at the vertices of a regular lattice over a box, read back by
+linear interpolation between the vertices around a point.  One dimension at a time: R
+vertices over [lo, hi], spacing h = (hi - lo) / (R - 1), a point's grid coordinate
+u = (x - lo) / h clamped to [0, R - 1], its cell corner i0 = min(floor(u), R - 2) and the
+fraction f = u - i0 in [0, 1].  In D dimensions a point has 2^D corners, each weighted by the
+product of (1 - f_a) or f_a over the axes a; the weights sum to 1:
 
-A box need not be a cube: lo, hi may be (3,) (the box [lo_x, hi_x] x [lo_y, hi_y] x [lo_z, hi_z])
-and R a vertex count per axis (Rx, Ry, Rz), spacing h_a = (hi_a - lo_a) / (R_a - 1), flat index
-v = (i Ry + j) Rz + k, an (Rx, Ry, Rz, C) array.  Every function below takes either form; a
-scalar box and one R give the cube's numbers bit for bit (the per-axis constants are the same).
+    linear_corners      1D, 2 corners (TensoRF's lines)            w = (1 - f, f)
+    bilinear_corners    2D, 4 corners (TensoRF's planes, grid2d)   w_ab = (a ? f_x : 1 - f_x) (b ? ...)
+    trilinear_corners   3D, 8 corners (the voxel and hash grids)   w_abc, the product of three
 
-Trilinear interpolation.  For a point x, its grid coordinate u = (x - lo) / h is clamped to
-[0, R - 1] (so points outside the box read the nearest point on the box: see
-`trilinear_corners`), split into the cell corner i0 = min(floor(u), R - 2) and the fraction
-f = u - i0 in [0, 1] per axis.  The 8 corners v(a, b, c) = i0 + (a, b, c), a, b, c in {0, 1},
-get the weights
-    w_abc = (a ? f_x : 1 - f_x) (b ? f_y : 1 - f_y) (c ? f_z : 1 - f_z),      sum_abc w_abc = 1,
-and the value is  g(x) = sum_abc w_abc grid[v(a, b, c)]  -- a product of three 1-D linear
-interpolations, exact for any function linear in x (and in each coordinate separately).
+and the value is g(x) = sum_k w_k grid[v_k]: exact for any function linear in each
+coordinate.  Corner-major layout, (K, P) for K corners of P points: each corner's indices and
+weights are contiguous, so every line is a 1-D pass over P numbers (~3x faster than (P, K)
+rows, whose inner loops run over 2 to 8 entries).
+
+The 3D lattice.  Vertex v = (i, j, k) sits at lo + h (i, j, k) and has the flat index
+v = (i Ry + j) Rz + k (x slowest, like occupancy.OccupancyGrid); a grid of C channels is an
+(Rx, Ry, Rz, C) array, the same memory as (V, C) rows.  lo, hi may be scalars (a cube, R one
+count) or (3,) per axis with R = (Rx, Ry, Rz); a scalar box and one R give the cube's numbers
+bit for bit (the per-axis constants are the same).
 
 Backward.  g(x_p) is linear in the grid, dg(x_p)/dgrid[v] = w_{p,v} (0 unless v is one of
-x_p's 8 corners), so for a loss L with upstream gradient dvals_p = dL/dg(x_p):
+x_p's corners), so for a loss L with upstream gradient dvals_p = dL/dg(x_p):
     dL/dgrid[v] = sum_p w_{p,v} dvals_p
-a scatter-add of the 8 weighted rows of each sample into the grid.  The points are data: no
+a scatter-add of the K weighted rows of each sample into the grid.  The points are data: no
 gradient w.r.t. x is computed.  `scatter_add` sums over the touched rows only (a bincount per
 channel whose output is U rows long, not R^3) and returns those rows, which a sparse optimiser
 (optim.SparseAdam) needs.  benchmarks/bench_scatter.py compares it with np.add.at, a dense
@@ -32,6 +35,9 @@ fastest at C = 1 and 12 (e.g. 57 vs 77 ms, R = 128, P = 50k, C = 12), but on the
 real training steps (lego at 100 px, 1 + 12 channels, timed interleaved on the same inputs)
 this one was 1.5-1.7x faster (R = 32, P = 96k: 39 vs 62 ms; R = 64, P = 44k: 18 vs 31 ms):
 surface samples share vertices, which the random rays do not.  So the module keeps it.
+
+Resampling a lattice, its stages and nesting: numpynerf.fields.lattice; total variation:
+numpynerf.fields.total_variation.
 """
 from __future__ import annotations
 
@@ -42,7 +48,7 @@ def grid_resolution(n_rows: int) -> int:
     """R for a flat grid of R^3 rows (ValueError when n_rows is not a cube)."""
     R = int(round(n_rows ** (1 / 3)))
     if R ** 3 != n_rows or R < 2:
-        raise ValueError(f"voxels: a flat grid needs R^3 rows with R >= 2, got {n_rows}")
+        raise ValueError(f"interp: a flat grid needs R^3 rows with R >= 2, got {n_rows}")
     return R
 
 
@@ -53,7 +59,7 @@ def as_rows(grid: np.ndarray) -> np.ndarray:
     if grid.ndim in (1, 2):
         grid_resolution(grid.shape[0])
         return grid.reshape(grid.shape[0], -1)
-    raise ValueError(f"voxels: a grid is (R, R, R), (R, R, R, C), (R^3,) or (R^3, C), "
+    raise ValueError(f"interp: a grid is (R, R, R), (R, R, R, C), (R^3,) or (R^3, C), "
                      f"got {grid.shape}")
 
 
@@ -62,16 +68,56 @@ def axis_counts(R) -> np.ndarray:
     return np.array(np.broadcast_to(np.asarray(R, np.int64), (3,)))
 
 
+def linear_corners(t: np.ndarray, R: int):
+    """The 2 vertices of each point's segment on R vertices over [0, 1], and their weights.
+
+    Args:
+        t: (P,) float32 or float64 coordinates in [0, 1] (the caller clamps them).
+        R: vertices (>= 2).
+    Returns:
+        idx: (2, P) int64 vertices i0, i0 + 1 (i0 = min(floor(t (R - 1)), R - 2)).
+        w: (2, P) weights 1 - f, f with f = t (R - 1) - i0.
+    """
+    u = t * t.dtype.type(R - 1)                                      # (P,) grid coordinate
+    i0 = np.minimum(u.astype(np.int64), R - 2)
+    f = u - i0
+    return np.stack([i0, i0 + 1]), np.stack([1 - f, f])
+
+
+def bilinear_corners(coords: np.ndarray, R: int):
+    """The 4 corner vertices of each point's cell on an R x R grid over [0, 1]^2, and weights.
+
+    Points outside [0, 1]^2 are clamped onto the square (as trilinear_corners does).
+    Corner-major layout (4, P), corner k = 2 b + a (a: +x, b: +y).
+
+    Args:
+        coords: (P, 2) (x, y), float32 or float64.   R: vertices per side (>= 2).
+    Returns:
+        idx: (4, P) int64 rows j R + i of the (R^2, C) block (x fastest, like an image).
+        w: (4, P) weights (coords' dtype), each column summing to 1.
+    """
+    dtype = coords.dtype if coords.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+    u = np.array(coords.T, dtype=dtype)                              # (2, P), a copy
+    u *= dtype.type(R - 1)
+    np.clip(u, 0, R - 1, out=u)                                      # grid coordinates
+    i0 = np.minimum(u.astype(np.int64), R - 2)                       # floor (u >= 0), (2, P)
+    f = np.subtract(u, i0, out=u)                                    # (2, P) in [0, 1]
+    g = 1 - f
+    base = i0[1] * R + i0[0]                                         # (P,) row of corner 0
+    idx = base + np.array([0, 1, R, R + 1])[:, None]                 # (4, P)
+    w = np.empty((4, len(base)), dtype)
+    for k in range(4):                                               # 4 corners, not points
+        np.multiply(f[0] if k % 2 else g[0], f[1] if k // 2 else g[1], out=w[k])
+    return idx, w
+
+
 def trilinear_corners(pts: np.ndarray, R, lo, hi):
     """The 8 corner vertices of each point's cell and their trilinear weights.
 
     Points outside the box are clamped onto it (u clipped to [0, R - 1]): they read the
     value at the nearest point of the box, with weights that still sum to 1.  Renderers clip
     rays to the box, so only rounding puts a sample outside; clamping keeps those finite and
-    continuous instead of dropping them.
-    Corner-major layout, (8, P): each corner's indices and weights are contiguous, so every
-    line below is a 1-D pass over P numbers (~3x faster than building (P, 8) rows, whose
-    inner loops run over 2 or 8 entries).
+    continuous instead of dropping them.  Corner-major layout, (8, P) (module docstring).
 
     Args:
         pts: (P, 3) float32 or float64 points.   R: vertices per side (>= 2), or (Rx, Ry, Rz).
@@ -104,7 +150,7 @@ def trilinear_corners(pts: np.ndarray, R, lo, hi):
 def gather(rows: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
     """g_p = sum_k w_kp rows[idx_kp].  rows (n, C), idx, w (K, P) -> (P, C).
 
-    K corners per point: 8 for trilinear_corners on R^3 rows, 4 for grid2d's bilinear ones.
+    K corners per point: 2 (linear_corners), 4 (bilinear_corners) or 8 (trilinear_corners).
 
     One np.take of P rows per corner, weighted and summed: measured faster than fancy
     indexing rows[idx] or one (8, P, C) take, which leaves a large temporary behind.
@@ -131,7 +177,7 @@ def touched_rows(idx: np.ndarray, n_rows: int, mask: np.ndarray | None = None,
     cost page faults (16 MB for `number` at R = 128).
 
     Args:
-        idx: (8, P) (any shape) vertex indices < n_rows.
+        idx: (K, P) (any shape) vertex indices < n_rows.
     Returns:
         rows: (U,) int64.   compact: (idx.size,) int64 in [0, U), in idx.ravel() order.
     """
@@ -187,14 +233,16 @@ class TouchedRows:
 
 
 def sum_rows(dvals: np.ndarray, compact: np.ndarray, w: np.ndarray, n_touched: int):
-    """sums[u] = sum_{k, p: compact_kp = u} w_kp dvals_p, one np.bincount per channel.
+    """sums[u] = sum_{k, p: compact_kp = u} w_kp dvals_p, one np.bincount per channel: the
+    scatter-add of K weighted rows per point (K = 2, 4 or 8 corners).
 
     Channel-major: each channel's dvals column is made contiguous (float64, bincount's own
     weight type, so bincount converts nothing) before it is multiplied by w: ~2x faster than
     reading strided columns.  Output length n_touched, not R^3.
 
     Args:
-        dvals: (P, C) or (P,).   compact: (8 P,) from touched_rows.   w: (8, P).
+        dvals: (P, C) or (P,).   compact: (K P,) row numbers in [0, n_touched) (touched_rows,
+            or the corners' own indices when every row is in the output).   w: (K, P).
     Returns:
         sums: (U, C) dvals' dtype.
     """
@@ -203,7 +251,7 @@ def sum_rows(dvals: np.ndarray, compact: np.ndarray, w: np.ndarray, n_touched: i
     w64 = w.astype(np.float64)
     sums = np.empty((dvals.shape[1], n_touched))                     # (C, U)
     for c, column in enumerate(columns):
-        contrib = np.multiply(w64, column)                           # (8, P)
+        contrib = np.multiply(w64, column)                           # (K, P)
         sums[c] = np.bincount(compact, contrib.ravel(), minlength=n_touched)
     return sums.T.astype(dvals.dtype)                                # (U, C)
 
@@ -254,181 +302,3 @@ def trilinear_backward(dvals: np.ndarray, cache) -> np.ndarray:
     dgrid = np.zeros((n_rows, sums.shape[1]), dvals.dtype)
     dgrid[rows] = sums
     return dgrid.reshape(shape)
-
-
-# ---------------------------------------------------------------- resampling (coarse to fine)
-def _resample_axis(grid: np.ndarray, axis: int, u: np.ndarray) -> np.ndarray:
-    """Linear interpolation along one axis at the old grid coordinates u (n,) in [0, R - 1]."""
-    R = grid.shape[axis]
-    i0 = np.minimum(u.astype(np.int64), R - 2)
-    f = (u - i0).astype(grid.dtype)
-    shape = [1] * grid.ndim
-    shape[axis] = len(u)                                             # f broadcast along axis
-    f = f.reshape(shape)
-    return np.take(grid, i0, axis=axis) * (1 - f) + np.take(grid, i0 + 1, axis=axis) * f
-
-
-def resample(grid: np.ndarray, new_R, axes=(0, 1, 2)) -> np.ndarray:
-    """The grid's trilinear interpolant sampled at the vertices of an new_R^3 grid.
-
-    Trilinear interpolation is a tensor product of 1-D linear interpolations, so resampling is
-    three 1-D passes, x then y then z: the same numbers as trilinear_forward at every new
-    vertex, without an (new_R^3, 8) index array.  Exact for functions linear in x, and for
-    every grid when nested(R, new_R): the new lattice contains the old one, and the resampled
-    grid's interpolant is the old interpolant (see `nested`).
-
-    With other `axes`, the same 1-D passes along those axes only: axes=(1,) resamples the
-    lines (3, R, C) of a TensoRF field (numpynerf.fields.tensorf) linearly, axes=(1, 2) its
-    planes (3, R, R, C) bilinearly.
-
-    Args:
-        grid: (R, R, R) or (R, R, R, C) (or (Rx, Ry, Rz[, C])).
-        new_R: vertices per side of the result (>= 2), or one count per axis in `axes`.
-        axes: the axes resampled (each keeps its extent).
-    Returns:
-        (new_R, new_R, new_R[, C]), grid's dtype (new_R along `axes`).
-    """
-    counts = np.broadcast_to(np.asarray(new_R, np.int64), (len(axes),))
-    if counts.min() < 2:
-        raise ValueError(f"voxels.resample: need new_R >= 2, got {new_R}")
-    for axis, n in zip(axes, counts):
-        R = grid.shape[axis]
-        grid = _resample_axis(grid, axis, np.arange(n) * ((R - 1) / (n - 1)))  # old coordinate
-    return grid
-
-
-def resample_box(grid: np.ndarray, lo, hi, new_lo, new_hi, new_R) -> np.ndarray:
-    """The interpolant of a grid over [lo, hi] sampled at the vertices of a grid over a box
-    [new_lo, new_hi] inside it, new_R = (Rx', Ry', Rz') vertices.
-
-    New vertex i along axis a sits at x = new_lo_a + i (new_hi_a - new_lo_a) / (R'_a - 1), old
-    grid coordinate u = (x - lo_a) (R_a - 1) / (hi_a - lo_a) (clipped to the old box); the
-    same three 1-D passes as `resample`.  Exact (to rounding) when the new lattice contains
-    the old vertices inside the new box: new_lo, new_hi on old vertices and the old spacing a
-    multiple of the new one (a fitted box, numpynerf.train.boxfit).
-
-    Args:
-        grid: (Rx, Ry, Rz[, C]).   lo, hi, new_lo, new_hi: scalars or (3,).   new_R: (3,) ints.
-    Returns:
-        (Rx', Ry', Rz'[, C]), grid's dtype.
-    """
-    lo, hi, new_lo, new_hi = (np.broadcast_to(np.asarray(b, np.float64), (3,))
-                              for b in (lo, hi, new_lo, new_hi))
-    counts = axis_counts(new_R)
-    if counts.min() < 2:
-        raise ValueError(f"voxels.resample_box: need new_R >= 2, got {new_R}")
-    for a in range(3):
-        R = grid.shape[a]
-        x = new_lo[a] + np.arange(counts[a]) * ((new_hi[a] - new_lo[a]) / (counts[a] - 1))
-        u = np.clip((x - lo[a]) * ((R - 1) / (hi[a] - lo[a])), 0, R - 1)    # (R'_a,)
-        grid = _resample_axis(grid, a, u)
-    return grid
-
-
-def nested(R0: int, R1: int) -> bool:
-    """True when the R1-vertex lattice contains the R0-vertex one (over the same box).
-
-    R vertices span [lo, hi] with spacing h = (hi - lo) / (R - 1), so vertex i of R0 sits at
-    grid coordinate u = i (R1 - 1) / (R0 - 1) of R1: on a vertex for every i exactly when
-    (R1 - 1) is a multiple of (R0 - 1), e.g. 33 -> 65 -> 129 (R1 = 2 (R0 - 1) + 1).  Then
-    every fine voxel lies inside one coarse voxel, where the coarse interpolant is trilinear,
-    so resample(grid, R1) describes the same function: trilinear interpolation on the fine
-    grid gives the coarse values everywhere (to rounding).  Otherwise some fine voxels
-    straddle a coarse vertex, where the coarse interpolant has a kink, and resampling changes
-    the function: a sphere of density 1 in 0 sampled at 32 vertices and resampled to 64 moves
-    by ~0.2-0.3 at points and at its own old vertices (tests/test_voxels.py).
-
-    Args:
-        R0, R1: vertices per side, >= 2 (R1 >= R0 to be nested, R1 = R0 included).
-    """
-    R0, R1 = int(R0), int(R1)
-    if R0 < 2 or R1 < 2:
-        raise ValueError(f"voxels.nested: need R0, R1 >= 2, got {R0}, {R1}")
-    return (R1 - 1) % (R0 - 1) == 0
-
-
-# ---------------------------------------------------------------- total variation
-def total_variation(rows: np.ndarray, R, grad: np.ndarray | None = None,
-                    weight: float = 1.0, vertices: np.ndarray | None = None) -> float:
-    """Total variation of a vertex grid (Plenoxels' squared form), and its gradient.
-
-        R_TV = 1/(V C) sum_v sum_{a in x,y,z} sum_c (g[v + e_a, c] - g[v, c])^2
-    over the V vertices v that have a neighbour v + e_a (no term past the last face); a mean
-    over vertices and channels, so its weight does not depend on R or C.  With D_a(v) the
-    forward difference g[v + e_a] - g[v], each term appears in the derivative of two vertices:
-        dR_TV/dg[v] = 2/(V C) sum_a (D_a(v - e_a) - D_a(v))           (missing terms are 0).
-    With `vertices` the sum runs over those v only (e.g. the rows a step touched: the
-    regulariser then costs what the step costs, like Plenoxels' sparse TV); the gradient
-    reaches v and its +x, +y, +z neighbours.
-
-    Args:
-        rows: (V, C) grid values, V = R^3 (or Rx Ry Rz).
-        R: vertices per side, or (Rx, Ry, Rz).
-        grad: optional (V, C) array that weight * dR_TV/dg is *added* into.
-        weight: the regulariser's weight.
-        vertices: optional (S,) distinct flat vertex indices; None = every vertex.
-    Returns:
-        weight * R_TV (float).
-    """
-    scale = 1.0 / rows.size
-    n = tuple(int(r) for r in axis_counts(R))
-    if vertices is None:
-        return _tv_dense(rows.reshape(n + (-1,)), grad, weight * scale)
-    value = 0.0
-    coord = np.stack(np.unravel_index(vertices, n))                  # (3, S)
-    for a, stride in enumerate((n[1] * n[2], n[2], 1)):
-        v = vertices[coord[a] < n[a] - 1]                            # has a +e_a neighbour
-        d = rows[v + stride] - rows[v]                               # (S_a, C) D_a(v)
-        value += float(np.sum(np.square(d, dtype=np.float64)))
-        if grad is not None:
-            d *= 2 * weight * scale
-            grad[v] -= d                                             # v distinct: no collisions
-            grad[v + stride] += d
-    return weight * scale * value
-
-
-def _tv_dense(grid: np.ndarray, grad, coef: float) -> float:
-    """total_variation over every vertex, with slices instead of index arrays.  grid (Rx,Ry,Rz,C)."""
-    value = 0.0
-    g = None if grad is None else grad.reshape(grid.shape)
-    for a in range(3):
-        d = np.diff(grid, axis=a)                                    # (.., R-1 along a, ..)
-        value += float(np.sum(np.square(d, dtype=np.float64)))
-        if g is not None:
-            d *= 2 * coef
-            lower = [slice(None)] * 4
-            upper = [slice(None)] * 4
-            lower[a], upper[a] = slice(0, -1), slice(1, None)
-            g[tuple(lower)] -= d                                     # dR/dg[v] -= D_a(v)
-            g[tuple(upper)] += d                                     # dR/dg[v + e_a] += D_a(v)
-    return coef * value
-
-
-# ---------------------------------------------------------------- cells from vertices
-def box_max(grid: np.ndarray, n_cells) -> np.ndarray:
-    """Max of the trilinear interpolant over each cell of an n_cells^3 grid on the same box.
-
-    A trilinear interpolant is bounded by its corner values on every voxel (the weights are
-    >= 0 and sum to 1), so its max over a box is at most the max of the vertices of the voxels
-    the box overlaps (exact when the cells are the voxels, n_cells = R - 1).  Cell j along an
-    axis spans grid coordinates [j r, (j + 1) r], r = (R - 1) / n_cells: vertices
-    floor(j r) .. ceil((j + 1) r).  A max over a box is a max over x of a max over y of a max
-    over z, so one axis at a time, each a few shifted np.maximum passes.
-
-    Args:
-        grid: (Rx, Ry, Rz) vertex values (R^3 for a cube).
-        n_cells: cells per side, or one count per axis.
-    Returns:
-        (n_x, n_y, n_z) cells, an upper bound of the interpolant in each cell.
-    """
-    for axis, n in enumerate(axis_counts(n_cells)):
-        R = grid.shape[axis]
-        r = (R - 1) / n
-        j = np.arange(n)
-        first = np.clip(np.floor(j * r + 1e-9).astype(np.int64), 0, R - 1)    # (n,)
-        last = np.clip(np.ceil((j + 1) * r - 1e-9).astype(np.int64), 0, R - 1)
-        out = np.take(grid, first, axis=axis)
-        for k in range(1, int((last - first).max()) + 1):
-            np.maximum(out, np.take(grid, np.minimum(first + k, last), axis=axis), out=out)
-        grid = out
-    return grid

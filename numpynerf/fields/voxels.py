@@ -12,21 +12,21 @@ gives only a linear ramp between corners.)
 
 The start is transparent.  With raw = 0 everywhere, a sample of length delta has opacity
     alpha_init = 1 - exp(-softplus(shift) delta),
-so  shift = log(expm1(-log1p(-alpha_init) / delta))   (DVGO: alpha_init ~ 1e-6 .. 1e-2).
+so  shift = log(expm1(-log1p(-alpha_init) / delta))   (lattice.density_shift).
 `delta` defaults to the voxel size h of the initial grid; the shift stays fixed when the grid
 is upsampled (the resampled raw grid describes the same sigma when the new lattice contains
-the old one, interp.nested: R -> 2 (R - 1) + 1, e.g. 33 -> 65 -> 129).
+the old one, lattice.nested: R -> 2 (R - 1) + 1, e.g. 33 -> 65 -> 129).
 
 Backward.  softplus'(z) = s(z) = 1 / (1 + exp(-z)), so
     dL/draw(x_p) = dL/dsigma_p s(raw(x_p) + shift),     dL/df(x_p) from the head,
-and both go back to their grids through the same 8 trilinear weights (voxels.scatter_add):
+and both go back to their grids through the same 8 trilinear weights (interp.sum_rows):
 one list of touched vertices, one bincount per channel over [draw, df].
 
 A box fitted to the scene.  The grids need not span the cube [-box, box]^3: `upsample(R, lo,
 hi)` moves them onto a smaller box [lo, hi] (snapped outward to the current lattice, inside the
 current box) with (Rx, Ry, Rz) vertices at the spacing of R vertices over the cube,
 h = 2 box / (R - 1), the same on every axis; the resampled grids hold the same function there
-(interp.resample_box, exact when nested).  numpynerf.train.boxfit finds the box.
+(lattice.resample_box, exact when nested).  numpynerf.train.boxfit finds the box.
 
 Sparse bookkeeping.  `touched` lists the vertices that received a gradient since the last
 zero_grad (from backward, and from regularize); zero_grad clears only those rows of the
@@ -34,34 +34,14 @@ grids' gradients, and optim.SparseAdam updates only those rows: a step costs wha
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from numpynerf.fields.base import Field, FieldKind, FieldMemory
+from numpynerf.fields.base import Field
 from numpynerf.fields.color_heads import make_head
-from numpynerf.fields.interp import (TouchedRows, box_max, gather, nested, resample, resample_box,
-                                     sum_rows, total_variation, trilinear_corners)
+from numpynerf.fields.interp import TouchedRows, gather, sum_rows, trilinear_corners
+from numpynerf.fields.lattice import box_max, check_box, density_shift, resample, resample_box
+from numpynerf.fields.total_variation import total_variation
 from numpynerf.nn.layers import sigmoid
-from numpynerf.nn.optim import SparseAdam
-from numpynerf.settings import setting
-
-
-def density_shift(alpha_init: float, delta: float) -> float:
-    """shift with 1 - exp(-softplus(shift) delta) = alpha_init, 0 < alpha_init < 1, delta > 0."""
-    if not 0 < alpha_init < 1 or not delta > 0:
-        raise ValueError(f"density_shift: need 0 < alpha_init < 1 and delta > 0, "
-                         f"got alpha_init={alpha_init}, delta={delta}")
-    return float(np.log(np.expm1(-np.log1p(-alpha_init) / delta)))
-
-
-def check_box(grid, lo, hi=None) -> None:
-    """ValueError unless an occupancy grid covers exactly the field's box [lo, hi] (each a
-    scalar for a cube or (3,)); lo alone is b, the box [-b, b]^3."""
-    lo, hi = (-lo, lo) if hi is None else (lo, hi)
-    if not (np.allclose(grid.lo, lo) and np.allclose(grid.hi, hi)):
-        raise ValueError(f"fill_occupancy: grid box [{grid.lo}, {grid.hi}] is not the "
-                         f"field's box [{lo}, {hi}]")
 
 
 def snap_box(lo, hi, grid_lo, h: float, shape) -> tuple:
@@ -191,8 +171,8 @@ class VoxelField(Field):
     def regularize(self, weight: float = 1.0) -> float:
         """Add weight * (tv_density TV(density) + tv_color TV(color)) into grads; return it.
 
-        TV is voxels.total_variation, over the touched vertices or all (tv_vertices); the
-        rows it reaches (v and v + e_a) join `touched`.
+        TV is numpynerf.fields.total_variation, over the touched vertices or all
+        (tv_vertices); the rows it reaches (v and v + e_a) join `touched`.
         """
         if not (self.tv_density or self.tv_color):
             return 0.0
@@ -216,7 +196,7 @@ class VoxelField(Field):
         to fine); with lo, hi (3,), onto that box instead (fitted to the scene: snapped
         outward to the current lattice, clipped to the current box).
 
-        The field is unchanged (inside the new box) when interp.nested(R, new_R) (e.g. 33 ->
+        The field is unchanged (inside the new box) when lattice.nested(R, new_R) (e.g. 33 ->
         65); otherwise the resampled grids only approximate it (32 -> 64 blurs every sharp
         surface).  Gradients start at zero.  An optimiser's state for the grids no longer
         fits: call its reset(field.sparse_keys) (optim.SparseAdam), as DVGO restarts its
@@ -275,7 +255,7 @@ class VoxelField(Field):
         the field's box.
 
         softplus is increasing, so the max of sigma = softplus(max raw + shift), and the max of
-        the interpolated raw is bounded by voxels.box_max.  Returns (n_x, n_y, n_z).
+        the interpolated raw is bounded by lattice.box_max.  Returns (n_x, n_y, n_z).
         """
         return np.logaddexp(0, box_max(self.params["density"], n_cells) + np.asarray(self.shift, self.dtype))
 
@@ -301,121 +281,3 @@ class VoxelField(Field):
         point queried, no RNG drawn, nothing left stale).  One call is one refresh:
         fill_occupancy counts it in grid.updates, as OccupancyGrid.update does."""
         self.fill_occupancy(grid)
-
-
-# ------------------------------------------------------------ the field kind "voxels"
-@dataclass(frozen=True)
-class VoxelSettings:
-    """The voxel grids' settings (--field voxels)."""
-    voxel_schedule: str = setting("33:0,65:800,129:2000", "coarse to fine: R:step pairs, the "
-                                  "grids upsampled to R vertices per side at that step (steps, "
-                                  "not seconds: a resumed run repeats them exactly); nested "
-                                  "sizes, R' - 1 a multiple of R - 1, keep the function")
-    voxel_color: str = setting("rgb", "colour model of the voxels", choices=("rgb", "sh", "mlp"))
-    fit_box: str = setting("off", "at the first upsampling, move the grids onto the box of the "
-                           "occupied cells (padded by 2 coarse voxels), the occupancy grid and "
-                           "the rays with them, and set the last stage's spacing from the "
-                           "image's pixel footprint (numpynerf.train.boxfit); the voxels preset "
-                           "turns it on", choices=("on", "off"))
-    voxel_alpha_init: float = setting(1e-4, "opacity of a voxel-long sample at the start",
-                                      "open_unit_float")
-    tv_density: float = setting(0.0, "weight of the density grid's total variation",
-                                "nonnegative_float")
-    tv_color: float = setting(0.0, "weight of the colour grid's total variation",
-                              "nonnegative_float")
-    head_lr: float | None = setting(None, "learning rate of the voxels' colour MLP "
-                                    "(--voxel-color mlp; default: --lr)", "positive_float")
-
-
-def parse_stages(schedule: str, flag: str = "--voxel-schedule") -> list:
-    """A coarse-to-fine schedule "R:step,..." as [(R, step), ...]: R increasing from 2, steps
-    increasing from 0; ValueError naming the flag otherwise."""
-    try:
-        stages = [(int(r), int(a)) for r, a in (p.split(":") for p in schedule.split(","))]
-    except ValueError:
-        stages = []
-    if not stages or stages[0][1] != 0 or stages[0][0] < 2 or any(
-            not (r0 < r1 and a0 < a1) for (r0, a0), (r1, a1) in zip(stages, stages[1:])):
-        raise ValueError(f"{flag} {schedule!r}: expected R:step pairs like "
-                         "33:0,65:800,129:2000 (R >= 2 and steps increasing, from 0)")
-    return stages
-
-
-def check_nested_stages(schedule: str, flag: str = "--voxel-schedule") -> None:
-    """Refuse a schedule whose lattices are not nested (interp.nested: only then is linear
-    upsampling exact, the finer grid holding the same function)."""
-    stages = parse_stages(schedule, flag)
-    for (r0, _), (r1, _) in zip(stages, stages[1:]):
-        if not nested(r0, r1):
-            raise ValueError(f"{flag} {schedule!r}: {r0} -> {r1} vertices "
-                             f"is not nested (upsampling would change the field); use "
-                             f"{r0} -> {2 * (r0 - 1) + 1}, i.e. R' = k (R - 1) + 1")
-
-
-def voxel_stages(s: VoxelSettings) -> list:
-    """s.voxel_schedule as [(R, step), ...] (parse_stages)."""
-    return parse_stages(s.voxel_schedule)
-
-
-def check_nested(s: VoxelSettings) -> None:
-    """check_nested_stages of s.voxel_schedule."""
-    check_nested_stages(s.voxel_schedule)
-
-
-def _stage_samples(field, s: VoxelSettings, n_samples: int) -> int:
-    """A coarse grid needs no finer spacing than its voxels: n * R / R_final (at least 8)."""
-    return max(8, round(n_samples * field.R / voxel_stages(s)[-1][0]))
-
-
-def voxel_memory(s: VoxelSettings) -> FieldMemory:
-    """The bytes of the grids at the last stage of the schedule, V = R^3 vertices of P = 1 + C
-    float32 channels (density and C colour channels; the head's few parameters besides).
-    A box fitted to the scene (fit_box) holds fewer vertices at the same spacing: R^3, the
-    whole cube, is an upper bound for it (the schedule's last R is the image's, set before
-    the estimate is made):
-        params   4 V P
-        training 4 V (7 P + 4) + 11 V: parameters and gradients (2 P), SparseAdam's blocks
-                 [m | v | t] (2 P + 2), the guard's copy of both (3 P + 2); the touched mask,
-                 touched_rows' workspaces (bool, int64) and the guard's changed rows (11 bytes)
-        saved    4 V (3 P + 2): parameters, m, v and the per-row step counts
-    Per point: 8 corner indices (int64) and weights (float32), 8 compacted indices (int64),
-    z and sigma, the interpolated features and their gradients (2 P), rgb: 172 + 8 P bytes.
-    The upsample before the last stage holds less: the previous stage's state (1/8 of the
-    vertices, nested) and the new grids.
-    """
-    head = make_head(s.voxel_color)
-    V, P = voxel_stages(s)[-1][0] ** 3, 1 + head.channels
-    head_bytes = sum(a.nbytes for a in head.params.values())
-    return FieldMemory(params=4 * V * P + head_bytes,
-                       training=4 * V * (7 * P + 4) + 11 * V + 7 * head_bytes,
-                       saved=4 * V * (3 * P + 2) + 3 * head_bytes,
-                       largest=4 * V * max(head.channels, 1), per_point=172 + 8 * P)
-
-
-# The finest stage the image may set for a voxel schedule (FieldKind.image_schedule,
-# train.boxfit).  At 200 px the footprint asks for 257 per side, but in a 10-minute run on 2
-# cores a dense 257^3 grid trains too few steps per vertex and loses to 129 (docs/voxels.md:
-# 28.63 against 29.48 dB); --voxel-schedule asks for more.
-MAX_R = 129
-
-KIND = FieldKind(
-    name="voxels", summary="explicit voxel grids: density and colour stored at the vertices",
-    settings=VoxelSettings,
-    build=lambda s, box, seed: VoxelField(voxel_stages(s)[0][0], box, s.voxel_color,
-                                          alpha_init=s.voxel_alpha_init, tv_density=s.tv_density,
-                                          tv_color=s.tv_color, seed=seed),
-    optimizer=lambda field, lr, s: SparseAdam(field, lr=lr, dense_lr=s.head_lr),
-    arch_keys=("field", "voxel_schedule", "voxel_color", "box", "occupancy"),
-    banner=lambda s: f"voxels {s.voxel_schedule} ({s.voxel_color}"
-                     + (", box fitted to the scene" if s.fit_box == "on" else "") + ")",
-    advice={"dead": "a higher --voxel-alpha-init (a start this transparent gets almost no "
-                    "density gradient) or a higher --lr",
-            "fog": "a lower --voxel-alpha-init or a lower --lr",
-            "stall": "a voxel grid needs its learning rate kept up (--lr {lr:g}, --schedule "
-                     "constant: a decayed rate froze the grid 5 dB short); past that it holds "
-                     "what its resolution holds: try a finer last stage of --voxel-schedule",
-            "diverge": "lower the learning rate (e.g. --lr {lr10:.3g})",
-            "memory": "the last R of --voxel-schedule (memory grows as R^3, e.g. "
-                      "33:0,65:800,129:2000)"},
-    bounded=True, stages=voxel_stages, samples=_stage_samples, validate=check_nested,
-    memory=voxel_memory, image_schedule=("voxel_schedule", MAX_R))

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from numpynerf.fields.voxels import MAX_R, parse_stages
+from numpynerf.fields.lattice import final_resolution, parse_stages
 from numpynerf.render.occupancy import OccupancyGrid, occupied_box
 
 PAD = 2            # coarse voxels of margin on each side of the occupied cells
@@ -51,13 +51,13 @@ def pixel_footprint(scene: dict) -> float:
     return float(np.median(distance)) / focal
 
 
-def image_schedule(schedule: str, box: float, footprint: float, max_R: int = MAX_R) -> str:
+def image_schedule(schedule: str, box: float, footprint: float, max_R: int) -> str:
     """The schedule with its last stage at the coarsest R = (R0 - 1) 2^m + 1 (m >= 0) whose
     spacing 2 box / (R - 1) is at most `footprint`, at the last stage's step, but not above
-    max_R (a dense 513^3 grid with its Adam state would need ~20 GB; the schedule's flag asks
-    for more by hand); the stages between that are not coarser than R are dropped.  A
-    one-stage schedule stays as it is."""
-    stages = parse_stages(schedule)
+    max_R (each kind sets its own, FieldKind.image_schedule: a dense 513^3 voxel grid with its
+    Adam state would need ~20 GB; the schedule's flag asks for more by hand); the stages
+    between that are not coarser than R are dropped.  A one-stage schedule stays as it is."""
+    stages = parse_stages(schedule, "schedule")
     if len(stages) == 1:
         return schedule
     R = stages[0][0]
@@ -85,7 +85,7 @@ def fit_schedule(cfg, scene: dict, given=()) -> tuple:
     flag = "--" + key.replace("_", "-")
     footprint = pixel_footprint(scene)
     schedule = image_schedule(getattr(cfg.model, key), cfg.box, footprint, max_R)
-    R = parse_stages(schedule)[-1][0]
+    R = final_resolution(parse_stages(schedule, flag))
     capped = 2 * cfg.box / (R - 1) > footprint and R * 2 - 1 > max_R
     line = (f"lattice spacing: {2 * cfg.box / (R - 1):.4g} at the last stage (a pixel covers "
             f"{footprint:.3g} at the object" + (f"; capped at {max_R} vertices per side"

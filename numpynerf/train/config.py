@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from numpynerf import settings
-from numpynerf.fields import registry
+from numpynerf.train import kinds as registry
 from numpynerf.settings import setting
 
 

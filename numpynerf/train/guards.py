@@ -20,7 +20,7 @@ import signal
 
 import numpy as np
 
-from numpynerf.fields import registry
+from numpynerf.train import kinds as registry
 
 
 def stall_advice(lr: float, field: str = "mlp") -> str:

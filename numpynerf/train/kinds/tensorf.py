@@ -1,0 +1,117 @@
+"""The field kind "tensorf": TensoRF's settings, optimiser, advice and memory estimate.
+
+The maths is numpynerf.fields.tensorf (TensoRFField); this module says how a run configures,
+builds and trains it (numpynerf.train.kinds.kind.FieldKind).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from numpynerf.fields.color_heads import make_head
+from numpynerf.fields.lattice import (check_nested_stages, final_resolution, parse_stages,
+                                      stage_samples)
+from numpynerf.fields.tensorf import TensoRFField
+from numpynerf.nn.optim import Adam
+from numpynerf.settings import setting
+from numpynerf.train.kinds.kind import FieldKind, FieldMemory
+
+
+@dataclass(frozen=True)
+class TensoRFSettings:
+    """The TensoRF field's settings (--field tensorf)."""
+    tensorf_mode: str = setting("vm", "tensor decomposition: vm (lines x planes) or cp (three "
+                                "lines, the smallest)", choices=("vm", "cp"))
+    tensorf_schedule: str = setting("33:0,65:1000,129:2500", "coarse to fine: R:step pairs, the "
+                                    "lines and planes upsampled to R vertices at that step; "
+                                    "nested sizes, R' - 1 a multiple of R - 1")
+    tensorf_density_rank: int = setting(16, "components per axis of the density tensor",
+                                        "positive_int")
+    tensorf_appearance_rank: int = setting(48, "components per axis of the appearance tensor",
+                                           "positive_int")
+    tensorf_color: str = setting("sh", "colour head on the appearance features: sh (degree 1, "
+                                 "12 features) or mlp", choices=("sh", "mlp"))
+    tensorf_features: int = setting(27, "appearance features fed to --tensorf-color mlp",
+                                    "positive_int")
+    tensorf_alpha_init: float = setting(1e-4, "opacity of a lattice-spacing-long sample at the "
+                                        "start", "open_unit_float")
+    tensorf_l1: float = setting(0.0, "weight of the L1 norm of the density lines and planes",
+                                "nonnegative_float")
+    tensorf_head_lr: float = setting(1e-3, "learning rate of the basis matrix and the colour "
+                                     "head (the lines and planes: --lr), on --lr's schedule",
+                                     "positive_float")
+
+
+def tensorf_stages(s: TensoRFSettings) -> list:
+    """s.tensorf_schedule as [(R, step), ...] (lattice.parse_stages)."""
+    return parse_stages(s.tensorf_schedule, "--tensorf-schedule")
+
+
+def build_tensorf(s: TensoRFSettings, box: float, seed: int) -> TensoRFField:
+    """The field at its first stage."""
+    return TensoRFField(tensorf_stages(s)[0][0], box, s.tensorf_mode, s.tensorf_density_rank,
+                        s.tensorf_appearance_rank, s.tensorf_color, s.tensorf_features,
+                        alpha_init=s.tensorf_alpha_init, l1=s.tensorf_l1, seed=seed)
+
+
+def tensorf_memory(s: TensoRFSettings) -> FieldMemory:
+    """The bytes of the field at the last stage of the schedule, R vertices per side, ranks
+    r_s (density) and r_a (appearance), float32 (the head's few parameters besides):
+        params   4 n, n = 3 R (r_s + r_a) (lines) + 3 R^2 (r_s + r_a) (planes, VM only)
+                 + K C (the basis)
+        training 4 n x 7: parameters, gradients, Adam's m and v, the guard's copy of three;
+                 + 4 R^2 max(r_s, r_a): a plane's scatter-add (interp.sum_rows) before it is
+                 added into the gradient
+        saved    4 n x 3: parameters, m and v
+    Per point: 2 line and 4 plane vertices per axis (int64 index, float32 weight: 216 bytes),
+    each tensor's line and plane values and their products (9 rank floats), the products'
+    gradients (6), the appearance components and their gradient (2 x 3 r_a), the features F
+    and dF (2 C): 216 + 4 (15 (r_s + r_a) + 6 r_a + 2 C) bytes (CP: a third of the rank terms).
+    """
+    R = final_resolution(tensorf_stages(s))
+    rs, ra = s.tensorf_density_rank, s.tensorf_appearance_rank
+    head = make_head(s.tensorf_color, **({"features": s.tensorf_features}
+                                         if s.tensorf_color == "mlp" else {}))
+    vm = s.tensorf_mode == "vm"
+    K, C = ra * (3 if vm else 1), head.channels
+    rows = R * R if vm else R                  # the rows of the largest array: a plane (a line)
+    n = 3 * R * (rs + ra) + (3 * R * R * (rs + ra) if vm else 0) + K * C
+    head_bytes = sum(a.nbytes for a in head.params.values())
+    per = (15 * (rs + ra) + 6 * ra) // (1 if vm else 3) + 2 * C
+    return FieldMemory(params=4 * n + head_bytes,
+                       training=28 * n + 7 * head_bytes + 4 * rows * max(rs, ra),
+                       saved=12 * n + 3 * head_bytes,
+                       largest=4 * 3 * rows * ra, per_point=216 + 4 * per)
+
+
+def tensorf_optimizer(field: TensoRFField, lr: float, s: TensoRFSettings) -> Adam:
+    """Adam on everything: the lines and planes at lr, the basis and head at tensorf_head_lr
+    (both on the run's schedule: nn.optim.Adam's scales)."""
+    slow = {k: s.tensorf_head_lr / lr for k in field.params if k not in field.grid_keys}
+    return Adam(field.params, field.grads, lr=lr, scales=slow)
+
+
+# The finest stage the image may set for a TensoRF schedule (FieldKind.image_schedule,
+# train.boxfit): 257 per side; its planes (R^2 x rank) make it affordable where a dense 257^3
+# voxel grid is not (at 200 px 257 beat 129 in 10 minutes: docs/tensorf.md).
+MAX_R = 257
+
+KIND = FieldKind(
+    name="tensorf", summary="TensoRF: density and colour features as sums of line x plane "
+    "(VM) or line x line x line (CP) products",
+    settings=TensoRFSettings, build=build_tensorf, optimizer=tensorf_optimizer,
+    arch_keys=("field", "tensorf_mode", "tensorf_schedule", "tensorf_density_rank",
+               "tensorf_appearance_rank", "tensorf_color", "tensorf_features", "box",
+               "occupancy"),
+    banner=lambda s: (f"tensorf {s.tensorf_mode} ranks {s.tensorf_density_rank}/"
+                      f"{s.tensorf_appearance_rank} {s.tensorf_schedule} ({s.tensorf_color})"),
+    advice={"dead": "a higher --tensorf-alpha-init or a higher --lr",
+            "fog": "a lower --tensorf-alpha-init, a higher --tensorf-l1 or a lower --lr",
+            "stall": "keep --lr near 0.02 with a decay to a tenth (TensoRF); past that a "
+                     "finer last stage of --tensorf-schedule or higher ranks",
+            "diverge": "lower the learning rate (e.g. --lr {lr10:.3g})",
+            "memory": "the last R of --tensorf-schedule or the ranks (the planes grow as "
+                      "R^2 x rank)"},
+    bounded=True, stages=tensorf_stages,
+    samples=lambda field, s, n: stage_samples(field.R, tensorf_stages(s), n),
+    validate=lambda s: check_nested_stages(s.tensorf_schedule, "--tensorf-schedule"),
+    memory=tensorf_memory, image_schedule=("tensorf_schedule", MAX_R))
