@@ -291,7 +291,7 @@ def main(argv=None) -> int:
     print(f"numpy matmul peak: {peak_before['gflops']:.1f} GFLOP/s  {peak_before['by_shape']}")
     runs, trainers = {}, {}
     for name in args.configs:                                    # numpy, every config
-        if PRESETS[name].get("field") in step_breakdown.FIELDS:
+        if NeRFConfig.preset(name).field in step_breakdown.FIELDS:
             runs[name] = step_breakdown.run_preset(name, args.data, args.scene == "synthetic",
                                                    args.breakdown_warmup, args.breakdown_steps)
         else:

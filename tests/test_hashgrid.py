@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from numpynerf.data.scenes import training_scene
-from numpynerf.train import kinds as registry
+from numpynerf.train import kinds
 from numpynerf.fields.hashgrid import (HashGridField, encode, encode_backward, hash_corners,
                                        level_corners, level_resolutions)
 from numpynerf.fields.interp import TouchedRows
@@ -144,7 +144,7 @@ def test_sparse_adam_moves_only_the_touched_entries_and_zero_grad_clears_them():
     rng = np.random.default_rng(5)
     field = HashGridField(levels=2, table_log2=10, min_res=4, max_res=32, width=8,
                           dtype=np.float32)
-    opt = registry.get("hashgrid").optimizer(
+    opt = kinds.get("hashgrid").optimizer(
         field, 0.01, NeRFConfig.preset("hashgrid", hash_adam="sparse").model)
     assert isinstance(opt, SparseAdam)
     before = field.params["table"].copy()
@@ -176,7 +176,7 @@ def test_a_few_steps_on_the_synthetic_scene_lower_the_loss():
 
 def test_dense_adam_updates_the_whole_table_and_the_field_declares_no_sparse_rows():
     rng = np.random.default_rng(6)
-    kind = registry.get("hashgrid")
+    kind = kinds.get("hashgrid")
     settings = NeRFConfig.preset("hashgrid", hash_adam="dense").model
     field = kind.build(NeRFConfig.preset("hashgrid", hash_levels=2, hash_table_log2=10,
                                          hash_max_res=32, hash_adam="dense").model, BOX, 0)

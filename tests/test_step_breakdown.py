@@ -10,7 +10,7 @@ import step_breakdown
 from numpynerf.data.scenes import training_scene
 from numpynerf.fields import hashgrid, tensorf
 from numpynerf.render import pipeline, volrend
-from numpynerf.train.config import PRESETS, NeRFConfig
+from numpynerf.train.config import NeRFConfig
 from numpynerf.train.trainer import Trainer
 
 
@@ -113,7 +113,7 @@ def test_default_warmup_is_200_steps_past_the_last_upsample_or_the_occupancy_war
     warmups = {name: step_breakdown.default_warmup(NeRFConfig.preset(name))
                for name in ("voxels", "tensorf", "hashgrid")}
     assert warmups == {"voxels": 2200, "tensorf": 500, "hashgrid": 210}
-    assert all(PRESETS[name]["field"] in step_breakdown.FIELDS for name in warmups)
+    assert all(NeRFConfig.preset(name).field in step_breakdown.FIELDS for name in warmups)
 
 
 def test_against_voxels_and_the_headline():

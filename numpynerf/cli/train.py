@@ -25,7 +25,7 @@ import numpy as np
 from numpynerf.cli import flags
 from numpynerf.data import lookup
 from numpynerf.eval import figures, probe
-from numpynerf.train import kinds as registry
+from numpynerf.train import kinds
 from numpynerf.files import DiskFault, check_space
 from numpynerf.train import report, resources
 from numpynerf.train.checkpoint import CheckpointError, peek_meta, prev_path
@@ -77,7 +77,7 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
     names = flags.add_config_flags(p.add_argument_group("settings (default: the preset's)"),
                                    Shared)
     names += flags.add_config_flags(p.add_argument_group("run control"), RunControl)
-    for kind in registry.KINDS.values():
+    for kind in kinds.KINDS.values():
         names += flags.add_config_flags(p.add_argument_group(
             f"--field {kind.name}: {kind.summary}"), kind.settings)
     args = p.parse_args(argv)

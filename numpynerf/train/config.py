@@ -2,7 +2,7 @@
 
 A configuration has three parts, each a frozen dataclass of `numpynerf.settings.setting`s:
 
-    cfg.field, cfg.model    the field kind (numpynerf.fields.registry) and *its* settings
+    cfg.field, cfg.model    the field kind (numpynerf.train.kinds) and *its* settings
                             (MLPSettings, VoxelSettings, ...): a setting of another kind is
                             refused with one line naming it
     cfg.<name>              what every field shares: data, rays, sampling, occupancy, optimiser
@@ -26,32 +26,32 @@ from dataclasses import dataclass
 import numpy as np
 
 from numpynerf import settings
-from numpynerf.train import kinds as registry
+from numpynerf.train import kinds
 from numpynerf.settings import setting
 
 
 @dataclass(frozen=True)
 class RunControl:
     """How long a run trains and how often it evaluates and saves: nothing of the model."""
-    iters: int = setting(1000, "training steps", "positive_int")
+    iters: int = setting(3000, "training steps", "positive_int")
     minutes: float | None = setting(None, "training time budget (evaluation excluded); the lr "
                                     "schedule follows the clock", "positive_float")
     eval_every: int = setting(100, "steps between evaluations", "positive_int")
     val_views: int = setting(2, "views scored at intermediate evaluations (all at the end)",
                              "positive_int")
-    checkpoint_every: int = setting(200, "steps between checkpoints", "positive_int")
+    checkpoint_every: int = setting(2000, "steps between checkpoints", "positive_int")
 
 
 @dataclass(frozen=True)
 class Shared:
     """The settings every field kind shares (the flat part of NeRFConfig; see below)."""
-    field: str = setting("mlp", "scene representation (numpynerf.fields.registry)",
-                         choices=tuple(registry.KINDS))
+    field: str = setting("tensorf", "scene representation (numpynerf.train.kinds)",
+                         choices=tuple(kinds.KINDS))
     # ---- the loss
-    acc_entropy: float = setting(0.0, "weight of the opacity prior: the entropy of each ray's "
+    acc_entropy: float = setting(0.01, "weight of the opacity prior: the entropy of each ray's "
                                  "opacity (train/priors.py; clears the fog a black background "
                                  "cannot)", "nonnegative_float")
-    weight_threshold: float = setting(0.0, "drop samples whose weight T (1 - exp(-sigma "
+    weight_threshold: float = setting(1e-4, "drop samples whose weight T (1 - exp(-sigma "
                                       "delta)) is below this before the field (0: keep)",
                                       "nonnegative_float")
     # ---- the data and the rays
@@ -74,9 +74,9 @@ class Shared:
                                "the box, an R x 2R latitude-longitude map of R rows "
                                "(fields/environment.py); 0: the fixed --background",
                                "nonnegative_int")
-    rays: int = setting(16384, "rays per step (the most, with --points-per-step)", "positive_int")
-    samples: int = setting(128, "samples per ray", "positive_int")
-    points_per_step: int = setting(65536, "> 0: a dynamic batch, rays per step chosen so that "
+    rays: int = setting(8192, "rays per step (the most, with --points-per-step)", "positive_int")
+    samples: int = setting(192, "samples per ray", "positive_int")
+    points_per_step: int = setting(12288, "> 0: a dynamic batch, rays per step chosen so that "
                                    "about this many samples reach the field; 0 = --rays rays",
                                    "nonnegative_int")
     importance: int = setting(0, "extra depths per ray from a coarse pass (hierarchical)",
@@ -84,22 +84,22 @@ class Shared:
     # ---- empty-space skipping
     occupancy: int = setting(128, "occupancy grid cells per side (0 = dense sampling)",
                              "nonnegative_int")
-    occupancy_every: int = setting(16, "steps between occupancy refreshes", "positive_int")
-    occupancy_warmup: int = setting(30, "steps before the first refresh", "nonnegative_int")
-    warmup_samples: int = setting(32, "samples per ray until the first refresh", "positive_int")
-    occupancy_threshold: float = setting(0.01, "a cell is empty when 1 - exp(-sigma delta) "
+    occupancy_every: int = setting(8, "steps between occupancy refreshes", "positive_int")
+    occupancy_warmup: int = setting(20, "steps before the first refresh", "nonnegative_int")
+    warmup_samples: int = setting(64, "samples per ray until the first refresh", "positive_int")
+    occupancy_threshold: float = setting(1e-3, "a cell is empty when 1 - exp(-sigma delta) "
                                          "<= this", "open_unit_float")
     occupancy_decay: float = setting(0.7, "per-refresh decay of a cell's density estimate",
                                      "open_unit_float")
     occupancy_fraction: float = setting(0.25, "share of the cells re-queried per refresh",
                                         "open_unit_float")
     # ---- optimisation
-    lr: float = setting(2e-3, "Adam learning rate", "positive_float")
-    lr_final: float | None = setting(6e-4, "learning rate at the end of the schedule",
+    lr: float = setting(0.02, "Adam learning rate", "positive_float")
+    lr_final: float | None = setting(0.01, "learning rate at the end of the schedule",
                                      "positive_float")
     schedule: str = setting("exponential", "learning-rate decay",
                             choices=("constant", "exponential", "cosine"))
-    micro_batch: int = setting(0, "rays per forward/backward chunk (0: ~8192 field points)",
+    micro_batch: int = setting(8192, "rays per forward/backward chunk (0: ~8192 field points)",
                                "nonnegative_int")
     seed: int = setting(0, "seed of the initialisation and of the ray sampler", "int")
     chunk: int = setting(4096, "rays per chunk when rendering views", "positive_int")
@@ -109,7 +109,8 @@ class Shared:
 class NeRFConfig(Shared):
     """Shared settings, plus `model` (the field kind's settings) and `run` (run control).
 
-    The defaults are the base every preset starts from (they are the `cpu` preset).
+    The defaults are DEFAULT_PRESET, what `python -m numpynerf train` runs: NeRFConfig() is
+    the TensoRF preset, and every other preset names what differs from it.
     """
     model: object = None                  # cfg.kind.settings instance; None: its defaults
     run: RunControl = RunControl()
@@ -120,8 +121,8 @@ class NeRFConfig(Shared):
 
     @property
     def kind(self):
-        """The FieldKind of cfg.field (numpynerf.fields.base.FieldKind)."""
-        return registry.get(self.field)
+        """The FieldKind of cfg.field (numpynerf.train.kinds.kind.FieldKind)."""
+        return kinds.get(self.field)
 
     @classmethod
     def preset(cls, name: str | None = None, **overrides) -> "NeRFConfig":
@@ -146,7 +147,7 @@ class NeRFConfig(Shared):
         with, which load and resume as they were (unknown names are still refused)."""
         changes = dict(changes)
         field = changes.pop("field", self.field)
-        model = self.model if field == self.field else registry.get(field).settings()
+        model = self.model if field == self.field else kinds.get(field).settings()
         parts = {"model": {}, "run": {}, "shared": {}}
         for key, value in changes.items():
             parts[self._part(key, field)][key] = value
@@ -163,9 +164,9 @@ class NeRFConfig(Shared):
             return "shared"
         if key in settings.names(RunControl):
             return "run"
-        if key in settings.names(registry.get(field).settings):
+        if key in settings.names(kinds.get(field).settings):
             return "model"
-        owner = registry.owner(key)
+        owner = kinds.owner(key)
         if owner is not None:
             raise ValueError(f"--{key.replace('_', '-')} is a setting of --field {owner}; this "
                              f"run's field is {field}")
@@ -184,7 +185,7 @@ class NeRFConfig(Shared):
         model is not validated: a checkpoint trained with it loads as it was trained.
         """
         field = flat.get("field", "mlp")
-        kind = registry.get(field)
+        kind = kinds.get(field)
         known = set(settings.names(Shared)) | set(settings.names(RunControl)) | set(
             settings.names(kind.settings))
         given = {k: v for k, v in flat.items() if k in known}
@@ -203,86 +204,37 @@ class NeRFConfig(Shared):
 
 
 DEFAULT_PRESET = "tensorf"    # what `python -m numpynerf train` and the demos run by default
-# ... on a capture: what was measured there.  A transforms.json capture (normalised, a learned
-# environment behind its box) trains `tensorf-capture`: the TensoRF preset at its own start
-# (alpha_init 1e-2) collapsed on the fox capture within a minute -- the environment took the
-# whole image: 12.5 dB on its held-out frames after 2 minutes -- and starting ten times as opaque
-# it reached 26.3 dB in 10 minutes, the voxel grid 22.6 (docs/captures.md).  An LLFF capture
-# (NDC) keeps the voxel grid, the field its NDC runs were measured with; TensoRF in NDC was not
-# measured.  cli.train.default_preset applies them.
+# ... on a capture, what was measured there (docs/presets.md; cli.train.default_preset).
 CAPTURE_PRESETS = {"transforms.json": "tensorf-capture", "llff": "voxels"}
 
-# Each preset names only what differs from the defaults above (= the `cpu` preset).
-PRESETS = {
-    # The MLP (the assignment's lesson): a right-sized MLP for a 100 px scene on 2 cores and a
-    # 128^3 occupancy grid, refreshed every 16 steps after a 30-step warm-up at 32 samples per
-    # ray; then 128 candidate samples per ray, of which ~7 reach the MLP.  A dynamic batch keeps
-    # ~65k MLP points per step (few rays while the early grid is foggy, up to 16384 once it is
-    # sharp).
-    # lr 2e-3 -> 6e-4.
-    "cpu": {},
-    # The same MLP with dense sampling: 4096 rays x 32 samples, all through the MLP.
-    "cpu-dense": dict(rays=4096, samples=32, occupancy=0, points_per_step=0, lr_final=2e-4),
-    # Explicit voxel grids (numpynerf.fields.voxels; docs/voxels.md): spherical harmonics
-    # of degree 1 per vertex, 33^3 -> 65^3 -> 129^3 (nested lattices: each upsampling keeps
-    # the field), Adam at a constant lr 0.1 on the touched
-    # voxels (a decay to 0.01 froze the grid at 27 dB: benchmarks/voxel_plateau.py), a light
-    # opacity prior (0.01; it pulls the partial opacity of edge pixels to 0 or 1), free
-    # pruning from the density grid, 192 samples per ray at 129^3.
-    # Small steps (~12k field points: 1500-8192 rays) and many of them: at equal time 12k
-    # points per step gave 25.8 dB at 2 min, 49k 24.3 dB; all rays in one forward/backward
-    # (a grid keeps no activations that would fall out of the cache).  A checkpoint every 2000
-    # steps (~90 s): at 129^3 one is ~350 MB, every 200 steps doubled a run's wall time.
-    "voxels": dict(field="voxels", voxel_color="sh", voxel_schedule="33:0,65:800,129:2000",
-                   fit_box="on",
-                   voxel_alpha_init=1e-2, lr=0.1, lr_final=None, schedule="constant",
-                   acc_entropy=0.01,
-                   weight_threshold=1e-4, samples=192, rays=8192, points_per_step=12288,
-                   micro_batch=8192,
-                   occupancy=128, occupancy_every=8, occupancy_warmup=20, warmup_samples=64,
-                   occupancy_threshold=1e-3, iters=3000, checkpoint_every=2000),
-    # TensoRF (numpynerf.fields.tensorf; docs/tensorf.md), the default: VM with density rank 8
-    # and appearance rank 24 (1.6M parameters at 129; ranks 16/48 have twice as many and lost
-    # to it at 2 and 10 minutes) -> SH of degree 1 through the basis matrix, lines and planes
-    # 33 -> 65 -> 129 (nested; the last stage set by the image's pixel footprint, up to 257:
-    # train.boxfit.fit_schedule), Adam 0.02 on the grids and 1e-3 on basis and head (TensoRF's
-    # rates), decayed to half over the budget: TensoRF's decay to a tenth, squeezed into 2
-    # minutes (~440 steps here), gave 25.9 dB, against 29.7 dB on 2 validation views at step
-    # 400 with lr still ~0.015.  Free pruning from the lines and planes, samples per ray by
-    # the lattice spacing as voxels.
-    "tensorf": dict(field="tensorf", tensorf_density_rank=8, tensorf_appearance_rank=24,
-                    tensorf_schedule="33:0,65:200,129:300", lr=0.02,
-                    lr_final=0.01, schedule="exponential", tensorf_alpha_init=1e-2,
-                    acc_entropy=0.01, weight_threshold=1e-4, samples=192, rays=8192,
-                    points_per_step=12288, micro_batch=8192, occupancy=128, occupancy_every=8,
-                    occupancy_warmup=20, warmup_samples=64, occupancy_threshold=1e-3,
-                    iters=3000, checkpoint_every=2000),
-    # A multiresolution hash grid (numpynerf.fields.hashgrid, Instant-NGP): L = 8 levels of
-    # 2 features, 16 -> 256 cells per side, 2^15 entries per level, a 64-wide MLP into SH of
-    # degree 1; Adam 0.03 -> 0.01 on the touched entries and on the MLP.  Every sample costs L
-    # gathers and scatters and the MLP, so few of them: 96 per ray, ~4k field points per step,
-    # no faint-sample density pass (it would cost a second encoding), and an occupancy grid
-    # that carves early (threshold 0.01, a start 10x more transparent than the voxels': with
-    # 1e-3 and alpha_init 1e-2 the grid stayed 99% occupied after 25 steps, each 1 s long).
-    # 30-second runs on lego at 100 px (2 validation views): 16.0 dB without the earlier carving,
-    # 18.6 dB with it (L = 6, 2^16, N_max 128: the same within noise).  Dense Adam on the
-    # table: a step touches most of its 215k entries, and SparseAdam's row gathers cost 67 of a
-    # 256 ms step; dense, 138 steps and 19.1 dB in 30 s against 85 steps and 17.9 dB side by side.
-    "hashgrid": dict(field="hashgrid", hash_levels=8, hash_table_log2=15, hash_max_res=256,
-                     hash_adam="dense",
-                     hash_alpha_init=1e-3, lr=0.03, lr_final=0.01, schedule="exponential",
-                     acc_entropy=0.01, weight_threshold=0.0, samples=96, rays=8192,
-                     points_per_step=4096, micro_batch=8192, occupancy=64, occupancy_every=8,
-                     occupancy_warmup=10, warmup_samples=32, occupancy_threshold=1e-2,
-                     occupancy_fraction=0.125, iters=3000, checkpoint_every=2000),
-    # The assignment: 10k rays x 64 samples, 8 x 256 trunk, skip at 5, Adam 5e-4, 200 px.
-    "cs180": dict(resolution=200, rays=10000, samples=64, width=256, trunk_layers=8, skip=5,
-                  color_width=128, lr=5e-4, lr_final=None, schedule="constant", occupancy=0,
-                  points_per_step=0),
-}
+# The PE MLP of the lesson, sized for a 100 px scene on a CPU: every shared setting it takes
+# differently from the defaults (the TensoRF budget).
+_MLP = dict(field="mlp", acc_entropy=0.0, weight_threshold=0.0, rays=16384, samples=128,
+            points_per_step=65536, occupancy_every=16, occupancy_warmup=30, warmup_samples=32,
+            occupancy_threshold=0.01, lr=2e-3, lr_final=6e-4, micro_batch=0, iters=1000,
+            checkpoint_every=200)
 
-# TensoRF on a transforms.json capture (CAPTURE_PRESETS): the same, starting ten times as opaque.
-PRESETS["tensorf-capture"] = dict(PRESETS["tensorf"], tensorf_alpha_init=0.1)
+# Each preset names only what differs from the defaults (= the `tensorf` preset).  Why each
+# value is what it is, with the runs that chose it: docs/presets.md.
+PRESETS = {
+    "tensorf": {},                                         # TensoRF VM 8/24, the default
+    "cpu": _MLP,                                           # the PE MLP, occupancy grid
+    "cpu-dense": dict(_MLP, rays=4096, samples=32, occupancy=0, points_per_step=0,
+                      lr_final=2e-4),                      # the same MLP, dense sampling
+    "cs180": dict(_MLP, resolution=200, rays=10000, samples=64, width=256, trunk_layers=8,
+                  skip=5, color_width=128, lr=5e-4, lr_final=None, schedule="constant",
+                  occupancy=0, points_per_step=0),         # the assignment's model and batch
+    "voxels": dict(field="voxels", voxel_color="sh", voxel_schedule="33:0,65:800,129:2000",
+                   fit_box="on", voxel_alpha_init=1e-2, lr=0.1, lr_final=None,
+                   schedule="constant"),                   # DVGO / Plenoxels-style grids
+    "hashgrid": dict(field="hashgrid", hash_levels=8, hash_table_log2=15, hash_max_res=256,
+                     hash_adam="dense", hash_alpha_init=1e-3, lr=0.03, weight_threshold=0.0,
+                     samples=96, points_per_step=4096, occupancy=64, occupancy_warmup=10,
+                     warmup_samples=32, occupancy_threshold=1e-2,
+                     occupancy_fraction=0.125),            # Instant-NGP's multiresolution hash
+    # TensoRF on a transforms.json capture (CAPTURE_PRESETS): starting ten times as opaque.
+    "tensorf-capture": dict(tensorf_alpha_init=0.1),
+}
 
 
 def data_fingerprint(scene: dict) -> str:

@@ -20,13 +20,13 @@ import signal
 
 import numpy as np
 
-from numpynerf.train import kinds as registry
+from numpynerf.train import kinds
 
 
 def stall_advice(lr: float, field: str = "mlp") -> str:
     """What to try when training at learning rate lr stalls: the field kind's advice
-    (numpynerf.fields.registry; the 2D fits take the MLP's)."""
-    return registry.get(field).advise("stall", lr)
+    (numpynerf.train.kinds; the 2D fits take the MLP's)."""
+    return kinds.get(field).advise("stall", lr)
 
 
 class StallDetector:
@@ -92,11 +92,11 @@ def collapse_check(acc: np.ndarray, field: str = "mlp", opaque_ok: bool = False)
     A NeRF whose density died (ReLU stuck below 0, sigma = 0 everywhere) renders acc ~ 0: only
     the background, and no gradient reaches sigma.  One whose density blew up renders acc ~ 1
     over the whole view, background included.  field (cfg.field) picks the advice: its
-    kind's "dead" and "fog" (numpynerf.fields.registry).  opaque_ok: an unbounded scene (the
+    kind's "dead" and "fog" (numpynerf.train.kinds).  opaque_ok: an unbounded scene (the
     contracted space), where the background is part of the field and acc ~ 1 is right.
     """
     mean = float(np.mean(acc))
-    kind = registry.get(field)
+    kind = kinds.get(field)
     dead, fog = kind.advise("dead", 0.0), kind.advise("fog", 0.0)
     if mean < COLLAPSED:
         return (f"density collapsed (acc≈0): mean opacity {mean:.3g} in the first validation "

@@ -2,7 +2,7 @@
 
 Memory.  The peak of a training run is the sum of what it holds at its largest stage:
     field      parameters, gradients, optimiser state, the NaN guard's good copy and the field's
-               workspaces (the field kind's `memory` hook, numpynerf.fields.base.FieldMemory)
+               workspaces (the field kind's `memory` hook, numpynerf.train.kinds.kind.FieldMemory)
     field work the field's activations for the points of one forward/backward call (with a
                dynamic batch, at most twice --points-per-step points)
     rays       every training pixel as a ray (render.rays.RaysData: direction, origin, pixel

@@ -21,18 +21,18 @@ class TensoRFSettings:
     """The TensoRF field's settings (--field tensorf)."""
     tensorf_mode: str = setting("vm", "tensor decomposition: vm (lines x planes) or cp (three "
                                 "lines, the smallest)", choices=("vm", "cp"))
-    tensorf_schedule: str = setting("33:0,65:1000,129:2500", "coarse to fine: R:step pairs, the "
+    tensorf_schedule: str = setting("33:0,65:200,129:300", "coarse to fine: R:step pairs, the "
                                     "lines and planes upsampled to R vertices at that step; "
                                     "nested sizes, R' - 1 a multiple of R - 1")
-    tensorf_density_rank: int = setting(16, "components per axis of the density tensor",
+    tensorf_density_rank: int = setting(8, "components per axis of the density tensor",
                                         "positive_int")
-    tensorf_appearance_rank: int = setting(48, "components per axis of the appearance tensor",
+    tensorf_appearance_rank: int = setting(24, "components per axis of the appearance tensor",
                                            "positive_int")
     tensorf_color: str = setting("sh", "colour head on the appearance features: sh (degree 1, "
                                  "12 features) or mlp", choices=("sh", "mlp"))
     tensorf_features: int = setting(27, "appearance features fed to --tensorf-color mlp",
                                     "positive_int")
-    tensorf_alpha_init: float = setting(1e-4, "opacity of a lattice-spacing-long sample at the "
+    tensorf_alpha_init: float = setting(1e-2, "opacity of a lattice-spacing-long sample at the "
                                         "start", "open_unit_float")
     tensorf_l1: float = setting(0.0, "weight of the L1 norm of the density lines and planes",
                                 "nonnegative_float")
