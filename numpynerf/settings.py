@@ -1,20 +1,24 @@
-"""Settings with their help text: how every configuration of numpynerf is declared.
+"""Settings with their help text, and the flag types that check them.
 
 A configuration is a frozen dataclass whose fields are made by `setting(default, help, kind,
-choices)`.  The metadata is what the command line is built from: numpynerf.cli.flags
-(`add_config_flags`) turns each field into a typed, documented flag, so a new setting is one
-line in its dataclass and nowhere else.  `kind` names a flag type of numpynerf.cli.flags
-("positive_int", "open_unit_float", ...); `choices` lists the allowed strings.
+choices)`.  The metadata is what a command line is built from: `add_config_flags` turns each
+field into a typed, documented flag, so a new setting is one line in its dataclass and nowhere
+else.  `kind` names one of the flag types below ("positive_int", "open_unit_float", ...; a bad
+value is refused by argparse with one line saying what was expected); `choices` lists the
+allowed strings.  The commands (numpynerf.cli), the demos and the benchmarks build their flags
+from here.
 
 Below every other module of the package: it imports nothing of numpynerf.
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import math
 
 
 def setting(default, help: str, kind: str | None = None, choices=None):
-    """A dataclass field with its command-line help; kind names a numpynerf.cli.flags type."""
+    """A dataclass field with its command-line help; kind names a flag type below."""
     return dataclasses.field(default=default,
                              metadata={"help": help, "kind": kind, "choices": choices})
 
@@ -30,3 +34,88 @@ def replace_checked(config, what: str, **changes):
     if unknown:
         raise ValueError(f"unknown setting(s) {', '.join(unknown)} of {what}")
     return dataclasses.replace(config, **changes)
+
+
+# ---------------------------------------------------------------- flag types
+def _number(text, kind, ok, rule):
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {rule}, got {text!r}") from None
+    if isinstance(value, float) and not math.isfinite(value) or not ok(value):
+        raise argparse.ArgumentTypeError(f"expected {rule}, got {text!r}")
+    return value
+
+
+def positive_int(text):
+    return _number(text, int, lambda v: v > 0, "a whole number > 0")
+
+
+def nonnegative_int(text):
+    return _number(text, int, lambda v: v >= 0, "a whole number >= 0")
+
+
+def positive_float(text):
+    return _number(text, float, lambda v: v > 0, "a finite number > 0")
+
+
+def nonnegative_float(text):
+    return _number(text, float, lambda v: v >= 0, "a finite number >= 0")
+
+
+def open_unit_float(text):
+    return _number(text, float, lambda v: 0 < v < 1, "a number between 0 and 1 (exclusive)")
+
+
+def background_color(text: str) -> tuple:
+    """argparse type for --background: black, white, or 'R,G,B' with numbers in [0, 1]."""
+    named = {"black": (0.0, 0.0, 0.0), "white": (1.0, 1.0, 1.0)}
+    if text.strip().lower() in named:
+        return named[text.strip().lower()]
+    rule = f"black, white or three numbers in [0, 1] as R,G,B (e.g. 1,1,1), got {text!r}"
+    try:
+        rgb = [float(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {rule}") from None
+    if len(rgb) != 3 or not all(math.isfinite(c) and 0.0 <= c <= 1.0 for c in rgb):
+        raise argparse.ArgumentTypeError(f"expected {rule}")
+    return tuple(rgb)
+
+
+def add_config_flags(parser: argparse.ArgumentParser, config_class, skip=()) -> list:
+    """One flag per dataclass field (--name-with-dashes), typed and documented from the
+    field's metadata ("help", "kind": a type of this module, "choices").  Default None: a
+    flag that is not given leaves the preset's value.  Returns the field names added."""
+    import dataclasses
+    names = []
+    for f in dataclasses.fields(config_class):
+        if f.name in skip:
+            continue
+        kind, choices = f.metadata.get("kind"), f.metadata.get("choices")
+        kw = {"choices": choices} if choices else {"type": _TYPES[kind]}
+        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, default=None,
+                            help=f.metadata.get("help"), **kw)
+        names.append(f.name)
+    return names
+
+
+def add_config_flags(parser: argparse.ArgumentParser, config_class, skip=()) -> list:
+    """One flag per dataclass field (--name-with-dashes), typed and documented from the
+    field's metadata ("help", "kind": a type of this module, "choices").  Default None: a
+    flag that is not given leaves the preset's value.  Returns the field names added."""
+    names = []
+    for f in dataclasses.fields(config_class):
+        if f.name in skip:
+            continue
+        kind, choices = f.metadata.get("kind"), f.metadata.get("choices")
+        kw = {"choices": choices} if choices else {"type": _TYPES[kind]}
+        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, default=None,
+                            help=f.metadata.get("help"), **kw)
+        names.append(f.name)
+    return names
+
+
+_TYPES = {"positive_int": positive_int, "nonnegative_int": nonnegative_int,
+          "positive_float": positive_float, "open_unit_float": open_unit_float,
+          "nonnegative_float": nonnegative_float, None: str,
+          "background": background_color, "int": int, "float": float}

@@ -6,11 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from numpynerf.cli import flags as cli
 from numpynerf.data.scenes import synthetic_image
 from numpynerf.fields.field2d import Field2D
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.nn.losses import image_psnr
+from numpynerf import settings
 from numpynerf.settings import names
 from numpynerf.train.fit2d import (FIT_PRESETS, FitConfig, ImageFit, PixelSampler, batch_gradient,
                                    fit_image, pixel_coords, render_field)
@@ -112,7 +112,7 @@ def test_fit_preset_refuses_a_typo():
 def test_every_fit_setting_is_a_typed_documented_flag_and_every_preset_builds():
     for f in dataclasses.fields(FitConfig):
         assert f.metadata["help"], f.name
-        assert f.metadata["choices"] or f.metadata["kind"] in cli._TYPES, f.name
+        assert f.metadata["choices"] or f.metadata["kind"] in settings._TYPES, f.name
         assert f.metadata["choices"] is None or f.default in f.metadata["choices"], f.name
     for name, changes in FIT_PRESETS.items():                 # a typo in a preset raises here
         cfg = FitConfig.preset(name)
