@@ -195,17 +195,16 @@ def write_cameras(path: Path, args, checkpoint, scene=None) -> dict:
     origin = "data: built-in synthetic scene (smoke test)"
     if scene is None:
         scene, origin = lookup.load_scene(args.data, res, background=background)
-    c2ws = scene["c2ws_val"][:args.views]
+    c2ws = scene.c2ws_val[:args.views]
     if len(c2ws) < args.views:
         raise cli.UsageError(f"--views {args.views}: the scene has {len(c2ws)} validation views")
     from numpynerf.render.cameras import intrinsics
-    K = scene.get("K")
-    np.savez(path, c2ws=c2ws, H=scene["H"], W=scene["W"], focal=scene["focal"],
-             K=intrinsics(scene["focal"], scene["H"], scene["W"]) if K is None else K,
+    K = intrinsics(scene.focal, scene.H, scene.W) if scene.K is None else scene.K
+    np.savez(path, c2ws=c2ws, H=scene.H, W=scene.W, focal=scene.focal, K=K,
              background=np.asarray(background, np.float32),
-             **({} if scene.get("dist") is None else {"dist": scene["dist"]}))
-    return {"data": origin, "field": cfg.field, "width": int(scene["W"]),
-            "height": int(scene["H"]), "views": args.views, "background": list(background)}
+             **({} if scene.dist is None else {"dist": scene.dist}))
+    return {"data": origin, "field": cfg.field, "width": int(scene.W),
+            "height": int(scene.H), "views": args.views, "background": list(background)}
 
 
 class Worker:
@@ -269,12 +268,12 @@ def summary(w, pixels: int, baseline=None) -> dict:
     return out
 
 
-def print_report(rows, scene: dict) -> None:
-    """One line per worker, then each worker's stages."""
+def print_report(rows, about: dict) -> None:
+    """One line per worker, then each worker's stages (about: what write_cameras returns)."""
     import common
-    pixels = scene["width"] * scene["height"]
-    print(f"{scene['views'] - 1} timed views of {scene['width']} x {scene['height']} px "
-          f"({pixels} rays), {scene['field']} field, {rows[0]['samples_per_ray']} samples per ray")
+    pixels = about["width"] * about["height"]
+    print(f"{about['views'] - 1} timed views of {about['width']} x {about['height']} px "
+          f"({pixels} rays), {about['field']} field, {rows[0]['samples_per_ray']} samples per ray")
     common.print_table([[r["label"], r["threads"], f"{r['seconds_per_view']:.3f}",
                          f"{r['min_s']:.3f}", f"{r['cpu_s_per_view']:.3f}", r["rays_per_s"],
                          r["forward_points_per_pixel"], r["density_points_per_pixel"],

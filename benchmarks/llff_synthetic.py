@@ -28,6 +28,7 @@ from pathlib import Path
 
 from numpynerf.data.llff import is_llff_folder
 from numpynerf.data.lookup import load_scene
+from numpynerf.data.scene import Scene
 from numpynerf.data.scenes import save_forward_facing
 from numpynerf.eval import figures
 from numpynerf.train.config import NeRFConfig
@@ -47,7 +48,7 @@ def write_folder(folder: Path, views: int, H: int, W: int) -> Path:
     return folder
 
 
-def scored_run(scene: dict, ndc: str, steps: int) -> dict:
+def scored_run(scene: Scene, ndc: str, steps: int) -> dict:
     """Train the voxel preset (what its result files measured) for `steps` with --ndc `ndc`;
     score every held-out view."""
     cfg, said = fit_to_scene(NeRFConfig.preset("voxels", ndc=ndc, iters=steps), scene)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from numpynerf.data.scene import Scene
 from numpynerf.nn.encoding import positional_encoding
 from numpynerf.nn.losses import image_psnr
 from numpynerf.render.volrend import volrend, volrend_backward
@@ -68,12 +69,12 @@ def run_2d_cell(image, lr, L, width=64, iters=300, batch=4096, seed=0) -> dict:
             "baseline": round(baseline, 3), "class": cls, "diagnosis": note}
 
 
-def train_cell(cfg: NeRFConfig, scene: dict, high_lr: float) -> dict:
+def train_cell(cfg: NeRFConfig, scene: Scene, high_lr: float) -> dict:
     """Train cfg on scene for cfg.run.iters steps (loop.train), score every validation view, and
     class the run (classify, collapse_check, floaters_check).
 
     Args:
-        cfg: the run's settings.   scene: data.load_scene's dict (images_val (V, H, W, 3)).
+        cfg: the run's settings.   scene: data.load_scene's Scene (images_val (V, H, W, 3)).
         high_lr: from this lr on a stalled run is told to lower it, below to raise it.
     Returns:
         dict: psnr (mean over the V views), baseline (mean-colour PSNR), class, collapse and
@@ -81,7 +82,7 @@ def train_cell(cfg: NeRFConfig, scene: dict, high_lr: float) -> dict:
         pixels, nan when diverged), diagnosis.
     """
     trainer = Trainer(cfg, scene)
-    baseline = mean_colour_psnr(scene["images_val"])
+    baseline = mean_colour_psnr(scene.images_val)
     losses, diverged, note = [], False, ""
     try:
         train(trainer, iters=cfg.run.iters, on_step=lambda run, loss: losses.append(loss))
@@ -92,7 +93,7 @@ def train_cell(cfg: NeRFConfig, scene: dict, high_lr: float) -> dict:
     collapse = floaters = None
     bg_opacity = float("nan")
     if not diverged:
-        views = (trainer.last_accs, scene["images_val"], trainer.background)
+        views = (trainer.last_accs, scene.images_val, trainer.background)
         collapse, floaters = collapse_check(trainer.last_acc, cfg.field), floaters_check(*views)
         bg_opacity = floaters_opacity(*views)[0]
     cls = classify(psnr, baseline, first, last, diverged, floaters=bool(floaters))
@@ -111,7 +112,7 @@ def run_nerf_cell(scene, lr, density_activation, samples, iters=300, seed=0,
     """One NeRF run (dense sampling, constant lr).  dead_density: start with the density
     bias at -50, so a ReLU density is zero everywhere -- the collapse ReLU densities can fall
     into."""
-    cfg = NeRFConfig.preset("cpu-dense", resolution=scene["H"], rays=512, samples=samples,
+    cfg = NeRFConfig.preset("cpu-dense", resolution=scene.H, rays=512, samples=samples,
                             width=64, trunk_layers=3, skip=2, color_width=32, lr=lr,
                             lr_final=None, schedule="constant", iters=iters, seed=seed,
                             density_activation=density_activation,
@@ -130,7 +131,7 @@ def run_voxel_cell(scene, lr, tv, alpha_init, iters=300, seed=0, **settings) -> 
     NeRFConfig setting on top.
     """
     cfg = NeRFConfig.preset("voxels", **{
-        "resolution": scene["H"], "box": float(scene.get("box", 1.5)), "lr": lr,
+        "resolution": scene.H, "box": float(1.5 if scene.box is None else scene.box), "lr": lr,
         "lr_final": None, "schedule": "constant", "iters": iters, "seed": seed,
         "tv_density": tv, "voxel_alpha_init": alpha_init,
         "voxel_schedule": f"17:0,33:{max(1, iters // 2)}", "samples": 64, "rays": 1024,
@@ -149,7 +150,7 @@ def run_tensorf_cell(scene, lr, l1, density_rank, iters=300, seed=0, **settings)
     settings: any other NeRFConfig setting on top.
     """
     cfg = NeRFConfig.preset("tensorf", **{
-        "resolution": scene["H"], "box": float(scene.get("box", 1.5)), "lr": lr,
+        "resolution": scene.H, "box": float(1.5 if scene.box is None else scene.box), "lr": lr,
         "lr_final": None, "schedule": "constant", "iters": iters, "seed": seed,
         "tensorf_l1": l1, "tensorf_density_rank": density_rank,
         "tensorf_appearance_rank": 3 * density_rank,

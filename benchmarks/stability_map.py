@@ -77,10 +77,9 @@ def small_scene(flag, res=25, views=8):
     """lookup.load_scene at `res` px, cut to its first `views` training views and 1 val view."""
     scene, origin = lookup.load_scene(flag, res)
     print(f"{origin}; {views} training views, 1 validation view")
-    for split, n in (("train", views), ("val", 1)):
-        scene[f"images_{split}"] = scene[f"images_{split}"][:n]
-        scene[f"c2ws_{split}"] = scene[f"c2ws_{split}"][:n]
-    return scene
+    return scene.replace(images_train=scene.images_train[:views],
+                         c2ws_train=scene.c2ws_train[:views],
+                         images_val=scene.images_val[:1], c2ws_val=scene.c2ws_val[:1])
 
 
 def draw_cells(ax, cells, rows, cols, rkey, ckey, vmin=None, vmax=None):

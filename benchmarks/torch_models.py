@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from numpynerf.data.scene import Scene
 from numpynerf.nn.losses import image_psnr
 from numpynerf.nn.optim import budget_schedule
 from numpynerf.render.cameras import intrinsics
@@ -282,7 +283,7 @@ class TorchRun:
         micro_batch: rays per forward/backward chunk (default: the whole batch at once).
     """
 
-    def __init__(self, cfg, scene: dict, rays=None, samples=None, micro_batch=None):
+    def __init__(self, cfg, scene: Scene, rays=None, samples=None, micro_batch=None):
         if cfg.importance:
             raise ValueError("TorchRun: no hierarchical sampling (cfg.importance must be 0)")
         self.cfg, self.scene = cfg, scene
@@ -292,8 +293,8 @@ class TorchRun:
         self.model = NeRFTorch.from_numpy(self.field)
         self.opt = make_adam(self.model, cfg.lr)
         self.rng = np.random.default_rng(cfg.seed)
-        H, W, focal = scene["H"], scene["W"], float(scene["focal"])
-        self.rays = RaysData(scene["images_train"], intrinsics(focal, H, W), scene["c2ws_train"])
+        H, W, focal = scene.H, scene.W, float(scene.focal)
+        self.rays = RaysData(scene.images_train, intrinsics(focal, H, W), scene.c2ws_train)
         self.view = view_settings(cfg, H, W, focal)  # no occupancy grid: dense views
         self.box = cfg.box if cfg.occupancy else None
         self.iteration, self.train_s = 0, 0.0
@@ -330,7 +331,7 @@ class TorchRun:
         """The mean PSNR of whole validation views (the first n_views, or all), the papers'
         score as Trainer.evaluate gives it.  Returns (psnr, the first view's image (H, W, 3))."""
         copy_to_numpy(self.model, self.field)
-        images, c2ws = self.scene["images_val"], self.scene["c2ws_val"]
+        images, c2ws = self.scene.images_val, self.scene.c2ws_val
         n = len(images) if n_views is None else min(n_views, len(images))
         preds = [render_view(self.field, c2ws[i], **self.view)[0] for i in range(n)]
         return float(np.mean([image_psnr(p, images[i]) for i, p in enumerate(preds)])), preds[0]

@@ -27,3 +27,17 @@ def _private_cache(tmp_path_factory):
         os.environ.pop("NUMPYNERF_CACHE", None)
     else:
         os.environ["NUMPYNERF_CACHE"] = old
+
+
+def stub_scene(**fields):
+    """A Scene (numpynerf.data.scene) with `fields`, the rest made up: black 4 x 4 images, one
+    per training camera (default: the identity) and one validation view, focal 4.  For tests of
+    what reads a scene's other fields (its space, layout, box, cameras)."""
+    import numpy as np
+
+    from numpynerf.data.scene import Scene
+    c2ws = fields.pop("c2ws_train", np.eye(4, dtype=np.float32)[None])
+    views = dict(images_train=np.zeros((len(c2ws), 4, 4, 3), np.float32), c2ws_train=c2ws,
+                 images_val=np.zeros((1, 4, 4, 3), np.float32),
+                 c2ws_val=np.eye(4, dtype=np.float32)[None], focal=4.0)
+    return Scene(**{**views, **fields})

@@ -36,13 +36,14 @@ def cache_in_tmp(tmp_path, monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def scene():
+def dataset():
+    """The synthetic data set as make_scene gives it (a dict of uint8 arrays), written here."""
     return scenes.make_scene(n_train=4, n_val=2, n_test=3, H=H, W=W)
 
 
 @pytest.fixture
-def folder(tmp_path, scene):
-    return save_blender(tmp_path / "scene", scene)
+def folder(tmp_path, dataset):
+    return save_blender(tmp_path / "scene", dataset)
 
 
 def edit_json(folder, split, change):
@@ -62,30 +63,36 @@ def test_is_blender_folder(folder, tmp_path):
     assert not is_blender_folder(tmp_path / "empty")
 
 
-def test_same_images_and_poses_as_npz(folder, scene, tmp_path):
-    scenes.save_scene(tmp_path / "scene.npz", scene)
+def test_same_images_and_poses_as_npz(folder, dataset, tmp_path):
+    scenes.save_scene(tmp_path / "scene.npz", dataset)
     npz = load_lego(tmp_path / "scene.npz")
     data = load_blender(folder)
-    assert (data["H"], data["W"]) == (npz["H"], npz["W"]) == (H, W)
-    assert data["focal"] == pytest.approx(npz["focal"], rel=1e-12)
-    for split in ("train", "val"):
-        assert data[f"images_{split}"].dtype == np.float32
-        assert data[f"images_{split}"].shape == npz[f"images_{split}"].shape
-        diff = np.abs(data[f"images_{split}"] - npz[f"images_{split}"]).max()
+    assert (data.H, data.W) == (npz.H, npz.W) == (H, W)
+    assert data.focal == pytest.approx(npz.focal, rel=1e-12)
+    for images, c2ws, npz_images, npz_c2ws in (
+            (data.images_train, data.c2ws_train, npz.images_train, npz.c2ws_train),
+            (data.images_val, data.c2ws_val, npz.images_val, npz.c2ws_val)):
+        assert images.dtype == np.float32
+        assert images.shape == npz_images.shape
+        diff = np.abs(images - npz_images).max()
         assert diff <= UNPREMULTIPLY_TOL, diff * 255
-        np.testing.assert_array_equal(data[f"c2ws_{split}"], npz[f"c2ws_{split}"])
-    assert data["c2ws_test"] is None and "images_test" not in data
+        np.testing.assert_array_equal(c2ws, npz_c2ws)
+    assert data.c2ws_test is None and data.images_test is None
+    assert (data.layout, npz.layout) == ("blender", "npz")
 
 
-def test_primitive_centres_project_onto_the_object(folder, scene):
+def test_primitive_centres_project_onto_the_object(folder, dataset):
     """Each primitive's centre is inside a solid: its pixel is opaque in every view it is in."""
     black = load_blender(folder)
     white = load_blender(folder, background=1)
-    K = intrinsics(black["focal"], H, W)
+    K = intrinsics(black.focal, H, W)
     checked = 0
     for split in ("train", "val"):
-        opacity = 1 - (white[f"images_{split}"] - black[f"images_{split}"]).mean(axis=-1)
-        for c2w, alpha in zip(black[f"c2ws_{split}"], opacity):           # alpha: (H, W)
+        white_images, black_images, c2ws = (getattr(white, f"images_{split}"),
+                                            getattr(black, f"images_{split}"),
+                                            getattr(black, f"c2ws_{split}"))
+        opacity = 1 - (white_images - black_images).mean(axis=-1)
+        for c2w, alpha in zip(c2ws, opacity):                             # alpha: (H, W)
             centres = np.array([prim.centre for prim in scenes.PRIMITIVES])
             uv = project(K, np.linalg.inv(c2w.astype(np.float64)), centres)  # (K, 2)
             inside = np.all((uv >= 1) & (uv < [W - 1, H - 1]), axis=1)
@@ -96,16 +103,20 @@ def test_primitive_centres_project_onto_the_object(folder, scene):
     assert checked >= 12
 
 
-def test_test_split(tmp_path, scene):
-    with_test = dict(scene, images_test=scene["images_val"], acc_test=scene["acc_val"],
-                     c2ws_test=scene["c2ws_val"])
+def test_test_split(tmp_path, dataset):
+    with_test = dict(dataset, images_test=dataset["images_val"], acc_test=dataset["acc_val"],
+                     c2ws_test=dataset["c2ws_val"])
     folder = save_blender(tmp_path / "s", with_test, splits=("train", "val", "test"))
     data = load_blender(folder)
-    np.testing.assert_array_equal(data["images_test"], data["images_val"])
-    np.testing.assert_array_equal(data["c2ws_test"], data["c2ws_val"])
-    only_test = load_blender(folder, splits=("test",))
-    assert "images_train" not in only_test and only_test["c2ws_train"].shape == (4, 4, 4)
-    np.testing.assert_array_equal(only_test["images_test"], data["images_test"])
+    np.testing.assert_array_equal(data.images_test, data.images_val)
+    np.testing.assert_array_equal(data.c2ws_test, data.c2ws_val)
+    no_test = load_blender(folder, splits=("train", "val"))      # the test images not decoded
+    assert no_test.images_test is None and no_test.c2ws_test.shape == (2, 4, 4)
+    np.testing.assert_array_equal(no_test.images_train, data.images_train)
+    only_test = load_blender(folder, splits=("test",))     # a Scene: train and val decoded too
+    assert only_test.images_train.shape == (4, H, W, 3) and only_test.c2ws_train.shape == (4, 4, 4)
+    np.testing.assert_array_equal(only_test.images_test, data.images_test)
+    np.testing.assert_array_equal(only_test.images_val, data.images_val)
 
 
 def box_average(images, k):
@@ -125,13 +136,13 @@ def test_downsampling_is_the_box_average(folder):
     pa = np.concatenate([rgba[..., :3] * rgba[..., 3:], rgba[..., 3:]], axis=-1)  # (N, H, W, 4)
     box = box_average(pa, 2)
     expected = box[..., :3] + (1 - box[..., 3:]) * background
-    np.testing.assert_allclose(small["images_train"], expected, atol=1e-6)
+    np.testing.assert_allclose(small.images_train, expected, atol=1e-6)
     # compositing commutes with the box filter: downsample the full-size composite instead
     full = load_blender(folder, background=background)
-    np.testing.assert_allclose(small["images_train"],
-                               downsample(full["images_train"], full["focal"], 2)[0], atol=1e-6)
-    assert small["focal"] == pytest.approx(full["focal"] / 2, rel=1e-12)
-    assert (small["H"], small["W"]) == (16, 16)
+    np.testing.assert_allclose(small.images_train,
+                               downsample(full.images_train, full.focal, 2)[0], atol=1e-6)
+    assert small.focal == pytest.approx(full.focal / 2, rel=1e-12)
+    assert (small.H, small.W) == (16, 16)
 
 
 def test_rgb_without_alpha_is_opaque_and_extra_files_are_ignored(folder):
@@ -141,25 +152,25 @@ def test_rgb_without_alpha_is_opaque_and_extra_files_are_ignored(folder):
     (folder / "train" / "r_0_depth_0000.png").write_bytes(b"not an image")
     edit_json(folder, "train", lambda m: m["frames"][0].update(file_path="./train/r_0.png"))
     data = load_blender(folder, background=(1, 0, 1))
-    np.testing.assert_allclose(data["images_train"][0], rgb / 255.0, atol=1e-6)
+    np.testing.assert_allclose(data.images_train[0], rgb / 255.0, atol=1e-6)
 
 
 def test_cache_hit_equals_a_fresh_load(folder, cache_in_tmp, monkeypatch):
     fresh = load_blender(folder, resolution=16, cache=False)
-    assert fresh["cache"] is None and not cache_in_tmp.exists()
+    assert fresh.cache is None and not cache_in_tmp.exists()
     first = load_blender(folder, resolution=16)
-    assert first["cache"].parent == cache_in_tmp and first["cache"].is_file()
+    assert first.cache.parent == cache_in_tmp and first.cache.is_file()
 
     def no_decoding(*args):
         raise AssertionError("a cache hit decodes no image")
     with monkeypatch.context() as patch:
         patch.setattr(blender, "_read_rgba", no_decoding)
         hit = load_blender(folder, resolution=16)
-    assert hit["cache"] == first["cache"]
+    assert hit.cache == first.cache
     for key in ("images_train", "images_val", "c2ws_train", "c2ws_val"):
-        np.testing.assert_array_equal(hit[key], fresh[key])
-    assert load_blender(folder, resolution=8)["cache"] != first["cache"]
-    assert load_blender(folder, resolution=16, background=1)["cache"] != first["cache"]
+        np.testing.assert_array_equal(getattr(hit, key), getattr(fresh, key))
+    assert load_blender(folder, resolution=8).cache != first.cache
+    assert load_blender(folder, resolution=16, background=1).cache != first.cache
 
 
 def test_cache_sees_a_changed_image_and_rewrites_a_corrupt_entry(folder):
@@ -170,22 +181,22 @@ def test_cache_sees_a_changed_image_and_rewrites_a_corrupt_entry(folder):
     stat = os.stat(folder / "val" / "r_1.png")
     os.utime(folder / "val" / "r_1.png", ns=(stat.st_atime_ns, stat.st_mtime_ns + 10 ** 9))
     changed = load_blender(folder)
-    assert changed["cache"] != first["cache"]
-    np.testing.assert_allclose(changed["images_val"][1], image[..., :3] / 255.0
+    assert changed.cache != first.cache
+    np.testing.assert_allclose(changed.images_val[1], image[..., :3] / 255.0
                                * (image[..., 3:] / 255.0), atol=1e-6)
-    changed["cache"].write_bytes(b"PK\x03\x04 truncated")
+    changed.cache.write_bytes(b"PK\x03\x04 truncated")
     again = load_blender(folder)
-    assert again["cache"] == changed["cache"]
-    np.testing.assert_array_equal(again["images_val"], changed["images_val"])
-    assert load_blender(folder)["cache"].stat().st_size > 1000        # rewritten in full
+    assert again.cache == changed.cache
+    np.testing.assert_array_equal(again.images_val, changed.images_val)
+    assert load_blender(folder).cache.stat().st_size > 1000        # rewritten in full
 
 
-def test_load_blender_poses(folder, scene):
+def test_load_blender_poses(folder, dataset):
     c2ws, focal, width = load_blender_poses(folder / "transforms_val.json")
-    np.testing.assert_array_equal(c2ws, scene["c2ws_val"])
-    assert width == W and focal == pytest.approx(scene["focal"], rel=1e-12)
+    np.testing.assert_array_equal(c2ws, dataset["c2ws_val"])
+    assert width == W and focal == pytest.approx(dataset["focal"], rel=1e-12)
     c2ws, focal, width = load_blender_poses(folder / "transforms_val.json", width=200)
-    assert width == 200 and focal == pytest.approx(scene["focal"] * 200 / W, rel=1e-12)
+    assert width == 200 and focal == pytest.approx(dataset["focal"] * 200 / W, rel=1e-12)
     shutil.rmtree(folder / "val")
     expect_error(load_blender_poses, folder / "transforms_val.json",
                  contains=("transforms_val.json", "frames[0]", "r_0.png", "not found", "width"))
@@ -199,12 +210,14 @@ def test_shared_lego_folder_matches_the_npz():
     if not (is_blender_folder(folder) and npz_path.is_file()):
         pytest.skip(f"{data_dir} lacks lego_blender_200/ or lego_200x200.npz")
     data, npz = load_blender(folder, cache=False), load_lego(npz_path)
-    n_val = len(npz["images_val"])                    # the npz's val views: the first of ours
-    assert data["focal"] == pytest.approx(npz["focal"], rel=1e-6)
-    for split, n in (("train", None), ("val", n_val)):
-        diff = np.abs(data[f"images_{split}"][:n] - npz[f"images_{split}"]).max()
+    n_val = len(npz.images_val)                       # the npz's val views: the first of ours
+    assert data.focal == pytest.approx(npz.focal, rel=1e-6)
+    for images, c2ws, npz_images, npz_c2ws, n in (
+            (data.images_train, data.c2ws_train, npz.images_train, npz.c2ws_train, None),
+            (data.images_val, data.c2ws_val, npz.images_val, npz.c2ws_val, n_val)):
+        diff = np.abs(images[:n] - npz_images).max()
         assert diff <= UNPREMULTIPLY_TOL, diff * 255
-        np.testing.assert_allclose(data[f"c2ws_{split}"][:n], npz[f"c2ws_{split}"], atol=1e-6)
+        np.testing.assert_allclose(c2ws[:n], npz_c2ws, atol=1e-6)
 
 
 # ------------------------------------------------------------------ bad folders: DataError
@@ -325,4 +338,4 @@ def test_unwritable_cache_still_loads(folder, tmp_path, monkeypatch):
     monkeypatch.setenv("NUMPYNERF_CACHE", str(tmp_path / "not_a_folder"))
     with pytest.warns(UserWarning, match="not cached"):
         data = load_blender(folder, resolution=16)
-    assert data["cache"] is None and data["images_train"].shape == (4, 16, 16, 3)
+    assert data.cache is None and data.images_train.shape == (4, 16, 16, 3)

@@ -4,6 +4,7 @@ functions, against a per-point loop), the field's backward on it against finite 
 spacing from the image, and a checkpoint with a fitted box that round-trips and resumes."""
 import numpy as np
 import pytest
+from conftest import stub_scene
 
 from numpynerf.data.scenes import PRIMITIVES, scene_density_color, training_scene
 from numpynerf.fields.interp import trilinear_forward
@@ -171,7 +172,10 @@ def test_rays_and_occupancy_on_a_box_that_is_not_a_cube():
 
 def test_the_finest_spacing_follows_the_pixel_footprint():
     scene = training_scene(n_train=4, n_val=1, n_test=0, H=16, W=16, n_samples=8)
-    assert pixel_footprint(scene) == pytest.approx(4.03 / scene["focal"], rel=1e-3)
+    assert pixel_footprint(scene) == pytest.approx(4.03 / scene.focal, rel=1e-3)
+    K = np.array([[2 * scene.focal, 0, 8], [0, scene.focal, 8], [0, 0, 1]])
+    assert pixel_footprint(scene.replace(K=K)) == pytest.approx(4.03 / (2 * scene.focal),
+                                                                rel=1e-3)   # fx of K
     schedule = "33:0,65:800,129:2000"
     assert image_schedule(schedule, 1.5, 4.03 / 138.9, max_R=129) == schedule                # lego 100 px
     assert image_schedule(schedule, 1.5, 4.03 / 277.8, max_R=129) == schedule                # 200 px: capped
@@ -185,7 +189,7 @@ def test_each_field_kind_takes_its_finest_stage_from_the_image_up_to_its_own_cap
     def at(focal):                       # a lego-like scene: cameras 4.03 from the centre
         c2w = np.eye(4)[None].repeat(3, 0)
         c2w[:, :3, 3] = [0.0, 0.0, 4.03]
-        return {"c2ws_train": c2w, "focal": focal}
+        return stub_scene(c2ws_train=c2w, focal=focal)
     tensorf, voxels = NeRFConfig.preset("tensorf"), NeRFConfig.preset("voxels")
     assert fit_schedule(tensorf, at(138.9))[0].model.tensorf_schedule == "33:0,65:200,129:300"
     cfg, line = fit_schedule(tensorf, at(277.8))                                  # 200 px

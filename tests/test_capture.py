@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import stub_scene
 
 from numpynerf.cli import train as train_cli
 from numpynerf.data.capture import axes_centre, check_bounds, normalise_capture
@@ -54,10 +55,10 @@ def test_normalisation_of_a_capture_folder(tmp_path):
     out = load_ngp(folder, holdout=4)
     expected = c2ws[[1, 2, 3, 5, 6, 7]].copy()
     expected[:, :3, 3] = (expected[:, :3, 3] - TARGET) / 7.0
-    np.testing.assert_allclose(out["c2ws_train"], expected, atol=1e-5)
-    assert out["space"] == "box" and out["environment"] == 16
-    assert (out["box"], out["near"]) == pytest.approx((4 / (2 * 0.33 * 7.0), 0.1))
-    assert "centre (3, -2, 5)" in out["normalisation"]
+    np.testing.assert_allclose(out.c2ws_train, expected, atol=1e-5)
+    assert out.space == "box" and out.environment == 16
+    assert (out.box, out.near) == pytest.approx((4 / (2 * 0.33 * 7.0), 0.1))
+    assert "centre (3, -2, 5)" in out.normalisation
 
 
 def test_cameras_pointing_away_are_refused(tmp_path):
@@ -174,7 +175,7 @@ def test_training_a_capture_runs(tmp_path, capsys, space, said, field):
     losses = [trainer.step() for _ in range(6)]
     assert trainer.occupancy.updates > 0 and np.all(np.isfinite(losses))
     val = trainer.evaluate()[0]
-    rgb, depth, acc = trainer.render_view(trainer.scene["c2ws_orbit"][0])
+    rgb, depth, acc = trainer.render_view(trainer.scene.c2ws_orbit[0])
     assert np.isfinite(val) and rgb.shape == (12, 12, 3) and np.all(np.isfinite(rgb))
     environment = getattr(trainer.field, "environment", None)
     assert (environment is not None) == (space == [])
@@ -186,7 +187,7 @@ def test_a_capture_trains_its_layouts_default_unless_a_preset_or_another_kinds_f
         tmp_path, capsys):
     images = np.random.default_rng(3).integers(0, 255, (6, 12, 12, 3), dtype=np.uint8)
     folder = save_ngp(tmp_path / "cap", images, rig(6), dict(fl_x=12.0, w=12, h=12), ext=".png")
-    ngp, llff = {"space_bounds": {}}, {"forward_facing": True}
+    ngp, llff = stub_scene(layout="transforms.json"), stub_scene(layout="llff", forward_facing=True)
     for scene, argv, field, preset in [
             (ngp, [], "tensorf", "tensorf-capture"),
             (ngp, ["--tensorf-l1", "0.1"], "tensorf", "tensorf-capture"),
@@ -195,7 +196,8 @@ def test_a_capture_trains_its_layouts_default_unless_a_preset_or_another_kinds_f
             (llff, [], "voxels", "voxels"),
             (llff, ["--tensorf-l1", "0.1"], "tensorf", "tensorf"),   # a TensoRF flag: TensoRF
             (llff, ["--preset", "cpu"], "mlp", "cpu"),
-            ({}, [], "tensorf", "tensorf")]:                        # an object scene
+            (stub_scene(), [], "tensorf", "tensorf"),                # an object scene
+            (stub_scene(layout="blender"), [], "tensorf", "tensorf")]:
         args = train_cli.parse_args(["--data", str(folder), *argv])
         if field is None:
             with pytest.raises(ValueError, match="--voxel-schedule is a setting of --field"):
@@ -203,7 +205,7 @@ def test_a_capture_trains_its_layouts_default_unless_a_preset_or_another_kinds_f
             continue
         cfg = train_cli.default_preset(args, scene, NeRFConfig.preset(args.preset,
                                                                       **args.settings))
-        assert (cfg.field, args.preset) == (field, preset), (scene, argv)
+        assert (cfg.field, args.preset) == (field, preset), (scene.layout, argv)
     assert NeRFConfig.preset("tensorf-capture").model.tensorf_alpha_init == 0.1
     said = capsys.readouterr().out
     assert "preset: tensorf-capture, the default on a transforms.json capture" in said
@@ -213,8 +215,9 @@ def test_a_capture_trains_its_layouts_default_unless_a_preset_or_another_kinds_f
 def test_space_settings_and_the_scene_rules():
     """A capture's space and environment apply unless given; contraction covers [-2, 2]^3
     whatever the box, drops the environment and refuses an importance pass."""
-    scene = {"space": "box", "environment": 16, "normalisation": "scene normalised: ...",
-             "space_bounds": {"box": (1.2, 0.1, 3.0), "contract": (2.0, 0.1, 64.0)}}
+    scene = stub_scene(space="box", environment=16, normalisation="scene normalised: ...",
+                       space_bounds={"box": (1.2, 0.1, 3.0), "contract": (2.0, 0.1, 64.0)},
+                       layout="transforms.json")
     cfg, said = fit_to_scene(NeRFConfig.preset("voxels"), scene)
     assert (cfg.space, cfg.environment, cfg.box, cfg.near, cfg.far) == ("box", 16, 1.2, 0.1, 3.0)
     assert "capture's aabb_scale" in said and said.startswith("scene normalised")

@@ -12,6 +12,7 @@ import pytest
 from numpynerf.data.checks import DataError, validate_c2ws
 from numpynerf.data.lookup import locate_data_file
 from numpynerf.data.npz import downsample, load_lego, load_poses
+from numpynerf.data.scene import Scene
 
 
 def expect_error(fn, *args, contains=()):
@@ -64,18 +65,19 @@ def lego_with(tmp_path, **changes):
 def test_load_lego_converts_and_reports_size(tmp_path):
     arrays = lego_arrays()
     data = load_lego(save_npz(tmp_path, arrays))
-    assert data["images_train"].dtype == np.float32 and data["c2ws_val"].dtype == np.float32
-    np.testing.assert_allclose(data["images_train"], arrays["images_train"] / 255.0, atol=1e-7)
-    np.testing.assert_array_equal(data["c2ws_test"], arrays["c2ws_test"])
-    assert (data["H"], data["W"]) == (4, 6)
-    assert isinstance(data["focal"], float) and data["focal"] == 5.5
+    assert data.images_train.dtype == np.float32 and data.c2ws_val.dtype == np.float32
+    np.testing.assert_allclose(data.images_train, arrays["images_train"] / 255.0, atol=1e-7)
+    np.testing.assert_array_equal(data.c2ws_test, arrays["c2ws_test"])
+    assert (data.H, data.W) == (4, 6)
+    assert isinstance(data.focal, float) and data.focal == 5.5
+    assert isinstance(data, Scene) and data.layout == "npz" and data.K is None
 
 
 def test_load_lego_float_images_and_optional_test_poses(tmp_path):
     images = np.linspace(0, 1, 3 * 4 * 6 * 3).reshape(3, 4, 6, 3)
     data = load_lego(lego_with(tmp_path, images_train=images, c2ws_test=None))
-    assert data["c2ws_test"] is None
-    np.testing.assert_allclose(data["images_train"], images, atol=1e-7)
+    assert data.c2ws_test is None
+    np.testing.assert_allclose(data.images_train, images, atol=1e-7)
 
 
 # ---------------------------------------------------------------- load_lego, bad files
@@ -129,8 +131,8 @@ def test_bad_focal(tmp_path, focal):
 
 
 def test_optional_scene_box_is_read(tmp_path):
-    assert "box" not in load_lego(lego_with(tmp_path))
-    assert load_lego(lego_with(tmp_path, scene_box=np.float32(1.25)))["box"] == 1.25
+    assert load_lego(lego_with(tmp_path)).box is None
+    assert load_lego(lego_with(tmp_path, scene_box=np.float32(1.25))).box == 1.25
 
 
 @pytest.mark.parametrize("box", [0.0, -2.0, np.nan, np.array([1.0, 2.0]), np.array(["big"])])
@@ -286,7 +288,7 @@ def test_real_lego_file():
     if not folder or not path.is_file():
         pytest.skip("set NUMPYNERF_DATA to a folder holding lego_200x200.npz to run this test")
     data = load_lego(path)
-    assert data["images_train"].shape == (100, 200, 200, 3) and data["c2ws_test"].shape[0] == 60
-    assert (data["H"], data["W"]) == (200, 200) and abs(data["focal"] - 277.78) < 0.01
-    small, focal = downsample(data["images_val"], data["focal"], 2)
+    assert data.images_train.shape == (100, 200, 200, 3) and data.c2ws_test.shape[0] == 60
+    assert (data.H, data.W) == (200, 200) and abs(data.focal - 277.78) < 0.01
+    small, focal = downsample(data.images_val, data.focal, 2)
     assert small.shape == (10, 100, 100, 3) and abs(focal - 138.89) < 0.01

@@ -100,9 +100,9 @@ def test_train_lego_synthetic_writes_everything(tmp_path):
 
 def test_train_lego_takes_the_scene_box_from_the_data_unless_box_is_given(tmp_path):
     from numpynerf.data.scenes import make_scene, save_scene
-    scene = make_scene(n_train=3, n_val=1, n_test=1, H=16, W=16, n_samples=16)
-    scene["scene_box"] = np.float64(1.25)
-    save_scene(tmp_path / "lego.npz", scene)
+    dataset = make_scene(n_train=3, n_val=1, n_test=1, H=16, W=16, n_samples=16)
+    dataset["scene_box"] = np.float64(1.25)
+    save_scene(tmp_path / "lego.npz", dataset)
     common = ["--data", tmp_path / "lego.npz", "--preset", "cpu", "--resolution", 16,
               "--iters", 2, "--rays", 32,
               "--samples", 8, "--width", 8, "--trunk-layers", 2, "--skip", 0, "--color-width", 8,

@@ -25,10 +25,10 @@ TINY = ["--preset", "cpu-dense", "--resolution", "16", "--rays", "64", "--sample
 def run(tmp_path_factory):
     """A 32 px Blender folder (train, val and a test split) and a 4-step run on it at 16 px."""
     root = tmp_path_factory.mktemp("blender_run")
-    scene = scenes.make_scene(n_train=6, n_val=2, n_test=0, H=32, W=32, n_samples=32)
-    scene.update(images_test=scene["images_val"][::-1], acc_test=scene["acc_val"][::-1],
-                 c2ws_test=scene["c2ws_val"][::-1])
-    folder = save_blender(root / "scene", scene, splits=("train", "val", "test"))
+    dataset = scenes.make_scene(n_train=6, n_val=2, n_test=0, H=32, W=32, n_samples=32)
+    dataset.update(images_test=dataset["images_val"][::-1], acc_test=dataset["acc_val"][::-1],
+                   c2ws_test=dataset["c2ws_val"][::-1])
+    folder = save_blender(root / "scene", dataset, splits=("train", "val", "test"))
     spec = importlib.util.spec_from_file_location("demo_train_lego", ROOT / "demos/train_lego.py")
     demo = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(demo)

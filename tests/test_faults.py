@@ -138,7 +138,7 @@ def test_check_space_refuses_what_cannot_fit_and_warns_near_it(tmp_path):
 
 
 # ------------------------------------------------------------ every write site
-def tiny_scene():
+def tiny_dataset():
     return scenes.make_scene(n_train=2, n_val=1, n_test=1, H=8, W=8, n_samples=8)
 
 
@@ -152,8 +152,8 @@ WRITE_SITES = {
     "result": lambda p: figures.save_result(p / "r.json", {"psnr": 30.0}),
     "npy": lambda p: render_cli.save_npy(p / "depth_000.npy", np.zeros((16, 16), np.float32)),
     "ply": lambda p: export.write_ply(p / "s.ply", np.zeros((50, 3)), np.ones((50, 3))),
-    "scene npz": lambda p: scenes.save_scene(p / "lego.npz", tiny_scene()),
-    "blender": lambda p: blender.save_blender(p / "lego", tiny_scene()),
+    "scene npz": lambda p: scenes.save_scene(p / "lego.npz", tiny_dataset()),
+    "blender": lambda p: blender.save_blender(p / "lego", tiny_dataset()),
 }
 
 
@@ -331,7 +331,7 @@ from numpynerf.train import resources
 from numpynerf.train.config import NeRFConfig
 args = train.parse_args(sys.argv[1:])
 scene, cfg = train.load_scene(args, NeRFConfig.preset(args.preset, **args.settings))
-parts = resources.training_memory(cfg, scene["images_train"].shape[0] * 16 * 16)
+parts = resources.training_memory(cfg, scene.images_train.shape[0] * 16 * 16)
 rss = lambda: next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmRSS"))
 before = rss()
 trainer = train.Trainer(cfg, scene)

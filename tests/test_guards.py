@@ -291,7 +291,7 @@ def test_one_lucky_evaluation_is_not_progress_for_long():
 # ------------------------------------------------------------ density collapse
 def test_dead_density_is_diagnosed_and_a_trained_model_is_not(scene):
     model = NeRFMLP(10, 4, 16, 2, 0, 8, "relu", seed=0)
-    c2w, focal = scene["c2ws_val"][0], scene["focal"]
+    c2w, focal = scene.c2ws_val[0], scene.focal
     model.params["head.b"][0] = -50.0                         # ReLU(raw sigma) = 0 everywhere
     acc = render_view(model, c2w, 16, 16, focal, 2.0, 6.0, 8)[2]
     assert acc.max() < 1e-6
@@ -347,7 +347,7 @@ def test_run_warnings_judge_floaters_from_half_the_run_on(scene):
     truth, acc = object_views((0, 0, 0))
     acc[:, :2, :] = 0.9
     trainer = tiny_trainer(scene, iters=100)
-    trainer.scene = {**scene, "images_val": truth}
+    trainer.scene = scene.replace(images_val=truth)
     trainer.last_acc, trainer.last_accs = acc[0], acc
     said = []
     warnings = RunWarnings(trainer, said.append)

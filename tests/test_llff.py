@@ -46,7 +46,7 @@ def loaded_poses(scene):
     """All N loaded c2ws in file order (train and val interleaved back)."""
     out = np.empty((N, 4, 4))
     val = np.arange(0, N, 8)
-    out[val], out[np.setdiff1d(np.arange(N), val)] = scene["c2ws_val"], scene["c2ws_train"]
+    out[val], out[np.setdiff1d(np.arange(N), val)] = scene.c2ws_val, scene.c2ws_train
     return out
 
 
@@ -54,16 +54,18 @@ def test_images_8_poses_intrinsics_bounds_and_split(folder, capture):
     c2ws, bounds, images = capture
     scene = load_llff(folder, downscale=8)
     val, train = np.arange(0, N, 8), np.setdiff1d(np.arange(N), np.arange(0, N, 8))
-    np.testing.assert_allclose(capture_poses(loaded_poses(scene), scene["capture_frame"]), c2ws,
+    np.testing.assert_allclose(capture_poses(loaded_poses(scene), scene.capture_frame), c2ws,
                                atol=1e-5)
-    np.testing.assert_array_equal(scene["images_train"], images[train] / np.float32(255))
-    np.testing.assert_array_equal(scene["images_val"], images[val] / np.float32(255))
-    assert (scene["H"], scene["W"]) == (H, W) and scene["focal"] == pytest.approx(FOCAL)
-    np.testing.assert_allclose(scene["K"], intrinsics(FOCAL, H, W))
+    np.testing.assert_array_equal(scene.images_train, images[train] / np.float32(255))
+    np.testing.assert_array_equal(scene.images_val, images[val] / np.float32(255))
+    assert (scene.H, scene.W) == (H, W) and scene.focal == pytest.approx(FOCAL)
+    np.testing.assert_allclose(scene.K, intrinsics(FOCAL, H, W))
     s = 1 / (0.75 * 2.2)                                  # min near -> 1 / 0.75
-    assert scene["capture_frame"][1] == pytest.approx(s)
-    assert scene["near"] == pytest.approx(0.9 * 2.2 * s) and scene["far"] == pytest.approx(5.8 * s)
-    np.testing.assert_allclose(scene["bounds"], bounds * s)
+    assert scene.capture_frame[1] == pytest.approx(s)
+    assert scene.near == pytest.approx(0.9 * 2.2 * s) and scene.far == pytest.approx(5.8 * s)
+    np.testing.assert_allclose(scene.bounds, bounds * s)
+    assert (scene.layout, scene.holdout, scene.c2ws_test) == ("llff", 8, None)
+    assert scene.is_capture and scene.video_path is scene.c2ws_spiral
 
 
 def test_recentred_poses_have_the_identity_as_mean_and_keep_what_each_camera_sees(folder,
@@ -74,7 +76,7 @@ def test_recentred_poses_have_the_identity_as_mean_and_keep_what_each_camera_see
     scene = load_llff(folder, downscale=8)
     loaded = loaded_poses(scene)
     np.testing.assert_allclose(mean_pose(loaded), np.eye(4), atol=1e-6)
-    mean, s = scene["capture_frame"]
+    mean, s = scene.capture_frame
     np.testing.assert_allclose(mean, mean_pose(c2ws), atol=1e-6)
     x = np.random.default_rng(0).uniform(-0.5, 0.5, (7, 3))          # points near the origin
     x_new = s * transform(np.linalg.inv(mean), x)                     # the same points, loaded
@@ -82,8 +84,8 @@ def test_recentred_poses_have_the_identity_as_mean_and_keep_what_each_camera_see
     for old, new in zip(c2ws, loaded):
         np.testing.assert_allclose(project(K, np.linalg.inv(new), x_new),
                                    project(K, np.linalg.inv(old), x), atol=1e-4)
-    box = scene["box"]                                    # every camera and frustum inside
-    assert np.abs(loaded[:, :3, 3]).max() < box < 3 * scene["far"]
+    box = scene.box                                       # every camera and frustum inside
+    assert np.abs(loaded[:, :3, 3]).max() < box < 3 * scene.far
 
 
 def test_synthetic_capture_folder_round_trip(tmp_path):
@@ -96,9 +98,9 @@ def test_synthetic_capture_folder_round_trip(tmp_path):
         [48, 64, 8 * cap["focal"]], (9, 1)))                          # hwf at the full size
     np.testing.assert_allclose(rows[:, 15:], cap["bounds"])
     scene = load_llff(folder, downscale=8)
-    got = np.concatenate([scene["c2ws_val"][:1], scene["c2ws_train"][:7], scene["c2ws_val"][1:]])
-    np.testing.assert_allclose(capture_poses(got, scene["capture_frame"]), cap["c2ws"], atol=1e-5)
-    assert scene["forward_facing"] and np.all(cap["bounds"][:, 0] > 0)
+    got = np.concatenate([scene.c2ws_val[:1], scene.c2ws_train[:7], scene.c2ws_val[1:]])
+    np.testing.assert_allclose(capture_poses(got, scene.capture_frame), cap["c2ws"], atol=1e-5)
+    assert scene.forward_facing and np.all(cap["bounds"][:, 0] > 0)
     near, far = cap["bounds"].T                               # the scene lies between them
     assert np.all(near < np.linalg.norm(cap["c2ws"][:, :3, 3], axis=1)) and np.all(far > near)
 
@@ -109,8 +111,8 @@ def test_full_size_images_are_box_downsampled_when_images_K_is_missing(tmp_path,
     save_llff(tmp_path / "full", full, c2ws, 2 * FOCAL, bounds, factor=1)
     scene = load_llff(tmp_path / "full", downscale=2, holdout=4)
     boxed = full.astype(np.float32).reshape(N, H, 2, W, 2, 3).mean(axis=(2, 4)) / 255
-    np.testing.assert_allclose(scene["images_val"], boxed[[0, 4, 8]], atol=1e-6)
-    assert scene["focal"] == pytest.approx(FOCAL) and scene["K"][0, 2] == W / 2
+    np.testing.assert_allclose(scene.images_val, boxed[[0, 4, 8]], atol=1e-6)
+    assert scene.focal == pytest.approx(FOCAL) and scene.K[0, 2] == W / 2
     with pytest.raises(DataError, match="downscale 3 does not divide the image size 24 x 32"):
         load_llff(tmp_path / "full", downscale=3)
 
@@ -144,4 +146,5 @@ def test_refused_with_one_line_naming_the_file(folder, change, message):
 
 def test_lookup_detects_llff_and_says_so(folder):
     scene, origin = load_scene(str(folder), downscale=8)
-    assert "LLFF" in origin and scene["near"] == pytest.approx(0.9 / 0.75)
+    assert "LLFF" in origin and scene.near == pytest.approx(0.9 / 0.75)
+    assert scene.origin == origin and scene.holdout == 8

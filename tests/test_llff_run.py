@@ -5,6 +5,7 @@ import json
 import imageio.v3 as iio
 import numpy as np
 import pytest
+from conftest import stub_scene
 
 from numpynerf.__main__ import main as numpynerf_main
 from numpynerf.data.lookup import load_scene
@@ -48,12 +49,11 @@ def test_ndc_is_auto_on_for_llff_only_and_plain_rays_take_the_frustum_box(run):
     on, said = fit_to_scene(NeRFConfig.preset(), scene)
     off = fit_to_scene(NeRFConfig.preset(ndc="off"), scene)[0]
     assert on.ndc == "on" and said.startswith("rays: NDC") and on.box == 1.0
-    assert (off.box, off.near, off.far) == pytest.approx((scene["box"], scene["near"],
-                                                          scene["far"]))
+    assert (off.box, off.near, off.far) == pytest.approx((scene.box, scene.near, scene.far))
     assert fit_to_scene(NeRFConfig.preset(), training_scene(n_train=1, n_val=1, n_test=0, H=4,
                                                             W=4))[0].ndc == "off"
     with pytest.raises(ValueError, match="--ndc on: needs a forward-facing capture"):
-        fit_to_scene(NeRFConfig.preset(ndc="on"), {"near": 2.0})
+        fit_to_scene(NeRFConfig.preset(ndc="on"), stub_scene(near=2.0))
 
 
 def test_eval_test_split_is_every_8th_frame_and_writes_the_renders(run, tmp_path, capsys):
@@ -62,7 +62,7 @@ def test_eval_test_split_is_every_8th_frame_and_writes_the_renders(run, tmp_path
                            "--out", str(tmp_path)]) == 0
     assert "test split: the held-out frames 0, 8, 16, ... (--holdout 8)" in capsys.readouterr().out
     m = json.loads((tmp_path / "metrics.json").read_text())
-    truths = load_scene(str(run["folder"]), downscale=8)[0]["images_val"]
+    truths = load_scene(str(run["folder"]), downscale=8)[0].images_val
     assert m["split"] == "test" and m["n_views"] == len(range(0, N_VIEWS, 8)) == len(truths)
     for k, truth in enumerate(truths):                   # renders/k.png is view k, in order
         png = iio.imread(tmp_path / "renders" / f"{k:03d}.png") / np.float32(255)
@@ -76,10 +76,10 @@ def test_render_follows_the_spiral_with_the_scenes_camera_in_ndc(run, tmp_path):
                            "--out", str(tmp_path)]) == 0
     field, cfg, occupancy = load_field_checkpoint(run["ckpt"])
     scene = load_scene(str(run["folder"]), downscale=8)[0]
-    view = view_settings(cfg, H, W, scene["focal"], occupancy, scene["K"])
+    view = view_settings(cfg, H, W, scene.focal, occupancy, scene.K)
     assert view["ndc"] is not None
-    bounds = scene["bounds"]
-    c2w = spiral_poses(np.concatenate([scene["c2ws_train"], scene["c2ws_val"]]),
+    bounds = scene.bounds
+    c2w = spiral_poses(np.concatenate([scene.c2ws_train, scene.c2ws_val]),
                        bounds[:, 0].min(), bounds[:, 1].max(), 2)[1]
     expected = (np.clip(render_view(field, c2w, **view)[0], 0, 1) * 255 + 0.5).astype(np.uint8)
     np.testing.assert_array_equal(iio.imread(tmp_path / "001.png"), expected)
@@ -98,9 +98,9 @@ def test_the_data_fingerprint_includes_the_intrinsics():
     K = np.array([[5.0, 0, 2], [0, 5, 2], [0, 0, 1]])
     moved = K.copy()
     moved[0, 2] = 2.5                                   # same focal, principal point moved
-    assert data_fingerprint({**scene, "K": K}) != data_fingerprint({**scene, "K": moved})
-    assert data_fingerprint({**scene, "K": K, "dist": np.zeros(4)}) == \
-        data_fingerprint({**scene, "K": K})
+    assert data_fingerprint(scene.replace(K=K)) != data_fingerprint(scene.replace(K=moved))
+    assert data_fingerprint(scene.replace(K=K, dist=np.zeros(4))) == \
+        data_fingerprint(scene.replace(K=K))
 
 
 def test_export_maps_an_ndc_field_back_to_the_world_with_the_captures_camera(run):
@@ -110,7 +110,7 @@ def test_export_maps_an_ndc_field_back_to_the_world_with_the_captures_camera(run
     from numpynerf.cli.flags import UsageError
     from numpynerf.render.ndc import NDC, ndc_points
     scene = load_scene(str(run["folder"]), downscale=8)[0]
-    ndc = NDC.of_camera(scene["K"], scene["H"], scene["W"])
+    ndc = NDC.of_camera(scene.K, scene.H, scene.W)
     world = np.array([[0.1, -0.2, 3.0], [0.3, 0.1, 5.0], [-0.4, 0.2, 1.5]])
     args = Namespace(data=str(run["folder"]), downscale=8, skip_missing=False, holdout=8,
                      checkpoint="field.npz")

@@ -24,12 +24,13 @@ TINY = ["--preset", "cpu-dense", "--rays", "64", "--samples", "8", "--width", "1
 
 
 @pytest.fixture(scope="module")
-def scene():
+def dataset():
+    """make_scene's data set (uint8 images, poses) that the tests write as captures."""
     return scenes.make_scene(n_train=N, n_val=0, n_test=0, H=SIZE, W=SIZE, n_samples=16)
 
 
-def write(folder, scene, **options):
-    return save_ngp(folder, scene["images_train"], scene["c2ws_train"], CAMERA, **options)
+def write(folder, dataset, **options):
+    return save_ngp(folder, dataset["images_train"], dataset["c2ws_train"], CAMERA, **options)
 
 
 def normalised(c2ws):
@@ -40,45 +41,47 @@ def normalised(c2ws):
     return out
 
 
-def test_png_frames_poses_intrinsics_distortion_and_holdout(tmp_path, scene):
-    folder = write(tmp_path / "png", scene, ext=".png")
+def test_png_frames_poses_intrinsics_distortion_and_holdout(tmp_path, dataset):
+    folder = write(tmp_path / "png", dataset, ext=".png")
     out = load_ngp(folder, holdout=4)
     train, val = [1, 2, 3, 5, 6, 7, 9], [0, 4, 8]
-    np.testing.assert_allclose(out["c2ws_train"], normalised(scene["c2ws_train"][train]),
+    np.testing.assert_allclose(out.c2ws_train, normalised(dataset["c2ws_train"][train]),
                                atol=1e-5)
-    np.testing.assert_allclose(out["c2ws_val"], normalised(scene["c2ws_train"][val]), atol=1e-5)
-    np.testing.assert_array_equal(out["images_val"], scene["images_train"][val] / np.float32(255))
-    np.testing.assert_array_equal(out["K"], pinhole(23.0, 21.5, 7.4, 8.9))
-    np.testing.assert_array_equal(out["dist"], [-0.05, 0.01, 0.002, -0.001])
-    assert out["aabb_scale"] == 4 and out["note"] is None and out["c2ws_test"] is None \
-        and out["c2ws_orbit"].shape == (24, 4, 4)
+    np.testing.assert_allclose(out.c2ws_val, normalised(dataset["c2ws_train"][val]), atol=1e-5)
+    np.testing.assert_array_equal(out.images_val, dataset["images_train"][val] / np.float32(255))
+    np.testing.assert_array_equal(out.K, pinhole(23.0, 21.5, 7.4, 8.9))
+    np.testing.assert_array_equal(out.dist, [-0.05, 0.01, 0.002, -0.001])
+    assert out.aabb_scale == 4 and out.note is None and out.c2ws_test is None \
+        and out.c2ws_orbit.shape == (24, 4, 4)
+    assert (out.layout, out.holdout) == ("transforms.json", 4) and out.is_capture
+    assert out.video_path is out.c2ws_orbit
 
 
-def test_per_frame_jpeg_intrinsics_and_downscale(tmp_path, scene):
+def test_per_frame_jpeg_intrinsics_and_downscale(tmp_path, dataset):
     """Per-frame keys, JPEG files; downscale 2 divides fx, fy, cx, cy and box-filters."""
-    folder = write(tmp_path / "jpg", scene, per_frame=True)
+    folder = write(tmp_path / "jpg", dataset, per_frame=True)
     full = load_ngp(folder, cache=False)
     train = np.setdiff1d(np.arange(N), [0, 8])                          # holdout 8: 0 and 8
-    assert abs(full["images_train"] - scene["images_train"][train] / 255).mean() < 0.03  # JPEG
+    assert abs(full.images_train - dataset["images_train"][train] / 255).mean() < 0.03  # JPEG
     half = load_ngp(folder, downscale=2)
-    np.testing.assert_allclose(half["K"], pinhole(11.5, 10.75, 3.7, 4.45))
-    boxed = full["images_val"].reshape(-1, 16, 2, 16, 2, 3).mean(axis=(2, 4))
-    np.testing.assert_allclose(half["images_val"], boxed, atol=1e-6)
-    assert (half["H"], half["W"]) == (16, 16)
+    np.testing.assert_allclose(half.K, pinhole(11.5, 10.75, 3.7, 4.45))
+    boxed = full.images_val.reshape(-1, 16, 2, 16, 2, 3).mean(axis=(2, 4))
+    np.testing.assert_allclose(half.images_val, boxed, atol=1e-6)
+    assert (half.H, half.W) == (16, 16)
 
 
-def test_camera_angle_x_is_the_fallback_focal(tmp_path, scene):
-    folder = write(tmp_path / "angle", scene, ext=".png")
+def test_camera_angle_x_is_the_fallback_focal(tmp_path, dataset):
+    folder = write(tmp_path / "angle", dataset, ext=".png")
     meta = json.loads((folder / "transforms.json").read_text())
     for key in ("fl_x", "fl_y", "cx", "cy"):
         del meta[key]
     meta["camera_angle_x"] = 2 * np.arctan(SIZE / (2 * 40.0))        # f = 40 px
     (folder / "transforms.json").write_text(json.dumps(meta))
-    np.testing.assert_allclose(load_ngp(folder)["K"], pinhole(40.0, 40.0, 16.0, 16.0))
+    np.testing.assert_allclose(load_ngp(folder).K, pinhole(40.0, 40.0, 16.0, 16.0))
 
 
-def test_missing_frames_refused_then_skipped(tmp_path, scene):
-    folder = write(tmp_path / "missing", scene, ext=".png")
+def test_missing_frames_refused_then_skipped(tmp_path, dataset):
+    folder = write(tmp_path / "missing", dataset, ext=".png")
     for i in (1, 4, 6):
         (folder / f"images/{i:04d}.png").unlink()
     with pytest.raises(DataError, match=r"3 of 10 frames name an image that does not exist "
@@ -86,15 +89,15 @@ def test_missing_frames_refused_then_skipped(tmp_path, scene):
                                         "pass --skip-missing"):
         load_ngp(folder)
     out = load_ngp(folder, skip_missing=True)
-    assert len(out["images_train"]) + len(out["images_val"]) == 7
-    assert out["note"] == "3 of 10 frames skipped (image missing)"
+    assert len(out.images_train) + len(out.images_val) == 7
+    assert out.note == "3 of 10 frames skipped (image missing)"
     kept = [0, 2, 3, 5, 7, 8, 9]
-    np.testing.assert_allclose(out["c2ws_val"], normalised(scene["c2ws_train"][kept[:1]]),
+    np.testing.assert_allclose(out.c2ws_val, normalised(dataset["c2ws_train"][kept[:1]]),
                                atol=1e-5)
 
 
-def test_frames_with_another_camera_are_refused(tmp_path, scene):
-    folder = write(tmp_path / "two", scene, ext=".png", per_frame=True)
+def test_frames_with_another_camera_are_refused(tmp_path, dataset):
+    folder = write(tmp_path / "two", dataset, ext=".png", per_frame=True)
     meta = json.loads((folder / "transforms.json").read_text())
     meta["frames"][3]["fl_x"] = 30.0
     (folder / "transforms.json").write_text(json.dumps(meta))
@@ -102,10 +105,10 @@ def test_frames_with_another_camera_are_refused(tmp_path, scene):
         load_ngp(folder)
 
 
-def test_lookup_names_the_layout_and_refuses_an_unknown_folder(tmp_path, scene):
-    folder = write(tmp_path / "cap", scene, ext=".png")
-    origin = load_scene(str(folder), downscale=2)[1]
-    assert "transforms.json capture, 16 x 16 px" in origin
+def test_lookup_names_the_layout_and_refuses_an_unknown_folder(tmp_path, dataset):
+    folder = write(tmp_path / "cap", dataset, ext=".png")
+    scene, origin = load_scene(str(folder), downscale=2)
+    assert "transforms.json capture, 16 x 16 px" in origin and scene.origin == origin
     (tmp_path / "empty").mkdir()
     with pytest.raises(DataError, match="not a scene folder; looked for transforms_train.json "
                                         r"\(Blender\), poses_bounds.npy \(LLFF\) and "
@@ -113,8 +116,8 @@ def test_lookup_names_the_layout_and_refuses_an_unknown_folder(tmp_path, scene):
         load_scene(str(tmp_path / "empty"))
 
 
-def test_train_end_to_end_on_a_capture(tmp_path, scene, capsys):
-    folder = write(tmp_path / "cap", scene)
+def test_train_end_to_end_on_a_capture(tmp_path, dataset, capsys):
+    folder = write(tmp_path / "cap", dataset)
     (folder / "images/0002.jpg").unlink()
     out = tmp_path / "out"
     code = numpynerf_main(["train", "--data", str(folder), "--downscale", "2", "--skip-missing",
@@ -135,11 +138,11 @@ FOX = Path(os.environ.get("NUMPYNERF_DATA", "data")) / "ngp_fox"
 def test_ngp_fox_loads_with_skip_missing_at_downscale_8():
     meta = json.loads((FOX / "transforms.json").read_text())
     out = load_ngp(FOX, downscale=8, skip_missing=True)
-    assert out["note"] == "17 of 67 frames skipped (image missing)"
-    assert (len(out["images_train"]), len(out["images_val"])) == (43, 7)
-    assert (out["H"], out["W"]) == (240, 135)
-    np.testing.assert_allclose(out["K"], pinhole(meta["fl_x"] / 8, meta["fl_y"] / 8,
+    assert out.note == "17 of 67 frames skipped (image missing)"
+    assert (len(out.images_train), len(out.images_val)) == (43, 7)
+    assert (out.H, out.W) == (240, 135)
+    np.testing.assert_allclose(out.K, pinhole(meta["fl_x"] / 8, meta["fl_y"] / 8,
                                                  meta["cx"] / 8, meta["cy"] / 8))
-    np.testing.assert_array_equal(out["dist"], [meta[k] for k in ("k1", "k2", "p1", "p2")])
+    np.testing.assert_array_equal(out.dist, [meta[k] for k in ("k1", "k2", "p1", "p2")])
     with pytest.raises(DataError, match="17 of 67 frames name an image that does not exist"):
         load_ngp(FOX, downscale=8)

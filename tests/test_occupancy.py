@@ -241,7 +241,8 @@ def test_grid_and_importance_train_save_resume_and_render(small_scene, tmp_path)
     a.step(), b.step()
     for k in a.field.params:
         np.testing.assert_array_equal(a.field.params[k], b.field.params[k])
-    np.savez(tmp_path / "poses.npz", c2ws=small_scene["c2ws_test"], focal=small_scene["focal"] * 200 / 24)
+    np.savez(tmp_path / "poses.npz", c2ws=small_scene.c2ws_test,
+             focal=small_scene.focal * 200 / 24)
     assert render_main(["--checkpoint", str(tmp_path / "ckpt.npz"), "--poses", str(tmp_path / "poses.npz"),
                         "--out", str(tmp_path / "frames"), "--depth"]) == 0
     assert (tmp_path / "frames" / "video.gif").exists() and (tmp_path / "frames" / "depth_001.png").exists()

@@ -29,8 +29,8 @@ def inputs(tmp_path_factory):
     trainer = Trainer(cfg, scene)
     trainer.step()
     trainer.save(folder / "ckpt.npz")
-    focal_200 = scene["focal"] * 200 / 16                  # the pose file's focal is at 200 px
-    np.savez(folder / "poses.npz", c2ws=scene["c2ws_test"], focal=focal_200, note=np.arange(2))
+    focal_200 = scene.focal * 200 / 16                     # the pose file's focal is at 200 px
+    np.savez(folder / "poses.npz", c2ws=scene.c2ws_test, focal=focal_200, note=np.arange(2))
     return {"ckpt": folder / "ckpt.npz", "poses": folder / "poses.npz", "trainer": trainer}
 
 

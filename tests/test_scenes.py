@@ -4,6 +4,7 @@ import pytest
 
 from numpynerf.data import scenes
 from numpynerf.data.npz import load_lego
+from numpynerf.data.scene import Scene
 from numpynerf.render import poses
 from numpynerf.render.cameras import get_rays, intrinsics, project
 from numpynerf.render.rays import deltas, sample_along_rays
@@ -14,7 +15,8 @@ N_TRAIN, N_VAL, N_TEST = 6, 2, 60
 
 
 @pytest.fixture(scope="module")
-def scene():
+def dataset():
+    """make_scene's data set: a dict of uint8 images and float32 poses, as an npz holds them."""
     return scenes.make_scene(n_train=N_TRAIN, n_val=N_VAL, n_test=N_TEST, H=H, W=W)
 
 
@@ -22,21 +24,22 @@ def primitive(name):
     return next(prim for prim in scenes.PRIMITIVES if prim.name == name)
 
 
-def test_layout_shapes_dtypes(scene):
-    assert scene["images_train"].shape == (N_TRAIN, H, W, 3)
-    assert scene["images_val"].shape == (N_VAL, H, W, 3)
-    assert scene["images_train"].dtype == scene["images_val"].dtype == np.uint8
+def test_layout_shapes_dtypes(dataset):
+    assert dataset["images_train"].shape == (N_TRAIN, H, W, 3)
+    assert dataset["images_val"].shape == (N_VAL, H, W, 3)
+    assert dataset["images_train"].dtype == dataset["images_val"].dtype == np.uint8
     for key, n in (("c2ws_train", N_TRAIN), ("c2ws_val", N_VAL), ("c2ws_test", N_TEST)):
-        assert scene[key].shape == (n, 4, 4) and scene[key].dtype == np.float32
-    assert scene["acc_train"].shape == (N_TRAIN, H, W) and scene["acc_train"].dtype == np.float32
-    assert scene["focal"] == pytest.approx(277.78 / 200 * W, rel=1e-4)
-    assert isinstance(scene["focal"], float)
-    assert (scene["near"], scene["far"]) == (2.0, 6.0)
+        assert dataset[key].shape == (n, 4, 4) and dataset[key].dtype == np.float32
+    assert dataset["acc_train"].shape == (N_TRAIN, H, W)
+    assert dataset["acc_train"].dtype == np.float32
+    assert dataset["focal"] == pytest.approx(277.78 / 200 * W, rel=1e-4)
+    assert isinstance(dataset["focal"], float)
+    assert (dataset["near"], dataset["far"]) == (2.0, 6.0)
 
 
-def test_images_show_the_object(scene):
+def test_images_show_the_object(dataset):
     for split in ("train", "val"):
-        images, acc = scene[f"images_{split}"], scene[f"acc_{split}"]
+        images, acc = dataset[f"images_{split}"], dataset[f"acc_{split}"]
         assert images.mean() > 15
         covered = (acc > 0.5).mean(axis=(1, 2))                      # (N,) share of the frame
         assert np.all((covered > 0.1) & (covered < 0.7)), covered
@@ -44,8 +47,8 @@ def test_images_show_the_object(scene):
         assert np.all((acc >= 0) & (acc <= 1 + 1e-6))
 
 
-def test_poses_are_rigid_and_look_at_the_origin(scene):
-    c2ws = np.concatenate([scene["c2ws_train"], scene["c2ws_val"], scene["c2ws_test"]])
+def test_poses_are_rigid_and_look_at_the_origin(dataset):
+    c2ws = np.concatenate([dataset["c2ws_train"], dataset["c2ws_val"], dataset["c2ws_test"]])
     R, eye = c2ws[:, :3, :3].astype(np.float64), c2ws[:, :3, 3].astype(np.float64)
     np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape),
                                atol=1e-6)
@@ -74,31 +77,45 @@ def test_look_at_keeps_world_up_up_in_the_image():
         poses.look_at([0.0, 0.0, 4.0])                              # looking along up
 
 
-def test_test_poses_go_round_a_circle(scene):
-    azimuth = np.degrees(np.arctan2(scene["c2ws_test"][:, 1, 3], scene["c2ws_test"][:, 0, 3]))
+def test_test_poses_go_round_a_circle(dataset):
+    azimuth = np.degrees(np.arctan2(dataset["c2ws_test"][:, 1, 3], dataset["c2ws_test"][:, 0, 3]))
     steps = np.diff(np.unwrap(np.radians(azimuth)))
     np.testing.assert_allclose(np.degrees(steps), 360 / N_TEST, atol=1e-3)
 
 
-def test_deterministic_in_the_seed(scene):
+def test_deterministic_in_the_seed(dataset):
     again = scenes.make_scene(n_train=N_TRAIN, n_val=N_VAL, n_test=N_TEST, H=H, W=W)
-    for key in scene:
-        np.testing.assert_array_equal(again[key], scene[key], err_msg=key)
+    for key in dataset:
+        np.testing.assert_array_equal(again[key], dataset[key], err_msg=key)
     other = scenes.make_scene(n_train=2, n_val=1, n_test=3, H=8, W=8, seed=1)
-    assert not np.allclose(other["c2ws_train"], scene["c2ws_train"][:2])
+    assert not np.allclose(other["c2ws_train"], dataset["c2ws_train"][:2])
 
 
-def test_saved_npz_loads_as_lego(scene, tmp_path):
+def test_saved_npz_loads_as_lego(dataset, tmp_path):
     path = tmp_path / "scene.npz"
-    scenes.save_scene(path, scene)
+    scenes.save_scene(path, dataset)
     lego = load_lego(path)
-    assert (lego["H"], lego["W"]) == (H, W)
-    assert lego["focal"] == pytest.approx(scene["focal"])
-    np.testing.assert_array_equal(lego["images_train"], scene["images_train"] / np.float32(255))
+    assert (lego.H, lego.W) == (H, W)
+    assert lego.focal == pytest.approx(dataset["focal"])
+    np.testing.assert_array_equal(lego.images_train, dataset["images_train"] / np.float32(255))
     for key in ("c2ws_train", "c2ws_val", "c2ws_test"):
-        np.testing.assert_array_equal(lego[key], scene[key])
+        np.testing.assert_array_equal(getattr(lego, key), dataset[key])
     with np.load(path) as npz:
         assert npz["focal"].shape == () and npz["focal"].dtype == np.float64
+
+
+def test_training_scene_is_the_data_set_as_a_scene(dataset):
+    scene = scenes.training_scene(n_train=N_TRAIN, n_val=N_VAL, n_test=N_TEST, H=H, W=W)
+    assert isinstance(scene, Scene) and scene.layout == "synthetic"
+    assert (scene.H, scene.W) == (H, W) and scene.focal == dataset["focal"]
+    assert (scene.near, scene.far, scene.box, scene.K) == (2.0, 6.0, None, None)
+    for split in ("train", "val"):
+        images = getattr(scene, f"images_{split}")
+        assert images.dtype == np.float32
+        np.testing.assert_array_equal(images, dataset[f"images_{split}"] / np.float32(255))
+        np.testing.assert_array_equal(getattr(scene, f"acc_{split}"), dataset[f"acc_{split}"])
+    np.testing.assert_array_equal(scene.c2ws_test, dataset["c2ws_test"])
+    np.testing.assert_array_equal(scene.video_path, dataset["c2ws_test"])
 
 
 def test_field_values_and_overlap_rule():

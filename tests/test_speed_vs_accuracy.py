@@ -8,6 +8,7 @@ import pytest
 import shards
 import speed_charts as charts
 import speed_vs_accuracy as sva
+from conftest import stub_scene
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import lookup
@@ -33,8 +34,9 @@ def test_budget_schedule_scales_the_stages_with_the_budget_and_ends_at_final_R()
 
 
 def test_the_fitted_65_run_keeps_its_last_stage_where_the_image_would_ask_for_129():
-    scene = {"focal": 138.9, "c2ws_train": np.tile(np.eye(4), (2, 1, 1))}
-    scene["c2ws_train"][:, 2, 3] = 4.03                  # lego's footprint at 100 px: 0.029
+    c2ws = np.tile(np.eye(4), (2, 1, 1))
+    c2ws[:, 2, 3] = 4.03                                 # lego's footprint at 100 px: 0.029
+    scene = stub_scene(focal=138.9, c2ws_train=c2ws)
     cfg = sva.nerf_config("voxels fitted, R 65", 150)
     assert cfg.model.fit_box == "on" and cfg.model.voxel_schedule == "33:0,65:450"
     fitted, _ = fit_to_scene(cfg, scene, ("voxel_schedule",))

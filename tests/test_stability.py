@@ -1,7 +1,9 @@
 """A tiny stability map: the cells that must train train, the ones that must fail are detected."""
+import numpy as np
 import pytest
 import stability
 import stability_map
+from conftest import stub_scene
 from stability import (classify, numerics_table, run_2d_cell, run_nerf_cell, run_tensorf_cell,
                        run_voxel_cell)
 
@@ -99,9 +101,11 @@ def test_tensorf_cell_settings(monkeypatch):
     seen = {}
     monkeypatch.setattr(stability, "train_cell", lambda cfg, scene, high_lr: seen.update(
         cfg=cfg, high_lr=high_lr) or {})
-    run_tensorf_cell({"H": 25}, lr=0.2, l1=1e-4, density_rank=16, iters=300)
+    run_tensorf_cell(stub_scene(images_train=np.zeros((1, 25, 25, 3), np.float32)), lr=0.2,
+                     l1=1e-4, density_rank=16, iters=300)
     cfg, model = seen["cfg"], seen["cfg"].model
     assert cfg.field == "tensorf" and cfg.run.iters == 300
+    assert (cfg.resolution, cfg.box) == (25, 1.5)           # the scene's size, no scene box
     assert (cfg.lr, cfg.lr_final, cfg.schedule) == (0.2, None, "constant")
     assert (model.tensorf_density_rank, model.tensorf_appearance_rank) == (16, 48)
     assert model.tensorf_l1 == 1e-4 and model.tensorf_schedule == "17:0,33:150"

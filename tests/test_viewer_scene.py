@@ -3,6 +3,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import stub_scene
 
 from numpynerf.data.scenes import SceneField
 from numpynerf.render.cameras import intrinsics, project
@@ -167,7 +168,8 @@ def test_psnr_curve_has_an_iteration_axis_not_a_time_axis(c2ws):
 
     viewer = Viewer.__new__(Viewer)                # no server: only the panel is built
     viewer.server = SimpleNamespace(gui=Gui())
-    viewer.run = SimpleNamespace(cfg=NeRFConfig.preset("voxels"), scene={"c2ws_train": c2ws},
+    viewer.run = SimpleNamespace(cfg=NeRFConfig.preset("voxels"),
+                                 scene=stub_scene(c2ws_train=c2ws),
                                  curve=[{"iter": 500, "val_psnr": 18.0},
                                         {"iter": 1000, "val_psnr": 21.5}])
     viewer.add_panel()

@@ -84,10 +84,10 @@ def test_a_voxel_checkpoint_renders_and_evaluates(scene, tmp_path):
     tr.save(tmp_path / "ckpt.npz")
     field, cfg, occupancy = load_field_checkpoint(tmp_path / "ckpt.npz")
     assert field.R == 25 and cfg.field == "voxels" and occupancy is not None
-    np.savez(tmp_path / "poses.npz", c2ws=scene["c2ws_test"], focal=scene["focal"] * 200 / 24)
+    np.savez(tmp_path / "poses.npz", c2ws=scene.c2ws_test, focal=scene.focal * 200 / 24)
     assert numpynerf_main(["render", "--checkpoint", str(tmp_path / "ckpt.npz"), "--poses",
                            str(tmp_path / "poses.npz"), "--out", str(tmp_path / "r")]) == 0
-    rgb = tr.render_view(scene["c2ws_test"][0])[0]
+    rgb = tr.render_view(scene.c2ws_test[0])[0]
     frame = np.asarray(__import__("imageio.v3").v3.imread(tmp_path / "r" / "000.png"))
     np.testing.assert_array_equal(frame, (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8))
 

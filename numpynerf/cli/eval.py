@@ -23,6 +23,7 @@ import numpy as np
 from numpynerf.cli import flags as cli
 from numpynerf.cli.render import load_model
 from numpynerf.data import checks, lookup
+from numpynerf.data.scene import Scene
 from numpynerf.eval import figures, probe
 from numpynerf.eval.metrics import compare_figure, print_table, render_and_score
 from numpynerf.train import resources
@@ -50,18 +51,19 @@ def parse_args(argv):
     return args
 
 
-def split_of(scene: dict, split: str, where: str):
+def split_of(scene: Scene, split: str, where: str):
     """(images, c2ws) of the split, or DataError saying why there are none.  A capture's
-    test split is its held-out frames (scene["holdout"]: every holdout-th from 0)."""
-    if split == "test" and scene.get("images_test") is None and scene.get("holdout"):
-        h = scene["holdout"]
+    test split is its held-out frames (scene.holdout: every holdout-th from 0)."""
+    if split == "test" and scene.images_test is None and scene.holdout:
+        h = scene.holdout
         print(f"test split: the held-out frames {0}, {h}, {2 * h}, ... (--holdout {h})")
         split = "val"
-    images = scene.get(f"images_{split}")
+    images, c2ws = ((scene.images_test, scene.c2ws_test) if split == "test" else
+                    (scene.images_val, scene.c2ws_val))
     if images is None or len(images) == 0:
         raise checks.DataError(f"--split {split}: {where} has no {split} images (a lego .npz has "
                              "only val images; a Blender folder needs transforms_test.json)")
-    return images, scene[f"c2ws_{split}"]
+    return images, c2ws
 
 
 def score_checkpoint(args) -> int:
@@ -74,14 +76,14 @@ def score_checkpoint(args) -> int:
     print(origin)
     images, c2ws = split_of(scene, args.split, origin.split("  ")[0].removeprefix("data: "))
     k = len(images) if args.views is None else min(args.views, len(images))
-    view = view_settings(cfg.routed({"background": background}), scene["H"], scene["W"],
-                         scene["focal"], occupancy, K=scene.get("K"), dist=scene.get("dist"))
+    view = view_settings(cfg.routed({"background": background}), scene.H, scene.W,
+                         scene.focal, occupancy, K=scene.K, dist=scene.dist)
     out = cli.output_dir(args.out, "--out")
     metrics, preds = render_and_score(lambda c2w: _render(field, c2w, view), c2ws[:k], images[:k])
     for i, pred in enumerate(preds):
         figures.save_png(out / "renders" / f"{i:03d}.png", pred)
     metrics.update(checkpoint=str(args.checkpoint), data=origin, split=args.split,
-                   resolution=res, width=scene["W"], height=scene["H"],
+                   resolution=res, width=scene.W, height=scene.H,
                    background=list(background))
     figures.save_json(out / "metrics.json", metrics)
     compare_figure(out / "compare.png", preds, images[:k])
@@ -90,7 +92,7 @@ def score_checkpoint(args) -> int:
         figures.save_result(args.results, {
             "mean_psnr": round(metrics["mean_psnr"], 4), "mean_ssim": round(metrics["mean_ssim"], 4),
             "pooled_psnr": round(metrics["pooled_psnr"], 4), "n_views": k, "split": args.split,
-            "resolution": res, "width": scene["W"], "height": scene["H"],
+            "resolution": res, "width": scene.W, "height": scene.H,
             "render_s_per_view": round(float(np.mean(metrics["render_s"])), 3),
             "data": origin})
     print(f"mean PSNR {metrics['mean_psnr']:.2f} dB, mean SSIM {metrics['mean_ssim']:.4f} over "

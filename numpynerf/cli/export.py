@@ -56,9 +56,9 @@ def to_world(args, cfg, xyz: np.ndarray) -> np.ndarray:
         raise cli.UsageError(f"--data: {args.checkpoint} is a field in normalised device "
                              "coordinates; give its capture folder to map the points back")
     scene, _ = lookup.load_scene(args.data, **cli.capture_options(args))
-    ndc = NDC.of_camera(scene["K"], scene["H"], scene["W"])
+    ndc = NDC.of_camera(scene.K, scene.H, scene.W)
     xyz = np.array(xyz, np.float64)
-    xyz[:, 2] = np.minimum(xyz[:, 2], 1 - 2 * ndc.near / (10 * scene["far"]))   # z' = 1: infinity
+    xyz[:, 2] = np.minimum(xyz[:, 2], 1 - 2 * ndc.near / (10 * scene.far))   # z' = 1: infinity
     return world_points(xyz, ndc.ax, ndc.ay, ndc.near)
 
 

@@ -38,6 +38,7 @@ import numpy as np
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import checks, lookup
+from numpynerf.data.scene import Scene
 from numpynerf.data import npz as data
 from numpynerf.eval import figures, probe
 from numpynerf.files import DiskFault, atomic_save
@@ -134,25 +135,25 @@ def frame_paths(out: Path, i: int, depth: bool) -> list:
     return [out / f"{i:03d}.png"] + ([out / f"depth_{i:03d}.png"] if depth else [])
 
 
-def scene_path(scene: dict, path: str | None, frames: int) -> np.ndarray:
+def scene_path(scene: Scene, path: str | None, frames: int) -> np.ndarray:
     """The cameras (N, 4, 4) of --path on the scene (module docstring); UsageError for a path
     the scene cannot have."""
-    forward = bool(scene.get("forward_facing"))
+    forward = bool(scene.forward_facing)
     path = path or ("spiral" if forward else "test")
-    cams = np.concatenate([scene["c2ws_train"], scene["c2ws_val"]])
+    cams = np.concatenate([scene.c2ws_train, scene.c2ws_val])
     if path == "spiral":
         if not forward:
             raise cli.UsageError("--path spiral: the spiral is the path of a forward-facing "
                                  "capture (LLFF); this scene is not one (try --path orbit)")
-        bounds = scene["bounds"]
+        bounds = scene.bounds
         return spiral_poses(cams, float(bounds[:, 0].min()), float(bounds[:, 1].max()), frames)
     if path == "orbit":
         if forward:
             raise cli.UsageError("--path orbit: a forward-facing capture has no views around "
                                  "its scene; use --path spiral or test")
-        return capture_orbit(cams, frames) if "c2ws_orbit" in scene else orbit_poses(cams, frames)
-    test = scene.get("c2ws_test")
-    return scene["c2ws_val"] if test is None else test
+        return capture_orbit(cams, frames) if scene.c2ws_orbit is not None else \
+            orbit_poses(cams, frames)
+    return scene.c2ws_val if scene.c2ws_test is None else scene.c2ws_test
 
 
 def plan(args, cfg, occupancy):
@@ -169,8 +170,8 @@ def plan(args, cfg, occupancy):
                                       **cli.capture_options(args))
     print(origin)
     c2ws = scene_path(scene, args.path, args.frames)
-    return c2ws, view_settings(cfg, scene["H"], scene["W"], scene["focal"], occupancy,
-                               K=scene.get("K"), dist=scene.get("dist"))
+    return c2ws, view_settings(cfg, scene.H, scene.W, scene.focal, occupancy,
+                               K=scene.K, dist=scene.dist)
 
 
 def is_done(path: Path, size) -> bool:

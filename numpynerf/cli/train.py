@@ -24,6 +24,7 @@ import numpy as np
 
 from numpynerf.cli import flags
 from numpynerf.data import lookup
+from numpynerf.data.scene import Scene
 from numpynerf.eval import figures, probe
 from numpynerf.train import kinds
 from numpynerf.files import DiskFault, check_space
@@ -88,17 +89,15 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
     return args
 
 
-def default_preset(args, scene: dict, cfg: NeRFConfig) -> NeRFConfig:
-    """With no --preset: sets args.preset to DEFAULT_PRESET, or on a capture to its layout's
-    CAPTURE_PRESETS entry (an LLFF scene is forward-facing; a transforms.json one normalised,
-    with space_bounds) unless a flag given belongs to another field kind (the user chose the
-    field); returns cfg in that preset."""
+def default_preset(args, scene: Scene, cfg: NeRFConfig) -> NeRFConfig:
+    """With no --preset: sets args.preset to DEFAULT_PRESET, or on a capture (scene.layout
+    "llff" or "transforms.json") to its layout's CAPTURE_PRESETS entry unless a flag given
+    belongs to another field kind (the user chose the field); returns cfg in that preset."""
     if args.preset is not None:
         return cfg
     args.preset = DEFAULT_PRESET
-    layout = ("llff" if scene.get("forward_facing") else
-              "transforms.json" if "space_bounds" in scene else None)
-    if layout is None:
+    layout = scene.layout
+    if layout not in CAPTURE_PRESETS:
         return cfg
     try:
         capture = NeRFConfig.preset(CAPTURE_PRESETS[layout], **args.settings)
@@ -154,10 +153,10 @@ def build_trainer(args, out: Path) -> Trainer:
     return trainer
 
 
-def check_training_memory(cfg: NeRFConfig, scene: dict, resume_bytes: int = 0) -> None:
+def check_training_memory(cfg: NeRFConfig, scene: Scene, resume_bytes: int = 0) -> None:
     """Refuse (resources.MemoryFault, exit 4) a run whose estimated peak exceeds the memory
     available, before it allocates its field; a warning line when it comes close."""
-    pixels = int(np.prod(np.shape(scene["images_train"])[:3]))
+    pixels = int(np.prod(np.shape(scene.images_train)[:3]))
     said = resources.check_memory(resources.training_memory(cfg, pixels, resume_bytes),
                                   "this run")
     if said:

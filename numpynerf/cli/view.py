@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from numpynerf.cli import flags as cli
 from numpynerf.cli.render import load_model
 from numpynerf.data import lookup
+from numpynerf.data.scene import Scene
 from numpynerf.render.cameras import intrinsics
 from numpynerf.train.checkpoint import peek_meta
 from numpynerf.train.config import DEFAULT_PRESET, PRESETS, NeRFConfig
@@ -36,14 +37,14 @@ class StillRun:
     field: object
     cfg: NeRFConfig
     occupancy: object
-    scene: dict
+    scene: Scene
     K: object
     curve: list | None
 
     def view_settings(self) -> dict:
         s = self.scene
-        return view_settings(self.cfg, s["H"], s["W"], float(s["focal"]), self.occupancy,
-                             self.K, s.get("dist"))
+        return view_settings(self.cfg, s.H, s.W, float(s.focal), self.occupancy,
+                             self.K, s.dist)
 
 
 def parse_args(argv):
@@ -81,8 +82,7 @@ def load_run(args) -> StillRun:
         cfg = fit_to_scene(cfg, scene)[0]
     if args.samples:
         cfg = cfg.replace(samples=args.samples)
-    K = scene.get("K")
-    K = intrinsics(float(scene["focal"]), scene["H"], scene["W"]) if K is None else K
+    K = intrinsics(float(scene.focal), scene.H, scene.W) if scene.K is None else scene.K
     curve = peek_meta(args.checkpoint, "curve") if args.checkpoint else None
     return StillRun(field, cfg, occupancy, scene, K, curve)
 

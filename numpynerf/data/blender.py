@@ -1,4 +1,4 @@
-"""The Blender (nerf_synthetic) scene folder: reading it into the lego layout, and writing one.
+"""The Blender (nerf_synthetic) scene folder: reading it into a Scene, and writing one.
 
 A folder holds transforms_train.json, transforms_val.json, optionally transforms_test.json, and
 the images.  Each JSON has
@@ -40,6 +40,7 @@ import numpy as np
 from numpynerf.data import cache as disk_cache
 from numpynerf.data.checks import DataError, validate_c2ws
 from numpynerf.data.images import check_background, composite, load_rgba
+from numpynerf.data.scene import Scene
 from numpynerf.files import atomic_write
 
 FLIP_YZ = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL camera axes <-> OpenCV camera axes
@@ -243,20 +244,23 @@ def _cache_file(folder: Path, parsed: dict, wanted, size: int, background) -> Pa
 
 
 def load_blender(folder, resolution=None, background=(0.0, 0.0, 0.0), splits=SPLITS,
-                 cache: bool = True) -> dict:
-    """Load a Blender scene folder in the layout of data.load_lego.
+                 cache: bool = True) -> Scene:
+    """Load a Blender scene folder as a Scene (numpynerf.data.scene), layout "blender".
 
     Args:
         folder: holds transforms_train.json, transforms_val.json[, transforms_test.json].
         resolution: output size in pixels (it must divide the image size); None: full size.
         background: one number or (R, G, B) in [0, 1] to composite over; black matches the
             lego npz, white is the papers' protocol.
-        splits: whose images to decode (poses of train, val, test are always returned).
+        splits: whose images to decode.  A Scene holds the train and val images, so those two
+            are always decoded; leaving "test" out skips the test images (its poses are still
+            read).  An unknown split name is refused.
         cache: reuse / store the prepared images in numpynerf.data.cache (prints nothing).
-    Returns a dict:
-        images_<split>: (N, H, W, 3) float32 in [0, 1] for each split in `splits` that exists.
+    Returns a Scene:
+        images_train, images_val: (N, H, W, 3) float32 in [0, 1].   images_test: the same
+        when "test" is in `splits` and transforms_test.json exists, else None.
         c2ws_train, c2ws_val: (N, 4, 4) float32 OpenCV.   c2ws_test: (T, 4, 4) or None.
-        focal: float, pixels at H x W.   H, W: int.   cache: Path of the cache entry, or None.
+        focal: float, pixels at H x W.   cache: Path of the cache entry, or None.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -267,7 +271,8 @@ def load_blender(folder, resolution=None, background=(0.0, 0.0, 0.0), splits=SPL
     first = parsed["train"]
     size = _image_size(first.files[0], first.where[0])
     factor = _factor(size, resolution, first.where[0], first.files[0])
-    wanted = [name for name in SPLITS if name in splits and name in parsed]
+    wanted = [name for name in SPLITS
+              if (name in REQUIRED_SPLITS or name in splits) and name in parsed]
     keys = [f"images_{name}" for name in wanted]
     h = size[0] // factor                                                # output H = W
     path = _cache_file(folder, parsed, wanted, h, background) if cache else None
@@ -278,12 +283,12 @@ def load_blender(folder, resolution=None, background=(0.0, 0.0, 0.0), splits=SPL
                   for n in wanted}
         path = disk_cache.write_cached(path, images) if path is not None else None
     test = parsed.get("test")
-    return {**images, "c2ws_train": first.c2ws, "c2ws_val": parsed["val"].c2ws,
-            "c2ws_test": None if test is None else test.c2ws,
-            "focal": focal_from_angle(first.angle, h), "H": h, "W": h, "cache": path}
+    return Scene(**images, c2ws_train=first.c2ws, c2ws_val=parsed["val"].c2ws,
+                 c2ws_test=None if test is None else test.c2ws,
+                 focal=focal_from_angle(first.angle, h), layout="blender", cache=path)
 
 
-def save_blender(folder, scene: dict, camera_angle_x: float | None = None,
+def save_blender(folder, data: dict, camera_angle_x: float | None = None,
                  splits=("train", "val")) -> Path:
     """Write a make_scene dict (with acc_<split>) as a Blender folder that load_blender reads.
 
@@ -291,24 +296,24 @@ def save_blender(folder, scene: dict, camera_angle_x: float | None = None,
     image over black (the premultiplied colour), 0 where a = 0.  Poses in OpenGL:
     c2w_gl = c2w_cv @ diag(1, -1, -1, 1).  camera_angle_x defaults to 2 atan(W / (2 focal)).
     Args:
-        scene: images_<split> (N, H, W, 3) uint8 (or float in [0, 1]), acc_<split> (N, H, W),
+        data: images_<split> (N, H, W, 3) uint8 (or float in [0, 1]), acc_<split> (N, H, W),
             c2ws_<split> (N, 4, 4), focal, for each split in `splits`.
     Returns:
         folder as a Path.
     """
     folder = Path(folder)
-    W = scene[f"images_{splits[0]}"].shape[2]
-    angle = 2 * math.atan(W / (2 * scene["focal"])) if camera_angle_x is None else camera_angle_x
+    W = data[f"images_{splits[0]}"].shape[2]
+    angle = 2 * math.atan(W / (2 * data["focal"])) if camera_angle_x is None else camera_angle_x
     for name in splits:
-        images = np.asarray(scene[f"images_{name}"])
+        images = np.asarray(data[f"images_{name}"])
         premult = images / 255.0 if images.dtype == np.uint8 else images.astype(np.float64)
-        alpha8 = np.rint(np.clip(scene[f"acc_{name}"], 0, 1) * 255).astype(np.uint8)  # (N, H, W)
+        alpha8 = np.rint(np.clip(data[f"acc_{name}"], 0, 1) * 255).astype(np.uint8)  # (N, H, W)
         alpha = alpha8[..., None] / 255.0                                # (N, H, W, 1)
         straight = np.where(alpha > 0, np.clip(premult / np.maximum(alpha, 1e-12), 0, 1), 0)
         rgba = np.concatenate([np.rint(straight * 255).astype(np.uint8), alpha8[..., None]], -1)
         (folder / name).mkdir(parents=True, exist_ok=True)
         frames = []
-        for i, (image, c2w) in enumerate(zip(rgba, scene[f"c2ws_{name}"])):
+        for i, (image, c2w) in enumerate(zip(rgba, data[f"c2ws_{name}"])):
             atomic_write(folder / name / f"r_{i}.png",
                          lambda tmp, image=image: iio.imwrite(tmp, image, extension=".png"), ".png")
             frames.append({"file_path": f"./{name}/r_{i}",

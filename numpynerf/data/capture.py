@@ -116,9 +116,10 @@ def normalise_capture(c2ws, where: str, aabb_scale=None) -> tuple:
 
 
 def capture_scene_keys(c2ws_all, where: str, aabb_scale=None, space: str = SPACE):
-    """The scene-dict keys of a normalised capture: (move, keys) with keys space,
-    environment (the rows of the learned background behind the box), space_bounds, box, near, far
-    (of `space`) and normalisation (one line for the user); move maps c2ws."""
+    """The Scene fields of a normalised capture (data/scene.py): (move, keys) with keys, the
+    keyword arguments of Scene, space, environment (the rows of the learned background behind
+    the box), space_bounds, box, near, far (of `space`) and normalisation (one line for the
+    user); move maps c2ws."""
     centre, scale, move, bounds = normalise_capture(c2ws_all, where, aabb_scale)
     box, near, far = bounds[space]
     line = (f"scene normalised: centre ({', '.join(f'{c:.3g}' for c in centre)}) = the point "

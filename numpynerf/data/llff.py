@@ -25,7 +25,7 @@ down axis) and scaled by s = 1 / (BD_FACTOR min(near)), BD_FACTOR = 0.75:
     c2w_k <- [[R_mean^T R_k,  s R_mean^T (t_k - centre)], [0, 0, 0, 1]],   bounds <- s bounds
 so the mean camera is the identity (looking down +z) and every near bound is >= 1 / 0.75:
 beyond the plane z = 1 that normalised device coordinates (render/ndc.py) take as their near
-plane.  scene["capture_frame"] keeps (c2w_mean, s); capture_poses undoes it.
+plane.  scene.capture_frame keeps (c2w_mean, s); capture_poses undoes it.
 
 Bounds: near and far are the depth range of the scene points each view sees (COLMAP's
 sparse points).  The scene's ray bounds (for plain, non-NDC rays) are near = 0.9 * min(near)
@@ -49,6 +49,7 @@ import numpy as np
 from numpynerf.data.checks import DataError, _check_finite, validate_c2ws
 from numpynerf.data.frames import holdout_split, load_frames
 from numpynerf.data.images import check_background
+from numpynerf.data.scene import Scene
 from numpynerf.files import atomic_save, atomic_write
 from numpynerf.render.cameras import intrinsics, pixel_to_camera, transform
 from numpynerf.render.poses import mean_pose, spiral_poses
@@ -160,17 +161,18 @@ def _image_files(folder: Path, n: int, where: str) -> list:
     return files
 
 
-def load_llff(folder, downscale: int = 1, holdout: int = 8, cache: bool = True) -> dict:
-    """Load an LLFF folder in the scene layout of the other loaders (module docstring).
+def load_llff(folder, downscale: int = 1, holdout: int = 8, cache: bool = True) -> Scene:
+    """Load an LLFF folder as a Scene (numpynerf.data.scene), layout "llff" (module docstring).
 
-    Returns a dict:
+    Returns a Scene:
         images_train (N, H, W, 3), images_val (V, H, W, 3) float32 in [0, 1] (val = every
-        holdout-th image from 0, the test split of the protocol);  c2ws_train, c2ws_val
-        (., 4, 4) float32 OpenCV, recentred and scaled;  c2ws_test: None;  c2ws_spiral
-        (SPIRAL_FRAMES, 4, 4): the render path of the training video;  K (3, 3) float64;  focal;  H, W;  near, far: the ray
-        bounds and box: the scene box of plain rays;  bounds: (N_all, 2) float64 per-image
-        (near, far), scaled;  capture_frame: (c2w_mean, s) of recentre;  forward_facing: True
-        (train.runs.fit_to_scene turns NDC rays on);  cache: Path or None.
+        holdout-th image from 0, the test split of the protocol; holdout kept);  c2ws_train,
+        c2ws_val (., 4, 4) float32 OpenCV, recentred and scaled;  c2ws_test: None;
+        c2ws_spiral (SPIRAL_FRAMES, 4, 4): the render path of the training video;
+        K (3, 3) float64;  focal;  near, far: the ray bounds and box: the scene box of plain
+        rays;  bounds: (N_all, 2) float64 per-image (near, far), scaled;  capture_frame:
+        (c2w_mean, s) of recentre;  forward_facing: True (train.runs.fit_to_scene turns NDC
+        rays on);  cache: Path or None.
     """
     folder = Path(folder)
     path = folder / POSES_BOUNDS
@@ -194,13 +196,12 @@ def load_llff(folder, downscale: int = 1, holdout: int = 8, cache: bool = True) 
     train, val = holdout_split(len(files), holdout, str(path))
     focal, far = float(f * W / w), float(bounds[:, 1].max())
     K, c2ws = intrinsics(focal, H, W), c2ws.astype(np.float32)
-    return {"images_train": images[train], "images_val": images[val],
-            "c2ws_train": c2ws[train], "c2ws_val": c2ws[val], "c2ws_test": None,
-            "c2ws_spiral": spiral_poses(c2ws, float(bounds[:, 0].min()), far, SPIRAL_FRAMES),
-            "K": K, "focal": focal, "H": int(H), "W": int(W),
-            "near": float(NEAR_MARGIN * bounds[:, 0].min()), "far": far,
-            "box": frustum_box(c2ws, K, H, W, far), "bounds": bounds, "capture_frame": frame,
-            "forward_facing": True, "cache": entry}
+    return Scene(images_train=images[train], images_val=images[val],
+                 c2ws_train=c2ws[train], c2ws_val=c2ws[val], c2ws_test=None,
+                 c2ws_spiral=spiral_poses(c2ws, float(bounds[:, 0].min()), far, SPIRAL_FRAMES),
+                 K=K, focal=focal, near=float(NEAR_MARGIN * bounds[:, 0].min()), far=far,
+                 box=frustum_box(c2ws, K, H, W, far), bounds=bounds, capture_frame=frame,
+                 forward_facing=True, layout="llff", holdout=holdout, cache=entry)
 
 
 def save_llff(folder, images, c2ws, focal: float, bounds, factor: int) -> Path:

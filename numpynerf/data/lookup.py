@@ -52,22 +52,20 @@ def load_folder(folder: Path, resolution: int, background, capture: dict, flag: 
     instant-ngp / nerfstudio (transforms.json), tried in that order.
 
     capture: downscale, skip_missing, holdout for the two capture layouts (Blender folders
-    follow `resolution`).  Returns (scene, the layout's name for the origin line).
+    follow `resolution`).  Returns (the Scene, the layout's name for the origin line).
     """
     background = (0, 0, 0) if background is None else background
     if is_blender_folder(folder):
         return load_blender(folder, resolution, background=background), "Blender folder"
-    holdout = capture.get("holdout", 8)
+    holdout = capture.get("holdout", 8)           # a capture's test split: its held-out frames
     if is_llff_folder(folder):
         scene = load_llff(folder, capture.get("downscale", 1), holdout)
-        scene["holdout"] = holdout            # its test split: the held-out frames
-        return scene, f"LLFF capture, {scene['W']} x {scene['H']} px"
+        return scene, f"LLFF capture, {scene.W} x {scene.H} px"
     if is_ngp_folder(folder):
         scene = load_ngp(folder, capture.get("downscale", 1), background,
                          capture.get("skip_missing", False), holdout)
-        scene["holdout"] = holdout
-        note = f"; {scene['note']}" if scene["note"] else ""
-        return scene, f"transforms.json capture, {scene['W']} x {scene['H']} px{note}"
+        note = f"; {scene.note}" if scene.note else ""
+        return scene, f"transforms.json capture, {scene.W} x {scene.H} px{note}"
     raise DataError(f"{flag} {str(folder)!r}: not a scene folder; looked for "
                     "transforms_train.json (Blender), poses_bounds.npy (LLFF) and "
                     "transforms.json (instant-ngp / nerfstudio)")
@@ -86,30 +84,30 @@ def load_scene(data=None, resolution: int = 100, synthetic: bool = False, backgr
         background: (3,) colour the Blender folder's RGBA images are composited over (None:
             black, the npz's own background).  An npz is over black already.
     Returns:
-        scene: dict as load_lego returns (float32 images, focal, H, W, ...).
-        origin: one line saying where the scene came from, for the user (also scene["origin"]).
+        scene: a Scene (numpynerf.data.scene: float32 images, cameras, focal, its space ...).
+        origin: one line saying where the scene came from, for the user (also scene.origin).
     """
     if not synthetic and data is not None and Path(data).expanduser().is_dir():
         scene, layout = load_folder(Path(data).expanduser(), resolution, background, capture,
                                     flag)
-        scene["origin"] = f"data: {data}  [{layout}, {flag} flag]"
-        return scene, scene["origin"]
+        scene = scene.replace(origin=f"data: {data}  [{layout}, {flag} flag]")
+        return scene, scene.origin
     path, source = (None, None) if synthetic else locate_data_file("lego_200x200.npz", data, flag)
     if path is None:
         note = "" if synthetic else " (no lego_200x200.npz found)"
-        scene = scenes.training_scene(H=resolution, W=resolution)
-        scene["origin"] = f"data: built-in synthetic scene at {resolution} px{note}"
-        return scene, scene["origin"]
+        scene = scenes.training_scene(H=resolution, W=resolution).replace(
+            origin=f"data: built-in synthetic scene at {resolution} px{note}")
+        return scene, scene.origin
     scene = load_lego(path)
-    if scene["H"] != scene["W"] or scene["H"] % resolution:
+    if scene.H != scene.W or scene.H % resolution:
         raise DataError(f"--resolution {resolution}: must divide the stored size "
-                        f"{scene['H']}x{scene['W']} of {path}")
-    factor = scene["H"] // resolution
-    for k in ("images_train", "images_val"):
-        scene[k], focal = downsample(scene[k], scene["focal"], factor)
-    scene["focal"], scene["H"], scene["W"] = focal, resolution, resolution
-    scene["origin"] = f"data: {path}  [{source}]"
-    return scene, scene["origin"]
+                        f"{scene.H}x{scene.W} of {path}")
+    factor = scene.H // resolution
+    (train, focal), (val, _) = (downsample(images, scene.focal, factor)
+                                for images in (scene.images_train, scene.images_val))
+    scene = scene.replace(images_train=train, images_val=val, focal=focal,
+                          origin=f"data: {path}  [{source}]")
+    return scene, scene.origin
 
 
 def load_fox(flag=None, fallback: str = "photo"):

@@ -5,7 +5,7 @@ One transforms.json (written by instant-ngp's colmap2nerf or nerfstudio's ns-pro
                  fl_x falls back to 0.5 w / tan(0.5 camera_angle_x), fl_y to fl_x, cx to w / 2,
                  cy to h / 2
     distortion   k1, k2, p1, p2: OpenCV radial-tangential (render.cameras.distort), default 0
-    aabb_scale   how far the scene extends beyond the unit cube (kept as scene["aabb_scale"])
+    aabb_scale   how far the scene extends beyond the unit cube (kept as scene.aabb_scale)
     frames       [{"file_path": "images/0001.jpg", "transform_matrix": 4 x 4, ...}, ...]
 file_path is relative to the folder, with or without its extension (.jpg, .jpeg, .png tried).
 Every frame must describe the same camera (one K and one distortion per scene); a frame that
@@ -24,7 +24,7 @@ Downscale k: the images are box-filtered by k, the intrinsics become fx/k, fy/k,
 
 Real folders are incomplete: ngp_fox lists 67 frames and ships 50 images.  A frame whose file
 is missing is refused (one line: how many, the first few) unless skip_missing=True; then the
-scene is built from the others and scene["note"] says how many were skipped.  There is no
+scene is built from the others and scene.note says how many were skipped.  There is no
 test split: frames 0, holdout, 2 holdout, ... (after skipping) are the validation views.
 """
 from __future__ import annotations
@@ -41,6 +41,7 @@ from numpynerf.data.capture import capture_scene_keys
 from numpynerf.data.checks import DataError, validate_c2ws
 from numpynerf.data.frames import check_factor, holdout_split, load_frames
 from numpynerf.data.images import check_background
+from numpynerf.data.scene import Scene
 from numpynerf.files import atomic_write
 from numpynerf.render.cameras import pinhole
 from numpynerf.render.poses import capture_orbit
@@ -132,22 +133,23 @@ def _kept_frames(path: Path, meta: dict, skip_missing: bool):
 
 
 def load_ngp(folder, downscale: int = 1, background=(0.0, 0.0, 0.0), skip_missing: bool = False,
-             holdout: int = 8, cache: bool = True) -> dict:
-    """Load an instant-ngp / nerfstudio folder in the scene layout of the other loaders.
+             holdout: int = 8, cache: bool = True) -> Scene:
+    """Load an instant-ngp / nerfstudio folder as a Scene (data.scene), layout "transforms.json".
 
     Args:
         folder: holds transforms.json.   downscale: box-filter factor k dividing w and h.
         background: colour for images with alpha (photos are opaque).
         skip_missing: train without frames whose image is missing instead of refusing.
-        holdout: every holdout-th frame from 0 is a validation view.
-    Returns a dict:
+        holdout: every holdout-th frame from 0 is a validation view (kept as scene.holdout).
+    Returns a Scene:
         images_train (N, H, W, 3), images_val (V, H, W, 3) float32 in [0, 1];
         c2ws_train (N, 4, 4), c2ws_val (V, 4, 4) float32 OpenCV;  c2ws_test: None (the test
         split is the held-out frames, c2ws_val);  c2ws_orbit: (ORBIT_VIEWS, 4, 4) the video
         path, poses.capture_orbit;  all c2ws normalised;
-        K: (3, 3) float64 at H x W;  dist: (4,) float64 (k1, k2, p1, p2);  focal: fx;  H, W;
+        K: (3, 3) float64 at H x W;  dist: (4,) float64 (k1, k2, p1, p2);  focal: fx;
         aabb_scale: float or None;  note: skipped frames, or None;  cache: Path or None;
-        space, space_bounds, box, near, far, normalisation: data/capture.capture_scene_keys.
+        space, environment, space_bounds, box, near, far, normalisation:
+        data/capture.capture_scene_keys.
     """
     path = Path(folder) / TRANSFORMS
     meta = _read_meta(path)
@@ -165,12 +167,12 @@ def load_ngp(folder, downscale: int = 1, background=(0.0, 0.0, 0.0), skip_missin
     aabb = None if aabb is None else _number(aabb, str(path), "aabb_scale", True)
     move, keys = capture_scene_keys(c2ws, f"{path}: frames", aabb)
     c2ws = move(c2ws)
-    return {"images_train": images[train], "images_val": images[val],
-            "c2ws_train": c2ws[train], "c2ws_val": c2ws[val],
-            "c2ws_test": None, "c2ws_orbit": capture_orbit(c2ws, ORBIT_VIEWS),
-            "K": pinhole(fx / k, fy / k, cx / k, cy / k), "dist": np.array(cam[6:]),
-            "focal": fx / k, "H": size[0] // k, "W": size[1] // k, "note": note,
-            "aabb_scale": aabb, "cache": entry, **keys}
+    return Scene(images_train=images[train], images_val=images[val],
+                 c2ws_train=c2ws[train], c2ws_val=c2ws[val],
+                 c2ws_test=None, c2ws_orbit=capture_orbit(c2ws, ORBIT_VIEWS),
+                 K=pinhole(fx / k, fy / k, cx / k, cy / k), dist=np.array(cam[6:]),
+                 focal=fx / k, note=note, aabb_scale=aabb, cache=entry,
+                 layout="transforms.json", holdout=holdout, **keys)
 
 
 def save_ngp(folder, images, c2ws, camera: dict, per_frame: bool = False,

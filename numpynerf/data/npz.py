@@ -20,6 +20,7 @@ import numpy as np
 
 from numpynerf.data.checks import (DataError, _check_file, _check_focal, _check_images,
                                    _check_positive_number, validate_c2ws)
+from numpynerf.data.scene import Scene
 
 LEGO_KEYS = ("images_train", "c2ws_train", "images_val", "c2ws_val", "focal")
 NPZ_READ_ERRORS = (zipfile.BadZipFile, ValueError, OSError, EOFError, zlib.error)
@@ -72,15 +73,15 @@ def _read_npz(path: Path, required, optional=()):
             return arrays, list(npz.files)
 
 
-def load_lego(path) -> dict:
+def load_lego(path) -> Scene:
     """Load and check a lego .npz (layout in the module docstring).
 
-    Returns a dict:
+    Returns a Scene (numpynerf.data.scene), layout "npz":
         images_train: (N, H, W, 3) float32 in [0, 1].   c2ws_train: (N, 4, 4) float32.
         images_val:   (M, H, W, 3) float32 in [0, 1].   c2ws_val:   (M, 4, 4) float32.
         c2ws_test: (T, 4, 4) float32, or None when the file has no c2ws_test.
-        focal: float, pixels.   H, W: int, image size shared by train and val.
-        box: float, the scene box half-size (only when the file has a scene_box key).
+        focal: float, pixels (scene.H, scene.W: the image size shared by train and val).
+        box: float, the scene box half-size, or None when the file has no scene_box key.
     """
     path = Path(path)
     raw, _ = _read_npz(path, LEGO_KEYS, optional=("c2ws_test", "scene_box"))
@@ -99,11 +100,10 @@ def load_lego(path) -> dict:
     test = raw.get("c2ws_test")
     out["c2ws_test"] = None if test is None else validate_c2ws(test, f"{path} key 'c2ws_test'")
     out["focal"] = _check_focal(raw["focal"], f"{path} key 'focal'")
-    out["H"], out["W"] = int(size_train[0]), int(size_train[1])
     if "scene_box" in raw:
         out["box"] = _check_positive_number(raw["scene_box"], f"{path} key 'scene_box'",
                                             "the half-size b of the scene box [-b, b]^3")
-    return out
+    return Scene(**out, layout="npz")
 
 
 def load_poses(path):

@@ -25,6 +25,7 @@ from collections import namedtuple
 
 import numpy as np
 
+from numpynerf.data.scene import Scene
 from numpynerf.fields.base import Field
 from numpynerf.files import atomic_save
 from numpynerf.render import views
@@ -231,7 +232,10 @@ def render_scene_view(H: int, W: int, focal: float, c2w: np.ndarray, n_samples: 
 
 def make_scene(n_train=100, n_val=10, n_test=60, H=100, W=100, focal=None, n_samples=64,
                seed=0) -> dict:
-    """The synthetic data set in the lego npz layout (see data.load_lego), deterministic in seed.
+    """The synthetic data set as the arrays of a lego npz (see data.load_lego), deterministic in
+    seed: a plain dict of uint8 images as a file would hold them, what save_scene and
+    blender.save_blender write (and tests edit and write back); training_scene makes the Scene
+    that training reads from it.
 
     Train and val cameras are random_poses from one Generator(seed); the n_test poses lie on a
     circle at TEST_ELEVATION.  Images are render_scene_view at n_samples per ray (stratified, no
@@ -250,19 +254,19 @@ def make_scene(n_train=100, n_val=10, n_test=60, H=100, W=100, focal=None, n_sam
     """
     focal = FOCAL_PER_WIDTH * W if focal is None else float(focal)
     rng = np.random.default_rng(seed)
-    scene = {"c2ws_train": random_poses(n_train, rng), "c2ws_val": random_poses(n_val, rng),
-             "c2ws_test": sphere_poses(np.linspace(0.0, 360.0, n_test, endpoint=False),
-                                       np.full(n_test, TEST_ELEVATION)),
-             "focal": focal, "near": NEAR, "far": FAR}
+    data = {"c2ws_train": random_poses(n_train, rng), "c2ws_val": random_poses(n_val, rng),
+            "c2ws_test": sphere_poses(np.linspace(0.0, 360.0, n_test, endpoint=False),
+                                      np.full(n_test, TEST_ELEVATION)),
+            "focal": focal, "near": NEAR, "far": FAR}
     for split in ("train", "val"):
-        c2ws = scene[f"c2ws_{split}"]
+        c2ws = data[f"c2ws_{split}"]
         images = np.empty((len(c2ws), H, W, 3), dtype=np.uint8)
         acc = np.empty((len(c2ws), H, W), dtype=np.float32)
         for m, c2w in enumerate(c2ws):
             rgb, acc[m] = render_scene_view(H, W, focal, c2w, n_samples)
             images[m] = np.rint(np.clip(rgb, 0.0, 1.0) * 255)         # [0, 1] -> 0..255
-        scene[f"images_{split}"], scene[f"acc_{split}"] = images, acc
-    return scene
+        data[f"images_{split}"], data[f"acc_{split}"] = images, acc
+    return data
 
 
 def scene_bounds(c2w: np.ndarray) -> tuple:
@@ -321,21 +325,23 @@ def save_forward_facing(folder, n_views: int = 20, H: int = 378, W: int = 504,
                      capture["bounds"], factor), capture
 
 
-def save_scene(path, scene: dict) -> None:
+def save_scene(path, data: dict) -> None:
     """Write a make_scene dict as an .npz that data.load_lego reads (extra keys are kept)."""
-    arrays = {key: np.asarray(value) for key, value in scene.items()}
-    arrays["focal"] = np.asarray(scene["focal"], dtype=np.float64)   # () like the lego file
+    arrays = {key: np.asarray(value) for key, value in data.items()}
+    arrays["focal"] = np.asarray(data["focal"], dtype=np.float64)   # () like the lego file
     atomic_save(path, lambda f: np.savez_compressed(f, **arrays), ".npz")
 
 
-def training_scene(**kwargs) -> dict:
-    """make_scene(**kwargs) ready for training.Trainer: float32 images in [0, 1], plus H and W."""
-    scene = make_scene(**kwargs)
-    for key in ("images_train", "images_val"):
-        scene[key] = scene[key].astype(np.float32) / np.float32(255)
-    scene["H"], scene["W"] = scene["images_val"].shape[1:3] if len(scene["images_val"]) else (
-        kwargs.get("H", 100), kwargs.get("W", 100))
-    return scene
+def training_scene(**kwargs) -> Scene:
+    """make_scene(**kwargs) as a Scene ready for training.Trainer, layout "synthetic": float32
+    images in [0, 1], its poses, focal, ray bounds 2, 6 and true opacities acc_train, acc_val."""
+    data = make_scene(**kwargs)
+    images = {key: data[key].astype(np.float32) / np.float32(255)
+              for key in ("images_train", "images_val")}
+    return Scene(**images, c2ws_train=data["c2ws_train"], c2ws_val=data["c2ws_val"],
+                 c2ws_test=data["c2ws_test"], focal=data["focal"], near=data["near"],
+                 far=data["far"], acc_train=data["acc_train"], acc_val=data["acc_val"],
+                 layout="synthetic")
 
 
 def synthetic_image(H: int = 64, W: int = 64) -> np.ndarray:

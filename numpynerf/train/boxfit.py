@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from numpynerf.data.scene import Scene
 from numpynerf.fields.lattice import final_resolution, parse_stages
 from numpynerf.render.occupancy import OccupancyGrid, occupied_box
 
@@ -42,12 +43,11 @@ def fitting(cfg) -> bool:
     return getattr(cfg.model, "fit_box", "off") == "on" and getattr(cfg, "space", "box") == "box"
 
 
-def pixel_footprint(scene: dict) -> float:
+def pixel_footprint(scene: Scene) -> float:
     """Median over the training cameras of |camera centre| / focal: a pixel's width at the
     centre of the scene box (the origin).  The focal length is fx of K when the scene has one."""
-    K = scene.get("K")
-    focal = float(scene["focal"]) if K is None else float(np.asarray(K)[0, 0])
-    distance = np.linalg.norm(np.asarray(scene["c2ws_train"])[:, :3, 3], axis=1)   # (n,)
+    focal = float(scene.focal) if scene.K is None else float(np.asarray(scene.K)[0, 0])
+    distance = np.linalg.norm(np.asarray(scene.c2ws_train)[:, :3, 3], axis=1)   # (n,)
     return float(np.median(distance)) / focal
 
 
@@ -75,7 +75,7 @@ def follows_image(cfg) -> bool:
             and getattr(cfg.model, "fit_box", "on") == "on")
 
 
-def fit_schedule(cfg, scene: dict, given=()) -> tuple:
+def fit_schedule(cfg, scene: Scene, given=()) -> tuple:
     """cfg with its field's schedule (FieldKind.image_schedule) ending at the stage the image
     asks for (image_schedule), unless the field follows no image (follows_image) or that
     schedule was given.  Returns (cfg, one line, or None)."""

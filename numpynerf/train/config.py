@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from numpynerf import settings
+from numpynerf.data.scene import Scene
 from numpynerf.train import kinds
 from numpynerf.settings import setting
 
@@ -237,14 +238,15 @@ PRESETS = {
 }
 
 
-def data_fingerprint(scene: dict) -> str:
+def data_fingerprint(scene: Scene) -> str:
     """Hash of the training data (images, poses, focal, intrinsics K and lens distortion)
     a checkpoint was trained on."""
     h = hashlib.sha256()
-    for key in ("images_train", "c2ws_train"):
-        h.update(np.ascontiguousarray(scene[key], np.float32).tobytes())
-    h.update(repr(round(float(scene["focal"]), 6)).encode())
-    for key in ("K", "dist"):             # a scene without K (lego npz) or lens: as before
-        if scene.get(key) is not None and (key == "K" or np.any(scene[key])):
-            h.update(key.encode() + np.round(np.asarray(scene[key], np.float64), 6).tobytes())
+    for array in (scene.images_train, scene.c2ws_train):
+        h.update(np.ascontiguousarray(array, np.float32).tobytes())
+    h.update(repr(round(float(scene.focal), 6)).encode())
+    for key, value in (("K", scene.K), ("dist", scene.dist)):
+        # a scene without K (lego npz) or lens: as before
+        if value is not None and (key == "K" or np.any(value)):
+            h.update(key.encode() + np.round(np.asarray(value, np.float64), 6).tobytes())
     return h.hexdigest()[:12]

@@ -69,10 +69,10 @@ def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
         "preset": metrics["preset"], "field": cfg.field, "resolution": cfg.resolution,
         "width": trainer.W, "height": trainer.H, "space": cfg.space,
         "environment": cfg.environment,
-        "minutes": cfg.run.minutes, "data": trainer.scene["origin"]} | (
+        "minutes": cfg.run.minutes, "data": trainer.scene.origin} | (
         {"box_fit": metrics["box_fit"]} if metrics.get("box_fit") else {})
     figures.save_result(path, values, np.concatenate([snapshots[-1][1],
-                                                      trainer.scene["images_val"][0]], axis=1))
+                                                      trainer.scene.images_val[0]], axis=1))
 
 
 def write_figures(trainer, out, snapshots: list, video: bool = True) -> None:
@@ -87,11 +87,10 @@ def write_figures(trainer, out, snapshots: list, video: bool = True) -> None:
         "training seconds", title=f"NeRF, {cfg.resolution} px")
     picks = [snapshots[int(round(i))]
              for i in np.linspace(0, len(snapshots) - 1, min(6, len(snapshots)))]
-    figures.image_strip(out / "progress.png", [im for _, im in picks] + [scene["images_val"][0]],
+    figures.image_strip(out / "progress.png", [im for _, im in picks] + [scene.images_val[0]],
                         [f"iter {it}" for it, _ in picks] + ["ground truth"])
     write_rays_figure(trainer, out / "rays.png")
-    path = next((scene[k] for k in ("c2ws_test", "c2ws_spiral", "c2ws_orbit")   # a capture's
-                 if scene.get(k) is not None), None)               # own video path
+    path = scene.video_path                 # the test poses, else a capture's own video path
     if video and path is not None:
         views = [trainer.render_view(c2w) for c2w in path]
         figures.save_gif(out / "novel_views.gif", [rgb for rgb, _, _ in views])
@@ -115,7 +114,8 @@ def write_rays_figure(trainer, path) -> None:
         trainer.occupancy.query(s.pts.reshape(-1, 3)).reshape(s.t.shape)
     pts = s.pts
     if ndc is not None:
-        z_max = 1.0 - 2.0 * ndc.near / float(trainer.scene.get("far", 1e3))
+        far = trainer.scene.far
+        z_max = 1.0 - 2.0 * ndc.near / float(1e3 if far is None else far)
         p = np.concatenate([pts[..., :2], np.minimum(pts[..., 2:], z_max)], axis=-1)
         pts = world_points(p.reshape(-1, 3), ndc.ax, ndc.ay, ndc.near).reshape(pts.shape)
     figures.plot_rays(path, trainer.rays.c2ws, o[s.hit], d[s.hit], pts, kept)

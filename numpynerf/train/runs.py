@@ -18,6 +18,7 @@ import sys
 
 import numpy as np
 
+from numpynerf.data.scene import Scene
 from numpynerf.fields.environment import attach_environment
 from numpynerf.render.cameras import intrinsics
 from numpynerf.render.contraction import CONTRACTED_BOX
@@ -56,47 +57,50 @@ def field_box(cfg: NeRFConfig) -> float:
     return CONTRACTED_BOX if cfg.space == "contract" else cfg.box
 
 
-def fit_to_scene(cfg: NeRFConfig, scene: dict, given=()) -> tuple:
-    """The scene rules: the data's own scene box (an npz key scene_box), ray bounds (an
-    LLFF capture's near, far) and space (a normalised capture, data/capture.py: its
-    "space_bounds": box, near, far per space) replace the configuration's, unless that setting is in `given` (the
-    settings the user gave).  Returns (cfg, one line to tell the user, or None); the line is
-    None when nothing changed (the synthetic scene's 2, 6 are the defaults).  A voxel field
-    fitting its box takes its finest spacing from the image (boxfit.fit_schedule), which the
-    line states whether or not it changed the schedule -- for object scenes only: not in NDC,
-    where a pixel's footprint is not a length of the scene, nor for a normalised capture,
-    whose box holds the room around the object (the preset's schedule is what was measured).
+def fit_to_scene(cfg: NeRFConfig, scene: Scene, given=()) -> tuple:
+    """The scene rules: the data's own scene box (scene.box: an npz key scene_box, an LLFF
+    capture's frustum box), ray bounds (scene.near, scene.far) and space (a normalised capture,
+    data/capture.py: its scene.space_bounds: box, near, far per space) replace the
+    configuration's, unless that setting is in `given` (the settings the user gave); a field
+    of the Scene that is None keeps the configuration's.  Returns (cfg, one line to tell the
+    user, or None); the line is None when nothing changed (the synthetic scene's 2, 6 are the
+    defaults).  A voxel field fitting its box takes its finest spacing from the image
+    (boxfit.fit_schedule), which the line states whether or not it changed the schedule -- for
+    object scenes only: not in NDC, where a pixel's footprint is not a length of the scene, nor
+    for a normalised capture, whose box holds the room around the object (the preset's
+    schedule is what was measured).
 
     NDC (render/ndc.py): --ndc auto turns on for a forward-facing capture (an LLFF folder:
-    scene["forward_facing"]) and off otherwise; with NDC on the box is [-1, 1]^3 and the ray
+    scene.forward_facing) and off otherwise; with NDC on the box is [-1, 1]^3 and the ray
     bounds 0, ndc.FAR (the box clip ends each ray at z' = 1), whatever the data says --
     --box / --near / --far given still win.  --ndc on for a scene that is not forward-facing
     is refused (ValueError): NDC needs the capture's mean camera as its frame."""
-    forward = bool(scene.get("forward_facing"))
+    forward = bool(scene.forward_facing)
     if cfg.ndc == "on" and not forward:
         raise ValueError("--ndc on: needs a forward-facing capture (an LLFF folder); this "
                          "scene is not one")
     if cfg.ndc == "auto":
         cfg = cfg.replace(ndc="on" if forward else "off")
     if cfg.ndc == "on":
-        scene = {**scene, "box": 1.0, "near": 0.0, "far": FAR}
+        scene = scene.replace(box=1.0, near=0.0, far=FAR)
     said = ["rays: NDC (normalised device coordinates, near plane 1; --ndc off: plain "
             "rays)"] if cfg.ndc == "on" else []
-    said += [scene["normalisation"]] if "normalisation" in scene else []
-    cfg = cfg.replace(**{k: scene[k] for k in ("space", "environment")
-                         if k in scene and k not in given})
+    said += [scene.normalisation] if scene.normalisation is not None else []
+    space = {"space": scene.space, "environment": scene.environment}
+    cfg = cfg.replace(**{k: v for k, v in space.items() if v is not None and k not in given})
     if cfg.space == "contract" and "environment" not in given:
         cfg = cfg.replace(environment=0)   # nothing lies behind a contracted scene
-    capture = "space_bounds" in scene
+    capture = scene.space_bounds is not None
     if capture:                            # a capture: box, near, far of the space chosen
-        scene = dict(scene, **dict(zip(("box", "near", "far"), scene["space_bounds"][cfg.space])))
+        scene = scene.replace(**dict(zip(("box", "near", "far"), scene.space_bounds[cfg.space])))
         said.append(space_line(cfg))
-    if "box" not in given and "box" in scene:
-        cfg = cfg.replace(box=float(scene["box"]))
+    if "box" not in given and scene.box is not None:
+        cfg = cfg.replace(box=float(scene.box))
         source = "NDC" if cfg.ndc == "on" else "the data's scene_box" if not capture else (
             "the contracted world" if cfg.space == "contract" else "the capture's aabb_scale")
         said.append(f"scene box: [-{cfg.box:.4g}, {cfg.box:.4g}]^3 ({source})")
-    bounds = {k: float(scene[k]) for k in ("near", "far") if k in scene and k not in given}
+    bounds = {k: float(v) for k, v in (("near", scene.near), ("far", scene.far))
+              if v is not None and k not in given}
     if any(getattr(cfg, k) != v for k, v in bounds.items()):
         cfg = cfg.replace(**bounds)
         said.append(f"ray bounds: near {cfg.near:.4g}, far {cfg.far:.4g} (" + (

@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from numpynerf.data.scene import Scene
 from numpynerf.eval.metrics import render_and_score
 from numpynerf.nn.losses import mse_backward, mse_forward, psnr
 from numpynerf.nn.optim import budget_schedule
@@ -45,18 +46,17 @@ SPARSE_GUARD_EVERY = 16
 class Trainer:
     """Owns the field, the optimiser, the occupancy grid, the RNG and the rays of one run."""
 
-    def __init__(self, cfg: NeRFConfig, scene: dict):
+    def __init__(self, cfg: NeRFConfig, scene: Scene):
         self.cfg, self.scene = cfg, scene
-        self.H, self.W, self.focal = scene["H"], scene["W"], float(scene["focal"])
+        self.H, self.W, self.focal = scene.H, scene.W, float(scene.focal)
         self.field = build_field(cfg)
         self.opt = build_optimizer(cfg, self.field)
         self.rng = np.random.default_rng(cfg.seed)
         # The scene's own K (a capture: fx, fy, cx, cy) and lens, else the centred pinhole.
-        self.K = scene.get("K")
-        self.K = intrinsics(self.focal, self.H, self.W) if self.K is None else self.K
-        self.dist = scene.get("dist")
+        self.K = intrinsics(self.focal, self.H, self.W) if scene.K is None else scene.K
+        self.dist = scene.dist
         self.ndc = ndc_of(cfg, self.K, self.H, self.W)       # None: plain world rays
-        self.rays = RaysData(scene["images_train"], self.K, scene["c2ws_train"], self.dist,
+        self.rays = RaysData(scene.images_train, self.K, scene.c2ws_train, self.dist,
                              None if self.ndc is None else self.ndc.rays)
         self.iteration, self.train_s, self.curve = 0, 0.0, []
         self.points_seen = self.rays_seen = 0       # samples that reached the field; rays traced
@@ -221,7 +221,7 @@ class Trainer:
         `last_metrics`, the first view's opacity in `last_acc` (H, W) for guards.collapse_check,
         every scored view's in `last_accs` (n, H, W) for guards.floaters_check.
         """
-        images, c2ws = self.scene["images_val"], self.scene["c2ws_val"]
+        images, c2ws = self.scene.images_val, self.scene.c2ws_val
         n = len(images) if n_views is None else min(n_views, len(images))
         views = []
 

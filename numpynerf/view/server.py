@@ -28,7 +28,8 @@ THUMBNAIL = 64          # px of the longer side of a frustum's image
 
 class Viewer:
     """A viser server showing a run: `run` has field, cfg, occupancy, view_settings(), the
-    scene dict (K, H, W, images_train, c2ws_train) as `scene`, K, and `curve` (PSNR records).
+    Scene (numpynerf.data.scene: H, W, images_train, c2ws_train, dist) as `scene`, K, and
+    `curve` (PSNR records).
 
     share: the most of the wall time that live renders may take (RenderBudget); refresh_s:
     re-render a still camera every refresh_s seconds (a field that trains), None: never.
@@ -54,8 +55,8 @@ class Viewer:
         """Every training camera as a frustum with a thumbnail of its image; a click on one
         selects it."""
         scene = self.run.scene
-        c2ws, images = np.asarray(scene["c2ws_train"]), scene["images_train"]
-        scale, step = drawn.frustum_scale(c2ws), max(1, max(scene["H"], scene["W"]) // THUMBNAIL)
+        c2ws, images = np.asarray(scene.c2ws_train), scene.images_train
+        scale, step = drawn.frustum_scale(c2ws), max(1, max(scene.H, scene.W) // THUMBNAIL)
         for i in range(len(c2ws)):
             pose = self.pose(i)
             thumb = (np.clip(images[i][::step, ::step, :3], 0, 1) * 255).astype(np.uint8)
@@ -68,7 +69,7 @@ class Viewer:
     def add_panel(self) -> None:
         """The controls: what the live render shows, its background, the chosen camera and
         how its samples are coloured, the grid and surface layers, render time, PSNR curve."""
-        gui, cfg, n = self.server.gui, self.run.cfg, len(self.run.scene["c2ws_train"])
+        gui, cfg, n = self.server.gui, self.run.cfg, len(self.run.scene.c2ws_train)
         self.mode = gui.add_dropdown("live render", drawn.MODES, initial_value="rgb")
         self.background = gui.add_rgb("background", tuple(int(255 * c) for c in cfg.background))
         self.camera = gui.add_slider("camera", 0, max(n - 1, 1), 1, 0)
@@ -110,7 +111,7 @@ class Viewer:
     def pose(self, i: int) -> dict:
         """Training camera i as view.scene.camera_pose places it."""
         scene = self.run.scene
-        return drawn.camera_pose(self.run.K, scene["c2ws_train"][i], scene["H"], scene["W"])
+        return drawn.camera_pose(self.run.K, scene.c2ws_train[i], scene.H, scene.W)
 
     def view_from(self, client, i: int) -> None:
         """Put the browser's camera where training camera i stands (its pose and fov)."""
@@ -151,8 +152,8 @@ class Viewer:
 
     def draw_samples(self, i: int) -> None:
         scene, run = self.run.scene, self.run
-        s = drawn.camera_samples(run.field, run.view_settings(), run.K, scene["c2ws_train"][i],
-                                 scene["H"], scene["W"], dist=scene.get("dist"))
+        s = drawn.camera_samples(run.field, run.view_settings(), run.K, scene.c2ws_train[i],
+                                 scene.H, scene.W, dist=scene.dist)
         segments = np.stack([s.origins, s.ends], axis=1)                   # (n, 2, 3)
         self.server.scene.add_line_segments("/rays", segments, (90, 140, 230),
                                             thickness=0.002)
