@@ -13,7 +13,7 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from test_data import expect_error  # tests/ is on sys.path (pytest rootdir)
+from tests.helpers import expect_error
 
 from numpynerf.data import blender, scenes
 from numpynerf.data.blender import (is_blender_folder, load_blender, load_blender_poses,

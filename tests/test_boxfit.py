@@ -4,7 +4,7 @@ functions, against a per-point loop), the field's backward on it against finite 
 spacing from the image, and a checkpoint with a fitted box that round-trips and resumes."""
 import numpy as np
 import pytest
-from conftest import stub_scene
+from tests.helpers import stub_scene
 
 from numpynerf.data.scenes import PRIMITIVES, scene_density_color, training_scene
 from numpynerf.fields.interp import trilinear_forward

@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import stub_scene
+from tests.helpers import stub_scene
 
 from numpynerf.cli import train as train_cli
 from numpynerf.data.capture import axes_centre, check_bounds, normalise_capture

@@ -9,20 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from numpynerf.data.checks import DataError, validate_c2ws
+from numpynerf.data.checks import validate_c2ws
 from numpynerf.data.lookup import locate_data_file
 from numpynerf.data.npz import downsample, load_lego, load_poses
 from numpynerf.data.scene import Scene
-
-
-def expect_error(fn, *args, contains=()):
-    """Call fn(*args), require a DataError whose message holds every string in contains."""
-    with pytest.raises(DataError) as info:
-        fn(*args)
-    message = str(info.value)
-    for part in contains:
-        assert str(part) in message, message
-    return message
+from tests.helpers import expect_error
 
 
 def random_c2ws(n, rng):

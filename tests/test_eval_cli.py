@@ -86,7 +86,7 @@ def test_render_takes_transforms_json_and_writes_raw_depth(run, tmp_path):
 def test_export_writes_the_surface_as_a_ply_that_reads_back(tmp_path):
     """A field that is opaque everywhere (density bias 50): its surface is the outer shell of
     the sampling grid, R^3 - (R - 2)^3 cells, coloured by the field."""
-    from conftest import plain_config
+    from tests.helpers import plain_config
 
     from numpynerf.train.trainer import Trainer
     scene = scenes.training_scene(n_train=2, n_val=1, n_test=0, H=8, W=8, n_samples=8)

@@ -1,7 +1,7 @@
 """Tests for numpynerf.eval.export: surface points of an analytic sphere, the PLY writer and reader."""
 import numpy as np
 import pytest
-from test_data import expect_error  # tests/ is on sys.path (pytest rootdir)
+from tests.helpers import expect_error
 
 from numpynerf.eval.export import read_ply, surface_cells, surface_points, write_ply
 from numpynerf.fields.mlp import NeRFMLP

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import plain_config
+from tests.helpers import plain_config
 
 from numpynerf.cli import flags as cli
 from numpynerf.cli import train as train_cli

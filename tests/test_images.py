@@ -2,7 +2,7 @@
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from test_data import expect_error  # tests/ is on sys.path (pytest rootdir)
+from tests.helpers import expect_error
 
 from numpynerf.data.images import load_image, sample_image_path
 

@@ -5,7 +5,7 @@ import json
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from conftest import stub_scene
+from tests.helpers import stub_scene
 
 from numpynerf.__main__ import main as numpynerf_main
 from numpynerf.data.lookup import load_scene

@@ -1,7 +1,7 @@
 """Empty-space skipping: the grid, compaction/scatter, early termination, importance sampling."""
 import numpy as np
 import pytest
-from conftest import plain_config
+from tests.helpers import plain_config
 
 from numpynerf.data.scenes import SceneField
 from numpynerf.render.cameras import get_rays, intrinsics

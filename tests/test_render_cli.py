@@ -6,7 +6,7 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from conftest import plain_config
+from tests.helpers import plain_config
 
 from numpynerf.cli import flags as cli
 from numpynerf.cli.flags import background_color

@@ -8,7 +8,7 @@ import pytest
 import shards
 import speed_charts as charts
 import speed_vs_accuracy as sva
-from conftest import stub_scene
+from tests.helpers import stub_scene
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import lookup

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import stability
 import stability_map
-from conftest import stub_scene
+from tests.helpers import stub_scene
 from stability import (classify, numerics_table, run_2d_cell, run_nerf_cell, run_tensorf_cell,
                        run_voxel_cell)
 

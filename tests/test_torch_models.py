@@ -6,7 +6,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 import torch_models as tm  # noqa: E402
-from conftest import plain_config  # noqa: E402
+from tests.helpers import plain_config  # noqa: E402
 
 from numpynerf.data.scenes import training_scene  # noqa: E402
 from numpynerf.train.loop import train  # noqa: E402

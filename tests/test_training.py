@@ -1,7 +1,7 @@
 """NeRF training on a tiny synthetic scene: it learns, and checkpoint -> resume is exact."""
 import numpy as np
 import pytest
-from conftest import plain_config
+from tests.helpers import plain_config
 
 from numpynerf.data.scenes import training_scene
 from numpynerf.train.checkpoint import CheckpointError

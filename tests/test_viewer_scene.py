@@ -3,7 +3,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import stub_scene
+from tests.helpers import stub_scene
 
 from numpynerf.data.scenes import SceneField
 from numpynerf.render.cameras import intrinsics, project

@@ -3,7 +3,7 @@ import time
 
 import numpy as np
 import pytest
-from test_pipeline import foggy_voxels, half_empty_grid
+from tests.test_pipeline import foggy_voxels, half_empty_grid
 
 from numpynerf.fields.mlp import NeRFMLP
 from numpynerf.fields.tensorf import TensoRFField
