@@ -86,23 +86,6 @@ def add_config_flags(parser: argparse.ArgumentParser, config_class, skip=()) -> 
     """One flag per dataclass field (--name-with-dashes), typed and documented from the
     field's metadata ("help", "kind": a type of this module, "choices").  Default None: a
     flag that is not given leaves the preset's value.  Returns the field names added."""
-    import dataclasses
-    names = []
-    for f in dataclasses.fields(config_class):
-        if f.name in skip:
-            continue
-        kind, choices = f.metadata.get("kind"), f.metadata.get("choices")
-        kw = {"choices": choices} if choices else {"type": _TYPES[kind]}
-        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, default=None,
-                            help=f.metadata.get("help"), **kw)
-        names.append(f.name)
-    return names
-
-
-def add_config_flags(parser: argparse.ArgumentParser, config_class, skip=()) -> list:
-    """One flag per dataclass field (--name-with-dashes), typed and documented from the
-    field's metadata ("help", "kind": a type of this module, "choices").  Default None: a
-    flag that is not given leaves the preset's value.  Returns the field names added."""
     names = []
     for f in dataclasses.fields(config_class):
         if f.name in skip:
