@@ -1,3 +1,5 @@
+"""Tests for numpynerf.nn.optim: Adam against a hand-computed reference, its per-array scales,
+state and schedules; SparseAdam against Adam, on untouched rows and across a state round trip."""
 import math
 
 import numpy as np

@@ -1,4 +1,5 @@
-"""The checker itself: it passes right gradients, catches wrong ones, refuses float32."""
+"""Tests for numpynerf.nn.gradcheck, the checker itself: it passes right gradients, catches wrong
+ones, refuses float32."""
 import numpy as np
 import pytest
 

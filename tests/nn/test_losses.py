@@ -1,3 +1,5 @@
+"""Tests for numpynerf.nn.losses: the MSE's backward against central differences (float64),
+and PSNR."""
 import warnings
 
 import numpy as np

@@ -1,3 +1,5 @@
+"""Tests for numpynerf.nn.encoding: the positional encoding's backward against central
+differences (float64), its layout and width, float32 inputs at high frequencies, a bad L."""
 import numpy as np
 import pytest
 

@@ -1,4 +1,5 @@
-"""Every layer against central differences (float64), plus the conventions the code relies on.
+"""Tests for numpynerf.nn.layers: every layer against central differences (float64), plus the
+conventions the code relies on.
 
 Each test draws its inputs from its own seeded generator, so no test depends on which ran before.
 """
