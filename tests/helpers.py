@@ -6,6 +6,11 @@ import pytest
 
 from numpynerf.data.checks import DataError
 from numpynerf.data.scene import Scene
+from numpynerf.data.scenes import SceneField
+from numpynerf.fields.voxels import VoxelField
+from numpynerf.render.cameras import get_rays, intrinsics
+from numpynerf.render.occupancy import OccupancyGrid
+from numpynerf.render.poses import look_at
 from numpynerf.train.config import NeRFConfig
 
 # The settings the small training tests were written for: dense sampling (no occupancy grid),
@@ -38,3 +43,39 @@ def expect_error(fn, *args, contains=()):
     for part in contains:
         assert str(part) in message, message
     return message
+
+
+class AnalyticModel(SceneField):
+    """The synthetic scene's field, behind the field interface; counts the points it sees."""
+
+    def __init__(self):
+        self.points = 0
+
+    def forward(self, pts, dirs):
+        self.points += len(pts)
+        return super().forward(pts, dirs)
+
+
+def lego_camera_rays(H=24):
+    """The rays (H^2, 3) float32 of an H x H camera with the lego's field of view (focal 1.39 H)
+    at (2.5, -2.5, 2), looking at the origin."""
+    K = intrinsics(1.39 * H, H, H)
+    o, d = get_rays(H, H, K, look_at(np.array([2.5, -2.5, 2.0])))
+    return o.astype(np.float32), d.astype(np.float32)
+
+
+def half_empty_grid(rng, R=4, box=1.0):
+    """A grid over [-box, box]^3 whose cells are occupied at random (about half)."""
+    grid = OccupancyGrid(R, -box, box)
+    grid.occupied = rng.random((R, R, R)) < 0.5
+    grid.updates = 1
+    return grid
+
+
+def foggy_voxels(rng, scale=3.0, dtype=np.float64, R=6, box=1.0):
+    """A VoxelField on [-box, box]^3 with random grids: patches of fog and of dense matter,
+    colours sigmoid(N(0, 2)) spread over (0, 1)."""
+    field = VoxelField(R, box, "rgb", alpha_init=0.05, dtype=dtype)
+    field.params["density"][...] = rng.normal(0, scale, field.params["density"].shape)
+    field.params["color"][...] = rng.normal(0, 2, field.params["color"].shape)
+    return field

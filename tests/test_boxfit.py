@@ -13,7 +13,6 @@ from numpynerf.fields.total_variation import total_variation
 from numpynerf.fields.voxels import VoxelField
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.render.occupancy import OccupancyGrid
-from numpynerf.render.rays import clip_to_box
 from numpynerf.train.boxfit import fit_schedule, image_schedule, pixel_footprint, scene_bounds
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.runs import load_field_checkpoint
@@ -147,27 +146,6 @@ def test_nested_resampling_onto_an_anisotropic_box_is_exact():
     np.testing.assert_allclose(trilinear_forward(fine, pts, new_lo, new_hi, new_shape)[0],
                                trilinear_forward(coarse, pts, lo, hi, coarse.shape[:3])[0],
                                atol=1e-12)
-
-
-def test_rays_and_occupancy_on_a_box_that_is_not_a_cube():
-    box = (np.array([-0.5, -1.0, 0.0], np.float32), np.array([0.5, 1.0, 0.4], np.float32))
-    o = np.array([[0.0, -4.0, 0.2], [3.0, 0.0, 0.2]], np.float32)    # along +y, along -x
-    d = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]], np.float32)
-    near, far = clip_to_box(o, d, 0.0, 10.0, box)
-    np.testing.assert_allclose(near, [3.0, 2.5], atol=1e-6)
-    np.testing.assert_allclose(far, [5.0, 3.5], atol=1e-6)
-    grid = OccupancyGrid((4, 8, 2), *box)
-    grid.occupied[...] = False
-    grid.occupied[1, 6, 1] = True                                  # x in [-.25, 0], y [.5, .75]
-    t = np.linspace(0, 8, 161, dtype=np.float32)[None].repeat(2, 0)
-    ray = np.array([[-0.1, -4.0, 0.3], [-0.1, -4.0, 0.1]], np.float32)
-    hits = grid.query_rays(ray, d[:1].repeat(2, 0), t)
-    pts = ray[:, None] + t[..., None] * d[0]
-    np.testing.assert_array_equal(hits, grid.query(pts.reshape(-1, 3)).reshape(t.shape))
-    assert hits[0].any() and not hits[1].any()
-    copy = OccupancyGrid.from_state(grid.state())
-    assert copy.shape == grid.shape and np.allclose(copy.lo, grid.lo)
-    np.testing.assert_array_equal(copy.occupied, grid.occupied)
 
 
 def test_the_finest_spacing_follows_the_pixel_footprint():

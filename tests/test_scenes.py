@@ -6,7 +6,7 @@ from numpynerf.data import scenes
 from numpynerf.data.npz import load_lego
 from numpynerf.data.scene import Scene
 from numpynerf.render import poses
-from numpynerf.render.cameras import get_rays, intrinsics, project
+from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.rays import deltas, sample_along_rays
 from numpynerf.render.volrend import volrend
 
@@ -64,17 +64,6 @@ def test_poses_are_rigid_and_look_at_the_origin(dataset):
     np.testing.assert_allclose(elevation[-N_TEST:], scenes.TEST_ELEVATION, atol=1e-4)
     assert np.all(R[:, 2, 1] < 0)                                    # camera +y points down
     np.testing.assert_allclose(R[:, 2, 0], 0, atol=1e-6)             # horizon is level
-
-
-def test_look_at_keeps_world_up_up_in_the_image():
-    c2w = poses.look_at([3.0, -2.0, 1.5], target=[0.1, 0.2, -0.3])
-    K = intrinsics(50.0, 40, 40)
-    uv = project(K, np.linalg.inv(c2w), np.array([[0.1, 0.2, -0.3], [0.1, 0.2, 0.2]]))
-    np.testing.assert_allclose(uv[0], [20, 20], atol=1e-9)           # target at the centre
-    assert uv[1, 1] < uv[0, 1] - 1                                   # higher point: smaller v
-    np.testing.assert_allclose(uv[1, 0], uv[0, 0], atol=1e-9)        # straight above
-    with pytest.raises(ValueError):
-        poses.look_at([0.0, 0.0, 4.0])                              # looking along up
 
 
 def test_test_poses_go_round_a_circle(dataset):

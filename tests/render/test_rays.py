@@ -1,9 +1,10 @@
-"""Tests for numpynerf.render.rays: the per-pixel ray table and stratified sampling."""
+"""Tests for numpynerf.render.rays: the per-pixel ray table, stratified sampling, the ray-box
+interval and importance sampling (sample_pdf)."""
 import numpy as np
 import pytest
 
 from numpynerf.render.cameras import get_rays, intrinsics
-from numpynerf.render.rays import RaysData, deltas, sample_along_rays
+from numpynerf.render.rays import RaysData, deltas, ray_box_interval, sample_along_rays, sample_pdf
 
 M, H, W = 3, 4, 5
 
@@ -92,7 +93,7 @@ def test_sample_rays_per_image():
 
 @pytest.mark.parametrize("per_ray", [False, True])
 def test_sampling_monotone_positive_delta(per_ray):
-    """10^4 perturbed rays: t strictly increasing in [near, far], all delta > 0 (TESTPLAN 4.3)."""
+    """10^4 perturbed rays: t strictly increasing in [near, far], all delta > 0."""
     rng = np.random.default_rng(5)
     N, S = 10_000, 64
     rays_o = rng.standard_normal((N, 3)).astype(np.float32)
@@ -153,3 +154,35 @@ def test_far_not_above_near_rejected():
     rays = np.zeros((2, 3)), np.tile([0.0, 0.0, 1.0], (2, 1))
     with pytest.raises(ValueError, match="far > near"):
         sample_along_rays(*rays, np.array([1.0, 2.0]), np.array([2.0, 2.0]), 4, False)
+
+
+def test_ray_box_interval():
+    o = np.array([[-5.0, 0, 0], [-5.0, 3.0, 0], [0.0, 0, 0]])
+    d = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 0, 1.0]])
+    t_in, t_out = ray_box_interval(o, d, -1.0, 1.0)
+    np.testing.assert_allclose([t_in[0], t_out[0]], [4.0, 6.0])
+    assert t_in[1] >= t_out[1]                                  # misses the box
+    np.testing.assert_allclose([t_in[2], t_out[2]], [-1.0, 1.0])  # starts inside
+
+
+def test_sample_pdf_follows_the_pdf():
+    edges = np.linspace(0.0, 4.0, 5)[None]                     # 4 bins of width 1
+    weights = np.array([[0.1, 0.6, 0.0, 0.3]])
+    t = sample_pdf(edges, weights, 20000, perturb=True, rng=np.random.default_rng(0))
+    counts = np.histogram(t[0], bins=edges[0])[0] / t.shape[1]
+    np.testing.assert_allclose(counts, weights[0] / weights.sum(), atol=0.01)
+    assert np.all(np.diff(t, axis=1) >= 0)
+    # the even grid (no perturb) puts the same shares deterministically
+    t2 = sample_pdf(edges, weights, 1000, perturb=False)
+    np.testing.assert_allclose(np.histogram(t2[0], bins=edges[0])[0] / 1000,
+                               weights[0] / weights.sum(), atol=0.005)
+
+
+def test_sample_pdf_many_rays_vectorised_equals_loop():
+    rng = np.random.default_rng(1)
+    edges = np.sort(rng.uniform(2, 6, (5, 9)), axis=1)
+    weights = rng.random((5, 8))
+    t = sample_pdf(edges, weights, 7, perturb=False)
+    for r in range(5):
+        np.testing.assert_allclose(t[r], sample_pdf(edges[r:r + 1], weights[r:r + 1], 7, False)[0])
+    assert np.all((t >= edges[:, :1]) & (t <= edges[:, -1:]))

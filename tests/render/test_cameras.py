@@ -55,7 +55,7 @@ def test_pixel_to_camera_depth():
 
 
 def test_pixel_to_ray_roundtrip():
-    """world -> camera -> pixel -> ray passes through the original point (TESTPLAN 4.1)."""
+    """world -> camera -> pixel -> ray passes through the original point."""
     rng = np.random.default_rng(2)
     K = intrinsics(120.0, 90, 160)
     for _ in range(5):
@@ -71,7 +71,7 @@ def test_pixel_to_ray_roundtrip():
 
 
 def test_ray_dirs_unit_and_centre():
-    """Principal pixel looks along the camera's +z; +u is +x, +v is +y (TESTPLAN 4.2)."""
+    """Principal pixel looks along the camera's +z; +u is +x, +v is +y."""
     rng = np.random.default_rng(3)
     H, W = 30, 40
     K, c2w = intrinsics(35.0, H, W), random_c2w(rng)
@@ -100,7 +100,7 @@ def test_get_rays_row_major_pixel_centres():
 
 
 def test_zero_direction_guard():
-    """A degenerate c2w (R = 0) is refused, not normalised into NaN (TESTPLAN 4.4)."""
+    """A degenerate c2w (R = 0) is refused, not normalised into NaN."""
     c2w = np.eye(4)
     c2w[:3, :3] = 0
     with pytest.raises(ValueError, match="zero-length"):

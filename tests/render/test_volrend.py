@@ -11,11 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from numpynerf.fields.base import Field
 from numpynerf.nn.gradcheck import check_backward
-from numpynerf.render.cameras import get_rays, intrinsics
-from numpynerf.render.poses import look_at
-from numpynerf.render.views import render_view
 from numpynerf.render.volrend import volrend, volrend_backward, weights_from_density
 
 
@@ -132,7 +128,7 @@ def test_grad_volrend_closed_form():
 
 
 def test_grad_volrend_opaque():
-    """tau >= 40 (alpha == 1 exactly): gradients finite, and they still check (TESTPLAN 3.3)."""
+    """tau >= 40 (alpha == 1 exactly): gradients finite, and they still check."""
     sigma, rgb, delta = make_inputs(N=2, S=4, seed=5, opaque=False)
     sigma[:, 1], delta[:, 1] = [45.0, 1000.0], [1.0, 1.0]            # tau = 45 and 1000
     sigma[1, 0] = 50.0
@@ -202,7 +198,6 @@ def test_vectorised_matches_loop():
     np.testing.assert_allclose(dbackground, trans_final @ dcolor, rtol=1e-12, atol=1e-300)
 
 
-
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_weights_alone_are_volrends_weights_bit_for_bit(dtype):
     """The faint-sample pass takes weights_from_density instead of a volrend with black
@@ -238,7 +233,7 @@ def test_outputs_and_float32():
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_no_nan_extremes(dtype):
-    """sigma from 0 to 1e300 (f64) / 1e30 (f32) and S = 1: finite, no warnings (TESTPLAN 3.11)."""
+    """sigma from 0 to 1e300 (f64) / 1e30 (f32) and S = 1: finite, no warnings."""
     huge = 1e300 if dtype == np.float64 else 1e30
     sigma = np.array([[0, 1e-300, 1e6, huge], [1e6, 1e6, 1e6, 1e6], [0, 0, 0, 0]], dtype)
     delta = np.array([[1e-6, 10, 1e-3, 10], [10, 10, 10, 10], [1, 1, 1, 1]], dtype)
@@ -282,7 +277,7 @@ PROPERTY = settings(max_examples=50, deadline=None)
 @PROPERTY
 @given(ray_batches())
 def test_prop_weights_transmittance_partition(batch):
-    """0 <= w, T <= 1; T_1 = 1, T non-increasing; sum w + T_{S+1} = 1 (TESTPLAN 3.4-3.6)."""
+    """0 <= w, T <= 1; T_1 = 1, T non-increasing; sum w + T_{S+1} = 1."""
     sigma, rgb, delta, bg = batch
     out, cache = volrend(sigma, rgb, delta, bg)
     w, T = out["weights"], np.concatenate([out["trans"], out["trans_final"][:, None]], 1)
@@ -308,7 +303,7 @@ def test_prop_color_convexity(batch):
 @PROPERTY
 @given(ray_batches())
 def test_prop_background_composition(batch):
-    """sigma = 0 gives bg; an opaque first sample gives c_1; c = bg gives bg (TESTPLAN 3.7)."""
+    """sigma = 0 gives bg; an opaque first sample gives c_1; c = bg gives bg."""
     sigma, rgb, delta, bg = batch
     empty = volrend(np.zeros_like(sigma), rgb, delta, bg)[0]["rgb"]
     np.testing.assert_allclose(empty, np.broadcast_to(bg, empty.shape), rtol=0, atol=1e-12)
@@ -375,95 +370,3 @@ def test_depth_of_an_opaque_plane():
     np.testing.assert_allclose(out["depth"], first, rtol=1e-12)
     assert np.all(out["depth"] >= t_plane) and np.all(out["depth"] - t_plane < delta[:, 0])
     assert np.ptp(t_plane) > 10 * delta[0, 0]                          # the rays differ
-
-
-class ShellField(Field):
-    """A translucent shell r0 <= |x - c| < r1 around a point c, seen by a camera at c.
-
-    Along a ray x = c + t d from the centre the field is constant, so the opacity is known:
-        sigma(x) = s(d) = 0.8 (1 + d . e)  inside the shell,  0 elsewhere,
-        rgb(x)   = (1 + d) / 2,   d = (x - c) / |x - c|,  e a fixed unit axis,
-        acc      = 1 - exp(-s(d) (r1 - r0)),   C_fg = acc (1 + d) / 2.
-    """
-
-    params, grads = {}, {}
-
-    def __init__(self, centre, r0, r1, axis=(1.0, 0.0, -0.25)):
-        self.centre, self.r0, self.r1 = np.asarray(centre, np.float32), r0, r1
-        self.axis = np.asarray(axis, np.float32) / np.linalg.norm(axis)
-
-    def direction(self, pts):
-        v = pts - self.centre                                          # (P, 3)
-        r = np.linalg.norm(v, axis=1)                                  # (P,)
-        return v / r[:, None], r
-
-    def density_along(self, d):
-        """s(d): (P, 3) unit directions -> (P,)."""
-        return 0.8 * (1 + d @ self.axis)
-
-    def density(self, pts):
-        d, r = self.direction(pts)
-        return np.where((r >= self.r0) & (r < self.r1), self.density_along(d), 0).astype(
-            np.float32)
-
-    def forward(self, pts, dirs):
-        d, _ = self.direction(pts)
-        return self.density(pts), ((1 + d) / 2).astype(np.float32), None
-
-
-class WallField(Field):
-    """An opaque half-space z >= z0 (sigma = 1e4) of one colour."""
-
-    params, grads = {}, {}
-
-    def __init__(self, z0, color=(0.8, 0.3, 0.1)):
-        self.z0, self.color = z0, np.asarray(color, np.float32)
-
-    def density(self, pts):
-        return np.where(pts[:, 2] >= self.z0, 1e4, 0).astype(np.float32)
-
-    def forward(self, pts, dirs):
-        return self.density(pts), np.broadcast_to(self.color, pts.shape).copy(), None
-
-
-def pixel_dirs(c2w, H, W, focal):
-    """(H, W, 3) unit ray directions of the view, as views.render_view draws them."""
-    return get_rays(H, W, intrinsics(focal, H, W), c2w)[1].reshape(H, W, 3)
-
-
-def test_render_image_background_by_the_known_opacity():
-    """A whole view: acc = 1 - exp(-s(d)(r1 - r0)), C_fg = acc c, C(c_bg) = C_fg + (1-acc) c_bg.
-
-    The shell's radii sit a quarter of a sample spacing past a sample depth, so the samples
-    inside it span exactly r1 - r0 (whether a renderer samples bin starts or bin middles).
-    """
-    H, W, focal, near, far, S = 10, 12, 9.0, 2.0, 6.0, 64
-    h = (far - near) / S
-    c2w = look_at((0.3, -0.2, 0.1), (1.0, 0.5, 3.0), up=(0.0, 1.0, 0.0))
-    field = ShellField(c2w[:3, 3], near + 10.25 * h, near + 26.25 * h)   # 16 samples inside
-    model, bg = (field), np.float32([0.2, 0.9, 0.4])
-    rgb_fg, _, acc = render_view(model, c2w, H, W, focal, near, far, S)
-    rgb, _, acc_bg = render_view(model, c2w, H, W, focal, near, far, S, background=bg)
-    d = pixel_dirs(c2w, H, W, focal)
-    opacity = 1 - np.exp(-field.density_along(d.reshape(-1, 3)).reshape(H, W) * 16 * h)
-    assert opacity.min() < 0.4 and opacity.max() > 0.6                 # it varies over the view
-    np.testing.assert_allclose(acc, opacity, rtol=0, atol=2e-5)
-    np.testing.assert_array_equal(acc_bg, acc)
-    np.testing.assert_allclose(rgb_fg, acc[..., None] * (1 + d) / 2, rtol=0, atol=2e-5)
-    np.testing.assert_allclose(rgb, rgb_fg + (1 - acc)[..., None] * bg, rtol=0, atol=1e-6)
-
-
-def test_render_image_depth_of_an_opaque_wall():
-    """Each pixel's depth is the distance to the wall z = z0 along its ray, t = (z0 - o_z)/d_z,
-    up to one sample spacing (the first sample behind the wall takes all the weight)."""
-    H, W, focal, near, far, S, z0 = 10, 12, 9.0, 2.0, 6.0, 128, 3.0
-    c2w = look_at((0.3, -0.2, 0.1), (1.0, 0.5, 3.0), up=(0.0, 1.0, 0.0))
-    model, bg = (WallField(z0)), np.float32([0.0, 0.0, 1.0])
-    rgb, depth, acc = render_view(model, c2w, H, W, focal, near, far, S, background=bg)
-    d = pixel_dirs(c2w, H, W, focal)
-    t_wall = (z0 - c2w[2, 3]) / d[..., 2]                               # (H, W)
-    assert t_wall.min() > near and t_wall.max() < far and np.ptp(t_wall) > 0.3
-    np.testing.assert_allclose(acc, 1.0, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(rgb, np.broadcast_to([0.8, 0.3, 0.1], rgb.shape), atol=1e-5)
-    assert np.all(depth >= t_wall - 1e-4), (depth - t_wall).min()
-    assert np.all(depth - t_wall < (far - near) / S + 1e-4), (depth - t_wall).max()

@@ -1,7 +1,10 @@
-"""The one render path: the whole training step's gradient through occupancy compaction, in
-float64 against finite differences; rays that miss the box; the background; chunking."""
+"""Tests for numpynerf.render.pipeline, the one render path: the whole training step's gradient
+through occupancy compaction, in float64 against finite differences; compaction against the
+dense step; rays that miss the box; the background; field slices; the faint-sample drop."""
 import numpy as np
 import pytest
+from tests.helpers import (AnalyticModel, foggy_voxels, half_empty_grid, lego_camera_rays,
+                           plain_config)
 
 from numpynerf.data.scenes import SceneField
 from numpynerf.fields.mlp import NeRFMLP
@@ -13,7 +16,7 @@ from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.render.pipeline import render_batch, render_batch_backward
 from numpynerf.render.poses import look_at
-from numpynerf.render.views import render_view
+from numpynerf.render.views import render_rays, render_view
 
 
 def some_rays(rng, n=12, dtype=np.float64):
@@ -24,14 +27,6 @@ def some_rays(rng, n=12, dtype=np.float64):
     d[-3:] = o[-3:] + rng.normal(0, 0.2, (3, 3))                # away from the origin
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     return o.astype(dtype), d.astype(dtype)
-
-
-def half_empty_grid(rng, R=4, box=1.0):
-    """A grid over [-box, box]^3 whose cells are occupied at random (about half)."""
-    grid = OccupancyGrid(R, -box, box)
-    grid.occupied = rng.random((R, R, R)) < 0.5
-    grid.updates = 1
-    return grid
 
 
 def test_whole_training_step_matches_finite_differences():
@@ -154,16 +149,6 @@ def test_packed_rendering_equals_rendering_every_sample_with_the_dropped_at_zero
                                rtol=1e-10, atol=1e-12)
 
 
-# ---------------------------------------------------------------- the faint-sample drop
-def foggy_voxels(rng, scale=3.0, dtype=np.float64, R=6, box=1.0):
-    """A VoxelField on [-box, box]^3 with random grids: patches of fog and of dense matter,
-    colours sigmoid(N(0, 2)) spread over (0, 1)."""
-    field = VoxelField(R, box, "rgb", alpha_init=0.05, dtype=dtype)
-    field.params["density"][...] = rng.normal(0, scale, field.params["density"].shape)
-    field.params["color"][...] = rng.normal(0, 2, field.params["color"].shape)
-    return field
-
-
 def test_dropping_one_sample_changes_the_colour_by_its_weight_times_its_contrast():
     """The identity behind drop_faint's bound: tau_k = 0 changes C by w_k (R_k - c_k), R_k the
     colour seen behind k, (sum_{i>k} w_i c_i + T_{S+1} c_bg) / T_{k+1}."""
@@ -260,3 +245,32 @@ def test_a_box_without_an_occupancy_grid_keeps_the_voxel_field_in_its_grid(box):
         assert reach > 2.0
     else:
         assert reach <= box * (1 + 1e-6)
+
+
+def test_mlp_slices_do_not_change_the_render(monkeypatch):
+    """views runs the field FIELD_POINTS points at a time (speed); the pixels must not depend on it."""
+    from numpynerf.render import pipeline
+    o, d = lego_camera_rays()
+    whole = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 32, importance=8)
+    monkeypatch.setattr(pipeline, "FIELD_POINTS", 37)
+    sliced = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 32, importance=8)
+    for key in ("rgb", "depth", "acc"):
+        np.testing.assert_allclose(sliced[key], whole[key], rtol=0, atol=1e-6)
+
+
+def test_compaction_scatter_matches_dense_training_step():
+    """With every cell occupied, the compacted step equals the dense step exactly."""
+    from numpynerf.data.scenes import training_scene
+    from numpynerf.train.trainer import Trainer
+    scene = training_scene(n_train=4, n_val=1, n_test=1, H=16, W=16, n_samples=32)
+    cfg = dict(resolution=16, rays=64, samples=16, width=16, trunk_layers=2, skip=0, color_width=8)
+    dense = Trainer(plain_config(**cfg), scene)
+    # a box that holds every sample, and no refresh: clipping and skipping change nothing
+    grid = Trainer(plain_config(occupancy=8, occupancy_warmup=10 ** 6, box=100.0, **cfg), scene)
+    for trainer in (dense, grid):
+        trainer.opt.step = lambda: None        # compare gradients (Adam's first step is lr * sign(g))
+        trainer.step()
+    assert grid.points_seen == dense.points_seen == 64 * 16
+    for k, g in dense.field.grads.items():
+        scale = max(np.abs(g).max(), 1e-12)
+        assert np.abs(grid.field.grads[k] - g).max() <= 1e-5 * scale, k

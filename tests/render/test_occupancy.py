@@ -1,39 +1,18 @@
-"""Empty-space skipping: the grid, compaction/scatter, early termination, importance sampling."""
+"""Tests for numpynerf.render.occupancy: the occupancy grid (updates, decay, the adaptive
+threshold, its state, lookups along rays, boxes that are not cubes) and the empty-space
+skipping it gives a render."""
 import numpy as np
 import pytest
-from tests.helpers import plain_config
+from tests.helpers import AnalyticModel, lego_camera_rays, plain_config
 
-from numpynerf.data.scenes import SceneField
-from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.occupancy import OccupancyGrid
-from numpynerf.render.poses import look_at
-from numpynerf.render.rays import ray_box_interval, sample_pdf
+from numpynerf.render.rays import clip_to_box
 from numpynerf.render.views import render_rays
 
 
 def ball_density(pts):
     """A ball of radius 0.5 at the origin, density 50."""
     return np.where(np.linalg.norm(pts, axis=1) < 0.5, 50.0, 0.0).astype(np.float32)
-
-
-class AnalyticModel(SceneField):
-    """The synthetic scene's field, behind the field interface; counts the points it sees."""
-
-    def __init__(self):
-        self.points = 0
-
-    def forward(self, pts, dirs):
-        self.points += len(pts)
-        return super().forward(pts, dirs)
-
-
-def test_ray_box_interval():
-    o = np.array([[-5.0, 0, 0], [-5.0, 3.0, 0], [0.0, 0, 0]])
-    d = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 0, 1.0]])
-    t_in, t_out = ray_box_interval(o, d, -1.0, 1.0)
-    np.testing.assert_allclose([t_in[0], t_out[0]], [4.0, 6.0])
-    assert t_in[1] >= t_out[1]                                  # misses the box
-    np.testing.assert_allclose([t_in[2], t_out[2]], [-1.0, 1.0])  # starts inside
 
 
 def test_grid_update_marks_the_ball_and_nothing_far_away():
@@ -104,16 +83,10 @@ def test_a_compact_grid_state_keeps_the_occupied_cells_as_bits():
             "occupancy/occupied_bits"][:-1]})
 
 
-def view_rays(H=24):
-    K = intrinsics(1.39 * H, H, H)
-    o, d = get_rays(H, H, K, look_at(np.array([2.5, -2.5, 2.0])))
-    return o.astype(np.float32), d.astype(np.float32)
-
-
 def test_skipping_and_termination_keep_accuracy_and_save_work():
     """Grid + box clipping + early termination vs dense sampling, both at 128 samples, against
     a 1024-sample reference: no less accurate, with far fewer points through the 'MLP'."""
-    o, d = view_rays()
+    o, d = lego_camera_rays()
     reference = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 1024, t_stop=0.0)["rgb"]
     dense_model, fast_model = AnalyticModel(), AnalyticModel()
     dense = render_rays(dense_model, o, d, 2.0, 6.0, 128, t_stop=0.0)["rgb"]
@@ -126,67 +99,6 @@ def test_skipping_and_termination_keep_accuracy_and_save_work():
     err_fast = np.abs(fast - reference).mean()
     assert err_fast <= 1.5 * err_dense + 1e-3, (err_fast, err_dense)
     assert fast_model.points < 0.25 * dense_model.points
-
-
-def test_mlp_slices_do_not_change_the_render(monkeypatch):
-    """views runs the field FIELD_POINTS points at a time (speed); the pixels must not depend on it."""
-    from numpynerf.render import pipeline
-    o, d = view_rays()
-    whole = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 32, importance=8)
-    monkeypatch.setattr(pipeline, "FIELD_POINTS", 37)
-    sliced = render_rays(AnalyticModel(), o, d, 2.0, 6.0, 32, importance=8)
-    for key in ("rgb", "depth", "acc"):
-        np.testing.assert_allclose(sliced[key], whole[key], rtol=0, atol=1e-6)
-
-
-def test_early_termination_alone_is_nearly_exact():
-    o, d = view_rays()
-    a, b = AnalyticModel(), AnalyticModel()
-    full = render_rays(a, o, d, 2.0, 6.0, 64, t_stop=0.0)
-    cut = render_rays(b, o, d, 2.0, 6.0, 64, t_stop=1e-4)
-    assert np.abs(full["rgb"] - cut["rgb"]).max() <= 1e-4 + 1e-6
-    assert b.points < a.points
-
-
-def test_compaction_scatter_matches_dense_training_step():
-    """With every cell occupied, the compacted step equals the dense step exactly."""
-    from numpynerf.data.scenes import training_scene
-    from numpynerf.train.trainer import Trainer
-    scene = training_scene(n_train=4, n_val=1, n_test=1, H=16, W=16, n_samples=32)
-    cfg = dict(resolution=16, rays=64, samples=16, width=16, trunk_layers=2, skip=0, color_width=8)
-    dense = Trainer(plain_config(**cfg), scene)
-    # a box that holds every sample, and no refresh: clipping and skipping change nothing
-    grid = Trainer(plain_config(occupancy=8, occupancy_warmup=10 ** 6, box=100.0, **cfg), scene)
-    for trainer in (dense, grid):
-        trainer.opt.step = lambda: None        # compare gradients (Adam's first step is lr * sign(g))
-        trainer.step()
-    assert grid.points_seen == dense.points_seen == 64 * 16
-    for k, g in dense.field.grads.items():
-        scale = max(np.abs(g).max(), 1e-12)
-        assert np.abs(grid.field.grads[k] - g).max() <= 1e-5 * scale, k
-
-
-def test_sample_pdf_follows_the_pdf():
-    edges = np.linspace(0.0, 4.0, 5)[None]                     # 4 bins of width 1
-    weights = np.array([[0.1, 0.6, 0.0, 0.3]])
-    t = sample_pdf(edges, weights, 20000, perturb=True, rng=np.random.default_rng(0))
-    counts = np.histogram(t[0], bins=edges[0])[0] / t.shape[1]
-    np.testing.assert_allclose(counts, weights[0] / weights.sum(), atol=0.01)
-    assert np.all(np.diff(t, axis=1) >= 0)
-    # the even grid (no perturb) puts the same shares deterministically
-    t2 = sample_pdf(edges, weights, 1000, perturb=False)
-    np.testing.assert_allclose(np.histogram(t2[0], bins=edges[0])[0] / 1000,
-                               weights[0] / weights.sum(), atol=0.005)
-
-
-def test_sample_pdf_many_rays_vectorised_equals_loop():
-    rng = np.random.default_rng(1)
-    edges = np.sort(rng.uniform(2, 6, (5, 9)), axis=1)
-    weights = rng.random((5, 8))
-    t = sample_pdf(edges, weights, 7, perturb=False)
-    for r in range(5):
-        np.testing.assert_allclose(t[r], sample_pdf(edges[r:r + 1], weights[r:r + 1], 7, False)[0])
-    assert np.all((t >= edges[:, :1]) & (t <= edges[:, -1:]))
 
 
 @pytest.fixture(scope="module")
@@ -283,3 +195,24 @@ def test_query_rays_of_a_fitted_box_block_by_block(monkeypatch):
     outside = ~np.all((pts >= grid.lo) & (pts <= grid.hi), axis=2)
     assert expected.any() and outside.mean() > 0.3
     np.testing.assert_array_equal(grid.query_rays(o, d, t), expected)
+
+
+def test_rays_and_occupancy_on_a_box_that_is_not_a_cube():
+    box = (np.array([-0.5, -1.0, 0.0], np.float32), np.array([0.5, 1.0, 0.4], np.float32))
+    o = np.array([[0.0, -4.0, 0.2], [3.0, 0.0, 0.2]], np.float32)    # along +y, along -x
+    d = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]], np.float32)
+    near, far = clip_to_box(o, d, 0.0, 10.0, box)
+    np.testing.assert_allclose(near, [3.0, 2.5], atol=1e-6)
+    np.testing.assert_allclose(far, [5.0, 3.5], atol=1e-6)
+    grid = OccupancyGrid((4, 8, 2), *box)
+    grid.occupied[...] = False
+    grid.occupied[1, 6, 1] = True                                  # x in [-.25, 0], y [.5, .75]
+    t = np.linspace(0, 8, 161, dtype=np.float32)[None].repeat(2, 0)
+    ray = np.array([[-0.1, -4.0, 0.3], [-0.1, -4.0, 0.1]], np.float32)
+    hits = grid.query_rays(ray, d[:1].repeat(2, 0), t)
+    pts = ray[:, None] + t[..., None] * d[0]
+    np.testing.assert_array_equal(hits, grid.query(pts.reshape(-1, 3)).reshape(t.shape))
+    assert hits[0].any() and not hits[1].any()
+    copy = OccupancyGrid.from_state(grid.state())
+    assert copy.shape == grid.shape and np.allclose(copy.lo, grid.lo)
+    np.testing.assert_array_equal(copy.occupied, grid.occupied)

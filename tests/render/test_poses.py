@@ -1,9 +1,12 @@
-"""Tests for numpynerf.render.poses: the mean pose and the spiral render path."""
+"""Tests for numpynerf.render.poses: the look-at camera, the mean pose, the spiral render path,
+the orbit and a capture's orbit."""
 import numpy as np
 import pytest
 
-from numpynerf.render.poses import (look_at, mean_pose, orbit_poses, sphere_poses, spiral_focus,
-                                    spiral_poses)
+from numpynerf.render import poses
+from numpynerf.render.cameras import intrinsics, project
+from numpynerf.render.poses import (capture_orbit, look_at, mean_pose, orbit_poses, sphere_poses,
+                                    spiral_focus, spiral_poses)
 
 
 def capture(rng):
@@ -53,3 +56,35 @@ def test_orbit_circles_the_origin_at_the_cameras_mean_distance_and_elevation():
     np.testing.assert_allclose(path[:, :3, 2], -eyes / 3.0, atol=1e-6)      # looks at 0
     azimuth = np.degrees(np.arctan2(eyes[:, 1], eyes[:, 0])) % 360
     np.testing.assert_allclose(azimuth, np.arange(8) * 45.0, atol=1e-4)
+
+
+def test_capture_orbit_follows_the_rig():
+    """A half ring of cameras 30 degrees up, looking down at the origin: the orbit keeps
+    their height and radius, looks at the origin, sweeps their arc there and back."""
+    a = np.radians(np.linspace(20, 200, 9))
+    eyes = np.stack([np.cos(a) * np.cos(0.5), np.sin(a) * np.cos(0.5), np.full(9, np.sin(0.5))])
+    c2ws = np.stack([look_at(eye) for eye in eyes.T])
+    orbit = capture_orbit(c2ws, 16)
+    np.testing.assert_allclose(orbit[:, 2, 3], np.sin(0.5), atol=1e-5)            # height
+    np.testing.assert_allclose(np.linalg.norm(orbit[:, :2, 3], axis=1), np.cos(0.5), atol=1e-5)
+    ahead = np.einsum("nj,nj->n", orbit[:, :3, 2], -orbit[:, :3, 3])     # look at the origin
+    np.testing.assert_allclose(ahead, 1.0, atol=1e-5)
+    azimuth = np.degrees(np.arctan2(orbit[:, 1, 3], orbit[:, 0, 3])) % 360
+    assert azimuth.min() == pytest.approx(20, abs=1e-3) and azimuth.max() > 190
+    np.testing.assert_allclose(orbit[1, :3, 3], orbit[-1, :3, 3], atol=1e-5)      # a loop
+    # cameras in front of a wall, spread up and down more than sideways: the orbit is upright
+    grid = [(-1.0, y, z) for y in (-0.2, 0.0, 0.2) for z in (-0.6, 0.0, 0.6)]
+    wall = capture_orbit(np.stack([look_at(eye) for eye in grid]), 8)
+    assert np.all(wall[:, 2, 1] < -0.99)                       # image down is world -z
+    np.testing.assert_allclose(wall[:, 2, 3], 0.0, atol=1e-6)  # at the cameras' height
+
+
+def test_look_at_keeps_world_up_up_in_the_image():
+    c2w = poses.look_at([3.0, -2.0, 1.5], target=[0.1, 0.2, -0.3])
+    K = intrinsics(50.0, 40, 40)
+    uv = project(K, np.linalg.inv(c2w), np.array([[0.1, 0.2, -0.3], [0.1, 0.2, 0.2]]))
+    np.testing.assert_allclose(uv[0], [20, 20], atol=1e-9)           # target at the centre
+    assert uv[1, 1] < uv[0, 1] - 1                                   # higher point: smaller v
+    np.testing.assert_allclose(uv[1, 0], uv[0, 0], atol=1e-9)        # straight above
+    with pytest.raises(ValueError):
+        poses.look_at([0.0, 0.0, 4.0])                              # looking along up
