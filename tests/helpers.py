@@ -1,6 +1,10 @@
-"""What many test modules share: a small training configuration, a made-up scene, and the check
-that a loader refuses bad data with a clear message.  Imported as `from tests.helpers import ...`
-(tests/ is a package; pytest puts the repository root on sys.path)."""
+"""What several test modules share: the repository root, a small training configuration, a
+made-up scene, the check that a loader refuses bad data with a clear message, random points and
+cameras, and the small fields and grids the render tests draw.  Imported as
+`from tests.helpers import ...` (tests/ is a package; pytest puts the repository root on
+sys.path).  A helper only one test module uses stays in that module."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -12,6 +16,8 @@ from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.render.poses import look_at
 from numpynerf.train.config import NeRFConfig
+
+ROOT = Path(__file__).resolve().parent.parent          # the repository
 
 # The settings the small training tests were written for: dense sampling (no occupancy grid),
 # a fixed batch, a constant learning rate.  The defaults (the `cpu` preset) suit a 100 px scene.
@@ -45,6 +51,26 @@ def expect_error(fn, *args, contains=()):
     return message
 
 
+# ---------------------------------------------------------------- points, poses, lattices
+def random_points(n, rng, margin=0.0, box=1.5):
+    """(n, 3) points uniform in the cube [-box - margin, box + margin]^3 (float64)."""
+    return rng.uniform(-box - margin, box + margin, (n, 3))
+
+
+def points_and_dirs(n, rng, margin=0.0, box=1.5):
+    """random_points and n unit view directions: a field's inputs."""
+    pts = random_points(n, rng, margin, box)
+    dirs = rng.standard_normal((n, 3))
+    return pts, dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
+def lattice_vertices(lo, hi, shape):
+    """(Rx, Ry, Rz, 3) vertex positions of a grid over the box [lo, hi]."""
+    axes = [np.linspace(lo[a], hi[a], shape[a]) for a in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+
+
+# ---------------------------------------------------------------- fields, grids, cameras to render
 class AnalyticModel(SceneField):
     """The synthetic scene's field, behind the field interface; counts the points it sees."""
 

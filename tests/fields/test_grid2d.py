@@ -1,22 +1,18 @@
-"""The multiresolution 2D grid field: interpolation against its definition, gradients against
-finite differences (float64), the parameter count, and the field in the 2D fit loop."""
-import json
+"""Tests for numpynerf.fields.grid2d, the multiresolution 2D grid field: its levels against a
+plain bilinear loop, gradients against finite differences (float64), the parameter count and
+budget, chunks, and a small grid fitting an image."""
 import subprocess
 import sys
-from pathlib import Path
 
-import imageio.v3 as iio
 import numpy as np
 import pytest
+from tests.helpers import ROOT
 
 from numpynerf.data.scenes import synthetic_image
 from numpynerf.fields.grid2d import (GridField2D, count_params, level_resolutions,
                                      resolutions_for_budget)
-from numpynerf.fields.interp import bilinear_corners, gather
 from numpynerf.nn.gradcheck import check_params
-from numpynerf.train.fit2d import FIT_PRESETS, FitConfig, batch_gradient, fit_image, make_field
-
-ROOT = Path(__file__).resolve().parent.parent
+from numpynerf.train.fit2d import FitConfig, batch_gradient, fit_image
 
 
 def bilinear_loop(values, x, y):
@@ -30,16 +26,6 @@ def bilinear_loop(values, x, y):
             + (1 - fx) * fy * values[j + 1, i] + fx * fy * values[j + 1, i + 1])
 
 
-def test_corners_weights_sum_to_one_and_clamp_outside_points():
-    coords = np.array([[0.0, 0.0], [1.0, 1.0], [0.3, 0.7], [-0.5, 2.0]])
-    idx, w = bilinear_corners(coords, 5)
-    assert idx.shape == w.shape == (4, 4) and idx.min() >= 0 and idx.max() < 25
-    np.testing.assert_allclose(w.sum(axis=0), 1, rtol=1e-15)
-    assert np.all(w >= 0)
-    # (-0.5, 2) reads the nearest point of the square, (0, 1): vertex row 4 * 5 + 0 = 20
-    assert np.sum(w[:, 3] * (idx[:, 3] == 20)) == pytest.approx(1.0)
-
-
 def test_sum_of_levels_equals_a_plain_loop():
     rng = np.random.default_rng(0)
     field = GridField2D((3, 4, 6), dtype=np.float64, init_scale=1.0)
@@ -49,19 +35,6 @@ def test_sum_of_levels_equals_a_plain_loop():
         expect = sum(bilinear_loop(field.level_rows(l).reshape(R, R, 3), x, y)
                      for l, R in enumerate(field.resolutions))
         np.testing.assert_allclose(logits[p], expect, rtol=1e-12)
-
-
-def test_interpolation_is_exact_for_bilinear_functions():
-    """a + b x + c y + d x y stored at the vertices reads back exactly anywhere."""
-    R = 7
-    j, i = np.meshgrid(np.arange(R), np.arange(R), indexing="ij")
-    x, y = i / (R - 1), j / (R - 1)
-    rows = (0.3 + 2 * x - y + 0.5 * x * y).reshape(-1, 1)          # (R^2, 1)
-    pts = np.random.default_rng(1).random((50, 2))
-    idx, w = bilinear_corners(pts, R)
-    np.testing.assert_allclose(gather(rows, idx, w)[:, 0],
-                               0.3 + 2 * pts[:, 0] - pts[:, 1] + 0.5 * pts[:, 0] * pts[:, 1],
-                               rtol=1e-12)
 
 
 def check_field(field, n=30, seed=2):
@@ -172,57 +145,6 @@ def test_grid_chunks_add_up_to_one_chunk():
         grads.append(field.grads)
     for k in grads[0]:
         np.testing.assert_allclose(grads[1][k], grads[0][k], rtol=1e-10, atol=1e-14)
-
-
-def test_defaults_still_build_the_mlp_and_presets_fit_the_budget():
-    assert FitConfig().field == "mlp" and type(make_field(FitConfig())).__name__ == "Field2D"
-    for name in ("grid", "grid-rgb"):
-        assert FIT_PRESETS[name]["field"] == "grid"
-        assert make_field(FitConfig.preset(name)).n_params <= 400_000
-    with pytest.raises(ValueError, match="unknown 2D field"):
-        make_field(FitConfig(field="hash"))
-
-
-def test_a_time_budget_stops_the_run():
-    cfg = FitConfig(field="grid", grid_levels=1, grid_max=8, grid_channels=3, head_width=0,
-                    iters=10 ** 9, seconds=0.05, batch=64, eval_every=10 ** 9)
-    result = fit_image(synthetic_image(8, 8), cfg)
-    assert 0.05 <= result.train_s < 5 and len(result.curve) == 1
-    assert result.final.shape == (8, 8, 3)
-
-
-def test_budget_benchmark_quick(tmp_path):
-    img_path = tmp_path / "img.png"
-    iio.imwrite(img_path, (synthetic_image(24, 24) * 255).astype(np.uint8))
-    out = tmp_path / "b"
-    r = subprocess.run([sys.executable, ROOT / "benchmarks/fit2d_budget.py", "--quick",
-                        "--seconds", "0.2", "--image", img_path, "--out", out, "--results",
-                        tmp_path / "r.json"], capture_output=True, text=True, cwd=ROOT,
-                       timeout=120)
-    assert r.returncode == 0, r.stderr
-    report = json.loads((out / "budget.json").read_text())
-    assert len(report["runs"]) == 6 and (out / "budget.png").exists()
-    assert all(row["params"] <= row["budget"] for row in report["runs"])
-    values = json.loads((tmp_path / "r.json").read_text())["values"]
-    assert set(values["runs"]) == {"PE-MLP", "grid (RGB, no network)", "grid + MLP head"}
-
-
-def test_fit_fox_grid_preset_writes_everything(tmp_path):
-    img_path = tmp_path / "wide.png"
-    iio.imwrite(img_path, (synthetic_image(24, 40) * 255).astype(np.uint8))
-    out = tmp_path / "out"
-    args = [ROOT / "demos/fit_fox.py", "--preset", "grid", "--image", img_path, "--iters", 30,
-            "--batch", 512, "--grid-min", 8, "--grid-max", 32, "--eval-every", 10, "--out", out,
-            "--results", tmp_path / "r.json"]
-    r = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True,
-                       cwd=ROOT, timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert "grid levels [8, 16, 32] x 2 channels, MLP head 1 x 16" in r.stdout
-    m = json.loads((out / "metrics.json").read_text())
-    assert m["config"]["field"] == "grid" and m["params"] == count_params((8, 16, 32), 2, 16)
-    assert iio.imread(out / "final.png").shape == (24, 40, 3)
-    assert (out / "psnr.png").exists() and (out / "progress.png").exists()
-    assert json.loads((tmp_path / "r.json").read_text())["values"]["field"] == "grid"
 
 
 def test_fit_fox_refuses_a_grid_it_cannot_build(tmp_path):

@@ -1,4 +1,5 @@
-"""The NeRF MLP: shapes, parameter count, and gradients through the whole model."""
+"""Tests for numpynerf.fields.mlp, the NeRF MLP: shapes, parameter count, and gradients through
+the whole model."""
 import numpy as np
 import pytest
 

@@ -1,5 +1,5 @@
-"""Tests for numpynerf.fields.color_heads: each head's backward against finite differences (float64),
-the spherical-harmonics constants against their defining integrals, and the extremes."""
+"""Tests for numpynerf.fields.color_heads: each head's backward against finite differences
+(float64), the spherical-harmonics constants against their defining integrals, and the extremes."""
 import numpy as np
 import pytest
 

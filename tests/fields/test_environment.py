@@ -1,4 +1,4 @@
-"""Tests for the learned background (fields/environment.py): its bilinear map and sigmoid
+"""Tests for numpynerf.fields.environment, the learned background: its bilinear map and sigmoid
 against finite differences, and its gradient through the whole render path."""
 import numpy as np
 

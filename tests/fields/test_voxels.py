@@ -1,6 +1,7 @@
 """Tests for numpynerf.fields.voxels.VoxelField: the whole forward/backward against finite
-differences w.r.t. every parameter (float64), the post-activated density and its shift, the
-touched-row bookkeeping, chunks, extremes, TV through regularize, upsampling and pruning."""
+differences w.r.t. every parameter (float64, on the cube and on a fitted box that is not a
+cube), the post-activated density and its shift, the touched-row bookkeeping, chunks, extremes,
+TV through regularize, upsampling and pruning."""
 import numpy as np
 import pytest
 
@@ -248,3 +249,45 @@ def test_an_empty_batch_is_a_no_op():
     field.zero_grad()
     field.backward(sigma, rgb, cache)
     assert sigma.shape == (0,) and rgb.shape == (0, 3) and len(field.touched) == 0
+
+
+def fitted_field(shape_lo, shape_hi, R=5, new_R=9, seed=0):
+    """A float64 field on the cube, fitted to [shape_lo, shape_hi] and upsampled, random grids."""
+    field = VoxelField(R, 1.5, "sh", alpha_init=0.5, delta=1.0, dtype=np.float64, degree=1)
+    field.upsample(new_R, shape_lo, shape_hi)
+    rng = np.random.default_rng(seed)
+    for key in field.sparse_keys:
+        field.params[key][...] = rng.standard_normal(field.params[key].shape)
+    return field
+
+
+def field_loss(field, pts, dirs, a, b, backward=False) -> float:
+    """L = sum a sigma + sum b rgb; with backward, dL/dparams into field.grads (cleared first)."""
+    sigma, rgb, cache = field.forward(pts, dirs)
+    if backward:
+        field.zero_grad()
+        field.backward(a, b, cache)
+    return float(np.sum(a * sigma) + np.sum(b * rgb))
+
+
+def test_grad_of_a_field_on_an_anisotropic_box_against_finite_differences():
+    field = fitted_field([-0.6, -1.4, 0.1], [0.7, 0.2, 0.5])
+    assert len(set(field.shape)) == 3 and field.fitted              # three different counts
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(field.lo, field.hi, (30, 3))
+    dirs = rng.standard_normal((30, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    a, b = rng.standard_normal(30), rng.standard_normal((30, 3))
+    field_loss(field, pts, dirs, a, b, backward=True)
+    grads = {k: g.copy() for k, g in field.grads.items()}
+    result = check_params(lambda: field_loss(field, pts, dirs, a, b), field.params, grads,
+                          full=False, n_random=6)
+    assert result and result.max_rel_error < 1e-6, result.failures[:3]
+    rows = field.params["density"].reshape(-1, 1)                   # TV on the anisotropic grid
+    tv_grad = np.zeros_like(rows)
+    total_variation(rows, field.shape, tv_grad)
+    result = check_params(lambda: total_variation(rows, field.shape), {"density": rows},
+                          {"density": tv_grad}, full=False, n_random=4)
+    assert result and result.max_rel_error < 1e-6, result.failures[:3]
+    direct = sum(np.sum(np.diff(field.params["density"], axis=k) ** 2) for k in range(3))
+    assert total_variation(rows, field.shape) == pytest.approx(direct / rows.size, rel=1e-12)

@@ -1,19 +1,25 @@
-"""The 2D neural field end to end on a synthetic image the tests make themselves."""
+"""Tests for numpynerf.train.fit2d, the 2D fit end to end on a synthetic image the tests make
+themselves: the pixel sampler, chunked gradients and renders, fits that learn, presets and
+settings, the learning-rate clock, time budgets, and the fit_fox demo and budget benchmark on
+the grid field."""
 import dataclasses
+import json
+import subprocess
 import sys
-from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 import pytest
+from tests.helpers import ROOT
 
+from numpynerf import settings
 from numpynerf.data.scenes import synthetic_image
 from numpynerf.fields.field2d import Field2D
-from numpynerf.nn.gradcheck import check_params
+from numpynerf.fields.grid2d import count_params
 from numpynerf.nn.losses import image_psnr
-from numpynerf import settings
 from numpynerf.settings import names
 from numpynerf.train.fit2d import (FIT_PRESETS, FitConfig, ImageFit, PixelSampler, batch_gradient,
-                                   fit_image, pixel_coords, render_field)
+                                   fit_image, make_field, pixel_coords, render_field)
 
 
 def test_pixel_sampler_pairs_coords_with_colours():
@@ -25,21 +31,6 @@ def test_pixel_sampler_pairs_coords_with_colours():
     v = np.floor(coords[:, 1] * 12).astype(int)
     np.testing.assert_array_equal(img[v, u], colors)
     assert pixel_coords(12, 20).shape == (240, 2)
-
-
-def test_field_parameter_gradients():
-    model = Field2D(L=3, width=8, n_hidden=2, seed=0, dtype=np.float64)
-    rng = np.random.default_rng(1)
-    x, t = rng.random((6, 2)), rng.random((6, 3))
-
-    def loss():
-        return float(np.mean((model.forward(x)[0] - t) ** 2))
-
-    model.zero_grad()
-    rgb, cache = model.forward(x)
-    model.backward(2 * (rgb - t) / t.size, cache)
-    result = check_params(loss, model.params, model.grads)
-    assert result.passed, result.failures
 
 
 def test_batch_gradient_in_chunks_equals_one_chunk():
@@ -58,12 +49,6 @@ def test_batch_gradient_in_chunks_equals_one_chunk():
     for k, g in out[0][1].items():
         np.testing.assert_allclose(out[1][1][k], g, rtol=1e-10, atol=1e-14, err_msg=k)
         assert np.any(g != 0), k
-
-
-def test_default_model_shape():
-    m = Field2D()
-    assert m.params["0.W"].shape == (42, 256)
-    assert m.n_params == 42 * 256 + 256 + 2 * (256 * 256 + 256) + 256 * 3 + 3
 
 
 def test_render_in_chunks_equals_one_pass():
@@ -122,7 +107,7 @@ def test_every_fit_setting_is_a_typed_documented_flag_and_every_preset_builds():
 
 
 def test_fit_fox_has_one_flag_per_setting_and_a_flag_beats_the_preset():
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "demos"))
+    sys.path.insert(0, str(ROOT / "demos"))
     import fit_fox
     args = fit_fox.parse_args(["--preset", "grid", "--grid-levels", "2", "--seed", "4",
                                "--eval-every", "7", "--lr-final", "0.001"])
@@ -148,3 +133,54 @@ def test_the_learning_rate_follows_the_steps_or_the_training_clock():
     assert timed.opt.lr == pytest.approx(1e-4 + (1e-2 - 1e-4) * 0.5)
     timed.train_s = 9.0                                       # past the budget: the last lr
     assert timed.opt.lr == pytest.approx(1e-4)
+
+
+def test_defaults_still_build_the_mlp_and_presets_fit_the_budget():
+    assert FitConfig().field == "mlp" and type(make_field(FitConfig())).__name__ == "Field2D"
+    for name in ("grid", "grid-rgb"):
+        assert FIT_PRESETS[name]["field"] == "grid"
+        assert make_field(FitConfig.preset(name)).n_params <= 400_000
+    with pytest.raises(ValueError, match="unknown 2D field"):
+        make_field(FitConfig(field="hash"))
+
+
+def test_a_time_budget_stops_the_run():
+    cfg = FitConfig(field="grid", grid_levels=1, grid_max=8, grid_channels=3, head_width=0,
+                    iters=10 ** 9, seconds=0.05, batch=64, eval_every=10 ** 9)
+    result = fit_image(synthetic_image(8, 8), cfg)
+    assert 0.05 <= result.train_s < 5 and len(result.curve) == 1
+    assert result.final.shape == (8, 8, 3)
+
+
+def test_budget_benchmark_quick(tmp_path):
+    img_path = tmp_path / "img.png"
+    iio.imwrite(img_path, (synthetic_image(24, 24) * 255).astype(np.uint8))
+    out = tmp_path / "b"
+    r = subprocess.run([sys.executable, ROOT / "benchmarks/fit2d_budget.py", "--quick",
+                        "--seconds", "0.2", "--image", img_path, "--out", out, "--results",
+                        tmp_path / "r.json"], capture_output=True, text=True, cwd=ROOT,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    report = json.loads((out / "budget.json").read_text())
+    assert len(report["runs"]) == 6 and (out / "budget.png").exists()
+    assert all(row["params"] <= row["budget"] for row in report["runs"])
+    values = json.loads((tmp_path / "r.json").read_text())["values"]
+    assert set(values["runs"]) == {"PE-MLP", "grid (RGB, no network)", "grid + MLP head"}
+
+
+def test_fit_fox_grid_preset_writes_everything(tmp_path):
+    img_path = tmp_path / "wide.png"
+    iio.imwrite(img_path, (synthetic_image(24, 40) * 255).astype(np.uint8))
+    out = tmp_path / "out"
+    args = [ROOT / "demos/fit_fox.py", "--preset", "grid", "--image", img_path, "--iters", 30,
+            "--batch", 512, "--grid-min", 8, "--grid-max", 32, "--eval-every", 10, "--out", out,
+            "--results", tmp_path / "r.json"]
+    r = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True,
+                       cwd=ROOT, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "grid levels [8, 16, 32] x 2 channels, MLP head 1 x 16" in r.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["config"]["field"] == "grid" and m["params"] == count_params((8, 16, 32), 2, 16)
+    assert iio.imread(out / "final.png").shape == (24, 40, 3)
+    assert (out / "psnr.png").exists() and (out / "progress.png").exists()
+    assert json.loads((tmp_path / "r.json").read_text())["values"]["field"] == "grid"
