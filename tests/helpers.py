@@ -105,3 +105,44 @@ def foggy_voxels(rng, scale=3.0, dtype=np.float64, R=6, box=1.0):
     field.params["density"][...] = rng.normal(0, scale, field.params["density"].shape)
     field.params["color"][...] = rng.normal(0, 2, field.params["color"].shape)
     return field
+
+
+def random_c2ws(n, rng):
+    """(n, 4, 4) float32 valid camera-to-world matrices: rotation (det +1) and translation."""
+    q, r = np.linalg.qr(rng.standard_normal((n, 3, 3)))
+    q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]  # (n, 3, 3) unique Q
+    q[np.linalg.det(q) < 0, :, 0] *= -1                              # flip one axis: det +1
+    c2ws = np.tile(np.eye(4), (n, 1, 1))                             # (n, 4, 4)
+    c2ws[:, :3, :3], c2ws[:, :3, 3] = q, rng.standard_normal((n, 3)) * 4
+    return c2ws.astype(np.float32)
+
+
+RIG_TARGET = np.array([3.0, -2.0, 5.0])
+
+
+def capture_rig(n=12, radius=7.0, target=RIG_TARGET, seed=0, outward=False):
+    """n cameras at distance `radius` from `target` looking at it (or, outward, away)."""
+    rng = np.random.default_rng(seed)
+    c2ws = []
+    for _ in range(n):
+        a, e = rng.uniform(0, 2 * np.pi), rng.uniform(0.2, 1.0)
+        eye = target + radius * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a),
+                                          np.sin(e)])
+        c2ws.append(look_at(eye, 2 * eye - target if outward else target))
+    return np.stack(c2ws)
+
+
+def axis_poses(n, z=4.0):
+    """(n, 4, 4) float32 cameras on the z axis, z, z + 0.5, ..."""
+    c2ws = np.tile(np.eye(4, dtype=np.float32), (n, 1, 1))
+    c2ws[:, 2, 3] = z + 0.5 * np.arange(n)
+    return c2ws
+
+
+def known_scene(**fields) -> Scene:
+    """Two 4 x 6 (H x W) training views with known pixels, one validation view, focal 5.5."""
+    views = dict(images_train=(np.arange(2 * 4 * 6 * 3).reshape(2, 4, 6, 3) / 143)
+                 .astype(np.float32), c2ws_train=axis_poses(2),
+                 images_val=np.zeros((1, 4, 6, 3), np.float32), c2ws_val=axis_poses(1, 5.0),
+                 focal=5.5)
+    return Scene(**{**views, **fields})

@@ -1,5 +1,6 @@
-"""Tests for numpynerf.data.ngp: transforms.json folders written here from the synthetic scene,
-an end-to-end `train` run on one, and (when present) the real ngp_fox capture."""
+"""Tests for numpynerf.data.ngp: transforms.json folders written here from the synthetic scene, the
+lookup recognising one, an end-to-end `train` run on one (skipped frames, the held-out split),
+and (when present) the real ngp_fox capture."""
 import json
 import os
 from pathlib import Path

@@ -1,4 +1,5 @@
-"""Tests for numpynerf.data.llff: LLFF folders written here from the synthetic scene."""
+"""Tests for numpynerf.data.llff: LLFF folders written here from the synthetic scene, and the
+lookup recognising one."""
 import numpy as np
 import pytest
 

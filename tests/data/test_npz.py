@@ -1,29 +1,17 @@
-"""Tests for numpynerf.data (npz, checks, lookup): every bad input gives a DataError naming the file and the problem.
+"""Tests for numpynerf.data.npz: the lego .npz and pose files load and downsample, and every bad
+input gives a DataError naming the file and the problem.
 
 All inputs are tiny files made in tmp_path; one optional test reads the real lego data through
-$NUMPYNERF_DATA.
-"""
+$NUMPYNERF_DATA."""
 import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from tests.helpers import expect_error, random_c2ws
 
-from numpynerf.data.checks import validate_c2ws
-from numpynerf.data.lookup import locate_data_file
 from numpynerf.data.npz import downsample, load_lego, load_poses
 from numpynerf.data.scene import Scene
-from tests.helpers import expect_error
-
-
-def random_c2ws(n, rng):
-    """(n, 4, 4) float32 valid camera-to-world matrices: rotation (det +1) and translation."""
-    q, r = np.linalg.qr(rng.standard_normal((n, 3, 3)))
-    q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]  # (n, 3, 3) unique Q
-    q[np.linalg.det(q) < 0, :, 0] *= -1                              # flip one axis: det +1
-    c2ws = np.tile(np.eye(4), (n, 1, 1))                             # (n, 4, 4)
-    c2ws[:, :3, :3], c2ws[:, :3, 3] = q, rng.standard_normal((n, 3)) * 4
-    return c2ws.astype(np.float32)
 
 
 def lego_arrays(seed=0):
@@ -154,13 +142,6 @@ def test_bad_rotation_or_last_row(tmp_path, kind, problem):
     expect_error(load_lego, path, contains=[path, "c2ws_train'[2]", problem, "1 of 3"])
 
 
-def test_validate_c2ws_tolerates_float32_rounding():
-    c2ws = random_c2ws(4, np.random.default_rng(3)).astype(np.float64)
-    c2ws[:, :3, :3] += 1e-5 * np.random.default_rng(4).standard_normal((4, 3, 3))
-    out = validate_c2ws(c2ws, "poses")
-    assert out.shape == (4, 4, 4) and out.dtype == np.float32
-
-
 def test_object_array_is_refused(tmp_path):
     path = tmp_path / "pickled.npz"
     np.savez(path, **{**lego_arrays(), "focal": np.array([5.5, None], dtype=object)})
@@ -234,42 +215,6 @@ def test_downsample_averages_blocks_and_scales_focal():
                                              (0, "positive integer"), (1.5, "positive integer")])
 def test_downsample_bad_factor(factor, problem):
     expect_error(downsample, np.zeros((1, 6, 4, 3)), 1.0, factor, contains=[problem])
-
-
-# ---------------------------------------------------------------- locate_data_file
-@pytest.fixture
-def places(tmp_path, monkeypatch):
-    """An env folder and a working directory with ./data, both holding fox.jpg."""
-    env, cwd = tmp_path / "env", tmp_path / "cwd"
-    (cwd / "data").mkdir(parents=True)
-    env.mkdir()
-    for folder in (env, cwd / "data"):
-        (folder / "fox.jpg").write_bytes(b"x")
-    monkeypatch.chdir(cwd)
-    monkeypatch.setenv("NUMPYNERF_DATA", str(env))
-    return env, cwd
-
-
-def test_find_order_flag_env_local_none(places, tmp_path, monkeypatch):
-    env, cwd = places
-    flag = tmp_path / "mine.jpg"
-    flag.write_bytes(b"x")
-    assert locate_data_file("fox.jpg", str(flag)) == (flag, "--image flag")
-    assert locate_data_file("fox.jpg") == (env / "fox.jpg", "$NUMPYNERF_DATA")
-    (env / "fox.jpg").unlink()
-    assert locate_data_file("fox.jpg") == (cwd / "data" / "fox.jpg", "./data")
-    monkeypatch.delenv("NUMPYNERF_DATA")
-    assert locate_data_file("fox.jpg") == (cwd / "data" / "fox.jpg", "./data")
-    (cwd / "data" / "fox.jpg").unlink()
-    assert locate_data_file("fox.jpg") == (None, None)
-
-
-def test_find_errors_name_the_flag_or_variable(places, tmp_path, monkeypatch):
-    expect_error(locate_data_file, "fox.jpg", "missing.jpg", "--image",
-                 contains=["--image", "missing.jpg", "no such file"])
-    expect_error(locate_data_file, "lego.npz", str(tmp_path), "--data", contains=["--data", "folder"])
-    monkeypatch.setenv("NUMPYNERF_DATA", str(places[0] / "fox.jpg"))
-    expect_error(locate_data_file, "fox.jpg", contains=["$NUMPYNERF_DATA", "not a folder"])
 
 
 # ---------------------------------------------------------------- the real lego data
