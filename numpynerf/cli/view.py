@@ -27,8 +27,8 @@ from numpynerf.render.cameras import intrinsics
 from numpynerf.train.checkpoint import peek_meta
 from numpynerf.train.config import DEFAULT_PRESET, PRESETS, NeRFConfig
 from numpynerf.train.runs import build_field, build_occupancy, fit_to_scene, view_settings
-
-INSTALL = 'the viewer needs viser, an optional extra: pip install -e ".[viewer]"'
+# training_viewer: what `train --view` imports from here
+from numpynerf.view.training import say, training_viewer, viewer_class  # noqa: F401
 
 
 @dataclass
@@ -93,25 +93,6 @@ def stop_on_signals() -> threading.Event:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     return stop
-
-
-def viewer_class(flag: str = "view"):
-    """numpynerf.view.server.Viewer, imported only now (viser is an optional extra)."""
-    try:
-        from numpynerf.view.server import Viewer
-    except ImportError:
-        raise cli.UsageError(f"{flag}: {INSTALL}") from None
-    return Viewer
-
-
-def say(line: str) -> None:
-    print(line, flush=True)
-
-
-def training_viewer(trainer, port: int, share: float, host: str = "127.0.0.1"):
-    """The viewer of `train --view`: the live Trainer's field, renders within `share` of the
-    wall time (RenderBudget), a still camera rendered again every second as the field trains."""
-    return viewer_class("--view")(trainer, port, host, share=share, refresh_s=1.0, log=say)
 
 
 def view(args) -> int:

@@ -57,10 +57,16 @@ THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 def command_line(argv) -> str:
     """The command as a user would type it: `python -m numpynerf ...` for the package's own
-    commands (argv[0] is then the path of numpynerf/__main__.py), else `python SCRIPT ...`."""
+    commands (argv[0] is then the path of numpynerf/__main__.py), `python -m benchmarks.NAME
+    ...` for a benchmark (argv[0]: benchmarks/NAME.py in the benchmarks package), else
+    `python SCRIPT ...`."""
     words = list(argv)
-    if words and Path(words[0]).parts[-2:] == ("numpynerf", "__main__.py"):
+    path = Path(words[0]) if words else None
+    if path is not None and path.parts[-2:] == ("numpynerf", "__main__.py"):
         words[0:1] = ["-m", "numpynerf"]
+    elif path is not None and path.parts[-2:-1] == ("benchmarks",) and path.suffix == ".py" \
+            and (path.parent / "__init__.py").is_file():
+        words[0:1] = ["-m", f"benchmarks.{path.stem}"]
     return " ".join(["python", *words])
 
 
