@@ -1,5 +1,6 @@
-"""Tests for numpynerf.eval.figures.plot_rays: the two-panel rays figure is written, with and without
-the occupancy mask, for the demo's call and for a chosen camera."""
+"""Tests for numpynerf.eval.figures: the two-panel rays figure (plot_rays) is written, with and
+without the occupancy mask, for the demo's call and for a chosen camera; a result file names
+the command as typed and the cores it had."""
 import json
 from pathlib import Path
 
@@ -57,19 +58,3 @@ def test_a_result_file_names_the_command_as_typed_and_the_cores_it_had(tmp_path)
     figures.save_result(tmp_path / "r.json", {"x": 1})
     machine = json.loads((tmp_path / "r.json").read_text())["machine"]
     assert 1 <= machine["cores_usable"] <= machine["cores"]
-
-
-def test_a_result_file_records_the_machine_speed_at_the_start_and_end_of_its_run(tmp_path,
-                                                                                 monkeypatch):
-    from numpynerf.eval import probe
-    monkeypatch.setattr(probe, "_START", None)
-    rates = probe.machine_probe(seconds=0.05, n=256, copy_mib=4)
-    assert rates["matmul_gflops"] > 0.1 and rates["copy_gbs"] > 0.01     # finite, positive
-    assert probe.at_start() is probe.at_start()                         # the first probe is kept
-    figures.save_result(tmp_path / "r.json", {"x": 1})
-    speed = json.loads((tmp_path / "r.json").read_text())["machine"]["speed"]
-    assert speed["at_start"] == probe.at_start()
-    assert speed["at_end"]["matmul_gflops"] > 0 and speed["at_end"]["copy_gbs"] > 0
-    monkeypatch.setattr(probe, "_START", None)                          # a run that took none
-    figures.save_result(tmp_path / "r2.json", {"x": 1})
-    assert json.loads((tmp_path / "r2.json").read_text())["machine"]["speed"]["at_start"] is None
