@@ -1,8 +1,8 @@
 """Benchmark the 2D neural field fit (Part 1): numpynerf against the matmul peak and PyTorch.
 
-    python benchmarks/bench_fit2d.py                    # cs180 preset, 2000 iterations, + torch
-    python benchmarks/bench_fit2d.py --preset fast      # the fast preset (its own iterations)
-    python benchmarks/bench_fit2d.py --time-only        # ~50 timed steps each, no full training
+    python -m benchmarks.bench_fit2d                    # cs180 preset, 2000 iterations, + torch
+    python -m benchmarks.bench_fit2d --preset fast      # the fast preset (its own iterations)
+    python -m benchmarks.bench_fit2d --time-only        # ~50 timed steps each, no full training
 
 Presets: numpynerf.train.fit2d.FIT_PRESETS (FitConfig.preset).  Image: lookup.load_fox (--image,
 else fox.jpg via $NUMPYNERF_DATA or ./data, else a synthetic 512 x 512 image).  The numpy
@@ -23,14 +23,15 @@ import sys
 import time
 from dataclasses import asdict
 
-import common
 import numpy as np
 
-from numpynerf.cli import flags as cli
+from benchmarks import common
+from numpynerf import errors
 from numpynerf.data import lookup
 from numpynerf.fields.field2d import Field2D
 from numpynerf.nn.losses import image_psnr
 from numpynerf.nn.optim import budget_schedule
+from numpynerf.settings import positive_float, positive_int
 from numpynerf.train.fit2d import FIT_PRESETS, FitConfig, PixelSampler, fit_image
 
 WARMUP = 3               # first steps left out of the per-step median
@@ -43,16 +44,16 @@ def parse_args(argv=None):
                    "./data, else a 512 x 512 synthetic image)")
     p.add_argument("--preset", default="cs180", choices=sorted(   # the PE-MLP presets (FLOPs,
         k for k, v in FIT_PRESETS.items() if v.get("field", "mlp") == "mlp"))  # torch twin)
-    p.add_argument("--iters", type=cli.positive_int,
+    p.add_argument("--iters", type=positive_int,
                    help="training iterations (default: the preset's)")
-    p.add_argument("--torch-iters", type=cli.positive_int,
+    p.add_argument("--torch-iters", type=positive_int,
                    help="iterations of the PyTorch run (default: the same as numpy)")
     p.add_argument("--time-only", action="store_true",
                    help="only time --time-steps steps (after a short warm-up), no full training")
-    p.add_argument("--time-steps", type=cli.positive_int, default=50,
+    p.add_argument("--time-steps", type=positive_int, default=50,
                    help="timed steps with --time-only (default 50, at most --iters)")
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch comparison")
-    p.add_argument("--peak-seconds", type=cli.positive_float, default=1.0,
+    p.add_argument("--peak-seconds", type=positive_float, default=1.0,
                    help="time spent measuring the matmul peak (default 1 s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="outputs/bench_fit2d")
@@ -164,7 +165,7 @@ def torch_side(args, image, cfg: FitConfig, step_flop: float, res_np: dict):
     torch = common.import_torch(2)
     if torch is None:
         return None
-    import torch_models as tm
+    from benchmarks import torch_models as tm
     check, t_model = check_torch_model(torch, tm, cfg)
     t_iters = cfg.iters if args.torch_iters is None else min(args.torch_iters, cfg.iters)
     t_peak = common.torch_matmul_peak(torch, args.peak_seconds)
@@ -207,7 +208,7 @@ def print_summary(report: dict, path) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = cli.output_dir(args.out, "--out")
+    out = errors.output_dir(args.out, "--out")
     image, origin = lookup.load_fox(args.image, fallback="synthetic")
     print(origin)
     cfg = make_config(args)
@@ -228,4 +229,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    sys.exit(errors.run(main))

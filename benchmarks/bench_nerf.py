@@ -1,7 +1,7 @@
 """Benchmark one NeRF training step: numpynerf against the matmul peak and PyTorch.
 
-    python benchmarks/bench_nerf.py                          # cs180 and cpu presets, + torch
-    python benchmarks/bench_nerf.py --configs cpu --repeats 1
+    python -m benchmarks.bench_nerf                          # cs180 and cpu presets, + torch
+    python -m benchmarks.bench_nerf --configs cpu --repeats 1
 
 Configs are the presets of numpynerf.train.config (NeRFConfig.preset): 'cs180' is the assignment's
 standard step (10,000 rays x 64 samples, all through the MLP, at 200 px; trunk 8 x 256 with
@@ -44,8 +44,8 @@ process's high-water mark when the config's timed steps end: in a run of several
 includes the ones before (the memory at the config's start is recorded too); run a config
 alone for its own.  No PyTorch twin.
 
-    python benchmarks/bench_nerf.py --configs voxels,tensorf,hashgrid --no-torch
-    python benchmarks/bench_nerf.py --configs tensorf --scene synthetic --breakdown-warmup 5 \
+    python -m benchmarks.bench_nerf --configs voxels,tensorf,hashgrid --no-torch
+    python -m benchmarks.bench_nerf --configs tensorf --scene synthetic --breakdown-warmup 5 \
         --breakdown-steps 3 --no-torch                                # a smoke test: < 1 minute
 """
 from __future__ import annotations
@@ -54,14 +54,14 @@ import argparse
 import sys
 from dataclasses import asdict
 
-import common
 import numpy as np
-import step_breakdown
 
-from numpynerf.cli import flags as cli
+from benchmarks import common, step_breakdown
+from numpynerf import errors
 from numpynerf.data import lookup
 from numpynerf.eval import figures, probe
 from numpynerf.render import pipeline
+from numpynerf.settings import nonnegative_int, positive_float, positive_int
 from numpynerf.train.config import PRESETS, NeRFConfig
 from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
@@ -72,22 +72,22 @@ def parse_args(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--configs", default="cs180,cpu",
                    help=f"comma-separated presets ({', '.join(PRESETS)})")
-    p.add_argument("--repeats", type=cli.positive_int, default=2, help="timed steps (default 2)")
-    p.add_argument("--warmup", type=cli.nonnegative_int, default=1,
+    p.add_argument("--repeats", type=positive_int, default=2, help="timed steps (default 2)")
+    p.add_argument("--warmup", type=nonnegative_int, default=1,
                    help="untimed steps first (default 1)")
     p.add_argument("--data", help="lego npz or Blender folder (default: lego_200x200.npz via "
                    "$NUMPYNERF_DATA or ./data)")
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch comparison")
-    p.add_argument("--torch-micro-batch", type=cli.positive_int,
+    p.add_argument("--torch-micro-batch", type=positive_int,
                    help="rays per forward/backward chunk in PyTorch (default: the whole batch, "
                         "as plain PyTorch code does)")
-    p.add_argument("--peak-seconds", type=cli.positive_float, default=1.0)
-    p.add_argument("--breakdown-warmup", "--voxel-warmup", type=cli.nonnegative_int,
+    p.add_argument("--peak-seconds", type=positive_float, default=1.0)
+    p.add_argument("--breakdown-warmup", "--voxel-warmup", type=nonnegative_int,
                    help="grid fields: untimed training steps first (default: 200 past the "
                         "last upsample or the occupancy warm-up; voxels 2200, tensorf 500, "
                         "hashgrid 210)")
-    p.add_argument("--breakdown-steps", "--voxel-steps", type=cli.positive_int, default=50,
+    p.add_argument("--breakdown-steps", "--voxel-steps", type=positive_int, default=50,
                    help="grid fields: steps timed by stage (default 50)")
     p.add_argument("--out", default="outputs/bench_nerf")
     p.add_argument("--results", metavar="JSON", help="also write the headline numbers (s/step, "
@@ -244,7 +244,7 @@ def torch_side(args, runs: dict, trainers: dict):
     torch = common.import_torch(2)
     if torch is None:
         return None, None
-    import torch_models as tm
+    from benchmarks import torch_models as tm
     t_peak = common.torch_matmul_peak(torch, args.peak_seconds)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads: matmul peak "
           f"{t_peak['gflops']:.1f} GFLOP/s  {t_peak['by_shape']}")
@@ -283,7 +283,7 @@ def print_summary(report: dict, path) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = cli.output_dir(args.out, "--out")
+    out = errors.output_dir(args.out, "--out")
     threads = common.threads_info()
     common.print_threads(threads)
     note = common.load_note()
@@ -323,4 +323,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    sys.exit(errors.run(main))

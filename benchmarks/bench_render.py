@@ -1,9 +1,9 @@
 """Seconds per rendered view (views.render_view) of a trained field, and where they go.
 
-    python benchmarks/bench_render.py --checkpoint outputs/v400/field.npz \\
+    python -m benchmarks.bench_render --checkpoint outputs/v400/field.npz \\
         --data $NUMPYNERF_DATA/lego_blender_800 --background white --views 5
-    python benchmarks/bench_render.py --checkpoint ... --threads 1,2 --baseline /tmp/old
-    python benchmarks/bench_render.py                  # smoke test: a tiny synthetic voxel field
+    python -m benchmarks.bench_render --checkpoint ... --threads 1,2 --baseline /tmp/old
+    python -m benchmarks.bench_render                  # smoke test: a tiny synthetic voxel field
 
 The cameras are the scene's validation views at the run's resolution (--resolution to change
 it), loaded as `eval` loads them (lookup.load_scene: a lego npz, a Blender folder, a capture),
@@ -11,12 +11,12 @@ rendered with the settings of the run (train.runs.view_settings: its samples, oc
 box, faint-sample threshold; --background as eval's).  Without --checkpoint a tiny voxel field
 is trained for a few steps on the built-in synthetic scene (seconds): a smoke test.
 
-Each configuration runs in its own worker process: this code at each --threads count, and
-with --baseline DIR the numpynerf package in DIR (e.g. `git worktree add /tmp/old <commit>`),
-which renders as that code does; a worker keeps freed memory as the render command does
-(train.resources.keep_freed_memory) when its package has that.  The workers take turns view by view (the first view is a
-warm-up, not counted), so a busy machine slows them alike; the ratios of one run are what to
-compare across machines.  Reported per worker:
+Each configuration runs in its own worker process (render_worker.py): this code at each
+--threads count, and with --baseline DIR the numpynerf package in DIR (e.g. `git worktree add
+/tmp/old <commit>`), which renders as that code does; a worker keeps freed memory as the
+render command does (train.resources.keep_freed_memory) when its package has that.  The
+workers take turns view by view (the first view is a warm-up, not counted), so a busy machine
+slows them alike; the ratios of one run are what to compare across machines.  Reported per worker:
     seconds per view    the median (and min) wall time of the timed views; CPU seconds beside
     rays/s              H W / median seconds
     stages              one more view with one thread, every stage timed exclusively
@@ -39,16 +39,9 @@ from pathlib import Path
 import numpy as np
 
 import numpynerf
-from numpynerf.cli import flags as cli
+from numpynerf import errors
 from numpynerf.eval import figures, probe
-
-STAGES = [("get_rays", "views", "rays"),
-          ("ray_samples", "views", "sampling (box clip, depths)"),
-          ("occupied", "RaySamples", "occupancy test"),
-          ("drop_faint", "pipeline", "faint drop (density pass)"),
-          ("field_forward", "views", "field query (forward)"),
-          ("volrend", "views", "compositing (volrend)"),
-          ("composite", "views", "compositing (packing, groups)")]
+from numpynerf.settings import background_color, positive_int
 
 
 def parse_args(argv=None):
@@ -58,16 +51,15 @@ def parse_args(argv=None):
                    "(default: train a tiny synthetic voxel field, a smoke test)")
     p.add_argument("--data", help="the scene whose validation cameras to render (as eval's "
                    "--data; default: the data lookup)")
-    p.add_argument("--resolution", type=cli.positive_int, help="px (default: the run's)")
-    p.add_argument("--background", type=cli.background_color, help="black, white or R,G,B "
+    p.add_argument("--resolution", type=positive_int, help="px (default: the run's)")
+    p.add_argument("--background", type=background_color, help="black, white or R,G,B "
                    "(default: the run's)")
-    p.add_argument("--views", type=cli.positive_int, default=4, help="views per worker, the "
+    p.add_argument("--views", type=positive_int, default=4, help="views per worker, the "
                    "first a warm-up (default 4)")
     p.add_argument("--threads", type=thread_counts, default=[None], metavar="N[,N...]",
                    help="threads of render_rays, one worker each (default: the render's own)")
     p.add_argument("--baseline", metavar="DIR", help="also time the numpynerf package in DIR")
     p.add_argument("--results", metavar="JSON", help="write the numbers to this JSON")
-    p.add_argument("--worker", metavar="CAMERAS", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.baseline and not (Path(args.baseline) / "numpynerf" / "__init__.py").is_file():
         p.error(f"--baseline {args.baseline}: no numpynerf package in that folder")
@@ -87,82 +79,6 @@ def thread_counts(text: str) -> list:
     return counts
 
 
-# ---------------------------------------------------------------- the worker (any version)
-def worker(cameras_path: str, checkpoint: str, threads) -> None:
-    """Load the field and the cameras, then answer JSON lines on stdin, one per command:
-    {"render": i} -> seconds;  {"stages": i, "save": path} -> a stage-timed view, its rgb
-    saved.  Uses only what the baseline's numpynerf has as well."""
-    import inspect
-    import time
-
-    from numpynerf.render import views
-    from numpynerf.train import resources
-    from numpynerf.train.runs import load_field_checkpoint, view_settings
-    kept = getattr(resources, "keep_freed_memory", lambda: False)()  # as its commands render
-    field, cfg, occupancy = load_field_checkpoint(checkpoint)
-    with np.load(cameras_path) as z:
-        cams = {k: z[k] for k in z.files}
-    view = view_settings(cfg, int(cams["H"]), int(cams["W"]), float(cams["focal"]), occupancy,
-                         K=cams["K"], dist=cams["dist"] if "dist" in cams else None)
-    view["background"] = cams["background"] if cams["background"].any() else None
-    if "threads" in inspect.signature(views.render_view).parameters:
-        view["threads"] = threads
-    used = views.render_threads(field, threads) if "threads" in view else 1
-    reply({"package": str(Path(numpynerf.__file__).parent), "threads": used,
-           "n_samples": view["n_samples"], "freed_memory_kept": kept})
-    for line in sys.stdin:
-        cmd = json.loads(line)
-        if "render" in cmd:
-            t0, c0 = time.perf_counter(), time.process_time()
-            views.render_view(field, cams["c2ws"][cmd["render"]], **view)
-            reply({"seconds": time.perf_counter() - t0, "cpu_s": time.process_time() - c0})
-        else:
-            one_thread = dict(view, threads=1) if "threads" in view else view
-            stages, counts, rgb = timed_view(field, cams["c2ws"][cmd["stages"]], one_thread)
-            np.save(cmd["save"], rgb)
-            reply({"stages_s": stages, "points": counts})
-
-
-def timed_view(field, c2w, view: dict):
-    """Render one view with every stage of STAGES timed (exclusive seconds, 'other' the rest)
-    and the points reaching field.forward and field.density counted.  -> (stages, counts, rgb)."""
-    import time
-
-    from step_breakdown import StageTimer
-
-    from numpynerf.render import pipeline, views
-    owners = {"views": views, "pipeline": pipeline, "RaySamples": pipeline.RaySamples}
-    timer, counts = StageTimer(), {"forward": 0, "density": 0}
-    for attr, owner, stage in STAGES:
-        if hasattr(owners[owner], attr):
-            timer.wrap(owners[owner], attr, stage)
-    for name in counts:                                # instance attributes, removed below
-        setattr(field, name, counting(getattr(field, name), counts, name))
-    try:
-        t0 = time.perf_counter()
-        rgb = views.render_view(field, c2w, **view)[0]
-        total = time.perf_counter() - t0
-    finally:
-        timer.undo()
-        for name in counts:
-            delattr(field, name)
-    stages = dict(timer.seconds, other=total - sum(timer.seconds.values()))
-    return stages, counts, rgb
-
-
-def counting(fn, counts: dict, key: str):
-    """fn(pts, *rest), adding len(pts) to counts[key] on each call."""
-    def counted(pts, *rest):
-        counts[key] += len(pts)
-        return fn(pts, *rest)
-    return counted
-
-
-def reply(obj) -> None:
-    print(json.dumps(obj), flush=True)
-
-
-# ---------------------------------------------------------------- the parent
 def tiny_checkpoint(folder: Path) -> tuple:
     """Train a small voxel field on the built-in synthetic scene for a few steps (a smoke
     test) and save it alone.  Returns (its field.npz, the scene)."""
@@ -188,7 +104,8 @@ def write_cameras(path: Path, args, checkpoint, scene=None) -> dict:
     from numpynerf.train.config import NeRFConfig
     config = peek_meta(checkpoint, "config")
     if not isinstance(config, dict):
-        raise cli.UsageError(f"--checkpoint {checkpoint}: not a checkpoint of a training run")
+        raise errors.UsageError(f"--checkpoint {checkpoint}: not a checkpoint of a training "
+                                "run")
     cfg = NeRFConfig.from_dict(config)[0]
     res = args.resolution or cfg.resolution
     background = cfg.background if args.background is None else args.background
@@ -197,7 +114,8 @@ def write_cameras(path: Path, args, checkpoint, scene=None) -> dict:
         scene, origin = lookup.load_scene(args.data, res, background=background)
     c2ws = scene.c2ws_val[:args.views]
     if len(c2ws) < args.views:
-        raise cli.UsageError(f"--views {args.views}: the scene has {len(c2ws)} validation views")
+        raise errors.UsageError(f"--views {args.views}: the scene has {len(c2ws)} validation "
+                                "views")
     from numpynerf.render.cameras import intrinsics
     K = intrinsics(scene.focal, scene.H, scene.W) if scene.K is None else scene.K
     np.savez(path, c2ws=c2ws, H=scene.H, W=scene.W, focal=scene.focal, K=K,
@@ -208,14 +126,19 @@ def write_cameras(path: Path, args, checkpoint, scene=None) -> dict:
 
 
 class Worker:
-    """One worker process (`worker` above) with numpynerf from `package_root` on its path."""
+    """One worker process (benchmarks/render_worker.py) with numpynerf from `package_root`.
+
+    The worker runs as a script, so that the first numpynerf on its path is package_root's
+    (`python -m` would put the current folder first); the repository's root comes after it,
+    for the worker's own imports of the benchmarks package."""
 
     def __init__(self, label, package_root, cameras, checkpoint, threads):
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-            [str(package_root), str(Path(__file__).parent)] +
+            [str(package_root), str(Path(__file__).parents[1])] +
             ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])))
-        cmd = [sys.executable, __file__, "--worker", str(cameras), "--checkpoint",
-               str(checkpoint)] + ([] if threads is None else ["--threads", str(threads)])
+        cmd = [sys.executable, str(Path(__file__).with_name("render_worker.py")), str(cameras),
+               "--checkpoint", str(checkpoint)] + ([] if threads is None else
+                                                   ["--threads", str(threads)])
         self.label, self.times, self.cpu = label, [], []
         self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True)
@@ -270,7 +193,7 @@ def summary(w, pixels: int, baseline=None) -> dict:
 
 def print_report(rows, about: dict) -> None:
     """One line per worker, then each worker's stages (about: what write_cameras returns)."""
-    import common
+    from benchmarks import common
     pixels = about["width"] * about["height"]
     print(f"{about['views'] - 1} timed views of {about['width']} x {about['height']} px "
           f"({pixels} rays), {about['field']} field, {rows[0]['samples_per_ray']} samples per ray")
@@ -314,11 +237,9 @@ def run(args) -> int:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.worker:
-        return cli.run(lambda: worker(args.worker, args.checkpoint, args.threads[0]) or 0)
     if args.results:
         probe.at_start()
-    return cli.run(lambda: run(args))
+    return errors.run(lambda: run(args))
 
 
 if __name__ == "__main__":

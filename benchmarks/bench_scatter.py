@@ -1,7 +1,7 @@
 """Benchmark the scatter-add of a trilinear backward: which NumPy primitive adds fastest?
 
-    python benchmarks/bench_scatter.py                     # P = 200k samples, R = 128, C = 1, 3, 12
-    python benchmarks/bench_scatter.py --points 50000 --channels 1 3 --out /tmp/scatter
+    python -m benchmarks.bench_scatter                     # P = 200k samples, R = 128, C = 1, 3, 12
+    python -m benchmarks.bench_scatter --points 50000 --channels 1 3 --out /tmp/scatter
 
 The backward of a trilinear lookup (numpynerf.fields.interp) adds w_{p,k} dvals_p into the 8 corner
 rows idx_{p,k} of an (R^3, C) gradient.  Candidates, all on flat 1-D indices, no Python loop
@@ -24,23 +24,23 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import common
 import numpy as np
 
-from numpynerf.cli import flags as cli
+from benchmarks import common
 from numpynerf.fields.interp import scatter_add, trilinear_corners
+from numpynerf.settings import positive_int
 
 # Indices and weights are corner-major, (8, P), as numpynerf.fields.interp.trilinear_corners gives them.
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--points", type=cli.positive_int, default=200_000, help="samples P")
-    p.add_argument("--resolution", type=cli.positive_int, default=128, help="vertices per side R")
-    p.add_argument("--channels", type=cli.positive_int, nargs="+", default=[1, 3, 12])
-    p.add_argument("--per-ray", type=cli.positive_int, default=20,
+    p.add_argument("--points", type=positive_int, default=200_000, help="samples P")
+    p.add_argument("--resolution", type=positive_int, default=128, help="vertices per side R")
+    p.add_argument("--channels", type=positive_int, nargs="+", default=[1, 3, 12])
+    p.add_argument("--per-ray", type=positive_int, default=20,
                    help="consecutive samples per ray (default 20)")
-    p.add_argument("--repeats", type=cli.positive_int, default=5)
+    p.add_argument("--repeats", type=positive_int, default=5)
     p.add_argument("--out", default="outputs/bench_scatter")
     return p.parse_args(argv)
 

@@ -1,7 +1,7 @@
 """Benchmark one optimiser step of a voxel field: dense Adam against SparseAdam.
 
-    python benchmarks/bench_voxel_step.py                       # R = 128, rgb and sh1, 10% touched
-    python benchmarks/bench_voxel_step.py --resolution 64 --touched 0.05 0.3 --out /tmp/step
+    python -m benchmarks.bench_voxel_step                       # R = 128, rgb and sh1, 10% touched
+    python -m benchmarks.bench_voxel_step --resolution 64 --touched 0.05 0.3 --out /tmp/step
 
 A VoxelField at R^3 vertices has 1 + C channels per vertex (density + colour: C = 3 for 'rgb',
 12 for 'sh' degree 1); Adam with a high learning rate updates all of them every step, a pass
@@ -19,12 +19,12 @@ import argparse
 import time
 from pathlib import Path
 
-import common
 import numpy as np
 
-from numpynerf.cli import flags as cli
+from benchmarks import common
 from numpynerf.fields.voxels import VoxelField
 from numpynerf.nn.optim import Adam, SparseAdam
+from numpynerf.settings import positive_float, positive_int
 
 MODELS = {"rgb": {}, "sh1": {"degree": 1}}
 
@@ -32,13 +32,13 @@ MODELS = {"rgb": {}, "sh1": {"degree": 1}}
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--resolution", type=cli.positive_int, default=128)
+    p.add_argument("--resolution", type=positive_int, default=128)
     p.add_argument("--models", nargs="+", choices=sorted(MODELS), default=["rgb", "sh1"])
-    p.add_argument("--touched", type=cli.positive_float, nargs="+", default=[0.1],
+    p.add_argument("--touched", type=positive_float, nargs="+", default=[0.1],
                    help="shares of the vertices touched per step (default 0.1)")
     p.add_argument("--pattern", choices=["random", "rays"], nargs="+", default=["random", "rays"],
                    help="touched rows: uniformly random, or the corners of short rays' samples")
-    p.add_argument("--repeats", type=cli.positive_int, default=7)
+    p.add_argument("--repeats", type=positive_int, default=7)
     p.add_argument("--out", default="outputs/bench_voxel_step")
     return p.parse_args(argv)
 
@@ -53,8 +53,7 @@ def touch(field, rows, rng):
 
 def touched_by_rays(R, share, rng):
     """Rows a batch of short rays touches (8 corners per sample), about `share` of R^3."""
-    from bench_scatter import batch_points
-
+    from benchmarks.bench_scatter import batch_points
     from numpynerf.fields.interp import trilinear_corners
     pts = batch_points(int(share * R ** 3 / 3), 20, rng)         # ~3 new vertices per sample
     return np.unique(trilinear_corners(pts, R, -1.5, 1.5)[0])

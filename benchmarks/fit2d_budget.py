@@ -1,9 +1,9 @@
 """Equal parameters, equal training time: the PE-MLP against the grid field on the fox.
 
-    python benchmarks/fit2d_budget.py              # budgets 10k, 30k, 100k, 300k; 60 s each
+    python -m benchmarks.fit2d_budget              # budgets 10k, 30k, 100k, 300k; 60 s each
                                                    # (12 runs: ~13 minutes)
-    python benchmarks/fit2d_budget.py --quick      # a smoke run: two small budgets, 3 s each
-    python benchmarks/fit2d_budget.py --results docs/results/fit2d_budget.json
+    python -m benchmarks.fit2d_budget --quick      # a smoke run: two small budgets, 3 s each
+    python -m benchmarks.fit2d_budget --results docs/results/fit2d_budget.json
 
 Three representations of the same 2D field (numpynerf/train/fit2d.py), each sized to the largest
 model within every parameter budget and trained with its preset's recipe (FIT_PRESETS):
@@ -22,13 +22,13 @@ import argparse
 import sys
 from dataclasses import asdict
 
-import common
-
-from numpynerf.cli import flags as cli
+from benchmarks import common, sweep
+from numpynerf import errors
 from numpynerf.data import lookup
 from numpynerf.eval import figures, probe
 from numpynerf.fields.grid2d import resolutions_for_budget
 from numpynerf.nn.encoding import encoded_width
+from numpynerf.settings import positive_float, positive_int
 from numpynerf.train.fit2d import FitConfig, fit_image
 
 BUDGETS = (10_000, 30_000, 100_000, 300_000)
@@ -68,9 +68,9 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--image", help="image to fit (default: fox.jpg, see lookup.load_fox)")
-    p.add_argument("--seconds", type=cli.positive_float,
+    p.add_argument("--seconds", type=positive_float,
                    help="training seconds per run (default 60; 3 with --quick)")
-    p.add_argument("--budgets", type=cli.positive_int, nargs="+",
+    p.add_argument("--budgets", type=positive_int, nargs="+",
                    help=f"parameter budgets (default {' '.join(map(str, BUDGETS))})")
     p.add_argument("--quick", action="store_true", help="budgets "
                    f"{' '.join(map(str, QUICK_BUDGETS))}, 3 s each: a check that it runs")
@@ -114,18 +114,18 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     seconds = args.seconds or (3.0 if args.quick else 60.0)
     budgets = args.budgets or (QUICK_BUDGETS if args.quick else BUDGETS)
-    out = cli.output_dir(args.out, "--out")
+    out = errors.output_dir(args.out, "--out")
     note = common.load_note()
     image, origin = lookup.load_fox(args.image, fallback="synthetic")
     print(f"{origin}\n{seconds:g} s of training per run")
     print(f"  {'representation':24s} {'budget':>8s} {'params':>8s} {'PSNR':>10s} "
           f"{'s/iter':>14s} {'iterations':>10s}")
-    rows = [run_one(image, name, budget, seconds, args.seed)
-            for budget in budgets for name in REPRESENTATIONS]
+    rows = sweep.run(sweep.grid(budget=budgets, name=list(REPRESENTATIONS)),
+                     lambda c: run_one(image, c["name"], c["budget"], seconds, args.seed))
     report = {"benchmark": "fit2d_budget", "seconds": seconds, "image": origin,
               "image_size": list(image.shape[:2]), "threads": common.threads_info(),
               "load_note": note, "runs": rows}
-    figures.save_json(out / "budget.json", report)
+    sweep.save(out / "budget.json", report)
     curves = {name: ([r["params"] for r in rows if r["representation"] == name],
                      [r["psnr"] for r in rows if r["representation"] == name])
               for name in REPRESENTATIONS}
@@ -138,4 +138,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    sys.exit(errors.run(main))

@@ -1,7 +1,7 @@
 """A forward-facing synthetic LLFF capture, and NDC against plain rays on it.
 
-    python benchmarks/llff_synthetic.py --folder outputs/llff_synthetic            # write it
-    python benchmarks/llff_synthetic.py --folder outputs/llff_synthetic --compare 3 \\
+    python -m benchmarks.llff_synthetic --folder outputs/llff_synthetic            # write it
+    python -m benchmarks.llff_synthetic --folder outputs/llff_synthetic --compare 3 \\
         --results docs/results/llff_synthetic_ndc_vs_plain.json
 
 The folder is the built-in synthetic scene (numpynerf.data.scenes) seen by --views cameras on

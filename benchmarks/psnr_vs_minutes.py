@@ -1,6 +1,6 @@
 """Validation PSNR against training minutes for runs trained side by side (one chart, one file).
 
-    python benchmarks/psnr_vs_minutes.py \\
+    python -m benchmarks.psnr_vs_minutes \\
         --run "voxels=outputs/lego400_voxels_30min" --run "hash grid=outputs/lego400_hashgrid_30min" \\
         --title "lego at 400 px, white" --out docs/lego400_psnr_vs_minutes.png \\
         --results docs/results/lego400_psnr_vs_minutes.json

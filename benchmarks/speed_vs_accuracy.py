@@ -1,13 +1,13 @@
 """Speed against accuracy: each configuration trains for the same wall-clock budget.
 
-    python benchmarks/speed_vs_accuracy.py             # all of it: ~80 min on 2 cores
+    python -m benchmarks.speed_vs_accuracy             # all of it: ~80 min on 2 cores
                                                        # (estimated: 26 runs of 150 s, their
                                                        # scoring, eight 2D fits of 15 s)
-    python benchmarks/speed_vs_accuracy.py --quick     # ~7 min: QUICK_NERF (dense and default
+    python -m benchmarks.speed_vs_accuracy --quick     # ~7 min: QUICK_NERF (dense and default
                                                        # MLP, voxel preset, voxels 65^3 and
                                                        # 129^3 rgb, the tensorf and hashgrid
                                                        # presets) at 30 s, two 2D fits
-    python benchmarks/speed_vs_accuracy.py --quick --seconds 3 --field-seconds 2
+    python -m benchmarks.speed_vs_accuracy --quick --seconds 3 --field-seconds 2
                                                        # a check that it runs (the scoring of
                                                        # all val views still takes minutes)
 
@@ -69,7 +69,7 @@ training seconds of every configuration and the capacity answers (figures.save_r
 
 Shards.  --shard K/N runs only the configurations whose index in the ordered list (3D:
 NERF_CONFIGS or QUICK_NERF, then the PyTorch baseline; 2D: fit2d_runs.CONFIGS or QUICK) is
-K mod N (shards.py), and writes its speed_vs_accuracy.json (and the charts of its own runs;
+K mod N (sweep.py), and writes its speed_vs_accuracy.json (and the charts of its own runs;
 no capacity answers, no --results).  --merge A.json B.json ... joins shard reports into one
 (refused, in one line, when their budgets differ or a configuration is in two of them),
 answers the capacity questions, redraws every chart and writes --results, with each shard's
@@ -79,27 +79,26 @@ each, estimated: 13 runs of 150 s, their scoring on one core, four 2D fits), the
 (seconds; into the default --out, outputs/speed_vs_accuracy):
 
     export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
-    taskset -c 0 python benchmarks/speed_vs_accuracy.py --shard 0/2 --out outputs/sva/0 &
-    taskset -c 1 python benchmarks/speed_vs_accuracy.py --shard 1/2 --out outputs/sva/1 &
+    taskset -c 0 python -m benchmarks.speed_vs_accuracy --shard 0/2 --out outputs/sva/0 &
+    taskset -c 1 python -m benchmarks.speed_vs_accuracy --shard 1/2 --out outputs/sva/1 &
     wait
-    python benchmarks/speed_vs_accuracy.py --merge outputs/sva/*/speed_vs_accuracy.json \\
+    python -m benchmarks.speed_vs_accuracy --merge outputs/sva/*/speed_vs_accuracy.json \\
         --results docs/results/speed_vs_accuracy.json
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import time
 
-import common
-import fit2d_runs
-import shards
-import speed_charts as charts
-
-from numpynerf.cli import flags as cli
+from benchmarks import common, fit2d_runs, sweep
+from benchmarks import speed_charts as charts
+from numpynerf import errors
 from numpynerf.data import lookup
 from numpynerf.eval import figures, probe
+from numpynerf.settings import positive_float
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
@@ -107,7 +106,7 @@ from numpynerf.train.trainer import Trainer
 # name -> (preset, overrides): "cpu" is the default (grid + dynamic batch), "cpu-dense" the
 # same MLP with every sample through it; "voxels", "tensorf", "hashgrid" the grid fields.
 # final_R is not a setting: overrides_of turns it into a voxel_schedule that ends at that R
-# (budget_schedule).  The order is the shards' (shards.in_shard).
+# (budget_schedule).  The order is the shards' (sweep.in_shard).
 NERF_CONFIGS = {
     "dense w128, 32 samples": ("cpu-dense", {}),
     "dense w128, 64 samples": ("cpu-dense", dict(samples=64, rays=2048)),
@@ -219,7 +218,7 @@ def run_nerf(name, seconds, args, scenes):
 def run_torch(name, seconds, args, scenes, torch):
     """The same dense model, sampler, schedule and budget; PyTorch does forward/backward/Adam
     (torch_models.TorchRun, scored by numpynerf's renderer from a copy of its weights)."""
-    import torch_models as tm
+    from benchmarks import torch_models as tm
     wall0 = time.perf_counter()
     cfg = nerf_config(name, seconds)
     run = tm.TorchRun(cfg, scene_for(cfg, args, scenes))
@@ -276,7 +275,7 @@ def capacity_reports(runs, target=None) -> tuple:
 def replot(path, out) -> int:
     """Redraw the figures of an earlier run (or a merge, or a shard) from its
     speed_vs_accuracy.json."""
-    report = shards.load_reports([path], "--replot", REPORT_KEYS)[0]
+    report = sweep.load_reports([path], "--replot", REPORT_KEYS)[0]
     capacity = report.get("capacity")
     target = capacity["target_psnr"] if capacity else dense_target(report["nerf"])
     print(f"-> {out}/: " + ", ".join(charts.plot_all(out, report, target)))
@@ -288,18 +287,18 @@ def parse_args(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true",
                    help="a reduced set (QUICK_NERF, fit2d_runs.QUICK)")
-    p.add_argument("--seconds", type=cli.positive_float,
+    p.add_argument("--seconds", type=positive_float,
                    help="training budget per 3D configuration (default 150, --quick 30)")
-    p.add_argument("--field-seconds", type=cli.positive_float,
+    p.add_argument("--field-seconds", type=positive_float,
                    help="budget per 2D configuration (default 15, --quick 10)")
-    p.add_argument("--target-psnr", type=cli.positive_float,
+    p.add_argument("--target-psnr", type=positive_float,
                    help="capacity sweep target (default: the dense model's final PSNR)")
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch dense baseline")
     p.add_argument("--data", help="lego npz or Blender folder (default: lookup.load_scene's lookup)")
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
     p.add_argument("--image", help="2D target (default: fox.jpg, else matplotlib's sample photo)")
     p.add_argument("--out", default="outputs/speed_vs_accuracy")
-    p.add_argument("--shard", type=shards.parse_shard, metavar="K/N",
+    p.add_argument("--shard", type=sweep.parse_shard, metavar="K/N",
                    help="run only the configurations whose index is K mod N (3D and 2D lists)")
     p.add_argument("--merge", nargs="+", metavar="JSON",
                    help="join the speed_vs_accuracy.json of shards into one report in --out")
@@ -331,16 +330,16 @@ def shard_jobs(args) -> tuple[list, list]:
     PyTorch baseline (last in the list), and the 2D fits' settings."""
     names = list(QUICK_NERF if args.quick else NERF_CONFIGS) + ([] if args.no_torch else [None])
     fits = fit2d_runs.QUICK if args.quick else fit2d_runs.CONFIGS
-    return shards.in_shard(names, args.shard), shards.in_shard(fits, args.shard)
+    return sweep.in_shard(names, args.shard), sweep.in_shard(fits, args.shard)
 
 
 def run_3d(args, names) -> tuple[list, object]:
     """The 3D configurations `names` (None: the PyTorch baseline).  Returns (runs, torch or
     None)."""
     print(f"3D: {args.seconds:.0f} s of training per configuration, {len(names)} of them")
-    scenes, runs = {}, []
-    for name in [n for n in names if n is not None]:
-        runs.append(run_nerf(name, args.seconds, args, scenes))
+    scenes = {}
+    runs = sweep.run([n for n in names if n is not None],
+                     functools.partial(run_nerf, seconds=args.seconds, args=args, scenes=scenes))
     torch = common.import_torch(torch_threads()) if None in names else None
     if torch is not None:
         runs.append(run_torch(TORCH_CONFIG, args.seconds, args, scenes, torch))
@@ -353,7 +352,8 @@ def run_2d(args, configs) -> list:
         return []
     image, origin = lookup.load_fox(args.image)
     print(f"2D: {args.field_seconds:.0f} s of training per configuration; {origin}")
-    return [fit2d_runs.run_fit(c, args.field_seconds, image) for c in configs]
+    return sweep.run(configs, functools.partial(fit2d_runs.run_fit, seconds=args.field_seconds,
+                                                image=image))
 
 
 def result_values(report) -> dict:
@@ -381,7 +381,7 @@ def finish(report, args, out) -> int:
     target = capacity["target_psnr"] if capacity else dense_target(report["nerf"],
                                                                    args.target_psnr)
     drawn = charts.plot_all(out, report, target)
-    figures.save_json(out / "speed_vs_accuracy.json", report)
+    sweep.save(out / "speed_vs_accuracy.json", report)
     if args.results:
         figures.save_result(args.results, result_values(report))
     print(f"-> {out}/: speed_vs_accuracy.json, " + ", ".join(drawn))
@@ -401,7 +401,7 @@ def measure(args, out) -> int:
     fields = run_2d(args, fits)
     report = {"quick": args.quick, "seconds_per_config": args.seconds,
               "field_seconds_per_config": args.field_seconds,
-              "shard": "/".join(map(str, args.shard)) if args.shard else None,
+              "shard": sweep.shard_label(args.shard),
               "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": note,
               "speed": probe.machine_speed(),
               "torch_version": None if torch is None else torch.__version__,
@@ -411,10 +411,10 @@ def measure(args, out) -> int:
 
 
 def merged(paths) -> dict:
-    """One report from shard reports (shards.merge_reports: the same budgets, no configuration
+    """One report from shard reports (sweep.merge_reports: the same budgets, no configuration
     twice), rows in the benchmark's order; PyTorch's version from the shard that ran it."""
     fits = [fit2d_runs.name_of(c) for c in fit2d_runs.CONFIGS + fit2d_runs.QUICK]
-    report = shards.merge_reports(paths, ("quick", *REPORT_KEYS[:2]),
+    report = sweep.merge_reports(paths, ("quick", *REPORT_KEYS[:2]),
                                   {"nerf": list(NERF_CONFIGS), "field2d": fits})
     versions = [shard["torch_version"] for shard in report["shards"] if shard["torch_version"]]
     return dict(report, torch_version=versions[0] if versions else None)
@@ -422,7 +422,7 @@ def merged(paths) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = cli.output_dir(args.out)
+    out = errors.output_dir(args.out)
     if args.replot:
         return replot(args.replot, out)
     if args.merge:
@@ -431,4 +431,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    sys.exit(errors.run(main))

@@ -1,10 +1,10 @@
 """Stability maps: where each method trains, stalls, diverges or leaves floaters.
 
-    python benchmarks/stability_map.py --quick      # reduced maps, a few minutes + 6.5 TensoRF
-    python benchmarks/stability_map.py              # the full maps (~30-40 min on 2 cores,
+    python -m benchmarks.stability_map --quick      # reduced maps, a few minutes + 6.5 TensoRF
+    python -m benchmarks.stability_map              # the full maps (~30-40 min on 2 cores,
                                                     # and ~1 h more for TensoRF's)
-    python benchmarks/stability_map.py --quick --maps voxels    # only the voxel map
-    python benchmarks/stability_map.py --maps tensorf           # the full TensoRF map (~1 h)
+    python -m benchmarks.stability_map --quick --maps voxels    # only the voxel map
+    python -m benchmarks.stability_map --maps tensorf           # the full TensoRF map (~1 h)
 
 2D fit: learning rate x L on a fixed 64x64 crop (width 64, 300 steps, batch 4096).
 NeRF: learning rate x density activation x samples per ray on a small scene (lookup.load_scene
@@ -31,10 +31,11 @@ import sys
 
 import matplotlib.pyplot as plt
 import numpy as np
-from stability import (numerics_table, run_2d_cell, run_nerf_cell, run_tensorf_cell,
-                       run_voxel_cell)
 
-from numpynerf.cli import flags as cli
+from benchmarks import sweep
+from benchmarks.stability import (numerics_table, run_2d_cell, run_nerf_cell, run_tensorf_cell,
+                                  run_voxel_cell)
+from numpynerf import errors
 from numpynerf.data import lookup
 from numpynerf.eval import figures, probe
 
@@ -136,23 +137,21 @@ def report(prefix: str, cell: dict) -> None:
 def map_2d(flag, out, quick: bool) -> list:
     """The 2D map's cells (stability.run_2d_cell); draws OUT/map_2d.png."""
     lrs, Ls = (LRS_2D, LS_2D) if not quick else ([1e-3, 1e-2, 1e-1, 1.0], [0, 4, 10])
-    img, cells = crop_image(flag), []
-    for lr in lrs:
-        for L in Ls:
-            cells.append(run_2d_cell(img, lr, L, iters=300 if not quick else 150))
-            report(f"2D lr={lr:<7g} L={L:<3d}", cells[-1])
+    img, iters = crop_image(flag), 300 if not quick else 150
+    cells = sweep.run(sweep.grid(lr=lrs, L=Ls), lambda c: run_2d_cell(img, **c, iters=iters),
+                      done=lambda c, cell: report(f"2D lr={c['lr']:<7g} L={c['L']:<3d}", cell))
     heatmap(out / "map_2d.png", cells, lrs, Ls, "lr", "L", "2D field: final PSNR")
     return cells
 
 
 def map_nerf(scene, out, quick: bool) -> list:
     """The NeRF map's cells (stability.run_nerf_cell); draws OUT/map_nerf.png."""
-    samples, cells = SAMPLES_NERF if not quick else [16], []
-    for lr in LRS_NERF:
-        for act in ("relu", "softplus"):
-            for s in samples:
-                cells.append(run_nerf_cell(scene, lr, act, s, iters=300 if not quick else 120))
-                report(f"NeRF lr={lr:<7g} {act:8s} S={s:<3d}", cells[-1])
+    samples, iters = SAMPLES_NERF if not quick else [16], 300 if not quick else 120
+    cells = sweep.run(
+        sweep.grid(lr=LRS_NERF, density_activation=("relu", "softplus"), samples=samples),
+        lambda c: run_nerf_cell(scene, **c, iters=iters),
+        done=lambda c, cell: report(f"NeRF lr={c['lr']:<7g} {c['density_activation']:8s} "
+                                    f"S={c['samples']:<3d}", cell))
     for c in cells:
         c["act/samples"] = f"{c['density_activation']}/{c['samples']}"
     cols = [f"{a}/{s}" for a in ("relu", "softplus") for s in samples]
@@ -161,35 +160,27 @@ def map_nerf(scene, out, quick: bool) -> list:
     return cells
 
 
-def panel_cells(panels, lrs, inners, run, describe) -> list:
-    """run(panel, lr, inner) for every cell of a panelled map, panel by panel, row by row, each
-    cell reported as it ends (describe(panel, lr, inner) names it)."""
-    cells = []
-    for panel in panels:
-        for lr in lrs:
-            for inner in inners:
-                cells.append(run(panel, lr, inner))
-                report(describe(panel, lr, inner), cells[-1])
-    return cells
-
-
 def map_voxels(scene, out, quick: bool) -> list:
-    """The voxel map's cells (stability.run_voxel_cell); draws OUT/map_voxels.png."""
+    """The voxel map's cells (stability.run_voxel_cell), panel by panel, row by row; draws
+    OUT/map_voxels.png."""
     lrs, tvs, alphas, iters = VOXELS["quick" if quick else "full"]
-    cells = panel_cells(alphas, lrs, tvs,
-                        lambda a, lr, tv: run_voxel_cell(scene, lr, tv, a, iters=iters),
-                        lambda a, lr, tv: f"voxels alpha_init={a:<6g} lr={lr:<5g} tv={tv:<6g}")
+    cells = sweep.run(sweep.grid(alpha_init=alphas, lr=lrs, tv=tvs),
+                      lambda c: run_voxel_cell(scene, **c, iters=iters),
+                      done=lambda c, cell: report(f"voxels alpha_init={c['alpha_init']:<6g} "
+                                                  f"lr={c['lr']:<5g} tv={c['tv']:<6g}", cell))
     panel_heatmap(out / "map_voxels.png", cells, alphas, lrs, tvs, ("alpha_init", "lr", "tv"),
                   "voxel grids", lambda a: f"alpha_init {a:g}")
     return cells
 
 
 def map_tensorf(scene, out, quick: bool) -> list:
-    """The TensoRF map's cells (stability.run_tensorf_cell); draws OUT/map_tensorf.png."""
+    """The TensoRF map's cells (stability.run_tensorf_cell), panel by panel, row by row; draws
+    OUT/map_tensorf.png."""
     ranks, lrs, l1s, iters = TENSORF["quick" if quick else "full"]
-    cells = panel_cells(ranks, lrs, l1s,
-                        lambda r, lr, l1: run_tensorf_cell(scene, lr, l1, r, iters=iters),
-                        lambda r, lr, l1: f"tensorf rank={r:<3d} lr={lr:<5g} l1={l1:<6g}")
+    cells = sweep.run(sweep.grid(density_rank=ranks, lr=lrs, l1=l1s),
+                      lambda c: run_tensorf_cell(scene, **c, iters=iters),
+                      done=lambda c, cell: report(f"tensorf rank={c['density_rank']:<3d} "
+                                                  f"lr={c['lr']:<5g} l1={c['l1']:<6g}", cell))
     panel_heatmap(out / "map_tensorf.png", cells, ranks, lrs, l1s, ("density_rank", "lr", "l1"),
                   "TensoRF", lambda r: f"density rank {r} (appearance {3 * r})")
     return cells
@@ -208,7 +199,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.results:
         probe.at_start()             # the machine's speed as the run starts (result file)
-    out = cli.output_dir(args.out)
+    out = errors.output_dir(args.out)
     maps = {}
     if "2d" in args.maps:
         maps["map_2d"] = map_2d(args.image, out, args.quick)
@@ -222,7 +213,7 @@ def main(argv=None) -> int:
     numerics = numerics_table()
     for row in numerics:
         print("numerics", row)
-    figures.save_json(out / "stability_map.json", {"seed": 0, **maps, "numerics": numerics})
+    sweep.save(out / "stability_map.json", {"seed": 0, **maps, "numerics": numerics})
     if args.results:
         figures.save_result(args.results, {"quick": args.quick, **{
             name: [{k: c[k] for k in KEEP if k in c} for c in cells]
@@ -232,4 +223,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    sys.exit(errors.run(main))

@@ -39,8 +39,7 @@ from contextlib import contextmanager
 from dataclasses import asdict
 from typing import Callable, NamedTuple
 
-import common
-
+from benchmarks import common
 from numpynerf.data import lookup
 from numpynerf.fields import hashgrid, tensorf
 from numpynerf.fields.color_heads import SHHead

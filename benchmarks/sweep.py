@@ -1,19 +1,30 @@
-"""Split a benchmark's list of configurations over processes, and join their reports.
+"""The runner of the sweeps: a list of configurations, each run, and their rows reported; the
+list split over processes (--shard K/N) and the shards' reports joined (--merge).
 
-A long benchmark of independent runs can go as N processes side by side (one core each):
-process K of N (--shard K/N) runs the configurations whose index i in the benchmark's ordered
-list has i mod N = K, so the N shards partition the list, each run in exactly one of them, and
-neighbours in the list (often similar costs) fall into different shards.  Each shard writes
-its own report; --merge reads them back, checks that they measured the same thing (the same
-budgets, no configuration twice), and joins their rows.
+speed_vs_accuracy, stability_map, fit2d_budget and voxel_plateau each hand `run` their
+configurations (plain data: names, settings dicts; `grid` makes the product of a few axes)
+and a function that runs one configuration and returns its report row; `run` calls it for
+each configuration of this shard, one after another in the list's order, and returns the
+rows in that order.  It is the one loop of the sweeps: running configurations side by side
+(an executor) is a change of `run` alone.
+
+Shards.  A long benchmark of independent runs can go as N processes side by side (one core
+each): process K of N (--shard K/N) runs the configurations whose index i in the benchmark's
+ordered list has i mod N = K, so the N shards partition the list, each run in exactly one of
+them, and neighbours in the list (often similar costs) fall into different shards.  Each shard
+writes its own report (`shard_label` says which shard it is); --merge reads them back
+(`merge_reports`), checks that they measured the same thing (the same budgets, no
+configuration twice), and joins their rows in the benchmark's order; `save` writes either.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 
-from numpynerf.cli.flags import UsageError
+from numpynerf.errors import UsageError
+from numpynerf.eval import figures
 
 
 def parse_shard(text: str) -> tuple[int, int]:
@@ -35,6 +46,36 @@ def in_shard(items, shard) -> list:
         return items
     k, n = shard
     return [item for i, item in enumerate(items) if i % n == k]
+
+
+def shard_label(shard) -> str | None:
+    """A report's "shard": 'K/N', or None for the whole list (a run without --shard, a merge)."""
+    return None if shard is None else "/".join(map(str, shard))
+
+
+def grid(**axes) -> list:
+    """Every combination of the axes' values as a dict, the first axis outermost:
+    grid(lr=[1, 2], L=[0, 4]) -> [{lr: 1, L: 0}, {lr: 1, L: 4}, {lr: 2, L: 0}, {lr: 2, L: 4}]."""
+    return [dict(zip(axes, values)) for values in itertools.product(*axes.values())]
+
+
+def run(configs, run_one, shard=None, done=None) -> list:
+    """The rows of this shard's configurations (in_shard; all of them when shard is None):
+    run_one(config) for each, one after another in the list's order, and done(config, row)
+    as each ends (its printed line).  Returns the rows in the list's order."""
+    rows = []
+    for config in in_shard(configs, shard):
+        rows.append(run_one(config))
+        if done is not None:
+            done(config, rows[-1])
+    return rows
+
+
+def save(path, report) -> Path:
+    """Write a report (a run's, a shard's or a merge's) as indented JSON, atomically
+    (figures.save_json); returns its path."""
+    figures.save_json(path, report)
+    return Path(path)
 
 
 def load_reports(paths, flag: str = "--merge", required=()) -> list:

@@ -1,7 +1,7 @@
 """Training seconds a preset needs to reach a validation PSNR (all validation views).
 
-    python benchmarks/time_to_psnr.py --target 22.43             # the default (grid) preset
-    python benchmarks/time_to_psnr.py --reference cpu-dense       # first find the target: what
+    python -m benchmarks.time_to_psnr --target 22.43             # the default (grid) preset
+    python -m benchmarks.time_to_psnr --reference cpu-dense       # first find the target: what
                                                                   # cpu-dense reaches in 10 min
 
 The run trains `--preset` (default cpu) with the lr schedule of a `--minutes` run (default 10,
@@ -17,11 +17,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-import common
-
-from numpynerf.cli import flags as cli
+from benchmarks import common
+from numpynerf import errors
 from numpynerf.data import lookup
 from numpynerf.eval import figures
+from numpynerf.settings import positive_float
 from numpynerf.train.config import PRESETS, NeRFConfig
 from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
@@ -46,28 +46,28 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
-    p.add_argument("--target", type=cli.positive_float, help="validation PSNR to reach (dB)")
+    p.add_argument("--target", type=positive_float, help="validation PSNR to reach (dB)")
     p.add_argument("--reference", choices=sorted(PRESETS),
                    help="train this preset for --minutes first; its final PSNR is the target")
-    p.add_argument("--reference-seconds", type=cli.positive_float,
+    p.add_argument("--reference-seconds", type=positive_float,
                    help="with --target: the reference's seconds, for the speed-up (default "
                         "--minutes * 60)")
-    p.add_argument("--minutes", type=cli.positive_float, default=10.0,
+    p.add_argument("--minutes", type=positive_float, default=10.0,
                    help="the run's lr schedule spans this budget (default 10)")
-    p.add_argument("--budget", type=cli.positive_float, default=600.0, help="give up after (s)")
-    p.add_argument("--every", type=cli.positive_float, default=20.0, help="seconds between scores")
+    p.add_argument("--budget", type=positive_float, default=600.0, help="give up after (s)")
+    p.add_argument("--every", type=positive_float, default=20.0, help="seconds between scores")
     p.add_argument("--data")
     p.add_argument("--scene", choices=["synthetic"])
     p.add_argument("--out", default="outputs/time_to_psnr")
     args = p.parse_args(argv)
     if (args.target is None) == (args.reference is None):
-        raise cli.UsageError("give one of --target DB or --reference PRESET")
+        raise errors.UsageError("give one of --target DB or --reference PRESET")
     return args
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = cli.output_dir(args.out)
+    out = errors.output_dir(args.out)
     note = common.load_note()                       # before the matmul peak raises the load
     scene, origin = lookup.load_scene(args.data, 100, args.scene == "synthetic")
     print(origin)
@@ -94,4 +94,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    sys.exit(errors.run(main))

@@ -1,6 +1,6 @@
 """What moves a voxel grid that has stopped improving: continue one checkpoint under variants.
 
-    python benchmarks/voxel_plateau.py --checkpoint RUN/checkpoint.npz --seconds 120
+    python -m benchmarks.voxel_plateau --checkpoint RUN/checkpoint.npz --seconds 120
 
 A voxel run's validation curve flattens once the grid is at its final resolution.  Whether
 that is the grid's capacity, the optimiser or the regulariser is a question one can answer
@@ -27,10 +27,11 @@ import argparse
 import sys
 import time
 
-from common import cpu_model, load_note, print_table, threads_info, write_json
-
-from numpynerf.cli import flags as cli
+from benchmarks import sweep
+from benchmarks.common import cpu_model, load_note, print_table, threads_info, write_json
+from numpynerf import errors
 from numpynerf.data import lookup
+from numpynerf.eval import figures
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.loop import train
@@ -101,20 +102,19 @@ def main(argv=None) -> int:
         variants = parse_variants(args.variants)
         meta = load_checkpoint(args.checkpoint)["meta"]
     except (ValueError, CheckpointError) as e:
-        raise cli.UsageError(str(e)) from None
+        raise errors.UsageError(str(e)) from None
     if meta["config"].get("field") != "voxels":
-        raise cli.UsageError(f"--checkpoint {args.checkpoint}: not a voxel run "
-                             f"(field {meta['config'].get('field')!r})")
+        raise errors.UsageError(f"--checkpoint {args.checkpoint}: not a voxel run "
+                                f"(field {meta['config'].get('field')!r})")
     saved = NeRFConfig().replace(**meta["config"])
     note = load_note()
     scene, origin = lookup.load_scene(args.data, meta["config"]["resolution"])
     print(origin)
-    rows = []
-    for settings in variants:
-        rows.append(continue_run(args.checkpoint, scene, settings, args.seconds, saved))
-        r = rows[-1]
-        print(f"{settings}: {r['val_psnr']:.2f} dB, SSIM {r['val_ssim']:.4f}, {r['steps']} steps",
-              flush=True)
+    rows = sweep.run(variants, lambda settings: continue_run(args.checkpoint, scene, settings,
+                                                             args.seconds, saved),
+                     done=lambda settings, r: print(
+                         f"{settings}: {r['val_psnr']:.2f} dB, SSIM {r['val_ssim']:.4f}, "
+                         f"{r['steps']} steps", flush=True))
     print_table([[", ".join(f"{k}={v:g}" for k, v in r["settings"].items()),
                   f"{r['val_psnr']:.2f}", f"{r['val_ssim']:.4f}", r["steps"]] for r in rows],
                 ["variant", "val PSNR", "val SSIM", "steps"],
@@ -123,7 +123,7 @@ def main(argv=None) -> int:
     write_json(args.results, {
         "values": {"seconds": args.seconds, "checkpoint_iteration": meta["iteration"],
                    "checkpoint_train_s": round(meta["train_s"], 1), "variants": rows},
-        "command": " ".join(["python"] + sys.argv), "checkpoint": str(args.checkpoint),
+        "command": figures.command_line(sys.argv), "checkpoint": str(args.checkpoint),
         "checkpoint_config": {k: meta["config"][k] for k in
                               ("lr", "lr_final", "schedule", "acc_entropy", "voxel_schedule")},
         "machine": {"cpu": cpu_model(), "threads": threads_info()}, "load_note": note})
@@ -132,4 +132,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    sys.exit(errors.run(main))

@@ -166,7 +166,7 @@ def test_every_write_site_turns_a_full_disk_into_a_disk_fault(tmp_path, monkeypa
 
 
 def test_benchmarks_write_json_is_routed_too(tmp_path, monkeypatch):
-    import common
+    from benchmarks import common
     FullDisk(monkeypatch, budget=10)
     with pytest.raises(DiskFault, match="no space left"):
         common.write_json(tmp_path / "b.json", {"x": list(range(100))})

@@ -156,7 +156,7 @@ def test_budget_benchmark_quick(tmp_path):
     img_path = tmp_path / "img.png"
     iio.imwrite(img_path, (synthetic_image(24, 24) * 255).astype(np.uint8))
     out = tmp_path / "b"
-    r = subprocess.run([sys.executable, ROOT / "benchmarks/fit2d_budget.py", "--quick",
+    r = subprocess.run([sys.executable, "-m", "benchmarks.fit2d_budget", "--quick",
                         "--seconds", "0.2", "--image", img_path, "--out", out, "--results",
                         tmp_path / "r.json"], capture_output=True, text=True, cwd=ROOT,
                        timeout=120)

@@ -4,10 +4,10 @@ import json
 import os
 from pathlib import Path
 
-import bench_render
 import pytest
 
 import numpynerf
+from benchmarks import bench_render
 
 
 def test_this_code_against_itself_as_the_baseline(tmp_path, capsys):

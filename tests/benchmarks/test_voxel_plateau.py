@@ -1,8 +1,8 @@
 """benchmarks/voxel_plateau.py: variants parsed with clear errors; a checkpoint continued."""
 import numpy as np
 import pytest
-import voxel_plateau
 
+from benchmarks import voxel_plateau
 from numpynerf.data.scenes import training_scene
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.trainer import Trainer

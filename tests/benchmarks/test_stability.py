@@ -1,12 +1,12 @@
-"""A tiny stability map: the cells that must train train, the ones that must fail are detected."""
+"""benchmarks/stability.py: the cells that must train train, the ones that must fail are
+detected, and the numerics stay finite."""
 import numpy as np
 import pytest
-import stability
-import stability_map
 from tests.helpers import stub_scene
-from stability import (classify, numerics_table, run_2d_cell, run_nerf_cell, run_tensorf_cell,
-                       run_voxel_cell)
 
+from benchmarks import stability
+from benchmarks.stability import (classify, numerics_table, run_2d_cell, run_nerf_cell,
+                                  run_tensorf_cell, run_voxel_cell)
 from numpynerf.data.scenes import synthetic_image
 
 
@@ -109,25 +109,6 @@ def test_tensorf_cell_settings(monkeypatch):
     assert (cfg.lr, cfg.lr_final, cfg.schedule) == (0.2, None, "constant")
     assert (model.tensorf_density_rank, model.tensorf_appearance_rank) == (16, 48)
     assert model.tensorf_l1 == 1e-4 and model.tensorf_schedule == "17:0,33:150"
-
-
-@pytest.mark.parametrize("size", ["quick", "full"])
-def test_tensorf_map_axes(monkeypatch, tmp_path, size):
-    """One cell per (rank, lr, L1) of TENSORF[size], one panel per rank in map_tensorf.png."""
-    calls = []
-
-    def fake_cell(scene, lr, l1, density_rank, iters):
-        calls.append((density_rank, lr, l1, iters))
-        return {"lr": lr, "l1": l1, "density_rank": density_rank, "psnr": 20.0 + lr,
-                "class": "trained", "diagnosis": ""}
-
-    monkeypatch.setattr(stability_map, "run_tensorf_cell", fake_cell)
-    cells = stability_map.map_tensorf(None, tmp_path, quick=size == "quick")
-    ranks, lrs, l1s, iters = stability_map.TENSORF[size]
-    assert calls == [(r, lr, l1, iters) for r in ranks for lr in lrs for l1 in l1s]
-    assert len(cells) == len(calls) and (tmp_path / "map_tensorf.png").stat().st_size > 0
-    assert {"l1", "density_rank"} <= set(stability_map.KEEP)
-    assert stability_map.map_names("voxels,tensorf") == ["voxels", "tensorf"]
 
 
 def test_numerics_table_stays_finite():

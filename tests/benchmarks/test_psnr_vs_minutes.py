@@ -2,7 +2,8 @@
 import json
 
 import pytest
-import psnr_vs_minutes as pvm
+
+from benchmarks import psnr_vs_minutes as pvm
 
 
 def write_run(folder, field, finals, per_minute):

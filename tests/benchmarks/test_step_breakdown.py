@@ -5,8 +5,8 @@ import types
 
 import numpy as np
 import pytest
-import step_breakdown
 
+from benchmarks import step_breakdown
 from numpynerf.data.scenes import training_scene
 from numpynerf.fields import hashgrid, tensorf
 from numpynerf.render import pipeline, volrend

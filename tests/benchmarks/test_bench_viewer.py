@@ -10,7 +10,7 @@ pytest.importorskip("viser", reason='the viewer extra (viser) is not installed: 
 
 
 def test_training_with_the_viewer_renders_within_its_share():
-    import bench_viewer
+    from benchmarks import bench_viewer
     cfg = NeRFConfig.preset("voxels", resolution=16, samples=16, rays=256)
     scene = scenes.training_scene(n_train=4, n_val=1, n_test=0, H=16, W=16, n_samples=16)
     plain = bench_viewer.timed_run(cfg, scene, 8)

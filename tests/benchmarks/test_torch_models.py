@@ -5,9 +5,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-import torch_models as tm  # noqa: E402
 from tests.helpers import plain_config  # noqa: E402
 
+from benchmarks import torch_models as tm  # noqa: E402
 from numpynerf.data.scenes import training_scene  # noqa: E402
 from numpynerf.train.loop import train  # noqa: E402
 from numpynerf.train.trainer import Trainer  # noqa: E402

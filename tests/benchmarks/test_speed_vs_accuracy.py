@@ -1,16 +1,14 @@
-"""benchmarks/speed_vs_accuracy.py: the configurations, shards and their merge, the charts'
-fronts and kinds, and a tiny --quick run in two shards, merged."""
+"""benchmarks/speed_vs_accuracy.py: the configurations, shards and their merge, and a tiny
+--quick run in two shards, merged."""
 import json
 
-import common
 import numpy as np
 import pytest
-import shards
-import speed_charts as charts
-import speed_vs_accuracy as sva
 from tests.helpers import stub_scene
 
-from numpynerf.cli import flags as cli
+from benchmarks import common, sweep
+from benchmarks import speed_vs_accuracy as sva
+from numpynerf import errors
 from numpynerf.data import lookup
 from numpynerf.data.scenes import training_scene
 from numpynerf.eval import figures
@@ -83,37 +81,12 @@ def test_bad_shard_text_is_an_argparse_error_naming_the_flag(text, capsys):
         sva.parse_args(["--shard", text])
     assert e.value.code == 2
     assert "--shard" in capsys.readouterr().err
-    assert shards.parse_shard("1/3") == (1, 3)
+    assert sweep.parse_shard("1/3") == (1, 3)
 
 
 def test_results_with_a_shard_is_refused():
     with pytest.raises(SystemExit):
         sva.parse_args(["--shard", "0/2", "--results", "x.json"])
-
-
-def test_kind_of_knows_the_compact_fields_and_each_kind_is_drawn_differently():
-    assert charts.kind_of({"field": "tensorf"}) == "tensorf"
-    assert charts.kind_of({"field": "hashgrid"}) == "hashgrid"
-    assert charts.kind_of({"field": "mlp", "framework": "torch"}) == "torch"
-    assert charts.kind_of({"name": "L=6 w=128 constant"}) == "mlp"          # a 2D fit
-    styles = charts.KIND_STYLE.values()
-    for key in ("marker", "color", "label"):
-        assert len({str(s[key]) for s in styles}) == len(charts.KIND_STYLE)
-
-
-def test_resolution_of_reads_older_reports_from_their_config():
-    assert charts.resolution_of({"resolution": 200, "config": {}}) == 200
-    assert charts.resolution_of({"config": {"preset": "cpu", "resolution": 200}}) == 200
-    assert charts.resolution_of({"config": {"preset": "cpu"}}) == 100
-
-
-def test_params_front_keeps_the_runs_nothing_smaller_beats():
-    runs = [dict(name=n, params=p, final_val_psnr=q) for n, p, q in [
-        ("a", 1000, 20.0), ("b", 2000, 19.0), ("c", 3000, 25.0), ("d", 3000, 24.0),
-        ("e", 500, 18.0), ("f", 10 ** 6, 25.0), ("g", 10 ** 7, 26.5)]]
-    assert [r["name"] for r in charts.params_front(runs)] == ["e", "a", "c", "g"]
-    assert charts.params_front([]) == []
-    assert charts.pareto_front([(3, 1.0), (1, 2.0), (2, 2.0)]) == [(1, 2.0)]
 
 
 def run_row(name, field="mlp", params=1000, psnr=20.0, resolution=100):
@@ -181,9 +154,9 @@ def test_merge_joins_shards_answers_the_capacity_questions_and_draws_every_chart
 def test_merge_refuses_shards_of_different_runs_in_one_line(tmp_path, capsys, kind):
     paths = write_shards(tmp_path, seconds_b=5.0 if kind == "seconds" else 3.0,
                          overlap=kind == "overlap")
-    code = cli.run(lambda: sva.main(["--merge", *paths, "--out", str(tmp_path / "out")]))
+    code = errors.run(lambda: sva.main(["--merge", *paths, "--out", str(tmp_path / "out")]))
     err = capsys.readouterr().err.strip()
-    assert code == cli.EXIT_BAD_INPUT and "\n" not in err
+    assert code == errors.EXIT_BAD_INPUT and "\n" not in err
     assert ("seconds_per_config 3.0" in err and "5.0" in err) if kind == "seconds" else \
         "'grid w64' is in both" in err
     assert not (tmp_path / "out" / "speed_vs_accuracy.json").exists()

@@ -1,6 +1,7 @@
 """The benchmarks' scored runs: numpynerf.train.loop.train with a score every K seconds and at the end."""
 import numpy as np
-from common import curve_point, train_scored
+
+from benchmarks.common import curve_point, train_scored
 
 
 class ClockRun:

@@ -1,0 +1,1 @@
+"""Tests of the benchmarks package: one module per benchmark module, named after it."""
