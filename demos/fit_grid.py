@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from numpynerf.cli import flags as cli
+from numpynerf import errors, settings
 from numpynerf.data import lookup
 from numpynerf.eval import figures
 from numpynerf.train.fit2d import FitConfig, fit_image, render_field
@@ -22,11 +22,11 @@ from numpynerf.train.progress import Progress
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--image")
-    p.add_argument("--L", type=cli.nonnegative_int, nargs=2, default=[2, 10])
-    p.add_argument("--width", type=cli.positive_int, nargs=2, default=[32, 256])
-    p.add_argument("--iters", type=cli.positive_int, default=1000)
-    p.add_argument("--batch", type=cli.positive_int, default=10000)
-    p.add_argument("--lr", type=cli.positive_float, default=1e-2)
+    p.add_argument("--L", type=settings.nonnegative_int, nargs=2, default=[2, 10])
+    p.add_argument("--width", type=settings.positive_int, nargs=2, default=[32, 256])
+    p.add_argument("--iters", type=settings.positive_int, default=1000)
+    p.add_argument("--batch", type=settings.positive_int, default=10000)
+    p.add_argument("--lr", type=settings.positive_float, default=1e-2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="outputs/fit_grid")
     return p.parse_args(argv)
@@ -34,7 +34,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = cli.output_dir(args.out, "--out")
+    out = errors.output_dir(args.out, "--out")
     image, origin = lookup.load_fox(args.image)
     print(origin)
     H, W = image.shape[:2]
@@ -61,4 +61,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    sys.exit(errors.run(main))

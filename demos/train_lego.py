@@ -1,45 +1,102 @@
-"""Train a NeRF of the lego scene on a CPU (the NeRF assignment's Part 2), step by step.
+"""Train a NeRF of the lego scene on a CPU (the assignment's Part 2): the training loop itself.
 
-    python demos/train_lego.py                     # TensoRF (the default preset), 100 px
-    python demos/train_lego.py --minutes 10        # a wall-clock budget for training
-    python demos/train_lego.py --preset cpu        # the PE MLP, sized for a CPU (the lesson)
-    python demos/train_lego.py --resume            # continue OUT/checkpoint.npz exactly
+    python demos/train_lego.py                    # TensoRF (the default preset), 100 px
+    python demos/train_lego.py --preset cpu       # the PE MLP of the lesson
+    python demos/train_lego.py --minutes 10       # a budget of training time
 
-The same as `python -m numpynerf train` (every flag is the same; --help lists them), written
-out as the steps a reader can follow.  Writes OUT/checkpoint.npz, metrics.json, val_psnr.png,
-progress.png, rays.png and novel_views.gif (default OUT = outputs/train_lego).
+A step: random rays of the training photos -> samples along each ray -> the field (density,
+colour) -> volume rendering -> the MSE against the true pixels -> its backward -> Adam.  It is
+the step of `python -m numpynerf train` (Trainer.step), written out: the same preset and steps
+give the same numbers.  The command adds what long runs need: checkpoints and --resume,
+warnings, Ctrl-C, every setting as a flag.  Writes OUT/metrics.json (final_val_psnr),
+val_psnr.png, progress.png, rays.png and novel_views.gif.
 """
-from __future__ import annotations
-
+import argparse
 import sys
+import time
 
-from numpynerf.cli import flags
-from numpynerf.cli import train as train_cli
-from numpynerf.train.checkpoint import CheckpointError
+from numpynerf import errors, settings
+from numpynerf.eval import figures
+from numpynerf.nn.losses import mse_backward, mse_forward
+from numpynerf.render.pipeline import render_batch, render_batch_backward
+from numpynerf.train import api, report
+from numpynerf.train.config import PRESETS
+from numpynerf.train.progress import Progress
+from numpynerf.train.trainer import Trainer
+
+GIVEN = ("resolution", "iters", "minutes", "seed")        # flags with train's meanings
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python demos/train_lego.py", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", help="lego npz or scene folder (default: $NUMPYNERF_DATA, ./data, "
+                   "else the built-in synthetic scene)")
+    p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
+    p.add_argument("--preset", choices=sorted(PRESETS), help="default tensorf; cpu: the PE MLP")
+    p.add_argument("--resolution", type=settings.positive_int, help="image size in px")
+    p.add_argument("--iters", type=settings.positive_int, help="training steps")
+    p.add_argument("--minutes", type=settings.positive_float, help="training time budget")
+    p.add_argument("--seed", type=int, help="random seed (rays, jitter, initial field)")
+    p.add_argument("--out", default="outputs/train_lego")
+    p.add_argument("--no-video", action="store_true", help="skip the novel-view GIF")
+    return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
-    # 1. The flags: data, preset (TensoRF by default), every setting of the run.
-    args = train_cli.parse_args(argv, prog="python demos/train_lego.py", out="outputs/train_lego")
-    out = flags.output_dir(args.out, "--out")
-    # 2. The run: the scene (its own scene box), the field its preset names, the optimiser,
-    #    the occupancy grid -- or, with --resume, all of them as the checkpoint left them.
+    args = parse_args(argv)
+    out = errors.output_dir(args.out, "--out")
+    given = {k: getattr(args, k) for k in GIVEN if getattr(args, k) is not None}
+    # The scene, and the preset's configuration fitted to it (its box, its ray bounds).
     try:
-        trainer = train_cli.build_trainer(args, out)
-    except (CheckpointError, ValueError) as e:
-        raise flags.UsageError(str(e)) from None
-    print(train_cli.banner(trainer))
-    # 3. Training: numpynerf.train.loop.train, with a progress bar, warnings, a checkpoint
-    #    every --checkpoint-every steps, and Ctrl-C saving the run.
-    snapshots = []                                   # (iteration, first validation view)
-    code = train_cli.run_training(trainer, args, out, snapshots)
-    if code:
-        return code
-    # 4. The report: every validation view scored (PSNR and SSIM, as the papers do), the
-    #    checkpoint, metrics.json, the figures and the novel-view GIFs.
-    train_cli.finish(trainer, args, out, snapshots)
+        setup = api.load(args.data, args.preset, given, args.scene == "synthetic")
+    except ValueError as e:
+        raise errors.UsageError(str(e)) from None
+    print("\n".join(setup.lines))
+    # The field, Adam, the occupancy grid, the training rays and the RNG, as the preset says.
+    run = Trainer(setup.cfg, setup.scene)
+    cfg, every = run.cfg, run.cfg.run.eval_every
+    print(api.describe(run))
+    seconds = 60 * cfg.run.minutes if cfg.run.minutes else None
+    iters = None if seconds and args.iters is None else cfg.run.iters   # a budget: the clock
+    bar = Progress(iters or int(seconds), "train" if iters else "train (s)", units={"val": "dB"})
+    snapshots, val = [], None                     # (iteration, first validation view)
+    while not ((iters and run.iteration >= iters) or (seconds and run.train_s >= seconds)):
+        t0 = time.perf_counter()
+        # 1. A batch of random rays and the colours of their pixels.
+        rays_o, rays_d, target = run.rays.sample_rays(run.rays_now(), run.rng)
+        N, sq_sum, points = len(target), 0.0, 0
+        run.zero_grad()
+        for i, j in run.micro_batches(N):         # a few thousand field points at a time
+            # 2. Samples along each ray -> the field -> volume rendering: colours (n, 3).
+            rgb, cache = render_batch(run.field, rays_o[i:j], rays_d[i:j],
+                                      **run.render_settings())
+            # 3. The loss, mean over the whole batch: L = mean (C - C*)^2.
+            loss, loss_cache = mse_forward(rgb, target[i:j])
+            sq_sum, points = sq_sum + loss * 3 * (j - i), points + cache["points"]
+            # 4. Its backward: dL/dC -> volume rendering -> the field's gradients.
+            render_batch_backward(mse_backward((j - i) / N, loss_cache), cache,
+                                  run.prior_gradient(cache, N))
+        # 5. Adam (a step with NaN/inf is skipped), then the grid's coarse-to-fine stages and
+        #    the occupancy grid's refresh on their schedules.
+        loss = run.end_step(sq_sum / (3 * N), points, N, t0)
+        # 6. Every eval_every steps: the PSNR of a few whole validation views.
+        if run.iteration % every == 0:
+            val, view = run.evaluate(cfg.run.val_views)
+            run.record(val, loss)
+            snapshots.append((run.iteration, view))
+        bar.update(run.iteration if iters else int(run.train_s), it=run.iteration, loss=loss,
+                   val=val)
+    bar.close()
+    # 7. Every validation view scored (PSNR, SSIM), metrics.json, the figures, the GIF.
+    val = report.final_score(run, snapshots)
+    metrics = report.run_metrics(run, setup.preset)
+    figures.save_json(out / "metrics.json", metrics)
+    report.write_figures(run, out, snapshots, video=not args.no_video)
+    print(f"final validation PSNR {val:.2f} dB (mean of {run.last_metrics['n_views']} views) "
+          f"after {run.iteration} iterations ({run.train_s:.0f} s training) -> {out}/")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(flags.run(main))
+    sys.exit(errors.run(main))

@@ -28,7 +28,7 @@ from numpynerf.data.scene import Scene
 from numpynerf.eval import figures, probe
 from numpynerf.train import kinds
 from numpynerf.files import DiskFault, check_space
-from numpynerf.train import report, resources
+from numpynerf.train import api, report, resources
 from numpynerf.train.checkpoint import CheckpointError, peek_meta, prev_path
 from numpynerf.train.config import (CAPTURE_PRESETS, DEFAULT_PRESET, PRESETS, NeRFConfig,
                                     RunControl, Shared)
@@ -36,7 +36,7 @@ from numpynerf.train.guards import DeferredInterrupt, RunWarnings
 from numpynerf.train.loop import train
 from numpynerf.train.nan_guard import TrainingDiverged
 from numpynerf.train.progress import Progress
-from numpynerf.train.runs import fit_to_scene, resume_config
+from numpynerf.train.runs import resume_config
 from numpynerf.train.trainer import Trainer
 
 EXIT_CODES = """exit codes:
@@ -90,37 +90,24 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
 
 
 def default_preset(args, scene: Scene, cfg: NeRFConfig) -> NeRFConfig:
-    """With no --preset: sets args.preset to DEFAULT_PRESET, or on a capture (scene.layout
-    "llff" or "transforms.json") to its layout's CAPTURE_PRESETS entry unless a flag given
-    belongs to another field kind (the user chose the field); returns cfg in that preset."""
+    """With no --preset: sets args.preset to the scene's (api.scene_preset: a capture's own
+    unless a flag given belongs to another field kind), says why, returns cfg in it."""
     if args.preset is not None:
         return cfg
-    args.preset = DEFAULT_PRESET
-    layout = scene.layout
-    if layout not in CAPTURE_PRESETS:
-        return cfg
-    try:
-        capture = NeRFConfig.preset(CAPTURE_PRESETS[layout], **args.settings)
-    except ValueError:                     # e.g. a --tensorf-... flag on LLFF: keep the default
-        return cfg
-    args.preset = CAPTURE_PRESETS[layout]
-    what = "an LLFF" if layout == "llff" else "a transforms.json"
-    print(f"preset: {args.preset}, the default on {what} capture (docs/captures.md; "
-          "--preset names another)")
-    return capture
+    args.preset, why = api.scene_preset(scene, None, args.settings)
+    if why:
+        print(why)
+    return NeRFConfig.preset(args.preset, **args.settings) if why else cfg
 
 
-def load_scene(args, cfg: NeRFConfig):
-    """The scene at cfg.resolution; cfg with the data's scene box unless --box was given, in
-    the default preset for the scene when no --preset was given (default_preset)."""
-    scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic",
-                                      cfg.background, **flags.capture_options(args))
-    print(origin)
-    cfg = default_preset(args, scene, cfg)
-    cfg, said = fit_to_scene(cfg, scene, args.settings)
-    if said:
-        print(said)
-    return scene, cfg
+def load_setup(args) -> api.Setup:
+    """The scene and its configuration (api.load: the preset given, else the scene's; the
+    scene's box, bounds and space unless a flag gave them); prints what the user should know."""
+    setup = api.load(args.data, args.preset, args.settings, args.scene == "synthetic",
+                     **flags.capture_options(args))
+    print("\n".join(setup.lines))
+    args.preset = setup.preset
+    return setup
 
 
 def build_trainer(args, out: Path) -> Trainer:
@@ -131,9 +118,9 @@ def build_trainer(args, out: Path) -> Trainer:
     unusable, and restore() refuses it showing both fingerprints.
     """
     if not args.resume:
-        scene, cfg = load_scene(args, NeRFConfig.preset(args.preset, **args.settings))
-        check_training_memory(cfg, scene)
-        return Trainer(cfg, scene)
+        setup = load_setup(args)
+        check_training_memory(setup.cfg, setup.scene)
+        return Trainer(setup.cfg, setup.scene)
     ckpt = out / "checkpoint.npz"
     if not ckpt.exists() and not prev_path(ckpt).exists():   # load falls back to .prev
         raise flags.UsageError(f"--resume: no checkpoint at {ckpt}")
@@ -164,14 +151,8 @@ def check_training_memory(cfg: NeRFConfig, scene: Scene, resume_bytes: int = 0) 
 
 
 def banner(trainer: Trainer) -> str:
-    """The run's first line: the field (its kind's banner), its size, the batch, the budget."""
-    cfg, run = trainer.cfg, trainer.cfg.run
-    size = f"{trainer.W} x {trainer.H}" if (trainer.H, trainer.W) != (cfg.resolution,) * 2 \
-        else f"{cfg.resolution}"
-    return (f"field: {cfg.kind.banner(cfg.model)}, {trainer.field.n_params} params; "
-            f"{cfg.rays} rays x {cfg.samples} samples at {size} px; lr {cfg.lr} "
-            f"({cfg.schedule}); " + (f"{run.minutes} min budget" if run.minutes
-                                     else f"{run.iters} iterations"))
+    """The run's first line (api.describe)."""
+    return api.describe(trainer)
 
 
 def resume_command(args, out: Path) -> str:

@@ -57,7 +57,7 @@ def render_field(model: Field2D, H: int, W: int, chunk: int = 65536) -> np.ndarr
 @dataclass(frozen=True)
 class FitConfig:
     """The settings of a 2D fit; the defaults are the `cs180` preset (FIT_PRESETS).  The flags
-    of demos/fit_fox.py are made from these fields (numpynerf.cli.flags.add_config_flags)."""
+    of demos/fit_fox.py are made from these fields (numpynerf.settings.add_config_flags)."""
     iters: int = setting(2000, "training iterations (an upper bound with --seconds)",
                          "positive_int")
     batch: int = setting(10000, "pixels per iteration", "positive_int")
@@ -146,7 +146,7 @@ def batch_gradient(model: Field2D, coords, colors, micro_batch: int) -> float:
 
 
 def make_field(cfg: FitConfig):
-    """The 2D field cfg.field names: "mlp", models.Field2D(L, width, layers), or "grid",
+    """The 2D field cfg.field names: "mlp", field2d.Field2D(L, width, layers), or "grid",
     grid2d.GridField2D over level_resolutions(grid_levels, grid_min, grid_max)."""
     if cfg.field == "mlp":
         return Field2D(cfg.L, cfg.width, cfg.layers, seed=cfg.seed)
@@ -182,17 +182,35 @@ class ImageFit:
 
     def step(self) -> float:
         """One Adam step on cfg.batch random pixels (skipped and undone when the loss or a
-        gradient is not finite: NonFiniteGuard).  Returns the batch loss L."""
+        gradient is not finite: NonFiniteGuard).  Returns the batch loss L.  demos/fit_fox.py
+        writes the same step out: sample, zero_grad, batch_gradient's loop, end_step."""
         t0 = time.perf_counter()
         coords, colors = self.sampler.sample(self.cfg.batch, self.rng)
         self.opt.zero_grad()
         loss = batch_gradient(self.model, coords, colors, self.cfg.micro_batch)
+        return self.end_step(loss, t0)
+
+    def end_step(self, loss: float, t0: float) -> float:
+        """Adam on the gradients in model.grads, unless the loss or a gradient is not finite
+        (the step is skipped and undone; three in a row raise TrainingDiverged); the step
+        counts from perf_counter() t0 into train_s.  Returns the loss."""
         if self.guard.check(loss, self.iteration + 1):
             self.opt.step()
             self.guard.accept(self.iteration + 1)
         self.iteration += 1
         self.train_s += time.perf_counter() - t0
         return loss
+
+    def describe(self) -> str:
+        """One line: the field's shape (grid resolutions and head, or L, width and layers)."""
+        cfg = self.cfg
+        if cfg.field == "grid":
+            levels = level_resolutions(cfg.grid_levels, cfg.grid_min, cfg.grid_max)
+            head = (f"MLP head {cfg.head_layers} x {cfg.head_width}" if cfg.head_width
+                    else "no network")
+            return (f"grid levels {levels} x {cfg.grid_channels} channels, {head}, "
+                    f"{self.model.n_params} parameters")
+        return f"L={cfg.L} width={cfg.width} layers={cfg.layers}"
 
     def render(self) -> np.ndarray:
         """The field at every pixel of the image: (H, W, 3)."""

@@ -129,35 +129,60 @@ class Trainer:
     def step(self) -> float:
         """One optimisation step on rays_now() rays (N); returns the batch MSE.
 
-        A step whose loss or gradients are not finite is skipped (see numpynerf.train.guards); it
+        demos/train_lego.py writes out the same step from the same pieces: sample the rays,
+        zero_grad, then per micro-batch render_batch -> mse -> render_batch_backward, then
+        end_step.  A step whose loss or gradients are not finite is skipped (nan_guard); it
         still counts as an iteration, but not as an Adam step.
         """
         t0 = time.perf_counter()
-        cfg = self.cfg
         rays_o, rays_d, target = self.rays.sample_rays(self.rays_now(), self.rng)
         N = len(target)
-        chunk = cfg.micro_batch or max(8, int(FIELD_POINTS / max(self.spr, 1e-3)))
+        self.zero_grad()
+        sq_sum, points = 0.0, 0
+        for i, j in self.micro_batches(N):
+            rgb, cache = render_batch(self.field, rays_o[i:j], rays_d[i:j],
+                                      **self.render_settings())
+            loss, loss_cache = mse_forward(rgb, target[i:j])
+            sq_sum += loss * 3 * (j - i)
+            render_batch_backward(mse_backward((j - i) / N, loss_cache), cache,
+                                  self.prior_gradient(cache, N))
+            points += cache["points"]
+        return self.end_step(sq_sum / (3 * N), points, N, t0)
+
+    def zero_grad(self):
+        """Clear the gradients of the field (and of its environment map, a separate field)."""
         self.opt.zero_grad()
         if getattr(self.field, "environment", None) is not None:
             self.field.environment.zero_grad()     # a grid field clears only its own rows
-        sq_sum, points = 0.0, 0
-        for i in range(0, N, chunk):
-            j = min(i + chunk, N)
-            rgb, cache = render_batch(self.field, rays_o[i:j], rays_d[i:j], cfg.near, cfg.far,
-                                      self.samples_now(), self.occupancy, self.box,
-                                      self.background, perturb=True, rng=self.rng,
-                                      importance=cfg.importance,
-                                      weight_threshold=0.0 if self.warming_up
-                                      else cfg.weight_threshold,
-                                      contract=cfg.space == "contract")
-            loss, loss_cache = mse_forward(rgb, target[i:j])
-            sq_sum += loss * 3 * (j - i)
-            dacc = None
-            if cfg.acc_entropy:              # the opacity prior (train/priors.py), mean over N rays
-                dacc = acc_entropy(cache["acc"], cfg.acc_entropy, N)[1]
-            render_batch_backward(mse_backward((j - i) / N, loss_cache), cache, dacc)
-            points += cache["points"]
-        loss = sq_sum / (3 * N)
+
+    def micro_batches(self, N: int):
+        """(i, j) slices of N rays, about FIELD_POINTS field points each (cfg.micro_batch rays,
+        when set): with dL/dC scaled by (j - i) / N each, their gradients add up to exactly the
+        full batch's."""
+        chunk = self.cfg.micro_batch or max(8, int(FIELD_POINTS / max(self.spr, 1e-3)))
+        return [(i, min(i + chunk, N)) for i in range(0, N, chunk)]
+
+    def render_settings(self) -> dict:
+        """Keyword arguments of pipeline.render_batch for this step's training rays: bounds,
+        samples, occupancy grid, box, background, jitter from the run's RNG."""
+        cfg = self.cfg
+        return dict(near=cfg.near, far=cfg.far, n_samples=self.samples_now(),
+                    occupancy=self.occupancy, box=self.box, background=self.background,
+                    perturb=True, rng=self.rng, importance=cfg.importance,
+                    weight_threshold=0.0 if self.warming_up else cfg.weight_threshold,
+                    contract=cfg.space == "contract")
+
+    def prior_gradient(self, cache: dict, N: int):
+        """dL/dacc of the opacity prior (train/priors.py, mean over the step's N rays) for the
+        rays of one micro-batch that hit the box, or None without the prior."""
+        if not self.cfg.acc_entropy:
+            return None
+        return acc_entropy(cache["acc"], self.cfg.acc_entropy, N)[1]
+
+    def end_step(self, loss: float, points: int, N: int, t0: float) -> float:
+        """After the backward of a step's N rays (`points` field samples, started at
+        perf_counter() t0): the field's own regulariser, the NaN guard, Adam, then coarse to
+        fine and the occupancy grid on their schedules.  Returns the loss."""
         self.field.regularize()
         self.points_seen, self.rays_seen = self.points_seen + points, self.rays_seen + N
         self.last_spr = points / N

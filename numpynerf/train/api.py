@@ -1,0 +1,112 @@
+"""Train this configuration on this scene: the library's front door.
+
+    setup = api.load(data, preset="tensorf", settings={"iters": 300})   # scene + its config
+    trainer, snapshots = api.fit(setup)                                 # train and score it
+    trainer.last_metrics["mean_psnr"]                                   # every val view
+
+`python -m numpynerf train`, demos/train_lego.py and the benchmarks build their runs here, so a
+preset means the same run everywhere: the same default preset for a capture, the same scene
+rules (the data's box, bounds and space replace the preset's unless a setting was given,
+runs.fit_to_scene), the same first line.  Checkpoints, warnings, the progress bar and Ctrl-C
+are the command's (numpynerf.cli.train); nothing here prints.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from numpynerf.data import lookup
+from numpynerf.data.scene import Scene
+from numpynerf.train import report
+from numpynerf.train.config import CAPTURE_PRESETS, DEFAULT_PRESET, NeRFConfig
+from numpynerf.train.loop import train
+from numpynerf.train.runs import fit_to_scene
+from numpynerf.train.trainer import Trainer
+
+
+@dataclass
+class Setup:
+    """A run before its first step: the configuration fitted to the scene.
+
+    cfg: the NeRFConfig to train.   scene: the Scene it trains on.
+    preset: the preset's name (DEFAULT_PRESET, a capture's own, or the one asked for).
+    lines: what the user should be told, in order (where the data came from, the preset chosen
+        for a capture, what the scene changed in the configuration).
+    """
+    cfg: NeRFConfig
+    scene: Scene
+    preset: str
+    lines: list = field(default_factory=list)
+
+
+def scene_preset(scene: Scene, preset: str | None = None, settings: dict | None = None):
+    """The preset to run on `scene`: `preset` when given; else a capture's own
+    (CAPTURE_PRESETS: LLFF, transforms.json) unless a setting given belongs to another field
+    kind (the user chose the field); else DEFAULT_PRESET.  Returns (name, a line saying why,
+    or None)."""
+    if preset is not None:
+        return preset, None
+    own = CAPTURE_PRESETS.get(scene.layout)
+    if own is None:
+        return DEFAULT_PRESET, None
+    try:
+        NeRFConfig.preset(own, **(settings or {}))
+    except ValueError:                     # e.g. a --tensorf-... flag on LLFF: keep the default
+        return DEFAULT_PRESET, None
+    what = "an LLFF" if scene.layout == "llff" else "a transforms.json"
+    return own, (f"preset: {own}, the default on {what} capture (docs/captures.md; "
+                 "--preset names another)")
+
+
+def configure(scene: Scene, preset: str | None = None, settings: dict | None = None,
+              lines=()) -> Setup:
+    """The configuration of `preset` (scene_preset when None) with `settings` (flat, as the
+    command line gives them; an unknown or foreign one raises ValueError), fitted to the
+    scene (runs.fit_to_scene: a setting given is never replaced)."""
+    settings = settings or {}
+    name, why = scene_preset(scene, preset, settings)
+    cfg, said = fit_to_scene(NeRFConfig.preset(name, **settings), scene, settings)
+    return Setup(cfg, scene, name, [*lines, *(line for line in (why, said) if line)])
+
+
+def load(data=None, preset: str | None = None, settings: dict | None = None,
+         synthetic: bool = False, **capture) -> Setup:
+    """The scene (data.lookup.load_scene: `data`, else $NUMPYNERF_DATA, ./data, else the
+    built-in synthetic scene) at the configuration's resolution and background, then
+    configure().  capture: downscale, skip_missing, holdout (a capture folder)."""
+    cfg = NeRFConfig.preset(preset or DEFAULT_PRESET, **(settings or {}))
+    scene, origin = lookup.load_scene(data, cfg.resolution, synthetic, cfg.background,
+                                      **capture)
+    return configure(scene, preset, settings, lines=[origin])
+
+
+def describe(trainer: Trainer) -> str:
+    """The run's first line: the field (its kind's banner), its size, the batch, the budget."""
+    cfg, run = trainer.cfg, trainer.cfg.run
+    size = f"{trainer.W} x {trainer.H}" if (trainer.H, trainer.W) != (cfg.resolution,) * 2 \
+        else f"{cfg.resolution}"
+    return (f"field: {cfg.kind.banner(cfg.model)}, {trainer.field.n_params} params; "
+            f"{cfg.rays} rays x {cfg.samples} samples at {size} px; lr {cfg.lr} "
+            f"({cfg.schedule}); " + (f"{run.minutes} min budget" if run.minutes
+                                     else f"{run.iters} iterations"))
+
+
+def fit(setup: Setup, on_eval=None, on_step=None) -> tuple:
+    """Train setup.cfg on setup.scene for cfg.run.iters steps, or for cfg.run.minutes of
+    training when it has a budget (the clock alone), scoring cfg.run.val_views validation
+    views every cfg.run.eval_every steps, then every view.
+
+    on_eval(trainer, (psnr, first view), loss) and on_step(trainer, loss) as loop.train's (True
+    stops).  Returns (the Trainer, scored by report.final_score: its curve in trainer.curve,
+    the full final scores in trainer.last_metrics; the snapshots [(iteration, first validation
+    view (H, W, 3)), ...] that report.write_figures and write_result take)."""
+    trainer, run, snapshots = Trainer(setup.cfg, setup.scene), setup.cfg.run, []
+
+    def scored(tr, result, loss):
+        tr.record(result[0], loss)
+        snapshots.append((tr.iteration, result[1]))
+        return on_eval(tr, result, loss) if on_eval else None
+    train(trainer, iters=None if run.minutes else run.iters,
+          seconds=run.minutes * 60 if run.minutes else None,
+          eval_every=run.eval_every, on_eval=scored, on_step=on_step)
+    report.final_score(trainer, snapshots)
+    return trainer, snapshots

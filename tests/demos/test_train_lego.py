@@ -1,0 +1,87 @@
+"""Tests for demos/train_lego.py: the outputs at a toy size, the data's scene box, and the loop
+reaching what `python -m numpynerf train` reaches with the same preset and steps."""
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from numpynerf.cli import train as train_cli
+from numpynerf.data.scenes import make_scene, save_scene
+from numpynerf.train.config import PRESETS
+from tests.demos import ROOT, demo, progress_lines, run
+
+LEGO = Path(os.environ.get("NUMPYNERF_DATA", "data")) / "lego_200x200.npz"
+
+
+def test_train_lego_synthetic_writes_everything(tmp_path):
+    out = tmp_path / "lego"
+    r = run(ROOT / "demos/train_lego.py", "--scene", "synthetic", "--resolution", 16,
+            "--iters", 6, "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert "synthetic" in r.stdout and "field: tensorf vm" in r.stdout
+    bar = progress_lines(r.stderr)                        # no score before the 100th step
+    assert len(bar) == 6 and all("  val -  " in line for line in bar), bar
+    for name in ("metrics.json", "val_psnr.png", "progress.png", "rays.png",
+                 "novel_views.gif", "novel_depth.gif"):
+        assert (out / name).exists(), name
+    assert not (out / "checkpoint.npz").exists()          # checkpoints are the command's
+    m = json.loads((out / "metrics.json").read_text())
+    assert {"config", "params", "curve", "final_val_psnr", "sec_per_iter"} <= set(m)
+    assert m["preset"] == "tensorf" and m["iterations"] == 6
+    assert [c["iter"] for c in m["curve"]] == [6]         # the final score of every view
+    assert re.search(r"final validation PSNR \d+\.\d\d dB \(mean of 10 views\)", r.stdout)
+
+
+def test_train_lego_takes_the_scene_box_from_the_data(tmp_path):
+    dataset = make_scene(n_train=3, n_val=1, n_test=1, H=16, W=16, n_samples=16)
+    dataset["scene_box"] = np.float64(1.25)
+    save_scene(tmp_path / "lego.npz", dataset)
+    r = run(ROOT / "demos/train_lego.py", "--data", tmp_path / "lego.npz", "--resolution", 16,
+            "--iters", 2, "--no-video", "--out", tmp_path / "run")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "run/metrics.json").read_text())["config"]["box"] == 1.25
+    assert "the data's scene_box" in r.stdout and not (tmp_path / "run/novel_views.gif").exists()
+
+
+def test_a_bad_flag_is_one_line(tmp_path):
+    r = run(ROOT / "demos/train_lego.py", "--scene", "synthetic", "--resolution", "0",
+            "--out", tmp_path)
+    assert r.returncode == 2 and "--resolution" in r.stderr and "Traceback" not in r.stderr
+
+
+def demo_and_command(tmp_path, argv):
+    """final_val_psnr and the curve's validation PSNRs of the demo and of `train`."""
+    scores = []
+    for name, main in (("demo", demo("train_lego").main), ("train", train_cli.main)):
+        out = tmp_path / name
+        assert main([*argv, "--no-video", "--out", str(out)]) == 0
+        m = json.loads((out / "metrics.json").read_text())
+        scores.append((m["final_val_psnr"], [c["val_psnr"] for c in m["curve"]]))
+    return scores
+
+
+# The lesson's PE MLP (the cpu preset: occupancy grid, a dynamic batch), small enough for a test.
+TINY_MLP = dict(PRESETS["cpu"], rays=256, points_per_step=2048, samples=16, width=32,
+                trunk_layers=2, skip=0, color_width=16, eval_every=10)
+
+
+@pytest.mark.parametrize("preset, iters", [("tensorf", 30), ("tiny-mlp", 30)])
+def test_the_demo_reaches_what_train_reaches(tmp_path, monkeypatch, preset, iters):
+    """The demo's loop is Trainer.step written out: with the same preset, steps and seed, the
+    same validation PSNR at every evaluation and at the end (not only within noise)."""
+    monkeypatch.setitem(PRESETS, "tiny-mlp", TINY_MLP)
+    demo_run, command = demo_and_command(tmp_path, [
+        "--scene", "synthetic", "--preset", preset, "--resolution", "16", "--iters", str(iters),
+        "--seed", "3"])
+    assert demo_run == command and len(command[1]) == (3 if preset == "tiny-mlp" else 1)
+
+
+@pytest.mark.skipif(not LEGO.exists(), reason=f"needs {LEGO} ($NUMPYNERF_DATA)")
+def test_on_lego_the_demo_matches_train_within_half_a_db(tmp_path):
+    """On the real scene too (100 steps at 50 px: it is learning, 300 reach ~23 dB)."""
+    (demo_psnr, _), (train_psnr, _) = demo_and_command(tmp_path, [
+        "--data", str(LEGO), "--resolution", "50", "--iters", "100", "--seed", "0"])
+    assert abs(demo_psnr - train_psnr) <= 0.5 and demo_psnr > 15, (demo_psnr, train_psnr)
