@@ -36,7 +36,7 @@ QUICK_BUDGETS = (3_000, 10_000)
 
 
 def mlp_width(budget: int, L: int, layers: int) -> int:
-    """The widest models.Field2D(L, width, layers) within budget parameters:
+    """The widest field2d.Field2D(L, width, layers) within budget parameters:
     (D + 1) w + (layers - 1)(w + 1) w + 3 (w + 1),  D = encoded_width(2, L)."""
     d = encoded_width(2, L)
     w = 1

@@ -1,4 +1,6 @@
-"""The command line: flag types (flags) and `python -m numpynerf render / eval / export`.
+"""The commands, `python -m numpynerf train / render / eval / export / view`, and their
+plumbing (flags: the capture flags, the command wrapper).
 
-The top layer: imports the rest, nothing imports it but the demos and benchmarks.
+The top layer: imports the rest of numpynerf; nothing imports it (the demos and benchmarks use
+the library: numpynerf.train.api, numpynerf.settings, numpynerf.errors).
 """

@@ -261,10 +261,11 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
 
 
 def attach_viewer(trainer: Trainer, args):
-    """With --view, the browser viewer of the live run (cli.view.training_viewer), else None."""
+    """With --view, the browser viewer of the live run (view.training.training_viewer), else
+    None."""
     if not args.view:
         return None
-    from numpynerf.cli.view import training_viewer  # viser: only when asked for
+    from numpynerf.view.training import training_viewer  # viser: only when asked for
     return training_viewer(trainer, args.view_port, args.view_share)
 
 
