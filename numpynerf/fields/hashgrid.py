@@ -36,7 +36,7 @@ the trilinear backward of interp.py with the vertex -> entry map in between: a s
 the weighted rows, one list of touched rows and one np.bincount per channel for all levels at
 once (interp.touched_rows, interp.sum_rows over 8 L P entries).  Colliding vertices are
 entries that appear several times in that list: their terms add, which is the derivative of
-the sum (the forward reads the same entry for each of them).  tests/test_hashgrid.py checks
+the sum (the forward reads the same entry for each of them).  tests/fields/test_hashgrid.py checks
 all of it against central differences in float64, on dense and hashed levels.
 
 Adam.  A step touches at most 8 P entries per level (most of a coarse level, a small share

@@ -140,7 +140,7 @@ def nested(R0: int, R1: int) -> bool:
     grid gives the coarse values everywhere (to rounding).  Otherwise some fine voxels
     straddle a coarse vertex, where the coarse interpolant has a kink, and resampling changes
     the function: a sphere of density 1 in 0 sampled at 32 vertices and resampled to 64 moves
-    by ~0.2-0.3 at points and at its own old vertices (tests/test_voxels.py).
+    by ~0.2-0.3 at points and at its own old vertices (tests/fields/test_lattice.py).
 
     Args:
         R0, R1: vertices per side, >= 2 (R1 >= R0 to be nested, R1 = R0 included).

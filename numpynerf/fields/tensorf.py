@@ -36,7 +36,7 @@ planes, gradient l1 sign(theta) / size, added by `regularize`.
 Coarse to fine.  upsample(R') resamples lines linearly and planes bilinearly
 (lattice.resample along their own axes); when lattice.nested(R, R'), every product of a
 linear and a bilinear interpolant is the same function on the finer lattice, so the field
-is unchanged (tests/test_tensorf.py).
+is unchanged (tests/fields/test_tensorf.py).
 
 Free pruning.  On one voxel of the lattice every product v^a M^a (and v^0 v^1 v^2) is
 trilinear, and so is their sum: its max over the voxel is at one of its 8 corners.  The

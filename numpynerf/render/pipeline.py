@@ -309,7 +309,7 @@ def drop_faint(field, s: RaySamples, keep, threshold: float):
         |C_dropped - C| <= sum_{k dropped} w_k |R_k - c_k|
                         <= (sum_{k dropped} w_k) (max - min of {c_i} and c_bg on the ray),
     and sum_{k dropped} w_k < (number dropped) threshold.  Colours and c_bg in [0, 1]: at most
-    the sum of the dropped weights (tests/test_pipeline.py checks it on random rays).
+    the sum of the dropped weights (tests/render/test_pipeline.py checks it on random rays).
     Returns the kept flat indices into n * S.
     """
     n, S = s.t.shape

@@ -17,7 +17,7 @@ missing from the memory the machine reports as available.  `check_memory` compar
 beyond it the run is refused (MemoryFault) with the estimate and the setting that scales its
 largest part; above MEMORY_WARN of it, a warning.  The estimate counts every array as if all its
 pages were touched; a sparse voxel grid touches fewer, so the measured peak stays below it
-(tests/test_faults.py measures the factor).
+(tests/train/test_resources.py measures the factor).
 
 Page faults.  `keep_freed_memory` asks the C library to keep the memory numpy frees for its
 next arrays (the render and eval commands, and train before its final evaluation).
