@@ -27,8 +27,7 @@ from numpynerf.render.cameras import intrinsics
 from numpynerf.train.checkpoint import peek_meta
 from numpynerf.train.config import DEFAULT_PRESET, PRESETS, NeRFConfig
 from numpynerf.train.runs import build_field, build_occupancy, fit_to_scene, view_settings
-# training_viewer: what `train --view` imports from here
-from numpynerf.view.training import say, training_viewer, viewer_class  # noqa: F401
+from numpynerf.view.training import say, viewer_class
 
 
 @dataclass
