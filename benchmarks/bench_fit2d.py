@@ -38,7 +38,7 @@ WARMUP = 3               # first steps left out of the per-step median
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_fit2d", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--image", help="image to fit (default: fox.jpg via $NUMPYNERF_DATA or "
                    "./data, else a 512 x 512 synthetic image)")

@@ -68,7 +68,7 @@ from numpynerf.train.trainer import Trainer
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_nerf", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--configs", default="cs180,cpu",
                    help=f"comma-separated presets ({', '.join(PRESETS)})")

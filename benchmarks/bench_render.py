@@ -45,7 +45,7 @@ from numpynerf.settings import background_color, positive_int
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_render", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", metavar="CKPT", help="checkpoint.npz or field.npz of a run "
                    "(default: train a tiny synthetic voxel field, a smoke test)")

@@ -33,7 +33,7 @@ from numpynerf.settings import positive_int
 # Indices and weights are corner-major, (8, P), as numpynerf.fields.interp.trilinear_corners gives them.
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_scatter", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--points", type=positive_int, default=200_000, help="samples P")
     p.add_argument("--resolution", type=positive_int, default=128, help="vertices per side R")

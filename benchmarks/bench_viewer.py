@@ -103,7 +103,7 @@ def timed_run(cfg, scene, iters: int, share=None) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_viewer", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", help="scene (default: lego_200x200.npz via $NUMPYNERF_DATA, else "
                    "the synthetic scene)")

@@ -30,7 +30,7 @@ MODELS = {"rgb": {}, "sh1": {"degree": 1}}
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_voxel_step", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--resolution", type=positive_int, default=128)
     p.add_argument("--models", nargs="+", choices=sorted(MODELS), default=["rgb", "sh1"])

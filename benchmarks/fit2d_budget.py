@@ -65,7 +65,7 @@ REPRESENTATIONS = {"PE-MLP": sized_mlp, "grid (RGB, no network)": sized_grid("gr
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.fit2d_budget", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--image", help="image to fit (default: fox.jpg, see lookup.load_fox)")
     p.add_argument("--seconds", type=positive_float,

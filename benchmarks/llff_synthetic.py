@@ -64,7 +64,7 @@ def scored_run(scene: Scene, ndc: str, steps: int) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.llff_synthetic", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--folder", type=Path, default=Path("outputs/llff_synthetic"))
     p.add_argument("--views", type=int, default=24)

@@ -40,7 +40,7 @@ def run_flag(text: str) -> tuple[str, Path]:
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.psnr_vs_minutes", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", type=run_flag, action="append", required=True, metavar="LABEL=DIR")
     p.add_argument("--title", default="validation PSNR against training time")

@@ -187,7 +187,8 @@ def map_tensorf(scene, out, quick: bool) -> list:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="python -m benchmarks.stability_map", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true")
     p.add_argument("--maps", default=",".join(MAPS), type=map_names,
                    help=f"the maps to draw, comma-separated (default: all of {','.join(MAPS)})")

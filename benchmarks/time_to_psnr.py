@@ -43,7 +43,7 @@ def run_preset(preset, minutes, target, budget_s, every_s, scene):
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.time_to_psnr", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
     p.add_argument("--target", type=positive_float, help="validation PSNR to reach (dB)")

@@ -90,7 +90,7 @@ def continue_run(ckpt_path, scene, settings: dict, seconds: float, saved=None) -
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m benchmarks.voxel_plateau", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", required=True, help="a voxel run's checkpoint.npz")
     p.add_argument("--data", help="the run's data (lego npz or Blender folder)")
