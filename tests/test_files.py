@@ -1,12 +1,21 @@
-"""numpynerf.files: a write replaces the file whole or not at all, and leaves nothing behind."""
+"""Tests for numpynerf.files: a write replaces the file whole or not at all, and leaves nothing
+behind; a disk that fills up (tests.helpers.FullDisk) is one line naming the file, the space
+needed and what is free, at every write site of numpynerf."""
+import errno
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from tests.helpers import FullDisk, no_temporaries
 
 from numpynerf import files
-from numpynerf.files import atomic_save, atomic_write
+from numpynerf.cli import render as render_cli
+from numpynerf.data import blender, scenes
+from numpynerf.eval import export, figures
+from numpynerf.files import DiskFault, atomic_save, atomic_write, check_space
+from numpynerf.train.checkpoint import save_checkpoint
 
 
 def write_text(text):
@@ -72,3 +81,80 @@ def test_atomic_save_hands_an_open_file_so_no_extension_is_added(tmp_path):
     atomic_save(tmp_path / "ckpt", lambda f: np.savez(f, a=np.arange(3)))
     assert os.listdir(tmp_path) == ["ckpt"]
     np.testing.assert_array_equal(np.load(tmp_path / "ckpt")["a"], np.arange(3))
+
+
+# ------------------------------------------------------------ the writer
+@pytest.mark.parametrize("code, words", [(errno.ENOSPC, "no space left on device (ENOSPC)"),
+                                         (errno.EDQUOT, "quota exceeded (EDQUOT)"),
+                                         (errno.EROFS, "read-only file system (EROFS)"),
+                                         (errno.EACCES, "permission denied (EACCES)")])
+def test_a_refused_write_is_one_line_naming_the_file_the_space_and_what_is_free(
+        tmp_path, monkeypatch, code, words):
+    path = tmp_path / "result.json"
+    atomic_write(path, lambda tmp: Path(tmp).write_text("old"))
+    FullDisk(monkeypatch, code=code, budget=3)
+    with pytest.raises(DiskFault) as caught:
+        atomic_write(path, lambda tmp: Path(tmp).write_text("a new and longer text"), size=21)
+    line = str(caught.value)
+    free = shutil.disk_usage(tmp_path).free
+    assert line.startswith(f"cannot write {path}: ") and words in line
+    assert "it needs 21 bytes" in line and f"{files.megabytes(free)} free on its disk" in line
+    assert "\n" not in line and caught.value.errno == code
+    assert path.read_text() == "old" and os.listdir(tmp_path) == ["result.json"]
+
+
+def test_without_a_size_the_line_says_at_least_what_was_written(tmp_path, monkeypatch):
+    FullDisk(monkeypatch, budget=2500)
+    with pytest.raises(DiskFault, match=r"it needs at least 2\.5 kB"):
+        atomic_write(tmp_path / "x.bin", lambda tmp: Path(tmp).write_bytes(b"x" * 10_000))
+
+
+def test_an_error_of_the_program_is_not_a_fault_of_the_machine(tmp_path, monkeypatch):
+    FullDisk(monkeypatch, code=errno.EBADF, budget=0)
+    with pytest.raises(OSError) as caught:
+        atomic_write(tmp_path / "x.txt", lambda tmp: Path(tmp).write_text("x"))
+    assert not isinstance(caught.value, DiskFault) and os.listdir(tmp_path) == []
+
+
+def test_check_space_refuses_what_cannot_fit_and_warns_near_it(tmp_path):
+    free = shutil.disk_usage(tmp_path).free
+    assert check_space(tmp_path / "c.npz", free // 2, "the checkpoints") is None
+    assert "may fill up" in check_space(tmp_path / "c.npz", int(free * 0.95), "the checkpoints")
+    with pytest.raises(DiskFault, match="the checkpoints will not fit"):
+        check_space(tmp_path / "new" / "c.npz", free * 2, "the checkpoints")
+
+
+# ------------------------------------------------------------ every write site
+def tiny_dataset():
+    return scenes.make_scene(n_train=2, n_val=1, n_test=1, H=8, W=8, n_samples=8)
+
+
+WRITE_SITES = {
+    "checkpoint": lambda p: save_checkpoint(p / "c.npz", {"w": np.ones(300, np.float32)},
+                                            {"t": np.array(1)}, {"iteration": 1}),
+    "png": lambda p: figures.save_png(p / "f.png", np.random.default_rng(0).random((32, 32, 3))),
+    "gif": lambda p: figures.save_gif(p / "f.gif", [np.full((16, 16, 3), v) for v in (0., 1.)]),
+    "json": lambda p: figures.save_json(p / "metrics.json", {"x": list(range(100))}),
+    "figure": lambda p: figures.plot_curves(p / "curve.png", {"a": ([0, 1], [2, 3])}, "step"),
+    "result": lambda p: figures.save_result(p / "r.json", {"psnr": 30.0}),
+    "npy": lambda p: render_cli.save_npy(p / "depth_000.npy", np.zeros((16, 16), np.float32)),
+    "ply": lambda p: export.write_ply(p / "s.ply", np.zeros((50, 3)), np.ones((50, 3))),
+    "scene npz": lambda p: scenes.save_scene(p / "lego.npz", tiny_dataset()),
+    "blender": lambda p: blender.save_blender(p / "lego", tiny_dataset()),
+}
+
+
+@pytest.mark.parametrize("site", sorted(WRITE_SITES))
+def test_every_write_site_turns_a_full_disk_into_a_disk_fault(tmp_path, monkeypatch, site):
+    FullDisk(monkeypatch, budget=64)
+    with pytest.raises(DiskFault, match=rf"^cannot write {tmp_path}/\S+: no space left"):
+        WRITE_SITES[site](tmp_path)
+    assert no_temporaries(tmp_path)
+
+
+def test_benchmarks_write_json_is_routed_too(tmp_path, monkeypatch):
+    from benchmarks import common
+    FullDisk(monkeypatch, budget=10)
+    with pytest.raises(DiskFault, match="no space left"):
+        common.write_json(tmp_path / "b.json", {"x": list(range(100))})
+    assert no_temporaries(tmp_path)

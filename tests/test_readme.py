@@ -35,8 +35,8 @@ from pathlib import Path
 from urllib.parse import unquote
 
 import pytest
+from tests.helpers import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 PAGES = ["README.md", "CHANGELOG.md"] + sorted(
     str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md"))
 CODE_DIRS = ("numpynerf", "demos", "benchmarks")

@@ -4,6 +4,7 @@ import os
 
 import numpy as np
 import pytest
+from tests.helpers import FullDisk
 
 from numpynerf.data import cache
 
@@ -45,3 +46,13 @@ def test_unwritable_folder_means_no_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("NUMPYNERF_CACHE", str(tmp_path / "file"))
     with pytest.warns(UserWarning, match="not cached, the run goes on"):
         assert cache.write_cached(cache.cache_path("test", "00" * 32), {"x": np.ones(2)}) is None
+
+
+def test_a_cache_that_cannot_be_written_is_skipped_with_a_warning(tmp_path, monkeypatch):
+    monkeypatch.setenv("NUMPYNERF_CACHE", str(tmp_path))
+    FullDisk(monkeypatch, budget=1000)
+    path = cache.cache_path("test", "00" * 32)
+    with pytest.warns(UserWarning, match=r"no space left on device .*it needs 4\.2 MB.*not "
+                                         r"cached, the run goes on"):
+        assert cache.write_cached(path, {"x": np.zeros(2 ** 20, np.float32)}) is None
+    assert os.listdir(tmp_path) == []

@@ -3,7 +3,7 @@ threshold, its state, lookups along rays, boxes that are not cubes) and the empt
 skipping it gives a render."""
 import numpy as np
 import pytest
-from tests.helpers import AnalyticModel, lego_camera_rays, plain_config
+from tests.helpers import AnalyticModel, lego_camera_rays
 
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.render.rays import clip_to_box
@@ -99,65 +99,6 @@ def test_skipping_and_termination_keep_accuracy_and_save_work():
     err_fast = np.abs(fast - reference).mean()
     assert err_fast <= 1.5 * err_dense + 1e-3, (err_fast, err_dense)
     assert fast_model.points < 0.25 * dense_model.points
-
-
-@pytest.fixture(scope="module")
-def small_scene():
-    from numpynerf.data.scenes import training_scene
-    scene = training_scene(n_train=8, n_val=1, n_test=2, H=24, W=24, n_samples=32)
-    return scene
-
-
-def test_dynamic_batch_keeps_the_mlp_points_per_step_near_the_target(small_scene):
-    """points_per_step: rays per step = target / (MLP samples per ray of the last step), at
-    most cfg.rays (and at least 256): the MLP's work per step stays near the target while the
-    samples per ray change (8 in the warm-up, 32 candidates after it, fewer as cells empty)."""
-    from numpynerf.train.trainer import Trainer
-    cfg = dict(resolution=24, rays=4096, samples=32, warmup_samples=8, width=16, trunk_layers=2, skip=0,
-               color_width=8, occupancy=16, occupancy_warmup=3, occupancy_every=1, points_per_step=4000,
-               density_activation="softplus", occupancy_threshold=0.3, lr=5e-3)
-    tr = Trainer(plain_config(**cfg), small_scene)
-    assert tr.rays_now() == 500                          # warm-up: 8 samples/ray, all kept
-    seen = []
-    for _ in range(8):
-        n_rays, before = tr.rays_now(), tr.points_seen
-        tr.step()
-        seen.append((n_rays, tr.points_seen - before))
-    for (n_rays, points), (next_rays, _) in zip(seen, seen[1:]):
-        spr = points / n_rays
-        assert next_rays == min(4096, max(256, round(4000 / spr)))
-    assert tr.rays_seen == sum(n for n, _ in seen)
-    assert tr.samples_per_ray == tr.points_seen / tr.rays_seen
-    assert len({n for n, _ in seen}) > 1                 # the batch followed the grid
-    assert abs(np.median([p for _, p in seen]) - 4000) < 0.25 * 4000
-
-
-def test_grid_and_importance_train_save_resume_and_render(small_scene, tmp_path):
-    """The options end to end: train with grid + importance, checkpoint, resume, render CLI."""
-    from numpynerf.cli.render import main as render_main
-    from numpynerf.train.trainer import Trainer
-    cfg = dict(resolution=24, rays=256, samples=16, importance=8, width=32, trunk_layers=2, skip=0,
-               color_width=16, occupancy=16, occupancy_warmup=4, occupancy_every=2, lr=5e-3,
-               density_activation="softplus", occupancy_threshold=0.3,   # high: empties cells early
-               points_per_step=3000)                                # and a dynamic batch
-    a = Trainer(plain_config(**cfg), small_scene)
-    for _ in range(8):
-        loss = a.step()
-    assert np.isfinite(loss) and a.occupancy.updates == 3
-    assert a.occupancy.occupied_fraction < 1.0
-    assert a.points_seen < 8 * 256 * 24                      # samples were dropped before the MLP
-    a.save(tmp_path / "ckpt.npz")
-    b = Trainer(plain_config(**cfg), small_scene)
-    b.restore(tmp_path / "ckpt.npz")
-    np.testing.assert_array_equal(b.occupancy.occupied, a.occupancy.occupied)
-    a.step(), b.step()
-    for k in a.field.params:
-        np.testing.assert_array_equal(a.field.params[k], b.field.params[k])
-    np.savez(tmp_path / "poses.npz", c2ws=small_scene.c2ws_test,
-             focal=small_scene.focal * 200 / 24)
-    assert render_main(["--checkpoint", str(tmp_path / "ckpt.npz"), "--poses", str(tmp_path / "poses.npz"),
-                        "--out", str(tmp_path / "frames"), "--depth"]) == 0
-    assert (tmp_path / "frames" / "video.gif").exists() and (tmp_path / "frames" / "depth_001.png").exists()
 
 
 def test_query_rays_is_query_of_the_points_without_forming_them():

@@ -106,13 +106,11 @@ def test_every_fit_setting_is_a_typed_documented_flag_and_every_preset_builds():
         FitConfig().iters = 3
 
 
-def test_fit_fox_has_one_flag_per_setting_and_a_flag_beats_the_preset():
-    sys.path.insert(0, str(ROOT / "demos"))
-    import fit_fox
+def test_fit_fox_has_one_flag_per_setting_and_a_flag_beats_the_preset(fit_fox):
     args = fit_fox.parse_args(["--preset", "grid", "--grid-levels", "2", "--seed", "4",
                                "--eval-every", "7", "--lr-final", "0.001"])
     assert args.settings == {"grid_levels": 2, "seed": 4, "eval_every": 7, "lr_final": 1e-3}
-    cfg = fit_fox.make_config(args)
+    cfg = FitConfig.preset(args.preset, **args.settings)          # as the demo does
     assert (cfg.grid_levels, cfg.seed, cfg.eval_every, cfg.lr_final) == (2, 4, 7, 1e-3)
     assert cfg.lr == FIT_PRESETS["grid"]["lr"] and cfg.field == "grid"      # the preset's
     every = fit_fox.parse_args(["--" + n.replace("_", "-") + "=1" for n in names(FitConfig)

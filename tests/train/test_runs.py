@@ -1,9 +1,16 @@
-"""Tests for numpynerf.train.runs: what a configuration builds for a scene."""
+"""Tests for numpynerf.train.runs: what a configuration builds for a scene (its space, box and
+rays: a capture's space and environment, NDC on an LLFF folder, rays clipped to a voxel grid's
+box) and a saved run read back as a field (the field alone, an older schedule)."""
+import numpy as np
 import pytest
-from tests.helpers import stub_scene
+from tests.helpers import small_voxels, stub_scene
 
+from numpynerf.data.lookup import load_scene
+from numpynerf.data.scenes import training_scene
 from numpynerf.train.config import NeRFConfig
-from numpynerf.train.runs import build_occupancy, field_box, fit_to_scene
+from numpynerf.train.runs import (build_occupancy, field_box, fit_to_scene, load_field_checkpoint,
+                                  resume_config)
+from numpynerf.train.trainer import Trainer
 
 
 def test_space_settings_and_the_scene_rules():
@@ -22,3 +29,74 @@ def test_space_settings_and_the_scene_rules():
     assert field_box(lego) == 2.0 and build_occupancy(lego).hi == 2.0 and lego.box == 1.5
     with pytest.raises(ValueError, match="--space contract takes no --importance"):
         NeRFConfig.preset("cpu", space="contract", importance=8)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return training_scene(n_train=8, n_val=1, n_test=2, H=24, W=24, n_samples=32)
+
+
+def test_without_an_occupancy_grid_a_voxel_run_still_clips_its_rays_to_the_box(scene):
+    """A voxel grid has no value outside its box: with --occupancy 0 the rays of training and
+    of the views are still clipped to it (the MLP, unbounded, is not clipped without a grid)."""
+    tr = Trainer(small_voxels(occupancy=0), scene)
+    assert tr.occupancy is None and tr.box == tr.cfg.box
+    assert tr.view_settings()["box"] == tr.cfg.box
+    mlp = Trainer(NeRFConfig.preset("cpu", occupancy=0, resolution=24), scene)
+    assert mlp.box is None and mlp.view_settings()["box"] is None
+    tr.step()
+    assert np.isfinite(tr.evaluate(1)[0])
+
+
+def test_a_checkpoint_of_a_non_nested_schedule_still_loads_and_resumes(scene, tmp_path):
+    """New runs refuse a non-nested schedule; a checkpoint trained with one (saved before the
+    rule) loads for render/eval and resumes as it was trained."""
+    cfg = small_voxels().routed({"voxel_schedule": "8:0,16:6"})          # as an older run saved it
+    tr = Trainer(cfg, scene)
+    for _ in range(7):
+        tr.step()
+    tr.save(tmp_path / "old.npz")
+    field, loaded, _ = load_field_checkpoint(tmp_path / "old.npz")
+    assert field.R == 16 and loaded.model.voxel_schedule == "8:0,16:6"
+    resumed, flags = resume_config(tmp_path / "old.npz", {"iters": 30})
+    assert resumed.run.iters == 30 and resumed.model == cfg.model and "--iters 30" in flags
+    with pytest.raises(ValueError, match="not nested"):
+        NeRFConfig.preset("voxels", voxel_schedule="8:0,16:6")
+
+
+def test_the_field_alone_renders_as_the_checkpoint_does_at_a_fraction_of_its_size(scene,
+                                                                                  tmp_path):
+    tr = Trainer(small_voxels(), scene)
+    for _ in range(13):                                    # past the last stage: 25^3
+        tr.step()
+    tr.save(tmp_path / "checkpoint.npz")
+    tr.save(tmp_path / "field.npz", optimizer=False)
+    full, cfg, occ = load_field_checkpoint(tmp_path / "checkpoint.npz")
+    alone, cfg_alone, occ_alone = load_field_checkpoint(tmp_path / "field.npz")
+    assert cfg_alone == cfg and alone.R == full.R == 25
+    for name in full.params:
+        assert np.array_equal(full.params[name], alone.params[name]), name
+    assert np.array_equal(occ.occupied, occ_alone.occupied)
+    size = {p.name: p.stat().st_size for p in tmp_path.iterdir()}
+    assert size["field.npz"] < 0.5 * size["checkpoint.npz"]
+    assert not (tmp_path / "field.prev.npz").exists()
+
+
+def test_an_llff_folder_trains_in_ndc(llff_run):
+    cfg, trainer = llff_run["cfg"], llff_run["trainer"]
+    assert (cfg.ndc, cfg.box, cfg.near) == ("on", 1.0, 0.0)
+    o, d, _ = trainer.rays.sample_rays(64, np.random.default_rng(0))   # NDC rays
+    np.testing.assert_allclose(o[:, 2], -1.0, atol=1e-6)               # on the near face
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-6)
+
+
+def test_ndc_is_auto_on_for_llff_only_and_plain_rays_take_the_frustum_box(llff_run):
+    scene = load_scene(str(llff_run["folder"]), downscale=8)[0]
+    on, said = fit_to_scene(NeRFConfig.preset(), scene)
+    off = fit_to_scene(NeRFConfig.preset(ndc="off"), scene)[0]
+    assert on.ndc == "on" and said.startswith("rays: NDC") and on.box == 1.0
+    assert (off.box, off.near, off.far) == pytest.approx((scene.box, scene.near, scene.far))
+    assert fit_to_scene(NeRFConfig.preset(), training_scene(n_train=1, n_val=1, n_test=0, H=4,
+                                                            W=4))[0].ndc == "off"
+    with pytest.raises(ValueError, match="--ndc on: needs a forward-facing capture"):
+        fit_to_scene(NeRFConfig.preset(ndc="on"), stub_scene(near=2.0))

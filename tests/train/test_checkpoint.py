@@ -1,17 +1,13 @@
-"""Nothing is lost: atomic checkpoints, checksums, the previous file, Ctrl-C and exact resume.
+"""Tests for numpynerf.train.checkpoint: nothing is lost -- atomic checkpoints, checksums, the
+previous file.
 
-The first tests call numpynerf.train.checkpoint directly with a few small arrays; the last ones run
-demos/train_lego.py on a 16 x 16 synthetic scene (a few seconds each).
-"""
-import importlib.util
+The first tests call the writer and the reader directly with a few small arrays; the last one
+kills `python -m numpynerf train` on a 16 x 16 synthetic scene at random moments and resumes
+it (a few seconds).  The command's Ctrl-C and --resume: tests/cli/test_train.py."""
 import io
 import os
-import queue
-import shlex
-import signal
 import subprocess
 import sys
-import threading
 import time
 import warnings
 import zipfile
@@ -19,18 +15,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tests.helpers import ONE_THREAD, ROOT, TINY_NERF
 
 from numpynerf import files
-from numpynerf.cli import flags as cli
-from numpynerf.cli import train as train_cli
 from numpynerf.train import checkpoint
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint, prev_path, save_checkpoint
-
-ROOT = Path(__file__).resolve().parent.parent
-TINY_NERF = ["--scene", "synthetic", "--preset", "cpu-dense", "--resolution", "16", "--rays", "64", "--samples", "8",
-             "--width", "16", "--trunk-layers", "2", "--skip", "0", "--color-width", "8",
-             "--eval-every", "1000", "--no-video"]
-ONE_THREAD = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
 def params_of(version: float) -> dict:
@@ -146,43 +135,6 @@ def test_both_damaged_raises_naming_the_file(tmp_path):
             load_checkpoint(path)
 
 
-# ------------------------------------------------------------ the demo: Ctrl-C, resume
-@pytest.fixture(scope="module")
-def train_lego():
-    spec = importlib.util.spec_from_file_location("demo_train_lego", ROOT / "demos/train_lego.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_sigint_saves_prints_the_resume_command_and_resume_continues(tmp_path):
-    out, lines = tmp_path / "run", queue.Queue()
-    run = subprocess.Popen([sys.executable, "demos/train_lego.py", *TINY_NERF, "--iters", "5000",
-                            "--checkpoint-every", "1000", "--out", str(out)], cwd=ROOT,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           env=ONE_THREAD)
-    threading.Thread(target=lambda: [lines.put(line) for line in run.stderr], daemon=True).start()
-    try:
-        while not lines.get(timeout=60).startswith("train ["):   # training has started
-            pass
-        run.send_signal(signal.SIGINT)
-        assert run.wait(timeout=60) == 130
-    finally:
-        run.kill()
-    stdout, ckpt = run.stdout.read(), load_checkpoint(out / "checkpoint.npz")
-    k = ckpt["meta"]["iteration"]
-    assert 1 <= k < 5000 and int(ckpt["adam"]["t"]) == k        # whole steps only
-    assert f"interrupted at iteration {k}; saved {out / 'checkpoint.npz'}" in stdout
-    command = shlex.split(stdout.split("resume with: ")[1].strip())
-    assert command[1:] == ["demos/train_lego.py", "--resume", "--out", str(out), "--scene",
-                           "synthetic", "--no-video"]
-    resumed = subprocess.run(command + ["--iters", str(k + 3)], cwd=ROOT, capture_output=True,
-                             text=True, env=ONE_THREAD, timeout=120)
-    assert resumed.returncode == 0, resumed.stderr
-    assert f"resumed {out / 'checkpoint.npz'} at iteration {k} " in resumed.stdout
-    assert version_of(out / "checkpoint.npz") == k + 3
-
-
 def test_sigkill_at_random_moments_then_resume_ends_bit_identical(tmp_path):
     """SIGKILL (no handler runs, a save may be cut anywhere) at three seeded-random moments of a
     run that checkpoints every step; after each kill the checkpoint loads and --resume goes on
@@ -191,7 +143,7 @@ def test_sigkill_at_random_moments_then_resume_ends_bit_identical(tmp_path):
     argv = TINY_NERF + ["--schedule", "constant", "--checkpoint-every", "1", "--iters", iters]
 
     def start(*words):
-        return subprocess.Popen([sys.executable, "demos/train_lego.py", *words], cwd=ROOT,
+        return subprocess.Popen([sys.executable, "-m", "numpynerf", "train", *words], cwd=ROOT,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                 env=ONE_THREAD)
 
@@ -235,48 +187,3 @@ def test_sigkill_at_random_moments_then_resume_ends_bit_identical(tmp_path):
         assert a[group].keys() == b[group].keys()
         for key in a[group]:
             assert np.array_equal(a[group][key], b[group][key]), (group, key)
-
-
-def test_stop_and_resume_is_bit_identical_to_a_straight_run(train_lego, tmp_path, capsys):
-    """A: 20 iterations.  B: 10, then --resume to 20.  (A constant lr: the decay of a schedule
-    depends on --iters, which B changes.)"""
-    common = TINY_NERF + ["--schedule", "constant", "--checkpoint-every", "10"]
-    assert train_lego.main(common + ["--iters", "20", "--out", str(tmp_path / "a")]) == 0
-    assert train_lego.main(common + ["--iters", "10", "--out", str(tmp_path / "b")]) == 0
-    assert train_lego.main(["--resume", "--iters", "20", "--scene", "synthetic", "--no-video",
-                            "--out", str(tmp_path / "b")]) == 0
-    assert "resumed" in capsys.readouterr().out
-    a, b = (load_checkpoint(tmp_path / run / "checkpoint.npz") for run in "ab")
-    assert a["meta"]["iteration"] == b["meta"]["iteration"] == 20
-    assert a["meta"]["rng"] == b["meta"]["rng"]
-    for group in ("params", "adam"):
-        assert a[group].keys() == b[group].keys()
-        for k in a[group]:
-            assert np.array_equal(a[group][k], b[group][k]), (group, k)
-
-
-def test_resume_with_another_configuration_exits_2_with_both_fingerprints(train_lego, tmp_path,
-                                                                          capsys):
-    trainer = train_cli.build_trainer(train_cli.parse_args(TINY_NERF), tmp_path)
-    trainer.save(tmp_path / "checkpoint.npz")
-    argv = ["--resume", "--width", "32", "--scene", "synthetic", "--out", str(tmp_path)]
-    assert cli.run(lambda: train_lego.main(argv)) == 2
-    err = capsys.readouterr().err.splitlines()
-    wide = trainer.cfg.replace(width=32).fingerprint()
-    assert len(err) == 1 and err[0].startswith(f"error: {tmp_path / 'checkpoint.npz'}: made with "
-                                               "another configuration or data set")
-    assert f"checkpoint config {trainer.cfg.fingerprint()}" in err[0]
-    assert f"this run config {wide}" in err[0]
-    assert err[0].endswith("flags that differ: --width 32 (checkpoint: 16)")
-
-
-def test_resume_finds_the_previous_checkpoint_when_the_latest_is_missing(train_lego, tmp_path):
-    """A save killed between its renames leaves only checkpoint.prev.npz: --resume uses it."""
-    trainer = train_cli.build_trainer(train_cli.parse_args(TINY_NERF), tmp_path)
-    trainer.step()
-    trainer.save(tmp_path / "checkpoint.npz")
-    os.replace(tmp_path / "checkpoint.npz", tmp_path / "checkpoint.prev.npz")
-    args = train_cli.parse_args(["--resume", "--scene", "synthetic", "--out", str(tmp_path)])
-    with pytest.warns(UserWarning, match="using the previous checkpoint"):
-        resumed = train_cli.build_trainer(args, tmp_path)
-    assert resumed.iteration == 1

@@ -1,4 +1,5 @@
-"""The progress bar formats its numbers itself: '-' until a value exists, never 'nan'."""
+"""Tests for numpynerf.train.progress: the progress bar formats its numbers itself: '-' until a
+value exists, never 'nan'."""
 import io
 import re
 

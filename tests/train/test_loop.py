@@ -1,4 +1,4 @@
-"""numpynerf.train.loop.train: when a run stops, and when it is evaluated."""
+"""Tests for numpynerf.train.loop.train: when a run stops, and when it is evaluated."""
 import pytest
 
 from numpynerf.train.loop import train
