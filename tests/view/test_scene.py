@@ -1,9 +1,8 @@
-"""What the viewer draws (numpynerf.view.scene), checked against the library; no viser needed."""
-import sys
+"""Tests for numpynerf.view.scene: what the viewer draws, checked against the library; no viser
+needed."""
 
 import numpy as np
 import pytest
-from tests.helpers import stub_scene
 
 from numpynerf.data.scenes import SceneField
 from numpynerf.render.cameras import intrinsics, project
@@ -140,42 +139,3 @@ def test_progressive_refines_when_still_and_budget_caps_the_share():
     assert not budget.allows(400)                            # t = 2: 0.1 + 0.4 > 0.4
     assert budget.allows(100)                                # t = 4: 0.1 + 0.1 <= 0.8
     assert not budget.allows(10000)                          # t = 10: 0.1 + 10 > 2
-
-
-def test_view_without_viser_says_how_to_install(monkeypatch, capsys):
-    from numpynerf.cli import view
-    monkeypatch.setitem(sys.modules, "viser", None)          # import viser -> ImportError
-    monkeypatch.delitem(sys.modules, "numpynerf.view.server", raising=False)
-    assert view.main(["--scene", "synthetic"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and 'pip install -e ".[viewer]"' in err[0]
-
-
-def test_psnr_curve_has_an_iteration_axis_not_a_time_axis(c2ws):
-    """uPlot reads x as seconds since 1970 unless its x scale says time: false."""
-    pytest.importorskip("viser")
-    from types import SimpleNamespace
-    from numpynerf.view.server import Viewer
-
-    calls = {}
-
-    class Gui:                                     # records each add_*; handles take callbacks
-        def __getattr__(self, name):
-            def add(*args, **kwargs):
-                calls[name] = (args, kwargs)
-                return SimpleNamespace(value=0, on_update=lambda f: f, on_click=lambda f: f)
-            return add
-
-    viewer = Viewer.__new__(Viewer)                # no server: only the panel is built
-    viewer.server = SimpleNamespace(gui=Gui())
-    viewer.run = SimpleNamespace(cfg=NeRFConfig.preset("voxels"),
-                                 scene=stub_scene(c2ws_train=c2ws),
-                                 curve=[{"iter": 500, "val_psnr": 18.0},
-                                        {"iter": 1000, "val_psnr": 21.5}])
-    viewer.add_panel()
-    (data, series), options = calls["add_uplot"]
-    np.testing.assert_array_equal(data[0], [500, 1000])
-    np.testing.assert_array_equal(data[1], [18.0, 21.5])
-    assert len(series) == len(data) == 2
-    assert options["scales"]["x"]["time"] is False
-    assert options["axes"][0]["label"] == "iteration" and len(options["axes"]) == 2

@@ -1,21 +1,28 @@
-"""`python -m numpynerf render`: outputs and their sizes, resuming, and bad input (exit 2)."""
-import subprocess
-import sys
+"""Tests for numpynerf.cli.render, `python -m numpynerf render`: outputs and their sizes,
+resuming, bad input (exit 2), a full disk (exit 4), Ctrl-C; a Blender folder's
+transforms_test.json with raw depth, and an LLFF capture's spiral in NDC."""
+import json
+import os
 from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from tests.helpers import plain_config
+from tests.helpers import LLFF_H, LLFF_W, TINY_NERF, FullDisk, error_lines, plain_config
 
+from numpynerf.__main__ import main as numpynerf_main
 from numpynerf.cli import flags as cli
-from numpynerf.cli.flags import background_color
+from numpynerf.cli import render as render_cli
+from numpynerf.cli import train as train_cli
 from numpynerf.cli.render import load_model, main
 from numpynerf.data import scenes
+from numpynerf.data.lookup import load_scene
+from numpynerf.render.poses import spiral_poses
+from numpynerf.render.views import render_view
 from numpynerf.train.checkpoint import save_checkpoint
+from numpynerf.train.runs import load_field_checkpoint, view_settings
 from numpynerf.train.trainer import Trainer
 
-ROOT = Path(__file__).resolve().parent.parent
 N_POSES = 3
 
 
@@ -143,10 +150,6 @@ def test_bad_input_exits_2_naming_the_flag_and_file(inputs, tmp_path, capsys, ma
         assert word in err
 
 
-def test_background_parses_three_numbers():
-    np.testing.assert_array_equal(background_color("1, 0.5,0"), [1.0, 0.5, 0.0])
-
-
 def test_load_model_names_what_the_checkpoint_lacks(inputs, tmp_path):
     model, cfg, grid = load_model(inputs["ckpt"])
     assert grid is None                                   # trained without an occupancy grid
@@ -177,14 +180,6 @@ def test_a_checkpoint_older_than_a_setting_loads_with_its_default_said_once(inpu
     assert set(model.params) == set(inputs["trainer"].field.params)
 
 
-@pytest.mark.parametrize("args", [[], ["draw"]])
-def test_module_without_a_known_command_prints_usage_and_exits_2(args):
-    result = subprocess.run([sys.executable, "-m", "numpynerf", *args], cwd=ROOT,
-                            capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2
-    assert "usage: python -m numpynerf" in result.stderr and "render" in result.stderr
-
-
 def test_an_interrupted_render_keeps_its_finished_frames(inputs, tmp_path, monkeypatch, capsys):
     from numpynerf.cli import render as render_cli
     calls = []
@@ -204,3 +199,61 @@ def test_an_interrupted_render_keeps_its_finished_frames(inputs, tmp_path, monke
     capsys.readouterr()
     assert render(inputs, tmp_path) == 0
     assert f"skipped 1 of {N_POSES}" in capsys.readouterr().out
+
+
+# the disk and memory faults: TINY_NERF at a constant learning rate
+TINY = TINY_NERF + ["--schedule", "constant"]
+
+
+def test_a_render_on_a_full_disk_keeps_its_finished_frames(tmp_path, monkeypatch, capsys):
+    run = tmp_path / "run"
+    train_cli.build_trainer(train_cli.parse_args(TINY), run).save(run / "checkpoint.npz")
+    poses = tmp_path / "poses.npz"
+    np.savez(poses, c2ws=scenes.make_scene(n_train=1, n_val=1, n_test=3, H=8, W=8,
+                                           n_samples=4)["c2ws_test"], focal=np.float64(200.0))
+    FullDisk(monkeypatch, prefix=".001.png.", budget=50)
+    argv = ["--checkpoint", str(run / "checkpoint.npz"), "--poses", str(poses),
+            "--out", str(tmp_path / "frames"), "--resolution", "8"]
+    assert render_cli.main(argv) == 4
+    err = error_lines(capsys)
+    assert len(err) == 1 and err[0].startswith(f"error: cannot write {tmp_path / 'frames' / '001.png'}")
+    assert err[0].endswith("free some space and run the same command to go on")
+    assert os.listdir(tmp_path / "frames") == ["000.png"]
+
+
+def test_render_follows_the_spiral_with_the_scenes_camera_in_ndc(llff_run, tmp_path):
+    assert numpynerf_main(["render", "--checkpoint", str(llff_run["ckpt"]), "--data",
+                           str(llff_run["folder"]), "--downscale", "8", "--frames", "2",
+                           "--out", str(tmp_path)]) == 0
+    field, cfg, occupancy = load_field_checkpoint(llff_run["ckpt"])
+    scene = load_scene(str(llff_run["folder"]), downscale=8)[0]
+    view = view_settings(cfg, LLFF_H, LLFF_W, scene.focal, occupancy, scene.K)
+    assert view["ndc"] is not None
+    bounds = scene.bounds
+    c2w = spiral_poses(np.concatenate([scene.c2ws_train, scene.c2ws_val]),
+                       bounds[:, 0].min(), bounds[:, 1].max(), 2)[1]
+    expected = (np.clip(render_view(field, c2w, **view)[0], 0, 1) * 255 + 0.5).astype(np.uint8)
+    np.testing.assert_array_equal(iio.imread(tmp_path / "001.png"), expected)
+    assert len(list(tmp_path.glob("*.png"))) == 2
+
+
+def test_render_refuses_an_orbit_of_a_forward_facing_capture(llff_run, tmp_path, capsys):
+    assert numpynerf_main(["render", "--checkpoint", str(llff_run["ckpt"]), "--data",
+                           str(llff_run["folder"]), "--downscale", "8", "--path", "orbit",
+                           "--out", str(tmp_path)]) == 2
+    assert "--path orbit: a forward-facing capture" in capsys.readouterr().err
+
+
+def test_render_takes_transforms_json_and_writes_raw_depth(blender_run, tmp_path):
+    assert numpynerf_main(["render", "--checkpoint", str(blender_run["out"] / "checkpoint.npz"),
+                           "--poses", str(blender_run["folder"] / "transforms_test.json"),
+                           "--out", str(tmp_path), "--depth"]) == 0
+    field, cfg, occupancy = load_field_checkpoint(blender_run["out"] / "checkpoint.npz")
+    test = json.loads((blender_run["folder"] / "transforms_test.json").read_text())
+    c2w = np.array(test["frames"][0]["transform_matrix"]) @ np.diag([1.0, -1, -1, 1])
+    focal = 0.5 * 16 / np.tan(0.5 * test["camera_angle_x"])
+    rgb, depth, _ = render_view(field, c2w, 16, 16, focal, cfg.near, cfg.far, cfg.samples)
+    np.testing.assert_allclose(np.load(tmp_path / "depth_000.npy"), depth, atol=1e-5)
+    expected = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
+    np.testing.assert_array_equal(iio.imread(tmp_path / "000.png"), expected)
+    assert len(list(tmp_path.glob("depth_*.npy"))) == 2
