@@ -58,12 +58,11 @@ import numpy as np
 
 from benchmarks import common, step_breakdown
 from numpynerf import errors
-from numpynerf.data import lookup
 from numpynerf.eval import figures, probe
 from numpynerf.render import pipeline
 from numpynerf.settings import nonnegative_int, positive_float, positive_int
+from numpynerf.train import api
 from numpynerf.train.config import PRESETS, NeRFConfig
-from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
 
 
@@ -154,10 +153,9 @@ def rates(res: dict, per_point: int, candidates: float, peak: float) -> dict:
 
 def run_numpy(name: str, args) -> tuple[dict, Trainer]:
     """Time Trainer.step() of preset `name`; returns the run's report and the trainer."""
-    cfg = NeRFConfig.preset(name)
-    scene, origin = lookup.load_scene(args.data, cfg.resolution, args.scene == "synthetic")
-    print(origin)
-    trainer = Trainer(fit_to_scene(cfg, scene)[0], scene)       # the data's scene box
+    setup = api.load(args.data, name, synthetic=args.scene == "synthetic")   # its scene box
+    print("\n".join(setup.lines))
+    cfg, origin, trainer = setup.cfg, setup.scene.origin, Trainer(setup.cfg, setup.scene)
     layers = common.nerf_layers(trainer.field)
     per_point = common.step_flops(layers)
     run = {"config": asdict(cfg), "data": origin, "layers": layers,

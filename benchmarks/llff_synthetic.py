@@ -31,9 +31,8 @@ from numpynerf.data.lookup import load_scene
 from numpynerf.data.scene import Scene
 from numpynerf.data.scenes import save_forward_facing
 from numpynerf.eval import figures
-from numpynerf.train.config import NeRFConfig
+from numpynerf.train import api
 from numpynerf.train.loop import train
-from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
 
 
@@ -51,9 +50,9 @@ def write_folder(folder: Path, views: int, H: int, W: int) -> Path:
 def scored_run(scene: Scene, ndc: str, steps: int) -> dict:
     """Train the voxel preset (what its result files measured) for `steps` with --ndc `ndc`;
     score every held-out view."""
-    cfg, said = fit_to_scene(NeRFConfig.preset("voxels", ndc=ndc, iters=steps), scene)
-    print(said)
-    trainer = Trainer(cfg, scene)
+    setup = api.configure(scene, "voxels", {"ndc": ndc, "iters": steps})
+    print("\n".join(setup.lines))
+    cfg, trainer = setup.cfg, Trainer(setup.cfg, scene)
     train(trainer, iters=steps, eval_every=10 ** 9)
     trainer.evaluate()
     scores = trainer.last_metrics

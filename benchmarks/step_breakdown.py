@@ -40,12 +40,10 @@ from dataclasses import asdict
 from typing import Callable, NamedTuple
 
 from benchmarks import common
-from numpynerf.data import lookup
 from numpynerf.fields import hashgrid, tensorf
 from numpynerf.fields.color_heads import SHHead
 from numpynerf.render import pipeline
-from numpynerf.train.config import NeRFConfig
-from numpynerf.train.runs import fit_to_scene
+from numpynerf.train import api
 from numpynerf.train.trainer import Trainer
 
 
@@ -249,11 +247,11 @@ def run_preset(name: str, data=None, synthetic: bool = False, warmup: int | None
     (lookup.load_scene), then time `steps` by stage.  Returns {'config', 'data', 'breakdown':
     breakdown()'s dict with the field, R, warm-up, samples per ray, parameters, occupancy, the
     RSS at the start}; the trainer is dropped (its memory freed for the next config)."""
-    cfg = NeRFConfig.preset(name)
-    scene, origin = lookup.load_scene(data, cfg.resolution, synthetic)
-    print(origin)
+    setup = api.load(data, name, synthetic=synthetic)           # the data's scene box
+    cfg, origin = setup.cfg, setup.scene.origin
+    print("\n".join(setup.lines))
     rss_at_start = rss_mb()
-    trainer = Trainer(fit_to_scene(cfg, scene)[0], scene)       # the data's scene box
+    trainer = Trainer(cfg, setup.scene)
     warmup = default_warmup(trainer.cfg) if warmup is None else warmup
     print(f"[{name}] {cfg.kind.banner(cfg.model)}: {warmup} training steps, then {steps} timed "
           "by stage ...", flush=True)

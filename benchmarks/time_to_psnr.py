@@ -22,15 +22,15 @@ from numpynerf import errors
 from numpynerf.data import lookup
 from numpynerf.eval import figures
 from numpynerf.settings import positive_float
-from numpynerf.train.config import PRESETS, NeRFConfig
-from numpynerf.train.runs import fit_to_scene
+from numpynerf.train import api
+from numpynerf.train.config import PRESETS
 from numpynerf.train.trainer import Trainer
 
 
 def run_preset(preset, minutes, target, budget_s, every_s, scene):
     """Train preset with a `minutes` schedule; score every every_s; stop at target or budget."""
-    cfg = NeRFConfig.preset(preset, minutes=minutes)
-    trainer = Trainer(fit_to_scene(cfg, scene)[0], scene)       # the data's scene box
+    setup = api.configure(scene, preset, {"minutes": minutes})   # the data's scene box
+    trainer = Trainer(setup.cfg, scene)
 
     def log(point):
         print(f"  [{preset}] {point['train_s']:6.1f} s  it {point['iter']:5d}  "
