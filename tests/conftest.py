@@ -47,7 +47,8 @@ def blender_run(tmp_path_factory):
     out = root / "out"
     tiny = [flag for flag in TINY_NERF if flag not in ("--scene", "synthetic")]   # --data here
     assert train_cli.main(["--data", str(folder), *tiny, "--iters", "4", "--out", str(out)]) == 0
-    return {"folder": folder, "out": out, "metrics": json.loads((out / "metrics.json").read_text())}
+    metrics = json.loads((out / "metrics.json").read_text())
+    return {"folder": folder, "out": out, "metrics": metrics}
 
 
 @pytest.fixture(scope="session")

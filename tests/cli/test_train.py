@@ -37,7 +37,8 @@ def test_training_a_capture_runs(tmp_path, capsys, space, said, field):
     with its environment map) and contracted; then a view of its orbit (the video path)."""
     rng = np.random.default_rng(2)
     images = rng.integers(0, 255, (6, 12, 12, 3), dtype=np.uint8)
-    folder = save_ngp(tmp_path / "cap", images, capture_rig(6), dict(fl_x=12.0, w=12, h=12), ext=".png")
+    folder = save_ngp(tmp_path / "cap", images, capture_rig(6), dict(fl_x=12.0, w=12, h=12),
+                      ext=".png")
     args = train_cli.parse_args(["--data", str(folder), *field, "--rays",
                                  "64", "--points-per-step", "0", "--samples", "16",
                                  "--occupancy", "8", "--occupancy-warmup", "2",
@@ -58,7 +59,8 @@ def test_training_a_capture_runs(tmp_path, capsys, space, said, field):
 def test_a_capture_trains_its_layouts_default_unless_a_preset_or_another_kinds_flag_is_given(
         tmp_path, capsys):
     images = np.random.default_rng(3).integers(0, 255, (6, 12, 12, 3), dtype=np.uint8)
-    folder = save_ngp(tmp_path / "cap", images, capture_rig(6), dict(fl_x=12.0, w=12, h=12), ext=".png")
+    folder = save_ngp(tmp_path / "cap", images, capture_rig(6), dict(fl_x=12.0, w=12, h=12),
+                      ext=".png")
     ngp, llff = stub_scene(layout="transforms.json"), stub_scene(layout="llff", forward_facing=True)
     for scene, argv, field, preset in [
             (ngp, [], "tensorf", "tensorf-capture"),

@@ -48,8 +48,8 @@ def test_cameras_pointing_away_are_refused(tmp_path):
     parallel = np.stack([look_at((x, 0.0, 0.0), (x, 5.0, 0.0)) for x in range(4)])
     with pytest.raises(DataError, match="optical axes are all parallel"):
         axes_centre(parallel, "rig")
-    folder = save_ngp(tmp_path / "away", np.zeros((6, 4, 4, 3), np.uint8), capture_rig(6, outward=True),
-                      dict(fl_x=4.0, w=4, h=4), ext=".png")
+    folder = save_ngp(tmp_path / "away", np.zeros((6, 4, 4, 3), np.uint8),
+                      capture_rig(6, outward=True), dict(fl_x=4.0, w=4, h=4), ext=".png")
     with pytest.raises(DataError, match=r"away[/\\]transforms.json: frames: the cameras point "
                                         "away from each other"):
         load_ngp(folder)

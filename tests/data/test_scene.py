@@ -1,5 +1,5 @@
-"""Tests for numpynerf.data.scene: a Scene's size, video path, layout, copies and kind.  The data
-fingerprint of a Scene, pinned, is tested with numpynerf.train.config (tests/train/test_config.py)."""
+"""Tests for numpynerf.data.scene: a Scene's size, video path, layout, copies and kind.  A Scene's
+data fingerprint, pinned, is tested with numpynerf.train.config (tests/train/test_config.py)."""
 import numpy as np
 import pytest
 from tests.helpers import axis_poses, known_scene

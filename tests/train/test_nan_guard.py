@@ -1,5 +1,6 @@
 """Tests for numpynerf.train.nan_guard: a step whose loss, gradient or update is not finite is
-skipped and undone, three in a row raise TrainingDiverged, in the NeRF Trainer and in the 2D fit."""
+skipped and undone, and three in a row raise TrainingDiverged, in the NeRF Trainer and in the
+2D fit."""
 import numpy as np
 import pytest
 from tests.helpers import nan_in_field_gradient, tiny_fit_config, tiny_trainer
