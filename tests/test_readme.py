@@ -299,3 +299,47 @@ def test_the_history_check_catches_history():
 def test_heading_anchors():
     anchors = anchors_of(ROOT / "docs" / "voxels.md")
     assert "where-a-steps-time-goes" in anchors and "why-the-learning-rate-stays-constant" in anchors
+
+
+def learning_path(page: str) -> list:
+    """(file, test name or None) for every file and test a reading path names: in each table
+    row, `tests/X.py::name` or `numpynerf/X.py` or `demos/X.py` sets the file, a bare
+    `test_name` after it names a test of the last tests/ file named in that row."""
+    named = []
+    for line in page_text(page).splitlines():
+        if not line.startswith("|"):
+            continue
+        current = None
+        for token in re.findall(r"`([^`]+)`", line):
+            path, _, name = token.partition("::")
+            if re.fullmatch(r"(tests|numpynerf|demos)/[\w/]+\.py|(tests|numpynerf)/[\w/]+/", path):
+                current = path if path.startswith("tests/") else current
+                named.append((path, name or None))
+            elif re.fullmatch(r"test_\w+", token) and current:
+                named.append((current, token))
+    return named
+
+
+@pytest.mark.parametrize("page", ["docs/learn.md", "README.md"])
+def test_the_learning_path_names_files_and_tests_that_exist(page):
+    named = learning_path(page)
+    assert len({f for f, _ in named if f.startswith("tests/")}) >= 10, named
+    for path, name in named:
+        assert (ROOT / path).exists(), f"{page}: {path} does not exist"
+        if name:
+            source = (ROOT / path).read_text(encoding="utf-8")
+            assert re.search(rf"^def {name}\(", source, re.M), f"{page}: no {path}::{name}"
+
+
+def test_learn_md_takes_the_assignment_in_its_order():
+    """encoding -> layers -> optim -> the 2D fit -> cameras -> rays -> the NeRF MLP -> volrend
+    -> the pipeline -> the trainer, each named with its test."""
+    order = ["nn/encoding.py", "nn/layers.py", "nn/optim.py", "train/fit2d.py",
+             "render/cameras.py", "render/rays.py", "fields/mlp.py", "render/volrend.py",
+             "render/pipeline.py", "train/trainer.py"]
+    files = [f for f, _ in learning_path("docs/learn.md")]
+    at = [files.index(f"numpynerf/{name}") for name in order]
+    assert at == sorted(at), dict(zip(order, at))
+    for name in order:
+        sub, module = name.split("/")
+        assert f"tests/{sub}/test_{module}" in files, name

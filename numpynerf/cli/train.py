@@ -89,17 +89,6 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
     return args
 
 
-def default_preset(args, scene: Scene, cfg: NeRFConfig) -> NeRFConfig:
-    """With no --preset: sets args.preset to the scene's (api.scene_preset: a capture's own
-    unless a flag given belongs to another field kind), says why, returns cfg in it."""
-    if args.preset is not None:
-        return cfg
-    args.preset, why = api.scene_preset(scene, None, args.settings)
-    if why:
-        print(why)
-    return NeRFConfig.preset(args.preset, **args.settings) if why else cfg
-
-
 def load_setup(args) -> api.Setup:
     """The scene and its configuration (api.load: the preset given, else the scene's; the
     scene's box, bounds and space unless a flag gave them); prints what the user should know."""

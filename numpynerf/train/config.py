@@ -205,7 +205,7 @@ class NeRFConfig(Shared):
 
 
 DEFAULT_PRESET = "tensorf"    # what `python -m numpynerf train` and the demos run by default
-# ... on a capture, what was measured there (docs/presets.md; cli.train.default_preset).
+# ... on a capture, what was measured there (docs/presets.md; api.scene_preset).
 CAPTURE_PRESETS = {"transforms.json": "tensorf-capture", "llff": "voxels"}
 
 # The PE MLP of the lesson, sized for a 100 px scene on a CPU: every shared setting it takes

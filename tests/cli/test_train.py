@@ -14,15 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.helpers import (ONE_THREAD, ROOT, TINY_NERF, FullDisk, capture_rig, error_lines,
-                           stub_scene)
+from tests.helpers import (ONE_THREAD, ROOT, TINY_NERF, FullDisk, capture_rig, error_lines)
 
 from numpynerf.cli import flags as cli
 from numpynerf.cli import train as train_cli
 from numpynerf.data.ngp import save_ngp
 from numpynerf.fields.mlp import NeRFMLP
 from numpynerf.train.checkpoint import load_checkpoint
-from numpynerf.train.config import NeRFConfig
 
 
 @pytest.mark.parametrize("field", [["--tensorf-schedule", "9:0"],
@@ -56,34 +54,18 @@ def test_training_a_capture_runs(tmp_path, capsys, space, said, field):
         assert np.abs(trainer.field.params["environment"]).max() > 1e-3
 
 
-def test_a_capture_trains_its_layouts_default_unless_a_preset_or_another_kinds_flag_is_given(
-        tmp_path, capsys):
+def test_a_capture_trains_its_layouts_default_unless_a_preset_is_given(tmp_path, capsys):
+    """The rule is api.scene_preset's (tests/train/test_api.py); the command says which."""
     images = np.random.default_rng(3).integers(0, 255, (6, 12, 12, 3), dtype=np.uint8)
     folder = save_ngp(tmp_path / "cap", images, capture_rig(6), dict(fl_x=12.0, w=12, h=12),
                       ext=".png")
-    ngp, llff = stub_scene(layout="transforms.json"), stub_scene(layout="llff", forward_facing=True)
-    for scene, argv, field, preset in [
-            (ngp, [], "tensorf", "tensorf-capture"),
-            (ngp, ["--tensorf-l1", "0.1"], "tensorf", "tensorf-capture"),
-            (ngp, ["--voxel-schedule", "9:0"], None, None),      # refused: the default is TensoRF
-            (ngp, ["--preset", "voxels"], "voxels", "voxels"),
-            (llff, [], "voxels", "voxels"),
-            (llff, ["--tensorf-l1", "0.1"], "tensorf", "tensorf"),   # a TensoRF flag: TensoRF
-            (llff, ["--preset", "cpu"], "mlp", "cpu"),
-            (stub_scene(), [], "tensorf", "tensorf"),                # an object scene
-            (stub_scene(layout="blender"), [], "tensorf", "tensorf")]:
+    for argv, field, preset in [([], "tensorf", "tensorf-capture"),
+                                (["--preset", "voxels"], "voxels", "voxels")]:
         args = train_cli.parse_args(["--data", str(folder), *argv])
-        if field is None:
-            with pytest.raises(ValueError, match="--voxel-schedule is a setting of --field"):
-                NeRFConfig.preset(args.preset, **args.settings)
-            continue
-        cfg = train_cli.default_preset(args, scene, NeRFConfig.preset(args.preset,
-                                                                      **args.settings))
-        assert (cfg.field, args.preset) == (field, preset), (scene.layout, argv)
-    assert NeRFConfig.preset("tensorf-capture").model.tensorf_alpha_init == 0.1
+        setup = train_cli.load_setup(args)
+        assert (setup.cfg.field, setup.preset, args.preset) == (field, preset, preset)
     said = capsys.readouterr().out
-    assert "preset: tensorf-capture, the default on a transforms.json capture" in said
-    assert "preset: voxels, the default on an LLFF capture" in said
+    assert said.count("preset: tensorf-capture, the default on a transforms.json capture") == 1
 
 
 def test_a_diverging_run_exits_3_and_saves_nothing_bad(tmp_path, capsys, monkeypatch):
