@@ -9,6 +9,7 @@ import imageio.v3 as iio
 import numpy as np
 
 from numpynerf.data.scenes import synthetic_image
+from numpynerf.fields.grid2d import count_params
 from numpynerf.train.fit2d import FitConfig, fit_image
 from tests.demos import ROOT, demo, progress_lines, run
 
@@ -90,3 +91,20 @@ def test_fit_fox_without_any_image_uses_matplotlib_sample(tmp_path):
 def test_the_demos_use_the_library_not_the_commands():
     for path in sorted((ROOT / "demos").glob("*.py")):
         assert cli_imports(path) == [], path
+
+
+def test_fit_fox_grid_preset_writes_everything(tmp_path):
+    img_path = tmp_path / "wide.png"
+    iio.imwrite(img_path, (synthetic_image(24, 40) * 255).astype(np.uint8))
+    out = tmp_path / "out"
+    args = [ROOT / "demos/fit_fox.py", "--preset", "grid", "--image", img_path, "--iters", 30,
+            "--batch", 512, "--grid-min", 8, "--grid-max", 32, "--eval-every", 10, "--out", out,
+            "--results", tmp_path / "r.json"]
+    r = run(*args)
+    assert r.returncode == 0, r.stderr
+    assert "grid levels [8, 16, 32] x 2 channels, MLP head 1 x 16" in r.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["config"]["field"] == "grid" and m["params"] == count_params((8, 16, 32), 2, 16)
+    assert iio.imread(out / "final.png").shape == (24, 40, 3)
+    assert (out / "psnr.png").exists() and (out / "progress.png").exists()
+    assert json.loads((tmp_path / "r.json").read_text())["values"]["field"] == "grid"

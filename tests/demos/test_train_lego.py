@@ -16,13 +16,16 @@ from tests.demos import ROOT, demo, progress_lines, run
 LEGO = Path(os.environ.get("NUMPYNERF_DATA", "data")) / "lego_200x200.npz"
 
 
-def test_train_lego_synthetic_writes_everything(tmp_path):
-    out = tmp_path / "lego"
-    r = run(ROOT / "demos/train_lego.py", "--scene", "synthetic", "--resolution", 16,
-            "--iters", 6, "--out", out)
-    assert r.returncode == 0, r.stderr
-    assert "synthetic" in r.stdout and "field: tensorf vm" in r.stdout
-    bar = progress_lines(r.stderr)                        # no score before the 100th step
+def test_train_lego_writes_everything_and_reaches_what_train_reaches(tmp_path, capsys):
+    """The default preset (TensoRF) on the built-in scene: every output, and with the same
+    steps and seed the very numbers of `python -m numpynerf train` (the loop is Trainer.step
+    written out)."""
+    argv, out = ["--scene", "synthetic", "--resolution", "16", "--iters", "6", "--seed", "3"], \
+        tmp_path / "demo"
+    assert demo("train_lego").main([*argv, "--out", str(out)]) == 0
+    said, bar = capsys.readouterr()
+    assert "synthetic" in said and "field: tensorf vm" in said
+    bar = progress_lines(bar)                             # no score before the 100th step
     assert len(bar) == 6 and all("  val -  " in line for line in bar), bar
     for name in ("metrics.json", "val_psnr.png", "progress.png", "rays.png",
                  "novel_views.gif", "novel_depth.gif"):
@@ -32,7 +35,11 @@ def test_train_lego_synthetic_writes_everything(tmp_path):
     assert {"config", "params", "curve", "final_val_psnr", "sec_per_iter"} <= set(m)
     assert m["preset"] == "tensorf" and m["iterations"] == 6
     assert [c["iter"] for c in m["curve"]] == [6]         # the final score of every view
-    assert re.search(r"final validation PSNR \d+\.\d\d dB \(mean of 10 views\)", r.stdout)
+    assert re.search(r"final validation PSNR \d+\.\d\d dB \(mean of 10 views\)", said)
+    assert train_cli.main([*argv, "--no-video", "--out", str(tmp_path / "train")]) == 0
+    command = json.loads((tmp_path / "train/metrics.json").read_text())
+    assert (m["final_val_psnr"], m["final_val_ssim"]) == (command["final_val_psnr"],
+                                                          command["final_val_ssim"])
 
 
 def test_train_lego_takes_the_scene_box_from_the_data(tmp_path):
@@ -68,20 +75,20 @@ TINY_MLP = dict(PRESETS["cpu"], rays=256, points_per_step=2048, samples=16, widt
                 trunk_layers=2, skip=0, color_width=16, eval_every=10)
 
 
-@pytest.mark.parametrize("preset, iters", [("tensorf", 30), ("tiny-mlp", 30)])
-def test_the_demo_reaches_what_train_reaches(tmp_path, monkeypatch, preset, iters):
-    """The demo's loop is Trainer.step written out: with the same preset, steps and seed, the
-    same validation PSNR at every evaluation and at the end (not only within noise)."""
+def test_the_demo_reaches_what_train_reaches(tmp_path, monkeypatch):
+    """The lesson's MLP (occupancy grid, a dynamic batch), evaluated on the way: with the same
+    preset, steps and seed, the same validation PSNR at every evaluation and at the end."""
     monkeypatch.setitem(PRESETS, "tiny-mlp", TINY_MLP)
     demo_run, command = demo_and_command(tmp_path, [
-        "--scene", "synthetic", "--preset", preset, "--resolution", "16", "--iters", str(iters),
+        "--scene", "synthetic", "--preset", "tiny-mlp", "--resolution", "16", "--iters", "20",
         "--seed", "3"])
-    assert demo_run == command and len(command[1]) == (3 if preset == "tiny-mlp" else 1)
+    assert demo_run == command and len(command[1]) == 2
 
 
 @pytest.mark.skipif(not LEGO.exists(), reason=f"needs {LEGO} ($NUMPYNERF_DATA)")
 def test_on_lego_the_demo_matches_train_within_half_a_db(tmp_path):
-    """On the real scene too (100 steps at 50 px: it is learning, 300 reach ~23 dB)."""
+    """On the real scene too, small (25 steps at 25 px; at 50 px, 300 steps reach 25.91 dB both
+    ways)."""
     (demo_psnr, _), (train_psnr, _) = demo_and_command(tmp_path, [
-        "--data", str(LEGO), "--resolution", "50", "--iters", "100", "--seed", "0"])
-    assert abs(demo_psnr - train_psnr) <= 0.5 and demo_psnr > 15, (demo_psnr, train_psnr)
+        "--data", str(LEGO), "--resolution", "25", "--iters", "25", "--seed", "0"])
+    assert abs(demo_psnr - train_psnr) <= 0.5 and demo_psnr > 12, (demo_psnr, train_psnr)

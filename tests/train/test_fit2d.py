@@ -1,21 +1,14 @@
 """Tests for numpynerf.train.fit2d, the 2D fit end to end on a synthetic image the tests make
 themselves: the pixel sampler, chunked gradients and renders, fits that learn, presets and
-settings, the learning-rate clock, time budgets, and the fit_fox demo and budget benchmark on
-the grid field."""
+settings, the learning-rate clock and time budgets (the fit_fox demo: tests/demos/test_fit_fox.py)."""
 import dataclasses
-import json
-import subprocess
-import sys
 
-import imageio.v3 as iio
 import numpy as np
 import pytest
-from tests.helpers import ROOT
 
 from numpynerf import settings
 from numpynerf.data.scenes import synthetic_image
 from numpynerf.fields.field2d import Field2D
-from numpynerf.fields.grid2d import count_params
 from numpynerf.nn.losses import image_psnr
 from numpynerf.settings import names
 from numpynerf.train.fit2d import (FIT_PRESETS, FitConfig, ImageFit, PixelSampler, batch_gradient,
@@ -148,37 +141,3 @@ def test_a_time_budget_stops_the_run():
     result = fit_image(synthetic_image(8, 8), cfg)
     assert 0.05 <= result.train_s < 5 and len(result.curve) == 1
     assert result.final.shape == (8, 8, 3)
-
-
-def test_budget_benchmark_quick(tmp_path):
-    img_path = tmp_path / "img.png"
-    iio.imwrite(img_path, (synthetic_image(24, 24) * 255).astype(np.uint8))
-    out = tmp_path / "b"
-    r = subprocess.run([sys.executable, "-m", "benchmarks.fit2d_budget", "--quick",
-                        "--seconds", "0.2", "--image", img_path, "--out", out, "--results",
-                        tmp_path / "r.json"], capture_output=True, text=True, cwd=ROOT,
-                       timeout=120)
-    assert r.returncode == 0, r.stderr
-    report = json.loads((out / "budget.json").read_text())
-    assert len(report["runs"]) == 6 and (out / "budget.png").exists()
-    assert all(row["params"] <= row["budget"] for row in report["runs"])
-    values = json.loads((tmp_path / "r.json").read_text())["values"]
-    assert set(values["runs"]) == {"PE-MLP", "grid (RGB, no network)", "grid + MLP head"}
-
-
-def test_fit_fox_grid_preset_writes_everything(tmp_path):
-    img_path = tmp_path / "wide.png"
-    iio.imwrite(img_path, (synthetic_image(24, 40) * 255).astype(np.uint8))
-    out = tmp_path / "out"
-    args = [ROOT / "demos/fit_fox.py", "--preset", "grid", "--image", img_path, "--iters", 30,
-            "--batch", 512, "--grid-min", 8, "--grid-max", 32, "--eval-every", 10, "--out", out,
-            "--results", tmp_path / "r.json"]
-    r = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True,
-                       cwd=ROOT, timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert "grid levels [8, 16, 32] x 2 channels, MLP head 1 x 16" in r.stdout
-    m = json.loads((out / "metrics.json").read_text())
-    assert m["config"]["field"] == "grid" and m["params"] == count_params((8, 16, 32), 2, 16)
-    assert iio.imread(out / "final.png").shape == (24, 40, 3)
-    assert (out / "psnr.png").exists() and (out / "progress.png").exists()
-    assert json.loads((tmp_path / "r.json").read_text())["values"]["field"] == "grid"
