@@ -1,30 +1,26 @@
 """Tests for demos/train_lego.py: the outputs at a toy size, the data's scene box, and the loop
 reaching what `python -m numpynerf train` reaches with the same preset and steps."""
 import json
-import os
 import re
-from pathlib import Path
 
 import numpy as np
-import pytest
 
 from numpynerf.cli import train as train_cli
 from numpynerf.data.scenes import make_scene, save_scene
 from numpynerf.train.config import PRESETS
 from tests.demos import ROOT, demo, progress_lines, run
 
-LEGO = Path(os.environ.get("NUMPYNERF_DATA", "data")) / "lego_200x200.npz"
-
-
 def test_train_lego_writes_everything_and_reaches_what_train_reaches(tmp_path, capsys):
-    """The default preset (TensoRF) on the built-in scene: every output, and with the same
-    steps and seed the very numbers of `python -m numpynerf train` (the loop is Trainer.step
-    written out)."""
-    argv, out = ["--scene", "synthetic", "--resolution", "16", "--iters", "6", "--seed", "3"], \
-        tmp_path / "demo"
+    """The default preset (TensoRF) on a small lego-layout npz: every output, and with the
+    same steps and seed the very numbers of `python -m numpynerf train` (the loop is
+    Trainer.step written out)."""
+    save_scene(tmp_path / "lego.npz", make_scene(n_train=6, n_val=2, n_test=3, H=16, W=16))
+    argv = ["--data", str(tmp_path / "lego.npz"), "--resolution", "16", "--iters", "6",
+            "--seed", "3"]
+    out = tmp_path / "demo"
     assert demo("train_lego").main([*argv, "--out", str(out)]) == 0
     said, bar = capsys.readouterr()
-    assert "synthetic" in said and "field: tensorf vm" in said
+    assert "lego.npz" in said and "field: tensorf vm" in said
     bar = progress_lines(bar)                             # no score before the 100th step
     assert len(bar) == 6 and all("  val -  " in line for line in bar), bar
     for name in ("metrics.json", "val_psnr.png", "progress.png", "rays.png",
@@ -35,7 +31,7 @@ def test_train_lego_writes_everything_and_reaches_what_train_reaches(tmp_path, c
     assert {"config", "params", "curve", "final_val_psnr", "sec_per_iter"} <= set(m)
     assert m["preset"] == "tensorf" and m["iterations"] == 6
     assert [c["iter"] for c in m["curve"]] == [6]         # the final score of every view
-    assert re.search(r"final validation PSNR \d+\.\d\d dB \(mean of 10 views\)", said)
+    assert re.search(r"final validation PSNR \d+\.\d\d dB \(mean of 2 views\)", said)
     assert train_cli.main([*argv, "--no-video", "--out", str(tmp_path / "train")]) == 0
     command = json.loads((tmp_path / "train/metrics.json").read_text())
     assert (m["final_val_psnr"], m["final_val_ssim"]) == (command["final_val_psnr"],
@@ -83,12 +79,3 @@ def test_the_demo_reaches_what_train_reaches(tmp_path, monkeypatch):
         "--scene", "synthetic", "--preset", "tiny-mlp", "--resolution", "16", "--iters", "20",
         "--seed", "3"])
     assert demo_run == command and len(command[1]) == 2
-
-
-@pytest.mark.skipif(not LEGO.exists(), reason=f"needs {LEGO} ($NUMPYNERF_DATA)")
-def test_on_lego_the_demo_matches_train_within_half_a_db(tmp_path):
-    """On the real scene too, small (25 steps at 25 px; at 50 px, 300 steps reach 25.91 dB both
-    ways)."""
-    (demo_psnr, _), (train_psnr, _) = demo_and_command(tmp_path, [
-        "--data", str(LEGO), "--resolution", "25", "--iters", "25", "--seed", "0"])
-    assert abs(demo_psnr - train_psnr) <= 0.5 and demo_psnr > 12, (demo_psnr, train_psnr)

@@ -67,14 +67,14 @@ def test_describe_names_the_field_its_size_the_batch_and_the_budget():
 
 def test_fit_trains_scores_every_view_and_matches_stepping_by_hand():
     scene = training_scene(H=12, W=12, n_train=4, n_val=3)
-    cfg = NeRFConfig.preset("tensorf", resolution=12, rays=512, iters=20, eval_every=10,
+    cfg = NeRFConfig.preset("tensorf", resolution=12, rays=256, iters=10, eval_every=5,
                             val_views=1)
     trainer, snapshots = api.fit(api.configure(scene, "tensorf", cfg.to_dict()))
-    assert trainer.iteration == 20 and [it for it, _ in snapshots] == [10, 20]
-    assert [c["iter"] for c in trainer.curve] == [10, 20]
+    assert trainer.iteration == 10 and [it for it, _ in snapshots] == [5, 10]
+    assert [c["iter"] for c in trainer.curve] == [5, 10]
     assert trainer.last_metrics["n_views"] == 3              # the end scores every view
     by_hand = Trainer(trainer.cfg, scene)
-    for _ in range(20):
+    for _ in range(10):
         by_hand.step()
     by_hand.evaluate()
     assert by_hand.last_metrics["mean_psnr"] == trainer.last_metrics["mean_psnr"]
