@@ -19,8 +19,9 @@ def test_an_impossible_grid_is_refused_before_it_allocates_under_a_memory_limit(
     """The issue's grid (513^3 vertices of 13 channels, ~53 GB with Adam state and the guard)
     under ulimit -v 8 GB: one line, exit 4, before the field exists (the process never grows)."""
     limit = 8 * 2 ** 30
-    code = ("import resource, sys; from numpynerf.cli import train; rc = train.main(sys.argv[1:]);"
-            " print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)")
+    code = ("import sys; from numpynerf.cli import train; rc = train.main(sys.argv[1:]);"
+            " print(next(line.split()[1] for line in open('/proc/self/status')"
+            " if line.startswith('VmHWM'))); sys.exit(rc)")      # its own peak, not its parent's
     r = subprocess.run([sys.executable, "-c", code, "--scene", "synthetic", "--resolution", "16",
                         "--preset", "voxels", "--voxel-schedule", "33:0,513:5",
                         "--voxel-color", "sh",
@@ -65,28 +66,30 @@ def test_a_container_memory_limit_counts_with_its_reclaimable_cache_as_free(tmp_
 
 
 PEAK = """
-import resource, sys
+import sys
 from numpynerf.cli import train
 from numpynerf.train import resources
 args = train.parse_args(sys.argv[1:])
 setup = train.load_setup(args)                 # the scene and its config, as train's
 scene, cfg = setup.scene, setup.cfg
 parts = resources.training_memory(cfg, scene.images_train.shape[0] * 16 * 16)
-rss = lambda: next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmRSS"))
-before = rss()
+status = lambda key: next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith(key))
+before = status("VmRSS")
+# The peak (VmHWM) restarts here.  Not ru_maxrss: a process that fork()s and exec()s starts
+# with its parent's resident size as its maxrss, so the test's own (pytest's) memory showed.
+open("/proc/self/clear_refs", "w").write("5")
 trainer = train.Trainer(cfg, scene)
 for _ in range(3):
     trainer.step()
 trainer.save(args.out + "/checkpoint.npz")
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(sum(n for _, n, _ in parts), (peak - before) * 1024)
+print(sum(n for _, n, _ in parts), (status("VmHWM") - before) * 1024)
 """
 
 
 def test_the_memory_estimate_bounds_the_measured_peak_within_a_factor_of_2(tmp_path):
     """A 97^3 grid trained 3 steps and saved: the peak resident memory it added is below the
-    estimate, and the estimate at most 2x that peak (measured: 241 MB estimated, 157 MB, a
-    factor 1.54; at 129^3, the preset's last stage, 442 MB and 358 MB, a factor 1.24)."""
+    estimate, and the estimate at most 2x that peak (measured: 538 MB estimated, 459 MB, a
+    factor 1.17)."""
     r = subprocess.run([sys.executable, "-c", PEAK, "--scene", "synthetic", "--resolution", "16",
                         "--preset", "voxels", "--voxel-schedule", "97:0", "--out", str(tmp_path)],
                        cwd=ROOT,
