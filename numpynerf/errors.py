@@ -7,7 +7,8 @@ problems raise `DataError` (numpynerf.data.checks), a flag or output folder that
 used `UsageError`, an unreadable checkpoint `CheckpointError`.  A fault of the machine -- a
 write the disk refused (numpynerf.files.DiskFault), a run refused for want of memory
 (numpynerf.train.resources.MemoryFault) or an allocation that failed (MemoryError) -- ends
-the same way with exit code 4; Ctrl-C with 130.
+the same way with exit code 4; training that diverged (NaN/inf several steps running,
+numpynerf.train.nan_guard.TrainingDiverged) with 3; Ctrl-C with 130.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import os
 import sys
 from pathlib import Path
 
-EXIT_BAD_INPUT, EXIT_MACHINE, EXIT_INTERRUPTED = 2, 4, 130
+EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_MACHINE, EXIT_INTERRUPTED = 2, 3, 4, 130
 
 
 class UsageError(ValueError):
@@ -39,12 +40,16 @@ def run(main) -> int:
     from numpynerf.data.checks import DataError         # here: the library loads on demand
     from numpynerf.files import DiskFault
     from numpynerf.train.checkpoint import CheckpointError
+    from numpynerf.train.nan_guard import TrainingDiverged
     from numpynerf.train.resources import MemoryFault, out_of_memory
     try:
         return main()
     except (DataError, UsageError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except TrainingDiverged as e:
+        print(f"error: training diverged at {e}", file=sys.stderr)
+        return EXIT_DIVERGED
     except (DiskFault, MemoryFault) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_MACHINE

@@ -1,5 +1,6 @@
 """Tests for numpynerf.errors: bad input is one line and exit 2 (an output folder that cannot be
-made, a truncated data file), a diverged fit exit 3, through the demos' main."""
+made, a truncated data file), a diverged fit or NeRF exit 3, through the demos' main."""
+import numpy as np
 import pytest
 from tests.helpers import nan_in_field_gradient
 
@@ -37,4 +38,24 @@ def test_fit_fox_divergence_exits_3_and_writes_nothing(fit_fox, tmp_path, capsys
     assert cli.run(lambda: fit_fox.main(argv)) == 3
     assert ("error: training diverged at step 3: gradient of '0.W' is NaN (lr 0.01), 3 steps "
             "running; lower the learning rate (e.g. --lr 0.001)") in capsys.readouterr().err
+    assert list(out.iterdir()) == []
+
+
+def test_train_lego_divergence_exits_3_in_one_line_and_writes_nothing(train_lego, tmp_path,
+                                                                       capsys, monkeypatch):
+    from numpynerf.fields.tensorf import TensoRFField
+    real, calls = TensoRFField.backward, []
+
+    def backward(self, dsigma, drgb, cache):                       # NaN from the second step on
+        real(self, dsigma, drgb, cache)
+        calls.append(1)
+        if len(calls) >= 2:
+            self.grads["basis"][...] = np.nan
+    monkeypatch.setattr(TensoRFField, "backward", backward)
+    out = tmp_path / "out"
+    argv = ["--scene", "synthetic", "--resolution", "16", "--iters", "20", "--out", str(out)]
+    assert cli.run(lambda: train_lego.main(argv)) == 3
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error")]
+    assert len(err) == 1 and err[0].startswith(
+        "error: training diverged at step 4: gradient of 'basis' is NaN"), err
     assert list(out.iterdir()) == []
