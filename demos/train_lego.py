@@ -9,7 +9,7 @@ colour) -> volume rendering -> the MSE against the true pixels -> its backward -
 the step of `python -m numpynerf train` (Trainer.step), written out: the same preset and steps
 give the same numbers.  The command adds what long runs need: checkpoints and --resume,
 warnings, Ctrl-C, every setting as a flag.  Writes OUT/metrics.json (final_val_psnr),
-val_psnr.png, progress.png, rays.png and novel_views.gif.
+val_psnr.png, progress.png, rays.png, novel_views.gif and novel_depth.gif.
 """
 import argparse
 import sys
@@ -33,13 +33,14 @@ def parse_args(argv):
     p.add_argument("--data", help="lego npz or scene folder (default: $NUMPYNERF_DATA, ./data, "
                    "else the built-in synthetic scene)")
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
-    p.add_argument("--preset", choices=sorted(PRESETS), help="default tensorf; cpu: the PE MLP")
+    p.add_argument("--preset", choices=sorted(PRESETS), help="default tensorf (on a capture, its "
+                   "own); cpu-dense: the PE MLP of the lesson, cpu: with an occupancy grid")
     p.add_argument("--resolution", type=settings.positive_int, help="image size in px")
     p.add_argument("--iters", type=settings.positive_int, help="training steps")
     p.add_argument("--minutes", type=settings.positive_float, help="training time budget")
     p.add_argument("--seed", type=int, help="random seed (rays, jitter, initial field)")
     p.add_argument("--out", default="outputs/train_lego")
-    p.add_argument("--no-video", action="store_true", help="skip the novel-view GIF")
+    p.add_argument("--no-video", action="store_true", help="skip the novel-view GIFs")
     return p.parse_args(argv)
 
 
@@ -57,8 +58,7 @@ def main(argv=None) -> int:
     run = Trainer(setup.cfg, setup.scene)
     cfg, every = run.cfg, run.cfg.run.eval_every
     print(api.describe(run))
-    seconds = 60 * cfg.run.minutes if cfg.run.minutes else None
-    iters = None if seconds and args.iters is None else cfg.run.iters   # a budget: the clock
+    iters, seconds = setup.limits()              # a budget without --iters: the clock alone
     bar = Progress(iters or int(seconds), "train" if iters else "train (s)", units={"val": "dB"})
     snapshots, val = [], None                     # (iteration, first validation view)
     while not ((iters and run.iteration >= iters) or (seconds and run.train_s >= seconds)):
@@ -71,22 +71,25 @@ def main(argv=None) -> int:
             # 2. Samples along each ray -> the field -> volume rendering: colours (n, 3).
             rgb, cache = render_batch(run.field, rays_o[i:j], rays_d[i:j],
                                       **run.render_settings())
-            # 3. The loss, mean over the whole batch: L = mean (C - C*)^2.
+            # 3. The loss of these rays, mean (C - C*)^2 (the step's: sq_sum / 3N).
             loss, loss_cache = mse_forward(rgb, target[i:j])
             sq_sum, points = sq_sum + loss * 3 * (j - i), points + cache["points"]
-            # 4. Its backward: dL/dC -> volume rendering -> the field's gradients.
+            # 4. Its backward, scaled to the whole batch: dL/dC (and the opacity prior's dL/dacc,
+            #    train/priors.py, when cfg.acc_entropy > 0) -> volume rendering -> the field.
             render_batch_backward(mse_backward((j - i) / N, loss_cache), cache,
                                   run.prior_gradient(cache, N))
-        # 5. Adam (a step with NaN/inf is skipped), then the grid's coarse-to-fine stages and
-        #    the occupancy grid's refresh on their schedules.
+        # 5. The field's own regulariser (TV, L1), Adam (a step with NaN/inf is skipped), then
+        #    a grid's coarse-to-fine stages and the occupancy grid's refresh on their schedules.
         loss = run.end_step(sq_sum / (3 * N), points, N, t0)
+        while run.notes:                          # e.g. the box a grid fitted to the scene
+            print(run.notes.pop(0))
         # 6. Every eval_every steps: the PSNR of a few whole validation views.
         if run.iteration % every == 0:
             val, view = run.evaluate(cfg.run.val_views)
             run.record(val, loss)
             snapshots.append((run.iteration, view))
-        bar.update(run.iteration if iters else int(run.train_s), it=run.iteration, loss=loss,
-                   val=val)
+        bar.update(run.iteration if iters else min(int(run.train_s), bar.total),
+                   it=run.iteration, loss=loss, val=val)
     bar.close()
     # 7. Every validation view scored (PSNR, SSIM), metrics.json, the figures, the GIF.
     val = report.final_score(run, snapshots)

@@ -310,6 +310,7 @@ def learning_path(page: str) -> list:
         if not line.startswith("|"):
             continue
         current = None
+        line = re.sub(r"\[`[^`]+`\]\(([^)]+)\)", r"`\1`", line)   # a linked file: its path
         for token in re.findall(r"`([^`]+)`", line):
             path, _, name = token.partition("::")
             if re.fullmatch(r"(tests|numpynerf|demos)/[\w/]+\.py|(tests|numpynerf)/[\w/]+/", path):
@@ -331,13 +332,15 @@ def test_the_learning_path_names_files_and_tests_that_exist(page):
             assert re.search(rf"^def {name}\(", source, re.M), f"{page}: no {path}::{name}"
 
 
-def test_learn_md_takes_the_assignment_in_its_order():
+@pytest.mark.parametrize("page, part1", [("docs/learn.md", "train/fit2d.py"),
+                                         ("README.md", "fields/field2d.py")])
+def test_the_path_takes_the_assignment_in_its_order(page, part1):
     """encoding -> layers -> optim -> the 2D fit -> cameras -> rays -> the NeRF MLP -> volrend
     -> the pipeline -> the trainer, each named with its test."""
-    order = ["nn/encoding.py", "nn/layers.py", "nn/optim.py", "train/fit2d.py",
+    order = ["nn/encoding.py", "nn/layers.py", "nn/optim.py", part1,
              "render/cameras.py", "render/rays.py", "fields/mlp.py", "render/volrend.py",
              "render/pipeline.py", "train/trainer.py"]
-    files = [f for f, _ in learning_path("docs/learn.md")]
+    files = [f for f, _ in learning_path(page)]
     at = [files.index(f"numpynerf/{name}") for name in order]
     assert at == sorted(at), dict(zip(order, at))
     for name in order:

@@ -198,8 +198,8 @@ def callbacks(bar: Progress, timed: bool, ckpt: Path, diagnoses, viewer, stop, s
             tr.save(ckpt)
         if viewer:
             viewer.update()
-        bar.update(int(tr.train_s) if timed else tr.iteration, it=tr.iteration, loss=loss,
-                   val=last["val"])
+        bar.update(min(int(tr.train_s), bar.total) if timed else tr.iteration,
+                   it=tr.iteration, loss=loss, val=last["val"])
         return stop.requested
 
     return on_eval, on_step

@@ -93,7 +93,8 @@ class MLPHead:
     feature vector.
 
     Args:
-        features: C, channels of the feature grid.   hidden: width of the hidden layer.
+        features: C, the width of f (a grid's channels; the NeRF trunk's width).
+        hidden: width of the hidden layer.
         L_d: frequencies of gamma(d) (0: d itself).
         seed: seeds the initialisation; rng: draw it from this generator instead (a model
             that initialises its layers one after another from one generator).

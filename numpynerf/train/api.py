@@ -28,6 +28,8 @@ class Setup:
     """A run before its first step: the configuration fitted to the scene.
 
     cfg: the NeRFConfig to train.   scene: the Scene it trains on.
+    settings: the settings given (flat), over the preset's: what the scene may not replace,
+        and whether a budget (minutes) stops on the clock alone (no iters given).
     preset: the preset's name (DEFAULT_PRESET, a capture's own, or the one asked for).
     lines: what the user should be told, in order (where the data came from, the preset chosen
         for a capture, what the scene changed in the configuration).
@@ -36,6 +38,15 @@ class Setup:
     scene: Scene
     preset: str
     lines: list = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
+
+    def limits(self) -> tuple:
+        """(iterations, seconds) at which training stops, whichever comes first (None: no such
+        limit), as `python -m numpynerf train` has them: with a budget and no iterations
+        given, the clock alone."""
+        run = self.cfg.run
+        seconds = 60.0 * run.minutes if run.minutes else None
+        return (None if seconds and "iters" not in self.settings else run.iters), seconds
 
 
 def scene_preset(scene: Scene, preset: str | None = None, settings: dict | None = None):
@@ -65,14 +76,16 @@ def configure(scene: Scene, preset: str | None = None, settings: dict | None = N
     settings = settings or {}
     name, why = scene_preset(scene, preset, settings)
     cfg, said = fit_to_scene(NeRFConfig.preset(name, **settings), scene, settings)
-    return Setup(cfg, scene, name, [*lines, *(line for line in (why, said) if line)])
+    return Setup(cfg, scene, name, [*lines, *(line for line in (why, said) if line)],
+                 dict(settings))
 
 
 def load(data=None, preset: str | None = None, settings: dict | None = None,
          synthetic: bool = False, **capture) -> Setup:
     """The scene (data.lookup.load_scene: `data`, else $NUMPYNERF_DATA, ./data, else the
-    built-in synthetic scene) at the configuration's resolution and background, then
-    configure().  capture: downscale, skip_missing, holdout (a capture folder)."""
+    built-in synthetic scene) at the resolution and background of `preset` (DEFAULT_PRESET
+    when None: a capture's own preset, chosen once the scene is known, keeps them) with
+    `settings`, then configure().  capture: downscale, skip_missing, holdout (a capture)."""
     cfg = NeRFConfig.preset(preset or DEFAULT_PRESET, **(settings or {}))
     scene, origin = lookup.load_scene(data, cfg.resolution, synthetic, cfg.background,
                                       **capture)
@@ -91,22 +104,22 @@ def describe(trainer: Trainer) -> str:
 
 
 def fit(setup: Setup, on_eval=None, on_step=None) -> tuple:
-    """Train setup.cfg on setup.scene for cfg.run.iters steps, or for cfg.run.minutes of
-    training when it has a budget (the clock alone), scoring cfg.run.val_views validation
-    views every cfg.run.eval_every steps, then every view.
+    """Train setup.cfg on setup.scene until setup.limits() (cfg.run.iters steps, or a budget of
+    cfg.run.minutes: the clock alone unless iters was given too), scoring cfg.run.val_views
+    validation views every cfg.run.eval_every steps, then every view.
 
     on_eval(trainer, (psnr, first view), loss) and on_step(trainer, loss) as loop.train's (True
     stops).  Returns (the Trainer, scored by report.final_score: its curve in trainer.curve,
     the full final scores in trainer.last_metrics; the snapshots [(iteration, first validation
     view (H, W, 3)), ...] that report.write_figures and write_result take)."""
     trainer, run, snapshots = Trainer(setup.cfg, setup.scene), setup.cfg.run, []
+    iters, seconds = setup.limits()
 
     def scored(tr, result, loss):
         tr.record(result[0], loss)
         snapshots.append((tr.iteration, result[1]))
         return on_eval(tr, result, loss) if on_eval else None
-    train(trainer, iters=None if run.minutes else run.iters,
-          seconds=run.minutes * 60 if run.minutes else None,
-          eval_every=run.eval_every, on_eval=scored, on_step=on_step)
+    train(trainer, iters=iters, seconds=seconds, eval_every=run.eval_every, on_eval=scored,
+          on_step=on_step)
     report.final_score(trainer, snapshots)
     return trainer, snapshots

@@ -45,12 +45,13 @@ class Progress:
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.start = time.perf_counter()
-        self.n, self._last_print, self._last_decile, self._longest = 0, 0.0, -1, 0
+        self.n, self.steps, self._last_print, self._last_decile, self._longest = 0, 0, 0.0, -1, 0
         self.postfix = ""
 
     def update(self, n: int, **values) -> None:
-        """Set the count to n and show `values` (numbers, None or NaN) as 'key value unit'."""
-        self.n = n
+        """Set the count to n and show `values` (numbers, None or NaN) as 'key value unit'.
+        With `it` among them (a bar of seconds that also shows the step), the rate is per it."""
+        self.n, self.steps = n, values.get("it", n)
         if values:
             self.postfix = "  ".join(f"{k} {format_value(v, self.units.get(k, ''))}"
                                      for k, v in values.items())
@@ -69,7 +70,7 @@ class Progress:
 
     def _line(self, now: float) -> str:
         done = int(self.width * self.n / self.total)
-        rate = (now - self.start) / max(self.n, 1)
+        rate = (now - self.start) / max(self.steps, 1)            # wall seconds per step
         return (f"{self.desc} [{'#' * done}{'.' * (self.width - done)}] {self.n}/{self.total}"
                 f"  {self.postfix}  {rate:.3f} s/it")
 

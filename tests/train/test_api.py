@@ -81,9 +81,13 @@ def test_fit_trains_scores_every_view_and_matches_stepping_by_hand():
     assert all(np.array_equal(by_hand.field.params[k], p) for k, p in trainer.field.params.items())
 
 
-def test_fit_with_a_budget_stops_on_the_training_clock():
+def test_fit_with_a_budget_stops_on_the_training_clock_unless_iters_is_given_too():
     scene = training_scene(H=12, W=12, n_train=2, n_val=1)
-    setup = api.configure(scene, "tensorf", {"resolution": 12, "rays": 256, "minutes": 0.005,
-                                              "iters": 1})   # iters does not stop a budget
+    budget = {"resolution": 12, "rays": 256, "minutes": 0.005}
+    setup = api.configure(scene, "tensorf", budget)
+    assert setup.limits() == (None, 0.3)                 # the preset's iters do not stop it
     trainer, _ = api.fit(setup)
     assert trainer.train_s >= 0.3 and trainer.iteration > 1
+    both = api.configure(scene, "tensorf", {**budget, "iters": 2})
+    assert both.limits() == (2, 0.3)                     # whichever comes first, as train's
+    assert api.fit(both)[0].iteration == 2
