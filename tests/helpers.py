@@ -233,6 +233,19 @@ def nan_in_field_gradient(monkeypatch, steps):
     monkeypatch.setattr(Field2D, "backward", backward)
 
 
+def nan_in_nerf_gradient(monkeypatch, field_class, key: str, first: int):
+    """field_class.backward (a NeRF field's: dsigma, drgb, cache) fills grads[key] with NaN from
+    its `first`-th call on (one backward per step when a step is one micro-batch)."""
+    real, calls = field_class.backward, []
+
+    def backward(self, dsigma, drgb, cache):
+        real(self, dsigma, drgb, cache)
+        calls.append(1)
+        if len(calls) >= first:
+            self.grads[key][...] = np.nan
+    monkeypatch.setattr(field_class, "backward", backward)
+
+
 class FullDisk:
     """A disk that fills up, simulated: builtins.open and io.open are wrapped so that a file
     opened for writing takes a few bytes and then raises OSError(ENOSPC) (or another errno), as

@@ -1,13 +1,13 @@
 """Tests for numpynerf.errors: bad input is one line and exit 2 (an output folder that cannot be
 made, a truncated data file), a diverged fit or NeRF exit 3, through the demos' main."""
-import numpy as np
 import pytest
-from tests.helpers import nan_in_field_gradient
+from tests.helpers import nan_in_field_gradient, nan_in_nerf_gradient
 
 from numpynerf.cli import flags as cli
 from numpynerf.data import scenes
 from numpynerf.data.scenes import make_scene, synthetic_image
 from numpynerf.eval import figures
+from numpynerf.fields.tensorf import TensoRFField
 
 
 @pytest.mark.parametrize("demo", ["fit_fox", "train_lego"])
@@ -43,15 +43,7 @@ def test_fit_fox_divergence_exits_3_and_writes_nothing(fit_fox, tmp_path, capsys
 
 def test_train_lego_divergence_exits_3_in_one_line_and_writes_nothing(train_lego, tmp_path,
                                                                        capsys, monkeypatch):
-    from numpynerf.fields.tensorf import TensoRFField
-    real, calls = TensoRFField.backward, []
-
-    def backward(self, dsigma, drgb, cache):                       # NaN from the second step on
-        real(self, dsigma, drgb, cache)
-        calls.append(1)
-        if len(calls) >= 2:
-            self.grads["basis"][...] = np.nan
-    monkeypatch.setattr(TensoRFField, "backward", backward)
+    nan_in_nerf_gradient(monkeypatch, TensoRFField, "basis", 2)  # NaN from the second step on
     out = tmp_path / "out"
     argv = ["--scene", "synthetic", "--resolution", "16", "--iters", "20", "--out", str(out)]
     assert cli.run(lambda: train_lego.main(argv)) == 3

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.helpers import (ONE_THREAD, ROOT, TINY_NERF, FullDisk, capture_rig, error_lines)
+from tests.helpers import (ONE_THREAD, ROOT, TINY_NERF, FullDisk, capture_rig, error_lines,
+                           nan_in_nerf_gradient)
 
 from numpynerf.cli import flags as cli
 from numpynerf.cli import train as train_cli
@@ -69,14 +70,7 @@ def test_a_capture_trains_its_layouts_default_unless_a_preset_is_given(tmp_path,
 
 
 def test_a_diverging_run_exits_3_and_saves_nothing_bad(tmp_path, capsys, monkeypatch):
-    real, calls = NeRFMLP.backward, []
-
-    def backward(self, dsigma, drgb, cache):                       # NaN from the third step on
-        real(self, dsigma, drgb, cache)
-        calls.append(1)
-        if len(calls) >= 3:
-            self.grads["color.1.b"][...] = np.nan
-    monkeypatch.setattr(NeRFMLP, "backward", backward)
+    nan_in_nerf_gradient(monkeypatch, NeRFMLP, "color.1.b", 3)   # NaN from the third step on
     argv = TINY_NERF + ["--iters", "50", "--checkpoint-every", "1", "--lr", "0.002",
                         "--schedule", "constant", "--out", str(tmp_path)]
     assert cli.run(lambda: train_cli.main(argv)) == 3
