@@ -43,7 +43,6 @@ from benchmarks import common
 from numpynerf.fields import hashgrid, tensorf
 from numpynerf.fields.color_heads import SHHead
 from numpynerf.render import pipeline
-from numpynerf.train import api
 from numpynerf.train.trainer import Trainer
 
 
@@ -247,6 +246,7 @@ def run_preset(name: str, data=None, synthetic: bool = False, warmup: int | None
     (lookup.load_scene), then time `steps` by stage.  Returns {'config', 'data', 'breakdown':
     breakdown()'s dict with the field, R, warm-up, samples per ray, parameters, occupancy, the
     RSS at the start}; the trainer is dropped (its memory freed for the next config)."""
+    from numpynerf.train import api    # here: render_worker imports StageTimer from older packages
     setup = api.load(data, name, synthetic=synthetic)           # the data's scene box
     cfg, origin = setup.cfg, setup.scene.origin
     print("\n".join(setup.lines))

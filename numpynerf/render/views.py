@@ -27,6 +27,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.pipeline import Packed, field_forward, kept_samples, pack, ray_samples
@@ -159,7 +160,9 @@ def in_parallel(fn, items, threads: int) -> None:
     Threads, not processes: numpy releases the GIL inside its array loops, so two chunks
     advance at once on two cores, sharing the field's arrays and `out` without copies; each
     chunk writes only its own rows.  The pixels are those of one thread to the last bit
-    (every chunk is computed alone, by the same code).
+    (every chunk is computed alone, by the same code).  While the threads run, the BLAS runs
+    its matrix products on the calling thread (threadpoolctl): `threads` chunks each with the
+    BLAS's own threads would ask for threads x cores threads and fight over the cores.
     """
     items = list(items)
     if threads <= 1 or len(items) <= 1:
@@ -168,8 +171,9 @@ def in_parallel(fn, items, threads: int) -> None:
         return
     pool = ThreadPoolExecutor(min(threads, len(items)))
     try:
-        for _ in pool.map(fn, items):           # re-raises a chunk's exception here
-            pass
+        with threadpool_limits(limits=1, user_api="blas"):
+            for _ in pool.map(fn, items):       # re-raises a chunk's exception here
+                pass
     finally:
         pool.shutdown(cancel_futures=True)      # after an error or Ctrl-C no chunk starts
 

@@ -120,6 +120,25 @@ def test_a_chunk_that_fails_fails_the_render_and_the_rest_never_start():
     assert len(started) < 200
 
 
+def test_render_threads_run_the_blas_on_one_thread_and_give_it_back():
+    """No threads x BLAS threads: inside a threaded render the BLAS has one thread; after it (or
+    after a chunk failed) the BLAS has its threads again, whatever they were."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads():
+        return [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+    with threadpool_limits(limits=2, user_api="blas"):
+        before, seen = blas_threads(), []
+        views.in_parallel(lambda i: seen.append(blas_threads()), range(4), threads=2)
+        assert seen == [[1] * len(before)] * 4 and blas_threads() == before
+        with pytest.raises(ZeroDivisionError):
+            views.in_parallel(lambda i: 1 / 0, range(4), threads=2)
+        assert blas_threads() == before
+        one = []
+        views.in_parallel(lambda i: one.append(blas_threads()), range(2), threads=1)
+        assert one == [before] * 2                 # one thread: the BLAS keeps its threads
+
+
 def test_early_termination_alone_is_nearly_exact():
     o, d = lego_camera_rays()
     a, b = AnalyticModel(), AnalyticModel()
