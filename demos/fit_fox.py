@@ -19,7 +19,7 @@ import sys
 import time
 from dataclasses import asdict
 
-from numpynerf import errors, settings
+from numpynerf import errors, settings, threads
 from numpynerf.data import lookup
 from numpynerf.eval import figures, probe
 from numpynerf.nn.losses import image_psnr, mse_backward, mse_forward
@@ -44,6 +44,8 @@ def parse_args(argv=None):
                    "data/fox.jpg, else a sample photo shipped with matplotlib)")
     p.add_argument("--preset", choices=sorted(FIT_PRESETS), default="cs180")
     p.add_argument("--out", default="outputs/fit_fox")
+    p.add_argument("--threads", type=settings.positive_int, metavar="N", help="threads to "
+                   "compute on (default: every core this process may use)")
     p.add_argument("--results", metavar="JSON", help="also write the headline numbers to this "
                    "small JSON (and the fit, at half size, beside it as .png)")
     names = settings.add_config_flags(p.add_argument_group(
@@ -59,6 +61,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     cfg = FitConfig.preset(args.preset, **args.settings)
     out = errors.output_dir(args.out, "--out")
+    n_threads = threads.use(args.threads)          # the BLAS's, for the MLP's matrix products
     image, origin = lookup.load_fox(args.image)
     print(origin)
     try:
@@ -67,7 +70,8 @@ def main(argv=None) -> int:
         raise errors.UsageError(str(e)) from None
     H, W = image.shape[:2]
     print(f"fitting {W}x{H} image: {run.describe()} "
-          f"batch={cfg.batch} iters={cfg.iters} lr={cfg.lr} ({cfg.schedule})")
+          f"batch={cfg.batch} iters={cfg.iters} lr={cfg.lr} ({cfg.schedule}); "
+          f"{n_threads} thread" + ("s" if n_threads > 1 else ""))
     snaps = sorted({max(1, round(cfg.iters * f)) for f in (0.01, 0.05, 0.15, 0.3, 0.6, 1.0)})
     bar = Progress(int(cfg.seconds or cfg.iters), "fit (s)" if cfg.seconds else "fit",
                    units={"psnr": "dB"})

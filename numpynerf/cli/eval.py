@@ -37,6 +37,7 @@ def parse_args(argv):
     p.add_argument("--data", help="lego .npz or Blender folder (default: the data lookup)")
     p.add_argument("--split", choices=["val", "test"], default="val")
     cli.add_capture_flags(p)
+    cli.add_threads_flag(p)
     p.add_argument("--resolution", type=cli.positive_int, help="px (default: the checkpoint's)")
     p.add_argument("--background", type=cli.background_color,
                    help="black, white or R,G,B (default: the checkpoint's)")

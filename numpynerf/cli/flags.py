@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 
+from numpynerf import threads
 from numpynerf.errors import EXIT_BAD_INPUT, EXIT_MACHINE, UsageError, output_dir, run
 from numpynerf.settings import (add_config_flags, background_color, nonnegative_float,
                                 nonnegative_int, open_unit_float, positive_float, positive_int)
@@ -15,7 +16,7 @@ from numpynerf.settings import (add_config_flags, background_color, nonnegative_
 __all__ = ["EXIT_BAD_INPUT", "EXIT_MACHINE", "UsageError", "output_dir", "run",
            "add_config_flags", "background_color", "nonnegative_float", "nonnegative_int",
            "open_unit_float", "positive_float", "positive_int", "add_capture_flags",
-           "capture_options", "command"]
+           "capture_options", "add_threads_flag", "command"]
 
 
 def add_capture_flags(parser: argparse.ArgumentParser) -> None:
@@ -36,11 +37,19 @@ def capture_options(args) -> dict:
     return dict(downscale=args.downscale, skip_missing=args.skip_missing, holdout=args.holdout)
 
 
+def add_threads_flag(parser: argparse.ArgumentParser) -> None:
+    """--threads N: the threads to compute on (numpynerf.threads; default every usable core)."""
+    parser.add_argument("--threads", type=positive_int, metavar="N", help="threads to compute "
+                        "on: the BLAS and the renderer's chunks (default: every core this "
+                        "process may use; taskset -c 0 means one)")
+
+
 def command(parse_args, action, argv) -> int:
     """A `python -m numpynerf` command: parse argv (argparse's own exit code for --help or a
-    bad flag, after it printed why), then run(action(args))."""
+    bad flag, after it printed why), set the threads (--threads), then run(action(args))."""
     try:
         args = parse_args(argv)
     except SystemExit as e:
         return e.code
+    threads.use(getattr(args, "threads", None))
     return run(lambda: action(args))

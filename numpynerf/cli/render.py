@@ -68,6 +68,7 @@ def parse_args(argv):
     p.add_argument("--frames", type=cli.positive_int, default=120, metavar="N",
                    help="views along the spiral or orbit (default 120)")
     cli.add_capture_flags(p)
+    cli.add_threads_flag(p)
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the PNGs and GIFs")
     p.add_argument("--resolution", type=cli.positive_int, metavar="R",
                    help="image size in px (default: the checkpoint's training resolution)")

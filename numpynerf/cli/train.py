@@ -58,6 +58,7 @@ def parse_args(argv=None, prog: str = "python -m numpynerf train", out: str = "o
     p.add_argument("--data", help="lego npz (layout of shared/data/README.md), or a folder: "
                    "Blender, LLFF (poses_bounds.npy) or transforms.json (instant-ngp)")
     flags.add_capture_flags(p)
+    flags.add_threads_flag(p)
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None,
                    help=f"default {DEFAULT_PRESET}; on a capture "

@@ -51,6 +51,7 @@ def parse_args(argv):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", help="lego npz or a scene folder (as train's --data)")
     p.add_argument("--scene", choices=["synthetic"], help="the built-in synthetic scene")
+    cli.add_threads_flag(p)
     p.add_argument("--checkpoint", metavar="CKPT", help="checkpoint.npz or field.npz of a run "
                    "(default: the preset's untrained field)")
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,

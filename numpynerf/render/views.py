@@ -23,12 +23,12 @@ without jitter, to float32 rounding; early termination is the one approximation 
 """
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from numpynerf import threads as numpynerf_threads
 from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.pipeline import Packed, field_forward, kept_samples, pack, ray_samples
 from numpynerf.render.volrend import volrend
@@ -141,17 +141,15 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
 
 
 def render_threads(field, threads=None) -> int:
-    """How many chunks render_rays renders at once: `threads`, or one per CPU core this
-    process may use (os.sched_getaffinity: a run pinned to one core renders on one); always
+    """How many chunks render_rays renders at once: `threads`, or numpynerf.threads.count()
+    (every CPU core this process may use, or --threads: a run pinned to one core renders on
+    one); always
     1 for a field that does not allow or gain from it (Field.concurrent: the NeRF MLP reuses
     its layers' buffers; the hash grid's matrix products run on the BLAS's threads; the
     voxel grid and TensoRF take the threads)."""
     if not getattr(field, "concurrent", False):
         return 1
-    if threads is None:
-        threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
-            else os.cpu_count() or 1
-    return max(1, int(threads))
+    return max(1, int(numpynerf_threads.count() if threads is None else threads))
 
 
 def in_parallel(fn, items, threads: int) -> None:

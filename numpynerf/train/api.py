@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from numpynerf import threads
 from numpynerf.data import lookup
 from numpynerf.data.scene import Scene
 from numpynerf.train import report
@@ -93,14 +94,16 @@ def load(data=None, preset: str | None = None, settings: dict | None = None,
 
 
 def describe(trainer: Trainer) -> str:
-    """The run's first line: the field (its kind's banner), its size, the batch, the budget."""
+    """The run's first line: the field (its kind's banner), its size, the batch, the budget,
+    the threads it computes on (numpynerf.threads)."""
     cfg, run = trainer.cfg, trainer.cfg.run
     size = f"{trainer.W} x {trainer.H}" if (trainer.H, trainer.W) != (cfg.resolution,) * 2 \
         else f"{cfg.resolution}"
     return (f"field: {cfg.kind.banner(cfg.model)}, {trainer.field.n_params} params; "
             f"{cfg.rays} rays x {cfg.samples} samples at {size} px; lr {cfg.lr} "
             f"({cfg.schedule}); " + (f"{run.minutes} min budget" if run.minutes
-                                     else f"{run.iters} iterations"))
+                                     else f"{run.iters} iterations")
+            + f"; {threads.count()} thread" + ("s" if threads.count() > 1 else ""))
 
 
 def fit(setup: Setup, on_eval=None, on_step=None) -> tuple:

@@ -234,3 +234,16 @@ def test_memory_running_out_mid_run_is_one_line_with_the_resume_command(tmp_path
     err = error_lines(capsys)
     assert len(err) == 1 and err[0].startswith("error: out of memory: Unable to allocate 6.00 GiB")
     assert "no checkpoint was written yet" in err[0]
+
+
+def test_threads_flag_is_the_count_the_banner_prints(tmp_path):
+    """--threads N computes on N threads (numpynerf.threads) and the banner says so; without
+    it, every core the process may use."""
+    for argv, said in [(["--threads", "1"], "; 1 thread\n"),
+                       ([], f"; {len(os.sched_getaffinity(0))} thread")]:
+        r = subprocess.run([sys.executable, "-m", "numpynerf", "train", *TINY_NERF, "--iters", "1",
+                            *argv, "--out", str(tmp_path / str(len(argv)))], cwd=ROOT,
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert said in next(line for line in r.stdout.splitlines(True)
+                            if line.startswith("field: ")), r.stdout

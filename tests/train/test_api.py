@@ -3,6 +3,7 @@ the run's first line, and fit() as the loop the command runs."""
 import numpy as np
 import pytest
 
+from numpynerf import threads
 from numpynerf.data.scenes import training_scene
 from numpynerf.train import api
 from numpynerf.train.config import DEFAULT_PRESET, NeRFConfig
@@ -60,9 +61,11 @@ def test_describe_names_the_field_its_size_the_batch_and_the_budget():
     run = Trainer(NeRFConfig.preset("tensorf", resolution=12, iters=40), scene)
     line = api.describe(run)
     assert line.startswith("field: tensorf vm ranks 8/24") and f"{run.field.n_params} params" in line
-    assert "8192 rays x 192 samples at 16 x 12 px" in line and line.endswith("40 iterations")
+    assert "8192 rays x 192 samples at 16 x 12 px" in line and "; 40 iterations; " in line
+    n = threads.count()
+    assert line.endswith(f"; {n} threads" if n > 1 else "; 1 thread")
     timed = Trainer(NeRFConfig.preset("tensorf", resolution=12, minutes=2.5), scene)
-    assert api.describe(timed).endswith("2.5 min budget")
+    assert "; 2.5 min budget; " in api.describe(timed)
 
 
 def test_fit_trains_scores_every_view_and_matches_stepping_by_hand():
