@@ -59,7 +59,8 @@ def main(argv=None) -> int:
     cfg, every = run.cfg, run.cfg.run.eval_every
     print(api.describe(run))
     iters, seconds = setup.limits()              # a budget without --iters: the clock alone
-    bar = Progress(iters or int(seconds), "train" if iters else "train (s)", units={"val": "dB"})
+    bar = Progress(iters or int(seconds), "train" if iters else "train (s)", units={"val": "dB"},
+                   wall=not iters)                # a budget: wall time beside training time
     snapshots, val = [], None                     # (iteration, first validation view)
     while not ((iters and run.iteration >= iters) or (seconds and run.train_s >= seconds)):
         t0 = time.perf_counter()

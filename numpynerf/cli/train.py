@@ -217,7 +217,7 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
     run, ckpt = trainer.cfg.run, out / "checkpoint.npz"
     timed = run.minutes is not None and "iters" not in args.settings   # stop on the clock only
     bar = Progress(int(run.minutes * 60) if timed else run.iters,
-                   "train (s)" if timed else "train", units={"val": "dB"})
+                   "train (s)" if timed else "train", units={"val": "dB"}, wall=timed)
     diagnoses = RunWarnings(trainer, lambda message: warn(bar, message))
     viewer, stop = attach_viewer(trainer, args), DeferredInterrupt()
     on_eval, on_step = callbacks(bar, timed, ckpt, diagnoses, viewer, stop, snapshots)

@@ -36,12 +36,14 @@ class Progress:
         total: the count at which the bar is full.   desc: a word before the bar.
         stream: where to write (default stderr).   width: characters of the bar.
         units: key -> unit written after that key's value, e.g. {"psnr": "dB"}.
+        wall: also show the wall-clock seconds since the bar began (a bar that counts training
+            seconds, which evaluations and checkpoints are not part of).
     """
 
     def __init__(self, total: int, desc: str = "", stream=None, width: int = 24,
-                 units: dict | None = None):
+                 units: dict | None = None, wall: bool = False):
         self.total, self.desc, self.width = max(int(total), 1), desc, width
-        self.units = dict(units or {})
+        self.units, self.wall = dict(units or {}), wall
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.start = time.perf_counter()
@@ -72,7 +74,8 @@ class Progress:
         done = int(self.width * self.n / self.total)
         rate = (now - self.start) / max(self.steps, 1)            # wall seconds per step
         return (f"{self.desc} [{'#' * done}{'.' * (self.width - done)}] {self.n}/{self.total}"
-                f"  {self.postfix}  {rate:.3f} s/it")
+                f"  {self.postfix}  {rate:.3f} s/it"
+                + (f"  wall {now - self.start:.0f} s" if self.wall else ""))
 
     def close(self) -> None:
         if self.tty:

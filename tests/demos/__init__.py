@@ -24,6 +24,6 @@ def run(*args, cwd=None, env=None):
 
 def progress_lines(stderr: str) -> list:
     """The progress bar's lines (not a terminal: one line per 10%), checked to hold no NaN."""
-    lines = [line for line in stderr.splitlines() if line.endswith(" s/it")]
+    lines = [line for line in stderr.splitlines() if re.search(r" s/it(  wall \d+ s)?$", line)]
     assert not any(re.search("nan", line, re.IGNORECASE) for line in lines), lines
     return lines

@@ -52,6 +52,19 @@ def test_terminal_redraws_over_a_longer_line():
     assert len(second.rstrip("\n")) >= len(first)             # padded over the old line
 
 
+def test_a_bar_of_training_seconds_shows_the_wall_clock_and_a_rate_per_step():
+    stream = io.StringIO()
+    bar = Progress(10, "train (s)", stream=stream, wall=True)
+    bar.start -= 30.0                                     # 30 s of wall time have passed
+    bar.update(10, it=60, loss=0.01)                      # 10 s of training, 60 steps
+    line = stream.getvalue().strip()
+    assert line.startswith("train (s) [") and " 10/10 " in line and "  it 60  " in line
+    assert re.search(r"  0\.5\d\d s/it  wall 30 s$", line), line   # 30 s / 60 steps
+    plain = io.StringIO()
+    Progress(2, "train", stream=plain).update(2)
+    assert "wall" not in plain.getvalue()
+
+
 def test_fit_image_shows_a_dash_before_its_first_evaluation():
     stream = io.StringIO()
     bar = Progress(10, "fit", stream=stream, units={"psnr": "dB"})
