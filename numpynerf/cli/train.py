@@ -229,7 +229,8 @@ def run_training(trainer: Trainer, args, out: Path, snapshots: list) -> int:
         with stop:
             train(trainer, iters=None if timed else run.iters,
                   seconds=run.minutes * 60 if run.minutes else None,
-                  eval_every=run.eval_every, on_eval=on_eval, on_step=on_step)
+                  eval_every=run.eval_every, on_eval=on_eval, on_step=on_step,
+                  eval_share=api.EVAL_SHARE if run.minutes else None)
         bar.close()
         diagnoses.at_end()
         if stop.requested:

@@ -24,6 +24,11 @@ from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
 
 
+# With a time budget, the validation renders while training take at most this share of the
+# training time (loop.train's eval_share): a slow view is scored less often, never the budget.
+EVAL_SHARE = 0.1
+
+
 @dataclass
 class Setup:
     """A run before its first step: the configuration fitted to the scene.
@@ -111,8 +116,9 @@ def fit(setup: Setup, on_eval=None, on_step=None) -> tuple:
     cfg.run.minutes: the clock alone unless iters was given too), scoring cfg.run.val_views
     validation views every cfg.run.eval_every steps, then every view.
 
-    on_eval(trainer, (psnr, first view), loss) and on_step(trainer, loss) as loop.train's (True
-    stops).  Returns (the Trainer, scored by report.final_score: its curve in trainer.curve,
+    With a budget, the evaluations while training take at most EVAL_SHARE of the training
+    time (loop.train's eval_share).  on_eval(trainer, (psnr, first view), loss) and
+    on_step(trainer, loss) as loop.train's (True stops).  Returns (the Trainer, scored by report.final_score: its curve in trainer.curve,
     the full final scores in trainer.last_metrics; the snapshots [(iteration, first validation
     view (H, W, 3)), ...] that report.write_figures and write_result take)."""
     trainer, run, snapshots = Trainer(setup.cfg, setup.scene), setup.cfg.run, []
@@ -123,6 +129,6 @@ def fit(setup: Setup, on_eval=None, on_step=None) -> tuple:
         snapshots.append((tr.iteration, result[1]))
         return on_eval(tr, result, loss) if on_eval else None
     train(trainer, iters=iters, seconds=seconds, eval_every=run.eval_every, on_eval=scored,
-          on_step=on_step)
+          on_step=on_step, eval_share=EVAL_SHARE if seconds else None)
     report.final_score(trainer, snapshots)
     return trainer, snapshots

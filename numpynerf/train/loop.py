@@ -9,10 +9,12 @@ once.  The clock is the run's
 from __future__ import annotations
 
 import math
+import time
 
 
 def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None, eval_at=(),
-          eval_last=False, evaluate=None, on_eval=None, on_step=None) -> str:
+          eval_last=False, evaluate=None, on_eval=None, on_step=None, eval_share=None,
+          clock=time.perf_counter) -> str:
     """Call run.step() until `iters` iterations or `seconds` of training, whichever comes first.
 
     Args:
@@ -29,13 +31,18 @@ def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None, 
         on_eval: (run, result, loss) -> True to stop, after each evaluation (without it,
             nothing is evaluated).
         on_step: (run, loss) -> True to stop, after every step.
+        eval_share: at most this share of the training time spent evaluating: an evaluation
+            that is due waits while the evaluations so far, and one more as long as the last,
+            would take more than eval_share x run.train_s (wall seconds on `clock`) -- so that a
+            time budget stays the user's clock when a view is slow to render (eval_at and
+            eval_last still run; the first evaluation always does).
     Returns:
         why it stopped: "iters", "seconds" or "callback".
     """
     if iters is None and seconds is None:
         raise ValueError("train: give iters or seconds")
     evaluate = evaluate or _default_evaluate(run)
-    next_eval_s = eval_every_s
+    next_eval_s, eval_s, last_s = eval_every_s, 0.0, 0.0
     while True:
         limit = _limit_reached(run, iters, seconds)
         if limit:
@@ -46,10 +53,17 @@ def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None, 
             due = True
             next_eval_s += eval_every_s * max(1, math.floor((run.train_s - next_eval_s)
                                                             / eval_every_s) + 1)
-        if eval_last and _limit_reached(run, iters, seconds):
+        if eval_share is not None and eval_s + last_s > eval_share * run.train_s:
+            due = False                                 # evaluating took too long: wait
+        if run.iteration in eval_at or (eval_last and _limit_reached(run, iters, seconds)):
             due = True
-        if due and on_eval is not None and on_eval(run, evaluate(), loss):
-            return "callback"
+        if due and on_eval is not None:
+            t0 = clock()
+            result = evaluate()
+            last_s = clock() - t0
+            eval_s += last_s
+            if on_eval(run, result, loss):
+                return "callback"
         if on_step is not None and on_step(run, loss):
             return "callback"
 

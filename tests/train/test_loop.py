@@ -47,6 +47,24 @@ def test_eval_at_and_eval_last_add_evaluations_once_each():
     assert evals == [(4, 0.25)]
 
 
+def test_evaluations_wait_while_they_took_more_than_their_share_of_training():
+    """Each step trains 0.5 s and each evaluation takes 1 s of wall time: with a share of 0.5
+    an evaluation is due every step, yet one runs only while the evaluations so far took at
+    most half the training time; eval_last still scores the end."""
+    run, evals, wall = StepRun(), [], [0.0]
+
+    def evaluate():
+        wall[0] += 1.0                                    # 1 s of wall time to evaluate
+        return run.iteration
+    train(run, iters=20, eval_every=1, eval_last=True, evaluate=evaluate,
+          on_eval=lambda r, it, loss: evals.append(it), eval_share=0.5, clock=lambda: wall[0])
+    assert evals[0] == 1 and evals[-1] == 20
+    # the k-th (k > 1) runs when k - 1 evaluations and one more fit in half of 0.5 s x it
+    assert all(1.0 * k <= 0.5 * 0.5 * it for k, it in enumerate(evals[:-1], 1) if k > 1)
+    assert len(evals) < 20 and len(evals) >= 5           # spread over the run, not stopped
+    assert evaluations(iters=20, eval_every=1)[1] == [(i, 1.0 / i) for i in range(1, 21)]
+
+
 def test_a_callback_stops_the_run():
     run = StepRun()
     why = train(run, iters=10, eval_every=1, evaluate=lambda: run.iteration,
