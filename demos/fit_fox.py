@@ -57,6 +57,24 @@ def parse_args(argv=None):
     return args
 
 
+def step(run: ImageFit, cfg: FitConfig) -> float:
+    """One step of the fit; returns the batch loss L."""
+    t0 = time.perf_counter()
+    # 1. N random pixels: coordinates (N, 2) in [0, 1] and their colours (N, 3).
+    coords, colors = run.sampler.sample(cfg.batch, run.rng)
+    run.opt.zero_grad()
+    loss = 0.0
+    for i in range(0, cfg.batch, cfg.micro_batch):             # the same gradient, in chunks
+        # 2. The field's colours, 3. L = mean (F(x) - c)^2, 4. its backward.
+        rgb, cache = run.model.forward(coords[i:i + cfg.micro_batch])
+        part, loss_cache = mse_forward(rgb, colors[i:i + cfg.micro_batch])
+        share = len(rgb) / cfg.batch                           # dL/dF of the whole batch
+        run.model.backward(mse_backward(share, loss_cache), cache)
+        loss += part * share
+    # 5. Adam (a step with NaN/inf is skipped and undone; three in a row stop).
+    return run.end_step(loss, t0)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     cfg = FitConfig.preset(args.preset, **args.settings)
@@ -68,8 +86,7 @@ def main(argv=None) -> int:
         run = ImageFit(image, cfg)   # the field, Adam, the pixels and their RNG (cfg.seed)
     except ValueError as e:          # a grid that cannot be built is a bad flag
         raise errors.UsageError(str(e)) from None
-    H, W = image.shape[:2]
-    print(f"fitting {W}x{H} image: {run.describe()} "
+    print(f"fitting {image.shape[1]}x{image.shape[0]} image: {run.describe()} "
           f"batch={cfg.batch} iters={cfg.iters} lr={cfg.lr} ({cfg.schedule}); "
           f"{n_threads} thread" + ("s" if n_threads > 1 else ""))
     snaps = sorted({max(1, round(cfg.iters * f)) for f in (0.01, 0.05, 0.15, 0.3, 0.6, 1.0)})
@@ -79,20 +96,7 @@ def main(argv=None) -> int:
     curve, snapshots, pred = [], [], None
     try:
         while True:
-            t0 = time.perf_counter()
-            # 1. N random pixels: coordinates (N, 2) in [0, 1] and their colours (N, 3).
-            coords, colors = run.sampler.sample(cfg.batch, run.rng)
-            run.opt.zero_grad()
-            loss = 0.0
-            for i in range(0, cfg.batch, cfg.micro_batch):     # the same gradient, in chunks
-                # 2. The field's colours, 3. L = mean (F(x) - c)^2, 4. its backward.
-                rgb, cache = run.model.forward(coords[i:i + cfg.micro_batch])
-                part, loss_cache = mse_forward(rgb, colors[i:i + cfg.micro_batch])
-                share = len(rgb) / cfg.batch                   # dL/dF of the whole batch
-                run.model.backward(mse_backward(share, loss_cache), cache)
-                loss += part * share
-            # 5. Adam (a step with NaN/inf is skipped and undone; three in a row stop).
-            run.end_step(loss, t0)
+            loss = step(run, cfg)
             done = run.iteration >= cfg.iters or (cfg.seconds and run.train_s >= cfg.seconds)
             # 6. Every eval_every steps, at the snapshots and at the end: the whole image.
             if done or run.iteration % cfg.eval_every == 0 or run.iteration in snaps:
@@ -116,7 +120,13 @@ def main(argv=None) -> int:
         warnings.append(f"{run.guard.skipped} steps skipped for NaN/inf and undone")
     for message in warnings:
         print(f"warning: {message}", file=sys.stderr)
-    # 7. The numbers and the pictures.
+    write_outputs(args, out, run, image, origin, curve, snapshots)
+    return 0
+
+
+def write_outputs(args, out, run: ImageFit, image, origin: str, curve: list, snapshots: list):
+    """7. The numbers (metrics.json, --results) and the pictures (final, psnr, progress)."""
+    cfg, (H, W), pred = run.cfg, image.shape[:2], snapshots[-1][1]
     metrics = {"config": asdict(cfg), "preset": args.preset, "image": str(args.image or ""),
                "image_size": [H, W], "params": run.model.n_params, "curve": curve,
                "final_psnr": curve[-1]["psnr"], "train_s": round(run.train_s, 3),
@@ -137,8 +147,6 @@ def main(argv=None) -> int:
                         [f"iter {it}" for it, _ in snapshots] + ["original"])
     print(f"final PSNR {metrics['final_psnr']:.2f} dB, {metrics['sec_per_iter'] * 1e3:.1f} "
           f"ms/iter, {run.train_s:.1f} s of training -> {out}/")
-    return 0
-
 
 if __name__ == "__main__":
     sys.exit(errors.run(main))

@@ -44,6 +44,29 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
+def step(run: Trainer) -> float:
+    """One training step, written out (Trainer.step); returns the batch MSE."""
+    t0 = time.perf_counter()
+    # 1. A batch of random rays and the colours of their pixels.
+    rays_o, rays_d, target = run.rays.sample_rays(run.rays_now(), run.rng)
+    N, sq_sum, points = len(target), 0.0, 0
+    run.zero_grad()
+    for i, j in run.micro_batches(N):         # a few thousand field points at a time
+        # 2. Samples along each ray -> the field -> volume rendering: colours (n, 3).
+        rgb, cache = render_batch(run.field, rays_o[i:j], rays_d[i:j],
+                                  **run.render_settings())
+        # 3. The loss of these rays, mean (C - C*)^2 (the step's: sq_sum / 3N).
+        loss, loss_cache = mse_forward(rgb, target[i:j])
+        sq_sum, points = sq_sum + loss * 3 * (j - i), points + cache["points"]
+        # 4. Its backward, scaled to the whole batch: dL/dC (and the opacity prior's dL/dacc,
+        #    train/priors.py, when cfg.acc_entropy > 0) -> volume rendering -> the field.
+        render_batch_backward(mse_backward((j - i) / N, loss_cache), cache,
+                              run.prior_gradient(cache, N))
+    # 5. The field's own regulariser (TV, L1), Adam (a step with NaN/inf is skipped), then
+    #    a grid's coarse-to-fine stages and the occupancy grid's refresh on their schedules.
+    return run.end_step(sq_sum / (3 * N), points, N, t0)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     out = errors.output_dir(args.out, "--out")
@@ -63,25 +86,7 @@ def main(argv=None) -> int:
                    wall=not iters)                # a budget: wall time beside training time
     snapshots, val = [], None                     # (iteration, first validation view)
     while not ((iters and run.iteration >= iters) or (seconds and run.train_s >= seconds)):
-        t0 = time.perf_counter()
-        # 1. A batch of random rays and the colours of their pixels.
-        rays_o, rays_d, target = run.rays.sample_rays(run.rays_now(), run.rng)
-        N, sq_sum, points = len(target), 0.0, 0
-        run.zero_grad()
-        for i, j in run.micro_batches(N):         # a few thousand field points at a time
-            # 2. Samples along each ray -> the field -> volume rendering: colours (n, 3).
-            rgb, cache = render_batch(run.field, rays_o[i:j], rays_d[i:j],
-                                      **run.render_settings())
-            # 3. The loss of these rays, mean (C - C*)^2 (the step's: sq_sum / 3N).
-            loss, loss_cache = mse_forward(rgb, target[i:j])
-            sq_sum, points = sq_sum + loss * 3 * (j - i), points + cache["points"]
-            # 4. Its backward, scaled to the whole batch: dL/dC (and the opacity prior's dL/dacc,
-            #    train/priors.py, when cfg.acc_entropy > 0) -> volume rendering -> the field.
-            render_batch_backward(mse_backward((j - i) / N, loss_cache), cache,
-                                  run.prior_gradient(cache, N))
-        # 5. The field's own regulariser (TV, L1), Adam (a step with NaN/inf is skipped), then
-        #    a grid's coarse-to-fine stages and the occupancy grid's refresh on their schedules.
-        loss = run.end_step(sq_sum / (3 * N), points, N, t0)
+        loss = step(run)
         while run.notes:                          # e.g. the box a grid fitted to the scene
             print(run.notes.pop(0))
         # 6. Every eval_every steps: the PSNR of a few whole validation views.
