@@ -11,9 +11,10 @@ chunks run (render.views.in_parallel), so threads never wait for each other's co
 """
 from __future__ import annotations
 
+import functools
 import os
 
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController, threadpool_limits
 
 _count: int | None = None
 
@@ -39,3 +40,16 @@ def use(n: int | None = None) -> int:
     if _count:
         threadpool_limits(limits=_count, user_api="blas")
     return count()
+
+
+@functools.cache
+def _pools() -> ThreadpoolController:
+    """The process's thread pools (BLAS, OpenMP), found once: a scan takes ~0.4 ms."""
+    return ThreadpoolController()
+
+
+def blas_limited():
+    """A context in which the BLAS computes on the calling thread: for code that runs its own
+    threads (threaded renders, data-parallel steps), whose threads would each start the BLAS's
+    and ask for threads x cores."""
+    return _pools().limit(limits=1, user_api="blas")

@@ -20,6 +20,21 @@ def _private_cache(tmp_path_factory):
         os.environ["NUMPYNERF_CACHE"] = old
 
 
+@pytest.fixture(autouse=True)
+def _thread_count():
+    """A test that runs a command with --threads (numpynerf.threads.use) leaves the next test
+    the process's count and BLAS threads as they were."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from numpynerf import threads
+    count = threads._count
+    blas = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+    yield
+    threads._count = count
+    if blas and [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"] != blas:
+        threadpool_limits(limits=blas[0], user_api="blas")
+
+
 @pytest.fixture(scope="session")
 def fit_fox():
     """demos/fit_fox.py as a module."""

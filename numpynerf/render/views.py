@@ -23,11 +23,9 @@ without jitter, to float32 rounding; early termination is the one approximation 
 """
 from __future__ import annotations
 
-import functools
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from threadpoolctl import ThreadpoolController
 
 from numpynerf import threads as numpynerf_threads
 from numpynerf.render.cameras import get_rays, intrinsics
@@ -153,12 +151,6 @@ def render_threads(field, threads=None) -> int:
     return max(1, int(numpynerf_threads.count() if threads is None else threads))
 
 
-@functools.cache
-def _blas() -> ThreadpoolController:
-    """The process's thread pools (BLAS, OpenMP), found once: a scan takes ~0.4 ms."""
-    return ThreadpoolController()
-
-
 def in_parallel(fn, items, threads: int) -> None:
     """fn(item) for every item, `threads` at a time (a thread pool; in order when 1).
 
@@ -176,7 +168,7 @@ def in_parallel(fn, items, threads: int) -> None:
         return
     pool = ThreadPoolExecutor(min(threads, len(items)))
     try:
-        with _blas().limit(limits=1, user_api="blas"):
+        with numpynerf_threads.blas_limited():
             for _ in pool.map(fn, items):       # re-raises a chunk's exception here
                 pass
     finally:

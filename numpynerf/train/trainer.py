@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from numpynerf import threads
 from numpynerf.data.scene import Scene
 from numpynerf.eval.metrics import render_and_score
 from numpynerf.nn.losses import mse_backward, mse_forward, psnr
@@ -34,6 +35,7 @@ from numpynerf.train.boxfit import box_line, fitting, follow_box, scene_bounds
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from numpynerf.train.config import NeRFConfig, data_fingerprint
 from numpynerf.train.nan_guard import NonFiniteGuard
+from numpynerf.train.parallel import Workers
 from numpynerf.train.priors import acc_entropy
 from numpynerf.train.runs import (background_of, build_field, build_occupancy, build_optimizer,
                                   clip_box, load_run_state, ndc_of, view_settings)
@@ -49,7 +51,8 @@ class Trainer:
     def __init__(self, cfg: NeRFConfig, scene: Scene):
         self.cfg, self.scene = cfg, scene
         self.H, self.W, self.focal = scene.H, scene.W, float(scene.focal)
-        self.field = build_field(cfg)
+        self.workers = Workers(threads.count())     # data-parallel steps (train/parallel.py)
+        self.field = self.workers.prepare(build_field(cfg))   # shared memory with workers
         self.opt = build_optimizer(cfg, self.field)
         self.rng = np.random.default_rng(cfg.seed)
         # The scene's own K (a capture: fx, fy, cx, cy) and lens, else the centred pinhole.
@@ -131,23 +134,32 @@ class Trainer:
 
         demos/train_lego.py writes out the same step from the same pieces: sample the rays,
         zero_grad, then per micro-batch render_batch -> mse -> render_batch_backward, then
-        end_step.  A step whose loss or gradients are not finite is skipped (nan_guard); it
-        still counts as an iteration, but not as an Adam step.
+        end_step.  On several threads the rays are shared among workers, each with its own
+        gradient buffers, summed in a fixed order (train/parallel.py).  A step whose loss or
+        gradients are not finite is skipped (nan_guard); it still counts as an iteration,
+        but not as an Adam step.
         """
         t0 = time.perf_counter()
         rays_o, rays_d, target = self.rays.sample_rays(self.rays_now(), self.rng)
         N = len(target)
         self.zero_grad()
+        sq_sum, points = self.workers.run(self, rays_o, rays_d, target, N)
+        return self.end_step(sq_sum / (3 * N), points, N, t0)
+
+    def share(self, field, rays_o, rays_d, target, N: int, settings: dict, chunk: int):
+        """Forward and backward of n of a step's N rays on `field` (the run's field, or a
+        worker's replica, whose grads they add into), `chunk` rays at a time, rendered with
+        `settings` (render_settings).  Returns (sum of their squared errors, field points)."""
         sq_sum, points = 0.0, 0
-        for i, j in self.micro_batches(N):
-            rgb, cache = render_batch(self.field, rays_o[i:j], rays_d[i:j],
-                                      **self.render_settings())
+        for i in range(0, len(target), chunk):
+            j = min(i + chunk, len(target))
+            rgb, cache = render_batch(field, rays_o[i:j], rays_d[i:j], **settings)
             loss, loss_cache = mse_forward(rgb, target[i:j])
             sq_sum += loss * 3 * (j - i)
             render_batch_backward(mse_backward((j - i) / N, loss_cache), cache,
                                   self.prior_gradient(cache, N))
             points += cache["points"]
-        return self.end_step(sq_sum / (3 * N), points, N, t0)
+        return sq_sum, points
 
     def zero_grad(self):
         """Clear the gradients of the field (and of its environment map, a separate field)."""
@@ -159,16 +171,20 @@ class Trainer:
         """(i, j) slices of N rays, about FIELD_POINTS field points each (cfg.micro_batch rays,
         when set): with dL/dC scaled by (j - i) / N each, their gradients add up to exactly the
         full batch's."""
-        chunk = self.cfg.micro_batch or max(8, int(FIELD_POINTS / max(self.spr, 1e-3)))
+        chunk = self.micro_batch_size()
         return [(i, min(i + chunk, N)) for i in range(0, N, chunk)]
 
-    def render_settings(self) -> dict:
+    def micro_batch_size(self) -> int:
+        """Rays per micro-batch: cfg.micro_batch, else about FIELD_POINTS field points."""
+        return self.cfg.micro_batch or max(8, int(FIELD_POINTS / max(self.spr, 1e-3)))
+
+    def render_settings(self, rng=None) -> dict:
         """Keyword arguments of pipeline.render_batch for this step's training rays: bounds,
-        samples, occupancy grid, box, background, jitter from the run's RNG."""
-        cfg = self.cfg
+        samples, occupancy grid, box, background, jitter from rng (default the run's)."""
+        cfg, rng = self.cfg, self.rng if rng is None else rng
         return dict(near=cfg.near, far=cfg.far, n_samples=self.samples_now(),
                     occupancy=self.occupancy, box=self.box, background=self.background,
-                    perturb=True, rng=self.rng, importance=cfg.importance,
+                    perturb=True, rng=rng, importance=cfg.importance,
                     weight_threshold=0.0 if self.warming_up else cfg.weight_threshold,
                     contract=cfg.space == "contract")
 

@@ -12,8 +12,8 @@ from tests.demos import ROOT, demo, progress_lines, run
 
 def test_train_lego_writes_everything_and_reaches_what_train_reaches(tmp_path, capsys):
     """The default preset (TensoRF) on a small lego-layout npz: every output, and with the
-    same steps and seed the very numbers of `python -m numpynerf train` (the loop is
-    Trainer.step written out)."""
+    same steps and seed the very numbers of `python -m numpynerf train --threads 1` (the loop
+    is Trainer.step written out, on one core)."""
     save_scene(tmp_path / "lego.npz", make_scene(n_train=6, n_val=2, n_test=3, H=16, W=16))
     argv = ["--data", str(tmp_path / "lego.npz"), "--resolution", "16", "--iters", "6",
             "--seed", "3"]
@@ -32,7 +32,8 @@ def test_train_lego_writes_everything_and_reaches_what_train_reaches(tmp_path, c
     assert m["preset"] == "tensorf" and m["iterations"] == 6
     assert [c["iter"] for c in m["curve"]] == [6]         # the final score of every view
     assert re.search(r"final validation PSNR \d+\.\d\d dB \(mean of 2 views\)", said)
-    assert train_cli.main([*argv, "--no-video", "--out", str(tmp_path / "train")]) == 0
+    assert train_cli.main([*argv, "--threads", "1", "--no-video",
+                           "--out", str(tmp_path / "train")]) == 0
     command = json.loads((tmp_path / "train/metrics.json").read_text())
     assert (m["final_val_psnr"], m["final_val_ssim"]) == (command["final_val_psnr"],
                                                           command["final_val_ssim"])
@@ -66,11 +67,13 @@ def test_a_bad_flag_is_one_line(tmp_path):
 
 
 def demo_and_command(tmp_path, argv):
-    """final_val_psnr and the curve's validation PSNRs of the demo and of `train`."""
+    """final_val_psnr and the curve's validation PSNRs of the demo and of `train --threads 1`
+    (the demo's step is the serial one)."""
     scores = []
-    for name, main in (("demo", demo("train_lego").main), ("train", train_cli.main)):
+    for name, main, more in (("demo", demo("train_lego").main, []),
+                             ("train", train_cli.main, ["--threads", "1"])):
         out = tmp_path / name
-        assert main([*argv, "--no-video", "--out", str(out)]) == 0
+        assert main([*argv, *more, "--no-video", "--out", str(out)]) == 0
         m = json.loads((out / "metrics.json").read_text())
         scores.append((m["final_val_psnr"], [c["val_psnr"] for c in m["curve"]]))
     return scores

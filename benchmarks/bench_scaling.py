@@ -1,0 +1,182 @@
+"""How a training step scales with the cores, and how far it is from its memory floor.
+
+    python -m benchmarks.bench_scaling                              # every field kind, lego
+    python -m benchmarks.bench_scaling --kinds tensorf --steps 40 --results docs/results/X.json
+    python -m benchmarks.bench_scaling --scene synthetic --kinds tensorf --warmup 5 --steps 3
+
+For each preset, one Trainer is trained --warmup steps (defaults per kind: past the last
+coarse-to-fine stage and the occupancy warm-up), then its steps are timed with one worker
+and with --workers (default: every usable core) in turn, step by step (train/parallel.py's
+Workers swapped on the same run), so a busy machine slows both alike.  Reported per kind:
+
+    s/step          the median of --steps steps with 1 and with n workers
+    speed-up        S = t_1 / t_n
+    serial fraction f from Amdahl's law, S = 1 / (f + (1 - f) / n):  f = (1/S - 1/n) / (1 - 1/n)
+    predicted       the speed-up Amdahl's law then gives at 4, 8 and 16 cores (an upper bound:
+                    the memory bus and the hand-over between workers do not shrink with cores)
+
+The memory floor (TensoRF): a step must read each field sample's line and plane values
+(3 planes x 4 corners + 3 lines x 2 corners, times the density and appearance ranks) and
+scatter as many gradients back, and Adam must read the parameters, gradients and both moments
+and write three of them back; those bytes over the copy bandwidth probed in the same process
+(np.copyto of 256 MB) are the least time the step could take.  The step's time over it is
+the distance from the floor.
+
+Writes OUT/bench_scaling.json (default OUT = outputs/bench_scaling); --results also writes
+the headline numbers (figures.save_result) to a small JSON, e.g. under docs/results/.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from benchmarks import common
+from numpynerf import errors, threads
+from numpynerf.eval import figures
+from numpynerf.train import api
+from numpynerf.train.parallel import Workers
+from numpynerf.train.trainer import Trainer
+
+KINDS = ("tensorf", "voxels", "hashgrid", "cpu")
+# Steps before the timed ones: past the last stage and the occupancy warm-up of each preset.
+WARMUP = {"tensorf": 500, "voxels": 1200, "hashgrid": 210, "cpu": 60}
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_scaling",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("--kinds", default=",".join(KINDS),
+                   help=f"comma-separated presets (default {','.join(KINDS)})")
+    p.add_argument("--data", default=None, help="the lego npz (default: lookup order)")
+    p.add_argument("--scene", choices=["data", "synthetic"], default="data")
+    p.add_argument("--workers", type=int, default=None,
+                   help="workers of the parallel steps (default: every usable core)")
+    p.add_argument("--warmup", type=int, default=None,
+                   help="untimed steps first (default per kind: " +
+                        ", ".join(f"{k} {v}" for k, v in WARMUP.items()) + ")")
+    p.add_argument("--steps", type=int, default=30, help="timed steps per worker count")
+    p.add_argument("--out", default="outputs/bench_scaling")
+    p.add_argument("--results", default=None, help="also write the headline numbers here")
+    args = p.parse_args(argv)
+    args.kinds = [k for k in args.kinds.split(",") if k]
+    if unknown := [k for k in args.kinds if k not in KINDS]:
+        p.error(f"--kinds: unknown {unknown}; choose from {', '.join(KINDS)}")
+    if args.steps < 1 or (args.warmup is not None and args.warmup < 0):
+        p.error("--steps must be >= 1 and --warmup >= 0")
+    return args
+
+
+def amdahl(speedup: float, n: int) -> dict:
+    """Serial fraction f of a speed-up S on n cores, and the speed-ups f predicts."""
+    if n <= 1:
+        return {"serial_fraction": None, "predicted": {}}
+    f = min(1.0, max(0.0, (1 / speedup - 1 / n) / (1 - 1 / n)))
+    return {"serial_fraction": round(f, 4),
+            "predicted": {str(k): round(1 / (f + (1 - f) / k), 2) for k in (4, 8, 16)}}
+
+
+def copy_bandwidth(mb: int = 256, repeats: int = 5) -> float:
+    """Bytes per second of np.copyto over mb megabytes (read + write counted), the best of
+    `repeats`."""
+    src = np.ones(mb * 2 ** 20 // 4, np.float32)
+    dst = np.empty_like(src)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        np.copyto(dst, src)
+        best = min(best, time.perf_counter() - t0)
+    return 2 * src.nbytes / best
+
+
+def tensorf_floor_bytes(trainer, field_points: float) -> dict:
+    """The bytes a TensoRF step must move (module docstring)."""
+    field, cfg = trainer.field, trainer.cfg.model
+    ranks = cfg.tensorf_density_rank + cfg.tensorf_appearance_rank
+    per_sample = (3 * 4 + 3 * 2 if field.mode == "vm" else 3 * 2) * ranks
+    samples = 2 * per_sample * 4 * field_points            # read values, scatter gradients
+    n_params = field.n_params
+    adam = 7 * 4 * n_params                                # p, g, m, v read; p, m, v written
+    return {"floats_read_per_sample": per_sample, "sample_bytes": samples,
+            "adam_bytes": adam, "total_bytes": samples + adam}
+
+
+def time_kind(kind: str, args) -> dict:
+    """Warm a run of preset `kind` up, then time its steps with 1 and n workers in turn."""
+    setup = api.load(args.data, kind, synthetic=args.scene == "synthetic")
+    trainer = Trainer(setup.cfg, setup.scene)
+    n = args.workers or threads.usable()
+    warm = WARMUP[kind] if args.warmup is None else args.warmup
+    print(f"[{kind}] {warm} warm-up steps ...", flush=True)
+    for _ in range(warm):
+        trainer.step()
+    pools = {1: Workers(1), n: Workers(n)}
+    times = {1: [], n: []}
+    points = []
+    for _ in range(args.steps):
+        for count, workers in pools.items():
+            trainer.workers = workers
+            seen = trainer.points_seen
+            t0 = time.perf_counter()
+            trainer.step()
+            times[count].append(time.perf_counter() - t0)
+            points.append(trainer.points_seen - seen)
+    pools[n].close()
+    t1, tn = statistics.median(times[1]), statistics.median(times[n])
+    res = {"workers": n, "warmup": warm, "steps": args.steps, "s_per_step_1": t1,
+           "s_per_step_n": tn, "speedup": round(t1 / tn, 3), **amdahl(t1 / tn, n),
+           "field_points_per_step": float(np.mean(points)), "rays_per_step": trainer.rays_now(),
+           "times_1": [round(t, 5) for t in times[1]], "times_n": [round(t, 5) for t in times[n]]}
+    if kind == "tensorf":
+        floor = tensorf_floor_bytes(trainer, res["field_points_per_step"])
+        res["floor"] = floor
+    print(f"[{kind}] 1 worker {t1 * 1e3:.1f} ms/step, {n} workers {tn * 1e3:.1f} ms/step: "
+          f"{t1 / tn:.2f}x, serial fraction {res['serial_fraction']}", flush=True)
+    return res
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    out = errors.output_dir(args.out, "--out")
+    info = common.threads_info()
+    common.print_threads(info)
+    note = common.load_note()
+    bandwidth = copy_bandwidth()
+    print(f"copy bandwidth: {bandwidth / 1e9:.1f} GB/s (read + write)")
+    runs = {kind: time_kind(kind, args) for kind in args.kinds}
+    for res in runs.values():
+        if "floor" in res:
+            res["floor"]["seconds"] = res["floor"]["total_bytes"] / bandwidth
+            res["floor"]["step_over_floor_1"] = round(res["s_per_step_1"] /
+                                                      res["floor"]["seconds"], 2)
+    rows = [[k, f"{r['s_per_step_1'] * 1e3:.1f}", f"{r['s_per_step_n'] * 1e3:.1f}",
+             f"{r['speedup']:.2f}x", common.fmt(r["serial_fraction"]),
+             " ".join(f"{c}:{s}" for c, s in r["predicted"].items()),
+             common.fmt(r.get("floor", {}).get("step_over_floor_1"))] for k, r in runs.items()]
+    n = next(iter(runs.values()))["workers"] if runs else 1
+    common.print_table(rows, ["kind", "ms/step 1", f"ms/step {n}", "speed-up", "serial f",
+                              "Amdahl 4/8/16", "x floor (1)"])
+    report = {"benchmark": "scaling", "threads": info, "load_note": note,
+              "copy_bandwidth_Bps": bandwidth, "kinds": runs}
+    path = common.write_json(out / "bench_scaling.json", report)
+    print(f"-> {path}")
+    if args.results:
+        figures.save_result(args.results, headline(report))
+    return 0
+
+
+def headline(report: dict) -> dict:
+    """The numbers a README line quotes: per kind the step times, speed-up and serial fraction."""
+    return {"cores": report["threads"]["cpus_usable"],
+            "copy_bandwidth_GBps": round(report["copy_bandwidth_Bps"] / 1e9, 2),
+            **{kind: {k: r.get(k) for k in ("workers", "s_per_step_1", "s_per_step_n",
+                                             "speedup", "serial_fraction", "predicted")}
+               | ({"step_over_floor_1": r["floor"]["step_over_floor_1"]} if "floor" in r else {})
+               for kind, r in report["kinds"].items()}}
+
+
+if __name__ == "__main__":
+    sys.exit(errors.run(main))

@@ -1,0 +1,252 @@
+"""Data-parallel training steps: a step's rays shared among worker processes, each with its
+own gradients, over parameters in shared memory.
+
+A step's loss is a mean over its N rays, L = (1/N) sum_r l_r, so its gradient is a sum over
+any split of the rays into shares S_0 .. S_{n-1}:
+
+    dL/dtheta = sum_w g_w,        g_w = (1/N) sum_{r in S_w} dl_r/dtheta
+
+Worker w renders its share (its micro-batches: render_batch -> mse -> render_batch_backward,
+Trainer.share) into g_w.  Worker 0 is the training process itself, on the run's field; workers
+1 .. n-1 are processes forked from it, each with a *replica* of the field (replica): the same
+parameter arrays -- in shared memory (shared_array), so Adam's in-place update in the training
+process is what every worker reads at its next step, with nothing copied -- and gradient
+arrays of its own, also in shared memory, which the training process adds into the field's
+in the order w = 1, 2, ... (add_gradients): the sum does not depend on which worker finished
+first, so a run is deterministic for a given worker count and seed.
+
+Why processes, not threads.  numpy releases the GIL inside its array loops, but a step's
+share is thousands of short calls (a scatter is one np.bincount per channel), and between
+them each thread needs the GIL: measured on lego at 100 px (TensoRF, R = 129, 2 cores), two
+threads ran two shares 1.35x as fast as one, the whole step 0.9-1.15x; two processes run at
+the speed of one each (benchmarks/bench_scaling.py).  Each worker's BLAS computes on one
+thread, so workers x BLAS threads never exceed the cores.
+
+What a worker is told each step: its rays, the render settings (samples, box, background,
+thresholds: Trainer.render_settings, computed in the training process), the micro-batch size,
+its seed, and the occupancy grid's occupied cells (as bits) when the grid has been refreshed
+since the last step.  When the field's arrays are replaced (a coarse-to-fine stage, a fitted
+box, a restored checkpoint) or the occupancy grid is, the workers are forked again.
+
+Random numbers: the workers' jitter comes from streams spawned for the step from one
+np.random.SeedSequence, whose entropy is drawn from the run's generator; a resumed run (the
+run's generator is in its checkpoint) draws the same.  With one worker (`--threads 1`, a batch
+under 2 MIN_SHARE rays, or a platform without fork) the step is the serial one, on the run's
+generator itself: it trains exactly as one core did.
+"""
+from __future__ import annotations
+
+import copy
+import mmap
+import multiprocessing
+import signal
+import weakref
+
+import numpy as np
+
+from numpynerf.threads import blas_limited
+
+# A share has at least this many rays: a smaller batch runs on one worker.
+MIN_SHARE = 64
+
+
+def can_fork() -> bool:
+    """True where worker processes can be forked (Linux, macOS; not Windows)."""
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
+def shared_array(a: np.ndarray) -> np.ndarray:
+    """A copy of a in anonymous shared memory (mmap's default, MAP_SHARED): a process forked
+    afterwards reads and writes the same numbers."""
+    buf = mmap.mmap(-1, max(1, a.nbytes))
+    out = np.frombuffer(buf, a.dtype, a.size).reshape(a.shape)
+    out[...] = a
+    return out
+
+
+def is_shared(a: np.ndarray) -> bool:
+    """True for an array (or a view of one) made by shared_array."""
+    while isinstance(a, np.ndarray):
+        a = a.base
+    return isinstance(a.obj if isinstance(a, memoryview) else a, mmap.mmap)
+
+
+def share_field(field):
+    """The field with its parameters in shared memory: a deep copy whose every reference to a
+    parameter array (the params dict, a head's, an MLP layer's) is that array's shared copy.
+    Build the optimiser after this (it keeps the arrays it updates)."""
+    memo = {id(p): shared_array(p) for p in field.params.values()}
+    return copy.deepcopy(field, memo)
+
+
+def reshare(field) -> None:
+    """Move parameters a field has replaced since share_field (coarse to fine: upsample puts
+    new arrays in its params dict) into shared memory, in the params dict."""
+    for k, p in field.params.items():
+        if not is_shared(p):
+            field.params[k] = shared_array(p)
+
+
+def replica(field, grads: dict):
+    """A copy of `field` with the same parameter arrays and the given gradient arrays (shared
+    memory, one set per worker); everything else (trackers, layer buffers, an attached
+    environment map) its own."""
+    memo = {id(p): p for p in field.params.values()}
+    memo.update({id(field.grads[k]): g for k, g in grads.items()})
+    return copy.deepcopy(field, memo)
+
+
+def clear_gradients(field) -> None:
+    """zero_grad of a replica: its own arrays, and its environment map's rows."""
+    field.zero_grad()
+    if getattr(field, "environment", None) is not None:
+        field.environment.zero_grad()
+
+
+def add_gradients(field, grads: dict, rows) -> None:
+    """field.grads += a worker's grads (its touched `rows` only for a sparse key, which the
+    field's tracker then marks)."""
+    sparse = getattr(field, "sparse_keys", None) or ()
+    for k, g in grads.items():
+        if k in sparse:
+            n = len(field.tracker.mask)
+            field.grads[k].reshape(n, -1)[rows] += g.reshape(n, -1)[rows]
+        else:
+            field.grads[k] += g
+    if sparse and rows is not None:
+        field.tracker.mark(rows)
+
+
+def serve(conn, trainer, grads: dict) -> None:
+    """A worker process: render the shares it is sent into its replica's gradients, until
+    its pipe closes.  Ctrl-C is the training process's to handle."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from numpynerf import threads
+    threads.use(1)
+    twin, occupancy = replica(trainer.field, grads), trainer.occupancy
+    sparse = bool(getattr(twin, "sparse_keys", None))
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        rays_o, rays_d, target, N, settings, chunk, seed, bits = msg
+        try:
+            if bits is not None:
+                occupancy.occupied = np.unpackbits(bits, count=occupancy.occupied.size
+                                                   ).reshape(occupancy.shape).astype(bool)
+            clear_gradients(twin)
+            settings = dict(settings, occupancy=occupancy, rng=np.random.default_rng(seed))
+            sq_sum, points = trainer.share(twin, rays_o, rays_d, target, N, settings, chunk)
+            conn.send(("ok", sq_sum, points, twin.touched if sparse else None))
+        except BaseException as e:                      # noqa: BLE001 -- reported, not lost
+            conn.send(("error", f"{type(e).__name__}: {e}"))
+
+
+class Workers:
+    """The worker processes of a trainer's data-parallel steps (module docstring).
+
+        workers = Workers(n)          n workers in all (the training process is one)
+        field = workers.prepare(field)   before the optimiser: parameters into shared memory
+        sq_sum, points = workers.run(trainer, rays_o, rays_d, target, N)
+        workers.close()
+    """
+
+    def __init__(self, n: int):
+        self.n = max(1, int(n)) if can_fork() else 1
+        self.procs, self.conns, self.grads, self._key, self._sent = [], [], [], None, None
+        self._finalizer = None
+
+    def prepare(self, field):
+        """The field to train: with several workers, its parameters in shared memory."""
+        return share_field(field) if self.n > 1 else field
+
+    def shares(self, N: int) -> list:
+        """(i, j) slices of the N rays, one per worker: as equal as whole rays allow."""
+        n = self.n if N >= self.n * MIN_SHARE else 1
+        cuts = [N * w // n for w in range(n + 1)]
+        return [(cuts[w], cuts[w + 1]) for w in range(n)]
+
+    def run(self, trainer, rays_o, rays_d, target, N: int):
+        """Every worker's share of the rays, their gradients summed into trainer.field.grads.
+        Returns (sum of squared errors, field points) over all the rays."""
+        chunk, slices = trainer.micro_batch_size(), self.shares(N)
+        if len(slices) == 1:
+            return trainer.share(trainer.field, rays_o, rays_d, target, N,
+                                 trainer.render_settings(), chunk)
+        self.start(trainer)
+        settings = trainer.render_settings()
+        occupancy = settings.pop("occupancy")
+        settings.pop("rng")
+        seeds = np.random.SeedSequence(int(trainer.rng.integers(2 ** 63))).spawn(self.n)
+        bits = self.occupancy_bits(occupancy)
+        for w, conn in enumerate(self.conns, start=1):
+            i, j = slices[w]
+            conn.send((rays_o[i:j], rays_d[i:j], target[i:j], N, settings, chunk, seeds[w],
+                       bits))
+        i, j = slices[0]
+        mine = dict(settings, occupancy=occupancy, rng=np.random.default_rng(seeds[0]))
+        with blas_limited():                    # the BLAS's threads would take the workers' cores
+            sq_sum, points = trainer.share(trainer.field, rays_o[i:j], rays_d[i:j],
+                                           target[i:j], N, mine, chunk)
+        replies = [conn.recv() for conn in self.conns]
+        for reply in replies:
+            if reply[0] != "ok":
+                self.close()
+                raise RuntimeError(f"a training worker failed: {reply[1]}")
+        for reply, grads in zip(replies, self.grads):      # in worker order: deterministic
+            add_gradients(trainer.field, grads, reply[3])
+            sq_sum, points = sq_sum + reply[1], points + reply[2]
+        return sq_sum, points
+
+    def occupancy_bits(self, occupancy):
+        """The occupied cells as bits when the workers have not seen them yet, else None."""
+        if occupancy is None or occupancy.occupied is self._sent:
+            return None
+        self._sent = occupancy.occupied
+        return np.packbits(occupancy.occupied.ravel())
+
+    def start(self, trainer) -> None:
+        """Fork the workers, unless those running have the field's arrays and the grid."""
+        field = trainer.field
+        key = (tuple(id(p) for p in field.params.values()), id(trainer.occupancy))
+        if self.procs and key == self._key:
+            return
+        self.close()
+        reshare(field)
+        key = (tuple(id(p) for p in field.params.values()), id(trainer.occupancy))
+        ctx = multiprocessing.get_context("fork")
+        self._sent = trainer.occupancy.occupied if trainer.occupancy is not None else None
+        for _ in range(self.n - 1):
+            grads = {k: shared_array(np.zeros_like(g)) for k, g in field.grads.items()}
+            mine, theirs = ctx.Pipe()
+            proc = ctx.Process(target=serve, args=(theirs, trainer, grads), daemon=True)
+            proc.start()
+            theirs.close()
+            self.procs.append(proc)
+            self.conns.append(mine)
+            self.grads.append(grads)
+        self._key = key
+        self._finalizer = weakref.finalize(self, stop, self.procs, self.conns)
+
+    def close(self) -> None:
+        """Stop the workers (the next parallel step forks new ones)."""
+        if self._finalizer is not None:
+            self._finalizer()
+        self.procs, self.conns, self.grads, self._key, self._finalizer = [], [], [], None, None
+
+
+def stop(procs, conns) -> None:
+    """Tell each worker to end, then wait for it (a moment; then it is terminated)."""
+    for conn in conns:
+        try:
+            conn.send(None)
+            conn.close()
+        except (OSError, ValueError):
+            pass
+    for proc in procs:
+        proc.join(timeout=2)
+        if proc.is_alive():
+            proc.terminate()

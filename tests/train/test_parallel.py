@@ -1,0 +1,108 @@
+"""Tests for numpynerf.train.parallel: a step's rays shared among forked workers give the
+gradient of the whole batch (every field kind), a run is the same for the same worker count
+and seed, and one worker is the serial step."""
+import numpy as np
+import pytest
+
+from numpynerf.data.scenes import training_scene
+from numpynerf.train import parallel
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.parallel import Workers, is_shared, shared_array
+from numpynerf.train.trainer import Trainer
+
+pytestmark = pytest.mark.skipif(not parallel.can_fork(), reason="no fork on this platform")
+
+KINDS = {
+    "tensorf": dict(tensorf_schedule="9:0", tensorf_density_rank=2, tensorf_appearance_rank=4),
+    "voxels": dict(voxel_schedule="9:0"),
+    "hashgrid": dict(hash_levels=3, hash_table_log2=10, hash_max_res=32),
+    "cpu": dict(width=16, trunk_layers=2, skip=0, color_width=8),
+}
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return training_scene(n_train=4, n_val=1, n_test=1, H=12, W=12, n_samples=16)
+
+
+def trainer_of(preset, scene, n, **kw):
+    cfg = NeRFConfig.preset(preset, resolution=12, samples=16, rays=256, points_per_step=0,
+                            occupancy=8, occupancy_warmup=2, occupancy_every=2, seed=4,
+                            **{**KINDS[preset], **kw})
+    trainer = Trainer(cfg, scene)
+    trainer.workers.close()
+    trainer.workers = Workers(n)
+    return trainer
+
+
+def batch_gradient(trainer):
+    """The gradient of one batch of rays without jitter (so any split renders the same
+    samples), summed over the workers; (loss, grads copy)."""
+    settings = trainer.render_settings
+    trainer.render_settings = lambda rng=None: dict(settings(rng), perturb=False)
+    rays_o, rays_d, target = trainer.rays.sample_rays(256, np.random.default_rng(0))
+    trainer.zero_grad()
+    sq_sum, _ = trainer.workers.run(trainer, rays_o, rays_d, target, len(target))
+    trainer.render_settings = settings
+    return sq_sum, {k: g.copy() for k, g in trainer.field.grads.items()}
+
+
+@pytest.mark.parametrize("preset", sorted(KINDS))
+def test_two_workers_give_the_whole_batch_gradient(preset, scene):
+    """Every field kind: the sum of two workers' gradients is the one-worker gradient of the
+    same rays (float32 rounding: the sums run in another order), the loss too."""
+    serial, shared = trainer_of(preset, scene, 1), trainer_of(preset, scene, 2)
+    for t in (serial, shared):
+        for _ in range(3):                       # past the occupancy grid's first refresh
+            t.step()
+    for k, p in serial.field.params.items():     # the same parameters and grid in both
+        shared.field.params[k][...] = p
+    for name in ("density", "occupied", "updates"):
+        setattr(shared.occupancy, name, np.copy(getattr(serial.occupancy, name)))
+    loss1, g1 = batch_gradient(serial)
+    loss2, g2 = batch_gradient(shared)
+    assert len(shared.workers.procs) == 1
+    assert loss2 == pytest.approx(loss1, rel=1e-5)
+    for k in g1:
+        scale = np.abs(g1[k]).max() + 1e-12
+        assert np.abs(g2[k] - g1[k]).max() <= 1e-4 * scale, k
+    assert any(np.abs(g).max() > 0 for g in g2.values())
+    shared.workers.close()
+
+
+def test_the_same_seed_and_worker_count_give_the_same_run_to_the_bit(scene):
+    runs = []
+    for _ in range(2):
+        t = trainer_of("tensorf", scene, 2)
+        losses = [t.step() for _ in range(6)]
+        runs.append((losses, {k: p.copy() for k, p in t.field.params.items()}))
+        t.workers.close()
+    assert runs[0][0] == runs[1][0]
+    for k in runs[0][1]:
+        assert np.array_equal(runs[0][1][k], runs[1][1][k]), k
+
+
+def test_one_worker_is_the_serial_step(scene):
+    """Workers(1) forks nothing and draws from the run's own generator, as one core did."""
+    t = trainer_of("tensorf", scene, 1)
+    state = t.rng.bit_generator.state
+    t.step()
+    assert t.workers.procs == [] and t.rng.bit_generator.state != state
+
+
+def test_small_batches_stay_on_one_worker():
+    w = Workers(2)
+    assert w.shares(100) == [(0, 100)]
+    assert w.shares(1000) == [(0, 500), (500, 1000)]
+
+
+def test_parameters_live_in_shared_memory_and_a_replaced_array_is_moved_there(scene):
+    t = trainer_of("tensorf", scene, 2, tensorf_schedule="5:0,9:2")
+    assert all(is_shared(p) for p in t.field.params.values())
+    for _ in range(4):                           # past the upsample at step 2
+        t.step()
+    assert t.field.R == 9 and all(is_shared(p) for p in t.field.params.values())
+    assert len(t.workers.procs) == 1
+    t.workers.close()
+    assert t.workers.procs == []
+    assert is_shared(shared_array(np.zeros(3))) and not is_shared(np.zeros(3))
