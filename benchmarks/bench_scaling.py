@@ -120,9 +120,10 @@ def time_kind(kind: str, args) -> dict:
         for count, workers in pools.items():
             trainer.workers = workers
             seen = trainer.points_seen
-            t0 = time.perf_counter()
-            trainer.step()
-            times[count].append(time.perf_counter() - t0)
+            with threads.blas_limited():        # 1 worker: as --threads 1 (one BLAS thread)
+                t0 = time.perf_counter()
+                trainer.step()
+                times[count].append(time.perf_counter() - t0)
             points.append(trainer.points_seen - seen)
     pools[n].close()
     t1, tn = statistics.median(times[1]), statistics.median(times[n])

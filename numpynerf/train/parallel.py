@@ -20,7 +20,8 @@ share is thousands of short calls (a scatter is one np.bincount per channel), an
 them each thread needs the GIL: measured on lego at 100 px (TensoRF, R = 129, 2 cores), two
 threads ran two shares 1.35x as fast as one, the whole step 0.9-1.15x; two processes run at
 the speed of one each (benchmarks/bench_scaling.py).  Each worker's BLAS computes on one
-thread, so workers x BLAS threads never exceed the cores.
+thread, and so does the training process through the whole step (Workers.step_context), so
+workers x BLAS threads never exceed the cores.
 
 What a worker is told each step: its rays, the render settings (samples, box, background,
 thresholds: Trainer.render_settings, computed in the training process), the micro-batch size,
@@ -36,10 +37,12 @@ generator itself: it trains exactly as one core did.
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import mmap
 import multiprocessing
 import signal
+import time
 import weakref
 
 import numpy as np
@@ -137,10 +140,12 @@ def serve(conn, trainer, grads: dict) -> None:
             if bits is not None:
                 occupancy.occupied = np.unpackbits(bits, count=occupancy.occupied.size
                                                    ).reshape(occupancy.shape).astype(bool)
+            t0 = time.perf_counter()
             clear_gradients(twin)
             settings = dict(settings, occupancy=occupancy, rng=np.random.default_rng(seed))
             sq_sum, points = trainer.share(twin, rays_o, rays_d, target, N, settings, chunk)
-            conn.send(("ok", sq_sum, points, twin.touched if sparse else None))
+            conn.send(("ok", sq_sum, points, twin.touched if sparse else None,
+                       time.perf_counter() - t0))
         except BaseException as e:                      # noqa: BLE001 -- reported, not lost
             conn.send(("error", f"{type(e).__name__}: {e}"))
 
@@ -157,11 +162,19 @@ class Workers:
     def __init__(self, n: int):
         self.n = max(1, int(n)) if can_fork() else 1
         self.procs, self.conns, self.grads, self._key, self._sent = [], [], [], None, None
-        self._finalizer = None
+        self._finalizer, self.timing = None, {}
 
     def prepare(self, field):
         """The field to train: with several workers, its parameters in shared memory."""
         return share_field(field) if self.n > 1 else field
+
+    def step_context(self):
+        """The context of a whole step: with several workers the BLAS computes on the calling
+        thread (threads.blas_limited) -- in the shares, and in Adam and the occupancy refresh
+        too: OpenBLAS's threads spin for a while after each product, on the cores the
+        workers' next shares need (measured: a refresh on two BLAS threads before each step
+        made both shares of the next as slow as a whole serial step)."""
+        return blas_limited() if self.n > 1 else contextlib.nullcontext()
 
     def shares(self, N: int) -> list:
         """(i, j) slices of the N rays, one per worker: as equal as whole rays allow."""
@@ -188,10 +201,13 @@ class Workers:
                        bits))
         i, j = slices[0]
         mine = dict(settings, occupancy=occupancy, rng=np.random.default_rng(seeds[0]))
-        with blas_limited():                    # the BLAS's threads would take the workers' cores
-            sq_sum, points = trainer.share(trainer.field, rays_o[i:j], rays_d[i:j],
-                                           target[i:j], N, mine, chunk)
+        t0 = time.perf_counter()
+        sq_sum, points = trainer.share(trainer.field, rays_o[i:j], rays_d[i:j], target[i:j],
+                                       N, mine, chunk)
+        t1 = time.perf_counter()
         replies = [conn.recv() for conn in self.conns]
+        self.timing = {"share_s": t1 - t0, "wait_s": time.perf_counter() - t1,
+                       "worker_share_s": [r[4] for r in replies if r[0] == "ok"]}
         for reply in replies:
             if reply[0] != "ok":
                 self.close()

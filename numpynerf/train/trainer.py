@@ -140,11 +140,12 @@ class Trainer:
         but not as an Adam step.
         """
         t0 = time.perf_counter()
-        rays_o, rays_d, target = self.rays.sample_rays(self.rays_now(), self.rng)
-        N = len(target)
-        self.zero_grad()
-        sq_sum, points = self.workers.run(self, rays_o, rays_d, target, N)
-        return self.end_step(sq_sum / (3 * N), points, N, t0)
+        with self.workers.step_context():           # the cores shared out (train/parallel.py)
+            rays_o, rays_d, target = self.rays.sample_rays(self.rays_now(), self.rng)
+            N = len(target)
+            self.zero_grad()
+            sq_sum, points = self.workers.run(self, rays_o, rays_d, target, N)
+            return self.end_step(sq_sum / (3 * N), points, N, t0)
 
     def share(self, field, rays_o, rays_d, target, N: int, settings: dict, chunk: int):
         """Forward and backward of n of a step's N rays on `field` (the run's field, or a
