@@ -9,11 +9,12 @@ own default folder), and with --results a small result file for the docs under d
 (figures.save_result: the values, the command, the machine).
 
 The benchmarks: bench_fit2d, bench_nerf, bench_render, bench_scatter, bench_viewer,
-bench_voxel_step (seconds per step or view, against a matmul peak or a baseline);
+bench_voxel_step, bench_scaling (seconds per step or view, against a matmul peak or a baseline);
 speed_vs_accuracy, stability_map, fit2d_budget, voxel_plateau (sweeps over configurations);
 time_to_psnr, psnr_vs_minutes, llff_synthetic.  What they share: common (timing, matmul peak,
 threads, scored runs, FLOP counts, output), sweep (the runner of the sweeps: a list of
-configurations, each run, split over processes with --shard K/N and joined with --merge),
+configurations, each a task on local processes, --workers N, or a dask.distributed cluster,
+--scheduler tcp://HOST:PORT),
 step_breakdown (time per stage), speed_charts and fit2d_runs (speed_vs_accuracy's charts and
 2D fits), stability (stability_map's cells), torch_models (the PyTorch baselines),
 render_worker (bench_render's worker process).

@@ -1,4 +1,4 @@
-"""The charts of speed_vs_accuracy.py, drawn from its report rows (so --replot and --merge
+"""The charts of speed_vs_accuracy.py, drawn from its report rows (so --replot
 draw them from a JSON alone).
 
 A run row is a dict with name, field, params, final_val_psnr, effective_samples_per_ray,

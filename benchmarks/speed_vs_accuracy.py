@@ -67,23 +67,14 @@ hash grid, squares PyTorch.  OUT/speed_vs_accuracy.json holds every run's curve 
 --results docs/results/NAME.json the final PSNR, resolution, parameters, params_mb and
 training seconds of every configuration and the capacity answers (figures.save_result).
 
-Shards.  --shard K/N runs only the configurations whose index in the ordered list (3D:
-NERF_CONFIGS or QUICK_NERF, then the PyTorch baseline; 2D: fit2d_runs.CONFIGS or QUICK) is
-K mod N (sweep.py), and writes its speed_vs_accuracy.json (and the charts of its own runs;
-no capacity answers, no --results).  --merge A.json B.json ... joins shard reports into one
-(refused, in one line, when their budgets differ or a configuration is in two of them),
-answers the capacity questions, redraws every chart and writes --results, with each shard's
-machine speed and threads under "shards".  --replot JSON redraws the charts of any report,
-merged or not.  The full run as two processes side by side, one core each (about 50 min
-each, estimated: 13 runs of 150 s, their scoring on one core, four 2D fits), then the merge
-(seconds; into the default --out, outputs/speed_vs_accuracy):
+Side by side.  --workers N runs N configurations at once in local processes, each on its
+share of the cores (sweep.py: on this 2-core machine `--workers 2` is the two one-core runs
+side by side that a budget comparison wants); --scheduler tcp://HOST:PORT sends them to a
+dask.distributed cluster instead (the [cluster] extra).  The PyTorch baseline runs last, in
+this process.  --replot JSON redraws the charts of a report.  The full run on 2 cores (about
+50 min, estimated: 13 runs of 150 s, their scoring, four 2D fits):
 
-    export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
-    taskset -c 0 python -m benchmarks.speed_vs_accuracy --shard 0/2 --out outputs/sva/0 &
-    taskset -c 1 python -m benchmarks.speed_vs_accuracy --shard 1/2 --out outputs/sva/1 &
-    wait
-    python -m benchmarks.speed_vs_accuracy --merge outputs/sva/*/speed_vs_accuracy.json \\
-        --results docs/results/speed_vs_accuracy.json
+    python -m benchmarks.speed_vs_accuracy --workers 2 --results docs/results/speed_vs_accuracy.json
 """
 from __future__ import annotations
 
@@ -106,7 +97,7 @@ from numpynerf.train.trainer import Trainer
 # name -> (preset, overrides): "cpu" is the default (grid + dynamic batch), "cpu-dense" the
 # same MLP with every sample through it; "voxels", "tensorf", "hashgrid" the grid fields.
 # final_R is not a setting: overrides_of turns it into a voxel_schedule that ends at that R
-# (budget_schedule).  The order is the shards' (sweep.in_shard).
+# (budget_schedule).  The order is the report's.
 NERF_CONFIGS = {
     "dense w128, 32 samples": ("cpu-dense", {}),
     "dense w128, 64 samples": ("cpu-dense", dict(samples=64, rays=2048)),
@@ -246,7 +237,7 @@ def capacity_report(runs, target, title):
 
 def dense_target(runs, given=None):
     """The capacity and nerf_pareto.png target: `given` (--target-psnr), else the dense
-    model's final PSNR, else None (a shard without it)."""
+    model's final PSNR, else None (a run without it)."""
     dense = [r["final_val_psnr"] for r in runs if r["name"] == TORCH_CONFIG]
     return given or (dense[0] if dense else None)
 
@@ -255,7 +246,7 @@ def capacity_reports(runs, target=None) -> tuple:
     """The MLP sweep (the CAPACITY runs present) against target (default: the dense model's
     final PSNR) and the voxel grids (the voxel runs at the default MLP's resolution) against
     the default MLP's final PSNR in the same run.  (None, None), said in a line, when the
-    report lacks a run that sets a target (a merge of fewer shards than the run had)."""
+    report lacks a run that sets a target (a --quick run, --no-torch)."""
     final = {r["name"]: r for r in runs}
     target = dense_target(runs, target)
     missing = [MLP_DEFAULT] * (MLP_DEFAULT not in final) + [TORCH_CONFIG] * (target is None)
@@ -273,7 +264,7 @@ def capacity_reports(runs, target=None) -> tuple:
 
 
 def replot(path, out) -> int:
-    """Redraw the figures of an earlier run (or a merge, or a shard) from its
+    """Redraw the figures of an earlier run from its
     speed_vs_accuracy.json."""
     report = sweep.load_reports([path], "--replot", REPORT_KEYS)[0]
     capacity = report.get("capacity")
@@ -298,19 +289,12 @@ def parse_args(argv=None):
     p.add_argument("--scene", choices=["synthetic"], help="force the built-in synthetic scene")
     p.add_argument("--image", help="2D target (default: fox.jpg, else matplotlib's sample photo)")
     p.add_argument("--out", default="outputs/speed_vs_accuracy")
-    p.add_argument("--shard", type=sweep.parse_shard, metavar="K/N",
-                   help="run only the configurations whose index is K mod N (3D and 2D lists)")
-    p.add_argument("--merge", nargs="+", metavar="JSON",
-                   help="join the speed_vs_accuracy.json of shards into one report in --out")
     p.add_argument("--replot", metavar="JSON", help="only redraw the figures of an earlier run")
     p.add_argument("--results", metavar="JSON", help="also write the final PSNR, parameters and "
                    "seconds of every configuration and the capacity answers to this small "
                    "JSON (figures.save_result, e.g. docs/results/...)")
+    sweep.add_flags(p)
     args = p.parse_args(argv)
-    if args.merge and (args.replot or args.shard):
-        p.error("--merge: joins finished shards; give it without --replot and --shard")
-    if args.shard and args.results:
-        p.error("--results: a shard holds part of the run; give --results to --merge")
     args.evals = EVALS["quick" if args.quick else "full"]
     args.seconds = args.seconds or (30 if args.quick else 150)
     args.field_seconds = args.field_seconds or (10 if args.quick else 15)
@@ -319,47 +303,49 @@ def parse_args(argv=None):
 
 def torch_threads() -> int:
     """PyTorch's intra-op threads: OMP_NUM_THREADS when set, else the CPUs this process may
-    use (1 for a shard pinned to one core)."""
+    use (threads.use of a sweep's worker process sets neither)."""
     if os.environ.get("OMP_NUM_THREADS", "").isdigit():
         return max(1, int(os.environ["OMP_NUM_THREADS"]))
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 2
 
 
-def shard_jobs(args) -> tuple[list, list]:
-    """This shard's work (all of it without --shard): the 3D names, None standing for the
-    PyTorch baseline (last in the list), and the 2D fits' settings."""
+def jobs(args) -> tuple[list, list]:
+    """The run's work: the 3D names, None standing for the PyTorch baseline (last in the
+    list), and the 2D fits' settings."""
     names = list(QUICK_NERF if args.quick else NERF_CONFIGS) + ([] if args.no_torch else [None])
     fits = fit2d_runs.QUICK if args.quick else fit2d_runs.CONFIGS
-    return sweep.in_shard(names, args.shard), sweep.in_shard(fits, args.shard)
+    return names, fits
 
 
-def run_3d(args, names) -> tuple[list, object]:
-    """The 3D configurations `names` (None: the PyTorch baseline).  Returns (runs, torch or
-    None)."""
+def run_3d(args, names, pool=None) -> tuple[list, object]:
+    """The 3D configurations `names` (None: the PyTorch baseline, run here after the others),
+    as tasks on `pool` (sweep.run).  Returns (runs, torch or None)."""
     print(f"3D: {args.seconds:.0f} s of training per configuration, {len(names)} of them")
     scenes = {}
     runs = sweep.run([n for n in names if n is not None],
-                     functools.partial(run_nerf, seconds=args.seconds, args=args, scenes=scenes))
+                     functools.partial(run_nerf, seconds=args.seconds, args=args, scenes=scenes),
+                     pool, done=lambda name, row: print(
+                         f"  {name}: {row['final_val_psnr']:.2f} dB", flush=True))
     torch = common.import_torch(torch_threads()) if None in names else None
     if torch is not None:
         runs.append(run_torch(TORCH_CONFIG, args.seconds, args, scenes, torch))
     return runs, torch
 
 
-def run_2d(args, configs) -> list:
-    """The 2D fits of `configs` (fit2d_runs.run_fit each)."""
+def run_2d(args, configs, pool=None) -> list:
+    """The 2D fits of `configs` (fit2d_runs.run_fit each), as tasks on `pool`."""
     if not configs:
         return []
     image, origin = lookup.load_fox(args.image)
     print(f"2D: {args.field_seconds:.0f} s of training per configuration; {origin}")
     return sweep.run(configs, functools.partial(fit2d_runs.run_fit, seconds=args.field_seconds,
-                                                image=image))
+                                                image=image), pool)
 
 
 def result_values(report) -> dict:
     """The --results file's values: per configuration its final PSNR, resolution, parameters
     (and their float32 MB), training seconds and iterations; the two capacity answers
-    (target, smallest, every row); a merge's shards (their speed and threads)."""
+    (target, smallest, every row)."""
     keys = ("field", "resolution", "params", "params_mb", "final_val_psnr", "train_s",
             "iterations")
     values = {key: report[key] for key in ("quick", "seconds_per_config",
@@ -369,14 +355,13 @@ def result_values(report) -> dict:
                 field2d={r["name"]: {"params": r["params"],
                                      "final_psnr": round(r["final_psnr"], 3),
                                      "iterations": r["iterations"]} for r in report["field2d"]},
-                **({"shards": report["shards"]} if report.get("shards") else {}))
+                workers=report.get("workers"), scheduler=report.get("scheduler"))
 
 
 def finish(report, args, out) -> int:
-    """The capacity answers (not in a shard), the charts, OUT/speed_vs_accuracy.json and the
-    --results file of a report (a run's, a shard's or a merge's)."""
-    capacity, voxel_capacity = (None, None) if report.get("shard") else capacity_reports(
-        report["nerf"], args.target_psnr)
+    """The capacity answers, the charts, OUT/speed_vs_accuracy.json and the --results file
+    of a report."""
+    capacity, voxel_capacity = capacity_reports(report["nerf"], args.target_psnr)
     report.update(capacity=capacity, voxel_capacity=voxel_capacity)
     target = capacity["target_psnr"] if capacity else dense_target(report["nerf"],
                                                                    args.target_psnr)
@@ -389,19 +374,21 @@ def finish(report, args, out) -> int:
 
 
 def measure(args, out) -> int:
-    """Train this run's (or shard's) configurations and report them (finish)."""
+    """Train this run's configurations (on the executor of --workers / --scheduler) and
+    report them (finish)."""
     wall0 = time.perf_counter()
     note = common.load_note()                       # before our own work raises the load
     threads = common.threads_info()
     probe.at_start()                                # the machine's speed as the run starts
     peak = common.matmul_peak(2.0)
     print(f"numpy matmul peak {peak['gflops']:.0f} GFLOP/s")
-    names, fits = shard_jobs(args)
-    runs, torch = run_3d(args, names)
-    fields = run_2d(args, fits)
+    names, fits = jobs(args)
+    with sweep.executor(args.workers, args.scheduler) as pool:
+        runs, torch = run_3d(args, names, pool)
+        fields = run_2d(args, fits, pool)
     report = {"quick": args.quick, "seconds_per_config": args.seconds,
               "field_seconds_per_config": args.field_seconds,
-              "shard": sweep.shard_label(args.shard),
+              "workers": args.workers, "scheduler": args.scheduler,
               "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": note,
               "speed": probe.machine_speed(),
               "torch_version": None if torch is None else torch.__version__,
@@ -410,23 +397,11 @@ def measure(args, out) -> int:
     return finish(report, args, out)
 
 
-def merged(paths) -> dict:
-    """One report from shard reports (sweep.merge_reports: the same budgets, no configuration
-    twice), rows in the benchmark's order; PyTorch's version from the shard that ran it."""
-    fits = [fit2d_runs.name_of(c) for c in fit2d_runs.CONFIGS + fit2d_runs.QUICK]
-    report = sweep.merge_reports(paths, ("quick", *REPORT_KEYS[:2]),
-                                  {"nerf": list(NERF_CONFIGS), "field2d": fits})
-    versions = [shard["torch_version"] for shard in report["shards"] if shard["torch_version"]]
-    return dict(report, torch_version=versions[0] if versions else None)
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     out = errors.output_dir(args.out)
     if args.replot:
         return replot(args.replot, out)
-    if args.merge:
-        return finish(merged(args.merge), args, out)
     return measure(args, out)
 
 

@@ -22,12 +22,15 @@ steps take about 1 h (an estimate: foggy cells prune less and cost more).  The 2
 lookup.load_fox (fox.jpg, else matplotlib's sample photo).  Numerics: float32 vs float64
 renderer and PE.  Writes OUT/stability_map.json and OUT/map_2d.png, OUT/map_nerf.png,
 OUT/map_voxels.png, OUT/map_tensorf.png (default OUT = outputs/stability_map), each for the
-maps asked for.  Seeded: the same command gives the same map.
+maps asked for.  Seeded: the same command gives the same map.  Cells are independent runs:
+--workers N runs N at once in local processes, --scheduler tcp://HOST:PORT sends them to a
+dask.distributed cluster (benchmarks/sweep.py); the map is the same.
 """
 from __future__ import annotations
 
 import argparse
 import sys
+from functools import partial
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -129,27 +132,33 @@ def panel_heatmap(path, cells, panels, rows, cols, keys, title, panel_title):
     figures._save_fig(fig, path)
 
 
+def one_cell(run_cell, first, config: dict, **fixed) -> dict:
+    """One cell: run_cell(first, **config, **fixed) -- a module-level function, so that a cell
+    can travel to a worker process as a task (sweep.run)."""
+    return run_cell(first, **config, **fixed)
+
+
 def report(prefix: str, cell: dict) -> None:
     print(f"{prefix} {cell['psnr']:6.2f} dB  {cell['class']:9s} {cell['diagnosis'][:90]}",
           flush=True)
 
 
-def map_2d(flag, out, quick: bool) -> list:
+def map_2d(flag, out, quick: bool, pool=None) -> list:
     """The 2D map's cells (stability.run_2d_cell); draws OUT/map_2d.png."""
     lrs, Ls = (LRS_2D, LS_2D) if not quick else ([1e-3, 1e-2, 1e-1, 1.0], [0, 4, 10])
     img, iters = crop_image(flag), 300 if not quick else 150
-    cells = sweep.run(sweep.grid(lr=lrs, L=Ls), lambda c: run_2d_cell(img, **c, iters=iters),
-                      done=lambda c, cell: report(f"2D lr={c['lr']:<7g} L={c['L']:<3d}", cell))
+    cells = sweep.run(sweep.grid(lr=lrs, L=Ls), partial(one_cell, run_2d_cell, img, iters=iters),
+                      pool, done=lambda c, cell: report(f"2D lr={c['lr']:<7g} L={c['L']:<3d}", cell))
     heatmap(out / "map_2d.png", cells, lrs, Ls, "lr", "L", "2D field: final PSNR")
     return cells
 
 
-def map_nerf(scene, out, quick: bool) -> list:
+def map_nerf(scene, out, quick: bool, pool=None) -> list:
     """The NeRF map's cells (stability.run_nerf_cell); draws OUT/map_nerf.png."""
     samples, iters = SAMPLES_NERF if not quick else [16], 300 if not quick else 120
     cells = sweep.run(
         sweep.grid(lr=LRS_NERF, density_activation=("relu", "softplus"), samples=samples),
-        lambda c: run_nerf_cell(scene, **c, iters=iters),
+        partial(one_cell, run_nerf_cell, scene, iters=iters), pool,
         done=lambda c, cell: report(f"NeRF lr={c['lr']:<7g} {c['density_activation']:8s} "
                                     f"S={c['samples']:<3d}", cell))
     for c in cells:
@@ -160,12 +169,12 @@ def map_nerf(scene, out, quick: bool) -> list:
     return cells
 
 
-def map_voxels(scene, out, quick: bool) -> list:
+def map_voxels(scene, out, quick: bool, pool=None) -> list:
     """The voxel map's cells (stability.run_voxel_cell), panel by panel, row by row; draws
     OUT/map_voxels.png."""
     lrs, tvs, alphas, iters = VOXELS["quick" if quick else "full"]
     cells = sweep.run(sweep.grid(alpha_init=alphas, lr=lrs, tv=tvs),
-                      lambda c: run_voxel_cell(scene, **c, iters=iters),
+                      partial(one_cell, run_voxel_cell, scene, iters=iters), pool,
                       done=lambda c, cell: report(f"voxels alpha_init={c['alpha_init']:<6g} "
                                                   f"lr={c['lr']:<5g} tv={c['tv']:<6g}", cell))
     panel_heatmap(out / "map_voxels.png", cells, alphas, lrs, tvs, ("alpha_init", "lr", "tv"),
@@ -173,12 +182,12 @@ def map_voxels(scene, out, quick: bool) -> list:
     return cells
 
 
-def map_tensorf(scene, out, quick: bool) -> list:
+def map_tensorf(scene, out, quick: bool, pool=None) -> list:
     """The TensoRF map's cells (stability.run_tensorf_cell), panel by panel, row by row; draws
     OUT/map_tensorf.png."""
     ranks, lrs, l1s, iters = TENSORF["quick" if quick else "full"]
     cells = sweep.run(sweep.grid(density_rank=ranks, lr=lrs, l1=l1s),
-                      lambda c: run_tensorf_cell(scene, **c, iters=iters),
+                      partial(one_cell, run_tensorf_cell, scene, iters=iters), pool,
                       done=lambda c, cell: report(f"tensorf rank={c['density_rank']:<3d} "
                                                   f"lr={c['lr']:<5g} l1={c['l1']:<6g}", cell))
     panel_heatmap(out / "map_tensorf.png", cells, ranks, lrs, l1s, ("density_rank", "lr", "l1"),
@@ -197,20 +206,19 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="outputs/stability_map")
     p.add_argument("--results", metavar="JSON", help="also write the maps' cells and the "
                    "numerics to this small JSON (e.g. docs/results/...)")
+    sweep.add_flags(p)
     args = p.parse_args(argv)
     if args.results:
         probe.at_start()             # the machine's speed as the run starts (result file)
     out = errors.output_dir(args.out)
     maps = {}
-    if "2d" in args.maps:
-        maps["map_2d"] = map_2d(args.image, out, args.quick)
-    scene = small_scene(args.data) if {"nerf", "voxels", "tensorf"} & set(args.maps) else None
-    if "nerf" in args.maps:
-        maps["map_nerf"] = map_nerf(scene, out, args.quick)
-    if "voxels" in args.maps:
-        maps["map_voxels"] = map_voxels(scene, out, args.quick)
-    if "tensorf" in args.maps:
-        maps["map_tensorf"] = map_tensorf(scene, out, args.quick)
+    with sweep.executor(args.workers, args.scheduler) as pool:
+        if "2d" in args.maps:
+            maps["map_2d"] = map_2d(args.image, out, args.quick, pool)
+        scene = small_scene(args.data) if {"nerf", "voxels", "tensorf"} & set(args.maps) else None
+        for name, draw in (("nerf", map_nerf), ("voxels", map_voxels), ("tensorf", map_tensorf)):
+            if name in args.maps:
+                maps[f"map_{name}"] = draw(scene, out, args.quick, pool)
     numerics = numerics_table()
     for row in numerics:
         print("numerics", row)

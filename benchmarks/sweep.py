@@ -1,56 +1,86 @@
-"""The runner of the sweeps: a list of configurations, each run, and their rows reported; the
-list split over processes (--shard K/N) and the shards' reports joined (--merge).
+"""The runner of the sweeps: a list of configurations, each run as a task on an executor, their
+rows reported in the list's order.
 
 speed_vs_accuracy, stability_map, fit2d_budget and voxel_plateau each hand `run` their
 configurations (plain data: names, settings dicts; `grid` makes the product of a few axes)
-and a function that runs one configuration and returns its report row; `run` calls it for
-each configuration of this shard, one after another in the list's order, and returns the
-rows in that order.  It is the one loop of the sweeps: running configurations side by side
-(an executor) is a change of `run` alone.
+and a function that runs one configuration and returns its report row; `run` submits each
+configuration as a task to a concurrent.futures executor (`pool`) and returns the rows in
+the list's order, whichever task ends first; without a pool it runs them one after another.
 
-Shards.  A long benchmark of independent runs can go as N processes side by side (one core
-each): process K of N (--shard K/N) runs the configurations whose index i in the benchmark's
-ordered list has i mod N = K, so the N shards partition the list, each run in exactly one of
-them, and neighbours in the list (often similar costs) fall into different shards.  Each shard
-writes its own report (`shard_label` says which shard it is); --merge reads them back
-(`merge_reports`), checks that they measured the same thing (the same budgets, no
-configuration twice), and joins their rows in the benchmark's order; `save` writes either.
+Executors (`executor`, from the flags add_flags gives a benchmark):
+    --workers N                 N local worker processes (ProcessPoolExecutor), each computing
+                                on its share of the cores (threads.use(cores // N)): N runs
+                                side by side, as N shards pinned to a core each would run
+    --scheduler tcp://HOST:PORT a running dask.distributed scheduler (the optional extra
+                                `pip install -e ".[cluster]"`): its workers, on this machine or
+                                others, take the tasks; run one thread per dask worker
+                                (`dask worker tcp://HOST:PORT --nthreads 1`), since a task sets
+                                its process's thread count
+A task's function and configuration travel to the worker by pickle (dask: cloudpickle), so a
+benchmark hands `run` a module-level function (or a functools.partial of one), never a lambda.
+The rows come back into the same report and charts as a serial run's.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+from numpynerf import threads
 from numpynerf.errors import UsageError
 from numpynerf.eval import figures
 
 
-def parse_shard(text: str) -> tuple[int, int]:
-    """argparse type of --shard: 'K/N' with whole numbers 0 <= K < N -> (K, N)."""
-    rule = f"K/N with whole numbers 0 <= K < N (e.g. 0/2), got {text!r}"
+def add_flags(p: argparse.ArgumentParser) -> None:
+    """--workers and --scheduler, the executor of a sweep (module docstring)."""
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="run N configurations side by side in local processes, each on its "
+                        "share of the cores (default 1: one after another)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="send the configurations to a running dask.distributed scheduler "
+                        "(the [cluster] extra)")
+
+
+@contextlib.contextmanager
+def executor(workers: int = 1, scheduler: str | None = None):
+    """The pool of a sweep: a dask client's executor (scheduler), local processes (workers >
+    1), or None (one after another, in this process).  UsageError names the flag at fault."""
+    if workers < 1:
+        raise UsageError(f"--workers: at least 1, got {workers}")
+    if scheduler:
+        with dask_executor(scheduler) as pool:
+            yield pool
+        return
+    if workers == 1:
+        yield None
+        return
+    cores = max(1, threads.usable() // workers)
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method),
+                             initializer=threads.use, initargs=(cores,)) as pool:
+        yield pool
+
+
+@contextlib.contextmanager
+def dask_executor(address: str):
+    """A concurrent.futures executor over the dask.distributed scheduler at `address`."""
     try:
-        k, n = (int(part) for part in text.split("/"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {rule}") from None
-    if not 0 <= k < n:
-        raise argparse.ArgumentTypeError(f"expected {rule}")
-    return k, n
-
-
-def in_shard(items, shard) -> list:
-    """The items whose index i has i mod N = K, in order; all of them when shard is None."""
-    items = list(items)
-    if shard is None:
-        return items
-    k, n = shard
-    return [item for i, item in enumerate(items) if i % n == k]
-
-
-def shard_label(shard) -> str | None:
-    """A report's "shard": 'K/N', or None for the whole list (a run without --shard, a merge)."""
-    return None if shard is None else "/".join(map(str, shard))
+        from distributed import Client
+    except ImportError:
+        raise UsageError("--scheduler needs dask.distributed: pip install -e \".[cluster]\"") \
+            from None
+    try:
+        client = Client(address, timeout=10)
+    except (OSError, TimeoutError) as e:
+        raise UsageError(f"--scheduler {address}: no scheduler answers there ({e})") from None
+    try:
+        yield client.get_executor()
+    finally:
+        client.close()
 
 
 def grid(**axes) -> list:
@@ -59,15 +89,25 @@ def grid(**axes) -> list:
     return [dict(zip(axes, values)) for values in itertools.product(*axes.values())]
 
 
-def run(configs, run_one, shard=None, done=None) -> list:
-    """The rows of this shard's configurations (in_shard; all of them when shard is None):
-    run_one(config) for each, one after another in the list's order, and done(config, row)
-    as each ends (its printed line).  Returns the rows in the list's order."""
-    rows = []
-    for config in in_shard(configs, shard):
-        rows.append(run_one(config))
+def run(configs, run_one, pool=None, done=None) -> list:
+    """run_one(config) for every configuration, as tasks on `pool` (an executor; None: one
+    after another here), and done(config, row) as each ends (its printed line; in the order
+    they end).  Returns the rows in the list's order."""
+    configs = list(configs)
+    if pool is None:
+        rows = []
+        for config in configs:
+            rows.append(run_one(config))
+            if done is not None:
+                done(config, rows[-1])
+        return rows
+    futures = {pool.submit(run_one, config): i for i, config in enumerate(configs)}
+    rows = [None] * len(configs)
+    for future in as_completed(futures):
+        i = futures[future]
+        rows[i] = future.result()                  # a task's error is raised here
         if done is not None:
-            done(config, rows[-1])
+            done(configs[i], rows[i])
     return rows
 
 
@@ -78,7 +118,7 @@ def save(path, report) -> Path:
     return Path(path)
 
 
-def load_reports(paths, flag: str = "--merge", required=()) -> list:
+def load_reports(paths, flag: str = "--replot", required=()) -> list:
     """Each path's JSON report; UsageError naming the file that cannot be read or lacks a
     key of `required`."""
     reports = []
@@ -97,69 +137,3 @@ def load_reports(paths, flag: str = "--merge", required=()) -> list:
             raise UsageError(f"{flag} {path}: not a report of this benchmark (no "
                              f"{', '.join(absent)})")
     return reports
-
-
-def check_same(reports, paths, keys, flag: str = "--merge") -> None:
-    """UsageError (one line) unless every report has the first one's value of each key."""
-    for key in keys:
-        values = [r.get(key) for r in reports]
-        for path, value in zip(paths[1:], values[1:]):
-            if value != values[0]:
-                raise UsageError(f"{flag}: {paths[0]} has {key} {values[0]}, {path} has "
-                                 f"{value}; shards of one run must agree")
-
-
-def check_disjoint(reports, paths, key: str, flag: str = "--merge") -> None:
-    """UsageError (one line) when two reports hold a row of the same name under `key`."""
-    seen = {}
-    for path, report in zip(paths, reports):
-        for row in report.get(key) or []:
-            if row["name"] in seen:
-                raise UsageError(f"{flag}: {row['name']!r} is in both {seen[row['name']]} and "
-                                 f"{path}; shards must not overlap")
-            seen[row["name"]] = path
-
-
-def missing_shards(labels) -> list:
-    """The shards 'K/N' of a run that are not among `labels` (N: theirs; [] when the labels
-    disagree on N or hold none)."""
-    given = {tuple(map(int, label.split("/"))) for label in labels if label}
-    counts = {n for _, n in given}
-    if len(counts) != 1:
-        return []
-    n = counts.pop()
-    return [f"{k}/{n}" for k in range(n) if (k, n) not in given]
-
-
-def joined(reports, key: str, order) -> list:
-    """The rows under `key` of every report, in the benchmark's order (`order`: names; rows
-    of other names after them, in the order given)."""
-    rank = {name: i for i, name in enumerate(order)}
-    rows = [row for report in reports for row in report.get(key) or []]
-    return sorted(rows, key=lambda row: rank.get(row["name"], len(rank)))
-
-
-# What a shard report says of its machine: kept per shard in the merged report.
-MACHINE_KEYS = ("shard", "wall_s", "matmul_peak_gflops", "threads", "load_note", "speed",
-                "torch_version")
-
-
-def merge_reports(paths, same, rows, flag: str = "--merge") -> dict:
-    """One report from the shard reports at `paths`: the keys `same` (which must agree:
-    check_same), the rows under each key of `rows` ({key: the benchmark's order of names},
-    no name twice: check_disjoint), and under "shards" each shard's file and MACHINE_KEYS;
-    wall_s is the longest shard's (they ran side by side).  A line names missing shards."""
-    reports = load_reports(paths, flag, (*same, *rows))
-    check_same(reports, paths, same, flag)
-    for key in rows:
-        check_disjoint(reports, paths, key, flag)
-    missing = missing_shards(r.get("shard") for r in reports)
-    if missing:
-        print(f"note: {flag}: shards {', '.join(missing)} not given; their configurations "
-              "are not in the report")
-    return {**{key: reports[0][key] for key in same},
-            **{key: joined(reports, key, order) for key, order in rows.items()},
-            "shard": None,
-            "shards": [{"file": str(path), **{key: r.get(key) for key in MACHINE_KEYS}}
-                       for path, r in zip(paths, reports)],
-            "wall_s": max(r.get("wall_s") or 0 for r in reports)}

@@ -160,7 +160,9 @@ class Workers:
     """
 
     def __init__(self, n: int):
-        self.n = max(1, int(n)) if can_fork() else 1
+        # A daemonic process (a pool's worker) may not start processes of its own.
+        alone = not can_fork() or multiprocessing.current_process().daemon
+        self.n = 1 if alone else max(1, int(n))
         self.procs, self.conns, self.grads, self._key, self._sent = [], [], [], None, None
         self._finalizer, self.timing = None, {}
 

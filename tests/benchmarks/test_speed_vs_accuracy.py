@@ -1,5 +1,5 @@
-"""benchmarks/speed_vs_accuracy.py: the configurations, shards and their merge, and a tiny
---quick run in two shards, merged."""
+"""benchmarks/speed_vs_accuracy.py: the configurations, a report's capacity answers and charts,
+and a tiny --quick run on two local worker processes."""
 import json
 
 import numpy as np
@@ -59,34 +59,14 @@ def test_the_compact_fields_are_configured_with_their_presets_settings():
     assert sva.nerf_config("hash preset, 200 px", 150) == preset.replace(resolution=200)
 
 
-def test_shards_partition_every_configuration_exactly_once():
+def test_the_jobs_are_every_configuration_once_the_pytorch_baseline_last():
     for quick in (False, True):
-        args = sva.parse_args(["--quick"] if quick else [])
-        everything = sva.shard_jobs(args)
-        assert everything[0][-1] is None                  # the PyTorch baseline comes last
-        for n in (1, 2, 3, 5):
-            parts = [sva.shard_jobs(sva.parse_args(["--shard", f"{k}/{n}"] + (
-                ["--quick"] if quick else []))) for k in range(n)]
-            names = [name for names, _ in parts for name in names]
-            fits = [sva.fit2d_runs.name_of(c) for _, configs in parts for c in configs]
-            assert sorted(names, key=str) == sorted(everything[0], key=str)
-            assert len(set(names)) == len(names)          # none in two shards
-            assert sorted(fits) == sorted(sva.fit2d_runs.name_of(c) for c in everything[1])
-            assert len(set(fits)) == len(fits)
-
-
-@pytest.mark.parametrize("text", ["2/2", "1", "a/2", "-1/2", "0/0", "1/2/3"])
-def test_bad_shard_text_is_an_argparse_error_naming_the_flag(text, capsys):
-    with pytest.raises(SystemExit) as e:
-        sva.parse_args(["--shard", text])
-    assert e.value.code == 2
-    assert "--shard" in capsys.readouterr().err
-    assert sweep.parse_shard("1/3") == (1, 3)
-
-
-def test_results_with_a_shard_is_refused():
-    with pytest.raises(SystemExit):
-        sva.parse_args(["--shard", "0/2", "--results", "x.json"])
+        names, fits = sva.jobs(sva.parse_args(["--quick"] if quick else []))
+        assert names[-1] is None and len(set(names)) == len(names)
+        assert names[:-1] == list(sva.QUICK_NERF if quick else sva.NERF_CONFIGS)
+        assert fits == (sva.fit2d_runs.QUICK if quick else sva.fit2d_runs.CONFIGS)
+    names, _ = sva.jobs(sva.parse_args(["--no-torch"]))
+    assert None not in names
 
 
 def run_row(name, field="mlp", params=1000, psnr=20.0, resolution=100):
@@ -98,46 +78,35 @@ def run_row(name, field="mlp", params=1000, psnr=20.0, resolution=100):
             "iterations": 3, "train_s": 3.0, "final_val_psnr": psnr, "curve": curve}
 
 
-def shard_report(shard, rows, fits, seconds=3.0):
+def report_of(rows, fits, seconds=3.0):
+    """A report as measure() writes it, of made-up rows."""
     fit = [{"name": n, "config": {}, "iterations": 10, "params": 5, "final_psnr": 20.0,
             "curve": [{"iter": 10, "train_s": 1.0, "psnr": 20.0}]} for n in fits]
     return {"quick": False, "seconds_per_config": seconds, "field_seconds_per_config": 2.0,
-            "shard": shard, "wall_s": 10.0, "matmul_peak_gflops": 50.0, "threads": {},
-            "load_note": None, "speed": None, "torch_version": None, "nerf": rows,
-            "field2d": fit}
+            "workers": 2, "scheduler": None, "wall_s": 10.0, "matmul_peak_gflops": 50.0,
+            "threads": {}, "load_note": None, "speed": None, "torch_version": None,
+            "nerf": rows, "field2d": fit}
 
 
-def write_shards(tmp_path, seconds_b=3.0, overlap=False):
-    a = shard_report("0/2", [run_row(sva.TORCH_CONFIG, psnr=15.0),
-                             run_row("grid w64", params=30000, psnr=16.0),
-                             run_row("grid w256", params=350000, psnr=18.0),
-                             run_row("voxels preset", "voxels", 3_000_000, 27.0),
-                             run_row("hash preset, 200 px", "hashgrid", 430000, 22.0, 200)],
-                     ["L=6 w=128 constant"])
-    b = shard_report("1/2", [run_row(sva.MLP_DEFAULT, params=93000, psnr=17.0),
-                             run_row("voxels 65^3 rgb", "voxels", 1_100_000, 23.0),
-                             run_row("tensorf VM 8/24 (preset)", "tensorf", 3_200_000, 25.0),
-                             run_row("voxels preset, 200 px", "voxels", 3_000_000, 26.0, 200)]
-                     + ([run_row("grid w64")] if overlap else []),
-                     ["L=6 w=128 cosine"], seconds=seconds_b)
-    paths = [tmp_path / "a.json", tmp_path / "b.json"]
-    for path, report in zip(paths, (a, b)):
-        path.write_text(json.dumps(report))
-    return [str(p) for p in paths]
+ROWS = [run_row(sva.TORCH_CONFIG, psnr=15.0), run_row("grid w64", params=30000, psnr=16.0),
+        run_row("grid w256", params=350000, psnr=18.0),
+        run_row("voxels preset", "voxels", 3_000_000, 27.0),
+        run_row("hash preset, 200 px", "hashgrid", 430000, 22.0, 200),
+        run_row(sva.MLP_DEFAULT, params=93000, psnr=17.0),
+        run_row("voxels 65^3 rgb", "voxels", 1_100_000, 23.0),
+        run_row("tensorf VM 8/24 (preset)", "tensorf", 3_200_000, 25.0),
+        run_row("voxels preset, 200 px", "voxels", 3_000_000, 26.0, 200)]
 
 
-def test_merge_joins_shards_answers_the_capacity_questions_and_draws_every_chart(tmp_path):
+def test_a_report_answers_the_capacity_questions_and_draws_every_chart(tmp_path):
     out, results = tmp_path / "out", tmp_path / "result.json"
-    assert sva.main(["--merge", *write_shards(tmp_path), "--out", str(out),
-                     "--results", str(results)]) == 0
-    report = json.loads((out / "speed_vs_accuracy.json").read_text())
-    names = [r["name"] for r in report["nerf"]]
-    assert names == sorted(names, key=list(sva.NERF_CONFIGS).index)          # the list's order
-    assert len(names) == 9 and [r["name"] for r in report["field2d"]] == \
-        ["L=6 w=128 constant", "L=6 w=128 cosine"]
-    assert [s["shard"] for s in report["shards"]] == ["0/2", "1/2"]
+    report = report_of(ROWS, ["L=6 w=128 constant", "L=6 w=128 cosine"])
+    args = sva.parse_args(["--results", str(results)])
+    assert sva.finish(report, args, out) == 0
+    saved = json.loads((out / "speed_vs_accuracy.json").read_text())
+    assert [r["name"] for r in saved["nerf"]] == [r["name"] for r in ROWS]
     values = json.loads(results.read_text())["values"]
-    assert set(values["nerf"]) == set(names)
+    assert set(values["nerf"]) == {r["name"] for r in ROWS} and values["workers"] == 2
     assert values["nerf"]["hash preset, 200 px"]["resolution"] == 200
     assert values["capacity_mlp"]["target_psnr"] == 15.0                  # the dense model's
     assert values["capacity_mlp"]["smallest"] == "grid w64"
@@ -150,19 +119,17 @@ def test_merge_joins_shards_answers_the_capacity_questions_and_draws_every_chart
     assert (again / "nerf_params.png").is_file() and (again / "nerf_pareto.png").is_file()
 
 
-@pytest.mark.parametrize("kind", ["seconds", "overlap"])
-def test_merge_refuses_shards_of_different_runs_in_one_line(tmp_path, capsys, kind):
-    paths = write_shards(tmp_path, seconds_b=5.0 if kind == "seconds" else 3.0,
-                         overlap=kind == "overlap")
-    code = errors.run(lambda: sva.main(["--merge", *paths, "--out", str(tmp_path / "out")]))
+def test_replot_of_a_file_that_is_not_a_report_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"nerf": []}))
+    code = errors.run(lambda: sva.main(["--replot", str(bad), "--out", str(tmp_path / "o")]))
     err = capsys.readouterr().err.strip()
-    assert code == errors.EXIT_BAD_INPUT and "\n" not in err
-    assert ("seconds_per_config 3.0" in err and "5.0" in err) if kind == "seconds" else \
-        "'grid w64' is in both" in err
-    assert not (tmp_path / "out" / "speed_vs_accuracy.json").exists()
+    assert code == errors.EXIT_BAD_INPUT and "\n" not in err and "--replot" in err
 
 
-def test_quick_run_in_two_shards_merges_into_the_whole(tmp_path, monkeypatch):
+def test_quick_run_on_two_local_workers(tmp_path, monkeypatch):
+    """The --quick sweep as tasks on two worker processes (forked after the monkeypatches,
+    so they see the tiny scene): every configuration, in the list's order."""
     scene = training_scene(n_train=4, n_val=2, n_test=1, H=12, W=12, n_samples=16)
     monkeypatch.setattr(lookup, "load_scene", lambda *a, **k: (scene, "tiny synthetic scene"))
     monkeypatch.setattr(common, "matmul_peak", lambda seconds: {"gflops": 1.0})
@@ -170,14 +137,9 @@ def test_quick_run_in_two_shards_merges_into_the_whole(tmp_path, monkeypatch):
     figures.save_png(image, np.random.default_rng(0).random((16, 16, 3)).astype(np.float32))
     flags = ["--quick", "--scene", "synthetic", "--no-torch", "--seconds", "0.4",
              "--field-seconds", "0.2", "--image", str(image)]
-    for k in (0, 1):
-        assert sva.main(flags + ["--shard", f"{k}/2", "--out", str(tmp_path / f"s{k}")]) == 0
-        shard = json.loads((tmp_path / f"s{k}" / "speed_vs_accuracy.json").read_text())
-        assert shard["shard"] == f"{k}/2" and shard["capacity"] is None
     results = tmp_path / "result.json"
-    assert sva.main(["--merge", str(tmp_path / "s0" / "speed_vs_accuracy.json"),
-                     str(tmp_path / "s1" / "speed_vs_accuracy.json"), "--out",
-                     str(tmp_path / "out"), "--results", str(results)]) == 0
+    assert sva.main(flags + ["--workers", "2", "--out", str(tmp_path / "out"),
+                             "--results", str(results)]) == 0
     values = json.loads(results.read_text())["values"]
     assert set(values["nerf"]) == set(sva.QUICK_NERF)
     assert len(values["field2d"]) == len(sva.fit2d_runs.QUICK)

@@ -1,11 +1,14 @@
-"""benchmarks/sweep.py: the runner of the sweeps runs each configuration of its shard in the
-list's order; shards partition the list, and their reports merge into the unsharded one."""
+"""benchmarks/sweep.py: the runner of the sweeps runs each configuration as a task (one after
+another, on local worker processes, or on a dask.distributed cluster) and returns the rows in
+the list's order."""
 import json
+import time
 from pathlib import Path
 
 import pytest
 
-from benchmarks import sweep
+from benchmarks import stability_map, sweep
+from numpynerf import errors
 from numpynerf.errors import UsageError
 
 CONFIGS = [{"name": "small", "width": 2}, {"name": "medium", "width": 3},
@@ -17,49 +20,12 @@ def square(config) -> dict:
     return {"name": config["name"], "params": config["width"] ** 2}
 
 
-def sweep_file(path, shard) -> str:
-    """A report as a sweep benchmark writes it: its settings, its shard, its rows."""
-    rows = sweep.run(CONFIGS, square, shard)
-    sweep.save(path, {"budget_s": 1.0, "shard": sweep.shard_label(shard), "rows": rows,
-                      "wall_s": 2.0})
-    return str(path)
-
-
-def read(path) -> dict:
-    return json.loads(Path(path).read_text())
-
-
-def test_two_shards_merged_give_the_unsharded_report(tmp_path, capsys):
-    whole = read(sweep_file(tmp_path / "whole.json", None))
-    paths = [sweep_file(tmp_path / f"{k}.json", (k, 2)) for k in (0, 1)]
-    shards = [read(p) for p in paths]
-    assert [[r["name"] for r in s["rows"]] for s in shards] == [["small", "large"], ["medium"]]
-    order = [c["name"] for c in CONFIGS]
-    merged = sweep.merge_reports(paths[::-1], ("budget_s",), {"rows": order})   # any order
-    sweep.save(tmp_path / "merged.json", merged)
-    merged = read(tmp_path / "merged.json")
-    assert [s["shard"] for s in merged.pop("shards")] == ["1/2", "0/2"]
-    assert merged == whole                  # the same rows, order, settings, shard and wall_s
-    assert "not given" not in capsys.readouterr().out
-
-
 def test_run_keeps_the_order_and_reports_each_row_as_it_ends():
     done = []
     rows = sweep.run(CONFIGS, square, done=lambda config, row: done.append((config, row)))
     assert rows == [square(c) for c in CONFIGS]
     assert done == list(zip(CONFIGS, rows))
-    assert sweep.run(CONFIGS, square, (1, 2)) == [square(CONFIGS[1])]
     assert sweep.run([], square) == []
-
-
-def test_shards_partition_the_list():
-    items = list(range(7))
-    for n in (1, 2, 3, 7, 9):
-        parts = [sweep.in_shard(items, (k, n)) for k in range(n)]
-        assert sorted(i for part in parts for i in part) == items
-        assert all(part == sorted(part) for part in parts)
-    assert sweep.in_shard(items, None) == items
-    assert sweep.shard_label((1, 3)) == "1/3" and sweep.shard_label(None) is None
 
 
 def test_grid_is_the_product_of_its_axes_first_axis_outermost():
@@ -68,13 +34,64 @@ def test_grid_is_the_product_of_its_axes_first_axis_outermost():
     assert len(sweep.grid(a=[1, 2, 3], b="xy", c=[None])) == 6
 
 
-def test_a_merge_names_the_missing_shards_and_refuses_other_runs(tmp_path, capsys):
-    paths = [sweep_file(tmp_path / f"{k}.json", (k, 3)) for k in (0, 2)]
-    merged = sweep.merge_reports(paths, ("budget_s",), {"rows": [c["name"] for c in CONFIGS]})
-    assert [r["name"] for r in merged["rows"]] == ["small", "large"]
-    assert "shards 1/3 not given" in capsys.readouterr().out
-    other = read(paths[1])
-    (tmp_path / "other.json").write_text(json.dumps(dict(other, budget_s=9.0)))
-    with pytest.raises(UsageError, match=r"has budget_s 1.0, .*other.json has 9.0"):
-        sweep.merge_reports([paths[0], str(tmp_path / "other.json")], ("budget_s",),
-                            {"rows": []})
+def slow_square(config) -> dict:
+    """square, the first configuration last to end (so that rows come back out of order)."""
+    if config["name"] == "small":
+        time.sleep(0.3)
+    return {**square(config), "pid": __import__("os").getpid()}
+
+
+def test_local_workers_run_side_by_side_and_the_rows_keep_the_list_order():
+    done = []
+    with sweep.executor(workers=2) as pool:
+        assert pool is not None
+        rows = sweep.run(CONFIGS, slow_square, pool, done=lambda c, row: done.append(c["name"]))
+    assert [r["name"] for r in rows] == [c["name"] for c in CONFIGS]
+    assert [r["params"] for r in rows] == [4, 9, 25]
+    assert sorted(done) == sorted(c["name"] for c in CONFIGS) and done[-1] == "small"
+    assert __import__("os").getpid() not in {r["pid"] for r in rows}
+
+
+def test_one_worker_is_no_pool_and_a_bad_count_or_scheduler_is_one_line():
+    with sweep.executor(workers=1) as pool:
+        assert pool is None
+    with pytest.raises(UsageError, match="--workers"):
+        with sweep.executor(workers=0):
+            pass
+    pytest.importorskip("distributed", reason="the [cluster] extra (dask.distributed) is "
+                        "not installed")
+    with pytest.raises(UsageError, match="--scheduler tcp://127.0.0.1:9: no scheduler"):
+        with sweep.executor(scheduler="tcp://127.0.0.1:9"):
+            pass
+
+
+@pytest.fixture(scope="module")
+def dask_scheduler():
+    """A dask.distributed scheduler and one worker process (one thread) on 127.0.0.1."""
+    distributed = pytest.importorskip("distributed", reason="the [cluster] extra "
+                                      "(dask.distributed) is not installed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", scheduler_port=0,
+                                  dashboard_address=None) as cluster:
+        yield cluster.scheduler_address
+
+
+def test_a_sweep_runs_through_a_dask_scheduler(dask_scheduler, tmp_path):
+    """The stub sweep, then a real one (the quick 2D stability map) through the scheduler at
+    tcp://127.0.0.1:PORT: the same rows as one after another here."""
+    assert dask_scheduler.startswith("tcp://127.0.0.1:")
+    with sweep.executor(scheduler=dask_scheduler) as pool:
+        rows = sweep.run(CONFIGS, slow_square, pool)
+    assert [r["params"] for r in rows] == [4, 9, 25]
+    out = tmp_path / "dask"
+    code = errors.run(lambda: stability_map.main(
+        ["--quick", "--maps", "2d", "--scheduler", dask_scheduler, "--out", str(out)]))
+    assert code == 0
+    cells = json.loads((out / "stability_map.json").read_text())["map_2d"]
+    grid = sweep.grid(lr=[1e-3, 1e-2, 1e-1, 1.0], L=[0, 4, 10])        # the quick 2D map's
+    assert [{"lr": c["lr"], "L": c["L"]} for c in cells] == grid          # in the list's order
+    assert {c["class"] for c in cells} <= {"trained", "stalled", "diverged"}
+    assert any(c["class"] == "trained" for c in cells) and (out / "map_2d.png").stat().st_size
+    # Not compared to the bit with a run here: dask starts its workers with
+    # OPENBLAS_NUM_THREADS=1, and OpenBLAS started so computes other last bits than one
+    # limited to a thread later (23.36 vs 23.95 dB for the lr 0.01, L 4 cell).
