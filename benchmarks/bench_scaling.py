@@ -6,8 +6,11 @@
 
 For each preset, one Trainer is trained --warmup steps (defaults per kind: past the last
 coarse-to-fine stage and the occupancy warm-up), then its steps are timed with one worker
-and with --workers (default: every usable core) in turn, step by step (train/parallel.py's
-Workers swapped on the same run), so a busy machine slows both alike.  Reported per kind:
+and with --workers (default: every usable core) in turn, --block steps at a time (train/
+parallel.py's Workers swapped on the same run), so a busy machine slows both alike.  The first
+step after each switch is not timed: the other worker count's steps have left the workers'
+caches cold, which a run on one count never sees (measured: switching at every step, the
+two-worker TensoRF step took 85 ms, 47 ms in a row of its own).  Reported per kind:
 
     s/step          the median of --steps steps with 1 and with n workers
     speed-up        S = t_1 / t_n
@@ -59,14 +62,16 @@ def parse_args(argv=None):
                    help="untimed steps first (default per kind: " +
                         ", ".join(f"{k} {v}" for k, v in WARMUP.items()) + ")")
     p.add_argument("--steps", type=int, default=30, help="timed steps per worker count")
+    p.add_argument("--block", type=int, default=10,
+                   help="steps in a row with one worker count before the other's (default 10)")
     p.add_argument("--out", default="outputs/bench_scaling")
     p.add_argument("--results", default=None, help="also write the headline numbers here")
     args = p.parse_args(argv)
     args.kinds = [k for k in args.kinds.split(",") if k]
     if unknown := [k for k in args.kinds if k not in KINDS]:
         p.error(f"--kinds: unknown {unknown}; choose from {', '.join(KINDS)}")
-    if args.steps < 1 or (args.warmup is not None and args.warmup < 0):
-        p.error("--steps must be >= 1 and --warmup >= 0")
+    if args.steps < 1 or args.block < 1 or (args.warmup is not None and args.warmup < 0):
+        p.error("--steps and --block must be >= 1, --warmup >= 0")
     return args
 
 
@@ -116,18 +121,21 @@ def time_kind(kind: str, args) -> dict:
     pools = {1: Workers(1), n: Workers(n)}
     times = {1: [], n: []}
     points = []
-    for _ in range(args.steps):
+    while len(times[1]) < args.steps:
         for count, workers in pools.items():
             trainer.workers = workers
-            seen = trainer.points_seen
-            with threads.blas_limited():        # 1 worker: as --threads 1 (one BLAS thread)
-                t0 = time.perf_counter()
-                trainer.step()
-                times[count].append(time.perf_counter() - t0)
-            points.append(trainer.points_seen - seen)
+            for k in range(args.block + 1):     # the first step after a switch is not timed
+                seen = trainer.points_seen
+                with threads.blas_limited():    # 1 worker: as --threads 1 (one BLAS thread)
+                    t0 = time.perf_counter()
+                    trainer.step()
+                    if k:
+                        times[count].append(time.perf_counter() - t0)
+                points.append(trainer.points_seen - seen)
     pools[n].close()
     t1, tn = statistics.median(times[1]), statistics.median(times[n])
-    res = {"workers": n, "warmup": warm, "steps": args.steps, "s_per_step_1": t1,
+    res = {"workers": n, "warmup": warm, "steps": len(times[1]), "block": args.block,
+           "s_per_step_1": t1,
            "s_per_step_n": tn, "speedup": round(t1 / tn, 3), **amdahl(t1 / tn, n),
            "field_points_per_step": float(np.mean(points)), "rays_per_step": trainer.rays_now(),
            "times_1": [round(t, 5) for t in times[1]], "times_n": [round(t, 5) for t in times[n]]}

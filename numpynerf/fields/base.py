@@ -89,8 +89,11 @@ class Field:
         none."""
         return {}
 
-    def update_occupancy(self, grid, rng, fraction: float = 0.25) -> None:
+    def update_occupancy(self, grid, rng, fraction: float = 0.25, map=map,
+                         slabs: int = 1) -> None:
         """Refresh an occupancy.OccupancyGrid from this field: by default query the density
         at a jittered point in a random `fraction` of the cells (OccupancyGrid.update).  A
-        field that knows its density per cell (a voxel grid) fills the grid directly."""
+        field that knows its density per cell (a voxel grid) fills the grid directly; one that
+        can compute it in pieces (TensoRF) does so in `slabs` pieces through `map` (a thread
+        pool's, train/parallel.py); the others ignore both."""
         grid.update(self.density, rng, fraction=fraction)

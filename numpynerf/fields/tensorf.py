@@ -267,34 +267,60 @@ class TensoRFField(Field):
         return True
 
     # ------------------------------------------------------------ free pruning
-    def lattice_density(self, n: int) -> np.ndarray:
-        """z - shift = sum_k A^sigma_k at the n^3 vertices of an n-per-side lattice on the box.
+    def lattice_density(self, n: int, rows: slice = slice(None), lattice=None) -> np.ndarray:
+        """z - shift = sum_k A^sigma_k at the n^3 vertices of an n-per-side lattice on the box
+        (those of the x-rows `rows`: a slab).
 
         VM: sum_a sum_r v^a_r[i_a] M^a_r[i_b, i_c], each term one (n, rank) x (rank, n^2)
-        matrix product; CP: sum_r v^0_r[i] v^1_r[j] v^2_r[k].  Returns (n, n, n) [i, j, k].
+        matrix product; CP: sum_r v^0_r[i] v^1_r[j] v^2_r[k].  lattice: the lines and planes
+        resampled to n (resampled_density; computed here when None).  Returns (m, n, n)
+        [i, j, k], m the rows of the slab.
         """
-        v = resample(self.params["density.lines"], n, (1,))          # (3, n, rank)
+        v, M = self.resampled_density(n) if lattice is None else lattice
+        i0, i1, _ = rows.indices(n)
         if self.mode == "cp":
-            return ((v[0][:, None] * v[1][None]).reshape(n * n, -1) @ v[2].T).reshape(n, n, n)
-        M = resample(self.params["density.planes"], n, (1, 2)).reshape(3, n * n, -1)
-        z = (v[0] @ M[0].T).reshape(n, n, n)                         # [i, (j, k)]
-        z += (M[1] @ v[1].T).reshape(n, n, n).transpose(0, 2, 1)     # [(i, k), j] -> [i, j, k]
-        z += (M[2] @ v[2].T).reshape(n, n, n)                        # [(i, j), k]
+            return ((v[0][i0:i1][:, None] * v[1][None]).reshape(-1, v.shape[-1]) @ v[2].T
+                    ).reshape(-1, n, n)
+        M = M.reshape(3, n * n, -1)
+        ik = slice(i0 * n, i1 * n)                                   # the slab's (i, .) rows
+        z = (v[0][i0:i1] @ M[0].T).reshape(-1, n, n)                 # [i, (j, k)]
+        z += (M[1][ik] @ v[1].T).reshape(-1, n, n).transpose(0, 2, 1)   # [(i, k), j] -> [i, j, k]
+        z += (M[2][ik] @ v[2].T).reshape(-1, n, n)                   # [(i, j), k]
         return z
 
-    def cell_density(self, n_cells: int) -> np.ndarray:
-        """sigma's max over each cell's 8 corners, (n_cells,)*3: the max of sigma over the cell
-        when the cells nest in the lattice (module docstring; softplus is increasing)."""
-        z = self.lattice_density(n_cells + 1)
-        for axis in range(3):
-            lo = [slice(None)] * 3
-            hi = [slice(None)] * 3
-            lo[axis], hi[axis] = slice(0, -1), slice(1, None)
-            z = np.maximum(z[tuple(lo)], z[tuple(hi)])
-        return np.logaddexp(0, z + np.asarray(self.shift, z.dtype))
+    def resampled_density(self, n: int):
+        """The density lines (3, n, rank) and planes (3, n, n, rank; None in CP) at n vertices
+        per side."""
+        v = resample(self.params["density.lines"], n, (1,))
+        if self.mode == "cp":
+            return v, None
+        return v, resample(self.params["density.planes"], n, (1, 2))
 
-    def update_occupancy(self, grid, rng=None, fraction: float = 1.0) -> None:
+    def cell_density(self, n_cells: int, map=map, slabs: int = 1) -> np.ndarray:
+        """sigma's max over each cell's 8 corners, (n_cells,)*3: the max of sigma over the cell
+        when the cells nest in the lattice (module docstring; softplus is increasing).
+        Computed in `slabs` slabs of x-rows, through `map` (a thread pool's: each slab reads
+        its rows of the lattice and one more)."""
+        lattice = self.resampled_density(n_cells + 1)
+        out = np.empty((n_cells,) * 3, lattice[0].dtype)
+        cuts = [n_cells * s // slabs for s in range(slabs + 1)]
+
+        def slab(s):
+            a, b = cuts[s], cuts[s + 1]
+            z = self.lattice_density(n_cells + 1, slice(a, b + 1), lattice)
+            for axis in range(3):
+                lo = [slice(None)] * 3
+                hi = [slice(None)] * 3
+                lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+                z = np.maximum(z[tuple(lo)], z[tuple(hi)])
+            out[a:b] = np.logaddexp(0, z + np.asarray(self.shift, z.dtype))
+        list(map(slab, range(slabs)))
+        return out
+
+    def update_occupancy(self, grid, rng=None, fraction: float = 1.0, map=map,
+                         slabs: int = 1) -> None:
         """fields.Field's hook: free pruning, every cell from cell_density at once (no point
-        queried, no RNG drawn).  The grid must cover this field's box."""
+        queried, no RNG drawn), in `slabs` slabs through `map`.  The grid must cover this
+        field's box."""
         check_box(grid, self.box)
-        grid.fill(self.cell_density(grid.R))
+        grid.fill(self.cell_density(grid.R, map, slabs))

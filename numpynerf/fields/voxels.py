@@ -276,7 +276,8 @@ class VoxelField(Field):
         check_box(grid, *((self.lo, self.hi) if self.fitted else (-self.box, self.box)))
         grid.fill(self.cell_density(grid.shape))
 
-    def update_occupancy(self, grid, rng=None, fraction: float = 1.0) -> None:
+    def update_occupancy(self, grid, rng=None, fraction: float = 1.0, map=map,
+                         slabs: int = 1) -> None:
         """fields.Field's hook: free pruning, every cell from the density grid at once (no
         point queried, no RNG drawn, nothing left stale).  One call is one refresh:
         fill_occupancy counts it in grid.updates, as OccupancyGrid.update does."""

@@ -71,12 +71,24 @@ class Adam:
         """Learning rate of the next step."""
         return self.schedule(self.t + 1)
 
+    blockwise = True    # step = begin_step, then update_block over any split of the arrays
+
     def step(self):
         """One update of every parameter from its current gradient."""
-        self.t += 1
-        lr = self.schedule(self.t)
+        lr = self.begin_step()
         for k in self.params:
-            self._update(k, lr * self.scales[k] if k in self.scales else lr)
+            self.update_block(k, lr)
+
+    def begin_step(self) -> float:
+        """Count the step; return its learning rate (for update_block)."""
+        self.t += 1
+        return self.schedule(self.t)
+
+    def update_block(self, k: str, lr: float, block: slice = slice(None)) -> None:
+        """Array k's update at the step's lr (its scale applied) on the numbers `block` of its
+        flat index: Adam is elementwise, so blocks on several threads give exactly the
+        update of the whole array (train/parallel.py)."""
+        self._update(k, lr * self.scales[k] if k in self.scales else lr, block)
 
     def reset(self, keys) -> None:
         """Fresh state (m = v = 0) for the named arrays at their current shapes: after a field
@@ -88,13 +100,15 @@ class Adam:
             self.v[k] = np.zeros_like(self.params[k])
             self.start[k] = self.t
 
-    def _update(self, k: str, lr: float) -> None:
-        """Algorithm 1 on array k (in place), with the bias corrections of its step t - start."""
+    def _update(self, k: str, lr: float, block: slice = slice(None)) -> None:
+        """Algorithm 1 on array k (in place; the numbers `block` of its flat index), with the
+        bias corrections of its step t - start."""
         t = self.t - self.start.get(k, 0)
         c1, c2 = 1 - self.b1 ** t, 1 - self.b2 ** t
-        m = self.m[k]
-        denom = self._moments(self.grads[k], m, self.v[k], c2)
-        self.params[k] -= (lr / c1) * m / denom
+        p, g, m, v = (flat(a)[block] for a in (self.params[k], self.grads[k], self.m[k],
+                                               self.v[k]))
+        denom = self._moments(g, m, v, c2)
+        p -= (lr / c1) * m / denom
 
     def _moments(self, g, m, v, c2):
         """m <- b1 m + (1 - b1) g,  v <- b2 v + (1 - b2) g^2 (in place); returns the step's
@@ -127,6 +141,13 @@ class Adam:
         self.t = int(state["t"])
         self.start = {k[len("start/"):]: int(t0) for k, t0 in state.items()
                       if k.startswith("start/")}
+
+
+def flat(a: np.ndarray) -> np.ndarray:
+    """The 1-D view of a C-contiguous array (a ValueError for any other: never a copy)."""
+    if not a.flags.c_contiguous:
+        raise ValueError(f"optim: arrays must be C-contiguous, got strides {a.strides}")
+    return a.reshape(-1)
 
 
 def _put_rows(a: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
@@ -174,6 +195,8 @@ class SparseAdam(Adam):
             grids' (DVGO: 0.1 for the grids, 1e-3 for the colour MLP); default: lr.
     After field.upsample, call reset(field.sparse_keys): the grids' shapes changed.
     """
+
+    blockwise = False   # its step gathers each array's touched rows: one piece per array
 
     def __init__(self, field, lr=0.1, betas=(0.9, 0.999), eps=1e-8, dense_lr=None):
         super().__init__(field.params, field.grads, lr, betas, eps)

@@ -63,11 +63,13 @@ class NonFiniteGuard:
             the touched rows, as opaque row items: optim.copy_rows), so the guard costs what
             the steps touch, not the grid's size.
         every: copy the good state every `every` accepted steps.
+        map: how the copies of the arrays are made (builtin map: one after another; a data-
+            parallel run's thread map, Workers.map).
     """
 
     def __init__(self, params: dict, grads: dict, opt, patience: int = 3, advice=lower_lr_advice,
-                 sparse=None, every: int = 1):
-        self.params, self.grads, self.opt = params, grads, opt
+                 sparse=None, every: int = 1, map=map):
+        self.params, self.grads, self.opt, self.map = params, grads, opt, map
         self.patience, self.advice, self.every = patience, advice, max(1, int(every))
         self.sparse_keys, self.touched = sparse if sparse is not None else ((), None)
         self.bad_in_a_row, self.skipped, self.last_problem = 0, 0, None
@@ -97,13 +99,18 @@ class NonFiniteGuard:
         return state
 
     def _copy(self, to_good: bool, full: bool):
+        """Copy the state into the good copy (to_good) or back, array by array through
+        self.map (on several threads in a data-parallel run: train/parallel.py)."""
         rows = None if full else np.flatnonzero(self.changed)
-        for name, (a, sparse) in self._state().items():
+
+        def copy(item):
+            name, (a, sparse) = item
             src, dst = (a, self.good[name]) if to_good else (self.good[name], a)
             if sparse and rows is not None:
                 copy_rows(dst, src, rows)
             else:
                 np.copyto(dst, src)
+        list(self.map(copy, self._state().items()))
         self.changed[:] = False
 
     def remember(self, full: bool = False):

@@ -44,6 +44,7 @@ import multiprocessing
 import signal
 import time
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -51,6 +52,14 @@ from numpynerf.threads import blas_limited
 
 # A share has at least this many rays: a smaller batch runs on one worker.
 MIN_SHARE = 64
+# Adam's blocks on threads (Workers.adam_step): about this many numbers each.
+ADAM_BLOCK = 1 << 18
+
+
+def blocks_of(n: int, size: int = ADAM_BLOCK) -> list:
+    """Slices of range(n), about `size` long each (one for a small n)."""
+    k = max(1, n // size)
+    return [slice(n * b // k, n * (b + 1) // k) for b in range(k)]
 
 
 def can_fork() -> bool:
@@ -164,7 +173,7 @@ class Workers:
         alone = not can_fork() or multiprocessing.current_process().daemon
         self.n = 1 if alone else max(1, int(n))
         self.procs, self.conns, self.grads, self._key, self._sent = [], [], [], None, None
-        self._finalizer, self.timing = None, {}
+        self._finalizer, self.timing, self._threads = None, {}, None
 
     def prepare(self, field):
         """The field to train: with several workers, its parameters in shared memory."""
@@ -219,6 +228,27 @@ class Workers:
             sq_sum, points = sq_sum + reply[1], points + reply[2]
         return sq_sum, points
 
+    def map(self, fn, items) -> list:
+        """[fn(item) for item in items], on n threads of this process (in order when n = 1):
+        for work between the shares, when the workers wait (the occupancy refresh)."""
+        if self.n == 1:
+            return [fn(item) for item in items]
+        if self._threads is None:
+            self._threads = ThreadPoolExecutor(self.n)
+        return list(self._threads.map(fn, items))
+
+    def adam_step(self, opt) -> None:
+        """opt.step(), its dense arrays split into blocks of about ADAM_BLOCK numbers over n
+        threads of this process (the workers wait between steps, so the cores are free; numpy
+        releases the GIL in these long elementwise loops).  Each number gets exactly the
+        serial update.  A sparse optimiser (optim.SparseAdam) steps as it does alone."""
+        if self.n == 1 or not getattr(opt, "blockwise", False):
+            opt.step()
+            return
+        lr = opt.begin_step()
+        blocks = [(k, b) for k in opt.params for b in blocks_of(opt.params[k].size)]
+        self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), blocks)
+
     def occupancy_bits(self, occupancy):
         """The occupied cells as bits when the workers have not seen them yet, else None."""
         if occupancy is None or occupancy.occupied is self._sent:
@@ -250,9 +280,12 @@ class Workers:
         self._finalizer = weakref.finalize(self, stop, self.procs, self.conns)
 
     def close(self) -> None:
-        """Stop the workers (the next parallel step forks new ones)."""
+        """Stop the workers (the next parallel step forks new ones) and the threads."""
         if self._finalizer is not None:
             self._finalizer()
+        if self._threads is not None:
+            self._threads.shutdown()
+            self._threads = None
         self.procs, self.conns, self.grads, self._key, self._finalizer = [], [], [], None, None
 
 

@@ -71,7 +71,8 @@ class Trainer:
         self.guard = NonFiniteGuard(self.field.params, self.field.grads, self.opt,
                                     advice=self.divergence_advice,
                                     sparse=(sparse, lambda: self.field.touched) if sparse else None,
-                                    every=SPARSE_GUARD_EVERY if sparse else 1)
+                                    every=SPARSE_GUARD_EVERY if sparse else 1,
+                                    map=self.workers.map)
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
         self.last_accs = None         # opacity (n, H, W) of every view of the last evaluate()
         self.last_metrics = None      # evaluate.render_and_score's dict of the last evaluate()
@@ -204,7 +205,7 @@ class Trainer:
         self.points_seen, self.rays_seen = self.points_seen + points, self.rays_seen + N
         self.last_spr = points / N
         if self.guard.check(loss, self.iteration + 1):
-            self.opt.step()
+            self.workers.adam_step(self.opt)      # opt.step(), on every core (parallel.py)
             self.guard.accept(self.iteration + 1)
         self.iteration += 1
         self.maybe_upsample()
@@ -217,7 +218,8 @@ class Trainer:
         if self.occupancy is None or self.iteration < cfg.occupancy_warmup:
             return
         if (self.iteration - cfg.occupancy_warmup) % cfg.occupancy_every == 0:
-            self.field.update_occupancy(self.occupancy, self.rng, cfg.occupancy_fraction)
+            self.field.update_occupancy(self.occupancy, self.rng, cfg.occupancy_fraction,
+                                        self.workers.map, self.workers.n)   # on every core
 
     def maybe_upsample(self):
         """Coarse to fine (a staged field): the grids go to the next stage's R at its step;

@@ -87,12 +87,12 @@ def test_nonfinite_parameters_after_an_update_are_undone(scene):
     trainer = tiny_trainer(scene)
     trainer.step()
     before = state(trainer)
-    real = trainer.opt.step
+    real = trainer.workers.adam_step                  # opt.step, on every core
 
-    def step_that_overflows():
-        real()
+    def step_that_overflows(opt):
+        real(opt)
         trainer.field.params["head.b"][0] = np.inf
-    trainer.opt.step = step_that_overflows
+    trainer.workers.adam_step = step_that_overflows
     trainer.step()
     assert_same_state(state(trainer), before)
     assert trainer.guard.last_problem == "step 2: parameter 'head.b' is inf after the update"

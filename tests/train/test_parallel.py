@@ -106,3 +106,36 @@ def test_parameters_live_in_shared_memory_and_a_replaced_array_is_moved_there(sc
     t.workers.close()
     assert t.workers.procs == []
     assert is_shared(shared_array(np.zeros(3))) and not is_shared(np.zeros(3))
+
+
+def test_adam_on_threads_is_the_serial_update_to_the_bit():
+    """Workers.adam_step splits every array into blocks over threads: the same numbers."""
+    from numpynerf.nn.optim import Adam
+    rng = np.random.default_rng(1)
+    shapes = {"planes": (3, 300, 300, 4), "basis": (12, 27), "b": (5,)}
+    runs = []
+    for n in (1, 3):
+        params = {k: rng.standard_normal(s).astype(np.float32) for k, s in shapes.items()}
+        grads = {k: np.zeros_like(p) for k, p in params.items()}
+        opt, workers = Adam(params, grads, lr=0.01, scales={"basis": 0.05}), Workers(n)
+        draws = np.random.default_rng(2)
+        for _ in range(3):
+            for g in grads.values():
+                g[...] = draws.standard_normal(g.shape)
+            workers.adam_step(opt)
+        workers.close()
+        runs.append(params)
+        rng = np.random.default_rng(1)               # the same start for the next count
+    assert len(parallel.blocks_of(3 * 300 * 300 * 4)) > 1
+    for k in shapes:
+        assert np.array_equal(runs[0][k], runs[1][k]), k
+
+
+def test_the_tensorf_refresh_in_slabs_on_threads_is_the_whole_one_to_the_bit():
+    from numpynerf.fields.tensorf import TensoRFField
+    workers = Workers(2)
+    for mode in ("vm", "cp"):
+        field = TensoRFField(resolution=17, mode=mode, density_rank=3, appearance_rank=4, seed=1)
+        assert np.array_equal(field.cell_density(16), field.cell_density(16, workers.map, 3))
+    assert workers.map(lambda x: x * x, [1, 2, 3]) == [1, 4, 9]
+    workers.close()
