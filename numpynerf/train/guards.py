@@ -179,7 +179,7 @@ class RunWarnings:
         accs = self.trainer.last_accs                                    # (n, H, W)
         if accs is None or self.run_fraction() < 0.5 or self.unbounded:
             return None
-        truth = self.trainer.scene.images_val[:len(accs)]             # (n, H, W, 3)
+        truth = self.trainer.last_truths                                # (n, H, W, 3)
         return floaters_check(accs, truth, self.trainer.background)
 
     @property

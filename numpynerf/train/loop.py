@@ -26,8 +26,8 @@ def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None, 
             each time another eval_every_s seconds of training have passed;  eval_at:
             iterations evaluated as well (a set);  eval_last: evaluate after the step that
             reaches `iters` or `seconds`, so the final state is always scored.
-        evaluate: () -> result, called when an evaluation is due (default: run.evaluate(),
-            with the run's val_views when it has one).
+        evaluate: () -> result, called when an evaluation is due (default: a Trainer's
+            evaluate_while_training, else run.evaluate(run.val_views)).
         on_eval: (run, result, loss) -> True to stop, after each evaluation (without it,
             nothing is evaluated).
         on_step: (run, loss) -> True to stop, after every step.
@@ -78,5 +78,9 @@ def _limit_reached(run, iters, seconds) -> str | None:
 
 
 def _default_evaluate(run):
+    """run.evaluate_while_training (a Trainer: its views at a preview size), else
+    run.evaluate(run.val_views)."""
+    if hasattr(run, "evaluate_while_training"):
+        return run.evaluate_while_training
     views = getattr(run, "val_views", None)
     return lambda: run.evaluate(views)

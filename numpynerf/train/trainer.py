@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from numpynerf import threads
+from numpynerf.data.npz import downsample
 from numpynerf.data.scene import Scene
 from numpynerf.eval.metrics import render_and_score
 from numpynerf.nn.losses import mse_backward, mse_forward, psnr
@@ -40,9 +41,30 @@ from numpynerf.train.priors import acc_entropy
 from numpynerf.train.runs import (background_of, build_field, build_occupancy, build_optimizer,
                                   clip_box, load_run_state, ndc_of, view_settings)
 
+# The views scored while training have at most this many pixels (Trainer.evaluate): a 400 px
+# view is scored whole, an 800 px one at 400, a 1080 x 1920 photo at 270 x 480.  The final
+# scoring renders every view whole.
+PREVIEW_PIXELS = 400 * 400
+
 # A voxel grid's good state is copied every 16 accepted steps (the rows changed since): every
 # step, the copy of ~100k touched rows x 40 floats cost 45 ms, a sixth of a 128^3 step.
 SPARSE_GUARD_EVERY = 16
+
+
+def preview_factor(H: int, W: int, max_pixels: int | None) -> int:
+    """The least whole k with (H / k) (W / k) <= max_pixels (1 without a limit)."""
+    if not max_pixels or H * W <= max_pixels:
+        return 1
+    return int(np.ceil(np.sqrt(H * W / max_pixels)))
+
+
+def full_size(image: np.ndarray, k: int, H: int, W: int) -> np.ndarray:
+    """An (H // k, W // k, C) preview back at (H, W, C): each pixel repeated k x k, the
+    remainder rows and columns copied from the edge (for the progress figures)."""
+    if k == 1:
+        return image
+    big = np.repeat(np.repeat(image, k, axis=0), k, axis=1)
+    return np.pad(big, ((0, H - big.shape[0]), (0, W - big.shape[1]), (0, 0)), mode="edge")
 
 
 class Trainer:
@@ -75,6 +97,7 @@ class Trainer:
                                     map=self.workers.map)
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
         self.last_accs = None         # opacity (n, H, W) of every view of the last evaluate()
+        self.last_truths = None       # the true images (n, H, W, 3) it was scored against
         self.last_metrics = None      # evaluate.render_and_score's dict of the last evaluate()
         self.notes = []               # lines for the user from inside training (the box fit)
 
@@ -248,34 +271,51 @@ class Trainer:
         self.guard.reset()
 
     # ------------------------------------------------------------ evaluation
-    def view_settings(self) -> dict:
-        """Keyword arguments of views.render_view for this run's views (H, W, focal, ...)."""
-        return view_settings(self.cfg, self.H, self.W, self.focal, self.occupancy, self.K,
-                             self.dist, self.field)
+    def view_settings(self, factor: int = 1) -> dict:
+        """Keyword arguments of views.render_view for this run's views (H, W, focal, ...);
+        factor k > 1: the views at (H // k, W // k), the intrinsics scaled to match."""
+        H, W, focal, K = self.H, self.W, self.focal, self.K
+        if factor > 1:
+            H, W, focal = H // factor, W // factor, focal / factor
+            K = np.diag([1 / factor, 1 / factor, 1.0]) @ K            # fx, cx, fy, cy / k
+        return view_settings(self.cfg, H, W, focal, self.occupancy, K, self.dist, self.field)
 
-    def render_view(self, c2w):
-        """rgb (H, W, 3), depth (H, W), acc (H, W) of the camera c2w."""
-        return render_view(self.field, c2w, **self.view_settings())
+    def render_view(self, c2w, factor: int = 1):
+        """rgb (H, W, 3), depth (H, W), acc (H, W) of the camera c2w (at 1 / factor size)."""
+        return render_view(self.field, c2w, **self.view_settings(factor))
 
-    def evaluate(self, n_views: int | None = None):
+    def evaluate(self, n_views: int | None = None, max_pixels: int | None = None):
         """Score whole validation views (the first n_views, or all) as the papers do.
 
-        Returns (mean PSNR over the views, the first view's rgb).  The full scores (per-view
-        PSNR and SSIM, means, render seconds; evaluate.render_and_score) are kept in
-        `last_metrics`, the first view's opacity in `last_acc` (H, W) for guards.collapse_check,
-        every scored view's in `last_accs` (n, H, W) for guards.floaters_check.
+        max_pixels: views larger than that are scored at 1 / k of their size (k the least
+        whole factor that brings H W / k^2 under it; the true images box-filtered to match, as
+        the lego data was made), as `factor` in last_metrics -- a preview while training, the
+        full views at the end.  Returns (mean PSNR over the views, the first view's rgb at
+        (H, W, 3), a preview repeated up to that size).  The full scores (per-view PSNR and
+        SSIM, means, render seconds; evaluate.render_and_score) are kept in `last_metrics`,
+        the first view's opacity in `last_acc` for guards.collapse_check, every scored view's
+        in `last_accs` (n, h, w) for guards.floaters_check.
         """
         images, c2ws = self.scene.images_val, self.scene.c2ws_val
         n = len(images) if n_views is None else min(n_views, len(images))
+        k = preview_factor(self.H, self.W, max_pixels)
+        truths = images[:n] if k == 1 else downsample(
+            images[:n, :self.H // k * k, :self.W // k * k], self.focal, k)[0]
         views = []
 
         def render(c2w):
-            views.append(self.render_view(c2w))                       # (rgb, depth, acc)
+            views.append(self.render_view(c2w, k))                    # (rgb, depth, acc)
             return views[-1]
-        self.last_metrics, _ = render_and_score(render, c2ws[:n], images[:n])
-        self.last_accs = np.stack([acc for _, _, acc in views])        # (n, H, W)
+        self.last_metrics, _ = render_and_score(render, c2ws[:n], truths)
+        self.last_metrics["factor"] = k
+        self.last_accs = np.stack([acc for _, _, acc in views])        # (n, h, w)
+        self.last_truths = truths                                      # (n, h, w, 3)
         self.last_acc = self.last_accs[0]
-        return self.last_metrics["mean_psnr"], views[0][0]
+        return self.last_metrics["mean_psnr"], full_size(views[0][0], k, self.H, self.W)
+
+    def evaluate_while_training(self):
+        """loop.train's evaluation: val_views views, at most PREVIEW_PIXELS each."""
+        return self.evaluate(self.val_views, PREVIEW_PIXELS)
 
     @property
     def val_views(self) -> int:

@@ -179,7 +179,7 @@ def test_run_warnings_judge_floaters_from_half_the_run_on(scene):
     acc[:, :2, :] = 0.9
     trainer = tiny_trainer(scene, iters=100)
     trainer.scene = scene.replace(images_val=truth)
-    trainer.last_acc, trainer.last_accs = acc[0], acc
+    trainer.last_acc, trainer.last_accs, trainer.last_truths = acc[0], acc, truth
     said = []
     warnings = RunWarnings(trainer, said.append)
     trainer.iteration = 40

@@ -3,7 +3,7 @@ give the full batch's gradient, checkpoint -> resume is exact, a foreign checkpo
 the dynamic batch follows the occupancy grid, and the options end to end."""
 import numpy as np
 import pytest
-from tests.helpers import plain_config
+from tests.helpers import plain_config, tiny_trainer
 
 from numpynerf.data.scenes import training_scene
 from numpynerf.train.checkpoint import CheckpointError
@@ -134,3 +134,25 @@ def test_grid_and_importance_train_save_resume_and_render(small_scene, tmp_path)
     assert render_main(["--checkpoint", str(tmp_path / "ckpt.npz"), "--poses", str(tmp_path / "poses.npz"),
                         "--out", str(tmp_path / "frames"), "--depth"]) == 0
     assert (tmp_path / "frames" / "video.gif").exists() and (tmp_path / "frames" / "depth_001.png").exists()
+
+
+def test_large_views_are_scored_at_a_preview_size_while_training_whole_at_the_end():
+    """evaluate(max_pixels): a 24 x 32 scene scored at 12 x 16 against its box-filtered
+    images; the first view comes back at full size for the progress figures."""
+    from numpynerf.data.npz import downsample
+    from numpynerf.train import trainer as trainer_module
+    scene = training_scene(n_train=3, n_val=2, n_test=1, H=24, W=32, n_samples=16)
+    trainer = tiny_trainer(scene, resolution=24)
+    trainer.step()
+    psnr, first = trainer.evaluate(1, max_pixels=200)
+    assert trainer.last_metrics["factor"] == 2 and first.shape == (24, 32, 3)
+    assert trainer.last_accs.shape == (1, 12, 16) and trainer.last_truths.shape == (1, 12, 16, 3)
+    small = trainer.render_view(scene.c2ws_val[0], 2)[0]
+    truth = downsample(scene.images_val[:1], scene.focal, 2)[0][0]
+    assert psnr == pytest.approx(-10 * np.log10(np.mean((small - truth) ** 2)), abs=1e-3)
+    assert np.array_equal(first[::2, ::2], small)
+    whole, view = trainer.evaluate()
+    assert trainer.last_metrics["factor"] == 1 and view.shape == (24, 32, 3)
+    assert trainer_module.preview_factor(1080, 1920, 400 * 400) == 4
+    assert trainer_module.preview_factor(400, 400, 400 * 400) == 1
+    assert trainer_module.preview_factor(800, 800, 400 * 400) == 2
