@@ -35,7 +35,9 @@ def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None, 
             that is due waits while the evaluations so far, and one more as long as the last,
             would take more than eval_share x run.train_s (wall seconds on `clock`) -- so that a
             time budget stays the user's clock when a view is slow to render (eval_at and
-            eval_last still run; the first evaluation always does).
+            eval_last still run).  Before the first evaluation "the last" is the run's
+            estimate, run.eval_estimate_s() (a Trainer's: the pixels it renders at the pace
+            its steps trace rays), 0 for a run without one.
     Returns:
         why it stopped: "iters", "seconds" or "callback".
     """
@@ -53,8 +55,10 @@ def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None, 
             due = True
             next_eval_s += eval_every_s * max(1, math.floor((run.train_s - next_eval_s)
                                                             / eval_every_s) + 1)
-        if eval_share is not None and eval_s + last_s > eval_share * run.train_s:
-            due = False                                 # evaluating took too long: wait
+        if due and eval_share is not None:
+            guess = last_s if eval_s else _first_estimate(run)
+            if eval_s + guess > eval_share * run.train_s:
+                due = False                             # evaluating would take too long: wait
         if run.iteration in eval_at or (eval_last and _limit_reached(run, iters, seconds)):
             due = True
         if due and on_eval is not None:
@@ -66,6 +70,12 @@ def train(run, *, iters=None, seconds=None, eval_every=None, eval_every_s=None, 
                 return "callback"
         if on_step is not None and on_step(run, loss):
             return "callback"
+
+
+def _first_estimate(run) -> float:
+    """Seconds the first evaluation is expected to take (run.eval_estimate_s; 0 without)."""
+    estimate = getattr(run, "eval_estimate_s", None)
+    return float(estimate()) if estimate is not None else 0.0
 
 
 def _limit_reached(run, iters, seconds) -> str | None:

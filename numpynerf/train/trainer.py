@@ -313,6 +313,17 @@ class Trainer:
         self.last_acc = self.last_accs[0]
         return self.last_metrics["mean_psnr"], full_size(views[0][0], k, self.H, self.W)
 
+    def eval_estimate_s(self) -> float:
+        """The seconds evaluate_while_training may take, before it has run once: its pixels
+        (val_views views at the preview size) at the rate the steps so far traced rays --
+        a view's ray costs about a training ray's forward, and an early, foggy field keeps
+        most samples in both."""
+        if self.rays_seen == 0:
+            return 0.0
+        k = preview_factor(self.H, self.W, PREVIEW_PIXELS)
+        n = min(self.val_views or len(self.scene.images_val), len(self.scene.images_val))
+        return n * (self.H // k) * (self.W // k) * self.train_s / self.rays_seen
+
     def evaluate_while_training(self):
         """loop.train's evaluation: val_views views, at most PREVIEW_PIXELS each."""
         return self.evaluate(self.val_views, PREVIEW_PIXELS)

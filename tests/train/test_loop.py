@@ -65,6 +65,16 @@ def test_evaluations_wait_while_they_took_more_than_their_share_of_training():
     assert evaluations(iters=20, eval_every=1)[1] == [(i, 1.0 / i) for i in range(1, 21)]
 
 
+def test_the_first_evaluation_waits_for_the_runs_estimate_of_it():
+    """A run that expects its first evaluation to take 1 s (eval_estimate_s), 0.5 s of
+    training a step, a share of 0.5: the first runs once 1 s fits in 0.25 s x it, at step 4."""
+    run, evals = StepRun(), []
+    run.eval_estimate_s = lambda: 1.0
+    train(run, iters=6, eval_every=1, evaluate=lambda: run.iteration,
+          on_eval=lambda r, it, loss: evals.append(it), eval_share=0.5, clock=lambda: 0.0)
+    assert evals[0] == 4
+
+
 def test_a_callback_stops_the_run():
     run = StepRun()
     why = train(run, iters=10, eval_every=1, evaluate=lambda: run.iteration,
