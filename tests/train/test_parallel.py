@@ -139,3 +139,25 @@ def test_the_tensorf_refresh_in_slabs_on_threads_is_the_whole_one_to_the_bit():
         assert np.array_equal(field.cell_density(16), field.cell_density(16, workers.map, 3))
     assert workers.map(lambda x: x * x, [1, 2, 3]) == [1, 4, 9]
     workers.close()
+
+
+def test_a_resumed_parallel_run_is_the_straight_run_to_the_bit(scene, tmp_path):
+    """Two workers, the same seed: 3 steps, a checkpoint, a fresh trainer resumed from it and
+    3 more steps end where 6 straight steps do (the workers' streams come from the run's
+    generator, which the checkpoint keeps)."""
+    straight = trainer_of("tensorf", scene, 2)
+    for _ in range(6):
+        straight.step()
+    first = trainer_of("tensorf", scene, 2)
+    for _ in range(3):
+        first.step()
+    first.save(tmp_path / "checkpoint.npz")
+    resumed = trainer_of("tensorf", scene, 2)
+    resumed.restore(tmp_path / "checkpoint.npz")
+    for _ in range(3):
+        resumed.step()
+    assert len(resumed.workers.procs) == 1
+    for k, p in straight.field.params.items():
+        assert np.array_equal(p, resumed.field.params[k]), k
+    for t in (straight, first, resumed):
+        t.workers.close()
