@@ -281,10 +281,7 @@ def print_summary(report: dict, path) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = errors.output_dir(args.out, "--out")
-    threads = common.threads_info()
-    common.print_threads(threads)
-    note = common.load_note()
+    out, threads, note = common.begin(args.out)
     peak_before = common.matmul_peak(args.peak_seconds)
     print(f"numpy matmul peak: {peak_before['gflops']:.1f} GFLOP/s  {peak_before['by_shape']}")
     runs, trainers = {}, {}

@@ -56,6 +56,8 @@ def parse_args(argv=None):
                    help=f"comma-separated presets (default {','.join(KINDS)})")
     p.add_argument("--data", default=None, help="the lego npz (default: lookup order)")
     p.add_argument("--scene", choices=["data", "synthetic"], default="data")
+    p.add_argument("--resolution", type=int, default=None,
+                   help="image size in pixels (default: the preset's, 100 for lego)")
     p.add_argument("--workers", type=int, default=None,
                    help="workers of the parallel steps (default: every usable core)")
     p.add_argument("--warmup", type=int, default=None,
@@ -111,7 +113,8 @@ def tensorf_floor_bytes(trainer, field_points: float) -> dict:
 
 def time_kind(kind: str, args) -> dict:
     """Warm a run of preset `kind` up, then time its steps with 1 and n workers in turn."""
-    setup = api.load(args.data, kind, synthetic=args.scene == "synthetic")
+    settings = {"resolution": args.resolution} if args.resolution else {}
+    setup = api.load(args.data, kind, settings, synthetic=args.scene == "synthetic")
     trainer = Trainer(setup.cfg, setup.scene)
     n = args.workers or threads.usable()
     warm = WARMUP[kind] if args.warmup is None else args.warmup
@@ -149,10 +152,7 @@ def time_kind(kind: str, args) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = errors.output_dir(args.out, "--out")
-    info = common.threads_info()
-    common.print_threads(info)
-    note = common.load_note()
+    out, info, note = common.begin(args.out)
     bandwidth = copy_bandwidth()
     print(f"copy bandwidth: {bandwidth / 1e9:.1f} GB/s (read + write)")
     runs = {kind: time_kind(kind, args) for kind in args.kinds}

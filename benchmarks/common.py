@@ -27,6 +27,7 @@ import numpy as np
 
 from numpynerf.eval.probe import best_time
 from numpynerf.files import atomic_write
+from numpynerf import errors
 from numpynerf.nn.losses import psnr
 from numpynerf.train.loop import train
 
@@ -154,6 +155,15 @@ def print_threads(threads: dict) -> None:
     print(f"threads: {threads['cpu_count']} CPUs, OPENBLAS_NUM_THREADS="
           f"{threads['OPENBLAS_NUM_THREADS']} OMP_NUM_THREADS={threads['OMP_NUM_THREADS']}, "
           f"numpy {threads['numpy']} with {threads['numpy_blas']}, load {threads['loadavg_1min']}")
+
+
+def begin(out: str, flag: str = "--out") -> tuple:
+    """A benchmark's start: its output folder (errors.output_dir), the threads line printed,
+    the load note taken before its own work raises the load.  Returns (out, threads, note)."""
+    folder = errors.output_dir(out, flag)
+    threads = threads_info()
+    print_threads(threads)
+    return folder, threads, load_note()
 
 
 def load_note(threshold: float = 0.5) -> str | None:

@@ -1,0 +1,31 @@
+"""benchmarks/bench_scaling.py: Amdahl's law read both ways, and a smoke run on the synthetic
+scene writing its report and headline."""
+import json
+
+import pytest
+
+from benchmarks import bench_scaling
+
+
+def test_amdahl_serial_fraction_and_its_predictions():
+    assert bench_scaling.amdahl(2.0, 2)["serial_fraction"] == 0.0     # perfect scaling
+    assert bench_scaling.amdahl(1.0, 2)["serial_fraction"] == 1.0     # none at all
+    res = bench_scaling.amdahl(1.6, 2)                                # f = (1/1.6 - 1/2) * 2
+    assert res["serial_fraction"] == pytest.approx(0.25)
+    assert res["predicted"]["4"] == pytest.approx(1 / (0.25 + 0.75 / 4), abs=0.01)
+    assert bench_scaling.amdahl(1.0, 1) == {"serial_fraction": None, "predicted": {}}
+
+
+def test_a_smoke_run_writes_the_report_and_the_headline(tmp_path):
+    results = tmp_path / "headline.json"
+    assert bench_scaling.main(["--scene", "synthetic", "--resolution", "24", "--kinds",
+                               "tensorf", "--warmup", "3",
+                               "--steps", "2", "--block", "1", "--workers", "2",
+                               "--out", str(tmp_path), "--results", str(results)]) == 0
+    report = json.loads((tmp_path / "bench_scaling.json").read_text())
+    run = report["kinds"]["tensorf"]
+    assert run["workers"] == 2 and len(run["times_1"]) == len(run["times_n"]) == 2
+    assert run["speedup"] == pytest.approx(run["s_per_step_1"] / run["s_per_step_n"], rel=1e-3)
+    assert run["floor"]["total_bytes"] > 0 and run["floor"]["step_over_floor_1"] > 1
+    values = json.loads(results.read_text())["values"]
+    assert values["tensorf"]["speedup"] == run["speedup"]
