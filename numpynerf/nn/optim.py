@@ -90,6 +90,10 @@ class Adam:
         update of the whole array (train/parallel.py)."""
         self._update(k, lr * self.scales[k] if k in self.scales else lr, block)
 
+    def pieces(self, k: str, size: int) -> list:
+        """Blocks of array k for update_block, about `size` numbers each."""
+        return blocks_of(self.params[k].size, size)
+
     def reset(self, keys) -> None:
         """Fresh state (m = v = 0) for the named arrays at their current shapes: after a field
         resized them (coarse to fine).  The schedule goes on with the global t; their bias
@@ -141,6 +145,12 @@ class Adam:
         self.t = int(state["t"])
         self.start = {k[len("start/"):]: int(t0) for k, t0 in state.items()
                       if k.startswith("start/")}
+
+
+def blocks_of(n: int, size: int) -> list:
+    """Slices of range(n), about `size` long each (one for a small n)."""
+    k = max(1, n // max(1, size))
+    return [slice(n * b // k, n * (b + 1) // k) for b in range(k)]
 
 
 def flat(a: np.ndarray) -> np.ndarray:
@@ -196,7 +206,6 @@ class SparseAdam(Adam):
     After field.upsample, call reset(field.sparse_keys): the grids' shapes changed.
     """
 
-    blockwise = False   # its step gathers each array's touched rows: one piece per array
 
     def __init__(self, field, lr=0.1, betas=(0.9, 0.999), eps=1e-8, dense_lr=None):
         super().__init__(field.params, field.grads, lr, betas, eps)
@@ -243,17 +252,38 @@ class SparseAdam(Adam):
 
     def step(self):
         """One update: touched rows of the sparse arrays, all of every other array."""
-        dense = {k: p for k, p in self.params.items() if k not in self.steps}
+        lr = self.begin_step()
+        for k in self.params:
+            self.update_block(k, lr)
+
+    def begin_step(self) -> float:
+        """Count the step and check the arrays' state; return the grids' learning rate.  The
+        bias-correction table is made long enough for any row now, so that update_block on
+        several threads only reads it."""
         self.t += 1
-        lr = self.schedule(self.t)
         for k in self.steps:
             if self.m[k].shape != self.params[k].shape:
                 raise ValueError(f"SparseAdam: {k!r} is {self.params[k].shape} but its state "
                                  f"is {self.m[k].shape}; call reset after upsample")
-            self._sparse_step(k, self.field.touched, lr)
-        lr = self.dense_schedule(self.t)
-        for k in dense:
-            self._update(k, lr)
+        self._corrections(np.array([self.t]))
+        self._touched = self.field.touched
+        return self.schedule(self.t)
+
+    def update_block(self, k: str, lr: float, block: slice = slice(None)) -> None:
+        """Array k's update: a sparse array's touched rows `block` (of field.touched) at the
+        grids' lr, a dense array's numbers `block` at the dense schedule's."""
+        if k in self.steps:
+            self._sparse_step(k, self._touched[block], lr)
+        else:
+            self._update(k, self.dense_schedule(self.t), block)
+
+    def pieces(self, k: str, size: int) -> list:
+        """Blocks for update_block: of the touched rows of a sparse array (about `size`
+        numbers each), of the numbers of a dense one."""
+        if k not in self.steps:
+            return super().pieces(k, size)
+        channels = self._rows(self.params[k]).shape[1]
+        return blocks_of(len(self._touched), max(1, size // channels))
 
     def _sparse_step(self, k: str, rows: np.ndarray, lr: float) -> None:
         """Adam on rows (U,) of array k, with per-row bias correction (written like step)."""

@@ -56,12 +56,6 @@ MIN_SHARE = 64
 ADAM_BLOCK = 1 << 18
 
 
-def blocks_of(n: int, size: int = ADAM_BLOCK) -> list:
-    """Slices of range(n), about `size` long each (one for a small n)."""
-    k = max(1, n // size)
-    return [slice(n * b // k, n * (b + 1) // k) for b in range(k)]
-
-
 def can_fork() -> bool:
     """True where worker processes can be forked (Linux, macOS; not Windows)."""
     return "fork" in multiprocessing.get_all_start_methods()
@@ -238,15 +232,15 @@ class Workers:
         return list(self._threads.map(fn, items))
 
     def adam_step(self, opt) -> None:
-        """opt.step(), its dense arrays split into blocks of about ADAM_BLOCK numbers over n
-        threads of this process (the workers wait between steps, so the cores are free; numpy
-        releases the GIL in these long elementwise loops).  Each number gets exactly the
-        serial update.  A sparse optimiser (optim.SparseAdam) steps as it does alone."""
+        """opt.step(), its arrays split into blocks of about ADAM_BLOCK numbers (a sparse
+        array: of its touched rows) over n threads of this process (the workers wait between
+        steps, so the cores are free; numpy releases the GIL in these long loops).  Adam is
+        elementwise and its rows independent: each number gets exactly the serial update."""
         if self.n == 1 or not getattr(opt, "blockwise", False):
             opt.step()
             return
         lr = opt.begin_step()
-        blocks = [(k, b) for k in opt.params for b in blocks_of(opt.params[k].size)]
+        blocks = [(k, b) for k in opt.params for b in opt.pieces(k, ADAM_BLOCK)]
         self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), blocks)
 
     def occupancy_bits(self, occupancy):

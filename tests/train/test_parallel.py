@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from numpynerf.data.scenes import training_scene
+from numpynerf.nn.optim import blocks_of
 from numpynerf.train import parallel
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.parallel import Workers, is_shared, shared_array
@@ -126,7 +127,7 @@ def test_adam_on_threads_is_the_serial_update_to_the_bit():
         workers.close()
         runs.append(params)
         rng = np.random.default_rng(1)               # the same start for the next count
-    assert len(parallel.blocks_of(3 * 300 * 300 * 4)) > 1
+    assert len(blocks_of(3 * 300 * 300 * 4, parallel.ADAM_BLOCK)) > 1
     for k in shapes:
         assert np.array_equal(runs[0][k], runs[1][k]), k
 
@@ -161,3 +162,27 @@ def test_a_resumed_parallel_run_is_the_straight_run_to_the_bit(scene, tmp_path):
         assert np.array_equal(p, resumed.field.params[k]), k
     for t in (straight, first, resumed):
         t.workers.close()
+
+
+def test_sparse_adam_on_threads_is_the_serial_update_to_the_bit(monkeypatch):
+    """A voxel field's SparseAdam split into blocks of touched rows over threads."""
+    monkeypatch.setattr(parallel, "ADAM_BLOCK", 4096)         # many blocks on a small grid
+    from numpynerf.fields.voxels import VoxelField
+    from numpynerf.nn.optim import SparseAdam
+    runs = []
+    for n in (1, 2):
+        field = VoxelField(resolution=48, seed=0)
+        opt, workers = SparseAdam(field, lr=0.1, dense_lr=0.01), Workers(n)
+        draws = np.random.default_rng(3)
+        for _ in range(3):
+            field.zero_grad()
+            pts = draws.uniform(-1.4, 1.4, (20000, 3)).astype(np.float32)
+            dirs = np.tile(np.float32([0, 0, 1]), (len(pts), 1))
+            sigma, rgb, cache = field.forward(pts, dirs)
+            field.backward(np.ones_like(sigma), np.ones_like(rgb), cache)
+            workers.adam_step(opt)
+        assert len(opt.pieces("color", parallel.ADAM_BLOCK)) > 1
+        workers.close()
+        runs.append({k: p.copy() for k, p in field.params.items()})
+    for k in runs[0]:
+        assert np.array_equal(runs[0][k], runs[1][k]), k

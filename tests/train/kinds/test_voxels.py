@@ -97,12 +97,12 @@ def test_the_guard_undoes_a_bad_voxel_update_to_its_last_copy(scene):
     for _ in range(3):
         trainer.step()                                       # changes rows after the copy
     assert not np.array_equal(trainer.field.params["density"], copy["density"])
-    real = trainer.opt.step
+    real = trainer.workers.adam_step                   # opt.step, on every core
 
-    def step_that_overflows():
-        real()
+    def step_that_overflows(opt):
+        real(opt)
         trainer.field.params["density"].flat[trainer.field.touched[0]] = np.inf
-    trainer.opt.step = step_that_overflows
+    trainer.workers.adam_step = step_that_overflows
     trainer.step()
     assert trainer.guard.last_problem.endswith("parameter 'density' is inf after the update")
     for k in copy:
