@@ -123,9 +123,13 @@ def add_gradients(field, grads: dict, rows) -> None:
         field.tracker.mark(rows)
 
 
-def serve(conn, trainer, grads: dict) -> None:
+def serve(conn, trainer, grads: dict, others=()) -> None:
     """A worker process: render the shares it is sent into its replica's gradients, until
-    its pipe closes.  Ctrl-C is the training process's to handle."""
+    its pipe closes -- the training process ended, even killed: `others`, the training
+    process's ends of the pipes that the fork copied in, are closed first, so that no end
+    stays open here.  Ctrl-C is the training process's to handle."""
+    for end in others:
+        end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from numpynerf import threads
     threads.use(1)
@@ -264,7 +268,8 @@ class Workers:
         for _ in range(self.n - 1):
             grads = {k: shared_array(np.zeros_like(g)) for k, g in field.grads.items()}
             mine, theirs = ctx.Pipe()
-            proc = ctx.Process(target=serve, args=(theirs, trainer, grads), daemon=True)
+            proc = ctx.Process(target=serve, args=(theirs, trainer, grads, [mine, *self.conns]),
+                               daemon=True)
             proc.start()
             theirs.close()
             self.procs.append(proc)

@@ -186,3 +186,41 @@ def test_sparse_adam_on_threads_is_the_serial_update_to_the_bit(monkeypatch):
         runs.append({k: p.copy() for k, p in field.params.items()})
     for k in runs[0]:
         assert np.array_equal(runs[0][k], runs[1][k]), k
+
+
+KILLED = """
+import os, signal, sys
+sys.path.insert(0, {root!r})
+from tests.train.test_parallel import trainer_of
+from numpynerf.data.scenes import training_scene
+scene = training_scene(n_train=4, n_val=1, n_test=1, H=12, W=12, n_samples=16)
+t = trainer_of("tensorf", scene, 2)
+t.step()
+print(t.workers.procs[0].pid, flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def gone(pid: int) -> bool:
+    """True once the process has ended (a zombie waiting for its reaper counts as ended)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return any(line.startswith("State:") and "Z" in line for line in f)
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="reads /proc")
+def test_a_worker_ends_when_the_training_process_is_killed():
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    root = str(Path(__file__).resolve().parents[2])
+    out = subprocess.run([sys.executable, "-c", KILLED.format(root=root)], capture_output=True,
+                         text=True, timeout=120, cwd=root)
+    pid = int(out.stdout.split()[0])
+    deadline = time.time() + 10
+    while not gone(pid) and time.time() < deadline:
+        time.sleep(0.1)
+    assert gone(pid), f"worker {pid} outlived its killed training process"
