@@ -38,13 +38,10 @@ class Field:
     """Base class: parameter bookkeeping shared by every field.  Subclasses set params/grads.
 
     `concurrent`: the renderer may call forward and density from several threads at once, on
-    different points, and render chunks in parallel (render.views.render_threads).  True for
-    a field whose forward writes nothing but its fresh outputs and spends its time in numpy's
-    elementwise loops, which run one per thread (the voxel grid; TensoRF, whose gathers and
-    products are elementwise and whose one matrix product, the basis, is small).  False by
-    default: the NeRF MLP reuses its buffers between calls, and a field whose time goes to
-    matrix products already runs them on the BLAS's threads (the hash grid rendered no faster
-    on two).
+    different points (render.views.render_threads).  True for a field whose forward writes
+    nothing but its fresh outputs (the voxel grid; TensoRF).  False by default: the NeRF MLP
+    and the hash grid's MLP reuse their buffers between calls, so each render thread gets a
+    copy of such a field that shares its parameter arrays (render.views.Copies).
     """
 
     params: dict

@@ -15,14 +15,18 @@ NeRF Eq. 3, split at group boundaries).  Four savings:
     the same code as training);
   * faint samples: with weight_threshold > 0 the samples of weight w_i < weight_threshold are
     dropped before the field, as training drops them (pipeline.kept_samples, drop_faint);
-  * threads: chunks render in parallel, one per CPU core, for a field that allows it (the
-    voxel grid, TensoRF: Field.concurrent; render_threads) -- the pixels of one thread, to
-    the bit.
+  * threads: chunks render in parallel, one per CPU core (render_threads), on the field
+    itself when it allows concurrent calls (the voxel grid, TensoRF: Field.concurrent), else
+    on a copy per thread sharing its parameters (the MLPs: Copies) -- the pixels of one
+    thread with the BLAS on one thread, to the bit.
 Without early termination (t_stop = 0) a view renders each ray as pipeline.render_batch does
 without jitter, to float32 rounding; early termination is the one approximation of its own.
 """
 from __future__ import annotations
 
+import contextlib
+import copy
+import queue
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -119,7 +123,14 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
     out = {"rgb": np.zeros((N, 3), np.float32), "depth": far_n.copy(),
            "acc": np.zeros(N, np.float32)}
 
+    threads = render_threads(field, threads)
+    copies = Copies(field, threads)
+
     def render_chunk(i):                        # rays i .. i + chunk into their rows of out
+        with copies.one() as field_i:
+            render_into(field_i, i)
+
+    def render_into(field, i):
         j = min(i + chunk, N)
         s = ray_samples(rays_o[i:j], rays_d[i:j], near_n[i:j], far_n[i:j], n_samples, box,
                         field=field, importance=importance, occupancy=occupancy,
@@ -131,7 +142,7 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
         out["rgb"][rows], out["acc"][rows] = color, acc
         out["depth"][rows] = np.where(acc > 1e-6, depth / np.maximum(acc, 1e-6), far_n[rows])
 
-    in_parallel(render_chunk, range(0, N, chunk), render_threads(field, threads))
+    in_parallel(render_chunk, range(0, N, chunk), threads)
     if getattr(field, "environment", None) is not None:
         background = field.environment.colour(rays_d)                  # (N, 3)
     if background is not None:
@@ -139,14 +150,44 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
     return out
 
 
+class Copies:
+    """Fields for `threads` render threads: the field itself, shared, when it allows
+    concurrent calls (Field.concurrent), else one copy per thread that shares its parameter
+    arrays but has layer buffers of its own (copy.deepcopy with the shared arrays entered in
+    its memo, as train.parallel.replica), handed out one at a time:
+        with copies.one() as f: ...  """
+
+    def __init__(self, field, threads: int):
+        self.field, self.free = field, queue.SimpleQueue()
+        if threads > 1 and not getattr(field, "concurrent", False):
+            # shared, not copied: the parameters, and what only training writes (gradients, a
+            # touched-row tracker, whose workspaces are as long as a hash table)
+            keep = [*field.params.values(), *getattr(field, "grads", {}).values(),
+                    getattr(field, "tracker", None)]
+            memo = {id(a): a for a in keep if a is not None}
+            for _ in range(threads):
+                self.free.put(copy.deepcopy(field, dict(memo)))
+        self.shared = self.free.empty()
+
+    @contextlib.contextmanager
+    def one(self):
+        if self.shared:
+            yield self.field
+            return
+        f = self.free.get()
+        try:
+            yield f
+        finally:
+            self.free.put(f)
+
+
 def render_threads(field, threads=None) -> int:
     """How many chunks render_rays renders at once: `threads`, or numpynerf.threads.count()
     (every CPU core this process may use, or --threads: a run pinned to one core renders on
-    one); always
-    1 for a field that does not allow or gain from it (Field.concurrent: the NeRF MLP reuses
-    its layers' buffers; the hash grid's matrix products run on the BLAS's threads; the
-    voxel grid and TensoRF take the threads)."""
-    if not getattr(field, "concurrent", False):
+    one), for every field kind (a field that reuses its buffers renders on copies: Copies);
+    1 for a field that neither allows concurrent calls nor has parameters to share (a test's
+    stand-in that counts what it is asked)."""
+    if not getattr(field, "concurrent", False) and not getattr(field, "params", None):
         return 1
     return max(1, int(numpynerf_threads.count() if threads is None else threads))
 

@@ -96,15 +96,28 @@ def test_threads_render_the_pixels_of_one_thread(make):
         np.testing.assert_array_equal(a, b)
 
 
-def test_only_a_concurrent_field_gets_threads():
-    """The NeRF MLP reuses its buffers between calls: it renders on one thread whatever is
-    asked; a voxel or TensoRF field gets the threads asked for, or one per usable core."""
+def test_every_field_gets_threads_and_the_mlp_a_copy_per_thread():
+    """Every field renders on the threads asked for (or one per usable core); the NeRF MLP,
+    which reuses its buffers between calls, through a copy per thread that shares its
+    parameters: the pixels of one thread (the BLAS on one thread in both), bit for bit."""
+    from numpynerf import threads
     mlp = NeRFMLP(L_x=2, L_d=1, width=8, depth=2, skip=None, color_width=4)
     voxels = foggy_voxels(np.random.default_rng(0))
-    assert views.render_threads(mlp, 4) == 1
-    assert views.render_threads(voxels, 4) == 4
+    assert views.render_threads(mlp, 4) == 4 and views.render_threads(voxels, 4) == 4
     assert views.render_threads(tensorf_field(np.random.default_rng(0)), 2) == 2
     assert views.render_threads(voxels) >= 1
+    copies = views.Copies(mlp, 2)
+    with copies.one() as a, copies.one() as b:
+        assert a is not b and a is not mlp
+        assert all(a.params[k] is p and b.params[k] is p for k, p in mlp.params.items())
+    assert views.Copies(voxels, 2).shared
+    c2w = look_at(np.array([2.5, -2.5, 2.0]))
+    kw = dict(H=20, W=20, focal=24.0, near=2.0, far=6.0, n_samples=16, chunk=37)
+    with threads.blas_limited():
+        one = views.render_view(mlp, c2w, threads=1, **kw)
+    three = views.render_view(mlp, c2w, threads=3, **kw)
+    for x, y in zip(one, three):
+        np.testing.assert_array_equal(x, y)
 
 
 def test_a_chunk_that_fails_fails_the_render_and_the_rest_never_start():
