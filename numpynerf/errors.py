@@ -41,6 +41,7 @@ def run(main) -> int:
     from numpynerf.files import DiskFault
     from numpynerf.train.checkpoint import CheckpointError
     from numpynerf.train.nan_guard import TrainingDiverged
+    from numpynerf.train.parallel import WorkerFault
     from numpynerf.train.resources import MemoryFault, out_of_memory
     try:
         return main()
@@ -50,7 +51,7 @@ def run(main) -> int:
     except TrainingDiverged as e:
         print(f"error: training diverged at {e}", file=sys.stderr)
         return EXIT_DIVERGED
-    except (DiskFault, MemoryFault) as e:
+    except (DiskFault, MemoryFault, WorkerFault) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_MACHINE
     except MemoryError as e:

@@ -56,6 +56,10 @@ MIN_SHARE = 64
 ADAM_BLOCK = 1 << 18
 
 
+class WorkerFault(Exception):
+    """A worker process ended in the middle of a step (killed: the machine's memory)."""
+
+
 def can_fork() -> bool:
     """True where worker processes can be forked (Linux, macOS; not Windows)."""
     return "fork" in multiprocessing.get_all_start_methods()
@@ -153,6 +157,8 @@ def serve(conn, trainer, grads: dict, others=()) -> None:
             sq_sum, points = trainer.share(twin, rays_o, rays_d, target, N, settings, chunk)
             conn.send(("ok", sq_sum, points, twin.touched if sparse else None,
                        time.perf_counter() - t0))
+        except MemoryError as e:
+            conn.send(("memory", str(e) or "MemoryError"))
         except BaseException as e:                      # noqa: BLE001 -- reported, not lost
             conn.send(("error", f"{type(e).__name__}: {e}"))
 
@@ -206,20 +212,25 @@ class Workers:
         bits = self.occupancy_bits(occupancy)
         for w, conn in enumerate(self.conns, start=1):
             i, j = slices[w]
-            conn.send((rays_o[i:j], rays_d[i:j], target[i:j], N, settings, chunk, seeds[w],
-                       bits))
+            try:
+                conn.send((rays_o[i:j], rays_d[i:j], target[i:j], N, settings, chunk,
+                           seeds[w], bits))
+            except OSError:                        # it has ended: a broken pipe
+                self.fault(w - 1)
         i, j = slices[0]
         mine = dict(settings, occupancy=occupancy, rng=np.random.default_rng(seeds[0]))
         t0 = time.perf_counter()
         sq_sum, points = trainer.share(trainer.field, rays_o[i:j], rays_d[i:j], target[i:j],
                                        N, mine, chunk)
         t1 = time.perf_counter()
-        replies = [conn.recv() for conn in self.conns]
+        replies = [self.reply(w) for w in range(len(self.conns))]
         self.timing = {"share_s": t1 - t0, "wait_s": time.perf_counter() - t1,
                        "worker_share_s": [r[4] for r in replies if r[0] == "ok"]}
         for reply in replies:
             if reply[0] != "ok":
                 self.close()
+                if reply[0] == "memory":
+                    raise MemoryError(f"a training worker ran out of memory ({reply[1]})")
                 raise RuntimeError(f"a training worker failed: {reply[1]}")
         for reply, grads in zip(replies, self.grads):      # in worker order: deterministic
             add_gradients(trainer.field, grads, reply[3])
@@ -246,6 +257,23 @@ class Workers:
         lr = opt.begin_step()
         blocks = [(k, b) for k in opt.params for b in opt.pieces(k, ADAM_BLOCK)]
         self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), blocks)
+
+    def reply(self, w: int):
+        """Worker w + 1's answer; WorkerFault when its process has ended instead."""
+        try:
+            return self.conns[w].recv()
+        except (EOFError, OSError):
+            self.fault(w)
+
+    def fault(self, w: int):
+        """Raise WorkerFault for worker w + 1, whose process has ended; close the others."""
+        proc = self.procs[w]
+        proc.join(timeout=1)
+        code = proc.exitcode
+        self.close()
+        why = "killed (out of memory?)" if code is not None and code < 0 else "ended"
+        raise WorkerFault(f"a training worker process {why}, exit code {code}; "
+                          "--threads 1 trains in this process alone")
 
     def occupancy_bits(self, occupancy):
         """The occupied cells as bits when the workers have not seen them yet, else None."""

@@ -224,3 +224,23 @@ def test_a_worker_ends_when_the_training_process_is_killed():
     while not gone(pid) and time.time() < deadline:
         time.sleep(0.1)
     assert gone(pid), f"worker {pid} outlived its killed training process"
+
+
+def test_a_killed_worker_is_a_one_line_machine_fault(scene, capsys):
+    """A worker killed between steps (the machine out of memory, say): the next step raises
+    WorkerFault, which a command prints in one line with the machine-fault exit code."""
+    import os
+    import signal
+    from numpynerf import errors
+    t = trainer_of("tensorf", scene, 2)
+    t.step()
+    os.kill(t.workers.procs[0].pid, signal.SIGKILL)
+    t.workers.procs[0].join(timeout=5)
+    code = errors.run(t.step)
+    err = capsys.readouterr().err.strip()
+    assert code == errors.EXIT_MACHINE and "\n" not in err
+    assert "worker process killed" in err and "--threads 1" in err
+    assert t.workers.procs == []                  # closed; the next step forks anew
+    t.step()
+    assert len(t.workers.procs) == 1
+    t.workers.close()
