@@ -53,7 +53,7 @@ from numpynerf.threads import blas_limited
 # A share has at least this many rays: a smaller batch runs on one worker.
 MIN_SHARE = 64
 # Adam's blocks on threads (Workers.adam_step): about this many numbers each.
-ADAM_BLOCK = 1 << 18
+ADAM_BLOCK = 1 << 16
 
 
 class WorkerFault(Exception):
