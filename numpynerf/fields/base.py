@@ -31,6 +31,8 @@ kind, so that a field's module holds its maths alone.
 """
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 
@@ -94,3 +96,14 @@ class Field:
         can compute it in pieces (TensoRF) does so in `slabs` pieces through `map` (a thread
         pool's, train/parallel.py); the others ignore both."""
         grid.update(self.density, rng, fraction=fraction)
+
+
+def copy_sharing(field, keep=(), swap=()):
+    """A deep copy of `field` in which each array (or object) of `keep` stays that very one
+    and each (a, b) pair of `swap` becomes b, wherever the field refers to it (its params
+    dict, a head's, an MLP layer's): copy.deepcopy with them entered in its memo.  Everything
+    else -- layer buffers, trackers -- is the copy's own.  The render threads' copies
+    (render.views.Copies) and the training workers' replicas (train.parallel) are made so."""
+    memo = {id(a): a for a in keep if a is not None}
+    memo.update({id(a): b for a, b in swap})
+    return copy.deepcopy(field, memo)

@@ -25,13 +25,13 @@ without jitter, to float32 rounding; early termination is the one approximation 
 from __future__ import annotations
 
 import contextlib
-import copy
 import queue
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from numpynerf import threads as numpynerf_threads
+from numpynerf.fields.base import copy_sharing
 from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.pipeline import Packed, field_forward, kept_samples, pack, ray_samples
 from numpynerf.render.volrend import volrend
@@ -123,7 +123,7 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
     out = {"rgb": np.zeros((N, 3), np.float32), "depth": far_n.copy(),
            "acc": np.zeros(N, np.float32)}
 
-    threads = render_threads(field, threads)
+    threads = max(1, min(render_threads(field, threads), -(-N // chunk)))   # <= the chunks
     copies = Copies(field, threads)
 
     def render_chunk(i):                        # rays i .. i + chunk into their rows of out
@@ -153,8 +153,8 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
 class Copies:
     """Fields for `threads` render threads: the field itself, shared, when it allows
     concurrent calls (Field.concurrent), else one copy per thread that shares its parameter
-    arrays but has layer buffers of its own (copy.deepcopy with the shared arrays entered in
-    its memo, as train.parallel.replica), handed out one at a time:
+    arrays but has layer buffers of its own (fields.base.copy_sharing), handed out one at a
+    time:
         with copies.one() as f: ...  """
 
     def __init__(self, field, threads: int):
@@ -164,9 +164,8 @@ class Copies:
             # touched-row tracker, whose workspaces are as long as a hash table)
             keep = [*field.params.values(), *getattr(field, "grads", {}).values(),
                     getattr(field, "tracker", None)]
-            memo = {id(a): a for a in keep if a is not None}
             for _ in range(threads):
-                self.free.put(copy.deepcopy(field, dict(memo)))
+                self.free.put(copy_sharing(field, keep))
         self.shared = self.free.empty()
 
     @contextlib.contextmanager

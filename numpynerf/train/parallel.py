@@ -38,7 +38,6 @@ generator itself: it trains exactly as one core did.
 from __future__ import annotations
 
 import contextlib
-import copy
 import mmap
 import multiprocessing
 import signal
@@ -48,7 +47,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from numpynerf.threads import blas_limited
+from numpynerf import threads
+from numpynerf.fields.base import copy_sharing
 
 # A share has at least this many rays: a smaller batch runs on one worker.
 MIN_SHARE = 64
@@ -85,8 +85,7 @@ def share_field(field):
     """The field with its parameters in shared memory: a deep copy whose every reference to a
     parameter array (the params dict, a head's, an MLP layer's) is that array's shared copy.
     Build the optimiser after this (it keeps the arrays it updates)."""
-    memo = {id(p): shared_array(p) for p in field.params.values()}
-    return copy.deepcopy(field, memo)
+    return copy_sharing(field, swap=[(p, shared_array(p)) for p in field.params.values()])
 
 
 def reshare(field) -> None:
@@ -101,9 +100,8 @@ def replica(field, grads: dict):
     """A copy of `field` with the same parameter arrays and the given gradient arrays (shared
     memory, one set per worker); everything else (trackers, layer buffers, an attached
     environment map) its own."""
-    memo = {id(p): p for p in field.params.values()}
-    memo.update({id(field.grads[k]): g for k, g in grads.items()})
-    return copy.deepcopy(field, memo)
+    return copy_sharing(field, keep=field.params.values(),
+                        swap=[(field.grads[k], g) for k, g in grads.items()])
 
 
 def clear_gradients(field) -> None:
@@ -135,7 +133,6 @@ def serve(conn, trainer, grads: dict, others=()) -> None:
     for end in others:
         end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from numpynerf import threads
     threads.use(1)
     twin, occupancy = replica(trainer.field, grads), trainer.occupancy
     sparse = bool(getattr(twin, "sparse_keys", None))
@@ -189,7 +186,7 @@ class Workers:
         too: OpenBLAS's threads spin for a while after each product, on the cores the
         workers' next shares need (measured: a refresh on two BLAS threads before each step
         made both shares of the next as slow as a whole serial step)."""
-        return blas_limited() if self.n > 1 else contextlib.nullcontext()
+        return threads.blas_limited() if self.n > 1 else contextlib.nullcontext()
 
     def shares(self, N: int) -> list:
         """(i, j) slices of the N rays, one per worker: as equal as whole rays allow."""
@@ -285,12 +282,10 @@ class Workers:
     def start(self, trainer) -> None:
         """Fork the workers, unless those running have the field's arrays and the grid."""
         field = trainer.field
-        key = (tuple(id(p) for p in field.params.values()), id(trainer.occupancy))
-        if self.procs and key == self._key:
+        if self.procs and key_of(trainer) == self._key:
             return
         self.close()
         reshare(field)
-        key = (tuple(id(p) for p in field.params.values()), id(trainer.occupancy))
         ctx = multiprocessing.get_context("fork")
         self._sent = trainer.occupancy.occupied if trainer.occupancy is not None else None
         for _ in range(self.n - 1):
@@ -303,7 +298,7 @@ class Workers:
             self.procs.append(proc)
             self.conns.append(mine)
             self.grads.append(grads)
-        self._key = key
+        self._key = key_of(trainer)
         self._finalizer = weakref.finalize(self, stop, self.procs, self.conns)
 
     def close(self) -> None:
@@ -314,6 +309,11 @@ class Workers:
             self._threads.shutdown()
             self._threads = None
         self.procs, self.conns, self.grads, self._key, self._finalizer = [], [], [], None, None
+
+
+def key_of(trainer) -> tuple:
+    """What the running workers were forked with: the field's arrays and the grid."""
+    return tuple(id(p) for p in trainer.field.params.values()), id(trainer.occupancy)
 
 
 def stop(procs, conns) -> None:
