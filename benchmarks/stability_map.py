@@ -148,7 +148,8 @@ def map_2d(flag, out, quick: bool, pool=None) -> list:
     lrs, Ls = (LRS_2D, LS_2D) if not quick else ([1e-3, 1e-2, 1e-1, 1.0], [0, 4, 10])
     img, iters = crop_image(flag), 300 if not quick else 150
     cells = sweep.run(sweep.grid(lr=lrs, L=Ls), partial(one_cell, run_2d_cell, img, iters=iters),
-                      pool, done=lambda c, cell: report(f"2D lr={c['lr']:<7g} L={c['L']:<3d}", cell))
+                      pool,
+                      done=lambda c, cell: report(f"2D lr={c['lr']:<7g} L={c['L']:<3d}", cell))
     heatmap(out / "map_2d.png", cells, lrs, Ls, "lr", "L", "2D field: final PSNR")
     return cells
 

@@ -3,10 +3,9 @@ and a tiny --quick run on two local worker processes."""
 import json
 
 import numpy as np
-import pytest
 from tests.helpers import stub_scene
 
-from benchmarks import common, sweep
+from benchmarks import common
 from benchmarks import speed_vs_accuracy as sva
 from numpynerf import errors
 from numpynerf.data import lookup

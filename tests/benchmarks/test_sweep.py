@@ -3,7 +3,6 @@ another, on local worker processes, or on a dask.distributed cluster) and return
 the list's order."""
 import json
 import time
-from pathlib import Path
 
 import pytest
 
