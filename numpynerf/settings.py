@@ -67,6 +67,30 @@ def open_unit_float(text):
     return _number(text, float, lambda v: 0 < v < 1, "a number between 0 and 1 (exclusive)")
 
 
+def ranks(text):
+    """argparse type of a rank: one whole number > 0 (every component), or three as r0,r1,r2
+    (one per component: the line along axis a times the plane across it)."""
+    parts = [part.strip() for part in str(text).split(",")]
+    if len(parts) not in (1, 3):
+        raise argparse.ArgumentTypeError(f"expected a whole number > 0 or three as r0,r1,r2, "
+                                         f"got {text!r}")
+    values = tuple(positive_int(part) for part in parts)
+    return values[0] if len(values) == 1 else values
+
+
+def aspect(text: str) -> str:
+    """argparse type of --tensorf-aspect: three numbers in (0, 1], the largest 1, as a,b,c."""
+    rule = f"three numbers in (0, 1] with the largest 1, as X,Y,Z (e.g. 1,0.75,0.25), got {text!r}"
+    try:
+        values = [float(part) for part in str(text).split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {rule}") from None
+    if len(values) != 3 or not all(math.isfinite(v) and 0 < v <= 1 for v in values) \
+            or max(values) != 1:
+        raise argparse.ArgumentTypeError(f"expected {rule}")
+    return ",".join(f"{v:g}" for v in values)
+
+
 def background_color(text: str) -> tuple:
     """argparse type for --background: black, white, or 'R,G,B' with numbers in [0, 1]."""
     named = {"black": (0.0, 0.0, 0.0), "white": (1.0, 1.0, 1.0)}
@@ -101,4 +125,5 @@ def add_config_flags(parser: argparse.ArgumentParser, config_class, skip=()) -> 
 _TYPES = {"positive_int": positive_int, "nonnegative_int": nonnegative_int,
           "positive_float": positive_float, "open_unit_float": open_unit_float,
           "nonnegative_float": nonnegative_float, None: str,
-          "background": background_color, "int": int, "float": float}
+          "background": background_color, "int": int, "float": float, "ranks": ranks,
+          "aspect": aspect}

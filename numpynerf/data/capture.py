@@ -23,6 +23,8 @@ Then, with d_i = ||o_i'|| the cameras' distances from the centre:
              in the file's units: instant-ngp scales a transforms.json by 0.33 so that the
              object fits its unit cube (half-size 1/2) and aabb_scale multiplies that cube;
              far = max_i d_i + sqrt(3) b, the farthest corner from the farthest camera.
+             An LLFF capture gives the object's radius r in its own units instead (from
+             its per-view depth bounds, data/llff.object_radius): b = s r.
 
 Which space.  A capture trains in the bounded box with a learned colour per direction behind
 it (SPACE, ENVIRONMENT_ROWS; fields/environment.py), chosen by measurement on ngp_fox at
@@ -35,6 +37,14 @@ The contraction spends half of each axis of the grid on the background, so the o
 half the cells a bounded box of the same R gives it; on this capture the room behind the fox
 is a wall about as far as the cameras, which the box (aabb_scale 4) already holds.
 --space contract keeps the unbounded alternative.
+
+A removed background.  Photos whose background was cut out and filled with one colour (white,
+as llff_milk ships) have nothing behind the object to learn: a learned environment map starts
+grey and takes thousands of steps to reach white at the colour head's learning rate, and the
+field fills the box with white fog meanwhile.  So when at least BORDER_SHARE of the pixels
+on every photo's border (a BORDER-pixel frame) lie within BORDER_TOLERANCE of one colour
+(their median over all photos), that colour is the scene's fixed background and the capture
+learns no environment (border_background, background_keys).
 
 Guards (DataError, one line naming the file): the optical axes all parallel (sum_i P_i
 singular: no point is closest), the centre behind more than half of the cameras
@@ -53,6 +63,9 @@ NEAR_SHARE = 0.1        # near = NEAR_SHARE * the nearest camera's distance from
 FAR_CONTRACTED = 64.0   # contract: far = FAR_CONTRACTED * the farthest camera's distance
 SPACE = "box"           # a capture's default space, and the rows of its environment map:
 ENVIRONMENT_ROWS = 16   # measured on the fox against the contraction (docs/results/fox_space_*)
+BORDER = 2              # a removed background: the frame of pixels looked at,
+BORDER_SHARE = 0.95     # the share of them that must match one colour in every photo,
+BORDER_TOLERANCE = 0.04  # within this (max over R, G, B; colours in [0, 1])
 
 
 def axes_centre(c2ws, where: str) -> np.ndarray:
@@ -83,12 +96,14 @@ def check_bounds(near: float, far: float, where: str) -> None:
                         "finite 0 < near < far")
 
 
-def normalise_capture(c2ws, where: str, aabb_scale=None) -> tuple:
+def normalise_capture(c2ws, where: str, aabb_scale=None, radius=None) -> tuple:
     """The capture moved to its centre and scaled (module docstring).
 
     Args:
         c2ws: (N, 4, 4) OpenCV camera-to-world, in the file's units (every frame).
         aabb_scale: the file's aabb_scale (None: 1), for the bounded box.
+        radius: the object's radius in the file's units (an LLFF capture): the bounded box
+            is then [-s radius, s radius]^3, whatever aabb_scale.
     Returns:
         centre (3,), scale s, and a function that maps (M, 4, 4) c2ws to the normalised
         frame (float32), and bounds {"contract": (box, near, far), "box": (box, near, far)}.
@@ -102,7 +117,8 @@ def normalise_capture(c2ws, where: str, aabb_scale=None) -> tuple:
     scale = 1.0 / dist.mean()
     d = dist * scale                                                    # (N,) mean 1
     near = NEAR_SHARE * d.min()
-    b = (1.0 if aabb_scale is None else float(aabb_scale)) / (2 * NGP_SCALE * dist.mean())
+    b = (1.0 if aabb_scale is None else float(aabb_scale)) / (2 * NGP_SCALE * dist.mean()) \
+        if radius is None else float(radius) * scale
     bounds = {"contract": (CONTRACTED_BOX, near, FAR_CONTRACTED * d.max()),
               "box": (b, near, d.max() + np.sqrt(3) * b)}
     for box, lo, hi in bounds.values():
@@ -115,14 +131,41 @@ def normalise_capture(c2ws, where: str, aabb_scale=None) -> tuple:
     return centre, scale, move, bounds
 
 
-def capture_scene_keys(c2ws_all, where: str, aabb_scale=None, space: str = SPACE):
+def capture_scene_keys(c2ws_all, where: str, aabb_scale=None, space: str = SPACE,
+                       radius=None):
     """The Scene fields of a normalised capture (data/scene.py): (move, keys) with keys, the
     keyword arguments of Scene, space, environment (the rows of the learned background behind
     the box), space_bounds, box, near, far (of `space`) and normalisation (one line for the
-    user); move maps c2ws."""
-    centre, scale, move, bounds = normalise_capture(c2ws_all, where, aabb_scale)
+    user); move maps c2ws.  radius: as normalise_capture."""
+    centre, scale, move, bounds = normalise_capture(c2ws_all, where, aabb_scale, radius)
     box, near, far = bounds[space]
     line = (f"scene normalised: centre ({', '.join(f'{c:.3g}' for c in centre)}) = the point "
             f"nearest the optical axes, scale {scale:.4g} (cameras at mean distance 1)")
     return move, {"space": space, "environment": ENVIRONMENT_ROWS, "space_bounds": bounds,
                   "box": box, "near": near, "far": far, "normalisation": line}
+
+
+def border_background(images) -> np.ndarray | None:
+    """The one colour (3,) float32 of a removed background, or None (module docstring).
+
+    images: (N, H, W, 3) float32 in [0, 1], the photos (H, W > 2 BORDER)."""
+    images = np.asarray(images)
+    frame = np.concatenate([images[:, :BORDER].reshape(len(images), -1, 3),
+                            images[:, -BORDER:].reshape(len(images), -1, 3),
+                            images[:, :, :BORDER].reshape(len(images), -1, 3),
+                            images[:, :, -BORDER:].reshape(len(images), -1, 3)], axis=1)
+    colour = np.median(frame.reshape(-1, 3), axis=0)                   # (3,)
+    close = np.abs(frame - colour).max(axis=2) <= BORDER_TOLERANCE     # (N, border pixels)
+    return colour.astype(np.float32) if close.mean(axis=1).min() >= BORDER_SHARE else None
+
+
+def background_keys(images) -> tuple:
+    """Scene fields of a removed background (border_background): ({background, environment 0},
+    one phrase for the user), or ({}, None) when the photos show a real background."""
+    colour = border_background(images)
+    if colour is None:
+        return {}, None
+    rgb = ", ".join(f"{c:.2f}" for c in colour)
+    return ({"background": tuple(float(c) for c in colour), "environment": 0},
+            f"background removed: every photo's border is one colour ({rgb}), the fixed "
+            "--background; no environment map")

@@ -27,17 +27,33 @@ so the mean camera is the identity (looking down +z) and every near bound is >= 
 beyond the plane z = 1 that normalised device coordinates (render/ndc.py) take as their near
 plane.  scene.capture_frame keeps (c2w_mean, s); capture_poses undoes it.
 
-Bounds: near and far are the depth range of the scene points each view sees (COLMAP's
-sparse points).  The scene's ray bounds (for plain, non-NDC rays) are near = 0.9 * min(near)
-(a margin in front of the closest point) and far = max(far), and its box the cube around every
-camera's frustum out to far (frustum_box).  Refused: a file not (N, 17), N different from the number of
-images, a non-finite value, a view with near <= 0 or far <= near, and poses that do not face
-one way: with m the unit mean of the viewing directions z_cv, every camera must look within
-90 degrees of m (z_cv . m > 0) -- a forward-facing capture is within about 30, and a failure
-usually means the axes are not in LLFF's (down, right, backwards) order.
+Two kinds of capture, told apart by the poses.  With m the unit mean of the viewing directions
+z_cv, a capture is FORWARD-FACING when every camera looks within FORWARD_DEGREES (45) of m
+(the classic scenes: within about 20), and INWARD-FACING otherwise (cameras around an object:
+llff_milk's views reach 92 degrees from their mean, median 48).
+
+Forward-facing: recentred and scaled as above; rays in NDC (render/ndc.py), --ndc auto.  For
+plain rays (--ndc off): near = 0.9 * min(near) (a margin in front of the closest point) and
+far = max(far), the box the cube around every camera's frustum out to far (frustum_box).
+
+Inward-facing: NDC does not apply (its frame is one camera's, and half of the rays would
+leave it).  The capture is normalised as a transforms.json capture is (data/capture.py:
+centred on the point nearest every optical axis, cameras at mean distance 1), with the object
+in the box of half-size s r, r = object_radius: the bounds say the nearest scene point of view
+i is near_i in front of a camera d_i from the centre, so the object reaches at least
+d_i - near_i from it; r = RADIUS_MARGIN max(max_i (d_i - near_i), median_i (far_i - d_i)).
+The video path is an orbit on the cameras' arc (poses.capture_orbit).  Photos whose
+background was removed (one colour at every border: capture.border_background) train over
+that colour, with no environment map.
+
+Refused: a file not (N, 17), N different from the number of images, a non-finite value, a
+view with near <= 0 or far <= near; an inward capture whose optical axes meet nowhere
+(capture.axes_centre) or with a camera that looks away from where they meet (usually axes
+not in LLFF's (down, right, backwards) order).
 
 The standard split (llffhold = 8): images 0, 8, 16, ... are the test views, the rest train.
-The render path of the video is the spiral around the mean pose (render.poses.spiral_poses).
+The render path of the video is the spiral around the mean pose (render.poses.spiral_poses)
+for a forward-facing capture, the orbit for an inward one.
 """
 from __future__ import annotations
 
@@ -46,19 +62,23 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
+from numpynerf.data.capture import axes_centre, background_keys, capture_scene_keys
 from numpynerf.data.checks import DataError, _check_finite, validate_c2ws
 from numpynerf.data.frames import holdout_split, load_frames
 from numpynerf.data.images import check_background
 from numpynerf.data.scene import Scene
 from numpynerf.files import atomic_save, atomic_write
 from numpynerf.render.cameras import intrinsics, pixel_to_camera, transform
-from numpynerf.render.poses import mean_pose, spiral_poses
+from numpynerf.render.poses import capture_orbit, mean_pose, spiral_poses
 
 POSES_BOUNDS = "poses_bounds.npy"
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 NEAR_MARGIN = 0.9        # scene near = NEAR_MARGIN * the smallest per-view near bound
 BD_FACTOR = 0.75         # the capture is scaled so that min(near) = 1 / BD_FACTOR
 SPIRAL_FRAMES = 40       # views of the training video's spiral (render --frames: any number)
+ORBIT_FRAMES = 24        # views of an inward capture's orbit video
+FORWARD_DEGREES = 45.0   # forward-facing: every view within this angle of the mean view
+RADIUS_MARGIN = 1.25     # an inward capture's box: this times the radius its bounds imply
 
 
 def is_llff_folder(path) -> bool:
@@ -104,18 +124,29 @@ def _read_poses_bounds(path: Path):
     return arr[:, :15].reshape(-1, 3, 5), bounds
 
 
-def _check_facing(c2ws: np.ndarray, path: Path) -> None:
-    """DataError unless every camera looks within 90 degrees of the mean viewing direction."""
-    forward = c2ws[:, :3, 2]                                            # (N, 3) z_cv
+def facing_angle(c2ws: np.ndarray) -> float:
+    """The largest angle (degrees) between a camera's viewing direction z_cv and their mean
+    (180 when the directions cancel out)."""
+    forward = c2ws[:, :3, 2] / np.linalg.norm(c2ws[:, :3, 2], axis=1, keepdims=True)
     mean = forward.sum(axis=0)
     norm = np.linalg.norm(mean)
-    cosines = forward @ mean / max(norm, 1e-12)                         # (N,)
-    if norm < 1e-6 * len(forward) or cosines.min() <= 0:
-        i = int(np.argmin(cosines))
-        angle = np.degrees(np.arccos(np.clip(cosines[i], -1, 1)))
-        raise DataError(f"{path}: row {i} looks {angle:.0f} degrees away from the mean viewing "
-                        "direction (> 90); an LLFF capture faces one way -- are the axes "
-                        "(down, right, backwards)?")
+    if norm < 1e-6 * len(forward):
+        return 180.0
+    return float(np.degrees(np.arccos(np.clip(forward @ mean / norm, -1, 1))).max())
+
+
+def object_radius(c2ws: np.ndarray, bounds: np.ndarray, where: str) -> float:
+    """r of an inward capture, in the file's units (module docstring): the object's reach
+    from the point nearest the optical axes, from the views' depth bounds (N, 2)."""
+    centre = axes_centre(c2ws, where)
+    ahead = np.einsum("nj,nj->n", c2ws[:, :3, 2], centre - c2ws[:, :3, 3])   # (N,)
+    if ahead.min() <= 0:
+        i = int(np.argmin(ahead))
+        raise DataError(f"{where}: row {i} looks away from the object (the point nearest the "
+                        "optical axes is behind it) -- are the axes (down, right, backwards)?")
+    d = np.linalg.norm(c2ws[:, :3, 3] - centre, axis=1)                     # (N,)
+    return RADIUS_MARGIN * max(float(np.max(d - bounds[:, 0])),
+                               float(np.median(bounds[:, 1] - d)))
 
 
 def recentre(c2ws: np.ndarray, bounds: np.ndarray):
@@ -167,20 +198,17 @@ def load_llff(folder, downscale: int = 1, holdout: int = 8, cache: bool = True) 
     Returns a Scene:
         images_train (N, H, W, 3), images_val (V, H, W, 3) float32 in [0, 1] (val = every
         holdout-th image from 0, the test split of the protocol; holdout kept);  c2ws_train,
-        c2ws_val (., 4, 4) float32 OpenCV, recentred and scaled;  c2ws_test: None;
-        c2ws_spiral (SPIRAL_FRAMES, 4, 4): the render path of the training video;
-        K (3, 3) float64;  focal;  near, far: the ray bounds and box: the scene box of plain
-        rays;  bounds: (N_all, 2) float64 per-image (near, far), scaled;  capture_frame:
-        (c2w_mean, s) of recentre;  forward_facing: True (train.runs.fit_to_scene turns NDC
-        rays on);  cache: Path or None.
+        c2ws_val (., 4, 4) float32 OpenCV;  c2ws_test: None;  K (3, 3) float64;  focal;
+        forward_facing: which kind of capture (train.runs.fit_to_scene turns NDC rays on for
+        a forward-facing one);  normalisation: one line saying which kind and why;
+        cache: Path or None;  and by kind (_forward_keys, _inward_keys) the poses' frame, the
+        ray bounds, the box and the video path.
     """
     folder = Path(folder)
     path = folder / POSES_BOUNDS
     poses, bounds = _read_poses_bounds(path)
     c2ws = llff_to_c2ws(poses[:, :, :4])                                # (N, 4, 4) float64
     validate_c2ws(c2ws, f"{path}: poses")
-    _check_facing(c2ws, path)
-    c2ws, bounds, frame = recentre(c2ws, bounds)
     small = folder / f"images_{downscale}"
     use_small = downscale != 1 and small.is_dir()
     files = _image_files(small if use_small else folder / "images", len(poses), str(path))
@@ -194,14 +222,46 @@ def load_llff(folder, downscale: int = 1, holdout: int = 8, cache: bool = True) 
                         f"{h:g} x {w:g}, so images_{downscale} should be about "
                         f"{h / downscale:g} x {w / downscale:g}")
     train, val = holdout_split(len(files), holdout, str(path))
-    focal, far = float(f * W / w), float(bounds[:, 1].max())
-    K, c2ws = intrinsics(focal, H, W), c2ws.astype(np.float32)
+    focal = float(f * W / w)
+    K = intrinsics(focal, H, W)
+    angle = facing_angle(c2ws)
+    keys = (_forward_keys if angle <= FORWARD_DEGREES else _inward_keys)(
+        c2ws, bounds, K, H, W, angle, str(path))
+    c2ws = keys.pop("c2ws").astype(np.float32)
+    if not keys["forward_facing"]:                      # an object over a removed background
+        removed, line = background_keys(images[train])
+        keys.update(removed)
+        keys["normalisation"] += f"; {line}" if line else ""
     return Scene(images_train=images[train], images_val=images[val],
-                 c2ws_train=c2ws[train], c2ws_val=c2ws[val], c2ws_test=None,
-                 c2ws_spiral=spiral_poses(c2ws, float(bounds[:, 0].min()), far, SPIRAL_FRAMES),
-                 K=K, focal=focal, near=float(NEAR_MARGIN * bounds[:, 0].min()), far=far,
-                 box=frustum_box(c2ws, K, H, W, far), bounds=bounds, capture_frame=frame,
-                 forward_facing=True, layout="llff", holdout=holdout, cache=entry)
+                 c2ws_train=c2ws[train], c2ws_val=c2ws[val], c2ws_test=None, K=K, focal=focal,
+                 layout="llff", holdout=holdout, cache=entry, **keys)
+
+
+def _forward_keys(c2ws, bounds, K, H: int, W: int, angle: float, where: str) -> dict:
+    """A forward-facing capture's Scene fields: recentred poses, plain-ray bounds and frustum
+    box, its per-image bounds and frame, the spiral."""
+    c2ws, bounds, frame = recentre(c2ws, bounds)
+    far = float(bounds[:, 1].max())
+    return dict(c2ws=c2ws, c2ws_spiral=spiral_poses(c2ws, float(bounds[:, 0].min()), far,
+                                                    SPIRAL_FRAMES),
+                near=float(NEAR_MARGIN * bounds[:, 0].min()), far=far,
+                box=frustum_box(c2ws, K, H, W, far), bounds=bounds, capture_frame=frame,
+                forward_facing=True,
+                normalisation=f"poses: forward-facing (every view within {angle:.0f} degrees "
+                f"of their mean, <= {FORWARD_DEGREES:g}): NDC rays with --ndc auto")
+
+
+def _inward_keys(c2ws, bounds, K, H: int, W: int, angle: float, where: str) -> dict:
+    """An inward capture's Scene fields: normalised as a transforms.json capture
+    (capture.capture_scene_keys) in a box of the object's radius, the orbit."""
+    radius = object_radius(c2ws, bounds, where)
+    move, keys = capture_scene_keys(c2ws, where, radius=radius)
+    c2ws = move(c2ws)
+    keys["normalisation"] = (f"poses: inward-facing (views up to {angle:.0f} degrees from "
+                             f"their mean, > {FORWARD_DEGREES:g}): plain rays, no NDC; "
+                             + keys["normalisation"])
+    return dict(keys, c2ws=c2ws, c2ws_orbit=capture_orbit(c2ws, ORBIT_FRAMES),
+                forward_facing=False)
 
 
 def save_llff(folder, images, c2ws, focal: float, bounds, factor: int) -> Path:

@@ -17,7 +17,8 @@ Blender layout (+x right, +y up, looking down -z):  c2w_cv = c2w_gl @ diag(1, -1
 Scene: the poses are normalised around the point nearest every optical axis, at mean camera
 distance 1 (data/capture.py), with the ray bounds and box of each space (contracted, or a
 bounded box from aabb_scale); c2ws_orbit is an orbit on the cameras' own arc
-(poses.capture_orbit), for the video.
+(poses.capture_orbit), for the video; photos over a removed background (one colour at every
+border) train over that colour with no environment map (capture.border_background).
 
 Downscale k: the images are box-filtered by k, the intrinsics become fx/k, fy/k, cx/k, cy/k
 (derived in data/frames.py); the distortion coefficients are unchanged.
@@ -37,7 +38,7 @@ import imageio.v3 as iio
 import numpy as np
 
 from numpynerf.data.blender import FLIP_YZ, _image_size, _parse_frame, focal_from_angle
-from numpynerf.data.capture import capture_scene_keys
+from numpynerf.data.capture import background_keys, capture_scene_keys
 from numpynerf.data.checks import DataError, validate_c2ws
 from numpynerf.data.frames import check_factor, holdout_split, load_frames
 from numpynerf.data.images import check_background
@@ -166,6 +167,8 @@ def load_ngp(folder, downscale: int = 1, background=(0.0, 0.0, 0.0), skip_missin
     aabb = meta.get("aabb_scale")
     aabb = None if aabb is None else _number(aabb, str(path), "aabb_scale", True)
     move, keys = capture_scene_keys(c2ws, f"{path}: frames", aabb)
+    removed, line = background_keys(images[train])     # photos over a removed background
+    keys.update(removed, normalisation=keys["normalisation"] + (f"; {line}" if line else ""))
     c2ws = move(c2ws)
     return Scene(images_train=images[train], images_val=images[val],
                  c2ws_train=c2ws[train], c2ws_val=c2ws[val],

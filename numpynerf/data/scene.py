@@ -39,6 +39,8 @@ class Scene:
             it chose ("box" or "contract"), the rows of its learned background, and
             {space: (box, near, far)} for each space.
         normalisation: one line saying how a capture was centred and scaled.
+        background: (R, G, B) of a capture whose photos' background was removed (one colour
+            at every border, data/capture.border_background), else None.
     Where it came from:
         layout: one of LAYOUTS.   origin: one line for the user (file, flag, layout).
         holdout: a capture's every holdout-th frame from 0 is held out (val = test), or None.
@@ -69,6 +71,7 @@ class Scene:
     environment: int | None = None
     space_bounds: dict | None = None
     normalisation: str | None = None
+    background: tuple | None = None
     layout: str = "npz"
     origin: str = ""
     holdout: int | None = None

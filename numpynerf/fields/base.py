@@ -77,6 +77,10 @@ class Field:
         """Add the gradient of weight * R(params) into grads; return weight * R.  Default R = 0."""
         return 0.0
 
+    def upgrade_checkpoint(self, ckpt: dict) -> None:
+        """Rename, in place, a checkpoint's arrays (ckpt['params'], ckpt['adam']) saved under
+        an older layout of this field's parameters.  Default: nothing to rename."""
+
     def match_saved(self, params: dict, extra: dict | None = None) -> bool:
         """Take the shapes of saved parameters before they are copied in (a grid saved after
         it grew; `extra`: the checkpoint's other arrays, e.g. the field's state()); return

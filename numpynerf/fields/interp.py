@@ -84,27 +84,31 @@ def linear_corners(t: np.ndarray, R: int):
     return np.stack([i0, i0 + 1]), np.stack([1 - f, f])
 
 
-def bilinear_corners(coords: np.ndarray, R: int):
-    """The 4 corner vertices of each point's cell on an R x R grid over [0, 1]^2, and weights.
+def bilinear_corners(coords: np.ndarray, R):
+    """The 4 corner vertices of each point's cell on an R x R (or Rx x Ry) grid over [0, 1]^2,
+    and weights.
 
     Points outside [0, 1]^2 are clamped onto the square (as trilinear_corners does).
     Corner-major layout (4, P), corner k = 2 b + a (a: +x, b: +y).
 
     Args:
-        coords: (P, 2) (x, y), float32 or float64.   R: vertices per side (>= 2).
+        coords: (P, 2) (x, y), float32 or float64.
+        R: vertices per side (>= 2), or (Rx, Ry): Rx along x, Ry along y.
     Returns:
-        idx: (4, P) int64 rows j R + i of the (R^2, C) block (x fastest, like an image).
+        idx: (4, P) int64 rows j Rx + i of the (Rx Ry, C) block (x fastest, like an image).
         w: (4, P) weights (coords' dtype), each column summing to 1.
     """
     dtype = coords.dtype if coords.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+    Rx, Ry = (int(R), int(R)) if np.ndim(R) == 0 else (int(R[0]), int(R[1]))
+    top = np.array([[Rx - 1], [Ry - 1]])                             # (2, 1) last vertex
     u = np.array(coords.T, dtype=dtype)                              # (2, P), a copy
-    u *= dtype.type(R - 1)
-    np.clip(u, 0, R - 1, out=u)                                      # grid coordinates
-    i0 = np.minimum(u.astype(np.int64), R - 2)                       # floor (u >= 0), (2, P)
+    u *= top.astype(dtype)
+    np.clip(u, 0, top, out=u)                                        # grid coordinates
+    i0 = np.minimum(u.astype(np.int64), top - 1)                     # floor (u >= 0), (2, P)
     f = np.subtract(u, i0, out=u)                                    # (2, P) in [0, 1]
     g = 1 - f
-    base = i0[1] * R + i0[0]                                         # (P,) row of corner 0
-    idx = base + np.array([0, 1, R, R + 1])[:, None]                 # (4, P)
+    base = i0[1] * Rx + i0[0]                                        # (P,) row of corner 0
+    idx = base + np.array([0, 1, Rx, Rx + 1])[:, None]               # (4, P)
     w = np.empty((4, len(base)), dtype)
     for k in range(4):                                               # 4 corners, not points
         np.multiply(f[0] if k % 2 else g[0], f[1] if k // 2 else g[1], out=w[k])

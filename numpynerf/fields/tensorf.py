@@ -2,12 +2,19 @@
 
 A dense grid stores R^3 values per channel; TensoRF stores a few vectors (lines) and matrices
 (planes) whose products add up to the grid.  Over the box [-b, b]^3, with vertex-aligned
-lattices of R vertices per side (as interp.py), line a of rank r is v^a_r (R,) along axis a,
-plane a is M^a_r (R, R) over the two other axes (plane 0 = YZ, 1 = XZ, 2 = XY, indexed
-[i_b, i_c] with b < c).  v(x) interpolates a line linearly, M(y, z) a plane bilinearly.
+lattices of R_a vertices along axis a (as interp.py), line a of rank r is v^a_r (R_a,) along
+axis a, plane a is M^a_r (R_b, R_c) over the two other axes (plane 0 = YZ, 1 = XZ, 2 = XY,
+indexed [i_b, i_c] with b < c).  v(x) interpolates a line linearly, M(y, z) a plane
+bilinearly.  The lattice may differ per axis (an anisotropic field): R_a - 1 = aspect_a (R - 1)
+cells along axis a, R the stage's vertices along the finest axis (aspect 1); in NDC the image's
+x and y need cells of a pixel or two and depth far fewer (train/footprint.py).  Each component
+a may have its own rank r_a (TensoRF's forward-facing setting: 16 in the XY plane, 4 in the
+others); the parameters are one array per line and plane:
+    '<tensor>.line.x' (R_x, r_0)   '<tensor>.plane.yz' (R_y, R_z, r_0)   ... for a = 0, 1, 2
 
     VM (vector-matrix, TensoRF Eq. 3):   A^a_r(x) = v^a_r(x_a) M^a_r(x_b, x_c),  a = 0, 1, 2
-    CP (CANDECOMP/PARAFAC, Eq. 2):       A_r(x)   = v^0_r(x) v^1_r(y) v^2_r(z)   (no planes)
+    CP (CANDECOMP/PARAFAC, Eq. 2):       A_r(x)   = v^0_r(x) v^1_r(y) v^2_r(z)   (no planes;
+                                                    one rank for all three lines)
 
 Density and appearance are two such tensors, with ranks R_sigma and R_app:
 
@@ -22,28 +29,36 @@ alpha_init = 1 - exp(-softplus(shift) delta).  The colour head and B start as a 
 Backward.  With dz = dL/dsigma s(z) (softplus' = sigmoid) and dA = dL/dA:
     density   dA^sigma_{p a r} = dz_p                 (every component adds into z)
     appear.   dB = A^T dF  (K, C),      dA^app = dF B^T  (P, K),      dF from the head
+              (K = r_0 + r_1 + r_2 in VM: the components' columns side by side)
     VM        dL/dv^a(x_p) = dA_{p a} * M^a(x_p),     dL/dM^a(x_p) = dA_{p a} * v^a(x_p)
     CP        dL/dv^a(x_p) = dA_p * prod_{b != a} v^b(x_p)   (the product of the others,
                                                               not A / v^a: v may be 0)
 and each point's lookup gradient goes back to the 2 line vertices (weights 1 - f, f) and the
 4 plane vertices (bilinear weights) it read: a scatter-add, one np.bincount per channel over
-all R (line) or R^2 (plane) rows (interp.sum_rows, as grid2d.py: a batch touches most of
-them, so the whole arrays are dense and updated by plain Adam).
+all R_a (line) or R_b R_c (plane) rows (interp.sum_rows, as grid2d.py: a batch touches most
+of them, so the whole arrays are dense and updated by plain Adam).
 
 L1 (TensoRF Sec. 4.3): R_L1 = l1 (mean |v^sigma| + mean |M^sigma|) over the density lines and
 planes, gradient l1 sign(theta) / size, added by `regularize`.
 
+Total variation (TensoRF's forward-facing regulariser against floaters): the squared form of
+fields.total_variation over each line and plane (a mean of squared neighbour differences
+along its own axes, so its weight does not depend on R), weights tv_density and
+tv_appearance, summed over the three lines and three planes of each tensor; also added by
+`regularize`.
+
 Coarse to fine.  upsample(R') resamples lines linearly and planes bilinearly
-(lattice.resample along their own axes); when lattice.nested(R, R'), every product of a
-linear and a bilinear interpolant is the same function on the finer lattice, so the field
-is unchanged (tests/fields/test_tensorf.py).
+(lattice.resample along their own axes); when the lattices nest on every axis
+(lattice.nested(R_a, R'_a)), every product of a linear and a bilinear interpolant is the same
+function on the finer lattice, so the field is unchanged (tests/fields/test_tensorf.py).
 
 Free pruning.  On one voxel of the lattice every product v^a M^a (and v^0 v^1 v^2) is
 trilinear, and so is their sum: its max over the voxel is at one of its 8 corners.  The
 density at the (n + 1)^3 corners of an n^3 occupancy grid is a few matrix products (the
 lines and planes read at the corners' coordinates, then sum_r v_r[i] M_r[j, k]); the max over
 each cell's corners is the exact max of sigma over the cell when the cells nest in the
-lattice ((R - 1) divides n, e.g. 33, 65, 129 vertices and 128 cells), an estimate otherwise.
+lattice ((R_a - 1) divides n on every axis, e.g. 33, 65, 129 vertices and 128 cells), an
+estimate otherwise.
 """
 from __future__ import annotations
 
@@ -53,65 +68,101 @@ from numpynerf.fields.base import Field
 from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.interp import bilinear_corners, gather, linear_corners, sum_rows
 from numpynerf.fields.lattice import check_box, density_shift, resample
+from numpynerf.fields.total_variation import tv_array
 from numpynerf.nn.layers import sigmoid
 
+AXES = "xyz"
 PLANE_AXES = ((1, 2), (0, 2), (0, 1))        # plane a spans the two axes other than a
 
 
-def lattice_corners(pts: np.ndarray, R: int, box: float):
+def line_key(tensor: str, a: int) -> str:
+    """The parameter name of line a of 'density' or 'appearance': 'density.line.x', ..."""
+    return f"{tensor}.line.{AXES[a]}"
+
+
+def plane_key(tensor: str, a: int) -> str:
+    """The parameter name of plane a (over the axes other than a): 'density.plane.yz', ..."""
+    b, c = PLANE_AXES[a]
+    return f"{tensor}.plane.{AXES[b]}{AXES[c]}"
+
+
+def lattice_shape(R: int, aspect) -> tuple:
+    """(R_x, R_y, R_z) vertices: R_a - 1 = aspect_a (R - 1) cells along axis a.  ValueError
+    unless every count is a whole number >= 1 of cells (aspect (3,) in (0, 1])."""
+    cells = np.asarray(aspect, np.float64) * (R - 1)
+    whole = np.round(cells)
+    if np.any(np.abs(cells - whole) > 1e-6) or whole.min() < 1:
+        raise ValueError(f"tensorf: aspect {tuple(float(a) for a in aspect)} of {R - 1} cells "
+                         f"gives {tuple(float(c) for c in cells)} cells per axis; each must be "
+                         "a whole number >= 1")
+    return tuple(int(c) + 1 for c in whole)
+
+
+def per_component(rank) -> tuple:
+    """A rank (every component) or (r_0, r_1, r_2) as a tuple of three ints."""
+    return tuple(int(r) for r in np.broadcast_to(np.asarray(rank, np.int64), (3,)))
+
+
+def lattice_corners(pts: np.ndarray, shape, box: float):
     """Each point's 2 line vertices per axis and 4 plane vertices per plane, with weights.
 
     Points are clamped onto the box, as interp.trilinear_corners does.
     Args:
-        pts: (P, 3) points in [-box, box]^3.   R: vertices per side (>= 2).
+        pts: (P, 3) points in [-box, box]^3.   shape: (R_x, R_y, R_z) vertices (or one R).
     Returns:
-        lines: 3 pairs (idx (2, P) int64 in [0, R), w (2, P)): vertices i0, i0 + 1 along
+        lines: 3 pairs (idx (2, P) int64 in [0, R_a), w (2, P)): vertices i0, i0 + 1 along
             axis a, weights 1 - f, f.
-        planes: 3 pairs (idx (4, P) rows i_b R + i_c of plane a's (R^2, rank) view, w (4, P)).
+        planes: 3 pairs (idx (4, P) rows i_b R_c + i_c of plane a's (R_b R_c, rank) view,
+            w (4, P)).
     """
+    shape = per_component(shape)
     dtype = pts.dtype if pts.dtype in (np.float32, np.float64) else np.dtype(np.float64)
     t = (pts.astype(dtype, copy=False) + dtype.type(box)) * dtype.type(0.5 / box)  # (P, 3)
     np.clip(t, 0, 1, out=t)                                          # in [0, 1]
-    lines = [linear_corners(t[:, a], R) for a in range(3)]
-    planes = [bilinear_corners(t[:, [c, b]], R) for b, c in PLANE_AXES]   # row i_b R + i_c
+    lines = [linear_corners(t[:, a], shape[a]) for a in range(3)]
+    planes = [bilinear_corners(t[:, [c, b]], (shape[c], shape[b])) for b, c in PLANE_AXES]
     return lines, planes
 
 
-def read_lines(lines: np.ndarray, corners) -> list:
-    """v^a(x_p) for a = 0, 1, 2: lines (3, R, rank) -> 3 arrays (P, rank)."""
-    return [gather(lines[a], idx, w) for a, (idx, w) in enumerate(corners)]
+def read_rows(arrays: list, corners) -> list:
+    """v^a(x_p) or M^a(x_p) for a = 0, 1, 2: 3 lines (R_a, r_a) or planes (R_b, R_c, r_a)
+    -> 3 arrays (P, r_a)."""
+    return [gather(arr.reshape(-1, arr.shape[-1]), idx, w)
+            for arr, (idx, w) in zip(arrays, corners)]
 
 
-def read_planes(planes: np.ndarray, corners) -> list:
-    """M^a(x_p): planes (3, R, R, rank) -> 3 arrays (P, rank)."""
-    R = planes.shape[1]
-    return [gather(planes[a].reshape(R * R, -1), idx, w) for a, (idx, w) in enumerate(corners)]
-
-
-def scatter_into(grad: np.ndarray, dvals: list, corners) -> None:
-    """grad[a] += the scatter-add of dvals[a] (P, rank) through corners[a]; grad (3, n.., rank)."""
-    for a, (idx, w) in enumerate(corners):
-        rows = grad[a].reshape(-1, grad.shape[-1])                   # (R or R^2, rank) view
-        rows += sum_rows(dvals[a], idx.ravel(), w, len(rows))
+def scatter_into(grads: list, dvals: list, corners) -> None:
+    """grads[a] += the scatter-add of dvals[a] (P, r_a) through corners[a]."""
+    for grad, dval, (idx, w) in zip(grads, dvals, corners):
+        rows = grad.reshape(-1, grad.shape[-1])                      # (R_a or R_b R_c, r_a)
+        rows += sum_rows(dval, idx.ravel(), w, len(rows))
 
 
 def vm_components(lines, planes, corners):
-    """VM: A (P, 3 rank) = [v^0 M^0 | v^1 M^1 | v^2 M^2], cache (v, M) for vm_backward."""
-    v, M = read_lines(lines, corners[0]), read_planes(planes, corners[1])
+    """VM: A (P, K) = [v^0 M^0 | v^1 M^1 | v^2 M^2], cache (v, M) for vm_backward."""
+    v, M = read_rows(lines, corners[0]), read_rows(planes, corners[1])
     return np.concatenate([v[a] * M[a] for a in range(3)], axis=1), (v, M)
 
 
+def split_components(dA, ranks: tuple) -> list:
+    """dA (P, r_0 + r_1 + r_2) -> its three components' columns; (P, 1) (the same for every
+    component) -> three times itself."""
+    if dA.shape[1] == 1:
+        return [dA] * 3
+    return np.split(dA, np.cumsum(ranks)[:2], axis=1)
+
+
 def vm_backward(dA, cache, corners, dlines, dplanes) -> None:
-    """dA (P, 3 rank) or (P, 1) (the same for every component) -> dlines, dplanes (added)."""
+    """dA (P, K) or (P, 1) -> dlines, dplanes (added)."""
     v, M = cache
-    parts = [dA] * 3 if dA.shape[1] == 1 else np.split(dA, 3, axis=1)
+    parts = split_components(dA, tuple(x.shape[1] for x in v))
     scatter_into(dlines, [parts[a] * M[a] for a in range(3)], corners[0])
     scatter_into(dplanes, [parts[a] * v[a] for a in range(3)], corners[1])
 
 
 def cp_components(lines, corners):
     """CP: A (P, rank) = v^0 v^1 v^2, cache v for cp_backward."""
-    v = read_lines(lines, corners[0])
+    v = read_rows(lines, corners[0])
     return v[0] * v[1] * v[2], (v,)
 
 
@@ -132,76 +183,120 @@ def basis_backward(dF, cache):
     return dF @ B.T, A.T @ dF
 
 
+def upgrade_layout(arrays: dict, prefix: str = "") -> None:
+    """Checkpoints whose lines and planes were one array each ('<tensor>.lines' (3, R, r),
+    '<tensor>.planes' (3, R, R, r)) in the names of today (line_key, plane_key), in place;
+    prefix: 'm/', 'v/' or 'start/' of Adam's state."""
+    for tensor in ("density", "appearance"):
+        for old, key in ((".lines", line_key), (".planes", plane_key)):
+            name = prefix + tensor + old
+            if name in arrays:
+                stacked = arrays.pop(name)
+                for a in range(3):
+                    arrays[prefix + key(tensor, a)] = stacked if stacked.ndim == 0 else stacked[a]
+
+
 class TensoRFField(Field):
     """TensoRF over [-box, box]^3: density and appearance as VM (or CP) tensors, a basis, a head.
 
     Args:
-        resolution: R vertices per side of every line and plane (spacing h = 2 box / (R - 1)).
+        resolution: R vertices along the finest axis of every line and plane.
         box: half-size of the scene box.
         mode: 'vm' (lines and planes) or 'cp' (lines only).
-        density_rank, appearance_rank: R_sigma, R_app components per axis.
+        density_rank, appearance_rank: R_sigma, R_app components per axis, or (r_0, r_1, r_2)
+            one per component a (VM only: CP's three lines share one rank).
+        aspect: (3,) cells along each axis as a share of the finest axis' R - 1 (lattice_shape;
+            default 1, 1, 1: a cube of R^3 vertices).
         color: 'sh' (options: degree, default 1) or 'mlp' (features C; hidden, L_d).
         features: C, the basis' output width, for the 'mlp' head (SH fixes C = 3 (deg + 1)^2).
         alpha_init: opacity of a delta-long sample at the start (sets the shift).
-        delta: sample length of alpha_init (default: h of the initial lattice).
+        delta: sample length of alpha_init (default: h of the initial lattice's finest axis).
         l1: weight of the L1 norm of the density lines and planes (regularize).
+        tv_density, tv_appearance: weights of the total variation of each tensor's lines and
+            planes (regularize).
         init_scale: lines and planes start as init_scale N(0, 1) (TensoRF: 0.1).
-    Parameters: 'density.lines' (3, R, R_sigma), 'density.planes' (3, R, R, R_sigma),
-    'appearance.lines' (3, R, R_app), 'appearance.planes' (3, R, R, R_app) (no planes in CP),
-    'basis' (K, C) with K = 3 R_app (VM) or R_app (CP), and the head's as 'head.<name>'.
+    Parameters: per tensor ('density', 'appearance') and axis a, '<tensor>.line.<a>'
+    (R_a, r_a) and (VM) '<tensor>.plane.<bc>' (R_b, R_c, r_a); 'basis' (K, C) with
+    K = r_0 + r_1 + r_2 (VM) or R_app (CP); the head's as 'head.<name>'.
     """
 
     concurrent = True   # forward writes only its fresh outputs: chunks render in parallel
 
     def __init__(self, resolution=33, box=1.5, mode="vm", density_rank=16, appearance_rank=48,
                  color="sh", features=27, alpha_init=1e-4, delta=None, l1=0.0, init_scale=0.1,
-                 seed=0, dtype=np.float32, **head_options):
+                 seed=0, dtype=np.float32, aspect=(1.0, 1.0, 1.0), tv_density=0.0,
+                 tv_appearance=0.0, **head_options):
         if mode not in ("vm", "cp"):
             raise ValueError(f"tensorf mode must be 'vm' or 'cp', got {mode!r}")
+        ranks = {"density": per_component(density_rank),
+                 "appearance": per_component(appearance_rank)}
+        if mode == "cp" and any(len(set(r)) > 1 for r in ranks.values()):
+            raise ValueError("tensorf mode cp: one rank for all three lines (a product of "
+                             f"three lines per component), got {ranks}")
         if color == "mlp":
             head_options.update(features=features, seed=seed, dtype=dtype)
         elif color == "sh":
             head_options.setdefault("degree", 1)
         self.head = make_head(color, **head_options)
         self.mode, self.box, self.dtype, self.l1 = mode, float(box), dtype, float(l1)
+        self.tv = {"density": float(tv_density), "appearance": float(tv_appearance)}
+        self.aspect = tuple(float(a) for a in np.broadcast_to(aspect, (3,)))
         self.R = int(resolution)
+        self.shape = lattice_shape(self.R, self.aspect)
         h = 2 * self.box / (self.R - 1)
         self.shift = density_shift(alpha_init, h if delta is None else delta)
         rng = np.random.default_rng(seed)
         self.params = {}
-        for name, rank in (("density", density_rank), ("appearance", appearance_rank)):
-            for key in self._keys(name):
-                shape = (3,) + (self.R,) * (1 if key.endswith("lines") else 2) + (rank,)
-                self.params[key] = (init_scale * rng.standard_normal(shape)).astype(dtype)
-        K = appearance_rank * (3 if mode == "vm" else 1)
+        for name, rank in ranks.items():      # the three lines, then the three planes:
+            for key, size, r in self._layout(name, self.shape, rank):   # the draws of one
+                self.params[key] = (init_scale * rng.standard_normal(size + (r,))   # (3, R, r)
+                                    ).astype(dtype)                 # array, then (3, R, R, r)
+        K = sum(ranks["appearance"]) if mode == "vm" else ranks["appearance"][0]
         bound = 1 / np.sqrt(K)                                       # PyTorch Linear init
         self.params["basis"] = rng.uniform(-bound, bound, (K, self.head.channels)).astype(dtype)
         self.grads = {k: np.zeros_like(v) for k, v in self.params.items()}
         self.params.update({f"head.{k}": v for k, v in self.head.params.items()})
         self.grads.update({f"head.{k}": v for k, v in self.head.grads.items()})
 
+    def _layout(self, name: str, shape, rank=None) -> list:
+        """(key, lattice size, rank) of each line, then each plane (VM), of 'density' or
+        'appearance' on a lattice of `shape` vertices (rank None: the arrays' own)."""
+        rank = [None] * 3 if rank is None else rank
+        out = [(line_key(name, a), (shape[a],), rank[a]) for a in range(3)]
+        if self.mode == "vm":
+            out += [(plane_key(name, a), tuple(shape[b] for b in PLANE_AXES[a]), rank[a])
+                    for a in range(3)]
+        return out
+
     def _keys(self, name: str) -> tuple:
         """The line (and plane) parameters of 'density' or 'appearance'."""
-        return (f"{name}.lines", f"{name}.planes") if self.mode == "vm" else (f"{name}.lines",)
+        lines = tuple(line_key(name, a) for a in range(3))
+        return lines + (tuple(plane_key(name, a) for a in range(3)) if self.mode == "vm" else ())
 
     @property
     def grid_keys(self) -> tuple:
         """Every line and plane parameter (resampled by upsample)."""
         return self._keys("density") + self._keys("appearance")
 
+    def _arrays(self, tree: dict, name: str):
+        """The 3 lines and (VM) 3 planes of 'density' or 'appearance' in tree (params, grads)."""
+        lines = [tree[line_key(name, a)] for a in range(3)]
+        return lines, ([tree[plane_key(name, a)] for a in range(3)] if self.mode == "vm"
+                       else None)
+
     # ------------------------------------------------------------ the field interface
     def _components(self, name: str, corners):
         """A (P, K) of 'density' or 'appearance' and its cache (vm_ / cp_components)."""
-        lines = self.params[f"{name}.lines"]
+        lines, planes = self._arrays(self.params, name)
         if self.mode == "vm":
-            return vm_components(lines, self.params[f"{name}.planes"], corners)
+            return vm_components(lines, planes, corners)
         return cp_components(lines, corners)
 
     def _components_backward(self, name: str, dA, cache, corners) -> None:
         """dA (P, K) or (P, 1) -> the lines' (and planes') gradients of 'name' (added)."""
-        dlines = self.grads[f"{name}.lines"]
+        dlines, dplanes = self._arrays(self.grads, name)
         if self.mode == "vm":
-            vm_backward(dA, cache, corners, dlines, self.grads[f"{name}.planes"])
+            vm_backward(dA, cache, corners, dlines, dplanes)
         else:
             cp_backward(dA, cache, corners, dlines)
 
@@ -212,7 +307,7 @@ class TensoRFField(Field):
 
     def forward(self, pts, dirs):
         """pts, dirs (P, 3) -> sigma (P,), rgb (P, 3), cache."""
-        corners = lattice_corners(pts, self.R, self.box)
+        corners = lattice_corners(pts, self.shape, self.box)
         z, sigma_cache = self._raw_density(corners)
         sigma = np.logaddexp(0, z)                                   # softplus, (P,)
         A, app_cache = self._components("appearance", corners)       # (P, K)
@@ -222,7 +317,8 @@ class TensoRFField(Field):
 
     def density(self, pts):
         """sigma only: (P, 3) -> (P,)."""
-        return np.logaddexp(0, self._raw_density(lattice_corners(pts, self.R, self.box))[0])
+        corners = lattice_corners(pts, self.shape, self.box)
+        return np.logaddexp(0, self._raw_density(corners)[0])
 
     def backward(self, dsigma, drgb, cache):
         """Add dL/d(lines, planes, basis, head) into grads (module docstring)."""
@@ -236,34 +332,48 @@ class TensoRFField(Field):
 
     # ------------------------------------------------------------ hooks
     def regularize(self, weight: float = 1.0) -> float:
-        """Add the gradient of weight * l1 (mean |v^sigma| + mean |M^sigma|) into grads; return
-        it.  d mean|theta| / d theta = sign(theta) / size."""
-        if not self.l1:
-            return 0.0
+        """Add the gradients of weight * (l1 (mean |v^sigma| + mean |M^sigma|) + the total
+        variation of each tensor's lines and planes) into grads; return the value.
+        d mean|theta| / d theta = sign(theta) / size; TV: fields.total_variation.tv_array."""
         total = 0.0
-        for key in self._keys("density"):
+        for key in self._keys("density") if self.l1 else ():
             p = self.params[key]
             coef = weight * self.l1 / p.size
             self.grads[key] += (coef * np.sign(p)).astype(p.dtype)
             total += coef * float(np.abs(p).sum(dtype=np.float64))
+        for name, tv in self.tv.items():
+            for key in self._keys(name) if tv else ():
+                if self.params[key].shape[0] > 1:
+                    total += tv_array(self.params[key], self.grads[key], weight * tv)
         return total
 
     def upsample(self, new_R: int) -> None:
-        """Lines resampled linearly, planes bilinearly, to new_R vertices (coarse to fine); the
-        same field when interp.nested(R, new_R).  Gradients start at zero; the optimiser's
-        state of these arrays no longer fits (Adam.reset)."""
-        for key in self.grid_keys:
-            axes = (1,) if key.endswith("lines") else (1, 2)
-            self.params[key] = resample(self.params[key], int(new_R), axes).astype(self.dtype)
-            self.grads[key] = np.zeros_like(self.params[key])
-        self.R = int(new_R)
+        """Lines resampled linearly, planes bilinearly, to the lattice of new_R (coarse to
+        fine, every axis at its aspect); the same field when the lattices nest.  Gradients
+        start at zero; the optimiser's state of these arrays no longer fits (Adam.reset)."""
+        shape = lattice_shape(int(new_R), self.aspect)
+        for name in ("density", "appearance"):
+            for key, size, _ in self._layout(name, shape):
+                axes = tuple(range(len(size)))
+                self.params[key] = resample(self.params[key], size, axes).astype(self.dtype)
+                self.grads[key] = np.zeros_like(self.params[key])
+        self.R, self.shape = int(new_R), shape
+
+    def upgrade_checkpoint(self, ckpt: dict) -> None:
+        """A checkpoint of the one-array-per-tensor layout in today's names (upgrade_layout),
+        its parameters and Adam's state."""
+        upgrade_layout(ckpt["params"])
+        for prefix in ("m/", "v/", "start/"):
+            upgrade_layout(ckpt.get("adam") or {}, prefix)
 
     def match_saved(self, params: dict, extra: dict | None = None) -> bool:
-        """Upsample to the saved lines' R (a checkpoint of a run that went coarse to fine)."""
-        saved = params.get("density.lines")
-        if saved is None or saved.shape[1] == self.R:
+        """Upsample to the saved lattice (a checkpoint of a run that went coarse to fine): the
+        R whose lattice_shape has the saved x-line's length."""
+        saved = params.get(line_key("density", 0))
+        if saved is None or saved.shape[0] == self.shape[0]:
             return False
-        self.upsample(saved.shape[1])
+        R = int(round((saved.shape[0] - 1) / self.aspect[0])) + 1
+        self.upsample(R)
         return True
 
     # ------------------------------------------------------------ free pruning
@@ -271,7 +381,7 @@ class TensoRFField(Field):
         """z - shift = sum_k A^sigma_k at the n^3 vertices of an n-per-side lattice on the box
         (those of the x-rows `rows`: a slab).
 
-        VM: sum_a sum_r v^a_r[i_a] M^a_r[i_b, i_c], each term one (n, rank) x (rank, n^2)
+        VM: sum_a sum_r v^a_r[i_a] M^a_r[i_b, i_c], each term one (n, r_a) x (r_a, n^2)
         matrix product; CP: sum_r v^0_r[i] v^1_r[j] v^2_r[k].  lattice: the lines and planes
         resampled to n (resampled_density; computed here when None).  Returns (m, n, n)
         [i, j, k], m the rows of the slab.
@@ -279,9 +389,9 @@ class TensoRFField(Field):
         v, M = self.resampled_density(n) if lattice is None else lattice
         i0, i1, _ = rows.indices(n)
         if self.mode == "cp":
-            return ((v[0][i0:i1][:, None] * v[1][None]).reshape(-1, v.shape[-1]) @ v[2].T
+            return ((v[0][i0:i1][:, None] * v[1][None]).reshape(-1, v[0].shape[-1]) @ v[2].T
                     ).reshape(-1, n, n)
-        M = M.reshape(3, n * n, -1)
+        M = [m.reshape(n * n, -1) for m in M]
         ik = slice(i0 * n, i1 * n)                                   # the slab's (i, .) rows
         z = (v[0][i0:i1] @ M[0].T).reshape(-1, n, n)                 # [i, (j, k)]
         z += (M[1][ik] @ v[1].T).reshape(-1, n, n).transpose(0, 2, 1)   # [(i, k), j] -> [i, j, k]
@@ -289,12 +399,11 @@ class TensoRFField(Field):
         return z
 
     def resampled_density(self, n: int):
-        """The density lines (3, n, rank) and planes (3, n, n, rank; None in CP) at n vertices
-        per side."""
-        v = resample(self.params["density.lines"], n, (1,))
-        if self.mode == "cp":
-            return v, None
-        return v, resample(self.params["density.planes"], n, (1, 2))
+        """The density lines (3 of (n, r_a)) and planes (3 of (n, n, r_a); None in CP) at n
+        vertices per side."""
+        lines, planes = self._arrays(self.params, "density")
+        v = [resample(line, n, (0,)) for line in lines]
+        return v, None if planes is None else [resample(m, n, (0, 1)) for m in planes]
 
     def cell_density(self, n_cells: int, map=map, slabs: int = 1) -> np.ndarray:
         """sigma's max over each cell's 8 corners, (n_cells,)*3: the max of sigma over the cell
@@ -302,7 +411,7 @@ class TensoRFField(Field):
         Computed in `slabs` slabs of x-rows, through `map` (a thread pool's: each slab reads
         its rows of the lattice and one more)."""
         lattice = self.resampled_density(n_cells + 1)
-        out = np.empty((n_cells,) * 3, lattice[0].dtype)
+        out = np.empty((n_cells,) * 3, lattice[0][0].dtype)
         cuts = [n_cells * s // slabs for s in range(slabs + 1)]
 
         def slab(s):

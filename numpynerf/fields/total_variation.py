@@ -50,17 +50,25 @@ def total_variation(rows: np.ndarray, R, grad: np.ndarray | None = None,
     return weight * scale * value
 
 
+def tv_array(grid: np.ndarray, grad: np.ndarray | None = None, weight: float = 1.0) -> float:
+    """total_variation of a lattice of any dimension: grid (R_1, .., R_D, C), the last axis
+    the channels (a TensoRF line (R, C) or plane (R_b, R_c, C) as well as a voxel grid), its
+    gradient added into grad (same shape).  weight * R_TV, R_TV a mean over grid.size."""
+    return _tv_dense(grid, grad, weight / grid.size)
+
+
 def _tv_dense(grid: np.ndarray, grad, coef: float) -> float:
-    """total_variation over every vertex, with slices instead of index arrays.  grid (Rx,Ry,Rz,C)."""
+    """total_variation over every vertex, with slices instead of index arrays.  grid
+    (R_1, .., R_D, C): every axis but the last is a lattice axis."""
     value = 0.0
     g = None if grad is None else grad.reshape(grid.shape)
-    for a in range(3):
+    for a in range(grid.ndim - 1):
         d = np.diff(grid, axis=a)                                    # (.., R-1 along a, ..)
         value += float(np.sum(np.square(d, dtype=np.float64)))
         if g is not None:
             d *= 2 * coef
-            lower = [slice(None)] * 4
-            upper = [slice(None)] * 4
+            lower = [slice(None)] * grid.ndim
+            upper = [slice(None)] * grid.ndim
             lower[a], upper[a] = slice(0, -1), slice(1, None)
             g[tuple(lower)] -= d                                     # dR/dg[v] -= D_a(v)
             g[tuple(upper)] += d                                     # dR/dg[v + e_a] += D_a(v)

@@ -18,7 +18,7 @@ from numpynerf import threads
 from numpynerf.data import lookup
 from numpynerf.data.scene import Scene
 from numpynerf.train import report
-from numpynerf.train.config import CAPTURE_PRESETS, DEFAULT_PRESET, NeRFConfig
+from numpynerf.train.config import CAPTURE_PRESETS, DEFAULT_PRESET, NeRFConfig, capture_kind
 from numpynerf.train.loop import train
 from numpynerf.train.runs import fit_to_scene
 from numpynerf.train.trainer import Trainer
@@ -62,14 +62,15 @@ def scene_preset(scene: Scene, preset: str | None = None, settings: dict | None 
     or None)."""
     if preset is not None:
         return preset, None
-    own = CAPTURE_PRESETS.get(scene.layout)
+    own = CAPTURE_PRESETS.get(capture_kind(scene))
     if own is None:
         return DEFAULT_PRESET, None
     try:
         NeRFConfig.preset(own, **(settings or {}))
     except ValueError:                     # e.g. a --tensorf-... flag on LLFF: keep the default
         return DEFAULT_PRESET, None
-    what = "an LLFF" if scene.layout == "llff" else "a transforms.json"
+    what = {"llff": "a forward-facing LLFF", "llff-inward": "an inward-facing LLFF"}.get(
+        capture_kind(scene), "a transforms.json")
     return own, (f"preset: {own}, the default on {what} capture (docs/captures.md; "
                  "--preset names another)")
 

@@ -191,14 +191,16 @@ class NeRFConfig(Shared):
             settings.names(kind.settings))
         given = {k: v for k, v in flat.items() if k in known}
         missing = sorted(known - set(given))
-        if isinstance(given.get("background"), list):
-            given["background"] = tuple(given["background"])
+        given = {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}
         return cls().routed(given), missing
 
     def fingerprint(self) -> str:
         """Hash of the settings a checkpoint's parameters depend on (the kind's arch_keys)."""
         flat = self.to_dict()
         arch = {k: flat[k] for k in self.kind.arch_keys}
+        defaults = self.kind.settings()
+        arch.update({k: flat[k] for k in self.kind.arch_extra
+                     if flat[k] != getattr(defaults, k)})
         if self.ndc == "on":                 # the field's coordinates are NDC, not world
             arch["ndc"] = "on"
         return hashlib.sha256(json.dumps(arch, sort_keys=True).encode()).hexdigest()[:12]
@@ -206,7 +208,15 @@ class NeRFConfig(Shared):
 
 DEFAULT_PRESET = "tensorf"    # what `python -m numpynerf train` and the demos run by default
 # ... on a capture, what was measured there (docs/presets.md; api.scene_preset).
-CAPTURE_PRESETS = {"transforms.json": "tensorf-capture", "llff": "voxels"}
+# An LLFF capture around an object (not forward-facing) is normalised as a transforms.json one.
+CAPTURE_PRESETS = {"transforms.json": "tensorf-capture", "llff": "voxels",
+                   "llff-inward": "tensorf-capture"}
+
+
+def capture_kind(scene: Scene) -> str:
+    """The key of CAPTURE_PRESETS for a scene: its layout, "llff-inward" for an LLFF capture
+    that is not forward-facing."""
+    return "llff-inward" if scene.layout == "llff" and not scene.forward_facing else scene.layout
 
 # The PE MLP of the lesson, sized for a 100 px scene on a CPU: every shared setting it takes
 # differently from the defaults (the TensoRF budget).

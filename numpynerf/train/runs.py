@@ -77,7 +77,7 @@ def fit_to_scene(cfg: NeRFConfig, scene: Scene, given=()) -> tuple:
     is refused (ValueError): NDC needs the capture's mean camera as its frame."""
     forward = bool(scene.forward_facing)
     if cfg.ndc == "on" and not forward:
-        raise ValueError("--ndc on: needs a forward-facing capture (an LLFF folder); this "
+        raise ValueError("--ndc on: needs a forward-facing capture (an LLFF folder whose views face one way); this "
                          "scene is not one")
     if cfg.ndc == "auto":
         cfg = cfg.replace(ndc="on" if forward else "off")
@@ -86,7 +86,8 @@ def fit_to_scene(cfg: NeRFConfig, scene: Scene, given=()) -> tuple:
     said = ["rays: NDC (normalised device coordinates, near plane 1; --ndc off: plain "
             "rays)"] if cfg.ndc == "on" else []
     said += [scene.normalisation] if scene.normalisation is not None else []
-    space = {"space": scene.space, "environment": scene.environment}
+    space = {"space": scene.space, "environment": scene.environment,
+             "background": scene.background}
     cfg = cfg.replace(**{k: v for k, v in space.items() if v is not None and k not in given})
     if cfg.space == "contract" and "environment" not in given:
         cfg = cfg.replace(environment=0)   # nothing lies behind a contracted scene
@@ -97,7 +98,8 @@ def fit_to_scene(cfg: NeRFConfig, scene: Scene, given=()) -> tuple:
     if "box" not in given and scene.box is not None:
         cfg = cfg.replace(box=float(scene.box))
         source = "NDC" if cfg.ndc == "on" else "the data's scene_box" if not capture else (
-            "the contracted world" if cfg.space == "contract" else "the capture's aabb_scale")
+            "the contracted world" if cfg.space == "contract" else "the capture's depth bounds"
+            if scene.layout == "llff" else "the capture's aabb_scale")
         said.append(f"scene box: [-{cfg.box:.4g}, {cfg.box:.4g}]^3 ({source})")
     bounds = {k: float(v) for k, v in (("near", scene.near), ("far", scene.far))
               if v is not None and k not in given}
@@ -172,6 +174,7 @@ def load_run_state(ckpt: dict, field):
     load_field_checkpoint).  Raises CheckpointError naming the file and what is wrong.
     """
     where = ckpt["path"]
+    field.upgrade_checkpoint(ckpt)                       # arrays saved under older names
     field.match_saved(ckpt["params"], ckpt["extra"])     # a grid that grew, or a fitted box
     for name, p in field.params.items():
         saved = ckpt["params"].get(name)

@@ -367,6 +367,7 @@ class Trainer:
                 f"{ckpt['path']}: made with another configuration or data set "
                 f"(checkpoint config {fp.get('config')} data {fp.get('data')}; "
                 f"this run config {mine['config']} data {mine['data']})")
+        self.field.upgrade_checkpoint(ckpt)             # arrays saved under older names
         if self.field.match_saved(ckpt["params"], ckpt["extra"]):   # upsampled, fitted its box
             self.after_resize()
         self.occupancy = load_run_state(ckpt, self.field)

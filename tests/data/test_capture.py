@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from tests.helpers import RIG_TARGET, capture_rig
 
-from numpynerf.data.capture import axes_centre, check_bounds, normalise_capture
+from numpynerf.data.capture import (BORDER, axes_centre, border_background, check_bounds,
+                                    normalise_capture)
 from numpynerf.data.checks import DataError
 from numpynerf.data.ngp import load_ngp, save_ngp
 from numpynerf.render.poses import look_at
@@ -30,7 +31,7 @@ def test_normalisation_puts_the_look_at_point_at_the_origin_at_scale_one():
 def test_normalisation_of_a_capture_folder(tmp_path):
     """load_ngp moves the poses (written in the file's frame) to the normalised one."""
     c2ws = capture_rig(n=8)
-    images = np.full((8, 4, 4, 3), 128, np.uint8)
+    images = np.random.default_rng(0).integers(0, 256, (8, 4, 4, 3), dtype=np.uint8)  # a room
     folder = save_ngp(tmp_path / "cap", images, c2ws, dict(fl_x=4.0, w=4, h=4), ext=".png")
     out = load_ngp(folder, holdout=4)
     expected = c2ws[[1, 2, 3, 5, 6, 7]].copy()
@@ -39,6 +40,25 @@ def test_normalisation_of_a_capture_folder(tmp_path):
     assert out.space == "box" and out.environment == 16
     assert (out.box, out.near) == pytest.approx((4 / (2 * 0.33 * 7.0), 0.1))
     assert "centre (3, -2, 5)" in out.normalisation
+
+
+def test_a_removed_background_is_the_fixed_background(tmp_path):
+    """Photos of an object over white (one colour at every border): background white, no
+    environment map; a photo whose border shows a room keeps the learned environment."""
+    rng = np.random.default_rng(1)
+    images = np.full((8, 12, 12, 3), 255, np.uint8)
+    images[:, 3:9, 3:9] = rng.integers(0, 256, (8, 6, 6, 3))           # the object
+    folder = save_ngp(tmp_path / "white", images, capture_rig(n=8), dict(fl_x=12.0, w=12, h=12),
+                      ext=".png")
+    out = load_ngp(folder, holdout=4)
+    assert out.background == (1.0, 1.0, 1.0) and out.environment == 0
+    assert "background removed: every photo's border is one colour (1.00, 1.00, 1.00)" in \
+        out.normalisation
+    photos = images.astype(np.float32) / 255
+    photos[5, :BORDER, :6] = 0.3                                       # a dark edge in one photo
+    assert border_background(photos) is None
+    photos[5, :BORDER, :6] = 0.98                                      # within the tolerance
+    np.testing.assert_allclose(border_background(photos), 1.0)
 
 
 def test_cameras_pointing_away_are_refused(tmp_path):

@@ -4,12 +4,14 @@ import numpy as np
 import pytest
 
 from numpynerf.data.checks import DataError
-from numpynerf.data.llff import (POSES_BOUNDS, c2ws_to_llff, capture_poses, llff_to_c2ws,
-                                 load_llff, save_llff)
+from numpynerf.data.llff import (POSES_BOUNDS, RADIUS_MARGIN, c2ws_to_llff, capture_poses,
+                                 llff_to_c2ws, load_llff, save_llff)
 from numpynerf.data.lookup import load_scene
 from numpynerf.data.scenes import render_scene_view, save_forward_facing
 from numpynerf.render.cameras import intrinsics, project, transform
 from numpynerf.render.poses import mean_pose, sphere_poses
+from numpynerf.train.config import NeRFConfig
+from numpynerf.train.runs import fit_to_scene
 
 N, H, W, FOCAL = 10, 12, 16, 20.0
 
@@ -106,6 +108,29 @@ def test_synthetic_capture_folder_round_trip(tmp_path):
     assert np.all(near < np.linalg.norm(cap["c2ws"][:, :3, 3], axis=1)) and np.all(far > near)
 
 
+def test_an_inward_capture_is_normalised_around_its_object(tmp_path):
+    """Cameras all around the origin (views up to ~180 degrees from their mean): not
+    forward-facing; centred on the point nearest the optical axes, cameras at distance 1, the
+    box from the depth bounds (object_radius), an orbit for the video, no NDC."""
+    n, radius = 12, 4.0
+    c2ws = sphere_poses(np.linspace(0, 330, n), np.full(n, 25.0), radius).astype(np.float64)
+    c2ws[:, :3, 3] += (1.0, -2.0, 0.5)                                # the object off the origin
+    bounds = np.tile([radius - 1.2, radius + 1.0], (n, 1))
+    images = views(sphere_poses(np.linspace(0, 330, n), np.full(n, 25.0), radius), H, W, FOCAL)
+    scene = load_llff(save_llff(tmp_path / "ring", images, c2ws, FOCAL, bounds, factor=1))
+    assert not scene.forward_facing and scene.c2ws_spiral is None
+    assert scene.c2ws_orbit.shape == (24, 4, 4) and scene.space_bounds is not None
+    assert "poses: inward-facing (views up to 65 degrees" in scene.normalisation   # 90 - 25
+    cams = np.concatenate([scene.c2ws_train, scene.c2ws_val])[:, :3, 3]
+    np.testing.assert_allclose(np.linalg.norm(cams, axis=1), 1.0, atol=1e-5)
+    assert scene.box == pytest.approx(RADIUS_MARGIN * 1.2 / radius, rel=1e-5)
+    cfg, line = fit_to_scene(NeRFConfig(), scene)
+    assert cfg.ndc == "off" and cfg.box == pytest.approx(scene.box)
+    assert "the capture's depth bounds" in line
+    with pytest.raises(ValueError, match="--ndc on: needs a forward-facing capture"):
+        fit_to_scene(NeRFConfig(ndc="on"), scene)
+
+
 def test_full_size_images_are_box_downsampled_when_images_K_is_missing(tmp_path, capture):
     c2ws, bounds, _ = capture
     full = views(c2ws, 2 * H, 2 * W, 2 * FOCAL)
@@ -136,7 +161,7 @@ def flipped(rows):
     (lambda r: np.where(np.arange(17) == 4, np.nan, r), "non-finite value"),
     (lambda r: np.where(np.arange(17) == 16, 1.0, r), "row 0 has bounds near = 2.2, far = 1"),
     (lambda r: np.where(np.arange(17) == 15, 0.0, r), "expected 0 < near < far"),
-    (flipped, "row 3 looks 1[0-9][0-9] degrees away from the mean viewing direction"),
+    (flipped, "row 3 looks away from the object .*are the axes"),
 ])
 def test_refused_with_one_line_naming_the_file(folder, change, message):
     edit_rows(folder, change)

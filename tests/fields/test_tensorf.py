@@ -1,34 +1,42 @@
 """Tests for numpynerf.fields.tensorf: the VM and CP fields against a plain loop, their backward
-against finite differences (float64, every parameter), the L1 gradient, exact upsampling of
-nested lattices, and the per-cell density bound behind free pruning.
+against finite differences (float64, every parameter), the L1 and TV gradients, exact
+upsampling of nested lattices, and the per-cell density bound behind free pruning; each on a
+cube and on an anisotropic lattice with one rank per component.
 """
 import numpy as np
 import pytest
 from tests.helpers import points_and_dirs
 
-from numpynerf.fields.tensorf import PLANE_AXES, TensoRFField
+from numpynerf.fields.tensorf import (PLANE_AXES, TensoRFField, lattice_shape, line_key,
+                                     plane_key, upgrade_layout)
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.render.occupancy import OccupancyGrid
 
 BOX = 1.5
 
 
-def small_field(mode, color="sh", R=5, seed=0):
+ANISO = dict(aspect=(1.0, 0.5, 0.25), density_rank=(1, 2, 3), appearance_rank=(2, 1, 3))
+SHAPES = {"cube": {}, "aniso": ANISO}
+
+
+def small_field(mode, color="sh", R=5, seed=0, lattice="cube"):
     """A float64 field with lines and planes of order 1 (products of 0.1-scale entries would
-    make every gradient tiny and the check weak)."""
+    make every gradient tiny and the check weak); lattice "aniso": 4, 2, 1 cells along
+    x, y, z at R = 5 and one rank per component (VM; CP keeps one rank)."""
     head = dict(hidden=6) if color == "mlp" else {}
-    return TensoRFField(R, BOX, mode, density_rank=2, appearance_rank=3, color=color,
-                        features=4, alpha_init=0.3, init_scale=1.0, seed=seed,
-                        dtype=np.float64, **head)
+    options = dict(density_rank=2, appearance_rank=3) | SHAPES[lattice]
+    if mode == "cp" and lattice == "aniso":
+        options.update(density_rank=2, appearance_rank=3)
+    return TensoRFField(R, BOX, mode, color=color, features=4, alpha_init=0.3, init_scale=1.0,
+                        seed=seed, dtype=np.float64, **options, **head)
 
 
 # ---------------------------------------------------------------- plain-loop reference
 def interp_loop(values, coords):
     """Multilinear interpolation of values (R, .., R, C) at one point's coordinates in
     [-BOX, BOX] (one per leading axis), corner by corner: the definition."""
-    R = values.shape[0]
     lows, fracs = [], []
-    for x in coords:
+    for x, R in zip(coords, values.shape):
         u = min(max((x + BOX) / (2 * BOX) * (R - 1), 0.0), R - 1)
         i0 = min(int(np.floor(u)), R - 2)
         lows.append(i0)
@@ -42,18 +50,18 @@ def interp_loop(values, coords):
 
 def components_loop(field, name, x):
     """A (K,) at one point: [v^a M^a]_a in VM, v^0 v^1 v^2 in CP."""
-    lines = field.params[f"{name}.lines"]
-    v = [interp_loop(lines[a], [x[a]]) for a in range(3)]
+    v = [interp_loop(field.params[line_key(name, a)], [x[a]]) for a in range(3)]
     if field.mode == "cp":
         return v[0] * v[1] * v[2]
-    planes = field.params[f"{name}.planes"]
-    M = [interp_loop(planes[a], [x[b], x[c]]) for a, (b, c) in enumerate(PLANE_AXES)]
+    M = [interp_loop(field.params[plane_key(name, a)], [x[b], x[c]])
+         for a, (b, c) in enumerate(PLANE_AXES)]
     return np.concatenate([v[a] * M[a] for a in range(3)])
 
 
+@pytest.mark.parametrize("lattice", ["cube", "aniso"])
 @pytest.mark.parametrize("mode", ["vm", "cp"])
-def test_forward_matches_the_loop(mode):
-    field = small_field(mode)
+def test_forward_matches_the_loop(mode, lattice):
+    field = small_field(mode, lattice=lattice)
     pts, dirs = points_and_dirs(30, np.random.default_rng(1), margin=0.2)   # some outside
     sigma, rgb, _ = field.forward(pts, dirs)
     z = np.array([components_loop(field, "density", x).sum() for x in pts]) + field.shift
@@ -76,20 +84,23 @@ def loss_and_grads(field, pts, dirs, rng):
     return loss
 
 
-@pytest.mark.parametrize("mode, color", [("vm", "sh"), ("cp", "sh"), ("vm", "mlp"),
-                                         ("cp", "mlp")])
-def test_every_parameter_gradient_matches_finite_differences(mode, color):
-    field = small_field(mode, color)
+@pytest.mark.parametrize("mode, color, lattice", [
+    ("vm", "sh", "cube"), ("cp", "sh", "cube"), ("vm", "mlp", "cube"), ("cp", "mlp", "cube"),
+    ("vm", "sh", "aniso"), ("cp", "sh", "aniso")])
+def test_every_parameter_gradient_matches_finite_differences(mode, color, lattice):
+    field = small_field(mode, color, lattice=lattice)
     rng = np.random.default_rng(2)
     pts, dirs = points_and_dirs(40, rng)
     loss = loss_and_grads(field, pts, dirs, rng)
-    expected = {"density.lines", "appearance.lines", "basis"} | (
-        {"density.planes", "appearance.planes"} if mode == "vm" else set())
+    expected = set(field.grid_keys) | {"basis"}
+    assert len(expected) == (13 if mode == "vm" else 7)
     assert expected <= set(field.params) and set(field.params) == set(field.grads)
-    result = check_params(loss, field.params, field.grads, n_random=6)
-    assert result, result.failures
-    if color == "sh":                    # smooth: the CS231n bound (the MLP head has kinks)
-        assert result.max_rel_error < 1e-6
+    result = check_params(loss, field.params, field.grads, n_random=6)   # small arrays: every
+    assert result, result.failures                                      # entry on its own
+    if color == "sh":    # smooth: the CS231n bound (the MLP head has kinks), along random
+        # directions (an entry of a barely touched vertex has a gradient near rounding noise)
+        along = check_params(loss, field.params, field.grads, n_random=6, full=False)
+        assert along.max_rel_error < 1e-6
     for key in expected:                                # no parameter is checked vacuously
         assert np.abs(field.grads[key]).max() > 1e-3, key
 
@@ -101,34 +112,82 @@ def test_a_wrong_backward_fails_the_check():
     pts, dirs = points_and_dirs(40, rng)
     loss = loss_and_grads(field, pts, dirs, rng)
     grads = dict(field.grads)
-    grads["density.planes"] = field.grads["density.planes"].transpose(0, 2, 1, 3)
+    grads["density.plane.yz"] = field.grads["density.plane.yz"].transpose(1, 0, 2)
     assert not check_params(loss, field.params, grads, n_random=6)
 
 
+def test_an_anisotropic_lattice_has_its_shapes_and_ranks():
+    field = small_field("vm", lattice="aniso")
+    assert field.shape == (5, 3, 2) == lattice_shape(5, ANISO["aspect"])
+    assert field.params["density.line.y"].shape == (3, 2)            # R_y, r_1
+    assert field.params["density.plane.xz"].shape == (5, 2, 2)       # R_x, R_z, r_1
+    assert field.params["appearance.plane.xy"].shape == (5, 3, 3)    # R_x, R_y, r_2
+    assert field.params["basis"].shape[0] == 6                        # K = 2 + 1 + 3
+    with pytest.raises(ValueError, match="whole number"):
+        lattice_shape(5, (1.0, 0.3, 1.0))                             # 1.2 cells along y
+    with pytest.raises(ValueError, match="one rank for all three"):
+        TensoRFField(5, BOX, "cp", density_rank=(1, 2, 3))
+
+
 def test_l1_gradient_is_sign_over_size_and_checks():
-    field = small_field("vm")
+    field = small_field("vm", lattice="aniso")
     field.l1 = 0.5
     field.zero_grad()
     value = field.regularize(weight=2.0)
-    lines, planes = field.params["density.lines"], field.params["density.planes"]
-    assert value == pytest.approx(1.0 * (np.abs(lines).mean() + np.abs(planes).mean()))
-    np.testing.assert_allclose(field.grads["density.lines"], np.sign(lines) / lines.size)
-    assert not field.grads["appearance.planes"].any()                # density only
+    density = [field.params[k] for k in field.grid_keys if k.startswith("density")]
+    assert value == pytest.approx(sum(np.abs(p).mean() for p in density))
+    line = field.params["density.line.x"]
+    np.testing.assert_allclose(field.grads["density.line.x"], np.sign(line) / line.size)
+    assert not field.grads["appearance.plane.xy"].any()              # density only
 
     def loss():
-        return 1.0 * (np.abs(lines).mean() + np.abs(planes).mean())
-    assert check_params(loss, {k: field.params[k] for k in ("density.lines", "density.planes")},
-                        field.grads)
+        return sum(np.abs(p).mean() for p in density)
+    keys = [k for k in field.grid_keys if k.startswith("density")]
+    assert check_params(loss, {k: field.params[k] for k in keys}, field.grads)
+
+
+def test_total_variation_of_lines_and_planes_checks():
+    """TV on each line (along its axis) and plane (along both): value and gradient (FD)."""
+    field = small_field("vm", lattice="aniso")
+    field.tv = {"density": 0.7, "appearance": 0.2}
+    field.zero_grad()
+    value = field.regularize(weight=1.5)
+
+    def tv(p):
+        return sum(np.sum(np.diff(p, axis=a) ** 2) for a in range(p.ndim - 1)) / p.size
+
+    def loss():
+        return 1.5 * sum((0.7 if k.startswith("density") else 0.2) * tv(field.params[k])
+                         for k in field.grid_keys)
+    assert value == pytest.approx(loss(), rel=1e-12)
+    assert np.abs(field.grads["appearance.plane.xy"]).max() > 1e-3
+    result = check_params(loss, {k: field.params[k] for k in field.grid_keys}, field.grads)
+    assert result, result.failures
+
+
+def test_a_checkpoint_of_the_stacked_layout_is_renamed():
+    """'density.lines' (3, R, r) and 'density.planes' (3, R, R, r) -> one array each."""
+    field = small_field("vm")
+    stacked = {"density.lines": np.stack([field.params[line_key("density", a)]
+                                          for a in range(3)]),
+               "density.planes": np.stack([field.params[plane_key("density", a)]
+                                           for a in range(3)]), "basis": field.params["basis"]}
+    upgrade_layout(stacked)
+    assert set(stacked) == {"basis"} | {k for k in field.grid_keys if k.startswith("density")}
+    for key in stacked:
+        np.testing.assert_array_equal(stacked[key], field.params[key])
 
 
 # ---------------------------------------------------------------- coarse to fine
+@pytest.mark.parametrize("lattice", ["cube", "aniso"])
 @pytest.mark.parametrize("mode", ["vm", "cp"])
-def test_nested_upsampling_keeps_the_field(mode):
-    field = small_field(mode, R=5)
+def test_nested_upsampling_keeps_the_field(mode, lattice):
+    field = small_field(mode, R=5, lattice=lattice)
     pts, dirs = points_and_dirs(200, np.random.default_rng(4))
     sigma, rgb, _ = field.forward(pts, dirs)
     field.upsample(9)                                                 # 4 -> 8 intervals
-    assert field.R == 9 and field.params["density.lines"].shape == (3, 9, 2)
+    assert field.R == 9 and field.shape == lattice_shape(9, field.aspect)
+    assert field.params["density.line.x"].shape[0] == 9
     assert all(field.grads[k].shape == field.params[k].shape for k in field.params)
     sigma2, rgb2, _ = field.forward(pts, dirs)
     np.testing.assert_allclose(sigma2, sigma, rtol=1e-12)
@@ -139,9 +198,10 @@ def test_nested_upsampling_keeps_the_field(mode):
 
 
 # ---------------------------------------------------------------- free pruning
+@pytest.mark.parametrize("lattice", ["cube", "aniso"])
 @pytest.mark.parametrize("mode", ["vm", "cp"])
-def test_cell_density_bounds_sigma_in_every_cell(mode):
-    field = small_field(mode, R=5)
+def test_cell_density_bounds_sigma_in_every_cell(mode, lattice):
+    field = small_field(mode, R=5, lattice=lattice)
     n = 8                                                             # (R - 1) divides n
     axis = np.linspace(-BOX, BOX, n + 1)
     lattice = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)

@@ -77,8 +77,8 @@ def test_below_t_stop_the_groups_terminate_and_stay_within_t_stop():
 def tensorf_field(rng):
     """A random TensoRF field (VM 4/6 at 9 per side), dense enough to stop some rays."""
     field = TensoRFField(9, 1.0, "vm", 4, 6, alpha_init=0.05, init_scale=0.5, seed=6)
-    field.params["density.planes"] += 0.3 * rng.random(field.params["density.planes"].shape,
-                                                        np.float32)
+    for key in ("density.plane.yz", "density.plane.xz", "density.plane.xy"):
+        field.params[key] += 0.3 * rng.random(field.params[key].shape, np.float32)
     return field
 
 

@@ -11,6 +11,7 @@ from numpynerf.train.trainer import Trainer
 from tests.helpers import stub_scene
 
 NGP, LLFF = stub_scene(layout="transforms.json"), stub_scene(layout="llff", forward_facing=True)
+INWARD = stub_scene(layout="llff", forward_facing=False)     # an LLFF capture around an object
 
 
 @pytest.mark.parametrize("scene, preset, settings, chosen", [
@@ -20,6 +21,7 @@ NGP, LLFF = stub_scene(layout="transforms.json"), stub_scene(layout="llff", forw
     (LLFF, None, {}, "voxels"),
     (LLFF, None, {"tensorf_l1": 0.1}, DEFAULT_PRESET),       # another kind's flag: the user's
     (LLFF, "cpu", {}, "cpu"),
+    (INWARD, None, {}, "tensorf-capture"),                   # normalised as transforms.json
     (stub_scene(), None, {}, DEFAULT_PRESET),                # an object scene (the npz)
     (stub_scene(layout="blender"), None, {}, DEFAULT_PRESET)])
 def test_the_preset_of_a_scene(scene, preset, settings, chosen):
@@ -34,7 +36,10 @@ def test_the_preset_of_a_scene(scene, preset, settings, chosen):
 def test_the_capture_default_says_why():
     assert api.scene_preset(NGP)[1].startswith(
         "preset: tensorf-capture, the default on a transforms.json capture")
-    assert api.scene_preset(LLFF)[1].startswith("preset: voxels, the default on an LLFF capture")
+    assert api.scene_preset(LLFF)[1].startswith(
+        "preset: voxels, the default on a forward-facing LLFF capture")
+    assert api.scene_preset(INWARD)[1].startswith(
+        "preset: tensorf-capture, the default on an inward-facing LLFF capture")
     with pytest.raises(ValueError, match="--voxel-schedule is a setting of --field"):
         api.configure(NGP, None, {"voxel_schedule": "9:0"})    # the default there is TensoRF
 

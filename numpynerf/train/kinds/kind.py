@@ -54,6 +54,9 @@ class FieldKind:
         build(s, box, seed)    -> the Field, initialised (at its first stage, if staged)
         optimizer(field, lr, s)-> the optimiser (nn.optim.Adam or SparseAdam)
         arch_keys              settings (model or shared) a checkpoint's parameters depend on
+        arch_extra             more such settings, in the fingerprint only when they differ
+                               from their defaults (settings added later: checkpoints made
+                               before them still resume)
         banner(s)              the model in a few words, for the run's first line
         bounded                True: the field exists only inside the scene box, so rays are
                                clipped to the box even without an occupancy grid
@@ -86,6 +89,7 @@ class FieldKind:
     validate: Callable = _any_settings
     memory: Callable = _memory_unknown
     image_schedule: tuple = ()
+    arch_extra: tuple = ()
 
     def advise(self, what: str, lr: float, settings=None) -> str:
         """The advice `what` ("dead", "fog", "stall", "diverge") at learning rate lr: a format

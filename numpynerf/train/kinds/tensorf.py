@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.lattice import (check_nested_stages, final_resolution, parse_stages,
                                       stage_samples)
-from numpynerf.fields.tensorf import TensoRFField
+from numpynerf.fields.tensorf import PLANE_AXES, TensoRFField, lattice_shape, per_component
 from numpynerf.nn.optim import Adam
 from numpynerf.settings import setting
 from numpynerf.train.kinds.kind import FieldKind, FieldMemory
@@ -24,10 +24,18 @@ class TensoRFSettings:
     tensorf_schedule: str = setting("33:0,65:200,129:300", "coarse to fine: R:step pairs, the "
                                     "lines and planes upsampled to R vertices at that step; "
                                     "nested sizes, R' - 1 a multiple of R - 1")
-    tensorf_density_rank: int = setting(8, "components per axis of the density tensor",
-                                        "positive_int")
-    tensorf_appearance_rank: int = setting(24, "components per axis of the appearance tensor",
-                                           "positive_int")
+    tensorf_density_rank: int = setting(8, "components per axis of the density tensor, or "
+                                        "r0,r1,r2: one per component (line a x the plane "
+                                        "across it; r2: the XY plane)", "ranks")
+    tensorf_appearance_rank: int = setting(24, "components per axis of the appearance tensor "
+                                           "(or r0,r1,r2)", "ranks")
+    tensorf_aspect: str = setting("1,1,1", "cells along x, y, z as shares of the schedule's "
+                                  "R - 1 (an anisotropic lattice, e.g. 1,0.75,0.25 in NDC)",
+                                  "aspect")
+    tensorf_tv_density: float = setting(0.0, "weight of the total variation of the density "
+                                        "lines and planes", "nonnegative_float")
+    tensorf_tv_appearance: float = setting(0.0, "weight of the total variation of the "
+                                           "appearance lines and planes", "nonnegative_float")
     tensorf_color: str = setting("sh", "colour head on the appearance features: sh (degree 1, "
                                  "12 features) or mlp", choices=("sh", "mlp"))
     tensorf_features: int = setting(27, "appearance features fed to --tensorf-color mlp",
@@ -46,41 +54,68 @@ def tensorf_stages(s: TensoRFSettings) -> list:
     return parse_stages(s.tensorf_schedule, "--tensorf-schedule")
 
 
+def aspect_of(s: TensoRFSettings) -> tuple:
+    """s.tensorf_aspect as (3,) floats."""
+    return tuple(float(a) for a in s.tensorf_aspect.split(","))
+
+
 def build_tensorf(s: TensoRFSettings, box: float, seed: int) -> TensoRFField:
     """The field at its first stage."""
     return TensoRFField(tensorf_stages(s)[0][0], box, s.tensorf_mode, s.tensorf_density_rank,
                         s.tensorf_appearance_rank, s.tensorf_color, s.tensorf_features,
-                        alpha_init=s.tensorf_alpha_init, l1=s.tensorf_l1, seed=seed)
+                        alpha_init=s.tensorf_alpha_init, l1=s.tensorf_l1, seed=seed,
+                        aspect=aspect_of(s), tv_density=s.tensorf_tv_density,
+                        tv_appearance=s.tensorf_tv_appearance)
+
+
+def check_tensorf(s: TensoRFSettings) -> None:
+    """ValueError for a schedule whose stages do not nest, an aspect that gives some stage a
+    fractional number of cells, or CP with one rank per component."""
+    check_nested_stages(s.tensorf_schedule, "--tensorf-schedule")
+    for R, _ in tensorf_stages(s):
+        try:
+            lattice_shape(R, aspect_of(s))
+        except ValueError as err:
+            raise ValueError(f"--tensorf-aspect {s.tensorf_aspect} with --tensorf-schedule "
+                             f"stage R = {R}: {err}") from None
+    if s.tensorf_mode == "cp" and any(len(set(per_component(r))) > 1 for r in (
+            s.tensorf_density_rank, s.tensorf_appearance_rank)):
+        raise ValueError("--tensorf-mode cp: one rank for all three lines, not r0,r1,r2")
 
 
 def tensorf_memory(s: TensoRFSettings) -> FieldMemory:
-    """The bytes of the field at the last stage of the schedule, R vertices per side, ranks
-    r_s (density) and r_a (appearance), float32 (the head's few parameters besides):
-        params   4 n, n = 3 R (r_s + r_a) (lines) + 3 R^2 (r_s + r_a) (planes, VM only)
-                 + K C (the basis)
+    """The bytes of the field at the last stage of the schedule, (R_x, R_y, R_z) vertices,
+    ranks r_a of component a (density s, appearance a), float32 (the head's few parameters
+    besides):
+        params   4 n, n = sum_a R_a (s_a + a_a) (lines) + sum_a R_b R_c (s_a + a_a) (planes,
+                 VM only) + K C (the basis)
         training 4 n x 7: parameters, gradients, Adam's m and v, the guard's copy of three;
-                 + 4 R^2 max(r_s, r_a): a plane's scatter-add (interp.sum_rows) before it is
-                 added into the gradient
+                 + 4 max_a R_b R_c max(s_a, a_a): a plane's scatter-add (interp.sum_rows)
+                 before it is added into the gradient
         saved    4 n x 3: parameters, m and v
     Per point: 2 line and 4 plane vertices per axis (int64 index, float32 weight: 216 bytes),
     each tensor's line and plane values and their products (9 rank floats), the products'
     gradients (6), the appearance components and their gradient (2 x 3 r_a), the features F
-    and dF (2 C): 216 + 4 (15 (r_s + r_a) + 6 r_a + 2 C) bytes (CP: a third of the rank terms).
+    and dF (2 C): 216 + 4 (15 (r_s + r_a) + 6 r_a + 2 C) bytes, r the mean rank (CP: a third
+    of the rank terms).
     """
-    R = final_resolution(tensorf_stages(s))
-    rs, ra = s.tensorf_density_rank, s.tensorf_appearance_rank
+    shape = lattice_shape(final_resolution(tensorf_stages(s)), aspect_of(s))
+    rs, ra = per_component(s.tensorf_density_rank), per_component(s.tensorf_appearance_rank)
     head = make_head(s.tensorf_color, **({"features": s.tensorf_features}
                                          if s.tensorf_color == "mlp" else {}))
     vm = s.tensorf_mode == "vm"
-    K, C = ra * (3 if vm else 1), head.channels
-    rows = R * R if vm else R                  # the rows of the largest array: a plane (a line)
-    n = 3 * R * (rs + ra) + (3 * R * R * (rs + ra) if vm else 0) + K * C
+    K, C = sum(ra) if vm else ra[0], head.channels
+    planes = [shape[b] * shape[c] for b, c in PLANE_AXES] if vm else [0, 0, 0]
+    rows = max(planes) if vm else max(shape)   # the rows of the largest array: a plane (a line)
+    n = sum((shape[a] + planes[a]) * (rs[a] + ra[a]) for a in range(3)) + K * C
     head_bytes = sum(a.nbytes for a in head.params.values())
-    per = (15 * (rs + ra) + 6 * ra) // (1 if vm else 3) + 2 * C
+    mean_s, mean_a = sum(rs) / 3, sum(ra) / 3
+    per = int(15 * (mean_s + mean_a) + 6 * mean_a) // (1 if vm else 3) + 2 * C
     return FieldMemory(params=4 * n + head_bytes,
-                       training=28 * n + 7 * head_bytes + 4 * rows * max(rs, ra),
+                       training=28 * n + 7 * head_bytes + 4 * rows * max(rs + ra),
                        saved=12 * n + 3 * head_bytes,
-                       largest=4 * 3 * rows * ra, per_point=216 + 4 * per)
+                       largest=4 * max(p * r for p, r in zip(planes or shape, ra))
+                       if vm else 4 * max(shape) * ra[0], per_point=216 + 4 * per)
 
 
 def tensorf_optimizer(field: TensoRFField, lr: float, s: TensoRFSettings) -> Adam:
@@ -88,6 +123,18 @@ def tensorf_optimizer(field: TensoRFField, lr: float, s: TensoRFSettings) -> Ada
     (both on the run's schedule: nn.optim.Adam's scales)."""
     slow = {k: s.tensorf_head_lr / lr for k in field.params if k not in field.grid_keys}
     return Adam(field.params, field.grads, lr=lr, scales=slow)
+
+
+def tensorf_banner(s: TensoRFSettings) -> str:
+    """The model in a few words: mode, ranks, schedule, the last lattice when not a cube."""
+    def rank(r):
+        return r if isinstance(r, int) else ",".join(map(str, r))
+    shape = lattice_shape(final_resolution(tensorf_stages(s)), aspect_of(s))
+    cube = len(set(shape)) == 1
+    return (f"tensorf {s.tensorf_mode} ranks {rank(s.tensorf_density_rank)}/"
+            f"{rank(s.tensorf_appearance_rank)} {s.tensorf_schedule}"
+            + ("" if cube else " -> " + " x ".join(map(str, shape)) + " vertices")
+            + f" ({s.tensorf_color})")
 
 
 # The finest stage the image may set for a TensoRF schedule (FieldKind.image_schedule,
@@ -102,8 +149,7 @@ KIND = FieldKind(
     arch_keys=("field", "tensorf_mode", "tensorf_schedule", "tensorf_density_rank",
                "tensorf_appearance_rank", "tensorf_color", "tensorf_features", "box",
                "occupancy"),
-    banner=lambda s: (f"tensorf {s.tensorf_mode} ranks {s.tensorf_density_rank}/"
-                      f"{s.tensorf_appearance_rank} {s.tensorf_schedule} ({s.tensorf_color})"),
+    banner=lambda s: tensorf_banner(s),
     advice={"dead": "a higher --tensorf-alpha-init or a higher --lr",
             "fog": "a lower --tensorf-alpha-init, a higher --tensorf-l1 or a lower --lr",
             "stall": "keep --lr near 0.02 with a decay to a tenth (TensoRF); past that a "
@@ -113,5 +159,5 @@ KIND = FieldKind(
                       "R^2 x rank)"},
     bounded=True, stages=tensorf_stages,
     samples=lambda field, s, n: stage_samples(field.R, tensorf_stages(s), n),
-    validate=lambda s: check_nested_stages(s.tensorf_schedule, "--tensorf-schedule"),
-    memory=tensorf_memory, image_schedule=("tensorf_schedule", MAX_R))
+    validate=check_tensorf, memory=tensorf_memory, image_schedule=("tensorf_schedule", MAX_R),
+    arch_extra=("tensorf_aspect",))
