@@ -10,6 +10,12 @@ poses_bounds.npy ((N, 17): [R | t | hwf] with axes (down, right, backwards), the
 and images_8/ at --width x --height (504 x 378, the paper's factor-8 size, by default).
 Train on it with `python -m numpynerf train --data FOLDER --downscale 8` (NDC turns on).
 
+--scene cards writes the textured cards instead (numpynerf.data.cards: texture at the
+photos' own resolution over depths 2 to 12, so a lattice too coarse for the photos fails), at
+--width x --height in images/ (--downscale 1):
+    python -m benchmarks.llff_synthetic --scene cards --folder outputs/cards --width 252 \
+        --height 189
+
 --curve OUT/metrics.json copies the validation curve of a `train` run on the folder to
 --results (iteration, training seconds, validation and batch PSNR), for the docs.
 
@@ -26,6 +32,7 @@ import json
 import time
 from pathlib import Path
 
+from numpynerf.data.cards import save_cards
 from numpynerf.data.llff import is_llff_folder
 from numpynerf.data.lookup import load_scene
 from numpynerf.data.scene import Scene
@@ -36,13 +43,16 @@ from numpynerf.train.loop import train
 from numpynerf.train.trainer import Trainer
 
 
-def write_folder(folder: Path, views: int, H: int, W: int) -> Path:
+def write_folder(folder: Path, views: int, H: int, W: int, scene: str = "primitives") -> Path:
     """The capture at folder (kept when it is there already)."""
     if is_llff_folder(folder):
         print(f"{folder}: an LLFF folder already; kept")
         return folder
     t0 = time.perf_counter()
-    save_forward_facing(folder, views, H, W, factor=8)
+    if scene == "cards":
+        save_cards(folder, views, H, W)
+    else:
+        save_forward_facing(folder, views, H, W, factor=8)
     print(f"wrote {folder} ({views} views of {W} x {H} px) in {time.perf_counter() - t0:.1f} s")
     return folder
 
@@ -67,6 +77,8 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--folder", type=Path, default=Path("outputs/llff_synthetic"))
     p.add_argument("--views", type=int, default=24)
+    p.add_argument("--scene", choices=("primitives", "cards"), default="primitives",
+                   help="what the cameras see (cards: texture at the photos' resolution)")
     p.add_argument("--height", type=int, default=378)
     p.add_argument("--width", type=int, default=504)
     p.add_argument("--compare", type=int, metavar="STEPS",
@@ -83,7 +95,7 @@ def main(argv=None) -> int:
             "val_views": metrics["config"]["val_views"], "final_n_views":
             metrics["val_scores"]["n_views"]})
         return 0
-    folder = write_folder(args.folder, args.views, args.height, args.width)
+    folder = write_folder(args.folder, args.views, args.height, args.width, args.scene)
     if args.compare:
         scene, origin = load_scene(str(folder), downscale=8)
         runs = [scored_run(scene, ndc, args.compare) for ndc in ("on", "off")]

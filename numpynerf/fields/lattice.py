@@ -81,9 +81,9 @@ def resample(grid: np.ndarray, new_R, axes=(0, 1, 2)) -> np.ndarray:
     every grid when nested(R, new_R): the new lattice contains the old one, and the resampled
     grid's interpolant is the old interpolant (see `nested`).
 
-    With other `axes`, the same 1-D passes along those axes only: axes=(1,) resamples the
-    lines (3, R, C) of a TensoRF field (numpynerf.fields.tensorf) linearly, axes=(1, 2) its
-    planes (3, R, R, C) bilinearly.
+    With other `axes`, the same 1-D passes along those axes only: axes=(0,) resamples a line
+    (R, C) of a TensoRF field (numpynerf.fields.tensorf) linearly, axes=(0, 1) a plane
+    (R_b, R_c, C) bilinearly.
 
     Args:
         grid: (R, R, R) or (R, R, R, C) (or (Rx, Ry, Rz[, C])).

@@ -91,7 +91,7 @@ def lattice_shape(R: int, aspect) -> tuple:
     unless every count is a whole number >= 1 of cells (aspect (3,) in (0, 1])."""
     cells = np.asarray(aspect, np.float64) * (R - 1)
     whole = np.round(cells)
-    if np.any(np.abs(cells - whole) > 1e-6) or whole.min() < 1:
+    if np.any(np.abs(cells - whole) > 1e-3) or whole.min() < 1:   # aspect as printed
         raise ValueError(f"tensorf: aspect {tuple(float(a) for a in aspect)} of {R - 1} cells "
                          f"gives {tuple(float(c) for c in cells)} cells per axis; each must be "
                          "a whole number >= 1")
@@ -247,10 +247,10 @@ class TensoRFField(Field):
         self.shift = density_shift(alpha_init, h if delta is None else delta)
         rng = np.random.default_rng(seed)
         self.params = {}
-        for name, rank in ranks.items():      # the three lines, then the three planes:
-            for key, size, r in self._layout(name, self.shape, rank):   # the draws of one
+        for name, rank in ranks.items():      # the three lines, then the three planes: on a
+            for key, size, r in self._layout(name, self.shape, rank):   # cube, the numbers a
                 self.params[key] = (init_scale * rng.standard_normal(size + (r,))   # (3, R, r)
-                                    ).astype(dtype)                 # array, then (3, R, R, r)
+                                    ).astype(dtype)   # and a (3, R, R, r) array would draw
         K = sum(ranks["appearance"]) if mode == "vm" else ranks["appearance"][0]
         bound = 1 / np.sqrt(K)                                       # PyTorch Linear init
         self.params["basis"] = rng.uniform(-bound, bound, (K, self.head.channels)).astype(dtype)

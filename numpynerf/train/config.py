@@ -245,6 +245,10 @@ PRESETS = {
                      occupancy_fraction=0.125),            # Instant-NGP's multiresolution hash
     # TensoRF on a transforms.json capture (CAPTURE_PRESETS): starting ten times as opaque.
     "tensorf-capture": dict(tensorf_alpha_init=0.1),
+    # TensoRF on a forward-facing capture in NDC: the lattice's stages and aspect come from the
+    # photos (train/footprint.py).  TensoRF's own forward-facing ranks (16 in the XY plane, 4
+    # in the others) and total variation 1 lost on the textured cards (docs/captures.md).
+    "tensorf-ndc": dict(tensorf_schedule="33:0,65:400,129:800,257:1600"),
 }
 
 

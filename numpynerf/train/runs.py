@@ -27,6 +27,7 @@ from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.train.boxfit import fit_schedule, fitting
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
 from numpynerf.train.config import NeRFConfig
+from numpynerf.train.footprint import ndc_lattice
 
 
 def build_field(cfg: NeRFConfig):
@@ -74,7 +75,9 @@ def fit_to_scene(cfg: NeRFConfig, scene: Scene, given=()) -> tuple:
     scene.forward_facing) and off otherwise; with NDC on the box is [-1, 1]^3 and the ray
     bounds 0, ndc.FAR (the box clip ends each ray at z' = 1), whatever the data says --
     --box / --near / --far given still win.  --ndc on for a scene that is not forward-facing
-    is refused (ValueError): NDC needs the capture's mean camera as its frame."""
+    is refused (ValueError): NDC needs the capture's mean camera as its frame.  A TensoRF field
+    in NDC takes its lattice from the photos (train/footprint.py: the schedule's last stage
+    and the aspect), unless --tensorf-schedule or --tensorf-aspect was given."""
     forward = bool(scene.forward_facing)
     if cfg.ndc == "on" and not forward:
         raise ValueError("--ndc on: needs a forward-facing capture (an LLFF folder whose views face one way); this "
@@ -110,6 +113,11 @@ def fit_to_scene(cfg: NeRFConfig, scene: Scene, given=()) -> tuple:
     if cfg.ndc == "on" or capture:
         if fitting(cfg) and "fit_box" not in given:
             cfg = cfg.replace(fit_box="off")       # the box is the capture's or NDC's cube
+        if cfg.ndc == "on" and hasattr(cfg.model, "tensorf_aspect") and not (
+                {"tensorf_schedule", "tensorf_aspect"} & set(given)):
+            schedule, aspect, line = ndc_lattice(cfg.model, scene, "--tensorf-schedule")
+            cfg = cfg.replace(tensorf_schedule=schedule, tensorf_aspect=aspect)
+            said.append(line)
     else:
         cfg, spacing = fit_schedule(cfg, scene, given)
         said += [spacing] if spacing else []
