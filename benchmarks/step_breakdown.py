@@ -130,8 +130,8 @@ def tensorf_inner(field) -> list:
             (tensorf, "basis_forward", "basis matrix F = A B"),
             (tensorf, "basis_backward", "basis matrix F = A B"),
             *head_stages(field.head),
-            (tensorf, "scatter_into",                 # grad: lines (3, R, r), planes (3, R, R, r)
-             lambda grad, *_: "line scatters" if grad.ndim == 3 else "plane scatters")]
+            (tensorf, "scatter_into",                 # grads: 3 lines (R, r) or planes (R, R, r)
+             lambda grads, *_: "line scatters" if grads[0].ndim == 2 else "plane scatters")]
 
 
 def hashgrid_inner(field) -> list:

@@ -22,7 +22,8 @@ from tests.helpers import ROOT
 
 PACKAGE, TESTS = ROOT / "numpynerf", ROOT / "tests"
 MAX_LINES = 400
-FIELDS_SHARE = ("base", "color_heads", "interp", "lattice", "total_variation")
+FIELDS_SHARE = ("base", "color_heads", "interp", "lattice", "total_variation",
+                "tensorf_layout")     # TensoRF's own names and shapes, split from tensorf.py
 README_LINE = re.compile(r"^- `?([\w/]+\.py)`?: \S")
 
 

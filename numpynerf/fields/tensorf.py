@@ -6,11 +6,9 @@ lattices of R_a vertices along axis a (as interp.py), line a of rank r is v^a_r 
 axis a, plane a is M^a_r (R_b, R_c) over the two other axes (plane 0 = YZ, 1 = XZ, 2 = XY,
 indexed [i_b, i_c] with b < c).  v(x) interpolates a line linearly, M(y, z) a plane
 bilinearly.  The lattice may differ per axis (an anisotropic field): R_a - 1 = aspect_a (R - 1)
-cells along axis a, R the stage's vertices along the finest axis (aspect 1); in NDC the image's
-x and y need cells of a pixel or two and depth far fewer (train/footprint.py).  Each component
-a may have its own rank r_a (TensoRF's forward-facing setting: 16 in the XY plane, 4 in the
-others); the parameters are one array per line and plane:
-    '<tensor>.line.x' (R_x, r_0)   '<tensor>.plane.yz' (R_y, R_z, r_0)   ... for a = 0, 1, 2
+cells along axis a, R the stage's vertices along the finest axis (aspect 1; in NDC:
+train/footprint.py); component a may have its own rank r_a.  One array per line and plane,
+named as fields/tensorf_layout.py says ('density.line.x' (R_x, r_0), ...).
 
     VM (vector-matrix, TensoRF Eq. 3):   A^a_r(x) = v^a_r(x_a) M^a_r(x_b, x_c),  a = 0, 1, 2
     CP (CANDECOMP/PARAFAC, Eq. 2):       A_r(x)   = v^0_r(x) v^1_r(y) v^2_r(z)   (no planes;
@@ -68,40 +66,10 @@ from numpynerf.fields.base import Field
 from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.interp import bilinear_corners, gather, linear_corners, sum_rows
 from numpynerf.fields.lattice import check_box, density_shift, resample
+from numpynerf.fields.tensorf_layout import (PLANE_AXES, lattice_shape, line_key, per_component,
+                                             plane_key, upgrade_layout)
 from numpynerf.fields.total_variation import tv_array
 from numpynerf.nn.layers import sigmoid
-
-AXES = "xyz"
-PLANE_AXES = ((1, 2), (0, 2), (0, 1))        # plane a spans the two axes other than a
-
-
-def line_key(tensor: str, a: int) -> str:
-    """The parameter name of line a of 'density' or 'appearance': 'density.line.x', ..."""
-    return f"{tensor}.line.{AXES[a]}"
-
-
-def plane_key(tensor: str, a: int) -> str:
-    """The parameter name of plane a (over the axes other than a): 'density.plane.yz', ..."""
-    b, c = PLANE_AXES[a]
-    return f"{tensor}.plane.{AXES[b]}{AXES[c]}"
-
-
-def lattice_shape(R: int, aspect) -> tuple:
-    """(R_x, R_y, R_z) vertices: R_a - 1 = aspect_a (R - 1) cells along axis a.  ValueError
-    unless every count is a whole number >= 1 of cells (aspect (3,) in (0, 1])."""
-    cells = np.asarray(aspect, np.float64) * (R - 1)
-    whole = np.round(cells)
-    if np.any(np.abs(cells - whole) > 1e-3) or whole.min() < 1:   # aspect as printed
-        raise ValueError(f"tensorf: aspect {tuple(float(a) for a in aspect)} of {R - 1} cells "
-                         f"gives {tuple(float(c) for c in cells)} cells per axis; each must be "
-                         "a whole number >= 1")
-    return tuple(int(c) + 1 for c in whole)
-
-
-def per_component(rank) -> tuple:
-    """A rank (every component) or (r_0, r_1, r_2) as a tuple of three ints."""
-    return tuple(int(r) for r in np.broadcast_to(np.asarray(rank, np.int64), (3,)))
-
 
 def lattice_corners(pts: np.ndarray, shape, box: float):
     """Each point's 2 line vertices per axis and 4 plane vertices per plane, with weights.
@@ -131,6 +99,16 @@ def read_rows(arrays: list, corners) -> list:
             for arr, (idx, w) in zip(arrays, corners)]
 
 
+def read_lines(lines: list, corners) -> list:
+    """v^a(x_p): the 3 lines (R_a, r_a) at the points -> 3 arrays (P, r_a)."""
+    return read_rows(lines, corners)
+
+
+def read_planes(planes: list, corners) -> list:
+    """M^a(x_p): the 3 planes (R_b, R_c, r_a) at the points -> 3 arrays (P, r_a)."""
+    return read_rows(planes, corners)
+
+
 def scatter_into(grads: list, dvals: list, corners) -> None:
     """grads[a] += the scatter-add of dvals[a] (P, r_a) through corners[a]."""
     for grad, dval, (idx, w) in zip(grads, dvals, corners):
@@ -140,7 +118,7 @@ def scatter_into(grads: list, dvals: list, corners) -> None:
 
 def vm_components(lines, planes, corners):
     """VM: A (P, K) = [v^0 M^0 | v^1 M^1 | v^2 M^2], cache (v, M) for vm_backward."""
-    v, M = read_rows(lines, corners[0]), read_rows(planes, corners[1])
+    v, M = read_lines(lines, corners[0]), read_planes(planes, corners[1])
     return np.concatenate([v[a] * M[a] for a in range(3)], axis=1), (v, M)
 
 
@@ -162,7 +140,7 @@ def vm_backward(dA, cache, corners, dlines, dplanes) -> None:
 
 def cp_components(lines, corners):
     """CP: A (P, rank) = v^0 v^1 v^2, cache v for cp_backward."""
-    v = read_rows(lines, corners[0])
+    v = read_lines(lines, corners[0])
     return v[0] * v[1] * v[2], (v,)
 
 
@@ -181,19 +159,6 @@ def basis_backward(dF, cache):
     """dA = dF B^T (P, K),  dB = A^T dF (K, C)."""
     A, B = cache
     return dF @ B.T, A.T @ dF
-
-
-def upgrade_layout(arrays: dict, prefix: str = "") -> None:
-    """Checkpoints whose lines and planes were one array each ('<tensor>.lines' (3, R, r),
-    '<tensor>.planes' (3, R, R, r)) in the names of today (line_key, plane_key), in place;
-    prefix: 'm/', 'v/' or 'start/' of Adam's state."""
-    for tensor in ("density", "appearance"):
-        for old, key in ((".lines", line_key), (".planes", plane_key)):
-            name = prefix + tensor + old
-            if name in arrays:
-                stacked = arrays.pop(name)
-                for a in range(3):
-                    arrays[prefix + key(tensor, a)] = stacked if stacked.ndim == 0 else stacked[a]
 
 
 class TensoRFField(Field):

@@ -80,8 +80,8 @@ def fit_to_scene(cfg: NeRFConfig, scene: Scene, given=()) -> tuple:
     and the aspect), unless --tensorf-schedule or --tensorf-aspect was given."""
     forward = bool(scene.forward_facing)
     if cfg.ndc == "on" and not forward:
-        raise ValueError("--ndc on: needs a forward-facing capture (an LLFF folder whose views face one way); this "
-                         "scene is not one")
+        raise ValueError("--ndc on: needs a forward-facing capture (an LLFF folder whose views "
+                         "face one way); this scene is not one")
     if cfg.ndc == "auto":
         cfg = cfg.replace(ndc="on" if forward else "off")
     if cfg.ndc == "on":

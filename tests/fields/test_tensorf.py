@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from tests.helpers import points_and_dirs
 
-from numpynerf.fields.tensorf import (PLANE_AXES, TensoRFField, lattice_shape, line_key,
-                                     plane_key, upgrade_layout)
+from numpynerf.fields.tensorf import PLANE_AXES, TensoRFField
+from numpynerf.fields.tensorf_layout import lattice_shape, line_key, plane_key
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.render.occupancy import OccupancyGrid
 
@@ -123,8 +123,6 @@ def test_an_anisotropic_lattice_has_its_shapes_and_ranks():
     assert field.params["density.plane.xz"].shape == (5, 2, 2)       # R_x, R_z, r_1
     assert field.params["appearance.plane.xy"].shape == (5, 3, 3)    # R_x, R_y, r_2
     assert field.params["basis"].shape[0] == 6                        # K = 2 + 1 + 3
-    with pytest.raises(ValueError, match="whole number"):
-        lattice_shape(5, (1.0, 0.3, 1.0))                             # 1.2 cells along y
     with pytest.raises(ValueError, match="one rank for all three"):
         TensoRFField(5, BOX, "cp", density_rank=(1, 2, 3))
 
@@ -163,19 +161,6 @@ def test_total_variation_of_lines_and_planes_checks():
     assert np.abs(field.grads["appearance.plane.xy"]).max() > 1e-3
     result = check_params(loss, {k: field.params[k] for k in field.grid_keys}, field.grads)
     assert result, result.failures
-
-
-def test_a_checkpoint_of_the_stacked_layout_is_renamed():
-    """'density.lines' (3, R, r) and 'density.planes' (3, R, R, r) -> one array each."""
-    field = small_field("vm")
-    stacked = {"density.lines": np.stack([field.params[line_key("density", a)]
-                                          for a in range(3)]),
-               "density.planes": np.stack([field.params[plane_key("density", a)]
-                                           for a in range(3)]), "basis": field.params["basis"]}
-    upgrade_layout(stacked)
-    assert set(stacked) == {"basis"} | {k for k in field.grid_keys if k.startswith("density")}
-    for key in stacked:
-        np.testing.assert_array_equal(stacked[key], field.params[key])
 
 
 # ---------------------------------------------------------------- coarse to fine

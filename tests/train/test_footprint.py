@@ -1,6 +1,7 @@
 """Tests for numpynerf.train.footprint: the NDC lattice a forward-facing capture's photos ask
-for (a cell per 2 pixels in x and y, depth from the parallax), and that a lattice too coarse
-for photos with texture at their own resolution fails where the photos' lattice does not."""
+for (a cell per pixel in x and y, depth from the parallax, lowered until the checkpoint fits), and
+that a lattice too coarse for photos with texture at their own resolution fails where the
+photos' lattice does not."""
 import dataclasses
 
 import numpy as np
@@ -8,8 +9,8 @@ import pytest
 
 from numpynerf.data.cards import save_cards
 from numpynerf.data.llff import load_llff
-from numpynerf.fields.lattice import parse_stages
 from numpynerf.fields.tensorf import lattice_shape
+from numpynerf import threads
 from numpynerf.train import api
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.footprint import (CHECKPOINT_MB, DEPTH_PIXELS, PIXELS_PER_CELL, ndc_cells,
@@ -37,25 +38,25 @@ def test_cells_follow_the_pixels_and_the_parallax():
 
 
 def test_the_schedule_reaches_the_photos_and_nests_on_every_axis():
-    """252 x 189 with cameras 0.3 apart: 252 x 189 x 122 cells asked; the preset's 4 stages
-    (steps kept) from 32 cells, so the last has 256 >= 252; y and z at 24 and 16 of 32."""
+    """252 x 189 with cameras 0.3 apart: 252 x 189 x 122 cells asked.  Four stages would start
+    at 31.5 cells, under MIN_FIRST_CELLS, so three (the preset's first and last two steps)
+    from 63 cells, the last at 252; y and z at 47 and 31 of 63."""
     settings = NeRFConfig.preset("tensorf-ndc").model
-    preset = settings.tensorf_schedule
-    scene = fern_like(H=189, W=252, focal=203.5)
-    schedule, aspect, line = ndc_lattice(settings, scene, "--tensorf-schedule")
-    assert [at for _, at in parse_stages(schedule, "-")] == [at for _, at in
-                                                              parse_stages(preset, "-")]
-    assert schedule == "33:0,65:400,129:800,257:1600"
+    schedule, aspect, line = ndc_lattice(settings, fern_like(H=189, W=252, focal=203.5), "-")
+    assert settings.tensorf_schedule == "33:0,65:400,129:800,257:1600"
+    assert schedule == "64:0,127:800,253:1600"
     aspect = tuple(float(a) for a in aspect.split(","))
-    assert aspect == (1.0, 0.75, 0.5)                                  # 24 and 16 of 32
-    for R in (33, 65, 129, 257):                                       # whole cells every stage
+    assert aspect == pytest.approx((1.0, 47 / 63, 31 / 63), abs=1e-6)
+    for R in (64, 127, 253):                                           # whole cells every stage
         lattice_shape(R, aspect)
-    assert lattice_shape(257, aspect) == (257, 193, 129)
-    assert "257 x 193 x 129 vertices at the last stage" in line
+    assert lattice_shape(253, aspect) == (253, 189, 125)
+    assert "253 x 189 x 125 vertices at the last stage" in line
+    few = ndc_lattice(settings, fern_like(H=48, W=64, focal=51.0), "-")[0]
+    assert few == "33:0,65:1600"                                       # 64 cells: two stages
 
 
 def test_the_last_stage_is_lowered_until_the_checkpoint_fits():
-    """504 x 378 asks for 505 x 379 x 241 vertices (~150 MB of checkpoint): lowered to the
+    """504 x 378 asks for 505 x 379 x 245 vertices (~150 MB of checkpoint): lowered to the
     largest first stage whose field fits CHECKPOINT_MB, 48 cells (385 at the last stage)."""
     settings = NeRFConfig.preset("tensorf-ndc").model
     schedule, aspect, line = ndc_lattice(settings, fern_like(), "--tensorf-schedule")
@@ -84,7 +85,8 @@ def test_fit_to_scene_sizes_tensorf_in_ndc_unless_told():
 
 
 def scored(scene, preset, settings, steps):
-    """Mean held-out PSNR after `steps` steps of `preset` with `settings`."""
+    """Mean held-out PSNR after `steps` steps of `preset` with `settings`, on one thread."""
+    threads.use(1)                                   # conftest gives the count back after
     setup = api.configure(scene, preset, {"iters": steps} | settings)
     trainer = Trainer(setup.cfg, scene)
     train(trainer, iters=steps, eval_every=10 ** 9)
@@ -93,12 +95,12 @@ def scored(scene, preset, settings, steps):
 
 
 def test_a_lattice_too_coarse_for_the_photos_fails(tmp_path):
-    """Cards textured at the photos' resolution (stripes 3 pixels wide) over depths 2 to 12:
-    a lattice of a cell per 8 pixels cannot hold the stripes; the photos' lattice can."""
-    folder, _ = save_cards(tmp_path / "cards", n_views=9, H=48, W=64)
+    """Cards textured at the photos' resolution (a period of 6 pixels) over depths 2 to 12: a
+    lattice of a cell per 8 pixels cannot hold the texture; one of a cell per pixel can."""
+    folder, _ = save_cards(tmp_path / "cards", n_views=9, H=24, W=32)
     scene = load_llff(folder, holdout=8, cache=False)
-    common = {"rays": 2048, "points_per_step": 0, "samples": 48}
-    sized = scored(scene, "tensorf-ndc", common | {"tensorf_schedule": "9:0,17:60,33:120"}, 300)
-    coarse = scored(scene, "tensorf-ndc", common | {"tensorf_schedule": "9:0"}, 300)
-    print(f"photos' lattice {sized:.2f} dB, a cell per 8 pixels {coarse:.2f} dB")
-    assert sized > coarse + 2.0
+    common = {"rays": 1024, "points_per_step": 0, "samples": 48, "occupancy": 32}
+    sized = scored(scene, "tensorf-ndc", common | {"tensorf_schedule": "17:0,33:80"}, 250)
+    coarse = scored(scene, "tensorf-ndc", common | {"tensorf_schedule": "5:0"}, 250)
+    print(f"a cell per pixel {sized:.2f} dB, a cell per 8 pixels {coarse:.2f} dB")
+    assert sized > coarse + 3.0
