@@ -99,8 +99,9 @@ def test_a_lattice_too_coarse_for_the_photos_fails(tmp_path):
     lattice of a cell per 8 pixels cannot hold the texture; one of a cell per pixel can."""
     folder, _ = save_cards(tmp_path / "cards", n_views=9, H=24, W=32)
     scene = load_llff(folder, holdout=8, cache=False)
-    common = {"rays": 1024, "points_per_step": 0, "samples": 48, "occupancy": 32}
-    sized = scored(scene, "tensorf-ndc", common | {"tensorf_schedule": "17:0,33:80"}, 250)
-    coarse = scored(scene, "tensorf-ndc", common | {"tensorf_schedule": "5:0"}, 250)
+    common = {"rays": 512, "points_per_step": 0, "samples": 32, "occupancy": 32,
+              "tensorf_density_rank": 4, "tensorf_appearance_rank": 8}
+    sized = scored(scene, "tensorf-ndc", common | {"tensorf_schedule": "17:0,33:60"}, 150)
+    coarse = scored(scene, "tensorf-ndc", common | {"tensorf_schedule": "5:0"}, 150)
     print(f"a cell per pixel {sized:.2f} dB, a cell per 8 pixels {coarse:.2f} dB")
     assert sized > coarse + 3.0
