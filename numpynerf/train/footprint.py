@@ -29,12 +29,14 @@ The schedule.  The preset's stages keep their steps; with S stages, each doublin
 the one before, the first has c_0 = ceil(N / 2^(S - 1)) cells along the finest axis,
 N = max(n_x, n_y, n_z), so the last has the fewest cells >= N that the doublings allow
 (R_s = c_0 2^s + 1 vertices, at most MAX_R).  The first stage keeps at least MIN_FIRST_CELLS
-cells (stages after the first are dropped until it does): on the cards at 128 x 96, 2000
-steps, the same 129^3 lattice reached 27.6 dB from 33 vertices (33:0,65:800,129:1600) and
-18.4 dB from 17 (17:0,33:400,65:800,129:1600) on the held-out views (one run each,
-docs/results/cards128_tensorf_tried.json).  Every axis a gets the aspect k_a / c_0,
-k_a = round(c_0 n_a / N) (at least 1), so its cells at every stage are a whole number and the
-stages nest on every axis (fields/tensorf.lattice_shape).
+cells (stages after the first are dropped until it does), as TensoRF itself starts fine
+(128 per side on its scenes).  On the cards at 128 x 96 the one run that fitted the texture
+(27.6 dB, a 129^3 cube from 33 vertices, seed 0) did not repeat with seed 1 (19.7 dB), and
+from 17 vertices it ended at 18.4 dB (docs/results/cards128_tensorf_tried.json,
+cards128_tensorf_cube_seed1.json): one seed each, so whether the first stage matters is not
+shown.  Every axis a gets the aspect k_a / c_0, k_a = round(c_0 n_a / N) (at least 1), so
+its cells at every stage are a whole number and the stages nest on every axis
+(fields/tensorf_layout.lattice_shape).
 """
 from __future__ import annotations
 
