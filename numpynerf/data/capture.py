@@ -44,7 +44,7 @@ grey and takes thousands of steps to reach white at the colour head's learning r
 field fills the box with white fog meanwhile.  So when at least BORDER_SHARE of the pixels
 on every photo's border (a BORDER-pixel frame) lie within BORDER_TOLERANCE of one colour
 (their median over all photos), that colour is the scene's fixed background and the capture
-learns no environment (border_background, background_keys).
+learns no environment (border_background, with_removed_background).
 
 Guards (DataError, one line naming the file): the optical axes all parallel (sum_i P_i
 singular: no point is closest), the centre behind more than half of the cameras
@@ -159,13 +159,14 @@ def border_background(images) -> np.ndarray | None:
     return colour.astype(np.float32) if close.mean(axis=1).min() >= BORDER_SHARE else None
 
 
-def background_keys(images) -> tuple:
-    """Scene fields of a removed background (border_background): ({background, environment 0},
-    one phrase for the user), or ({}, None) when the photos show a real background."""
+def with_removed_background(keys: dict, images) -> dict:
+    """A capture's Scene fields (capture_scene_keys' keys) with a removed background
+    (border_background): background, environment 0 and a phrase on the normalisation line;
+    unchanged when the photos (the training images) show a real background."""
     colour = border_background(images)
     if colour is None:
-        return {}, None
+        return keys
     rgb = ", ".join(f"{c:.2f}" for c in colour)
-    return ({"background": tuple(float(c) for c in colour), "environment": 0},
-            f"background removed: every photo's border is one colour ({rgb}), the fixed "
-            "--background; no environment map")
+    return dict(keys, background=tuple(float(c) for c in colour), environment=0,
+                normalisation=f"{keys['normalisation']}; background removed: every photo's "
+                f"border is one colour ({rgb}), the fixed --background; no environment map")

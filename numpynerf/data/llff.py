@@ -62,7 +62,7 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from numpynerf.data.capture import axes_centre, background_keys, capture_scene_keys
+from numpynerf.data.capture import axes_centre, capture_scene_keys, with_removed_background
 from numpynerf.data.checks import DataError, _check_finite, validate_c2ws
 from numpynerf.data.frames import holdout_split, load_frames
 from numpynerf.data.images import check_background
@@ -229,9 +229,7 @@ def load_llff(folder, downscale: int = 1, holdout: int = 8, cache: bool = True) 
         c2ws, bounds, K, H, W, angle, str(path))
     c2ws = keys.pop("c2ws").astype(np.float32)
     if not keys["forward_facing"]:                      # an object over a removed background
-        removed, line = background_keys(images[train])
-        keys.update(removed)
-        keys["normalisation"] += f"; {line}" if line else ""
+        keys = with_removed_background(keys, images[train])
     return Scene(images_train=images[train], images_val=images[val],
                  c2ws_train=c2ws[train], c2ws_val=c2ws[val], c2ws_test=None, K=K, focal=focal,
                  layout="llff", holdout=holdout, cache=entry, **keys)

@@ -38,7 +38,7 @@ import imageio.v3 as iio
 import numpy as np
 
 from numpynerf.data.blender import FLIP_YZ, _image_size, _parse_frame, focal_from_angle
-from numpynerf.data.capture import background_keys, capture_scene_keys
+from numpynerf.data.capture import capture_scene_keys, with_removed_background
 from numpynerf.data.checks import DataError, validate_c2ws
 from numpynerf.data.frames import check_factor, holdout_split, load_frames
 from numpynerf.data.images import check_background
@@ -167,8 +167,7 @@ def load_ngp(folder, downscale: int = 1, background=(0.0, 0.0, 0.0), skip_missin
     aabb = meta.get("aabb_scale")
     aabb = None if aabb is None else _number(aabb, str(path), "aabb_scale", True)
     move, keys = capture_scene_keys(c2ws, f"{path}: frames", aabb)
-    removed, line = background_keys(images[train])     # photos over a removed background
-    keys.update(removed, normalisation=keys["normalisation"] + (f"; {line}" if line else ""))
+    keys = with_removed_background(keys, images[train])     # photos over a removed background
     c2ws = move(c2ws)
     return Scene(images_train=images[train], images_val=images[val],
                  c2ws_train=c2ws[train], c2ws_val=c2ws[val],

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.lattice import (check_nested_stages, final_resolution, parse_stages,
                                       stage_samples)
-from numpynerf.fields.tensorf import PLANE_AXES, TensoRFField, lattice_shape, per_component
+from numpynerf.fields.tensorf import TensoRFField
+from numpynerf.fields.tensorf_layout import PLANE_AXES, lattice_shape, per_component
 from numpynerf.nn.optim import Adam
 from numpynerf.settings import setting
 from numpynerf.train.kinds.kind import FieldKind, FieldMemory
@@ -114,8 +115,8 @@ def tensorf_memory(s: TensoRFSettings) -> FieldMemory:
     return FieldMemory(params=4 * n + head_bytes,
                        training=28 * n + 7 * head_bytes + 4 * rows * max(rs + ra),
                        saved=12 * n + 3 * head_bytes,
-                       largest=4 * max(p * r for p, r in zip(planes or shape, ra))
-                       if vm else 4 * max(shape) * ra[0], per_point=216 + 4 * per)
+                       largest=4 * (max(p * r for p, r in zip(planes, ra)) if vm
+                                    else max(shape) * ra[0]), per_point=216 + 4 * per)
 
 
 def tensorf_optimizer(field: TensoRFField, lr: float, s: TensoRFSettings) -> Adam:
@@ -149,7 +150,7 @@ KIND = FieldKind(
     arch_keys=("field", "tensorf_mode", "tensorf_schedule", "tensorf_density_rank",
                "tensorf_appearance_rank", "tensorf_color", "tensorf_features", "box",
                "occupancy"),
-    banner=lambda s: tensorf_banner(s),
+    banner=tensorf_banner,
     advice={"dead": "a higher --tensorf-alpha-init or a higher --lr",
             "fog": "a lower --tensorf-alpha-init, a higher --tensorf-l1 or a lower --lr",
             "stall": "keep --lr near 0.02 with a decay to a tenth (TensoRF); past that a "
