@@ -18,9 +18,9 @@ wants the ray through the centre of pixel (u, v) passes uv + 0.5 (`get_rays` doe
 
 General pinhole and lens distortion.  A real camera has two focal lengths and a principal point
 off the centre, K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (`pinhole`), and a lens that bends
-rays.  The OpenCV radial-tangential model (k1, k2, p1, p2) acts on normalised coordinates
-(x, y) = (X / Z, Y / Z) of the ideal pinhole:
-    r^2 = x^2 + y^2,   radial = 1 + k1 r^2 + k2 r^4
+rays.  The OpenCV radial-tangential model (k1, k2, p1, p2 and, optionally, k3) acts on
+normalised coordinates (x, y) = (X / Z, Y / Z) of the ideal pinhole:
+    r^2 = x^2 + y^2,   radial = 1 + k1 r^2 + k2 r^4 + k3 r^6
     x_d = x radial + 2 p1 x y + p2 (r^2 + 2 x^2)
     y_d = y radial + p1 (r^2 + 2 y^2) + 2 p2 x y
 and the pixel is [u, v, 1] = K [x_d, y_d, 1].  A pixel's ray therefore needs the inverse:
@@ -55,27 +55,29 @@ def pinhole(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
 
 
-def distort(xy: np.ndarray, k1: float, k2: float, p1: float, p2: float) -> np.ndarray:
+def distort(xy: np.ndarray, k1: float, k2: float, p1: float, p2: float,
+            k3: float = 0.0) -> np.ndarray:
     """The OpenCV radial-tangential model on normalised coordinates (module docstring).
 
     Args:
         xy: (N, 2) ideal (undistorted) normalised coordinates (X / Z, Y / Z).
-        k1, k2: radial coefficients.   p1, p2: tangential (decentering) coefficients.
+        k1, k2, k3: radial coefficients (k3 is OpenCV's fifth coefficient; transforms.json
+            has none).   p1, p2: tangential (decentering) coefficients.
     Returns:
         xy_d: (N, 2) distorted normalised coordinates, K^-1 of the pixel the lens hits.
     """
     x, y = xy[:, 0], xy[:, 1]                                  # (N,) each
     r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + k2 * r2)
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + k3 * r2))
     x_d = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
     y_d = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
     return np.stack([x_d, y_d], axis=1)                        # (N, 2)
 
 
-def _distort_jacobian(xy: np.ndarray, k1, k2, p1, p2) -> np.ndarray:
+def _distort_jacobian(xy: np.ndarray, k1, k2, p1, p2, k3=0.0) -> np.ndarray:
     """d xy_d / d xy of `distort`: (N, 2, 2), [i, a, b] = d (xy_d)_a / d xy_b.
 
-    With radial' = d radial / d r^2 = k1 + 2 k2 r^2 and d r^2 / dx = 2x:
+    With radial' = d radial / d r^2 = k1 + 2 k2 r^2 + 3 k3 r^4 and d r^2 / dx = 2x:
         dx_d/dx = radial + 2 x^2 radial' + 2 p1 y + 6 p2 x
         dx_d/dy = 2 x y radial' + 2 p1 x + 2 p2 y
         dy_d/dx = 2 x y radial' + 2 p1 x + 2 p2 y
@@ -83,7 +85,8 @@ def _distort_jacobian(xy: np.ndarray, k1, k2, p1, p2) -> np.ndarray:
     """
     x, y = xy[:, 0], xy[:, 1]
     r2 = x * x + y * y
-    radial, slope = 1.0 + r2 * (k1 + k2 * r2), k1 + 2.0 * k2 * r2
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + k3 * r2))
+    slope = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
     cross = 2.0 * x * y * slope + 2.0 * p1 * x + 2.0 * p2 * y
     J = np.empty((len(xy), 2, 2))
     J[:, 0, 0] = radial + 2.0 * x * x * slope + 2.0 * p1 * y + 6.0 * p2 * x
@@ -93,7 +96,7 @@ def _distort_jacobian(xy: np.ndarray, k1, k2, p1, p2) -> np.ndarray:
 
 
 def undistort(xy_d: np.ndarray, k1: float, k2: float, p1: float, p2: float,
-              iters: int = 20, tol: float = 1e-12) -> np.ndarray:
+              k3: float = 0.0, iters: int = 20, tol: float = 1e-12) -> np.ndarray:
     """Invert `distort` by Newton's method:  xy <- xy - J^-1 (distort(xy) - xy_d).
 
     Starts from xy = xy_d (exact without distortion) and stops when every residual is below
@@ -108,10 +111,10 @@ def undistort(xy_d: np.ndarray, k1: float, k2: float, p1: float, p2: float,
     xy_d = np.asarray(xy_d, dtype=np.float64)
     xy = xy_d.copy()
     for _ in range(iters):
-        res = distort(xy, k1, k2, p1, p2) - xy_d                  # (N, 2)
+        res = distort(xy, k1, k2, p1, p2, k3) - xy_d              # (N, 2)
         if np.abs(res).max(initial=0.0) < tol:
             break
-        J = _distort_jacobian(xy, k1, k2, p1, p2)                 # (N, 2, 2)
+        J = _distort_jacobian(xy, k1, k2, p1, p2, k3)             # (N, 2, 2)
         det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]   # (N,)
         xy[:, 0] -= (J[:, 1, 1] * res[:, 0] - J[:, 0, 1] * res[:, 1]) / det
         xy[:, 1] -= (J[:, 0, 0] * res[:, 1] - J[:, 1, 0] * res[:, 0]) / det

@@ -163,6 +163,26 @@ def test_distort_by_hand_and_its_jacobian_by_central_differences():
         np.testing.assert_allclose(J[:, :, b], fd, atol=1e-8)
 
 
+def test_the_sixth_order_radial_term_k3_is_opencvs_and_undistort_inverts_it():
+    """k3 adds k3 r^6 to the radial factor (OpenCV's fifth coefficient); the Jacobian matches
+    central differences and undistort inverts distort with it."""
+    k = (0.1, -0.05, 0.01, 0.02, -0.03)
+    x, y = 0.3, -0.2
+    r2 = x * x + y * y
+    radial = 1 + k[0] * r2 + k[1] * r2 ** 2 + k[4] * r2 ** 3
+    hand = [x * radial + 2 * k[2] * x * y + k[3] * (r2 + 2 * x * x),
+            y * radial + k[2] * (r2 + 2 * y * y) + 2 * k[3] * x * y]
+    np.testing.assert_allclose(distort(np.array([[x, y]]), *k)[0], hand, rtol=1e-14)
+    xy, eps = np.random.default_rng(5).uniform(-0.6, 0.6, (20, 2)), 1e-6
+    J = _distort_jacobian(xy, *k)
+    for b in range(2):
+        step = np.zeros(2)
+        step[b] = eps
+        fd = (distort(xy + step, *k) - distort(xy - step, *k)) / (2 * eps)
+        np.testing.assert_allclose(J[:, :, b], fd, atol=1e-8)
+    np.testing.assert_allclose(undistort(distort(xy, *k), *k), xy, atol=1e-10)
+
+
 def test_get_rays_general_pinhole_with_distortion_reprojects_to_each_pixel():
     """Each ray, projected by the ideal pinhole and then distorted, lands on its pixel centre."""
     H, W = 12, 20
