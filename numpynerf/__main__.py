@@ -5,6 +5,8 @@
     python -m numpynerf eval --checkpoint CKPT --data DATA --split val --out DIR
     python -m numpynerf export --checkpoint CKPT --out scene.ply
     python -m numpynerf view --data DATA [--checkpoint CKPT] [--port 8080]
+    python -m numpynerf calibrate PHOTOS --tag-size M --out camera.json
+    python -m numpynerf capture SCAN --camera camera.json --tag-size M --out object.npz
 
 `python -m numpynerf <command> --help` lists a command's flags.  `train` writes the
 checkpoint that the others read (numpynerf/cli/: one module per command).
@@ -18,14 +20,16 @@ COMMANDS = {"train": "train a NeRF (TensoRF by default; --preset cpu: the PE MLP
             "render": "novel views (PNGs and a GIF) of a trained NeRF checkpoint",
             "eval": "PSNR and SSIM of a checkpoint on a split, as the papers report them",
             "export": "the surface of a checkpoint as a coloured point cloud (.ply)",
-            "view": "cameras, rays, samples and live renders in a browser (viser)"}
+            "view": "cameras, rays, samples and live renders in a browser (viser)",
+            "calibrate": "a phone camera's K and lens from photos of ArUco tags (OpenCV)",
+            "capture": "photos of your own object beside a tag -> a data set (object.npz)"}
 MODULES = {"train": "cli.train", "render": "cli.render", "eval": "cli.eval", "export": "cli.export",
-           "view": "cli.view"}
+           "view": "cli.view", "calibrate": "cli.calibrate", "capture": "cli.capture"}
 
 
 def usage() -> str:
     lines = ["usage: python -m numpynerf <command> [flags]", "", "commands:"]
-    lines += [f"  {name:8s} {text}" for name, text in COMMANDS.items()]
+    lines += [f"  {name:9s} {text}" for name, text in COMMANDS.items()]
     return "\n".join(lines + ["", "python -m numpynerf <command> --help lists its flags"])
 
 

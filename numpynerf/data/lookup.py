@@ -16,6 +16,7 @@ from numpynerf.data.images import load_image, sample_image_path
 from numpynerf.data.llff import is_llff_folder, load_llff
 from numpynerf.data.ngp import is_ngp_folder, load_ngp
 from numpynerf.data.npz import downsample, load_lego
+from numpynerf.data.object_npz import downsample_K
 
 
 def locate_data_file(name: str, flag_value=None, flag_name: str = "--image"):
@@ -99,6 +100,9 @@ def load_scene(data=None, resolution: int = 100, synthetic: bool = False, backgr
             origin=f"data: built-in synthetic scene at {resolution} px{note}")
         return scene, scene.origin
     scene = load_lego(path)
+    if scene.K is not None:                              # one's own object (data/object_npz.py)
+        scene = _resized_object(scene, resolution, path, source)
+        return scene, scene.origin
     if scene.H != scene.W or scene.H % resolution:
         raise DataError(f"--resolution {resolution}: must divide the stored size "
                         f"{scene.H}x{scene.W} of {path}")
@@ -108,6 +112,23 @@ def load_scene(data=None, resolution: int = 100, synthetic: bool = False, backgr
     scene = scene.replace(images_train=train, images_val=val, focal=focal,
                           origin=f"data: {path}  [{source}]")
     return scene, scene.origin
+
+
+def _resized_object(scene, resolution: int, path, source):
+    """An object npz brought to `resolution` px on its longer side: factor k blocks, K / k."""
+    long = max(scene.H, scene.W)
+    if long % resolution or scene.H % (long // resolution) or scene.W % (long // resolution):
+        fits = [long // k for k in range(1, long + 1)
+                if scene.H % k == 0 and scene.W % k == 0 and long % k == 0]
+        raise DataError(f"--resolution {resolution}: {path} holds {scene.W} x {scene.H} "
+                        f"photos; resolutions (the longer side) that divide them: "
+                        f"{', '.join(map(str, fits[:8]))}")
+    k = long // resolution
+    (train, _), (val, _) = (downsample(images, scene.focal, k)
+                            for images in (scene.images_train, scene.images_val))
+    K = downsample_K(scene.K, k)
+    return scene.replace(images_train=train, images_val=val, K=K, focal=float(K[0, 0]),
+                         origin=f"data: {path}  [{source}, your own object]")
 
 
 def load_fox(flag=None, fallback: str = "photo"):

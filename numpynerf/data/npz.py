@@ -7,7 +7,8 @@ DataError and exit with status 2. Image files for the 2D fit: numpynerf.data.ima
 Lego layout (CS180 NeRF assignment, see the data README): images_train (N, H, W, 3) uint8,
 c2ws_train (N, 4, 4), images_val (M, H, W, 3), c2ws_val (M, 4, 4), optional c2ws_test (T, 4, 4),
 focal () in pixels, optional scene_box () -- the half-size b of the scene box [-b, b]^3 that
-the occupancy grid covers. Cameras follow OpenCV: +z forward, +x right, +y down.
+the occupancy grid covers. Cameras follow OpenCV: +z forward, +x right, +y down.  A file with
+intrinsics K is one's own object (`python -m numpynerf capture`; data/object_npz.py).
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import numpy as np
 
 from numpynerf.data.checks import (DataError, _check_file, _check_focal, _check_images,
                                    _check_positive_number, validate_c2ws)
+from numpynerf.data.object_npz import object_scene_keys
 from numpynerf.data.scene import Scene
 
 LEGO_KEYS = ("images_train", "c2ws_train", "images_val", "c2ws_val", "focal")
@@ -84,7 +86,8 @@ def load_lego(path) -> Scene:
         box: float, the scene box half-size, or None when the file has no scene_box key.
     """
     path = Path(path)
-    raw, _ = _read_npz(path, LEGO_KEYS, optional=("c2ws_test", "scene_box"))
+    raw, _ = _read_npz(path, LEGO_KEYS,
+                       optional=("c2ws_test", "scene_box", "K", "near", "far"))
     out = {}
     for split in ("train", "val"):
         images = _check_images(raw[f"images_{split}"], f"{path} key 'images_{split}'")
@@ -100,6 +103,11 @@ def load_lego(path) -> Scene:
     test = raw.get("c2ws_test")
     out["c2ws_test"] = None if test is None else validate_c2ws(test, f"{path} key 'c2ws_test'")
     out["focal"] = _check_focal(raw["focal"], f"{path} key 'focal'")
+    if "K" in raw:
+        if "scene_box" not in raw:
+            raise DataError(f"{path}: has intrinsics 'K' but no 'scene_box'; an object's npz "
+                            "(python -m numpynerf capture) names the box around the object")
+        return Scene(**{**out, **object_scene_keys(raw, out, path)}, layout="npz")
     if "scene_box" in raw:
         out["box"] = _check_positive_number(raw["scene_box"], f"{path} key 'scene_box'",
                                             "the half-size b of the scene box [-b, b]^3")

@@ -69,9 +69,10 @@ def scene_preset(scene: Scene, preset: str | None = None, settings: dict | None 
         NeRFConfig.preset(own, **(settings or {}))
     except ValueError:                     # e.g. a --tensorf-... flag on LLFF: keep the default
         return DEFAULT_PRESET, None
-    what = {"llff": "a forward-facing LLFF", "llff-inward": "an inward-facing LLFF"}.get(
-        capture_kind(scene), "a transforms.json")
-    return own, (f"preset: {own}, the default on {what} capture (docs/captures.md; "
+    what = {"llff": "a forward-facing LLFF capture", "llff-inward": "an inward-facing LLFF "
+            "capture", "object": "your own object"}.get(capture_kind(scene),
+                                                         "a transforms.json capture")
+    return own, (f"preset: {own}, the default on {what} (docs/captures.md; "
                  "--preset names another)")
 
 

@@ -210,12 +210,15 @@ DEFAULT_PRESET = "tensorf"    # what `python -m numpynerf train` and the demos r
 # ... on a capture, what was measured there (docs/presets.md; api.scene_preset).
 # An LLFF capture around an object (not forward-facing) is normalised as a transforms.json one.
 CAPTURE_PRESETS = {"transforms.json": "tensorf-capture", "llff": "voxels",
-                   "llff-inward": "tensorf-capture"}
+                   "llff-inward": "tensorf-capture", "object": "tensorf-capture"}
 
 
 def capture_kind(scene: Scene) -> str:
     """The key of CAPTURE_PRESETS for a scene: its layout, "llff-inward" for an LLFF capture
-    that is not forward-facing."""
+    that is not forward-facing, "object" for one's own object (an npz with K and a box
+    normalised like a capture, data/object_npz.py)."""
+    if scene.layout == "npz" and scene.space_bounds is not None:
+        return "object"
     return "llff-inward" if scene.layout == "llff" and not scene.forward_facing else scene.layout
 
 # The PE MLP of the lesson, sized for a 100 px scene on a CPU: every shared setting it takes

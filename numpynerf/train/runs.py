@@ -102,7 +102,8 @@ def fit_to_scene(cfg: NeRFConfig, scene: Scene, given=()) -> tuple:
         cfg = cfg.replace(box=float(scene.box))
         source = "NDC" if cfg.ndc == "on" else "the data's scene_box" if not capture else (
             "the contracted world" if cfg.space == "contract" else "the capture's depth bounds"
-            if scene.layout == "llff" else "the capture's aabb_scale")
+            if scene.layout == "llff" else "the npz's scene_box, scaled"
+            if scene.layout == "npz" else "the capture's aabb_scale")
         said.append(f"scene box: [-{cfg.box:.4g}, {cfg.box:.4g}]^3 ({source})")
     bounds = {k: float(v) for k, v in (("near", scene.near), ("far", scene.far))
               if v is not None and k not in given}
