@@ -27,6 +27,8 @@ import numpy as np
 from numpynerf.data.checks import DataError
 from numpynerf.render.cameras import distort
 
+SIDE_MULTIPLE = 8         # a data set's image side that is not --resolution: a multiple of this
+MAX_TRIM = 0.1            # the most of the longer side trimmed to make it --resolution exactly
 ROWS_PER_CHUNK = 256      # output rows resampled at once (a 4032 px row: ~1M points of float64)
 
 
@@ -119,8 +121,7 @@ def crop_and_resize(image: np.ndarray, K, crop: tuple, resolution: int) -> tuple
         image: (H, W, C) float32, undistorted.   K: (3, 3) its intrinsics.
         crop: (x0, y0, x1, y1) from valid_crop.   resolution: the longer side wanted, px.
     Returns:
-        small: (h', w', C) float32 with max(h', w') = resolution (block_size; the crop
-            itself, k = 1, when it is smaller than that).
+        small: (h', w', C) float32, max(h', w') = resolution or a little less (block_size).
         K_small: (3, 3) float64: c - (x0', y0') then / k (module docstring).
     The crop is trimmed about its centre to k h' x k w' pixels first.
     """
@@ -140,8 +141,20 @@ def crop_and_resize(image: np.ndarray, K, crop: tuple, resolution: int) -> tuple
 
 
 def block_size(h: int, w: int, resolution: int) -> tuple:
-    """(k, h', w'): blocks of k = max(h, w) // resolution pixels (at least 1), the longer side
-    resolution blocks (min(resolution, its length) when k = 1), the shorter its length // k."""
-    k = max(1, max(h, w) // int(resolution))
-    n_long = min(max(h, w) // k, int(resolution))
-    return (k, n_long, w // k) if h >= w else (k, h // k, n_long)
+    """(k, h', w'): the block side k and the output size of an h x w crop.
+
+    The longer side becomes `resolution` blocks of k = its length // resolution pixels when
+    that trims at most MAX_TRIM of it (4032 px -> 200 blocks of 20, 32 px trimmed); else
+    k = ceil(length / resolution) and as many blocks as fit, so no more of the view is lost.
+    A side that is not `resolution` is rounded down to a multiple of SIDE_MULTIPLE (so that
+    training at a half, a quarter or an eighth of the size divides it)."""
+    long, short, res = max(h, w), min(h, w), int(resolution)
+    k = long // res
+    if k >= 1 and long - k * res <= MAX_TRIM * long:
+        n_long = res
+    else:
+        k = -(-long // res)                                   # ceil
+        n_long = long // k
+    n_long, n_short = (n if n == res or n < 2 * SIDE_MULTIPLE else n - n % SIDE_MULTIPLE
+                       for n in (n_long, short // k))
+    return (k, n_long, n_short) if h >= w else (k, n_short, n_long)

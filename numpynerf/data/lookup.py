@@ -115,20 +115,22 @@ def load_scene(data=None, resolution: int = 100, synthetic: bool = False, backgr
 
 
 def _resized_object(scene, resolution: int, path, source):
-    """An object npz brought to `resolution` px on its longer side: factor k blocks, K / k."""
+    """An object npz brought to about `resolution` px on its longer side: blocks of
+    k = round(longer side / resolution) pixels (capture makes the sides multiples of 8, or
+    the --resolution it was given, so k = 2, 4 or 8 divides them), K / k."""
     long = max(scene.H, scene.W)
-    if long % resolution or scene.H % (long // resolution) or scene.W % (long // resolution):
-        fits = [long // k for k in range(1, long + 1)
-                if scene.H % k == 0 and scene.W % k == 0 and long % k == 0]
+    k = max(1, round(long / resolution))
+    if scene.H % k or scene.W % k:
+        fits = [long // d for d in range(1, long + 1) if scene.H % d == 0 and scene.W % d == 0]
         raise DataError(f"--resolution {resolution}: {path} holds {scene.W} x {scene.H} "
-                        f"photos; resolutions (the longer side) that divide them: "
-                        f"{', '.join(map(str, fits[:8]))}")
-    k = long // resolution
+                        f"photos, which blocks of {k} px do not divide; resolutions (the "
+                        f"longer side) that do: {', '.join(map(str, fits[:8]))}")
     (train, _), (val, _) = (downsample(images, scene.focal, k)
                             for images in (scene.images_train, scene.images_val))
     K = downsample_K(scene.K, k)
     return scene.replace(images_train=train, images_val=val, K=K, focal=float(K[0, 0]),
-                         origin=f"data: {path}  [{source}, your own object]")
+                         origin=f"data: {path}  [{source}, your own object, "
+                         f"{train.shape[2]} x {train.shape[1]} px]")
 
 
 def load_fox(flag=None, fallback: str = "photo"):

@@ -11,10 +11,18 @@ up, out of the sheet.
 
 Training wants the cameras at about unit distance, as every capture here is normalised
 (data/capture.py): the object npz is moved so that the point nearest every optical axis (the
-object the photos look at) is the origin and scaled so the cameras are at mean distance 1;
-the box becomes s b, the bounds s near and s far.  A floor or table behind the object is the
-capture's background: a learned environment map behind the box, or, when every photo's
-border is one colour (a background removed beforehand), that colour.
+object the photos look at) is the origin and scaled so the cameras are at mean distance 1.
+
+The floor or table the object stands on fills most of every photo and reaches beyond any box
+around the object, so an object trains in the contracted world by default (SPACE; mip-NeRF
+360's, render/contraction.py: the unit ball inside the cameras' ring as it is, the rest of
+the world squeezed into the shell around it).  Measured on the synthetic scan (an object on
+a patterned floor, 24 photos at 640 x 480 -> 200 px, 2 minutes of training on both cores):
+contract 29.22 dB on the held-out photos, the box of --object-size with a learned environment
+map behind it 20.33 dB (the floor smeared into the environment); docs/captures.md.
+`--space box` keeps the box: [-s b, s b]^3 with the bounds s near and s far.  When every
+photo's border is one colour (a background removed beforehand), that colour is the fixed
+background (data/capture.border_background).
 """
 from __future__ import annotations
 
@@ -24,6 +32,8 @@ import numpy as np
 
 from numpynerf.data.capture import capture_scene_keys, with_removed_background
 from numpynerf.data.checks import DataError, _check_positive_number
+
+SPACE = "contract"      # an object's default space (module docstring)
 
 
 def check_K(K, H: int, W: int, where: str) -> np.ndarray:
@@ -59,16 +69,15 @@ def object_scene_keys(raw: dict, out: dict, path: Path) -> dict:
     b = _check_positive_number(raw["scene_box"], f"{path} key 'scene_box'",
                                "the half-size of the box around the object")
     c2ws = np.concatenate([out["c2ws_train"], out["c2ws_val"]])
-    move, keys = capture_scene_keys(c2ws, f"{path}: cameras", radius=b)
+    move, keys = capture_scene_keys(c2ws, f"{path}: cameras", space=SPACE, radius=b)
     scale = _scale_of(move, c2ws)
-    if "near" in raw and "far" in raw:
+    if "near" in raw and "far" in raw:        # the box's bounds (--space box)
         near = _check_positive_number(raw["near"], f"{path} key 'near'", "ray start") * scale
         far = _check_positive_number(raw["far"], f"{path} key 'far'", "ray end") * scale
         if far <= near:
             raise DataError(f"{path}: keys 'near' {near / scale:g} and 'far' {far / scale:g}; "
                             "expected near < far")
-        keys = dict(keys, near=near, far=far,
-                    space_bounds=dict(keys["space_bounds"], box=(keys["box"], near, far)))
+        keys = dict(keys, space_bounds=dict(keys["space_bounds"], box=(b * scale, near, far)))
     moved = {k: move(out[k]) for k in ("c2ws_train", "c2ws_val")}
     if out.get("c2ws_test") is not None:
         moved["c2ws_test"] = move(out["c2ws_test"])

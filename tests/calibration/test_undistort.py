@@ -82,6 +82,18 @@ def test_absurd_distortion_is_refused_in_one_line():
         valid_crop(K, np.array([1e4, 0, 0, 0, 0]), 240, 320)
 
 
+def test_block_size_makes_the_longer_side_the_resolution_or_loses_no_view():
+    assert block_size(3024, 4032, 200) == (20, 144, 200)     # 32 px of 4032 trimmed
+    assert block_size(296, 396, 200) == (2, 144, 192)        # not 200 of 396: blocks of 2
+    assert block_size(228, 303, 100) == (3, 72, 100)
+    assert block_size(200, 80, 37) == (5, 37, 16)
+    assert block_size(40, 50, 200) == (1, 40, 48)            # smaller than asked: kept whole
+    for h, w, res in [(3024, 4032, 200), (296, 396, 200), (1000, 700, 333)]:
+        k, nh, nw = block_size(h, w, res)
+        assert k * nh <= h and k * nw <= w                     # blocks within the crop
+        assert k * max(nh, nw) >= 0.9 * max(h, w) - 8 * k      # at most ~10% trimmed
+
+
 @pytest.mark.parametrize("crop, resolution", [((7, 3, 310, 231), 100), ((0, 0, 320, 240), 64),
                                               ((10, 20, 90, 220), 37), ((0, 0, 50, 40), 200)])
 def test_crop_and_resize_keeps_every_pixel_on_its_ray(crop, resolution):
@@ -93,10 +105,7 @@ def test_crop_and_resize_keeps_every_pixel_on_its_ray(crop, resolution):
     ramp = np.stack([u, v, u + v], -1).astype(np.float32)
     small, Ks = crop_and_resize(ramp, K, crop, resolution)
     h, w = small.shape[:2]
-    k, nh, nw = block_size(crop[3] - crop[1], crop[2] - crop[0], resolution)
-    assert (h, w) == (nh, nw) and max(h, w) == min(resolution, max(h, w) * k // k)
-    if max(crop[2] - crop[0], crop[3] - crop[1]) >= resolution:
-        assert max(h, w) == resolution
+    assert (h, w) == block_size(crop[3] - crop[1], crop[2] - crop[0], resolution)[1:]
     vs, us = np.mgrid[0:h, 0:w] + 0.5
     # the ray of small pixel (us, vs): normalised (us - cx') / fx'; back in the photo:
     u_photo = (us - Ks[0, 2]) / Ks[0, 0] * K[0, 0] + K[0, 2]

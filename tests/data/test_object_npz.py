@@ -32,13 +32,15 @@ def saved(tmp_path, **changes):
 
 
 def test_the_object_is_moved_to_the_origin_and_scaled_to_unit_camera_distance(tmp_path):
+    """Cameras at distance 1; the contracted world by default; --space box's box and bounds
+    are the npz's scene_box, near, far, scaled."""
     scene = load_lego(saved(tmp_path))
     eyes = np.concatenate([scene.c2ws_train, scene.c2ws_val])[:, :3, 3]
     np.testing.assert_allclose(np.linalg.norm(eyes, axis=1), 1.0, rtol=1e-5)   # 0.4 m -> 1
     s = 1 / 0.4
-    assert scene.box == pytest.approx(0.06 * s, rel=1e-5)
-    assert (scene.near, scene.far) == pytest.approx((0.25 * s, 0.55 * s), rel=1e-5)
+    assert scene.space == "contract" and scene.box == 2.0      # the floor: unbounded
     assert scene.space_bounds["box"] == pytest.approx((0.06 * s, 0.25 * s, 0.55 * s), rel=1e-5)
+    assert scene.near == pytest.approx(0.1) and scene.far == pytest.approx(64.0, rel=1e-5)
     np.testing.assert_allclose(scene.c2ws_test[:, :3, 3], scene.c2ws_train[:3, :3, 3],
                                atol=1e-6)                         # the test poses moved too
     np.testing.assert_allclose(scene.c2ws_train[:, :3, :3],
@@ -57,7 +59,9 @@ def test_an_object_trains_at_its_longer_side_with_K_scaled(tmp_path):
     assert scene.focal == pytest.approx(25.0)
     full, _ = load_scene(str(path), 40)
     assert (full.H, full.W) == (30, 40)
-    expect_error(load_scene, str(path), 16, contains=("--resolution 16", "40 x 30", "20"))
+    half, _ = load_scene(str(path), 16)                          # the nearest: blocks of 2
+    assert (half.H, half.W) == (15, 20)
+    expect_error(load_scene, str(path), 12, contains=("--resolution 12", "40 x 30", "20"))
 
 
 @pytest.mark.parametrize("change, words", [
