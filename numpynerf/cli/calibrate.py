@@ -66,59 +66,6 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
-def read_layout(path, tag_size: float) -> dict:
-    """{id: (x, y)} of a --layout file: JSON {"ID": [x, y], ...}, each tag's centre on the
-    sheet in metres (x right, y up, as the tags' own axes)."""
-    try:
-        with open(path) as f:
-            raw = json.load(f)
-    except OSError as e:
-        raise DataError(f"--layout {path}: cannot read it ({e.strerror})") from None
-    except json.JSONDecodeError as e:
-        raise DataError(f"--layout {path}: not JSON ({e.msg}, line {e.lineno})") from None
-    try:
-        layout = {int(k): tuple(float(c) for c in v) for k, v in dict(raw).items()}
-    except (TypeError, ValueError):
-        layout = {}
-    if not layout or any(len(c) != 2 or not np.all(np.isfinite(c)) for c in layout.values()):
-        raise DataError(f"--layout {path}: expected {{\"ID\": [x, y], ...}}, each tag's "
-                        "centre on the sheet in metres")
-    return layout
-
-
-def views_of(found: list, tag_size: float, layout=None) -> tuple:
-    """The calibration's views: [(object (M, 3), corners (M, 2))] and their names.  Without
-    a layout one per tag in a photo ("photo#id", its 4 corners in its own plane); with one
-    (read_layout) one per photo, every tag of the layout in it, its corners placed on the
-    sheet (a photo then fixes one pose with 4 corners a tag)."""
-    from numpynerf.calibration import tags
-    square = tags.tag_corners(tag_size)
-    views, names = [], []
-    for tagged in found:
-        det, name = tagged.detection, Path(tagged.path).name
-        if layout is None:
-            views += [(square, c) for c in det.corners]
-            names += [f"{name}#{int(i)}" for i in det.ids]
-            continue
-        on_sheet = [(square + [*layout[int(i)], 0.0], c)
-                    for i, c in zip(det.ids, det.corners) if int(i) in layout]
-        if on_sheet:
-            views.append((np.concatenate([X for X, _ in on_sheet]),
-                          np.concatenate([c for _, c in on_sheet])))
-            names.append(name)
-    return views, names
-
-
-def photo_size(found: list) -> tuple:
-    """(W, H) shared by every photo; DataError when they differ."""
-    sizes = sorted({tuple(tagged.size) for tagged in found})
-    if len(sizes) > 1:
-        listed = ", ".join(f"{w} x {h}" for w, h in sizes)
-        raise DataError(f"PHOTOS: the photos have {len(sizes)} sizes ({listed}); calibrate "
-                        "one camera setting at a time")
-    return sizes[0]
-
-
 def exif_focal(found: list) -> tuple:
     """(median EXIF focal guess in px, its source) over the photos that have one, or
     (None, '')."""
@@ -146,11 +93,11 @@ def report(cal, skipped: list, n_photos: int, exif) -> list:
 
 
 def calibrate(args) -> int:
-    from numpynerf.calibration import tags
+    from numpynerf.calibration import tags, targets
     from numpynerf.calibration.calibrate import calibrate as solve
     from numpynerf.calibration.calibrate import to_json
     tags.require_opencv("calibrate")
-    layout = None if args.layout is None else read_layout(args.layout, args.tag_size)
+    layout = None if args.layout is None else targets.read_layout(args.layout)
     paths = photo_files(args.photos, "PHOTOS")
     bar = Progress(len(paths), "tags")
     search = tags.find_tags(paths, args.dictionary, progress=bar)
@@ -160,8 +107,8 @@ def calibrate(args) -> int:
     if not search.found:
         raise DataError(f"PHOTOS: no {args.dictionary} tag in any of the {len(paths)} photos "
                         "(is --dictionary the printed tags' dictionary?)")
-    W, H = photo_size(search.found)
-    views, names = views_of(search.found, args.tag_size, layout)
+    W, H = targets.photo_size(search.found)
+    views, names = targets.tag_views(search.found, args.tag_size, layout)
     cal = solve(views, W, H, names=names, fix=("k3",) if args.fix_k3 else ())
     skipped = [Path(line.split(": no tag found", 1)[0]).name for line in search.skipped]
     for line in report(cal, skipped, len(paths), exif_focal(search.found)):

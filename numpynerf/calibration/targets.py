@@ -1,0 +1,72 @@
+"""What a calibration is given: the planar targets of the tags found in the photos.
+
+Every tag in a photo is a planar target whose corners, in its own plane, are known from its
+side alone (tags.tag_corners).  Without more, each tag in each photo is its own view with its
+own pose: 4 corners for 6 pose numbers leave 2 per view for the camera.  When the tags lie
+on one sheet whose layout is known (each tag's centre on the sheet, `--layout`), a photo is
+ONE view of all its tags with one pose: 4 corners per tag for the same 6 numbers, so the
+camera is fixed far better from the same photos (measured on the synthetic sheet of six 6 cm
+tags, 16 photos at 480 x 360: K within 0.64% without the layout, 0.24% with it;
+tests/cli/test_calibrate.py).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from numpynerf.calibration import tags
+from numpynerf.data.checks import DataError
+
+
+def read_layout(path) -> dict:
+    """{id: (x, y)} of a --layout file: JSON {"ID": [x, y], ...}, each tag's centre on the
+    sheet in metres (x right, y up, as the tags' own axes)."""
+    try:
+        with open(path) as f:
+            raw = json.load(f)
+    except OSError as e:
+        raise DataError(f"--layout {path}: cannot read it ({e.strerror})") from None
+    except json.JSONDecodeError as e:
+        raise DataError(f"--layout {path}: not JSON ({e.msg}, line {e.lineno})") from None
+    try:
+        layout = {int(k): tuple(float(c) for c in v) for k, v in dict(raw).items()}
+    except (TypeError, ValueError):
+        layout = {}
+    if not layout or any(len(c) != 2 or not np.all(np.isfinite(c)) for c in layout.values()):
+        raise DataError(f"--layout {path}: expected {{\"ID\": [x, y], ...}}, each tag's "
+                        "centre on the sheet in metres")
+    return layout
+
+
+def tag_views(found: list, tag_size: float, layout=None) -> tuple:
+    """The calibration's views: [(object (M, 3), corners (M, 2))] and their names.  Without
+    a layout one per tag in a photo ("photo#id", its 4 corners in its own plane); with one
+    (read_layout) one per photo, every tag of the layout in it, its corners placed on the
+    sheet (a photo then fixes one pose with 4 corners a tag)."""
+    square = tags.tag_corners(tag_size)
+    views, names = [], []
+    for tagged in found:
+        det, name = tagged.detection, Path(tagged.path).name
+        if layout is None:
+            views += [(square, c) for c in det.corners]
+            names += [f"{name}#{int(i)}" for i in det.ids]
+            continue
+        on_sheet = [(square + [*layout[int(i)], 0.0], c)
+                    for i, c in zip(det.ids, det.corners) if int(i) in layout]
+        if on_sheet:
+            views.append((np.concatenate([X for X, _ in on_sheet]),
+                          np.concatenate([c for _, c in on_sheet])))
+            names.append(name)
+    return views, names
+
+
+def photo_size(found: list) -> tuple:
+    """(W, H) shared by every photo; DataError when they differ."""
+    sizes = sorted({tuple(tagged.size) for tagged in found})
+    if len(sizes) > 1:
+        listed = ", ".join(f"{w} x {h}" for w, h in sizes)
+        raise DataError(f"PHOTOS: the photos have {len(sizes)} sizes ({listed}); calibrate "
+                        "one camera setting at a time")
+    return sizes[0]
