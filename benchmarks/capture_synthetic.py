@@ -11,7 +11,8 @@ tilted angles, --scan photos of an object beside a 10 cm tag from all around, at
                the central 80% of the image, with every tag its own target and with the
                sheet's layout (calibration.targets);
   poses        each scan photo's rotation error and the tag's position error in the camera's
-               frame (the calibration's camera, not the truth's);
+               frame, with each calibration's camera (not the truth's); the data set is made
+               with the sheet-layout calibration's;
   training     the data set at 200 px, trained --minutes in the contracted world (the
                default) and in the object's box with a learned environment (--space box),
                scored on the held-out photos (every 8th).
@@ -130,8 +131,10 @@ def main(argv=None) -> int:
     print(f"rendered {args.calibration} + {args.scan} photos of {W} x {H} px in "
           f"{time.perf_counter() - t0:.0f} s")
     calib, cams, no_tag = calibration_rows(cal_paths, cal_views, W, H)
-    poses, posed = pose_rows(scan_paths, cams["single_tags"], scan_views)
-    print("poses", poses)
+    poses = {}
+    for mode in ("single_tags", "layout"):
+        poses[mode], posed = pose_rows(scan_paths, cams[mode], scan_views)
+        print("poses", mode, poses[mode])
     arrays = scan.dataset(posed, 200, 0.1)
     npz = args.out / "object.npz"
     atomic_save(npz, lambda f: np.savez_compressed(f, **arrays))

@@ -63,6 +63,10 @@ def camera_for(camera, W: int, H: int, name) -> np.ndarray:
     shape at another size; DataError for another shape (a crop, a rotated photo)."""
     if (W, H) == (camera.width, camera.height):
         return np.asarray(camera.K, np.float64)
+    if (W, H) == (camera.height, camera.width):
+        raise DataError(f"{name}: a {W} x {H} photo, turned from the {camera.width} x "
+                        f"{camera.height} photos the camera was calibrated on; hold the phone "
+                        "the same way (portrait or landscape) for both")
     s = W / camera.width
     if abs(H - s * camera.height) > 1:
         raise DataError(f"{name}: a {W} x {H} photo, but the camera was calibrated on "

@@ -11,25 +11,18 @@ tests/cli/test_calibrate.py).
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from numpynerf.calibration import tags
-from numpynerf.data.checks import DataError
+from numpynerf.data.checks import DataError, read_json
 
 
 def read_layout(path) -> dict:
     """{id: (x, y)} of a --layout file: JSON {"ID": [x, y], ...}, each tag's centre on the
     sheet in metres (x right, y up, as the tags' own axes)."""
-    try:
-        with open(path) as f:
-            raw = json.load(f)
-    except OSError as e:
-        raise DataError(f"--layout {path}: cannot read it ({e.strerror})") from None
-    except json.JSONDecodeError as e:
-        raise DataError(f"--layout {path}: not JSON ({e.msg}, line {e.lineno})") from None
+    raw = read_json(path, "--layout")
     try:
         layout = {int(k): tuple(float(c) for c in v) for k, v in dict(raw).items()}
     except (TypeError, ValueError):
@@ -68,5 +61,6 @@ def photo_size(found: list) -> tuple:
     if len(sizes) > 1:
         listed = ", ".join(f"{w} x {h}" for w, h in sizes)
         raise DataError(f"PHOTOS: the photos have {len(sizes)} sizes ({listed}); calibrate "
-                        "one camera setting at a time")
+                        "one camera setting at a time, the phone held one way (portrait or "
+                        "landscape)")
     return sizes[0]

@@ -74,6 +74,7 @@ def undistort_image(image: np.ndarray, K, dist, K_new=None) -> np.ndarray:
     K = np.asarray(K, np.float64)
     K_new = K if K_new is None else np.asarray(K_new, np.float64)
     out = np.empty((H, W, image.shape[2]), np.float32)
+    image = np.asarray(image, np.float32)                     # once, not per chunk
     for r0 in range(0, H, ROWS_PER_CHUNK):
         rows = np.arange(r0, min(H, r0 + ROWS_PER_CHUNK))
         out[rows] = bilinear(image, source_coordinates(K, dist, K_new, rows, W))

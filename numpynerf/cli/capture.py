@@ -16,13 +16,12 @@ and far (numpynerf/calibration/scan.py, numpynerf/data/object_npz.py).
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 from numpynerf.cli import flags as cli
 from numpynerf.cli.calibrate import photo_files
-from numpynerf.data.checks import DataError
+from numpynerf.data.checks import read_json
 from numpynerf.files import atomic_save
 from numpynerf.train.progress import Progress
 
@@ -49,14 +48,7 @@ def parse_args(argv):
 def load_camera(path):
     """The Calibration of a camera.json (calibrate.from_json checks every key)."""
     from numpynerf.calibration.calibrate import from_json
-    try:
-        with open(path) as f:
-            record = json.load(f)
-    except OSError as e:
-        raise DataError(f"--camera {path}: cannot read it ({e.strerror})") from None
-    except json.JSONDecodeError as e:
-        raise DataError(f"--camera {path}: not JSON ({e.msg}, line {e.lineno})") from None
-    return from_json(record, f"--camera {path}")
+    return from_json(read_json(path, "--camera"), f"--camera {path}")
 
 
 def capture(args) -> int:

@@ -123,3 +123,16 @@ def _check_images(arr: np.ndarray, name: str) -> np.ndarray:
     if arr.dtype != np.uint8 and not np.issubdtype(arr.dtype, np.floating):
         raise DataError(f"{name}: dtype {arr.dtype}; expected uint8 (0-255) or float in [0, 1]")
     return _to_unit_float(arr, name)
+
+
+def read_json(path, flag: str):
+    """The JSON value in the file at path; DataError naming `flag` and the file when it cannot
+    be read or is not JSON."""
+    import json
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except OSError as e:
+        raise DataError(f"{flag} {path}: cannot read it ({e.strerror})") from None
+    except json.JSONDecodeError as e:
+        raise DataError(f"{flag} {path}: not JSON ({e.msg}, line {e.lineno})") from None

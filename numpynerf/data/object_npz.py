@@ -17,9 +17,10 @@ The floor or table the object stands on fills most of every photo and reaches be
 around the object, so an object trains in the contracted world by default (SPACE; mip-NeRF
 360's, render/contraction.py: the unit ball inside the cameras' ring as it is, the rest of
 the world squeezed into the shell around it).  Measured on the synthetic scan (an object on
-a patterned floor, 24 photos at 640 x 480 -> 200 px, 2 minutes of training on both cores):
-contract 29.22 dB on the held-out photos, the box of --object-size with a learned environment
-map behind it 20.33 dB (the floor smeared into the environment); docs/captures.md.
+a patterned floor, 24 photos at 1008 x 756 -> 192 x 144 px, 2 minutes of training each on
+both cores; benchmarks/capture_synthetic.py, docs/results/capture_synthetic.json): contract
+27.07 dB on the held-out photos, the box of --object-size with a learned environment map
+behind it 20.04 dB (the floor smeared into the environment); docs/captures.md.
 `--space box` keeps the box: [-s b, s b]^3 with the bounds s near and s far.  When every
 photo's border is one colour (a background removed beforehand), that colour is the fixed
 background (data/capture.border_background).

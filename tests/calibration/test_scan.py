@@ -117,6 +117,7 @@ def test_camera_for_another_shape_is_one_line_naming_the_photo_and_both_sizes(si
     message = str(info.value)
     assert "\n" not in message and message.startswith("photos/IMG_7.jpg: ")
     assert f"{size[0]} x {size[1]}" in message and "4032 x 3024" in message
+    assert ("the same way (portrait or landscape)" in message) == (size == (3024, 4032))
 
 
 # ---------------------------------------------------------------- choose_tag
