@@ -8,11 +8,12 @@ K and lens (k1 k2 p1 p2 k3): --calibration photos of a sheet of six 6 cm ArUco t
 tilted angles, --scan photos of an object beside a 10 cm tag from all around, at --width x
 --height px, written as JPEGs.  Measured, against the truth:
   calibration  the K error (% of the focal length) and the lens's displacement error over
-               the central 80% of the image, with every tag its own target and with the
-               sheet's layout (calibration.targets);
+               the central 80% of the image, with every tag its own target, with the sheet's
+               layout given (calibration.targets) and with the layout found from the photos
+               (calibration.sheet, the calibrate command's default);
   poses        each scan photo's rotation error and the tag's position error in the camera's
                frame, with each calibration's camera (not the truth's); the data set is made
-               with the sheet-layout calibration's;
+               with the found layout's (the default);
   training     the data set at 200 px, trained --minutes in the contracted world (the
                default) and in the object's box with a learned environment (--space box),
                scored on the held-out photos (every 8th).
@@ -25,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from numpynerf.calibration import scan, synthetic, tags, targets
+from numpynerf.calibration import scan, sheet, synthetic, tags, targets
 from numpynerf.calibration.calibrate import calibrate
 from numpynerf.calibration.pnp import c2w_from_pose
 from numpynerf.calibration.projection import project
@@ -60,10 +61,15 @@ def calibration_rows(paths, truth, W: int, H: int) -> tuple:
     search = tags.find_tags(paths)
     layout = {t.id: t.centre for t in truth.tags}
     rows, cams = {}, {}
-    for mode, lay in (("single_tags", None), ("layout", layout)):
-        views, names = targets.tag_views(search.found, truth.tags[0].side, lay)
+    for mode, lay in (("single_tags", None), ("layout", layout), ("found", "auto")):
+        views, names = targets.tag_views(search.found, truth.tags[0].side,
+                                         None if lay == "auto" else lay)
         t0 = time.perf_counter()
         cal = calibrate(views, W, H, names=names)
+        if lay == "auto":                    # the command's default: the sheet from the poses
+            cal, _, said = sheet.calibrate_on_sheet(cal, search.found, truth.tags[0].side,
+                                                        W, H)
+            print("\n".join(said))
         err = np.abs(cal.K - truth.K)[[0, 1, 0, 1], [0, 1, 2, 2]] / truth.K[0, 0]
         rows[mode] = {"views": len(cal.used), "dropped": len(cal.dropped),
                       "rms_px": round(cal.rms_px, 4), "seconds": round(time.perf_counter() - t0, 2),
@@ -132,7 +138,7 @@ def main(argv=None) -> int:
           f"{time.perf_counter() - t0:.0f} s")
     calib, cams, no_tag = calibration_rows(cal_paths, cal_views, W, H)
     poses = {}
-    for mode in ("single_tags", "layout"):
+    for mode in ("single_tags", "layout", "found"):
         poses[mode], posed = pose_rows(scan_paths, cams[mode], scan_views)
         print("poses", mode, poses[mode])
     arrays = scan.dataset(posed, 200, 0.1)

@@ -20,17 +20,28 @@ from numpynerf.data.checks import DataError, read_json
 
 
 def read_layout(path) -> dict:
-    """{id: (x, y)} of a --layout file: JSON {"ID": [x, y], ...}, each tag's centre on the
-    sheet in metres (x right, y up, as the tags' own axes)."""
+    """{id: (x, y) or (x, y, theta)} of a --layout file: JSON {"ID": [x, y], ...}, each tag's
+    centre on the sheet in metres (x right, y up, as the tags' own axes), and optionally its
+    turn theta in degrees about the sheet's normal (0: as the first tag)."""
     raw = read_json(path, "--layout")
     try:
         layout = {int(k): tuple(float(c) for c in v) for k, v in dict(raw).items()}
     except (TypeError, ValueError):
         layout = {}
-    if not layout or any(len(c) != 2 or not np.all(np.isfinite(c)) for c in layout.values()):
+    if not layout or any(len(c) not in (2, 3) or not np.all(np.isfinite(c))
+                         for c in layout.values()):
         raise DataError(f"--layout {path}: expected {{\"ID\": [x, y], ...}}, each tag's "
-                        "centre on the sheet in metres")
+                        "centre on the sheet in metres (and, optionally, its turn in degrees)")
     return layout
+
+
+def on_sheet(square: np.ndarray, place: tuple) -> np.ndarray:
+    """(4, 3) a tag's corners on the sheet: its own corners `square` turned by theta
+    (degrees, 0 when place is (x, y)) about z, then moved to (x, y)."""
+    x, y, theta = (*place, 0.0)[:3]
+    c, s = np.cos(np.radians(theta)), np.sin(np.radians(theta))
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return square @ Rz.T + [x, y, 0.0]
 
 
 def tag_views(found: list, tag_size: float, layout=None) -> tuple:
@@ -46,11 +57,11 @@ def tag_views(found: list, tag_size: float, layout=None) -> tuple:
             views += [(square, c) for c in det.corners]
             names += [f"{name}#{int(i)}" for i in det.ids]
             continue
-        on_sheet = [(square + [*layout[int(i)], 0.0], c)
-                    for i, c in zip(det.ids, det.corners) if int(i) in layout]
-        if on_sheet:
-            views.append((np.concatenate([X for X, _ in on_sheet]),
-                          np.concatenate([c for _, c in on_sheet])))
+        placed = [(on_sheet(square, layout[int(i)]), c)
+                  for i, c in zip(det.ids, det.corners) if int(i) in layout]
+        if placed:
+            views.append((np.concatenate([X for X, _ in placed]),
+                          np.concatenate([c for _, c in placed])))
             names.append(name)
     return views, names
 

@@ -11,7 +11,9 @@ you will scan with.
 
 Every tag in every photo is its own planar target (no board layout needed): a homography
 per tag, Zhang's closed-form intrinsics, then Levenberg-Marquardt over the intrinsics, the
-distortion (k1, k2, p1, p2, k3) and every tag's pose (numpynerf/calibration/).  The report:
+distortion (k1, k2, p1, p2, k3) and every tag's pose (numpynerf/calibration/).  When those
+poses show the tags held together on one sheet, the layout of the sheet is read off them and
+the camera calibrated again with one pose per photo (calibration/sheet.py; --layout).  The report:
 the reprojection RMS in pixels, the views used and dropped, the photos without tags, and the
 focal length beside what the photo's EXIF implies.  camera.json holds K, distortion, width,
 height (of the photos as shown, EXIF orientation applied), rms_px and the views; `python -m
@@ -58,9 +60,11 @@ def parse_args(argv):
     p.add_argument("--out", required=True, help="the camera file to write (camera.json)")
     p.add_argument("--dictionary", default="4x4_50", help="the tags' ArUco dictionary "
                    "(default 4x4_50, the course's)")
-    p.add_argument("--layout", metavar="FILE", help="JSON {\"ID\": [x, y], ...}: where each "
-                   "tag's centre lies on the sheet, metres (x right, y up); the tags of a "
-                   "photo then share one pose (default: every tag its own target)")
+    p.add_argument("--layout", default="auto", metavar="FILE|auto|none", help="where the "
+                   "tags lie on their sheet: a JSON file {\"ID\": [x, y], ...} (centres in "
+                   "metres, x right, y up), 'auto' (the default: found from the photos when "
+                   "the tags hold together) or 'none' (every tag its own target); with a "
+                   "layout the tags of a photo share one pose")
     p.add_argument("--fix-k3", action="store_true", help="keep the sixth-order radial term "
                    "k3 at 0 (fewer photos, or a lens with little distortion)")
     return p.parse_args(argv)
@@ -93,11 +97,12 @@ def report(cal, skipped: list, n_photos: int, exif) -> list:
 
 
 def calibrate(args) -> int:
-    from numpynerf.calibration import tags, targets
+    from numpynerf.calibration import sheet, tags, targets
     from numpynerf.calibration.calibrate import calibrate as solve
     from numpynerf.calibration.calibrate import to_json
     tags.require_opencv("calibrate")
-    layout = None if args.layout is None else targets.read_layout(args.layout)
+    layout = args.layout if args.layout in ("auto", "none") else \
+        targets.read_layout(args.layout)
     paths = photo_files(args.photos, "PHOTOS")
     bar = Progress(len(paths), "tags")
     search = tags.find_tags(paths, args.dictionary, progress=bar)
@@ -108,13 +113,21 @@ def calibrate(args) -> int:
         raise DataError(f"PHOTOS: no {args.dictionary} tag in any of the {len(paths)} photos "
                         "(is --dictionary the printed tags' dictionary?)")
     W, H = targets.photo_size(search.found)
-    views, names = targets.tag_views(search.found, args.tag_size, layout)
-    cal = solve(views, W, H, names=names, fix=("k3",) if args.fix_k3 else ())
+    fix = ("k3",) if args.fix_k3 else ()
+    given = layout if isinstance(layout, dict) else None
+    views, names = targets.tag_views(search.found, args.tag_size, given)
+    cal = solve(views, W, H, names=names, fix=fix)
+    if layout == "auto":
+        cal, layout, said = sheet.calibrate_on_sheet(cal, search.found, args.tag_size, W, H,
+                                                     fix)
+        print("\n".join(said))
     skipped = [Path(line.split(": no tag found", 1)[0]).name for line in search.skipped]
     for line in report(cal, skipped, len(paths), exif_focal(search.found)):
         print(line)
     record = dict(to_json(cal), photos_without_tags=skipped, tag_size=args.tag_size,
-                  dictionary=args.dictionary, layout=args.layout)
+                  dictionary=args.dictionary,
+                  layout={str(k): list(v) for k, v in layout.items()}
+                  if isinstance(layout, dict) else None)
     text = json.dumps(record, indent=1)
     atomic_write(args.out, lambda tmp: Path(tmp).write_text(text))
     print(f"-> {args.out}")

@@ -39,7 +39,8 @@ def test_a_layout_file_is_read_and_a_bad_one_refused_naming_it(tmp_path):
     good = tmp_path / "layout.json"
     good.write_text(json.dumps({"0": [0.0, 0.1], "12": [0.08, -0.1]}))
     assert read_layout(good) == {0: (0.0, 0.1), 12: (0.08, -0.1)}
-    for text in ('{"0": [1, 2, 3]}', '{"x": [1, 2]}', "[]", '{"0": [1, NaN]}', "{"):
+    for text in ('{"0": [1]}', '{"0": [1, 2, 3, 4]}', '{"x": [1, 2]}', "[]", '{"0": [1, NaN]}',
+                 "{"):
         good.write_text(text)
         with pytest.raises(DataError, match=f"--layout {good}"):
             read_layout(good)

@@ -51,13 +51,19 @@ def run(folder, tmp_path, capsys, *extra):
     return json.loads(out.read_text()), capsys.readouterr().out
 
 
-@pytest.mark.parametrize("layout, tol_K, tol_lens_px", [(False, 1e-2, None),
-                                                        (True, 5e-3, 0.5)])
+@pytest.mark.parametrize("layout, tol_K, tol_lens_px", [("none", 1e-2, None),
+                                                        ("file", 5e-3, 0.5),
+                                                        ("auto", 5e-3, 0.5)])
 def test_calibration_recovers_the_camera(photos, tmp_path, capsys, layout, tol_K, tol_lens_px):
-    """K within 1% of the truth from single tags (0.64% measured); with the sheet's layout
-    within 0.5% (0.24%) and the lens's displacement within half a pixel."""
+    """K within 1% of the truth from single tags (0.64% measured); with the sheet's layout,
+    given or found from the photos (the default), within 0.5% (0.24%) and the lens's
+    displacement within half a pixel."""
     folder, views, layout_file = photos
-    camera, out = run(folder, tmp_path, capsys, *(["--layout", str(layout_file)] * layout))
+    flag = {"none": ["--layout", "none"], "file": ["--layout", str(layout_file)],
+            "auto": []}[layout]
+    camera, out = run(folder, tmp_path, capsys, *flag)
+    assert ("sheet found: 6 tags" in out) == (layout == "auto")
+    assert (camera["layout"] is None) == (layout == "none")
     K = np.array(camera["K"])
     err = np.abs(K[[0, 1, 0, 1], [0, 1, 2, 2]] - views.K[[0, 1, 0, 1], [0, 1, 2, 2]])
     assert (err / views.K[0, 0]).max() < tol_K, (K, views.K)
@@ -87,14 +93,15 @@ def test_photos_of_two_sizes_and_no_photos_are_refused_in_one_line(photos, tmp_p
     assert "Traceback" not in err
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert main(["calibrate", str(empty), "--tag-size", "0.06", "--out", "c.json"]) == 2
+    assert main(["calibrate", str(empty), "--tag-size", "0.06", "--out",
+                 str(tmp_path / "c.json")]) == 2
     assert "no photos" in capsys.readouterr().err
 
 
 def test_a_bad_layout_file_is_refused_naming_it(photos, tmp_path, capsys):
     folder, _, _ = photos
     bad = tmp_path / "layout.json"
-    bad.write_text('{"0": [1, 2, 3]}')
-    assert main(["calibrate", str(folder), "--tag-size", "0.06", "--out", "c.json",
+    bad.write_text('{"0": [1]}')
+    assert main(["calibrate", str(folder), "--tag-size", "0.06", "--out", str(tmp_path / "c"),
                  "--layout", str(bad)]) == 2
     assert f"--layout {bad}" in capsys.readouterr().err
