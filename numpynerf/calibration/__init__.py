@@ -6,7 +6,10 @@
     zhang.py       Zhang's closed-form intrinsics and each view's pose from homographies
     projection.py  the camera model (K, distortion k1 k2 p1 p2 k3, pose) and its Jacobians
     lm.py          Levenberg-Marquardt on the reprojection error (Schur complement)
+    corners.py     tag corners where the tags' edges cross, to a fraction of a pixel
+    targets.py     the views a calibration is given: a view per tag, or per photo of a sheet
     calibrate.py   the whole calibration: corners -> camera (K, distortion, RMS, views)
+    sheet.py       the sheet's layout read off the tags' poses, and the camera again with it
     pnp.py         a photo's pose from one tag of known size (homography, then LM)
     undistort.py   photos resampled to the ideal pinhole, cropped and resized, K with them
     scan.py        a scan of an object beside a tag -> the course's npz

@@ -15,7 +15,7 @@ tag's side) of their median and TURN degrees of each other, z within SPREAD of t
 at least MIN_PHOTOS photos with both tags; otherwise (tags lying loose, moved between photos)
 the tags stay their own targets.  The calibration then runs again, one view per photo
 (targets.tag_views): 4 corners a tag for one pose, which fixes the camera far better
-(docs/captures.md: K within 0.225% -> 0.028% on the synthetic sheet).
+(docs/captures.md: K within 0.225% -> 0.033% on the synthetic sheet).
 """
 from __future__ import annotations
 

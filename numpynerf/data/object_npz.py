@@ -19,8 +19,8 @@ around the object, so an object trains in the contracted world by default (SPACE
 the world squeezed into the shell around it).  Measured on the synthetic scan (an object on
 a patterned floor, 24 photos at 1008 x 756 -> 192 x 144 px, 2 minutes of training each on
 both cores; benchmarks/capture_synthetic.py, docs/results/capture_synthetic.json): contract
-27.07 dB on the held-out photos, the box of --object-size with a learned environment map
-behind it 20.04 dB (the floor smeared into the environment); docs/captures.md.
+26.88 dB on the held-out photos, the box of --object-size with a learned environment map
+behind it 20.03 dB (the floor smeared into the environment); docs/captures.md.
 `--space box` keeps the box: [-s b, s b]^3 with the bounds s near and s far.  When every
 photo's border is one colour (a background removed beforehand), that colour is the fixed
 background (data/capture.border_background).
