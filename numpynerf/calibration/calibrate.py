@@ -13,7 +13,7 @@ no board layout is needed and tags may lie anywhere.  The steps:
 
 Fixed parameters (fix=...) keep their initial values: 0 for the lens, Zhang's for K.
 It refuses, with one line a student can act on, photos that cannot fix the camera: fewer
-than 3 views; fewer corner coordinates than unknowns (a 4-corner view brings 8 numbers for
+than 3 views; no more corner coordinates than unknowns (a 4-corner view brings 8 numbers for
 its 6 pose parameters, so the 9 of K and the lens need 5 views); views Zhang cannot use (tags
 parallel to the image); or a focal whose standard deviation after LM exceeds
 FOCAL_STD_LIMIT of itself.
@@ -138,7 +138,8 @@ def calibrate(views, width: int, height: int, names=None, fix=()) -> Calibration
     res = levenberg_marquardt(views, shared, poses, fix)
     limit = max(OUTLIER_FACTOR * float(np.median(res.per_view_rms)), OUTLIER_FLOOR_PX)
     bad = res.per_view_rms > limit
-    why = "reprojection RMS {:.2f} px > {:.2f} px (3 x the median, at least 1 px)"
+    why = ("reprojection RMS {:.2f} px > {:.2f} px "
+           f"({OUTLIER_FACTOR:g} x the median, at least {OUTLIER_FLOOR_PX:g} px)")
     dropped = [(names[i], why.format(res.per_view_rms[i], limit)) for i in np.flatnonzero(bad)]
     iterations = res.iterations
     if bad.any():
@@ -147,6 +148,7 @@ def calibrate(views, width: int, height: int, names=None, fix=()) -> Calibration
             raise DataError(f"calibrate: only {len(keep)} of {len(views)} views agree with "
                             f"each other; a camera needs at least 3: {ADVICE}")
         views, names = [views[i] for i in keep], [names[i] for i in keep]
+        _refuse_too_few_corners(views, fix)
         res = levenberg_marquardt(views, res.shared, res.poses[keep], fix)
         iterations += res.iterations
     _refuse_loose_focal(res.shared, res.std)
@@ -205,6 +207,14 @@ def _dropped(data: dict, where: str) -> list:
     return [(v["name"], v["why"]) for v in value]
 
 
+def _count(data: dict, key: str, where: str) -> int:
+    """data[key] as a whole number >= 0 (0 when absent); DataError naming it otherwise."""
+    value = data.get(key, 0)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise DataError(f"{where}: key {key!r} must be a whole number, got {value!r}")
+    return value
+
+
 def from_json(data: dict, where: str) -> Calibration:
     """A Calibration from `to_json`'s dict, checked; where names the file in errors.
 
@@ -239,4 +249,4 @@ def from_json(data: dict, where: str) -> Calibration:
                        per_view_rms=per_view, used=used,
                        dropped=_dropped(data, where),
                        std={k: float(std.get(k, np.nan)) for k in SHARED},
-                       iterations=int(data.get("iterations", 0)))
+                       iterations=_count(data, "iterations", where))

@@ -82,8 +82,8 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, cells: int) -> np.ndar
     """Corners (M, 4, 2) in numpynerf pixels moved to where the tags' edges cross.
 
     cornerSubPix sees a tag's corner as a convex corner: blur rounds its tip, and the
-    gradients there pull the answer inwards (on our renders by 0.14 px when sharp, 0.29 px at
-    a blur of sigma = 1 px, 0.5 px on a 3024 x 4032 photo).  Along a side, away from its
+    gradients there pull the answer inwards (on our renders by 0.17-0.21 px when sharp,
+    0.29 px at a blur of sigma = 1 px, 0.5 px on a 3024 x 4032 photo).  Along a side, away from its
     ends, an edge has no such bias.  So for each side k (corner k to k+1) of a tag of
     `cells` bits across (black border included):
       1. at the points a_j = start + f_j (end - start), f_j of EDGE_POINTS, the profile p(x)

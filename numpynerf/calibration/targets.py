@@ -11,8 +11,6 @@ tests/cli/test_calibrate.py).
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from numpynerf.calibration import tags
@@ -25,7 +23,10 @@ def read_layout(path) -> dict:
     turn theta in degrees about the sheet's normal (0: as the first tag)."""
     raw = read_json(path, "--layout")
     try:
-        layout = {int(k): tuple(float(c) for c in v) for k, v in dict(raw).items()}
+        layout = {int(k): tuple(float(c) for c in v) for k, v in dict(raw).items()
+                  if isinstance(v, list) and all(isinstance(c, (int, float)) for c in v)}
+        if len(layout) != len(raw):
+            layout = {}
     except (TypeError, ValueError):
         layout = {}
     if not layout or any(len(c) not in (2, 3) or not np.all(np.isfinite(c))
@@ -46,13 +47,13 @@ def on_sheet(square: np.ndarray, place: tuple) -> np.ndarray:
 
 def tag_views(found: list, tag_size: float, layout=None) -> tuple:
     """The calibration's views: [(object (M, 3), corners (M, 2))] and their names.  Without
-    a layout one per tag in a photo ("photo#id", its 4 corners in its own plane); with one
+    a layout one per tag in a photo ("PATH#id", its 4 corners in its own plane); with one
     (read_layout) one per photo, every tag of the layout in it, its corners placed on the
     sheet (a photo then fixes one pose with 4 corners a tag)."""
     square = tags.tag_corners(tag_size)
     views, names = [], []
     for tagged in found:
-        det, name = tagged.detection, Path(tagged.path).name
+        det, name = tagged.detection, str(tagged.path)          # unique across folders
         if layout is None:
             views += [(square, c) for c in det.corners]
             names += [f"{name}#{int(i)}" for i in det.ids]
@@ -63,6 +64,10 @@ def tag_views(found: list, tag_size: float, layout=None) -> tuple:
             views.append((np.concatenate([X for X, _ in placed]),
                           np.concatenate([c for _, c in placed])))
             names.append(name)
+    if layout is not None and not views:
+        seen = sorted({int(i) for tagged in found for i in tagged.detection.ids})
+        raise DataError(f"--layout: none of its tags ({', '.join(map(str, sorted(layout)))}) "
+                        f"is in the photos, which show tags {', '.join(map(str, seen))}")
     return views, names
 
 

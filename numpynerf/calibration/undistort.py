@@ -1,4 +1,4 @@
-"""Photos resampled to the ideal pinhole, cropped and resized, with the intrinsics that go with them.
+"""Photos resampled to the ideal pinhole, cropped and resized, and the intrinsics that fit them.
 
 A NeRF data set in the course's layout has one focal length and a pinhole camera, so the scan's
 photos are undistorted first.  The lens maps an ideal normalised point x = K_new^-1 [u, v, 1]
@@ -16,7 +16,7 @@ c' = c - (x0, y0); averaging k x k pixel blocks divides every intrinsic in pixel
 (pixel centres at +0.5 make that exact: the block [k i, k i + k) becomes pixel i, and the
 continuous coordinate u becomes u / k).
 
-Where the lens bent light inwards (pincushion, k1 > 0) the corners of the ideal image have no
+Where the lens pushes points outwards (pincushion, k1 > 0) the corners of the ideal image have no
 source pixel: `valid_crop` finds the largest rectangle about the principal point whose every
 pixel has one, so the data set holds no black borders.
 """
@@ -95,8 +95,8 @@ def valid_crop(K, dist, H: int, W: int, steps: int = 40) -> tuple:
     pixels all have a source pixel (undistort_image with K_new = K).
 
     The rectangle's sides are a share a of the principal point's distances to the image's
-    edges (left a cx, right a (W - cx), ...); a is the largest of 1, 1 - 1/steps, ... whose
-    rectangle's border and a coarse interior lattice all map onto the photo.  Raises
+    edges (left a cx, right a (W - cx), ...); a is the largest of `steps` shares from 1 down
+    to 0.1 whose rectangle's border and a coarse interior lattice all map onto the photo.  Raises
     DataError when not even a tenth of the image is left (absurd distortion)."""
     K = np.asarray(K, np.float64)
     cx, cy = K[0, 2], K[1, 2]

@@ -28,11 +28,12 @@ tags' images from pixel (0, 0), so that K' = N K has entries of order one, and e
 is scaled to unit length (its scale, H's arbitrary scale, carries no information).
 
 When is the null space one-dimensional?  Measured on made-up views (6 cm tags at 0.2-0.6 m
-seen by a 1512 x 2016 phone, no noise, no lens distortion): V's second-smallest singular value over its largest grows as
-the square of the tags' tilt, 2e-4 at 1 degree, 5e-3 at 5, 2e-2 at 10, 8e-2 at 20, and is
-1e-15 at 0; a phone's lens distortion alone (k1 = 0.1) fakes up to 1e-2 with tags parallel to
-the image.  NULL_RATIO = 2e-2 refuses views with less information than tags tilted by about 10
-degrees, where the focal from 3-10 views is already off by 5-20 %.
+seen by a 1512 x 2016 phone, no noise, no lens distortion): V's second-smallest singular
+value over its largest grows as the square of the tags' tilt, 2e-4 at 1 degree, 5e-3 at 5,
+2e-2 at 10, 8e-2 at 20, and is 1e-15 at 0; a phone's lens distortion alone (k1 = 0.1) fakes
+up to 1e-2 with tags parallel to the image.  NULL_RATIO = 2e-2 refuses views with less
+information than tags tilted by about 10 degrees, where the focal from 3-10 views is already
+off by 5-20 %.
 """
 from __future__ import annotations
 

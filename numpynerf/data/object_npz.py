@@ -3,8 +3,8 @@
 The course's layout (data/npz.py) plus what a photo of one's own object needs:
     K           (3, 3) intrinsics of the undistorted, resized photos: fx, fy and a principal
                 point that is not the image centre (the calibration found it elsewhere).
-    scene_box   () the half-size b, in the tag's units (metres), of the box [-b, b]^3 around
-                the tag that holds the object (`capture --object-size`).
+    scene_box   () the half-size b, in the tag's units (metres), of a box that holds the
+                object (`capture --object-size`), centred where the cameras look.
     near, far   () the ray bounds from the cameras' distances, same units (optional).
 The poses are OpenCV camera-to-world in the tag's frame: the origin at the tag's centre, z
 up, out of the sheet.

@@ -189,6 +189,8 @@ def test_json_with_four_coefficients_reads_k3_as_zero():
     (lambda d: d.update(views_used="a"), "key 'views_used' must be a list"),
     (lambda d: d.update(views_dropped=[["a", "glare"]]), "key 'views_dropped' must be"),
     (lambda d: d.update(std=[1, 2]), "key 'std'"),
+    (lambda d: d.update(iterations=None), "key 'iterations' must be a whole number"),
+    (lambda d: d.update(iterations="7"), "key 'iterations' must be a whole number"),
 ])
 def test_bad_json_is_refused_naming_the_file_and_key(change, words):
     data = good_json()

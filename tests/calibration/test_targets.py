@@ -52,3 +52,16 @@ def test_photos_of_two_sizes_are_refused():
     assert photo_size([tagged("a", [0]), tagged("b", [1])]) == (64, 48)
     with pytest.raises(DataError, match="2 sizes"):
         photo_size([tagged("a", [0]), tagged("b", [1], size=(48, 64))])
+
+
+def test_a_layout_of_tags_the_photos_never_show_is_refused_naming_both():
+    with pytest.raises(DataError, match=r"none of its tags \(7, 9\).*show tags 0, 3"):
+        tag_views([tagged("a.jpg", [0, 3])], 0.06, {7: (0.0, 0.0), 9: (0.1, 0.0)})
+
+
+def test_a_layout_value_that_is_not_a_list_of_numbers_is_refused(tmp_path):
+    bad = tmp_path / "layout.json"
+    for text in ('{"3": "12"}', '{"3": [1, "2"]}', '{"3": [1, 2], "4": 5}'):
+        bad.write_text(text)
+        with pytest.raises(DataError, match="--layout"):
+            read_layout(bad)
