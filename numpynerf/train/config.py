@@ -209,7 +209,10 @@ class NeRFConfig(Shared):
 DEFAULT_PRESET = "tensorf"    # what `python -m numpynerf train` and the demos run by default
 # ... on a capture, what was measured there (docs/presets.md; api.scene_preset).
 # An LLFF capture around an object (not forward-facing) is normalised as a transforms.json one.
-CAPTURE_PRESETS = {"transforms.json": "tensorf-capture", "llff": "voxels",
+# A forward-facing LLFF capture: TensoRF in NDC on the photos' lattice, measured side by side
+# against the voxel grid on the textured cards, 6 minutes on one core each: 32.68 and 32.58 dB
+# (seeds 1, 3) with a 17 MB checkpoint against 25.98 dB and 346 MB (docs/captures.md).
+CAPTURE_PRESETS = {"transforms.json": "tensorf-capture", "llff": "tensorf-ndc",
                    "llff-inward": "tensorf-capture", "object": "tensorf-capture"}
 
 

@@ -18,8 +18,8 @@ INWARD = stub_scene(layout="llff", forward_facing=False)     # an LLFF capture a
     (NGP, None, {}, "tensorf-capture"),
     (NGP, None, {"tensorf_l1": 0.1}, "tensorf-capture"),   # a setting of its own kind: kept
     (NGP, "voxels", {}, "voxels"),                          # a preset given always wins
-    (LLFF, None, {}, "voxels"),
-    (LLFF, None, {"tensorf_l1": 0.1}, DEFAULT_PRESET),       # another kind's flag: the user's
+    (LLFF, None, {}, "tensorf-ndc"),
+    (LLFF, None, {"tensorf_l1": 0.1}, "tensorf-ndc"),        # a setting of its own kind
     (LLFF, "cpu", {}, "cpu"),
     (INWARD, None, {}, "tensorf-capture"),                   # normalised as transforms.json
     (stub_scene(), None, {}, DEFAULT_PRESET),                # an object scene (the npz)
@@ -37,7 +37,7 @@ def test_the_capture_default_says_why():
     assert api.scene_preset(NGP)[1].startswith(
         "preset: tensorf-capture, the default on a transforms.json capture")
     assert api.scene_preset(LLFF)[1].startswith(
-        "preset: voxels, the default on a forward-facing LLFF capture")
+        "preset: tensorf-ndc, the default on a forward-facing LLFF capture")
     assert api.scene_preset(INWARD)[1].startswith(
         "preset: tensorf-capture, the default on an inward-facing LLFF capture")
     with pytest.raises(ValueError, match="--voxel-schedule is a setting of --field"):
