@@ -33,7 +33,7 @@ import numpy as np
 
 from numpynerf.calibration.homography import homography
 from numpynerf.calibration.lm import SHARED, free_mask, levenberg_marquardt
-from numpynerf.calibration.projection import rotation_vector
+from numpynerf.calibration.projection import five_coefficients, rotation_vector
 from numpynerf.calibration.zhang import intrinsics_from_homographies, pose_from_homography
 from numpynerf.data.checks import DataError
 
@@ -244,7 +244,7 @@ def from_json(data: dict, where: str) -> Calibration:
     std = data.get("std", {})
     if not (isinstance(std, dict) and all(isinstance(v, (int, float)) for v in std.values())):
         raise DataError(f"{where}: key 'std' must be an object {{name: standard deviation}}")
-    return Calibration(K=K, dist=np.concatenate([dist, np.zeros(5 - len(dist))]),
+    return Calibration(K=K, dist=five_coefficients(dist),
                        width=size[0], height=size[1], rms_px=rms,
                        per_view_rms=per_view, used=used,
                        dropped=_dropped(data, where),

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from numpynerf.calibration.projection import project, project_jacobians
+from numpynerf.calibration.projection import five_coefficients, project, project_jacobians
 from numpynerf.data.checks import DataError
 
 SHARED = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
@@ -204,9 +204,7 @@ def refine_pose(K, dist, object_points, image_points, rvec, t, max_iter=50):
     Returns:
         rvec (3,), t (3,), rms_px (float) of the refined pose.
     """
-    dist = np.asarray(dist, np.float64)
-    dist = np.concatenate([dist, np.zeros(5 - len(dist))])          # (k1, k2, p1, p2): k3 = 0
-    shared = np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], dist])
+    shared = np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], five_coefficients(dist)])
     pose = np.concatenate([rvec, t])[None]                        # (1, 6)
     res = levenberg_marquardt([(object_points, image_points)], shared, pose, fix=SHARED,
                               max_iter=max_iter)

@@ -22,7 +22,7 @@ import numpy as np
 
 from numpynerf.calibration.homography import homography
 from numpynerf.calibration.lm import refine_pose
-from numpynerf.calibration.projection import rodrigues, rotation_vector
+from numpynerf.calibration.projection import five_coefficients, rodrigues, rotation_vector
 from numpynerf.calibration.zhang import pose_from_homography
 from numpynerf.data.checks import DataError
 from numpynerf.render.cameras import undistort
@@ -56,7 +56,7 @@ def _check(K, dist, corners, object_points) -> tuple:
     if len(dist) not in (4, 5) or np.asarray(K).shape != (3, 3):
         raise DataError(f"pose_from_tag: K of shape {np.asarray(K).shape} and {len(dist)} "
                         "distortion coefficients; expected (3, 3) and k1 k2 p1 p2 [k3]")
-    return np.asarray(K, np.float64), np.concatenate([dist, np.zeros(5 - len(dist))]), \
+    return np.asarray(K, np.float64), five_coefficients(dist), \
         corners, X
 
 

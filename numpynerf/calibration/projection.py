@@ -34,6 +34,13 @@ GENERATORS = np.array([[[0, 0, 0], [0, 0, -1], [0, 1, 0]],
                        [[0, -1, 0], [1, 0, 0], [0, 0, 0]]], dtype=np.float64)
 
 
+def five_coefficients(dist) -> np.ndarray:
+    """(5,) float64 k1, k2, p1, p2, k3 of a lens given with 4 (k3 = 0, as transforms.json
+    has it) or 5 coefficients."""
+    dist = np.asarray(dist, np.float64).ravel()
+    return np.concatenate([dist, np.zeros(5 - len(dist))])
+
+
 def cross_matrix(r: np.ndarray) -> np.ndarray:
     """[r]x with [r]x v = r x v.  r: (..., 3) -> (..., 3, 3)."""
     return np.einsum("...i,iab->...ab", r, GENERATORS)
