@@ -53,10 +53,10 @@ def test_train_lego_takes_the_scene_box_from_the_data(tmp_path):
 def test_a_budget_stops_the_demo_on_the_training_clock(tmp_path):
     save_scene(tmp_path / "lego.npz", make_scene(n_train=4, n_val=1, n_test=1, H=16, W=16))
     r = run(ROOT / "demos/train_lego.py", "--data", tmp_path / "lego.npz", "--resolution", 16,
-            "--minutes", 0.005, "--no-video", "--out", tmp_path / "run")
+            "--minutes", 0.02, "--no-video", "--out", tmp_path / "run")
     assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "run/metrics.json").read_text())
-    assert m["train_s"] >= 0.3 and m["iterations"] > 1 and m["config"]["minutes"] == 0.005
+    assert m["train_s"] >= 1.2 and m["iterations"] > 1 and m["config"]["minutes"] == 0.02
     assert progress_lines(r.stderr)[-1].startswith("train (s) [")
 
 

@@ -7,6 +7,7 @@ from numpynerf import threads
 from numpynerf.data.scenes import training_scene
 from numpynerf.train import api
 from numpynerf.train.config import DEFAULT_PRESET, NeRFConfig
+from numpynerf.train import trainer as trainer_module
 from numpynerf.train.trainer import Trainer
 from tests.helpers import stub_scene
 
@@ -89,13 +90,15 @@ def test_fit_trains_scores_every_view_and_matches_stepping_by_hand():
     assert all(np.array_equal(by_hand.field.params[k], p) for k, p in trainer.field.params.items())
 
 
-def test_fit_with_a_budget_stops_on_the_training_clock_unless_iters_is_given_too():
+def test_fit_with_a_budget_stops_on_the_training_clock_unless_iters_is_given_too(monkeypatch):
+    ticks = iter(np.arange(0.0, 1e6, 0.05))              # a clock a busy machine cannot slow
+    monkeypatch.setattr(trainer_module.time, "perf_counter", lambda: float(next(ticks)))
     scene = training_scene(H=12, W=12, n_train=2, n_val=1)
     budget = {"resolution": 12, "rays": 256, "minutes": 0.005}
     setup = api.configure(scene, "tensorf", budget)
     assert setup.limits() == (None, 0.3)                 # the preset's iters do not stop it
     trainer, _ = api.fit(setup)
-    assert trainer.train_s >= 0.3 and trainer.iteration > 1
+    assert trainer.train_s >= 0.3 and 1 < trainer.iteration < setup.cfg.run.iters
     both = api.configure(scene, "tensorf", {**budget, "iters": 2})
     assert both.limits() == (2, 0.3)                     # whichever comes first, as train's
     assert api.fit(both)[0].iteration == 2
