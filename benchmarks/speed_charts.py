@@ -9,7 +9,9 @@ curve holds psnr.  Every chart marks a run by its kind (KIND_STYLE):
     nerf_pareto.png    final PSNR against the seconds to reach a target PSNR, with the front
                        of the runs that nothing is both faster and better than
     nerf_params.png    final PSNR against the parameter count (log axis), a panel per image
-                       size, with the front of the runs that nothing smaller beats
+                       size and one per forward-facing capture (panel_of), with the front of
+                       the runs that nothing smaller beats
+    forward_curves.png held-out PSNR against training seconds of the forward-facing rows
     field2d_curves.png PSNR of the 2D fits against training seconds
 """
 from __future__ import annotations
@@ -38,6 +40,17 @@ def resolution_of(run) -> int:
     """The run's image size in px.  Reports written before rows held it: the config's
     resolution override, else 100 (every preset the benchmark used then trains at 100 px)."""
     return int(run.get("resolution") or run.get("config", {}).get("resolution", 100))
+
+
+def panel_of(run) -> str:
+    """The nerf_params.png panel of a run: a forward-facing row's capture (its "scene"),
+    else its image size ("100 px")."""
+    return run.get("scene") or f"{resolution_of(run)} px"
+
+
+def is_forward(run) -> bool:
+    """A forward-facing row (forward_rows.py): it names its capture."""
+    return bool(run.get("scene"))
 
 
 def count(n: int) -> str:
@@ -122,7 +135,7 @@ def plot_pareto(path, runs, target):
     figures._save_fig(fig, path)
 
 
-def draw_params_panel(ax, runs, resolution, seconds):
+def draw_params_panel(ax, runs, panel, seconds):
     """One panel of nerf_params.png: the runs of one image size, labelled, and their front as
     a step line (at P parameters or more, the best PSNR any run reached)."""
     scatter_by_kind(ax, [(r["params"], r) for r in runs])
@@ -138,20 +151,24 @@ def draw_params_panel(ax, runs, resolution, seconds):
     ax.set_xscale("log")
     ax.margins(x=0.12, y=0.08)                      # room for the labels of the extremes
     ax.set_xlabel("parameters at the end of training (log scale)")
-    ax.set_title(f"{resolution} px, {seconds:.0f} s of training each")
+    ax.set_title(f"{panel}, {seconds:.0f} s of training each", fontsize=9)
     ax.grid(alpha=0.3, which="both")
 
 
-def plot_params(path, runs, seconds):
-    """Final validation PSNR against parameter count after `seconds` of training each, one
-    panel per image size present (the same axes on each, so that the sizes compare), one
-    legend for all."""
-    resolutions = sorted({resolution_of(r) for r in runs})
-    fig, axes = plt.subplots(1, len(resolutions), figsize=(7 * len(resolutions), 5.2),
-                             squeeze=False, sharex=True, sharey=True)
-    for ax, resolution in zip(axes[0], resolutions):
-        draw_params_panel(ax, [r for r in runs if resolution_of(r) == resolution], resolution,
-                          seconds)
+def plot_params(path, runs, seconds, forward_seconds=None):
+    """Final validation PSNR against parameter count after `seconds` of training each
+    (`forward_seconds` for the forward-facing rows), one panel per image size present (the
+    same axes on each, so that the sizes compare) and one per forward-facing capture (axes of
+    its own: another scene), one legend for all."""
+    sizes = sorted({resolution_of(r) for r in runs if not is_forward(r)})
+    panels = [f"{size} px" for size in sizes] + sorted({panel_of(r) for r in runs
+                                                        if is_forward(r)})
+    fig, axes = plt.subplots(1, len(panels), figsize=(7 * len(panels), 5.2), squeeze=False,
+                             sharex=len(panels) == len(sizes), sharey=len(panels) == len(sizes))
+    for ax, panel in zip(axes[0], panels):
+        shown = [r for r in runs if panel_of(r) == panel]
+        draw_params_panel(ax, shown, panel, forward_seconds if is_forward(shown[0]) and
+                          forward_seconds else seconds)
     axes[0][0].set_ylabel("validation PSNR at the end (dB), all views")
     handles = {h.get_label(): h for ax in axes[0] for h in ax.get_legend_handles_labels()[0]}
     fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles),
@@ -182,12 +199,23 @@ def plot_all(out, report, target) -> list:
     """Every chart of a report (speed_vs_accuracy.json's keys) that its rows allow; returns
     the names written.  nerf_pareto.png needs `target` (None in a shard without the dense
     run); a shard without 3D or 2D runs draws none of their charts."""
-    runs, fields, written = report["nerf"], report["field2d"], []
+    everything, fields, written = report["nerf"], report["field2d"], []
+    runs = [r for r in everything if not is_forward(r)]
+    forward = [r for r in everything if is_forward(r)]
     if runs:
         plot_runs(out / "nerf_curves.png", runs, "val_psnr", "validation PSNR (dB), all views",
                   f"NeRF: {report['seconds_per_config']:.0f} s of training each")
-        plot_params(out / "nerf_params.png", runs, report["seconds_per_config"])
-        written += ["nerf_curves.png", "nerf_params.png"]
+        written.append("nerf_curves.png")
+    if forward:
+        seconds = report.get("forward_seconds_per_config") or report["seconds_per_config"]
+        plot_runs(out / "forward_curves.png", forward, "val_psnr",
+                  "held-out PSNR (dB), every 8th view", f"{panel_of(forward[0])}: "
+                  f"{seconds:.0f} s of training each")
+        written.append("forward_curves.png")
+    if everything:
+        plot_params(out / "nerf_params.png", everything, report["seconds_per_config"],
+                    report.get("forward_seconds_per_config"))
+        written.append("nerf_params.png")
     if runs and target is not None:
         plot_pareto(out / "nerf_pareto.png", runs, target)
         written.append("nerf_pareto.png")

@@ -49,6 +49,12 @@ the smallest model that reaches --target-psnr (default: what the dense model rea
 same budget) and when it gets there; the voxel report names the smallest voxel grid (the voxel
 runs at the default MLP's 100 px, preset included, by parameters) that reaches what the MLP of
 the cpu preset ("grid w128 (cpu preset)") reaches in the same run.
+Forward-facing rows (forward_rows.py): an LLFF capture in NDC -- by default the textured
+cards, 128 x 96 px -- trained as `train` trains one: the LLFF default (tensorf-ndc, the photos'
+lattice), the voxel grid in NDC and TensoRF on a 129^3 cube, --forward-seconds (360) each.
+--group lego|forward runs only one kind of row.  They draw their own panel of nerf_params.png
+and their own curves (forward_curves.png); the pareto chart and the capacity answers are the
+lego rows'.
 2D (fox.jpg or matplotlib's sample photo): L x width x learning-rate schedule.
 
 The charts (speed_charts.py), in OUT (default outputs/speed_vs_accuracy):
@@ -59,8 +65,10 @@ The charts (speed_charts.py), in OUT (default outputs/speed_vs_accuracy):
                         final PSNR, each point labelled with params and effective samples per
                         ray, the front of the runs nothing is both faster and better than
     nerf_params.png     final PSNR against parameters (log axis), a panel per image size
-                        (100 px, 200 px), every point named, and the front of the runs that
-                        no run with fewer (or as many) parameters beats, as a step line
+                        (100 px, 200 px) and one for the forward-facing capture, every point
+                        named, and the front of the runs that no run with fewer (or as many)
+                        parameters beats, as a step line
+    forward_curves.png  the forward-facing rows' held-out PSNR against training seconds
     field2d_curves.png  the 2D fits' PSNR against training seconds
 Markers by kind on all of them: circles MLP, triangles voxels, diamonds TensoRF, plus signs
 hash grid, squares PyTorch.  OUT/speed_vs_accuracy.json holds every run's curve and settings;
@@ -84,7 +92,7 @@ import os
 import sys
 import time
 
-from benchmarks import common, fit2d_runs, sweep
+from benchmarks import common, fit2d_runs, forward_rows, sweep
 from benchmarks import speed_charts as charts
 from numpynerf import errors
 from numpynerf.data import lookup
@@ -122,6 +130,7 @@ NERF_CONFIGS = {
     "tensorf preset, 200 px": ("tensorf", dict(resolution=200)),
     "hash preset, 200 px": ("hashgrid", dict(resolution=200)),
 }
+CONFIGS = {**NERF_CONFIGS, **forward_rows.FORWARD_CONFIGS}      # every row's (preset, settings)
 TORCH_CONFIG = "dense w128, 32 samples"             # drawn again as "PyTorch ..." if importable
 CAPACITY = ["grid w64", "grid w128 (cpu preset)", "grid w256"]
 MLP_DEFAULT = "grid w128 (cpu preset)"              # its final PSNR: the voxel sweep's target
@@ -174,7 +183,7 @@ def summary(name, run, curve, wall_s, label=None, framework=None):
     config also holds the coarse-to-fine schedule it trained with.  wall_s: the run's
     wall-clock seconds, setup and scoring included."""
     spr, val, label = run.samples_per_ray, curve[-1]["val_psnr"], label or name
-    preset, overrides = NERF_CONFIGS[name]
+    preset, overrides = CONFIGS[name]
     n = run.field.n_params
     print(f"  {label:28s} {val:6.2f} dB  {run.iteration:5d} it  {spr:6.1f} samples/ray"
           f"  {n} params  {wall_s:.0f} s", flush=True)
@@ -195,7 +204,10 @@ def summary(name, run, curve, wall_s, label=None, framework=None):
 
 def run_nerf(name, seconds, args, scenes):
     """One configuration: its settings fitted to the scene (the data's scene box; a schedule
-    that overrides_of made is kept as given), trained and scored."""
+    that overrides_of made is kept as given), trained and scored.  A forward-facing row:
+    forward_rows.run, on its own capture and budget."""
+    if name in forward_rows.FORWARD_CONFIGS:
+        return forward_rows.run(name, args.forward_seconds, args, scenes, summary)
     wall0 = time.perf_counter()
     cfg = nerf_config(name, seconds)
     scene = scene_for(cfg, args, scenes)
@@ -257,7 +269,8 @@ def capacity_reports(runs, target=None) -> tuple:
                           "MLP capacity sweep")
     resolution = charts.resolution_of(final[MLP_DEFAULT])
     voxels = capacity_report([r for r in runs if r.get("field") == "voxels"
-                              and charts.resolution_of(r) == resolution],
+                              and charts.resolution_of(r) == resolution
+                              and not r.get("scene")],                 # not a forward row
                              final[MLP_DEFAULT]["final_val_psnr"],
                              f"voxel grids against {MLP_DEFAULT}")
     return mlp, voxels
@@ -293,6 +306,7 @@ def parse_args(argv=None):
     p.add_argument("--results", metavar="JSON", help="also write the final PSNR, parameters and "
                    "seconds of every configuration and the capacity answers to this small "
                    "JSON (figures.save_result, e.g. docs/results/...)")
+    forward_rows.add_flags(p)
     sweep.add_flags(p)
     args = p.parse_args(argv)
     args.evals = EVALS["quick" if args.quick else "full"]
@@ -310,17 +324,24 @@ def torch_threads() -> int:
 
 
 def jobs(args) -> tuple[list, list]:
-    """The run's work: the 3D names, None standing for the PyTorch baseline (last in the
-    list), and the 2D fits' settings."""
-    names = list(QUICK_NERF if args.quick else NERF_CONFIGS) + ([] if args.no_torch else [None])
+    """The run's work: the 3D names (--group: the lego rows, then the forward-facing rows,
+    None standing for the PyTorch baseline of the lego rows, last), and the 2D fits' settings
+    (with the lego rows)."""
+    lego = args.group in ("all", "lego")
+    names = list(QUICK_NERF if args.quick else NERF_CONFIGS) if lego else []
+    if args.group != "lego":
+        names += forward_rows.QUICK_FORWARD if args.quick else list(forward_rows.FORWARD_CONFIGS)
     fits = fit2d_runs.QUICK if args.quick else fit2d_runs.CONFIGS
-    return names, fits
+    return names + ([None] if lego and not args.no_torch else []), fits if lego else []
 
 
 def run_3d(args, names, pool=None) -> tuple[list, object]:
     """The 3D configurations `names` (None: the PyTorch baseline, run here after the others),
     as tasks on `pool` (sweep.run).  Returns (runs, torch or None)."""
     print(f"3D: {args.seconds:.0f} s of training per configuration, {len(names)} of them")
+    if any(n in forward_rows.FORWARD_CONFIGS for n in names):
+        forward_rows.prepare(args, errors.output_dir(args.out))
+        print(f"  forward-facing rows: {args.forward_data}, {args.forward_seconds:.0f} s each")
     scenes = {}
     runs = sweep.run([n for n in names if n is not None],
                      functools.partial(run_nerf, seconds=args.seconds, args=args, scenes=scenes),
@@ -347,10 +368,12 @@ def result_values(report) -> dict:
     (and their float32 MB), training seconds and iterations; the two capacity answers
     (target, smallest, every row)."""
     keys = ("field", "resolution", "params", "params_mb", "final_val_psnr", "train_s",
-            "iterations")
-    values = {key: report[key] for key in ("quick", "seconds_per_config",
-                                           "field_seconds_per_config")}
-    return dict(values, nerf={r["name"]: {k: r.get(k) for k in keys} for r in report["nerf"]},
+            "iterations", "scene")
+    values = {key: report.get(key) for key in ("quick", "seconds_per_config",
+                                               "field_seconds_per_config",
+                                               "forward_seconds_per_config")}
+    return dict(values, nerf={r["name"]: {k: r[k] for k in keys if k in r}
+                              for r in report["nerf"]},
                 capacity_mlp=report["capacity"], capacity_voxels=report["voxel_capacity"],
                 field2d={r["name"]: {"params": r["params"],
                                      "final_psnr": round(r["final_psnr"], 3),
@@ -361,10 +384,10 @@ def result_values(report) -> dict:
 def finish(report, args, out) -> int:
     """The capacity answers, the charts, OUT/speed_vs_accuracy.json and the --results file
     of a report."""
-    capacity, voxel_capacity = capacity_reports(report["nerf"], args.target_psnr)
+    lego = [r for r in report["nerf"] if not charts.is_forward(r)]
+    capacity, voxel_capacity = capacity_reports(lego, args.target_psnr)
     report.update(capacity=capacity, voxel_capacity=voxel_capacity)
-    target = capacity["target_psnr"] if capacity else dense_target(report["nerf"],
-                                                                   args.target_psnr)
+    target = capacity["target_psnr"] if capacity else dense_target(lego, args.target_psnr)
     drawn = charts.plot_all(out, report, target)
     sweep.save(out / "speed_vs_accuracy.json", report)
     if args.results:
@@ -388,6 +411,7 @@ def measure(args, out) -> int:
         fields = run_2d(args, fits, pool)
     report = {"quick": args.quick, "seconds_per_config": args.seconds,
               "field_seconds_per_config": args.field_seconds,
+              "forward_seconds_per_config": args.forward_seconds,
               "workers": args.workers, "scheduler": args.scheduler,
               "matmul_peak_gflops": peak["gflops"], "threads": threads, "load_note": note,
               "speed": probe.machine_speed(),

@@ -6,7 +6,8 @@ floaters.
     diverged  a non-finite loss or gradient was detected (guards.TrainingDiverged)
     floaters  trained by PSNR and loss, but the validation views are opaque where their truth is
               background (guards.floaters_check: a fog over black costs no colour error)
-For NeRF runs (an MLP, run_nerf_cell; voxel grids, run_voxel_cell; TensoRF, run_tensorf_cell)
+For NeRF runs (an MLP, run_nerf_cell; voxel grids, run_voxel_cell; TensoRF, run_tensorf_cell;
+TensoRF in NDC on a forward-facing capture, run_forward_cell)
 a trained-looking loss can also hide a collapsed density, so `collapse` records whether the
 validation opacity is ~0 or ~1 everywhere (guards.collapse_check); such a run counts as
 stalled.
@@ -94,7 +95,9 @@ def train_cell(cfg: NeRFConfig, scene: Scene, high_lr: float) -> dict:
     bg_opacity = float("nan")
     if not diverged:
         views = (trainer.last_accs, scene.images_val, trainer.background)
-        collapse, floaters = collapse_check(trainer.last_acc, cfg.field), floaters_check(*views)
+        opaque_ok = cfg.space == "contract" or cfg.ndc == "on"    # every view is opaque
+        collapse = collapse_check(trainer.last_acc, cfg.field, opaque_ok)
+        floaters = floaters_check(*views)
         bg_opacity = floaters_opacity(*views)[0]
     cls = classify(psnr, baseline, first, last, diverged, floaters=bool(floaters))
     if collapse and cls in ("trained", "floaters"):
@@ -158,6 +161,32 @@ def run_tensorf_cell(scene, lr, l1, density_rank, iters=300, seed=0, **settings)
         "points_per_step": 0, "occupancy": 32, "warmup_samples": 32, **settings})
     return {"lr": lr, "l1": l1, "density_rank": density_rank,
             **train_cell(cfg, scene, high_lr=0.2)}      # 10x the preset's 0.02, as voxels' 1.0
+
+
+def run_forward_cell(scene, lr, tv, density_rank, iters=300, seed=0, **settings) -> dict:
+    """One TensoRF run in NDC on a forward-facing capture: the `tensorf-ndc` preset (the
+    default of an LLFF folder) made small as run_tensorf_cell makes `tensorf`.
+
+    The lattice is the photos' (train/footprint.py, through api.configure): its last two
+    stages, the first at step 0 and the last half-way; 64 samples per ray, 1024 rays per step,
+    a constant lr.  tv: the total-variation weight of the density lines and planes
+    (tensorf_tv_density), what forward-facing scenes with few photos are given against
+    floaters; density_rank: R_sigma, with the appearance rank 3 R_sigma.  A forward-facing
+    view has no background, so `floaters` never marks a cell here: a fog shows as a lower
+    held-out PSNR.  settings: any other NeRFConfig setting on top.
+    """
+    from numpynerf.fields.lattice import parse_stages
+    from numpynerf.train import api
+    given = {"lr": lr, "lr_final": None, "schedule": "constant", "iters": iters, "seed": seed,
+             "tensorf_tv_density": tv, "tensorf_density_rank": density_rank,
+             "tensorf_appearance_rank": 3 * density_rank, "samples": 64, "rays": 1024,
+             "points_per_step": 0, "warmup_samples": 32, **settings}
+    cfg = api.configure(scene, "tensorf-ndc", given).cfg
+    stages = parse_stages(cfg.model.tensorf_schedule, "--tensorf-schedule")[-2:]
+    steps = (0, max(1, iters // 2))[-len(stages):] if len(stages) > 1 else (0,)
+    cfg = cfg.replace(tensorf_schedule=",".join(f"{R}:{at}" for (R, _), at in zip(stages, steps)))
+    return {"lr": lr, "tv": tv, "density_rank": density_rank,
+            **train_cell(cfg, scene, high_lr=0.2)}
 
 
 def numerics_table() -> list:

@@ -5,6 +5,7 @@
                                                     # and ~1 h more for TensoRF's)
     python -m benchmarks.stability_map --quick --maps voxels    # only the voxel map
     python -m benchmarks.stability_map --maps tensorf           # the full TensoRF map (~1 h)
+    python -m benchmarks.stability_map --maps forward           # TensoRF in NDC, forward-facing
 
 2D fit: learning rate x L on a fixed 64x64 crop (width 64, 300 steps, batch 4096).
 NeRF: learning rate x density activation x samples per ray on a small scene (lookup.load_scene
@@ -15,13 +16,19 @@ everywhere) is marked.  Voxels: learning rate x total-variation weight x initial
 small), one panel per alpha_init; floaters (opacity on the validation view's background,
 guards.floaters_check) are a class of their own.  TensoRF: density rank (appearance rank 3x
 it) x learning rate x L1 weight (tensorf_l1) on the same scene (stability.run_tensorf_cell,
-the `tensorf` preset made small the same way), one panel per rank.  Its time, on 2 shared
+the `tensorf` preset made small the same way), one panel per rank.  Forward-facing: TensoRF
+in NDC (stability.run_forward_cell, the `tensorf-ndc` preset made small, its lattice the
+photos') on the textured cards (data/cards.py) at 64 x 48 px, 12 views of which every 8th is
+held out: density rank x learning rate x the density's total-variation weight
+(tensorf_tv_density), one panel per rank; these views have no background, so a fog is not
+marked F but shows as a lower held-out PSNR.  Its time, on 2 shared
 cores: the quick map's 16 cells of 100 steps took 6.5 min; single cells took 28 s (rank 4)
 and 35 s (rank 16) for 150 steps, 90 s (rank 48) for 300, so the full map's 48 cells of 300
 steps take about 1 h (an estimate: foggy cells prune less and cost more).  The 2D crop comes from
 lookup.load_fox (fox.jpg, else matplotlib's sample photo).  Numerics: float32 vs float64
 renderer and PE.  Writes OUT/stability_map.json and OUT/map_2d.png, OUT/map_nerf.png,
-OUT/map_voxels.png, OUT/map_tensorf.png (default OUT = outputs/stability_map), each for the
+OUT/map_voxels.png, OUT/map_tensorf.png, OUT/map_forward.png (default OUT =
+outputs/stability_map; the cards' folder OUT/cards_64x48), each for the
 maps asked for.  Seeded: the same command gives the same map.  Cells are independent runs:
 --workers N runs N at once in local processes, --scheduler tcp://HOST:PORT sends them to a
 dask.distributed cluster (benchmarks/sweep.py); the map is the same.
@@ -36,10 +43,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from benchmarks import sweep
-from benchmarks.stability import (numerics_table, run_2d_cell, run_nerf_cell, run_tensorf_cell,
-                                  run_voxel_cell)
+from benchmarks.stability import (numerics_table, run_2d_cell, run_forward_cell, run_nerf_cell,
+                                  run_tensorf_cell, run_voxel_cell)
 from numpynerf import errors
 from numpynerf.data import lookup
+from numpynerf.data.cards import save_cards
+from numpynerf.data.llff import is_llff_folder
 from numpynerf.eval import figures, probe
 
 LRS_2D = [1e-4, 1e-3, 1e-2, 3e-2, 1e-1, 1.0]
@@ -53,7 +62,11 @@ VOXELS = {"full": ([1e-2, 1e-1, 1.0, 10.0], [0.0, 1e-3, 1e-2, 1e-1, 1.0],
 # The TensoRF map: (density ranks, lrs, L1 weights, iterations), full and --quick.
 TENSORF = {"full": ([4, 16, 48], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-4, 1e-3, 1e-2], 300),
            "quick": ([4, 16], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-2], 100)}
-MAPS = ("2d", "nerf", "voxels", "tensorf")
+# The forward-facing map: (density ranks, lrs, TV weights, iterations), full and --quick.
+FORWARD = {"full": ([4, 8], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-3, 1e-2, 1e-1], 200),
+           "quick": ([8], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-2], 100)}
+CARDS = (12, 48, 64)               # the forward-facing map's capture: views, H, W
+MAPS = ("2d", "nerf", "voxels", "tensorf", "forward")
 MARK = {"trained": "", "stalled": "S", "diverged": "D", "floaters": "F"}
 # The keys of a cell in the --results file.
 KEEP = ("lr", "L", "density_activation", "samples", "tv", "alpha_init", "l1", "density_rank",
@@ -84,6 +97,19 @@ def small_scene(flag, res=25, views=8):
     return scene.replace(images_train=scene.images_train[:views],
                          c2ws_train=scene.c2ws_train[:views],
                          images_val=scene.images_val[:1], c2ws_val=scene.c2ws_val[:1])
+
+
+def forward_scene(out):
+    """The textured cards (CARDS: views, H, W) written as an LLFF folder in OUT/cards_64x48
+    (kept when it is there) and loaded as `train` loads it: every 8th view held out."""
+    views, H, W = CARDS
+    folder = out / f"cards_{W}x{H}"
+    if not is_llff_folder(folder):
+        save_cards(folder, views, H, W)
+    scene, origin = lookup.load_scene(str(folder))
+    print(f"{origin}; {len(scene.images_train)} training views, "
+          f"{len(scene.images_val)} held out")
+    return scene
 
 
 def draw_cells(ax, cells, rows, cols, rkey, ckey, vmin=None, vmax=None):
@@ -196,6 +222,20 @@ def map_tensorf(scene, out, quick: bool, pool=None) -> list:
     return cells
 
 
+def map_forward(scene, out, quick: bool, pool=None) -> list:
+    """The forward-facing map's cells (stability.run_forward_cell), panel by panel, row by row;
+    draws OUT/map_forward.png."""
+    ranks, lrs, tvs, iters = FORWARD["quick" if quick else "full"]
+    cells = sweep.run(sweep.grid(density_rank=ranks, lr=lrs, tv=tvs),
+                      partial(one_cell, run_forward_cell, scene, iters=iters), pool,
+                      done=lambda c, cell: report(f"forward rank={c['density_rank']:<3d} "
+                                                  f"lr={c['lr']:<5g} tv={c['tv']:<6g}", cell))
+    panel_heatmap(out / "map_forward.png", cells, ranks, lrs, tvs, ("density_rank", "lr", "tv"),
+                  "TensoRF in NDC, forward-facing cards",
+                  lambda r: f"density rank {r} (appearance {3 * r})")
+    return cells
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.stability_map", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -220,6 +260,8 @@ def main(argv=None) -> int:
         for name, draw in (("nerf", map_nerf), ("voxels", map_voxels), ("tensorf", map_tensorf)):
             if name in args.maps:
                 maps[f"map_{name}"] = draw(scene, out, args.quick, pool)
+        if "forward" in args.maps:
+            maps["map_forward"] = map_forward(forward_scene(out), out, args.quick, pool)
     numerics = numerics_table()
     for row in numerics:
         print("numerics", row)

@@ -93,7 +93,8 @@ def collapse_check(acc: np.ndarray, field: str = "mlp", opaque_ok: bool = False)
     the background, and no gradient reaches sigma.  One whose density blew up renders acc ~ 1
     over the whole view, background included.  field (cfg.field) picks the advice: its
     kind's "dead" and "fog" (numpynerf.train.kinds).  opaque_ok: an unbounded scene (the
-    contracted space), where the background is part of the field and acc ~ 1 is right.
+    contracted space, rays in NDC), where the background is part of the field and acc ~ 1 is
+    right.
     """
     mean = float(np.mean(acc))
     kind = kinds.get(field)
@@ -184,8 +185,9 @@ class RunWarnings:
 
     @property
     def unbounded(self) -> bool:
-        """A contracted scene: its field paints the background, every view is opaque."""
-        return self.trainer.cfg.space == "contract"
+        """A contracted scene, or rays in NDC (a forward-facing capture, its far plane at
+        infinity): the field paints the background, every view is opaque."""
+        return self.trainer.cfg.space == "contract" or self.trainer.cfg.ndc == "on"
 
     def after_evaluation(self, val: float):
         for message in (self.stall.feed(self.trainer.iteration, val),

@@ -59,13 +59,19 @@ def test_the_compact_fields_are_configured_with_their_presets_settings():
 
 
 def test_the_jobs_are_every_configuration_once_the_pytorch_baseline_last():
+    forward = sva.forward_rows
     for quick in (False, True):
         names, fits = sva.jobs(sva.parse_args(["--quick"] if quick else []))
         assert names[-1] is None and len(set(names)) == len(names)
-        assert names[:-1] == list(sva.QUICK_NERF if quick else sva.NERF_CONFIGS)
+        assert names[:-1] == list(sva.QUICK_NERF if quick else sva.NERF_CONFIGS) + list(
+            forward.QUICK_FORWARD if quick else forward.FORWARD_CONFIGS)
         assert fits == (sva.fit2d_runs.QUICK if quick else sva.fit2d_runs.CONFIGS)
+        lego, _ = sva.jobs(sva.parse_args(["--group", "lego"] + ["--quick"] * quick))
+        assert lego == list(sva.QUICK_NERF if quick else sva.NERF_CONFIGS) + [None]
     names, _ = sva.jobs(sva.parse_args(["--no-torch"]))
     assert None not in names
+    names, fits = sva.jobs(sva.parse_args(["--group", "forward"]))
+    assert names == list(forward.FORWARD_CONFIGS) and fits == []
 
 
 def run_row(name, field="mlp", params=1000, psnr=20.0, resolution=100):
@@ -87,7 +93,10 @@ def report_of(rows, fits, seconds=3.0):
             "nerf": rows, "field2d": fit}
 
 
-ROWS = [run_row(sva.TORCH_CONFIG, psnr=15.0), run_row("grid w64", params=30000, psnr=16.0),
+FORWARD_ROW = dict(run_row("forward: voxels in NDC", "voxels", 3_000_000, 26.0),
+                   scene="forward-facing cards_128x96, 128 x 96 px")
+ROWS = [run_row(sva.TORCH_CONFIG, psnr=15.0), FORWARD_ROW,
+        run_row("grid w64", params=30000, psnr=16.0),
         run_row("grid w256", params=350000, psnr=18.0),
         run_row("voxels preset", "voxels", 3_000_000, 27.0),
         run_row("hash preset, 200 px", "hashgrid", 430000, 22.0, 200),
@@ -111,7 +120,9 @@ def test_a_report_answers_the_capacity_questions_and_draws_every_chart(tmp_path)
     assert values["capacity_mlp"]["smallest"] == "grid w64"
     assert {r["name"] for r in values["capacity_voxels"]["rows"]} == \
         {"voxels preset", "voxels 65^3 rgb"}                             # 100 px only
-    for png in ("nerf_curves.png", "nerf_pareto.png", "nerf_params.png", "field2d_curves.png"):
+    assert values["nerf"][FORWARD_ROW["name"]]["scene"] == FORWARD_ROW["scene"]
+    for png in ("nerf_curves.png", "nerf_pareto.png", "nerf_params.png", "field2d_curves.png",
+                "forward_curves.png"):
         assert (out / png).stat().st_size > 0
     again = tmp_path / "again"
     assert sva.main(["--replot", str(out / "speed_vs_accuracy.json"), "--out", str(again)]) == 0
@@ -134,7 +145,8 @@ def test_quick_run_on_two_local_workers(tmp_path, monkeypatch):
     monkeypatch.setattr(common, "matmul_peak", lambda seconds: {"gflops": 1.0})
     image = tmp_path / "tiny.png"
     figures.save_png(image, np.random.default_rng(0).random((16, 16, 3)).astype(np.float32))
-    flags = ["--quick", "--scene", "synthetic", "--no-torch", "--seconds", "0.4",
+    flags = ["--quick", "--group", "lego", "--scene", "synthetic", "--no-torch",
+             "--seconds", "0.4",
              "--field-seconds", "0.2", "--image", str(image)]
     results = tmp_path / "result.json"
     assert sva.main(flags + ["--workers", "2", "--out", str(tmp_path / "out"),
@@ -154,3 +166,21 @@ def test_quick_run_on_two_local_workers(tmp_path, monkeypatch):
     assert {r["name"] for r in values["capacity_voxels"]["rows"]} == set(voxels)
     for png in ("nerf_curves.png", "nerf_pareto.png", "nerf_params.png", "field2d_curves.png"):
         assert (tmp_path / "out" / png).is_file()
+
+
+def test_a_quick_forward_run_trains_its_rows_on_the_capture_given(tmp_path, monkeypatch):
+    from numpynerf.data.cards import save_cards
+    monkeypatch.setattr(common, "matmul_peak", lambda seconds: {"gflops": 1.0})
+    save_cards(tmp_path / "cards", 10, 24, 32)
+    results = tmp_path / "result.json"
+    assert sva.main(["--group", "forward", "--quick", "--forward-seconds", "0.3",
+                     "--forward-data", str(tmp_path / "cards"), "--out", str(tmp_path / "out"),
+                     "--results", str(results)]) == 0
+    values = json.loads(results.read_text())["values"]
+    assert set(values["nerf"]) == set(sva.forward_rows.QUICK_FORWARD)
+    assert values["forward_seconds_per_config"] == 0.3 and values["field2d"] == {}
+    for row in values["nerf"].values():
+        assert row["scene"] == "forward-facing cards, 32 x 24 px" and row["train_s"] >= 0.3
+        assert np.isfinite(row["final_val_psnr"])
+    assert (tmp_path / "out/forward_curves.png").is_file()
+    assert not (tmp_path / "out/nerf_curves.png").exists()

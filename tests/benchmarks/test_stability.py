@@ -5,8 +5,10 @@ import pytest
 from tests.helpers import stub_scene
 
 from benchmarks import stability
-from benchmarks.stability import (classify, numerics_table, run_2d_cell, run_nerf_cell,
-                                  run_tensorf_cell, run_voxel_cell)
+from benchmarks.stability import (classify, numerics_table, run_2d_cell, run_forward_cell,
+                                  run_nerf_cell, run_tensorf_cell, run_voxel_cell)
+from numpynerf.data.cards import save_cards
+from numpynerf.data.lookup import load_scene
 from numpynerf.data.scenes import synthetic_image
 
 
@@ -109,6 +111,40 @@ def test_tensorf_cell_settings(monkeypatch):
     assert (cfg.lr, cfg.lr_final, cfg.schedule) == (0.2, None, "constant")
     assert (model.tensorf_density_rank, model.tensorf_appearance_rank) == (16, 48)
     assert model.tensorf_l1 == 1e-4 and model.tensorf_schedule == "17:0,33:150"
+
+
+@pytest.fixture(scope="module")
+def cards(tmp_path_factory):
+    """The textured cards as a forward-facing LLFF folder, 32 x 24 px, 10 views (2 held out)."""
+    folder = tmp_path_factory.mktemp("cards")
+    save_cards(folder, 10, 24, 32)
+    return load_scene(str(folder))[0]
+
+
+def test_forward_cell_settings(monkeypatch, tmp_path):
+    """tensorf-ndc made small: NDC, the photos' lattice (64 x 48 px: 33 -> 65 vertices along
+    x), its last two stages at 0 and half-way, the TV weight and ranks given."""
+    seen = {}
+    monkeypatch.setattr(stability, "train_cell", lambda cfg, scene, high_lr: seen.update(
+        cfg=cfg, high_lr=high_lr) or {})
+    save_cards(tmp_path, 10, 48, 64)
+    cell = run_forward_cell(load_scene(str(tmp_path))[0], lr=0.02, tv=1e-2, density_rank=4,
+                            iters=200)
+    cfg, model = seen["cfg"], seen["cfg"].model
+    assert cfg.field == "tensorf" and cfg.ndc == "on" and cfg.run.iters == 200
+    assert (cfg.lr, cfg.lr_final, cfg.schedule) == (0.02, None, "constant")
+    assert (model.tensorf_density_rank, model.tensorf_appearance_rank) == (4, 12)
+    assert model.tensorf_tv_density == 1e-2 and model.tensorf_aspect != "1,1,1"
+    assert [stage.split(":")[1] for stage in model.tensorf_schedule.split(",")] == ["0", "100"]
+    assert model.tensorf_schedule.split(",")[-1].split(":")[0] == "65"
+    assert cell == {"lr": 0.02, "tv": 1e-2, "density_rank": 4}
+
+
+def test_a_forward_cell_trains_and_its_opaque_views_are_not_a_collapse(cards):
+    """Every forward-facing view is opaque (NDC's far plane is at infinity): acc ~ 1 there is
+    the field doing its job, not a fog (guards.collapse_check's opaque_ok)."""
+    cell = run_forward_cell(cards, lr=0.02, tv=0.0, density_rank=4, iters=80, rays=512)
+    assert cell["class"] == "trained" and not cell["collapse"], cell
 
 
 def test_numerics_table_stays_finite():

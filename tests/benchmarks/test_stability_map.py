@@ -6,6 +6,33 @@ from benchmarks import stability_map
 
 
 @pytest.mark.parametrize("size", ["quick", "full"])
+def test_forward_map_axes(monkeypatch, tmp_path, size):
+    """One cell per (rank, lr, TV) of FORWARD[size], one panel per rank in map_forward.png."""
+    calls = []
+
+    def fake_cell(scene, lr, tv, density_rank, iters):
+        calls.append((density_rank, lr, tv, iters))
+        return {"lr": lr, "tv": tv, "density_rank": density_rank, "psnr": 20.0 + lr,
+                "class": "trained", "diagnosis": ""}
+
+    monkeypatch.setattr(stability_map, "run_forward_cell", fake_cell)
+    cells = stability_map.map_forward(None, tmp_path, quick=size == "quick")
+    ranks, lrs, tvs, iters = stability_map.FORWARD[size]
+    assert calls == [(r, lr, tv, iters) for r in ranks for lr in lrs for tv in tvs]
+    assert len(cells) == len(calls) and (tmp_path / "map_forward.png").stat().st_size > 0
+    assert {"tv", "density_rank"} <= set(stability_map.KEEP)
+
+
+def test_the_forward_maps_capture_is_the_cards_with_every_8th_view_held_out(tmp_path):
+    scene = stability_map.forward_scene(tmp_path)
+    views, H, W = stability_map.CARDS
+    assert scene.forward_facing and scene.images_train.shape == (views - 2, H, W, 3)
+    assert len(scene.images_val) == 2 and (tmp_path / f"cards_{W}x{H}").is_dir()
+    again = stability_map.forward_scene(tmp_path)                  # the folder is kept
+    assert (again.images_train == scene.images_train).all()
+
+
+@pytest.mark.parametrize("size", ["quick", "full"])
 def test_tensorf_map_axes(monkeypatch, tmp_path, size):
     """One cell per (rank, lr, L1) of TENSORF[size], one panel per rank in map_tensorf.png."""
     calls = []

@@ -190,6 +190,20 @@ def test_run_warnings_judge_floaters_from_half_the_run_on(scene):
     assert len(said) == 1 and said[0].startswith("floaters: mean opacity 0.185 "), said
 
 
+def test_an_opaque_view_is_a_fog_in_a_bounded_scene_and_right_in_ndc_or_contracted(scene):
+    """A forward-facing capture in NDC (far plane at infinity) and a contracted scene paint
+    their background: acc ~ 1 over every view is what a trained field renders there."""
+    said = []
+    for cfg_change, warned in (({}, True), ({"ndc": "on"}, False), ({"space": "contract"}, False)):
+        trainer = tiny_trainer(scene, iters=100)
+        trainer.cfg = trainer.cfg.replace(**cfg_change)
+        trainer.last_acc = np.full((16, 16), 0.999)
+        trainer.last_accs, trainer.last_truths = trainer.last_acc[None], scene.images_val[:1]
+        said.clear()
+        RunWarnings(trainer, said.append).after_evaluation(20.0)
+        assert any(m.startswith("density exploded") for m in said) == warned, (cfg_change, said)
+
+
 # ------------------------------------------------------------ Ctrl-C
 def test_ctrl_c_is_deferred_to_the_end_of_the_step_and_a_second_one_stops():
     """A KeyboardInterrupt inside Adam.step would leave half the parameters updated."""
