@@ -338,10 +338,14 @@ def jobs(args) -> tuple[list, list]:
 def run_3d(args, names, pool=None) -> tuple[list, object]:
     """The 3D configurations `names` (None: the PyTorch baseline, run here after the others),
     as tasks on `pool` (sweep.run).  Returns (runs, torch or None)."""
-    print(f"3D: {args.seconds:.0f} s of training per configuration, {len(names)} of them")
-    if any(n in forward_rows.FORWARD_CONFIGS for n in names):
+    forward = [n for n in names if n in forward_rows.FORWARD_CONFIGS]
+    if len(forward) < len(names):
+        print(f"3D: {args.seconds:.0f} s of training per configuration, "
+              f"{len(names) - len(forward)} of them")
+    if forward:
         forward_rows.prepare(args, errors.output_dir(args.out))
-        print(f"  forward-facing rows: {args.forward_data}, {args.forward_seconds:.0f} s each")
+        print(f"3D, forward-facing: {args.forward_seconds:.0f} s of training per "
+              f"configuration, {len(forward)} of them, on {args.forward_data}")
     scenes = {}
     runs = sweep.run([n for n in names if n is not None],
                      functools.partial(run_nerf, seconds=args.seconds, args=args, scenes=scenes),

@@ -142,24 +142,26 @@ def run_voxel_cell(scene, lr, tv, alpha_init, iters=300, seed=0, **settings) -> 
     return {"lr": lr, "tv": tv, "alpha_init": alpha_init, **train_cell(cfg, scene, high_lr=1.0)}
 
 
-def run_tensorf_cell(scene, lr, l1, density_rank, iters=300, seed=0, **settings) -> dict:
+def run_tensorf_cell(scene, lr, l1, density_rank, iters=300, seed=0, tv=0.0,
+                     **settings) -> dict:
     """One TensoRF run: the `tensorf` preset made small as run_voxel_cell makes `voxels`.
 
     Lines and planes go 17 -> 33 vertices half-way, 64 samples per ray, 1024 rays per step, a
     32^3 occupancy grid filled from the lines and planes (free pruning); the lines and planes at
     a constant lr (the basis and head at the preset's tensorf_head_lr), the preset's initial
     opacity and opacity prior.  l1: the density lines' and planes' L1 weight (tensorf_l1);
-    density_rank: R_sigma, with the appearance rank 3 R_sigma (the preset's 16 and 48).
-    settings: any other NeRFConfig setting on top.
+    density_rank: R_sigma, with the appearance rank 3 R_sigma (the preset's 16 and 48); tv: the
+    total-variation weight of the density lines and planes (tensorf_tv_density).  settings:
+    any other NeRFConfig setting on top.
     """
     cfg = NeRFConfig.preset("tensorf", **{
         "resolution": scene.H, "box": float(1.5 if scene.box is None else scene.box), "lr": lr,
         "lr_final": None, "schedule": "constant", "iters": iters, "seed": seed,
-        "tensorf_l1": l1, "tensorf_density_rank": density_rank,
+        "tensorf_l1": l1, "tensorf_tv_density": tv, "tensorf_density_rank": density_rank,
         "tensorf_appearance_rank": 3 * density_rank,
         "tensorf_schedule": f"17:0,33:{max(1, iters // 2)}", "samples": 64, "rays": 1024,
         "points_per_step": 0, "occupancy": 32, "warmup_samples": 32, **settings})
-    return {"lr": lr, "l1": l1, "density_rank": density_rank,
+    return {"lr": lr, "l1": l1, "tv": tv, "density_rank": density_rank,
             **train_cell(cfg, scene, high_lr=0.2)}      # 10x the preset's 0.02, as voxels' 1.0
 
 

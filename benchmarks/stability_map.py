@@ -2,9 +2,10 @@
 
     python -m benchmarks.stability_map --quick      # reduced maps, a few minutes + 6.5 TensoRF
     python -m benchmarks.stability_map              # the full maps (~30-40 min on 2 cores,
-                                                    # and ~1 h more for TensoRF's)
+                                                    # ~50 min more for TensoRF's, ~20 for
+                                                    # the forward-facing one's)
     python -m benchmarks.stability_map --quick --maps voxels    # only the voxel map
-    python -m benchmarks.stability_map --maps tensorf           # the full TensoRF map (~1 h)
+    python -m benchmarks.stability_map --maps tensorf --workers 2   # the full TensoRF map
     python -m benchmarks.stability_map --maps forward           # TensoRF in NDC, forward-facing
 
 2D fit: learning rate x L on a fixed 64x64 crop (width 64, 300 steps, batch 4096).
@@ -15,16 +16,18 @@ everywhere) is marked.  Voxels: learning rate x total-variation weight x initial
 (voxel_alpha_init) on the same scene (stability.run_voxel_cell, the `voxels` preset made
 small), one panel per alpha_init; floaters (opacity on the validation view's background,
 guards.floaters_check) are a class of their own.  TensoRF: density rank (appearance rank 3x
-it) x learning rate x L1 weight (tensorf_l1) on the same scene (stability.run_tensorf_cell,
-the `tensorf` preset made small the same way), one panel per rank.  Forward-facing: TensoRF
-in NDC (stability.run_forward_cell, the `tensorf-ndc` preset made small, its lattice the
-photos') on the textured cards (data/cards.py) at 64 x 48 px, 12 views of which every 8th is
-held out: density rank x learning rate x the density's total-variation weight
-(tensorf_tv_density), one panel per rank; these views have no background, so a fog is not
-marked F but shows as a lower held-out PSNR.  Its time, on 2 shared
-cores: the quick map's 16 cells of 100 steps took 6.5 min; single cells took 28 s (rank 4)
-and 35 s (rank 16) for 150 steps, 90 s (rank 48) for 300, so the full map's 48 cells of 300
-steps take about 1 h (an estimate: foggy cells prune less and cost more).  The 2D crop comes from
+it) x the density's total-variation weight (tensorf_tv_density; 0 alone in --quick) x
+learning rate x L1 weight (tensorf_l1) on the same scene (stability.run_tensorf_cell, the
+`tensorf` preset made small the same way), one panel per rank and TV weight.  Its time, on 2
+shared cores: the quick map's 16 cells of 100 steps took 6.5 min; single cells took 28 s
+(rank 4) and 35 s (rank 16) for 150 steps, 90 s (rank 48) for 300, so the full map's 96 cells
+of 300 steps take about 1.5 h on one core, 50 min as two workers (an estimate: foggy cells
+prune less and cost more).  Forward-facing: TensoRF in NDC (stability.run_forward_cell, the
+`tensorf-ndc` preset made small, its lattice the photos') on the textured cards
+(data/cards.py) at 64 x 48 px, 12 views of which every 8th is held out: density rank x
+learning rate x the density's total-variation weight (tensorf_tv_density), one panel per
+rank; 32 cells of 200 steps, about 40 s each on one core.  These views have no background,
+so a fog is not marked F but shows as a lower held-out PSNR.  The 2D crop comes from
 lookup.load_fox (fox.jpg, else matplotlib's sample photo).  Numerics: float32 vs float64
 renderer and PE.  Writes OUT/stability_map.json and OUT/map_2d.png, OUT/map_nerf.png,
 OUT/map_voxels.png, OUT/map_tensorf.png, OUT/map_forward.png (default OUT =
@@ -59,9 +62,10 @@ SAMPLES_NERF = [8, 16, 32, 64]
 VOXELS = {"full": ([1e-2, 1e-1, 1.0, 10.0], [0.0, 1e-3, 1e-2, 1e-1, 1.0],
                    [1e-4, 1e-3, 1e-2, 0.1, 0.15, 0.3], 300),
           "quick": ([1e-2, 1e-1, 1.0, 10.0], [0.0, 1e-2, 1.0], [1e-4, 1e-2, 0.15], 150)}
-# The TensoRF map: (density ranks, lrs, L1 weights, iterations), full and --quick.
-TENSORF = {"full": ([4, 16, 48], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-4, 1e-3, 1e-2], 300),
-           "quick": ([4, 16], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-2], 100)}
+# The TensoRF map: (density ranks, TV weights, lrs, L1 weights, iterations), full and --quick.
+TENSORF = {"full": ([4, 16, 48], [0.0, 1e-2], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-4, 1e-3, 1e-2],
+                    300),
+           "quick": ([4, 16], [0.0], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-2], 100)}
 # The forward-facing map: (density ranks, lrs, TV weights, iterations), full and --quick.
 FORWARD = {"full": ([4, 8], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-3, 1e-2, 1e-1], 200),
            "quick": ([8], [2e-3, 2e-2, 2e-1, 2.0], [0.0, 1e-2], 100)}
@@ -212,14 +216,24 @@ def map_voxels(scene, out, quick: bool, pool=None) -> list:
 def map_tensorf(scene, out, quick: bool, pool=None) -> list:
     """The TensoRF map's cells (stability.run_tensorf_cell), panel by panel, row by row; draws
     OUT/map_tensorf.png."""
-    ranks, lrs, l1s, iters = TENSORF["quick" if quick else "full"]
-    cells = sweep.run(sweep.grid(density_rank=ranks, lr=lrs, l1=l1s),
+    ranks, tvs, lrs, l1s, iters = TENSORF["quick" if quick else "full"]
+    cells = sweep.run(sweep.grid(density_rank=ranks, tv=tvs, lr=lrs, l1=l1s),
                       partial(one_cell, run_tensorf_cell, scene, iters=iters), pool,
                       done=lambda c, cell: report(f"tensorf rank={c['density_rank']:<3d} "
-                                                  f"lr={c['lr']:<5g} l1={c['l1']:<6g}", cell))
-    panel_heatmap(out / "map_tensorf.png", cells, ranks, lrs, l1s, ("density_rank", "lr", "l1"),
-                  "TensoRF", lambda r: f"density rank {r} (appearance {3 * r})")
+                                                  f"tv={c['tv']:<5g} lr={c['lr']:<5g} "
+                                                  f"l1={c['l1']:<6g}", cell))
+    for c in cells:
+        c["panel"] = panel_name(c["density_rank"], c["tv"], len(tvs) > 1)
+    panels = [panel_name(r, tv, len(tvs) > 1) for r in ranks for tv in tvs]
+    panel_heatmap(out / "map_tensorf.png", cells, panels, lrs, l1s, ("panel", "lr", "l1"),
+                  "TensoRF", str)
     return cells
+
+
+def panel_name(rank: int, tv: float, with_tv: bool) -> str:
+    """A TensoRF map panel's title: its density rank (and appearance rank), and its TV
+    weight when the map has more than one."""
+    return f"density rank {rank} (appearance {3 * rank})" + (f", TV {tv:g}" if with_tv else "")
 
 
 def map_forward(scene, out, quick: bool, pool=None) -> list:

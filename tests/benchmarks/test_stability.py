@@ -111,6 +111,10 @@ def test_tensorf_cell_settings(monkeypatch):
     assert (cfg.lr, cfg.lr_final, cfg.schedule) == (0.2, None, "constant")
     assert (model.tensorf_density_rank, model.tensorf_appearance_rank) == (16, 48)
     assert model.tensorf_l1 == 1e-4 and model.tensorf_schedule == "17:0,33:150"
+    assert model.tensorf_tv_density == 0.0                   # unless given
+    run_tensorf_cell(stub_scene(images_train=np.zeros((1, 25, 25, 3), np.float32)), lr=0.2,
+                     l1=0.0, density_rank=4, iters=30, tv=1e-2)
+    assert seen["cfg"].model.tensorf_tv_density == 1e-2
 
 
 @pytest.fixture(scope="module")

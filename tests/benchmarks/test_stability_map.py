@@ -34,19 +34,23 @@ def test_the_forward_maps_capture_is_the_cards_with_every_8th_view_held_out(tmp_
 
 @pytest.mark.parametrize("size", ["quick", "full"])
 def test_tensorf_map_axes(monkeypatch, tmp_path, size):
-    """One cell per (rank, lr, L1) of TENSORF[size], one panel per rank in map_tensorf.png."""
+    """One cell per (rank, TV, lr, L1) of TENSORF[size], one panel per rank and TV weight in
+    map_tensorf.png (named by its rank alone where the map has one TV weight: --quick)."""
     calls = []
 
-    def fake_cell(scene, lr, l1, density_rank, iters):
-        calls.append((density_rank, lr, l1, iters))
-        return {"lr": lr, "l1": l1, "density_rank": density_rank, "psnr": 20.0 + lr,
+    def fake_cell(scene, lr, l1, density_rank, tv, iters):
+        calls.append((density_rank, tv, lr, l1, iters))
+        return {"lr": lr, "l1": l1, "tv": tv, "density_rank": density_rank, "psnr": 20.0 + lr,
                 "class": "trained", "diagnosis": ""}
 
     monkeypatch.setattr(stability_map, "run_tensorf_cell", fake_cell)
     cells = stability_map.map_tensorf(None, tmp_path, quick=size == "quick")
-    ranks, lrs, l1s, iters = stability_map.TENSORF[size]
-    assert calls == [(r, lr, l1, iters) for r in ranks for lr in lrs for l1 in l1s]
+    ranks, tvs, lrs, l1s, iters = stability_map.TENSORF[size]
+    assert calls == [(r, tv, lr, l1, iters) for r in ranks for tv in tvs for lr in lrs
+                     for l1 in l1s]
     assert len(cells) == len(calls) and (tmp_path / "map_tensorf.png").stat().st_size > 0
+    assert len({c["panel"] for c in cells}) == len(ranks) * len(tvs)
+    assert cells[0]["panel"] == ("density rank 4 (appearance 12)" + ", TV 0" * (len(tvs) > 1))
     assert {"l1", "density_rank"} <= set(stability_map.KEEP)
     assert stability_map.map_names("voxels,tensorf") == ["voxels", "tensorf"]
 
