@@ -24,19 +24,19 @@ from numpynerf.settings import positive_float, positive_int
 from numpynerf.train import api
 from numpynerf.train.trainer import Trainer
 
-# name -> (preset, settings).  The LLFF default, and at 2.5 and 5 times its learning rate
-# (the same decay to half of it); the voxel grid in NDC (the voxel preset as it is); TensoRF
-# on a cube lattice (the same lines and planes, 129 vertices on every axis: what the photos'
-# lattice is measured against).
+# name -> (preset, settings).  The LLFF default (lr 0.1 decayed to 0.05), and at a half and
+# a fifth of its learning rate (the same decay to half of it); the voxel grid in NDC (the
+# voxel preset as it is); TensoRF on a cube lattice (the `tensorf` preset's lines and planes
+# and lr, 129 vertices on every axis: what the photos' lattice is measured against).
 FORWARD_CONFIGS = {
-    "forward: tensorf-ndc (LLFF default)": ("tensorf-ndc", {}),
+    "forward: tensorf-ndc (LLFF default, lr 0.1)": ("tensorf-ndc", {}),
     "forward: tensorf-ndc, lr 0.05": ("tensorf-ndc", dict(lr=0.05, lr_final=0.025)),
-    "forward: tensorf-ndc, lr 0.1": ("tensorf-ndc", dict(lr=0.1, lr_final=0.05)),
+    "forward: tensorf-ndc, lr 0.02": ("tensorf-ndc", dict(lr=0.02, lr_final=0.01)),
     "forward: voxels in NDC": ("voxels", {}),
     "forward: tensorf 129^3 cube": ("tensorf", dict(tensorf_schedule="33:0,65:800,129:1600",
                                                     tensorf_aspect="1,1,1")),
 }
-QUICK_FORWARD = ["forward: tensorf-ndc (LLFF default)", "forward: voxels in NDC"]
+QUICK_FORWARD = ["forward: tensorf-ndc (LLFF default, lr 0.1)", "forward: voxels in NDC"]
 CARDS = (20, 96, 128)             # the default capture: views, H, W
 FORWARD_SECONDS = 360.0
 

@@ -200,17 +200,25 @@ def map_nerf(scene, out, quick: bool, pool=None) -> list:
     return cells
 
 
+def panelled_map(path, run_cell, scene, iters: int, axes: dict, label: str, title: str,
+                 panel_title, pool=None) -> list:
+    """A map of panels: run_cell's cells over the grid of `axes` (an ordered dict: the panel
+    key, the row key, the column key, each with its values), panel by panel, row by row, as
+    tasks on `pool`; draws panel_heatmap at `path`.  label starts each cell's printed line."""
+    cells = sweep.run(sweep.grid(**axes), partial(one_cell, run_cell, scene, iters=iters), pool,
+                      done=lambda c, cell: report(label + " " + " ".join(
+                          f"{key}={c[key]:<6g}" for key in axes), cell))
+    panel_heatmap(path, cells, *axes.values(), tuple(axes), title, panel_title)
+    return cells
+
+
 def map_voxels(scene, out, quick: bool, pool=None) -> list:
     """The voxel map's cells (stability.run_voxel_cell), panel by panel, row by row; draws
     OUT/map_voxels.png."""
     lrs, tvs, alphas, iters = VOXELS["quick" if quick else "full"]
-    cells = sweep.run(sweep.grid(alpha_init=alphas, lr=lrs, tv=tvs),
-                      partial(one_cell, run_voxel_cell, scene, iters=iters), pool,
-                      done=lambda c, cell: report(f"voxels alpha_init={c['alpha_init']:<6g} "
-                                                  f"lr={c['lr']:<5g} tv={c['tv']:<6g}", cell))
-    panel_heatmap(out / "map_voxels.png", cells, alphas, lrs, tvs, ("alpha_init", "lr", "tv"),
-                  "voxel grids", lambda a: f"alpha_init {a:g}")
-    return cells
+    return panelled_map(out / "map_voxels.png", run_voxel_cell, scene, iters,
+                        {"alpha_init": alphas, "lr": lrs, "tv": tvs}, "voxels", "voxel grids",
+                        lambda a: f"alpha_init {a:g}", pool)
 
 
 def map_tensorf(scene, out, quick: bool, pool=None) -> list:
@@ -240,14 +248,10 @@ def map_forward(scene, out, quick: bool, pool=None) -> list:
     """The forward-facing map's cells (stability.run_forward_cell), panel by panel, row by row;
     draws OUT/map_forward.png."""
     ranks, lrs, tvs, iters = FORWARD["quick" if quick else "full"]
-    cells = sweep.run(sweep.grid(density_rank=ranks, lr=lrs, tv=tvs),
-                      partial(one_cell, run_forward_cell, scene, iters=iters), pool,
-                      done=lambda c, cell: report(f"forward rank={c['density_rank']:<3d} "
-                                                  f"lr={c['lr']:<5g} tv={c['tv']:<6g}", cell))
-    panel_heatmap(out / "map_forward.png", cells, ranks, lrs, tvs, ("density_rank", "lr", "tv"),
-                  "TensoRF in NDC, forward-facing cards",
-                  lambda r: f"density rank {r} (appearance {3 * r})")
-    return cells
+    return panelled_map(out / "map_forward.png", run_forward_cell, scene, iters,
+                        {"density_rank": ranks, "lr": lrs, "tv": tvs}, "forward",
+                        "TensoRF in NDC, forward-facing cards",
+                        lambda r: f"density rank {r} (appearance {3 * r})", pool)
 
 
 def main(argv=None) -> int:

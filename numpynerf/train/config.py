@@ -254,7 +254,8 @@ PRESETS = {
     # TensoRF on a forward-facing capture in NDC: the lattice's stages and aspect come from the
     # photos (train/footprint.py).  TensoRF's own forward-facing ranks (16 in the XY plane, 4
     # in the others) and total variation 1 lost on the textured cards (docs/captures.md).
-    "tensorf-ndc": dict(tensorf_schedule="33:0,65:400,129:800,257:1600"),
+    "tensorf-ndc": dict(tensorf_schedule="33:0,65:400,129:800,257:1600", lr=0.1,
+                        lr_final=0.05),
 }
 
 

@@ -22,7 +22,9 @@ def test_the_forward_rows_are_configured_as_train_configures_an_llff_folder(tmp_
         assert cfg.ndc == "on", name
         aspects[name] = getattr(cfg.model, "tensorf_aspect", None)
     assert aspects["forward: tensorf 129^3 cube"] == "1,1,1"
-    assert aspects["forward: tensorf-ndc (LLFF default)"] != "1,1,1"
+    default = forward_rows.api.configure(scene, None, {}).cfg    # what train gives the folder
+    assert (default.lr, default.lr_final) == (0.1, 0.05) and default.ndc == "on"
+    assert aspects["forward: tensorf-ndc (LLFF default, lr 0.1)"] != "1,1,1"
 
 
 def test_forward_data_that_is_not_forward_facing_is_refused(tmp_path):

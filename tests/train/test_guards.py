@@ -222,3 +222,4 @@ def test_the_stall_advice_fits_the_field():
     voxels = stall_advice(0.1, "voxels")
     assert "--schedule constant" in voxels and "--voxel-schedule" in voxels
     assert "lower learning rate" not in voxels                        # that froze the grid
+    assert "0.1 in NDC" in stall_advice(0.02, "tensorf")             # tensorf-ndc's lr
