@@ -51,7 +51,8 @@ runs at the default MLP's 100 px, preset included, by parameters) that reaches w
 the cpu preset ("grid w128 (cpu preset)") reaches in the same run.
 Forward-facing rows (forward_rows.py): an LLFF capture in NDC -- by default the textured
 cards, 128 x 96 px -- trained as `train` trains one: the LLFF default (tensorf-ndc, the photos'
-lattice), the voxel grid in NDC and TensoRF on a 129^3 cube, --forward-seconds (360) each.
+lattice, lr 0.1) and the same at lr 0.05 and 0.02, the voxel grid in NDC and TensoRF on a
+129^3 cube, --forward-seconds (360) each.
 --group lego|forward runs only one kind of row.  They draw their own panel of nerf_params.png
 and their own curves (forward_curves.png); the pareto chart and the capacity answers are the
 lego rows'.
@@ -255,7 +256,8 @@ def dense_target(runs, given=None):
 
 
 def capacity_reports(runs, target=None) -> tuple:
-    """The MLP sweep (the CAPACITY runs present) against target (default: the dense model's
+    """Of the lego rows `runs` (finish leaves the forward-facing ones out): the MLP sweep
+    (the CAPACITY runs present) against target (default: the dense model's
     final PSNR) and the voxel grids (the voxel runs at the default MLP's resolution) against
     the default MLP's final PSNR in the same run.  (None, None), said in a line, when the
     report lacks a run that sets a target (a --quick run, --no-torch)."""
@@ -269,8 +271,7 @@ def capacity_reports(runs, target=None) -> tuple:
                           "MLP capacity sweep")
     resolution = charts.resolution_of(final[MLP_DEFAULT])
     voxels = capacity_report([r for r in runs if r.get("field") == "voxels"
-                              and charts.resolution_of(r) == resolution
-                              and not r.get("scene")],                 # not a forward row
+                              and charts.resolution_of(r) == resolution],
                              final[MLP_DEFAULT]["final_val_psnr"],
                              f"voxel grids against {MLP_DEFAULT}")
     return mlp, voxels

@@ -20,12 +20,15 @@ from __future__ import annotations
 import numpy as np
 
 from numpynerf.data.scene import Scene
+from numpynerf.fields.lattice import parse_stages
 from numpynerf.nn.encoding import positional_encoding
 from numpynerf.nn.losses import image_psnr
 from numpynerf.render.volrend import volrend, volrend_backward
+from numpynerf.train import api
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.fit2d import FitConfig, fit_image
-from numpynerf.train.guards import collapse_check, floaters_check, floaters_opacity
+from numpynerf.train.guards import (collapse_check, floaters_check, floaters_opacity,
+                                    opaque_views)
 from numpynerf.train.loop import train
 from numpynerf.train.nan_guard import TrainingDiverged
 from numpynerf.train.trainer import Trainer
@@ -95,8 +98,7 @@ def train_cell(cfg: NeRFConfig, scene: Scene, high_lr: float) -> dict:
     bg_opacity = float("nan")
     if not diverged:
         views = (trainer.last_accs, scene.images_val, trainer.background)
-        opaque_ok = cfg.space == "contract" or cfg.ndc == "on"    # every view is opaque
-        collapse = collapse_check(trainer.last_acc, cfg.field, opaque_ok)
+        collapse = collapse_check(trainer.last_acc, cfg.field, opaque_views(cfg))
         floaters = floaters_check(*views)
         bg_opacity = floaters_opacity(*views)[0]
     cls = classify(psnr, baseline, first, last, diverged, floaters=bool(floaters))
@@ -177,15 +179,13 @@ def run_forward_cell(scene, lr, tv, density_rank, iters=300, seed=0, **settings)
     view has no background, so `floaters` never marks a cell here: a fog shows as a lower
     held-out PSNR.  settings: any other NeRFConfig setting on top.
     """
-    from numpynerf.fields.lattice import parse_stages
-    from numpynerf.train import api
     given = {"lr": lr, "lr_final": None, "schedule": "constant", "iters": iters, "seed": seed,
              "tensorf_tv_density": tv, "tensorf_density_rank": density_rank,
              "tensorf_appearance_rank": 3 * density_rank, "samples": 64, "rays": 1024,
              "points_per_step": 0, "warmup_samples": 32, **settings}
     cfg = api.configure(scene, "tensorf-ndc", given).cfg
     stages = parse_stages(cfg.model.tensorf_schedule, "--tensorf-schedule")[-2:]
-    steps = (0, max(1, iters // 2))[-len(stages):] if len(stages) > 1 else (0,)
+    steps = (0, max(1, iters // 2))[:len(stages)]
     cfg = cfg.replace(tensorf_schedule=",".join(f"{R}:{at}" for (R, _), at in zip(stages, steps)))
     return {"lr": lr, "tv": tv, "density_rank": density_rank,
             **train_cell(cfg, scene, high_lr=0.2)}

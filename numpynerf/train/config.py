@@ -211,7 +211,8 @@ DEFAULT_PRESET = "tensorf"    # what `python -m numpynerf train` and the demos r
 # An LLFF capture around an object (not forward-facing) is normalised as a transforms.json one.
 # A forward-facing LLFF capture: TensoRF in NDC on the photos' lattice, measured side by side
 # against the voxel grid on the textured cards, 6 minutes on one core each: 32.68 and 32.58 dB
-# (seeds 1, 3) with a 17 MB checkpoint against 25.98 dB and 346 MB (docs/captures.md).
+# (seeds 1, 3, at lr 0.02) with a 17 MB checkpoint against 25.98 dB and 346 MB
+# (docs/captures.md).
 CAPTURE_PRESETS = {"transforms.json": "tensorf-capture", "llff": "tensorf-ndc",
                    "llff-inward": "tensorf-capture", "object": "tensorf-capture"}
 
@@ -254,6 +255,8 @@ PRESETS = {
     # TensoRF on a forward-facing capture in NDC: the lattice's stages and aspect come from the
     # photos (train/footprint.py).  TensoRF's own forward-facing ranks (16 in the XY plane, 4
     # in the others) and total variation 1 lost on the textured cards (docs/captures.md).
+    # lr 0.1 -> 0.05: on the cards at 504 x 378, 20 minutes on one core, 32.01 dB against 17.28
+    # at 0.02 side by side (seed 0; with seed 1 neither fitted the texture), level elsewhere.
     "tensorf-ndc": dict(tensorf_schedule="33:0,65:400,129:800,257:1600", lr=0.1,
                         lr_final=0.05),
 }

@@ -158,6 +158,13 @@ def floaters_check(acc: np.ndarray, target: np.ndarray, background=None,
             "a lower --voxel-alpha-init (a more transparent start)")
 
 
+def opaque_views(cfg) -> bool:
+    """Whether a run's every view is opaque by right (collapse_check's opaque_ok): a
+    contracted scene, or rays in NDC (a forward-facing capture, its far plane at infinity),
+    where the field paints the background."""
+    return cfg.space == "contract" or cfg.ndc == "on"
+
+
 class RunWarnings:
     """The warnings of one NeRF run, each kind printed once: a stall, a density collapse,
     floaters, steps skipped for NaN/inf.  `emit(message)` prints one (the demo keeps it clear
@@ -178,21 +185,15 @@ class RunWarnings:
     def floaters(self) -> str | None:
         """floaters_check of the views the last evaluation rendered, once half the run is done."""
         accs = self.trainer.last_accs                                    # (n, H, W)
-        if accs is None or self.run_fraction() < 0.5 or self.unbounded:
+        if accs is None or self.run_fraction() < 0.5 or opaque_views(self.trainer.cfg):
             return None
         truth = self.trainer.last_truths                                # (n, H, W, 3)
         return floaters_check(accs, truth, self.trainer.background)
 
-    @property
-    def unbounded(self) -> bool:
-        """A contracted scene, or rays in NDC (a forward-facing capture, its far plane at
-        infinity): the field paints the background, every view is opaque."""
-        return self.trainer.cfg.space == "contract" or self.trainer.cfg.ndc == "on"
-
     def after_evaluation(self, val: float):
         for message in (self.stall.feed(self.trainer.iteration, val),
                         collapse_check(self.trainer.last_acc, self.trainer.cfg.field,
-                                       self.unbounded),
+                                       opaque_views(self.trainer.cfg)),
                         self.floaters()):
             if message and message.split(":")[0] not in self.seen:
                 self.seen.add(message.split(":")[0])
