@@ -15,6 +15,8 @@ photos' own resolution over depths 2 to 12, so a lattice too coarse for the phot
 --width x --height in images/ (--downscale 1):
     python -m benchmarks.llff_synthetic --scene cards --folder outputs/cards --width 252 \
         --height 189
+--texture noise covers them with four octaves of waves (periods 6 to 48 pixels) instead of one
+6-pixel period: detail at the pixels' scale that never repeats, as on a real surface.
 
 --curve OUT/metrics.json copies the validation curve of a `train` run on the folder to
 --results (iteration, training seconds, validation and batch PSNR), for the docs.
@@ -43,14 +45,15 @@ from numpynerf.train.loop import train
 from numpynerf.train.trainer import Trainer
 
 
-def write_folder(folder: Path, views: int, H: int, W: int, scene: str = "primitives") -> Path:
+def write_folder(folder: Path, views: int, H: int, W: int, scene: str = "primitives",
+                 texture: str = "stripes") -> Path:
     """The capture at folder (kept when it is there already)."""
     if is_llff_folder(folder):
         print(f"{folder}: an LLFF folder already; kept")
         return folder
     t0 = time.perf_counter()
     if scene == "cards":
-        save_cards(folder, views, H, W)
+        save_cards(folder, views, H, W, texture=texture)
     else:
         save_forward_facing(folder, views, H, W, factor=8)
     print(f"wrote {folder} ({views} views of {W} x {H} px) in {time.perf_counter() - t0:.1f} s")
@@ -79,6 +82,9 @@ def main(argv=None) -> int:
     p.add_argument("--views", type=int, default=24)
     p.add_argument("--scene", choices=("primitives", "cards"), default="primitives",
                    help="what the cameras see (cards: texture at the photos' resolution)")
+    p.add_argument("--texture", choices=("stripes", "noise"), default="stripes",
+                   help="the cards' texture: one 6-pixel period, or four octaves of waves "
+                   "(6 to 48 pixels) that never repeat, as a real surface's")
     p.add_argument("--height", type=int, default=378)
     p.add_argument("--width", type=int, default=504)
     p.add_argument("--compare", type=int, metavar="STEPS",
@@ -95,7 +101,8 @@ def main(argv=None) -> int:
             "val_views": metrics["config"]["val_views"], "final_n_views":
             metrics["val_scores"]["n_views"]})
         return 0
-    folder = write_folder(args.folder, args.views, args.height, args.width, args.scene)
+    folder = write_folder(args.folder, args.views, args.height, args.width, args.scene,
+                          args.texture)
     if args.compare:
         scene, origin = load_scene(str(folder), downscale=8)
         runs = [scored_run(scene, ndc, args.compare) for ndc in ("on", "off")]

@@ -86,7 +86,7 @@ def loss_and_grads(field, pts, dirs, rng):
 
 @pytest.mark.parametrize("mode, color, lattice", [
     ("vm", "sh", "cube"), ("cp", "sh", "cube"), ("vm", "mlp", "cube"), ("cp", "mlp", "cube"),
-    ("vm", "sh", "aniso"), ("cp", "sh", "aniso")])
+    ("vm", "sh", "aniso"), ("cp", "sh", "aniso"), ("vm", "rgb", "aniso")])
 def test_every_parameter_gradient_matches_finite_differences(mode, color, lattice):
     field = small_field(mode, color, lattice=lattice)
     rng = np.random.default_rng(2)
@@ -97,7 +97,7 @@ def test_every_parameter_gradient_matches_finite_differences(mode, color, lattic
     assert expected <= set(field.params) and set(field.params) == set(field.grads)
     result = check_params(loss, field.params, field.grads, n_random=6)   # small arrays: every
     assert result, result.failures                                      # entry on its own
-    if color == "sh":    # smooth: the CS231n bound (the MLP head has kinks), along random
+    if color != "mlp":   # smooth: the CS231n bound (the MLP head has kinks), along random
         # directions (an entry of a barely touched vertex has a gradient near rounding noise)
         along = check_params(loss, field.params, field.grads, n_random=6, full=False)
         assert along.max_rel_error < 1e-6

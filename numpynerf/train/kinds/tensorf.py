@@ -38,7 +38,8 @@ class TensoRFSettings:
     tensorf_tv_appearance: float = setting(0.0, "weight of the total variation of the "
                                            "appearance lines and planes", "nonnegative_float")
     tensorf_color: str = setting("sh", "colour head on the appearance features: sh (degree 1, "
-                                 "12 features) or mlp", choices=("sh", "mlp"))
+                                 "12 features), mlp, or rgb (3 features, no view dependence)",
+                                 choices=("sh", "mlp", "rgb"))
     tensorf_features: int = setting(27, "appearance features fed to --tensorf-color mlp",
                                     "positive_int")
     tensorf_alpha_init: float = setting(1e-2, "opacity of a lattice-spacing-long sample at the "
