@@ -59,6 +59,7 @@ class StallDetector:
         self.min_gain_db, self.rel_gain, self.fraction = min_gain_db, rel_gain, fraction
         self.min_evals, self.hint = min_evals, hint
         self.history, self.best, self.first, self.reported = [], -np.inf, None, False
+        self.window_start = None                    # it0 of the stall reported
 
     def feed(self, iteration: int, psnr: float) -> str | None:
         """The stall message the first time the run is stalled, else None."""
@@ -77,10 +78,26 @@ class StallDetector:
         required = max(self.min_gain_db, self.rel_gain * (self.best - self.first))
         if gain >= required:
             return None
-        self.reported = True
+        self.reported, self.window_start = True, it0
         return (f"stalled: PSNR gained {gain:.2f} dB < {required:.2f} dB over the last "
                 f"{iteration - it0} iterations (best {best0:.2f} -> {self.best:.2f} dB at "
                 f"iteration {iteration}); {self.hint}")
+
+
+def training_gain_note(curve: list, it0: int, min_gain_db: float = 1.0) -> str:
+    """The clause a stall message gains when the training batches kept improving over the
+    stalled window (curve: Trainer.curve's {"iter", "train_psnr", ...} records): the field then
+    fits its training views and not the held-out ones.  The batch PSNR is noisy, so the
+    window's first and last two records are averaged; "" when the gain is under min_gain_db."""
+    window = [c["train_psnr"] for c in curve if c["iter"] >= it0 and "train_psnr" in c]
+    if len(window) < 4:
+        return ""
+    start, end = float(np.mean(window[:2])), float(np.mean(window[-2:]))
+    if end - start < min_gain_db:
+        return ""
+    return (f"; meanwhile the training batches gained {end - start:.1f} dB ({start:.2f} -> "
+            f"{end:.2f}): the field fits its training views, not the held-out ones (too few "
+            "photos, or a texture the views cannot be matched by, such as one that repeats)")
 
 
 COLLAPSED, EXPLODED = 0.01, 0.99    # mean opacity thresholds of collapse_check
@@ -190,8 +207,15 @@ class RunWarnings:
         truth = self.trainer.last_truths                                # (n, H, W, 3)
         return floaters_check(accs, truth, self.trainer.background)
 
+    def stalled(self, val: float) -> str | None:
+        """The stall message (StallDetector), with training_gain_note's clause."""
+        message = self.stall.feed(self.trainer.iteration, val)
+        if message:
+            message += training_gain_note(self.trainer.curve, self.stall.window_start)
+        return message
+
     def after_evaluation(self, val: float):
-        for message in (self.stall.feed(self.trainer.iteration, val),
+        for message in (self.stalled(val),
                         collapse_check(self.trainer.last_acc, self.trainer.cfg.field,
                                        opaque_views(self.trainer.cfg)),
                         self.floaters()):

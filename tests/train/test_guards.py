@@ -15,7 +15,8 @@ from numpynerf.fields.mlp import NeRFMLP
 from numpynerf.render.views import render_view
 from numpynerf.train.fit2d import fit_image
 from numpynerf.train.guards import (FLOATERS, DeferredInterrupt, RunWarnings, StallDetector,
-                                    collapse_check, floaters_check, floaters_opacity, stall_advice)
+                                    collapse_check, floaters_check, floaters_opacity, stall_advice,
+                                    training_gain_note)
 from numpynerf.train.nan_guard import TrainingDiverged
 
 
@@ -88,6 +89,35 @@ def test_a_decreasing_curve_stalls():
         scores = 25 - EVALS / 1000 + np.random.default_rng(seed).normal(0, 0.05, len(EVALS))
         it, message = first_warning(StallDetector(), EVALS, scores)
         assert it == 700 and message.startswith("stalled: PSNR gained "), (seed, it, message)
+
+
+def test_a_stall_while_the_training_batches_improve_says_the_field_fits_only_them(scene):
+    """The held-out PSNR flat at 19 dB while the training batches rise from 19 to 27 dB (the
+    stripes' failed runs, docs/captures.md): the stall message says what that means; with the
+    batches flat too it is the plain stall message."""
+    for rising, noted in ((True, True), (False, False)):
+        trainer = tiny_trainer(scene, iters=1000)
+        trainer.last_acc = np.full((16, 16), 0.5)
+        trainer.last_accs, trainer.last_truths = trainer.last_acc[None], scene.images_val[:1]
+        said = []
+        warnings = RunWarnings(trainer, said.append)
+        for it in EVALS:
+            trainer.iteration = int(it)
+            trainer.curve.append({"iter": int(it), "val_psnr": 19.0,
+                                  "train_psnr": min(27.0, 19 + it / 100) if rising else 19.0})
+            warnings.after_evaluation(19.0)
+        stalls = [m for m in said if m.startswith("stalled:")]
+        assert len(stalls) == 1, said
+        assert ("the field fits its training views, not the held-out ones" in stalls[0]) == noted
+
+
+def test_the_training_gain_note_needs_a_real_gain_over_enough_records():
+    curve = [{"iter": i, "train_psnr": 20 + i / 100} for i in range(0, 1000, 100)]
+    note = training_gain_note(curve, it0=500)                  # 25 -> 29 over (500, 900]
+    assert note.startswith("; meanwhile the training batches gained 3.0 dB (25.50 -> 28.50)")
+    assert training_gain_note(curve, it0=700) == ""            # 3 records: too few to judge
+    flat = [dict(c, train_psnr=20.0 + 0.1 * (c["iter"] % 200 == 0)) for c in curve]
+    assert training_gain_note(flat, it0=0) == ""               # noise, not a gain
 
 
 def test_a_short_run_is_not_judged():
