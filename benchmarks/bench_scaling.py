@@ -18,6 +18,10 @@ two-worker TensoRF step took 85 ms, 47 ms in a row of its own).  Reported per ki
     predicted       the speed-up Amdahl's law then gives at 4, 8 and 16 cores (an upper bound:
                     the memory bus and the hand-over between workers do not shrink with cores)
 
+The 2D fit (fit2d, fit2d-fast, fit2d-grid: demos/fit_fox.py's presets cs180, fast and grid
+on the fox) is timed the same way on one run: one thread (the serial batch gradient, one BLAS
+thread) against --workers threads that each take a share of the batch (train/parallel2d.py).
+
 The memory floor (TensoRF): a step must read each field sample's line and plane values
 (3 planes x 4 corners + 3 lines x 2 corners, times the density and appearance ranks) and
 scatter as many gradients back, and Adam must read the parameters, gradients and both moments
@@ -31,6 +35,7 @@ the headline numbers (figures.save_result) to a small JSON, e.g. under docs/resu
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import sys
 import time
@@ -39,12 +44,16 @@ import numpy as np
 
 from benchmarks import common
 from numpynerf import errors, threads
+from numpynerf.data import lookup
 from numpynerf.eval import figures
 from numpynerf.train import api
+from numpynerf.train.fit2d import FitConfig, ImageFit
 from numpynerf.train.parallel import Workers
 from numpynerf.train.trainer import Trainer
 
-KINDS = ("tensorf", "voxels", "hashgrid", "cpu")
+# The 2D fit's kinds: demos/fit_fox.py's presets (train/parallel2d.py: shares on threads).
+FIT2D = {"fit2d": "cs180", "fit2d-fast": "fast", "fit2d-grid": "grid"}
+KINDS = ("tensorf", "voxels", "hashgrid", "cpu", *FIT2D)
 # Steps before the timed ones: past the last stage and the occupancy warm-up of each preset.
 WARMUP = {"tensorf": 500, "voxels": 1200, "hashgrid": 210, "cpu": 60}
 
@@ -150,12 +159,43 @@ def time_kind(kind: str, args) -> dict:
     return res
 
 
+def time_fit2d(kind: str, args) -> dict:
+    """The 2D fit of preset FIT2D[kind] on the fox (lookup.load_fox): its steps timed with
+    one thread (the serial batch gradient, one BLAS thread) and n (ParallelGradient's shares)
+    in turn, --block steps at a time, on one run."""
+    image, origin = lookup.load_fox(None)
+    n = args.workers or threads.usable()
+    run = ImageFit(image, FitConfig.preset(FIT2D[kind]), n_threads=n)
+    parallel = {1: None, n: run.parallel}
+    warm = 3 if args.warmup is None else args.warmup
+    for _ in range(warm):
+        run.step()
+    times = {1: [], n: []}
+    while len(times[1]) < args.steps:
+        for count in (1, n):
+            run.parallel = parallel[count]
+            for k in range(args.block + 1):     # the first step after a switch is not timed
+                with threads.blas_limited() if count == 1 else contextlib.nullcontext():
+                    t0 = time.perf_counter()
+                    run.step()
+                    if k:
+                        times[count].append(time.perf_counter() - t0)
+    t1, tn = statistics.median(times[1]), statistics.median(times[n])
+    print(f"[{kind}] 1 thread {t1 * 1e3:.1f} ms/step, {n} threads {tn * 1e3:.1f} ms/step: "
+          f"{t1 / tn:.2f}x ({origin})", flush=True)
+    return {"workers": n, "warmup": warm, "steps": len(times[1]), "block": args.block,
+            "s_per_step_1": t1, "s_per_step_n": tn, "speedup": round(t1 / tn, 3),
+            **amdahl(t1 / tn, n), "image": origin, "preset": FIT2D[kind],
+            "times_1": [round(t, 5) for t in times[1]], "times_n": [round(t, 5) for t in times[n]]}
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     out, info, note = common.begin(args.out)
     bandwidth = copy_bandwidth()
     print(f"copy bandwidth: {bandwidth / 1e9:.1f} GB/s (read + write)")
-    runs = {kind: time_kind(kind, args) for kind in args.kinds}
+    runs = {kind: (time_fit2d if kind in FIT2D else time_kind)(kind, args)
+            for kind in args.kinds}
     for res in runs.values():
         if "floor" in res:
             res["floor"]["seconds"] = res["floor"]["total_bytes"] / bandwidth

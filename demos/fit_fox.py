@@ -63,14 +63,17 @@ def step(run: ImageFit, cfg: FitConfig) -> float:
     # 1. N random pixels: coordinates (N, 2) in [0, 1] and their colours (N, 3).
     coords, colors = run.sampler.sample(cfg.batch, run.rng)
     run.opt.zero_grad()
-    loss = 0.0
-    for i in range(0, cfg.batch, cfg.micro_batch):             # the same gradient, in chunks
-        # 2. The field's colours, 3. L = mean (F(x) - c)^2, 4. its backward.
-        rgb, cache = run.model.forward(coords[i:i + cfg.micro_batch])
-        part, loss_cache = mse_forward(rgb, colors[i:i + cfg.micro_batch])
-        share = len(rgb) / cfg.batch                           # dL/dF of the whole batch
-        run.model.backward(mse_backward(share, loss_cache), cache)
-        loss += part * share
+    if run.parallel is not None:    # several threads: this loop on shares of the batch side by
+        loss = run.parallel.gradient(coords, colors, cfg.micro_batch)  # side (parallel2d.py)
+    else:
+        loss = 0.0
+        for i in range(0, cfg.batch, cfg.micro_batch):         # the same gradient, in chunks
+            # 2. The field's colours, 3. L = mean (F(x) - c)^2, 4. its backward.
+            rgb, cache = run.model.forward(coords[i:i + cfg.micro_batch])
+            part, loss_cache = mse_forward(rgb, colors[i:i + cfg.micro_batch])
+            share = len(rgb) / cfg.batch                       # dL/dF of the whole batch
+            run.model.backward(mse_backward(share, loss_cache), cache)
+            loss += part * share
     # 5. Adam (a step with NaN/inf is skipped and undone; three in a row stop).
     return run.end_step(loss, t0)
 

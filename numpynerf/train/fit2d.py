@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from numpynerf import threads
 from numpynerf.fields.field2d import Field2D
 from numpynerf.fields.grid2d import GridField2D, level_resolutions
 from numpynerf.nn.losses import image_psnr, mse_backward, mse_forward
@@ -21,6 +22,7 @@ from numpynerf.nn.optim import Adam, budget_schedule
 from numpynerf.settings import replace_checked, setting
 from numpynerf.train.loop import train
 from numpynerf.train.nan_guard import NonFiniteGuard
+from numpynerf.train.parallel2d import ParallelGradient, share_bounds
 
 
 def pixel_coords(H: int, W: int, dtype=np.float32) -> np.ndarray:
@@ -129,14 +131,17 @@ class FitResult:
     final: np.ndarray | None = None                # the last render (H, W, 3)
 
 
-def batch_gradient(model: Field2D, coords, colors, micro_batch: int) -> float:
+def batch_gradient(model: Field2D, coords, colors, micro_batch: int,
+                   total: int | None = None) -> float:
     """Accumulate dL/dparams of the batch in model.grads, micro_batch pixels at a time.
 
     Each chunk's loss gradient is scaled by its share of the batch, so the chunks add up to
-    the full-batch gradient.  Returns the batch loss L.
+    the full-batch gradient.  Returns the batch loss L.  `total`: the batch's size when these
+    pixels are one share of it (parallel2d): the chunks are then scaled by their share of
+    `total`, and the loss returned is this share's part of L.
     """
-    loss, n = 0.0, len(coords)
-    for i in range(0, n, micro_batch):
+    loss, n = 0.0, total or len(coords)
+    for i in range(0, len(coords), micro_batch):
         rgb, field_cache = model.forward(coords[i:i + micro_batch])
         part, loss_cache = mse_forward(rgb, colors[i:i + micro_batch])
         share = len(rgb) / n
@@ -168,13 +173,18 @@ class ImageFit:
     `iteration` and `train_s` (the training seconds: sampling, forward, backward, Adam).
 
     The pixel batches come from numpy.random.default_rng(cfg.seed); the field (make_field)
-    draws its initialisation from its own generator, seeded with cfg.seed too.
+    draws its initialisation from its own generator, seeded with cfg.seed too.  On more than
+    one thread (threads.count(), the default every usable core) each batch's gradient runs in
+    shares side by side (`parallel`: train/parallel2d.py), deterministic for a thread count.
     """
 
-    def __init__(self, image: np.ndarray, cfg: FitConfig):
+    def __init__(self, image: np.ndarray, cfg: FitConfig, n_threads: int | None = None):
         self.cfg, self.image = cfg, image
         self.rng = np.random.default_rng(cfg.seed)
         self.model = make_field(cfg)
+        n = threads.count() if n_threads is None else int(n_threads)
+        n = len(share_bounds(cfg.batch, n)) - 1                 # at most one share per thread
+        self.parallel = ParallelGradient(self.model, n, batch_gradient) if n > 1 else None
         self.iteration, self.train_s = 0, 0.0
         self.opt = make_optimizer(self.model, cfg, clock=lambda: self.train_s)
         self.guard = NonFiniteGuard(self.model.params, self.model.grads, self.opt)
@@ -187,7 +197,10 @@ class ImageFit:
         t0 = time.perf_counter()
         coords, colors = self.sampler.sample(self.cfg.batch, self.rng)
         self.opt.zero_grad()
-        loss = batch_gradient(self.model, coords, colors, self.cfg.micro_batch)
+        if self.parallel is not None:                           # the same sum, in shares
+            loss = self.parallel.gradient(coords, colors, self.cfg.micro_batch)
+        else:
+            loss = batch_gradient(self.model, coords, colors, self.cfg.micro_batch)
         return self.end_step(loss, t0)
 
     def end_step(self, loss: float, t0: float) -> float:

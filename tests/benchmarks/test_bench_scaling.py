@@ -29,3 +29,11 @@ def test_a_smoke_run_writes_the_report_and_the_headline(tmp_path):
     assert run["floor"]["total_bytes"] > 0 and run["floor"]["step_over_floor_1"] > 1
     values = json.loads(results.read_text())["values"]
     assert values["tensorf"]["speedup"] == run["speedup"]
+
+
+def test_the_2d_fit_is_timed_on_one_and_two_threads(tmp_path):
+    assert bench_scaling.main(["--kinds", "fit2d-grid", "--warmup", "0", "--steps", "2",
+                               "--block", "1", "--workers", "2", "--out", str(tmp_path)]) == 0
+    run = json.loads((tmp_path / "bench_scaling.json").read_text())["kinds"]["fit2d-grid"]
+    assert run["preset"] == "grid" and run["workers"] == 2
+    assert len(run["times_1"]) == len(run["times_n"]) == 2 and run["speedup"] > 0
