@@ -20,7 +20,8 @@ two-worker TensoRF step took 85 ms, 47 ms in a row of its own).  Reported per ki
 
 The 2D fit (fit2d, fit2d-fast, fit2d-grid: demos/fit_fox.py's presets cs180, fast and grid
 on the fox) is timed the same way on one run: one thread (the serial batch gradient, one BLAS
-thread) against --workers threads that each take a share of the batch (train/parallel2d.py).
+thread), the serial gradient with the BLAS on --workers threads, and --workers threads that
+each take a share of the batch (train/parallel2d.py).
 
 The memory floor (TensoRF): a step must read each field sample's line and plane values
 (3 planes x 4 corners + 3 lines x 2 corners, times the density and appearance ranks) and
@@ -35,12 +36,12 @@ the headline numbers (figures.save_result) to a small JSON, e.g. under docs/resu
 from __future__ import annotations
 
 import argparse
-import contextlib
 import statistics
 import sys
 import time
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from benchmarks import common
 from numpynerf import errors, threads
@@ -71,7 +72,7 @@ def parse_args(argv=None):
                    help="workers of the parallel steps (default: every usable core)")
     p.add_argument("--warmup", type=int, default=None,
                    help="untimed steps first (default per kind: " +
-                        ", ".join(f"{k} {v}" for k, v in WARMUP.items()) + ")")
+                        ", ".join(f"{k} {v}" for k, v in WARMUP.items()) + ", the 2D fit's 3)")
     p.add_argument("--steps", type=int, default=30, help="timed steps per worker count")
     p.add_argument("--block", type=int, default=10,
                    help="steps in a row with one worker count before the other's (default 10)")
@@ -160,33 +161,42 @@ def time_kind(kind: str, args) -> dict:
 
 
 def time_fit2d(kind: str, args) -> dict:
-    """The 2D fit of preset FIT2D[kind] on the fox (lookup.load_fox): its steps timed with
-    one thread (the serial batch gradient, one BLAS thread) and n (ParallelGradient's shares)
-    in turn, --block steps at a time, on one run."""
+    """The 2D fit of preset FIT2D[kind] on the fox (lookup.load_fox): its steps timed on one
+    run in turn, --block steps at a time, three ways: one thread (the serial batch gradient,
+    one BLAS thread), the serial gradient with the BLAS on n threads (a step before the batch
+    was shared), and n threads with a share each (ParallelGradient)."""
     image, origin = lookup.load_fox(None)
-    n = args.workers or threads.usable()
-    run = ImageFit(image, FitConfig.preset(FIT2D[kind]), n_threads=n)
-    parallel = {1: None, n: run.parallel}
+    run = ImageFit(image, FitConfig.preset(FIT2D[kind]), n_threads=args.workers or
+                   threads.usable())
+    n, shared = run.n_threads, run.parallel
+    ways = {"1": (None, 1), "blas": (None, n), "n": (shared, n)}
+    if n == 1:
+        ways.pop("n")
     warm = 3 if args.warmup is None else args.warmup
     for _ in range(warm):
         run.step()
-    times = {1: [], n: []}
-    while len(times[1]) < args.steps:
-        for count in (1, n):
-            run.parallel = parallel[count]
+    times = {way: [] for way in ways}
+    while len(times["1"]) < args.steps:
+        for way, (parallel, blas) in ways.items():
+            run.parallel = parallel
             for k in range(args.block + 1):     # the first step after a switch is not timed
-                with threads.blas_limited() if count == 1 else contextlib.nullcontext():
+                with threadpool_limits(limits=blas, user_api="blas"):
                     t0 = time.perf_counter()
                     run.step()
                     if k:
-                        times[count].append(time.perf_counter() - t0)
-    t1, tn = statistics.median(times[1]), statistics.median(times[n])
-    print(f"[{kind}] 1 thread {t1 * 1e3:.1f} ms/step, {n} threads {tn * 1e3:.1f} ms/step: "
-          f"{t1 / tn:.2f}x ({origin})", flush=True)
-    return {"workers": n, "warmup": warm, "steps": len(times[1]), "block": args.block,
+                        times[way].append(time.perf_counter() - t0)
+    run.parallel = shared
+    run.close()
+    t = {way: statistics.median(ts) for way, ts in times.items()}
+    t1, tn = t["1"], t.get("n", t["1"])
+    print(f"[{kind}] 1 thread {t1 * 1e3:.1f} ms/step, the BLAS on {n} {t['blas'] * 1e3:.1f}, "
+          f"{n} shares {tn * 1e3:.1f}: {t1 / tn:.2f}x ({origin})", flush=True)
+    return {"workers": n, "warmup": warm, "steps": len(times["1"]), "block": args.block,
             "s_per_step_1": t1, "s_per_step_n": tn, "speedup": round(t1 / tn, 3),
-            **amdahl(t1 / tn, n), "image": origin, "preset": FIT2D[kind],
-            "times_1": [round(t, 5) for t in times[1]], "times_n": [round(t, 5) for t in times[n]]}
+            **amdahl(t1 / tn, n), "s_per_step_blas_n": t["blas"],
+            "speedup_blas_n": round(t1 / t["blas"], 3), "image": origin,
+            "preset": FIT2D[kind], **{f"times_{way}": [round(x, 5) for x in ts]
+                                      for way, ts in times.items()}}
 
 
 def main(argv=None) -> int:

@@ -49,7 +49,8 @@ def write_folder(folder: Path, views: int, H: int, W: int, scene: str = "primiti
                  texture: str = "stripes") -> Path:
     """The capture at folder (kept when it is there already)."""
     if is_llff_folder(folder):
-        print(f"{folder}: an LLFF folder already; kept")
+        print(f"{folder}: an LLFF folder already; kept as it is (--scene, --texture and the "
+              "size do not change it: remove it, or name another --folder)")
         return folder
     t0 = time.perf_counter()
     if scene == "cards":

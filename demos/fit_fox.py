@@ -118,6 +118,8 @@ def main(argv=None) -> int:
         bar.close()
         print(f"\nerror: training diverged at {e}\nnothing written to {out}/", file=sys.stderr)
         return 3
+    finally:
+        run.close()                  # the gradient's threads, if it had any
     bar.close()
     if run.guard.skipped:
         warnings.append(f"{run.guard.skipped} steps skipped for NaN/inf and undone")
@@ -134,6 +136,7 @@ def write_outputs(args, out, run: ImageFit, image, origin: str, curve: list, sna
                "image_size": [H, W], "params": run.model.n_params, "curve": curve,
                "final_psnr": curve[-1]["psnr"], "train_s": round(run.train_s, 3),
                "iters": run.iteration,                        # fewer than cfg.iters with --seconds
+               "threads": run.n_threads,                      # the batch's shares
                "sec_per_iter": round(run.train_s / run.iteration, 5)}
     figures.save_json(out / "metrics.json", metrics)
     if args.results:

@@ -214,6 +214,16 @@ class ImageFit:
         self.train_s += time.perf_counter() - t0
         return loss
 
+    @property
+    def n_threads(self) -> int:
+        """The threads a step's gradient runs on (its shares; 1: the serial batch_gradient)."""
+        return self.parallel.n if self.parallel is not None else 1
+
+    def close(self) -> None:
+        """Stop the gradient's threads (a fit that is done; also when it is collected)."""
+        if self.parallel is not None:
+            self.parallel.close()
+
     def describe(self) -> str:
         """One line: the field's shape (grid resolutions and head, or L, width and layers)."""
         cfg = self.cfg
@@ -253,9 +263,12 @@ def fit_image(image: np.ndarray, cfg: FitConfig, snapshot_iters=(), progress=Non
         if progress is not None:
             _show_progress(progress, run, loss, result.curve)
 
-    train(run, iters=cfg.iters, seconds=cfg.seconds, eval_every=cfg.eval_every,
-          eval_at=snapshot_iters, eval_last=True, evaluate=run.render, on_eval=on_eval,
-          on_step=on_step)
+    try:
+        train(run, iters=cfg.iters, seconds=cfg.seconds, eval_every=cfg.eval_every,
+              eval_at=snapshot_iters, eval_last=True, evaluate=run.render, on_eval=on_eval,
+              on_step=on_step)
+    finally:
+        run.close()
     result.train_s, result.skipped = run.train_s, run.guard.skipped
     if not result.snapshots or result.snapshots[-1][0] != run.iteration:
         result.snapshots.append((run.iteration, result.final))      # the end is a snapshot

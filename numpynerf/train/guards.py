@@ -84,20 +84,22 @@ class StallDetector:
                 f"iteration {iteration}); {self.hint}")
 
 
-def training_gain_note(curve: list, it0: int, min_gain_db: float = 1.0) -> str:
+def training_gain_note(curve: list, it0: int, min_gain_db: float = 2.0) -> str:
     """The clause a stall message gains when the training batches kept improving over the
-    stalled window (curve: Trainer.curve's {"iter", "train_psnr", ...} records): the field then
-    fits its training views and not the held-out ones.  The batch PSNR is noisy, so the
-    window's first and last two records are averaged; "" when the gain is under min_gain_db."""
+    stalled window (curve: Trainer.curve's {"iter", "train_psnr", ...} records): what the
+    field learns there fits its training views, not the held-out ones.  That alone does not
+    say why: a field converging well keeps sharpening its training views too, so the clause
+    names the likely causes as possibilities.  The batch PSNR is noisy, so the window's first
+    and last two records are averaged; "" when the gain is under min_gain_db."""
     window = [c["train_psnr"] for c in curve if c["iter"] >= it0 and "train_psnr" in c]
     if len(window) < 4:
         return ""
     start, end = float(np.mean(window[:2])), float(np.mean(window[-2:]))
     if end - start < min_gain_db:
         return ""
-    return (f"; meanwhile the training batches gained {end - start:.1f} dB ({start:.2f} -> "
-            f"{end:.2f}): the field fits its training views, not the held-out ones (too few "
-            "photos, or a texture the views cannot be matched by, such as one that repeats)")
+    return (f"; the training batches meanwhile gained {end - start:.1f} dB ({start:.2f} -> "
+            f"{end:.2f}): what is learnt fits the training views only (with few photos, or "
+            "a texture that repeats, the held-out views may never follow)")
 
 
 COLLAPSED, EXPLODED = 0.01, 0.99    # mean opacity thresholds of collapse_check

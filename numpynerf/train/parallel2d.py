@@ -7,9 +7,10 @@ gradient is a sum over any split of the pixels into shares S_0 .. S_{n-1}:
     dL/dtheta = sum_w g_w,        g_w = sum_{chunks k of S_w} (|k| / N) dL_k/dtheta
 
 (L_k the mean over chunk k, as fit2d.batch_gradient scales each micro-batch by its share).
-Thread w runs its share's micro-batches (fit2d.batch_gradient with total=N) on replica w: the same parameter arrays (Adam updates
-them in place, so every replica reads the new values at the next step, nothing copied) and
-gradient arrays of its own; replica 0 is the field itself.  The replicas' gradients are then
+Thread w runs its share's micro-batches (fit2d.batch_gradient with total=N) on replica w:
+the same parameter arrays (Adam updates them in place, and NonFiniteGuard's undo copies into
+them, so every replica reads the new values at the next step, nothing copied) and gradient
+arrays of its own; replica 0 is the field itself.  The replicas' gradients are then
 added into the field's in the order w = 1, 2, ..., so the sum does not depend on which thread
 finished first: a fit is deterministic for a given thread count and seed.
 
@@ -23,7 +24,7 @@ batch_gradient, on the BLAS's own threads.
 """
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 
 import numpy as np
 
@@ -77,12 +78,15 @@ class ParallelGradient:
 
         with threads.blas_limited():
             futures = [self.pool.submit(share, w) for w in range(1, len(bounds) - 1)]
-            losses = [share(0)] + [f.result() for f in futures]
+            try:
+                losses = [share(0)] + [f.result() for f in futures]
+            finally:                  # no share left running on its replica, whatever raised
+                wait(futures)
         for replica in self.replicas[1:len(losses)]:
             for key, g in replica.grads.items():
                 self.model.grads[key] += g
         return float(sum(losses))
 
     def close(self) -> None:
-        """Stop the threads (they also stop with the process)."""
-        self.pool.shutdown(wait=False)
+        """Stop the threads (ImageFit.close; they also stop when this object is collected)."""
+        self.pool.shutdown(wait=True)

@@ -7,10 +7,12 @@ from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
+import pytest
 
+from numpynerf import threads
 from numpynerf.data.scenes import synthetic_image
 from numpynerf.fields.grid2d import count_params
-from numpynerf.train.fit2d import FitConfig, fit_image
+from numpynerf.train.fit2d import FitConfig, ImageFit, fit_image
 from tests.demos import ROOT, demo, progress_lines, run
 
 def cli_imports(path: Path) -> list:
@@ -45,18 +47,27 @@ def test_fit_fox_writes_everything_on_any_aspect(tmp_path):
     assert bar and all(re.search(r"  psnr \d+\.?\d* dB  ", line) for line in bar), bar
 
 
-def test_the_demo_loop_is_fit_image(tmp_path):
+@pytest.mark.parametrize("n_threads, batch", [(1, 300), (2, 600)])
+def test_the_demo_loop_is_fit_image(tmp_path, n_threads, batch):
     """The loop written out in the demo and fit2d.fit_image (ImageFit.step) are the same
-    steps: the same PSNR and loss at every evaluation, to the bit, micro-batches included."""
+    steps: the same PSNR and loss at every evaluation, to the bit, micro-batches included;
+    on two threads too (the batch in two shares: train/parallel2d.py)."""
     img_path = tmp_path / "img.png"
     iio.imwrite(img_path, (synthetic_image(20, 28) * 255).astype(np.uint8))
-    flags = dict(iters=25, batch=300, micro_batch=128, width=16, L=3, eval_every=5, lr=2e-2)
+    flags = dict(iters=25, batch=batch, micro_batch=128, width=16, L=3, eval_every=5, lr=2e-2)
     argv = [str(img_path)]
     for k, v in flags.items():
         argv += [f"--{k.replace('_', '-')}", str(v)]
-    assert demo("fit_fox").main(["--image", *argv, "--out", str(tmp_path / "o")]) == 0
-    curve = json.loads((tmp_path / "o/metrics.json").read_text())["curve"]
+    assert demo("fit_fox").main(["--image", *argv, "--out", str(tmp_path / "o"),
+                                 "--threads", str(n_threads)]) == 0
+    metrics = json.loads((tmp_path / "o/metrics.json").read_text())
+    curve = metrics["curve"]
+    assert metrics["threads"] == n_threads
     image = iio.imread(img_path).astype(np.float32) / 255
+    run = ImageFit(image, FitConfig.preset("cs180", **flags), n_threads=n_threads)
+    assert run.n_threads == n_threads
+    run.close()
+    threads.use(n_threads)                                 # fit_image: threads.count()'s
     result = fit_image(image, FitConfig.preset("cs180", **flags),
                        snapshot_iters={1, 4, 8, 15, 25})   # the demo's
     assert [(c["iter"], c["psnr"], c["loss"]) for c in curve] == [

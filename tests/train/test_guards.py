@@ -3,8 +3,10 @@ collapse, floaters, the run's warnings, Ctrl-C deferred to the end of the step, 
 
 Each test injects one failure into a tiny run (16 x 16 px, a few hundred parameters) and checks
 what is detected and the message.  NaN steps: tests/train/test_nan_guard.py."""
+import json
 import os
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -91,10 +93,9 @@ def test_a_decreasing_curve_stalls():
         assert it == 700 and message.startswith("stalled: PSNR gained "), (seed, it, message)
 
 
-def test_a_stall_while_the_training_batches_improve_says_the_field_fits_only_them(scene):
-    """The held-out PSNR flat at 19 dB while the training batches rise from 19 to 27 dB (the
-    stripes' failed runs, docs/captures.md): the stall message says what that means; with the
-    batches flat too it is the plain stall message."""
+def test_a_stall_while_the_training_batches_improve_says_what_is_learnt_fits_only_them(scene):
+    """The held-out PSNR flat at 19 dB while the training batches rise from 19 to 27 dB: the
+    stall message says so; with the batches flat too it is the plain stall message."""
     for rising, noted in ((True, True), (False, False)):
         trainer = tiny_trainer(scene, iters=1000)
         trainer.last_acc = np.full((16, 16), 0.5)
@@ -108,14 +109,29 @@ def test_a_stall_while_the_training_batches_improve_says_the_field_fits_only_the
             warnings.after_evaluation(19.0)
         stalls = [m for m in said if m.startswith("stalled:")]
         assert len(stalls) == 1, said
-        assert ("the field fits its training views, not the held-out ones" in stalls[0]) == noted
+        assert ("what is learnt fits the training views only" in stalls[0]) == noted
+
+
+def test_the_stripes_run_that_never_fitted_is_told_so_at_its_stall():
+    """The recorded curve of the cards' stripes at 504 x 378 (seed 1, lr 0.1;
+    docs/captures.md): the stall is called at step 3500 with the batches' gain since 1600."""
+    path = Path(__file__).parents[2] / "docs/results/cards504_seed1_lr01_curve.json"
+    curve = json.loads(path.read_text())["values"]["curve"]
+    stall = StallDetector()
+    for k, record in enumerate(curve):
+        if message := stall.feed(record["iter"], record["val_psnr"]):
+            break
+    assert record["iter"] == 3500 and stall.window_start == 1600, message
+    note = training_gain_note(curve[:k + 1], stall.window_start)
+    assert note.startswith("; the training batches meanwhile gained 3.3 dB (19.56 -> 22.89)")
 
 
 def test_the_training_gain_note_needs_a_real_gain_over_enough_records():
     curve = [{"iter": i, "train_psnr": 20 + i / 100} for i in range(0, 1000, 100)]
-    note = training_gain_note(curve, it0=500)                  # 25 -> 29 over (500, 900]
-    assert note.startswith("; meanwhile the training batches gained 3.0 dB (25.50 -> 28.50)")
+    note = training_gain_note(curve, it0=500)                  # 25 -> 29 over [500, 900]
+    assert note.startswith("; the training batches meanwhile gained 3.0 dB (25.50 -> 28.50)")
     assert training_gain_note(curve, it0=700) == ""            # 3 records: too few to judge
+    assert training_gain_note(curve, it0=400, min_gain_db=5) == ""
     flat = [dict(c, train_psnr=20.0 + 0.1 * (c["iter"] % 200 == 0)) for c in curve]
     assert training_gain_note(flat, it0=0) == ""               # noise, not a gain
 

@@ -20,7 +20,7 @@ def batch(n, seed=0):
     lambda: GridField2D((5, 9), channels=2, head_width=8, dtype=np.float64, seed=1)])
 @pytest.mark.parametrize("n", [2, 3])
 def test_the_shares_sum_to_the_serial_gradient(make, n):
-    """dL/dtheta = sum_w g_w: 3 threads on 1500 pixels in micro-batches of 200 against the
+    """dL/dtheta = sum_w g_w: n threads on 1500 pixels in micro-batches of 200 against the
     serial loop, every parameter array to 1e-12 relative."""
     coords, colors = batch(1500)
     serial, shared = make(), make()
@@ -59,3 +59,29 @@ def test_a_small_batch_uses_fewer_shares():
     assert ImageFit(image, FitConfig(batch=MIN_SHARE), n_threads=4).parallel is None
     with pytest.raises(ValueError, match="at least 2"):
         ParallelGradient(Field2D(L=1, width=4, n_hidden=1), 1, batch_gradient)
+
+
+def test_a_non_finite_share_is_skipped_and_undone_on_two_threads():
+    """A NaN colour in the second thread's share: the step's loss is NaN, NonFiniteGuard skips
+    it and puts the parameters back (in place: every replica reads them), and the fit goes on."""
+    image = np.random.default_rng(4).random((24, 32, 3)).astype(np.float32)
+    run = ImageFit(image, FitConfig(batch=768, micro_batch=256, L=3, width=16, layers=2),
+                   n_threads=2)
+    run.step()
+    before = {k: p.copy() for k, p in run.model.params.items()}
+    sample = run.sampler.sample
+
+    def poisoned(n, rng):
+        coords, colors = sample(n, rng)
+        colors[-1] = np.nan                                  # in share 1 (the last pixels)
+        return coords, colors
+
+    run.sampler.sample = poisoned
+    run.step()
+    assert run.guard.skipped == 1
+    for key, p in run.model.params.items():
+        np.testing.assert_array_equal(p, before[key])
+        assert run.parallel.replicas[1].params[key] is p
+    run.sampler.sample = sample
+    assert np.isfinite(run.step()) and run.guard.skipped == 1
+    run.close()
