@@ -233,6 +233,7 @@ def headline(report: dict) -> dict:
             "copy_bandwidth_GBps": round(report["copy_bandwidth_Bps"] / 1e9, 2),
             **{kind: {k: r.get(k) for k in ("workers", "s_per_step_1", "s_per_step_n",
                                              "speedup", "serial_fraction", "predicted")}
+               | {k: r[k] for k in ("s_per_step_blas_n", "speedup_blas_n") if k in r}
                | ({"step_over_floor_1": r["floor"]["step_over_floor_1"]} if "floor" in r else {})
                for kind, r in report["kinds"].items()}}
 
