@@ -91,7 +91,8 @@ def main(argv=None) -> int:
         raise errors.UsageError(str(e)) from None
     print(f"fitting {image.shape[1]}x{image.shape[0]} image: {run.describe()} "
           f"batch={cfg.batch} iters={cfg.iters} lr={cfg.lr} ({cfg.schedule}); "
-          f"{n_threads} thread" + ("s" if n_threads > 1 else ""))
+          f"{n_threads} thread" + ("s" if n_threads > 1 else "") +
+          (f", the batch in {run.n_threads} shares" if run.parallel is not None else ""))
     snaps = sorted({max(1, round(cfg.iters * f)) for f in (0.01, 0.05, 0.15, 0.3, 0.6, 1.0)})
     bar = Progress(int(cfg.seconds or cfg.iters), "fit (s)" if cfg.seconds else "fit",
                    units={"psnr": "dB"})
