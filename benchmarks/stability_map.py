@@ -21,7 +21,8 @@ learning rate x L1 weight (tensorf_l1) on the same scene (stability.run_tensorf_
 `tensorf` preset made small the same way), one panel per rank and TV weight.  Its time, on 2
 shared cores: the quick map's 16 cells of 100 steps took 6.5 min; single cells took 28 s
 (rank 4) and 35 s (rank 16) for 150 steps, 90 s (rank 48) for 300, so the full map's 96 cells
-of 300 steps took about 45 min as two workers on lego (foggy cells prune less and cost more).  Forward-facing: TensoRF in NDC (stability.run_forward_cell, the
+of 300 steps took about 45 min as two workers on lego (foggy cells prune less and cost
+more).  Forward-facing: TensoRF in NDC (stability.run_forward_cell, the
 `tensorf-ndc` preset made small, its lattice the photos') on the textured cards
 (data/cards.py) at 64 x 48 px, 12 views of which every 8th is held out: density rank x
 learning rate x the density's total-variation weight (tensorf_tv_density), one panel per
