@@ -33,8 +33,8 @@ Backward.  With dz = dL/dsigma s(z) (softplus' = sigmoid) and dA = dL/dA:
                                                               not A / v^a: v may be 0)
 and each point's lookup gradient goes back to the 2 line vertices (weights 1 - f, f) and the
 4 plane vertices (bilinear weights) it read: a scatter-add, one np.bincount per channel over
-all R_a (line) or R_b R_c (plane) rows (interp.sum_rows, as grid2d.py: a batch touches most
-of them, so the whole arrays are dense and updated by plain Adam).
+a line's R_a rows (interp.sum_rows), over the rows of a plane that the points touched (a few
+thousand points touch a fraction of R_b R_c: interp.scatter_add).  Adam is dense.
 
 L1 (TensoRF Sec. 4.3): R_L1 = l1 (mean |v^sigma| + mean |M^sigma|) over the density lines and
 planes, gradient l1 sign(theta) / size, added by `regularize`.
@@ -64,7 +64,8 @@ import numpy as np
 
 from numpynerf.fields.base import Field
 from numpynerf.fields.color_heads import make_head
-from numpynerf.fields.interp import bilinear_corners, gather, linear_corners, sum_rows
+from numpynerf.fields.interp import (bilinear_corners, gather, linear_corners, scatter_add,
+                                     sum_rows)
 from numpynerf.fields.lattice import check_box, density_shift, resample
 from numpynerf.fields.tensorf_layout import (PLANE_AXES, lattice_shape, line_key, per_component,
                                              plane_key, upgrade_layout)
@@ -72,9 +73,8 @@ from numpynerf.fields.total_variation import tv_array
 from numpynerf.nn.layers import sigmoid
 
 def lattice_corners(pts: np.ndarray, shape, box: float):
-    """Each point's 2 line vertices per axis and 4 plane vertices per plane, with weights.
-
-    Points are clamped onto the box, as interp.trilinear_corners does.
+    """Each point's 2 line vertices per axis and 4 plane vertices per plane, with weights;
+    points clamped onto the box, as interp.trilinear_corners does.
     Args:
         pts: (P, 3) points in [-box, box]^3.   shape: (R_x, R_y, R_z) vertices (or one R).
     Returns:
@@ -110,10 +110,14 @@ def read_planes(planes: list, corners) -> list:
 
 
 def scatter_into(grads: list, dvals: list, corners) -> None:
-    """grads[a] += the scatter-add of dvals[a] (P, r_a) through corners[a]."""
+    """grads[a] += the scatter-add of dvals[a] (P, r_a) through corners[a] (module docstring)."""
     for grad, dval, (idx, w) in zip(grads, dvals, corners):
         rows = grad.reshape(-1, grad.shape[-1])                      # (R_a or R_b R_c, r_a)
-        rows += sum_rows(dval, idx.ravel(), w, len(rows))
+        if len(idx) == 2:                                            # a line: every row
+            rows += sum_rows(dval, idx.ravel(), w, len(rows))
+            continue
+        touched, sums = scatter_add(dval, idx, w, len(rows))         # a plane: (U,), (U, r_a)
+        rows[touched] += sums
 
 
 def vm_components(lines, planes, corners):
@@ -325,8 +329,7 @@ class TensoRFField(Field):
         self.R, self.shape = int(new_R), shape
 
     def upgrade_checkpoint(self, ckpt: dict) -> None:
-        """A checkpoint of the one-array-per-tensor layout in today's names (upgrade_layout),
-        its parameters and Adam's state."""
+        """A checkpoint of the one-array-per-tensor layout (params, Adam) in today's names."""
         upgrade_layout(ckpt["params"])
         for prefix in ("m/", "v/", "start/"):
             upgrade_layout(ckpt.get("adam") or {}, prefix)
@@ -344,13 +347,10 @@ class TensoRFField(Field):
     # ------------------------------------------------------------ free pruning
     def lattice_density(self, n: int, rows: slice = slice(None), lattice=None) -> np.ndarray:
         """z - shift = sum_k A^sigma_k at the n^3 vertices of an n-per-side lattice on the box
-        (those of the x-rows `rows`: a slab).
-
+        (those of the x-rows `rows`: a slab), (m, n, n) [i, j, k] for the slab's m rows.
         VM: sum_a sum_r v^a_r[i_a] M^a_r[i_b, i_c], each term one (n, r_a) x (r_a, n^2)
         matrix product; CP: sum_r v^0_r[i] v^1_r[j] v^2_r[k].  lattice: the lines and planes
-        resampled to n (resampled_density; computed here when None).  Returns (m, n, n)
-        [i, j, k], m the rows of the slab.
-        """
+        resampled to n (resampled_density; computed here when None)."""
         v, M = self.resampled_density(n) if lattice is None else lattice
         i0, i1, _ = rows.indices(n)
         if self.mode == "cp":

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from tests.helpers import points_and_dirs
 
-from numpynerf.fields.tensorf import PLANE_AXES, TensoRFField
+from numpynerf.fields.interp import sum_rows
+from numpynerf.fields.tensorf import PLANE_AXES, TensoRFField, lattice_corners, scatter_into
 from numpynerf.fields.tensorf_layout import lattice_shape, line_key, plane_key
 from numpynerf.nn.gradcheck import check_params
 from numpynerf.render.occupancy import OccupancyGrid
@@ -114,6 +115,23 @@ def test_a_wrong_backward_fails_the_check():
     grads = dict(field.grads)
     grads["density.plane.yz"] = field.grads["density.plane.yz"].transpose(1, 0, 2)
     assert not check_params(loss, field.params, grads, n_random=6)
+
+
+def test_a_plane_scatters_over_its_touched_rows_the_dense_sums_to_the_bit():
+    """scatter_into sums a plane's gradient over the rows the points touched (a few of
+    R_b R_c): the same numbers, to the bit, as the bincount over every row, which leaves the
+    rows no point touched at zero."""
+    rng = np.random.default_rng(11)
+    shape = (17, 17, 17)
+    pts = rng.uniform(-0.3, 0.3, (200, 3)).astype(np.float32)       # a corner of the box only
+    _, planes = lattice_corners(pts, shape, BOX)
+    dvals = [rng.standard_normal((200, 5)).astype(np.float32) for _ in range(3)]
+    grads = [np.full((17, 17, 5), 0.5, np.float32) for _ in range(3)]
+    scatter_into(grads, dvals, planes)
+    for grad, dval, (idx, w) in zip(grads, dvals, planes):
+        dense = 0.5 + sum_rows(dval, idx.ravel(), w, 17 * 17).reshape(17, 17, 5)
+        np.testing.assert_array_equal(grad, dense.astype(np.float32))
+        assert len(np.unique(idx)) < 17 * 17 / 2                     # the case it is for
 
 
 def test_an_anisotropic_lattice_has_its_shapes_and_ranks():
