@@ -23,6 +23,13 @@ on the fox) is timed the same way on one run: one thread (the serial batch gradi
 thread), the serial gradient with the BLAS on --workers threads, and --workers threads that
 each take a share of the batch (train/parallel2d.py).
 
+The bound of the cores themselves (--no-bound skips it): after its own timing, each kind is
+run n times independently, one run forked onto each core, on one thread, warmed as above; they
+step in turn alone and then all at once (--block steps each, repeated until --steps).
+The n cores share the memory bus and the last-level cache, so a run steps slower beside the
+others: S_max = n t_alone / t_together is the speed-up n independent runs get, the most any
+split of one step among n workers could (it shares the same bus, and adds a hand-over).
+
 The memory floor (TensoRF): a step must read each field sample's line and plane values
 (3 planes x 4 corners + 3 lines x 2 corners, times the density and appearance ranks) and
 scatter as many gradients back, and Adam must read the parameters, gradients and both moments
@@ -36,6 +43,8 @@ the headline numbers (figures.save_result) to a small JSON, e.g. under docs/resu
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import os
 import statistics
 import sys
 import time
@@ -76,6 +85,8 @@ def parse_args(argv=None):
     p.add_argument("--steps", type=int, default=30, help="timed steps per worker count")
     p.add_argument("--block", type=int, default=10,
                    help="steps in a row with one worker count before the other's (default 10)")
+    p.add_argument("--no-bound", action="store_true",
+                   help="skip the independent runs, one per core (the cores' own bound)")
     p.add_argument("--out", default="outputs/bench_scaling")
     p.add_argument("--results", default=None, help="also write the headline numbers here")
     args = p.parse_args(argv)
@@ -146,18 +157,82 @@ def time_kind(kind: str, args) -> dict:
                         times[count].append(time.perf_counter() - t0)
                 points.append(trainer.points_seen - seen)
     pools[n].close()
+    bound = None if args.no_bound else independent_runs(setup, warm, n, args.steps, args.block)
     t1, tn = statistics.median(times[1]), statistics.median(times[n])
     res = {"workers": n, "warmup": warm, "steps": len(times[1]), "block": args.block,
            "s_per_step_1": t1,
            "s_per_step_n": tn, "speedup": round(t1 / tn, 3), **amdahl(t1 / tn, n),
            "field_points_per_step": float(np.mean(points)), "rays_per_step": trainer.rays_now(),
            "times_1": [round(t, 5) for t in times[1]], "times_n": [round(t, 5) for t in times[n]]}
+    if bound is not None:
+        res["independent"] = bound
+        print(f"[{kind}] {n} independent runs, one per core: {bound['s_alone'] * 1e3:.1f} ms/step "
+              f"alone, {bound['s_together'] * 1e3:.1f} all at once: at most "
+              f"{bound['speedup_max']:.2f}x", flush=True)
     if kind == "tensorf":
         floor = tensorf_floor_bytes(trainer, res["field_points_per_step"])
         res["floor"] = floor
     print(f"[{kind}] 1 worker {t1 * 1e3:.1f} ms/step, {n} workers {tn * 1e3:.1f} ms/step: "
           f"{t1 / tn:.2f}x, serial fraction {res['serial_fraction']}", flush=True)
     return res
+
+
+def independent_runs(setup, warm: int, n: int, steps: int, block: int) -> dict | None:
+    """n runs of `setup`, one pinned to each usable core (module docstring), each built and
+    warmed `warm` steps in its own forked process, which then steps alone in turn and all at
+    once, `block` steps a time (the first after a switch not timed), until each has `steps`
+    of both.  None without n >= 2 cores and fork."""
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if n < 2 or len(cores) < n or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    ctx = multiprocessing.get_context("fork")
+    barrier, results = ctx.Barrier(n, timeout=900), ctx.Queue()
+    procs = [ctx.Process(target=_independent, daemon=True, args=(
+        setup, warm, rank, cores[rank], n, steps, block, barrier, results)) for rank in range(n)]
+    for proc in procs:
+        proc.start()
+    got = [results.get(timeout=1800) for _ in procs]
+    for proc in procs:
+        proc.join(timeout=10)
+    if failed := [g for g in got if isinstance(g, str)]:
+        raise RuntimeError(f"an independent run failed: {failed[0]}")
+    alone = [t for _, a, _ in got for t in a]
+    together = [t for _, _, b in got for t in b]
+    t_alone, t_together = statistics.median(alone), statistics.median(together)
+    return {"runs": n, "s_alone": t_alone, "s_together": t_together,
+            "speedup_max": round(n * t_alone / t_together, 3),
+            "per_core": {str(rank): {"s_alone": statistics.median(a),
+                                     "s_together": statistics.median(b)}
+                         for rank, a, b in sorted(got)}}
+
+
+def _independent(setup, warm, rank, core, n, steps, block, barrier, results) -> None:
+    """One of independent_runs' runs: on `core`, its own trainer on one thread (its
+    parameters its own: a trainer for several workers keeps them in memory shared with its
+    forks), warmed, then alone in its turn and with the others."""
+    try:
+        os.sched_setaffinity(0, {core})
+        threads.use(1)
+        trainer = Trainer(setup.cfg, setup.scene)
+        for _ in range(warm):
+            trainer.step()
+        alone, together = [], []
+        while len(together) < steps:
+            for phase in [*range(n), "all"]:        # each rank alone in turn, then all
+                barrier.wait()
+                if phase in (rank, "all"):
+                    for k in range(block + 1):
+                        t0 = time.perf_counter()
+                        trainer.step()
+                        if k:
+                            (together if phase == "all" else alone).append(
+                                time.perf_counter() - t0)
+                if phase != "all":
+                    barrier.wait()                  # the others wait for the one alone
+        results.put((rank, alone, together))
+    except BaseException as e:                      # noqa: BLE001 -- reported to the parent
+        barrier.abort()
+        results.put(f"{type(e).__name__}: {e}")
 
 
 def time_fit2d(kind: str, args) -> dict:
@@ -214,10 +289,11 @@ def main(argv=None) -> int:
     rows = [[k, f"{r['s_per_step_1'] * 1e3:.1f}", f"{r['s_per_step_n'] * 1e3:.1f}",
              f"{r['speedup']:.2f}x", common.fmt(r["serial_fraction"]),
              " ".join(f"{c}:{s}" for c, s in r["predicted"].items()),
+             common.fmt(r.get("independent", {}).get("speedup_max")),
              common.fmt(r.get("floor", {}).get("step_over_floor_1"))] for k, r in runs.items()]
     n = next(iter(runs.values()))["workers"] if runs else 1
     common.print_table(rows, ["kind", "ms/step 1", f"ms/step {n}", "speed-up", "serial f",
-                              "Amdahl 4/8/16", "x floor (1)"])
+                              "Amdahl 4/8/16", "bound", "x floor (1)"])
     report = {"benchmark": "scaling", "threads": info, "load_note": note,
               "copy_bandwidth_Bps": bandwidth, "kinds": runs}
     path = common.write_json(out / "bench_scaling.json", report)
@@ -235,6 +311,7 @@ def headline(report: dict) -> dict:
                                              "speedup", "serial_fraction", "predicted")}
                | {k: r[k] for k in ("s_per_step_blas_n", "speedup_blas_n") if k in r}
                | ({"step_over_floor_1": r["floor"]["step_over_floor_1"]} if "floor" in r else {})
+               | ({"speedup_max": r["independent"]["speedup_max"]} if "independent" in r else {})
                for kind, r in report["kinds"].items()}}
 
 

@@ -94,12 +94,16 @@ class Trainer:
                                     advice=self.divergence_advice,
                                     sparse=(sparse, lambda: self.field.touched) if sparse else None,
                                     every=SPARSE_GUARD_EVERY if sparse else 1,
-                                    map=self.workers.map)
+                                    map=self.map)
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
         self.last_accs = None         # opacity (n, H, W) of every view of the last evaluate()
         self.last_truths = None       # the true images (n, H, W, 3) it was scored against
         self.last_metrics = None      # evaluate.render_and_score's dict of the last evaluate()
         self.notes = []               # lines for the user from inside training (the box fit)
+
+    def map(self, fn, items) -> list:
+        """[fn(item) for item in items] on the current workers' threads (Workers.map)."""
+        return self.workers.map(fn, items)
 
     def divergence_advice(self, lr: float) -> str:
         return self.cfg.kind.advise("diverge", lr, self.cfg.model)

@@ -1,6 +1,7 @@
 """benchmarks/bench_scaling.py: Amdahl's law read both ways, and a smoke run on the synthetic
 scene writing its report and headline."""
 import json
+import os
 
 import pytest
 
@@ -29,6 +30,13 @@ def test_a_smoke_run_writes_the_report_and_the_headline(tmp_path):
     assert run["floor"]["total_bytes"] > 0 and run["floor"]["step_over_floor_1"] > 1
     values = json.loads(results.read_text())["values"]
     assert values["tensorf"]["speedup"] == run["speedup"]
+    if len(os.sched_getaffinity(0)) < 2:                 # no second core: no bound to measure
+        assert "independent" not in run
+        return
+    bound = run["independent"]                           # two forks, one per core
+    assert bound["runs"] == 2 and sorted(bound["per_core"]) == ["0", "1"]
+    assert bound["speedup_max"] == round(2 * bound["s_alone"] / bound["s_together"], 3)
+    assert values["tensorf"]["speedup_max"] == bound["speedup_max"]
 
 
 def test_the_2d_fit_is_timed_on_one_and_two_threads(tmp_path):
