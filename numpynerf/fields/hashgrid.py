@@ -57,6 +57,7 @@ from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.interp import TouchedRows, gather, sum_rows, trilinear_corners
 from numpynerf.fields.lattice import density_shift
 from numpynerf.nn.layers import mlp, sigmoid
+from numpynerf.nn.optim import add_to_rows, zero_rows
 
 PRIMES = (1, 2654435761, 805459861)          # Instant-NGP's pi_1, pi_2, pi_3
 
@@ -212,7 +213,7 @@ class HashGridField(Field):
         dout[:, 1:] = dg
         dy = self.mlp.backward(dout, mlp_cache)                          # (P, L F)
         rows, sums = encode_backward(dy, idx, w, self.tracker)
-        self.grads["table"][rows] += sums
+        add_to_rows(self.grads["table"], rows, sums)                     # grads[rows] += sums
 
     @property
     def touched(self) -> np.ndarray:
@@ -221,7 +222,7 @@ class HashGridField(Field):
 
     def zero_grad(self):
         """Clear the touched table rows (the rest are zero), the MLP's and the head's grads."""
-        self.grads["table"][self.tracker.clear()] = 0
+        zero_rows(self.grads["table"], self.tracker.clear())
         for key, g in self.grads.items():
             if key != "table":
                 g.fill(0)

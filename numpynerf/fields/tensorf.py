@@ -64,13 +64,13 @@ import numpy as np
 
 from numpynerf.fields.base import Field
 from numpynerf.fields.color_heads import make_head
-from numpynerf.fields.interp import (bilinear_corners, gather, linear_corners, scatter_add,
-                                     sum_rows)
+from numpynerf.fields.interp import bilinear_corners, gather, linear_corners, scatter_add, sum_rows
 from numpynerf.fields.lattice import check_box, density_shift, resample
 from numpynerf.fields.tensorf_layout import (PLANE_AXES, lattice_shape, line_key, per_component,
                                              plane_key, upgrade_layout)
 from numpynerf.fields.total_variation import tv_array
 from numpynerf.nn.layers import sigmoid
+from numpynerf.nn.optim import add_to_rows
 
 def lattice_corners(pts: np.ndarray, shape, box: float):
     """Each point's 2 line vertices per axis and 4 plane vertices per plane, with weights;
@@ -117,7 +117,7 @@ def scatter_into(grads: list, dvals: list, corners) -> None:
             rows += sum_rows(dval, idx.ravel(), w, len(rows))
             continue
         touched, sums = scatter_add(dval, idx, w, len(rows))         # a plane: (U,), (U, r_a)
-        rows[touched] += sums
+        add_to_rows(rows, touched, sums)                             # rows[touched] += sums
 
 
 def vm_components(lines, planes, corners):

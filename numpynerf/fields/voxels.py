@@ -42,6 +42,7 @@ from numpynerf.fields.interp import TouchedRows, gather, sum_rows, trilinear_cor
 from numpynerf.fields.lattice import box_max, check_box, density_shift, resample, resample_box
 from numpynerf.fields.total_variation import total_variation
 from numpynerf.nn.layers import sigmoid
+from numpynerf.nn.optim import add_to_rows, zero_rows
 
 
 def snap_box(lo, hi, grid_lo, h: float, shape) -> tuple:
@@ -151,8 +152,8 @@ class VoxelField(Field):
         dvals[:, 1:] = df
         rows, compact = self.tracker.compact(idx)
         sums = sum_rows(dvals, compact, w, len(rows))                       # (U, 1 + C)
-        self._rows(self.grads, "density")[rows] += sums[:, :1]
-        self._rows(self.grads, "color")[rows] += sums[:, 1:]
+        add_to_rows(self._rows(self.grads, "density"), rows, sums[:, :1])   # grads[rows] +=
+        add_to_rows(self._rows(self.grads, "color"), rows, sums[:, 1:])
 
     @property
     def touched(self) -> np.ndarray:
@@ -163,7 +164,7 @@ class VoxelField(Field):
         """Clear the touched rows of the grids' gradients (the rest are zero) and the head's."""
         rows = self.tracker.clear()
         for key in self.sparse_keys:
-            self._rows(self.grads, key)[rows] = 0
+            zero_rows(self._rows(self.grads, key), rows)
         for key in self.head.grads:
             self.grads[f"head.{key}"].fill(0)
 

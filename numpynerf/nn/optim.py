@@ -174,6 +174,20 @@ def copy_rows(dst: np.ndarray, src: np.ndarray, rows: np.ndarray) -> None:
     dst.view(item)[rows, 0] = src.view(item)[rows, 0]
 
 
+def add_to_rows(dst: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
+    """dst[rows] += values (rows distinct) for a C-contiguous (n, C) dst: np.take, the sum,
+    then _put_rows -- the same sums, ~2x faster than NumPy's 2-D fancy += on short rows."""
+    out = np.take(dst, rows, axis=0)                                 # (U, C)
+    out += values
+    _put_rows(dst, rows, out)
+
+
+def zero_rows(a: np.ndarray, rows: np.ndarray) -> None:
+    """a[rows] = 0 for a C-contiguous (n, C) a, rows as opaque items (see _put_rows)."""
+    item = np.dtype((np.void, a.shape[1] * a.itemsize))
+    a.view(item)[rows, 0] = np.zeros((), item)
+
+
 class SparseAdam(Adam):
     """Adam that updates only the grid rows a step touched (lazy Adam), densely the rest.
 

@@ -49,6 +49,7 @@ import numpy as np
 
 from numpynerf import threads
 from numpynerf.fields.base import copy_sharing
+from numpynerf.nn.optim import add_to_rows
 
 # A share has at least this many rays: a smaller batch runs on one worker.
 MIN_SHARE = 64
@@ -118,7 +119,8 @@ def add_gradients(field, grads: dict, rows) -> None:
     for k, g in grads.items():
         if k in sparse:
             n = len(field.tracker.mask)
-            field.grads[k].reshape(n, -1)[rows] += g.reshape(n, -1)[rows]
+            src = g.reshape(n, -1)
+            add_to_rows(field.grads[k].reshape(n, -1), rows, np.take(src, rows, axis=0))
         else:
             field.grads[k] += g
     if sparse and rows is not None:
