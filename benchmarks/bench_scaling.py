@@ -29,6 +29,9 @@ step in turn alone and then all at once (--block steps each, repeated until --st
 The n cores share the memory bus and the last-level cache, so a run steps slower beside the
 others: S_max = n t_alone / t_together is the speed-up n independent runs get, the most any
 split of one step among n workers could (it shares the same bus, and adds a hand-over).
+A split step also waits for its slowest share: S_slow = n t_alone / (the slowest core's
+median t_together) is the bound where one core is slowed more than the others (seen here:
+the two vCPUs of this shared machine are not slowed alike).
 
 The memory floor (TensoRF): a step must read each field sample's line and plane values
 (3 planes x 4 corners + 3 lines x 2 corners, times the density and appearance ranks) and
@@ -199,8 +202,10 @@ def independent_runs(setup, warm: int, n: int, steps: int, block: int) -> dict |
     alone = [t for _, a, _ in got for t in a]
     together = [t for _, _, b in got for t in b]
     t_alone, t_together = statistics.median(alone), statistics.median(together)
+    slowest = max(statistics.median(b) for _, _, b in got)
     return {"runs": n, "s_alone": t_alone, "s_together": t_together,
             "speedup_max": round(n * t_alone / t_together, 3),
+            "speedup_max_slowest": round(n * t_alone / slowest, 3),
             "per_core": {str(rank): {"s_alone": statistics.median(a),
                                      "s_together": statistics.median(b)}
                          for rank, a, b in sorted(got)}}
@@ -311,7 +316,8 @@ def headline(report: dict) -> dict:
                                              "speedup", "serial_fraction", "predicted")}
                | {k: r[k] for k in ("s_per_step_blas_n", "speedup_blas_n") if k in r}
                | ({"step_over_floor_1": r["floor"]["step_over_floor_1"]} if "floor" in r else {})
-               | ({"speedup_max": r["independent"]["speedup_max"]} if "independent" in r else {})
+               | ({k: r["independent"][k] for k in ("speedup_max", "speedup_max_slowest")}
+                  if "independent" in r else {})
                for kind, r in report["kinds"].items()}}
 
 

@@ -36,6 +36,8 @@ def test_a_smoke_run_writes_the_report_and_the_headline(tmp_path):
     bound = run["independent"]                           # two forks, one per core
     assert bound["runs"] == 2 and sorted(bound["per_core"]) == ["0", "1"]
     assert bound["speedup_max"] == round(2 * bound["s_alone"] / bound["s_together"], 3)
+    slowest = max(core["s_together"] for core in bound["per_core"].values())
+    assert bound["speedup_max_slowest"] == round(2 * bound["s_alone"] / slowest, 3)
     assert values["tensorf"]["speedup_max"] == bound["speedup_max"]
 
 
