@@ -23,15 +23,17 @@ on the fox) is timed the same way on one run: one thread (the serial batch gradi
 thread), the serial gradient with the BLAS on --workers threads, and --workers threads that
 each take a share of the batch (train/parallel2d.py).
 
-The bound of the cores themselves (--no-bound skips it): after its own timing, each kind is
-run n times independently, one run forked onto each core, on one thread, warmed as above; they
+The bound of the cores themselves (--no-bound skips it): after its own timing, each 3D kind
+is run n times independently, one run forked onto each core, on one thread, warmed as above; they
 step in turn alone and then all at once (--block steps each, repeated until --steps).
 The n cores share the memory bus and the last-level cache, so a run steps slower beside the
 others: S_max = n t_alone / t_together is the speed-up n independent runs get, the most any
 split of one step among n workers could (it shares the same bus, and adds a hand-over).
-A split step also waits for its slowest share: S_slow = n t_alone / (the slowest core's
-median t_together) is the bound where one core is slowed more than the others (seen here:
-the two vCPUs of this shared machine are not slowed alike).
+A split step also waits for its slowest share: S_slow = min over cores of n t_alone / t_together,
+each core's own medians, is the bound where one core is slowed more than the others (seen
+here: the two vCPUs of this shared machine are not slowed alike).  Both are estimates, not
+strict bounds: the machine's speed may change between the phases (a core seen slower alone
+than beside the others), and n independent runs hold n copies of what a split step shares.
 
 The memory floor (TensoRF): a step must read each field sample's line and plane values
 (3 planes x 4 corners + 3 lines x 2 corners, times the density and appearance ranks) and
@@ -48,6 +50,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
+import queue
 import statistics
 import sys
 import time
@@ -194,21 +197,39 @@ def independent_runs(setup, warm: int, n: int, steps: int, block: int) -> dict |
         setup, warm, rank, cores[rank], n, steps, block, barrier, results)) for rank in range(n)]
     for proc in procs:
         proc.start()
-    got = [results.get(timeout=1800) for _ in procs]
-    for proc in procs:
-        proc.join(timeout=10)
+    try:
+        got = collect(results, procs)
+    finally:
+        for proc in procs:
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.terminate()
     if failed := [g for g in got if isinstance(g, str)]:
         raise RuntimeError(f"an independent run failed: {failed[0]}")
     alone = [t for _, a, _ in got for t in a]
     together = [t for _, _, b in got for t in b]
     t_alone, t_together = statistics.median(alone), statistics.median(together)
-    slowest = max(statistics.median(b) for _, _, b in got)
+    per_core = {str(rank): {"s_alone": statistics.median(a), "s_together": statistics.median(b)}
+                for rank, a, b in sorted(got)}
+    slowest = min(n * c["s_alone"] / c["s_together"] for c in per_core.values())
     return {"runs": n, "s_alone": t_alone, "s_together": t_together,
             "speedup_max": round(n * t_alone / t_together, 3),
-            "speedup_max_slowest": round(n * t_alone / slowest, 3),
-            "per_core": {str(rank): {"s_alone": statistics.median(a),
-                                     "s_together": statistics.median(b)}
-                         for rank, a, b in sorted(got)}}
+            "speedup_max_slowest": round(slowest, 3), "per_core": per_core}
+
+
+def collect(results, procs) -> list:
+    """One result from each process; a RuntimeError naming the exit code of one that ended
+    without a result (killed: out of memory?) instead of waiting for it."""
+    got = []
+    while len(got) < len(procs):
+        try:
+            got.append(results.get(timeout=1))
+        except queue.Empty:
+            dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+            if dead:
+                raise RuntimeError(f"an independent run ended with exit code {dead[0]} "
+                                   "(killed: out of memory?)") from None
+    return got
 
 
 def _independent(setup, warm, rank, core, n, steps, block, barrier, results) -> None:

@@ -1,6 +1,7 @@
 """benchmarks/bench_scaling.py: Amdahl's law read both ways, and a smoke run on the synthetic
 scene writing its report and headline."""
 import json
+import multiprocessing
 import os
 
 import pytest
@@ -30,14 +31,17 @@ def test_a_smoke_run_writes_the_report_and_the_headline(tmp_path):
     assert run["floor"]["total_bytes"] > 0 and run["floor"]["step_over_floor_1"] > 1
     values = json.loads(results.read_text())["values"]
     assert values["tensorf"]["speedup"] == run["speedup"]
-    if len(os.sched_getaffinity(0)) < 2:                 # no second core: no bound to measure
+    affinity = getattr(os, "sched_getaffinity", None)   # none on macOS: no bound measured
+    if affinity is None or len(affinity(0)) < 2:         # no second core: no bound to measure
         assert "independent" not in run
         return
     bound = run["independent"]                           # two forks, one per core
     assert bound["runs"] == 2 and sorted(bound["per_core"]) == ["0", "1"]
     assert bound["speedup_max"] == round(2 * bound["s_alone"] / bound["s_together"], 3)
-    slowest = max(core["s_together"] for core in bound["per_core"].values())
-    assert bound["speedup_max_slowest"] == round(2 * bound["s_alone"] / slowest, 3)
+    cores = bound["per_core"].values()
+    assert all(c["s_alone"] > 0 and c["s_together"] > 0 for c in cores)
+    slowest = min(2 * c["s_alone"] / c["s_together"] for c in cores)
+    assert bound["speedup_max_slowest"] == round(slowest, 3)
     assert values["tensorf"]["speedup_max"] == bound["speedup_max"]
 
 
@@ -47,3 +51,14 @@ def test_the_2d_fit_is_timed_on_one_and_two_threads(tmp_path):
     run = json.loads((tmp_path / "bench_scaling.json").read_text())["kinds"]["fit2d-grid"]
     assert run["preset"] == "grid" and run["workers"] == 2
     assert len(run["times_1"]) == len(run["times_n"]) == 2 and run["speedup"] > 0
+
+
+@pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="no fork")
+def test_a_run_that_dies_without_a_result_is_named_not_waited_for():
+    ctx = multiprocessing.get_context("fork")
+    results = ctx.Queue()
+    proc = ctx.Process(target=os._exit, args=(3,))     # as a run killed for memory would
+    proc.start()
+    proc.join()
+    with pytest.raises(RuntimeError, match="exit code 3"):
+        bench_scaling.collect(results, [proc])
