@@ -156,3 +156,22 @@ def test_large_views_are_scored_at_a_preview_size_while_training_whole_at_the_en
     assert trainer_module.preview_factor(1080, 1920, 400 * 400) == 4
     assert trainer_module.preview_factor(400, 400, 400 * 400) == 1
     assert trainer_module.preview_factor(800, 800, 400 * 400) == 2
+
+
+def test_the_guard_copies_on_the_workers_the_trainer_has_now(tiny_scene):
+    """The NaN guard's copies of the good state go through Trainer.map, the current workers'
+    map: a trainer handed other workers (bench_scaling swaps them) copies on theirs."""
+    from numpynerf.train.parallel import Workers
+
+    class Counting(Workers):
+        def map(self, fn, items):
+            self.calls += 1
+            return [fn(item) for item in items]
+
+    trainer = Trainer(tiny_config(micro_batch=0), tiny_scene)
+    trainer.step()
+    trainer.workers = counting = Counting(1)
+    counting.calls = 0
+    trainer.step()                                    # accepted: the guard copies its state
+    assert counting.calls >= 1
+    assert trainer.map(lambda x: 2 * x, [1, 2]) == [2, 4] and counting.calls >= 2
