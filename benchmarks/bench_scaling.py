@@ -27,8 +27,8 @@ The bound of the cores themselves (--no-bound skips it): after its own timing, e
 is run n times independently, one run forked onto each core, on one thread, warmed as above; they
 step in turn alone and then all at once (--block steps each, repeated until --steps).
 The n cores share the memory bus and the last-level cache, so a run steps slower beside the
-others: S_max = n t_alone / t_together is the speed-up n independent runs get, the most any
-split of one step among n workers could (it shares the same bus, and adds a hand-over).
+others: S_max = n t_alone / t_together is the speed-up n independent runs get, about the
+most a split of one step among n workers could get (it shares the bus, and adds a hand-over).
 A split step also waits for its slowest share: S_slow = min over cores of n t_alone / t_together,
 each core's own medians, is the bound where one core is slowed more than the others (seen
 here: the two vCPUs of this shared machine are not slowed alike).  Both are estimates, not

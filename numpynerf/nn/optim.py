@@ -160,18 +160,22 @@ def flat(a: np.ndarray) -> np.ndarray:
     return a.reshape(-1)
 
 
+def _items(a: np.ndarray) -> np.ndarray:
+    """The (n,) view of a C-contiguous (n, C) array whose items are its whole rows, opaque
+    (np.void): a row moves as one item, several times faster than NumPy's 2-D fancy indexing
+    of short rows."""
+    return a.view(np.dtype((np.void, a.shape[1] * a.itemsize)))[:, 0]
+
+
 def _put_rows(a: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
-    """a[rows] = values for a C-contiguous (n, C) a, each row moved as one opaque item: a 1-D
-    assignment, several times faster than NumPy's 2-D fancy assignment of short rows."""
-    item = np.dtype((np.void, a.shape[1] * a.itemsize))
-    a.view(item)[rows, 0] = np.ascontiguousarray(values, a.dtype).view(item)[:, 0]
+    """a[rows] = values for a C-contiguous (n, C) a, each row one opaque item (_items)."""
+    _items(a)[rows] = _items(np.ascontiguousarray(values, a.dtype))
 
 
 def copy_rows(dst: np.ndarray, src: np.ndarray, rows: np.ndarray) -> None:
     """dst[rows] = src[rows] for C-contiguous (n, C) arrays of one dtype, rows as opaque items
-    (see _put_rows): ~10x faster than dst[rows] = src[rows] on short rows."""
-    item = np.dtype((np.void, src.shape[1] * src.itemsize))
-    dst.view(item)[rows, 0] = src.view(item)[rows, 0]
+    (_items): ~10x faster than dst[rows] = src[rows] on short rows."""
+    _items(dst)[rows] = _items(src)[rows]
 
 
 def add_to_rows(dst: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
@@ -183,9 +187,9 @@ def add_to_rows(dst: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
 
 
 def zero_rows(a: np.ndarray, rows: np.ndarray) -> None:
-    """a[rows] = 0 for a C-contiguous (n, C) a, rows as opaque items (see _put_rows)."""
-    item = np.dtype((np.void, a.shape[1] * a.itemsize))
-    a.view(item)[rows, 0] = np.zeros((), item)
+    """a[rows] = 0 for a C-contiguous (n, C) a, rows as opaque items (_items)."""
+    items = _items(a)
+    items[rows] = np.zeros((), items.dtype)
 
 
 class SparseAdam(Adam):

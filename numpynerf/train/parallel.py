@@ -119,8 +119,7 @@ def add_gradients(field, grads: dict, rows) -> None:
     for k, g in grads.items():
         if k in sparse:
             n = len(field.tracker.mask)
-            src = g.reshape(n, -1)
-            add_to_rows(field.grads[k].reshape(n, -1), rows, np.take(src, rows, axis=0))
+            add_to_rows(field.grads[k].reshape(n, -1), rows, np.take(g.reshape(n, -1), rows, 0))
         else:
             field.grads[k] += g
     if sparse and rows is not None:
