@@ -33,6 +33,7 @@ from functools import cached_property
 import numpy as np
 
 from numpynerf.render.contraction import contract_points, contracted_depths
+from numpynerf.render.faint import kept_front_to_back
 from numpynerf.render.rays import (bin_edges, clip_to_box, deltas, points_on_rays, sample_pdf,
                                    stratified_depths)
 from numpynerf.render.volrend import volrend, volrend_backward, weights_from_density
@@ -310,13 +311,13 @@ def drop_faint(field, s: RaySamples, keep, threshold: float):
                         <= (sum_{k dropped} w_k) (max - min of {c_i} and c_bg on the ray),
     and sum_{k dropped} w_k < (number dropped) threshold.  Colours and c_bg in [0, 1]: at most
     the sum of the dropped weights (tests/render/test_pipeline.py checks it on random rays).
+    The weights come front to back, a few samples of each ray at a time, and a ray's density
+    is no longer asked for once its T is below the threshold (render/faint.py: the same
+    samples as one pass over the whole ray, to the bit).
     Returns the kept flat indices into n * S.
     """
-    n, S = s.t.shape
-    keep = np.arange(n * S) if keep is None else keep
-    packed = pack(keep, n, S, skip_empty=True)                         # the same weights
-    weights = packed_weights(field, s.points(keep), packed, packed.pick(s.delta))
-    return keep[packed.take(weights) >= threshold]
+    return kept_front_to_back(lambda samples: in_slices(field.density, s.points(samples)),
+                              s.delta, keep, s.t.shape, threshold)
 
 
 def density_at(field, pts, keep) -> np.ndarray:

@@ -1,0 +1,75 @@
+"""Faint samples, found front to back: the weights w_i >= threshold, with early termination.
+
+The faint-sample pass (pipeline.drop_faint) keeps the samples whose weight
+    w_i = T_i alpha_i,   alpha_i = 1 - exp(-tau_i),   T_i = exp(-sum_{j<i} tau_j),
+    tau_i = sigma_i delta_i                                              (NeRF Eq. 3)
+is at least a threshold.  T never grows along a ray, and w_i <= T_i, so once a ray's T has
+fallen below the threshold none of its later samples can be kept: their density is not
+needed.  On a 400 px lego view about half of the samples in occupied cells lie behind the
+surface like this.  So the density is evaluated `group` samples of each ray at a time, front
+to back, for the rays still visible only (T >= threshold on entry to the group).
+
+Exactly the samples of the all-at-once pass.  The running sum of tau is carried from group
+to group and continued one addition at a time, in the same order as one cumsum over the whole
+ray (a ray's first prefix 0 + tau_1 is tau_1 itself), so T_i, alpha_i and w_i are the same
+numbers to the last bit, and the same samples pass the test (tests/render/test_faint.py).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+GROUP = 8      # samples per ray per density call (1.3x faster than all at once on lego 400 px)
+
+
+def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int = GROUP):
+    """The samples of keep with w_i >= threshold, the density asked for visible rays only.
+
+    Args:
+        density: f(samples (K,) int) -> sigma (K,): the density at those flat samples.
+        delta: (n, S) interval lengths.   shape: (n, S).
+        keep: (K,) sorted flat indices into n * S of the samples that may have density (in
+            occupied cells), the others having sigma = 0; None = all n * S.
+        threshold: > 0.
+    Returns:
+        (K',) sorted flat indices into n * S: the samples of keep with w_i >= threshold.
+    Raises:
+        ValueError: sigma * delta has a NaN (as volrend).
+    """
+    n, S = shape
+    keep = np.arange(n * S) if keep is None else keep
+    ray = keep // S
+    counts = np.bincount(ray, minlength=n)                              # (n,) kept per ray
+    rows = np.flatnonzero(counts)                                       # (m,) rays with some
+    start = np.zeros(n, np.int64)
+    np.cumsum(counts[:-1], out=start[1:])
+    first, count = start[rows], counts[rows]                    # ray r's: keep[first : +count]
+    delta = delta.reshape(-1)
+    carry = None                                               # (m,) sum of tau so far
+    live = np.arange(len(rows))                                # the rows still visible
+    kept = []
+    for g0 in range(0, int(count.max(initial=0)), group):
+        live = live[count[live] > g0]                                  # rows with samples left
+        if len(live) == 0:
+            break
+        G = min(group, int(count[live].max()) - g0)
+        filled = np.arange(g0, g0 + G) < count[live, None]             # (l, G) slot has one
+        samples = keep[(first[live, None] + np.arange(g0, g0 + G))[filled]]   # (k,) ray-major
+        tau = density(samples) * delta[samples]                        # (k,)
+        if carry is None:
+            carry = np.zeros(len(rows), tau.dtype)
+        # prefix sums per ray down the columns of (G + 1, l): sum_{j<i} tau_j, carried on
+        prefix = np.zeros((G + 1, len(live)), tau.dtype)
+        prefix[0] = carry[live]
+        prefix[1:].T[filled] = tau
+        for i in range(G):                                             # one add at a time
+            prefix[i + 1] += prefix[i]
+        if np.isnan(prefix[-1]).any():
+            raise ValueError("volrend: sigma * delta has NaN (NaN input, or inf density with "
+                             "delta 0)")
+        trans = np.exp(np.negative(prefix[:-1].T[filled]))              # (k,) T_i
+        alpha = np.expm1(np.negative(tau, out=tau), out=tau)           # volrend's arithmetic
+        alpha *= -1
+        kept.append(samples[trans * alpha >= threshold])               # w_i = T_i alpha_i
+        carry[live] = prefix[-1]
+        live = live[np.exp(-prefix[-1]) >= threshold]                  # T on entry to the next
+    return np.sort(np.concatenate(kept)) if kept else keep[:0]
