@@ -85,8 +85,11 @@ def is_shared(a: np.ndarray) -> bool:
 def share_field(field):
     """The field with its parameters in shared memory: a deep copy whose every reference to a
     parameter array (the params dict, a head's, an MLP layer's) is that array's shared copy.
-    Build the optimiser after this (it keeps the arrays it updates)."""
-    return copy_sharing(field, swap=[(p, shared_array(p)) for p in field.params.values()])
+    Build the optimiser after this (it keeps the arrays it updates).  The copy is marked
+    (`in_shared_memory`): Workers.start forks only for a field made so."""
+    shared = copy_sharing(field, swap=[(p, shared_array(p)) for p in field.params.values()])
+    shared.in_shared_memory = True
+    return shared
 
 
 def reshare(field) -> None:
@@ -285,6 +288,11 @@ class Workers:
         field = trainer.field
         if self.procs and key_of(trainer) == self._key:
             return
+        if not getattr(field, "in_shared_memory", False):
+            # reshare moves the params dict's arrays only: an MLP's layers would keep the old
+            # ones, and the workers would train on other numbers than the training process
+            raise RuntimeError("Workers.start: the trainer's field is not in shared memory "
+                               "(Workers(n).prepare(field) first, before the optimiser)")
         self.close()
         reshare(field)
         ctx = multiprocessing.get_context("fork")

@@ -4,6 +4,7 @@ and seed, and one worker is the serial step."""
 import numpy as np
 import pytest
 
+from numpynerf import threads
 from numpynerf.data.scenes import training_scene
 from numpynerf.nn.optim import blocks_of
 from numpynerf.train import parallel
@@ -30,9 +31,13 @@ def trainer_of(preset, scene, n, **kw):
     cfg = NeRFConfig.preset(preset, resolution=12, samples=16, rays=256, points_per_step=0,
                             occupancy=8, occupancy_warmup=2, occupancy_every=2, seed=4,
                             **{**KINDS[preset], **kw})
-    trainer = Trainer(cfg, scene)
+    threads.use(n)                               # as --threads n: the field is prepared
+    try:
+        trainer = Trainer(cfg, scene)
+    finally:
+        threads.use(None)
     trainer.workers.close()
-    trainer.workers = Workers(n)
+    trainer.workers = Workers(n)                 # n workers whatever the cores (taskset -c 0)
     return trainer
 
 
@@ -192,6 +197,7 @@ KILLED = """
 import os, signal, sys
 sys.path.insert(0, {root!r})
 from tests.train.test_parallel import trainer_of
+from numpynerf import threads
 from numpynerf.data.scenes import training_scene
 scene = training_scene(n_train=4, n_val=1, n_test=1, H=12, W=12, n_samples=16)
 t = trainer_of("tensorf", scene, 2)
@@ -244,3 +250,20 @@ def test_a_killed_worker_is_a_one_line_machine_fault(scene, capsys):
     t.step()
     assert len(t.workers.procs) == 1
     t.workers.close()
+
+
+def test_workers_refuse_a_field_not_in_shared_memory(scene):
+    """A trainer built for one worker has its field in private memory: more workers later
+    would train an MLP's layers on arrays the workers never see, so they refuse to start."""
+    threads.use(1)
+    try:
+        trainer = Trainer(NeRFConfig.preset("cpu", resolution=12, samples=16, rays=256,
+                                            points_per_step=0, seed=4, **KINDS["cpu"]), scene)
+    finally:
+        threads.use(None)
+    trainer.workers = Workers(2)
+    if trainer.workers.n < 2:
+        pytest.skip("no second worker here (a daemonic process)")
+    with pytest.raises(RuntimeError, match="not in shared memory"):
+        trainer.step()
+    trainer.workers.close()
