@@ -18,10 +18,12 @@ from __future__ import annotations
 
 import numpy as np
 
-GROUP = 8      # samples per ray per density call (1.3x faster than all at once on lego 400 px)
+GROUP = 8        # samples per ray per density call, at least
+POINTS = 8192    # ... and about this many points per call (a call's own cost: ~30 numpy calls)
 
 
-def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int = GROUP):
+def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int = GROUP,
+                       points: int = POINTS):
     """The samples of keep with w_i >= threshold, the density asked for visible rays only.
 
     Args:
@@ -30,6 +32,8 @@ def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int
         keep: (K,) sorted flat indices into n * S of the samples that may have density (in
             occupied cells), the others having sigma = 0; None = all n * S.
         threshold: > 0.
+        group, points: each density call takes the next max(group, points / rows left)
+            samples of every row still visible.
     Returns:
         (K',) sorted flat indices into n * S: the samples of keep with w_i >= threshold.
     Raises:
@@ -47,11 +51,13 @@ def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int
     carry = None                                               # (m,) sum of tau so far
     live = np.arange(len(rows))                                # the rows still visible
     kept = []
-    for g0 in range(0, int(count.max(initial=0)), group):
+    g0 = 0
+    while True:
         live = live[count[live] > g0]                                  # rows with samples left
         if len(live) == 0:
             break
-        G = min(group, int(count[live].max()) - g0)
+        # `group` samples per row, more when few rows are left: ~`points` per density call
+        G = min(max(group, -(-points // len(live))), int(count[live].max()) - g0)
         filled = np.arange(g0, g0 + G) < count[live, None]             # (l, G) slot has one
         samples = keep[(first[live, None] + np.arange(g0, g0 + G))[filled]]   # (k,) ray-major
         tau = density(samples) * delta[samples]                        # (k,)
@@ -61,8 +67,11 @@ def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int
         prefix = np.zeros((G + 1, len(live)), tau.dtype)
         prefix[0] = carry[live]
         prefix[1:].T[filled] = tau
-        for i in range(G):                                             # one add at a time
-            prefix[i + 1] += prefix[i]
+        if G <= 32:                                                    # one add at a time
+            for i in range(G):
+                prefix[i + 1] += prefix[i]
+        else:                                                          # the same adds, fewer rows
+            np.cumsum(prefix, axis=0, out=prefix)
         if np.isnan(prefix[-1]).any():
             raise ValueError("volrend: sigma * delta has NaN (NaN input, or inf density with "
                              "delta 0)")
@@ -72,4 +81,5 @@ def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int
         kept.append(samples[trans * alpha >= threshold])               # w_i = T_i alpha_i
         carry[live] = prefix[-1]
         live = live[np.exp(-prefix[-1]) >= threshold]                  # T on entry to the next
+        g0 += G
     return np.sort(np.concatenate(kept)) if kept else keep[:0]

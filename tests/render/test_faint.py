@@ -37,7 +37,7 @@ def test_the_same_samples_as_one_pass_over_whole_rays(dtype, group):
     for k, threshold in [(keep, 1e-4), (keep, 1e-2), (None, 1e-3), (keep[:0], 1e-4)]:
         want = all_at_once(sigma, delta, k, threshold)
         got = kept_front_to_back(lambda idx: sigma.reshape(-1)[idx], delta, k, delta.shape,
-                                 threshold, group)
+                                 threshold, group, points=group)
         assert len(want) > 0 or len(k) == 0
         np.testing.assert_array_equal(got, want)
 
@@ -54,7 +54,7 @@ def test_no_density_is_asked_for_behind_an_opaque_sample():
         asked.append(idx)
         return sigma.reshape(-1)[idx]
 
-    got = kept_front_to_back(density, delta, None, (n, S), 1e-4, group)
+    got = kept_front_to_back(density, delta, None, (n, S), 1e-4, group, points=1)
     np.testing.assert_array_equal(got, np.arange(n) * S)               # the opaque ones only
     asked = np.concatenate(asked)
     assert len(asked) == n * group and np.all(asked % S < group)
