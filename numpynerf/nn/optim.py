@@ -72,6 +72,9 @@ class Adam:
         return self.schedule(self.t + 1)
 
     blockwise = True    # step = begin_step, then update_block over any split of the arrays
+    shares_state = True     # the state is m, v (dicts of arrays), t and start: a copy of this
+                            # object in a forked process updates the same numbers when the
+                            # arrays are in shared memory (train/parallel.py)
 
     def step(self):
         """One update of every parameter from its current gradient."""
@@ -223,6 +226,7 @@ class SparseAdam(Adam):
             grids' (DVGO: 0.1 for the grids, 1e-3 for the colour MLP); default: lr.
     After field.upsample, call reset(field.sparse_keys): the grids' shapes changed.
     """
+    shares_state = False    # m, v are views of per-row blocks; the touched rows are the field's
 
 
     def __init__(self, field, lr=0.1, betas=(0.9, 0.999), eps=1e-8, dense_lr=None):

@@ -39,6 +39,10 @@ def lower_lr_advice(lr: float) -> str:
     """The first thing to try when training diverges at learning rate lr."""
     return f"lower the learning rate (e.g. --lr {lr / 10:.3g})"
 
+# every = None: the good state is copied about once per this many numbers of it
+AUTO_EVERY = 1 << 20
+
+
 class NonFiniteGuard:
     """Skip and undo optimiser steps whose loss, gradients or new parameters are not finite.
 
@@ -47,7 +51,10 @@ class NonFiniteGuard:
             opt.step()
             guard.accept(step)           # new parameters finite? keep them as the good state
     The good state (parameters, Adam m, v and t) is copied every `every` accepted steps (every
-    step by default; an MLP's < 1M floats cost far less than its step).  A rejected step puts
+    step by default; an MLP's < 1M floats cost far less than its step; every = None: every
+    max(1, state size / AUTO_EVERY) steps, so that a field that grows -- TensoRF's 1.6M
+    parameters at 129 per side are 4.8M numbers with m and v, 3 ms a copy -- pays about the
+    same per step as a small one).  A rejected step puts
     the last copy back: with every = K that undoes up to K - 1 good steps as well, a small price
     for a rare event.  Call `remember()` after changing parameters from outside (e.g. after
     loading a checkpoint).
@@ -62,15 +69,16 @@ class NonFiniteGuard:
             tested, and only the rows changed since the last copy are copied (the union of
             the touched rows, as opaque row items: optim.copy_rows), so the guard costs what
             the steps touch, not the grid's size.
-        every: copy the good state every `every` accepted steps.
+        every: copy the good state every `every` accepted steps (None: from its size).
         map: how the copies of the arrays are made (builtin map: one after another; a data-
             parallel run's thread map, Workers.map).
     """
 
     def __init__(self, params: dict, grads: dict, opt, patience: int = 3, advice=lower_lr_advice,
-                 sparse=None, every: int = 1, map=map):
+                 sparse=None, every: int | None = 1, map=map):
         self.params, self.grads, self.opt, self.map = params, grads, opt, map
-        self.patience, self.advice, self.every = patience, advice, max(1, int(every))
+        self.patience, self.advice = patience, advice
+        self.auto, self.every = every is None, 1 if every is None else max(1, int(every))
         self.sparse_keys, self.touched = sparse if sparse is not None else ((), None)
         self.bad_in_a_row, self.skipped, self.last_problem = 0, 0, None
         self.reset()
@@ -79,6 +87,8 @@ class NonFiniteGuard:
         """(Re)allocate the copy of the good state and fill it: at the start, and whenever
         arrays change shape (a voxel grid upsampled) or are loaded from a checkpoint."""
         self.good = {name: np.empty_like(a) for name, (a, _) in self._state().items()}
+        if self.auto:
+            self.every = max(1, sum(a.size for a in self.good.values()) // AUTO_EVERY)
         rows = [len(a) for a, sparse in self._state().values() if sparse]
         self.changed = np.zeros(rows[0] if rows else 0, bool)   # rows changed since the copy
         self.accepted = 0

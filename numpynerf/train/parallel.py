@@ -23,6 +23,11 @@ the speed of one each (benchmarks/bench_scaling.py).  Each worker's BLAS compute
 thread, and so does the training process through the whole step (Workers.step_context), so
 workers x BLAS threads never exceed the cores.
 
+Adam too, when it is large and dense (TensoRF's lines and planes): its m and v and the
+field's gradients are in shared memory as well, and each worker updates a run of the arrays'
+blocks while the training process updates the first (Workers.adam_step).  Adam is
+elementwise, so every number gets the update it gets in one process, to the bit.
+
 What a worker is told each step: its rays, the render settings (samples, box, background,
 thresholds: Trainer.render_settings, computed in the training process), the micro-batch size,
 its seed, and the occupancy grid's occupied cells (as bits) when the grid has been refreshed
@@ -38,7 +43,6 @@ generator itself: it trains exactly as one core did.
 from __future__ import annotations
 
 import contextlib
-import mmap
 import multiprocessing
 import signal
 import time
@@ -48,13 +52,15 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from numpynerf import threads
-from numpynerf.fields.base import copy_sharing
 from numpynerf.nn.optim import add_to_rows
+from numpynerf.train.shared_memory import replica, reshare, share_field, shared_array
 
 # A share has at least this many rays: a smaller batch runs on one worker.
 MIN_SHARE = 64
 # Adam's blocks on threads (Workers.adam_step): about this many numbers each.
 ADAM_BLOCK = 1 << 16
+# A dense Adam of at least this many numbers is shared with the worker processes.
+ADAM_PROCESSES = 1 << 18
 
 
 class WorkerFault(Exception):
@@ -64,48 +70,6 @@ class WorkerFault(Exception):
 def can_fork() -> bool:
     """True where worker processes can be forked (Linux, macOS; not Windows)."""
     return "fork" in multiprocessing.get_all_start_methods()
-
-
-def shared_array(a: np.ndarray) -> np.ndarray:
-    """A copy of a in anonymous shared memory (mmap's default, MAP_SHARED): a process forked
-    afterwards reads and writes the same numbers."""
-    buf = mmap.mmap(-1, max(1, a.nbytes))
-    out = np.frombuffer(buf, a.dtype, a.size).reshape(a.shape)
-    out[...] = a
-    return out
-
-
-def is_shared(a: np.ndarray) -> bool:
-    """True for an array (or a view of one) made by shared_array."""
-    while isinstance(a, np.ndarray):
-        a = a.base
-    return isinstance(a.obj if isinstance(a, memoryview) else a, mmap.mmap)
-
-
-def share_field(field):
-    """The field with its parameters in shared memory: a deep copy whose every reference to a
-    parameter array (the params dict, a head's, an MLP layer's) is that array's shared copy.
-    Build the optimiser after this (it keeps the arrays it updates).  The copy is marked
-    (`in_shared_memory`): Workers.start forks only for a field made so."""
-    shared = copy_sharing(field, swap=[(p, shared_array(p)) for p in field.params.values()])
-    shared.in_shared_memory = True
-    return shared
-
-
-def reshare(field) -> None:
-    """Move parameters a field has replaced since share_field (coarse to fine: upsample puts
-    new arrays in its params dict) into shared memory, in the params dict."""
-    for k, p in field.params.items():
-        if not is_shared(p):
-            field.params[k] = shared_array(p)
-
-
-def replica(field, grads: dict):
-    """A copy of `field` with the same parameter arrays and the given gradient arrays (shared
-    memory, one set per worker); everything else (trackers, layer buffers, an attached
-    environment map) its own."""
-    return copy_sharing(field, keep=field.params.values(),
-                        swap=[(field.grads[k], g) for k, g in grads.items()])
 
 
 def clear_gradients(field) -> None:
@@ -147,7 +111,10 @@ def serve(conn, trainer, grads: dict, others=()) -> None:
             return
         if msg is None:
             return
-        rays_o, rays_d, target, N, settings, chunk, seed, bits = msg
+        if msg[0] == "adam":
+            conn.send(adam_blocks(trainer.opt, *msg[1:]))
+            continue
+        rays_o, rays_d, target, N, settings, chunk, seed, bits = msg[1:]
         try:
             if bits is not None:
                 occupancy.occupied = np.unpackbits(bits, count=occupancy.occupied.size
@@ -164,6 +131,28 @@ def serve(conn, trainer, grads: dict, others=()) -> None:
             conn.send(("error", f"{type(e).__name__}: {e}"))
 
 
+def adam_blocks(opt, t: int, start: dict, lr: float, blocks: list):
+    """A worker's part of an Adam step (Workers.adam_step): update_block of each (k, block)
+    on its fork's copy of the optimiser, whose arrays are the training process's own (shared
+    memory), at the step count t (and per-array starts) the training process is at."""
+    try:
+        opt.t, opt.start = t, start
+        for k, block in blocks:
+            opt.update_block(k, lr, block)
+        return ("ok",)
+    except BaseException as e:                          # noqa: BLE001 -- reported, not lost
+        return ("error", f"{type(e).__name__}: {e}")
+
+
+def split_blocks(blocks: list, n: int) -> list:
+    """(k, slice) blocks -> n runs of consecutive blocks with about equal numbers each."""
+    sizes = np.cumsum([b.stop - b.start for _, b in blocks])
+    total = int(sizes[-1]) if len(blocks) else 0
+    cuts = [0, *np.searchsorted(sizes, [total * w / n for w in range(1, n)]).tolist(),
+            len(blocks)]
+    return [blocks[cuts[w]:cuts[w + 1]] for w in range(n)]
+
+
 class Workers:
     """The worker processes of a trainer's data-parallel steps (module docstring).
 
@@ -178,6 +167,7 @@ class Workers:
         alone = not can_fork() or multiprocessing.current_process().daemon
         self.n = 1 if alone else max(1, int(n))
         self.procs, self.conns, self.grads, self._key, self._sent = [], [], [], None, None
+        self._adam_key = None
         self._finalizer, self.timing, self._threads = None, {}, None
 
     def prepare(self, field):
@@ -214,8 +204,8 @@ class Workers:
         for w, conn in enumerate(self.conns, start=1):
             i, j = slices[w]
             try:
-                conn.send((rays_o[i:j], rays_d[i:j], target[i:j], N, settings, chunk,
-                           seeds[w], bits))
+                conn.send(("share", rays_o[i:j], rays_d[i:j], target[i:j], N, settings,
+                           chunk, seeds[w], bits))
             except OSError:                        # it has ended: a broken pipe
                 self.fault(w - 1)
         i, j = slices[0]
@@ -247,17 +237,44 @@ class Workers:
             self._threads = ThreadPoolExecutor(self.n)
         return list(self._threads.map(fn, items))
 
-    def adam_step(self, opt) -> None:
+    def adam_step(self, opt, trainer=None) -> None:
         """opt.step(), its arrays split into blocks of about ADAM_BLOCK numbers (a sparse
-        array: of its touched rows) over n threads of this process (the workers wait between
-        steps, so the cores are free; numpy releases the GIL in these long loops).  Adam is
-        elementwise and its rows independent: each number gets exactly the serial update."""
+        array: of its touched rows), the blocks shared out: a large dense Adam over the worker
+        processes, which update their runs of blocks in the shared arrays while this process
+        updates the first (adam_in_processes; two processes each run at full speed, where
+        two threads were measured no faster than one), else over n threads of this process.
+        Adam is elementwise and its rows independent: each number gets exactly the serial
+        update, wherever it is computed."""
         if self.n == 1 or not getattr(opt, "blockwise", False):
             opt.step()
             return
         lr = opt.begin_step()
         blocks = [(k, b) for k in opt.params for b in opt.pieces(k, ADAM_BLOCK)]
-        self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), blocks)
+        if not self.adam_in_processes(opt, trainer):
+            self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), blocks)
+            return
+        runs = split_blocks(blocks, self.n)
+        for w, conn in enumerate(self.conns, start=1):
+            try:
+                conn.send(("adam", opt.t, dict(opt.start), lr, runs[w]))
+            except OSError:
+                self.fault(w - 1)
+        for k, block in runs[0]:
+            opt.update_block(k, lr, block)
+        replies = [self.reply(w) for w in range(len(self.conns))]
+        for reply in replies:
+            if reply[0] != "ok":
+                self.close()
+                raise RuntimeError(f"a training worker failed: {reply[1]}")
+
+    def adam_in_processes(self, opt, trainer) -> bool:
+        """Whether the running workers can take part of opt's step: a large dense Adam
+        (shares_state) whose arrays -- the parameters, the field's gradients, m and v -- are
+        the ones the workers were forked with, all in shared memory (start, reshare)."""
+        return (trainer is not None and bool(self.procs) and opt is trainer.opt
+                and getattr(opt, "shares_state", False)
+                and sum(p.size for p in opt.params.values()) >= ADAM_PROCESSES
+                and key_of(trainer) == self._key and adam_key(opt) == self._adam_key)
 
     def reply(self, w: int):
         """Worker w + 1's answer; WorkerFault when its process has ended instead."""
@@ -294,7 +311,8 @@ class Workers:
             raise RuntimeError("Workers.start: the trainer's field is not in shared memory "
                                "(Workers(n).prepare(field) first, before the optimiser)")
         self.close()
-        reshare(field)
+        reshare(field, trainer.opt)
+        self._adam_key = adam_key(trainer.opt)
         ctx = multiprocessing.get_context("fork")
         self._sent = trainer.occupancy.occupied if trainer.occupancy is not None else None
         for _ in range(self.n - 1):
@@ -318,6 +336,12 @@ class Workers:
             self._threads.shutdown()
             self._threads = None
         self.procs, self.conns, self.grads, self._key, self._finalizer = [], [], [], None, None
+
+
+def adam_key(opt) -> tuple:
+    """Which arrays an optimiser updates (the workers' fork-time copy must have the same)."""
+    return id(opt), tuple(id(a) for d in (opt.params, opt.grads, opt.m, opt.v)
+                          for a in d.values())
 
 
 def key_of(trainer) -> tuple:

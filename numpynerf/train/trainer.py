@@ -93,7 +93,7 @@ class Trainer:
         self.guard = NonFiniteGuard(self.field.params, self.field.grads, self.opt,
                                     advice=self.divergence_advice,
                                     sparse=(sparse, lambda: self.field.touched) if sparse else None,
-                                    every=SPARSE_GUARD_EVERY if sparse else 1,
+                                    every=SPARSE_GUARD_EVERY if sparse else None,
                                     map=self.map)
         self.last_acc = None          # opacity (H, W) of the first view of the last evaluate()
         self.last_accs = None         # opacity (n, H, W) of every view of the last evaluate()
@@ -232,7 +232,7 @@ class Trainer:
         self.points_seen, self.rays_seen = self.points_seen + points, self.rays_seen + N
         self.last_spr = points / N
         if self.guard.check(loss, self.iteration + 1):
-            self.workers.adam_step(self.opt)      # opt.step(), on every core (parallel.py)
+            self.workers.adam_step(self.opt, self)  # opt.step(), on every core (parallel.py)
             self.guard.accept(self.iteration + 1)
         self.iteration += 1
         self.maybe_upsample()

@@ -89,8 +89,8 @@ def test_nonfinite_parameters_after_an_update_are_undone(scene):
     before = state(trainer)
     real = trainer.workers.adam_step                  # opt.step, on every core
 
-    def step_that_overflows(opt):
-        real(opt)
+    def step_that_overflows(opt, trainer=None):
+        real(opt, trainer)
         trainer.field.params["head.b"][0] = np.inf
     trainer.workers.adam_step = step_that_overflows
     trainer.step()
@@ -141,3 +141,29 @@ def test_fit_image_diverges_after_three_and_resets_on_a_good_step(monkeypatch):
         fit_image(image, tiny_fit_config(iters=20))
     assert str(err.value).startswith("step 9: gradient of '0.W' is NaN (lr 0.01), 3 steps "
                                      "running; lower the learning rate (e.g. --lr 0.001)")
+
+
+def test_a_large_state_is_copied_every_few_steps_and_restored_from_the_last_copy(monkeypatch):
+    """every=None: the good state (params, m, v: 3 x 2000 numbers here) is copied every
+    6000 // AUTO_EVERY steps; an update that overflows puts the last copy back, undoing the
+    good steps since as the docstring says."""
+    from numpynerf.train import nan_guard
+    monkeypatch.setattr(nan_guard, "AUTO_EVERY", 1000)
+    params = {"w": np.zeros(2000, np.float32)}
+    grads = {"w": np.ones(2000, np.float32)}
+    opt = Adam(params, grads, lr=0.1)
+    guard = NonFiniteGuard(params, grads, opt)                 # every=1: small state
+    assert guard.every == 1
+    guard = NonFiniteGuard(params, grads, opt, every=None)
+    assert guard.every == 6
+    kept = []
+    for step in range(1, 9):                                  # copies after steps 6 only
+        assert guard.check(0.0, step)
+        opt.step()
+        assert guard.accept(step)
+        kept.append(params["w"].copy())
+    opt.step()
+    params["w"][0] = np.inf                                   # step 9 overflows: undone
+    assert not guard.accept(9)
+    np.testing.assert_array_equal(params["w"], kept[5])       # back to step 6's
+    assert opt.t == 6

@@ -9,7 +9,8 @@ from numpynerf.data.scenes import training_scene
 from numpynerf.nn.optim import blocks_of
 from numpynerf.train import parallel
 from numpynerf.train.config import NeRFConfig
-from numpynerf.train.parallel import Workers, is_shared, shared_array
+from numpynerf.train.parallel import Workers
+from numpynerf.train.shared_memory import is_shared, shared_array
 from numpynerf.train.trainer import Trainer
 
 pytestmark = pytest.mark.skipif(not parallel.can_fork(), reason="no fork on this platform")
@@ -267,3 +268,25 @@ def test_workers_refuse_a_field_not_in_shared_memory(scene):
     with pytest.raises(RuntimeError, match="not in shared memory"):
         trainer.step()
     trainer.workers.close()
+
+
+@pytest.mark.parametrize("preset", ["tensorf", "cpu"])
+def test_adam_on_the_worker_processes_is_the_same_update_to_the_bit(preset, scene,
+                                                                     monkeypatch):
+    """A large dense Adam is shared with the worker processes (Workers.adam_step): 6 steps
+    end with the same parameters and Adam state as with Adam in this process alone."""
+    runs = []
+    for limit in (0, 1 << 62):                   # every Adam on the processes, then none
+        monkeypatch.setattr(parallel, "ADAM_PROCESSES", limit)
+        trainer, used = trainer_of(preset, scene, 2), []
+        real = trainer.workers.adam_in_processes
+        trainer.workers.adam_in_processes = lambda opt, t: used.append(real(opt, t)) or used[-1]
+        for _ in range(6):
+            trainer.step()
+        trainer.workers.close()
+        assert any(used) == (limit == 0)
+        runs.append([{k: a.copy() for k, a in d.items()}
+                     for d in (trainer.field.params, trainer.opt.m, trainer.opt.v)])
+    for a, b in zip(*runs):
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
