@@ -142,8 +142,13 @@ def time_kind(kind: str, args) -> dict:
     """Warm a run of preset `kind` up, then time its steps with 1 and n workers in turn."""
     settings = {"resolution": args.resolution} if args.resolution else {}
     setup = api.load(args.data, kind, settings, synthetic=args.scene == "synthetic")
-    trainer = Trainer(setup.cfg, setup.scene)
     n = args.workers or threads.usable()
+    count = threads.count()
+    threads.use(n)                          # built for n workers: its arrays in shared memory
+    try:
+        trainer = Trainer(setup.cfg, setup.scene)
+    finally:
+        threads.use(count)
     warm = WARMUP[kind] if args.warmup is None else args.warmup
     print(f"[{kind}] {warm} warm-up steps ...", flush=True)
     for _ in range(warm):

@@ -40,6 +40,12 @@ def worker(cameras_path: str, checkpoint: str, threads) -> None:
     from numpynerf.train import resources
     from numpynerf.train.runs import load_field_checkpoint, view_settings
     kept = getattr(resources, "keep_freed_memory", lambda: False)()  # as its commands render
+    try:                                             # as --threads N: the BLAS's threads too
+        from numpynerf import threads as numpynerf_threads
+    except ImportError:                              # a package without it
+        numpynerf_threads = None
+    if threads and numpynerf_threads is not None:
+        numpynerf_threads.use(threads)
     field, cfg, occupancy = load_field_checkpoint(checkpoint)
     with np.load(cameras_path) as z:
         cams = {k: z[k] for k in z.files}

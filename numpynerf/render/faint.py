@@ -6,13 +6,18 @@ The faint-sample pass (pipeline.drop_faint) keeps the samples whose weight
 is at least a threshold.  T never grows along a ray, and w_i <= T_i, so once a ray's T has
 fallen below the threshold none of its later samples can be kept: their density is not
 needed.  On a 400 px lego view about half of the samples in occupied cells lie behind the
-surface like this.  So the density is evaluated `group` samples of each ray at a time, front
-to back, for the rays still visible only (T >= threshold on entry to the group).
+surface like this.  So the density is evaluated a group of samples of each ray at a time
+(`group`, more when few rays are left, so that a call has about `points` points), front to
+back, for the rays still visible only (T >= threshold on entry to the group).
 
 Exactly the samples of the all-at-once pass.  The running sum of tau is carried from group
 to group and continued one addition at a time, in the same order as one cumsum over the whole
 ray (a ray's first prefix 0 + tau_1 is tau_1 itself), so T_i, alpha_i and w_i are the same
-numbers to the last bit, and the same samples pass the test (tests/render/test_faint.py).
+numbers to the last bit, and the same samples pass the test (tests/render/test_faint.py) --
+given a density that gives each point the same number whatever else is in the call (the
+voxel grid's and TensoRF's lookups do; a density through matrix products could round
+otherwise for other batch sizes).  A NaN is found among the samples evaluated: behind a
+ray's opaque part nothing is evaluated, and nothing is rendered either.
 """
 from __future__ import annotations
 
@@ -37,7 +42,7 @@ def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int
     Returns:
         (K',) sorted flat indices into n * S: the samples of keep with w_i >= threshold.
     Raises:
-        ValueError: sigma * delta has a NaN (as volrend).
+        ValueError: sigma * delta has a NaN at a sample evaluated (volrend's message).
     """
     n, S = shape
     keep = np.arange(n * S) if keep is None else keep

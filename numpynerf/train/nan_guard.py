@@ -39,6 +39,7 @@ def lower_lr_advice(lr: float) -> str:
     """The first thing to try when training diverges at learning rate lr."""
     return f"lower the learning rate (e.g. --lr {lr / 10:.3g})"
 
+
 # every = None: the good state is copied about once per this many numbers of it
 AUTO_EVERY = 1 << 20
 
@@ -54,10 +55,9 @@ class NonFiniteGuard:
     step by default; an MLP's < 1M floats cost far less than its step; every = None: every
     max(1, state size / AUTO_EVERY) steps, so that a field that grows -- TensoRF's 1.6M
     parameters at 129 per side are 4.8M numbers with m and v, 3 ms a copy -- pays about the
-    same per step as a small one).  A rejected step puts
-    the last copy back: with every = K that undoes up to K - 1 good steps as well, a small price
-    for a rare event.  Call `remember()` after changing parameters from outside (e.g. after
-    loading a checkpoint).
+    same per step as a small one).  A rejected step puts the last copy back: with every = K
+    that undoes up to K - 1 good steps as well, a small price for a rare event.  Call
+    `remember()` after changing parameters from outside (e.g. after loading a checkpoint).
 
     Args:
         params, grads: the model's name -> array dicts (the arrays Adam updates / reads).

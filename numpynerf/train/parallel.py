@@ -31,8 +31,9 @@ elementwise, so every number gets the update it gets in one process, to the bit.
 What a worker is told each step: its rays, the render settings (samples, box, background,
 thresholds: Trainer.render_settings, computed in the training process), the micro-batch size,
 its seed, and the occupancy grid's occupied cells (as bits) when the grid has been refreshed
-since the last step.  When the field's arrays are replaced (a coarse-to-fine stage, a fitted
-box, a restored checkpoint) or the occupancy grid is, the workers are forked again.
+since the last step; and, for a shared Adam, the step count, learning rate and its run of
+blocks.  When the field's arrays are replaced (a coarse-to-fine stage, a fitted box, a
+restored checkpoint) or the occupancy grid is, the workers are forked again.
 
 Random numbers: the workers' jitter comes from streams spawned for the step from one
 np.random.SeedSequence, whose entropy is drawn from the run's generator; a resumed run (the
@@ -94,10 +95,11 @@ def add_gradients(field, grads: dict, rows) -> None:
 
 
 def serve(conn, trainer, grads: dict, others=()) -> None:
-    """A worker process: render the shares it is sent into its replica's gradients, until
-    its pipe closes -- the training process ended, even killed: `others`, the training
-    process's ends of the pipes that the fork copied in, are closed first, so that no end
-    stays open here.  Ctrl-C is the training process's to handle."""
+    """A worker process: render the shares it is sent into its replica's gradients, and
+    update the runs of Adam's blocks it is sent (adam_blocks), until its pipe closes -- the
+    training process ended, even killed: `others`, the training process's ends of the pipes
+    that the fork copied in, are closed first, so that no end stays open here.  Ctrl-C is
+    the training process's to handle."""
     for end in others:
         end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -140,16 +142,18 @@ def adam_blocks(opt, t: int, start: dict, lr: float, blocks: list):
         for k, block in blocks:
             opt.update_block(k, lr, block)
         return ("ok",)
+    except MemoryError as e:
+        return ("memory", str(e) or "MemoryError")
     except BaseException as e:                          # noqa: BLE001 -- reported, not lost
         return ("error", f"{type(e).__name__}: {e}")
 
 
 def split_blocks(blocks: list, n: int) -> list:
-    """(k, slice) blocks -> n runs of consecutive blocks with about equal numbers each."""
-    sizes = np.cumsum([b.stop - b.start for _, b in blocks])
-    total = int(sizes[-1]) if len(blocks) else 0
-    cuts = [0, *np.searchsorted(sizes, [total * w / n for w in range(1, n)]).tolist(),
-            len(blocks)]
+    """(k, slice) blocks -> n runs of consecutive blocks with about equal numbers each: run
+    w ends at the block boundary nearest to w / n of all the numbers."""
+    ends = np.cumsum([0] + [b.stop - b.start for _, b in blocks])      # (B + 1,) boundaries
+    targets = ends[-1] * np.arange(1, n) / n                           # (n - 1,)
+    cuts = [0, *np.abs(ends[:, None] - targets).argmin(axis=0).tolist(), len(blocks)]
     return [blocks[cuts[w]:cuts[w + 1]] for w in range(n)]
 
 
@@ -157,7 +161,7 @@ class Workers:
     """The worker processes of a trainer's data-parallel steps (module docstring).
 
         workers = Workers(n)          n workers in all (the training process is one)
-        field = workers.prepare(field)   before the optimiser: parameters into shared memory
+        field = workers.prepare(field)   before the optimiser: arrays into shared memory
         sq_sum, points = workers.run(trainer, rays_o, rays_d, target, N)
         workers.close()
     """
@@ -217,12 +221,7 @@ class Workers:
         replies = [self.reply(w) for w in range(len(self.conns))]
         self.timing = {"share_s": t1 - t0, "wait_s": time.perf_counter() - t1,
                        "worker_share_s": [r[4] for r in replies if r[0] == "ok"]}
-        for reply in replies:
-            if reply[0] != "ok":
-                self.close()
-                if reply[0] == "memory":
-                    raise MemoryError(f"a training worker ran out of memory ({reply[1]})")
-                raise RuntimeError(f"a training worker failed: {reply[1]}")
+        self.check(replies)
         for reply, grads in zip(replies, self.grads):      # in worker order: deterministic
             add_gradients(trainer.field, grads, reply[3])
             sq_sum, points = sq_sum + reply[1], points + reply[2]
@@ -259,12 +258,21 @@ class Workers:
                 conn.send(("adam", opt.t, dict(opt.start), lr, runs[w]))
             except OSError:
                 self.fault(w - 1)
-        for k, block in runs[0]:
-            opt.update_block(k, lr, block)
-        replies = [self.reply(w) for w in range(len(self.conns))]
+        try:
+            for k, block in runs[0]:
+                opt.update_block(k, lr, block)
+        finally:                                   # the replies are read whatever happens
+            replies = [self.reply(w) for w in range(len(self.conns))]
+        self.check(replies)
+
+    def check(self, replies: list) -> None:
+        """Raise for a worker's failed reply (MemoryError for its memory), the workers closed.
+        A failed Adam step leaves the run's state half updated: the run ends there."""
         for reply in replies:
             if reply[0] != "ok":
                 self.close()
+                if reply[0] == "memory":
+                    raise MemoryError(f"a training worker ran out of memory ({reply[1]})")
                 raise RuntimeError(f"a training worker failed: {reply[1]}")
 
     def adam_in_processes(self, opt, trainer) -> bool:
@@ -306,8 +314,8 @@ class Workers:
         if self.procs and key_of(trainer) == self._key:
             return
         if not getattr(field, "in_shared_memory", False):
-            # reshare moves the params dict's arrays only: an MLP's layers would keep the old
-            # ones, and the workers would train on other numbers than the training process
+            # reshare moves the arrays of the field's dicts only: an MLP's layers would keep
+            # the old ones, and the workers would train on other numbers than the process
             raise RuntimeError("Workers.start: the trainer's field is not in shared memory "
                                "(Workers(n).prepare(field) first, before the optimiser)")
         self.close()

@@ -11,13 +11,19 @@ from numpynerf.render.pipeline import pack, ray_samples
 from numpynerf.render.volrend import weights_from_density
 
 
-def all_at_once(sigma, delta, keep, threshold):
-    """The reference: w_i over the kept samples of each whole ray in one volrend pass."""
+def reference_weights(sigma, delta, keep):
+    """w_i of the samples keep (all when None) of each whole ray in one volrend pass."""
     n, S = delta.shape
     keep = np.arange(n * S) if keep is None else keep
     packed = pack(keep, n, S, skip_empty=True)
     weights = weights_from_density(packed.put(sigma.reshape(-1)[keep]), packed.pick(delta))[0]
-    return keep[packed.take(weights) >= threshold]
+    return keep, packed.take(weights)
+
+
+def all_at_once(sigma, delta, keep, threshold):
+    """The reference: the samples whose weight from one pass over whole rays >= threshold."""
+    keep, weights = reference_weights(sigma, delta, keep)
+    return keep[weights >= threshold]
 
 
 def random_rays(rng, n, S, dtype):
@@ -30,16 +36,23 @@ def random_rays(rng, n, S, dtype):
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-@pytest.mark.parametrize("group", [1, 3, 8, 1000])
-def test_the_same_samples_as_one_pass_over_whole_rays(dtype, group):
+@pytest.mark.parametrize("group, points", [(1, 1), (3, 3), (8, 8), (1000, 1000), (2, 2000)])
+def test_the_same_samples_as_one_pass_over_whole_rays(dtype, group, points):
+    """Thresholds at round numbers and at weights themselves: a weight off by one ulp would
+    move a sample across the latter.  (2, 2000): groups of 2 while many rays are visible,
+    then longer ones (one cumsum each) as rays end."""
     rng = np.random.default_rng(7)
-    sigma, delta, keep = random_rays(rng, 300, 40, dtype)
-    for k, threshold in [(keep, 1e-4), (keep, 1e-2), (None, 1e-3), (keep[:0], 1e-4)]:
+    sigma, delta, keep = random_rays(rng, 300, 120, dtype)
+    _, w = reference_weights(sigma, delta, keep)
+    at_weights = np.sort(w[w > 1e-6])[::97]                   # thresholds equal to weights
+    cases = [(keep, 1e-4), (keep, 1e-2), (None, 1e-3), (keep[:0], 1e-4)]
+    for k, threshold in cases + [(keep, float(t)) for t in at_weights]:
         want = all_at_once(sigma, delta, k, threshold)
         got = kept_front_to_back(lambda idx: sigma.reshape(-1)[idx], delta, k, delta.shape,
-                                 threshold, group, points=group)
+                                 threshold, group, points)
         assert len(want) > 0 or len(k) == 0
         np.testing.assert_array_equal(got, want)
+    assert len(at_weights) > 10
 
 
 def test_no_density_is_asked_for_behind_an_opaque_sample():

@@ -268,7 +268,7 @@ def test_compaction_scatter_matches_dense_training_step():
     # a box that holds every sample, and no refresh: clipping and skipping change nothing
     grid = Trainer(plain_config(occupancy=8, occupancy_warmup=10 ** 6, box=100.0, **cfg), scene)
     for trainer in (dense, grid):
-        trainer.workers.adam_step = lambda opt, trainer=None: None   # compare gradients, not Adam's steps
+        trainer.workers.adam_step = lambda *args: None   # compare gradients, not Adam's steps
         trainer.step()
     assert grid.points_seen == dense.points_seen == 64 * 16
     for k, g in dense.field.grads.items():

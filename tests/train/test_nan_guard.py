@@ -89,8 +89,8 @@ def test_nonfinite_parameters_after_an_update_are_undone(scene):
     before = state(trainer)
     real = trainer.workers.adam_step                  # opt.step, on every core
 
-    def step_that_overflows(opt, trainer=None):
-        real(opt, trainer)
+    def step_that_overflows(opt, caller=None):
+        real(opt, caller)
         trainer.field.params["head.b"][0] = np.inf
     trainer.workers.adam_step = step_that_overflows
     trainer.step()
@@ -152,8 +152,9 @@ def test_a_large_state_is_copied_every_few_steps_and_restored_from_the_last_copy
     params = {"w": np.zeros(2000, np.float32)}
     grads = {"w": np.ones(2000, np.float32)}
     opt = Adam(params, grads, lr=0.1)
-    guard = NonFiniteGuard(params, grads, opt)                 # every=1: small state
-    assert guard.every == 1
+    small = {"w": np.zeros(300, np.float32)}
+    assert NonFiniteGuard(small, {"w": np.ones(300, np.float32)}, Adam(small, {"w": np.ones(
+        300, np.float32)}), every=None).every == 1           # 900 numbers: every step
     guard = NonFiniteGuard(params, grads, opt, every=None)
     assert guard.every == 6
     kept = []
@@ -167,3 +168,7 @@ def test_a_large_state_is_copied_every_few_steps_and_restored_from_the_last_copy
     assert not guard.accept(9)
     np.testing.assert_array_equal(params["w"], kept[5])       # back to step 6's
     assert opt.t == 6
+    params["w"], grads["w"] = np.zeros(4000, np.float32), np.ones(4000, np.float32)
+    opt.reset(["w"])                                          # the arrays grew (upsample)
+    guard.reset()
+    assert guard.every == 12                                  # 12000 numbers now

@@ -3,6 +3,7 @@ gradient of the whole batch (every field kind), a run is the same for the same w
 and seed, and one worker is the serial step."""
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from numpynerf import threads
 from numpynerf.data.scenes import training_scene
@@ -32,11 +33,12 @@ def trainer_of(preset, scene, n, **kw):
     cfg = NeRFConfig.preset(preset, resolution=12, samples=16, rays=256, points_per_step=0,
                             occupancy=8, occupancy_warmup=2, occupancy_every=2, seed=4,
                             **{**KINDS[preset], **kw})
-    threads.use(n)                               # as --threads n: the field is prepared
-    try:
-        trainer = Trainer(cfg, scene)
-    finally:
-        threads.use(None)
+    with threadpool_limits(limits=None):         # the BLAS's limits put back afterwards
+        threads.use(n)                           # as --threads n: the field is prepared
+        try:
+            trainer = Trainer(cfg, scene)
+        finally:
+            threads.use(None)
     trainer.workers.close()
     trainer.workers = Workers(n)                 # n workers whatever the cores (taskset -c 0)
     return trainer
@@ -113,6 +115,18 @@ def test_parameters_live_in_shared_memory_and_a_replaced_array_is_moved_there(sc
     t.workers.close()
     assert t.workers.procs == []
     assert is_shared(shared_array(np.zeros(3))) and not is_shared(np.zeros(3))
+
+
+def test_adams_blocks_are_shared_out_at_the_nearest_boundaries():
+    blocks = [("a", slice(0, 10)), ("a", slice(10, 20)), ("b", slice(0, 10)),
+              ("b", slice(10, 20))]
+    assert parallel.split_blocks(blocks, 2) == [blocks[:2], blocks[2:]]
+    assert parallel.split_blocks(blocks[:2], 2) == [blocks[:1], blocks[1:2]]
+    assert parallel.split_blocks(blocks[:1], 2) == [[], blocks[:1]] or \
+        parallel.split_blocks(blocks[:1], 2) == [blocks[:1], []]
+    runs = parallel.split_blocks([("c", slice(0, 7))] * 9, 3)
+    assert [len(r) for r in runs] == [3, 3, 3]
+    assert [b for run in runs for b in run] == [("c", slice(0, 7))] * 9
 
 
 def test_adam_on_threads_is_the_serial_update_to_the_bit():
@@ -270,21 +284,24 @@ def test_workers_refuse_a_field_not_in_shared_memory(scene):
     trainer.workers.close()
 
 
-@pytest.mark.parametrize("preset", ["tensorf", "cpu"])
-def test_adam_on_the_worker_processes_is_the_same_update_to_the_bit(preset, scene,
+@pytest.mark.parametrize("preset, kw", [("tensorf", {"tensorf_schedule": "5:0,9:3"}),
+                                        ("cpu", {})])
+def test_adam_on_the_worker_processes_is_the_same_update_to_the_bit(preset, kw, scene,
                                                                      monkeypatch):
     """A large dense Adam is shared with the worker processes (Workers.adam_step): 6 steps
-    end with the same parameters and Adam state as with Adam in this process alone."""
+    end with the same parameters and Adam state as with Adam in this process alone --
+    TensoRF across an upsample (new arrays, a fresh Adam state, the workers forked again)."""
     runs = []
     for limit in (0, 1 << 62):                   # every Adam on the processes, then none
         monkeypatch.setattr(parallel, "ADAM_PROCESSES", limit)
-        trainer, used = trainer_of(preset, scene, 2), []
+        trainer, used = trainer_of(preset, scene, 2, **kw), []
         real = trainer.workers.adam_in_processes
         trainer.workers.adam_in_processes = lambda opt, t: used.append(real(opt, t)) or used[-1]
         for _ in range(6):
             trainer.step()
         trainer.workers.close()
-        assert any(used) == (limit == 0)
+        assert all(used) if limit == 0 else not any(used)
+        assert len(used) == 6 and (preset != "tensorf" or trainer.field.R == 9)
         runs.append([{k: a.copy() for k, a in d.items()}
                      for d in (trainer.field.params, trainer.opt.m, trainer.opt.v)])
     for a, b in zip(*runs):

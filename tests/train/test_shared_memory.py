@@ -41,6 +41,11 @@ def test_a_shared_mlp_computes_with_its_shared_arrays():
     for p in field.params.values():
         p[...] = 0
     np.testing.assert_array_equal(field.forward(pts, dirs)[1], 0.5)   # the layers read them
+    for p in field.params.values():
+        p[...] = rng.normal(0, 0.5, p.shape)
+    sigma, rgb, cache = field.forward(pts, dirs)
+    field.backward(np.ones_like(sigma), np.ones_like(rgb), cache)
+    assert all(np.abs(g).max() > 0 for g in field.grads.values())   # the layers wrote them
     twin = replica(field, {k: shared_array(np.zeros_like(g)) for k, g in field.grads.items()})
     assert all(twin.params[k] is p for k, p in field.params.items())
     assert all(twin.grads[k] is not g for k, g in field.grads.items())
@@ -59,3 +64,15 @@ def test_reshare_moves_replaced_arrays_and_a_dense_adams_state():
     for k, p in field.params.items():                  # the same numbers, now shared
         np.testing.assert_array_equal(p, values[k])
     assert opt.params is field.params and opt.grads is field.grads
+
+
+def test_reshare_leaves_a_sparse_adams_state_alone():
+    """SparseAdam's m and v are views of per-row blocks (shares_state False): not moved."""
+    from numpynerf.fields.voxels import VoxelField
+    from numpynerf.nn.optim import SparseAdam
+    field = share_field(VoxelField(5, 1.0, "rgb"))
+    opt = SparseAdam(field, lr=0.1)
+    m = dict(opt.m)
+    reshare(field, opt)
+    assert not opt.shares_state and all(opt.m[k] is a for k, a in m.items())
+    assert all(is_shared(p) for p in field.params.values())

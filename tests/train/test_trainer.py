@@ -37,7 +37,7 @@ def test_micro_batching_gives_the_full_batch_gradient(tiny_scene):
     grads = []
     for mb in (64, 512):
         trainer = Trainer(tiny_config(micro_batch=mb), tiny_scene)
-        trainer.workers.adam_step = lambda opt, trainer=None: None                # keep the parameters fixed
+        trainer.workers.adam_step = lambda *args: None                # keep the parameters fixed
         trainer.step()
         grads.append({k: g.copy() for k, g in trainer.field.grads.items()})
     for k in grads[0]:

@@ -99,8 +99,8 @@ def test_the_guard_undoes_a_bad_voxel_update_to_its_last_copy(scene):
     assert not np.array_equal(trainer.field.params["density"], copy["density"])
     real = trainer.workers.adam_step                   # opt.step, on every core
 
-    def step_that_overflows(opt, trainer=None):
-        real(opt, trainer)
+    def step_that_overflows(opt, caller=None):
+        real(opt, caller)
         trainer.field.params["density"].flat[trainer.field.touched[0]] = np.inf
     trainer.workers.adam_step = step_that_overflows
     trainer.step()
