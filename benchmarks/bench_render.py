@@ -12,11 +12,12 @@ box, faint-sample threshold; --background as eval's).  Without --checkpoint a ti
 is trained for a few steps on the built-in synthetic scene (seconds): a smoke test.
 
 Each configuration runs in its own worker process (render_worker.py): this code at each
---threads count (as `render --threads N`: its BLAS on N threads too), and with --baseline DIR the numpynerf package in DIR (e.g. `git worktree add
-/tmp/old <commit>`), which renders as that code does; a worker keeps freed memory as the
-render command does (train.resources.keep_freed_memory) when its package has that.  The
-workers take turns view by view (the first view is a warm-up, not counted), so a busy machine
-slows them alike; the ratios of one run are what to compare across machines.  Reported per worker:
+--threads count (as `render --threads N`: its BLAS on N threads too), and with --baseline DIR
+the numpynerf package in DIR (e.g. `git worktree add /tmp/old <commit>`), which renders as
+that code does; a worker keeps freed memory as the render command does
+(train.resources.keep_freed_memory) when its package has that.  The workers take turns view
+by view (the first view is a warm-up, not counted), so a busy machine slows them alike; the
+ratios of one run are what to compare across machines.  Reported per worker:
     seconds per view    the median (and min) wall time of the timed views; CPU seconds beside
     rays/s              H W / median seconds
     stages              one more view with one thread, every stage timed exclusively

@@ -23,17 +23,28 @@ from __future__ import annotations
 
 import numpy as np
 
+from numpynerf.render.volrend import NAN_IN_TAU
+
 GROUP = 8        # samples per ray per density call, at least
 POINTS = 8192    # ... and about this many points per call (a call's own cost: ~30 numpy calls)
 
 
-def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int = GROUP,
+def ray_runs(keep, n: int, S: int):
+    """Where each ray's samples are in keep ((K,) sorted flat indices into n * S): ray r's
+    are keep[start[r] : start[r] + counts[r]].  Returns counts, start: (n,) int64 each."""
+    counts = np.bincount(keep // S, minlength=n)                        # (n,) kept per ray
+    start = np.zeros(n, np.int64)
+    np.cumsum(counts[:-1], out=start[1:])                               # first kept of each
+    return counts, start
+
+
+def kept_front_to_back(density, delta, keep, threshold: float, group: int = GROUP,
                        points: int = POINTS):
     """The samples of keep with w_i >= threshold, the density asked for visible rays only.
 
     Args:
         density: f(samples (K,) int) -> sigma (K,): the density at those flat samples.
-        delta: (n, S) interval lengths.   shape: (n, S).
+        delta: (n, S) interval lengths.
         keep: (K,) sorted flat indices into n * S of the samples that may have density (in
             occupied cells), the others having sigma = 0; None = all n * S.
         threshold: > 0.
@@ -44,13 +55,10 @@ def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int
     Raises:
         ValueError: sigma * delta has a NaN at a sample evaluated (volrend's message).
     """
-    n, S = shape
+    n, S = delta.shape
     keep = np.arange(n * S) if keep is None else keep
-    ray = keep // S
-    counts = np.bincount(ray, minlength=n)                              # (n,) kept per ray
+    counts, start = ray_runs(keep, n, S)
     rows = np.flatnonzero(counts)                                       # (m,) rays with some
-    start = np.zeros(n, np.int64)
-    np.cumsum(counts[:-1], out=start[1:])
     first, count = start[rows], counts[rows]                    # ray r's: keep[first : +count]
     delta = delta.reshape(-1)
     carry = None                                               # (m,) sum of tau so far
@@ -78,8 +86,7 @@ def kept_front_to_back(density, delta, keep, shape, threshold: float, group: int
         else:                                                          # the same adds, fewer rows
             np.cumsum(prefix, axis=0, out=prefix)
         if np.isnan(prefix[-1]).any():
-            raise ValueError("volrend: sigma * delta has NaN (NaN input, or inf density with "
-                             "delta 0)")
+            raise ValueError(NAN_IN_TAU)
         trans = np.exp(np.negative(prefix[:-1].T[filled]))              # (k,) T_i
         alpha = np.expm1(np.negative(tau, out=tau), out=tau)           # volrend's arithmetic
         alpha *= -1

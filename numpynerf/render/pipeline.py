@@ -33,7 +33,7 @@ from functools import cached_property
 import numpy as np
 
 from numpynerf.render.contraction import contract_points, contracted_depths
-from numpynerf.render.faint import kept_front_to_back
+from numpynerf.render.faint import kept_front_to_back, ray_runs
 from numpynerf.render.rays import (bin_edges, clip_to_box, deltas, points_on_rays, sample_pdf,
                                    stratified_depths)
 from numpynerf.render.volrend import volrend, volrend_backward, weights_from_density
@@ -180,9 +180,7 @@ def pack(keep, n: int, S: int, skip_empty: bool = False) -> Packed:
     if keep is None:
         return Packed(None, None, (n, S))
     ray = keep // S
-    counts = np.bincount(ray, minlength=n)                              # (n,) kept per ray
-    start = np.zeros(n, np.int64)
-    np.cumsum(counts[:-1], out=start[1:])                               # first kept of each ray
+    counts, start = ray_runs(keep, n, S)                                # (n,) each
     S_max = max(int(counts.max(initial=0)), 1)
     rank = np.arange(len(keep)) - start[ray]                            # (K,) place in its ray
     if not skip_empty:
@@ -317,7 +315,7 @@ def drop_faint(field, s: RaySamples, keep, threshold: float):
     Returns the kept flat indices into n * S.
     """
     return kept_front_to_back(lambda samples: in_slices(field.density, s.points(samples)),
-                              s.delta, keep, s.t.shape, threshold)
+                              s.delta, keep, threshold)
 
 
 def density_at(field, pts, keep) -> np.ndarray:

@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
+# weights_from_density's (and render/faint.py's) error for sigma * delta with a NaN
+NAN_IN_TAU = "volrend: sigma * delta has NaN (NaN input, or inf density with delta 0)"
+
 
 def volrend(sigma, rgb, delta, background=None, t=None):
     """Composite samples along each ray (NeRF Eq. 3), keeping the input dtype.
@@ -72,7 +75,7 @@ def weights_from_density(sigma, delta):
     trans_all[:, 0] = 0
     np.cumsum(tau, axis=1, out=trans_all[:, 1:])          # sum_{j<i} tau_j
     if np.isnan(trans_all[:, -1]).any():                  # a NaN anywhere reaches the total
-        raise ValueError("volrend: sigma * delta has NaN (NaN input, or inf density with delta 0)")
+        raise ValueError(NAN_IN_TAU)
     np.negative(trans_all, out=trans_all)                 # log T_i = -sum_{j<i} tau_j
     np.exp(trans_all, out=trans_all)                      # T_i
     # alpha_i = 1 - exp(-tau_i) = -expm1(-tau_i): exact for tiny tau, where 1 - exp(-tau)

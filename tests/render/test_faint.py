@@ -48,8 +48,8 @@ def test_the_same_samples_as_one_pass_over_whole_rays(dtype, group, points):
     cases = [(keep, 1e-4), (keep, 1e-2), (None, 1e-3), (keep[:0], 1e-4)]
     for k, threshold in cases + [(keep, float(t)) for t in at_weights]:
         want = all_at_once(sigma, delta, k, threshold)
-        got = kept_front_to_back(lambda idx: sigma.reshape(-1)[idx], delta, k, delta.shape,
-                                 threshold, group, points)
+        got = kept_front_to_back(lambda idx: sigma.reshape(-1)[idx], delta, k, threshold,
+                                 group, points)
         assert len(want) > 0 or len(k) == 0
         np.testing.assert_array_equal(got, want)
     assert len(at_weights) > 10
@@ -67,7 +67,7 @@ def test_no_density_is_asked_for_behind_an_opaque_sample():
         asked.append(idx)
         return sigma.reshape(-1)[idx]
 
-    got = kept_front_to_back(density, delta, None, (n, S), 1e-4, group, points=1)
+    got = kept_front_to_back(density, delta, None, 1e-4, group, points=1)
     np.testing.assert_array_equal(got, np.arange(n) * S)               # the opaque ones only
     asked = np.concatenate(asked)
     assert len(asked) == n * group and np.all(asked % S < group)
@@ -79,7 +79,7 @@ def test_a_nan_density_raises_as_volrend_does():
     sigma[2, 7] = np.nan
     delta = np.full((4, 10), 0.1, np.float32)
     with pytest.raises(ValueError, match="NaN"):
-        kept_front_to_back(lambda idx: sigma.reshape(-1)[idx], delta, None, (4, 10), 1e-4)
+        kept_front_to_back(lambda idx: sigma.reshape(-1)[idx], delta, None, 1e-4)
     with pytest.raises(ValueError, match="NaN"):
         weights_from_density(sigma, delta)
 
