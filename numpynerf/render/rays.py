@@ -149,12 +149,19 @@ def jitter_bins(edges, perturb: bool, rng=None) -> np.ndarray:
     """One depth per bin [e_i, e_{i+1}) of edges (N, S+1): e_i + (e_{i+1} - e_i) u_i with
     u_i ~ U[0, 1) (perturb), else e_i; clamped below e_{i+1}, so t (N, S) is increasing."""
     lower, upper = edges[:, :-1], edges[:, 1:]                         # (N, S)
-    if perturb:
-        u = rng.random(lower.shape, dtype=edges.dtype)                 # (N, S) in [0, 1)
-        t = lower + (upper - lower) * u
-        np.minimum(t, np.nextafter(upper, edges.dtype.type(-np.inf)), out=t)  # t_i < e_{i+1}
-    else:
-        t = lower.copy()                                               # (N, S)
+    if not perturb:
+        return lower.copy()                                            # (N, S)
+    u = rng.random(lower.shape, dtype=edges.dtype)                     # (N, S) in [0, 1)
+    t = upper - lower
+    t *= u
+    t += lower                                                         # e_i + (e_{i+1} - e_i) u
+    # Rounding can put t on e_{i+1} (a few in 10^5): those, and only those, go to the float
+    # just below it -- min(t, nextafter(e_{i+1}, -inf)) for every t, but the nextafter of
+    # the few alone (over the whole (N, S) it was 2/3 of the time of a training step's depths)
+    over = np.flatnonzero(t >= upper)
+    if len(over):
+        r, c = np.divmod(over, t.shape[1])
+        t[r, c] = np.nextafter(upper[r, c], edges.dtype.type(-np.inf))
     return t
 
 
@@ -166,7 +173,8 @@ def bin_edges(near, far, n_bins: int, dtype=np.float32) -> np.ndarray:
     dtype = np.dtype(dtype)
     near, far = _per_ray(near, dtype), _per_ray(far, dtype)            # (1 or N, 1)
     frac = np.arange(n_bins + 1, dtype=dtype) / dtype.type(n_bins)     # (S+1,) i / S
-    edges = near + (far - near) * frac                                 # (1 or N, S+1)
+    edges = (far - near) * frac                                        # (1 or N, S+1)
+    edges += near
     edges[:, -1:] = far                                                # exact, despite rounding
     return edges
 
