@@ -373,28 +373,28 @@ class TensoRFField(Field):
     def cell_density(self, n_cells: int, map=map, slabs: int = 1) -> np.ndarray:
         """sigma's max over each cell's 8 corners, (n_cells,)*3: the max of sigma over the cell
         when the cells nest in the lattice (module docstring; softplus is increasing).
-        Computed in `slabs` slabs of x-rows, through `map` (a thread pool's: each slab reads
-        its rows of the lattice and one more)."""
+        Computed in `slabs` slabs of x-rows (cell_slab), through `map` (a thread pool's)."""
         lattice = self.resampled_density(n_cells + 1)
         out = np.empty((n_cells,) * 3, lattice[0][0].dtype)
         cuts = [n_cells * s // slabs for s in range(slabs + 1)]
-
-        def slab(s):
-            a, b = cuts[s], cuts[s + 1]
-            z = self.lattice_density(n_cells + 1, slice(a, b + 1), lattice)
-            for axis in range(3):
-                lo = [slice(None)] * 3
-                hi = [slice(None)] * 3
-                lo[axis], hi[axis] = slice(0, -1), slice(1, None)
-                z = np.maximum(z[tuple(lo)], z[tuple(hi)])
-            out[a:b] = np.logaddexp(0, z + np.asarray(self.shift, z.dtype))
-        list(map(slab, range(slabs)))
+        list(map(lambda s: self.cell_slab(out, cuts[s], cuts[s + 1], lattice), range(slabs)))
         return out
+
+    def cell_slab(self, out: np.ndarray, a: int, b: int, lattice=None) -> None:
+        """out[a:b] = the cells of x-rows a..b-1 (out (n, n, n)) from lattice rows a..b; lattice:
+        resampled_density(n + 1), computed here when None (a worker's slab: train/parallel)."""
+        n = len(out)
+        z = self.lattice_density(n + 1, slice(a, b + 1), lattice)
+        for axis in range(3):
+            lo = [slice(None)] * 3
+            hi = [slice(None)] * 3
+            lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+            z = np.maximum(z[tuple(lo)], z[tuple(hi)])
+        out[a:b] = np.logaddexp(0, z + np.asarray(self.shift, z.dtype))
 
     def update_occupancy(self, grid, rng=None, fraction: float = 1.0, map=map,
                          slabs: int = 1) -> None:
-        """fields.Field's hook: free pruning, every cell from cell_density at once (no point
-        queried, no RNG drawn), in `slabs` slabs through `map`.  The grid must cover this
-        field's box."""
+        """fields.Field's hook: free pruning, every cell from cell_density (no point queried,
+        no RNG drawn), in `slabs` slabs through `map`; the grid must cover the box."""
         check_box(grid, self.box)
         grid.fill(self.cell_density(grid.R, map, slabs))

@@ -23,10 +23,11 @@ the speed of one each (benchmarks/bench_scaling.py).  Each worker's BLAS compute
 thread, and so does the training process through the whole step (Workers.step_context), so
 workers x BLAS threads never exceed the cores.
 
-Adam too, when it is large and dense (TensoRF's lines and planes): its m and v and the
-field's gradients are in shared memory as well, and each worker updates a run of the arrays'
-blocks while the training process updates the first (Workers.adam_step).  Adam is
-elementwise, so every number gets the update it gets in one process, to the bit.
+Adam too, when it is large and dense (TensoRF's lines and planes): its m, v and the field's
+gradients are in shared memory as well, each worker updating a run of the arrays' blocks
+while the training process updates the first (Workers.adam_step); and TensoRF's occupancy
+refresh, each process computing its slabs of cells (Workers.refresh).  Both give the numbers
+of one process to the bit: Adam is elementwise, and a slab is computed alone.
 
 What a worker is told each step: its rays, the render settings (samples, box, background,
 thresholds: Trainer.render_settings, computed in the training process), the micro-batch size,
@@ -53,6 +54,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from numpynerf import threads
+from numpynerf.fields.lattice import check_box
 from numpynerf.nn.optim import add_to_rows
 from numpynerf.train.shared_memory import replica, reshare, share_field, shared_array
 
@@ -94,12 +96,12 @@ def add_gradients(field, grads: dict, rows) -> None:
         field.tracker.mark(rows)
 
 
-def serve(conn, trainer, grads: dict, others=()) -> None:
-    """A worker process: render the shares it is sent into its replica's gradients, and
-    update the runs of Adam's blocks it is sent (adam_blocks), until its pipe closes -- the
-    training process ended, even killed: `others`, the training process's ends of the pipes
-    that the fork copied in, are closed first, so that no end stays open here.  Ctrl-C is
-    the training process's to handle."""
+def serve(conn, trainer, grads: dict, others=(), cells=None) -> None:
+    """A worker process: render the shares it is sent into its replica's gradients, update
+    its runs of Adam's blocks (adam_blocks), compute its slabs of an occupancy refresh into
+    `cells` (Workers.refresh), until its pipe closes -- the training process ended, even
+    killed: `others`, the training process's ends of the pipes that the fork copied in, are
+    closed first, so that no end stays open here.  Ctrl-C is the training process's."""
     for end in others:
         end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -115,6 +117,9 @@ def serve(conn, trainer, grads: dict, others=()) -> None:
             return
         if msg[0] == "adam":
             conn.send(adam_blocks(trainer.opt, *msg[1:]))
+            continue
+        if msg[0] == "cells":                          # its slab of the occupancy refresh
+            conn.send(guarded(twin.cell_slab, cells, *msg[1:]))
             continue
         rays_o, rays_d, target, N, settings, chunk, seed, bits = msg[1:]
         try:
@@ -137,10 +142,17 @@ def adam_blocks(opt, t: int, start: dict, lr: float, blocks: list):
     """A worker's part of an Adam step (Workers.adam_step): update_block of each (k, block)
     on its fork's copy of the optimiser, whose arrays are the training process's own (shared
     memory), at the step count t (and per-array starts) the training process is at."""
-    try:
+    def update():
         opt.t, opt.start = t, start
         for k, block in blocks:
             opt.update_block(k, lr, block)
+    return guarded(update)
+
+
+def guarded(fn, *args):
+    """fn(*args) in a worker, its outcome as a reply: ("ok",), or the failure's kind."""
+    try:
+        fn(*args)
         return ("ok",)
     except MemoryError as e:
         return ("memory", str(e) or "MemoryError")
@@ -171,7 +183,7 @@ class Workers:
         alone = not can_fork() or multiprocessing.current_process().daemon
         self.n = 1 if alone else max(1, int(n))
         self.procs, self.conns, self.grads, self._key, self._sent = [], [], [], None, None
-        self._adam_key = None
+        self._adam_key, self._cells = None, None
         self._finalizer, self.timing, self._threads = None, {}, None
 
     def prepare(self, field):
@@ -205,31 +217,20 @@ class Workers:
         settings.pop("rng")
         seeds = np.random.SeedSequence(int(trainer.rng.integers(2 ** 63))).spawn(self.n)
         bits = self.occupancy_bits(occupancy)
-        for w, conn in enumerate(self.conns, start=1):
-            i, j = slices[w]
-            try:
-                conn.send(("share", rays_o[i:j], rays_d[i:j], target[i:j], N, settings,
-                           chunk, seeds[w], bits))
-            except OSError:                        # it has ended: a broken pipe
-                self.fault(w - 1)
+        sent = [("share", rays_o[i:j], rays_d[i:j], target[i:j], N, settings, chunk, seeds[w],
+                 bits) for w, (i, j) in enumerate(slices[1:], start=1)]
         i, j = slices[0]
         mine = dict(settings, occupancy=occupancy, rng=np.random.default_rng(seeds[0]))
-        t0 = time.perf_counter()
-        sq_sum, points = trainer.share(trainer.field, rays_o[i:j], rays_d[i:j], target[i:j],
-                                       N, mine, chunk)
-        t1 = time.perf_counter()
-        replies = [self.reply(w) for w in range(len(self.conns))]
-        self.timing = {"share_s": t1 - t0, "wait_s": time.perf_counter() - t1,
-                       "worker_share_s": [r[4] for r in replies if r[0] == "ok"]}
-        self.check(replies)
+        (sq_sum, points), replies = self.together(sent, lambda: trainer.share(
+            trainer.field, rays_o[i:j], rays_d[i:j], target[i:j], N, mine, chunk))
+        self.timing["worker_share_s"] = [r[4] for r in replies]
         for reply, grads in zip(replies, self.grads):      # in worker order: deterministic
             add_gradients(trainer.field, grads, reply[3])
             sq_sum, points = sq_sum + reply[1], points + reply[2]
         return sq_sum, points
 
     def map(self, fn, items) -> list:
-        """[fn(item) for item in items], on n threads of this process (in order when n = 1):
-        for work between the shares, when the workers wait (the occupancy refresh)."""
+        """[fn(item) for item in items], on n threads here (in order when n = 1)."""
         if self.n == 1:
             return [fn(item) for item in items]
         if self._threads is None:
@@ -253,17 +254,42 @@ class Workers:
             self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), blocks)
             return
         runs = split_blocks(blocks, self.n)
-        for w, conn in enumerate(self.conns, start=1):
+        self.together([("adam", opt.t, dict(opt.start), lr, run) for run in runs[1:]],
+                      lambda: [opt.update_block(k, lr, block) for k, block in runs[0]])
+
+    def together(self, messages: list, mine):
+        """messages[w - 1] to worker w, mine() here meanwhile, then every worker's reply,
+        read whatever happened here, and checked (check).  Returns (mine(), the replies);
+        self.timing: seconds of mine() and of the wait for the replies after it."""
+        for w, (conn, msg) in enumerate(zip(self.conns, messages), start=1):
             try:
-                conn.send(("adam", opt.t, dict(opt.start), lr, runs[w]))
-            except OSError:
+                conn.send(msg)
+            except OSError:                        # it has ended: a broken pipe
                 self.fault(w - 1)
+        t0 = time.perf_counter()
         try:
-            for k, block in runs[0]:
-                opt.update_block(k, lr, block)
-        finally:                                   # the replies are read whatever happens
+            result = mine()
+        finally:
+            t1 = time.perf_counter()
             replies = [self.reply(w) for w in range(len(self.conns))]
+        self.timing = {"share_s": t1 - t0, "wait_s": time.perf_counter() - t1}
         self.check(replies)
+        return result, replies
+
+    def refresh(self, trainer) -> bool:
+        """The occupancy refresh of a field that computes its cells in slabs (TensoRF's
+        cell_slab) shared with the workers, into an array shared at the fork (start): the
+        threads' slabs, the same cells.  False where it cannot (the caller uses threads)."""
+        grid, cells = trainer.occupancy, self._cells
+        if cells is None or not self.procs or key_of(trainer) != self._key \
+                or not isinstance(grid.R, int) or cells.shape != grid.shape:
+            return False
+        check_box(grid, trainer.field.box)
+        cuts = [grid.R * w // self.n for w in range(self.n + 1)]
+        self.together([("cells", cuts[w], cuts[w + 1]) for w in range(1, self.n)],
+                      lambda: trainer.field.cell_slab(cells, cuts[0], cuts[1]))
+        grid.fill(cells)
+        return True
 
     def check(self, replies: list) -> None:
         """Raise for a worker's failed reply (MemoryError for its memory), the workers closed.
@@ -322,12 +348,15 @@ class Workers:
         reshare(field, trainer.opt)
         self._adam_key = adam_key(trainer.opt)
         ctx = multiprocessing.get_context("fork")
-        self._sent = trainer.occupancy.occupied if trainer.occupancy is not None else None
+        grid = trainer.occupancy
+        self._sent = grid.occupied if grid is not None else None
+        self._cells = (shared_array(np.zeros(grid.shape, field.dtype))   # Workers.refresh
+                       if grid is not None and hasattr(field, "cell_slab") else None)
         for _ in range(self.n - 1):
             grads = {k: shared_array(np.zeros_like(g)) for k, g in field.grads.items()}
             mine, theirs = ctx.Pipe()
-            proc = ctx.Process(target=serve, args=(theirs, trainer, grads, [mine, *self.conns]),
-                               daemon=True)
+            proc = ctx.Process(target=serve, daemon=True,
+                               args=(theirs, trainer, grads, [mine, *self.conns], self._cells))
             proc.start()
             theirs.close()
             self.procs.append(proc)

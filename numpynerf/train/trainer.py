@@ -244,9 +244,10 @@ class Trainer:
         cfg = self.cfg
         if self.occupancy is None or self.iteration < cfg.occupancy_warmup:
             return
-        if (self.iteration - cfg.occupancy_warmup) % cfg.occupancy_every == 0:
+        if (self.iteration - cfg.occupancy_warmup) % cfg.occupancy_every == 0 \
+                and not self.workers.refresh(self):                  # on the worker processes
             self.field.update_occupancy(self.occupancy, self.rng, cfg.occupancy_fraction,
-                                        self.workers.map, self.workers.n)   # on every core
+                                        self.workers.map, self.workers.n)   # or threads
 
     def maybe_upsample(self):
         """Coarse to fine (a staged field): the grids go to the next stage's R at its step;
