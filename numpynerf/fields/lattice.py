@@ -174,7 +174,7 @@ def check_box(grid, lo, hi=None) -> None:
                          f"field's box [{lo}, {hi}]")
 
 
-def box_max(grid: np.ndarray, n_cells) -> np.ndarray:
+def box_max(grid: np.ndarray, n_cells, rows: slice = slice(None)) -> np.ndarray:
     """Max of the trilinear interpolant over each cell of an n_cells^3 grid on the same box.
 
     A trilinear interpolant is bounded by its corner values on every voxel (the weights are
@@ -187,17 +187,19 @@ def box_max(grid: np.ndarray, n_cells) -> np.ndarray:
     Args:
         grid: (Rx, Ry, Rz) vertex values (R^3 for a cube).
         n_cells: cells per side, or one count per axis.
+        rows: the cells of these x-rows only (a slab: the same numbers as those rows of all).
     Returns:
-        (n_x, n_y, n_z) cells, an upper bound of the interpolant in each cell.
+        (n_x, n_y, n_z) cells (of the slab: (len(rows), n_y, n_z)), an upper bound of the
+        interpolant in each cell.
     """
     for axis, n in enumerate(axis_counts(n_cells)):
         R = grid.shape[axis]
         r = (R - 1) / n
-        j = np.arange(n)
+        j = np.arange(*rows.indices(n)) if axis == 0 else np.arange(n)
         first = np.clip(np.floor(j * r + 1e-9).astype(np.int64), 0, R - 1)    # (n,)
         last = np.clip(np.ceil((j + 1) * r - 1e-9).astype(np.int64), 0, R - 1)
         out = np.take(grid, first, axis=axis)
-        for k in range(1, int((last - first).max()) + 1):
+        for k in range(1, int((last - first).max(initial=0)) + 1):   # (an empty slab: none)
             np.maximum(out, np.take(grid, np.minimum(first + k, last), axis=axis), out=out)
         grid = out
     return grid

@@ -258,7 +258,15 @@ class VoxelField(Field):
         softplus is increasing, so the max of sigma = softplus(max raw + shift), and the max of
         the interpolated raw is bounded by lattice.box_max.  Returns (n_x, n_y, n_z).
         """
-        return np.logaddexp(0, box_max(self.params["density"], n_cells) + np.asarray(self.shift, self.dtype))
+        out = np.empty(tuple(int(n) for n in np.broadcast_to(n_cells, (3,))), self.dtype)
+        self.cell_slab(out, 0, len(out))
+        return out
+
+    def cell_slab(self, out: np.ndarray, a: int, b: int) -> None:
+        """out[a:b] = cell_density's cells of the x-rows a..b-1, out (n_x, n_y, n_z): a
+        slab, computed alone (a worker process's part of a refresh, train/parallel.py)."""
+        z = box_max(self.params["density"], out.shape, slice(a, b))
+        out[a:b] = np.logaddexp(0, z + np.asarray(self.shift, self.dtype))
 
     def occupied_cells(self, n_cells, threshold: float, delta: float) -> np.ndarray:
         """(n_x, n_y, n_z) bool: cells where a delta-long sample could be more opaque than

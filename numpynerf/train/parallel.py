@@ -277,17 +277,17 @@ class Workers:
         return result, replies
 
     def refresh(self, trainer) -> bool:
-        """The occupancy refresh of a field that computes its cells in slabs (TensoRF's
-        cell_slab) shared with the workers, into an array shared at the fork (start): the
-        threads' slabs, the same cells.  False where it cannot (the caller uses threads)."""
-        grid, cells = trainer.occupancy, self._cells
+        """A field's occupancy refresh in slabs (cell_slab: TensoRF, voxels) shared out, into
+        an array shared at the fork (start): the cells of one process.  False: not done."""
+        grid, cells, field = trainer.occupancy, self._cells, trainer.field
         if cells is None or not self.procs or key_of(trainer) != self._key \
-                or not isinstance(grid.R, int) or cells.shape != grid.shape:
+                or cells.shape != grid.shape:
             return False
-        check_box(grid, trainer.field.box)
-        cuts = [grid.R * w // self.n for w in range(self.n + 1)]
+        bounds = getattr(field, "bounds", field.box)            # a voxel grid's fitted box
+        check_box(grid, *(bounds if isinstance(bounds, tuple) else (bounds,)))
+        cuts = [len(cells) * w // self.n for w in range(self.n + 1)]
         self.together([("cells", cuts[w], cuts[w + 1]) for w in range(1, self.n)],
-                      lambda: trainer.field.cell_slab(cells, cuts[0], cuts[1]))
+                      lambda: field.cell_slab(cells, cuts[0], cuts[1]))
         grid.fill(cells)
         return True
 

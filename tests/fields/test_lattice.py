@@ -105,6 +105,15 @@ def test_box_max_is_exact_on_the_voxels_and_bounds_any_cell():
         assert (vals <= bound[cell[:, 0], cell[:, 1], cell[:, 2]] + 1e-12).all()
 
 
+def test_box_max_of_a_slab_of_rows_is_those_rows_of_the_whole():
+    grid = np.random.default_rng(11).standard_normal((9, 6, 7)).astype(np.float32)
+    for n_cells in (8, (5, 4, 3), 3):
+        whole = box_max(grid, n_cells)
+        cuts = [0, 1, len(whole) // 2, len(whole)]
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            np.testing.assert_array_equal(box_max(grid, n_cells, slice(a, b)), whole[a:b])
+
+
 def test_nested_resampling_onto_an_anisotropic_box_is_exact():
     rng = np.random.default_rng(3)
     coarse = rng.standard_normal((5, 7, 4, 2))                   # spacing 0.5 over [lo, hi]

@@ -309,22 +309,23 @@ def test_adam_on_the_worker_processes_is_the_same_update_to_the_bit(preset, kw, 
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
-def test_the_tensorf_refresh_on_the_worker_processes_is_the_threads_one_to_the_bit(scene,
-                                                                                 monkeypatch):
-    """Workers.refresh: TensoRF's cells computed in slabs by the worker processes (after
-    the first parallel step has forked them) are the cells of the threads' refresh, to the
-    bit; 8 steps with the grid refreshed every 2 give the same run either way."""
+@pytest.mark.parametrize("preset", ["tensorf", "voxels"])
+def test_a_refresh_on_the_worker_processes_is_the_one_process_refresh_to_the_bit(preset, scene):
+    """Workers.refresh: the cells computed in slabs by the worker processes (after the first
+    parallel step has forked them) are those of the refresh in this process, to the bit;
+    8 steps with the grid refreshed every 2 give the same run either way."""
     runs = []
     for processes in (True, False):
-        trainer, used = trainer_of("tensorf", scene, 2), []
+        trainer, used = trainer_of(preset, scene, 2), []
         real = trainer.workers.refresh
         trainer.workers.refresh = lambda t: used.append(processes and real(t)) or used[-1]
         for _ in range(8):
             trainer.step()
         if processes:
             grid = trainer.occupancy
-            threads_cells = trainer.field.cell_density(grid.R, trainer.workers.map, 2)
-            assert real(trainer) and np.array_equal(grid.density, threads_cells)
+            here = (trainer.field.cell_density(grid.R, trainer.workers.map, 2)
+                    if preset == "tensorf" else trainer.field.cell_density(grid.shape))
+            assert real(trainer) and np.array_equal(grid.density, here)
         trainer.workers.close()
         assert len(used) == 4 and all(used) == processes
         assert trainer.occupancy.updates == 4 + processes          # + the check's refresh
@@ -337,10 +338,10 @@ def test_the_tensorf_refresh_on_the_worker_processes_is_the_threads_one_to_the_b
 
 def test_a_refresh_the_workers_cannot_take_is_left_to_the_caller(scene):
     """No workers running yet, or a field without slabs: Workers.refresh does nothing."""
-    for preset in ("tensorf", "voxels"):
+    for preset in ("tensorf", "hashgrid"):
         trainer = trainer_of(preset, scene, 2)
         assert not trainer.workers.refresh(trainer)            # not forked yet
         trainer.step()
         assert trainer.workers.procs and trainer.workers.refresh(trainer) == (
-            preset == "tensorf")                               # a voxel grid has no slabs
+            preset == "tensorf")                               # a hash grid has no slabs
         trainer.workers.close()
