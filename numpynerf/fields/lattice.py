@@ -189,7 +189,7 @@ def box_max(grid: np.ndarray, n_cells, rows: slice = slice(None)) -> np.ndarray:
         n_cells: cells per side, or one count per axis.
         rows: the cells of these x-rows only (a slab: the same numbers as those rows of all).
     Returns:
-        (n_x, n_y, n_z) cells (of the slab: (len(rows), n_y, n_z)), an upper bound of the
+        (n_x, n_y, n_z) cells (of a slab: (its rows, n_y, n_z)), an upper bound of the
         interpolant in each cell.
     """
     for axis, n in enumerate(axis_counts(n_cells)):

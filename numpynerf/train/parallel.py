@@ -25,9 +25,9 @@ workers x BLAS threads never exceed the cores.
 
 Adam too, when it is large and dense (TensoRF's lines and planes): its m, v and the field's
 gradients are in shared memory as well, each worker updating a run of the arrays' blocks
-while the training process updates the first (Workers.adam_step); and TensoRF's occupancy
-refresh, each process computing its slabs of cells (Workers.refresh).  Both give the numbers
-of one process to the bit: Adam is elementwise, and a slab is computed alone.
+while the training process updates the first (Workers.adam_step); and the occupancy refresh
+of TensoRF and the voxel grid, each process computing its slabs of cells (Workers.refresh).
+Both give the numbers of one process to the bit: Adam is elementwise, a slab computed alone.
 
 What a worker is told each step: its rays, the render settings (samples, box, background,
 thresholds: Trainer.render_settings, computed in the training process), the micro-batch size,
@@ -183,8 +183,7 @@ class Workers:
         alone = not can_fork() or multiprocessing.current_process().daemon
         self.n = 1 if alone else max(1, int(n))
         self.procs, self.conns, self.grads, self._key, self._sent = [], [], [], None, None
-        self._adam_key, self._cells = None, None
-        self._finalizer, self.timing, self._threads = None, {}, None
+        self._adam_key, self._cells, self._finalizer, self._threads, self.timing = (None,) * 5
 
     def prepare(self, field):
         """The field to train: with several workers, its parameters in shared memory."""
@@ -259,9 +258,9 @@ class Workers:
 
     def together(self, messages: list, mine):
         """messages[w - 1] to worker w, mine() here meanwhile, then every worker's reply,
-        read whatever happened here, and checked (check).  Returns (mine(), the replies);
-        self.timing: seconds of mine() and of the wait for the replies after it."""
-        for w, (conn, msg) in enumerate(zip(self.conns, messages), start=1):
+        read whatever happened here (a worker's fault then wins), and checked.  Returns
+        (mine(), the replies); self.timing: seconds of mine() and of the wait after it."""
+        for w, (conn, msg) in enumerate(zip(self.conns, messages, strict=True), start=1):
             try:
                 conn.send(msg)
             except OSError:                        # it has ended: a broken pipe
@@ -272,7 +271,7 @@ class Workers:
         finally:
             t1 = time.perf_counter()
             replies = [self.reply(w) for w in range(len(self.conns))]
-        self.timing = {"share_s": t1 - t0, "wait_s": time.perf_counter() - t1}
+        self.timing = {"mine_s": t1 - t0, "wait_s": time.perf_counter() - t1}
         self.check(replies)
         return result, replies
 
@@ -373,6 +372,7 @@ class Workers:
             self._threads.shutdown()
             self._threads = None
         self.procs, self.conns, self.grads, self._key, self._finalizer = [], [], [], None, None
+        self._cells = None
 
 
 def adam_key(opt) -> tuple:
