@@ -38,7 +38,7 @@ import numpy as np
 
 from numpynerf.fields.base import Field
 from numpynerf.fields.color_heads import make_head
-from numpynerf.fields.interp import TouchedRows, gather, sum_rows, trilinear_corners
+from numpynerf.fields.interp import TouchedRows, axis_counts, gather, sum_rows, trilinear_corners
 from numpynerf.fields.lattice import box_max, check_box, density_shift, resample, resample_box
 from numpynerf.fields.total_variation import total_variation
 from numpynerf.nn.layers import sigmoid
@@ -258,7 +258,7 @@ class VoxelField(Field):
         softplus is increasing, so the max of sigma = softplus(max raw + shift), and the max of
         the interpolated raw is bounded by lattice.box_max.  Returns (n_x, n_y, n_z).
         """
-        out = np.empty(tuple(int(n) for n in np.broadcast_to(n_cells, (3,))), self.dtype)
+        out = np.empty(axis_counts(n_cells), self.dtype)
         self.cell_slab(out, 0, len(out))
         return out
 
