@@ -113,6 +113,17 @@ def amdahl(speedup: float, n: int) -> dict:
             "predicted": {str(k): round(1 / (f + (1 - f) / k), 2) for k in (4, 8, 16)}}
 
 
+def halves(times_1: list, times_n: list) -> list | None:
+    """The speed-up (median over median) of the first and of the second half of the timed
+    steps: far apart when the machine's speed changed during the run, which the median over
+    all of them hides.  None with fewer than two steps each."""
+    h1, hn = len(times_1) // 2, len(times_n) // 2
+    if min(h1, hn) < 1:
+        return None
+    return [round(statistics.median(times_1[:h1]) / statistics.median(times_n[:hn]), 3),
+            round(statistics.median(times_1[h1:]) / statistics.median(times_n[hn:]), 3)]
+
+
 def copy_bandwidth(mb: int = 256, repeats: int = 5) -> float:
     """Bytes per second of np.copyto over mb megabytes (read + write counted), the best of
     `repeats`."""
@@ -173,6 +184,7 @@ def time_kind(kind: str, args) -> dict:
     res = {"workers": n, "warmup": warm, "steps": len(times[1]), "block": args.block,
            "s_per_step_1": t1,
            "s_per_step_n": tn, "speedup": round(t1 / tn, 3), **amdahl(t1 / tn, n),
+           "speedup_halves": halves(times[1], times[n]),
            "field_points_per_step": float(np.mean(points)), "rays_per_step": trainer.rays_now(),
            "times_1": [round(t, 5) for t in times[1]], "times_n": [round(t, 5) for t in times[n]]}
     if bound is not None:
@@ -184,7 +196,8 @@ def time_kind(kind: str, args) -> dict:
         floor = tensorf_floor_bytes(trainer, res["field_points_per_step"])
         res["floor"] = floor
     print(f"[{kind}] 1 worker {t1 * 1e3:.1f} ms/step, {n} workers {tn * 1e3:.1f} ms/step: "
-          f"{t1 / tn:.2f}x, serial fraction {res['serial_fraction']}", flush=True)
+          f"{t1 / tn:.2f}x (halves: {res['speedup_halves']}), serial fraction "
+          f"{res['serial_fraction']}", flush=True)
     return res
 
 
@@ -340,6 +353,7 @@ def headline(report: dict) -> dict:
             "copy_bandwidth_GBps": round(report["copy_bandwidth_Bps"] / 1e9, 2),
             **{kind: {k: r.get(k) for k in ("workers", "s_per_step_1", "s_per_step_n",
                                              "speedup", "serial_fraction", "predicted")}
+               | ({"speedup_halves": r["speedup_halves"]} if "speedup_halves" in r else {})
                | {k: r[k] for k in ("s_per_step_blas_n", "speedup_blas_n") if k in r}
                | ({"step_over_floor_1": r["floor"]["step_over_floor_1"]} if "floor" in r else {})
                | ({k: r["independent"][k] for k in ("speedup_max", "speedup_max_slowest")}

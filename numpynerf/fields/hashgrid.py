@@ -57,7 +57,7 @@ from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.interp import TouchedRows, gather, sum_rows, trilinear_corners
 from numpynerf.fields.lattice import density_shift
 from numpynerf.nn.layers import mlp, sigmoid
-from numpynerf.nn.optim import add_to_rows, zero_rows
+from numpynerf.nn.rows import add_to_rows, zero_rows
 
 PRIMES = (1, 2654435761, 805459861)          # Instant-NGP's pi_1, pi_2, pi_3
 

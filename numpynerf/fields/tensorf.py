@@ -70,7 +70,7 @@ from numpynerf.fields.tensorf_layout import (PLANE_AXES, lattice_shape, line_key
                                              plane_key, upgrade_layout)
 from numpynerf.fields.total_variation import tv_array
 from numpynerf.nn.layers import sigmoid
-from numpynerf.nn.optim import add_to_rows
+from numpynerf.nn.rows import add_to_rows
 
 def lattice_corners(pts: np.ndarray, shape, box: float):
     """Each point's 2 line vertices per axis and 4 plane vertices per plane, with weights;

@@ -42,7 +42,7 @@ from numpynerf.fields.interp import TouchedRows, axis_counts, gather, sum_rows, 
 from numpynerf.fields.lattice import box_max, check_box, density_shift, resample, resample_box
 from numpynerf.fields.total_variation import total_variation
 from numpynerf.nn.layers import sigmoid
-from numpynerf.nn.optim import add_to_rows, zero_rows
+from numpynerf.nn.rows import add_to_rows, zero_rows
 
 
 def snap_box(lo, hi, grid_lo, h: float, shape) -> tuple:

@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from numpynerf.nn.rows import put_rows, row_items, row_parts
+
 
 def make_schedule(kind: str, lr0: float, lr_final: float | None = None, total: int = 1):
     """Return lr(t) for kind in {'constant', 'exponential', 'cosine'}."""
@@ -97,6 +99,25 @@ class Adam:
         """Blocks of array k for update_block, about `size` numbers each."""
         return blocks_of(self.params[k].size, size)
 
+    def block_numbers(self, k: str, block: slice) -> int:
+        """How many numbers update_block(k, lr, block) updates, for a block of pieces(k)."""
+        return block.stop - block.start
+
+    def step_state(self) -> dict:
+        """What a copy of this optimiser in a forked process needs, besides its arrays (in
+        shared memory there), to update blocks of the step begun (train/worker.py)."""
+        return {"t": self.t, "start": dict(self.start)}
+
+    def set_step_state(self, state: dict, rows=None) -> None:
+        """Take step_state() of the optimiser this one is a forked copy of (rows: SparseAdam's)."""
+        self.t, self.start = state["t"], state["start"]
+
+    def move_state(self, move) -> None:
+        """m and v replaced by move(array) -- their copies in shared memory, say."""
+        for d in (self.m, self.v):
+            for k in d:
+                d[k] = move(d[k])
+
     def reset(self, keys) -> None:
         """Fresh state (m = v = 0) for the named arrays at their current shapes: after a field
         resized them (coarse to fine).  The schedule goes on with the global t; their bias
@@ -163,38 +184,6 @@ def flat(a: np.ndarray) -> np.ndarray:
     return a.reshape(-1)
 
 
-def _items(a: np.ndarray) -> np.ndarray:
-    """The (n,) view of a C-contiguous (n, C) array whose items are its whole rows, opaque
-    (np.void): a row moves as one item, several times faster than NumPy's 2-D fancy indexing
-    of short rows."""
-    return a.view(np.dtype((np.void, a.shape[1] * a.itemsize)))[:, 0]
-
-
-def _put_rows(a: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
-    """a[rows] = values for a C-contiguous (n, C) a, each row one opaque item (_items)."""
-    _items(a)[rows] = _items(np.ascontiguousarray(values, a.dtype))
-
-
-def copy_rows(dst: np.ndarray, src: np.ndarray, rows: np.ndarray) -> None:
-    """dst[rows] = src[rows] for C-contiguous (n, C) arrays of one dtype, rows as opaque items
-    (_items): ~10x faster than dst[rows] = src[rows] on short rows."""
-    _items(dst)[rows] = _items(src)[rows]
-
-
-def add_to_rows(dst: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
-    """dst[rows] += values (rows distinct) for a C-contiguous (n, C) dst: np.take, the sum,
-    then _put_rows -- the same sums, ~2x faster than NumPy's 2-D fancy += on short rows."""
-    out = np.take(dst, rows, axis=0)                                 # (U, C)
-    out += values
-    _put_rows(dst, rows, out)
-
-
-def zero_rows(a: np.ndarray, rows: np.ndarray) -> None:
-    """a[rows] = 0 for a C-contiguous (n, C) a, rows as opaque items (_items)."""
-    items = _items(a)
-    items[rows] = np.zeros((), items.dtype)
-
-
 class SparseAdam(Adam):
     """Adam that updates only the grid rows a step touched (lazy Adam), densely the rest.
 
@@ -226,7 +215,8 @@ class SparseAdam(Adam):
             grids' (DVGO: 0.1 for the grids, 1e-3 for the colour MLP); default: lr.
     After field.upsample, call reset(field.sparse_keys): the grids' shapes changed.
     """
-    shares_state = False    # m, v are views of per-row blocks; the touched rows are the field's
+    shares_state = True     # the state is the blocks and the dense m, v (move_state); the
+                            # step's touched rows and dense lr are its step_state
 
 
     def __init__(self, field, lr=0.1, betas=(0.9, 0.999), eps=1e-8, dense_lr=None):
@@ -254,20 +244,41 @@ class SparseAdam(Adam):
         """Fresh state (m = v = 0, t_v = 0) for the named arrays, at their current shapes.
 
         The state of one array lives in one (rows, 2 C + 1) block [m | v | t_v] (t_v as a float,
-        exact up to 2^24 steps), so that a step gathers and scatters each touched row once
-        instead of three times: random row access, not arithmetic, is what a sparse step costs.
+        exact up to 2^24 steps), so that the m, v and t_v of a touched row, which a step
+        gathers and scatters (nn/rows.py row_parts), lie in the same cache lines: random row
+        access is much of what a sparse step costs.
         self.m[k], self.v[k] and self.steps[k] are views into it, shaped like the parameter;
         self.blocks[k] is the (rows, 2 C + 1) block itself.
         """
         for k in keys:
             p = self.params[k]
             rows = len(self._rows(p))
-            C = p.size // rows
-            block = np.zeros((rows, 2 * C + 1), p.dtype)
-            self.blocks[k] = block
-            self.m[k] = block[:, :C].reshape(p.shape)                  # views, not copies
-            self.v[k] = block[:, C:2 * C].reshape(p.shape)
-            self.steps[k] = block[:, 2 * C]
+            self.blocks[k] = np.zeros((rows, 2 * (p.size // rows) + 1), p.dtype)
+            self._views(k)
+
+    def _views(self, k: str) -> None:
+        """m[k], v[k] and steps[k]: views into blocks[k], shaped like the parameter."""
+        p, block = self.params[k], self.blocks[k]
+        C = p.size // len(block)
+        self.m[k] = block[:, :C].reshape(p.shape)                      # views, not copies
+        self.v[k] = block[:, C:2 * C].reshape(p.shape)
+        self.steps[k] = block[:, 2 * C]
+
+    def move_state(self, move) -> None:
+        """The blocks (their views m, v, steps with them) and the dense arrays' m and v
+        replaced by move(array)."""
+        for k in self.blocks:
+            self.blocks[k] = move(self.blocks[k])
+            self._views(k)
+        for d in (self.m, self.v):
+            for k in d:
+                if k not in self.blocks:
+                    d[k] = move(d[k])
+
+    @property
+    def n_rows(self) -> int:
+        """Rows of the sparse arrays: the most that a step's touched rows can number."""
+        return max((len(b) for b in self.blocks.values()), default=0)
 
     def _rows(self, a: np.ndarray) -> np.ndarray:
         return a.reshape(int(np.prod(a.shape[:self.row_axes])), -1)  # (rows, channels) view
@@ -281,23 +292,33 @@ class SparseAdam(Adam):
     def begin_step(self) -> float:
         """Count the step and check the arrays' state; return the grids' learning rate.  The
         bias-correction table is made long enough for any row now, so that update_block on
-        several threads only reads it."""
+        several threads only reads it (a forked copy lengthens its own, with the same
+        numbers: Python floats, as here)."""
         self.t += 1
         for k in self.steps:
             if self.m[k].shape != self.params[k].shape:
                 raise ValueError(f"SparseAdam: {k!r} is {self.params[k].shape} but its state "
                                  f"is {self.m[k].shape}; call reset after upsample")
         self._corrections(np.array([self.t]))
-        self._touched = self.field.touched
+        self.step_rows = self.field.touched                 # (U,) the rows this step updates
+        self.step_dense_lr = self.dense_schedule(self.t)    # the dense arrays' lr this step
         return self.schedule(self.t)
+
+    def step_state(self) -> dict:
+        return {**super().step_state(), "dense_lr": self.step_dense_lr}
+
+    def set_step_state(self, state: dict, rows=None) -> None:
+        """Adam's, with the dense lr, and the step's touched rows."""
+        super().set_step_state(state)
+        self.step_dense_lr, self.step_rows = state["dense_lr"], rows
 
     def update_block(self, k: str, lr: float, block: slice = slice(None)) -> None:
         """Array k's update: a sparse array's touched rows `block` (of field.touched) at the
         grids' lr, a dense array's numbers `block` at the dense schedule's."""
         if k in self.steps:
-            self._sparse_step(k, self._touched[block], lr)
+            self._sparse_step(k, self.step_rows[block], lr)
         else:
-            self._update(k, self.dense_schedule(self.t), block)
+            self._update(k, self.step_dense_lr, block)
 
     def pieces(self, k: str, size: int) -> list:
         """Blocks for update_block: of the touched rows of a sparse array (about `size`
@@ -305,23 +326,28 @@ class SparseAdam(Adam):
         if k not in self.steps:
             return super().pieces(k, size)
         channels = self._rows(self.params[k]).shape[1]
-        return blocks_of(len(self._touched), max(1, size // channels))
+        return blocks_of(len(self.step_rows), max(1, size // channels))
+
+    def block_numbers(self, k: str, block: slice) -> int:
+        """A sparse array's block of rows: its rows times their channels."""
+        rows = block.stop - block.start
+        return rows * self._rows(self.params[k]).shape[1] if k in self.steps else rows
 
     def _sparse_step(self, k: str, rows: np.ndarray, lr: float) -> None:
         """Adam on rows (U,) of array k, with per-row bias correction (written like step)."""
         p = self._rows(self.params[k])                               # (n, C) view
         C = p.shape[1]
         g = np.take(self._rows(self.grads[k]), rows, axis=0)         # (U, C)
-        state = np.take(self.blocks[k], rows, axis=0)                 # (U, 2C + 1), one gather
-        m, v = state[:, :C], state[:, C:2 * C]                       # views into the copy
-        state[:, 2 * C] += 1
-        c1, c2 = self._corrections(state[:, 2 * C].astype(np.int64))           # (U,) each
+        m_rows, v_rows, steps = row_parts(self.blocks[k], C)
+        m, v = (part[rows].view(p.dtype).reshape(-1, C) for part in (m_rows, v_rows))
+        t = steps[rows] + 1                                          # (U,) t_v, as floats
+        c1, c2 = self._corrections(t.astype(np.int64))                         # (U,) each
         # The per-row constants in p's dtype: the rounding of dense Adam's Python floats.
         c2 = c2.astype(p.dtype)[:, None]                                        # (U, 1)
         coef = (lr / c1).astype(p.dtype)[:, None]                               # (U, 1)
-        denom = self._moments(g, m, v, c2)
-        _put_rows(p, rows, np.take(p, rows, axis=0) - coef * m / denom)
-        _put_rows(self.blocks[k], rows, state)                       # one scatter
+        denom = self._moments(g, m, v, c2)                           # (U, C) contiguous
+        put_rows(p, rows, np.take(p, rows, axis=0) - coef * m / denom)
+        m_rows[rows], v_rows[rows], steps[rows] = row_items(m), row_items(v), t
 
     def zero_grad(self):
         self.field.zero_grad()

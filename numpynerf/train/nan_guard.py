@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from numpynerf.nn.optim import copy_rows
+from numpynerf.nn.rows import copy_rows
 
 
 class TrainingDiverged(RuntimeError):
@@ -67,7 +67,7 @@ class NonFiniteGuard:
         sparse: None, or (keys, touched): arrays (voxel grids, optim.SparseAdam) of which a
             step changes only the rows touched() returns; for them only those rows are
             tested, and only the rows changed since the last copy are copied (the union of
-            the touched rows, as opaque row items: optim.copy_rows), so the guard costs what
+            the touched rows, as opaque row items: nn/rows.py), so the guard costs what
             the steps touch, not the grid's size.
         every: copy the good state every `every` accepted steps (None: from its size).
         map: how the copies of the arrays are made (builtin map: one after another; a data-

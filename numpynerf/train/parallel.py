@@ -23,18 +23,22 @@ the speed of one each (benchmarks/bench_scaling.py).  Each worker's BLAS compute
 thread, and so does the training process through the whole step (Workers.step_context), so
 workers x BLAS threads never exceed the cores.
 
-Adam too, when it is large and dense (TensoRF's lines and planes): its m, v and the field's
-gradients are in shared memory as well, each worker updating a run of the arrays' blocks
-while the training process updates the first (Workers.adam_step); and the occupancy refresh
-of TensoRF and the voxel grid, each process computing its slabs of cells (Workers.refresh).
-Both give the numbers of one process to the bit: Adam is elementwise, a slab computed alone.
+Adam too, when it is large (TensoRF's lines and planes; a voxel grid's or hash table's
+touched rows, SparseAdam): its state (m, v; SparseAdam's [m | v | t_v] blocks and the step's
+touched rows) and the field's gradients are in shared memory as well, each worker updating a
+run of the arrays' blocks while the training process updates the first (Workers.adam_step;
+what a worker does: train/worker.py); and the occupancy refresh of TensoRF and the voxel
+grid, each process computing its slabs of cells (Workers.refresh).  Both give the numbers
+of one process to the bit: Adam is elementwise, a slab computed alone.
 
 What a worker is told each step: its rays, the render settings (samples, box, background,
 thresholds: Trainer.render_settings, computed in the training process), the micro-batch size,
 its seed, and the occupancy grid's occupied cells (as bits) when the grid has been refreshed
-since the last step; and, for a shared Adam, the step count, learning rate and its run of
-blocks.  When the field's arrays are replaced (a coarse-to-fine stage, a fitted box, a
-restored checkpoint) or the occupancy grid is, the workers are forked again.
+since the last step; and, for a shared Adam, the optimiser's step state (opt.step_state:
+the step count, per-array starts, a SparseAdam's dense lr), the learning rate and its run of
+blocks -- a SparseAdam's touched rows go through an array shared at the fork.  When the
+field's arrays are replaced (a coarse-to-fine stage, a fitted box, a restored checkpoint) or
+the occupancy grid is, the workers are forked again.
 
 Random numbers: the workers' jitter comes from streams spawned for the step from one
 np.random.SeedSequence, whose entropy is drawn from the run's generator; a resumed run (the
@@ -46,7 +50,6 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
-import signal
 import time
 import weakref
 from concurrent.futures import ThreadPoolExecutor
@@ -55,14 +58,17 @@ import numpy as np
 
 from numpynerf import threads
 from numpynerf.fields.lattice import check_box
-from numpynerf.nn.optim import add_to_rows
-from numpynerf.train.shared_memory import replica, reshare, share_field, shared_array
+from numpynerf.nn.rows import add_to_rows
+from numpynerf.train.shared_memory import reshare, share_field, shared_array
+from numpynerf.train.worker import serve
 
 # A share has at least this many rays: a smaller batch runs on one worker.
 MIN_SHARE = 64
-# Adam's blocks on threads (Workers.adam_step): about this many numbers each.
+# Adam's blocks (Workers.adam_step): about this many numbers each.
 ADAM_BLOCK = 1 << 16
-# A dense Adam of at least this many numbers is shared with the worker processes.
+# Blocks hold about 1 / (ADAM_RUNS n) of a step's numbers at most, or ADAM_MIN_BLOCK.
+ADAM_RUNS, ADAM_MIN_BLOCK = 2, 1 << 12
+# An Adam of at least this many numbers is shared with the worker processes.
 ADAM_PROCESSES = 1 << 18
 
 
@@ -73,13 +79,6 @@ class WorkerFault(Exception):
 def can_fork() -> bool:
     """True where worker processes can be forked (Linux, macOS; not Windows)."""
     return "fork" in multiprocessing.get_all_start_methods()
-
-
-def clear_gradients(field) -> None:
-    """zero_grad of a replica: its own arrays, and its environment map's rows."""
-    field.zero_grad()
-    if getattr(field, "environment", None) is not None:
-        field.environment.zero_grad()
 
 
 def add_gradients(field, grads: dict, rows) -> None:
@@ -96,74 +95,12 @@ def add_gradients(field, grads: dict, rows) -> None:
         field.tracker.mark(rows)
 
 
-def serve(conn, trainer, grads: dict, others=(), cells=None) -> None:
-    """A worker process: render the shares it is sent into its replica's gradients, update
-    its runs of Adam's blocks (adam_blocks), compute its slabs of an occupancy refresh into
-    `cells` (Workers.refresh), until its pipe closes -- the training process ended, even
-    killed: `others`, the training process's ends of the pipes that the fork copied in, are
-    closed first, so that no end stays open here.  Ctrl-C is the training process's."""
-    for end in others:
-        end.close()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threads.use(1)
-    twin, occupancy = replica(trainer.field, grads), trainer.occupancy
-    sparse = bool(getattr(twin, "sparse_keys", None))
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            return
-        if msg is None:
-            return
-        if msg[0] == "adam":
-            conn.send(adam_blocks(trainer.opt, *msg[1:]))
-            continue
-        if msg[0] == "cells":                          # its slab of the occupancy refresh
-            conn.send(guarded(twin.cell_slab, cells, *msg[1:]))
-            continue
-        rays_o, rays_d, target, N, settings, chunk, seed, bits = msg[1:]
-        try:
-            if bits is not None:
-                occupancy.occupied = np.unpackbits(bits, count=occupancy.occupied.size
-                                                   ).reshape(occupancy.shape).astype(bool)
-            t0 = time.perf_counter()
-            clear_gradients(twin)
-            settings = dict(settings, occupancy=occupancy, rng=np.random.default_rng(seed))
-            sq_sum, points = trainer.share(twin, rays_o, rays_d, target, N, settings, chunk)
-            conn.send(("ok", sq_sum, points, twin.touched if sparse else None,
-                       time.perf_counter() - t0))
-        except MemoryError as e:
-            conn.send(("memory", str(e) or "MemoryError"))
-        except BaseException as e:                      # noqa: BLE001 -- reported, not lost
-            conn.send(("error", f"{type(e).__name__}: {e}"))
-
-
-def adam_blocks(opt, t: int, start: dict, lr: float, blocks: list):
-    """A worker's part of an Adam step (Workers.adam_step): update_block of each (k, block)
-    on its fork's copy of the optimiser, whose arrays are the training process's own (shared
-    memory), at the step count t (and per-array starts) the training process is at."""
-    def update():
-        opt.t, opt.start = t, start
-        for k, block in blocks:
-            opt.update_block(k, lr, block)
-    return guarded(update)
-
-
-def guarded(fn, *args):
-    """fn(*args) in a worker, its outcome as a reply: ("ok",), or the failure's kind."""
-    try:
-        fn(*args)
-        return ("ok",)
-    except MemoryError as e:
-        return ("memory", str(e) or "MemoryError")
-    except BaseException as e:                          # noqa: BLE001 -- reported, not lost
-        return ("error", f"{type(e).__name__}: {e}")
-
-
-def split_blocks(blocks: list, n: int) -> list:
-    """(k, slice) blocks -> n runs of consecutive blocks with about equal numbers each: run
-    w ends at the block boundary nearest to w / n of all the numbers."""
-    ends = np.cumsum([0] + [b.stop - b.start for _, b in blocks])      # (B + 1,) boundaries
+def split_blocks(blocks: list, n: int, numbers=None) -> list:
+    """(k, slice) blocks of `numbers` numbers each (default: the slices' lengths) -> n runs
+    of consecutive blocks with about equal numbers each: run w ends at the block boundary
+    nearest to w / n of all the numbers."""
+    numbers = [b.stop - b.start for _, b in blocks] if numbers is None else list(numbers)
+    ends = np.cumsum([0] + numbers)                                     # (B + 1,) boundaries
     targets = ends[-1] * np.arange(1, n) / n                           # (n - 1,)
     cuts = [0, *np.abs(ends[:, None] - targets).argmin(axis=0).tolist(), len(blocks)]
     return [blocks[cuts[w]:cuts[w + 1]] for w in range(n)]
@@ -183,7 +120,8 @@ class Workers:
         alone = not can_fork() or multiprocessing.current_process().daemon
         self.n = 1 if alone else max(1, int(n))
         self.procs, self.conns, self.grads, self._key, self._sent = [], [], [], None, None
-        self._adam_key, self._cells, self._finalizer, self._threads, self.timing = (None,) * 5
+        self._adam_key, self._cells, self._rows, self._finalizer, self._threads = (None,) * 5
+        self.timing = None
 
     def prepare(self, field):
         """The field to train: with several workers, its parameters in shared memory."""
@@ -238,7 +176,7 @@ class Workers:
 
     def adam_step(self, opt, trainer=None) -> None:
         """opt.step(), its arrays split into blocks of about ADAM_BLOCK numbers (a sparse
-        array: of its touched rows), the blocks shared out: a large dense Adam over the worker
+        array: of its touched rows), the blocks shared out: a large Adam over the worker
         processes, which update their runs of blocks in the shared arrays while this process
         updates the first (adam_in_processes; two processes each run at full speed, where
         two threads were measured no faster than one), else over n threads of this process.
@@ -248,13 +186,35 @@ class Workers:
             opt.step()
             return
         lr = opt.begin_step()
-        blocks = [(k, b) for k in opt.params for b in opt.pieces(k, ADAM_BLOCK)]
+        blocks, numbers = self.adam_pieces(opt)
         if not self.adam_in_processes(opt, trainer):
             self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), blocks)
             return
-        runs = split_blocks(blocks, self.n)
-        self.together([("adam", opt.t, dict(opt.start), lr, run) for run in runs[1:]],
+        runs = split_blocks(blocks, self.n, numbers)
+        rows, state = getattr(opt, "step_rows", None), opt.step_state()
+        if rows is not None:                   # a SparseAdam's touched rows, shared
+            self._rows[:len(rows)] = rows
+        n_rows = None if rows is None else len(rows)
+        self.together([("adam", state, lr, run, n_rows) for run in runs[1:]],
                       lambda: [opt.update_block(k, lr, block) for k, block in runs[0]])
+
+    def adam_pieces(self, opt) -> tuple:
+        """(k, block) pieces of opt's step begun and the numbers each holds (block_numbers):
+        ADAM_BLOCK numbers each -- or fewer, at least ADAM_MIN_BLOCK, where a block would hold
+        more than 1 / (ADAM_RUNS n) of all the numbers (a SparseAdam's few touched rows):
+        then pieces of about that size (blocks_of: under twice it), so that split_blocks can
+        cut them about evenly.  Each block costs
+        some 20 NumPy calls: on lego voxels after 1200 steps (~21000 touched rows of 1 + 12
+        numbers, 2 processes) the step took 4.1 ms in 4 blocks, 4.7 in 8, 5.4 in 15."""
+        def pieces(size: int) -> list:
+            return [(k, b) for k in opt.params for b in opt.pieces(k, size)]
+        blocks = pieces(ADAM_BLOCK)
+        numbers = [opt.block_numbers(k, b) for k, b in blocks]
+        share = sum(numbers) // (ADAM_RUNS * self.n)
+        if max(numbers, default=0) > max(share, ADAM_MIN_BLOCK):    # a block too large to share
+            blocks = pieces(max(ADAM_MIN_BLOCK, share))
+            numbers = [opt.block_numbers(k, b) for k, b in blocks]
+        return blocks, numbers
 
     def together(self, messages: list, mine):
         """messages[w - 1] to worker w, mine() here meanwhile, then every worker's reply,
@@ -301,8 +261,8 @@ class Workers:
                 raise RuntimeError(f"a training worker failed: {reply[1]}")
 
     def adam_in_processes(self, opt, trainer) -> bool:
-        """Whether the running workers can take part of opt's step: a large dense Adam
-        (shares_state) whose arrays -- the parameters, the field's gradients, m and v -- are
+        """Whether the running workers can take part of opt's step: a large Adam
+        (shares_state) whose arrays -- the parameters, the field's gradients, its state -- are
         the ones the workers were forked with, all in shared memory (start, reshare)."""
         return (trainer is not None and bool(self.procs) and opt is trainer.opt
                 and getattr(opt, "shares_state", False)
@@ -351,11 +311,15 @@ class Workers:
         self._sent = grid.occupied if grid is not None else None
         self._cells = (shared_array(np.zeros(grid.shape, field.dtype))   # Workers.refresh
                        if grid is not None and hasattr(field, "cell_slab") else None)
+        rows = getattr(trainer.opt, "n_rows", None)       # a SparseAdam's touched rows
+        self._rows = None if rows is None else shared_array(
+            np.zeros(rows, np.int32 if rows < 2 ** 31 else np.int64))
         for _ in range(self.n - 1):
             grads = {k: shared_array(np.zeros_like(g)) for k, g in field.grads.items()}
             mine, theirs = ctx.Pipe()
             proc = ctx.Process(target=serve, daemon=True,
-                               args=(theirs, trainer, grads, [mine, *self.conns], self._cells))
+                               args=(theirs, trainer, grads, [mine, *self.conns], self._cells,
+                                     self._rows))
             proc.start()
             theirs.close()
             self.procs.append(proc)
@@ -372,13 +336,13 @@ class Workers:
             self._threads.shutdown()
             self._threads = None
         self.procs, self.conns, self.grads, self._key, self._finalizer = [], [], [], None, None
-        self._cells = None
+        self._cells = self._rows = None
 
 
 def adam_key(opt) -> tuple:
     """Which arrays an optimiser updates (the workers' fork-time copy must have the same)."""
-    return id(opt), tuple(id(a) for d in (opt.params, opt.grads, opt.m, opt.v)
-                          for a in d.values())
+    return id(opt), tuple(id(a) for d in (opt.params, opt.grads, opt.m, opt.v,
+                                          getattr(opt, "blocks", {})) for a in d.values())
 
 
 def key_of(trainer) -> tuple:

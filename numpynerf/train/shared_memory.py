@@ -46,15 +46,16 @@ def share_field(field):
 def reshare(field, opt=None) -> None:
     """Move the arrays a field has replaced since share_field (coarse to fine: upsample puts
     new arrays in its params and grads dicts) into shared memory, in those dicts; and the
-    state of an optimiser whose state is its m and v dicts alone (opt.shares_state: Adam),
-    which the workers then update with the training process (Workers.adam_step)."""
-    dicts = [field.params, field.grads]
-    if opt is not None and getattr(opt, "shares_state", False):
-        dicts += [opt.m, opt.v]
-    for arrays in dicts:
+    state of an optimiser that can move it (opt.shares_state, opt.move_state: Adam's m and
+    v, SparseAdam's blocks), which the workers then update with the training process
+    (Workers.adam_step)."""
+    def move(a):
+        return a if is_shared(a) else shared_array(a)
+    for arrays in (field.params, field.grads):
         for k, a in arrays.items():
-            if not is_shared(a):
-                arrays[k] = shared_array(a)
+            arrays[k] = move(a)
+    if opt is not None and getattr(opt, "shares_state", False):
+        opt.move_state(move)
 
 
 def replica(field, grads: dict):

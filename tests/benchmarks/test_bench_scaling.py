@@ -18,6 +18,14 @@ def test_amdahl_serial_fraction_and_its_predictions():
     assert bench_scaling.amdahl(1.0, 1) == {"serial_fraction": None, "predicted": {}}
 
 
+def test_the_halves_show_a_machine_that_changed_speed_midway():
+    """One-worker steps that slow from 0.06 to 0.10 s midway against steady 0.05 s ones: the
+    halves say 1.2x then 2.0x where the median over all says one number."""
+    ones, twos = [0.06] * 4 + [0.10] * 4, [0.05] * 8
+    assert bench_scaling.halves(ones, twos) == [1.2, 2.0]
+    assert bench_scaling.halves([0.06], [0.05]) is None
+
+
 def test_a_smoke_run_writes_the_report_and_the_headline(tmp_path):
     results = tmp_path / "headline.json"
     assert bench_scaling.main(["--scene", "synthetic", "--resolution", "24", "--kinds",
@@ -28,9 +36,13 @@ def test_a_smoke_run_writes_the_report_and_the_headline(tmp_path):
     run = report["kinds"]["tensorf"]
     assert run["workers"] == 2 and len(run["times_1"]) == len(run["times_n"]) == 2
     assert run["speedup"] == pytest.approx(run["s_per_step_1"] / run["s_per_step_n"], rel=1e-3)
+    for half, (one, two) in zip(run["speedup_halves"], zip(run["times_1"], run["times_n"]),
+                                strict=True):             # a step in each half, times rounded
+        assert half == pytest.approx(one / two, rel=1e-2)
     assert run["floor"]["total_bytes"] > 0 and run["floor"]["step_over_floor_1"] > 1
     values = json.loads(results.read_text())["values"]
     assert values["tensorf"]["speedup"] == run["speedup"]
+    assert values["tensorf"]["speedup_halves"] == run["speedup_halves"]
     affinity = getattr(os, "sched_getaffinity", None)   # none on macOS: no bound measured
     if affinity is None or len(affinity(0)) < 2:         # no second core: no bound to measure
         assert "independent" not in run

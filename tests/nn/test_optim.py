@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from numpynerf.nn.optim import Adam, add_to_rows, copy_rows, make_schedule, zero_rows
+from numpynerf.nn.optim import Adam, make_schedule
 
 
 def test_adam_matches_hand_computed_reference():
@@ -184,27 +184,3 @@ def test_sparse_adam_dense_lr_applies_to_the_dense_arrays_only():
     SparseAdam(field, lr=0.1, dense_lr=1e-3).step()              # first step: lr sign(g)
     np.testing.assert_allclose(start["g"] - field.params["g"], 0.1, rtol=1e-6)
     np.testing.assert_allclose(start["w"] - field.params["w"], 1e-3, rtol=1e-6)
-
-
-@pytest.mark.parametrize("channels", [1, 3, 27])
-def test_row_helpers_do_what_fancy_indexing_does_to_the_bit(channels):
-    """copy_rows, add_to_rows and zero_rows move whole rows as opaque items (fast on short
-    rows): the same numbers as dst[rows] = src[rows], dst[rows] += values and a[rows] = 0,
-    and every other row untouched."""
-    rng = np.random.default_rng(2)
-    dst = rng.standard_normal((50, channels)).astype(np.float32)
-    src = rng.standard_normal((50, channels)).astype(np.float32)
-    rows = np.array([0, 3, 4, 17, 49])
-    values = rng.standard_normal((5, 2 * channels)).astype(np.float32)[:, ::2]  # strided
-    want = dst.copy()
-    want[rows] += values
-    got = dst.copy()
-    add_to_rows(got, rows, values)
-    np.testing.assert_array_equal(got, want)
-    want[rows] = src[rows]
-    copy_rows(got, src, rows)
-    np.testing.assert_array_equal(got, want)
-    want[rows] = 0
-    zero_rows(got, rows)
-    np.testing.assert_array_equal(got, want)
-    assert np.count_nonzero(want[rows]) == 0 and np.count_nonzero(want) == 45 * channels

@@ -129,6 +129,35 @@ def test_adams_blocks_are_shared_out_at_the_nearest_boundaries():
     assert [b for run in runs for b in run] == [("c", slice(0, 7))] * 9
 
 
+@pytest.mark.parametrize("touched", [300, 20000])
+def test_a_sparse_adams_pieces_cover_its_rows_once_and_share_out_evenly(touched):
+    """A voxel grid's SparseAdam after a step touching `touched` rows: Workers.adam_pieces
+    covers every touched row of each grid once, no piece holds much more than 1 /
+    (ADAM_RUNS n) of the numbers (or ADAM_MIN_BLOCK), and split_blocks, weighing the
+    pieces by their numbers (rows x channels), gives each process about half."""
+    from numpynerf.fields.voxels import VoxelField
+    from numpynerf.nn.optim import SparseAdam
+    field = VoxelField(resolution=48, seed=0)
+    opt, workers = SparseAdam(field, lr=0.1), Workers(2)
+    field.tracker.mark(np.random.default_rng(0).choice(48 ** 3, touched, replace=False))
+    opt.begin_step()
+    blocks, numbers = workers.adam_pieces(opt)
+    assert numbers == [opt.block_numbers(k, b) for k, b in blocks]
+    for k in opt.blocks:
+        cover = np.concatenate([opt.step_rows[b] for j, b in blocks if j == k])
+        assert np.array_equal(cover, opt.step_rows), k
+    total = sum(numbers)
+    assert total == touched * (1 + 3)                     # density 1, colour 3 channels
+    share = max(total // (parallel.ADAM_RUNS * 2), parallel.ADAM_MIN_BLOCK)
+    assert max(numbers) < 2 * share                # blocks_of's pieces: under twice the size
+    runs = parallel.split_blocks(blocks, 2, numbers)
+    halves = [sum(opt.block_numbers(k, b) for k, b in run) for run in runs]
+    assert sum(halves) == total
+    if touched == 20000:                                   # many pieces: an even split
+        assert min(halves) >= 0.3 * total
+    workers.close()
+
+
 def test_adam_on_threads_is_the_serial_update_to_the_bit():
     """Workers.adam_step splits every array into blocks over threads: the same numbers."""
     from numpynerf.nn.optim import Adam
@@ -285,12 +314,18 @@ def test_workers_refuse_a_field_not_in_shared_memory(scene):
 
 
 @pytest.mark.parametrize("preset, kw", [("tensorf", {"tensorf_schedule": "5:0,9:3"}),
-                                        ("cpu", {})])
+                                        ("cpu", {}), ("voxels", {"voxel_schedule": "5:0,9:3"}),
+                                        ("hashgrid", {})])
 def test_adam_on_the_worker_processes_is_the_same_update_to_the_bit(preset, kw, scene,
                                                                      monkeypatch):
-    """A large dense Adam is shared with the worker processes (Workers.adam_step): 6 steps
-    end with the same parameters and Adam state as with Adam in this process alone --
-    TensoRF across an upsample (new arrays, a fresh Adam state, the workers forked again)."""
+    """A large Adam is shared with the worker processes (Workers.adam_step): 6 steps end with
+    the same parameters and Adam state as with Adam in this process alone -- TensoRF and the
+    voxel grid across an upsample (new arrays, a fresh Adam state, the workers forked again);
+    the voxel grid's and the hash table's SparseAdam with its touched rows and per-row step
+    counts (its blocks [m | v | t_v]), blocks of rows cut small so that both processes get
+    some."""
+    monkeypatch.setattr(parallel, "ADAM_BLOCK", 64)
+    monkeypatch.setattr(parallel, "ADAM_MIN_BLOCK", 64)
     runs = []
     for limit in (0, 1 << 62):                   # every Adam on the processes, then none
         monkeypatch.setattr(parallel, "ADAM_PROCESSES", limit)
@@ -301,9 +336,10 @@ def test_adam_on_the_worker_processes_is_the_same_update_to_the_bit(preset, kw, 
             trainer.step()
         trainer.workers.close()
         assert all(used) if limit == 0 else not any(used)
-        assert len(used) == 6 and (preset != "tensorf" or trainer.field.R == 9)
+        assert len(used) == 6 and (preset not in ("tensorf", "voxels") or trainer.field.R == 9)
         runs.append([{k: a.copy() for k, a in d.items()}
-                     for d in (trainer.field.params, trainer.opt.m, trainer.opt.v)])
+                     for d in (trainer.field.params, trainer.opt.m, trainer.opt.v,
+                               getattr(trainer.opt, "blocks", {}))])
     for a, b in zip(*runs):
         for k in a:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)

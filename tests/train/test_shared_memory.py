@@ -1,6 +1,7 @@
 """Tests for numpynerf.train.shared_memory: a shared array is the same numbers in a forked
 process; a shared field refers to its shared arrays everywhere (an MLP's layers too);
-reshare moves what a field or a dense Adam replaced; a replica has its own gradients."""
+reshare moves what a field replaced and an Adam's state (a SparseAdam's blocks too); a replica
+has its own gradients."""
 import multiprocessing
 
 import numpy as np
@@ -66,13 +67,23 @@ def test_reshare_moves_replaced_arrays_and_a_dense_adams_state():
     assert opt.params is field.params and opt.grads is field.grads
 
 
-def test_reshare_leaves_a_sparse_adams_state_alone():
-    """SparseAdam's m and v are views of per-row blocks (shares_state False): not moved."""
+def test_reshare_moves_a_sparse_adams_blocks_with_their_views():
+    """SparseAdam's state is its per-row blocks [m | v | t_v] (m, v and steps are views into
+    them) and the dense arrays' m and v: all moved into shared memory, the numbers kept, the
+    views then views of the shared blocks."""
     from numpynerf.fields.voxels import VoxelField
     from numpynerf.nn.optim import SparseAdam
     field = share_field(VoxelField(5, 1.0, "rgb"))
     opt = SparseAdam(field, lr=0.1)
-    m = dict(opt.m)
+    for k, block in opt.blocks.items():
+        block[...] = np.arange(block.size).reshape(block.shape)
+    before = {k: b.copy() for k, b in opt.blocks.items()}
     reshare(field, opt)
-    assert not opt.shares_state and all(opt.m[k] is a for k, a in m.items())
-    assert all(is_shared(p) for p in field.params.values())
+    assert opt.shares_state and all(is_shared(b) for b in opt.blocks.values())
+    for k, block in opt.blocks.items():
+        np.testing.assert_array_equal(block, before[k])
+        assert np.shares_memory(opt.m[k], block) and np.shares_memory(opt.steps[k], block)
+        C = opt.m[k].size // len(block)
+        np.testing.assert_array_equal(opt.v[k].reshape(len(block), C), block[:, C:2 * C])
+    for d in (opt.m, opt.v, field.params):
+        assert all(is_shared(a) for a in d.values())
