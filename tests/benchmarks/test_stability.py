@@ -47,7 +47,10 @@ def tiny_scene():
 
 def test_nerf_cells(crop):
     scene = tiny_scene()
-    good = run_nerf_cell(scene, 5e-3, "softplus", 24, iters=200)   # 18.1 dB, baseline 12.0
+    # The sweep's own 300 steps: at 200 this cell sits on the floater line (mean background
+    # opacity 0.105-0.114 for seeds 0 and 2 on an AVX-512 EPYC, 0.074 for seed 1); at 300,
+    # 21.5-22.7 dB against a 12.0 dB baseline and opacity 0.02-0.09 for seeds 0-2.
+    good = run_nerf_cell(scene, 5e-3, "softplus", 24, iters=300)
     assert good["class"] == "trained", good
     dead = run_nerf_cell(scene, 5e-3, "relu", 16, iters=20, dead_density=True)
     assert dead["class"] != "trained" and "collapsed" in dead["collapse"], dead
