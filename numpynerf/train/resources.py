@@ -11,6 +11,9 @@ Memory.  The peak of a training run is the sum of what it holds at its largest s
     checkpoint the copies a save makes of its largest array (checksum and contiguous copy), or,
                when resuming, the whole checkpoint read at once
     occupancy  the occupancy grid (float32 density and a bool mask per cell)
+    workers    on several cores (numpynerf.train.parallel), each worker process beyond the
+               first: its own gradients, its field work and samples, a sparse field's touched
+               mask; and, shared, the step's touched rows and the occupancy refresh's cells
 The training images themselves are already in memory when the estimate is made, and so already
 missing from the memory the machine reports as available.  `check_memory` compares the sum with
 `available_memory` (MemAvailable of /proc/meminfo, and what an address-space limit leaves):
@@ -32,13 +35,16 @@ import ctypes
 import resource
 from pathlib import Path
 
+from numpynerf import threads
 from numpynerf.files import megabytes
 from numpynerf.render.pipeline import FIELD_POINTS
 from numpynerf.train.checkpoint import prev_path
+from numpynerf.train.parallel import MIN_SHARE, can_fork
 
 MEMORY_WARN = 0.8       # warn above this fraction of the available memory
 RAY_BYTES = 36          # RaysData per training pixel: rays_d, rays_o (float32 x 3), uvs, index
 SAMPLE_BYTES = 48       # per candidate sample: t, delta, occupancy lookups, keep and slot indices
+WORKER_BYTES = 8 << 20  # what a forked worker writes of its own before a share (5.6 MB measured)
 
 
 class MemoryFault(Exception):
@@ -91,12 +97,16 @@ def _meminfo_kb(path: str, key: str) -> int | None:
     return None
 
 
-def training_memory(cfg, n_pixels: int, resume_bytes: int = 0) -> list:
+def training_memory(cfg, n_pixels: int, resume_bytes: int = 0,
+                    workers: int | None = None) -> list:
     """The parts of a training run's peak memory: [(name, bytes, the setting to lower)].
 
     Args:
         cfg: the run's NeRFConfig.   n_pixels: training pixels (images x H x W).
         resume_bytes: size of the checkpoint a resumed run reads (0 for a fresh run).
+        workers: the worker processes of its steps (default: as train.parallel.Workers
+            counts them: the threads, where fork is available and the batch has rays for
+            MIN_SHARE each).
     """
     kind, lower = cfg.kind, cfg.kind.advice.get("memory", "the model's size")
     need = kind.memory(cfg.model)
@@ -112,7 +122,37 @@ def training_memory(cfg, n_pixels: int, resume_bytes: int = 0) -> list:
             ("samples", SAMPLE_BYTES * candidates + RAY_BYTES * cfg.rays,
              "--chunk, --rays or --samples"),
             ("checkpoint", max(resume_bytes, 2 * need.largest), lower),
-            ("occupancy", 5 * cfg.occupancy ** 3, "--occupancy")]
+            ("occupancy", 5 * cfg.occupancy ** 3, "--occupancy"),
+            ("workers", workers_memory(cfg, need, field_points, workers), "--threads")]
+
+
+def workers_memory(cfg, need, field_points: int, workers: int | None = None) -> int:
+    """The bytes the worker processes of a data-parallel step add (train/parallel.py), with
+    n = workers of them in all (the training process is the first):
+
+        (n - 1) (base + params + 9 rows + field work + samples + rays) + 4 rows + 4 occ^3
+    (n > 1): each worker's own pages of the interpreter (WORKER_BYTES), its gradients (the size of the parameters: need.params), a sparse
+    field's touched mask and its workspaces (bool, int64 a row), the field work of one call
+    (the training process's field points, or the worker's share of a step's points where
+    fewer), the samples of a micro-batch of its share and the share's rays; shared,
+    the step's touched rows (int32) and the occupancy refresh's cells (float32).  0 for one.
+    Measured on 2 workers at 32 px (the worker's private pages and its gradients, against
+    this): voxels 97^3 86 MB (117 estimated), TensoRF R = 129 57 (95), the MLP 71 (121), the
+    hash grid 23-37 (39): the more this process had allocated and freed before, the more.
+    """
+    if workers is None:
+        workers = threads.count() if can_fork() else 1
+        workers = workers if cfg.rays >= workers * MIN_SHARE else 1
+    if workers <= 1:
+        return 0
+    share = -(-cfg.rays // workers)                             # a worker's rays, at most
+    batch = 2 * cfg.points_per_step if cfg.points_per_step else cfg.rays * cfg.samples
+    points = min(field_points, -(-batch // workers))            # its points in one call
+    candidates = min(share, cfg.micro_batch or FIELD_POINTS) * cfg.samples \
+        * (1 + (cfg.importance > 0))                            # a micro-batch's samples
+    each = (WORKER_BYTES + need.params + 9 * need.rows + need.per_point * points
+            + SAMPLE_BYTES * candidates + RAY_BYTES * share)
+    return (workers - 1) * each + 4 * need.rows + 4 * cfg.occupancy ** 3
 
 
 def render_memory(cfg, checkpoint_bytes: int, H: int, W: int, chunk: int, samples: int) -> list:

@@ -65,6 +65,34 @@ def test_a_container_memory_limit_counts_with_its_reclaimable_cache_as_free(tmp_
     assert resources.cgroup_available(str(tmp_path / "none"), str(membership)) is None
 
 
+@pytest.mark.parametrize("kind, settings", [
+    ("voxels", {"fit_box": "off"}), ("tensorf", {}), ("cpu", {})])    # voxels: sparse rows
+def test_the_workers_estimate_holds_the_gradients_and_rows_the_workers_allocate(kind, settings):
+    """With two workers, the estimate's gradients (need.params) and touched rows (need.rows)
+    are those the worker process was forked with, to the byte; one worker adds nothing, and
+    each further worker at most as much as the first."""
+    from tests.train.test_parallel import trainer_of
+    from numpynerf.data.scenes import training_scene
+    scene = training_scene(n_train=4, n_val=1, n_test=1, H=12, W=12, n_samples=16)
+    trainer = trainer_of(kind, scene, 2, **settings)
+    workers, cfg = trainer.workers, trainer.cfg
+    if workers.n < 2:
+        pytest.skip("no second worker here (a daemonic process)")
+    need = cfg.kind.memory(cfg.model)
+    trainer.step()
+    assert len(workers.procs) == 1
+    assert sum(a.nbytes for a in workers.grads[0].values()) == need.params
+    assert (0 if workers._rows is None else len(workers._rows)) == need.rows
+    assert (need.rows > 0) == (kind == "voxels")
+    workers.close()
+    memory = [resources.workers_memory(cfg, need, 1 << 16, workers=n) for n in (1, 2, 3, 4)]
+    shared = 4 * need.rows + 4 * cfg.occupancy ** 3
+    each = [(m - shared) / (n - 1) for n, m in zip((2, 3, 4), memory[1:])]
+    assert memory[0] == 0 and memory[1] > need.params + shared
+    assert memory[1] < memory[2] < memory[3]                   # more workers, more memory,
+    assert each[0] >= each[1] >= each[2] > need.params         # each with a smaller share
+
+
 PEAK = """
 import sys
 from numpynerf.cli import train

@@ -77,7 +77,8 @@ def hashgrid_memory(s: HashGridSettings) -> FieldMemory:
         a.nbytes for a in head.params.values())
     return FieldMemory(params=4 * V * F + small, training=4 * V * (7 * F + 4) + 11 * V + 7 * small,
                        saved=4 * V * (3 * F + 2) + 3 * small, largest=4 * V * F,
-                       per_point=8 * L * 20 + 4 * (2 * L * F + 3 * H))
+                       per_point=8 * L * 20 + 4 * (2 * L * F + 3 * H),
+                       rows=V if s.hash_adam == "sparse" else 0)
 
 
 KIND = FieldKind(

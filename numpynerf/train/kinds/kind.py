@@ -32,12 +32,16 @@ class FieldMemory(NamedTuple):
         saved      one checkpoint's arrays: parameters and optimiser state
         largest    the largest single array of a checkpoint (a save copies it twice)
         per_point  forward and backward work per field point (activations, indices, caches)
+        rows       rows of its sparse arrays (SparseAdam's), 0 without: each training worker
+                   process keeps a touched mask of them, and the workers share the step's
+                   touched rows as int32 (numpynerf.train.resources.workers_memory)
     """
     params: int = 0
     training: int = 0
     saved: int = 0
     largest: int = 0
     per_point: int = 0
+    rows: int = 0
 
 
 def _memory_unknown(settings) -> FieldMemory:

@@ -71,7 +71,8 @@ def voxel_memory(s: VoxelSettings) -> FieldMemory:
     return FieldMemory(params=4 * V * P + head_bytes,
                        training=4 * V * (7 * P + 4) + 11 * V + 7 * head_bytes,
                        saved=4 * V * (3 * P + 2) + 3 * head_bytes,
-                       largest=4 * V * max(head.channels, 1), per_point=172 + 8 * P)
+                       largest=4 * V * max(head.channels, 1), per_point=172 + 8 * P,
+                       rows=V)
 
 
 # The finest stage the image may set for a voxel schedule (FieldKind.image_schedule,
