@@ -130,12 +130,16 @@ def workers_memory(cfg, need, field_points: int, workers: int | None = None) -> 
     """The bytes the worker processes of a data-parallel step add (train/parallel.py), with
     n = workers of them in all (the training process is the first):
 
-        (n - 1) (base + params + 9 rows + field work + samples + rays) + 4 rows + 4 occ^3
-    (n > 1): each worker's own pages of the interpreter (WORKER_BYTES), its gradients (the size of the parameters: need.params), a sparse
-    field's touched mask and its workspaces (bool, int64 a row), the field work of one call
-    (the training process's field points, or the worker's share of a step's points where
-    fewer), the samples of a micro-batch of its share and the share's rays; shared,
-    the step's touched rows (int32) and the occupancy refresh's cells (float32).  0 for one.
+        (n - 1) (base + params + 10 rows + 2 occ^3 + field work + samples + rays)
+                + 4 rows + 4 occ^3                                              (n > 1)
+    each worker's own pages of the interpreter (WORKER_BYTES), its gradients (the size of
+    the parameters: need.params), a sparse field's touched mask and workspaces (two bools
+    and an int64 a row: interp.TouchedRows), its copy of the occupied cells (and the bits
+    it unpacks them from), the field work of one call (the training process's field
+    points, or the worker's share of a step's points where fewer), the samples of a
+    micro-batch of its share and the share's rays; shared, the step's touched rows (int32)
+    and the occupancy refresh's cells (float32; only TensoRF and the voxel grid have them:
+    an upper bound for the others).  0 for one.
     Measured on 2 workers at 32 px (the worker's private pages and its gradients, against
     this): voxels 97^3 86 MB (117 estimated), TensoRF R = 129 57 (95), the MLP 71 (121), the
     hash grid 23-37 (39): the more this process had allocated and freed before, the more.
@@ -150,7 +154,8 @@ def workers_memory(cfg, need, field_points: int, workers: int | None = None) -> 
     points = min(field_points, -(-batch // workers))            # its points in one call
     candidates = min(share, cfg.micro_batch or FIELD_POINTS) * cfg.samples \
         * (1 + (cfg.importance > 0))                            # a micro-batch's samples
-    each = (WORKER_BYTES + need.params + 9 * need.rows + need.per_point * points
+    each = (WORKER_BYTES + need.params + 10 * need.rows + 2 * cfg.occupancy ** 3
+            + need.per_point * points
             + SAMPLE_BYTES * candidates + RAY_BYTES * share)
     return (workers - 1) * each + 4 * need.rows + 4 * cfg.occupancy ** 3
 
@@ -177,12 +182,19 @@ def check_memory(parts: list, what: str, available: int | None = None) -> str | 
     if available is None or total <= MEMORY_WARN * available:
         return None
     largest = max(parts, key=lambda part: part[1])
+    why = f"the {largest[0]} is the largest part"
+    if largest[0] == "workers" and total - largest[1] > (
+            available if total > available else MEMORY_WARN * available):
+        # fewer threads would not be enough: name what the workers' own part scales with too
+        largest = max((p for p in parts if p[0] != "workers"), key=lambda part: part[1])
+        why = (f"the {largest[0]} is the largest part besides the workers', and fewer "
+               "--threads alone would not be enough")
     listed = ", ".join(f"{name} {megabytes(n)}" for name, n, _ in parts if n >= 0.01 * total)
     line = (f"{what} needs about {megabytes(total)} of memory ({listed}); "
             f"{megabytes(available)} available")
     if total > available:
         raise MemoryFault(f"{line}: refused before allocating; lower {largest[2]} "
-                          f"(the {largest[0]} is the largest part)")
+                          f"({why})")
     return f"{line}: close to the limit, the machine may start swapping; lower {largest[2]}"
 
 

@@ -41,7 +41,7 @@ def test_an_impossible_grid_is_refused_before_it_allocates_under_a_memory_limit(
 
 def test_near_the_limit_a_warning_beyond_it_a_refusal():
     cfg = NeRFConfig.preset("voxels", voxel_schedule="33:0,129:5")
-    parts = resources.training_memory(cfg, n_pixels=100 * 100 * 100)
+    parts = resources.training_memory(cfg, n_pixels=100 * 100 * 100, workers=1)
     total = sum(n for _, n, _ in parts)
     assert resources.check_memory(parts, "this run", available=2 * total) is None
     said = resources.check_memory(parts, "this run", available=int(total / 0.9))
@@ -65,11 +65,30 @@ def test_a_container_memory_limit_counts_with_its_reclaimable_cache_as_free(tmp_
     assert resources.cgroup_available(str(tmp_path / "none"), str(membership)) is None
 
 
+def test_the_workers_part_names_threads_only_where_fewer_would_do():
+    """On many cores the workers can be the largest part: --threads is named only when the
+    run would fit without them, else the field's own setting (which the workers scale)."""
+    cfg = NeRFConfig.preset("voxels", voxel_schedule="33:0,129:5")
+    parts = resources.training_memory(cfg, n_pixels=100 * 100 * 100, workers=16)
+    sizes = {name: n for name, n, _ in parts}
+    assert sizes["workers"] > sizes["field"]
+    total, rest = sum(sizes.values()), sum(sizes.values()) - sizes["workers"]
+    with pytest.raises(resources.MemoryFault, match=r"lower --threads \(the workers is"):
+        resources.check_memory(parts, "this run", available=rest + 1)
+    with pytest.raises(resources.MemoryFault, match="lower the last R of --voxel-schedule .*"
+                                                    r"\(the field is the largest part besides"):
+        resources.check_memory(parts, "this run", available=rest - 1)
+    said = resources.check_memory(parts, "this run", available=int(total / 0.9))
+    assert said.endswith("lower --threads")                 # close: fewer threads would do
+
+
 @pytest.mark.parametrize("kind, settings", [
-    ("voxels", {"fit_box": "off"}), ("tensorf", {}), ("cpu", {})])    # voxels: sparse rows
+    ("voxels", {"fit_box": "off"}), ("hashgrid", {"hash_adam": "sparse"}),   # sparse rows
+    ("tensorf", {}), ("cpu", {})])
 def test_the_workers_estimate_holds_the_gradients_and_rows_the_workers_allocate(kind, settings):
     """With two workers, the estimate's gradients (need.params) and touched rows (need.rows)
-    are those the worker process was forked with, to the byte; one worker adds nothing, and
+    are those the worker process was forked with (the gradients to the byte, the rows by
+    count); one worker adds nothing, and
     each further worker at most as much as the first."""
     from tests.train.test_parallel import trainer_of
     from numpynerf.data.scenes import training_scene
@@ -83,7 +102,7 @@ def test_the_workers_estimate_holds_the_gradients_and_rows_the_workers_allocate(
     assert len(workers.procs) == 1
     assert sum(a.nbytes for a in workers.grads[0].values()) == need.params
     assert (0 if workers._rows is None else len(workers._rows)) == need.rows
-    assert (need.rows > 0) == (kind == "voxels")
+    assert (need.rows > 0) == (kind in ("voxels", "hashgrid"))
     workers.close()
     memory = [resources.workers_memory(cfg, need, 1 << 16, workers=n) for n in (1, 2, 3, 4)]
     shared = 4 * need.rows + 4 * cfg.occupancy ** 3
@@ -95,11 +114,13 @@ def test_the_workers_estimate_holds_the_gradients_and_rows_the_workers_allocate(
 
 PEAK = """
 import sys
+from numpynerf import threads
 from numpynerf.cli import train
 from numpynerf.train import resources
 args = train.parse_args(sys.argv[1:])
 setup = train.load_setup(args)                 # the scene and its config, as train's
 scene, cfg = setup.scene, setup.cfg
+threads.use(1)                                 # one process: its peak is what VmHWM sees
 parts = resources.training_memory(cfg, scene.images_train.shape[0] * 16 * 16)
 status = lambda key: next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith(key))
 before = status("VmRSS")
@@ -115,9 +136,9 @@ print(sum(n for _, n, _ in parts), (status("VmHWM") - before) * 1024)
 
 
 def test_the_memory_estimate_bounds_the_measured_peak_within_a_factor_of_2(tmp_path):
-    """A 97^3 grid trained 3 steps and saved: the peak resident memory it added is below the
-    estimate, and the estimate at most 2x that peak (measured: 538 MB estimated, 459 MB, a
-    factor 1.17)."""
+    """A 97^3 grid trained 3 steps and saved, on one thread (one process, whose peak VmHWM
+    sees): the peak resident memory it added is below the estimate, and the estimate at most
+    2x that peak (measured: 538 MB estimated, 459 MB, a factor 1.17)."""
     r = subprocess.run([sys.executable, "-c", PEAK, "--scene", "synthetic", "--resolution", "16",
                         "--preset", "voxels", "--voxel-schedule", "97:0", "--out", str(tmp_path)],
                        cwd=ROOT,
