@@ -141,8 +141,8 @@ def workers_memory(cfg, need, field_points: int, workers: int | None = None) -> 
     and the occupancy refresh's cells (float32; only TensoRF and the voxel grid have them:
     an upper bound for the others).  0 for one.
     Measured on 2 workers at 32 px (the worker's private pages and its gradients, against
-    this): voxels 97^3 86 MB (117 estimated), TensoRF R = 129 57 (95), the MLP 71 (121), the
-    hash grid 23-37 (39): the more this process had allocated and freed before, the more.
+    this): voxels 97^3 86 MB (122 estimated), TensoRF R = 129 57 (100), the MLP 70 (126), the
+    hash grid 23-37 (40): the more this process had allocated and freed before, the more.
     """
     if workers is None:
         workers = threads.count() if can_fork() else 1
