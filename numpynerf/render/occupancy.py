@@ -98,6 +98,21 @@ class OccupancyGrid:
         self.updates = 0
 
     @property
+    def occupied(self) -> np.ndarray:
+        """(Rx, Ry, Rz) bool, the occupied cells.  Read-only: a new array is assigned to
+        change them (a copy of it is kept), so that query_rays may keep its padded copy
+        until then."""
+        return self._occupied
+
+    @occupied.setter
+    def occupied(self, cells) -> None:
+        cells = np.array(cells, bool)                        # its own copy, shape checked
+        if cells.shape != self.shape:
+            raise ValueError(f"occupied: shape {cells.shape}, the grid's is {self.shape}")
+        cells.flags.writeable = False
+        self._occupied, self._padded = cells, None
+
+    @property
     def cell_size(self):
         """(hi - lo) / R: a float for a cube, else (3,)."""
         return (self.hi - self.lo) / (self.R if isinstance(self.R, int) else np.array(self.R))
@@ -137,7 +152,9 @@ class OccupancyGrid:
         with an inside test per axis, 4.9 ms padded, 4.6 ms padded in blocks of 1024 rays.
         rays_o, rays_d: (n, 3).  Returns (n, S) bool.
         """
-        padded = np.pad(self.occupied, 1)                               # empty cells around
+        if self._padded is None:                                        # empty cells around,
+            self._padded = np.pad(self.occupied, 1)                     # once per `occupied`
+        padded = self._padded
         lo, cell = ([float(v) for v in np.broadcast_to(b, (3,))]        # Python floats: the
                     for b in (self.lo, self.cell_size))                 # arithmetic stays float32
         out = np.empty(t.shape, bool)
@@ -224,10 +241,9 @@ class OccupancyGrid:
             if bits.dtype != np.uint8 or bits.size != (n + 7) // 8:
                 raise ValueError(f"occupancy/occupied_bits: {bits.size} bytes of {bits.dtype} "
                                  f"for {n} cells (needs {(n + 7) // 8} of uint8)")
-            grid.occupied[...] = np.unpackbits(bits, count=n).reshape(
-                grid.occupied.shape).astype(bool)
+            grid.occupied = np.unpackbits(bits, count=n).reshape(grid.shape).astype(bool)
         else:
             grid.density[...] = state["occupancy/density"]
-            grid.occupied[...] = state["occupancy/occupied"]
+            grid.occupied = state["occupancy/occupied"]
         grid.updates = int(state["occupancy/updates"])
         return grid

@@ -124,9 +124,10 @@ def test_query_rays_of_a_fitted_box_block_by_block(monkeypatch):
     monkeypatch.setattr(occupancy, "QUERY_ROWS", 7)
     rng = np.random.default_rng(8)
     grid = OccupancyGrid((5, 9, 4), np.array([-1.0, -0.5, -0.25]), np.array([0.5, 1.25, 0.75]))
-    grid.occupied = rng.random(grid.shape) < 0.5
-    grid.occupied[0, :, :] = grid.occupied[-1, :, :] = True      # the faces full: an off-by-one
-    grid.occupied[:, :, 0] = grid.occupied[:, :, -1] = True      # in the padding would show
+    cells = rng.random(grid.shape) < 0.5
+    cells[0, :, :] = cells[-1, :, :] = True                      # the faces full: an off-by-one
+    cells[:, :, 0] = cells[:, :, -1] = True                      # in the padding would show
+    grid.occupied = cells
     o = (rng.normal(size=(60, 3)) * 1.5).astype(np.float32)
     d = rng.normal(size=(60, 3)).astype(np.float32)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -146,8 +147,9 @@ def test_rays_and_occupancy_on_a_box_that_is_not_a_cube():
     np.testing.assert_allclose(near, [3.0, 2.5], atol=1e-6)
     np.testing.assert_allclose(far, [5.0, 3.5], atol=1e-6)
     grid = OccupancyGrid((4, 8, 2), *box)
-    grid.occupied[...] = False
-    grid.occupied[1, 6, 1] = True                                  # x in [-.25, 0], y [.5, .75]
+    cells = np.zeros(grid.shape, bool)
+    cells[1, 6, 1] = True                                          # x in [-.25, 0], y [.5, .75]
+    grid.occupied = cells
     t = np.linspace(0, 8, 161, dtype=np.float32)[None].repeat(2, 0)
     ray = np.array([[-0.1, -4.0, 0.3], [-0.1, -4.0, 0.1]], np.float32)
     hits = grid.query_rays(ray, d[:1].repeat(2, 0), t)
@@ -157,3 +159,22 @@ def test_rays_and_occupancy_on_a_box_that_is_not_a_cube():
     copy = OccupancyGrid.from_state(grid.state())
     assert copy.shape == grid.shape and np.allclose(copy.lo, grid.lo)
     np.testing.assert_array_equal(copy.occupied, grid.occupied)
+
+
+def test_the_padded_cells_follow_every_new_occupied_and_in_place_writes_are_refused():
+    """query_rays keeps the padded grid between calls: a new `occupied` is seen at once, and
+    a write into the old one (which the cache would miss) raises instead."""
+    grid = OccupancyGrid(4, -1.0, 1.0)
+    o = np.array([[0.1, 0.1, -3.0]], np.float32)
+    d = np.array([[0.0, 0.0, 1.0]], np.float32)
+    t = np.linspace(2.0, 4.0, 9, dtype=np.float32)[None]               # z from -1 to 1
+    assert grid.query_rays(o, d, t)[0, 1:-1].all()                     # all occupied at first
+    cells = np.zeros(grid.shape, bool)
+    grid.occupied = cells
+    assert not grid.query_rays(o, d, t).any()
+    cells[...] = True                                                  # the caller's array:
+    assert not grid.query_rays(o, d, t).any()                          # the grid kept a copy
+    with pytest.raises(ValueError, match="read-only"):
+        grid.occupied[2, 2, 2] = True
+    with pytest.raises(ValueError, match="shape"):
+        grid.occupied = np.ones((4, 4, 3), bool)
