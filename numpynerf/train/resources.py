@@ -39,7 +39,7 @@ from numpynerf import threads
 from numpynerf.files import megabytes
 from numpynerf.render.pipeline import FIELD_POINTS
 from numpynerf.train.checkpoint import prev_path
-from numpynerf.train.parallel import MIN_SHARE, can_fork
+from numpynerf.train.parallel import MIN_SHARE, Workers
 
 MEMORY_WARN = 0.8       # warn above this fraction of the available memory
 RAY_BYTES = 36          # RaysData per training pixel: rays_d, rays_o (float32 x 3), uvs, index
@@ -105,8 +105,8 @@ def training_memory(cfg, n_pixels: int, resume_bytes: int = 0,
         cfg: the run's NeRFConfig.   n_pixels: training pixels (images x H x W).
         resume_bytes: size of the checkpoint a resumed run reads (0 for a fresh run).
         workers: the worker processes of its steps (default: as train.parallel.Workers
-            counts them: the threads, where fork is available and the batch has rays for
-            MIN_SHARE each).
+            counts them -- the threads, where this process may fork -- when the batch has
+            rays for MIN_SHARE each).
     """
     kind, lower = cfg.kind, cfg.kind.advice.get("memory", "the model's size")
     need = kind.memory(cfg.model)
@@ -144,8 +144,8 @@ def workers_memory(cfg, need, field_points: int, workers: int | None = None) -> 
     this): voxels 97^3 86 MB (122 estimated), TensoRF R = 129 57 (100), the MLP 70 (126), the
     hash grid 23-37 (40): the more this process had allocated and freed before, the more.
     """
-    if workers is None:
-        workers = threads.count() if can_fork() else 1
+    if workers is None:                          # as the trainer's Workers count them
+        workers = Workers(threads.count()).n
         workers = workers if cfg.rays >= workers * MIN_SHARE else 1
     if workers <= 1:
         return 0
