@@ -23,7 +23,8 @@ ratios of one run are what to compare across machines.  Reported per worker:
     stages              one more view with one thread, every stage timed exclusively
                         (step_breakdown.StageTimer): sampling, occupancy test, faint drop,
                         field query, compositing, other
-    points per pixel    how many samples reached the field's forward and its density pass
+    points per pixel    how many samples reached the field's forward (or its colour alone:
+                        field.color, when the faint pass gave sigma) and its density pass
 and, with a baseline, the largest |rgb difference| between its image and each worker's.
 """
 from __future__ import annotations

@@ -82,15 +82,20 @@ def timed_view(field, c2w, view: dict):
     for attr, owner, stage in STAGES:
         if hasattr(owners[owner], attr):
             timer.wrap(owners[owner], attr, stage)
-    for name in counts:                                # instance attributes, removed below
-        setattr(field, name, counting(getattr(field, name), counts, name))
+    # instance attributes, removed below; a field's colour alone (a render that has sigma
+    # from its faint pass) counts as its forward
+    wrapped = {name: name for name in counts}
+    if hasattr(field, "color"):
+        wrapped["color"] = "forward"
+    for name, key in wrapped.items():
+        setattr(field, name, counting(getattr(field, name), counts, key))
     try:
         t0 = time.perf_counter()
         rgb = views.render_view(field, c2w, **view)[0]
         total = time.perf_counter() - t0
     finally:
         timer.undo()
-        for name in counts:
+        for name in wrapped:
             delattr(field, name)
     stages = dict(timer.seconds, other=total - sum(timer.seconds.values()))
     return stages, counts, rgb

@@ -64,33 +64,13 @@ import numpy as np
 
 from numpynerf.fields.base import Field
 from numpynerf.fields.color_heads import make_head
-from numpynerf.fields.interp import bilinear_corners, gather, linear_corners, scatter_add, sum_rows
+from numpynerf.fields.interp import gather, scatter_add, sum_rows
 from numpynerf.fields.lattice import check_box, density_shift, resample
-from numpynerf.fields.tensorf_layout import (PLANE_AXES, lattice_shape, line_key, per_component,
-                                             plane_key, upgrade_layout)
+from numpynerf.fields.tensorf_layout import (PLANE_AXES, lattice_corners, lattice_shape, line_key,
+                                             per_component, plane_key, upgrade_layout)
 from numpynerf.fields.total_variation import tv_array
 from numpynerf.nn.layers import sigmoid
 from numpynerf.nn.rows import add_to_rows
-
-def lattice_corners(pts: np.ndarray, shape, box: float):
-    """Each point's 2 line vertices per axis and 4 plane vertices per plane, with weights;
-    points clamped onto the box, as interp.trilinear_corners does.
-    Args:
-        pts: (P, 3) points in [-box, box]^3.   shape: (R_x, R_y, R_z) vertices (or one R).
-    Returns:
-        lines: 3 pairs (idx (2, P) int64 in [0, R_a), w (2, P)): vertices i0, i0 + 1 along
-            axis a, weights 1 - f, f.
-        planes: 3 pairs (idx (4, P) rows i_b R_c + i_c of plane a's (R_b R_c, rank) view,
-            w (4, P)).
-    """
-    shape = per_component(shape)
-    dtype = pts.dtype if pts.dtype in (np.float32, np.float64) else np.dtype(np.float64)
-    t = (pts.astype(dtype, copy=False) + dtype.type(box)) * dtype.type(0.5 / box)  # (P, 3)
-    np.clip(t, 0, 1, out=t)                                          # in [0, 1]
-    lines = [linear_corners(t[:, a], shape[a]) for a in range(3)]
-    planes = [bilinear_corners(t[:, [c, b]], (shape[c], shape[b])) for b, c in PLANE_AXES]
-    return lines, planes
-
 
 def read_rows(arrays: list, corners) -> list:
     """v^a(x_p) or M^a(x_p) for a = 0, 1, 2: 3 lines (R_a, r_a) or planes (R_b, R_c, r_a)
@@ -288,6 +268,11 @@ class TensoRFField(Field):
         """sigma only: (P, 3) -> (P,)."""
         corners = lattice_corners(pts, self.shape, self.box)
         return np.logaddexp(0, self._raw_density(corners)[0])
+
+    def color(self, pts, dirs):
+        """rgb only, as forward's (a render that has sigma from its faint pass): -> (P, 3)."""
+        A, _ = self._components("appearance", lattice_corners(pts, self.shape, self.box))
+        return self.head.forward(basis_forward(A, self.params["basis"])[0], dirs)[0]
 
     def backward(self, dsigma, drgb, cache):
         """Add dL/d(lines, planes, basis, head) into grads (module docstring)."""

@@ -1,4 +1,5 @@
-"""The names and shapes of a TensoRF field's lines and planes (numpynerf.fields.tensorf).
+"""The names and shapes of a TensoRF field's lines and planes (numpynerf.fields.tensorf), and
+where a point falls on them (lattice_corners).
 
 Per tensor ('density', 'appearance') and component a = 0, 1, 2 (x, y, z):
     line a    '<tensor>.line.<axis a>'        (R_a, r_a)        along axis a
@@ -10,6 +11,8 @@ three lines (and planes) were one stacked array are renamed by upgrade_layout.
 from __future__ import annotations
 
 import numpy as np
+
+from numpynerf.fields.interp import bilinear_corners, linear_corners
 
 AXES = "xyz"
 PLANE_AXES = ((1, 2), (0, 2), (0, 1))        # plane a spans the two axes other than a
@@ -36,6 +39,26 @@ def lattice_shape(R: int, aspect) -> tuple:
                          f"gives {tuple(float(c) for c in cells)} cells per axis; each must be "
                          "a whole number >= 1")
     return tuple(int(c) + 1 for c in whole)
+
+
+def lattice_corners(pts: np.ndarray, shape, box: float):
+    """Each point's 2 line vertices per axis and 4 plane vertices per plane, with weights;
+    points clamped onto the box, as interp.trilinear_corners does.
+    Args:
+        pts: (P, 3) points in [-box, box]^3.   shape: (R_x, R_y, R_z) vertices (or one R).
+    Returns:
+        lines: 3 pairs (idx (2, P) int64 in [0, R_a), w (2, P)): vertices i0, i0 + 1 along
+            axis a, weights 1 - f, f.
+        planes: 3 pairs (idx (4, P) rows i_b R_c + i_c of plane a's (R_b R_c, rank) view,
+            w (4, P)).
+    """
+    shape = per_component(shape)
+    dtype = pts.dtype if pts.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+    t = (pts.astype(dtype, copy=False) + dtype.type(box)) * dtype.type(0.5 / box)  # (P, 3)
+    np.clip(t, 0, 1, out=t)                                          # in [0, 1]
+    lines = [linear_corners(t[:, a], shape[a]) for a in range(3)]
+    planes = [bilinear_corners(t[:, [c, b]], (shape[c], shape[b])) for b, c in PLANE_AXES]
+    return lines, planes
 
 
 def per_component(rank) -> tuple:

@@ -143,6 +143,11 @@ class VoxelField(Field):
         z = gather(self._rows(self.params, "density"), idx, w)[:, 0] + np.asarray(self.shift, self.dtype)
         return np.logaddexp(0, z)
 
+    def color(self, pts, dirs):
+        """rgb only, as forward's (a render that has sigma from its faint pass): -> (P, 3)."""
+        idx, w = self._corners(pts)
+        return self.head.forward(gather(self._rows(self.params, "color"), idx, w), dirs)[0]
+
     def backward(self, dsigma, drgb, cache):
         """Add dL/dgrid (touched rows only) and the head's gradients into grads."""
         idx, w, z, head_cache = cache

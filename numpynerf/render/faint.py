@@ -39,7 +39,7 @@ def ray_runs(keep, n: int, S: int):
 
 
 def kept_front_to_back(density, delta, keep, threshold: float, group: int = GROUP,
-                       points: int = POINTS):
+                       points: int = POINTS, densities: bool = False):
     """The samples of keep with w_i >= threshold, the density asked for visible rays only.
 
     Args:
@@ -50,8 +50,11 @@ def kept_front_to_back(density, delta, keep, threshold: float, group: int = GROU
         threshold: > 0.
         group, points: each density call takes the next max(group, points / rows left)
             samples of every row still visible.
+        densities: return their sigma as well (a render's forward then needs the colour
+            alone: views.composite_all).
     Returns:
-        (K',) sorted flat indices into n * S: the samples of keep with w_i >= threshold.
+        (K',) sorted flat indices into n * S: the samples of keep with w_i >= threshold;
+        with densities, the pair of them and their sigma (K',).
     Raises:
         ValueError: sigma * delta has a NaN at a sample evaluated (volrend's message).
     """
@@ -63,7 +66,7 @@ def kept_front_to_back(density, delta, keep, threshold: float, group: int = GROU
     delta = delta.reshape(-1)
     carry = None                                               # (m,) sum of tau so far
     live = np.arange(len(rows))                                # the rows still visible
-    kept = []
+    kept, kept_sigma = [], []
     g0 = 0
     while True:
         live = live[count[live] > g0]                                  # rows with samples left
@@ -73,7 +76,8 @@ def kept_front_to_back(density, delta, keep, threshold: float, group: int = GROU
         G = min(max(group, -(-points // len(live))), int(count[live].max()) - g0)
         filled = np.arange(g0, g0 + G) < count[live, None]             # (l, G) slot has one
         samples = keep[(first[live, None] + np.arange(g0, g0 + G))[filled]]   # (k,) ray-major
-        tau = density(samples) * delta[samples]                        # (k,)
+        sigma = density(samples)                                       # (k,)
+        tau = sigma * delta[samples]
         if carry is None:
             carry = np.zeros(len(rows), tau.dtype)
         # prefix sums per ray down the columns of (G + 1, l): sum_{j<i} tau_j, carried on
@@ -90,8 +94,17 @@ def kept_front_to_back(density, delta, keep, threshold: float, group: int = GROU
         trans = np.exp(np.negative(prefix[:-1].T[filled]))              # (k,) T_i
         alpha = np.expm1(np.negative(tau, out=tau), out=tau)           # volrend's arithmetic
         alpha *= -1
-        kept.append(samples[trans * alpha >= threshold])               # w_i = T_i alpha_i
+        bright = trans * alpha >= threshold                            # w_i = T_i alpha_i
+        kept.append(samples[bright])
+        if densities:
+            kept_sigma.append(sigma[bright])
         carry[live] = prefix[-1]
         live = live[np.exp(-prefix[-1]) >= threshold]                  # T on entry to the next
         g0 += G
-    return np.sort(np.concatenate(kept)) if kept else keep[:0]
+    if not kept:
+        return (keep[:0], np.zeros(0, np.float32)) if densities else keep[:0]
+    kept = np.concatenate(kept)
+    if not densities:
+        return np.sort(kept)
+    order = np.argsort(kept)                             # the samples are distinct
+    return kept[order], np.concatenate(kept_sigma)[order]

@@ -202,13 +202,15 @@ def in_slices(fn, *arrays, size=None):
     return np.concatenate(outs)
 
 
-def field_forward(field, pts, dirs, packed: Packed, grad=True):
+def field_forward(field, pts, dirs, packed: Packed, grad=True, sigma=None):
     """Steps 4-5: the field at the kept samples, scattered into their packed slots.
 
     Args:
         pts: (K, 3) the kept samples.   dirs: (K, 3) their rays' directions.
         packed: where each goes (pack).
         grad: keep the field's cache for field_backward (one call); else slices, no cache.
+        sigma: (K,) the density at pts, known already (the faint pass of a render): only the
+            colour is asked for (field.color), when the field has it and grad is False.
     Returns:
         sigma: (n, S_max), 0 in empty slots.   rgb: (n, S_max, 3).
         cache: for field_backward (None when grad is False).
@@ -219,6 +221,8 @@ def field_forward(field, pts, dirs, packed: Packed, grad=True):
         return np.zeros(packed.shape, dtype), np.zeros(packed.shape + (3,), dtype), cache
     if grad:
         sigma_k, rgb_k, field_cache = field.forward(pts, dirs)
+    elif sigma is not None and hasattr(field, "color"):
+        sigma_k, rgb_k, field_cache = sigma, in_slices(field.color, pts, dirs), None
     else:
         sigma_k, rgb_k = in_slices(lambda p, d: field.forward(p, d)[:2], pts, dirs)
         field_cache = None
@@ -281,17 +285,19 @@ def render_batch_backward(dcolor, cache, dacc=None) -> None:
         environment.backward(dfull, env_cache)
 
 
-def kept_samples(field, s: RaySamples, occupancy=None, weight_threshold: float = 0.0):
+def kept_samples(field, s: RaySamples, occupancy=None, weight_threshold: float = 0.0,
+                 densities: bool = False):
     """Step 3, as training and evaluation both take it: the flat indices (into n * S) of the
     samples in occupied cells (RaySamples.occupied) and, with weight_threshold > 0, not faint
-    (drop_faint).  None = every sample (no grid, no threshold)."""
+    (drop_faint).  None = every sample (no grid, no threshold).  densities: the pair of them
+    and the kept samples' sigma (K,) from the faint pass (None without a threshold)."""
     keep = s.occupied(occupancy)
     if weight_threshold:
-        keep = drop_faint(field, s, keep, weight_threshold)
-    return keep
+        return drop_faint(field, s, keep, weight_threshold, densities)
+    return (keep, None) if densities else keep
 
 
-def drop_faint(field, s: RaySamples, keep, threshold: float):
+def drop_faint(field, s: RaySamples, keep, threshold: float, densities: bool = False):
     """Keep only the samples whose weight w_i = T_i (1 - exp(-sigma_i delta_i)) >= threshold.
 
     A density-only pass (field.density, no gradient) at the kept samples gives the weights;
@@ -312,10 +318,10 @@ def drop_faint(field, s: RaySamples, keep, threshold: float):
     The weights come front to back, a few samples of each ray at a time, and a ray's density
     is no longer asked for once its T is below the threshold (render/faint.py: the same
     samples as one pass over the whole ray, to the bit).
-    Returns the kept flat indices into n * S.
+    Returns the kept flat indices into n * S (densities: and their sigma, (K,)).
     """
     return kept_front_to_back(lambda samples: in_slices(field.density, s.points(samples)),
-                              s.delta, keep, threshold)
+                              s.delta, keep, threshold, densities=densities)
 
 
 def density_at(field, pts, keep) -> np.ndarray:

@@ -49,21 +49,25 @@ def composite(field, s, occupancy=None, t_stop=1e-4, group=16, weight_threshold=
     front of it, is no smaller -- no kept sample lies where T < t_stop.
     Returns C (n, 3), depth (n,) (sum_i w_i t_i, not normalised), acc (n,).
     """
-    keep = kept_samples(field, s, occupancy, weight_threshold)
     if weight_threshold >= t_stop:
-        return composite_all(field, s, keep)
+        keep, sigma = kept_samples(field, s, occupancy, weight_threshold, densities=True)
+        return composite_all(field, s, keep, sigma)
+    keep = kept_samples(field, s, occupancy, weight_threshold)
     return composite_groups(field, s, keep, t_stop, group)
 
 
-def composite_all(field, s, keep):
+def composite_all(field, s, keep, sigma=None):
     """The kept samples keep (flat indices into n * S; None = all) of s in one volrend, as
     pipeline.render_batch renders them (no groups: the groups' bookkeeping was 8% of a 400 px
     view), over the rays that kept a sample only (pack's skip_empty; the others get C = 0,
-    acc = 0, as a row of empty slots would).  Returns C (n, 3), depth (n,), acc (n,)."""
+    acc = 0, as a row of empty slots would).  sigma: (K,) their density from the faint pass,
+    when there was one: a field with a colour of its own (field.color: TensoRF, the voxel
+    grid) is then asked for the colour alone -- the same numbers as its forward's, since
+    each point's lookup is its own.  Returns C (n, 3), depth (n,), acc (n,)."""
     n, S = s.t.shape
     packed = pack(keep, n, S, skip_empty=True)
     sigma, rgb, _ = field_forward(field, s.points(keep), s.dirs[s.ray_of(keep)], packed,
-                                  grad=False)
+                                  grad=False, sigma=sigma)
     out, _ = volrend(sigma, rgb, packed.pick(s.delta), t=packed.pick(s.t))
     return tuple(packed.spread(out[k], n) for k in ("rgb", "depth", "acc"))
 

@@ -55,6 +55,19 @@ def test_the_same_samples_as_one_pass_over_whole_rays(dtype, group, points):
     assert len(at_weights) > 10
 
 
+def test_the_kept_samples_come_with_their_density_when_asked():
+    """densities=True: the same kept samples, each with the sigma it was evaluated with."""
+    rng = np.random.default_rng(8)
+    sigma, delta, keep = random_rays(rng, 200, 90, np.float32)
+    for k in (keep, None, keep[:0]):
+        want = kept_front_to_back(lambda idx: sigma.reshape(-1)[idx], delta, k, 1e-3, 2, 300)
+        got, got_sigma = kept_front_to_back(lambda idx: sigma.reshape(-1)[idx], delta, k, 1e-3,
+                                            2, 300, densities=True)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(got_sigma, sigma.reshape(-1)[want])
+    assert len(want) == 0 and len(got) == 0
+
+
 def test_no_density_is_asked_for_behind_an_opaque_sample():
     """Every ray's first sample is opaque (T_2 = e^-50): only the first group is evaluated."""
     n, S, group = 50, 32, 4

@@ -96,6 +96,28 @@ def test_threads_render_the_pixels_of_one_thread(make):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("make", [opaque_voxels, tensorf_field], ids=["voxels", "tensorf"])
+def test_the_faint_pass_gives_sigma_and_the_field_its_colour_alone(make):
+    """composite's one pass takes sigma from the faint pass and asks the field for the colour
+    alone (field.color): sigma and rgb are forward's to the bit, and so are the pixels."""
+    rng = np.random.default_rng(9)
+    field, grid = make(rng), half_empty_grid(rng, R=6)
+    o, d = view_rays()
+    s = pipeline.ray_samples(o, d, 2.0, 6.0, 64, box=1.0)
+    keep, sigma = pipeline.kept_samples(field, s, grid, 1e-4, densities=True)
+    assert len(keep) > 100
+    np.testing.assert_array_equal(keep, pipeline.kept_samples(field, s, grid, 1e-4))
+    pts, dirs = s.points(keep), s.dirs[s.ray_of(keep)]
+    full_sigma, full_rgb, _ = field.forward(pts, dirs)
+    np.testing.assert_array_equal(sigma, full_sigma)
+    np.testing.assert_array_equal(field.color(pts, dirs), full_rgb)
+    forward_only = Counted(field)                                  # no color: the forward
+    for a, b in zip(views.composite(field, s, grid, weight_threshold=1e-4),
+                    views.composite_all(forward_only, s, keep)):
+        np.testing.assert_array_equal(a, b)
+    assert forward_only.points == len(keep)
+
+
 def test_every_field_gets_threads_and_the_mlp_a_copy_per_thread():
     """Every field renders on the threads asked for (or one per usable core); the NeRF MLP,
     which reuses its buffers between calls, through a copy per thread that shares its
