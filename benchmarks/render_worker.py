@@ -72,7 +72,7 @@ def worker(cameras_path: str, checkpoint: str, threads) -> None:
 
 def timed_view(field, c2w, view: dict):
     """Render one view with every stage of STAGES timed (exclusive seconds, 'other' the rest)
-    and the points reaching field.forward and field.density counted.  -> (stages, counts, rgb)."""
+    and the points reaching field.forward (or field.color) and field.density counted.  -> (stages, counts, rgb)."""
     import time
 
     from benchmarks.step_breakdown import StageTimer
@@ -85,7 +85,7 @@ def timed_view(field, c2w, view: dict):
     # instance attributes, removed below; a field's colour alone (a render that has sigma
     # from its faint pass) counts as its forward
     wrapped = {name: name for name in counts}
-    if hasattr(field, "color"):
+    if callable(getattr(field, "color", None)):       # Field.color (None: has none)
         wrapped["color"] = "forward"
     for name, key in wrapped.items():
         setattr(field, name, counting(getattr(field, name), counts, key))

@@ -44,10 +44,15 @@ class Field:
     nothing but its fresh outputs (the voxel grid; TensoRF).  False by default: the NeRF MLP
     and the hash grid's MLP reuse their buffers between calls, so each render thread gets a
     copy of such a field that shares its parameter arrays (render.views.Copies).
+    `color`: None, or a method (pts, dirs) -> rgb (P, 3) equal to forward's rgb to the bit, for
+    a field whose density(x) is forward's sigma to the bit whatever else is in the call (the
+    voxel grid, TensoRF: each point's lookup is its own): a render then takes sigma from its
+    faint-sample pass and asks for the colour alone (pipeline.field_forward, has_color).
     """
 
     params: dict
     grads: dict
+    color = None
     concurrent: bool = False
 
     @property
@@ -100,6 +105,11 @@ class Field:
         can compute it in pieces (TensoRF) does so in `slabs` pieces through `map` (a thread
         pool's, train/parallel.py); the others ignore both."""
         grid.update(self.density, rng, fraction=fraction)
+
+
+def has_color(field) -> bool:
+    """True when the field has a colour of its own (Field.color: a method, not None)."""
+    return callable(getattr(field, "color", None))
 
 
 def copy_sharing(field, keep=(), swap=()):

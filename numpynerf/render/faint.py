@@ -16,8 +16,10 @@ ray (a ray's first prefix 0 + tau_1 is tau_1 itself), so T_i, alpha_i and w_i ar
 numbers to the last bit, and the same samples pass the test (tests/render/test_faint.py) --
 given a density that gives each point the same number whatever else is in the call (the
 voxel grid's and TensoRF's lookups do; a density through matrix products could round
-otherwise for other batch sizes).  A NaN is found among the samples evaluated: behind a
-ray's opaque part nothing is evaluated, and nothing is rendered either.
+otherwise for other batch sizes); the same condition lets a render reuse the sigma of the
+kept samples (densities=True) as its forward's (views.composite_all).  A NaN is found among
+the samples evaluated: behind a ray's opaque part nothing is evaluated, and nothing is
+rendered either.
 """
 from __future__ import annotations
 
@@ -102,7 +104,7 @@ def kept_front_to_back(density, delta, keep, threshold: float, group: int = GROU
         live = live[np.exp(-prefix[-1]) >= threshold]                  # T on entry to the next
         g0 += G
     if not kept:
-        return (keep[:0], np.zeros(0, np.float32)) if densities else keep[:0]
+        return (keep[:0], np.zeros(0, delta.dtype)) if densities else keep[:0]
     kept = np.concatenate(kept)
     if not densities:
         return np.sort(kept)

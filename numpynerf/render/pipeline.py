@@ -32,6 +32,7 @@ from functools import cached_property
 
 import numpy as np
 
+from numpynerf.fields.base import has_color
 from numpynerf.render.contraction import contract_points, contracted_depths
 from numpynerf.render.faint import kept_front_to_back, ray_runs
 from numpynerf.render.rays import (bin_edges, clip_to_box, deltas, points_on_rays, sample_pdf,
@@ -210,7 +211,7 @@ def field_forward(field, pts, dirs, packed: Packed, grad=True, sigma=None):
         packed: where each goes (pack).
         grad: keep the field's cache for field_backward (one call); else slices, no cache.
         sigma: (K,) the density at pts, known already (the faint pass of a render): only the
-            colour is asked for (field.color), when the field has it and grad is False.
+            colour is asked for (Field.color), when the field has it and grad is False.
     Returns:
         sigma: (n, S_max), 0 in empty slots.   rgb: (n, S_max, 3).
         cache: for field_backward (None when grad is False).
@@ -221,7 +222,7 @@ def field_forward(field, pts, dirs, packed: Packed, grad=True, sigma=None):
         return np.zeros(packed.shape, dtype), np.zeros(packed.shape + (3,), dtype), cache
     if grad:
         sigma_k, rgb_k, field_cache = field.forward(pts, dirs)
-    elif sigma is not None and hasattr(field, "color"):
+    elif sigma is not None and has_color(field):
         sigma_k, rgb_k, field_cache = sigma, in_slices(field.color, pts, dirs), None
     else:
         sigma_k, rgb_k = in_slices(lambda p, d: field.forward(p, d)[:2], pts, dirs)

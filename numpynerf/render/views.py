@@ -14,7 +14,9 @@ NeRF Eq. 3, split at group boundaries).  Four savings:
     samples in occupied cells reach the field (the compaction of numpynerf.render.pipeline,
     the same code as training);
   * faint samples: with weight_threshold > 0 the samples of weight w_i < weight_threshold are
-    dropped before the field, as training drops them (pipeline.kept_samples, drop_faint);
+    dropped before the field, as training drops them (pipeline.kept_samples, drop_faint),
+    and a field with a colour of its own (Field.color) is asked for the colour alone at the
+    kept ones, their sigma being the faint pass's (the same numbers as its forward's);
   * threads: chunks render in parallel, one per CPU core (render_threads), on the field
     itself when it allows concurrent calls (the voxel grid, TensoRF: Field.concurrent), else
     on a copy per thread sharing its parameters (the MLPs: Copies) -- the pixels of one
@@ -31,7 +33,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from numpynerf import threads as numpynerf_threads
-from numpynerf.fields.base import copy_sharing
+from numpynerf.fields.base import copy_sharing, has_color
 from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.pipeline import Packed, field_forward, kept_samples, pack, ray_samples
 from numpynerf.render.volrend import volrend
@@ -49,9 +51,11 @@ def composite(field, s, occupancy=None, t_stop=1e-4, group=16, weight_threshold=
     front of it, is no smaller -- no kept sample lies where T < t_stop.
     Returns C (n, 3), depth (n,) (sum_i w_i t_i, not normalised), acc (n,).
     """
-    if weight_threshold >= t_stop:
+    if weight_threshold >= t_stop and has_color(field):    # sigma from the faint pass
         keep, sigma = kept_samples(field, s, occupancy, weight_threshold, densities=True)
         return composite_all(field, s, keep, sigma)
+    if weight_threshold >= t_stop:
+        return composite_all(field, s, kept_samples(field, s, occupancy, weight_threshold))
     keep = kept_samples(field, s, occupancy, weight_threshold)
     return composite_groups(field, s, keep, t_stop, group)
 
@@ -61,7 +65,7 @@ def composite_all(field, s, keep, sigma=None):
     pipeline.render_batch renders them (no groups: the groups' bookkeeping was 8% of a 400 px
     view), over the rays that kept a sample only (pack's skip_empty; the others get C = 0,
     acc = 0, as a row of empty slots would).  sigma: (K,) their density from the faint pass,
-    when there was one: a field with a colour of its own (field.color: TensoRF, the voxel
+    when there was one: a field with a colour of its own (Field.color: TensoRF, the voxel
     grid) is then asked for the colour alone -- the same numbers as its forward's, since
     each point's lookup is its own.  Returns C (n, 3), depth (n,), acc (n,)."""
     n, S = s.t.shape
@@ -106,7 +110,8 @@ def render_rays(field, rays_o, rays_d, near, far, n_samples, background=None, ch
     """Render N rays without jitter, `chunk` rays at a time.
 
     Args:
-        field: numpynerf.fields.base.Field (forward(pts, dirs) -> sigma, rgb, cache).
+        field: numpynerf.fields.base.Field (forward(pts, dirs) -> sigma, rgb, cache; density;
+            color, when it has one).
         rays_o, rays_d: (N, 3) float32.   near, far: scalars or (N,) arrays.
         background: None (black) or (3,) colour; the field's environment map (c_bg(d),
             fields/environment.py) instead when it has one.

@@ -9,7 +9,7 @@ from tests.helpers import AnalyticModel, foggy_voxels, half_empty_grid, lego_cam
 from numpynerf.fields.base import Field
 from numpynerf.fields.mlp import NeRFMLP
 from numpynerf.fields.tensorf import TensoRFField
-from numpynerf.render import pipeline, views
+from numpynerf.render import faint, pipeline, views
 from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.poses import look_at
 from numpynerf.render.views import render_rays, render_view
@@ -96,26 +96,55 @@ def test_threads_render_the_pixels_of_one_thread(make):
         np.testing.assert_array_equal(a, b)
 
 
+class Asked:
+    """A field's forward and colour, counting the points each is asked about."""
+
+    def __init__(self, field):
+        self.field, self.forward_points, self.color_points = field, 0, 0
+        self.density = field.density
+
+    def forward(self, pts, dirs):
+        self.forward_points += len(pts)
+        return self.field.forward(pts, dirs)
+
+    def color(self, pts, dirs):
+        self.color_points += len(pts)
+        return self.field.color(pts, dirs)
+
+
 @pytest.mark.parametrize("make", [opaque_voxels, tensorf_field], ids=["voxels", "tensorf"])
 def test_the_faint_pass_gives_sigma_and_the_field_its_colour_alone(make):
     """composite's one pass takes sigma from the faint pass and asks the field for the colour
-    alone (field.color): sigma and rgb are forward's to the bit, and so are the pixels."""
+    alone (Field.color), never for its forward: sigma and rgb are forward's to the bit, and so
+    are the pixels.  192 samples a ray, so that rays keep samples of several density groups
+    (the faint pass's sigma must follow its samples into ray order)."""
     rng = np.random.default_rng(9)
     field, grid = make(rng), half_empty_grid(rng, R=6)
-    o, d = view_rays()
-    s = pipeline.ray_samples(o, d, 2.0, 6.0, 64, box=1.0)
+    o, d = view_rays(H=20)
+    s = pipeline.ray_samples(o, d, 2.0, 6.0, 192, box=1.0)
     keep, sigma = pipeline.kept_samples(field, s, grid, 1e-4, densities=True)
-    assert len(keep) > 100
+    assert len(keep) > 1000
+    assert np.bincount(keep // 192).max() > faint.GROUP                # several groups a ray
     np.testing.assert_array_equal(keep, pipeline.kept_samples(field, s, grid, 1e-4))
     pts, dirs = s.points(keep), s.dirs[s.ray_of(keep)]
     full_sigma, full_rgb, _ = field.forward(pts, dirs)
     np.testing.assert_array_equal(sigma, full_sigma)
     np.testing.assert_array_equal(field.color(pts, dirs), full_rgb)
-    forward_only = Counted(field)                                  # no color: the forward
-    for a, b in zip(views.composite(field, s, grid, weight_threshold=1e-4),
+    asked, forward_only = Asked(field), Counted(field)                # Counted: no color
+    for a, b in zip(views.composite(asked, s, grid, weight_threshold=1e-4),
                     views.composite_all(forward_only, s, keep)):
         np.testing.assert_array_equal(a, b)
+    assert (asked.forward_points, asked.color_points) == (0, len(keep))
     assert forward_only.points == len(keep)
+
+
+def test_a_colour_that_is_not_a_method_is_not_asked_for():
+    """Field.color is a method or None: a field with a `color` of another kind (WallField's
+    own colour) renders through its forward, as any other."""
+    wall = WallField(0.0)
+    rgb = views.render_view(wall, look_at(np.array([0.5, 0.5, -4.0])), 6, 6, 7.0, 2.0, 6.0,
+                            32, weight_threshold=1e-4)[0]
+    np.testing.assert_allclose(rgb, np.broadcast_to(wall.color, rgb.shape), atol=1e-4)
 
 
 def test_every_field_gets_threads_and_the_mlp_a_copy_per_thread():
