@@ -82,31 +82,54 @@ def kept_front_to_back(density, delta, keep, threshold: float, group: int = GROU
         tau = sigma * delta[samples]
         if carry is None:
             carry = np.zeros(len(rows), tau.dtype)
-        # prefix sums per ray down the columns of (G + 1, l): sum_{j<i} tau_j, carried on
-        prefix = np.zeros((G + 1, len(live)), tau.dtype)
-        prefix[0] = carry[live]
-        prefix[1:].T[filled] = tau
-        if G <= 32:                                                    # one add at a time
-            for i in range(G):
-                prefix[i + 1] += prefix[i]
-        else:                                                          # the same adds, fewer rows
-            np.cumsum(prefix, axis=0, out=prefix)
-        if np.isnan(prefix[-1]).any():
-            raise ValueError(NAN_IN_TAU)
-        trans = np.exp(np.negative(prefix[:-1].T[filled]))              # (k,) T_i
-        alpha = np.expm1(np.negative(tau, out=tau), out=tau)           # volrend's arithmetic
-        alpha *= -1
-        bright = trans * alpha >= threshold                            # w_i = T_i alpha_i
+        w, total = group_weights(tau, carry[live], filled)
+        bright = w >= threshold
         kept.append(samples[bright])
         if densities:
             kept_sigma.append(sigma[bright])
-        carry[live] = prefix[-1]
-        live = live[np.exp(-prefix[-1]) >= threshold]                  # T on entry to the next
+        carry[live] = total
+        live = live[np.exp(-total) >= threshold]                       # T on entry to the next
         g0 += G
+    return in_ray_order(kept, kept_sigma if densities else None, keep[:0], delta.dtype)
+
+
+def group_weights(tau, entry, filled):
+    """The weights w_i = T_i alpha_i of one group's samples, front to back along each ray.
+
+    Args:
+        tau: (k,) sigma_i delta_i of the samples, ray-major (overwritten).
+        entry: (l,) sum of tau over each row's samples before the group.
+        filled: (l, G) which of the group's slots have a sample (k of them).
+    Returns:
+        w: (k,).   total: (l,) sum of tau up to the group's end.
+    Raises:
+        ValueError: a NaN in tau (volrend's message).
+    """
+    G = filled.shape[1]
+    # prefix sums per ray down the columns of (G + 1, l): sum_{j<i} tau_j, carried on
+    prefix = np.zeros((G + 1, len(entry)), tau.dtype)
+    prefix[0] = entry
+    prefix[1:].T[filled] = tau
+    if G <= 32:                                                        # one add at a time
+        for i in range(G):
+            prefix[i + 1] += prefix[i]
+    else:                                                              # the same adds, fewer rows
+        np.cumsum(prefix, axis=0, out=prefix)
+    if np.isnan(prefix[-1]).any():
+        raise ValueError(NAN_IN_TAU)
+    trans = np.exp(np.negative(prefix[:-1].T[filled]))                  # (k,) T_i
+    alpha = np.expm1(np.negative(tau, out=tau), out=tau)               # volrend's arithmetic
+    alpha *= -1
+    return trans * alpha, prefix[-1]
+
+
+def in_ray_order(kept: list, kept_sigma, empty, dtype):
+    """The groups' kept samples (and, unless kept_sigma is None, their sigma) sorted into
+    flat order; empty: the (0,) index array to return when there is none."""
     if not kept:
-        return (keep[:0], np.zeros(0, delta.dtype)) if densities else keep[:0]
+        return empty if kept_sigma is None else (empty, np.zeros(0, dtype))
     kept = np.concatenate(kept)
-    if not densities:
+    if kept_sigma is None:
         return np.sort(kept)
     order = np.argsort(kept)                             # the samples are distinct
     return kept[order], np.concatenate(kept_sigma)[order]
