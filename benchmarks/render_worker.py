@@ -72,7 +72,8 @@ def worker(cameras_path: str, checkpoint: str, threads) -> None:
 
 def timed_view(field, c2w, view: dict):
     """Render one view with every stage of STAGES timed (exclusive seconds, 'other' the rest)
-    and the points reaching field.forward (or field.color) and field.density counted.  -> (stages, counts, rgb)."""
+    and the points reaching field.forward (or field.color) and field.density counted.
+    -> (stages, counts, rgb)."""
     import time
 
     from benchmarks.step_breakdown import StageTimer

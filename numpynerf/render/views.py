@@ -51,13 +51,13 @@ def composite(field, s, occupancy=None, t_stop=1e-4, group=16, weight_threshold=
     front of it, is no smaller -- no kept sample lies where T < t_stop.
     Returns C (n, 3), depth (n,) (sum_i w_i t_i, not normalised), acc (n,).
     """
-    if weight_threshold >= t_stop and has_color(field):    # sigma from the faint pass
+    if weight_threshold < t_stop:
+        keep = kept_samples(field, s, occupancy, weight_threshold)
+        return composite_groups(field, s, keep, t_stop, group)
+    if has_color(field):                                               # sigma from the faint pass
         keep, sigma = kept_samples(field, s, occupancy, weight_threshold, densities=True)
         return composite_all(field, s, keep, sigma)
-    if weight_threshold >= t_stop:
-        return composite_all(field, s, kept_samples(field, s, occupancy, weight_threshold))
-    keep = kept_samples(field, s, occupancy, weight_threshold)
-    return composite_groups(field, s, keep, t_stop, group)
+    return composite_all(field, s, kept_samples(field, s, occupancy, weight_threshold))
 
 
 def composite_all(field, s, keep, sigma=None):
