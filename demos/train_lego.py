@@ -73,7 +73,8 @@ def main(argv=None) -> int:
     given = {k: getattr(args, k) for k in GIVEN if getattr(args, k) is not None}
     # The scene, and the preset's configuration fitted to it (its box, its ray bounds).
     try:
-        setup = api.load(args.data, args.preset, given, args.scene == "synthetic")
+        setup = api.load(args.data, args.preset, given, args.scene == "synthetic",
+                         workers=1)               # this loop's steps run in one process
     except ValueError as e:
         raise errors.UsageError(str(e)) from None
     print("\n".join(setup.lines))

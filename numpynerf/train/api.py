@@ -18,9 +18,10 @@ from numpynerf import threads
 from numpynerf.data import lookup
 from numpynerf.data.scene import Scene
 from numpynerf.train import report
-from numpynerf.train.config import CAPTURE_PRESETS, DEFAULT_PRESET, NeRFConfig, capture_kind
+from numpynerf.train.config import (CAPTURE_PRESETS, DEFAULT_PRESET, PRESETS, NeRFConfig,
+                                    capture_kind)
 from numpynerf.train.loop import train
-from numpynerf.train.runs import fit_to_scene
+from numpynerf.train.runs import fit_budget, fit_to_scene
 from numpynerf.train.trainer import Trainer
 
 
@@ -77,19 +78,22 @@ def scene_preset(scene: Scene, preset: str | None = None, settings: dict | None 
 
 
 def configure(scene: Scene, preset: str | None = None, settings: dict | None = None,
-              lines=()) -> Setup:
+              lines=(), workers: int | None = None) -> Setup:
     """The configuration of `preset` (scene_preset when None) with `settings` (flat, as the
     command line gives them; an unknown or foreign one raises ValueError), fitted to the
-    scene (runs.fit_to_scene: a setting given is never replaced)."""
+    scene (runs.fit_to_scene) and to the budget (runs.fit_budget: `workers`, the processes
+    a step runs on, default as train/parallel.py counts them); a setting given is never
+    replaced."""
     settings = settings or {}
     name, why = scene_preset(scene, preset, settings)
     cfg, said = fit_to_scene(NeRFConfig.preset(name, **settings), scene, settings)
-    return Setup(cfg, scene, name, [*lines, *(line for line in (why, said) if line)],
+    cfg, budget = fit_budget(cfg, scene, settings, workers, PRESETS[name])
+    return Setup(cfg, scene, name, [*lines, *(line for line in (why, said, budget) if line)],
                  dict(settings))
 
 
 def load(data=None, preset: str | None = None, settings: dict | None = None,
-         synthetic: bool = False, **capture) -> Setup:
+         synthetic: bool = False, workers: int | None = None, **capture) -> Setup:
     """The scene (data.lookup.load_scene: `data`, else $NUMPYNERF_DATA, ./data, else the
     built-in synthetic scene) at the resolution and background of `preset` (DEFAULT_PRESET
     when None: a capture's own preset, chosen once the scene is known, keeps them) with
@@ -97,7 +101,7 @@ def load(data=None, preset: str | None = None, settings: dict | None = None,
     cfg = NeRFConfig.preset(preset or DEFAULT_PRESET, **(settings or {}))
     scene, origin = lookup.load_scene(data, cfg.resolution, synthetic, cfg.background,
                                       **capture)
-    return configure(scene, preset, settings, lines=[origin])
+    return configure(scene, preset, settings, lines=[origin], workers=workers)
 
 
 def describe(trainer: Trainer) -> str:

@@ -61,15 +61,16 @@ def sizes(out) -> dict:
 
 
 def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
-    """The headline numbers (RESULT_KEYS, the run's preset, field, resolution and image size,
-    budget, data) to the small JSON `path`, with the last validation view beside its truth as
+    """The headline numbers (RESULT_KEYS, the run's preset, field, its model in words and
+    learning rates, resolution and image size, budget, data) to the small JSON `path`, with the last validation view beside its truth as
     a PNG."""
     cfg = trainer.cfg
     values = {k: metrics[k] for k in RESULT_KEYS + SIZE_KEYS if k in metrics} | {
         "preset": metrics["preset"], "field": cfg.field, "resolution": cfg.resolution,
         "width": trainer.W, "height": trainer.H, "space": cfg.space,
         "environment": cfg.environment,
-        "minutes": cfg.run.minutes, "data": trainer.scene.origin} | (
+        "minutes": cfg.run.minutes, "model": cfg.kind.banner(cfg.model), "lr": cfg.lr,
+        "lr_final": cfg.lr_final, "data": trainer.scene.origin} | (
         {"box_fit": metrics["box_fit"]} if metrics.get("box_fit") else {})
     figures.save_result(path, values, np.concatenate([snapshots[-1][1],
                                                       trainer.scene.images_val[0]], axis=1))

@@ -4,6 +4,7 @@
                                                        optimiser (both asked of cfg.kind, the
                                                        field's registry entry), the occupancy grid
     fit_to_scene                                       the data's scene box, unless --box was given
+    fit_budget                                         a larger model for a long --minutes
     view_settings, background_of, clip_box             how the run's views are rendered
     load_run_state, load_field_checkpoint              a checkpoint of Trainer.save -> a field
     saved_config, resume_config                        the settings a checkpoint holds; those a
@@ -14,10 +15,12 @@ commands read a finished run's checkpoint with load_field_checkpoint.
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 import numpy as np
 
+from numpynerf import threads
 from numpynerf.data.scene import Scene
 from numpynerf.fields.environment import attach_environment
 from numpynerf.render.cameras import intrinsics
@@ -28,6 +31,7 @@ from numpynerf.train.boxfit import fit_schedule, fitting
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.footprint import ndc_lattice
+from numpynerf.train.parallel import Workers
 
 
 def build_field(cfg: NeRFConfig):
@@ -123,6 +127,31 @@ def fit_to_scene(cfg: NeRFConfig, scene: Scene, given=()) -> tuple:
         cfg, spacing = fit_schedule(cfg, scene, given)
         said += [spacing] if spacing else []
     return cfg, "; ".join(said) or None
+
+
+def fit_budget(cfg: NeRFConfig, scene: Scene, given=(), workers: int | None = None,
+               preset=()) -> tuple:
+    """A long budget's model: a field kind with a long_budget (minutes, workers, settings)
+    takes those settings when the run has --minutes of at least `minutes` on at least that
+    many worker processes (`workers`, default: as a data-parallel step counts them,
+    train/parallel.py, on the cores it may use), on an object scene (plain rays, not a
+    capture, not forward-facing: where it was measured), unless the user or the preset shaped
+    the run: `given` (the settings given) or `preset` (the preset's own) names one of them,
+    any other setting of the model, the learning rate, its schedule or a step count.
+    Returns (cfg, one line to tell the user, or None)."""
+    minutes, needed, settings = cfg.kind.long_budget or (None, None, {})
+    if workers is None:
+        workers = Workers(min(threads.count(), threads.usable())).n
+    own = {f.name for f in dataclasses.fields(cfg.kind.settings)} | {"lr", "schedule", "iters"}
+    budget = cfg.run.minutes
+    if (not settings or not budget or budget < minutes or workers < needed or cfg.ndc == "on"
+            or scene.space_bounds is not None or scene.forward_facing
+            or (set(settings) | own) & (set(given) | set(preset))):
+        return cfg, None
+    flags = " ".join(f"--{k.replace('_', '-')} {v:g}" for k, v in settings.items())
+    return cfg.replace(**settings), (f"model for {minutes:g} minutes or more on {needed} cores "
+                                     f"or more: {flags} (a model flag given keeps the "
+                                     "preset's)")
 
 
 def space_line(cfg: NeRFConfig) -> str:

@@ -8,8 +8,9 @@ from tests.helpers import small_voxels, stub_scene
 from numpynerf.data.lookup import load_scene
 from numpynerf.data.scenes import training_scene
 from numpynerf.train.config import NeRFConfig
-from numpynerf.train.runs import (build_occupancy, field_box, fit_to_scene, load_field_checkpoint,
-                                  resume_config)
+from numpynerf.train.kinds.tensorf import LONG_BUDGET
+from numpynerf.train.runs import (build_occupancy, field_box, fit_budget, fit_to_scene,
+                                  load_field_checkpoint, resume_config)
 from numpynerf.train.trainer import Trainer
 
 
@@ -29,6 +30,45 @@ def test_space_settings_and_the_scene_rules():
     assert field_box(lego) == 2.0 and build_occupancy(lego).hi == 2.0 and lego.box == 1.5
     with pytest.raises(ValueError, match="--space contract takes no --importance"):
         NeRFConfig.preset("cpu", space="contract", importance=8)
+
+
+def test_a_long_budget_takes_the_larger_model_unless_the_run_was_shaped():
+    """TensoRF with --minutes of at least LONG_BUDGET's on as many worker processes, on an
+    object scene: ranks 16/48 and the lower final learning rate, said in one line.  A shorter
+    budget, one worker, a capture, a forward-facing scene, NDC, another field, a preset that
+    sets its own model or rates, or a model, rate, schedule or step-count setting given keep
+    the preset's."""
+    minutes, workers, settings = LONG_BUDGET
+    lego = stub_scene()
+
+    def fitted(preset="tensorf", scene=lego, n=workers, **given):
+        from numpynerf.train.config import PRESETS
+        return fit_budget(NeRFConfig.preset(preset, **given), scene, given, n, PRESETS[preset])
+    cfg, said = fitted(minutes=minutes)
+    assert (cfg.model.tensorf_density_rank, cfg.model.tensorf_appearance_rank,
+            cfg.lr_final) == (16, 48, 0.002) == tuple(settings.values())
+    assert said.startswith("model for 10 minutes or more on 2 cores or more: "
+                           "--tensorf-density-rank 16 --tensorf-appearance-rank 48 ")
+    assert fitted(minutes=3 * minutes, n=16)[0] == cfg.replace(minutes=3 * minutes)
+    preset = NeRFConfig.preset("tensorf")
+    for given in ({"minutes": minutes / 5}, {"minutes": minutes - 1}, {"iters": 20000}, {},
+                  {"minutes": minutes, "lr_final": 0.005}, {"minutes": minutes, "lr": 0.05},
+                  {"minutes": minutes, "iters": 5000},
+                  {"minutes": minutes, "schedule": "cosine"},
+                  {"minutes": minutes, "tensorf_density_rank": 12},
+                  {"minutes": minutes, "tensorf_mode": "cp"}):
+        cfg, said = fitted(**given)
+        assert said is None and cfg == preset.replace(**given), given
+    assert fitted(minutes=3 * minutes, n=1)[1] is None               # one worker
+    capture = stub_scene(space_bounds={"box": (1.2, 0.1, 3.0), "contract": (2.0, 0.1, 64.0)})
+    assert fitted(scene=capture, minutes=minutes)[1] is None
+    assert fitted(scene=stub_scene(forward_facing=True), minutes=minutes, ndc="off")[1] is None
+    assert fitted("tensorf-ndc", minutes=minutes)[1] is None         # its own lattice and lr
+    assert fitted("tensorf", minutes=minutes, ndc="on")[1] is None
+    voxels, said = fitted("voxels", minutes=minutes)
+    assert said is None and voxels == NeRFConfig.preset("voxels", minutes=minutes)
+    assert fit_budget(NeRFConfig.preset("tensorf", minutes=minutes), lego)[0].run.minutes == \
+        minutes                                     # workers counted as a step counts them
 
 
 @pytest.fixture(scope="module")

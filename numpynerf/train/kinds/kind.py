@@ -75,6 +75,11 @@ class FieldKind:
                                the image's pixel footprint sets in an object scene, up to
                                max R vertices per side (numpynerf.train.boxfit.fit_schedule);
                                () for none
+        long_budget            (minutes, workers, settings): the settings a run on an
+                               object scene takes with a --minutes budget of at least that
+                               on at least that many worker processes, unless the user or
+                               the preset set one of them or the model
+                               (numpynerf.train.runs.fit_budget); () for none
         advice                 dict of what to try: "dead" / "fog" (density collapsed to
                                opacity ~0 / ~1), "stall" and "diverge" (str.format with lr=...);
                                optionally "memory": the settings that shrink the field
@@ -94,6 +99,7 @@ class FieldKind:
     memory: Callable = _memory_unknown
     image_schedule: tuple = ()
     arch_extra: tuple = ()
+    long_budget: tuple = ()
 
     def advise(self, what: str, lr: float, settings=None) -> str:
         """The advice `what` ("dead", "fog", "stall", "diverge") at learning rate lr: a format

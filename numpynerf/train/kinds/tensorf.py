@@ -144,6 +144,15 @@ def tensorf_banner(s: TensoRFSettings) -> str:
 # voxel grid is not (at 200 px 257 beat 129 in 10 minutes: docs/tensorf.md).
 MAX_R = 257
 
+# A long budget affords a larger model (FieldKind.long_budget, train.runs.fit_budget): from
+# 10 minutes on 2 cores or more, ranks 16/48 and a learning rate decaying to 0.002.  Lego on
+# 2 cores: 100 px, 10 min 34.17 dB against the preset's 33.87; 400 px, 30 min 32.02 against
+# 31.87 (the same sitting); but in 2 minutes 32.93 against 33.24, and on one core in 10
+# minutes 33.82 against 33.98 (ranks 16/48 alone): the larger model needs steps
+# (docs/tensorf.md).
+LONG_BUDGET = (10.0, 2, {"tensorf_density_rank": 16, "tensorf_appearance_rank": 48,
+                         "lr_final": 0.002})
+
 KIND = FieldKind(
     name="tensorf", summary="TensoRF: density and colour features as sums of line x plane "
     "(VM) or line x line x line (CP) products",
@@ -163,4 +172,4 @@ KIND = FieldKind(
     bounded=True, stages=tensorf_stages,
     samples=lambda field, s, n: stage_samples(field.R, tensorf_stages(s), n),
     validate=check_tensorf, memory=tensorf_memory, image_schedule=("tensorf_schedule", MAX_R),
-    arch_extra=("tensorf_aspect",))
+    arch_extra=("tensorf_aspect",), long_budget=LONG_BUDGET)
