@@ -62,8 +62,8 @@ def sizes(out) -> dict:
 
 def write_result(path, metrics: dict, trainer, snapshots: list) -> None:
     """The headline numbers (RESULT_KEYS, the run's preset, field, its model in words and
-    learning rates, resolution and image size, budget, data) to the small JSON `path`, with the last validation view beside its truth as
-    a PNG."""
+    learning rates, resolution and image size, budget, data) to the small JSON `path`, with
+    the last validation view beside its truth as a PNG."""
     cfg = trainer.cfg
     values = {k: metrics[k] for k in RESULT_KEYS + SIZE_KEYS if k in metrics} | {
         "preset": metrics["preset"], "field": cfg.field, "resolution": cfg.resolution,

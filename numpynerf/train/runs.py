@@ -31,7 +31,7 @@ from numpynerf.train.boxfit import fit_schedule, fitting
 from numpynerf.train.checkpoint import CheckpointError, load_checkpoint
 from numpynerf.train.config import NeRFConfig
 from numpynerf.train.footprint import ndc_lattice
-from numpynerf.train.parallel import Workers
+from numpynerf.train.parallel import MIN_SHARE, Workers
 
 
 def build_field(cfg: NeRFConfig):
@@ -139,16 +139,19 @@ def fit_budget(cfg: NeRFConfig, scene: Scene, given=(), workers: int | None = No
     the run: `given` (the settings given) or `preset` (the preset's own) names one of them,
     any other setting of the model, the learning rate, its schedule or a step count.
     Returns (cfg, one line to tell the user, or None)."""
-    minutes, needed, settings = cfg.kind.long_budget or (None, None, {})
-    if workers is None:
-        workers = Workers(min(threads.count(), threads.usable())).n
+    if not cfg.kind.long_budget:
+        return cfg, None
+    minutes, needed, settings = cfg.kind.long_budget
+    if workers is None:                    # a batch too small to share runs on one
+        workers = Workers(min(threads.count(), threads.usable())).n \
+            if cfg.rays >= needed * MIN_SHARE else 1
     own = {f.name for f in dataclasses.fields(cfg.kind.settings)} | {"lr", "schedule", "iters"}
     budget = cfg.run.minutes
-    if (not settings or not budget or budget < minutes or workers < needed or cfg.ndc == "on"
+    if (not budget or budget < minutes or workers < needed or cfg.ndc == "on"
             or scene.space_bounds is not None or scene.forward_facing
             or (set(settings) | own) & (set(given) | set(preset))):
         return cfg, None
-    flags = " ".join(f"--{k.replace('_', '-')} {v:g}" for k, v in settings.items())
+    flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in settings.items())
     return cfg.replace(**settings), (f"model for {minutes:g} minutes or more on {needed} cores "
                                      f"or more: {flags} (a model flag given keeps the "
                                      "preset's)")

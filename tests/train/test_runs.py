@@ -69,6 +69,8 @@ def test_a_long_budget_takes_the_larger_model_unless_the_run_was_shaped():
     assert said is None and voxels == NeRFConfig.preset("voxels", minutes=minutes)
     assert fit_budget(NeRFConfig.preset("tensorf", minutes=minutes), lego)[0].run.minutes == \
         minutes                                     # workers counted as a step counts them
+    few = {"minutes": minutes, "rays": 100}         # under 2 MIN_SHARE rays: one worker
+    assert fit_budget(NeRFConfig.preset("tensorf", **few), lego, few)[1] is None
 
 
 @pytest.fixture(scope="module")
