@@ -10,7 +10,8 @@ the step of `python -m numpynerf train` (Trainer.step), written out: the same pr
 give the same numbers (one process: a budget of 10 minutes or more keeps the preset's model,
 where `train` on several cores takes a larger one, train.runs.fit_budget).  The command adds
 what long runs need: checkpoints and --resume, warnings, Ctrl-C, every setting as a flag.
-Writes OUT/metrics.json (final_val_psnr), val_psnr.png, progress.png, rays.png, novel_views.gif and novel_depth.gif.
+Writes OUT/metrics.json (final_val_psnr), val_psnr.png, progress.png, rays.png,
+novel_views.gif and novel_depth.gif.
 """
 import argparse
 import sys
