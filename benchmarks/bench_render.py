@@ -18,6 +18,9 @@ that code does; a worker keeps freed memory as the render command does
 (train.resources.keep_freed_memory) when its package has that.  The workers take turns view
 by view (the first view is a warm-up, not counted), so a busy machine slows them alike; the
 ratios of one run are what to compare across machines.  Reported per worker:
+    baked, bake_s       whether the field renders from a baked density, as the render command's
+                        (views.for_rendering, fields/baked.py), and the seconds baking took
+                        once, when the field was loaded (not in any view's time)
     seconds per view    the median (and min) wall time of the timed views; CPU seconds beside
     rays/s              H W / median seconds
     stages              one more view with one thread, every stage timed exclusively
@@ -180,6 +183,7 @@ def summary(w, pixels: int, baseline=None) -> dict:
     median = statistics.median(w.times)
     out = {"label": w.label, "package": w.info["package"], "threads": w.info["threads"],
            "freed_memory_kept": w.info["freed_memory_kept"],
+           "baked": w.info.get("baked", False), "bake_s": round(w.info.get("bake_s", 0.0), 4),
            "seconds_per_view": round(median, 4), "min_s": round(min(w.times), 4),
            "times_s": [round(t, 4) for t in w.times],
            "cpu_s_per_view": round(statistics.median(w.cpu), 4),
@@ -202,10 +206,11 @@ def print_report(rows, about: dict) -> None:
     common.print_table([[r["label"], r["threads"], f"{r['seconds_per_view']:.3f}",
                          f"{r['min_s']:.3f}", f"{r['cpu_s_per_view']:.3f}", r["rays_per_s"],
                          r["forward_points_per_pixel"], r["density_points_per_pixel"],
-                         common.fmt(r.get("speedup")), common.fmt(r.get("max_abs_diff_rgb"))]
+                         common.fmt(r.get("speedup")), common.fmt(r.get("max_abs_diff_rgb")),
+                         common.fmt(r["bake_s"] if r["baked"] else None, ".3f")]
                         for r in rows],
                        ["code", "threads", "s/view", "min s", "cpu s", "rays/s", "fwd pts/px",
-                        "density pts/px", "speedup", "max |drgb|"])
+                        "density pts/px", "speedup", "max |drgb|", "baked in s"])
     stages = list(dict.fromkeys(k for r in rows for k in r["stages_s"]))
     common.print_table([[k] + [common.fmt(r["stages_s"].get(k), ".3f") for r in rows]
                         for k in stages], ["stage (s, one thread)"] + [r["label"] for r in rows])

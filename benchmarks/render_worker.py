@@ -31,7 +31,8 @@ STAGES = [("get_rays", "views", "rays"),
 def worker(cameras_path: str, checkpoint: str, threads) -> None:
     """Load the field and the cameras, then answer JSON lines on stdin, one per command:
     {"render": i} -> seconds;  {"stages": i, "save": path} -> a stage-timed view, its rgb
-    saved.  Uses only what the baseline's numpynerf has as well."""
+    saved.  Uses only what the baseline's numpynerf has as well (render.views.for_rendering:
+    where it has it)."""
     import inspect
     import time
 
@@ -47,6 +48,10 @@ def worker(cameras_path: str, checkpoint: str, threads) -> None:
     if threads and numpynerf_threads is not None:
         numpynerf_threads.use(threads)
     field, cfg, occupancy = load_field_checkpoint(checkpoint)
+    t0 = time.perf_counter()
+    if hasattr(views, "for_rendering"):              # as the render command: a baked density
+        field = views.for_rendering(field, threads)
+    bake_s = time.perf_counter() - t0
     with np.load(cameras_path) as z:
         cams = {k: z[k] for k in z.files}
     view = view_settings(cfg, int(cams["H"]), int(cams["W"]), float(cams["focal"]), occupancy,
@@ -56,7 +61,8 @@ def worker(cameras_path: str, checkpoint: str, threads) -> None:
         view["threads"] = threads
     used = views.render_threads(field, threads) if "threads" in view else 1
     reply({"package": str(Path(numpynerf.__file__).parent), "threads": used,
-           "n_samples": view["n_samples"], "freed_memory_kept": kept})
+           "n_samples": view["n_samples"], "freed_memory_kept": kept,
+           "bake_s": bake_s, "baked": type(field).__name__ == "BakedDensity"})
     for line in sys.stdin:
         cmd = json.loads(line)
         if "render" in cmd:

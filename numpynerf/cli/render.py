@@ -19,7 +19,8 @@ own image size, intrinsics K and lens distortion, --path
 --downscale, --holdout, --skip-missing read a capture as `train` did.  For each camera:
     rays through every pixel -> samples on [near, far] -> field -> volume rendering (NeRF Eq. 3)
 with views.render_view, `--chunk` rays at a time, so memory stays bounded at any resolution
-(a voxel field renders its chunks in parallel, one per usable CPU core).
+(its chunks in parallel, one per usable CPU core; a TensoRF's density from a grid of its
+vertex values, fields/baked.py).
 Writes OUT/000.png, 001.png, ... and OUT/video.gif; with --depth also OUT/depth_000.png, ...
 and OUT/depth.gif (near = white, far = black) and the raw expected depth of each pixel as
 OUT/depth_000.npy, ... ((H, W) float32, in scene units along the ray).  Each PNG is written atomically as soon as it is
@@ -43,7 +44,7 @@ from numpynerf.data import npz as data
 from numpynerf.eval import figures, probe
 from numpynerf.files import DiskFault, atomic_save
 from numpynerf.render.poses import capture_orbit, orbit_poses, spiral_poses
-from numpynerf.render.views import depth_to_image, render_view
+from numpynerf.render.views import depth_to_image, for_rendering, render_view
 from numpynerf.train import resources
 from numpynerf.train.checkpoint import CheckpointError, peek_meta
 from numpynerf.train.config import NeRFConfig
@@ -218,6 +219,7 @@ def render(args) -> int:
     check_render_memory(args)
     resources.keep_freed_memory()                         # no page faults for each new array
     field, cfg, occupancy = load_model(args.checkpoint)
+    field = for_rendering(field)                          # a TensoRF's density, baked
     c2ws, view = plan(args, cfg, occupancy)
     out = cli.output_dir(args.out, "--out")
     view.update(n_samples=args.samples or cfg.samples, chunk=args.chunk)

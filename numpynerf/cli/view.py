@@ -24,6 +24,7 @@ from numpynerf.cli.render import load_model
 from numpynerf.data import lookup
 from numpynerf.data.scene import Scene
 from numpynerf.render.cameras import intrinsics
+from numpynerf.render.views import for_rendering
 from numpynerf.train.checkpoint import peek_meta
 from numpynerf.train.config import DEFAULT_PRESET, PRESETS, NeRFConfig
 from numpynerf.train.runs import build_field, build_occupancy, fit_to_scene, view_settings
@@ -84,7 +85,7 @@ def load_run(args) -> StillRun:
         cfg = cfg.replace(samples=args.samples)
     K = intrinsics(float(scene.focal), scene.H, scene.W) if scene.K is None else scene.K
     curve = peek_meta(args.checkpoint, "curve") if args.checkpoint else None
-    return StillRun(field, cfg, occupancy, scene, K, curve)
+    return StillRun(for_rendering(field), cfg, occupancy, scene, K, curve)   # it stays still
 
 
 def stop_on_signals() -> threading.Event:

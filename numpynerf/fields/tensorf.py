@@ -330,23 +330,38 @@ class TensoRFField(Field):
         return True
 
     # ------------------------------------------------------------ free pruning
-    def lattice_density(self, n: int, rows: slice = slice(None), lattice=None) -> np.ndarray:
-        """z - shift = sum_k A^sigma_k at the n^3 vertices of an n-per-side lattice on the box
-        (those of the x-rows `rows`: a slab), (m, n, n) [i, j, k] for the slab's m rows.
-        VM: sum_a sum_r v^a_r[i_a] M^a_r[i_b, i_c], each term one (n, r_a) x (r_a, n^2)
+    def lattice_density(self, n, rows: slice = slice(None), lattice=None) -> np.ndarray:
+        """z - shift = sum_k A^sigma_k at the vertices of a lattice of n per side on the box
+        (those of the x-rows `rows`: a slab), (m, n_y, n_z) [i, j, k] for the slab's m rows.
+        VM: sum_a sum_r v^a_r[i_a] M^a_r[i_b, i_c], each term one (n_a, r_a) x (r_a, n_b n_c)
         matrix product; CP: sum_r v^0_r[i] v^1_r[j] v^2_r[k].  lattice: the lines and planes
-        resampled to n (resampled_density; computed here when None)."""
+        on that lattice (resampled_density(n), computed here when None; or the field's own
+        arrays, n_x, n_y, n_z vertices: vertex_density)."""
         v, M = self.resampled_density(n) if lattice is None else lattice
-        i0, i1, _ = rows.indices(n)
+        nx, ny, nz = (len(line) for line in v)
+        i0, i1, _ = rows.indices(nx)
         if self.mode == "cp":
             return ((v[0][i0:i1][:, None] * v[1][None]).reshape(-1, v[0].shape[-1]) @ v[2].T
-                    ).reshape(-1, n, n)
-        M = [m.reshape(n * n, -1) for m in M]
-        ik = slice(i0 * n, i1 * n)                                   # the slab's (i, .) rows
-        z = (v[0][i0:i1] @ M[0].T).reshape(-1, n, n)                 # [i, (j, k)]
-        z += (M[1][ik] @ v[1].T).reshape(-1, n, n).transpose(0, 2, 1)   # [(i, k), j] -> [i, j, k]
-        z += (M[2][ik] @ v[2].T).reshape(-1, n, n)                   # [(i, j), k]
+                    ).reshape(-1, ny, nz)
+        M = [m.reshape(-1, m.shape[-1]) for m in M]                  # (n_b n_c, r_a)
+        z = (v[0][i0:i1] @ M[0].T).reshape(-1, ny, nz)               # [i, (j, k)]
+        z += (M[1][i0 * nz:i1 * nz] @ v[1].T).reshape(-1, nz, ny).transpose(0, 2, 1)  # [(i, k), j]
+        z += (M[2][i0 * ny:i1 * ny] @ v[2].T).reshape(-1, ny, nz)    # [(i, j), k]
         return z
+
+    def vertex_density(self, map=map, slabs: int = 1) -> np.ndarray:
+        """z = sum_k A^sigma_k + shift, density before its softplus, at every vertex of the
+        field's own lattice: (R_x, R_y, R_z) float32, the grid that fields/baked.py reads
+        trilinearly (z is trilinear on each cell: module docstring).  In `slabs` slabs of
+        x-rows through `map` (a thread pool's); each slab's temporaries are its own size."""
+        lattice, out = self._arrays(self.params, "density"), np.empty(self.shape, self.dtype)
+        cuts = [self.shape[0] * s // slabs for s in range(slabs + 1)]
+
+        def slab(a, b):                                              # shift: as _raw_density's
+            out[a:b] = self.lattice_density(None, slice(a, b), lattice)
+            out[a:b] += np.asarray(self.shift, self.dtype)
+        list(map(slab, cuts[:-1], cuts[1:]))
+        return out
 
     def resampled_density(self, n: int):
         """The density lines (3 of (n, r_a)) and planes (3 of (n, n, r_a); None in CP) at n

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from numpynerf.render.cell_distance import GROUP, cell_distance, grouped_lookup
 
 def _bound(b):
     """A box corner: a float where every axis agrees (a cube), else a (3,) float64 array."""
@@ -110,7 +111,7 @@ class OccupancyGrid:
         if cells.shape != self.shape:
             raise ValueError(f"occupied: shape {cells.shape}, the grid's is {self.shape}")
         cells.flags.writeable = False
-        self._occupied, self._padded = cells, None
+        self._occupied, self._padded, self._distance = cells, None, None
 
     @property
     def cell_size(self):
@@ -140,7 +141,7 @@ class OccupancyGrid:
         idx, inside = self.cell_index(pts)
         return inside & self.occupied.ravel()[idx]
 
-    def query_rays(self, rays_o, rays_d, t) -> np.ndarray:
+    def query_rays(self, rays_o, rays_d, t, ascending: bool = False) -> np.ndarray:
         """query(o + t d) for the depths t (n, S) of n rays, one axis at a time: the (n, S, 3)
         points are never formed (the same arithmetic per coordinate, so the same answer).
 
@@ -150,6 +151,10 @@ class OccupancyGrid:
         The rays go QUERY_ROWS at a time, so that the (rows, S) temporaries stay small.  On
         the 4096 x 192 chunks of a 400 px lego view (AMD EPYC, CPU time per chunk): 5.7 ms
         with an inside test per axis, 4.9 ms padded, 4.6 ms padded in blocks of 1024 rays.
+        When S is a multiple of GROUP (and at least 4 GROUP), the samples are first tested
+        GROUP at a time against each cell's distance to the nearest occupied one
+        (render/cell_distance.py): only the groups that may reach one are looked up sample by
+        sample, the same answer to the bit.
         rays_o, rays_d: (n, 3).  Returns (n, S) bool.
         """
         if self._padded is None:                                        # empty cells around,
@@ -157,10 +162,16 @@ class OccupancyGrid:
         padded = self._padded
         lo, cell = ([float(v) for v in np.broadcast_to(b, (3,))]        # Python floats: the
                     for b in (self.lo, self.cell_size))                 # arithmetic stays float32
+        grouped = t.shape[1] % GROUP == 0 and t.shape[1] >= 4 * GROUP
+        if grouped and self._distance is None:                          # once per `occupied`
+            self._distance = cell_distance(padded)
         out = np.empty(t.shape, bool)
-        for r in range(0, len(t), QUERY_ROWS):
-            rows = slice(r, r + QUERY_ROWS)
-            out[rows] = _padded_lookup(padded, rays_o[rows], rays_d[rows], t[rows], lo, cell)
+        block = QUERY_ROWS * (GROUP if grouped else 1)                  # grouped: S / GROUP wide
+        for r in range(0, len(t), block):
+            rows = slice(r, r + block)
+            args = (rays_o[rows], rays_d[rows], t[rows])
+            out[rows] = (grouped_lookup(padded, self._distance, *args, lo, cell, ascending)
+                         if grouped else _padded_lookup(padded, *args, lo, cell))
         return out
 
     def cell_centres_jittered(self, cells, rng):

@@ -48,7 +48,8 @@ class RaySamples:
 
     Attributes:
         hit: (n,) int, which of the N rays these are.
-        origins, dirs: (n, 3) origins and unit directions.   t: (n, S) depths.
+        origins, dirs: (n, 3) origins and unit directions.   t: (n, S) depths, ascending
+            along each ray (as every sampler of rays.py and contraction.py makes them).
         delta: (n, S) interval lengths (rays.deltas; the last interval ends at far).
         near, far: (n,) the rays' bounds.
         contract: the points are contract(o + t d) (an unbounded scene), else o + t d.
@@ -90,7 +91,8 @@ class RaySamples:
             return None
         if self.contract:                   # the grid is over the contracted points
             return np.flatnonzero(occupancy.query(self.pts.reshape(-1, 3)))
-        return np.flatnonzero(occupancy.query_rays(self.origins, self.dirs, self.t))
+        return np.flatnonzero(occupancy.query_rays(self.origins, self.dirs, self.t,
+                                                   ascending=True))
 
 
 def ray_samples(rays_o, rays_d, near, far, n_samples, box=None, perturb=False, rng=None,

@@ -17,6 +17,9 @@ NeRF Eq. 3, split at group boundaries).  Four savings:
     dropped before the field, as training drops them (pipeline.kept_samples, drop_faint),
     and a field with a colour of its own (Field.color) is asked for the colour alone at the
     kept ones, their sigma being the faint pass's (the same numbers as its forward's);
+  * a baked density: a field that no longer trains (the render command, the viewer) renders
+    its density from one value per vertex when it has a lattice (TensoRF: fields/baked.py,
+    for_rendering), a few ulp from the field's own;
   * threads: chunks render in parallel, one per CPU core (render_threads), on the field
     itself when it allows concurrent calls (the voxel grid, TensoRF: Field.concurrent), else
     on a copy per thread sharing its parameters (the MLPs: Copies) -- the pixels of one
@@ -33,6 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from numpynerf import threads as numpynerf_threads
+from numpynerf.fields.baked import bake
 from numpynerf.fields.base import copy_sharing, has_color
 from numpynerf.render.cameras import get_rays, intrinsics
 from numpynerf.render.pipeline import Packed, field_forward, kept_samples, pack, ray_samples
@@ -198,6 +202,17 @@ def render_threads(field, threads=None) -> int:
     if not getattr(field, "concurrent", False) and not getattr(field, "params", None):
         return 1
     return max(1, int(numpynerf_threads.count() if threads is None else threads))
+
+
+def for_rendering(field, threads=None):
+    """The field that a finished run renders with: fields.baked.bake's (a TensoRF's density
+    from a grid of its vertex values), baked on render_threads(field, threads) threads; the
+    field itself for the other kinds.  Its parameters must not change afterwards."""
+    n = render_threads(field, threads)
+    if n <= 1:
+        return bake(field)
+    with ThreadPoolExecutor(n) as pool, numpynerf_threads.blas_limited():
+        return bake(field, map=pool.map)
 
 
 def in_parallel(fn, items, threads: int) -> None:

@@ -162,10 +162,12 @@ def workers_memory(cfg, need, field_points: int, workers: int | None = None) -> 
 
 def render_memory(cfg, checkpoint_bytes: int, H: int, W: int, chunk: int, samples: int) -> list:
     """The parts of rendering views of a checkpoint: it is read whole, the field built from it,
-    `chunk` rays of `samples` samples at a time, each frame (H, W) kept as rgb, depth and acc."""
+    `chunk` rays of `samples` samples at a time, each frame (H, W) kept as rgb, depth and acc;
+    a TensoRF's density baked into a grid (FieldKind.memory's `baked`)."""
     need = cfg.kind.memory(cfg.model)
     return [("checkpoint", checkpoint_bytes, "(the checkpoint is read whole)"),
             ("field", need.params + need.per_point * FIELD_POINTS, "(the trained field)"),
+            ("baked density", need.baked, "(the trained field's lattice: fields/baked.py)"),
             ("samples", SAMPLE_BYTES * chunk * samples * (1 + (cfg.importance > 0)),
              "--chunk or --samples"),
             ("frame", 5 * 4 * H * W, "--resolution")]

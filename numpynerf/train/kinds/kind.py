@@ -35,6 +35,7 @@ class FieldMemory(NamedTuple):
         rows       rows of its sparse arrays (SparseAdam's), 0 without: each training worker
                    process keeps a touched mask of them, and the workers share the step's
                    touched rows as int32 (numpynerf.train.resources.workers_memory)
+        baked      the grid a finished run's render bakes (fields/baked.py), 0 without
     """
     params: int = 0
     training: int = 0
@@ -42,6 +43,7 @@ class FieldMemory(NamedTuple):
     largest: int = 0
     per_point: int = 0
     rows: int = 0
+    baked: int = 0
 
 
 def _memory_unknown(settings) -> FieldMemory:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from numpynerf.fields.baked import MAX_BYTES
 from numpynerf.fields.color_heads import make_head
 from numpynerf.fields.lattice import (check_nested_stages, final_resolution, parse_stages,
                                       stage_samples)
@@ -95,6 +96,8 @@ def tensorf_memory(s: TensoRFSettings) -> FieldMemory:
                  + 4 max_a R_b R_c max(s_a, a_a): a plane's scatter-add (interp.sum_rows)
                  before it is added into the gradient
         saved    4 n x 3: parameters, m and v
+        baked    4 R_x R_y R_z: the density at every vertex (fields/baked.py; 0 above its
+                 MAX_BYTES, which it does not bake)
     Per point: 2 line and 4 plane vertices per axis (int64 index, float32 weight: 216 bytes),
     each tensor's line and plane values and their products (9 rank floats), the products'
     gradients (6), the appearance components and their gradient (2 x 3 r_a), the features F
@@ -113,11 +116,13 @@ def tensorf_memory(s: TensoRFSettings) -> FieldMemory:
     head_bytes = sum(a.nbytes for a in head.params.values())
     mean_s, mean_a = sum(rs) / 3, sum(ra) / 3
     per = int(15 * (mean_s + mean_a) + 6 * mean_a) // (1 if vm else 3) + 2 * C
+    baked = 4 * shape[0] * shape[1] * shape[2]
     return FieldMemory(params=4 * n + head_bytes,
                        training=28 * n + 7 * head_bytes + 4 * rows * max(rs + ra),
                        saved=12 * n + 3 * head_bytes,
                        largest=4 * (max(p * r for p, r in zip(planes, ra)) if vm
-                                    else max(shape) * ra[0]), per_point=216 + 4 * per)
+                                    else max(shape) * ra[0]), per_point=216 + 4 * per,
+                       baked=baked if baked <= MAX_BYTES else 0)
 
 
 def tensorf_optimizer(field: TensoRFField, lr: float, s: TensoRFSettings) -> Adam:
