@@ -51,6 +51,8 @@ def occupied_box(occupied: np.ndarray, lo, hi):
 
 
 QUERY_ROWS = 1024      # rays per block of OccupancyGrid.query_rays
+GROUPED_AFTER = 16_000_000   # samples asked of the same cells before the grouped test: the
+                             # distances cost about what it saves on ~12M (lego, AMD EPYC)
 
 
 def _padded_lookup(padded, rays_o, rays_d, t, lo, cell) -> np.ndarray:
@@ -111,7 +113,7 @@ class OccupancyGrid:
         if cells.shape != self.shape:
             raise ValueError(f"occupied: shape {cells.shape}, the grid's is {self.shape}")
         cells.flags.writeable = False
-        self._occupied, self._padded, self._distance = cells, None, None
+        self._occupied, self._padded, self._distance, self._queried = cells, None, None, 0
 
     @property
     def cell_size(self):
@@ -151,18 +153,23 @@ class OccupancyGrid:
         The rays go QUERY_ROWS at a time, so that the (rows, S) temporaries stay small.  On
         the 4096 x 192 chunks of a 400 px lego view (AMD EPYC, CPU time per chunk): 5.7 ms
         with an inside test per axis, 4.9 ms padded, 4.6 ms padded in blocks of 1024 rays.
-        When S is a multiple of GROUP (and at least 4 GROUP), the samples are first tested
-        GROUP at a time against each cell's distance to the nearest occupied one
-        (render/cell_distance.py): only the groups that may reach one are looked up sample by
-        sample, the same answer to the bit.
-        rays_o, rays_d: (n, 3).  Returns (n, S) bool.
+        When S is a multiple of GROUP (and at least 4 GROUP), and once the same cells have
+        answered GROUPED_AFTER samples (a render: a 400 px view asks 30M; training refreshes
+        its cells after a few million), the samples are first tested GROUP at a time against
+        each cell's distance to the nearest occupied one (render/cell_distance.py): only the
+        groups that may reach one are looked up sample by sample, the same answer to the bit;
+        GROUP x QUERY_ROWS rays at a time, whose temporaries are (rows, S / GROUP).
+        rays_o, rays_d: (n, 3).  ascending: t is sorted along each ray (a group's depths are
+        then read off its ends).  Returns (n, S) bool.
         """
         if self._padded is None:                                        # empty cells around,
             self._padded = np.pad(self.occupied, 1)                     # once per `occupied`
         padded = self._padded
         lo, cell = ([float(v) for v in np.broadcast_to(b, (3,))]        # Python floats: the
                     for b in (self.lo, self.cell_size))                 # arithmetic stays float32
-        grouped = t.shape[1] % GROUP == 0 and t.shape[1] >= 4 * GROUP
+        self._queried += t.size
+        grouped = (t.shape[1] % GROUP == 0 and t.shape[1] >= 4 * GROUP
+                   and (self._distance is not None or self._queried > GROUPED_AFTER))
         if grouped and self._distance is None:                          # once per `occupied`
             self._distance = cell_distance(padded)
         out = np.empty(t.shape, bool)

@@ -73,9 +73,13 @@ def test_grouped_lookup_is_every_samples_lookup_and_skips_empty_groups(ascending
     assert 0 < sum(counted) < 0.8 * t.size                              # groups were skipped
 
 
-def test_query_rays_groups_give_the_same_cells_as_query():
-    """OccupancyGrid.query_rays with S a multiple of GROUP (the grouped test) and not, on a
-    trained-looking grid: 3% of the cells occupied in a blob, rays from a camera sphere."""
+@pytest.mark.parametrize("after", [0, 10 ** 9, 40000])
+def test_query_rays_groups_give_the_same_cells_as_query(after, monkeypatch):
+    """OccupancyGrid.query_rays with S a multiple of GROUP and not, grouped from the first
+    sample (GROUPED_AFTER 0), never (a large one) and from the second call on (40000 > the
+    32000 samples of the first): the cells of query(o + t d) every time, on a trained-looking
+    grid (a blob of cells, half of them occupied) seen from rays on a camera sphere."""
+    monkeypatch.setattr(occupancy, "GROUPED_AFTER", after)
     rng = np.random.default_rng(7)
     grid = OccupancyGrid(32, -1.5, 1.5)
     x = np.linspace(-1.5, 1.5, 32)
@@ -85,10 +89,13 @@ def test_query_rays_groups_give_the_same_cells_as_query():
     o *= 4 / np.linalg.norm(o, axis=1, keepdims=True)
     d = -o + rng.normal(size=(200, 3)).astype(np.float32) * 0.5
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    for S in (4 * GROUP, 12 * GROUP, 12 * GROUP + 1):
+    grouped = []
+    for S in (20 * GROUP, 12 * GROUP, 12 * GROUP + 1, 4 * GROUP):
         t = np.sort(rng.uniform(2, 6, (200, S)), axis=1).astype(np.float32)
         pts = o[:, None] + t[..., None] * d[:, None]
         expected = grid.query(pts.reshape(-1, 3)).reshape(t.shape)
         assert expected.any()
         for ascending in (True, False):
             np.testing.assert_array_equal(grid.query_rays(o, d, t, ascending), expected)
+            grouped.append(grid._distance is not None)
+    assert grouped == [after == 0] + [after < 10 ** 9] * 7
