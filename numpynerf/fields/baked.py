@@ -30,14 +30,16 @@ import numpy as np
 
 from numpynerf.fields.interp import gather, trilinear_corners
 
-MAX_BYTES = 512 << 20   # no larger grid is baked (R = 512 per side): 4 B a vertex
+MAX_BYTES = 512 << 20   # no larger grid is baked (R = 512 per side in float32)
 SLAB_ROWS = 16          # x-rows of the lattice per slab of vertex_density
 
 
 class BakedDensity:
     """A field whose density is read from its baked vertex grid; every other attribute (the
     colour, params, box, environment, ...) is the field's own.  For rendering only: forward
-    returns no cache and there is no backward.
+    returns no cache and there is no backward.  (forward reads the grid through _density, so
+    that a wrapper put on `density`, as the render benchmark counts its points, sees the
+    density pass alone.)
 
     Args:
         field: a TensoRF field (TensoRFField; anything with vertex_density, shape and box).
@@ -45,24 +47,32 @@ class BakedDensity:
             the field's dtype (float32 for a trained field).
     """
 
-    concurrent = True          # density and forward only read the grid and the field
-
     def __init__(self, field, grid: np.ndarray):
         self.field, self.grid = field, grid
         self.rows = grid.reshape(-1, 1)                              # (R_x R_y R_z, 1)
 
     def __getattr__(self, name):
+        if name.startswith("__") or name == "field":   # copy, pickle: before __init__ ran
+            raise AttributeError(name)
         return getattr(self.field, name)                             # the field's own
+
+    @property
+    def concurrent(self) -> bool:
+        """The grid is only read; the colour is the field's, so is whether it may be shared."""
+        return bool(getattr(self.field, "concurrent", False))
 
     def density(self, pts: np.ndarray) -> np.ndarray:
         """sigma = softplus(sum_c w_c Z[corner_c]) at pts (P, 3) -> (P,), on the field's box."""
+        return self._density(pts)
+
+    def _density(self, pts):
         b = self.field.box
         idx, w = trilinear_corners(pts, self.grid.shape, -b, b)      # (8, P) each
         return np.logaddexp(0, gather(self.rows, idx, w)[:, 0])
 
     def forward(self, pts: np.ndarray, dirs: np.ndarray):
         """sigma from the grid, rgb from the field: (P, 3), (P, 3) -> (P,), (P, 3), None."""
-        return self.density(pts), self.field.color(pts, dirs), None
+        return self._density(pts), self.field.color(pts, dirs), None
 
     def backward(self, dsigma, drgb, cache):
         raise TypeError("a baked field renders only: train the field itself")
@@ -75,10 +85,10 @@ def bake(field, max_bytes: int = MAX_BYTES, map=map, slabs: int | None = None):
     default, about 16 rows a slab whatever the threads, keeps the grid the same to the bit
     on any number of them (a matrix product's rounding may depend on its size) and is the
     fastest measured on one thread (lego at 257 per side: 0.07 s, 0.45 in one slab)."""
-    if not callable(getattr(field, "vertex_density", None)):
+    if isinstance(field, BakedDensity) or not callable(getattr(field, "vertex_density", None)):
         return field
     shape = tuple(int(n) for n in field.shape)
-    if 4 * int(np.prod(shape)) > max_bytes:
+    if np.dtype(field.dtype).itemsize * int(np.prod(shape)) > max_bytes:
         return field
     slabs = slabs or max(1, shape[0] // SLAB_ROWS)
     return BakedDensity(field, field.vertex_density(map=map, slabs=slabs))   # the field's dtype

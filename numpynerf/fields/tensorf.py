@@ -351,7 +351,7 @@ class TensoRFField(Field):
 
     def vertex_density(self, map=map, slabs: int = 1) -> np.ndarray:
         """z = sum_k A^sigma_k + shift, density before its softplus, at every vertex of the
-        field's own lattice: (R_x, R_y, R_z) float32, the grid that fields/baked.py reads
+        field's own lattice: (R_x, R_y, R_z) in its dtype, the grid that fields/baked.py reads
         trilinearly (z is trilinear on each cell: module docstring).  In `slabs` slabs of
         x-rows through `map` (a thread pool's); each slab's temporaries are its own size."""
         lattice, out = self._arrays(self.params, "density"), np.empty(self.shape, self.dtype)

@@ -17,9 +17,13 @@ m's by at most floor(rho) + 1 along every axis (floor(u) - floor(v) <= u - v + 1
 
 and only the groups that fail this test are looked up sample by sample: the same answer as
 every sample's lookup, to the bit (the indices are clipped to the padding, -1 .. R, on both
-passes, and clipping brings two indices no further apart).  A small margin in rho covers the
-float32 rounding of the two index computations.  D is computed once for each new set of
-occupied cells by CAP - 1 dilations (each a shift by one cell along the 3 axes).
+passes, and clipping brings two indices no further apart).  A margin covers the float32
+rounding of the two index computations u = ((t d_a + o_a) - lo_a) / cell_a: four roundings
+of at most 2^-24 of the terms each, so with the midpoint's own, 2^-20 (|t| max_a |d_a| /
+cell_a + max_a (|o_a| + |lo_a|) / cell_a) cells bounds both, added to MARGIN (1e-3 cells, and
+rho scaled by 1 + MARGIN).  A NaN depth leaves its group to the per-sample lookup.  D is
+computed once for each new set of occupied cells by CAP - 1 dilations (each a shift by one
+cell along the 3 axes).
 """
 from __future__ import annotations
 
@@ -77,6 +81,21 @@ def column_lookup(grid, o, d, t, lo, cell) -> np.ndarray:
     return np.take(grid.ravel(), flat)
 
 
+def rounding(rays_o, t_min, t_max, per_cell, lo, cell) -> np.ndarray:
+    """(G, n) bound in cells on the float32 rounding of a sample's and its midpoint's index
+    (module docstring): 2^-20 (max(|t_min|, |t_max|) max_a |d_a| / cell_a
+    + max_a (|o_a| + |lo_a|) / cell_a).  t_min, t_max: (n, G);  per_cell: (n,) the rays'
+    max_a |d_a| / cell_a."""
+    offset = (np.abs(rays_o) + np.abs(np.asarray(lo, rays_o.dtype))) / np.asarray(cell,
+                                                                                 rays_o.dtype)
+    offset = np.maximum(np.maximum(offset[:, 0], offset[:, 1]), offset[:, 2])   # (n,)
+    far = np.maximum(np.abs(t_min.T), np.abs(t_max.T))                # (G, n)
+    far *= per_cell
+    far += offset
+    far *= np.float32(2.0 ** -20)
+    return far
+
+
 def grouped_lookup(padded, distance, rays_o, rays_d, t, lo, cell,
                    ascending: bool = False) -> np.ndarray:
     """padded[cell of o + t d] of every sample, (n, S) bool, with the groups that cannot
@@ -104,9 +123,10 @@ def grouped_lookup(padded, distance, rays_o, rays_d, t, lo, cell,
     per_cell = np.maximum(np.maximum(per_cell[:, 0], per_cell[:, 1]), per_cell[:, 2])   # (n,)
     rho = np.subtract(t_max.T, t_min.T, order="C")                   # (G, n)
     rho *= per_cell * np.float32(0.5 * (1 + MARGIN))
+    rho += np.float32(1 + MARGIN) + rounding(rays_o, t_min, t_max, per_cell, lo, cell)
     o, d = np.ascontiguousarray(rays_o.T), np.ascontiguousarray(rays_d.T)   # (3, n)
     reach = column_lookup(distance, o, d, t_mid, lo, cell)          # (G, n) D at the middles
-    near = np.flatnonzero(reach <= rho + np.float32(1 + MARGIN))     # (M,) k n + ray
+    near = np.flatnonzero(~(reach > rho))                            # (M,) k n + ray; NaN: near
     ray = near % n
     groups = ray * G + near // n                                     # (M,) flat into (n, G)
     out = np.zeros((n * G, GROUP), bool)

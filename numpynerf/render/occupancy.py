@@ -24,6 +24,7 @@ import numpy as np
 
 from numpynerf.render.cell_distance import GROUP, cell_distance, grouped_lookup
 
+
 def _bound(b):
     """A box corner: a float where every axis agrees (a cube), else a (3,) float64 array."""
     b = np.broadcast_to(np.asarray(b, np.float64), (3,))
@@ -167,17 +168,18 @@ class OccupancyGrid:
         padded = self._padded
         lo, cell = ([float(v) for v in np.broadcast_to(b, (3,))]        # Python floats: the
                     for b in (self.lo, self.cell_size))                 # arithmetic stays float32
-        self._queried += t.size
+        self._queried += t.size                       # (threads may lose a count: harmless)
         grouped = (t.shape[1] % GROUP == 0 and t.shape[1] >= 4 * GROUP
                    and (self._distance is not None or self._queried > GROUPED_AFTER))
-        if grouped and self._distance is None:                          # once per `occupied`
-            self._distance = cell_distance(padded)
+        distance = self._distance
+        if grouped and distance is None:                                # once per `occupied`
+            distance = self._distance = cell_distance(padded)   # (threads: maybe twice, alike)
         out = np.empty(t.shape, bool)
         block = QUERY_ROWS * (GROUP if grouped else 1)                  # grouped: S / GROUP wide
         for r in range(0, len(t), block):
             rows = slice(r, r + block)
             args = (rays_o[rows], rays_d[rows], t[rows])
-            out[rows] = (grouped_lookup(padded, self._distance, *args, lo, cell, ascending)
+            out[rows] = (grouped_lookup(padded, distance, *args, lo, cell, ascending)
                          if grouped else _padded_lookup(padded, *args, lo, cell))
         return out
 

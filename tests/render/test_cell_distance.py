@@ -77,9 +77,14 @@ def test_grouped_lookup_is_every_samples_lookup_and_skips_empty_groups(ascending
 def test_query_rays_groups_give_the_same_cells_as_query(after, monkeypatch):
     """OccupancyGrid.query_rays with S a multiple of GROUP and not, grouped from the first
     sample (GROUPED_AFTER 0), never (a large one) and from the second call on (40000 > the
-    32000 samples of the first): the cells of query(o + t d) every time, on a trained-looking
-    grid (a blob of cells, half of them occupied) seen from rays on a camera sphere."""
+    32000 samples of the first), a few rays a block (QUERY_ROWS 7: many blocks): the cells
+    of query(o + t d) every time, on a trained-looking grid (a blob of cells, half of them
+    occupied) seen from rays on a camera sphere, directions not of unit length."""
     monkeypatch.setattr(occupancy, "GROUPED_AFTER", after)
+    monkeypatch.setattr(occupancy, "QUERY_ROWS", 7)
+    calls = []
+    monkeypatch.setattr(occupancy, "grouped_lookup",
+                        lambda *args: calls.append(1) or grouped_lookup(*args))
     rng = np.random.default_rng(7)
     grid = OccupancyGrid(32, -1.5, 1.5)
     x = np.linspace(-1.5, 1.5, 32)
@@ -88,14 +93,39 @@ def test_query_rays_groups_give_the_same_cells_as_query(after, monkeypatch):
     o = rng.normal(size=(200, 3)).astype(np.float32)
     o *= 4 / np.linalg.norm(o, axis=1, keepdims=True)
     d = -o + rng.normal(size=(200, 3)).astype(np.float32) * 0.5
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d /= np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.5, 2, (200, 1))
     grouped = []
     for S in (20 * GROUP, 12 * GROUP, 12 * GROUP + 1, 4 * GROUP):
-        t = np.sort(rng.uniform(2, 6, (200, S)), axis=1).astype(np.float32)
+        t = np.sort(rng.uniform(2, 6, (200, S)) / np.linalg.norm(d, axis=1, keepdims=True),
+                    axis=1).astype(np.float32)
         pts = o[:, None] + t[..., None] * d[:, None]
         expected = grid.query(pts.reshape(-1, 3)).reshape(t.shape)
         assert expected.any()
         for ascending in (True, False):
+            del calls[:]
             np.testing.assert_array_equal(grid.query_rays(o, d, t, ascending), expected)
-            grouped.append(grid._distance is not None)
-    assert grouped == [after == 0] + [after < 10 ** 9] * 7
+            assert len(calls) in (0, -(-200 // (7 * GROUP)))           # every block, or none
+            grouped.append(bool(calls))
+    later = after < 10 ** 9                          # S = 97 is never grouped
+    assert grouped == [after == 0, later, later, later, False, False, later, later]
+
+
+def test_a_far_camera_gets_the_same_cells():
+    """A camera some 4000 cells away (where float32 indices carry rounding of ~1e-3 cells):
+    the grouped test's margin grows with the coordinates, the cells are query's."""
+    rng = np.random.default_rng(9)
+    grid = OccupancyGrid(64, -1.0, 1.0)
+    grid.occupied = rng.random(grid.shape) < 0.01
+    o = np.tile(np.array([[130.0, -40.0, 20.0]], np.float32), (300, 1))
+    aim = rng.uniform(-1, 1, (300, 3)).astype(np.float32)
+    d = aim - o
+    dist = np.linalg.norm(d, axis=1, keepdims=True)
+    d /= dist
+    t = (dist - 1.2 + np.sort(rng.random((300, 64)), axis=1) * 2.4).astype(np.float32)
+    pts = o[:, None] + t[..., None] * d[:, None]
+    expected = grid.query(pts.reshape(-1, 3)).reshape(t.shape)
+    assert expected.any()
+    lo, cell = [-1.0] * 3, [2 / 64] * 3
+    padded = np.pad(grid.occupied, 1)
+    got = grouped_lookup(padded, cell_distance.cell_distance(padded), o, d, t, lo, cell, True)
+    np.testing.assert_array_equal(got, expected)

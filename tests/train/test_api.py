@@ -61,6 +61,7 @@ def test_a_long_budget_says_which_model_it_takes():
     scene = stub_scene(box=1.25, origin="data: here")
     setup = api.configure(scene, "tensorf", {"minutes": 30}, workers=2)
     assert setup.cfg.model.tensorf_appearance_rank == 48 and setup.cfg.box == 1.25
+    assert setup.cfg.model.tensorf_color == "mlp"
     assert setup.lines[-1].startswith("model for 10 minutes or more on 2 cores or more")
     short = api.configure(scene, "tensorf", {"minutes": 2}, workers=2)
     assert short.cfg.model.tensorf_appearance_rank == 24

@@ -34,10 +34,10 @@ def test_space_settings_and_the_scene_rules():
 
 def test_a_long_budget_takes_the_larger_model_unless_the_run_was_shaped():
     """TensoRF with --minutes of at least LONG_BUDGET's on as many worker processes, on an
-    object scene: ranks 16/48 and the lower final learning rate, said in one line.  A shorter
-    budget, one worker, a capture, a forward-facing scene, NDC, another field, a preset that
-    sets its own model or rates, or a model, rate, schedule or step-count setting given keep
-    the preset's."""
+    object scene: ranks 16/48, the lower final learning rate and the MLP colour head, said
+    in one line.  A shorter budget, one worker, a capture, a forward-facing scene, NDC,
+    another field, a preset that sets its own model or rates, or a model, rate, schedule or
+    step-count setting given keep the preset's."""
     minutes, workers, settings = LONG_BUDGET
     lego = stub_scene()
 
@@ -46,7 +46,8 @@ def test_a_long_budget_takes_the_larger_model_unless_the_run_was_shaped():
         return fit_budget(NeRFConfig.preset(preset, **given), scene, given, n, PRESETS[preset])
     cfg, said = fitted(minutes=minutes)
     assert (cfg.model.tensorf_density_rank, cfg.model.tensorf_appearance_rank,
-            cfg.lr_final) == (16, 48, 0.002) == tuple(settings.values())
+            cfg.lr_final, cfg.model.tensorf_color) == (16, 48, 0.002, "mlp") == \
+        tuple(settings.values())
     assert said.startswith("model for 10 minutes or more on 2 cores or more: "
                            "--tensorf-density-rank 16 --tensorf-appearance-rank 48 ")
     assert fitted(minutes=3 * minutes, n=16)[0] == cfg.replace(minutes=3 * minutes)
@@ -56,6 +57,7 @@ def test_a_long_budget_takes_the_larger_model_unless_the_run_was_shaped():
                   {"minutes": minutes, "iters": 5000},
                   {"minutes": minutes, "schedule": "cosine"},
                   {"minutes": minutes, "tensorf_density_rank": 12},
+                  {"minutes": minutes, "tensorf_color": "sh"},
                   {"minutes": minutes, "tensorf_mode": "cp"}):
         cfg, said = fitted(**given)
         assert said is None and cfg == preset.replace(**given), given

@@ -156,7 +156,7 @@ MAX_R = 257
 # minutes 33.82 against 33.98 (ranks 16/48 alone): the larger model needs steps
 # (docs/tensorf.md).
 LONG_BUDGET = (10.0, 2, {"tensorf_density_rank": 16, "tensorf_appearance_rank": 48,
-                         "lr_final": 0.002})
+                         "lr_final": 0.002, "tensorf_color": "mlp"})
 
 KIND = FieldKind(
     name="tensorf", summary="TensoRF: density and colour features as sums of line x plane "
