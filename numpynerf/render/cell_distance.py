@@ -121,12 +121,12 @@ def grouped_lookup(padded, distance, rays_o, rays_d, t, lo, cell,
     t_mid *= np.float32(0.5)                                         # the last axis
     per_cell = np.abs(rays_d / np.asarray(cell, rays_d.dtype))      # (n, 3) |d_a| / c_a
     per_cell = np.maximum(np.maximum(per_cell[:, 0], per_cell[:, 1]), per_cell[:, 2])   # (n,)
-    rho = np.subtract(t_max.T, t_min.T, order="C")                   # (G, n)
-    rho *= per_cell * np.float32(0.5 * (1 + MARGIN))
-    rho += np.float32(1 + MARGIN) + rounding(rays_o, t_min, t_max, per_cell, lo, cell)
+    bound = np.subtract(t_max.T, t_min.T, order="C")                 # (G, n): rho, then
+    bound *= per_cell * np.float32(0.5 * (1 + MARGIN))               # rho + 1 + the margin
+    bound += np.float32(1 + MARGIN) + rounding(rays_o, t_min, t_max, per_cell, lo, cell)
     o, d = np.ascontiguousarray(rays_o.T), np.ascontiguousarray(rays_d.T)   # (3, n)
     reach = column_lookup(distance, o, d, t_mid, lo, cell)          # (G, n) D at the middles
-    near = np.flatnonzero(~(reach > rho))                            # (M,) k n + ray; NaN: near
+    near = np.flatnonzero(~(reach > bound))                          # (M,) k n + ray; NaN: near
     ray = near % n
     groups = ray * G + near // n                                     # (M,) flat into (n, G)
     out = np.zeros((n * G, GROUP), bool)

@@ -150,11 +150,11 @@ def tensorf_banner(s: TensoRFSettings) -> str:
 MAX_R = 257
 
 # A long budget affords a larger model (FieldKind.long_budget, train.runs.fit_budget): from
-# 10 minutes on 2 cores or more, ranks 16/48 and a learning rate decaying to 0.002.  Lego on
-# 2 cores: 100 px, 10 min 34.17 dB against the preset's 33.87; 400 px, 30 min 32.02 against
-# 31.87 (the same sitting); but in 2 minutes 32.93 against 33.24, and on one core in 10
-# minutes 33.82 against 33.98 (ranks 16/48 alone): the larger model needs steps
-# (docs/tensorf.md).
+# 10 minutes on 2 cores or more, ranks 16/48, a learning rate decaying to 0.002 and the MLP
+# colour head.  Lego on 2 cores, 100 px, 10 min: 34.58 dB against 34.17 with the SH head and
+# 33.87 for the preset's 8/24; 400 px, 30 min: docs/tensorf.md.  But in 2 minutes 16/48 (SH)
+# reached 32.93 against 33.24, the MLP head (8/24) 32.99 against 33.21 in one sitting, and on
+# one core in 10 minutes 16/48 33.82 against 33.98: the larger model needs steps.
 LONG_BUDGET = (10.0, 2, {"tensorf_density_rank": 16, "tensorf_appearance_rank": 48,
                          "lr_final": 0.002, "tensorf_color": "mlp"})
 
