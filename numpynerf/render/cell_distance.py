@@ -58,20 +58,23 @@ def cell_distance(padded: np.ndarray, cap: int = CAP) -> np.ndarray:
     return D
 
 
-def column_lookup(grid, o, d, t, lo, cell) -> np.ndarray:
-    """grid[i + 1] at the cells i = floor((o + t d - lo) / cell) (clipped to [-1, R] per
-    axis) of the depths t (k, m) of m rays, o and d (3, m): occupancy._padded_lookup's
-    arithmetic, step for step, with the rays along the last axis, so that every NumPy loop
-    runs over m and not over the k depths of a group."""
+def lookup_cells(grid, o, d, t, lo, cell) -> np.ndarray:
+    """grid[i + 1] at the cells i = floor((o + t d - lo) / cell), clipped to [-1, R] per axis
+    (the padding), one axis at a time: the occupancy grid's lookup of depths t.
+
+    o[a], d[a] broadcast against t: (n, 1) each for t (n, S), rays along the first axis
+    (occupancy._padded_lookup); (m,) for t (k, m), rays along the last axis (grouped_lookup,
+    so that every NumPy loop runs over the m rays, not over the k depths of a group).
+    Returns grid's values, t's shape."""
     shape = grid.shape                                                  # (R + 2) per axis
     flat = None
     for axis in range(3):
-        x = t * d[axis]                                                 # (k, m)
+        x = t * d[axis]                                                 # x_a = o_a + t d_a
         x += o[axis]
         x -= lo[axis]
         x /= cell[axis]
-        i = np.floor(x, out=x).astype(np.int32)
-        np.clip(i, -1, shape[axis] - 2, out=i)
+        i = np.floor(x, out=x).astype(np.int32)                         # cell index along axis
+        np.clip(i, -1, shape[axis] - 2, out=i)                          # -1, R: the padding
         if flat is None:
             flat = i
         else:
@@ -125,7 +128,7 @@ def grouped_lookup(padded, distance, rays_o, rays_d, t, lo, cell,
     bound *= per_cell * np.float32(0.5 * (1 + MARGIN))               # rho + 1 + the margin
     bound += np.float32(1 + MARGIN) + rounding(rays_o, t_min, t_max, per_cell, lo, cell)
     o, d = np.ascontiguousarray(rays_o.T), np.ascontiguousarray(rays_d.T)   # (3, n)
-    reach = column_lookup(distance, o, d, t_mid, lo, cell)          # (G, n) D at the middles
+    reach = lookup_cells(distance, o, d, t_mid, lo, cell)           # (G, n) D at the middles
     near = np.flatnonzero(~(reach > bound))                          # (M,) k n + ray; NaN: near
     ray = near % n
     groups = ray * G + near // n                                     # (M,) flat into (n, G)
@@ -133,5 +136,5 @@ def grouped_lookup(padded, distance, rays_o, rays_d, t, lo, cell,
     if len(groups):
         depths = np.take(t.reshape(n * G, GROUP), groups, axis=0).T  # (g, M)
         o, d = np.take(o, ray, axis=1), np.take(d, ray, axis=1)     # (3, M)
-        out[groups] = column_lookup(padded, o, d, np.ascontiguousarray(depths), lo, cell).T
+        out[groups] = lookup_cells(padded, o, d, np.ascontiguousarray(depths), lo, cell).T
     return out.reshape(n, S)

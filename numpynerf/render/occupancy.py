@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from numpynerf.render.cell_distance import GROUP, cell_distance, grouped_lookup
+from numpynerf.render.cell_distance import GROUP, cell_distance, grouped_lookup, lookup_cells
 
 
 def _bound(b):
@@ -58,23 +58,9 @@ GROUPED_AFTER = 16_000_000   # samples asked of the same cells before the groupe
 
 def _padded_lookup(padded, rays_o, rays_d, t, lo, cell) -> np.ndarray:
     """padded[i + 1] at the cells i = floor((o + t d - lo) / cell) (clipped to [-1, R] per
-    axis) of the depths t (n, S): query_rays for one block of rays.  Returns (n, S) bool."""
-    shape = padded.shape                                                # (R + 2) per axis
-    flat = None
-    for axis in range(3):
-        x = t * rays_d[:, axis, None]                                   # (n, S) x_a = o_a + t d_a
-        x += rays_o[:, axis, None]
-        x -= lo[axis]
-        x /= cell[axis]
-        i = np.floor(x, out=x).astype(np.int32)                         # cell index along axis
-        np.clip(i, -1, shape[axis] - 2, out=i)                          # -1, R: the padding
-        if flat is None:
-            flat = i
-        else:
-            flat *= shape[axis]
-            flat += i
-    flat += (shape[1] + 1) * shape[2] + 1                               # + (1, 1, 1): padded
-    return padded.ravel()[flat]
+    axis) of the depths t (n, S): query_rays for one block of rays (cell_distance.lookup_cells,
+    o_a and d_a (n, 1)).  Returns (n, S) bool."""
+    return lookup_cells(padded, rays_o.T[:, :, None], rays_d.T[:, :, None], t, lo, cell)
 
 
 class OccupancyGrid:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from numpynerf.render import cell_distance, occupancy
-from numpynerf.render.cell_distance import CAP, GROUP, column_lookup, grouped_lookup
+from numpynerf.render.cell_distance import CAP, GROUP, lookup_cells, grouped_lookup
 from numpynerf.render.occupancy import OccupancyGrid
 
 
@@ -61,8 +61,8 @@ def test_grouped_lookup_is_every_samples_lookup_and_skips_empty_groups(ascending
     def counting(cells, *args):                          # the samples looked up one by one
         if cells is padded:
             counted.append(args[2].size)
-        return column_lookup(cells, *args)
-    monkeypatch.setattr(cell_distance, "column_lookup", counting)
+        return lookup_cells(cells, *args)
+    monkeypatch.setattr(cell_distance, "lookup_cells", counting)
     got = grouped_lookup(padded, cell_distance.cell_distance(padded), o, d, t, lo, cell,
                          ascending)
     pts = o[:, None] + t[..., None] * d[:, None]
