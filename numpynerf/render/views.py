@@ -209,8 +209,11 @@ def for_rendering(field, threads=None):
     from a grid of its vertex values), baked on render_threads(field, threads) threads; the
     field itself for the other kinds.  Its parameters must not change afterwards."""
     n = render_threads(field, threads)
-    with ThreadPoolExecutor(n) as pool, numpynerf_threads.blas_limited():   # the same grid
-        return bake(field, map=pool.map if n > 1 else map)                 # on any threads
+    with numpynerf_threads.blas_limited():              # the same grid on any threads
+        if n <= 1:
+            return bake(field)
+        with ThreadPoolExecutor(n) as pool:
+            return bake(field, map=pool.map)
 
 
 def in_parallel(fn, items, threads: int) -> None:
