@@ -8,7 +8,8 @@ A step: random rays of the training photos -> samples along each ray -> the fiel
 colour) -> volume rendering -> the MSE against the true pixels -> its backward -> Adam.  It is
 the step of `python -m numpynerf train` (Trainer.step), written out: the same preset and steps
 give the same numbers (one process: a budget of 10 minutes or more keeps the preset's model,
-where `train` on several cores takes a larger one, train.runs.fit_budget).  The command adds
+where `train` on several cores takes a larger one; under 5 minutes both take higher learning
+rates: train.runs.fit_budget).  The command adds
 what long runs need: checkpoints and --resume, warnings, Ctrl-C, every setting as a flag.
 Writes OUT/metrics.json (final_val_psnr), val_psnr.png, progress.png, rays.png,
 novel_views.gif and novel_depth.gif.

@@ -4,7 +4,7 @@
                                                        optimiser (both asked of cfg.kind, the
                                                        field's registry entry), the occupancy grid
     fit_to_scene                                       the data's scene box, unless --box was given
-    fit_budget                                         a larger model for a long --minutes
+    fit_budget                                         a model for a long or short --minutes
     view_settings, background_of, clip_box             how the run's views are rendered
     load_run_state, load_field_checkpoint              a checkpoint of Trainer.save -> a field
     saved_config, resume_config                        the settings a checkpoint holds; those a
@@ -131,30 +131,39 @@ def fit_to_scene(cfg: NeRFConfig, scene: Scene, given=()) -> tuple:
 
 def fit_budget(cfg: NeRFConfig, scene: Scene, given=(), workers: int | None = None,
                preset=()) -> tuple:
-    """A long budget's model: a field kind with a long_budget (minutes, workers, settings)
-    takes those settings when the run has --minutes of at least `minutes` on at least that
-    many worker processes (`workers`, default: as a data-parallel step counts them,
+    """A budget's model: a field kind's long_budget (minutes, workers, settings) gives its
+    settings to a run with --minutes of at least `minutes`, its short_budget (minutes,
+    workers, settings) to one with a --minutes under `minutes`, each on at least that many
+    worker processes (`workers`, default: as a data-parallel step counts them,
     train/parallel.py, on the cores it may use), on an object scene (plain rays, not a
-    capture, not forward-facing: where it was measured), unless the user or the preset shaped
-    the run: `given` (the settings given) or `preset` (the preset's own) names one of them,
-    any other setting of the model, the learning rate, its schedule or a step count.
+    capture, not forward-facing: where they were measured), unless the user or the preset
+    shaped the run: `given` (the settings given) or `preset` (the preset's own) names one of
+    them, any other setting of the model, the learning rate, its final rate or schedule or a
+    step count.
     Returns (cfg, one line to tell the user, or None)."""
-    if not cfg.kind.long_budget:
+    budget, kind = cfg.run.minutes, cfg.kind
+    if not budget:
         return cfg, None
-    minutes, needed, settings = cfg.kind.long_budget
+    if kind.long_budget and budget >= kind.long_budget[0]:
+        minutes, needed, settings = kind.long_budget
+        when = f"{minutes:g} minutes or more"
+    elif kind.short_budget and budget < kind.short_budget[0]:
+        minutes, needed, settings = kind.short_budget
+        when = f"under {minutes:g} minutes"
+    else:
+        return cfg, None
     if workers is None:                    # a batch too small to share runs on one
         workers = Workers(min(threads.count(), threads.usable())).n \
             if cfg.rays >= needed * MIN_SHARE else 1
-    own = {f.name for f in dataclasses.fields(cfg.kind.settings)} | {"lr", "schedule", "iters"}
-    budget = cfg.run.minutes
-    if (not budget or budget < minutes or workers < needed or cfg.ndc == "on"
-            or scene.space_bounds is not None or scene.forward_facing
-            or (set(settings) | own) & (set(given) | set(preset))):
+    own = {f.name for f in dataclasses.fields(kind.settings)}
+    own |= {"lr", "lr_final", "schedule", "iters"}
+    if (workers < needed or cfg.ndc == "on" or scene.space_bounds is not None
+            or scene.forward_facing or (set(settings) | own) & (set(given) | set(preset))):
         return cfg, None
     flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in settings.items())
-    return cfg.replace(**settings), (f"model for {minutes:g} minutes or more on {needed} cores "
-                                     f"or more: {flags} (a model flag given keeps the "
-                                     "preset's)")
+    cores = f" on {needed} cores or more" if needed > 1 else ""
+    return cfg.replace(**settings), (f"model for {when}{cores}: {flags} "
+                                     "(a model or rate flag given keeps the preset's)")
 
 
 def space_line(cfg: NeRFConfig) -> str:

@@ -7,8 +7,8 @@ from tests.helpers import small_voxels, stub_scene
 
 from numpynerf.data.lookup import load_scene
 from numpynerf.data.scenes import training_scene
-from numpynerf.train.config import NeRFConfig
-from numpynerf.train.kinds.tensorf import LONG_BUDGET
+from numpynerf.train.config import PRESETS, NeRFConfig
+from numpynerf.train.kinds.tensorf import LONG_BUDGET, SHORT_BUDGET
 from numpynerf.train.runs import (build_occupancy, field_box, fit_budget, fit_to_scene,
                                   load_field_checkpoint, resume_config)
 from numpynerf.train.trainer import Trainer
@@ -32,6 +32,12 @@ def test_space_settings_and_the_scene_rules():
         NeRFConfig.preset("cpu", space="contract", importance=8)
 
 
+def fitted(preset="tensorf", scene=None, n=2, **given):
+    """runs.fit_budget of `preset` with the settings `given` on n workers (stub lego)."""
+    return fit_budget(NeRFConfig.preset(preset, **given), scene or stub_scene(), given, n,
+                      PRESETS[preset])
+
+
 def test_a_long_budget_takes_the_larger_model_unless_the_run_was_shaped():
     """TensoRF with --minutes of at least LONG_BUDGET's on as many worker processes, on an
     object scene: ranks 16/48, the lower final learning rate and the MLP colour head, said
@@ -40,11 +46,7 @@ def test_a_long_budget_takes_the_larger_model_unless_the_run_was_shaped():
     step-count setting given keep the preset's."""
     minutes, workers, settings = LONG_BUDGET
     lego = stub_scene()
-
-    def fitted(preset="tensorf", scene=lego, n=workers, **given):
-        from numpynerf.train.config import PRESETS
-        return fit_budget(NeRFConfig.preset(preset, **given), scene, given, n, PRESETS[preset])
-    cfg, said = fitted(minutes=minutes)
+    cfg, said = fitted(minutes=minutes, n=workers)
     assert (cfg.model.tensorf_density_rank, cfg.model.tensorf_appearance_rank,
             cfg.lr_final, cfg.model.tensorf_color) == (16, 48, 0.002, "mlp") == \
         tuple(settings.values())
@@ -52,7 +54,7 @@ def test_a_long_budget_takes_the_larger_model_unless_the_run_was_shaped():
                            "--tensorf-density-rank 16 --tensorf-appearance-rank 48 ")
     assert fitted(minutes=3 * minutes, n=16)[0] == cfg.replace(minutes=3 * minutes)
     preset = NeRFConfig.preset("tensorf")
-    for given in ({"minutes": minutes / 5}, {"minutes": minutes - 1}, {"iters": 20000}, {},
+    for given in ({"minutes": SHORT_BUDGET[0]}, {"minutes": minutes - 1}, {"iters": 20000}, {},
                   {"minutes": minutes, "lr_final": 0.005}, {"minutes": minutes, "lr": 0.05},
                   {"minutes": minutes, "iters": 5000},
                   {"minutes": minutes, "schedule": "cosine"},
@@ -74,6 +76,28 @@ def test_a_long_budget_takes_the_larger_model_unless_the_run_was_shaped():
     few = {"minutes": minutes, "rays": 100}         # under 2 MIN_SHARE rays: one worker
     assert fit_budget(NeRFConfig.preset("tensorf", **few), lego, few)[1] is None
 
+
+
+def test_a_short_budget_takes_longer_strides_unless_the_run_was_shaped():
+    """TensoRF with a --minutes under SHORT_BUDGET's, on any number of worker processes, on an
+    object scene: the higher learning rates, said in one line; from its minutes on, on a
+    capture, for another field or with a rate or model setting given, the preset's."""
+    minutes, workers, settings = SHORT_BUDGET
+    short, said = fitted(minutes=minutes / 2.5, n=workers)
+    assert (short.lr, short.model.tensorf_head_lr) == (0.03, 0.002) == tuple(settings.values())
+    assert short.lr_final == NeRFConfig().lr_final and short.model.tensorf_appearance_rank == 24
+    assert said == ("model for under 5 minutes: --lr 0.03 "
+                    "--tensorf-head-lr 0.002 (a model or rate flag given keeps the preset's)")
+    preset = NeRFConfig.preset("tensorf")
+    for given in ({"minutes": minutes}, {"minutes": 2, "lr": 0.05},
+                  {"minutes": 2, "lr_final": 0.005}, {"minutes": 2, "tensorf_head_lr": 0.001},
+                  {"minutes": 2, "tensorf_density_rank": 12}, {"minutes": 2, "iters": 500}):
+        cfg, said = fitted(**given)
+        assert said is None and cfg == preset.replace(**given), given
+    assert workers == 1 and fitted(minutes=2, n=1)[0] == short             # one worker too
+    capture = stub_scene(space_bounds={"box": (1.2, 0.1, 3.0), "contract": (2.0, 0.1, 64.0)})
+    assert fitted(scene=capture, minutes=2)[1] is None
+    assert fitted("voxels", minutes=2)[1] is None
 
 @pytest.fixture(scope="module")
 def scene():

@@ -82,6 +82,8 @@ class FieldKind:
                                on at least that many worker processes, unless the user or
                                the preset set one of them or the model
                                (numpynerf.train.runs.fit_budget); () for none
+        short_budget           (minutes, workers, settings): the same for a --minutes
+                               budget under that; () for none
         advice                 dict of what to try: "dead" / "fog" (density collapsed to
                                opacity ~0 / ~1), "stall" and "diverge" (str.format with lr=...);
                                optionally "memory": the settings that shrink the field
@@ -102,6 +104,7 @@ class FieldKind:
     image_schedule: tuple = ()
     arch_extra: tuple = ()
     long_budget: tuple = ()
+    short_budget: tuple = ()
 
     def advise(self, what: str, lr: float, settings=None) -> str:
         """The advice `what` ("dead", "fog", "stall", "diverge") at learning rate lr: a format

@@ -158,6 +158,13 @@ MAX_R = 257
 LONG_BUDGET = (10.0, 2, {"tensorf_density_rank": 16, "tensorf_appearance_rank": 48,
                          "lr_final": 0.002, "tensorf_color": "mlp"})
 
+# A short budget takes longer strides (FieldKind.short_budget): under 5 minutes, on any
+# number of cores, lr 0.03 and the basis and head at 0.002.  Lego at 100 px, 2 minutes, one
+# run after another: on 2 cores 33.51 / 33.33 / 33.39 dB against the preset's 33.21 / 33.03 /
+# 32.91 (lr 0.03 alone 33.48 / 33.28 / 33.51); on one core each, side by side, 33.39 / 33.22
+# against 33.06 / 32.79 (docs/tensorf.md).
+SHORT_BUDGET = (5.0, 1, {"lr": 0.03, "tensorf_head_lr": 0.002})
+
 KIND = FieldKind(
     name="tensorf", summary="TensoRF: density and colour features as sums of line x plane "
     "(VM) or line x line x line (CP) products",
@@ -177,4 +184,5 @@ KIND = FieldKind(
     bounded=True, stages=tensorf_stages,
     samples=lambda field, s, n: stage_samples(field.R, tensorf_stages(s), n),
     validate=check_tensorf, memory=tensorf_memory, image_schedule=("tensorf_schedule", MAX_R),
-    arch_extra=("tensorf_aspect",), long_budget=LONG_BUDGET)
+    arch_extra=("tensorf_aspect",), long_budget=LONG_BUDGET,
+    short_budget=SHORT_BUDGET)
