@@ -50,7 +50,9 @@ def worker(cameras_path: str, checkpoint: str, threads) -> None:
     field, cfg, occupancy = load_field_checkpoint(checkpoint)
     t0 = time.perf_counter()
     if hasattr(views, "for_rendering"):              # as the render command: a baked density
-        field = views.for_rendering(field, threads)
+        baking = inspect.signature(views.for_rendering).parameters   # (and colour)
+        field = views.for_rendering(field, threads, **({"occupancy": occupancy}
+                                                       if "occupancy" in baking else {}))
     bake_s = time.perf_counter() - t0
     with np.load(cameras_path) as z:
         cams = {k: z[k] for k in z.files}
@@ -62,7 +64,8 @@ def worker(cameras_path: str, checkpoint: str, threads) -> None:
     used = views.render_threads(field, threads) if "threads" in view else 1
     reply({"package": str(Path(numpynerf.__file__).parent), "threads": used,
            "n_samples": view["n_samples"], "freed_memory_kept": kept,
-           "bake_s": bake_s, "baked": type(field).__name__ == "BakedDensity"})
+           "bake_s": bake_s, "baked": type(field).__name__ == "BakedDensity",
+           "baked_features": getattr(field, "features", None) is not None})
     for line in sys.stdin:
         cmd = json.loads(line)
         if "render" in cmd:

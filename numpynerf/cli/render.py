@@ -219,7 +219,7 @@ def render(args) -> int:
     check_render_memory(args)
     resources.keep_freed_memory()                         # no page faults for each new array
     field, cfg, occupancy = load_model(args.checkpoint)
-    field = for_rendering(field)                          # a TensoRF's density, baked
+    field = for_rendering(field, occupancy=occupancy)     # a TensoRF's density and colour
     c2ws, view = plan(args, cfg, occupancy)
     out = cli.output_dir(args.out, "--out")
     view.update(n_samples=args.samples or cfg.samples, chunk=args.chunk)

@@ -85,7 +85,8 @@ def load_run(args) -> StillRun:
         cfg = cfg.replace(samples=args.samples)
     K = intrinsics(float(scene.focal), scene.H, scene.W) if scene.K is None else scene.K
     curve = peek_meta(args.checkpoint, "curve") if args.checkpoint else None
-    return StillRun(for_rendering(field), cfg, occupancy, scene, K, curve)   # it stays still
+    return StillRun(for_rendering(field, occupancy=occupancy), cfg, occupancy, scene, K,
+                    curve)                                                  # it stays still
 
 
 def stop_on_signals() -> threading.Event:

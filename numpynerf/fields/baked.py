@@ -19,19 +19,37 @@ whenever the parameters change: it is for a field that no longer trains -- the `
 command, the viewer, the render benchmark.  `eval` and training's validation query the field
 itself, so that their numbers are the training's to the bit.
 
+The appearance is baked the same way where the renderer can reach it.  Each appearance
+component is trilinear on a cell too, and the basis B is linear, so the head's input
+F(x) = A(x) B is fixed by its values at the cell's corners:
+
+    F(x) = sum_c w_c(x) F[corner_c(x)],     F[i, j, k] = A(vertex) B     (BakedFeatures)
+
+one read of C floats at 8 corners instead of 3 x (4 + 2) rows of r_a and a (K, C) product.
+A dense grid of C floats a vertex would be large (1.8 GB at 257 per side, C = 27), but the
+colour is asked for only at samples in occupied cells of the run's occupancy grid: F is
+baked at the vertices of the cells within one occupancy cell of an occupied one, listed in
+an index grid of one int32 a vertex (-1: not baked); a point with a corner not baked (a
+lattice coarser than the occupancy grid) takes the field's own colour.
+
     baked = bake(field)               the field itself when it has no vertex_density, or the
                                       grid would pass `max_bytes`
+    baked = bake(field, occupancy)    with the appearance too (BakedFeatures), within
+                                      max_bytes for both
     sigma = baked.density(pts)        (P, 3) -> (P,) from the grid
-    sigma, rgb, _ = baked.forward(pts, dirs)   the grid's sigma and the field's colour
+    sigma, rgb, _ = baked.forward(pts, dirs)   the grid's sigma, the colour from the baked
+                                      features (else the field's)
 """
 from __future__ import annotations
 
 import numpy as np
 
 from numpynerf.fields.interp import gather, trilinear_corners
+from numpynerf.fields.tensorf_layout import PLANE_AXES, line_key, plane_key
 
 MAX_BYTES = 512 << 20   # no larger grid is baked (R = 512 per side in float32)
 SLAB_ROWS = 16          # x-rows of the lattice per slab of vertex_density
+FEATURE_ROWS = 4096     # vertices per slab of vertex_features (in cache: fastest measured)
 
 
 class BakedDensity:
@@ -45,14 +63,15 @@ class BakedDensity:
         field: a TensoRF field (TensoRFField; anything with vertex_density, shape and box).
         grid: (R_x, R_y, R_z) raw density z at its lattice's vertices (vertex_density), in
             the field's dtype (float32 for a trained field).
+        features: BakedFeatures of the field, or None: the colour is the field's.
     """
 
-    def __init__(self, field, grid: np.ndarray):
-        self.field, self.grid = field, grid
+    def __init__(self, field, grid: np.ndarray, features=None):
+        self.field, self.grid, self.features = field, grid, features
         self.rows = grid.reshape(-1, 1)                              # (R_x R_y R_z, 1)
 
     def __getattr__(self, name):
-        if name.startswith("__") or name == "field":   # copy, pickle: before __init__ ran
+        if name.startswith("__") or name in ("field", "features"):   # copy, pickle
             raise AttributeError(name)
         return getattr(self.field, name)                             # the field's own
 
@@ -70,25 +89,126 @@ class BakedDensity:
         idx, w = trilinear_corners(pts, self.grid.shape, -b, b)      # (8, P) each
         return np.logaddexp(0, gather(self.rows, idx, w)[:, 0])
 
+    def color(self, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """rgb (P, 3) at pts, dirs (P, 3): from the baked features, else the field's."""
+        if self.features is None:
+            return self.field.color(pts, dirs)
+        return self.features.color(self.field, pts, dirs)
+
     def forward(self, pts: np.ndarray, dirs: np.ndarray):
-        """sigma from the grid, rgb from the field: (P, 3), (P, 3) -> (P,), (P, 3), None."""
-        return self._density(pts), self.field.color(pts, dirs), None
+        """sigma from the grid, rgb from color: (P, 3), (P, 3) -> (P,), (P, 3), None."""
+        return self._density(pts), self.color(pts, dirs), None
 
     def backward(self, dsigma, drgb, cache):
         raise TypeError("a baked field renders only: train the field itself")
 
 
-def bake(field, max_bytes: int = MAX_BYTES, map=map, slabs: int | None = None):
+def bake(field, max_bytes: int = MAX_BYTES, map=map, slabs: int | None = None,
+         occupancy=None):
     """BakedDensity of field, or field itself when it has no vertex_density (the other kinds:
     a voxel grid already is one, an MLP has no lattice) or its grid would pass max_bytes.
     The grid is computed in `slabs` slabs of x-rows through `map` (a thread pool's); the
     default, about 16 rows a slab whatever the threads, keeps the grid the same to the bit
     on any number of them (a matrix product's rounding may depend on its size) and is the
-    fastest measured on one thread (lego at 257 per side: 0.07 s, 0.45 in one slab)."""
+    fastest measured on one thread (lego at 257 per side: 0.07 s, 0.45 in one slab).
+    With the run's `occupancy` grid the appearance is baked too (bake_features), within
+    what max_bytes leaves."""
     if isinstance(field, BakedDensity) or not callable(getattr(field, "vertex_density", None)):
         return field
     shape = tuple(int(n) for n in field.shape)
     if np.dtype(field.dtype).itemsize * int(np.prod(shape)) > max_bytes:
         return field
     slabs = slabs or max(1, shape[0] // SLAB_ROWS)
-    return BakedDensity(field, field.vertex_density(map=map, slabs=slabs))   # the field's dtype
+    grid = field.vertex_density(map=map, slabs=slabs)                # the field's dtype
+    return BakedDensity(field, grid, bake_features(field, occupancy, max_bytes - grid.nbytes,
+                                                   map))
+
+
+class BakedFeatures:
+    """The head's input F = A B baked at some vertices of a TensoRF's lattice (module
+    docstring): F(x) read trilinearly where all 8 corners of x's cell are baked.
+
+    Args:
+        index: (R_x R_y R_z,) int32, each vertex's row of `rows`, -1 where not baked.
+        rows: (V, C) F at the baked vertices, in the field's dtype.
+        shape, box: the lattice's vertices per axis and the field's box ([-box, box]^3).
+    """
+
+    def __init__(self, index: np.ndarray, rows: np.ndarray, shape, box: float):
+        self.index, self.rows, self.shape, self.box = index, rows, tuple(shape), box
+
+    def color(self, field, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """rgb = field.head(F(pts), dirs) (P, 3); a point with a corner not baked takes
+        field.color."""
+        idx, w = trilinear_corners(pts, self.shape, -self.box, self.box)   # (8, P) each
+        rows = self.index[idx]                                       # (8, P) int32
+        missing = (rows < 0).any(axis=0)                             # (P,)
+        if not missing.any():
+            return field.head.forward(gather(self.rows, rows, w), dirs)[0]
+        rgb = np.empty((len(pts), 3), self.rows.dtype)
+        keep = ~missing
+        if keep.any():
+            F = gather(self.rows, rows[:, keep], w[:, keep])
+            rgb[keep] = field.head.forward(F, dirs[keep])[0]
+        rgb[missing] = field.color(pts[missing], dirs[missing])
+        return rgb
+
+
+def vertex_features(field, vertices: np.ndarray) -> np.ndarray:
+    """F = A B at the lattice vertices `vertices` (V,) (flat (i R_y + j) R_z + k) of a
+    TensoRF: VM A = [v^a[i_a] M^a[i_b, i_c]]_a, CP A = v^0[i] v^1[j] v^2[k]; (V, C)."""
+    ijk = np.unravel_index(vertices, field.shape)
+    lines = [np.take(field.params[line_key("appearance", a)], ijk[a], axis=0) for a in range(3)]
+    if field.mode == "vm":                                           # rows of the (V, K) A
+        A = np.empty((len(vertices), sum(v.shape[1] for v in lines)), field.dtype)
+        start = 0
+        for a, (b, c) in enumerate(PLANE_AXES):
+            plane = field.params[plane_key("appearance", a)]         # (R_b, R_c, r_a)
+            rows = np.take(plane.reshape(-1, plane.shape[2]), ijk[b] * plane.shape[1] + ijk[c],
+                           axis=0)
+            np.multiply(lines[a], rows, out=A[:, start:start + rows.shape[1]])
+            start += rows.shape[1]
+    else:
+        A = lines[0] * lines[1] * lines[2]
+    return A @ field.params["basis"]                                 # (V, C), basis_forward
+
+
+def reached_vertices(shape, box: float, occupancy) -> np.ndarray:
+    """The flat indices of the lattice vertices whose cell of the occupancy grid (render/
+    occupancy.py; the one each vertex lies in, clipped to the grid) is within one cell of an
+    occupied one: every corner of a point in an occupied cell, where the lattice's spacing
+    is at most the grid's."""
+    near = occupancy.within(1)                                       # (n_x, n_y, n_z)
+    lo = np.broadcast_to(np.asarray(occupancy.lo, np.float64), (3,))
+    cell = np.broadcast_to(np.asarray(occupancy.cell_size, np.float64), (3,))
+    cells = []
+    for a in range(3):
+        x = np.linspace(-box, box, shape[a])                         # the vertices on axis a
+        cells.append(np.clip(np.floor((x - lo[a]) / cell[a]).astype(np.int64), 0,
+                             near.shape[a] - 1))
+    return np.flatnonzero(near[np.ix_(*cells)])
+
+
+def bake_features(field, occupancy, max_bytes: int, map=map):
+    """BakedFeatures of the vertices reached_vertices lists, or None when there are none,
+    they (with the index) would pass max_bytes, the memory is not there or the field has no
+    head to read them.  In slabs of FEATURE_ROWS vertices through `map` (a thread pool's): the same rows
+    on any number of threads."""
+    if occupancy is None or getattr(field, "head", None) is None:
+        return None
+    shape = tuple(int(n) for n in field.shape)
+    vertices = reached_vertices(shape, field.box, occupancy)
+    C, itemsize = field.params["basis"].shape[1], np.dtype(field.dtype).itemsize
+    if not len(vertices) or 4 * int(np.prod(shape)) + itemsize * C * len(vertices) > max_bytes:
+        return None
+    try:
+        rows = np.empty((len(vertices), C), field.dtype)
+
+        def slab(i):
+            rows[i:i + FEATURE_ROWS] = vertex_features(field, vertices[i:i + FEATURE_ROWS])
+        list(map(slab, range(0, len(vertices), FEATURE_ROWS)))
+        index = np.full(int(np.prod(shape)), -1, np.int32)
+    except MemoryError:                     # the render goes on with the field's colour
+        return None
+    index[vertices] = np.arange(len(vertices), dtype=np.int32)
+    return BakedFeatures(index, rows, shape, field.box)

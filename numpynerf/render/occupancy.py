@@ -211,6 +211,11 @@ class OccupancyGrid:
     def occupied_fraction(self) -> float:
         return float(self.occupied.mean())
 
+    def within(self, k: int) -> np.ndarray:
+        """The cells within k cells (Chebyshev distance) of an occupied one: (Rx, Ry, Rz)
+        bool (cell_distance; the baked colour's cells, fields/baked.py)."""
+        return cell_distance(self.occupied, k + 1) <= k
+
     def occupied_box(self):
         """occupied_box of this grid's occupied cells: (lo (3,), hi (3,)), or None."""
         return occupied_box(self.occupied, self.lo, self.hi)

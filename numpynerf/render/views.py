@@ -204,16 +204,17 @@ def render_threads(field, threads=None) -> int:
     return max(1, int(numpynerf_threads.count() if threads is None else threads))
 
 
-def for_rendering(field, threads=None):
+def for_rendering(field, threads=None, occupancy=None):
     """The field that a finished run renders with: fields.baked.bake's (a TensoRF's density
-    from a grid of its vertex values), baked on render_threads(field, threads) threads; the
+    from a grid of its vertex values, and with the run's `occupancy` grid its appearance at
+    the vertices the renderer reaches), baked on render_threads(field, threads) threads; the
     field itself for the other kinds.  Its parameters must not change afterwards."""
     n = render_threads(field, threads)
     with numpynerf_threads.blas_limited():              # the same grid on any threads
         if n <= 1:
-            return bake(field)
+            return bake(field, occupancy=occupancy)
         with ThreadPoolExecutor(n) as pool:
-            return bake(field, map=pool.map)
+            return bake(field, map=pool.map, occupancy=occupancy)
 
 
 def in_parallel(fn, items, threads: int) -> None:

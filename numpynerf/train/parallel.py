@@ -141,11 +141,15 @@ class Workers:
         cuts = [N * w // n for w in range(n + 1)]
         return [(cuts[w], cuts[w + 1]) for w in range(n)]
 
-    def run(self, trainer, rays_o, rays_d, target, N: int):
+    def run(self, trainer, rays_o, rays_d, target, N: int, clear=None):
         """Every worker's share of the rays, their gradients summed into trainer.field.grads.
-        Returns (sum of squared errors, field points) over all the rays."""
+        clear: called before this process's share (the trainer's zero_grad): with several
+        workers, once theirs are sent, so that it runs while they render.  Returns (sum of
+        squared errors, field points) over all the rays."""
         chunk, slices = trainer.micro_batch_size(), self.shares(N)
+        clear = clear or (lambda: None)
         if len(slices) == 1:
+            clear()
             return trainer.share(trainer.field, rays_o, rays_d, target, N,
                                  trainer.render_settings(), chunk)
         self.start(trainer)
@@ -158,8 +162,12 @@ class Workers:
                  bits) for w, (i, j) in enumerate(slices[1:], start=1)]
         i, j = slices[0]
         mine = dict(settings, occupancy=occupancy, rng=np.random.default_rng(seeds[0]))
-        (sq_sum, points), replies = self.together(sent, lambda: trainer.share(
-            trainer.field, rays_o[i:j], rays_d[i:j], target[i:j], N, mine, chunk))
+
+        def share():
+            clear()
+            return trainer.share(trainer.field, rays_o[i:j], rays_d[i:j], target[i:j], N,
+                                 mine, chunk)
+        (sq_sum, points), replies = self.together(sent, share)
         self.timing["worker_share_s"] = [r[4] for r in replies]
         for reply, grads in zip(replies, self.grads):      # in worker order: deterministic
             add_gradients(trainer.field, grads, reply[3])

@@ -170,9 +170,8 @@ class Trainer:
         t0 = time.perf_counter()
         with self.workers.step_context():           # the cores shared out (train/parallel.py)
             rays_o, rays_d, target = self.rays.sample_rays(self.rays_now(), self.rng)
-            N = len(target)
-            self.zero_grad()
-            sq_sum, points = self.workers.run(self, rays_o, rays_d, target, N)
+            N = len(target)                 # zero_grad, then the shares (parallel.py)
+            sq_sum, points = self.workers.run(self, rays_o, rays_d, target, N, self.zero_grad)
             return self.end_step(sq_sum / (3 * N), points, N, t0)
 
     def share(self, field, rays_o, rays_d, target, N: int, settings: dict, chunk: int):

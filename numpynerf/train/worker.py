@@ -5,7 +5,8 @@ message from the training process, and how it answers.
         render these rays into its replica's gradients (Trainer.share) ->
         ("ok", squared errors, field points, touched rows or None, seconds)
     ("adam", state, lr, blocks, n_rows)
-        update its run of Adam's blocks in the shared arrays (adam_blocks) -> ("ok",)
+        update its run of Adam's blocks in the shared arrays (adam_blocks) -> ("ok",); then
+        clear its gradients, which the training process has summed, for the next share
     ("cells", a, b)
         compute the occupancy refresh's x-rows a..b into the shared cells -> ("ok",)
     None, or the pipe closed: end.
@@ -44,6 +45,7 @@ def serve(conn, trainer, grads: dict, others=(), cells=None, rows=None) -> None:
     threads.use(1)
     twin, occupancy = replica(trainer.field, grads), trainer.occupancy
     sparse = bool(getattr(twin, "sparse_keys", None))
+    clean = False                   # its gradients already cleared for the next share
     while True:
         try:
             msg = conn.recv()
@@ -52,7 +54,11 @@ def serve(conn, trainer, grads: dict, others=(), cells=None, rows=None) -> None:
         if msg is None:
             return
         if msg[0] == "adam":
+            # An Adam step comes after the training process has summed this worker's
+            # gradients: they are cleared after the answer, while that process goes on
+            # with the rest of its step, not at the next share, which the step waits for.
             conn.send(adam_blocks(trainer.opt, *msg[1:], rows=rows))
+            clean = guarded(clear_gradients, twin) == ("ok",)
             continue
         if msg[0] == "cells":                          # its slab of the occupancy refresh
             conn.send(guarded(twin.cell_slab, cells, *msg[1:]))
@@ -63,7 +69,9 @@ def serve(conn, trainer, grads: dict, others=(), cells=None, rows=None) -> None:
                 occupancy.occupied = np.unpackbits(bits, count=occupancy.occupied.size
                                                    ).reshape(occupancy.shape).astype(bool)
             t0 = time.perf_counter()
-            clear_gradients(twin)
+            if not clean:
+                clear_gradients(twin)
+            clean = False
             settings = dict(settings, occupancy=occupancy, rng=np.random.default_rng(seed))
             sq_sum, points = trainer.share(twin, rays_o, rays_d, target, N, settings, chunk)
             conn.send(("ok", sq_sum, points, twin.touched if sparse else None,

@@ -1,17 +1,18 @@
 """fields/baked.py: a TensoRF's density read trilinearly from its vertex values is the field's
-own density (exactly in float64; to float32 rounding in a trained-size float32 field), and
-the baked field renders what the field renders."""
+own density (exactly in float64; to float32 rounding in a trained-size float32 field), its
+baked appearance features give the field's colour, and the baked field renders what the
+field renders."""
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
 
-from numpynerf.fields.baked import BakedDensity, bake
+from numpynerf.fields.baked import BakedDensity, bake, reached_vertices, vertex_features
 from numpynerf.fields.tensorf import TensoRFField
 from numpynerf.fields.voxels import VoxelField
 from numpynerf.render.occupancy import OccupancyGrid
 from numpynerf.render.views import for_rendering, render_rays
-from tests.helpers import lego_camera_rays, points_and_dirs
+from tests.helpers import lattice_vertices, lego_camera_rays, points_and_dirs
 
 BOX = 1.5
 ANISO = dict(aspect=(1.0, 0.5, 0.25), density_rank=(1, 2, 3), appearance_rank=(2, 1, 3))
@@ -91,7 +92,7 @@ def test_a_baked_field_renders_the_fields_view(threshold, monkeypatch):
     """render_rays with an occupancy grid, with the faint-sample drop (the tensorf preset's
     1e-4: the density pass, then the colour alone) and without (the baked forward): the
     pixels are the field's to float32 rounding, the same to the bit on 1 and 2 threads, and
-    the field's own density is never asked for once baked."""
+    neither the field's own density nor its colour is asked for once baked with the grid."""
     field = TensoRFField(33, BOX, "vm", density_rank=4, appearance_rank=6, alpha_init=0.01,
                          init_scale=0.5, seed=5, dtype=np.float32)
     grid = OccupancyGrid(32, -BOX, BOX, delta=0.02)
@@ -100,9 +101,12 @@ def test_a_baked_field_renders_the_fields_view(threshold, monkeypatch):
     kwargs = dict(occupancy=grid, box=BOX, weight_threshold=threshold, chunk=64)
     ref = render_rays(field, o, d, 2.0, 6.0, 64, threads=1, **kwargs)
     assert 0.05 < ref["acc"].mean() < 0.95
-    baked = {n: for_rendering(field, n) for n in (1, 2)}
+    baked = {n: for_rendering(field, n, occupancy=grid) for n in (1, 2)}
+    assert baked[1].features is not None
+    np.testing.assert_array_equal(baked[2].features.rows, baked[1].features.rows)
     monkeypatch.setattr(field, "density", None)                      # no longer asked for
     monkeypatch.setattr(field, "forward", None)
+    monkeypatch.setattr(field, "color", None)     # 33 vertices on 32 cells: every corner baked
     out = {n: render_rays(baked[n], o, d, 2.0, 6.0, 64, threads=n, **kwargs) for n in (1, 2)}
     for key in ("rgb", "acc"):
         np.testing.assert_allclose(out[1][key], ref[key], atol=2e-5)
@@ -110,13 +114,83 @@ def test_a_baked_field_renders_the_fields_view(threshold, monkeypatch):
 
 
 def test_the_memory_estimate_counts_the_baked_grid():
-    """FieldMemory.baked is the grid bake makes, and 0 where bake would not bake."""
+    """FieldMemory.baked is the grid bake makes and the index of its baked appearance, and 0
+    where bake would not bake."""
     from numpynerf.train.config import NeRFConfig
     from numpynerf.train.kinds.tensorf import tensorf_memory
     from numpynerf.train.runs import build_field
     cfg = NeRFConfig.preset("tensorf", tensorf_schedule="17:0,33:5")
     field = build_field(cfg)
     field.upsample(33)
-    assert tensorf_memory(cfg.model).baked == bake(field).grid.nbytes == 4 * 33 ** 3
+    grid = OccupancyGrid(32, -cfg.box, cfg.box, delta=0.02)
+    field.update_occupancy(grid)
+    baked = bake(field, occupancy=grid)
+    assert tensorf_memory(cfg.model).baked == baked.grid.nbytes + baked.features.index.nbytes \
+        == 8 * 33 ** 3
     huge = cfg.replace(tensorf_schedule="17:0,33:5,513:10,1025:20")
     assert tensorf_memory(huge.model).baked == 0
+
+
+def grid_with_a_blob(n=8, box=BOX):
+    """An n^3 occupancy grid over the box with a 3^3 block of occupied cells near a corner."""
+    grid = OccupancyGrid(n, -box, box, delta=0.02)
+    occupied = np.zeros(grid.shape, bool)
+    occupied[1:4, 2:5, 1:4] = True
+    grid.occupied = occupied
+    return grid
+
+
+@pytest.mark.parametrize("lattice", ["cube", "aniso"])
+@pytest.mark.parametrize("mode", ["vm", "cp"])
+def test_the_baked_features_give_the_fields_colour(mode, lattice):
+    """float64: F at the vertices is A B at the vertex positions (the field's own colour
+    there), and the trilinear read of F gives the field's colour at points of the occupied
+    cells (every corner baked: the lattice is finer than the grid); a point whose cell has a
+    corner not baked takes the field's colour itself, to the bit."""
+    field, grid = field_of(mode, lattice, R=17), grid_with_a_blob()
+    baked = bake(field, occupancy=grid)
+    feats = baked.features
+    assert feats is not None and 0 < len(feats.rows) < np.prod(field.shape)
+    vertices = reached_vertices(field.shape, BOX, grid)
+    assert np.array_equal(np.flatnonzero(feats.index >= 0), vertices)
+    at = lattice_vertices([-BOX] * 3, [BOX] * 3, field.shape).reshape(-1, 3)[vertices]
+    dirs = np.tile([[0.0, 0.0, 1.0]], (len(at), 1))
+    np.testing.assert_allclose(field.head.forward(vertex_features(field, vertices), dirs)[0],
+                               field.color(at, dirs), rtol=1e-12, atol=1e-12)
+    rng = np.random.default_rng(3)
+    cells = np.argwhere(grid.occupied)[rng.integers(27, size=500)]
+    inside = -BOX + (cells + rng.random((500, 3))) * grid.cell_size    # in occupied cells
+    dirs = points_and_dirs(500, rng)[1]
+    np.testing.assert_allclose(baked.color(inside, dirs), field.color(inside, dirs),
+                               rtol=1e-10, atol=1e-12)
+    far = np.array([[BOX - 0.01] * 3, [0.0, -BOX + 0.01, BOX - 0.01]])   # no baked corner
+    mixed = np.concatenate([far, inside[:3]])
+    mixed_dirs = points_and_dirs(5, rng)[1]
+    out = baked.color(mixed, mixed_dirs)
+    assert (feats.index[trilinear_cells(field, far)] < 0).any(axis=0).all()
+    np.testing.assert_array_equal(out[:2], field.color(far, mixed_dirs[:2]))
+    np.testing.assert_allclose(out[2:], field.color(inside[:3], mixed_dirs[2:]), rtol=1e-10,
+                               atol=1e-12)
+    np.testing.assert_allclose(baked.forward(inside, dirs)[1], field.color(inside, dirs),
+                               rtol=1e-10, atol=1e-12)
+
+
+def trilinear_cells(field, pts):
+    """The (8, P) corner vertices of pts' cells on the field's lattice."""
+    from numpynerf.fields.interp import trilinear_corners
+    return trilinear_corners(pts, field.shape, -field.box, field.box)[0]
+
+
+def test_the_features_are_baked_only_with_a_grid_and_room_for_them():
+    """No occupancy grid, or no room beside the density grid in max_bytes: the density alone
+    (the colour the field's); the rows are the same to the bit on any threads."""
+    field, grid = field_of("vm", "cube", R=17), grid_with_a_blob()
+    assert bake(field).features is None
+    density = 8 * 17 ** 3                                            # float64 vertex values
+    with_all = bake(field, occupancy=grid)
+    need = density + 4 * 17 ** 3 + with_all.features.rows.nbytes
+    assert bake(field, max_bytes=need - 1, occupancy=grid).features is None
+    assert bake(field, max_bytes=need, occupancy=grid).features is not None
+    with ThreadPoolExecutor(3) as pool:
+        np.testing.assert_array_equal(bake(field, map=pool.map, occupancy=grid).features.rows,
+                                      with_all.features.rows)

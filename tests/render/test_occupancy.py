@@ -178,3 +178,20 @@ def test_the_padded_cells_follow_every_new_occupied_and_in_place_writes_are_refu
         grid.occupied[2, 2, 2] = True
     with pytest.raises(ValueError, match="shape"):
         grid.occupied = np.ones((4, 4, 3), bool)
+
+
+def test_within_k_cells_is_the_chebyshev_dilation():
+    """within(k): the cells at most k cells from an occupied one along every axis (corners
+    included), clipped at the grid's edges; nothing occupied -> nothing within."""
+    grid = OccupancyGrid(9, -1.0, 1.0, delta=0.01)
+    occupied = np.zeros(grid.shape, bool)
+    occupied[0, 4, 4] = occupied[6, 6, 6] = True
+    grid.occupied = occupied
+    cells = np.stack(np.meshgrid(*[np.arange(9)] * 3, indexing="ij"), axis=-1)   # (9, 9, 9, 3)
+    for k in (0, 1, 2):
+        expect = np.zeros(grid.shape, bool)
+        for c in np.argwhere(occupied):
+            expect |= np.abs(cells - c).max(axis=-1) <= k
+        np.testing.assert_array_equal(grid.within(k), expect)
+    grid.occupied = np.zeros(grid.shape, bool)
+    assert not grid.within(1).any()
