@@ -21,6 +21,8 @@ ratios of one run are what to compare across machines.  Reported per worker:
     baked, bake_s       whether the field renders from a baked density, as the render command's
                         (views.for_rendering, fields/baked.py), and the seconds baking took
                         once, when the field was loaded (not in any view's time)
+    baked_features      whether its colour comes from baked features too (fields/baked.py),
+                        and their vertices (baked_feature_rows) and size (baked_feature_mb)
     seconds per view    the median (and min) wall time of the timed views; CPU seconds beside
     rays/s              H W / median seconds
     stages              one more view with one thread, every stage timed exclusively
@@ -184,6 +186,9 @@ def summary(w, pixels: int, baseline=None) -> dict:
     out = {"label": w.label, "package": w.info["package"], "threads": w.info["threads"],
            "freed_memory_kept": w.info["freed_memory_kept"],
            "baked": w.info.get("baked", False), "bake_s": round(w.info.get("bake_s", 0.0), 4),
+           "baked_features": w.info.get("baked_features", False),
+           "baked_feature_rows": w.info.get("baked_feature_rows", 0),
+           "baked_feature_mb": w.info.get("baked_feature_mb", 0.0),
            "seconds_per_view": round(median, 4), "min_s": round(min(w.times), 4),
            "times_s": [round(t, 4) for t in w.times],
            "cpu_s_per_view": round(statistics.median(w.cpu), 4),

@@ -99,8 +99,9 @@ def tensorf_memory(s: TensoRFSettings) -> FieldMemory:
         baked    4 R_x R_y R_z: the density at every vertex (fields/baked.py; 0 above its
                  MAX_BYTES, which it does not bake), and as much again for the index of the
                  baked appearance; not counted: its C floats at each vertex near an occupied
-                 cell, which depend on the scene (lego at 400 px: 149 MB, 1.4M of the 17M
-                 vertices), within MAX_BYTES with the rest
+                 cell, which depend on the scene (lego at 400 px: baked_feature_mb in
+                 docs/results/render_400px_tensorf_default_baked_color_2core.json), within
+                 MAX_BYTES with the rest
     Per point: 2 line and 4 plane vertices per axis (int64 index, float32 weight: 216 bytes),
     each tensor's line and plane values and their products (9 rank floats), the products'
     gradients (6), the appearance components and their gradient (2 x 3 r_a), the features F
