@@ -36,7 +36,9 @@ class RunControl:
     """How long a run trains and how often it evaluates and saves: nothing of the model."""
     iters: int = setting(3000, "training steps", "positive_int")
     minutes: float | None = setting(None, "training time budget (evaluation excluded); the lr "
-                                    "schedule follows the clock", "positive_float")
+                                    "schedule follows the clock; a TensoRF run under 5 or "
+                                    "from 10 minutes takes the budget's model "
+                                    "(train.runs.fit_budget)", "positive_float")
     eval_every: int = setting(100, "steps between evaluations", "positive_int")
     val_views: int = setting(2, "views scored at intermediate evaluations (all at the end)",
                              "positive_int")
