@@ -22,7 +22,8 @@ ratios of one run are what to compare across machines.  Reported per worker:
                         (views.for_rendering, fields/baked.py), and the seconds baking took
                         once, when the field was loaded (not in any view's time)
     baked_features      whether its colour comes from baked features too (fields/baked.py),
-                        and their vertices (baked_feature_rows) and size (baked_feature_mb)
+                        their vertices (baked_feature_rows) and their rows' size in MB
+                        (baked_feature_mb; the index beside them: 4 bytes a lattice vertex)
     seconds per view    the median (and min) wall time of the timed views; CPU seconds beside
     rays/s              H W / median seconds
     stages              one more view with one thread, every stage timed exclusively

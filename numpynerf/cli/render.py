@@ -20,7 +20,7 @@ own image size, intrinsics K and lens distortion, --path
     rays through every pixel -> samples on [near, far] -> field -> volume rendering (NeRF Eq. 3)
 with views.render_view, `--chunk` rays at a time, so memory stays bounded at any resolution
 (its chunks in parallel, one per usable CPU core; a TensoRF's density from a grid of its
-vertex values, fields/baked.py).
+vertex values and its colour from features baked near the occupied cells, fields/baked.py).
 Writes OUT/000.png, 001.png, ... and OUT/video.gif; with --depth also OUT/depth_000.png, ...
 and OUT/depth.gif (near = white, far = black) and the raw expected depth of each pixel as
 OUT/depth_000.npy, ... ((H, W) float32, in scene units along the ray).  Each PNG is written atomically as soon as it is

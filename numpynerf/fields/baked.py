@@ -28,9 +28,9 @@ F(x) = A(x) B is fixed by its values at the cell's corners:
 one read of C floats at 8 corners instead of 3 x (4 + 2) rows of r_a and a (K, C) product.
 A dense grid of C floats a vertex would be large (1.8 GB at 257 per side, C = 27), but the
 colour is asked for only at samples in occupied cells of the run's occupancy grid: F is
-baked at the vertices of the cells within one occupancy cell of an occupied one, listed in
-an index grid of one int32 a vertex (-1: not baked); a point with a corner not baked (a
-lattice coarser than the occupancy grid) takes the field's own colour.
+baked at the vertices of the cells near an occupied one (reached_vertices), listed in
+an index grid of one int32 a vertex (-1: not baked); a point with a corner not baked (one
+outside the occupied cells, or rounded across a cell's face) takes the field's own colour.
 
     baked = bake(field)               the field itself when it has no vertex_density, or the
                                       grid would pass `max_bytes`
@@ -84,9 +84,9 @@ class BakedDensity:
         """sigma = softplus(sum_c w_c Z[corner_c]) at pts (P, 3) -> (P,), on the field's box."""
         return self._density(pts)
 
-    def _density(self, pts):
+    def _density(self, pts, corners=None):
         b = self.field.box
-        idx, w = trilinear_corners(pts, self.grid.shape, -b, b)      # (8, P) each
+        idx, w = corners or trilinear_corners(pts, self.grid.shape, -b, b)   # (8, P) each
         return np.logaddexp(0, gather(self.rows, idx, w)[:, 0])
 
     def color(self, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
@@ -96,8 +96,14 @@ class BakedDensity:
         return self.features.color(self.field, pts, dirs)
 
     def forward(self, pts: np.ndarray, dirs: np.ndarray):
-        """sigma from the grid, rgb from color: (P, 3), (P, 3) -> (P,), (P, 3), None."""
-        return self._density(pts), self.color(pts, dirs), None
+        """sigma from the grid, rgb from color: (P, 3), (P, 3) -> (P,), (P, 3), None (the
+        grid's corners found once for both: the features are on the same lattice)."""
+        if self.features is None:
+            return self._density(pts), self.field.color(pts, dirs), None
+        b = self.field.box
+        corners = trilinear_corners(pts, self.grid.shape, -b, b)
+        return (self._density(pts, corners), self.features.color(self.field, pts, dirs, corners),
+                None)
 
     def backward(self, dsigma, drgb, cache):
         raise TypeError("a baked field renders only: train the field itself")
@@ -111,8 +117,8 @@ def bake(field, max_bytes: int = MAX_BYTES, map=map, slabs: int | None = None,
     default, about 16 rows a slab whatever the threads, keeps the grid the same to the bit
     on any number of them (a matrix product's rounding may depend on its size) and is the
     fastest measured on one thread (lego at 257 per side: 0.07 s, 0.45 in one slab).
-    With the run's `occupancy` grid the appearance is baked too (bake_features), within
-    what max_bytes leaves."""
+    With the run's `occupancy` grid the appearance is baked too (bake_features, on this
+    thread), within what max_bytes leaves."""
     if isinstance(field, BakedDensity) or not callable(getattr(field, "vertex_density", None)):
         return field
     shape = tuple(int(n) for n in field.shape)
@@ -120,8 +126,7 @@ def bake(field, max_bytes: int = MAX_BYTES, map=map, slabs: int | None = None,
         return field
     slabs = slabs or max(1, shape[0] // SLAB_ROWS)
     grid = field.vertex_density(map=map, slabs=slabs)                # the field's dtype
-    return BakedDensity(field, grid, bake_features(field, occupancy, max_bytes - grid.nbytes,
-                                                   map))
+    return BakedDensity(field, grid, bake_features(field, occupancy, max_bytes - grid.nbytes))
 
 
 class BakedFeatures:
@@ -137,10 +142,10 @@ class BakedFeatures:
     def __init__(self, index: np.ndarray, rows: np.ndarray, shape, box: float):
         self.index, self.rows, self.shape, self.box = index, rows, tuple(shape), box
 
-    def color(self, field, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    def color(self, field, pts: np.ndarray, dirs: np.ndarray, corners=None) -> np.ndarray:
         """rgb = field.head(F(pts), dirs) (P, 3); a point with a corner not baked takes
-        field.color."""
-        idx, w = trilinear_corners(pts, self.shape, -self.box, self.box)   # (8, P) each
+        field.color.  corners: trilinear_corners of pts on this lattice, if known."""
+        idx, w = corners or trilinear_corners(pts, self.shape, -self.box, self.box)  # (8, P)
         rows = self.index[idx]                                       # (8, P) int32
         missing = (rows < 0).any(axis=0)                             # (P,)
         if not missing.any():
@@ -175,12 +180,15 @@ def vertex_features(field, vertices: np.ndarray) -> np.ndarray:
 
 def reached_vertices(shape, box: float, occupancy) -> np.ndarray:
     """The flat indices of the lattice vertices whose cell of the occupancy grid (render/
-    occupancy.py; the one each vertex lies in, clipped to the grid) is within one cell of an
-    occupied one: every corner of a point in an occupied cell, where the lattice's spacing
-    is at most the grid's."""
-    near = occupancy.within(1)                                       # (n_x, n_y, n_z)
+    occupancy.py; the one each vertex lies in, clipped to the grid) is within k cells of an
+    occupied one, k = max_a ceil(h_a / g_a) for lattice spacings h_a and cells g_a: a point
+    of a cell is within h_a of each corner along axis a, so floor((x - lo) / g) moves by at
+    most ceil(h_a / g_a) between them, and every corner of a point in an occupied cell is
+    listed."""
     lo = np.broadcast_to(np.asarray(occupancy.lo, np.float64), (3,))
     cell = np.broadcast_to(np.asarray(occupancy.cell_size, np.float64), (3,))
+    h = 2 * box / (np.asarray(shape, np.float64) - 1)                # (3,) lattice spacing
+    near = occupancy.within(max(1, int(np.ceil((h / cell).max() - 1e-6))))   # (n_x, n_y, n_z)
     cells = []
     for a in range(3):
         x = np.linspace(-box, box, shape[a])                         # the vertices on axis a
@@ -189,11 +197,12 @@ def reached_vertices(shape, box: float, occupancy) -> np.ndarray:
     return np.flatnonzero(near[np.ix_(*cells)])
 
 
-def bake_features(field, occupancy, max_bytes: int, map=map):
+def bake_features(field, occupancy, max_bytes: int):
     """BakedFeatures of the vertices reached_vertices lists, or None when there are none,
-    they (with the index) would pass max_bytes, the memory is not there or the field has no
-    head to read them.  In slabs of FEATURE_ROWS vertices through `map` (a thread pool's): the same rows
-    on any number of threads."""
+    they (with the index) would pass max_bytes, their arrays cannot be allocated (a
+    MemoryError) or the field has no head to read them.  In slabs of FEATURE_ROWS vertices
+    on the calling thread: its many short gathers ran slower on two threads than on one
+    (lego 400 px: bench_render's bake_s)."""
     if occupancy is None or getattr(field, "head", None) is None:
         return None
     shape = tuple(int(n) for n in field.shape)
@@ -204,9 +213,8 @@ def bake_features(field, occupancy, max_bytes: int, map=map):
     try:
         rows = np.empty((len(vertices), C), field.dtype)
 
-        def slab(i):
+        for i in range(0, len(vertices), FEATURE_ROWS):
             rows[i:i + FEATURE_ROWS] = vertex_features(field, vertices[i:i + FEATURE_ROWS])
-        list(map(slab, range(0, len(vertices), FEATURE_ROWS)))
         index = np.full(int(np.prod(shape)), -1, np.int32)
     except MemoryError:                     # the render goes on with the field's colour
         return None

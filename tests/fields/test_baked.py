@@ -7,7 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from numpynerf.fields.baked import BakedDensity, bake, reached_vertices, vertex_features
+from numpynerf.fields.baked import BakedDensity, bake, vertex_features
 from numpynerf.fields.tensorf import TensoRFField
 from numpynerf.fields.voxels import VoxelField
 from numpynerf.render.occupancy import OccupancyGrid
@@ -114,8 +114,9 @@ def test_a_baked_field_renders_the_fields_view(threshold, monkeypatch):
 
 
 def test_the_memory_estimate_counts_the_baked_grid():
-    """FieldMemory.baked is the grid bake makes and the index of its baked appearance, and 0
-    where bake would not bake."""
+    """FieldMemory.baked is the most bake makes: the grid, the index of its baked appearance
+    and the features of every vertex (all of them reached here), and 0 where bake would not
+    bake."""
     from numpynerf.train.config import NeRFConfig
     from numpynerf.train.kinds.tensorf import tensorf_memory
     from numpynerf.train.runs import build_field
@@ -123,19 +124,22 @@ def test_the_memory_estimate_counts_the_baked_grid():
     field = build_field(cfg)
     field.upsample(33)
     grid = OccupancyGrid(32, -cfg.box, cfg.box, delta=0.02)
-    field.update_occupancy(grid)
+    grid.occupied = np.ones(grid.shape, bool)                        # every vertex reached
     baked = bake(field, occupancy=grid)
+    C = field.params["basis"].shape[1]
     assert tensorf_memory(cfg.model).baked == baked.grid.nbytes + baked.features.index.nbytes \
-        == 8 * 33 ** 3
+        + baked.features.rows.nbytes == (2 + C) * 4 * 33 ** 3
     huge = cfg.replace(tensorf_schedule="17:0,33:5,513:10,1025:20")
     assert tensorf_memory(huge.model).baked == 0
 
 
 def grid_with_a_blob(n=8, box=BOX):
-    """An n^3 occupancy grid over the box with a 3^3 block of occupied cells near a corner."""
+    """An n^3 occupancy grid over the box with a 3 x 3 x 1 block of occupied cells (at z
+    cell 2: on the anisotropic lattice, 2 cells a vertex along z, its cells' upper corners
+    lie 2 cells from it)."""
     grid = OccupancyGrid(n, -box, box, delta=0.02)
     occupied = np.zeros(grid.shape, bool)
-    occupied[1:4, 2:5, 1:4] = True
+    occupied[1:4, 2:5, 2] = True
     grid.occupied = occupied
     return grid
 
@@ -144,23 +148,26 @@ def grid_with_a_blob(n=8, box=BOX):
 @pytest.mark.parametrize("mode", ["vm", "cp"])
 def test_the_baked_features_give_the_fields_colour(mode, lattice):
     """float64: F at the vertices is A B at the vertex positions (the field's own colour
-    there), and the trilinear read of F gives the field's colour at points of the occupied
-    cells (every corner baked: the lattice is finer than the grid); a point whose cell has a
-    corner not baked takes the field's colour itself, to the bit."""
+    there), every corner of every lattice cell that meets an occupied cell is baked (on the
+    anisotropic lattice, coarser than the grid along z, by a wider dilation), and the
+    trilinear read of F gives the field's colour at points of the occupied cells, none of
+    them taking the field's; a point whose cell has a corner not baked takes the field's
+    colour itself, to the bit."""
     field, grid = field_of(mode, lattice, R=17), grid_with_a_blob()
     baked = bake(field, occupancy=grid)
     feats = baked.features
     assert feats is not None and 0 < len(feats.rows) < np.prod(field.shape)
-    vertices = reached_vertices(field.shape, BOX, grid)
-    assert np.array_equal(np.flatnonzero(feats.index >= 0), vertices)
+    vertices = np.flatnonzero(feats.index >= 0)
+    assert corners_of_cells_meeting(grid, field.shape) <= set(vertices.tolist())
     at = lattice_vertices([-BOX] * 3, [BOX] * 3, field.shape).reshape(-1, 3)[vertices]
     dirs = np.tile([[0.0, 0.0, 1.0]], (len(at), 1))
     np.testing.assert_allclose(field.head.forward(vertex_features(field, vertices), dirs)[0],
                                field.color(at, dirs), rtol=1e-12, atol=1e-12)
     rng = np.random.default_rng(3)
-    cells = np.argwhere(grid.occupied)[rng.integers(27, size=500)]
+    cells = np.argwhere(grid.occupied)[rng.integers(9, size=500)]
     inside = -BOX + (cells + rng.random((500, 3))) * grid.cell_size    # in occupied cells
     dirs = points_and_dirs(500, rng)[1]
+    assert (feats.index[trilinear_cells(field, inside)] >= 0).all()  # all from the features
     np.testing.assert_allclose(baked.color(inside, dirs), field.color(inside, dirs),
                                rtol=1e-10, atol=1e-12)
     far = np.array([[BOX - 0.01] * 3, [0.0, -BOX + 0.01, BOX - 0.01]])   # no baked corner
@@ -173,6 +180,21 @@ def test_the_baked_features_give_the_fields_colour(mode, lattice):
                                atol=1e-12)
     np.testing.assert_allclose(baked.forward(inside, dirs)[1], field.color(inside, dirs),
                                rtol=1e-10, atol=1e-12)
+
+
+def corners_of_cells_meeting(grid, shape, box=BOX):
+    """Brute force: the flat corner vertices of every lattice cell (of `shape` vertices on
+    [-box, box]^3) whose closed box meets an occupied cell of the grid."""
+    g = np.broadcast_to(grid.cell_size, (3,))
+    x = [np.linspace(-box, box, n) for n in shape]
+    out = set()
+    for cell in np.ndindex(*(n - 1 for n in shape)):
+        span = [slice(int((x[a][cell[a]] + box) // g[a]),
+                      int((x[a][cell[a] + 1] + box) // g[a]) + 1) for a in range(3)]
+        if grid.occupied[tuple(span)].any():
+            out.update(int(np.ravel_multi_index(tuple(np.add(cell, d)), shape))
+                       for d in np.ndindex(2, 2, 2))
+    return out
 
 
 def trilinear_cells(field, pts):

@@ -77,7 +77,6 @@ def test_a_long_budget_takes_the_larger_model_unless_the_run_was_shaped():
     assert fit_budget(NeRFConfig.preset("tensorf", **few), lego, few)[1] is None
 
 
-
 def test_a_short_budget_takes_longer_strides_unless_the_run_was_shaped():
     """TensoRF with a --minutes under SHORT_BUDGET's, on any number of worker processes, on an
     object scene: the higher learning rates, said in one line; from its minutes on, on a
@@ -91,13 +90,17 @@ def test_a_short_budget_takes_longer_strides_unless_the_run_was_shaped():
     preset = NeRFConfig.preset("tensorf")
     for given in ({"minutes": minutes}, {"minutes": 2, "lr": 0.05},
                   {"minutes": 2, "lr_final": 0.005}, {"minutes": 2, "tensorf_head_lr": 0.001},
-                  {"minutes": 2, "tensorf_density_rank": 12}, {"minutes": 2, "iters": 500}):
+                  {"minutes": 2, "tensorf_density_rank": 12}, {"minutes": 2, "iters": 500},
+                  {"minutes": 2, "schedule": "cosine"}):
         cfg, said = fitted(**given)
         assert said is None and cfg == preset.replace(**given), given
-    assert workers == 1 and fitted(minutes=2, n=1)[0] == short             # one worker too
+    assert workers == 1 and all(fitted(minutes=2, n=n)[0] == short for n in (2, 16))
     capture = stub_scene(space_bounds={"box": (1.2, 0.1, 3.0), "contract": (2.0, 0.1, 64.0)})
     assert fitted(scene=capture, minutes=2)[1] is None
+    assert fitted(scene=stub_scene(forward_facing=True), minutes=2, ndc="off")[1] is None
+    assert fitted("tensorf", minutes=2, ndc="on")[1] is None
     assert fitted("voxels", minutes=2)[1] is None
+
 
 @pytest.fixture(scope="module")
 def scene():

@@ -97,11 +97,11 @@ def tensorf_memory(s: TensoRFSettings) -> FieldMemory:
                  before it is added into the gradient
         saved    4 n x 3: parameters, m and v
         baked    4 R_x R_y R_z: the density at every vertex (fields/baked.py; 0 above its
-                 MAX_BYTES, which it does not bake), and as much again for the index of the
-                 baked appearance; not counted: its C floats at each vertex near an occupied
-                 cell, which depend on the scene (lego at 400 px: baked_feature_mb in
-                 docs/results/render_400px_tensorf_default_baked_color_2core.json), within
-                 MAX_BYTES with the rest
+                 MAX_BYTES, which it does not bake), as much again for the index of the
+                 baked appearance, and its C floats at the vertices near occupied cells: at
+                 most all of them, and at most MAX_BYTES in all (lego at 400 px: 8 x 257^3
+                 bytes and baked_feature_mb in
+                 docs/results/render_400px_tensorf_default_baked_color_2core.json)
     Per point: 2 line and 4 plane vertices per axis (int64 index, float32 weight: 216 bytes),
     each tensor's line and plane values and their products (9 rank floats), the products'
     gradients (6), the appearance components and their gradient (2 x 3 r_a), the features F
@@ -120,13 +120,13 @@ def tensorf_memory(s: TensoRFSettings) -> FieldMemory:
     head_bytes = sum(a.nbytes for a in head.params.values())
     mean_s, mean_a = sum(rs) / 3, sum(ra) / 3
     per = int(15 * (mean_s + mean_a) + 6 * mean_a) // (1 if vm else 3) + 2 * C
-    baked = 4 * shape[0] * shape[1] * shape[2]                  # the density; the index: 2x
+    baked = 4 * shape[0] * shape[1] * shape[2]                  # the density (the index: as much)
     return FieldMemory(params=4 * n + head_bytes,
                        training=28 * n + 7 * head_bytes + 4 * rows * max(rs + ra),
                        saved=12 * n + 3 * head_bytes,
                        largest=4 * (max(p * r for p, r in zip(planes, ra)) if vm
                                     else max(shape) * ra[0]), per_point=216 + 4 * per,
-                       baked=2 * baked if baked <= MAX_BYTES else 0)
+                       baked=min(MAX_BYTES, (2 + C) * baked) if baked <= MAX_BYTES else 0)
 
 
 def tensorf_optimizer(field: TensoRFField, lr: float, s: TensoRFSettings) -> Adam:
