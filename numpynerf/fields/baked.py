@@ -201,8 +201,7 @@ def bake_features(field, occupancy, max_bytes: int):
     """BakedFeatures of the vertices reached_vertices lists, or None when there are none,
     they (with the index) would pass max_bytes, their arrays cannot be allocated (a
     MemoryError) or the field has no head to read them.  In slabs of FEATURE_ROWS vertices
-    on the calling thread: its many short gathers ran slower on two threads than on one
-    (lego 400 px: bench_render's bake_s)."""
+    on the calling thread: two threads were no faster when timed on lego at 400 px."""
     if occupancy is None or getattr(field, "head", None) is None:
         return None
     shape = tuple(int(n) for n in field.shape)
