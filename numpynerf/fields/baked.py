@@ -1,4 +1,5 @@
-"""Rendering a trained TensoRF: its density baked into one value per lattice vertex.
+"""Rendering a trained TensoRF: its density baked into one value per lattice vertex, and
+its colour features at the vertices near occupied cells.
 
 On one cell of the lattice each product v^a(x_a) M^a(x_b, x_c) is linear in x_a and bilinear
 in (x_b, x_c), so trilinear in x, and so is the raw density, their sum (fields/tensorf.py,

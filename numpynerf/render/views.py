@@ -19,7 +19,8 @@ NeRF Eq. 3, split at group boundaries).  Four savings:
     kept ones, their sigma being the faint pass's (the same numbers as its forward's);
   * a baked density: a field that no longer trains (the render command, the viewer) renders
     its density from one value per vertex when it has a lattice (TensoRF: fields/baked.py,
-    for_rendering), a few ulp from the field's own;
+    for_rendering), and with the run's occupancy grid its colour from features baked at the
+    vertices near occupied cells, a few ulp from the field's own;
   * threads: chunks render in parallel, one per CPU core (render_threads), on the field
     itself when it allows concurrent calls (the voxel grid, TensoRF: Field.concurrent), else
     on a copy per thread sharing its parameters (the MLPs: Copies) -- the pixels of one

@@ -36,9 +36,11 @@ class RunControl:
     """How long a run trains and how often it evaluates and saves: nothing of the model."""
     iters: int = setting(3000, "training steps", "positive_int")
     minutes: float | None = setting(None, "training time budget (evaluation excluded); the lr "
-                                    "schedule follows the clock; a TensoRF run under 5 or "
-                                    "from 10 minutes takes the budget's model "
-                                    "(train.runs.fit_budget)", "positive_float")
+                                    "schedule follows the clock; TensoRF on an object "
+                                    "scene trains at lr 0.03 (head 0.002) under 5 minutes "
+                                    "and a larger model from 10 on 2 cores or more, unless a "
+                                    "model or rate flag is given (train.runs.fit_budget)",
+                                    "positive_float")
     eval_every: int = setting(100, "steps between evaluations", "positive_int")
     val_views: int = setting(2, "views scored at intermediate evaluations (all at the end)",
                              "positive_int")

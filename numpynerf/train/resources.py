@@ -167,8 +167,8 @@ def render_memory(cfg, checkpoint_bytes: int, H: int, W: int, chunk: int, sample
     need = cfg.kind.memory(cfg.model)
     return [("checkpoint", checkpoint_bytes, "(the checkpoint is read whole)"),
             ("field", need.params + need.per_point * FIELD_POINTS, "(the trained field)"),
-            ("baked density", need.baked, "(the trained field's lattice, at most as much again "
-                                            "for its baked colour: fields/baked.py)"),
+            ("baked density", need.baked, "(the trained field's lattice and its baked colour, "
+                                            "at most: fields/baked.py)"),
             ("samples", SAMPLE_BYTES * chunk * samples * (1 + (cfg.importance > 0)),
              "--chunk or --samples"),
             ("frame", 5 * 4 * H * W, "--resolution")]

@@ -146,10 +146,10 @@ def fit_budget(cfg: NeRFConfig, scene: Scene, given=(), workers: int | None = No
         return cfg, None
     if kind.long_budget and budget >= kind.long_budget[0]:
         minutes, needed, settings = kind.long_budget
-        when = f"{minutes:g} minutes or more"
+        when = f"model for {minutes:g} minutes or more"
     elif kind.short_budget and budget < kind.short_budget[0]:
         minutes, needed, settings = kind.short_budget
-        when = f"under {minutes:g} minutes"
+        when = f"rates for under {minutes:g} minutes"
     else:
         return cfg, None
     if workers is None:                    # a batch too small to share runs on one
@@ -162,7 +162,7 @@ def fit_budget(cfg: NeRFConfig, scene: Scene, given=(), workers: int | None = No
         return cfg, None
     flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in settings.items())
     cores = f" on {needed} cores or more" if needed > 1 else ""
-    return cfg.replace(**settings), (f"model for {when}{cores}: {flags} "
+    return cfg.replace(**settings), (f"{when}{cores}: {flags} "
                                      "(a model or rate flag given keeps the preset's)")
 
 

@@ -65,9 +65,9 @@ def test_a_long_or_short_budget_says_which_model_it_takes():
     assert setup.lines[-1].startswith("model for 10 minutes or more on 2 cores or more")
     short = api.configure(scene, "tensorf", {"minutes": 2}, workers=2)
     assert short.cfg.model.tensorf_appearance_rank == 24 and short.cfg.lr == 0.03
-    assert short.lines[-1].startswith("model for under 5 minutes: --lr 0.03")
+    assert short.lines[-1].startswith("rates for under 5 minutes: --lr 0.03")
     middle = api.configure(scene, "tensorf", {"minutes": 5}, workers=2)
-    assert not any(line.startswith("model for") for line in middle.lines)
+    assert not any(line.startswith(("model for", "rates for")) for line in middle.lines)
     assert api.configure(scene, "tensorf", {"minutes": 10}, workers=1).cfg.lr_final == 0.01
     threads.use(1)                                   # conftest gives the count back after
     assert api.configure(scene, "tensorf", {"minutes": 10}).cfg.lr_final == 0.01

@@ -85,7 +85,7 @@ def test_a_short_budget_takes_longer_strides_unless_the_run_was_shaped():
     short, said = fitted(minutes=minutes / 2.5, n=workers)
     assert (short.lr, short.model.tensorf_head_lr) == (0.03, 0.002) == tuple(settings.values())
     assert short.lr_final == NeRFConfig().lr_final and short.model.tensorf_appearance_rank == 24
-    assert said == ("model for under 5 minutes: --lr 0.03 "
+    assert said == ("rates for under 5 minutes: --lr 0.03 "
                     "--tensorf-head-lr 0.002 (a model or rate flag given keeps the preset's)")
     preset = NeRFConfig.preset("tensorf")
     for given in ({"minutes": minutes}, {"minutes": 2, "lr": 0.05},

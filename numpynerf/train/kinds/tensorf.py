@@ -180,8 +180,8 @@ KIND = FieldKind(
     advice={"dead": "a higher --tensorf-alpha-init or a higher --lr",
             "fog": "a lower --tensorf-alpha-init, a higher --tensorf-l1 or a lower --lr",
             "stall": "keep --lr between 0.02 and 0.1 with a decay (the presets: 0.02 on an "
-                     "object's box, 0.1 in NDC); past that a finer last stage of "
-                     "--tensorf-schedule or higher ranks",
+                     "object's box, 0.03 under 5 minutes, 0.1 in NDC); past that a finer "
+                     "last stage of --tensorf-schedule or higher ranks",
             "diverge": "lower the learning rate (e.g. --lr {lr10:.3g})",
             "memory": "the last R of --tensorf-schedule or the ranks (the planes grow as "
                       "R^2 x rank)"},
