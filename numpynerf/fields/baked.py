@@ -212,7 +212,6 @@ def bake_features(field, occupancy, max_bytes: int):
         return None
     try:
         rows = np.empty((len(vertices), C), field.dtype)
-
         for i in range(0, len(vertices), FEATURE_ROWS):
             rows[i:i + FEATURE_ROWS] = vertex_features(field, vertices[i:i + FEATURE_ROWS])
         index = np.full(int(np.prod(shape)), -1, np.int32)
