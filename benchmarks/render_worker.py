@@ -62,13 +62,13 @@ def worker(cameras_path: str, checkpoint: str, threads) -> None:
     if "threads" in inspect.signature(views.render_view).parameters:
         view["threads"] = threads
     used = views.render_threads(field, threads) if "threads" in view else 1
+    features = getattr(field, "features", None)      # the baked colour, None without
+    rows = np.zeros((0, 0)) if features is None else features.rows
     reply({"package": str(Path(numpynerf.__file__).parent), "threads": used,
            "n_samples": view["n_samples"], "freed_memory_kept": kept,
            "bake_s": bake_s, "baked": type(field).__name__ == "BakedDensity",
-           "baked_features": getattr(field, "features", None) is not None,
-           "baked_feature_rows": len(getattr(getattr(field, "features", None), "rows", ())),
-           "baked_feature_mb": round(getattr(getattr(field, "features", None), "rows",
-                                             np.zeros(0)).nbytes / 1e6, 2)})
+           "baked_features": features is not None, "baked_feature_rows": len(rows),
+           "baked_feature_mb": round(rows.nbytes / 1e6, 2)})
     for line in sys.stdin:
         cmd = json.loads(line)
         if "render" in cmd:

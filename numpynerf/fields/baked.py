@@ -99,12 +99,11 @@ class BakedDensity:
     def forward(self, pts: np.ndarray, dirs: np.ndarray):
         """sigma from the grid, rgb from color: (P, 3), (P, 3) -> (P,), (P, 3), None (the
         grid's corners found once for both: the features are on the same lattice)."""
-        if self.features is None:
-            return self._density(pts), self.field.color(pts, dirs), None
         b = self.field.box
         corners = trilinear_corners(pts, self.grid.shape, -b, b)
-        return (self._density(pts, corners), self.features.color(self.field, pts, dirs, corners),
-                None)
+        rgb = (self.field.color(pts, dirs) if self.features is None
+               else self.features.color(self.field, pts, dirs, corners))
+        return self._density(pts, corners), rgb, None
 
     def backward(self, dsigma, drgb, cache):
         raise TypeError("a baked field renders only: train the field itself")
