@@ -180,9 +180,9 @@ def trainer_stages(trainer) -> list:
     stages = [stage + (None,) for stage in stages]
     stages += [stage + ((spec.forward, spec.backward),) for stage in spec.inner(field)]
     if spec.groups is not None:                      # Adam's update of one array: _update(k,
-        def group(key, *_):                          # lr), SparseAdam's _sparse_step(k, ...)
+        def group(key, *_):                          # lr), SparseAdam's sparse_step(k, ...)
             return spec.groups(field, key)
-        stages += [(trainer.opt, attr, group, None) for attr in ("_update", "_sparse_step")
+        stages += [(trainer.opt, attr, group, None) for attr in ("_update", "sparse_step")
                    if hasattr(trainer.opt, attr)]
     return stages
 

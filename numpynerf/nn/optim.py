@@ -252,7 +252,7 @@ class SparseAdam(Adam):
         """
         for k in keys:
             p = self.params[k]
-            rows = len(self._rows(p))
+            rows = len(self.rows_view(p))
             self.blocks[k] = np.zeros((rows, 2 * (p.size // rows) + 1), p.dtype)
             self._views(k)
 
@@ -280,7 +280,8 @@ class SparseAdam(Adam):
         """Rows of the sparse arrays: the most that a step's touched rows can number."""
         return max((len(b) for b in self.blocks.values()), default=0)
 
-    def _rows(self, a: np.ndarray) -> np.ndarray:
+    def rows_view(self, a: np.ndarray) -> np.ndarray:
+        """The (rows, channels) view of a sparse array (or of its gradient)."""
         return a.reshape(int(np.prod(a.shape[:self.row_axes])), -1)  # (rows, channels) view
 
     def step(self):
@@ -316,7 +317,7 @@ class SparseAdam(Adam):
         """Array k's update: a sparse array's touched rows `block` (of field.touched) at the
         grids' lr, a dense array's numbers `block` at the dense schedule's."""
         if k in self.steps:
-            self._sparse_step(k, self.step_rows[block], lr)
+            self.sparse_step(k, self.step_rows[block], lr)
         else:
             self._update(k, self.step_dense_lr, block)
 
@@ -325,19 +326,21 @@ class SparseAdam(Adam):
         numbers each), of the numbers of a dense one."""
         if k not in self.steps:
             return super().pieces(k, size)
-        channels = self._rows(self.params[k]).shape[1]
+        channels = self.rows_view(self.params[k]).shape[1]
         return blocks_of(len(self.step_rows), max(1, size // channels))
 
     def block_numbers(self, k: str, block: slice) -> int:
         """A sparse array's block of rows: its rows times their channels."""
         rows = block.stop - block.start
-        return rows * self._rows(self.params[k]).shape[1] if k in self.steps else rows
+        return rows * self.rows_view(self.params[k]).shape[1] if k in self.steps else rows
 
-    def _sparse_step(self, k: str, rows: np.ndarray, lr: float) -> None:
-        """Adam on rows (U,) of array k, with per-row bias correction (written like step)."""
-        p = self._rows(self.params[k])                               # (n, C) view
+    def sparse_step(self, k: str, rows: np.ndarray, lr: float, g=None) -> np.ndarray:
+        """Adam on rows (U,) of array k, with per-row bias correction (written like step);
+        g: their gradient rows (U, C) if already gathered.  Returns the new rows (U, C)."""
+        p = self.rows_view(self.params[k])                           # (n, C) view
         C = p.shape[1]
-        g = np.take(self._rows(self.grads[k]), rows, axis=0)         # (U, C)
+        if g is None:
+            g = np.take(self.rows_view(self.grads[k]), rows, axis=0)  # (U, C)
         m_rows, v_rows, steps = row_parts(self.blocks[k], C)
         m, v = (part[rows].view(p.dtype).reshape(-1, C) for part in (m_rows, v_rows))
         t = steps[rows] + 1                                          # (U,) t_v, as floats
@@ -346,8 +349,10 @@ class SparseAdam(Adam):
         c2 = c2.astype(p.dtype)[:, None]                                        # (U, 1)
         coef = (lr / c1).astype(p.dtype)[:, None]                               # (U, 1)
         denom = self._moments(g, m, v, c2)                           # (U, C) contiguous
-        put_rows(p, rows, np.take(p, rows, axis=0) - coef * m / denom)
+        new = np.take(p, rows, axis=0) - coef * m / denom
+        put_rows(p, rows, new)
         m_rows[rows], v_rows[rows], steps[rows] = row_items(m), row_items(v), t
+        return new
 
     def zero_grad(self):
         self.field.zero_grad()

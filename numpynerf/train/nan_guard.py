@@ -141,23 +141,28 @@ class NonFiniteGuard:
         return {k: (np.take(a.reshape(len(self.opt.steps[k]), -1), rows, axis=0)
                     if k in self.sparse_keys else a) for k, a in arrays.items()}
 
-    def check(self, loss: float, step: int) -> bool:
-        """Before the update: True if it may go ahead, False if the step is skipped."""
+    def check(self, loss: float, step: int, grads: bool = True) -> bool:
+        """Before the update: True if it may go ahead, False if the step is skipped.
+        grads=False: the gradients are left to the update's own test (accept's problems)."""
         kind = nonfinite_kind(loss)
-        grad = first_nonfinite(self._watched(self.grads), "gradient of")
+        grad = first_nonfinite(self._watched(self.grads), "gradient of") if grads else None
         problems = ([f"loss is {kind}"] if kind else []) + ([grad] if grad else [])
         if not problems:
             return True
         self.reject(step, ", ".join(problems), undo=False)   # nothing was changed yet
         return False
 
-    def accept(self, step: int) -> bool:
-        """After the update: keep it if every parameter is finite, else undo it."""
+    def accept(self, step: int, problems=None) -> bool:
+        """After the update: keep it if every parameter is finite, else undo it.  problems:
+        what the update's blocks found, testing the numbers they touched (a list of
+        messages, train/block_update.py), instead of a look at every parameter here."""
         if self.touched is not None:
             self.changed[self.touched()] = True          # rows this update changed
-        problem = first_nonfinite(self._watched(self.params), "parameter")
-        if problem:
-            self.reject(step, problem + " after the update")
+        if problems is None:
+            problem = first_nonfinite(self._watched(self.params), "parameter")
+            problems = [problem + " after the update"] if problem else []
+        if problems:
+            self.reject(step, problems[0])
             return False
         self.bad_in_a_row = 0
         self.accepted += 1

@@ -11,9 +11,10 @@ Trainer.share) into g_w.  Worker 0 is the training process itself, on the run's 
 1 .. n-1 are processes forked from it, each with a *replica* of the field (replica): the same
 parameter arrays -- in shared memory (shared_array), so Adam's in-place update in the training
 process is what every worker reads at its next step, with nothing copied -- and gradient
-arrays of its own, also in shared memory, which the training process adds into the field's
-in the order w = 1, 2, ... (add_gradients): the sum does not depend on which worker finished
-first, so a run is deterministic for a given worker count and seed.
+arrays of its own, also in shared memory, added into the field's in the order w = 1, 2, ...:
+by the blocks of an Adam on the processes (train/block_update.py), else by the training
+process (add_gradients).  The sum does not depend on which worker finished first, so a run
+is deterministic for a given worker count and seed.
 
 Why processes, not threads.  numpy releases the GIL inside its array loops, but a step's
 share is thousands of short calls (a scatter is one np.bincount per channel), and between
@@ -59,6 +60,7 @@ import numpy as np
 from numpynerf import threads
 from numpynerf.fields.lattice import check_box
 from numpynerf.nn.rows import add_to_rows
+from numpynerf.train.block_update import summed_updates
 from numpynerf.train.shared_memory import reshare, share_field, shared_array
 from numpynerf.train.worker import serve
 
@@ -121,7 +123,7 @@ class Workers:
         self.n = 1 if alone else max(1, int(n))
         self.procs, self.conns, self.grads, self._key, self._sent = [], [], [], None, None
         self._adam_key, self._cells, self._rows, self._finalizer, self._threads = (None,) * 5
-        self.timing = None
+        self.timing = self.pending = None   # pending: the workers' touched rows (run, defer)
 
     def prepare(self, field):
         """The field to train: with several workers, its parameters in shared memory."""
@@ -141,13 +143,16 @@ class Workers:
         cuts = [N * w // n for w in range(n + 1)]
         return [(cuts[w], cuts[w + 1]) for w in range(n)]
 
-    def run(self, trainer, rays_o, rays_d, target, N: int, clear=None):
-        """Every worker's share of the rays, their gradients summed into trainer.field.grads.
+    def run(self, trainer, rays_o, rays_d, target, N: int, clear=None, defer: bool = False):
+        """Every worker's share of the rays, their gradients summed into trainer.field.grads
+        -- or, with defer where Adam runs on the processes (summable), by its blocks
+        (`pending` until adam_step; the field's tracker is told the workers' rows now).
         clear: called before this process's share (the trainer's zero_grad): with several
         workers, once theirs are sent, so that it runs while they render.  Returns (sum of
         squared errors, field points) over all the rays."""
         chunk, slices = trainer.micro_batch_size(), self.shares(N)
         clear = clear or (lambda: None)
+        self.pending = None                      # a skipped step's deferred sum is dropped
         if len(slices) == 1:
             clear()
             return trainer.share(trainer.field, rays_o, rays_d, target, N,
@@ -169,10 +174,25 @@ class Workers:
                                  mine, chunk)
         (sq_sum, points), replies = self.together(sent, share)
         self.timing["worker_share_s"] = [r[4] for r in replies]
+        if defer and self.summable(trainer):
+            self.pending = [reply[3] for reply in replies]
+            tracker = getattr(trainer.field, "tracker", None)
+            for rows in self.pending if tracker is not None else ():
+                tracker.mark(rows)
         for reply, grads in zip(replies, self.grads):      # in worker order: deterministic
-            add_gradients(trainer.field, grads, reply[3])
+            if self.pending is None:
+                add_gradients(trainer.field, grads, reply[3])
             sq_sum, points = sq_sum + reply[1], points + reply[2]
         return sq_sum, points
+
+    def summable(self, trainer) -> bool:
+        """Whether the workers' gradients can be summed in Adam's blocks: its step runs on the
+        processes (adam_in_processes) and updates every array that has a gradient, and no
+        environment map (a field of its own) has gradients of its own."""
+        field = trainer.field
+        return (self.adam_in_processes(trainer.opt, trainer)
+                and set(trainer.opt.params) == set(field.grads)
+                and getattr(field, "environment", None) is None)
 
     def map(self, fn, items) -> list:
         """[fn(item) for item in items], on n threads here (in order when n = 1)."""
@@ -189,22 +209,29 @@ class Workers:
         updates the first (adam_in_processes; two processes each run at full speed, where
         two threads were measured no faster than one), else over n threads of this process.
         Adam is elementwise and its rows independent: each number gets exactly the serial
-        update, wherever it is computed."""
+        update, wherever it is computed.  On the processes, each block also sums the
+        workers' gradients when run deferred them (`pending`) and tests the numbers it
+        touched (train/block_update.py): returns the guard's problems found (a list, maybe
+        empty), else None (the guard tests the arrays itself)."""
+        pending, self.pending = self.pending, None       # run checked summable for it
         if self.n == 1 or not getattr(opt, "blockwise", False):
             opt.step()
-            return
+            return None
         lr = opt.begin_step()
         blocks, numbers = self.adam_pieces(opt)
         if not self.adam_in_processes(opt, trainer):
+            assert pending is None, "the workers' gradients were left to blocks run here"
             self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), blocks)
-            return
+            return None
         runs = split_blocks(blocks, self.n, numbers)
         rows, state = getattr(opt, "step_rows", None), opt.step_state()
         if rows is not None:                   # a SparseAdam's touched rows, shared
             self._rows[:len(rows)] = rows
-        n_rows = None if rows is None else len(rows)
-        self.together([("adam", state, lr, run, n_rows) for run in runs[1:]],
-                      lambda: [opt.update_block(k, lr, block) for k, block in runs[0]])
+        n_rows, summed = None if rows is None else len(rows), pending is not None
+        mine, replies = self.together(
+            [("adam", state, lr, run, n_rows, summed) for run in runs[1:]],
+            lambda: summed_updates(opt, lr, runs[0], self.grads if summed else ()))
+        return mine + [p for reply in replies for p in reply[1]]
 
     def adam_pieces(self, opt) -> tuple:
         """(k, block) pieces of opt's step begun and the numbers each holds (block_numbers):
@@ -322,17 +349,17 @@ class Workers:
         rows = getattr(trainer.opt, "n_rows", None)       # a SparseAdam's touched rows
         self._rows = None if rows is None else shared_array(
             np.zeros(rows, np.int32 if rows < 2 ** 31 else np.int64))
-        for _ in range(self.n - 1):
-            grads = {k: shared_array(np.zeros_like(g)) for k, g in field.grads.items()}
+        self.grads = [{k: shared_array(np.zeros_like(g)) for k, g in field.grads.items()}
+                      for _ in range(self.n - 1)]       # every worker's, before any fork
+        for grads in self.grads:
             mine, theirs = ctx.Pipe()
             proc = ctx.Process(target=serve, daemon=True,
                                args=(theirs, trainer, grads, [mine, *self.conns], self._cells,
-                                     self._rows))
+                                     self._rows, self.grads))
             proc.start()
             theirs.close()
             self.procs.append(proc)
             self.conns.append(mine)
-            self.grads.append(grads)
         self._key = key_of(trainer)
         self._finalizer = weakref.finalize(self, stop, self.procs, self.conns)
 
@@ -344,7 +371,7 @@ class Workers:
             self._threads.shutdown()
             self._threads = None
         self.procs, self.conns, self.grads, self._key, self._finalizer = [], [], [], None, None
-        self._cells = self._rows = None
+        self._cells = self._rows = self.pending = None
 
 
 def adam_key(opt) -> tuple:

@@ -171,7 +171,8 @@ class Trainer:
         with self.workers.step_context():           # the cores shared out (train/parallel.py)
             rays_o, rays_d, target = self.rays.sample_rays(self.rays_now(), self.rng)
             N = len(target)                 # zero_grad, then the shares (parallel.py)
-            sq_sum, points = self.workers.run(self, rays_o, rays_d, target, N, self.zero_grad)
+            sq_sum, points = self.workers.run(self, rays_o, rays_d, target, N, self.zero_grad,
+                                              defer=True)     # summed in Adam's blocks
             return self.end_step(sq_sum / (3 * N), points, N, t0)
 
     def share(self, field, rays_o, rays_d, target, N: int, settings: dict, chunk: int):
@@ -230,9 +231,11 @@ class Trainer:
         self.field.regularize()
         self.points_seen, self.rays_seen = self.points_seen + points, self.rays_seen + N
         self.last_spr = points / N
-        if self.guard.check(loss, self.iteration + 1):
-            self.workers.adam_step(self.opt, self)  # opt.step(), on every core (parallel.py)
-            self.guard.accept(self.iteration + 1)
+        # With the workers' gradients not summed yet (Workers.pending), Adam's blocks test
+        # them, and the parameters after the update (train/block_update.py).
+        if self.guard.check(loss, self.iteration + 1, grads=self.workers.pending is None):
+            problems = self.workers.adam_step(self.opt, self)   # opt.step() on every core
+            self.guard.accept(self.iteration + 1, problems)
         self.iteration += 1
         self.maybe_upsample()
         self.maybe_update_occupancy()

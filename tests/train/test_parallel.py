@@ -318,7 +318,8 @@ def test_workers_refuse_a_field_not_in_shared_memory(scene):
                                         ("hashgrid", {})])
 def test_adam_on_the_worker_processes_is_the_same_update_to_the_bit(preset, kw, scene,
                                                                      monkeypatch):
-    """A large Adam is shared with the worker processes (Workers.adam_step): 6 steps end with
+    """A large Adam is shared with the worker processes (Workers.adam_step), its blocks
+    summing the workers' gradients (train/block_update.py): 6 steps end with
     the same parameters and Adam state as with Adam in this process alone -- TensoRF and the
     voxel grid across an upsample (new arrays, a fresh Adam state, the workers forked again);
     the voxel grid's and the hash table's SparseAdam with its touched rows and per-row step
@@ -330,12 +331,18 @@ def test_adam_on_the_worker_processes_is_the_same_update_to_the_bit(preset, kw, 
     for limit in (0, 1 << 62):                   # every Adam on the processes, then none
         monkeypatch.setattr(parallel, "ADAM_PROCESSES", limit)
         trainer, used = trainer_of(preset, scene, 2, **kw), []
-        real = trainer.workers.adam_in_processes
-        trainer.workers.adam_in_processes = lambda opt, t: used.append(real(opt, t)) or used[-1]
+        real, adam_step, summed = trainer.workers.adam_in_processes, trainer.workers.adam_step, []
+
+        def adam(opt, t):
+            used.append(real(opt, t))
+            summed.append(trainer.workers.pending is not None)   # left to Adam's blocks
+            return adam_step(opt, t)
+        trainer.workers.adam_step = adam
         for _ in range(6):
             trainer.step()
         trainer.workers.close()
         assert all(used) if limit == 0 else not any(used)
+        assert summed == used
         assert len(used) == 6 and (preset not in ("tensorf", "voxels") or trainer.field.R == 9)
         runs.append([{k: a.copy() for k, a in d.items()}
                      for d in (trainer.field.params, trainer.opt.m, trainer.opt.v,
@@ -343,6 +350,41 @@ def test_adam_on_the_worker_processes_is_the_same_update_to_the_bit(preset, kw, 
     for a, b in zip(*runs):
         for k in a:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.mark.parametrize("preset", ["tensorf", "voxels"])
+def test_a_nan_that_adams_blocks_find_undoes_the_step(preset, scene, monkeypatch):
+    """A NaN in a worker's gradient, summed in Adam's blocks on the processes, is found
+    there: the step is undone to the guard's last good copy and named; the workers' buffers
+    are clear, and the next step trains on."""
+    monkeypatch.setattr(parallel, "ADAM_PROCESSES", 0)
+    trainer = trainer_of(preset, scene, 2)
+    for _ in range(2):
+        trainer.step()
+    check = trainer.guard.check
+    key = sorted(trainer.field.grads)[0]
+
+    def poisoned(loss, step, grads=True):
+        rows = trainer.workers.pending[0]         # the worker's touched rows (None: dense)
+        buf = trainer.workers.grads[0][key]
+        if rows is None:
+            buf.flat[0] = np.nan
+        else:
+            buf.reshape(len(trainer.field.tracker.mask), -1)[rows[0]] = np.nan
+        return check(loss, step, grads)
+    trainer.guard.check = poisoned
+    t = trainer.opt.t
+    trainer.step()
+    assert trainer.guard.last_problem == f"step 3: gradient of {key!r} is NaN"
+    assert trainer.guard.skipped == 1 and trainer.opt.t == trainer.guard.good_t <= t
+    for k, p in trainer.field.params.items():
+        np.testing.assert_array_equal(p.reshape(trainer.guard.good[f"params/{k}"].shape),
+                                      trainer.guard.good[f"params/{k}"], err_msg=k)
+    assert all(not g.any() for g in trainer.workers.grads[0].values())
+    trainer.guard.check, t = check, trainer.opt.t
+    trainer.step()
+    assert trainer.guard.bad_in_a_row == 0 and trainer.opt.t == t + 1
+    trainer.workers.close()
 
 
 @pytest.mark.parametrize("preset", ["tensorf", "voxels"])

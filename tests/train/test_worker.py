@@ -41,7 +41,7 @@ def test_a_forked_copys_blocks_given_the_step_state_are_the_optimisers_own_step(
     reply = adam_blocks(twin, opt.step_state(), lr, blocks, len(opt.step_rows), rows)
     for k, b in blocks:
         opt.update_block(k, lr, b)
-    assert reply == ("ok",) and twin.t == opt.t
+    assert reply == ("ok", []) and twin.t == opt.t
     assert set(opt.params) - set(opt.blocks)        # a dense head as well as the grids
     for k in opt.params:
         np.testing.assert_array_equal(twin.params[k], opt.params[k], err_msg=k)
@@ -59,7 +59,7 @@ def test_a_dense_adams_blocks_take_the_step_count_and_starts():
     twin = copy.deepcopy(opt)
     twin.t, twin.start = 0, {}                     # stale: what set_step_state must mend
     lr = opt.begin_step()
-    assert adam_blocks(twin, opt.step_state(), lr, [("w", slice(0, 280))]) == ("ok",)
+    assert adam_blocks(twin, opt.step_state(), lr, [("w", slice(0, 280))]) == ("ok", [])
     opt.update_block("w", lr)
     assert twin.t == 2 and twin.start == {"w": 1}
     np.testing.assert_array_equal(twin.params["w"], opt.params["w"])
