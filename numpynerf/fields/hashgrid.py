@@ -217,7 +217,7 @@ class HashGridField(Field):
 
     @property
     def touched(self) -> np.ndarray:
-        """(U,) sorted table rows with a gradient since the last zero_grad."""
+        """(U,) table rows with a gradient since the last zero_grad (interp.TouchedRows)."""
         return self.tracker.rows
 
     def zero_grad(self):

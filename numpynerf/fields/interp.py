@@ -203,16 +203,24 @@ class TouchedRows:
 
         rows, compact = tracker.compact(idx)   touched_rows of idx with reused workspaces;
                                                marks rows as touched
-        tracker.mark(rows)                     marks more rows (a regulariser's neighbours)
-        tracker.rows                           (U,) sorted touched rows (flatnonzero, cached)
+        tracker.mark(rows)                     marks more rows, distinct (a regulariser's
+                                               neighbours, a worker's rows), or a slice
+        tracker.rows                           (U,) the touched rows, each once
         tracker.clear()                        returns tracker.rows and forgets them
+
+    tracker.rows is kept as it grows: each mark appends the rows not marked yet, rows[~mask[
+    rows]] -- a gather of the few rows marked, where np.flatnonzero(mask) would read every row
+    of the grid and pay ~30 ns for each row it finds (0.75 ms for 21000 of 129^3 here).  So
+    the rows are sorted within each mark, not across them (after one compact they are
+    sorted); what uses them is row by row (Adam, the guard, the clears: the same numbers in
+    any order).  A slice (every row, say) is marked in the mask, and the rows found again.
     """
 
     def __init__(self, n_rows: int):
         self.mask = np.zeros(n_rows, bool)           # rows with a gradient
         self._work = np.zeros(n_rows, bool)          # touched_rows' workspaces
         self._number = np.empty(n_rows, np.int64)
-        self._rows = None                            # flatnonzero(mask), when known
+        self._rows = np.zeros(0, np.int64)           # the marked rows, None: flatnonzero(mask)
 
     def compact(self, idx: np.ndarray):
         rows, compact = touched_rows(idx, len(self.mask), self._work, self._number)
@@ -220,8 +228,15 @@ class TouchedRows:
         return rows, compact
 
     def mark(self, rows) -> None:
-        self.mask[rows] = True
-        self._rows = None
+        if self._rows is None or isinstance(rows, slice):
+            self.mask[rows] = True
+            self._rows = None
+            return
+        rows = np.asarray(rows, np.int64)
+        new = rows[~self.mask[rows]] if len(self._rows) else rows      # (rows distinct)
+        self.mask[new] = True
+        if len(new):
+            self._rows = np.concatenate([self._rows, new]) if len(self._rows) else new
 
     @property
     def rows(self) -> np.ndarray:
@@ -232,7 +247,7 @@ class TouchedRows:
     def clear(self) -> np.ndarray:
         rows = self.rows
         self.mask[rows] = False
-        self._rows = rows[:0]
+        self._rows = np.zeros(0, np.int64)
         return rows
 
 

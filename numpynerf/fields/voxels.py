@@ -162,7 +162,7 @@ class VoxelField(Field):
 
     @property
     def touched(self) -> np.ndarray:
-        """(U,) sorted flat vertex indices with a gradient since the last zero_grad."""
+        """(U,) flat vertex indices with a gradient since the last zero_grad (interp.TouchedRows)."""
         return self.tracker.rows
 
     def zero_grad(self):

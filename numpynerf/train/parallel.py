@@ -175,10 +175,10 @@ class Workers:
         (sq_sum, points), replies = self.together(sent, share)
         self.timing["worker_share_s"] = [r[4] for r in replies]
         if defer and self.summable(trainer):
-            self.pending = [reply[3] for reply in replies]
-            tracker = getattr(trainer.field, "tracker", None)
-            for rows in self.pending if tracker is not None else ():
-                tracker.mark(rows)
+            self.pending = [reply[3] for reply in replies]      # None: no sparse arrays
+            for rows in self.pending:
+                if rows is not None:
+                    trainer.field.tracker.mark(rows)
         for reply, grads in zip(replies, self.grads):      # in worker order: deterministic
             if self.pending is None:
                 add_gradients(trainer.field, grads, reply[3])

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from tests.helpers import lattice_vertices, random_points
 
-from numpynerf.fields.interp import (as_rows, bilinear_corners, gather, grid_resolution,
-                                     scatter_add, touched_rows, trilinear_backward,
-                                     trilinear_corners, trilinear_forward)
+from numpynerf.fields.interp import (TouchedRows, as_rows, bilinear_corners, gather,
+                                     grid_resolution, scatter_add, touched_rows,
+                                     trilinear_backward, trilinear_corners, trilinear_forward)
 from numpynerf.nn.gradcheck import check_backward
 
 LO, HI = -1.5, 1.5
@@ -205,3 +205,26 @@ def test_anisotropic_trilinear_is_exact_on_linear_functions_and_matches_the_loop
     vals, _ = trilinear_forward(grid, pts, BOX_LO, BOX_HI, BOX_SHAPE)
     loop = np.array([box_trilinear_loop(grid, BOX_LO, BOX_HI, p) for p in pts])
     np.testing.assert_allclose(vals, loop, rtol=0, atol=1e-12)
+
+
+def test_touched_rows_grow_without_a_scan_and_hold_each_row_once():
+    """TouchedRows keeps its rows as marks add them: the rows found by a scan of the mask,
+    each once, sorted within each mark; a slice marks the mask and the rows are found again;
+    clear returns them and leaves nothing marked."""
+    rng = np.random.default_rng(5)
+    tracker = TouchedRows(1000)
+    rows, _ = tracker.compact(rng.integers(0, 1000, (8, 60)))
+    assert np.array_equal(tracker.rows, rows) and np.all(np.diff(rows) > 0)   # one compact
+    more = rng.choice(1000, 90, replace=False)                  # distinct, some marked already
+    tracker.mark(more)
+    expected = np.flatnonzero(tracker.mask)
+    assert len(tracker.rows) == len(expected)                   # each row once
+    np.testing.assert_array_equal(np.sort(tracker.rows), expected)
+    assert np.array_equal(tracker.rows[:len(rows)], rows)       # the first mark's, then new
+    tracker.mark(slice(990, 1000))
+    np.testing.assert_array_equal(tracker.rows, np.flatnonzero(tracker.mask))
+    cleared = tracker.clear()
+    assert len(cleared) == len(set(cleared.tolist())) and not tracker.mask.any()
+    assert len(tracker.rows) == 0
+    tracker.mark(np.array([7, 3]))
+    np.testing.assert_array_equal(tracker.rows, [7, 3])

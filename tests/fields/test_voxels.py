@@ -111,7 +111,8 @@ def test_chunks_give_the_full_batch_gradient_and_touched_rows():
         chunked.backward(a[i], b[i], cache)
     for k in whole.grads:
         np.testing.assert_allclose(chunked.grads[k], whole.grads[k], rtol=1e-12, atol=1e-14)
-    np.testing.assert_array_equal(chunked.touched, whole.touched)
+    assert len(np.unique(chunked.touched)) == len(chunked.touched)   # each row once,
+    np.testing.assert_array_equal(np.sort(chunked.touched), whole.touched)  # in any order
 
 
 def test_touched_rows_and_zero_grad():
