@@ -66,10 +66,9 @@ from numpynerf.train.worker import serve
 
 # A share has at least this many rays: a smaller batch runs on one worker.
 MIN_SHARE = 64
-# Adam's blocks (Workers.adam_step): about this many numbers each.
-ADAM_BLOCK = 1 << 16
-# Blocks hold about 1 / (ADAM_RUNS n) of a step's numbers at most, or ADAM_MIN_BLOCK.
-ADAM_RUNS, ADAM_MIN_BLOCK = 2, 1 << 12
+# Adam's blocks (Workers.adam_runs): ADAM_BLOCK numbers each, or 1 / (ADAM_RUNS n) of an
+# array's numbers where that is less, at least ADAM_MIN_BLOCK.
+ADAM_BLOCK, ADAM_RUNS, ADAM_MIN_BLOCK = 1 << 16, 2, 1 << 12
 # An Adam of at least this many numbers is shared with the worker processes.
 ADAM_PROCESSES = 1 << 18
 
@@ -176,9 +175,8 @@ class Workers:
         self.timing["worker_share_s"] = [r[4] for r in replies]
         if defer and self.summable(trainer):
             self.pending = [reply[3] for reply in replies]      # None: no sparse arrays
-            for rows in self.pending:
-                if rows is not None:
-                    trainer.field.tracker.mark(rows)
+            for rows in (r for r in self.pending if r is not None):
+                trainer.field.tracker.mark(rows)
         for reply, grads in zip(replies, self.grads):      # in worker order: deterministic
             if self.pending is None:
                 add_gradients(trainer.field, grads, reply[3])
@@ -218,12 +216,11 @@ class Workers:
             opt.step()
             return None
         lr = opt.begin_step()
-        blocks, numbers = self.adam_pieces(opt)
+        runs = self.adam_runs(opt)
         if not self.adam_in_processes(opt, trainer):
             assert pending is None, "the workers' gradients were left to blocks run here"
-            self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), blocks)
+            self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), sum(runs, []))
             return None
-        runs = split_blocks(blocks, self.n, numbers)
         rows, state = getattr(opt, "step_rows", None), opt.step_state()
         if rows is not None:                   # a SparseAdam's touched rows, shared
             self._rows[:len(rows)] = rows
@@ -233,23 +230,27 @@ class Workers:
             lambda: summed_updates(opt, lr, runs[0], self.grads if summed else ()))
         return mine + [p for reply in replies for p in reply[1]]
 
-    def adam_pieces(self, opt) -> tuple:
-        """(k, block) pieces of opt's step begun and the numbers each holds (block_numbers):
-        ADAM_BLOCK numbers each -- or fewer, at least ADAM_MIN_BLOCK, where a block would hold
-        more than 1 / (ADAM_RUNS n) of all the numbers (a SparseAdam's few touched rows):
-        then pieces of about that size (blocks_of: under twice it), so that split_blocks can
-        cut them about evenly.  Each block costs
-        some 20 NumPy calls: on lego voxels after 1200 steps (~21000 touched rows of 1 + 12
-        numbers, 2 processes) the step took 4.1 ms in 4 blocks, 4.7 in 8, 5.4 in 15."""
-        def pieces(size: int) -> list:
-            return [(k, b) for k in opt.params for b in opt.pieces(k, size)]
-        blocks = pieces(ADAM_BLOCK)
-        numbers = [opt.block_numbers(k, b) for k, b in blocks]
-        share = sum(numbers) // (ADAM_RUNS * self.n)
-        if max(numbers, default=0) > max(share, ADAM_MIN_BLOCK):    # a block too large to share
-            blocks = pieces(max(ADAM_MIN_BLOCK, share))
-            numbers = [opt.block_numbers(k, b) for k, b in blocks]
-        return blocks, numbers
+    def adam_runs(self, opt) -> list:
+        """n runs of (k, block) pieces of opt's step begun, one a process: each array's
+        numbers (a sparse array's touched rows) in pieces of ADAM_BLOCK numbers, or of 1 /
+        (ADAM_RUNS n) of it if less (>= ADAM_MIN_BLOCK), cut into n runs (split_blocks): each
+        process takes ~1 / n of every array (a grid's rows of 1 and of 12 numbers cost
+        differently a number: runs cut by all the numbers left one process 1.3 ms behind on
+        lego voxels).  An array too small to cut goes whole to the lightest run.  A block
+        costs ~20 NumPy calls (lego voxels: Adam took 4.1 ms in 4 blocks, 5.4 in 15)."""
+        runs, load = [[] for _ in range(self.n)], [0] * self.n
+        for k in opt.params:
+            total = sum(opt.block_numbers(k, b) for b in opt.pieces(k, ADAM_BLOCK))
+            size = min(ADAM_BLOCK, max(ADAM_MIN_BLOCK, total // (ADAM_RUNS * self.n)))
+            blocks = [(k, b) for b in opt.pieces(k, size)]
+            lightest = load.index(min(load))
+            parts = (split_blocks(blocks, self.n, [opt.block_numbers(*kb) for kb in blocks])
+                     if total >= self.n * ADAM_MIN_BLOCK else
+                     [blocks if w == lightest else [] for w in range(self.n)])
+            for w, part in enumerate(parts):
+                runs[w] += part
+                load[w] += sum(opt.block_numbers(*kb) for kb in part)
+        return runs
 
     def together(self, messages: list, mine):
         """messages[w - 1] to worker w, mine() here meanwhile, then every worker's reply,

@@ -130,31 +130,32 @@ def test_adams_blocks_are_shared_out_at_the_nearest_boundaries():
 
 
 @pytest.mark.parametrize("touched", [300, 20000])
-def test_a_sparse_adams_pieces_cover_its_rows_once_and_share_out_evenly(touched):
-    """A voxel grid's SparseAdam after a step touching `touched` rows: Workers.adam_pieces
+def test_a_sparse_adams_runs_cover_its_rows_once_and_share_each_grid_out(touched):
+    """A voxel grid's SparseAdam after a step touching `touched` rows: Workers.adam_runs
     covers every touched row of each grid once, no piece holds much more than 1 /
-    (ADAM_RUNS n) of the numbers (or ADAM_MIN_BLOCK), and split_blocks, weighing the
-    pieces by their numbers (rows x channels), gives each process about half."""
+    (ADAM_RUNS n) of its grid's numbers (or ADAM_MIN_BLOCK), and each process gets about
+    half of each grid that is large enough to cut, the density's rows of one number as
+    well as the colour's of three."""
     from numpynerf.fields.voxels import VoxelField
     from numpynerf.nn.optim import SparseAdam
     field = VoxelField(resolution=48, seed=0)
     opt, workers = SparseAdam(field, lr=0.1), Workers(2)
     field.tracker.mark(np.random.default_rng(0).choice(48 ** 3, touched, replace=False))
     opt.begin_step()
-    blocks, numbers = workers.adam_pieces(opt)
-    assert numbers == [opt.block_numbers(k, b) for k, b in blocks]
+    runs = workers.adam_runs(opt)
+    assert len(runs) == 2
+    blocks = [kb for run in runs for kb in run]
     for k in opt.blocks:
-        cover = np.concatenate([opt.step_rows[b] for j, b in blocks if j == k])
-        assert np.array_equal(cover, opt.step_rows), k
-    total = sum(numbers)
-    assert total == touched * (1 + 3)                     # density 1, colour 3 channels
-    share = max(total // (parallel.ADAM_RUNS * 2), parallel.ADAM_MIN_BLOCK)
-    assert max(numbers) < 2 * share                # blocks_of's pieces: under twice the size
-    runs = parallel.split_blocks(blocks, 2, numbers)
-    halves = [sum(opt.block_numbers(k, b) for k, b in run) for run in runs]
-    assert sum(halves) == total
-    if touched == 20000:                                   # many pieces: an even split
-        assert min(halves) >= 0.3 * total
+        cover = np.sort(np.concatenate([opt.step_rows[b] for j, b in blocks if j == k]))
+        assert np.array_equal(cover, np.sort(opt.step_rows)), k
+        total = touched * opt.rows_view(opt.params[k]).shape[1]
+        share = max(total // (parallel.ADAM_RUNS * 2), parallel.ADAM_MIN_BLOCK)
+        assert max(opt.block_numbers(j, b) for j, b in blocks if j == k) < 2 * share
+        halves = [sum(opt.block_numbers(j, b) for j, b in run if j == k) for run in runs]
+        assert sum(halves) == total
+        if total >= 2 * share * parallel.ADAM_RUNS:           # cut into pieces: an even split
+            assert min(halves) >= 0.3 * total, k
+    assert sum(opt.block_numbers(*kb) for kb in blocks) == touched * (1 + 3)
     workers.close()
 
 
