@@ -104,9 +104,10 @@ def time_kind(kind: str, args) -> dict:
     """Both trees' steps of preset `kind`, in turns (module docstring)."""
     n = args.workers or threads.usable()
     warm = WARMUP[kind] if args.warmup is None else args.warmup
-    trees = [Tree("this code", HERE, kind, args, n),
-             Tree(f"baseline {args.baseline}", Path(args.baseline).resolve(), kind, args, n)]
+    trees = [Tree("this code", HERE, kind, args, n)]
     try:
+        trees.append(Tree(f"baseline {args.baseline}", Path(args.baseline).resolve(), kind,
+                          args, n))
         print(f"[{kind}] {warm} warm-up steps each ...", flush=True)
         for tree in trees:
             tree.ask({"warm": warm})

@@ -203,17 +203,18 @@ class TouchedRows:
 
         rows, compact = tracker.compact(idx)   touched_rows of idx with reused workspaces;
                                                marks rows as touched
-        tracker.mark(rows)                     marks more rows, distinct (a regulariser's
-                                               neighbours, a worker's rows), or a slice
+        tracker.mark(rows)                     marks more rows (a regulariser's neighbours,
+                                               a worker's rows), or a slice
         tracker.rows                           (U,) the touched rows, each once
         tracker.clear()                        returns tracker.rows and forgets them
 
     tracker.rows is kept as it grows: each mark appends the rows not marked yet, rows[~mask[
-    rows]] -- a gather of the few rows marked, where np.flatnonzero(mask) would read every row
-    of the grid and pay ~30 ns for each row it finds (0.75 ms for 21000 of 129^3 here).  So
-    the rows are sorted within each mark, not across them (after one compact they are
-    sorted); what uses them is row by row (Adam, the guard, the clears: the same numbers in
-    any order).  A slice (every row, say) is marked in the mask, and the rows found again.
+    rows]] (a row given twice, once) -- a gather of the rows marked, where np.flatnonzero(
+    mask) would read every row of the grid and pay ~30 ns for each row it finds (0.75 ms
+    for 21000 of 129^3 here).  So the rows are sorted within each mark, not across them
+    (after one compact they are sorted); what uses them is row by row (Adam, the guard, the
+    clears: the same numbers in any order).  A slice (every row, say) is marked in the
+    mask, and the rows found again.
     """
 
     def __init__(self, n_rows: int):
@@ -233,10 +234,13 @@ class TouchedRows:
             self._rows = None
             return
         rows = np.asarray(rows, np.int64)
-        new = rows[~self.mask[rows]] if len(self._rows) else rows      # (rows distinct)
-        self.mask[new] = True
+        new = rows[~self.mask[rows]]                                 # not marked yet
         if len(new):
-            self._rows = np.concatenate([self._rows, new]) if len(self._rows) else new
+            order = np.arange(len(new))
+            self._number[new] = order                                # a row given twice:
+            new = new[self._number[new] == order]                    # its last one kept
+            self.mask[new] = True
+            self._rows = np.concatenate([self._rows, new])           # a copy, not the caller's
 
     @property
     def rows(self) -> np.ndarray:

@@ -11,8 +11,13 @@ so a run does not depend on which process finished first.  Rather than the train
 summing whole buffers before Adam, on one core while the others wait, each process sums the
 numbers of its own run of Adam's blocks, just before it updates them:
 
-    g_0[b] <- g_0[b] + g_1[b] + ...,     g_w[b] <- 0 for w >= 1 (clean for the next share)
+    g[b] = g_0[b] + g_1[b] + ...,        g_w[b] <- 0 for w >= 1 (clean for the next share)
     Adam on the numbers b;               verdict: g[b] finite? p[b] finite after the update?
+
+(g[b] is written into g_0 for a dense array; for a sparse one it is the gathered rows.)  A
+regulariser's gradient R is in g_0 already (Trainer.end_step adds it after the shares), so
+with one (TV, L1) the sum is ((g_0 + R) + g_1) + ..., where summing in the training process
+gives ((g_0 + g_1) + ...) + R: the same run for the same worker count, other last bits.
 
 A block of a sparse array (optim.SparseAdam: a voxel grid, a hash table) is a run of the
 step's touched rows, the union over the workers; a worker's buffer is zero at the rows it did
@@ -36,7 +41,7 @@ from numpynerf.train.nan_guard import nonfinite_kind
 
 def summed_update(opt, k: str, lr: float, block: slice, extra=()) -> str | None:
     """Array k's update_block(k, lr, block) with the gradient buffers `extra` (name -> array
-    dicts, in worker order) added into opt.grads first and cleared; returns the guard's
+    dicts, in worker order) added to opt.grads' numbers first, and cleared; returns the guard's
     problem ("gradient of 'k' is NaN", "parameter 'k' is inf after the update") or None."""
     if k in getattr(opt, "blocks", {}):              # a SparseAdam's array: touched rows
         rows = opt.step_rows[block]                                   # (U,)

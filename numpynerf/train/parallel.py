@@ -64,8 +64,7 @@ from numpynerf.train.block_update import summed_updates
 from numpynerf.train.shared_memory import reshare, share_field, shared_array
 from numpynerf.train.worker import serve
 
-# A share has at least this many rays: a smaller batch runs on one worker.
-MIN_SHARE = 64
+MIN_SHARE = 64                 # rays a share has at least: a smaller batch runs on one worker
 # Adam's blocks (Workers.adam_runs): ADAM_BLOCK numbers each, or 1 / (ADAM_RUNS n) of an
 # array's numbers where that is less, at least ADAM_MIN_BLOCK.
 ADAM_BLOCK, ADAM_RUNS, ADAM_MIN_BLOCK = 1 << 16, 2, 1 << 12
@@ -185,8 +184,8 @@ class Workers:
 
     def summable(self, trainer) -> bool:
         """Whether the workers' gradients can be summed in Adam's blocks: its step runs on the
-        processes (adam_in_processes) and updates every array that has a gradient, and no
-        environment map (a field of its own) has gradients of its own."""
+        processes (adam_in_processes) and updates every array that has a gradient, and the
+        field has no environment map (whose rows a worker clears itself: summed here)."""
         field = trainer.field
         return (self.adam_in_processes(trainer.opt, trainer)
                 and set(trainer.opt.params) == set(field.grads)
@@ -200,7 +199,7 @@ class Workers:
             self._threads = ThreadPoolExecutor(self.n)
         return list(self._threads.map(fn, items))
 
-    def adam_step(self, opt, trainer=None) -> None:
+    def adam_step(self, opt, trainer=None) -> list | None:
         """opt.step(), its arrays split into blocks of about ADAM_BLOCK numbers (a sparse
         array: of its touched rows), the blocks shared out: a large Adam over the worker
         processes, which update their runs of blocks in the shared arrays while this process
@@ -211,14 +210,15 @@ class Workers:
         workers' gradients when run deferred them (`pending`) and tests the numbers it
         touched (train/block_update.py): returns the guard's problems found (a list, maybe
         empty), else None (the guard tests the arrays itself)."""
-        pending, self.pending = self.pending, None       # run checked summable for it
+        pending, self.pending = self.pending, None
         if self.n == 1 or not getattr(opt, "blockwise", False):
             opt.step()
             return None
         lr = opt.begin_step()
         runs = self.adam_runs(opt)
         if not self.adam_in_processes(opt, trainer):
-            assert pending is None, "the workers' gradients were left to blocks run here"
+            if pending is not None:    # run checked summable: not met, but never dropped
+                raise RuntimeError("Workers.adam_step: the gradients were left to its blocks")
             self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), sum(runs, []))
             return None
         rows, state = getattr(opt, "step_rows", None), opt.step_state()

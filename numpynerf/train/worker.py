@@ -67,9 +67,9 @@ def serve(conn, trainer, grads: dict, others=(), cells=None, rows=None, every=()
         if msg is None:
             return
         if msg[0] == "adam":
-            # An Adam step comes after the training process has summed this worker's
-            # gradients: they are cleared after the answer, while that process goes on
-            # with the rest of its step, not at the next share, which the step waits for.
+            # After the answer, while the training process goes on with its step: the
+            # gradients it summed are cleared (not at the next share, which the step waits
+            # for); those the blocks summed (`summed`) they cleared, only the rows are left.
             state, lr, blocks, n_rows, summed = msg[1:]
             conn.send(adam_blocks(trainer.opt, state, lr, blocks, n_rows, rows,
                                   every if summed else ()))

@@ -228,3 +228,8 @@ def test_touched_rows_grow_without_a_scan_and_hold_each_row_once():
     assert len(tracker.rows) == 0
     tracker.mark(np.array([7, 3]))
     np.testing.assert_array_equal(tracker.rows, [7, 3])
+    given = np.array([5, 7, 5, 9])                  # a row given twice, and one marked already
+    tracker.mark(given)
+    np.testing.assert_array_equal(tracker.rows, [7, 3, 5, 9])
+    given[:] = 0                                    # the tracker keeps no view of what it got
+    np.testing.assert_array_equal(tracker.rows, [7, 3, 5, 9])

@@ -353,6 +353,35 @@ def test_adam_on_the_worker_processes_is_the_same_update_to_the_bit(preset, kw, 
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
+@pytest.mark.parametrize("preset, n", [("voxels", 3), ("tensorf", 3), ("hashgrid", 2)])
+def test_sums_in_adams_blocks_through_a_skipped_step_are_the_sums_here(preset, n, scene,
+                                                                       monkeypatch):
+    """The workers' gradients summed in Adam's blocks on the processes -- three buffers in
+    worker order with n = 3 -- through a step skipped for a NaN loss (nothing summed: the
+    workers clear their own at the next share): 6 steps end with the parameters of the same
+    run summed here, with Adam on threads, to the bit."""
+    monkeypatch.setattr(parallel, "ADAM_BLOCK", 64)
+    monkeypatch.setattr(parallel, "ADAM_MIN_BLOCK", 64)
+    runs = []
+    for limit in (0, 1 << 62):
+        monkeypatch.setattr(parallel, "ADAM_PROCESSES", limit)
+        trainer, summed = trainer_of(preset, scene, n), []
+        end_step, adam_step = trainer.end_step, trainer.workers.adam_step
+        trainer.end_step = lambda loss, *a: end_step(np.nan if trainer.iteration == 2 else loss,
+                                                     *a)
+        trainer.workers.adam_step = lambda opt, t: (summed.append(
+            trainer.workers.pending is not None), adam_step(opt, t))[1]
+        for _ in range(6):
+            trainer.step()
+        trainer.workers.close()
+        assert trainer.guard.skipped == 1 and trainer.opt.t == 5
+        assert len(trainer.workers.shares(trainer.rays_now())) == n
+        assert summed == [limit == 0] * 5
+        runs.append({k: p.copy() for k, p in trainer.field.params.items()})
+    for k in runs[0]:
+        np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
+
+
 @pytest.mark.parametrize("preset", ["tensorf", "voxels"])
 def test_a_nan_that_adams_blocks_find_undoes_the_step(preset, scene, monkeypatch):
     """A NaN in a worker's gradient, summed in Adam's blocks on the processes, is found
