@@ -1,5 +1,6 @@
-"""One block of a data-parallel Adam step (train/parallel.py): the workers' gradients summed
-into it, its update, and the NaN guard's verdict on the numbers it touched.
+"""One block of an Adam step (train/parallel.py): the workers' gradients of a data-parallel
+step summed into it, its update, and the NaN guard's verdict on the numbers it touched; and
+add_gradients, the same sum made in the training process before Adam instead.
 
 With n worker processes, worker w renders its share of the rays into a gradient buffer of
 its own, g_w (w = 0: the training process, the field's own grads).  The step's gradient is
@@ -26,16 +27,18 @@ write the same one, and a worker's buffer is cleared only by the block that summ
 
 The verdicts are the two tests of nan_guard.NonFiniteGuard -- the gradient before the update,
 the parameters after it -- on numbers the block has just read or written (still in cache):
-nonfinite_kind, one sum, a look at the entries only when the sum is not finite.  A bad
-gradient is seen once the update is made, so such a step is undone (the guard's last good
-copy put back) where the one-process step skips it before the update.
+nonfinite_kind, one sum, a look at the entries only when the sum is not finite.  Every step
+of a blockwise Adam is made so, on one worker too (no buffers to sum: its blocks one after
+another), where the guard's own look at the touched rows of a grid gathered them a second
+time.  A bad gradient is seen once the update is made, so such a step is undone (the
+guard's last good copy put back), not skipped before the update.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from numpynerf.nn.optim import flat
-from numpynerf.nn.rows import zero_rows
+from numpynerf.nn.rows import add_to_rows, zero_rows
 from numpynerf.train.nan_guard import nonfinite_kind
 
 
@@ -70,3 +73,17 @@ def summed_update(opt, k: str, lr: float, block: slice, extra=()) -> str | None:
 def summed_updates(opt, lr: float, blocks: list, extra=()) -> list:
     """summed_update of each (k, block): the problems found, in block order."""
     return [p for p in (summed_update(opt, k, lr, b, extra) for k, b in blocks) if p]
+
+
+def add_gradients(field, grads: dict, rows) -> None:
+    """field.grads += a worker's grads (its touched `rows` only for a sparse key, which the
+    field's tracker then marks)."""
+    sparse = getattr(field, "sparse_keys", None) or ()
+    for k, g in grads.items():
+        if k in sparse:
+            n = len(field.tracker.mask)
+            add_to_rows(field.grads[k].reshape(n, -1), rows, np.take(g.reshape(n, -1), rows, 0))
+        else:
+            field.grads[k] += g
+    if sparse and rows is not None:
+        field.tracker.mark(rows)

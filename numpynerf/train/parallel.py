@@ -59,8 +59,7 @@ import numpy as np
 
 from numpynerf import threads
 from numpynerf.fields.lattice import check_box
-from numpynerf.nn.rows import add_to_rows
-from numpynerf.train.block_update import summed_updates
+from numpynerf.train.block_update import add_gradients, summed_update, summed_updates
 from numpynerf.train.shared_memory import reshare, share_field, shared_array
 from numpynerf.train.worker import serve
 
@@ -79,20 +78,6 @@ class WorkerFault(Exception):
 def can_fork() -> bool:
     """True where worker processes can be forked (Linux, macOS; not Windows)."""
     return "fork" in multiprocessing.get_all_start_methods()
-
-
-def add_gradients(field, grads: dict, rows) -> None:
-    """field.grads += a worker's grads (its touched `rows` only for a sparse key, which the
-    field's tracker then marks)."""
-    sparse = getattr(field, "sparse_keys", None) or ()
-    for k, g in grads.items():
-        if k in sparse:
-            n = len(field.tracker.mask)
-            add_to_rows(field.grads[k].reshape(n, -1), rows, np.take(g.reshape(n, -1), rows, 0))
-        else:
-            field.grads[k] += g
-    if sparse and rows is not None:
-        field.tracker.mark(rows)
 
 
 def split_blocks(blocks: list, n: int, numbers=None) -> list:
@@ -206,21 +191,22 @@ class Workers:
         updates the first (adam_in_processes; two processes each run at full speed, where
         two threads were measured no faster than one), else over n threads of this process.
         Adam is elementwise and its rows independent: each number gets exactly the serial
-        update, wherever it is computed.  On the processes, each block also sums the
-        workers' gradients when run deferred them (`pending`) and tests the numbers it
-        touched (train/block_update.py): returns the guard's problems found (a list, maybe
-        empty), else None (the guard tests the arrays itself)."""
+        update, wherever it is computed (one worker: its blocks one after another).  Each
+        block tests the numbers it touched and, on the processes, sums the workers'
+        gradients when run deferred them (`pending`; train/block_update.py).  Returns the
+        guard's problems found (a list, maybe empty), or None for an optimiser not blockwise
+        (the guard tests the arrays itself: tested_in_blocks)."""
         pending, self.pending = self.pending, None
-        if self.n == 1 or not getattr(opt, "blockwise", False):
+        if not self.tested_in_blocks(opt):
             opt.step()
             return None
         lr = opt.begin_step()
         runs = self.adam_runs(opt)
-        if not self.adam_in_processes(opt, trainer):
+        if self.n == 1 or not self.adam_in_processes(opt, trainer):
             if pending is not None:    # run checked summable: not met, but never dropped
                 raise RuntimeError("Workers.adam_step: the gradients were left to its blocks")
-            self.map(lambda kb: opt.update_block(kb[0], lr, kb[1]), sum(runs, []))
-            return None
+            found = self.map(lambda kb: summed_update(opt, kb[0], lr, kb[1]), sum(runs, []))
+            return [p for p in found if p]
         rows, state = getattr(opt, "step_rows", None), opt.step_state()
         if rows is not None:                   # a SparseAdam's touched rows, shared
             self._rows[:len(rows)] = rows
@@ -229,6 +215,11 @@ class Workers:
             [("adam", state, lr, run, n_rows, summed) for run in runs[1:]],
             lambda: summed_updates(opt, lr, runs[0], self.grads if summed else ()))
         return mine + [p for reply in replies for p in reply[1]]
+
+    @staticmethod
+    def tested_in_blocks(opt) -> bool:
+        """Whether adam_step tests the gradients and parameters in opt's blocks (blockwise)."""
+        return getattr(opt, "blockwise", False)
 
     def adam_runs(self, opt) -> list:
         """n runs of (k, block) pieces of opt's step begun, one a process: each array's

@@ -231,9 +231,10 @@ class Trainer:
         self.field.regularize()
         self.points_seen, self.rays_seen = self.points_seen + points, self.rays_seen + N
         self.last_spr = points / N
-        # With the workers' gradients not summed yet (Workers.pending), Adam's blocks test
-        # them, and the parameters after the update (train/block_update.py).
-        if self.guard.check(loss, self.iteration + 1, grads=self.workers.pending is None):
+        # Adam's blocks test the gradients (summing the workers' first, Workers.pending) and
+        # the parameters after the update, on numbers in cache (train/block_update.py).
+        tested = self.workers.tested_in_blocks(self.opt)
+        if self.guard.check(loss, self.iteration + 1, grads=not tested):
             problems = self.workers.adam_step(self.opt, self)   # opt.step() on every core
             self.guard.accept(self.iteration + 1, problems)
         self.iteration += 1

@@ -62,7 +62,7 @@ def test_a_sparse_block_of_the_union_of_touched_rows_is_the_serial_sum_to_the_bi
     mine = set(field.touched.tolist())
     assert set(worker.touched.tolist()) - mine and mine - set(worker.touched.tolist())
     serial = copy.deepcopy(opt)                     # field and optimiser, copied together
-    for k, g in worker.grads.items():               # parallel.add_gradients, written out
+    for k, g in worker.grads.items():               # block_update.add_gradients, written out
         if k in field.sparse_keys:
             n = len(serial.field.tracker.mask)
             add_to_rows(serial.field.grads[k].reshape(n, -1), worker.touched,
