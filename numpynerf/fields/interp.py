@@ -211,10 +211,10 @@ class TouchedRows:
     tracker.rows is kept as it grows: each mark appends the rows not marked yet, rows[~mask[
     rows]] (a row given twice, once) -- a gather of the rows marked, where np.flatnonzero(
     mask) would read every row of the grid and pay ~30 ns for each row it finds (0.75 ms
-    for 21000 of 129^3 here).  So the rows are sorted within each mark, not across them
-    (after one compact they are sorted); what uses them is row by row (Adam, the guard, the
-    clears: the same numbers in any order).  A slice (every row, say) is marked in the
-    mask, and the rows found again.
+    for 21000 of 129^3 here).  So the rows are in the order marked: each mark's new rows in
+    the order given (sorted after a first compact on a cleared tracker); what uses them is
+    row by row (Adam, the guard, the clears: the same numbers in any order).  A slice (every
+    row, say) is marked in the mask, and the rows found again.
     """
 
     def __init__(self, n_rows: int):

@@ -162,7 +162,7 @@ class VoxelField(Field):
 
     @property
     def touched(self) -> np.ndarray:
-        """(U,) flat vertex indices with a gradient since the last zero_grad (interp.TouchedRows)."""
+        """(U,) flat vertex indices with a gradient since the last zero_grad (TouchedRows)."""
         return self.tracker.rows
 
     def zero_grad(self):

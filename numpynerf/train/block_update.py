@@ -28,10 +28,10 @@ write the same one, and a worker's buffer is cleared only by the block that summ
 The verdicts are the two tests of nan_guard.NonFiniteGuard -- the gradient before the update,
 the parameters after it -- on numbers the block has just read or written (still in cache):
 nonfinite_kind, one sum, a look at the entries only when the sum is not finite.  Every step
-of a blockwise Adam is made so, on one worker too (no buffers to sum: its blocks one after
-another), where the guard's own look at the touched rows of a grid gathered them a second
-time.  A bad gradient is seen once the update is made, so such a step is undone (the
-guard's last good copy put back), not skipped before the update.
+of a blockwise Adam is made so, on one worker or on threads too (no buffers to sum there:
+add_gradients has summed them), where the guard's own look at the touched rows of a grid
+gathered them a second time.  A bad gradient is seen once the update is made, so such a
+step is undone (the guard's last good copy put back), not skipped before the update.
 """
 from __future__ import annotations
 

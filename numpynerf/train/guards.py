@@ -3,9 +3,9 @@
 Three failures, each caught where it is cheapest to see:
 
   * non-finite steps (NonFiniteGuard, numpynerf.train.nan_guard): after backward,
-    before Adam, the loss and every gradient must be finite (with Adam on the worker
-    processes its blocks test them); a bad step is skipped or undone, three in a row raise
-    TrainingDiverged.
+    before Adam, the loss and every gradient must be finite (in a NeRF run Adam's blocks
+    test the gradients); a bad loss is skipped, a bad gradient skipped or undone, three in
+    a row raise TrainingDiverged.
   * a stall (StallDetector): the best validation PSNR gains too little over the last half of
     the run so far (the window and the required gain grow with the run).  A warning, not an
     error: the run may have converged.

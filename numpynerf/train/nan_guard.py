@@ -4,9 +4,10 @@ After backward, before Adam, the loss and every gradient must be finite.  np.isf
 is one pass over g; only when the sum is not finite do we look at the entries (a sum can
 overflow while every entry is finite).  A bad step is skipped and the last good parameters and
 Adam state are put back; three bad steps in a row raise TrainingDiverged, naming the step, the
-learning rate and the first bad tensor.  With Adam on the worker processes the gradients are
-summed and tested in its blocks (train/block_update.py: check(grads=False), then accept with
-the blocks' problems): a bad gradient is then seen after the update, which is undone.
+learning rate and the first bad tensor.  With a blockwise Adam (every NeRF run, on one worker
+too) the gradients are tested in its blocks, summed first on several workers
+(train/block_update.py: check(grads=False), then accept with the blocks' problems): a bad
+gradient is then seen after the update, which is undone.
 (The other warnings of a run: numpynerf.train.guards.)
 """
 from __future__ import annotations

@@ -170,7 +170,7 @@ class Workers:
     def summable(self, trainer) -> bool:
         """Whether the workers' gradients can be summed in Adam's blocks: its step runs on the
         processes (adam_in_processes) and updates every array that has a gradient, and the
-        field has no environment map (whose rows a worker clears itself: summed here)."""
+        field has no environment map (then the sum is made here, by add_gradients)."""
         field = trainer.field
         return (self.adam_in_processes(trainer.opt, trainer)
                 and set(trainer.opt.params) == set(field.grads)
@@ -225,10 +225,11 @@ class Workers:
         """n runs of (k, block) pieces of opt's step begun, one a process: each array's
         numbers (a sparse array's touched rows) in pieces of ADAM_BLOCK numbers, or of 1 /
         (ADAM_RUNS n) of it if less (>= ADAM_MIN_BLOCK), cut into n runs (split_blocks): each
-        process takes ~1 / n of every array (a grid's rows of 1 and of 12 numbers cost
-        differently a number: runs cut by all the numbers left one process 1.3 ms behind on
-        lego voxels).  An array too small to cut goes whole to the lightest run.  A block
-        costs ~20 NumPy calls (lego voxels: Adam took 4.1 ms in 4 blocks, 5.4 in 15)."""
+        process takes ~1 / n of every array (a grid's density rows of 1 number and colour rows
+        of 12 cost differently per number: runs cut by all the numbers left one process 1.3
+        ms behind on lego voxels).  An array too small to cut goes whole to the lightest
+        run.  A block costs ~20 NumPy calls (lego voxels: Adam took 4.1 ms in 4 blocks, 5.4
+        in 15)."""
         runs, load = [[] for _ in range(self.n)], [0] * self.n
         for k in opt.params:
             total = sum(opt.block_numbers(k, b) for b in opt.pieces(k, ADAM_BLOCK))

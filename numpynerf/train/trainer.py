@@ -163,9 +163,9 @@ class Trainer:
         demos/train_lego.py writes out the same step from the same pieces: sample the rays,
         zero_grad, then per micro-batch render_batch -> mse -> render_batch_backward, then
         end_step.  On several threads the rays are shared among workers, each with its own
-        gradient buffers, summed in a fixed order (train/parallel.py).  A step whose loss or
-        gradients are not finite is skipped, or undone where Adam's blocks on the worker
-        processes find it (nan_guard); it still counts as an iteration, not as an Adam step.
+        gradient buffers, summed in a fixed order (train/parallel.py).  A step whose loss is
+        not finite is skipped; one whose gradients are not, found by Adam's blocks, is undone
+        (nan_guard); it still counts as an iteration, not as an Adam step.
         """
         t0 = time.perf_counter()
         with self.workers.step_context():           # the cores shared out (train/parallel.py)
