@@ -36,17 +36,14 @@ and, with a baseline, the largest |rgb difference| between its image and each wo
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import statistics
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 import numpynerf
+from benchmarks import common
 from numpynerf import errors
 from numpynerf.eval import figures, probe
 from numpynerf.settings import background_color, positive_int
@@ -133,37 +130,15 @@ def write_cameras(path: Path, args, checkpoint, scene=None) -> dict:
             "height": int(scene.H), "views": args.views, "background": list(background)}
 
 
-class Worker:
-    """One worker process (benchmarks/render_worker.py) with numpynerf from `package_root`.
-
-    The worker runs as a script, so that the first numpynerf on its path is package_root's
-    (`python -m` would put the current folder first); the repository's root comes after it,
-    for the worker's own imports of the benchmarks package."""
+class Worker(common.PackageWorker):
+    """One worker process (benchmarks/render_worker.py) with numpynerf from `package_root`
+    (common.PackageWorker)."""
 
     def __init__(self, label, package_root, cameras, checkpoint, threads):
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-            [str(package_root), str(Path(__file__).parents[1])] +
-            ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])))
-        cmd = [sys.executable, str(Path(__file__).with_name("render_worker.py")), str(cameras),
-               "--checkpoint", str(checkpoint)] + ([] if threads is None else
-                                                   ["--threads", str(threads)])
-        self.label, self.times, self.cpu = label, [], []
-        self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, text=True)
-        self.info = self.ask(None)
-
-    def ask(self, cmd) -> dict:
-        if cmd is not None:
-            self.proc.stdin.write(json.dumps(cmd) + "\n")
-            self.proc.stdin.flush()
-        line = self.proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"bench_render: the {self.label} worker ended (see its error)")
-        return json.loads(line)
-
-    def close(self) -> None:
-        self.proc.stdin.close()
-        self.proc.wait()
+        self.times, self.cpu = [], []
+        super().__init__(label, Path(__file__).with_name("render_worker.py"),
+                         [cameras, "--checkpoint", checkpoint] +
+                         ([] if threads is None else ["--threads", threads]), package_root)
 
 
 def measure(workers, n_views: int, folder: Path) -> None:
@@ -205,7 +180,6 @@ def summary(w, pixels: int, baseline=None) -> dict:
 
 def print_report(rows, about: dict) -> None:
     """One line per worker, then each worker's stages (about: what write_cameras returns)."""
-    from benchmarks import common
     pixels = about["width"] * about["height"]
     print(f"{about['views'] - 1} timed views of {about['width']} x {about['height']} px "
           f"({pixels} rays), {about['field']} field, {rows[0]['samples_per_ray']} samples per ray")

@@ -26,10 +26,7 @@ headline numbers to a small JSON, e.g. under docs/results/.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -71,33 +68,14 @@ def parse_args(argv=None):
     return args
 
 
-class Tree:
-    """One code tree's step_worker.py process, asked JSON lines."""
+class Tree(common.PackageWorker):
+    """One code tree's step_worker.py process (common.PackageWorker)."""
 
     def __init__(self, label: str, root: Path, kind: str, args, n: int):
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-            [str(root), str(HERE)] + ([os.environ["PYTHONPATH"]]
-                                      if os.environ.get("PYTHONPATH") else [])))
-        cmd = [sys.executable, str(HERE / "benchmarks" / "step_worker.py"), kind,
-               "--workers", str(n)] + (["--data", args.data] if args.data else []) + \
-              (["--synthetic"] if args.scene == "synthetic" else [])
-        self.label, self.times = label, {}
-        self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, text=True)
-        self.info = self.ask(None)
-
-    def ask(self, cmd) -> dict:
-        if cmd is not None:
-            self.proc.stdin.write(json.dumps(cmd) + "\n")
-            self.proc.stdin.flush()
-        line = self.proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"bench_steps: the {self.label} worker ended (see its error)")
-        return json.loads(line)
-
-    def close(self) -> None:
-        self.proc.stdin.close()
-        self.proc.wait()
+        self.times = {}
+        super().__init__(label, HERE / "benchmarks" / "step_worker.py",
+                         [kind, "--workers", n] + (["--data", args.data] if args.data else [])
+                         + (["--synthetic"] if args.scene == "synthetic" else []), root)
 
 
 def time_kind(kind: str, args) -> dict:

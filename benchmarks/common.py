@@ -19,6 +19,7 @@ import math
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -319,3 +320,39 @@ def fmt(x, spec: str = ".3g", none: str = "-") -> str:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return none
     return format(x, spec)
+
+
+class PackageWorker:
+    """A benchmark's worker script (render_worker.py, step_worker.py) run with the numpynerf
+    of `package_root` first on its path (this repository after it, for the benchmarks
+    package), so that another checkout can be timed beside this one.  It runs as a script,
+    not with `python -m`, which would put the current folder first.
+
+        worker = PackageWorker(label, script, args, package_root)
+        worker.info                       its first answer, once it has started
+        answer = worker.ask(command)      a JSON line out, a JSON line back
+        worker.close()
+    """
+
+    def __init__(self, label: str, script, args: list, package_root):
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            [str(package_root), str(Path(__file__).parents[1])] +
+            ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])))
+        self.label, self.script = label, Path(script).name
+        self.proc = subprocess.Popen([sys.executable, str(script), *map(str, args)], env=env,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.info = self.ask(None)
+
+    def ask(self, cmd) -> dict:
+        """Send cmd (None: nothing) as one JSON line; return the worker's one-line answer."""
+        if cmd is not None:
+            self.proc.stdin.write(json.dumps(cmd) + "\n")
+            self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"{self.script}: the {self.label} worker ended (see its error)")
+        return json.loads(line)
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
