@@ -229,7 +229,9 @@ class Workers:
         of 12 cost differently per number: runs cut by all the numbers left one process 1.3
         ms behind on lego voxels).  An array too small to cut goes whole to the lightest
         run.  A block costs ~20 NumPy calls (lego voxels: Adam took 4.1 ms in 4 blocks, 5.4
-        in 15)."""
+        in 15).  One worker: one run, of ADAM_BLOCK pieces (nothing to share out)."""
+        if self.n == 1:
+            return [[(k, b) for k in opt.params for b in opt.pieces(k, ADAM_BLOCK)]]
         runs, load = [[] for _ in range(self.n)], [0] * self.n
         for k in opt.params:
             total = sum(opt.block_numbers(k, b) for b in opt.pieces(k, ADAM_BLOCK))
