@@ -264,11 +264,24 @@ def run_preset(name: str, data=None, synthetic: bool = False, warmup: int | None
                n_params=trainer.field.n_params, rss_mb_at_start=rss_at_start,
                occupied_fraction=getattr(trainer.occupancy, "occupied_fraction", None),
                touched_rows=len(trainer.field.touched) if sparse else None)
+    if cfg.field == "tensorf":
+        res.update(against_floor(trainer, res))
     print(f"[{name}] {res['step_ms']:.1f} ms/step{_at(res)}: {res['rays_per_step']:.0f} rays x "
           f"{res['samples_per_ray']} samples, {res['field_points_per_step']:.0f} reached the "
           f"field ({common.fmt(res['step_ns_per_sample'], '.0f')} ns each); peak RSS "
           f"{res['peak_rss_mb']:.0f} MB", flush=True)
     return {"config": asdict(cfg), "data": origin, "breakdown": res}
+
+
+def against_floor(trainer, res: dict) -> dict:
+    """TensoRF: the step's memory floor (bench_scaling.tensorf_floor_bytes over the copy
+    bandwidth probed now) and each stage's ms over it: which stages alone pass a multiple of
+    the floor.  The stages' times include the timing wrappers' own cost."""
+    from benchmarks.bench_scaling import copy_bandwidth, tensorf_floor_bytes
+    floor = tensorf_floor_bytes(trainer, res["field_points_per_step"])
+    floor_ms = 1e3 * floor["total_bytes"] / copy_bandwidth()
+    return {"floor": floor, "floor_ms": floor_ms, "step_over_floor": res["step_ms"] / floor_ms,
+            "over_floor": {k: v / floor_ms for k, v in res["ms_per_step"].items()}}
 
 
 def _at(res: dict) -> str:
@@ -296,6 +309,10 @@ def headline(res: dict) -> dict:
               "step_ns_per_sample": _rounded(res["step_ns_per_sample"]),
               "ns_per_sample": {k: round(v) for k, v in res["ns_per_sample"].items()},
               "peak_rss_mb": round(res["peak_rss_mb"]), "warmup": res["warmup"]}
+    if "floor_ms" in res:
+        values.update(floor_ms=round(res["floor_ms"], 2),
+                      step_over_floor=round(res["step_over_floor"], 2),
+                      over_floor={k: round(v, 2) for k, v in res["over_floor"].items()})
     if "against_voxels" in res:
         values["against_voxels"] = {k: v if k == "config" else _rounded(v, 2)
                                     for k, v in res["against_voxels"].items()}
@@ -310,13 +327,14 @@ def print_report(done: dict) -> None:
     """Each breakdown's stages (name -> breakdown dict), per step and per field sample; then
     each against the voxel one."""
     for name, res in done.items():
-        ns = res["ns_per_sample"]
+        ns, floor = res["ns_per_sample"], res.get("over_floor")
         rows = [[stage, f"{ms:.1f}", common.fmt(ns.get(stage), ".0f"),
-                 f"{100 * ms / res['step_ms']:.0f}%"]
+                 f"{100 * ms / res['step_ms']:.0f}%"] + ([f"{floor[stage]:.2f}"] if floor else [])
                 for stage, ms in sorted(res["ms_per_step"].items(), key=lambda kv: -kv[1])]
-        rows.append(["step", f"{res['step_ms']:.1f}",
-                     common.fmt(res["step_ns_per_sample"], ".0f"), "100%"])
-        common.print_table(rows, ["stage", "ms/step", "ns/sample", "share"],
+        rows.append(["step", f"{res['step_ms']:.1f}", common.fmt(res["step_ns_per_sample"], ".0f"),
+                     "100%"] + ([f"{res['step_over_floor']:.2f}"] if floor else []))
+        common.print_table(rows, ["stage", "ms/step", "ns/sample", "share"]
+                           + ([f"x floor ({res['floor_ms']:.2f} ms)"] if floor else []),
                            title=f"{name}: one step{_at(res)} after {res['warmup']} steps, "
                                  f"{res['rays_per_step']:.0f} rays, "
                                  f"{res['field_points_per_step']:.0f} field samples; peak RSS "

@@ -206,6 +206,27 @@ def test_tensorf_breakdown_times_its_parts_in_the_training_pass_only():
     assert calls["line scatters"] == calls["plane scatters"] == 2 * calls["field backward (rest)"]
 
 
+def test_tensorf_stages_against_its_memory_floor(monkeypatch):
+    """Each stage's ms over the floor's (the floor's bytes over the copy bandwidth, here a
+    fixed 10 GB/s), in the breakdown and its headline."""
+    from benchmarks import bench_scaling
+    monkeypatch.setattr(bench_scaling, "copy_bandwidth", lambda: 1e10)
+    trainer = tiny_trainer("tensorf", 3, tensorf_schedule="9:0,17:2", tensorf_density_rank=2,
+                           tensorf_appearance_rank=4)
+    res = step_breakdown.breakdown(trainer, 2)
+    res.update(R=trainer.field.R, warmup=3, **step_breakdown.against_floor(trainer, res))
+    floor = bench_scaling.tensorf_floor_bytes(trainer, res["field_points_per_step"])
+    assert res["floor"] == floor and np.isclose(res["floor_ms"], floor["total_bytes"] / 1e7)
+    assert np.isclose(res["step_over_floor"], res["step_ms"] / res["floor_ms"])
+    assert set(res["over_floor"]) == set(res["ms_per_step"])
+    for stage, ms in res["ms_per_step"].items():
+        assert np.isclose(res["over_floor"][stage] * res["floor_ms"], ms), stage
+    head = step_breakdown.headline(res)
+    assert head["step_over_floor"] == round(res["step_over_floor"], 2)
+    assert head["over_floor"]["plane scatters"] == round(res["over_floor"]["plane scatters"], 2)
+    step_breakdown.print_report({"tensorf": res})           # the table with its floor column
+
+
 def test_hashgrid_breakdown_times_its_parts_in_the_training_pass_only():
     """Dense and hashed levels; the occupancy refresh queries the density (encoding and MLP)
     and that stays with the refresh: one MLP forward and one encoding per training forward."""
