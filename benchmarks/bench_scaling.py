@@ -61,7 +61,6 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
-import queue
 import statistics
 import sys
 import time
@@ -240,7 +239,7 @@ def independent_runs(setup, warm: int, n: int, steps: int, block: int) -> dict |
     for proc in procs:
         proc.start()
     try:
-        got = collect(results, procs)
+        got = common.collect(results, procs, "an independent run")
     finally:
         for proc in procs:
             proc.join(timeout=10)
@@ -270,21 +269,6 @@ def even_split(t_alone: float, together: list, block: int, n: int) -> float | No
     slowest = [max(statistics.median(t[b * block:(b + 1) * block]) for t in together)
                for b in range(blocks)]
     return round(n * t_alone / statistics.median(slowest), 3)
-
-
-def collect(results, procs) -> list:
-    """One result from each process; a RuntimeError naming the exit code of one that ended
-    without a result (killed: out of memory?) instead of waiting for it."""
-    got = []
-    while len(got) < len(procs):
-        try:
-            got.append(results.get(timeout=1))
-        except queue.Empty:
-            dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
-            if dead:
-                raise RuntimeError(f"an independent run ended with exit code {dead[0]} "
-                                   "(killed: out of memory?)") from None
-    return got
 
 
 def _independent(setup, warm, rank, core, n, steps, block, barrier, results) -> None:

@@ -18,6 +18,7 @@ import json
 import math
 import os
 import platform
+import queue
 import statistics
 import subprocess
 import sys
@@ -31,6 +32,22 @@ from numpynerf.files import atomic_write
 from numpynerf import errors
 from numpynerf.nn.losses import psnr
 from numpynerf.train.loop import train
+
+
+def collect(results, procs, what: str) -> list:
+    """One result from each of procs (forked processes putting theirs on the queue
+    `results`); a RuntimeError naming `what` and the exit code of one that ended without a
+    result (killed: out of memory?) instead of waiting for it."""
+    got = []
+    while len(got) < len(procs):
+        try:
+            got.append(results.get(timeout=1))
+        except queue.Empty:
+            dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+            if dead:
+                raise RuntimeError(f"{what} ended with exit code {dead[0]} "
+                                   "(killed: out of memory?)") from None
+    return got
 
 
 # ---------------------------------------------------------------- timing

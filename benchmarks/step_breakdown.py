@@ -33,6 +33,7 @@ What the forward and backward do besides their wrapped parts (softplus, sums, th
 """
 from __future__ import annotations
 
+import multiprocessing
 import resource
 import time
 from contextlib import contextmanager
@@ -277,11 +278,27 @@ def against_floor(trainer, res: dict) -> dict:
     """TensoRF: the step's memory floor (bench_scaling.tensorf_floor_bytes over the copy
     bandwidth probed now) and each stage's ms over it: which stages alone pass a multiple of
     the floor.  The stages' times include the timing wrappers' own cost."""
-    from benchmarks.bench_scaling import copy_bandwidth, tensorf_floor_bytes
+    from benchmarks.bench_scaling import tensorf_floor_bytes
     floor = tensorf_floor_bytes(trainer, res["field_points_per_step"])
-    floor_ms = 1e3 * floor["total_bytes"] / copy_bandwidth()
+    floor_ms = 1e3 * floor["total_bytes"] / bandwidth_apart()
     return {"floor": floor, "floor_ms": floor_ms, "step_over_floor": res["step_ms"] / floor_ms,
             "over_floor": {k: v / floor_ms for k, v in res["ms_per_step"].items()}}
+
+
+def bandwidth_apart() -> float:
+    """bench_scaling.copy_bandwidth() in a forked process, so that its arrays (512 MB) stay
+    out of this process's peak RSS, which the breakdowns report; here, without fork."""
+    from benchmarks import bench_scaling
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return bench_scaling.copy_bandwidth()
+    ctx = multiprocessing.get_context("fork")
+    results = ctx.Queue()
+    proc = ctx.Process(target=lambda: results.put(bench_scaling.copy_bandwidth()), daemon=True)
+    proc.start()
+    try:
+        return common.collect(results, [proc], "the copy bandwidth's process")[0]
+    finally:
+        proc.join(timeout=10)
 
 
 def _at(res: dict) -> str:

@@ -1,7 +1,6 @@
 """benchmarks/bench_scaling.py: Amdahl's law read both ways, and a smoke run on the synthetic
 scene writing its report and headline."""
 import json
-import multiprocessing
 import os
 
 import pytest
@@ -89,12 +88,3 @@ def test_the_2d_fit_is_timed_on_one_and_two_threads(tmp_path):
     assert len(run["times_1"]) == len(run["times_n"]) == 2 and run["speedup"] > 0
 
 
-@pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="no fork")
-def test_a_run_that_dies_without_a_result_is_named_not_waited_for():
-    ctx = multiprocessing.get_context("fork")
-    results = ctx.Queue()
-    proc = ctx.Process(target=os._exit, args=(3,))     # as a run killed for memory would
-    proc.start()
-    proc.join()
-    with pytest.raises(RuntimeError, match="exit code 3"):
-        bench_scaling.collect(results, [proc])

@@ -1,9 +1,13 @@
-"""The benchmarks' scored runs: numpynerf.train.loop.train with a score every K seconds and at the end."""
+"""The benchmarks' shared helpers: scored runs (numpynerf.train.loop.train with a score every K
+seconds and at the end), the --kinds check, and collecting forked processes' results."""
 import argparse
+import multiprocessing
+import os
 
 import numpy as np
 import pytest
 
+from benchmarks import common
 from benchmarks.common import curve_point, kinds_list, train_scored
 
 
@@ -64,3 +68,14 @@ def test_a_kinds_list_keeps_known_names_and_names_the_unknown(capsys):
     with pytest.raises(SystemExit):
         kinds_list(parser, "voxels,nerf", ("tensorf", "voxels"))
     assert "--kinds: unknown ['nerf']; choose from tensorf, voxels" in capsys.readouterr().err
+
+
+@pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="no fork")
+def test_a_run_that_dies_without_a_result_is_named_not_waited_for():
+    ctx = multiprocessing.get_context("fork")
+    results = ctx.Queue()
+    proc = ctx.Process(target=os._exit, args=(3,))     # as a run killed for memory would
+    proc.start()
+    proc.join()
+    with pytest.raises(RuntimeError, match="an independent run ended with exit code 3"):
+        common.collect(results, [proc], "an independent run")
