@@ -48,7 +48,6 @@ from threadpoolctl import threadpool_limits
 
 from benchmarks import common
 from numpynerf import errors, threads
-from numpynerf.eval import figures
 from numpynerf.settings import positive_float, positive_int
 
 MEMORY_BYTES = 256 << 20
@@ -227,11 +226,7 @@ def main(argv=None) -> int:
               f"(quartiles {res['scaling_quartiles']})", flush=True)
     report = {"benchmark": "caches", "threads": info, "load_note": note, "workers": n,
               "caches": caches, "seconds": args.seconds, "rounds": args.rounds, "probes": runs}
-    path = common.write_json(out / "bench_caches.json", report)
-    print(f"-> {path}")
-    if args.results:
-        figures.save_result(args.results, headline(report))
-    return 0
+    return common.write_report(out / "bench_caches.json", report, args.results, headline)
 
 
 def headline(report: dict) -> dict:

@@ -71,7 +71,6 @@ from threadpoolctl import threadpool_limits
 from benchmarks import common
 from numpynerf import errors, threads
 from numpynerf.data import lookup
-from numpynerf.eval import figures
 from numpynerf.train import api
 from numpynerf.train.fit2d import FitConfig, ImageFit
 from numpynerf.train.parallel import Workers
@@ -362,11 +361,7 @@ def main(argv=None) -> int:
                               "Amdahl 4/8/16", "bound", "even", "x floor (1)"])
     report = {"benchmark": "scaling", "threads": info, "load_note": note,
               "copy_bandwidth_Bps": bandwidth, "kinds": runs}
-    path = common.write_json(out / "bench_scaling.json", report)
-    print(f"-> {path}")
-    if args.results:
-        figures.save_result(args.results, headline(report))
-    return 0
+    return common.write_report(out / "bench_scaling.json", report, args.results, headline)
 
 
 def headline(report: dict) -> dict:

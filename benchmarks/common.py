@@ -325,6 +325,16 @@ def write_json(path, obj) -> Path:
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text), ".json")
 
 
+def write_report(path, report: dict, results=None, headline=None) -> int:
+    """A benchmark's end: its report as JSON at path (write_json, the path printed) and, with
+    `results`, headline(report) as a small result file there (figures.save_result)."""
+    from numpynerf.eval import figures
+    print(f"-> {write_json(path, report)}")
+    if results:
+        figures.save_result(results, headline(report))
+    return 0
+
+
 def print_table(rows, headers, title: str | None = None, file=None) -> None:
     """A plain aligned text table; rows are sequences of already-formatted cells.  `file`
     defaults to sys.stdout as it is at the call (not at import: pytest's capsys replaces it)."""
