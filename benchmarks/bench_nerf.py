@@ -39,7 +39,8 @@ products v M, the basis matrix, the SH head, line and plane scatters, L1, Adam p
 hashgrid: corners and hash (dense and hashed levels), table gathers, MLP forward and
 backward, SH head, scatter, Adam per group.  Each stage in ms per step and in ns per field
 sample (per point that reached the field), and, when the voxel preset is in the same run, each
-other field's time per step and per sample against the voxel grid's.  Peak RSS is the
+other field's time per step and per sample against the voxel grid's; TensoRF's stages also
+over the step's memory floor (step_breakdown.against_floor).  Peak RSS is the
 process's high-water mark when the config's timed steps end: in a run of several configs it
 includes the ones before (the memory at the config's start is recorded too); run a config
 alone for its own.  No PyTorch twin.

@@ -34,6 +34,7 @@ from numpynerf.nn.losses import psnr
 from numpynerf.train.loop import train
 
 
+# ---------------------------------------------------------------- forked processes
 def collect(results, procs, what: str) -> list:
     """One result from each of procs (forked processes putting theirs on the queue
     `results`); a RuntimeError naming `what` and the exit code of one that ended without a
