@@ -173,14 +173,11 @@ def time_step(kind: str, args) -> dict:
 
 def main_step(args) -> None:
     """--step: the scatters of real training steps (module docstring)."""
-    from numpynerf.eval import figures
     runs = {kind: time_step(kind, args) for kind in args.step}
-    path = common.write_json(Path(args.out) / "bench_scatter_step.json", {
-        "kinds": runs, "load_note": common.load_note(), "threads": common.threads_info(),
-        "numpy": np.__version__})
-    print(f"wrote {path}")
-    if args.results:
-        figures.save_result(args.results, runs)
+    report = {"kinds": runs, "load_note": common.load_note(), "threads": common.threads_info(),
+              "numpy": np.__version__}
+    common.write_report(Path(args.out) / "bench_scatter_step.json", report, args.results,
+                        lambda r: r["kinds"])
 
 
 def main(argv=None):
